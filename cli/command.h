@@ -1,0 +1,21 @@
+#pragma once
+// A subcommand: `setup` declares its options on `app` and sets `run`, which does the job and
+// returns the exit code. Options parse into state owned by the closure. Commands stay thin:
+// parse, call the library, report.
+#include <CLI/CLI.hpp>
+#include <functional>
+
+namespace mcscan::cli {
+
+using RunFn = std::function<int()>;
+
+struct Command {
+  const char* name;
+  const char* summary;
+  void (*setup)(CLI::App& app, RunFn& run);
+};
+
+// One line per command, defined in cli/commands/<name>.cpp; the table is in cli/main.cpp.
+void setup_simulate(CLI::App& app, RunFn& run);
+
+}  // namespace mcscan::cli

@@ -1,0 +1,98 @@
+// mcscan: one subcommand per job, table-driven (as COLMAP's).
+#include <spdlog/spdlog.h>
+
+#include <CLI/CLI.hpp>
+#include <cstdio>
+#include <iostream>
+#include <map>
+
+#include "command.h"
+#include "mcscan/core/error.h"
+#include "mcscan/core/version.h"
+
+namespace {
+
+using mcscan::cli::Command;
+
+const Command kCommands[] = {
+    {"simulate", "Simulate recordings (stereo endoscope video, ultrasound) with exact ground truth",
+     mcscan::cli::setup_simulate},
+};
+
+std::string commands_text() {
+  std::string s = "Commands:\n";
+  for (const auto& c : kCommands) {
+    std::string name = c.name;
+    name.resize(std::max<std::size_t>(name.size() + 1, 15), ' ');
+    s += "  " + name + c.summary + "\n";
+  }
+  return s + "Run 'mcscan <command> --help' for the options of a command; formats and frames are in docs/.";
+}
+
+void print_commands(std::FILE* out) { std::fprintf(out, "%s\n", commands_text().c_str()); }
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  CLI::App app{"mcscan: motion-compensated autonomous ultrasound scanning (Zhang et al., MICCAI 2017)", "mcscan"};
+  app.set_version_flag("--version", std::string("mcscan ") + mcscan::kVersion);
+  std::string log_level = "info";
+  const std::map<std::string, spdlog::level::level_enum> levels{
+      {"trace", spdlog::level::trace}, {"debug", spdlog::level::debug}, {"info", spdlog::level::info},
+      {"warn", spdlog::level::warn},   {"error", spdlog::level::err},   {"off", spdlog::level::off}};
+  app.add_option("--log-level", log_level, "Log level: trace, debug, info, warn, error, off")
+      ->check(CLI::IsMember({"trace", "debug", "info", "warn", "error", "off"}));
+  app.require_subcommand(1);
+  app.footer("Run 'mcscan <command> --help' for the options of a command; formats and frames are in docs/.");
+
+  mcscan::cli::RunFn run;
+  for (const auto& c : kCommands) {
+    CLI::App* sub = app.add_subcommand(c.name, c.summary);
+    c.setup(*sub, run);
+  }
+
+  // An unknown command gets its own message (CLI11 would only say a subcommand is required).
+  for (int i = 1; i < argc; ++i) {
+    const std::string a = argv[i];
+    if (a == "--log-level") { ++i; continue; }
+    if (a.empty() || a[0] == '-') continue;
+    bool known = false;
+    for (const auto& c : kCommands) known = known || a == c.name;
+    if (!known) {
+      std::fprintf(stderr, "mcscan: error: unknown command '%s'\n", a.c_str());
+      print_commands(stderr);
+      return 2;
+    }
+    break;
+  }
+
+  try {
+    app.parse(argc, argv);
+  } catch (const CLI::CallForHelp& e) {
+    return app.exit(e);
+  } catch (const CLI::CallForAllHelp& e) {
+    return app.exit(e);
+  } catch (const CLI::CallForVersion& e) {
+    return app.exit(e);
+  } catch (const CLI::ParseError& e) {
+    std::fprintf(stderr, "mcscan: error: %s\n", e.what());
+    print_commands(stderr);
+    return 2;
+  }
+
+  spdlog::set_level(levels.at(log_level));
+  spdlog::set_pattern("[%H:%M:%S.%e] [%^%l%$] %v");
+  if (!run) {
+    print_commands(stderr);
+    return 2;
+  }
+  try {
+    return run();
+  } catch (const mcscan::Error& e) {
+    spdlog::error("{}", e.what());
+    return 1;
+  } catch (const std::exception& e) {
+    spdlog::error("unexpected error: {}", e.what());
+    return 1;
+  }
+}

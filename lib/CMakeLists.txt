@@ -1,0 +1,48 @@
+# One static library per module: lib/src/<module>/*.cpp, headers in lib/include/mcscan/<module>/.
+# Heavy template code (PCL, CGAL) stays inside planning and reconstruction.
+function(mcscan_module name)
+  cmake_parse_arguments(M "" "" "PUBLIC;PRIVATE" ${ARGN})
+  file(GLOB_RECURSE srcs CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/src/${name}/*.cpp)
+  if(srcs)
+    add_library(mcscan_${name} STATIC ${srcs})
+    target_include_directories(mcscan_${name} PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)
+    target_link_libraries(mcscan_${name} PUBLIC ${M_PUBLIC} PRIVATE ${M_PRIVATE} mcscan::warnings)
+  else() # header-only so far
+    add_library(mcscan_${name} INTERFACE)
+    target_include_directories(mcscan_${name} INTERFACE ${CMAKE_CURRENT_SOURCE_DIR}/include)
+    target_link_libraries(mcscan_${name} INTERFACE ${M_PUBLIC} ${M_PRIVATE})
+  endif()
+  add_library(mcscan::${name} ALIAS mcscan_${name})
+endfunction()
+
+mcscan_module(core PUBLIC spdlog::spdlog Threads::Threads)
+mcscan_module(geometry PUBLIC mcscan::core Eigen3::Eigen)
+mcscan_module(io PUBLIC mcscan::geometry ${OpenCV_LIBS} yaml-cpp nlohmann_json::nlohmann_json)
+mcscan_module(stereo PUBLIC mcscan::io)
+mcscan_module(motion PUBLIC mcscan::stereo PRIVATE Ceres::ceres)
+mcscan_module(tracking PUBLIC mcscan::io)
+mcscan_module(ultrasound PUBLIC mcscan::io PRIVATE ZLIB::ZLIB)
+mcscan_module(control PUBLIC mcscan::motion)
+mcscan_module(sim PUBLIC mcscan::motion mcscan::ultrasound mcscan::tracking)
+
+# PCL: only the planning module sees it.
+find_package(PCL QUIET COMPONENTS common kdtree search features)
+if(NOT PCL_FOUND)
+  message(FATAL_ERROR "PCL not found (Debian: libpcl-dev)")
+endif()
+mcscan_module(planning PUBLIC mcscan::stereo)
+if(TARGET mcscan_planning)
+  get_target_property(_type mcscan_planning TYPE)
+  if(_type STREQUAL "STATIC_LIBRARY")
+    target_include_directories(mcscan_planning SYSTEM PRIVATE ${PCL_INCLUDE_DIRS})
+    target_compile_definitions(mcscan_planning PRIVATE ${PCL_DEFINITIONS})
+    target_link_libraries(mcscan_planning PRIVATE ${PCL_LIBRARIES})
+  endif()
+endif()
+
+# CGAL and assimp: only the reconstruction module sees them.
+find_package(CGAL REQUIRED)
+find_package(assimp REQUIRED)
+mcscan_module(reconstruction PUBLIC mcscan::ultrasound PRIVATE CGAL::CGAL assimp::assimp)
+
+mcscan_module(pipeline PUBLIC mcscan::sim mcscan::planning mcscan::reconstruction mcscan::control)

@@ -1,0 +1,22 @@
+# Sourced by the scripts: installs missing Debian packages (skipped quickly when all are present).
+MCSCAN_PACKAGES=(
+  build-essential cmake ninja-build ccache pkg-config git
+  libopencv-dev libpcl-dev libcgal-dev libeigen3-dev libceres-dev libassimp-dev
+  libcli11-dev libyaml-cpp-dev nlohmann-json3-dev libspdlog-dev zlib1g-dev
+  libgtest-dev libgmock-dev libbenchmark-dev
+  clang-14 libclang-rt-14-dev
+  opencv-doc visp-images-data
+)
+
+mcscan_install_deps() {
+  local missing=()
+  for p in "${MCSCAN_PACKAGES[@]}" "$@"; do
+    dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")
+  done
+  if [ ${#missing[@]} -eq 0 ]; then return 0; fi
+  echo "mcscan: installing ${missing[*]}" >&2
+  local sudo=""
+  [ "$(id -u)" -eq 0 ] || sudo="sudo"
+  $sudo apt-get update -qq
+  DEBIAN_FRONTEND=noninteractive $sudo apt-get install -y -qq --no-install-recommends "${missing[@]}" >&2
+}

@@ -1,0 +1,24 @@
+# One test executable per module: tests/<module>/*.cpp -> mcscan_test_<module>, registered with CTest.
+include(GoogleTest)
+file(GLOB test_dirs LIST_DIRECTORIES true ${CMAKE_CURRENT_SOURCE_DIR}/*)
+add_library(mcscan_test_support INTERFACE)
+target_include_directories(mcscan_test_support INTERFACE ${CMAKE_CURRENT_SOURCE_DIR}/support)
+target_compile_definitions(mcscan_test_support INTERFACE
+  MCSCAN_SHARED_DEFAULT="${MCSCAN_SHARED_DIR}" MCSCAN_SOURCE_DIR="${CMAKE_SOURCE_DIR}"
+  MCSCAN_BINARY_DIR="${CMAKE_BINARY_DIR}")
+foreach(dir ${test_dirs})
+  get_filename_component(mod ${dir} NAME)
+  if(NOT IS_DIRECTORY ${dir} OR mod STREQUAL "support")
+    continue()
+  endif()
+  file(GLOB srcs CONFIGURE_DEPENDS ${dir}/*.cpp)
+  if(NOT srcs)
+    continue()
+  endif()
+  add_executable(mcscan_test_${mod} ${srcs})
+  target_link_libraries(mcscan_test_${mod} PRIVATE mcscan::pipeline mcscan::live mcscan_test_support
+                        GTest::gtest GTest::gmock GTest::gmock_main mcscan::warnings)
+  set_target_properties(mcscan_test_${mod} PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/tests)
+  gtest_discover_tests(mcscan_test_${mod} TEST_PREFIX "${mod}." DISCOVERY_TIMEOUT 60
+                       PROPERTIES ENVIRONMENT "MCSCAN_BIN=${CMAKE_BINARY_DIR}/bin/mcscan")
+endforeach()

@@ -1,0 +1,66 @@
+#pragma once
+// Shared test helpers: where the shared data is, scratch folders, gmock pose matchers.
+#include <gmock/gmock.h>
+#include <gtest/gtest.h>
+
+#include <cstdlib>
+#include <filesystem>
+#include <random>
+#include <string>
+
+#include "mcscan/geometry/transforms.h"
+
+namespace mcscan::test {
+
+/// ../shared (or $MCSCAN_SHARED): the paper, PLUS sequences, breathing traces, dVRK files.
+inline std::filesystem::path shared_dir() {
+  if (const char* env = std::getenv("MCSCAN_SHARED"); env && *env) return env;
+  return MCSCAN_SHARED_DEFAULT;
+}
+inline std::filesystem::path shared(const std::string& rel) { return shared_dir() / rel; }
+inline std::filesystem::path source_dir() { return MCSCAN_SOURCE_DIR; }
+
+/// The mcscan executable (set by CTest; falls back to the build tree).
+inline std::string mcscan_bin() {
+  if (const char* env = std::getenv("MCSCAN_BIN"); env && *env) return env;
+  return std::string(MCSCAN_BINARY_DIR) + "/bin/mcscan";
+}
+
+/// A fresh scratch folder, removed at destruction.
+class TempDir {
+ public:
+  TempDir() {
+    std::random_device rd;
+    path_ = std::filesystem::temp_directory_path() /
+            ("mcscan-test-" + std::to_string(rd()) + "-" + std::to_string(rd()));
+    std::filesystem::create_directories(path_);
+  }
+  ~TempDir() {
+    std::error_code ec;
+    std::filesystem::remove_all(path_, ec);
+  }
+  const std::filesystem::path& path() const { return path_; }
+  std::filesystem::path operator/(const std::string& rel) const { return path_ / rel; }
+
+ private:
+  std::filesystem::path path_;
+};
+
+/// Matches an Eigen::Isometry3d within a rotation (rad) and translation (mm) tolerance.
+MATCHER_P3(IsNearPose, expected, rot_tol_rad, trans_tol_mm,
+           "is within " + ::testing::PrintToString(rot_tol_rad) + " rad and " +
+               ::testing::PrintToString(trans_tol_mm) + " mm of the expected pose") {
+  const double r = geometry::rotation_error_rad(arg, expected);
+  const double t = geometry::translation_error_mm(arg, expected);
+  *result_listener << "rotation error " << r << " rad, translation error " << t << " mm";
+  return r <= rot_tol_rad && t <= trans_tol_mm;
+}
+
+/// Matches an Eigen vector within an L2 tolerance.
+MATCHER_P2(IsNearVector, expected, tol, "is within " + ::testing::PrintToString(tol) + " of expected") {
+  const double d = (arg - expected).norm();
+  *result_listener << "distance " << d;
+  return d <= tol;
+}
+
+}  // namespace mcscan::test
