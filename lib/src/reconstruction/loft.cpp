@@ -1,0 +1,234 @@
+#include "mcscan/reconstruction/loft.h"
+
+#include <Eigen/Eigenvalues>
+#include <algorithm>
+#include <cmath>
+#include <limits>
+
+#include "cgal_ops.h"
+#include "mcscan/core/error.h"
+
+namespace mcscan::reconstruction {
+namespace {
+
+Eigen::Vector3d centroid_of(const Contour3d& c) {
+  Eigen::Vector3d s = Eigen::Vector3d::Zero();
+  for (const auto& p : c) s += p;
+  return s / double(c.size());
+}
+
+/// Newell's area vector: |n| = polygon area * 2, direction by the winding (right hand).
+Eigen::Vector3d newell(const Contour3d& c) {
+  Eigen::Vector3d n = Eigen::Vector3d::Zero();
+  const Eigen::Vector3d o = centroid_of(c);
+  for (std::size_t i = 0; i < c.size(); ++i) n += (c[i] - o).cross(c[(i + 1) % c.size()] - o);
+  return n;
+}
+
+struct Plane {
+  Eigen::Vector3d origin, normal;
+};
+Plane fit_plane(const Contour3d& c) {
+  Plane pl{centroid_of(c), newell(c)};
+  if (pl.normal.norm() > 0) {
+    pl.normal.normalize();
+  } else {  // degenerate polygon: least-squares plane
+    Eigen::Matrix3d cov = Eigen::Matrix3d::Zero();
+    for (const auto& p : c) cov += (p - pl.origin) * (p - pl.origin).transpose();
+    pl.normal = Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d>(cov).eigenvectors().col(0);
+  }
+  return pl;
+}
+
+double cross2(const Eigen::Vector2d& a, const Eigen::Vector2d& b) { return a.x() * b.y() - a.y() * b.x(); }
+
+bool segments_cross(const Eigen::Vector2d& a, const Eigen::Vector2d& b, const Eigen::Vector2d& c,
+                    const Eigen::Vector2d& d) {
+  const double d1 = cross2(b - a, c - a), d2 = cross2(b - a, d - a), d3 = cross2(d - c, a - c),
+               d4 = cross2(d - c, b - c);
+  return ((d1 > 0 && d2 < 0) || (d1 < 0 && d2 > 0)) && ((d3 > 0 && d4 < 0) || (d3 < 0 && d4 > 0));
+}
+
+Contour3d reversed(const Contour3d& c) {
+  Contour3d r(c.rbegin(), c.rend());
+  std::rotate(r.begin(), r.end() - 1, r.end());  // keep point 0 first
+  return r;
+}
+
+}  // namespace
+
+void LoftOptions::validate() const {
+  if (points_per_contour < 8 || points_per_contour > 4096)
+    throw InvalidArgument("points_per_contour", "must be in [8, 4096], got " + std::to_string(points_per_contour));
+}
+
+void WrapOptions::validate() const {
+  if (!(alpha_mm >= 0.0) || !std::isfinite(alpha_mm)) throw InvalidArgument("alpha_mm", "must be >= 0 (0 = automatic)");
+  if (!(offset_mm >= 0.0) || !std::isfinite(offset_mm)) throw InvalidArgument("offset_mm", "must be >= 0 (0 = automatic)");
+  if (!(alpha_factor > 0.0)) throw InvalidArgument("alpha_factor", "must be > 0");
+  if (!(offset_factor > 0.0)) throw InvalidArgument("offset_factor", "must be > 0");
+  if (!(point_spacing_mm >= 0.0)) throw InvalidArgument("point_spacing_mm", "must be >= 0 (0 = automatic)");
+}
+
+void validate_contour(const Contour3d& c, const std::string& what) {
+  if (c.size() < 3) throw InvalidArgument(what, "a contour needs at least 3 points, got " + std::to_string(c.size()));
+  for (std::size_t i = 0; i < c.size(); ++i)
+    if (!c[i].allFinite()) throw InvalidArgument(what, "point " + std::to_string(i) + " is not finite");
+  const Eigen::Vector3d n = newell(c);
+  double perimeter = 0.0;
+  for (std::size_t i = 0; i < c.size(); ++i) perimeter += (c[(i + 1) % c.size()] - c[i]).norm();
+  if (!(0.5 * n.norm() > 1e-6 * perimeter * perimeter))
+    throw InvalidArgument(what, "the contour encloses no area (collinear or repeated points)");
+  // Self-intersection in the contour's plane (O(n^2); contours have at most a few hundred points).
+  const Plane pl = fit_plane(c);
+  Eigen::Vector3d ex = pl.normal.unitOrthogonal(), ey = pl.normal.cross(ex);
+  std::vector<Eigen::Vector2d> q;
+  q.reserve(c.size());
+  for (const auto& p : c) q.emplace_back((p - pl.origin).dot(ex), (p - pl.origin).dot(ey));
+  const std::size_t m = q.size();
+  for (std::size_t i = 0; i < m; ++i)
+    for (std::size_t j = i + 2; j < m; ++j) {
+      if (i == 0 && j == m - 1) continue;  // adjacent through the closing edge
+      if (segments_cross(q[i], q[(i + 1) % m], q[j], q[(j + 1) % m]))
+        throw InvalidArgument(what, "the contour intersects itself (edges " + std::to_string(i) + " and " +
+                                        std::to_string(j) + ")");
+    }
+}
+
+Contour3d resample_closed(const Contour3d& c, int n) {
+  if (c.size() < 2 || n < 1) throw InvalidArgument("contour", "cannot resample fewer than 2 points");
+  std::vector<double> cum(c.size() + 1, 0.0);
+  for (std::size_t i = 0; i < c.size(); ++i) cum[i + 1] = cum[i] + (c[(i + 1) % c.size()] - c[i]).norm();
+  const double total = cum.back();
+  if (!(total > 0.0)) throw InvalidArgument("contour", "has zero length");
+  Contour3d out;
+  out.reserve(std::size_t(n));
+  std::size_t seg = 0;
+  for (int k = 0; k < n; ++k) {
+    const double s = total * double(k) / double(n);
+    while (seg + 1 < c.size() && cum[seg + 1] <= s) ++seg;
+    const double len = cum[seg + 1] - cum[seg];
+    const double t = len > 0 ? (s - cum[seg]) / len : 0.0;
+    out.push_back((1.0 - t) * c[seg] + t * c[(seg + 1) % c.size()]);
+  }
+  return out;
+}
+
+SliceSpacing slice_spacing(const std::vector<Contour3d>& slices) {
+  std::vector<double> gaps;
+  for (std::size_t k = 0; k + 1 < slices.size(); ++k) {
+    const Plane pl = fit_plane(slices[k + 1]);
+    double sum = 0.0;
+    for (const auto& p : slices[k]) sum += std::abs((p - pl.origin).dot(pl.normal));
+    gaps.push_back(sum / double(slices[k].size()));
+  }
+  SliceSpacing s;
+  if (gaps.empty()) return s;
+  s.max_mm = *std::max_element(gaps.begin(), gaps.end());
+  std::nth_element(gaps.begin(), gaps.begin() + gaps.size() / 2, gaps.end());
+  s.median_mm = gaps[gaps.size() / 2];
+  return s;
+}
+
+Mesh loft(const std::vector<Contour3d>& slices, const LoftOptions& opt) {
+  opt.validate();
+  if (slices.size() < 2)
+    throw InvalidArgument("slices", "lofting needs at least 2 contours, got " + std::to_string(slices.size()));
+  for (std::size_t k = 0; k < slices.size(); ++k) validate_contour(slices[k], "slice " + std::to_string(k));
+  const int n = opt.points_per_contour;
+
+  // Common winding: every contour turns the same way about the sweep direction.
+  Eigen::Vector3d sweep = centroid_of(slices.back()) - centroid_of(slices.front());
+  if (sweep.norm() < 1e-9) sweep = newell(slices.front());
+  std::vector<Contour3d> rings;
+  rings.reserve(slices.size());
+  for (const auto& c : slices) {
+    Contour3d r = resample_closed(newell(c).dot(sweep) < 0 ? reversed(c) : c, n);
+    if (!rings.empty()) {  // start point: the cyclic shift closest to the previous ring
+      const Contour3d& prev = rings.back();
+      int best = 0;
+      double best_cost = std::numeric_limits<double>::infinity();
+      for (int s = 0; s < n; ++s) {
+        double cost = 0.0;
+        for (int i = 0; i < n && cost < best_cost; ++i) cost += (r[(i + s) % n] - prev[i]).squaredNorm();
+        if (cost < best_cost) best_cost = cost, best = s;
+      }
+      std::rotate(r.begin(), r.begin() + best, r.end());
+    }
+    rings.push_back(std::move(r));
+  }
+
+  Mesh m;
+  const int K = int(rings.size());
+  for (const auto& r : rings) m.vertices.insert(m.vertices.end(), r.begin(), r.end());
+  auto id = [n](int k, int i) { return k * n + (i % n); };
+  for (int k = 0; k + 1 < K; ++k)  // triangle strips between neighbouring rings
+    for (int i = 0; i < n; ++i) {
+      m.triangles.push_back({id(k, i), id(k, i + 1), id(k + 1, i + 1)});
+      m.triangles.push_back({id(k, i), id(k + 1, i + 1), id(k + 1, i)});
+    }
+  // Caps: fans from the centroids, wound against the strip edges they close.
+  const int c0 = int(m.vertices.size());
+  m.vertices.push_back(centroid_of(rings.front()));
+  const int c1 = int(m.vertices.size());
+  m.vertices.push_back(centroid_of(rings.back()));
+  for (int i = 0; i < n; ++i) {
+    m.triangles.push_back({c0, id(0, i + 1), id(0, i)});
+    m.triangles.push_back({c1, id(K - 1, i), id(K - 1, i + 1)});
+  }
+  // Outward: positive signed volume.
+  double vol = 0.0;
+  for (const auto& t : m.triangles) vol += m.vertices[t[0]].dot(m.vertices[t[1]].cross(m.vertices[t[2]]));
+  if (vol < 0)
+    for (auto& t : m.triangles) std::swap(t[1], t[2]);
+  return m;
+}
+
+WrapResult wrap(const std::vector<Contour3d>& slices, const WrapOptions& opt) {
+  opt.validate();
+  if (slices.size() < 2)
+    throw InvalidArgument("slices", "wrapping needs at least 2 contours, got " + std::to_string(slices.size()));
+  for (std::size_t k = 0; k < slices.size(); ++k) {
+    if (slices[k].size() < 3)
+      throw InvalidArgument("slice " + std::to_string(k), "a contour needs at least 3 points, got " +
+                                                              std::to_string(slices[k].size()));
+    for (const auto& p : slices[k])
+      if (!p.allFinite()) throw InvalidArgument("slice " + std::to_string(k), "non-finite point");
+  }
+  const SliceSpacing sp = slice_spacing(slices);
+  WrapResult r;
+  r.alpha_mm = opt.alpha_mm > 0 ? opt.alpha_mm : opt.alpha_factor * sp.max_mm;
+  if (!(r.alpha_mm > 0.0)) throw InvalidArgument("alpha_mm", "slices coincide: give alpha explicitly");
+  r.offset_mm = opt.offset_mm > 0 ? opt.offset_mm : opt.offset_factor * r.alpha_mm;
+  const double step = opt.point_spacing_mm > 0 ? opt.point_spacing_mm : r.alpha_mm / 4.0;
+
+  std::vector<Eigen::Vector3d> pts;
+  auto dense = [&](const Contour3d& c) {
+    double len = 0.0;
+    for (std::size_t i = 0; i < c.size(); ++i) len += (c[(i + 1) % c.size()] - c[i]).norm();
+    return resample_closed(c, std::max(8, int(std::ceil(len / step))));
+  };
+  for (const auto& c : slices) {
+    const Contour3d d = dense(c);
+    pts.insert(pts.end(), d.begin(), d.end());
+  }
+  // Fill both end contours (shrunk copies towards the centroid) so that the wrap closes there.
+  for (const Contour3d* end : {&slices.front(), &slices.back()}) {
+    const Contour3d d = dense(*end);
+    const Eigen::Vector3d c = centroid_of(d);
+    double radius = 0.0;
+    for (const auto& p : d) radius = std::max(radius, (p - c).norm());
+    const int rings = std::max(1, int(std::ceil(radius / step)));
+    for (int k = 1; k < rings; ++k) {
+      const double s = 1.0 - double(k) / double(rings);
+      const auto stride = std::max<std::size_t>(1, std::size_t(std::lround(1.0 / s)));
+      for (std::size_t i = 0; i < d.size(); i += stride) pts.push_back(c + s * (d[i] - c));
+    }
+    pts.push_back(c);
+  }
+  r.mesh = detail::alpha_wrap(pts, r.alpha_mm, r.offset_mm);
+  if (r.mesh.empty()) throw InvariantError("alpha wrap returned an empty mesh");
+  return r;
+}
+
+}  // namespace mcscan::reconstruction

@@ -1,0 +1,76 @@
+#include "mcscan/core/error.h"
+#include "mcscan/reconstruction/loft.h"
+#include "mcscan_test.h"
+#include "synthetic.h"
+
+namespace mcscan::reconstruction {
+namespace {
+
+TEST(Loft, EllipsoidVolumeAndOrientation) {
+  const auto pose = geometry::make_isometry({0.2, 0.4, -0.1}, {30, 10, 70});
+  const auto slices = test::ellipsoid_slices(7, 5, 9, -8.5, 8.5, 35, 300, pose);
+  const Mesh m = loft(slices, {64});
+  const MeshProperties p = analyse(m);
+  EXPECT_TRUE(p.closed);
+  EXPECT_TRUE(p.outward);
+  EXPECT_FALSE(p.self_intersecting);
+  const double exact = test::ellipsoid_volume_between(7, 5, 9, -8.5, 8.5);
+  EXPECT_NEAR(p.volume_mm3, exact, 0.01 * exact);
+  EXPECT_LT((p.centroid - pose.translation()).norm(), 0.01);
+}
+
+TEST(Loft, AlignsReversedAndShiftedContours) {
+  auto slices = test::ellipsoid_slices(7, 5, 9, -8, 8, 17, 120);
+  for (std::size_t k = 0; k < slices.size(); ++k) {
+    auto& c = slices[k];
+    std::rotate(c.begin(), c.begin() + (37 * k) % c.size(), c.end());  // start points differ
+    if (k % 2) std::reverse(c.begin(), c.end());                        // and so do directions
+  }
+  const MeshProperties p = analyse(loft(slices, {64}));
+  EXPECT_TRUE(p.closed);
+  EXPECT_FALSE(p.self_intersecting);  // a twisted loft would fold over itself
+  const double exact = test::ellipsoid_volume_between(7, 5, 9, -8, 8);
+  EXPECT_NEAR(p.volume_mm3, exact, 0.015 * exact);
+}
+
+TEST(Wrap, EllipsoidIsWatertightAndCloseInSize) {
+  const auto slices = test::ellipsoid_slices(7, 5, 9, -8.5, 8.5, 35, 300);
+  const WrapResult w = wrap(slices);
+  const MeshProperties p = analyse(w.mesh);
+  EXPECT_TRUE(p.closed);
+  EXPECT_FALSE(p.self_intersecting);
+  EXPECT_NEAR(w.alpha_mm, 1.5 * 0.5, 1e-6);
+  const double exact = test::ellipsoid_volume_between(7, 5, 9, -8.5, 8.5);
+  EXPECT_NEAR(p.volume_mm3, exact, 0.05 * exact);
+  EXPECT_LT(p.centroid.norm(), 0.1);
+}
+
+TEST(Loft, BadContoursAreRejected) {
+  auto slices = test::ellipsoid_slices(7, 5, 9, -8, 8, 5, 40);
+  EXPECT_THROW(loft({slices[0]}), InvalidArgument);  // one slice
+  auto two = slices;
+  two[2].resize(2);
+  EXPECT_THROW(loft(two), InvalidArgument);  // fewer than 3 points
+  auto empty = slices;
+  empty[1].clear();
+  EXPECT_THROW(loft(empty), InvalidArgument);
+  auto flat = slices;
+  for (auto& p : flat[3]) p = flat[3][0] + (p - flat[3][0]).dot(Eigen::Vector3d::UnitX()) * Eigen::Vector3d::UnitX();
+  EXPECT_THROW(loft(flat), InvalidArgument);  // collinear: no area
+  auto bow = slices;  // a figure-of-eight
+  std::swap(bow[2][5], bow[2][25]);
+  try {
+    loft(bow);
+    FAIL() << "expected InvalidArgument";
+  } catch (const InvalidArgument& e) {
+    EXPECT_EQ(e.field(), "slice 2");
+    EXPECT_NE(std::string(e.what()).find("intersects itself"), std::string::npos);
+  }
+  auto nan = slices;
+  nan[0][0].x() = std::nan("");
+  EXPECT_THROW(loft(nan), InvalidArgument);
+  EXPECT_THROW(loft(slices, {3}), InvalidArgument);
+}
+
+}  // namespace
+}  // namespace mcscan::reconstruction

@@ -1,0 +1,105 @@
+#include <fstream>
+
+#include "mcscan/core/error.h"
+#include "mcscan/reconstruction/loft.h"
+#include "mcscan/reconstruction/mesh.h"
+#include "mcscan_test.h"
+#include "synthetic.h"
+
+namespace mcscan::reconstruction {
+namespace {
+
+Mesh ellipsoid_mesh() {
+  const auto slices = test::ellipsoid_slices(8, 6, 10, -9.5, 9.5, 39, 400);
+  return loft(slices, {128});
+}
+
+TEST(Mesh, AnalyseLoftedEllipsoid) {
+  const Mesh m = ellipsoid_mesh();
+  const MeshProperties p = analyse(m);
+  EXPECT_TRUE(p.closed);
+  EXPECT_TRUE(p.outward);
+  EXPECT_FALSE(p.self_intersecting);
+  EXPECT_EQ(p.border_edges, 0u);
+  const double exact = test::ellipsoid_volume_between(8, 6, 10, -9.5, 9.5);
+  EXPECT_NEAR(p.volume_mm3, exact, 0.01 * exact);
+  EXPECT_LT(p.centroid.norm(), 1e-3);
+  // Principal axes: z (19 mm long), then x (16), then y (12).
+  EXPECT_GT(std::abs(p.principal_axes.col(0).z()), 0.999);
+  EXPECT_GT(std::abs(p.principal_axes.col(1).x()), 0.999);
+  EXPECT_NEAR(p.extents_mm[0], 19.0, 1e-6);
+  EXPECT_NEAR(p.extents_mm[1], 16.0, 0.01);
+  EXPECT_NEAR(p.extents_mm[2], 12.0, 0.01);
+  EXPECT_NEAR(p.equivalent_diameter_mm, std::cbrt(6 * exact / M_PI), 0.02);
+}
+
+TEST(Mesh, RepairFlipsInwardMeshAndMergesSoup) {
+  Mesh m = ellipsoid_mesh();
+  const double v = analyse(m).volume_mm3;
+  // Inside-out, as a triangle soup (every triangle has its own vertices, as in STL).
+  Mesh soup;
+  for (const auto& t : m.triangles) {
+    const int b = int(soup.vertices.size());
+    soup.vertices.push_back(m.vertices[t[0]]);
+    soup.vertices.push_back(m.vertices[t[2]]);
+    soup.vertices.push_back(m.vertices[t[1]]);
+    soup.triangles.push_back({b, b + 1, b + 2});
+  }
+  const Mesh fixed = repair(soup);
+  EXPECT_EQ(fixed.vertices.size(), m.vertices.size());
+  const MeshProperties p = analyse(fixed);
+  EXPECT_TRUE(p.closed);
+  EXPECT_TRUE(p.outward);
+  EXPECT_NEAR(p.volume_mm3, v, 1e-6 * v);
+}
+
+TEST(Mesh, OpenMeshIsReportedOpen) {
+  Mesh m = ellipsoid_mesh();
+  m.triangles.resize(m.triangles.size() - 10);  // drop part of a cap
+  const MeshProperties p = analyse(m);
+  EXPECT_FALSE(p.closed);
+  EXPECT_GT(p.border_edges, 0u);
+  EXPECT_EQ(p.volume_mm3, 0.0);
+  EXPECT_NE(p.message.find("open"), std::string::npos);
+}
+
+TEST(Mesh, ExportedFormatsLoadBackWithTheSameVolume) {
+  test::TempDir dir;
+  const Mesh m = transformed(ellipsoid_mesh(), geometry::make_isometry({0.3, -0.2, 0.5}, {12, -40, 85}));
+  const double v = analyse(m).volume_mm3;
+  for (const std::string name : {"t.stl", "t.obj", "t.ply", "t.glb", "t.gltf"}) {
+    SCOPED_TRACE(name);
+    write_mesh((dir / name).string(), m);
+    const Mesh back = read_mesh((dir / name).string());
+    const MeshProperties p = analyse(back);
+    EXPECT_TRUE(p.closed);
+    EXPECT_NEAR(p.volume_mm3, v, 1e-3 * v);
+    EXPECT_NEAR((p.centroid - analyse(m).centroid).norm(), 0.0, 1e-3);
+  }
+}
+
+TEST(Mesh, BadFilesGiveFileErrors) {
+  test::TempDir dir;
+  EXPECT_THROW(read_mesh((dir / "missing.stl").string()), FileError);
+  {
+    std::ofstream((dir / "junk.stl").string()) << "this is not a mesh\n";
+  }
+  EXPECT_THROW(read_mesh((dir / "junk.stl").string()), FileError);
+  {  // a valid OBJ with points only: no triangles
+    std::ofstream((dir / "points.obj").string()) << "v 0 0 0\nv 1 0 0\nv 0 1 0\np 1 2 3\n";
+  }
+  try {
+    read_mesh((dir / "points.obj").string());
+    FAIL() << "expected FileError";
+  } catch (const FileError& e) {
+    EXPECT_NE(std::string(e.what()).find("points.obj"), std::string::npos);
+  }
+  EXPECT_THROW(write_mesh((dir / "t.xyz").string(), ellipsoid_mesh()), FileError);
+  Mesh bad = ellipsoid_mesh();
+  bad.triangles[3][1] = 100000;
+  EXPECT_THROW(validate(bad), InvalidArgument);
+  EXPECT_THROW(analyse(Mesh{}), InvalidArgument);
+}
+
+}  // namespace
+}  // namespace mcscan::reconstruction
