@@ -1,0 +1,436 @@
+#include "mcscan/tracking/marker.h"
+
+#include <yaml-cpp/yaml.h>
+
+#include <algorithm>
+#include <cmath>
+#include <filesystem>
+#include <limits>
+#include <opencv2/calib3d.hpp>
+#include <opencv2/core/eigen.hpp>
+#include <opencv2/imgproc.hpp>
+
+#include "mcscan/core/error.h"
+
+namespace mcscan::tracking {
+
+namespace {
+
+bool finite_positive(double v) { return std::isfinite(v) && v > 0.0; }
+
+cv::Mat to_grey(const cv::Mat& image) {
+  if (image.empty()) throw InvalidArgument("image", "is empty");
+  if (image.depth() != CV_8U) throw InvalidArgument("image", "must be 8-bit (got depth " + std::to_string(image.depth()) + ")");
+  if (image.channels() == 1) return image;
+  cv::Mat grey;
+  if (image.channels() == 3) cv::cvtColor(image, grey, cv::COLOR_BGR2GRAY);
+  else if (image.channels() == 4) cv::cvtColor(image, grey, cv::COLOR_BGRA2GRAY);
+  else throw InvalidArgument("image", "must have 1, 3 or 4 channels");
+  return grey;
+}
+
+cv::Ptr<cv::Feature2D> make_blob_detector(const TrackerOptions& o) {
+  cv::SimpleBlobDetector::Params p;
+  p.minThreshold = static_cast<float>(o.threshold_min);
+  p.maxThreshold = static_cast<float>(o.threshold_max);
+  p.thresholdStep = static_cast<float>(o.threshold_step);
+  p.minRepeatability = 2;
+  p.minDistBetweenBlobs = 2.0f;
+  p.filterByColor = true;
+  p.blobColor = o.dark_dots ? 0 : 255;
+  p.filterByArea = true;
+  p.minArea = static_cast<float>(o.min_dot_area_px);
+  p.maxArea = static_cast<float>(o.max_dot_area_px);
+  p.filterByCircularity = true;
+  p.minCircularity = static_cast<float>(o.min_circularity);
+  p.filterByConvexity = true;
+  p.minConvexity = static_cast<float>(o.min_convexity);
+  p.filterByInertia = true;
+  p.minInertiaRatio = static_cast<float>(o.min_inertia_ratio);
+  return cv::SimpleBlobDetector::create(p);
+}
+
+int grid_flags(const MarkerPattern& p) {
+  return p.kind == GridKind::Symmetric ? cv::CALIB_CB_SYMMETRIC_GRID : cv::CALIB_CB_ASYMMETRIC_GRID;
+}
+
+bool find_grid(const cv::Mat& grey, const MarkerPattern& p, const cv::Ptr<cv::Feature2D>& det,
+               std::vector<cv::Point2f>& out) {
+  out.clear();
+  const bool ok = cv::findCirclesGrid(grey, p.pattern_size(), out, grid_flags(p), det);
+  return ok && static_cast<int>(out.size()) == p.dot_count();
+}
+
+// Signed area orientation of the grid in the image: > 0 when marker x (along a row) and the row
+// direction (increasing i) form a clockwise-on-screen pair, i.e. the printed side faces the camera
+// with our marker frame (y = -i).
+double handedness(const std::vector<cv::Point2f>& pts, int cols) {
+  const cv::Point2f a = pts[1] - pts[0];
+  const cv::Point2f b = pts[cols] - pts[0];
+  return a.x * b.y - a.y * b.x;
+}
+
+// The re-orderings under which a symmetric grid maps onto itself (old index for each new index).
+std::vector<std::vector<int>> symmetric_orderings(int rows, int cols) {
+  std::vector<std::vector<int>> out;
+  auto make = [&](auto f) {
+    std::vector<int> perm(static_cast<size_t>(rows * cols));
+    for (int i = 0; i < rows; ++i)
+      for (int j = 0; j < cols; ++j) {
+        const auto [oi, oj] = f(i, j);
+        perm[static_cast<size_t>(i * cols + j)] = oi * cols + oj;
+      }
+    out.push_back(std::move(perm));
+  };
+  using P = std::pair<int, int>;
+  make([&](int i, int j) { return P{i, j}; });
+  make([&](int i, int j) { return P{rows - 1 - i, cols - 1 - j}; });
+  make([&](int i, int j) { return P{rows - 1 - i, j}; });
+  make([&](int i, int j) { return P{i, cols - 1 - j}; });
+  if (rows == cols) {
+    const int n = rows;
+    make([&](int i, int j) { return P{j, n - 1 - i}; });
+    make([&](int i, int j) { return P{n - 1 - j, i}; });
+    make([&](int i, int j) { return P{j, i}; });
+    make([&](int i, int j) { return P{n - 1 - j, n - 1 - i}; });
+  }
+  return out;
+}
+
+// Chooses the ordering of a symmetric grid: right-handed (printed side towards the camera) and,
+// when there is a previous detection, the one closest to it; otherwise dot 0 nearest the top-left.
+std::vector<cv::Point2f> canonical_order(const std::vector<cv::Point2f>& pts, const MarkerPattern& p,
+                                         const std::vector<cv::Point2f>& previous) {
+  if (p.kind != GridKind::Symmetric) return pts;
+  std::vector<cv::Point2f> best = pts, cand(pts.size());
+  double best_cost = std::numeric_limits<double>::infinity();
+  for (const auto& perm : symmetric_orderings(p.rows, p.cols)) {
+    for (size_t k = 0; k < perm.size(); ++k) cand[k] = pts[static_cast<size_t>(perm[k])];
+    if (handedness(cand, p.cols) <= 0) continue;
+    double cost = 0.0;
+    if (previous.size() == cand.size()) {
+      for (size_t k = 0; k < cand.size(); ++k) {
+        const cv::Point2f d = cand[k] - previous[k];
+        cost += d.dot(d);
+      }
+    } else {
+      cost = cand[0].x + cand[0].y;
+    }
+    if (cost < best_cost) {
+      best_cost = cost;
+      best = cand;
+    }
+  }
+  return best;
+}
+
+geometry::Isometry3d pose_from_rt(const cv::Mat& rvec, const cv::Mat& tvec) {
+  cv::Mat r;
+  cv::Rodrigues(rvec, r);
+  Eigen::Matrix3d re;
+  cv::cv2eigen(r, re);
+  geometry::Isometry3d t = geometry::Isometry3d::Identity();
+  t.linear() = re;
+  t.translation() = Eigen::Vector3d(tvec.at<double>(0), tvec.at<double>(1), tvec.at<double>(2));
+  return t;
+}
+
+void rt_from_pose(const geometry::Isometry3d& t, cv::Mat& rvec, cv::Mat& tvec) {
+  cv::Mat r;
+  const Eigen::Matrix3d re = t.linear();
+  cv::eigen2cv(re, r);
+  cv::Rodrigues(r, rvec);
+  tvec = (cv::Mat_<double>(3, 1) << t.translation().x(), t.translation().y(), t.translation().z());
+}
+
+cv::Mat distortion_or_empty(const CameraIntrinsics& in) { return in.D.empty() ? cv::Mat() : in.D; }
+
+}  // namespace
+
+void MarkerPattern::validate() const {
+  if (rows < 2 || rows > 64) throw InvalidArgument("rows", "must be in 2..64 (got " + std::to_string(rows) + ")");
+  if (cols < 2 || cols > 64) throw InvalidArgument("cols", "must be in 2..64 (got " + std::to_string(cols) + ")");
+  if (kind == GridKind::Asymmetric && rows < 3)
+    throw InvalidArgument("rows", "an asymmetric grid needs at least 3 rows");
+  if (!finite_positive(spacing_mm)) throw InvalidArgument("spacing_mm", "must be finite and > 0");
+  if (!finite_positive(dot_diameter_mm)) throw InvalidArgument("dot_diameter_mm", "must be finite and > 0");
+  // Neighbouring dots must not touch: symmetric pitch is spacing, asymmetric nearest neighbours
+  // are spacing*sqrt(2) apart (diagonal).
+  const double nearest = kind == GridKind::Symmetric ? spacing_mm : spacing_mm * std::sqrt(2.0);
+  if (dot_diameter_mm >= nearest)
+    throw InvalidArgument("dot_diameter_mm", "dots would touch (diameter " + std::to_string(dot_diameter_mm) +
+                                                 " mm >= neighbour distance " + std::to_string(nearest) + " mm)");
+}
+
+std::vector<cv::Point3f> MarkerPattern::object_points() const {
+  std::vector<cv::Point3f> pts;
+  pts.reserve(static_cast<size_t>(dot_count()));
+  for (int i = 0; i < rows; ++i)
+    for (int j = 0; j < cols; ++j) {
+      const double x = kind == GridKind::Symmetric ? j * spacing_mm : (2 * j + i % 2) * spacing_mm;
+      const double y = -i * spacing_mm;  // y opposite to the row index: z = x × y out of the print
+      pts.emplace_back(static_cast<float>(x), static_cast<float>(y), 0.0f);
+    }
+  return pts;
+}
+
+MarkerPattern read_marker_pattern(const std::string& path) {
+  if (!std::filesystem::exists(path)) throw FileError(path, "does not exist");
+  YAML::Node root;
+  try {
+    root = YAML::LoadFile(path);
+  } catch (const YAML::Exception& e) {
+    throw FileError(path, std::string("YAML parse error: ") + e.what());
+  }
+  if (!root.IsMap()) throw FileError(path, "expected a mapping with rows, cols, kind, spacing_mm, dot_diameter_mm");
+  MarkerPattern p;
+  auto need = [&](const char* key) {
+    if (!root[key]) throw FileError(path, std::string("missing key '") + key + "'");
+    return root[key];
+  };
+  try {
+    p.rows = need("rows").as<int>();
+    p.cols = need("cols").as<int>();
+    p.spacing_mm = need("spacing_mm").as<double>();
+    p.dot_diameter_mm = need("dot_diameter_mm").as<double>();
+  } catch (const YAML::Exception& e) {
+    throw FileError(path, std::string("bad value: ") + e.what());
+  }
+  const std::string kind = root["kind"] ? root["kind"].as<std::string>() : "symmetric";
+  if (kind == "symmetric") p.kind = GridKind::Symmetric;
+  else if (kind == "asymmetric") p.kind = GridKind::Asymmetric;
+  else throw FileError(path, "kind: must be symmetric or asymmetric (got '" + kind + "')");
+  try {
+    p.validate();
+  } catch (const InvalidArgument& e) {
+    throw FileError(path, e.what());
+  }
+  return p;
+}
+
+void CameraIntrinsics::validate() const {
+  if (K.rows != 3 || K.cols != 3 || K.type() != CV_64F) throw InvalidArgument("K", "must be a 3x3 CV_64F matrix");
+  if (!cv::checkRange(K)) throw InvalidArgument("K", "has non-finite values");
+  if (K.at<double>(0, 0) <= 0 || K.at<double>(1, 1) <= 0) throw InvalidArgument("K", "focal lengths must be > 0");
+  if (!D.empty()) {
+    if (D.type() != CV_64F || (D.rows != 1 && D.cols != 1)) throw InvalidArgument("D", "must be a 1xN CV_64F vector");
+    const int n = static_cast<int>(D.total());
+    if (n != 4 && n != 5 && n != 8 && n != 12 && n != 14)
+      throw InvalidArgument("D", "must have 4, 5, 8, 12 or 14 coefficients (got " + std::to_string(n) + ")");
+    if (!cv::checkRange(D)) throw InvalidArgument("D", "has non-finite values");
+  }
+}
+
+void TrackerOptions::validate() const {
+  pattern.validate();
+  if (!finite_positive(min_dot_area_px)) throw InvalidArgument("min_dot_area_px", "must be > 0");
+  if (!(std::isfinite(max_dot_area_px) && max_dot_area_px > min_dot_area_px))
+    throw InvalidArgument("max_dot_area_px", "must be > min_dot_area_px");
+  auto unit = [](double v) { return std::isfinite(v) && v > 0.0 && v <= 1.0; };
+  if (!unit(min_circularity)) throw InvalidArgument("min_circularity", "must be in (0, 1]");
+  if (!unit(min_convexity)) throw InvalidArgument("min_convexity", "must be in (0, 1]");
+  if (!unit(min_inertia_ratio)) throw InvalidArgument("min_inertia_ratio", "must be in (0, 1]");
+  if (!(threshold_min >= 0 && threshold_min < 255)) throw InvalidArgument("threshold_min", "must be in [0, 255)");
+  if (!(threshold_max > threshold_min && threshold_max <= 255))
+    throw InvalidArgument("threshold_max", "must be in (threshold_min, 255]");
+  if (!finite_positive(threshold_step)) throw InvalidArgument("threshold_step", "must be > 0");
+  if (!(std::isfinite(roi_margin) && roi_margin >= 0.0 && roi_margin <= 10.0))
+    throw InvalidArgument("roi_margin", "must be in [0, 10]");
+  if (roi_min_size_px < 8) throw InvalidArgument("roi_min_size_px", "must be >= 8");
+  if (!finite_positive(max_reprojection_rms_px)) throw InvalidArgument("max_reprojection_rms_px", "must be > 0");
+}
+
+bool find_dot_grid(const cv::Mat& image, const TrackerOptions& options, std::vector<cv::Point2f>& centres_px) {
+  options.validate();
+  const cv::Mat grey = to_grey(image);
+  const auto det = make_blob_detector(options);
+  if (!find_grid(grey, options.pattern, det, centres_px)) return false;
+  centres_px = canonical_order(centres_px, options.pattern, {});
+  return true;
+}
+
+void reprojection_error(const std::vector<cv::Point3f>& object_points, const std::vector<cv::Point2f>& image_points,
+                        const CameraIntrinsics& intr, const geometry::Isometry3d& cam_from_marker, double& rms_px,
+                        double& max_px) {
+  if (object_points.size() != image_points.size() || object_points.empty())
+    throw InvalidArgument("image_points", "must match object_points in size and be non-empty");
+  cv::Mat rvec, tvec;
+  rt_from_pose(cam_from_marker, rvec, tvec);
+  std::vector<cv::Point2f> proj;
+  cv::projectPoints(object_points, rvec, tvec, intr.K, distortion_or_empty(intr), proj);
+  double sum = 0.0;
+  max_px = 0.0;
+  for (size_t k = 0; k < proj.size(); ++k) {
+    const cv::Point2f d = proj[k] - image_points[k];
+    const double e2 = d.dot(d);
+    sum += e2;
+    max_px = std::max(max_px, std::sqrt(e2));
+  }
+  rms_px = std::sqrt(sum / static_cast<double>(proj.size()));
+}
+
+GridCalibration calibrate_from_dot_grids(const std::vector<cv::Mat>& images, const TrackerOptions& options) {
+  options.validate();
+  GridCalibration out;
+  std::vector<std::vector<cv::Point3f>> obj;
+  std::vector<std::vector<cv::Point2f>> img;
+  cv::Size size;
+  const auto pts3 = options.pattern.object_points();
+  for (size_t k = 0; k < images.size(); ++k) {
+    if (images[k].empty()) throw InvalidArgument("images", "image " + std::to_string(k) + " is empty");
+    if (size.area() == 0) size = images[k].size();
+    if (images[k].size() != size) throw InvalidArgument("images", "image " + std::to_string(k) + " has a different size");
+    std::vector<cv::Point2f> c;
+    if (!find_dot_grid(images[k], options, c)) continue;
+    obj.push_back(pts3);
+    img.push_back(c);
+    out.used.push_back(static_cast<int>(k));
+  }
+  if (obj.size() < 3)
+    throw InvalidArgument("images", "the dot grid was found in " + std::to_string(obj.size()) +
+                                        " image(s); calibration needs at least 3");
+  cv::Mat K, D;
+  std::vector<cv::Mat> rvecs, tvecs;
+  // Few views of one plane: estimate k1, k2, p1, p2 only (k3 poorly conditioned).
+  out.rms_px = cv::calibrateCamera(obj, img, size, K, D, rvecs, tvecs, cv::CALIB_FIX_K3);
+  out.intrinsics.K = K;
+  out.intrinsics.D = D.reshape(1, 1);
+  for (size_t k = 0; k < rvecs.size(); ++k) out.cam_from_marker.push_back(pose_from_rt(rvecs[k], tvecs[k]));
+  return out;
+}
+
+MarkerTracker::MarkerTracker(TrackerOptions options, CameraIntrinsics intrinsics)
+    : options_(std::move(options)), intrinsics_(std::move(intrinsics)) {
+  options_.validate();
+  intrinsics_.validate();
+  detector_ = make_blob_detector(options_);
+  object_points_ = options_.pattern.object_points();
+}
+
+void MarkerTracker::reset() {
+  previous_.clear();
+  rvec_.release();
+  tvec_.release();
+}
+
+MarkerDetection MarkerTracker::track(const cv::Mat& image) {
+  const cv::Mat grey = to_grey(image);
+  MarkerDetection det;
+  const cv::Rect full(0, 0, grey.cols, grey.rows);
+  std::vector<cv::Point2f> pts;
+  bool ok = false;
+
+  if (options_.use_roi && previous_.size() == object_points_.size()) {
+    cv::Rect box = cv::boundingRect(previous_);
+    const int gx = static_cast<int>(std::ceil(box.width * options_.roi_margin));
+    const int gy = static_cast<int>(std::ceil(box.height * options_.roi_margin));
+    box.x -= gx;
+    box.y -= gy;
+    box.width += 2 * gx;
+    box.height += 2 * gy;
+    if (box.width < options_.roi_min_size_px) {
+      box.x -= (options_.roi_min_size_px - box.width) / 2;
+      box.width = options_.roi_min_size_px;
+    }
+    if (box.height < options_.roi_min_size_px) {
+      box.y -= (options_.roi_min_size_px - box.height) / 2;
+      box.height = options_.roi_min_size_px;
+    }
+    box &= full;
+    if (box.area() > 0) {
+      det.search_rect = box;
+      ok = find_grid(grey(box), options_.pattern, detector_, pts);
+      if (ok) {
+        for (auto& p : pts) p += cv::Point2f(static_cast<float>(box.x), static_cast<float>(box.y));
+        det.used_roi = true;
+      }
+    }
+  }
+  if (!ok) {
+    det.search_rect = full;
+    ok = find_grid(grey, options_.pattern, detector_, pts);
+  }
+  if (!ok) {
+    reset();
+    det.message = "marker not found (" + std::to_string(options_.pattern.rows) + "x" +
+                  std::to_string(options_.pattern.cols) + " dot grid not detected)";
+    return det;
+  }
+  pts = canonical_order(pts, options_.pattern, previous_);
+
+  cv::Mat rvec, tvec;
+  const bool pnp = cv::solvePnP(object_points_, pts, intrinsics_.K, distortion_or_empty(intrinsics_), rvec, tvec,
+                                false, cv::SOLVEPNP_IPPE);
+  if (!pnp || !cv::checkRange(rvec) || !cv::checkRange(tvec)) {
+    reset();
+    det.message = "solvePnP failed";
+    return det;
+  }
+  det.cam_from_marker = pose_from_rt(rvec, tvec);
+  reprojection_error(object_points_, pts, intrinsics_, det.cam_from_marker, det.reprojection_rms_px,
+                     det.reprojection_max_px);
+  det.image_points = pts;
+  if (det.reprojection_rms_px > options_.max_reprojection_rms_px) {
+    reset();
+    det.found = false;
+    det.message = "grid found but pose rejected: reprojection RMS " + std::to_string(det.reprojection_rms_px) +
+                  " px > " + std::to_string(options_.max_reprojection_rms_px) + " px";
+    return det;
+  }
+  if (det.cam_from_marker.translation().z() <= 0.0) {
+    reset();
+    det.message = "pose rejected: marker behind the camera";
+    return det;
+  }
+  det.found = true;
+  det.message = det.used_roi ? "found (ROI)" : "found (full image)";
+  previous_ = pts;
+  rvec_ = rvec;
+  tvec_ = tvec;
+  return det;
+}
+
+void draw_marker(cv::Mat& image, const MarkerPattern& pattern, const CameraIntrinsics& intrinsics,
+                 const geometry::Isometry3d& cam_from_marker, double plate_border_mm, int dot_grey, int plate_grey) {
+  if (image.empty() || image.depth() != CV_8U) throw InvalidArgument("image", "must be a non-empty 8-bit image");
+  pattern.validate();
+  intrinsics.validate();
+  if (!geometry::is_finite(cam_from_marker)) throw InvalidArgument("cam_from_marker", "must be finite");
+  cv::Mat rvec, tvec;
+  rt_from_pose(cam_from_marker, rvec, tvec);
+  const auto centres = pattern.object_points();
+  auto project = [&](const std::vector<cv::Point3f>& pts, std::vector<cv::Point>& out) {
+    for (const auto& p : pts) {
+      const Eigen::Vector3d pc = cam_from_marker * Eigen::Vector3d(p.x, p.y, p.z);
+      if (pc.z() <= 1e-3) return false;
+    }
+    std::vector<cv::Point2f> proj;
+    cv::projectPoints(pts, rvec, tvec, intrinsics.K, distortion_or_empty(intrinsics), proj);
+    out.clear();
+    constexpr int kShift = 4;  // sub-pixel polygon vertices
+    for (const auto& q : proj) out.emplace_back(cvRound(q.x * (1 << kShift)), cvRound(q.y * (1 << kShift)));
+    return true;
+  };
+  const cv::Scalar plate = image.channels() == 1 ? cv::Scalar(plate_grey) : cv::Scalar(plate_grey, plate_grey, plate_grey);
+  const cv::Scalar dot = image.channels() == 1 ? cv::Scalar(dot_grey) : cv::Scalar(dot_grey, dot_grey, dot_grey);
+  float xmin = 1e9f, xmax = -1e9f, ymin = 1e9f, ymax = -1e9f;
+  for (const auto& c : centres) {
+    xmin = std::min(xmin, c.x), xmax = std::max(xmax, c.x), ymin = std::min(ymin, c.y), ymax = std::max(ymax, c.y);
+  }
+  const float b = static_cast<float>(plate_border_mm + pattern.dot_diameter_mm / 2.0);
+  std::vector<cv::Point3f> corners = {{xmin - b, ymin - b, 0}, {xmax + b, ymin - b, 0}, {xmax + b, ymax + b, 0},
+                                      {xmin - b, ymax + b, 0}};
+  std::vector<cv::Point> poly;
+  if (project(corners, poly)) cv::fillConvexPoly(image, poly, plate, cv::LINE_AA, 4);
+  const float r = static_cast<float>(pattern.dot_diameter_mm / 2.0);
+  std::vector<cv::Point3f> circle(32);
+  for (const auto& c : centres) {
+    for (size_t k = 0; k < circle.size(); ++k) {
+      const float a = static_cast<float>(2.0 * M_PI * static_cast<double>(k) / static_cast<double>(circle.size()));
+      circle[k] = {c.x + r * std::cos(a), c.y + r * std::sin(a), 0.0f};
+    }
+    if (project(circle, poly)) cv::fillConvexPoly(image, poly, dot, cv::LINE_AA, 4);
+  }
+}
+
+}  // namespace mcscan::tracking
