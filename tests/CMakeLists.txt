@@ -16,7 +16,13 @@ foreach(dir ${test_dirs})
     continue()
   endif()
   add_executable(mcscan_test_${mod} ${srcs})
-  target_link_libraries(mcscan_test_${mod} PRIVATE mcscan::pipeline mcscan::live mcscan_test_support
+  # Each suite links only its own module (so one module's broken build does not stop the others).
+  if(TARGET mcscan::${mod})
+    set(under_test mcscan::${mod})
+  else()
+    set(under_test mcscan::pipeline mcscan::live)
+  endif()
+  target_link_libraries(mcscan_test_${mod} PRIVATE ${under_test} mcscan_test_support
                         GTest::gtest GTest::gmock GTest::gmock_main mcscan::warnings)
   set_target_properties(mcscan_test_${mod} PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/tests)
   gtest_discover_tests(mcscan_test_${mod} TEST_PREFIX "${mod}." DISCOVERY_TIMEOUT 60

@@ -1,0 +1,288 @@
+// §2.2 zig-zag planning. The only translation unit of mcscan that includes PCL.
+#include "mcscan/planning/zigzag.h"
+
+#include <pcl/features/normal_3d.h>
+#include <pcl/point_cloud.h>
+#include <pcl/point_types.h>
+#include <pcl/search/kdtree.h>
+
+#include <algorithm>
+#include <cmath>
+#include <opencv2/imgproc.hpp>
+
+#include "mcscan/core/error.h"
+
+namespace mcscan::planning {
+
+void PlanOptions::validate() const {
+  auto pos = [](double v) { return std::isfinite(v) && v > 0; };
+  if (!pos(transducer_width_mm)) throw InvalidArgument("transducer_width_mm", "must be > 0");
+  if (!(std::isfinite(line_spacing_mm) && line_spacing_mm >= 0))
+    throw InvalidArgument("line_spacing_mm", "must be >= 0 (0 = half the transducer width)");
+  if (!pos(step_mm)) throw InvalidArgument("step_mm", "must be > 0");
+  if (!pos(normal_radius_mm)) throw InvalidArgument("normal_radius_mm", "must be > 0");
+  if (!(std::isfinite(press_mm) && press_mm >= 0 && press_mm < 10)) throw InvalidArgument("press_mm", "must be in [0, 10) mm");
+  if (!(std::isfinite(margin_mm) && margin_mm >= 0)) throw InvalidArgument("margin_mm", "must be >= 0");
+}
+
+std::vector<cv::Point> rect_region(const cv::Rect& r) {
+  return {{r.x, r.y}, {r.x + r.width - 1, r.y}, {r.x + r.width - 1, r.y + r.height - 1}, {r.x, r.y + r.height - 1}};
+}
+
+namespace {
+
+bool valid(const cv::Vec3d& p) { return std::isfinite(p[0]) && std::isfinite(p[1]) && std::isfinite(p[2]); }
+
+/// 3D point at a pixel; where stereo left a hole, the median of valid neighbours within 2 px.
+bool lift(const cv::Mat& pts, int x, int y, Eigen::Vector3d& out) {
+  const cv::Vec3d p = pts.at<cv::Vec3d>(y, x);
+  if (valid(p)) {
+    out = {p[0], p[1], p[2]};
+    return true;
+  }
+  std::vector<double> xs, ys, zs;
+  for (int dy = -2; dy <= 2; ++dy)
+    for (int dx = -2; dx <= 2; ++dx) {
+      const int u = x + dx, v = y + dy;
+      if (u < 0 || v < 0 || u >= pts.cols || v >= pts.rows) continue;
+      const cv::Vec3d q = pts.at<cv::Vec3d>(v, u);
+      if (!valid(q)) continue;
+      xs.push_back(q[0]);
+      ys.push_back(q[1]);
+      zs.push_back(q[2]);
+    }
+  if (xs.size() < 3) return false;
+  auto med = [](std::vector<double>& v) {
+    std::nth_element(v.begin(), v.begin() + static_cast<long>(v.size() / 2), v.end());
+    return v[v.size() / 2];
+  };
+  out = {med(xs), med(ys), med(zs)};
+  return true;
+}
+
+/// Pixel spans [x0, x1] of the mask on row y (the widest one).
+bool row_span(const cv::Mat& mask, int y, int& x0, int& x1) {
+  int best = -1;
+  int start = -1;
+  const uchar* m = mask.ptr<uchar>(y);
+  for (int x = 0; x <= mask.cols; ++x) {
+    const bool in = x < mask.cols && m[x];
+    if (in && start < 0) start = x;
+    if (!in && start >= 0) {
+      if (x - start > best) {
+        best = x - start;
+        x0 = start;
+        x1 = x - 1;
+      }
+      start = -1;
+    }
+  }
+  return best > 0;
+}
+
+}  // namespace
+
+ScanPlan plan_zigzag(const PointImage& points_in_cam, const std::vector<cv::Point>& region,
+                     const cv::Point2d& start, const Eigen::Isometry3d& transducer_from_marker,
+                     const PlanOptions& options) {
+  options.validate();
+  if (points_in_cam.empty() || points_in_cam.channels() != 3)
+    throw InvalidArgument("points_in_cam", "expected a 3-channel point image");
+  if (region.size() < 3) throw InvalidArgument("region", "needs at least 3 points");
+  cv::Mat pts;
+  points_in_cam.convertTo(pts, CV_64FC3);
+
+  ScanPlan plan;
+  plan.region = region;
+  plan.start = start;
+  plan.line_spacing_mm = options.line_spacing_mm > 0 ? options.line_spacing_mm : options.transducer_width_mm / 2;
+
+  const cv::Rect image_rect(0, 0, pts.cols, pts.rows);
+  for (const auto& p : region)
+    if (!image_rect.contains(p))
+      throw InvalidArgument("region", "point (" + std::to_string(p.x) + "," + std::to_string(p.y) +
+                                          ") is outside the " + std::to_string(pts.cols) + "x" +
+                                          std::to_string(pts.rows) + " image");
+  cv::Mat mask = cv::Mat::zeros(pts.size(), CV_8U);
+  cv::fillPoly(mask, std::vector<std::vector<cv::Point>>{region}, cv::Scalar(255));
+
+  // Local scale (mm per pixel) and depth coverage of the region.
+  std::vector<double> mm_per_px;
+  std::size_t with_depth = 0;
+  for (int y = 0; y < pts.rows; y += 2)
+    for (int x = 0; x < pts.cols; x += 2) {
+      if (!mask.at<uchar>(y, x)) continue;
+      const cv::Vec3d p = pts.at<cv::Vec3d>(y, x);
+      if (!valid(p)) continue;
+      ++with_depth;
+      if (x + 2 < pts.cols && valid(pts.at<cv::Vec3d>(y, x + 2)))
+        mm_per_px.push_back(cv::norm(pts.at<cv::Vec3d>(y, x + 2) - p) / 2.0);
+    }
+  const double samples = cv::countNonZero(mask) / 4.0;
+  if (with_depth < 0.25 * samples || mm_per_px.size() < 20) {
+    plan.message = "the region has stereo depth at only " + std::to_string(with_depth) + " of ~" +
+                   std::to_string(static_cast<int>(samples)) + " samples";
+    return plan;
+  }
+  std::nth_element(mm_per_px.begin(), mm_per_px.begin() + static_cast<long>(mm_per_px.size() / 2), mm_per_px.end());
+  const double scale = mm_per_px[mm_per_px.size() / 2];
+
+  // Surface samples for the normals: the region grown by the normal radius, so that waypoints on
+  // the region's border get a two-sided neighbourhood.
+  cv::Mat grown;
+  const int grow_px = std::max(1, static_cast<int>(std::lround(options.normal_radius_mm / scale)) + 1);
+  cv::dilate(mask, grown, cv::getStructuringElement(cv::MORPH_ELLIPSE, cv::Size(2 * grow_px + 1, 2 * grow_px + 1)));
+  pcl::PointCloud<pcl::PointXYZ>::Ptr surface(new pcl::PointCloud<pcl::PointXYZ>);
+  const int stride = std::max(1, static_cast<int>(0.5 / scale));  // about one sample per 0.5 mm
+  for (int y = 0; y < pts.rows; y += stride)
+    for (int x = 0; x < pts.cols; x += stride) {
+      if (!grown.at<uchar>(y, x)) continue;
+      const cv::Vec3d p = pts.at<cv::Vec3d>(y, x);
+      if (valid(p))
+        surface->push_back(pcl::PointXYZ(static_cast<float>(p[0]), static_cast<float>(p[1]), static_cast<float>(p[2])));
+    }
+  if (options.margin_mm > 0) {
+    const int r = std::max(1, static_cast<int>(std::lround(options.margin_mm / scale)));
+    cv::erode(mask, mask, cv::getStructuringElement(cv::MORPH_ELLIPSE, cv::Size(2 * r + 1, 2 * r + 1)));
+  }
+  const cv::Rect box = cv::boundingRect(mask);
+  if (box.area() == 0) {
+    plan.message = "the region is empty after the margin";
+    return plan;
+  }
+
+  // Start corner: the path begins at the bounding-box corner nearest to the start point.
+  const bool from_top = std::abs(start.y - box.y) <= std::abs(start.y - (box.y + box.height - 1));
+  bool left_to_right = std::abs(start.x - box.x) <= std::abs(start.x - (box.x + box.width - 1));
+
+  // Rows of the zig-zag, spaced by the line spacing measured on the surface along image y.
+  std::vector<int> rows;
+  const int y_begin = from_top ? box.y : box.y + box.height - 1;
+  const int dir = from_top ? 1 : -1;
+  double acc = 0.0;
+  Eigen::Vector3d prev_mid = Eigen::Vector3d::Zero();
+  bool have_prev = false;
+  for (int y = y_begin; y >= box.y && y < box.y + box.height; y += dir) {
+    int x0 = 0, x1 = 0;
+    if (!row_span(mask, y, x0, x1)) continue;
+    Eigen::Vector3d mid;
+    if (!lift(pts, (x0 + x1) / 2, y, mid)) continue;
+    if (!have_prev) {
+      rows.push_back(y);
+      prev_mid = mid;
+      have_prev = true;
+      continue;
+    }
+    acc += (mid - prev_mid).norm();
+    prev_mid = mid;
+    if (acc >= plan.line_spacing_mm) {
+      rows.push_back(y);
+      acc = 0.0;
+    }
+  }
+  if (rows.empty()) {
+    plan.message = "no row of the region has stereo depth";
+    return plan;
+  }
+
+  // Waypoints along each row, every step_mm on the surface, alternating direction.
+  pcl::PointCloud<pcl::PointXYZ>::Ptr path(new pcl::PointCloud<pcl::PointXYZ>);
+  for (std::size_t li = 0; li < rows.size(); ++li) {
+    const int y = rows[li];
+    int x0 = 0, x1 = 0;
+    row_span(mask, y, x0, x1);
+    const int step = left_to_right ? 1 : -1;
+    Eigen::Vector3d prev = Eigen::Vector3d::Zero();
+    bool have = false;
+    double along = 0.0;
+    for (int x = left_to_right ? x0 : x1; x >= x0 && x <= x1; x += step) {
+      Eigen::Vector3d p;
+      if (!lift(pts, x, y, p)) continue;
+      const bool last_px = (left_to_right ? x == x1 : x == x0);
+      if (have) along += (p - prev).norm();
+      if (!have || along >= options.step_mm || last_px) {
+        Waypoint w;
+        w.pixel = {static_cast<double>(x), static_cast<double>(y)};
+        w.p_in_cam = p;
+        w.line = static_cast<int>(li);
+        plan.waypoints.push_back(w);
+        path->push_back(pcl::PointXYZ(static_cast<float>(p.x()), static_cast<float>(p.y()), static_cast<float>(p.z())));
+        along = 0.0;
+      }
+      prev = p;
+      have = true;
+    }
+    left_to_right = !left_to_right;
+  }
+  if (plan.waypoints.size() < 2) {
+    plan.message = "the region is too small for a scan path";
+    return plan;
+  }
+
+  // Normals from neighbouring surface points (PCL), oriented toward the camera (out of the tissue).
+  pcl::NormalEstimation<pcl::PointXYZ, pcl::Normal> ne;
+  ne.setInputCloud(path);
+  ne.setSearchSurface(surface);
+  pcl::search::KdTree<pcl::PointXYZ>::Ptr tree(new pcl::search::KdTree<pcl::PointXYZ>);
+  ne.setSearchMethod(tree);
+  ne.setRadiusSearch(options.normal_radius_mm);
+  ne.setViewPoint(0.f, 0.f, 0.f);
+  pcl::PointCloud<pcl::Normal> normals;
+  ne.compute(normals);
+
+  // The footprint lies across the scan lines: x_D follows image y (line to line), constant along
+  // the whole path so the probe never spins between lines.
+  const cv::Point c(box.x + box.width / 2, box.y + box.height / 2);
+  Eigen::Vector3d a, b, across = Eigen::Vector3d::UnitY();
+  const int dy = std::max(2, box.height / 4);
+  if (lift(pts, c.x, std::max(0, c.y - dy), a) && lift(pts, c.x, std::min(pts.rows - 1, c.y + dy), b) && (b - a).norm() > 1e-6)
+    across = (b - a).normalized();
+
+  std::vector<Waypoint> kept;
+  for (std::size_t i = 0; i < plan.waypoints.size(); ++i) {
+    Waypoint w = plan.waypoints[i];
+    const pcl::Normal& n = normals[i];
+    Eigen::Vector3d nv(n.normal_x, n.normal_y, n.normal_z);
+    if (!nv.allFinite() || nv.norm() < 0.5) continue;  // too few neighbours
+    nv.normalize();
+    if (nv.dot(-w.p_in_cam) < 0) nv = -nv;  // toward the camera
+    w.normal_in_cam = nv;
+    const Eigen::Vector3d z = -nv;
+    Eigen::Vector3d x = across - across.dot(z) * z;
+    if (x.norm() < 1e-6) x = Eigen::Vector3d::UnitX() - z.x() * z;
+    x.normalize();
+    const Eigen::Vector3d y = z.cross(x);
+    w.cam_from_transducer_goal.setIdentity();
+    w.cam_from_transducer_goal.linear() << x, y, z;
+    w.cam_from_transducer_goal.translation() = w.p_in_cam + options.press_mm * z;
+    w.cam_from_marker_goal = w.cam_from_transducer_goal * transducer_from_marker;
+    kept.push_back(w);
+  }
+  plan.waypoints = std::move(kept);
+  if (plan.waypoints.size() < 2) {
+    plan.message = "surface normals could not be estimated (too few neighbours within " +
+                   std::to_string(options.normal_radius_mm) + " mm)";
+    return plan;
+  }
+  plan.lines = static_cast<int>(rows.size());
+  for (std::size_t i = 1; i < plan.waypoints.size(); ++i)
+    plan.path_length_mm += (plan.waypoints[i].p_in_cam - plan.waypoints[i - 1].p_in_cam).norm();
+  plan.ok = true;
+  plan.message = std::to_string(plan.lines) + " lines, " + std::to_string(plan.waypoints.size()) + " waypoints";
+  return plan;
+}
+
+cv::Mat draw_plan(const cv::Mat& image, const ScanPlan& plan) {
+  cv::Mat out;
+  if (image.channels() == 1)
+    cv::cvtColor(image, out, cv::COLOR_GRAY2BGR);
+  else
+    out = image.clone();
+  cv::polylines(out, std::vector<std::vector<cv::Point>>{plan.region}, true, cv::Scalar(0, 255, 255), 1, cv::LINE_AA);
+  for (std::size_t i = 1; i < plan.waypoints.size(); ++i)
+    cv::line(out, plan.waypoints[i - 1].pixel, plan.waypoints[i].pixel, cv::Scalar(0, 255, 0), 1, cv::LINE_AA);
+  if (!plan.waypoints.empty()) cv::circle(out, plan.waypoints.front().pixel, 4, cv::Scalar(0, 0, 255), 2, cv::LINE_AA);
+  return out;
+}
+
+}  // namespace mcscan::planning

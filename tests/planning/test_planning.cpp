@@ -1,0 +1,114 @@
+#include <cmath>
+#include <opencv2/core.hpp>
+
+#include "mcscan/core/error.h"
+#include "mcscan/planning/zigzag.h"
+#include "mcscan_test.h"
+
+using namespace mcscan;
+using namespace mcscan::planning;
+
+namespace {
+// A pinhole view (f = 800 px, 720x576) of a sphere of radius 50 mm centred 140 mm in front of the
+// camera: a dome whose exact normals are known.
+constexpr double kF = 800, kCx = 360, kCy = 288, kR = 50;
+const Eigen::Vector3d kCentre(0, 0, 140);
+
+cv::Mat sphere_points() {
+  cv::Mat pts(576, 720, CV_64FC3, cv::Scalar::all(std::nan("")));
+  for (int v = 0; v < pts.rows; ++v)
+    for (int u = 0; u < pts.cols; ++u) {
+      const Eigen::Vector3d d = Eigen::Vector3d((u - kCx) / kF, (v - kCy) / kF, 1).normalized();
+      const double b = d.dot(kCentre), c = kCentre.squaredNorm() - kR * kR, disc = b * b - c;
+      if (disc < 0) continue;
+      const Eigen::Vector3d p = (b - std::sqrt(disc)) * d;
+      pts.at<cv::Vec3d>(v, u) = cv::Vec3d(p.x(), p.y(), p.z());
+    }
+  return pts;
+}
+}  // namespace
+
+TEST(ZigZag, LinesAreHalfTheTransducerWidthApartAndNormalsMatchTheSurface) {
+  const cv::Mat pts = sphere_points();
+  PlanOptions opt;
+  opt.transducer_width_mm = 10.0;
+  opt.step_mm = 1.0;
+  opt.press_mm = 0.0;
+  const auto region = rect_region(cv::Rect(260, 200, 200, 180));
+  const ScanPlan plan = plan_zigzag(pts, region, {260, 200}, Eigen::Isometry3d::Identity(), opt);
+  ASSERT_TRUE(plan.ok) << plan.message;
+  EXPECT_DOUBLE_EQ(plan.line_spacing_mm, 5.0);
+  ASSERT_GE(plan.lines, 3);
+  // Starts at the corner nearest the start point (top-left) and zig-zags.
+  EXPECT_NEAR(plan.waypoints.front().pixel.x, 260, 2);
+  EXPECT_NEAR(plan.waypoints.front().pixel.y, 200, 2);
+  // Consecutive lines: the metric distance between the starts of line k and k+1's ends.
+  std::vector<Eigen::Vector3d> line_mid(static_cast<std::size_t>(plan.lines));
+  std::vector<double> line_y(static_cast<std::size_t>(plan.lines));
+  for (const auto& w : plan.waypoints) line_y[static_cast<std::size_t>(w.line)] = w.pixel.y;
+  for (int k = 0; k + 1 < plan.lines; ++k) {
+    Eigen::Vector3d a, b;
+    const cv::Vec3d pa = pts.at<cv::Vec3d>(static_cast<int>(line_y[k]), 360);
+    const cv::Vec3d pb = pts.at<cv::Vec3d>(static_cast<int>(line_y[k + 1]), 360);
+    // Arc length on the sphere between the two rows' centre points ~ spacing (within a pixel's worth).
+    const double chord = cv::norm(pa - pb);
+    EXPECT_NEAR(chord, 5.0, 0.35) << "lines " << k << "," << k + 1;
+  }
+  // Along a line the waypoints are about step_mm apart; the direction alternates.
+  int reversals = 0;
+  for (std::size_t i = 1; i < plan.waypoints.size(); ++i) {
+    const auto& a = plan.waypoints[i - 1];
+    const auto& b = plan.waypoints[i];
+    if (a.line == b.line) {
+      EXPECT_LE((b.p_in_cam - a.p_in_cam).norm(), 1.3);
+    }
+    if (i >= 2 && a.line == b.line && plan.waypoints[i - 2].line == a.line) {
+      const double d0 = a.pixel.x - plan.waypoints[i - 2].pixel.x, d1 = b.pixel.x - a.pixel.x;
+      EXPECT_GT(d0 * d1, 0);
+    }
+    if (a.line != b.line) ++reversals;
+  }
+  EXPECT_EQ(reversals, plan.lines - 1);
+  // Normals: exact sphere normal within 2 degrees; transducer beam into the tissue; footprint
+  // axis the same on every waypoint up to the surface curvature.
+  const Eigen::Vector3d x0 = plan.waypoints.front().cam_from_transducer_goal.linear().col(0);
+  for (const auto& w : plan.waypoints) {
+    const Eigen::Vector3d n_true = (w.p_in_cam - kCentre).normalized();
+    EXPECT_GT(w.normal_in_cam.dot(n_true), std::cos(2.0 * M_PI / 180)) << w.pixel;
+    const Eigen::Matrix3d r = w.cam_from_transducer_goal.linear();
+    EXPECT_NEAR((r.transpose() * r - Eigen::Matrix3d::Identity()).norm(), 0, 1e-9);
+    EXPECT_NEAR(r.col(2).dot(-w.normal_in_cam), 1.0, 1e-9);
+    EXPECT_GT(r.col(0).dot(x0), 0.8);
+    EXPECT_GT(r.col(0).y(), 0.5);  // across the lines (image y)
+  }
+}
+
+TEST(ZigZag, MarkerGoalComposesTheTransducerOffset) {
+  const cv::Mat pts = sphere_points();
+  const Eigen::Isometry3d transducer_from_marker = geometry::make_isometry({0.1, 0, 0.2}, {0, 0, -30});
+  PlanOptions opt;
+  opt.transducer_width_mm = 12;
+  const ScanPlan plan = plan_zigzag(pts, rect_region(cv::Rect(300, 250, 100, 80)), {400, 330}, transducer_from_marker, opt);
+  ASSERT_TRUE(plan.ok) << plan.message;
+  // Start at the bottom-right corner.
+  EXPECT_NEAR(plan.waypoints.front().pixel.x, 399, 2);
+  EXPECT_NEAR(plan.waypoints.front().pixel.y, 329, 2);
+  for (const auto& w : plan.waypoints)
+    EXPECT_THAT(w.cam_from_marker_goal, test::IsNearPose(Eigen::Isometry3d(w.cam_from_transducer_goal * transducer_from_marker), 1e-12, 1e-9));
+  // Press: the face sits press_mm below the surface along the beam.
+  const auto& w = plan.waypoints.front();
+  EXPECT_NEAR((w.cam_from_transducer_goal.translation() - w.p_in_cam).dot(-w.normal_in_cam), opt.press_mm, 1e-9);
+}
+
+TEST(ZigZag, ExpectedFailuresAndBadInput) {
+  const cv::Mat pts = sphere_points();
+  PlanOptions opt;
+  // The image corner sees no sphere: no depth there.
+  const ScanPlan none = plan_zigzag(pts, rect_region(cv::Rect(0, 0, 60, 60)), {0, 0}, Eigen::Isometry3d::Identity(), opt);
+  EXPECT_FALSE(none.ok);
+  EXPECT_THAT(none.message, ::testing::HasSubstr("depth"));
+  EXPECT_THROW(plan_zigzag(pts, rect_region(cv::Rect(700, 500, 100, 100)), {0, 0}, Eigen::Isometry3d::Identity(), opt), InvalidArgument);
+  EXPECT_THROW(plan_zigzag(pts, {{1, 1}, {2, 2}}, {0, 0}, Eigen::Isometry3d::Identity(), opt), InvalidArgument);
+  opt.transducer_width_mm = -1;
+  EXPECT_THROW(opt.validate(), InvalidArgument);
+}
