@@ -1,0 +1,104 @@
+#include "mcscan/motion/trace.h"
+
+#include <algorithm>
+#include <cmath>
+#include <fmt/format.h>
+#include <fstream>
+#include <sstream>
+
+#include "mcscan/core/error.h"
+
+namespace mcscan::motion {
+
+std::vector<double> DisplacementTrace::t_frames() const {
+  std::vector<double> f;
+  f.reserve(t_s.size());
+  for (double t : t_s) f.push_back((t - t_s.front()) * fps);
+  return f;
+}
+
+namespace {
+
+std::vector<std::string> split(const std::string& line, char sep) {
+  std::vector<std::string> out;
+  std::string cur;
+  for (char c : line) {
+    if (c == sep) { out.push_back(cur); cur.clear(); } else cur += c;
+  }
+  out.push_back(cur);
+  return out;
+}
+
+bool parse_number(std::string s, bool decimal_comma, double& v) {
+  s.erase(std::remove_if(s.begin(), s.end(), [](char c) { return c == ' ' || c == '\t' || c == '"'; }), s.end());
+  if (decimal_comma) std::replace(s.begin(), s.end(), ',', '.');
+  if (s.empty()) return false;
+  char* end = nullptr;
+  v = std::strtod(s.c_str(), &end);
+  return end == s.c_str() + s.size() && std::isfinite(v);
+}
+
+}  // namespace
+
+DisplacementTrace read_trace(const std::string& path) {
+  std::ifstream in(path, std::ios::binary);
+  if (!in) throw FileError(path, "cannot open trace file");
+  DisplacementTrace tr;
+  tr.source = path;
+  std::string line;
+  int lineno = 0;
+  bool breathing = false, decided = false;
+  std::vector<Eigen::Vector3d> pos;
+  std::size_t dropped = 0;
+  while (std::getline(in, line)) {
+    ++lineno;
+    if (!line.empty() && line.back() == '\r') line.pop_back();
+    if (line.find_first_not_of(" \t") == std::string::npos) continue;
+    if (!decided) {
+      breathing = line.find(';') != std::string::npos;
+      decided = true;
+    }
+    const auto f = split(line, breathing ? ';' : ',');
+    const std::size_t need = breathing ? 5 : 4;
+    if (f.size() != need) {
+      throw FileError(path, fmt::format("line {}: expected {} {}-separated fields ({}), got {}", lineno, need,
+                                        breathing ? "semicolon" : "comma",
+                                        breathing ? "Frame;Timestamp;x;y;z" : "t,x,y,z", f.size()));
+    }
+    std::vector<double> v(need);
+    bool ok = true;
+    for (std::size_t i = 0; i < need && ok; ++i) ok = parse_number(f[i], breathing, v[i]);
+    if (!ok) {
+      if (tr.t_s.empty() && pos.empty() && lineno == 1) continue;  // header line
+      throw FileError(path, fmt::format("line {}: not a number in '{}'", lineno, line));
+    }
+    if (breathing) {
+      if (std::all_of(v.begin(), v.end(), [](double x) { return x == 0.0; })) continue;  // padding row
+      v.erase(v.begin());   // drop the frame counter
+      v[0] *= 1e-3;         // ms -> s
+    }
+    if (!tr.t_s.empty() && !(v[0] > tr.t_s.back()) && breathing) {
+      tr.warnings.push_back(fmt::format("line {}: timestamp {} ms does not increase (previous {} ms); row dropped",
+                                        lineno, v[0] * 1e3, tr.t_s.back() * 1e3));
+      ++dropped;
+      continue;
+    }
+    if (!tr.t_s.empty() && !(v[0] > tr.t_s.back()))
+      throw FileError(path, fmt::format("line {}: time {} s does not increase (previous {} s)", lineno, v[0], tr.t_s.back()));
+    tr.t_s.push_back(v[0]);
+    pos.emplace_back(v[1], v[2], v[3]);
+  }
+  if (pos.size() < 8)
+    throw FileError(path, fmt::format("only {} samples; a trace needs at least 8", pos.size()));
+  if (dropped * 100 > pos.size())
+    throw FileError(path, fmt::format("{} of {} rows have out-of-order timestamps (first: {})", dropped,
+                                      pos.size() + dropped, tr.warnings.front()));
+  for (const auto& p : pos) tr.d_mm.push_back(p - pos.front());
+  std::vector<double> dt;
+  for (std::size_t i = 1; i < tr.t_s.size(); ++i) dt.push_back(tr.t_s[i] - tr.t_s[i - 1]);
+  std::nth_element(dt.begin(), dt.begin() + static_cast<std::ptrdiff_t>(dt.size() / 2), dt.end());
+  tr.fps = 1.0 / dt[dt.size() / 2];
+  return tr;
+}
+
+}  // namespace mcscan::motion

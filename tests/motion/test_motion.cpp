@@ -1,0 +1,231 @@
+#include <opencv2/core.hpp>
+#include <fstream>
+#include <iostream>
+#include <random>
+
+#include "mcscan/core/error.h"
+#include "mcscan/motion/breathing_model.h"
+#include "mcscan/motion/fit.h"
+#include "mcscan/motion/pca.h"
+#include "mcscan/motion/trace.h"
+#include "mcscan_test.h"
+
+using namespace mcscan;
+using namespace mcscan::motion;
+
+namespace {
+
+struct Synth {
+  std::vector<double> t;
+  std::vector<Eigen::Vector3d> d;
+};
+
+Synth synth(const BreathingModel& m, const Eigen::Vector3d& dir, int frames, double noise_mm, unsigned seed) {
+  std::mt19937 rng(seed);
+  std::normal_distribution<double> g(0.0, noise_mm);
+  Synth s;
+  const double z_ref = m.at_frame(0);
+  for (int i = 0; i < frames; ++i) {
+    s.t.push_back(i);
+    s.d.push_back(dir * (m.at_frame(i) - z_ref) + Eigen::Vector3d(g(rng), g(rng), g(rng)));
+  }
+  return s;
+}
+
+BreathingModel truth(double tau = 125, double b = 3, double phi = 0.7, int n = 3) {
+  BreathingModel m;
+  m.tau_frames = tau;
+  m.b_mm = b;
+  m.phi_rad = phi;
+  m.n = n;
+  m.z0_mm = 2.0;
+  return m;
+}
+
+// The dominant period of a uniformly resampled series by an FFT (independent of the library's).
+double fft_period_s(const DisplacementTrace& tr, const std::vector<double>& z) {
+  const double dt = 1.0 / tr.fps;
+  const double T = tr.t_s.back() - tr.t_s.front();
+  const int N = static_cast<int>(T / dt);
+  std::vector<double> u(N);
+  std::size_t j = 0;
+  double mean = 0;
+  for (int i = 0; i < N; ++i) {
+    const double t = tr.t_s.front() + i * dt;
+    while (j + 2 < tr.t_s.size() && tr.t_s[j + 1] < t) ++j;
+    const double a = (t - tr.t_s[j]) / (tr.t_s[j + 1] - tr.t_s[j]);
+    u[i] = (1 - a) * z[j] + a * z[j + 1];
+    mean += u[i];
+  }
+  mean /= N;
+  const int P = cv::getOptimalDFTSize(8 * N);
+  cv::Mat in = cv::Mat::zeros(1, P, CV_64F), out;
+  for (int i = 0; i < N; ++i) in.at<double>(0, i) = u[i] - mean;
+  cv::dft(in, out, cv::DFT_COMPLEX_OUTPUT);
+  double best = -1;
+  int bi = 0;
+  for (int k = 1; k < P / 2; ++k) {
+    const double f = k / (P * dt);
+    if (f < 1.0 / 20.0 || f > 1.5) continue;  // breathing: 0.67 .. 20 s
+    const auto c = out.at<cv::Vec2d>(0, k);
+    const double p = c[0] * c[0] + c[1] * c[1];
+    if (p > best) { best = p; bi = k; }
+  }
+  return P * dt / bi;
+}
+
+}  // namespace
+
+TEST(Pca, RecoversDirectionAndExplainedVariance) {
+  const Eigen::Vector3d dir = Eigen::Vector3d(0.3, -0.5, 0.8).normalized();
+  const auto s = synth(truth(), dir, 300, 0.02, 1);
+  const PcaResult p = principal_motion(s.d);
+  EXPECT_NEAR(std::abs(p.direction_cam.dot(dir)), 1.0, 1e-4);
+  EXPECT_NEAR(p.direction_cam.norm(), 1.0, 1e-12);
+  EXPECT_GT(p.explained_variance, 0.99);
+  EXPECT_GE(p.eigenvalues_mm2[0], p.eigenvalues_mm2[1]);
+  EXPECT_GE(p.eigenvalues_mm2[1], p.eigenvalues_mm2[2]);
+  ASSERT_EQ(p.projection_mm.size(), s.d.size());
+  EXPECT_DOUBLE_EQ(p.projection_mm[0], p.direction_cam.dot(s.d[0]));
+}
+
+TEST(Pca, RejectsTooFewSamples) {
+  EXPECT_THROW(principal_motion({Eigen::Vector3d::Zero()}), InvalidArgument);
+}
+
+TEST(Fit, RecoversAllFourParametersFromDataAlone) {
+  const BreathingModel m = truth(125, 3, 0.7);
+  const Eigen::Vector3d dir = Eigen::Vector3d(0.2, 0.1, -1).normalized();
+  const auto s = synth(m, dir, 300, 0.03, 2);  // 12 s at 25 fps, 2.4 cycles
+  const MotionFit f = fit_motion(s.t, s.d, 25.0);
+  ASSERT_TRUE(f.fit.converged) << f.fit.message;
+  EXPECT_NEAR(f.fit.model.tau_frames, 125, 0.3);
+  EXPECT_NEAR(f.fit.model.b_mm, 3, 0.05);
+  EXPECT_NEAR(f.fit.model.phi_rad, 0.7, 0.02);
+  // b > 0 with the direction pointing so that inhale is z0 - b: the sign ambiguity is resolved.
+  EXPECT_GT(f.pca.direction_cam.dot(dir), 0.99);
+  EXPECT_NEAR(f.fit.model.z0_mm, m.z0_mm - m.at_frame(0), 0.05);
+  EXPECT_LT(f.fit.rms_residual_mm, 0.05);
+  EXPECT_GT(f.fit.r_squared, 0.99);
+  EXPECT_FALSE(f.fit.poor_fit);
+  // Standard errors exist and are consistent with the actual error.
+  EXPECT_GT(f.fit.std_error.tau_frames, 0);
+  EXPECT_LT(f.fit.std_error.tau_frames, 0.3);
+  EXPECT_GT(f.fit.std_error.b_mm, 0);
+  EXPECT_LT(f.fit.std_error.b_mm, 0.05);
+  EXPECT_NEAR(f.fit.model.tau_s(), 5.0, 0.02);
+}
+
+TEST(Fit, SignAmbiguityGivesPositiveAmplitudeForBothDirections) {
+  const BreathingModel m = truth(75, 5, 2.0);
+  for (double sgn : {1.0, -1.0}) {
+    const auto s = synth(m, sgn * Eigen::Vector3d::UnitX(), 400, 0.02, 3);
+    const MotionFit f = fit_motion(s.t, s.d, 25.0);
+    ASSERT_TRUE(f.fit.converged) << f.fit.message;
+    EXPECT_GT(f.fit.model.b_mm, 4.9);
+    EXPECT_GT(f.pca.direction_cam.x() * sgn, 0.99) << "direction must follow the inhale sign";
+    EXPECT_NEAR(f.fit.model.tau_frames, 75, 0.2);
+  }
+}
+
+TEST(Fit, AutomaticNPicksTheTrueAsymmetry) {
+  for (int n : {1, 2, 4}) {
+    const auto s = synth(truth(100, 4, 1.2, n), Eigen::Vector3d::UnitY(), 400, 0.02, 4 + n);
+    FitSettings st;
+    st.n = 0;
+    const MotionFit f = fit_motion(s.t, s.d, 25.0, st);
+    ASSERT_TRUE(f.fit.converged) << f.fit.message;
+    EXPECT_EQ(f.fit.model.n, n);
+    EXPECT_EQ(f.fit.rms_by_n.size(), 4u);
+    EXPECT_NEAR(f.fit.model.tau_frames, 100, 0.3);
+  }
+}
+
+TEST(Fit, FewerThanTwoCyclesIsNotConverged) {
+  const auto s = synth(truth(125, 3, 0.3), Eigen::Vector3d::UnitZ(), 180, 0.02, 9);  // 1.44 cycles
+  const MotionFit f = fit_motion(s.t, s.d, 25.0);
+  EXPECT_FALSE(f.fit.converged);
+  EXPECT_THAT(f.fit.message, ::testing::HasSubstr("cycles"));
+}
+
+TEST(Fit, NoMotionIsNotConverged) {
+  const auto s = synth(truth(125, 0.0, 0.3), Eigen::Vector3d::UnitZ(), 300, 0.005, 10);
+  const MotionFit f = fit_motion(s.t, s.d, 25.0);
+  EXPECT_FALSE(f.fit.converged);
+  EXPECT_THAT(f.fit.message, ::testing::HasSubstr("no motion"));
+}
+
+TEST(Fit, PureNoiseIsNotConverged) {
+  const auto s = synth(truth(125, 0.0, 0.3), Eigen::Vector3d::UnitZ(), 300, 1.0, 11);
+  const MotionFit f = fit_motion(s.t, s.d, 25.0);
+  EXPECT_FALSE(f.fit.converged) << "R^2 " << f.fit.r_squared;
+  std::cout << "noise: R^2 " << f.fit.r_squared << " " << f.fit.message << "\n";
+}
+
+TEST(Fit, SettingsValidateNamesField) {
+  FitSettings s;
+  s.n = 9;
+  try {
+    s.validate();
+    FAIL();
+  } catch (const InvalidArgument& e) {
+    EXPECT_EQ(e.field(), "n");
+  }
+  EXPECT_THROW(fit_breathing({0, 1}, {0, 1, 2}, 25), InvalidArgument);
+}
+
+TEST(Trace, ReadsCsvAndRejectsBadInput) {
+  test::TempDir dir;
+  {
+    std::ofstream f(dir / "a.csv");
+    f << "t,x,y,z\n";
+    for (int i = 0; i < 20; ++i) f << i * 0.04 << "," << 1 + i << ",2,3\n";
+  }
+  const auto tr = read_trace((dir / "a.csv").string());
+  ASSERT_EQ(tr.d_mm.size(), 20u);
+  EXPECT_NEAR(tr.fps, 25.0, 1e-6);
+  EXPECT_NEAR(tr.d_mm[5].x(), 5.0, 1e-12);  // displacement from the first sample
+  {
+    std::ofstream f(dir / "bad.csv");
+    f << "t,x,y,z\n0,1,2,3\n0.04,1,zz,3\n";
+  }
+  try {
+    read_trace((dir / "bad.csv").string());
+    FAIL();
+  } catch (const FileError& e) {
+    EXPECT_THAT(e.what(), ::testing::HasSubstr("line 3"));
+  }
+  {
+    std::ofstream f(dir / "back.csv");
+    for (int i = 0; i < 20; ++i) f << (i == 10 ? 0.0 : i * 0.04) << ",1,2,3\n";
+  }
+  EXPECT_THROW(read_trace((dir / "back.csv").string()), FileError);
+  EXPECT_THROW(read_trace((dir / "missing.csv").string()), FileError);
+}
+
+class RealBreathing : public ::testing::TestWithParam<const char*> {};
+
+TEST_P(RealBreathing, PeriodMatchesSpectrumWithin5Percent) {
+  const auto path = test::shared(std::string("data/breathing/") + GetParam());
+  ASSERT_TRUE(std::filesystem::exists(path)) << path;
+  const DisplacementTrace tr = read_trace(path.string());
+  EXPECT_LE(tr.warnings.size(), 1u);
+  EXPECT_GT(tr.fps, 8.0);
+  EXPECT_LT(tr.fps, 12.0);
+  for (const auto& d : tr.d_mm) ASSERT_LT(d.norm(), 100.0) << "the all-zero trailing row must be dropped";
+  const MotionFit f = fit_motion(tr.t_frames(), tr.d_mm, tr.fps);
+  ASSERT_TRUE(f.fit.converged) << f.fit.message;
+  const double spectral_s = fft_period_s(tr, f.pca.projection_mm);
+  EXPECT_NEAR(f.fit.model.tau_s(), spectral_s, 0.05 * spectral_s);
+  EXPECT_TRUE(std::isfinite(f.fit.rms_residual_mm));
+  EXPECT_GT(f.fit.rms_residual_mm, 0.0);
+  std::cout << GetParam() << ": tau " << f.fit.model.tau_s() << " s (spectrum " << spectral_s << " s), b "
+            << f.fit.model.b_mm << " mm, rms " << f.fit.rms_residual_mm << " mm, R^2 " << f.fit.r_squared
+            << (f.fit.poor_fit ? " POOR: " + f.fit.message : "") << "\n";
+  if (f.fit.r_squared < 0.8) {
+    EXPECT_TRUE(f.fit.poor_fit);
+  }
+}
+
+INSTANTIATE_TEST_SUITE_P(Shared, RealBreathing,
+                         ::testing::Values("201205101522-LAC-1-N-138-6.csv", "201205181211-UAC-1-N-320-6.csv"));
