@@ -5,6 +5,8 @@
 // Naming: PLUS writes `Seq_FrameNNNN_<From>To<To>Transform`, a 4x4 row-major matrix mapping
 // points in <From> to <To>, i.e. `ProbeToTracker` is `tracker_from_probe` in mcscan's convention.
 #include <Eigen/Core>
+#include <cstdint>
+#include <cstdio>
 #include <map>
 #include <opencv2/core.hpp>
 #include <optional>
@@ -20,10 +22,13 @@ struct FrameTransform {
 
 struct SequenceFrame {
   cv::Mat image;                 // CV_8UC1 (MET_UCHAR), CV_16SC1 (MET_SHORT) or CV_32FC1 (MET_FLOAT)
-  double timestamp_s = 0.0;      // Seq_FrameNNNN_Timestamp
+  double timestamp_s = 0.0;      // Seq_FrameNNNN_Timestamp (NaN when the file has none for this frame)
   std::string image_status = "OK";
   std::map<std::string, FrameTransform> transforms;  // key: "ProbeToTracker" (without "Transform")
   std::map<std::string, std::string> fields;         // any other per-frame field, verbatim
+  /// False when the file has an image for this frame but no Seq_FrameNNNN_* field at all (a gap in
+  /// the numbering, as in PLUS's Prostate10_video sample). Such frames are not written back.
+  bool has_fields = true;
 };
 
 struct Sequence {
@@ -42,8 +47,66 @@ struct WriteOptions {
   bool compress = true;  // CompressedData = True (zlib)
 };
 
+struct ReadOptions {
+  /// Throw when a frame has an image but no per-frame field (a numbering gap). Default: accept
+  /// it with a warning and `has_fields = false` (PLUS itself reads such files).
+  bool require_frame_fields = false;
+  /// Upper bound of the pixel data a header may claim (bytes); checked before any allocation.
+  std::uint64_t max_data_bytes = std::uint64_t{8} << 30;
+  /// Skip the pixel data (frames get empty images); header and fields are still checked.
+  bool header_only = false;
+};
+
 /// Throws FileError naming the file and the offending field on malformed input.
 Sequence read_sequence(const std::string& path);
+Sequence read_sequence(const std::string& path, const ReadOptions& opt);
+/// Parses a whole metafile held in memory (`name` is used in messages). External data files
+/// (ElementDataFile = x.raw) are resolved against `data_dir`; an empty `data_dir` refuses them.
+Sequence parse_sequence(const std::string& bytes, const std::string& name, const ReadOptions& opt = {},
+                        const std::string& data_dir = {});
+
+/// Writes .mha/.igs.mha (LOCAL data) or .mhd/.igs.mhd (+ <stem>.raw, or <stem>.zraw if compressed),
+/// with the header keys in the order PLUS writes them and ElementDataFile last.
 void write_sequence(const std::string& path, const Sequence& seq, const WriteOptions& opt = {});
+
+/// The text header write_sequence would produce (for `compressed_size` bytes of zlib data, or
+/// uncompressed when compressed_size < 0). `data_file` is "LOCAL" or the external file name.
+std::string format_header(const Sequence& seq, const std::string& data_file, long long compressed_size = -1);
+
+/// Incremental writer for live sessions: appends each frame's pixels to <stem>.raw (uncompressed)
+/// and rewrites the .mhd header atomically (temp file + rename) every `flush_every` frames and on
+/// close(), so a killed session leaves a readable sequence of the frames flushed so far. (The
+/// reader tolerates whole frames in the .raw beyond the header's count, with a warning.)
+class SequenceWriter {
+ public:
+  /// `layout` gives width, height, spacing, orientation and extra header keys (its frames are
+  /// ignored); `cv_type` the pixel type of every frame (CV_8UC1, CV_16SC1, CV_32FC1...).
+  SequenceWriter(const std::string& mhd_path, const Sequence& layout, int cv_type = CV_8UC1,
+                 int flush_every = 25);
+  ~SequenceWriter();  // close()s; errors are logged, not thrown
+  SequenceWriter(const SequenceWriter&) = delete;
+  SequenceWriter& operator=(const SequenceWriter&) = delete;
+
+  /// Throws InvalidArgument if the image size or type differs from the layout.
+  void append(const SequenceFrame& frame);
+  /// Flushes pixels to disk and rewrites the header with every frame appended so far.
+  void flush();
+  void close();
+  std::size_t frames_written() const { return meta_.frames.size(); }
+  const std::string& path() const { return path_; }
+
+ private:
+  std::string path_, raw_path_;
+  Sequence meta_;  // frames hold fields only (no pixels)
+  int cv_type_;
+  int flush_every_;
+  std::FILE* raw_ = nullptr;
+  std::size_t since_flush_ = 0;
+};
+
+/// OpenCV type of a MET element type and channel count ("MET_UCHAR" -> CV_8UC1); -1 if unknown.
+int cv_type_of(const std::string& met_type, int channels = 1);
+/// MET element type of an OpenCV depth ("MET_UCHAR"...); throws InvalidArgument if unsupported.
+std::string met_type_of(int cv_type);
 
 }  // namespace mcscan::ultrasound

@@ -1,0 +1,700 @@
+// PLUS / 3D Slicer sequence metafiles (MetaIO with Seq_FrameNNNN_* fields). Reading is strict:
+// every size is checked against the bytes actually present before anything is allocated.
+#include "mcscan/ultrasound/sequence.h"
+
+#include <spdlog/spdlog.h>
+#include <unistd.h>
+#include <zlib.h>
+
+#include <algorithm>
+#include <charconv>
+#include <cmath>
+#include <cstring>
+#include <filesystem>
+#include <fstream>
+#include <limits>
+#include <set>
+#include <sstream>
+
+#include "mcscan/core/error.h"
+#include "mcscan/geometry/transforms.h"
+
+namespace mcscan::ultrasound {
+namespace fs = std::filesystem;
+
+namespace {
+
+std::string trim(std::string_view s) {
+  std::size_t a = 0, b = s.size();
+  while (a < b && (s[a] == ' ' || s[a] == '\t' || s[a] == '\r')) ++a;
+  while (b > a && (s[b - 1] == ' ' || s[b - 1] == '\t' || s[b - 1] == '\r' || s[b - 1] == '\0')) --b;
+  return std::string(s.substr(a, b - a));
+}
+
+std::vector<std::string> split_ws(const std::string& s) {
+  std::vector<std::string> out;
+  std::istringstream in(s);
+  std::string t;
+  while (in >> t) out.push_back(t);
+  return out;
+}
+
+bool ends_with(const std::string& s, const std::string& suffix) {
+  return s.size() >= suffix.size() && s.compare(s.size() - suffix.size(), suffix.size(), suffix) == 0;
+}
+
+bool parse_double(const std::string& s, double& v) {
+  if (s.empty()) return false;
+  char* end = nullptr;
+  v = std::strtod(s.c_str(), &end);
+  return end != s.c_str() && *end == '\0' && std::isfinite(v);
+}
+
+bool parse_int64(const std::string& s, long long& v) {
+  if (s.empty()) return false;
+  const auto r = std::from_chars(s.data(), s.data() + s.size(), v);
+  return r.ec == std::errc() && r.ptr == s.data() + s.size();
+}
+
+std::string fmt_double(double v) {
+  if (v == 0.0) return "0";  // no "-0"
+  char buf[64];
+  const auto r = std::to_chars(buf, buf + sizeof buf, v);
+  return std::string(buf, r.ptr);
+}
+
+std::string fmt_matrix(const Eigen::Matrix4d& m) {
+  std::string s;
+  for (int i = 0; i < 16; ++i) {
+    if (i) s += ' ';
+    s += fmt_double(m(i / 4, i % 4));
+  }
+  return s;
+}
+
+std::string frame_prefix(std::size_t i) {
+  char buf[32];
+  std::snprintf(buf, sizeof buf, "Seq_Frame%04zu_", i);
+  return buf;
+}
+
+std::size_t elem_size(int cv_type) { return CV_ELEM_SIZE1(cv_type); }
+
+// Keys that write_sequence generates itself; never copied from Sequence::header.
+const std::set<std::string>& generated_keys() {
+  static const std::set<std::string> k{
+      "ObjectType", "NDims", "AnatomicalOrientation", "BinaryData", "BinaryDataByteOrderMSB",
+      "ElementByteOrderMSB", "CenterOfRotation", "CompressedData", "CompressedDataSize", "DimSize",
+      "Kinds", "ElementNumberOfChannels", "ElementSpacing", "ElementType", "Offset",
+      "TransformMatrix", "UltrasoundImageOrientation", "UltrasoundImageType", "ElementDataFile"};
+  return k;
+}
+
+std::string header_or(const Sequence& seq, const std::string& key, const std::string& def,
+                      std::size_t want_numbers = 0) {
+  auto it = seq.header.find(key);
+  if (it == seq.header.end()) return def;
+  if (want_numbers && split_ws(it->second).size() != want_numbers) return def;  // e.g. a 2D value
+  return it->second;
+}
+
+void check_text(const std::string& s, const std::string& what) {
+  if (s.find_first_of("\r\n") != std::string::npos)
+    throw InvalidArgument(what, "contains a line break: cannot be written to a metafile header");
+}
+
+std::string format_header_impl(const Sequence& seq, int cv_type, const std::vector<SequenceFrame>& frames,
+                               const std::string& data_file, long long compressed_size) {
+  std::ostringstream h;
+  h << "ObjectType = Image\n";
+  h << "NDims = 3\n";
+  h << "AnatomicalOrientation = " << header_or(seq, "AnatomicalOrientation", "RAI") << "\n";
+  h << "BinaryData = True\n";
+  h << "BinaryDataByteOrderMSB = False\n";
+  h << "CenterOfRotation = " << header_or(seq, "CenterOfRotation", "0 0 0", 3) << "\n";
+  h << "CompressedData = " << (compressed_size >= 0 ? "True" : "False") << "\n";
+  if (compressed_size >= 0) h << "CompressedDataSize = " << compressed_size << "\n";
+  h << "DimSize = " << seq.width << " " << seq.height << " " << frames.size() << "\n";
+  h << "Kinds = domain domain list\n";
+  h << "ElementNumberOfChannels = " << CV_MAT_CN(cv_type) << "\n";
+  h << "ElementSpacing = " << fmt_double(seq.spacing_mm.x()) << " " << fmt_double(seq.spacing_mm.y()) << " "
+    << fmt_double(seq.spacing_mm.z()) << "\n";
+  h << "ElementType = " << met_type_of(cv_type) << "\n";
+  h << "Offset = " << header_or(seq, "Offset", "0 0 0", 3) << "\n";
+  h << "TransformMatrix = " << header_or(seq, "TransformMatrix", "1 0 0 0 1 0 0 0 1", 9) << "\n";
+  h << "UltrasoundImageOrientation = " << (seq.orientation.empty() ? "MF" : seq.orientation) << "\n";
+  h << "UltrasoundImageType = " << (seq.image_type.empty() ? "BRIGHTNESS" : seq.image_type) << "\n";
+  for (const auto& [k, v] : seq.header) {
+    if (generated_keys().count(k) || k.rfind("Seq_Frame", 0) == 0) continue;
+    check_text(k, "header key"), check_text(v, "header " + k);
+    if (k.empty() || k.find('=') != std::string::npos) throw InvalidArgument("header key", "invalid key '" + k + "'");
+    h << k << " = " << v << "\n";
+  }
+  for (std::size_t i = 0; i < frames.size(); ++i) {
+    const SequenceFrame& f = frames[i];
+    if (!f.has_fields) continue;
+    const std::string p = frame_prefix(i);
+    // PLUS writes the frame fields in key order, then Timestamp and ImageStatus.
+    std::map<std::string, std::string> kv;
+    for (const auto& [name, t] : f.transforms) {
+      check_text(name, "transform name");
+      if (!t.matrix.allFinite()) throw InvalidArgument(p + name + "Transform", "non-finite matrix");
+      kv[name + "Transform"] = fmt_matrix(t.matrix);
+      kv[name + "TransformStatus"] = t.valid ? "OK" : "INVALID";
+    }
+    for (const auto& [k, v] : f.fields) {
+      if (k == "Timestamp" || k == "ImageStatus" || ends_with(k, "Transform") || ends_with(k, "TransformStatus"))
+        throw InvalidArgument(p + k, "reserved per-frame field name in SequenceFrame::fields");
+      check_text(k, "frame field"), check_text(v, p + k);
+      kv[k] = v;
+    }
+    for (const auto& [k, v] : kv) h << p << k << " = " << v << "\n";
+    if (std::isfinite(f.timestamp_s)) h << p << "Timestamp = " << fmt_double(f.timestamp_s) << "\n";
+    check_text(f.image_status, p + "ImageStatus");
+    h << p << "ImageStatus = " << (f.image_status.empty() ? "OK" : f.image_status) << "\n";
+  }
+  h << "ElementDataFile = " << data_file << "\n";
+  return h.str();
+}
+
+int frames_cv_type(const Sequence& seq) {
+  if (seq.frames.empty()) return CV_8UC1;
+  const int t = seq.frames[0].image.type();
+  for (std::size_t i = 0; i < seq.frames.size(); ++i) {
+    const cv::Mat& m = seq.frames[i].image;
+    if (m.empty() || m.cols != seq.width || m.rows != seq.height)
+      throw InvalidArgument("frames[" + std::to_string(i) + "].image",
+                            "must be " + std::to_string(seq.width) + "x" + std::to_string(seq.height));
+    if (m.type() != t) throw InvalidArgument("frames[" + std::to_string(i) + "].image", "type differs from frame 0");
+  }
+  return t;
+}
+
+void validate_layout(const Sequence& seq) {
+  if (seq.width <= 0 || seq.height <= 0) throw InvalidArgument("width/height", "must be positive");
+  if (!seq.spacing_mm.allFinite() || (seq.spacing_mm.array() <= 0).any())
+    throw InvalidArgument("spacing_mm", "must be positive and finite");
+  check_text(seq.orientation, "orientation"), check_text(seq.image_type, "image_type");
+}
+
+// zlib in chunks (avail_in / avail_out are 32-bit).
+std::string deflate_bytes(const unsigned char* data, std::size_t n, int level) {
+  z_stream zs{};
+  if (deflateInit(&zs, level) != Z_OK) throw InvariantError("deflateInit failed");
+  std::string out;
+  out.resize(deflateBound(&zs, static_cast<uLong>(std::min<std::size_t>(n, 1u << 30))) * (n / (1u << 30) + 1) + 64);
+  std::size_t in_pos = 0;
+  int ret = Z_OK;
+  do {
+    const std::size_t in_chunk = std::min<std::size_t>(n - in_pos, 1u << 30);
+    zs.next_in = const_cast<unsigned char*>(data + in_pos);
+    zs.avail_in = static_cast<uInt>(in_chunk);
+    in_pos += in_chunk;
+    const int flush = in_pos == n ? Z_FINISH : Z_NO_FLUSH;
+    do {
+      if (zs.total_out == out.size()) out.resize(out.size() * 2);
+      const std::size_t room = std::min<std::size_t>(out.size() - zs.total_out, 1u << 30);
+      zs.next_out = reinterpret_cast<unsigned char*>(out.data()) + zs.total_out;
+      zs.avail_out = static_cast<uInt>(room);
+      ret = deflate(&zs, flush);
+      if (ret == Z_STREAM_ERROR) {
+        deflateEnd(&zs);
+        throw InvariantError("deflate failed");
+      }
+    } while (zs.avail_out == 0 || (flush == Z_FINISH && ret != Z_STREAM_END));
+  } while (in_pos < n);
+  out.resize(zs.total_out);
+  deflateEnd(&zs);
+  return out;
+}
+
+void inflate_exact(const std::string& file, const unsigned char* in, std::size_t n_in, unsigned char* out,
+                   std::size_t n_out) {
+  z_stream zs{};
+  if (inflateInit(&zs) != Z_OK) throw InvariantError("inflateInit failed");
+  std::size_t in_pos = 0, out_pos = 0;
+  int ret = Z_OK;
+  while (true) {
+    if (zs.avail_in == 0 && in_pos < n_in) {
+      const std::size_t c = std::min<std::size_t>(n_in - in_pos, 1u << 30);
+      zs.next_in = const_cast<unsigned char*>(in + in_pos);
+      zs.avail_in = static_cast<uInt>(c);
+      in_pos += c;
+    }
+    const std::size_t room = std::min<std::size_t>(n_out - out_pos, 1u << 30);
+    unsigned char overflow_probe = 0;
+    zs.next_out = room ? out + out_pos : &overflow_probe;
+    zs.avail_out = room ? static_cast<uInt>(room) : 1;
+    const uLong before = zs.total_out;
+    ret = inflate(&zs, Z_NO_FLUSH);
+    const std::size_t produced = zs.total_out - before;
+    if (!room && produced) {
+      inflateEnd(&zs);
+      throw FileError(file, "CompressedData: zlib data decompresses to more than the " + std::to_string(n_out) +
+                                " bytes DimSize and ElementType give");
+    }
+    out_pos += produced;
+    if (ret == Z_STREAM_END) break;
+    if (ret == Z_BUF_ERROR && zs.avail_in == 0 && in_pos >= n_in) {
+      inflateEnd(&zs);
+      throw FileError(file, "CompressedData: zlib stream is truncated (" + std::to_string(out_pos) + " of " +
+                                std::to_string(n_out) + " bytes decoded)");
+    }
+    if (ret != Z_OK && ret != Z_BUF_ERROR) {
+      const std::string msg = zs.msg ? zs.msg : ("zlib error " + std::to_string(ret));
+      inflateEnd(&zs);
+      throw FileError(file, "CompressedData: bad zlib stream (" + msg + ")");
+    }
+  }
+  inflateEnd(&zs);
+  if (out_pos != n_out)
+    throw FileError(file, "CompressedData: zlib data decompresses to " + std::to_string(out_pos) + " bytes, DimSize "
+                              "and ElementType need " + std::to_string(n_out));
+  if (zs.total_in < n_in)
+    throw FileError(file, "CompressedDataSize: " + std::to_string(n_in - zs.total_in) +
+                              " bytes left after the end of the zlib stream");
+}
+
+std::string read_file_bytes(const std::string& path, std::uint64_t max_bytes) {
+  std::error_code ec;
+  const auto size = fs::file_size(path, ec);
+  if (ec) throw FileError(path, "cannot open: " + ec.message());
+  if (size > max_bytes + (std::uint64_t{64} << 20))
+    throw FileError(path, "file of " + std::to_string(size) + " bytes is larger than the read limit");
+  std::ifstream in(path, std::ios::binary);
+  if (!in) throw FileError(path, "cannot open for reading");
+  std::string bytes(size, '\0');
+  in.read(bytes.data(), static_cast<std::streamsize>(size));
+  if (static_cast<std::uint64_t>(in.gcount()) != size) throw FileError(path, "read failed (file shrank?)");
+  return bytes;
+}
+
+void swap_bytes(unsigned char* p, std::size_t n, std::size_t es) {
+  if (es <= 1) return;
+  for (std::size_t i = 0; i + es <= n; i += es) std::reverse(p + i, p + i + es);
+}
+
+void write_atomically(const std::string& path, const std::string& a, const std::string& b = {}) {
+  const std::string tmp = path + ".tmp";
+  std::FILE* f = std::fopen(tmp.c_str(), "wb");
+  if (!f) throw FileError(path, std::string("cannot write: ") + std::strerror(errno));
+  const bool ok = std::fwrite(a.data(), 1, a.size(), f) == a.size() &&
+                  (b.empty() || std::fwrite(b.data(), 1, b.size(), f) == b.size()) && std::fflush(f) == 0;
+  std::fclose(f);
+  if (!ok) {
+    std::remove(tmp.c_str());
+    throw FileError(path, "write failed (disk full?)");
+  }
+  std::error_code ec;
+  fs::rename(tmp, path, ec);
+  if (ec) throw FileError(path, "cannot rename temporary file: " + ec.message());
+}
+
+// "<dir>/x.igs.mhd" -> "x" (PLUS names the pixel file after the header without .igs).
+std::string data_stem(const fs::path& p) {
+  std::string name = p.filename().string();
+  for (const char* ext : {".igs.mhd", ".mhd", ".igs.mha", ".mha"})
+    if (ends_with(name, ext)) return name.substr(0, name.size() - std::strlen(ext));
+  return p.stem().string();
+}
+
+}  // namespace
+
+int cv_type_of(const std::string& met, int channels) {
+  if (channels < 1 || channels > 4) return -1;
+  int depth = -1;
+  if (met == "MET_UCHAR") depth = CV_8U;
+  else if (met == "MET_CHAR") depth = CV_8S;
+  else if (met == "MET_USHORT") depth = CV_16U;
+  else if (met == "MET_SHORT") depth = CV_16S;
+  else if (met == "MET_INT") depth = CV_32S;
+  else if (met == "MET_FLOAT") depth = CV_32F;
+  else if (met == "MET_DOUBLE") depth = CV_64F;
+  return depth < 0 ? -1 : CV_MAKETYPE(depth, channels);
+}
+
+std::string met_type_of(int cv_type) {
+  switch (CV_MAT_DEPTH(cv_type)) {
+    case CV_8U: return "MET_UCHAR";
+    case CV_8S: return "MET_CHAR";
+    case CV_16U: return "MET_USHORT";
+    case CV_16S: return "MET_SHORT";
+    case CV_32S: return "MET_INT";
+    case CV_32F: return "MET_FLOAT";
+    case CV_64F: return "MET_DOUBLE";
+    default: throw InvalidArgument("image type", "no MetaIO element type for OpenCV depth " +
+                                                     std::to_string(CV_MAT_DEPTH(cv_type)));
+  }
+}
+
+std::optional<Eigen::Matrix4d> Sequence::transform(std::size_t i, const std::string& name) const {
+  if (i >= frames.size())
+    throw InvalidArgument("frame", std::to_string(i) + " out of range (" + std::to_string(frames.size()) + " frames)");
+  const auto it = frames[i].transforms.find(name);
+  if (it == frames[i].transforms.end() || !it->second.valid) return std::nullopt;
+  return it->second.matrix;
+}
+
+Sequence parse_sequence(const std::string& bytes, const std::string& name, const ReadOptions& opt,
+                        const std::string& data_dir) {
+  // --- header lines up to and including ElementDataFile
+  std::vector<std::pair<std::string, std::string>> entries;
+  std::size_t pos = 0, data_offset = std::string::npos;
+  std::string data_file;
+  int line_no = 0;
+  while (pos < bytes.size()) {
+    std::size_t nl = bytes.find('\n', pos);
+    const std::size_t end = nl == std::string::npos ? bytes.size() : nl;
+    const std::string_view line(bytes.data() + pos, end - pos);
+    ++line_no;
+    pos = nl == std::string::npos ? bytes.size() : nl + 1;
+    if (trim(line).empty()) continue;
+    const std::size_t eq = line.find('=');
+    if (eq == std::string::npos)
+      throw FileError(name, "header line " + std::to_string(line_no) + ": expected 'Key = Value', got '" +
+                                trim(line.substr(0, 60)) + "'");
+    std::string key = trim(line.substr(0, eq)), value = trim(line.substr(eq + 1));
+    if (key.empty()) throw FileError(name, "header line " + std::to_string(line_no) + ": empty key");
+    if (key == "ElementDataFile") {
+      data_file = value;
+      data_offset = pos;
+      break;
+    }
+    entries.emplace_back(std::move(key), std::move(value));
+  }
+  if (data_offset == std::string::npos)
+    throw FileError(name, "ElementDataFile: missing (not a metafile, or the header is truncated)");
+
+  // --- split into header keys and per-frame fields
+  std::map<std::string, std::string> hdr;
+  struct RawField {
+    std::size_t frame;
+    std::string field, key, value;
+  };
+  std::vector<RawField> frame_fields;
+  std::set<std::pair<std::size_t, std::string>> seen;
+  for (auto& [k, v] : entries) {
+    if (k.rfind("Seq_Frame", 0) == 0) {
+      std::size_t i = 9;
+      while (i < k.size() && std::isdigit(static_cast<unsigned char>(k[i]))) ++i;
+      if (i == 9 || i - 9 > 9 || i >= k.size() || k[i] != '_' || i + 1 >= k.size())
+        throw FileError(name, k + ": malformed per-frame key (expected Seq_FrameNNNN_<Field>)");
+      const std::size_t frame = std::stoul(k.substr(9, i - 9));
+      std::string field = k.substr(i + 1);
+      if (!seen.insert({frame, field}).second)
+        throw FileError(name, k + ": duplicate field for frame " + std::to_string(frame));
+      frame_fields.push_back({frame, std::move(field), k, std::move(v)});
+      continue;
+    }
+    auto [it, inserted] = hdr.emplace(k, v);
+    if (!inserted && it->second != v)
+      throw FileError(name, k + ": given twice with different values ('" + it->second + "', '" + v + "')");
+  }
+  auto get = [&](const std::string& k) -> const std::string* {
+    auto it = hdr.find(k);
+    return it == hdr.end() ? nullptr : &it->second;
+  };
+  auto need = [&](const std::string& k) -> const std::string& {
+    const std::string* v = get(k);
+    if (!v) throw FileError(name, k + ": missing");
+    return *v;
+  };
+  auto boolean = [&](const std::string& k, bool def) {
+    const std::string* v = get(k);
+    if (!v) return def;
+    if (*v == "True" || *v == "true" || *v == "1") return true;
+    if (*v == "False" || *v == "false" || *v == "0") return false;
+    throw FileError(name, k + ": expected True or False, got '" + *v + "'");
+  };
+
+  if (const std::string* v = get("ObjectType"); v && *v != "Image")
+    throw FileError(name, "ObjectType: expected Image, got '" + *v + "'");
+  const std::vector<std::string> dim_tok = split_ws(need("DimSize"));
+  long long ndims = static_cast<long long>(dim_tok.size());
+  if (const std::string* v = get("NDims")) {
+    if (!parse_int64(*v, ndims) || ndims < 2 || ndims > 3)
+      throw FileError(name, "NDims: expected 2 or 3, got '" + *v + "'");
+    if (static_cast<std::size_t>(ndims) != dim_tok.size())
+      throw FileError(name, "DimSize: has " + std::to_string(dim_tok.size()) + " values but NDims = " + *v);
+  }
+  if (ndims < 2 || ndims > 3) throw FileError(name, "DimSize: expected 'width height [frames]'");
+  long long dims[3] = {0, 0, 1};
+  for (int i = 0; i < ndims; ++i)
+    if (!parse_int64(dim_tok[i], dims[i]) || dims[i] < (i < 2 ? 1 : 0) || dims[i] > (1LL << 31))
+      throw FileError(name, "DimSize: invalid value '" + dim_tok[i] + "'");
+  long long channels = 1;
+  if (const std::string* v = get("ElementNumberOfChannels"))
+    if (!parse_int64(*v, channels) || channels < 1 || channels > 4)
+      throw FileError(name, "ElementNumberOfChannels: expected 1..4, got '" + *v + "'");
+  const std::string& met = need("ElementType");
+  const int cv_type = cv_type_of(met, static_cast<int>(channels));
+  if (cv_type < 0) throw FileError(name, "ElementType: unknown or unsupported element type '" + met + "'");
+  if (!boolean("BinaryData", true)) throw FileError(name, "BinaryData: ASCII metafiles are not supported");
+  const bool msb = boolean("BinaryDataByteOrderMSB", false) || boolean("ElementByteOrderMSB", false);
+  const bool compressed = boolean("CompressedData", false);
+
+  Sequence seq;
+  seq.width = static_cast<int>(dims[0]);
+  seq.height = static_cast<int>(dims[1]);
+  const std::size_t n_frames = static_cast<std::size_t>(dims[2]);
+  if (const std::string* v = get("ElementSpacing")) {
+    const auto t = split_ws(*v);
+    if (t.size() < 2 || t.size() > 3) throw FileError(name, "ElementSpacing: expected 2 or 3 numbers, got '" + *v + "'");
+    for (std::size_t i = 0; i < t.size(); ++i)
+      if (!parse_double(t[i], seq.spacing_mm[static_cast<int>(i)]) || seq.spacing_mm[static_cast<int>(i)] <= 0)
+        throw FileError(name, "ElementSpacing: not a positive number: '" + t[i] + "'");
+  }
+  if (const std::string* v = get("UltrasoundImageOrientation")) seq.orientation = *v;
+  if (const std::string* v = get("UltrasoundImageType")) seq.image_type = *v;
+  for (const auto& [k, v] : hdr)
+    if (!generated_keys().count(k)) seq.header[k] = v;
+  // Keep the source's geometry keys too (written back when they fit a 3D header).
+  for (const char* k : {"AnatomicalOrientation", "CenterOfRotation", "Offset", "TransformMatrix"})
+    if (const std::string* v = get(k)) seq.header[k] = *v;
+
+  // --- sizes, checked before any allocation
+  const std::size_t es = elem_size(cv_type);
+  // long double holds these products exactly enough to compare against the limit (no overflow).
+  const long double total_ld = static_cast<long double>(dims[0]) * dims[1] * channels * es * dims[2];
+  const long double frame_ld = static_cast<long double>(dims[0]) * dims[1] * channels * es;
+  if (total_ld > static_cast<long double>(opt.max_data_bytes) || frame_ld > static_cast<long double>(opt.max_data_bytes))
+    throw FileError(name, "DimSize: " + dim_tok[0] + " x " + dim_tok[1] + " x " + std::to_string(n_frames) + " " +
+                              met + " claims more pixel data than the limit of " +
+                              std::to_string(opt.max_data_bytes) + " bytes");
+  const std::size_t frame_bytes = static_cast<std::size_t>(dims[0]) * dims[1] * channels * es;
+  const std::size_t total = frame_bytes * n_frames;
+
+  // --- the bytes that hold the pixels
+  std::string external;
+  const unsigned char* src = nullptr;
+  std::size_t src_len = 0;
+  std::string data_name = name, data_prefix;
+  if (data_file == "LOCAL") {
+    src = reinterpret_cast<const unsigned char*>(bytes.data()) + data_offset;
+    src_len = bytes.size() - data_offset;
+  } else {
+    if (data_file.empty() || data_file == "LIST" || data_file.find('%') != std::string::npos)
+      throw FileError(name, "ElementDataFile: '" + data_file + "' is not supported (LOCAL or one file name)");
+    if (data_dir.empty()) throw FileError(name, "ElementDataFile: external data file '" + data_file + "' not allowed here");
+    data_name = (fs::path(data_dir) / data_file).string();
+    data_prefix = "ElementDataFile " + data_name + ": ";
+    std::error_code ec;
+    const auto size = fs::file_size(data_name, ec);
+    if (ec) throw FileError(name, "ElementDataFile: cannot open '" + data_name + "': " + ec.message());
+    if (!compressed && size < total)
+      throw FileError(name, data_prefix + "truncated: DimSize and ElementType need " + std::to_string(total) +
+                                     " bytes, the file has " + std::to_string(size));
+    if (compressed && static_cast<long double>(size) * 1032.0L + 1024.0L < static_cast<long double>(total))
+      throw FileError(name, data_prefix + "DimSize: claims " + std::to_string(total) + " bytes, more than " +
+                                     std::to_string(size) + " bytes of zlib data can hold");
+    if (!opt.header_only || compressed) external = read_file_bytes(data_name, opt.max_data_bytes);
+    src = reinterpret_cast<const unsigned char*>(external.data());
+    src_len = opt.header_only && !compressed ? size : external.size();
+  }
+
+  std::size_t data_len = src_len;
+  if (compressed) {
+    if (const std::string* v = get("CompressedDataSize")) {
+      long long cs = 0;
+      if (!parse_int64(*v, cs) || cs < 0) throw FileError(name, "CompressedDataSize: invalid value '" + *v + "'");
+      if (static_cast<std::size_t>(cs) > src_len)
+        throw FileError(name, data_prefix + "truncated: CompressedDataSize = " + *v + " but only " + std::to_string(src_len) +
+                                       " bytes of data follow");
+      if (static_cast<std::size_t>(cs) < src_len)
+        throw FileError(name, data_prefix + "CompressedDataSize: " + *v + " disagrees with the " + std::to_string(src_len) +
+                                       " bytes of data present");
+      data_len = static_cast<std::size_t>(cs);
+    }
+    // zlib cannot expand more than ~1032:1: reject impossible claims before allocating.
+    if (static_cast<long double>(data_len) * 1032.0L + 1024.0L < static_cast<long double>(total))
+      throw FileError(name, data_prefix + "DimSize: claims " + std::to_string(total) + " bytes, more than " +
+                                     std::to_string(data_len) + " bytes of zlib data can hold");
+  } else if (src_len != total) {
+    const bool trailing_frames = data_file != "LOCAL" && frame_bytes > 0 && src_len > total &&
+                                 (src_len - total) % frame_bytes == 0;
+    if (src_len < total)
+      throw FileError(name, data_prefix + "truncated: DimSize " + std::to_string(dims[0]) + " " + std::to_string(dims[1]) + " " +
+                                     std::to_string(n_frames) + " (" + met + ") needs " + std::to_string(total) +
+                                     " bytes of pixel data, found " + std::to_string(src_len));
+    if (!trailing_frames)
+      throw FileError(name, data_prefix + "DimSize: needs " + std::to_string(total) + " bytes of pixel data but " +
+                                     std::to_string(src_len) + " are present");
+    spdlog::warn("{}: {} whole frame(s) in {} beyond DimSize ignored (header not rewritten after the last frames?)",
+                 name, (src_len - total) / frame_bytes, data_file);
+  }
+
+  // --- frames: fields
+  seq.frames.resize(n_frames);
+  std::vector<bool> has_any(n_frames, false);
+  std::map<std::pair<std::size_t, std::string>, bool> statuses;
+  for (const RawField& f : frame_fields) {
+    if (f.frame >= n_frames)
+      throw FileError(name, f.key + ": frame " + std::to_string(f.frame) + " has no image (DimSize gives " +
+                                std::to_string(n_frames) + " frames)");
+    SequenceFrame& fr = seq.frames[f.frame];
+    has_any[f.frame] = true;
+    if (f.field == "Timestamp") {
+      if (!parse_double(f.value, fr.timestamp_s))
+        throw FileError(name, f.key + ": not a finite number: '" + f.value + "'");
+    } else if (f.field == "ImageStatus") {
+      fr.image_status = f.value;
+    } else if (ends_with(f.field, "TransformStatus") && f.field.size() > 15) {
+      const std::string t = f.field.substr(0, f.field.size() - 15);
+      if (f.value != "OK" && f.value != "INVALID")
+        throw FileError(name, f.key + ": expected OK or INVALID, got '" + f.value + "'");
+      statuses[{f.frame, t}] = f.value == "OK";
+    } else if (ends_with(f.field, "Transform") && f.field.size() > 9) {
+      const std::string t = f.field.substr(0, f.field.size() - 9);
+      try {
+        fr.transforms[t].matrix = geometry::parse_matrix_row_major(f.value, f.key);
+      } catch (const InvalidArgument& e) {
+        throw FileError(name, e.what());
+      }
+    } else {
+      fr.fields[f.field] = f.value;
+    }
+  }
+  for (const auto& [ft, ok] : statuses) {
+    auto it = seq.frames[ft.first].transforms.find(ft.second);
+    if (it == seq.frames[ft.first].transforms.end())
+      throw FileError(name, frame_prefix(ft.first) + ft.second + "TransformStatus: no matching " +
+                                frame_prefix(ft.first) + ft.second + "Transform");
+    it->second.valid = ok;
+  }
+  const bool any_fields = !frame_fields.empty();
+  std::vector<std::size_t> gaps;
+  for (std::size_t i = 0; i < n_frames; ++i) {
+    if (has_any[i]) continue;
+    seq.frames[i].has_fields = false;
+    seq.frames[i].timestamp_s = std::numeric_limits<double>::quiet_NaN();
+    if (any_fields) gaps.push_back(i);
+  }
+  if (!gaps.empty()) {
+    std::string list;
+    for (std::size_t i = 0; i < gaps.size() && i < 10; ++i) list += (i ? ", " : "") + std::to_string(gaps[i]);
+    if (gaps.size() > 10) list += ", ...";
+    if (opt.require_frame_fields)
+      throw FileError(name, frame_prefix(gaps[0]) + "*: frame has an image but no per-frame fields (missing frames: " +
+                                list + ")");
+    spdlog::warn("{}: {} frame(s) have an image but no Seq_Frame fields (numbering gap): {}", name, gaps.size(), list);
+  }
+
+  // --- frames: pixels
+  if (opt.header_only) {
+    if (compressed) {
+      std::vector<unsigned char> tmp(total);
+      inflate_exact(name + (data_prefix.empty() ? "" : " (" + data_name + ")"), src, data_len, tmp.data(), total);
+    }
+    return seq;
+  }
+  std::vector<unsigned char> inflated;
+  const unsigned char* pix = src;
+  if (compressed) {
+    inflated.resize(total);
+    inflate_exact(name + (data_prefix.empty() ? "" : " (" + data_name + ")"), src, data_len, inflated.data(), total);
+    pix = inflated.data();
+  }
+  for (std::size_t i = 0; i < n_frames; ++i) {
+    cv::Mat m(seq.height, seq.width, cv_type);
+    std::memcpy(m.data, pix + i * frame_bytes, frame_bytes);
+    if (msb) swap_bytes(m.data, frame_bytes, es);
+    seq.frames[i].image = m;
+  }
+  return seq;
+}
+
+Sequence read_sequence(const std::string& path) { return read_sequence(path, ReadOptions{}); }
+
+Sequence read_sequence(const std::string& path, const ReadOptions& opt) {
+  const std::string bytes = read_file_bytes(path, opt.max_data_bytes);
+  std::string dir = fs::path(path).parent_path().string();
+  if (dir.empty()) dir = ".";
+  return parse_sequence(bytes, path, opt, dir);
+}
+
+std::string format_header(const Sequence& seq, const std::string& data_file, long long compressed_size) {
+  return format_header_impl(seq, frames_cv_type(seq), seq.frames, data_file, compressed_size);
+}
+
+void write_sequence(const std::string& path, const Sequence& seq, const WriteOptions& opt) {
+  validate_layout(seq);
+  const int type = frames_cv_type(seq);
+  const std::size_t frame_bytes = static_cast<std::size_t>(seq.width) * seq.height * CV_ELEM_SIZE(type);
+  std::string pixels(frame_bytes * seq.frames.size(), '\0');
+  for (std::size_t i = 0; i < seq.frames.size(); ++i) {
+    cv::Mat m = seq.frames[i].image.isContinuous() ? seq.frames[i].image : seq.frames[i].image.clone();
+    std::memcpy(pixels.data() + i * frame_bytes, m.data, frame_bytes);
+  }
+  std::string data = opt.compress ? deflate_bytes(reinterpret_cast<const unsigned char*>(pixels.data()),
+                                                  pixels.size(), Z_BEST_SPEED)
+                                  : std::move(pixels);
+  const long long csize = opt.compress ? static_cast<long long>(data.size()) : -1;
+  const fs::path p(path);
+  const std::string fname = p.filename().string();
+  if (ends_with(fname, ".mhd")) {
+    const std::string raw_name = data_stem(p) + (opt.compress ? ".zraw" : ".raw");
+    write_atomically((p.parent_path() / raw_name).string(), data);
+    write_atomically(path, format_header_impl(seq, type, seq.frames, raw_name, csize));
+  } else if (ends_with(fname, ".mha")) {
+    write_atomically(path, format_header_impl(seq, type, seq.frames, "LOCAL", csize), data);
+  } else {
+    throw InvalidArgument("path", "'" + path + "': expected .mha, .igs.mha, .mhd or .igs.mhd");
+  }
+}
+
+// --- SequenceWriter
+
+SequenceWriter::SequenceWriter(const std::string& mhd_path, const Sequence& layout, int cv_type, int flush_every)
+    : path_(mhd_path), cv_type_(cv_type), flush_every_(flush_every) {
+  if (!ends_with(mhd_path, ".mhd")) throw InvalidArgument("path", "'" + mhd_path + "': SequenceWriter writes .mhd + .raw");
+  if (flush_every < 1) throw InvalidArgument("flush_every", "must be >= 1");
+  validate_layout(layout);
+  (void)met_type_of(cv_type);
+  meta_ = layout;
+  meta_.frames.clear();
+  const fs::path p(mhd_path);
+  raw_path_ = (p.parent_path() / (data_stem(p) + ".raw")).string();
+  raw_ = std::fopen(raw_path_.c_str(), "wb");
+  if (!raw_) throw FileError(raw_path_, std::string("cannot write: ") + std::strerror(errno));
+  write_atomically(path_, format_header_impl(meta_, cv_type_, meta_.frames, fs::path(raw_path_).filename().string(), -1));
+}
+
+SequenceWriter::~SequenceWriter() {
+  try {
+    close();
+  } catch (const std::exception& e) {
+    spdlog::error("{}: closing the sequence failed: {}", path_, e.what());
+  }
+}
+
+void SequenceWriter::append(const SequenceFrame& frame) {
+  if (!raw_) throw InvariantError(path_ + ": append() after close()");
+  const std::string what = "frame " + std::to_string(meta_.frames.size());
+  if (frame.image.cols != meta_.width || frame.image.rows != meta_.height)
+    throw InvalidArgument(what, "image must be " + std::to_string(meta_.width) + "x" + std::to_string(meta_.height));
+  if (frame.image.type() != cv_type_) throw InvalidArgument(what, "image type differs from the writer's type");
+  const cv::Mat m = frame.image.isContinuous() ? frame.image : frame.image.clone();
+  const std::size_t n = m.total() * m.elemSize();
+  if (std::fwrite(m.data, 1, n, raw_) != n) throw FileError(raw_path_, "write failed (disk full?)");
+  SequenceFrame meta = frame;
+  meta.image = cv::Mat();
+  meta_.frames.push_back(std::move(meta));
+  if (++since_flush_ >= static_cast<std::size_t>(flush_every_)) flush();
+}
+
+void SequenceWriter::flush() {
+  if (!raw_) return;
+  if (std::fflush(raw_) != 0) throw FileError(raw_path_, "flush failed (disk full?)");
+  ::fdatasync(fileno(raw_));
+  write_atomically(path_, format_header_impl(meta_, cv_type_, meta_.frames, fs::path(raw_path_).filename().string(), -1));
+  since_flush_ = 0;
+}
+
+void SequenceWriter::close() {
+  if (!raw_) return;
+  flush();
+  std::fclose(raw_);
+  raw_ = nullptr;
+}
+
+}  // namespace mcscan::ultrasound
