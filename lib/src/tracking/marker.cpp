@@ -314,9 +314,10 @@ void MarkerTracker::reset() {
 }
 
 MarkerDetection MarkerTracker::track(const cv::Mat& image) {
-  const cv::Mat grey = to_grey(image);
+  if (image.empty()) throw InvalidArgument("image", "is empty");
+  if (image.depth() != CV_8U) throw InvalidArgument("image", "must be 8-bit (got depth " + std::to_string(image.depth()) + ")");
   MarkerDetection det;
-  const cv::Rect full(0, 0, grey.cols, grey.rows);
+  const cv::Rect full(0, 0, image.cols, image.rows);
   std::vector<cv::Point2f> pts;
   bool ok = false;
 
@@ -339,7 +340,7 @@ MarkerDetection MarkerTracker::track(const cv::Mat& image) {
     box &= full;
     if (box.area() > 0) {
       det.search_rect = box;
-      ok = find_grid(grey(box), options_.pattern, detector_, pts);
+      ok = find_grid(to_grey(image(box)), options_.pattern, detector_, pts);  // convert the ROI only
       if (ok) {
         for (auto& p : pts) p += cv::Point2f(static_cast<float>(box.x), static_cast<float>(box.y));
         det.used_roi = true;
@@ -348,7 +349,7 @@ MarkerDetection MarkerTracker::track(const cv::Mat& image) {
   }
   if (!ok) {
     det.search_rect = full;
-    ok = find_grid(grey, options_.pattern, detector_, pts);
+    ok = find_grid(to_grey(image), options_.pattern, detector_, pts);
   }
   if (!ok) {
     reset();
