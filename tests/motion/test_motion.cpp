@@ -6,6 +6,8 @@
 #include "mcscan/core/error.h"
 #include "mcscan/motion/breathing_model.h"
 #include "mcscan/motion/fit.h"
+#include "mcscan/motion/online_update.h"
+#include <opencv2/calib3d.hpp>
 #include "mcscan/motion/pca.h"
 #include "mcscan/motion/trace.h"
 #include "mcscan_test.h"
@@ -229,3 +231,73 @@ TEST_P(RealBreathing, PeriodMatchesSpectrumWithin5Percent) {
 
 INSTANTIATE_TEST_SUITE_P(Shared, RealBreathing,
                          ::testing::Values("201205101522-LAC-1-N-138-6.csv", "201205181211-UAC-1-N-320-6.csv"));
+
+TEST(OnlineUpdate, PhaseErrorShrinksAfterUpdateWithPeriod2PercentOff) {
+  // Truth: tau 125 frames. The learned model has tau 2% too long; its phase drifts away.
+  BreathingModel tr = truth(125, 4, 0.6);
+  const double z_ref = tr.at_frame(0);
+  BreathingModel learned = tr;
+  learned.tau_frames = 125 * 1.02;
+  learned.z0_mm = tr.z0_mm - z_ref;  // learned relative to the reference frame
+  BreathingModel truth_rel = tr;
+  truth_rel.z0_mm = learned.z0_mm;
+
+  const cv::Matx33d K(800, 0, 360, 0, 800, 288, 0, 0, 1);
+  const Eigen::Vector3d dir = Eigen::Vector3d(0.2, -0.3, 1.0).normalized();
+  // A curved tissue patch around 120 mm in front of the camera.
+  std::vector<cv::Point3f> ref;
+  for (int i = -3; i <= 3; ++i)
+    for (int j = -3; j <= 3; ++j)
+      ref.emplace_back(4.0f * i, 3.0f * j, 120.0f + 0.05f * (i * i + j * j));
+  std::mt19937 rng(7);
+  std::normal_distribution<double> px(0.0, 0.2);
+  OnlinePhaseUpdater up(learned, dir, K);
+  const double t_end = 1000;
+  for (int t = 0; t <= t_end; ++t) {
+    const Eigen::Vector3d shift = dir * (tr.at_frame(t) - z_ref);
+    std::vector<cv::Point3f> now;
+    for (const auto& p : ref) now.emplace_back(p.x + float(shift.x()), p.y + float(shift.y()), p.z + float(shift.z()));
+    std::vector<cv::Point2f> img;
+    cv::projectPoints(now, cv::Vec3d::zeros(), cv::Vec3d::zeros(), K, cv::Mat(), img);
+    for (auto& q : img) q += cv::Point2f(float(px(rng)), float(px(rng)));
+    img[3] += cv::Point2f(25, -18);  // an outlier for RANSAC
+    const RegionPose pose = up.add_frame(t, img, ref);
+    ASSERT_TRUE(pose.found) << pose.message;
+    if (t % 100 == 0) {
+      EXPECT_NEAR(pose.z_mm, tr.at_frame(t) - z_ref, 0.25) << "frame " << t;
+    }
+  }
+  EXPECT_LE(up.window_size(), static_cast<std::size_t>(2 * learned.tau_frames) + 1);
+  const double t_check = t_end + 60;  // the next half cycle, predicted
+  const double before = std::abs(phase_error_rad(learned, truth_rel, t_check));
+  const PhaseUpdate u = up.update();
+  ASSERT_TRUE(u.converged) << u.message;
+  const double after = std::abs(phase_error_rad(u.model, truth_rel, t_check));
+  std::cout << "phase error before " << before << " rad, after " << after << " rad; rms " << u.rms_before_mm
+            << " -> " << u.rms_after_mm << " mm\n";
+  EXPECT_GT(before, 0.4);
+  EXPECT_LT(after, 0.35 * before);
+  EXPECT_LT(u.rms_after_mm, 0.5 * u.rms_before_mm);
+  EXPECT_EQ(u.model.tau_frames, learned.tau_frames) << "only phi may change";
+  EXPECT_EQ(u.model.b_mm, learned.b_mm);
+  // Predicted vs true motion over the next cycle.
+  double err_before = 0, err_after = 0;
+  for (int t = t_end; t < t_end + 125; ++t) {
+    err_before = std::max(err_before, std::abs(learned.at_frame(t) - truth_rel.at_frame(t)));
+    err_after = std::max(err_after, std::abs(u.model.at_frame(t) - truth_rel.at_frame(t)));
+  }
+  EXPECT_LT(err_after, 0.5 * err_before);
+}
+
+TEST(OnlineUpdate, RejectsTooFewPointsAndShortWindow) {
+  BreathingModel m = truth();
+  OnlinePhaseUpdater up(m, Eigen::Vector3d::UnitZ(), cv::Matx33d(800, 0, 360, 0, 800, 288, 0, 0, 1));
+  const RegionPose p = up.add_frame(0, {{1, 2}, {3, 4}}, {{0, 0, 100}, {1, 0, 100}});
+  EXPECT_FALSE(p.found);
+  EXPECT_THAT(p.message, ::testing::HasSubstr("need >= 6"));
+  EXPECT_THROW(up.add_frame(1, {{1, 2}}, {}), InvalidArgument);
+  const PhaseUpdate u = up.update();
+  EXPECT_FALSE(u.converged);
+  EXPECT_FALSE(u.message.empty());
+  EXPECT_THROW(OnlinePhaseUpdater(m, Eigen::Vector3d::Zero(), cv::Matx33d::eye()), InvalidArgument);
+}

@@ -1,0 +1,90 @@
+#pragma once
+// §2.1, "Online Motion Update": during scanning a user-chosen tissue region is tracked (2D points
+// in the current left image with their 3D reference positions), its pose is solved by
+// cv::solvePnPRansac, and the region's displacement along the learned principal direction over
+// the last two cycles is used to re-estimate the phase phi only (Ceres), correcting the drift
+// that a slightly wrong period tau causes.
+#include <Eigen/Core>
+#include <Eigen/Geometry>
+#include <deque>
+#include <opencv2/core.hpp>
+#include <string>
+#include <vector>
+
+#include "mcscan/motion/breathing_model.h"
+
+namespace mcscan::motion {
+
+struct OnlineUpdateSettings {
+  double cycles_kept = 2.0;          // window: samples of the last cycles_kept * tau frames
+  double min_window_cycles = 1.0;    // update() needs at least this much time span (cycles)
+  int min_samples = 10;              // ... and at least this many samples
+  double ransac_reprojection_px = 2.0;  // solvePnPRansac inlier threshold (px)
+  int ransac_iterations = 200;       // solvePnPRansac iterations
+  int min_points = 6;                // fewer tracked points (or PnP inliers) than this: frame skipped
+  int max_iterations = 50;           // Levenberg-Marquardt iterations for phi
+
+  /// Throws InvalidArgument naming the field.
+  void validate() const;
+};
+
+/// The region pose of one frame.
+struct RegionPose {
+  bool found = false;
+  std::string message;
+  Eigen::Isometry3d now_from_reference = Eigen::Isometry3d::Identity();  // camera frame, mm
+  int inliers = 0;
+  Eigen::Vector3d displacement_mm = Eigen::Vector3d::Zero();  // centroid now - centroid at reference
+  double z_mm = 0.0;  // direction . displacement: the Eq. (1) coordinate of this frame
+};
+
+struct PhaseUpdate {
+  bool converged = false;
+  std::string message;
+  BreathingModel model;      // the corrected model (only phi changed); the old one if not converged
+  double phi_before_rad = 0.0;
+  double phi_after_rad = 0.0;
+  double rms_before_mm = NAN;  // RMS of the window against the old / new model
+  double rms_after_mm = NAN;
+  std::size_t samples = 0;
+};
+
+class OnlinePhaseUpdater {
+ public:
+  /// `learned`: the model fitted before scanning (its z is direction_cam . (P_t - P_0), P_0 the
+  /// reference frame of the reference positions passed to add_frame). K, dist: left camera.
+  OnlinePhaseUpdater(const BreathingModel& learned, const Eigen::Vector3d& direction_cam, const cv::Matx33d& K,
+                     const cv::Mat& dist = cv::Mat(), const OnlineUpdateSettings& settings = {});
+
+  /// One frame at time t_frames (same clock as the model): tracked 2D points (px, current left
+  /// image, distorted as captured) and their 3D reference positions (camera frame, mm). The pose
+  /// is solved with cv::solvePnPRansac; a frame with too few points/inliers is not kept (found =
+  /// false with the reason). Throws InvalidArgument on size mismatch or non-finite input.
+  RegionPose add_frame(double t_frames, const std::vector<cv::Point2f>& image_points_px,
+                       const std::vector<cv::Point3f>& reference_points_cam_mm);
+  /// Adds an Eq. (1) coordinate directly (e.g. from the stereo displacement).
+  void add_sample(double t_frames, double z_mm);
+
+  /// Re-estimates phi only from the window (scan over [0, pi), then Levenberg-Marquardt) and,
+  /// when it converged, replaces the model's phi.
+  PhaseUpdate update();
+
+  const BreathingModel& model() const { return model_; }
+  const Eigen::Vector3d& direction_cam() const { return direction_; }
+  std::size_t window_size() const { return window_.size(); }
+
+ private:
+  void trim();
+  BreathingModel model_;
+  Eigen::Vector3d direction_;
+  cv::Matx33d K_;
+  cv::Mat dist_;
+  OnlineUpdateSettings s_;
+  std::deque<std::pair<double, double>> window_;  // (t_frames, z_mm)
+};
+
+/// Wrapped difference of the Eq. (1) phase arguments (pi t / tau - phi) of two models at t, in
+/// (-pi/2, pi/2] (the model repeats every pi): the phase error of `a`'s prediction against `b`.
+double phase_error_rad(const BreathingModel& a, const BreathingModel& b, double t_frames);
+
+}  // namespace mcscan::motion

@@ -1,0 +1,184 @@
+#include "mcscan/motion/online_update.h"
+
+#include <ceres/ceres.h>
+
+#include <cmath>
+#include <fmt/format.h>
+#include <opencv2/calib3d.hpp>
+
+#include "mcscan/core/error.h"
+
+namespace mcscan::motion {
+
+void OnlineUpdateSettings::validate() const {
+  if (!(cycles_kept > 0)) throw InvalidArgument("cycles_kept", "must be > 0");
+  if (!(min_window_cycles > 0 && min_window_cycles <= cycles_kept))
+    throw InvalidArgument("min_window_cycles", "must be in (0, cycles_kept]");
+  if (min_samples < 3) throw InvalidArgument("min_samples", "must be >= 3");
+  if (!(ransac_reprojection_px > 0)) throw InvalidArgument("ransac_reprojection_px", "must be > 0");
+  if (ransac_iterations < 1) throw InvalidArgument("ransac_iterations", "must be >= 1");
+  if (min_points < 4) throw InvalidArgument("min_points", "must be >= 4 (PnP)");
+  if (max_iterations < 1) throw InvalidArgument("max_iterations", "must be >= 1");
+}
+
+namespace {
+struct PhaseResidual {
+  PhaseResidual(double t, double z, const BreathingModel& m) : t_(t), z_(z), m_(m) {}
+  template <typename T>
+  bool operator()(const T* phi, T* r) const {
+    r[0] = breathing_eq1(T(t_), T(m_.z0_mm), T(m_.b_mm), T(m_.tau_frames), phi[0], m_.n) - T(z_);
+    return true;
+  }
+  double t_, z_;
+  BreathingModel m_;
+};
+
+double wrap_pi(double phi) {
+  double w = std::fmod(phi, M_PI);
+  return w < 0 ? w + M_PI : w;
+}
+}  // namespace
+
+double phase_error_rad(const BreathingModel& a, const BreathingModel& b, double t) {
+  double d = (M_PI * t / a.tau_frames - a.phi_rad) - (M_PI * t / b.tau_frames - b.phi_rad);
+  d = std::fmod(d, M_PI);
+  if (d > M_PI / 2) d -= M_PI;
+  if (d <= -M_PI / 2) d += M_PI;
+  return d;
+}
+
+OnlinePhaseUpdater::OnlinePhaseUpdater(const BreathingModel& learned, const Eigen::Vector3d& direction_cam,
+                                       const cv::Matx33d& K, const cv::Mat& dist,
+                                       const OnlineUpdateSettings& settings)
+    : model_(learned), K_(K), dist_(dist.clone()), s_(settings) {
+  learned.validate();
+  s_.validate();
+  if (!direction_cam.allFinite() || direction_cam.norm() < 1e-9)
+    throw InvalidArgument("direction_cam", "must be a finite non-zero vector");
+  direction_ = direction_cam.normalized();
+  for (int i = 0; i < 9; ++i)
+    if (!std::isfinite(K_.val[i])) throw InvalidArgument("K", "must be finite");
+  if (!(K_(0, 0) > 0 && K_(1, 1) > 0)) throw InvalidArgument("K", "focal lengths must be > 0");
+}
+
+RegionPose OnlinePhaseUpdater::add_frame(double t, const std::vector<cv::Point2f>& img,
+                                         const std::vector<cv::Point3f>& ref) {
+  if (img.size() != ref.size())
+    throw InvalidArgument("image_points_px", fmt::format("{} image points but {} reference points", img.size(), ref.size()));
+  if (!std::isfinite(t)) throw InvalidArgument("t_frames", "must be finite");
+  RegionPose out;
+  if (static_cast<int>(img.size()) < s_.min_points) {
+    out.message = fmt::format("{} tracked points, need >= {}", img.size(), s_.min_points);
+    return out;
+  }
+  cv::Mat rvec, tvec;
+  std::vector<int> inliers;
+  const bool ok = cv::solvePnPRansac(ref, img, K_, dist_, rvec, tvec, false, s_.ransac_iterations,
+                                     static_cast<float>(s_.ransac_reprojection_px), 0.99, inliers, cv::SOLVEPNP_EPNP);
+  out.inliers = static_cast<int>(inliers.size());
+  if (!ok || out.inliers < s_.min_points) {
+    out.message = fmt::format("solvePnPRansac found {} inliers of {} points, need >= {}", out.inliers, img.size(), s_.min_points);
+    return out;
+  }
+  // Refine on the inliers (Levenberg-Marquardt) and check the reprojection.
+  std::vector<cv::Point3f> ref_in;
+  std::vector<cv::Point2f> img_in;
+  for (int i : inliers) { ref_in.push_back(ref[i]); img_in.push_back(img[i]); }
+  cv::solvePnPRefineLM(ref_in, img_in, K_, dist_, rvec, tvec);
+  std::vector<cv::Point2f> reproj;
+  cv::projectPoints(ref_in, rvec, tvec, K_, dist_, reproj);
+  double e2 = 0;
+  for (std::size_t i = 0; i < reproj.size(); ++i) {
+    const cv::Point2f d = reproj[i] - img_in[i];
+    e2 += d.dot(d);
+  }
+  const double rms_px = std::sqrt(e2 / static_cast<double>(reproj.size()));
+  if (!(rms_px <= s_.ransac_reprojection_px)) {
+    out.message = fmt::format("PnP reprojection RMS {:.2f} px over {} inliers exceeds {:.2f} px", rms_px, reproj.size(),
+                              s_.ransac_reprojection_px);
+    return out;
+  }
+  cv::Matx33d R;
+  cv::Rodrigues(rvec, R);
+  Eigen::Matrix3d Re;
+  for (int r = 0; r < 3; ++r)
+    for (int c = 0; c < 3; ++c) Re(r, c) = R(r, c);
+  out.now_from_reference.linear() = Re;
+  out.now_from_reference.translation() = Eigen::Vector3d(tvec.at<double>(0), tvec.at<double>(1), tvec.at<double>(2));
+  Eigen::Vector3d c = Eigen::Vector3d::Zero();
+  for (int i : inliers) c += Eigen::Vector3d(ref[i].x, ref[i].y, ref[i].z);
+  c /= static_cast<double>(inliers.size());
+  out.displacement_mm = out.now_from_reference * c - c;
+  out.z_mm = direction_.dot(out.displacement_mm);
+  out.found = out.displacement_mm.allFinite();
+  if (!out.found) {
+    out.message = "PnP pose is not finite";
+    return out;
+  }
+  add_sample(t, out.z_mm);
+  return out;
+}
+
+void OnlinePhaseUpdater::add_sample(double t, double z) {
+  if (!std::isfinite(t) || !std::isfinite(z)) throw InvalidArgument("sample", "t and z must be finite");
+  if (!window_.empty() && t <= window_.back().first)
+    throw InvalidArgument("t_frames", fmt::format("must increase ({} after {})", t, window_.back().first));
+  window_.emplace_back(t, z);
+  trim();
+}
+
+void OnlinePhaseUpdater::trim() {
+  const double keep = s_.cycles_kept * model_.tau_frames;
+  while (!window_.empty() && window_.back().first - window_.front().first > keep) window_.pop_front();
+}
+
+PhaseUpdate OnlinePhaseUpdater::update() {
+  PhaseUpdate u;
+  u.model = model_;
+  u.phi_before_rad = u.phi_after_rad = model_.phi_rad;
+  u.samples = window_.size();
+  const double span = window_.empty() ? 0.0 : window_.back().first - window_.front().first;
+  if (static_cast<int>(window_.size()) < s_.min_samples || span < s_.min_window_cycles * model_.tau_frames) {
+    u.message = fmt::format("window holds {} samples over {:.1f} frames; need >= {} samples over {:.1f} frames",
+                            window_.size(), span, s_.min_samples, s_.min_window_cycles * model_.tau_frames);
+    return u;
+  }
+  auto rms_of = [&](double phi) {
+    BreathingModel m = model_;
+    m.phi_rad = phi;
+    double s = 0;
+    for (const auto& [t, z] : window_) s += std::pow(m.at_frame(t) - z, 2);
+    return std::sqrt(s / static_cast<double>(window_.size()));
+  };
+  u.rms_before_mm = rms_of(model_.phi_rad);
+  double phi = model_.phi_rad, best = u.rms_before_mm;
+  for (int i = 0; i < 90; ++i) {  // scan, then refine: the cost has a local minimum per pi/n
+    const double p = M_PI * i / 90.0;
+    const double r = rms_of(p);
+    if (r < best) { best = r; phi = p; }
+  }
+  ceres::Problem problem;
+  for (const auto& [t, z] : window_)
+    problem.AddResidualBlock(new ceres::AutoDiffCostFunction<PhaseResidual, 1, 1>(new PhaseResidual(t, z, model_)),
+                             nullptr, &phi);
+  ceres::Solver::Options opt;
+  opt.trust_region_strategy_type = ceres::LEVENBERG_MARQUARDT;
+  opt.linear_solver_type = ceres::DENSE_QR;
+  opt.max_num_iterations = s_.max_iterations;
+  opt.logging_type = ceres::SILENT;
+  opt.num_threads = 1;
+  ceres::Solver::Summary sum;
+  ceres::Solve(opt, &problem, &sum);
+  if (!sum.IsSolutionUsable() || !std::isfinite(phi)) {
+    u.message = "phase refinement failed: " + sum.message;
+    return u;
+  }
+  u.rms_after_mm = rms_of(phi);
+  u.phi_after_rad = wrap_pi(phi);
+  model_.phi_rad = u.phi_after_rad;
+  u.model = model_;
+  u.converged = true;
+  return u;
+}
+
+}  // namespace mcscan::motion
