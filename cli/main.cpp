@@ -17,6 +17,10 @@ using mcscan::cli::Command;
 const Command kCommands[] = {
     {"simulate", "Simulate recordings (stereo endoscope video, ultrasound) with exact ground truth",
      mcscan::cli::setup_simulate},
+    {"evaluate", "Batch evaluation from a manifest: the paper's tables, CSV/Markdown, an HTML report",
+     mcscan::cli::setup_evaluate},
+    {"compare", "Compare a tumour mesh with the CT ground truth (location, diameter, Hausdorff, Dice)",
+     mcscan::cli::setup_compare},
 };
 
 std::string commands_text() {

@@ -1,0 +1,50 @@
+#pragma once
+// Reconstructed tumour vs. CT ground truth (paper Table 2): location error (centroid distance),
+// diameter error (equivalent-sphere diameter from the volume; principal extents too), symmetric
+// Hausdorff and mean surface distance, both volumes and the Dice of the enclosed volumes.
+#include <optional>
+#include <string>
+#include <vector>
+
+#include "mcscan/reconstruction/mesh.h"
+
+namespace mcscan::reconstruction {
+
+struct CompareOptions {
+  Eigen::Isometry3d cam_from_ct = Eigen::Isometry3d::Identity();  // applied after scaling (mm)
+  double ct_scale_to_mm = 1.0;      // 1000 when the CT mesh file is in metres
+  double mesh_scale_to_mm = 1.0;
+  double sample_spacing_mm = 0.0;   // surface sampling for distances; 0: largest extent / 80
+  double voxel_mm = 0.0;            // Dice grid; 0: about 3e5 voxels over the union bounding box
+  double max_plausible_mm = 300.0;  // larger tumours get a units warning
+  void validate() const;
+};
+
+struct CompareResult {
+  bool closed = false;     // the reconstructed mesh
+  bool ct_closed = false;  // the CT mesh
+  Eigen::Vector3d centroid = Eigen::Vector3d::Zero(), ct_centroid = Eigen::Vector3d::Zero();  // cam, mm
+  double location_error_mm = 0.0;  // volume centroids when both closed, else area centroids
+  std::optional<double> diameter_mm, ct_diameter_mm, diameter_error_mm;  // |d - d_ct|
+  std::optional<double> volume_mm3, ct_volume_mm3, dice;
+  Eigen::Vector3d extents_mm = Eigen::Vector3d::Zero(), ct_extents_mm = Eigen::Vector3d::Zero();
+  double hausdorff_mm = 0.0, mean_surface_distance_mm = 0.0;
+  double sample_spacing_mm = 0.0, voxel_mm = 0.0;
+  std::vector<std::string> warnings;
+};
+
+/// Throws InvalidArgument on invalid meshes, and on sizes so different (x20) that the units must
+/// be wrong (field "units").
+CompareResult compare(const Mesh& mesh, const Mesh& ct, const CompareOptions& opt = {});
+
+/// JSON with the keys location_error_mm, diameter_error_mm, diameter_mm, ct_diameter_mm,
+/// hausdorff_mm, mean_surface_distance_mm, volume_mm3, ct_volume_mm3, dice, closed (null when a
+/// metric needs a volume that an open mesh does not have), and more.
+std::string to_json(const CompareResult& r);
+
+/// A rigid 4x4 transform from a text file: 16 numbers, row-major, in any layout (plain text, a
+/// JSON or YAML list; non-numeric tokens such as keys are ignored). Throws FileError naming the
+/// file if it does not hold exactly 16 numbers or the matrix is not rigid.
+Eigen::Isometry3d read_transform_file(const std::string& path);
+
+}  // namespace mcscan::reconstruction

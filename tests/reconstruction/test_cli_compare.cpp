@@ -1,0 +1,45 @@
+#include <cstdlib>
+#include <fstream>
+#include <nlohmann/json.hpp>
+
+#include "mcscan/reconstruction/loft.h"
+#include "mcscan/reconstruction/mesh.h"
+#include "mcscan_test.h"
+#include "synthetic.h"
+
+namespace mcscan::reconstruction {
+namespace {
+
+int run(const std::string& args) { return WEXITSTATUS(std::system((test::mcscan_bin() + " " + args).c_str())); }
+
+TEST(CliCompare, WritesTheDocumentedJson) {
+  test::TempDir dir;
+  const Mesh ct = loft(test::ellipsoid_slices(5, 4, 6, -5.8, 5.8, 30, 200), {64});
+  Mesh ct_m = ct;
+  for (auto& v : ct_m.vertices) v /= 1000.0;
+  write_mesh((dir / "ct.glb").string(), ct_m);
+  // cam_from_ct: translation (1, 2, 3) mm; the reconstruction sits there, 0.5 mm further along y.
+  std::ofstream((dir / "ct_to_cam.txt").string()) << "1 0 0 1\n0 1 0 2\n0 0 1 3\n0 0 0 1\n";
+  write_mesh((dir / "rec.stl").string(), transformed(ct, geometry::make_translation({1, 2.5, 3})));
+  ASSERT_EQ(run("compare " + (dir / "rec.stl").string() + " --ct " + (dir / "ct.glb").string() + " --ct-to-cam " +
+                (dir / "ct_to_cam.txt").string() + " --units m --json " + (dir / "r.json").string()),
+            0);
+  const auto j = nlohmann::json::parse(std::ifstream((dir / "r.json").string()));
+  EXPECT_NEAR(j["location_error_mm"].get<double>(), 0.5, 1e-3);
+  EXPECT_NEAR(j["diameter_error_mm"].get<double>(), 0.0, 1e-3);
+  EXPECT_NEAR(j["hausdorff_mm"].get<double>(), 0.5, 0.05);
+  EXPECT_TRUE(j["closed"].get<bool>());
+  EXPECT_GT(j["dice"].get<double>(), 0.85);
+  // Without --units m the sizes differ by 1000: a clear error, exit code 1.
+  EXPECT_EQ(run("compare " + (dir / "rec.stl").string() + " --ct " + (dir / "ct.glb").string() + " 2>/dev/null"), 1);
+  // Unreadable mesh and bad transform file.
+  std::ofstream((dir / "bad.stl").string()) << "solid nothing\n";
+  EXPECT_EQ(run("compare " + (dir / "bad.stl").string() + " --ct " + (dir / "ct.glb").string() + " 2>/dev/null"), 1);
+  std::ofstream((dir / "bad.txt").string()) << "1 2 3\n";
+  EXPECT_EQ(run("compare " + (dir / "rec.stl").string() + " --ct " + (dir / "ct.glb").string() +
+                " --units m --ct-to-cam " + (dir / "bad.txt").string() + " 2>/dev/null"),
+            1);
+}
+
+}  // namespace
+}  // namespace mcscan::reconstruction

@@ -1,0 +1,97 @@
+#include <nlohmann/json.hpp>
+
+#include "mcscan/core/error.h"
+#include "mcscan/reconstruction/compare.h"
+#include "mcscan/reconstruction/loft.h"
+#include "mcscan_test.h"
+#include "synthetic.h"
+
+namespace mcscan::reconstruction {
+namespace {
+
+Mesh ellipsoid(double a, double b, double c, const Eigen::Isometry3d& pose = Eigen::Isometry3d::Identity()) {
+  return loft(test::ellipsoid_slices(a, b, c, -0.97 * c, 0.97 * c, 49, 300, pose), {96});
+}
+
+TEST(Compare, IdenticalMeshesAgree) {
+  const Mesh m = ellipsoid(6, 5, 8);
+  const CompareResult r = compare(m, m);
+  EXPECT_TRUE(r.closed);
+  EXPECT_NEAR(r.location_error_mm, 0.0, 1e-9);
+  EXPECT_NEAR(*r.diameter_error_mm, 0.0, 1e-9);
+  EXPECT_NEAR(r.hausdorff_mm, 0.0, 1e-6);
+  EXPECT_GT(*r.dice, 0.999);
+}
+
+TEST(Compare, KnownOffsetScaleAndRegistration) {
+  // CT: a sphere of radius 5 mm in metres, registered by cam_from_ct; reconstruction: radius 5.5,
+  // 1.2 mm off along x in cam.
+  const auto cam_from_ct = geometry::make_isometry({0.1, 0.2, 0.3}, {10, 20, 30});
+  Mesh ct = ellipsoid(5, 5, 5);
+  for (auto& v : ct.vertices) v /= 1000.0;
+  const Mesh rec = ellipsoid(5.5, 5.5, 5.5, geometry::make_translation(cam_from_ct * Eigen::Vector3d(1.2, 0, 0)));
+  CompareOptions opt;
+  opt.cam_from_ct = cam_from_ct;
+  opt.ct_scale_to_mm = 1000.0;
+  const CompareResult r = compare(rec, ct, opt);
+  EXPECT_NEAR(r.location_error_mm, 1.2, 0.01);
+  EXPECT_NEAR(*r.ct_diameter_mm, 10.0, 0.1);  // truncated caps: slightly smaller than 10
+  EXPECT_NEAR(*r.diameter_error_mm, 1.0, 0.05);
+  // Spheres r=5 and r=5.5, centres 1.2 apart: Hausdorff = 1.2 + 0.5 (far side).
+  EXPECT_NEAR(r.hausdorff_mm, 1.7, 0.1);
+  EXPECT_GT(r.mean_surface_distance_mm, 0.5);
+  EXPECT_LT(r.mean_surface_distance_mm, 1.7);
+  // Dice of two balls: exact lens volume.
+  const double R1 = 5.5, R2 = 5.0, dd = 1.2;
+  const double lens = M_PI * std::pow(R1 + R2 - dd, 2) *
+                      (dd * dd + 2 * dd * R2 - 3 * R2 * R2 + 2 * dd * R1 + 6 * R1 * R2 - 3 * R1 * R1) / (12 * dd);
+  const double dice = 2 * lens / (4.0 / 3 * M_PI * (R1 * R1 * R1 + R2 * R2 * R2));
+  EXPECT_NEAR(*r.dice, dice, 0.02);
+  const auto j = nlohmann::json::parse(to_json(r));
+  for (const char* key : {"location_error_mm", "diameter_error_mm", "diameter_mm", "ct_diameter_mm", "hausdorff_mm",
+                          "mean_surface_distance_mm", "volume_mm3", "ct_volume_mm3", "dice", "closed"})
+    EXPECT_TRUE(j.contains(key)) << key;
+  EXPECT_TRUE(j["closed"].get<bool>());
+}
+
+TEST(Compare, OpenMeshGetsVolumeFreeMetricsOnly) {
+  Mesh rec = ellipsoid(6, 5, 8);
+  rec.triangles.resize(rec.triangles.size() - 40);
+  const CompareResult r = compare(rec, ellipsoid(6, 5, 8));
+  EXPECT_FALSE(r.closed);
+  EXPECT_TRUE(r.ct_closed);
+  EXPECT_FALSE(r.volume_mm3);
+  EXPECT_FALSE(r.diameter_error_mm);
+  EXPECT_FALSE(r.dice);
+  EXPECT_LT(r.hausdorff_mm, 0.5);
+  EXPECT_FALSE(r.warnings.empty());
+  const auto j = nlohmann::json::parse(to_json(r));
+  EXPECT_FALSE(j["closed"].get<bool>());
+  EXPECT_TRUE(j["dice"].is_null());
+  EXPECT_TRUE(j["hausdorff_mm"].is_number());
+}
+
+TEST(Compare, UnitsThatMakeNoSense) {
+  Mesh ct = ellipsoid(5, 5, 5);
+  for (auto& v : ct.vertices) v /= 1000.0;  // metres, but read as mm
+  try {
+    compare(ellipsoid(5, 5, 5), ct);
+    FAIL() << "expected InvalidArgument";
+  } catch (const InvalidArgument& e) {
+    EXPECT_EQ(e.field(), "units");
+  }
+  // A 2 m "tumour" compared with itself: a warning, not a silent number.
+  const Mesh huge = ellipsoid(1000, 1000, 1000);
+  CompareOptions opt;
+  opt.voxel_mm = 50.0;
+  const CompareResult r = compare(huge, huge, opt);
+  ASSERT_FALSE(r.warnings.empty());
+  EXPECT_NE(r.warnings[0].find("units"), std::string::npos);
+  EXPECT_THROW(compare(Mesh{}, ct), InvalidArgument);
+  CompareOptions bad;
+  bad.ct_scale_to_mm = -1;
+  EXPECT_THROW(compare(huge, huge, bad), InvalidArgument);
+}
+
+}  // namespace
+}  // namespace mcscan::reconstruction
