@@ -1,0 +1,648 @@
+// Running evaluation experiments as child mcscan processes (fork/exec), with per-experiment
+// result.json, resume by definition hash, shards, and aggregation (docs/evaluation.md).
+#include <fcntl.h>
+#include <fnmatch.h>
+#include <signal.h>
+#include <sys/wait.h>
+#include <unistd.h>
+#include <yaml-cpp/yaml.h>
+
+#include <atomic>
+#include <chrono>
+#include <cmath>
+#include <cstring>
+#include <ctime>
+#include <deque>
+#include <filesystem>
+#include <fstream>
+#include <mutex>
+#include <sstream>
+#include <thread>
+
+#include "mcscan/core/error.h"
+#include "mcscan/core/version.h"
+#include "mcscan/pipeline/evaluate.h"
+#include "mcscan/pipeline/evaluate_report.h"
+
+namespace fs = std::filesystem;
+using nlohmann::json;
+
+namespace mcscan::pipeline {
+namespace {
+
+double now_s() {
+  using namespace std::chrono;
+  return duration<double>(steady_clock::now().time_since_epoch()).count();
+}
+
+std::string utc_now() {
+  const std::time_t t = std::time(nullptr);
+  char buf[32];
+  std::strftime(buf, sizeof buf, "%Y-%m-%dT%H:%M:%SZ", std::gmtime(&t));
+  return buf;
+}
+
+std::string num(double v) {
+  char buf[32];
+  std::snprintf(buf, sizeof buf, "%g", v);
+  return buf;
+}
+
+std::string replace_all(std::string s, const std::string& from, const std::string& to) {
+  for (std::size_t p = 0; (p = s.find(from, p)) != std::string::npos; p += to.size()) s.replace(p, from.size(), to);
+  return s;
+}
+
+// Default flags of a step; a flag the manifest's args give again is dropped from the defaults.
+struct Flag {
+  std::string name, value;  // value empty: bare flag
+  bool bare = false;
+};
+
+std::vector<std::string> assemble(std::vector<std::string> head, const std::vector<Flag>& defaults,
+                                  const std::vector<std::string>& extra, const std::string& work) {
+  std::vector<std::string> out = std::move(head);
+  for (const auto& f : defaults) {
+    if (std::find(extra.begin(), extra.end(), f.name) != extra.end()) continue;
+    out.push_back(f.name);
+    if (!f.bare) out.push_back(f.value);
+  }
+  for (const auto& a : extra) out.push_back(replace_all(a, "{work}", work));
+  return out;
+}
+
+std::vector<Flag> sim_flags(const SimulatedSource& s, const std::string& work) {
+  std::vector<Flag> f{{"--scene", s.scene}, {"--profile", std::to_string(s.profile)}, {"--axis", s.axis},
+                      {"--seconds", num(s.seconds)}, {"--seed", std::to_string(s.seed)}};
+  for (const auto& [k, v] : s.options) {
+    const std::string name = k.rfind("--", 0) == 0 ? k : "--" + k;
+    if (v == "false") continue;
+    if (v == "true") f.push_back({name, "", true});
+    else f.push_back({name, replace_all(v, "{work}", work)});
+  }
+  return f;
+}
+
+const std::vector<std::string>& args_of(const Experiment& e, const std::string& step) {
+  static const std::vector<std::string> none;
+  const auto it = e.args.find(step);
+  return it == e.args.end() ? none : it->second;
+}
+
+std::string work_path(const std::string& p, const std::string& work) { return replace_all(p, "{work}", work); }
+
+}  // namespace
+
+std::vector<Step> plan_steps(const Experiment& e, const std::string& work_dir) {
+  const fs::path w(work_dir);
+  std::vector<Step> steps;
+  auto simulate = [&](const char* what, std::vector<Flag> extra_defaults, const std::string& out) {
+    std::vector<Flag> f = sim_flags(*e.simulate, work_dir);
+    for (auto& x : extra_defaults) f.push_back(x);
+    f.push_back({"--out", out});
+    steps.push_back({"simulate", assemble({"simulate", what}, f, args_of(e, "simulate"), work_dir)});
+  };
+  switch (e.kind) {
+    case ExperimentKind::FitMotion: {
+      std::string rec = e.input;
+      if (e.simulate) {
+        rec = (w / "recording").string();
+        simulate("recording", {}, rec);
+      }
+      std::vector<std::string> head{"fit-motion"};
+      if (e.input_is_trace) head.push_back("--trace");
+      head.push_back(rec);
+      steps.push_back({"fit-motion", assemble(head, {{"--json", (w / "fit.json").string()}, {"--csv", (w / "trace.csv").string()}},
+                                              args_of(e, "fit-motion"), work_dir)});
+      break;
+    }
+    case ExperimentKind::Ncc: {
+      std::string seq = e.input;
+      if (e.simulate) {
+        seq = (w / "sequence.igs.mha").string();
+        simulate("ultrasound", {{"--mode", e.compensation ? "compensated" : "static"}}, seq);
+      }
+      steps.push_back({"ncc", assemble({"ncc", seq},
+                                       {{"--reference", "exhale"}, {"--json", (w / "ncc.json").string()}, {"--csv", (w / "ncc.csv").string()}},
+                                       args_of(e, "ncc"), work_dir)});
+      break;
+    }
+    case ExperimentKind::Tumour: {
+      std::string seq = e.input;
+      if (e.simulate) {
+        seq = (w / "sequence.igs.mha").string();
+        simulate("ultrasound", {{"--mode", "compensated"}}, seq);
+      }
+      const std::string contours = (w / "contours.json").string(), mesh = (w / "tumour.stl").string();
+      steps.push_back({"segment", assemble({"segment", seq}, {{"--out", contours}}, args_of(e, "segment"), work_dir)});
+      steps.push_back({"mesh", assemble({"mesh", seq}, {{"--contours", contours}, {"--out", mesh}, {"--json", (w / "mesh.json").string()}},
+                                        args_of(e, "mesh"), work_dir)});
+      std::vector<Flag> cf{{"--ct", work_path(e.truth.ct_mesh, work_dir)}};
+      if (!e.truth.ct_from_cam.empty()) cf.push_back({"--ct-to-cam", work_path(e.truth.ct_from_cam, work_dir)});
+      cf.push_back({"--json", (w / "compare.json").string()});
+      steps.push_back({"compare", assemble({"compare", mesh}, cf, args_of(e, "compare"), work_dir)});
+      break;
+    }
+    case ExperimentKind::Session: {
+      if (e.simulate) {
+        std::vector<Flag> f = sim_flags(*e.simulate, work_dir);
+        if (!e.compensation) f.push_back({"--no-compensation", "", true});
+        f.push_back({"--out", (w / "session").string()});
+        std::vector<std::string> extra = args_of(e, "live");
+        for (const auto& a : args_of(e, "simulate")) extra.push_back(a);
+        steps.push_back({"live", assemble({"live"}, f, extra, work_dir)});
+      }
+      break;
+    }
+  }
+  return steps;
+}
+
+namespace {
+
+struct ChildResult {
+  int exit_code = -1;
+  int signal = 0;
+  bool timed_out = false;
+  bool exec_failed = false;
+  double seconds = 0.0;
+};
+
+// fork/exec of `exe args...`, stdout+stderr appended to `log`, stdin from /dev/null.
+ChildResult run_child(const std::string& exe, const std::vector<std::string>& args, const std::string& log, double timeout_s) {
+  std::vector<std::string> argv_s{"mcscan"};
+  argv_s.insert(argv_s.end(), args.begin(), args.end());
+  std::vector<char*> argv;
+  for (auto& a : argv_s) argv.push_back(a.data());
+  argv.push_back(nullptr);
+  const int log_fd = ::open(log.c_str(), O_WRONLY | O_CREAT | O_APPEND | O_CLOEXEC, 0644);
+  if (log_fd < 0) throw FileError(log, std::string("cannot write the experiment log: ") + std::strerror(errno));
+  const int null_fd = ::open("/dev/null", O_RDONLY | O_CLOEXEC);
+  ChildResult r;
+  const double t0 = now_s();
+  const pid_t pid = ::fork();
+  if (pid < 0) {
+    ::close(log_fd);
+    if (null_fd >= 0) ::close(null_fd);
+    throw InvariantError(std::string("fork failed: ") + std::strerror(errno));
+  }
+  if (pid == 0) {  // child: only async-signal-safe calls until exec
+    if (null_fd >= 0) ::dup2(null_fd, STDIN_FILENO);
+    ::dup2(log_fd, STDOUT_FILENO);
+    ::dup2(log_fd, STDERR_FILENO);
+    ::execv(exe.c_str(), argv.data());
+    const char msg[] = "mcscan evaluate: exec failed\n";
+    [[maybe_unused]] auto n = ::write(STDERR_FILENO, msg, sizeof msg - 1);
+    ::_exit(127);
+  }
+  ::close(log_fd);
+  if (null_fd >= 0) ::close(null_fd);
+  int status = 0;
+  for (;;) {
+    const pid_t w = ::waitpid(pid, &status, WNOHANG);
+    if (w == pid) break;
+    if (w < 0 && errno != EINTR) break;
+    if (now_s() - t0 > timeout_s && !r.timed_out) {
+      r.timed_out = true;
+      ::kill(pid, SIGKILL);
+    }
+    std::this_thread::sleep_for(std::chrono::milliseconds(20));
+  }
+  r.seconds = now_s() - t0;
+  if (WIFEXITED(status)) {
+    r.exit_code = WEXITSTATUS(status);
+    r.exec_failed = r.exit_code == 127;
+  } else if (WIFSIGNALED(status)) {
+    r.signal = WTERMSIG(status);
+  }
+  return r;
+}
+
+// The last error-looking line of a log (for the failure message).
+std::string last_error_line(const std::string& log) {
+  std::ifstream f(log);
+  std::string line, last, last_err;
+  while (std::getline(f, line)) {
+    if (line.empty() || line.rfind("$ ", 0) == 0) continue;
+    last = line;
+    if (line.find("error") != std::string::npos || line.find("Error") != std::string::npos) last_err = line;
+  }
+  std::string s = last_err.empty() ? last : last_err;
+  if (s.size() > 300) s = s.substr(0, 300) + "...";
+  return s;
+}
+
+json read_json_file(const fs::path& p) {
+  std::ifstream f(p);
+  if (!f) throw FileError(p.string(), "missing (the step did not write it)");
+  try {
+    return json::parse(f);
+  } catch (const json::exception& ex) {
+    throw FileError(p.string(), std::string("not valid JSON: ") + ex.what());
+  }
+}
+
+// First value under `key` anywhere in `j` (breadth first), or nullptr.
+const json* find_key(const json& j, const std::string& key) {
+  std::deque<const json*> q{&j};
+  while (!q.empty()) {
+    const json* n = q.front();
+    q.pop_front();
+    if (n->is_object()) {
+      if (auto it = n->find(key); it != n->end()) return &*it;
+      for (const auto& [k, v] : n->items()) q.push_back(&v);
+    }
+  }
+  return nullptr;
+}
+
+void copy_number(const json& from, json& to, const std::string& key, const std::vector<std::string>& aliases = {}) {
+  std::vector<std::string> names{key};
+  names.insert(names.end(), aliases.begin(), aliases.end());
+  for (const auto& k : names)
+    if (const json* v = find_key(from, k); v && (v->is_number() || v->is_boolean())) {
+      to[key] = *v;
+      return;
+    }
+}
+
+// Numeric columns of a CSV (header + rows), at most `max_rows` rows kept evenly.
+json read_csv_series(const fs::path& p, std::size_t max_rows = 1200) {
+  std::ifstream f(p);
+  if (!f) return nullptr;
+  std::string line;
+  if (!std::getline(f, line)) return nullptr;
+  auto split = [](const std::string& s) {
+    std::vector<std::string> out;
+    std::stringstream ss(s);
+    std::string c;
+    while (std::getline(ss, c, ',')) {
+      while (!c.empty() && (c.back() == '\r' || c.back() == ' ')) c.pop_back();
+      while (!c.empty() && c.front() == ' ') c.erase(c.begin());
+      out.push_back(c);
+    }
+    return out;
+  };
+  const auto header = split(line);
+  std::vector<std::vector<double>> cols(header.size());
+  while (std::getline(f, line)) {
+    if (line.empty() || line[0] == '#') continue;
+    const auto cells = split(line);
+    for (std::size_t i = 0; i < header.size(); ++i) {
+      double v = std::nan("");
+      if (i < cells.size()) {
+        char* end = nullptr;
+        v = std::strtod(cells[i].c_str(), &end);
+        if (end == cells[i].c_str()) v = std::nan("");
+      }
+      cols[i].push_back(v);
+    }
+  }
+  const std::size_t n = cols.empty() ? 0 : cols[0].size();
+  const std::size_t stride = n > max_rows ? (n + max_rows - 1) / max_rows : 1;
+  json out = json::object();
+  for (std::size_t i = 0; i < header.size(); ++i) {
+    bool numeric = false;
+    for (double v : cols[i]) numeric = numeric || std::isfinite(v);
+    if (!numeric || header[i].empty()) continue;
+    json a = json::array();
+    for (std::size_t r = 0; r < n; r += stride) a.push_back(std::isfinite(cols[i][r]) ? json(cols[i][r]) : json(nullptr));
+    out[header[i]] = a;
+  }
+  return out;
+}
+
+// tau_frames / b_mm from a ground_truth.yaml wherever they sit in it.
+void truth_from_yaml(const fs::path& p, json& truth) {
+  if (!fs::exists(p)) return;
+  YAML::Node root;
+  try {
+    root = YAML::LoadFile(p.string());
+  } catch (const YAML::Exception& ex) {
+    throw FileError(p.string(), std::string("not valid YAML: ") + ex.what());
+  }
+  std::deque<YAML::Node> q{root};
+  std::optional<double> fps, tau_s;
+  while (!q.empty()) {
+    YAML::Node n = q.front();
+    q.pop_front();
+    if (!n.IsMap()) continue;
+    for (const auto& kv : n) {
+      const std::string k = kv.first.as<std::string>();
+      if (kv.second.IsScalar()) {
+        try {
+          const double v = kv.second.as<double>();
+          if ((k == "tau_frames" || k == "b_mm" || k == "n" || k == "z0_mm" || k == "phi_rad") && !truth.contains(k)) truth[k] = v;
+          if (k == "fps") fps = v;
+          if (k == "tau_s") tau_s = v;
+        } catch (const YAML::Exception&) {
+        }
+      } else if (kv.second.IsMap()) {
+        q.push_back(kv.second);
+      }
+    }
+  }
+  if (!truth.contains("tau_frames") && tau_s && fps) truth["tau_frames"] = *tau_s * *fps;
+  truth["source"] = p.string();
+}
+
+json extract(const Experiment& e, const fs::path& w) {
+  json r;
+  json metrics = json::object(), truth = json::object(), files = json::object();
+  switch (e.kind) {
+    case ExperimentKind::FitMotion: {
+      const json fit = read_json_file(w / "fit.json");
+      for (const char* k : {"tau_frames", "tau_s", "b_mm", "z0_mm", "phi_rad", "n", "rms_residual_mm", "explained_variance",
+                            "inlier_ratio_mean", "frames", "converged"})
+        copy_number(fit, metrics, k);
+      if (const json* m = find_key(fit, "message"); m && m->is_string()) metrics["message"] = *m;
+      if (!metrics.contains("tau_frames") || !metrics.contains("b_mm"))
+        throw FileError((w / "fit.json").string(), "has no tau_frames / b_mm");
+      if (e.truth.tau_frames) truth["tau_frames"] = *e.truth.tau_frames;
+      if (e.truth.b_mm) truth["b_mm"] = *e.truth.b_mm;
+      if (!e.input_is_trace) truth_from_yaml(fs::path(e.simulate ? (w / "recording").string() : e.input) / "ground_truth.yaml", truth);
+      r["raw"] = fit;
+      r["series"] = read_csv_series(w / "trace.csv");
+      break;
+    }
+    case ExperimentKind::Ncc: {
+      const json n = read_json_file(w / "ncc.json");
+      for (const char* k : {"frames", "mean", "std", "min", "p05"}) copy_number(n, metrics, k);
+      if (!metrics.contains("mean")) throw FileError((w / "ncc.json").string(), "has no NCC mean");
+      r["raw"] = n;
+      r["series"] = read_csv_series(w / "ncc.csv");
+      break;
+    }
+    case ExperimentKind::Tumour: {
+      const json c = read_json_file(w / "compare.json");
+      for (const char* k : {"location_error_mm", "diameter_error_mm", "diameter_mm", "ct_diameter_mm", "hausdorff_mm",
+                            "mean_surface_distance_mm", "volume_mm3", "ct_volume_mm3", "dice", "closed"})
+        copy_number(c, metrics, k);
+      if (!metrics.contains("location_error_mm")) throw FileError((w / "compare.json").string(), "has no location_error_mm");
+      if (fs::exists(w / "mesh.json")) r["mesh"] = read_json_file(w / "mesh.json");
+      r["raw"] = c;
+      files["mesh"] = (w / "tumour.stl").string();
+      files["ct_mesh"] = work_path(e.truth.ct_mesh, w.string());
+      if (!e.truth.ct_from_cam.empty()) files["ct_from_cam"] = work_path(e.truth.ct_from_cam, w.string());
+      break;
+    }
+    case ExperimentKind::Session: {
+      const fs::path dir = e.simulate ? w / "session" : fs::path(e.input);
+      const json m = read_json_file(dir / "metrics.json");
+      for (const char* k : {"ncc_mean", "ncc_min", "location_error_mm", "diameter_error_mm", "latency_p50_ms", "latency_p99_ms",
+                            "realtime_factor"})
+        copy_number(m, metrics, k);
+      r["raw"] = m;
+      files["session"] = dir.string();
+      // Meshes the session wrote, for the 3D view: the tumour mesh and a CT / ground-truth mesh.
+      std::error_code ec;
+      for (const auto& d : fs::recursive_directory_iterator(dir, ec)) {
+        const std::string name = d.path().filename().string();
+        const std::string ext = d.path().extension().string();
+        if (ext != ".stl" && ext != ".ply" && ext != ".obj") continue;
+        const bool ct = name.find("ct") != std::string::npos || name.find("truth") != std::string::npos;
+        files[ct ? "ct_mesh" : "mesh"] = d.path().string();
+      }
+      break;
+    }
+  }
+  r["metrics"] = metrics;
+  r["truth"] = truth;
+  r["files"] = files;
+  return r;
+}
+
+void write_atomic(const fs::path& p, const std::string& text) {
+  const fs::path tmp = p.string() + ".tmp";
+  {
+    std::ofstream f(tmp, std::ios::binary);
+    if (!f) throw FileError(tmp.string(), "cannot write");
+    f << text;
+    if (!f) throw FileError(tmp.string(), "write failed");
+  }
+  fs::rename(tmp, p);
+}
+
+}  // namespace
+
+json run_experiment(const Experiment& e, const std::string& out_dir, const std::string& mcscan_exe) {
+  const fs::path w = fs::path(out_dir) / "experiments" / e.id;
+  std::error_code ec;
+  fs::remove_all(w, ec);  // stale outputs of an earlier definition must not leak into this result
+  fs::create_directories(w);
+  const std::string log = (w / "log.txt").string();
+  json r;
+  r["id"] = e.id;
+  r["hash"] = e.hash();
+  r["kind"] = to_string(e.kind);
+  r["groups"] = e.groups;
+  r["definition"] = e.definition();
+  r["started_utc"] = utc_now();
+  r["mcscan_version"] = kVersion;
+  r["status"] = "ok";
+  r["message"] = "";
+  const double t0 = now_s();
+  json steps = json::array();
+  for (const Step& s : plan_steps(e, w.string())) {
+    {
+      std::ofstream f(log, std::ios::app);
+      f << "$ mcscan";
+      for (const auto& a : s.args) f << ' ' << a;
+      f << '\n';
+    }
+    const ChildResult c = run_child(mcscan_exe, s.args, log, e.timeout_s);
+    steps.push_back({{"name", s.name}, {"args", s.args}, {"exit_code", c.exit_code}, {"signal", c.signal},
+                     {"timed_out", c.timed_out}, {"seconds", c.seconds}});
+    if (c.exit_code != 0) {
+      std::string why;
+      if (c.timed_out) why = "timed out after " + num(e.timeout_s) + " s";
+      else if (c.signal) why = std::string("crashed (signal ") + std::to_string(c.signal) + " " + strsignal(c.signal) + ")";
+      else if (c.exec_failed) why = "could not run " + mcscan_exe;
+      else why = "exited " + std::to_string(c.exit_code);
+      const std::string last = last_error_line(log);
+      r["status"] = "failed";
+      r["message"] = "step " + s.name + " " + why + (last.empty() ? "" : ": " + last);
+      break;
+    }
+  }
+  r["steps"] = steps;
+  if (r["status"] == "ok") {
+    try {
+      json x = extract(e, w);
+      for (auto& [k, v] : x.items()) r[k] = v;
+    } catch (const Error& ex) {
+      r["status"] = "failed";
+      r["message"] = std::string("reading the results: ") + ex.what();
+    }
+  }
+  r["seconds"] = now_s() - t0;
+  r["finished_utc"] = utc_now();
+  write_atomic(w / "result.json", r.dump(1));
+  return r;
+}
+
+namespace {
+
+std::optional<json> read_result(const fs::path& p) {
+  std::ifstream f(p);
+  if (!f) return std::nullopt;
+  try {
+    return json::parse(f);
+  } catch (const json::exception&) {
+    return std::nullopt;  // a torn or foreign file: treated as missing, the experiment reruns
+  }
+}
+
+bool selected_by_only(const std::string& id, const std::vector<std::string>& only) {
+  if (only.empty()) return true;
+  for (const auto& g : only)
+    if (::fnmatch(g.c_str(), id.c_str(), 0) == 0) return true;
+  return false;
+}
+
+}  // namespace
+
+EvaluateSummary evaluate(const Manifest& manifest, const EvaluateOptions& o, const EvaluateProgressFn& progress) {
+  o.validate();
+  const fs::path out(o.out_dir);
+  std::error_code ec;
+  fs::create_directories(out / "experiments", ec);
+  if (ec) throw FileError(out.string(), "cannot create the output folder: " + ec.message());
+  for (const auto& g : o.only) {
+    bool any = false;
+    for (const auto& e : manifest.experiments) any = any || ::fnmatch(g.c_str(), e.id.c_str(), 0) == 0;
+    if (!any) throw InvalidArgument("--only", "'" + g + "' matches no experiment of " + manifest.path);
+  }
+  // Report libraries are checked before hours of work, not after.
+  std::string libs;
+  if (o.shard_count == 1) libs = find_report_dir(o.mcscan_exe);
+
+  EvaluateSummary sum;
+  sum.total = manifest.experiments.size();
+  const bool sharded = o.shard_count > 1;
+  // Results of earlier --shard runs are reused by the aggregating call (unless --force).
+  bool reuse = o.resume;
+  if (!sharded && !o.force && fs::exists(out / "shards")) {
+    for (const auto& d : fs::directory_iterator(out / "shards", ec)) sum.shards_detected = sum.shards_detected || d.path().extension() == ".json";
+    reuse = reuse || sum.shards_detected;
+  }
+  std::vector<std::size_t> todo;
+  std::vector<ExperimentOutcome> outcomes;
+  std::vector<std::size_t> outcome_of(manifest.experiments.size(), SIZE_MAX);
+  for (std::size_t i = 0; i < manifest.experiments.size(); ++i) {
+    const Experiment& e = manifest.experiments[i];
+    if (static_cast<int>(i % static_cast<std::size_t>(o.shard_count)) != o.shard_index) continue;
+    if (!selected_by_only(e.id, o.only)) continue;
+    ExperimentOutcome oc;
+    oc.id = e.id;
+    const auto prev = read_result(out / "experiments" / e.id / "result.json");
+    const bool same = prev && prev->value("hash", "") == e.hash();
+    const bool prev_ok = same && prev->value("status", "") == "ok";
+    if (same && (reuse || !o.run) && (prev_ok || !o.retry_failed)) {
+      oc.status = prev_ok ? Status::Ok : Status::Failed;
+      oc.reused = true;
+      oc.message = prev->value("message", "");
+      oc.seconds = prev->value("seconds", 0.0);
+    } else if (!o.run) {
+      oc.status = Status::Missing;
+      oc.message = prev ? "result is of an older definition (hash differs)" : "not run yet";
+    } else {
+      todo.push_back(i);
+    }
+    outcome_of[i] = outcomes.size();
+    outcomes.push_back(oc);
+  }
+  sum.selected = outcomes.size();
+
+  EvaluateProgress prog;
+  for (const auto& oc : outcomes)
+    if (oc.reused) ++(oc.status == Status::Ok ? prog.done : prog.failed);
+  prog.left = todo.size();
+  std::mutex mu;
+  if (progress) progress(prog);
+  std::atomic<std::size_t> next{0};
+  std::exception_ptr fatal;
+  auto worker = [&] {
+    for (;;) {
+      const std::size_t k = next.fetch_add(1);
+      if (k >= todo.size()) return;
+      const std::size_t i = todo[k];
+      {
+        std::lock_guard<std::mutex> lock(mu);
+        if (fatal) return;
+        --prog.left;
+        ++prog.running;
+        if (progress) progress(prog);
+      }
+      ExperimentOutcome oc;
+      oc.id = manifest.experiments[i].id;
+      try {
+        const json r = run_experiment(manifest.experiments[i], o.out_dir, o.mcscan_exe);
+        oc.status = r["status"] == "ok" ? Status::Ok : Status::Failed;
+        oc.message = r.value("message", "");
+        oc.seconds = r.value("seconds", 0.0);
+      } catch (...) {  // cannot write the output folder, fork failed: stop handing out work
+        std::lock_guard<std::mutex> lock(mu);
+        if (!fatal) fatal = std::current_exception();
+        --prog.running;
+        return;
+      }
+      std::lock_guard<std::mutex> lock(mu);
+      outcomes[outcome_of[i]] = oc;
+      --prog.running;
+      ++(oc.status == Status::Ok ? prog.done : prog.failed);
+      if (progress) progress(prog);
+    }
+  };
+  std::vector<std::thread> pool;
+  const int n_threads = std::min<int>(o.jobs, static_cast<int>(std::max<std::size_t>(todo.size(), 1)));
+  for (int t = 0; t < n_threads; ++t) pool.emplace_back(worker);
+  for (auto& t : pool) t.join();
+  if (fatal) std::rethrow_exception(fatal);
+
+  for (const auto& oc : outcomes) {
+    sum.ran += oc.reused || oc.status == Status::Missing ? 0 : 1;
+    sum.reused += oc.reused ? 1 : 0;
+    sum.ok += oc.status == Status::Ok ? 1 : 0;
+    sum.failed += oc.status == Status::Failed ? 1 : 0;
+    sum.missing += oc.status == Status::Missing ? 1 : 0;
+  }
+  sum.outcomes = outcomes;
+
+  if (sharded) {
+    fs::create_directories(out / "shards");
+    json marker{{"shard", o.shard_index}, {"of", o.shard_count}, {"manifest", manifest.path}, {"finished_utc", utc_now()},
+                {"ids", json::array()}};
+    for (const auto& oc : outcomes) marker["ids"].push_back(oc.id);
+    write_atomic(out / "shards" / (std::to_string(o.shard_index) + "-of-" + std::to_string(o.shard_count) + ".json"), marker.dump(1));
+    return sum;
+  }
+  const auto results = read_results(manifest, o.out_dir);
+  const Aggregates a = aggregate(manifest, results);
+  sum.written = write_tables(a, manifest, o.out_dir);
+  sum.written.push_back(write_report(manifest, a, results, o.out_dir, libs));
+  json s{{"manifest", manifest.path}, {"finished_utc", utc_now()}, {"total", sum.total}, {"ok", a.ok}, {"failed", a.failed},
+         {"missing", a.missing}, {"experiments", json::array()}};
+  for (const auto& r : results)
+    s["experiments"].push_back({{"id", r["id"]}, {"status", r["status"]}, {"message", r.value("message", "")}});
+  write_atomic(out / "summary.json", s.dump(1));
+  sum.written.push_back((out / "summary.json").string());
+  sum.aggregated = true;
+  return sum;
+}
+
+std::vector<json> read_results(const Manifest& manifest, const std::string& out_dir) {
+  std::vector<json> out;
+  for (const auto& e : manifest.experiments) {
+    auto r = read_result(fs::path(out_dir) / "experiments" / e.id / "result.json");
+    if (r && r->value("hash", "") == e.hash()) {
+      out.push_back(std::move(*r));
+    } else {
+      out.push_back({{"id", e.id}, {"kind", to_string(e.kind)}, {"groups", e.groups}, {"status", "missing"},
+                     {"message", r ? "result is of an older definition (hash differs)" : "not run"}});
+    }
+  }
+  return out;
+}
+
+}  // namespace mcscan::pipeline
