@@ -6,6 +6,7 @@ MCSCAN_PACKAGES=(
   libgtest-dev libgmock-dev libbenchmark-dev
   clang-14 libclang-rt-14-dev
   opencv-doc visp-images-data
+  chromium
 )
 
 mcscan_install_deps() {
