@@ -14,6 +14,7 @@ lateral_resolution_mm: 0.6     # PSF FWHM along the array
 elevation_thickness_mm: 1.5    # slice thickness
 attenuation_db_per_cm_mhz: 0.5
 dynamic_range_db: 50
-# marker_from_transducer (row-major 4x4, mm): the dot plate 30 mm above the face, facing away
-# from the tissue (rotation pi about x), first dot 6 mm / 5 mm off the probe axis.
-marker_from_transducer: [1, 0, 0, 6,  0, -1, 0, 5,  0, 0, -1, -30,  0, 0, 0, 1]
+# marker_from_transducer (row-major 4x4, mm): the dot plate on the back of the drop-in probe,
+# 12 mm above the face, facing away from the tissue (rotation pi about x), the 5x3 dot grid of
+# datasets/markers/probe_dots.yaml centred on the probe axis.
+marker_from_transducer: [1, 0, 0, 6.25,  0, -1, 0, -5,  0, 0, -1, -12,  0, 0, 0, 1]

@@ -15,9 +15,10 @@ Eigen::Isometry3d LinearProbe::default_marker_from_transducer() {
   Eigen::Isometry3d marker_from_transducer = Eigen::Isometry3d::Identity();
   // Rotation by pi about x: x_M = x_D, y_M = -y_D, z_M = -z_D (the plate faces away from tissue).
   marker_from_transducer.linear() = Eigen::AngleAxisd(M_PI, Eigen::Vector3d::UnitX()).toRotationMatrix();
-  // The transducer origin seen from the first dot: 6 mm along +x_M, 5 mm along +y_M (= -y_D),
-  // 30 mm below the plate (+z_D = -z_M).
-  marker_from_transducer.translation() = Eigen::Vector3d(6.0, 5.0, -30.0);
+  // The plate on the back of a drop-in probe, 12 mm above the face, the dot grid centred on the
+  // probe axis: the transducer origin seen from the first dot is at the centre of the 5x3
+  // asymmetric grid (6.25 mm along +x_M, 5 mm along -y_M) and 12 mm below the plate.
+  marker_from_transducer.translation() = Eigen::Vector3d(6.25, -5.0, -12.0);
   return marker_from_transducer;
 }
 

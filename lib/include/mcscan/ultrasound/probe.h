@@ -39,8 +39,8 @@ struct LinearProbe {
   /// Throws InvalidArgument naming the field.
   void validate() const;
 
-  /// Marker plate 30 mm above the face on the probe's back, facing away from the tissue
-  /// (z_M = -z_D, x_M = x_D); its first dot 6 mm to -x and 5 mm to +y of the probe axis.
+  /// Marker plate 12 mm above the face on the probe's back, facing away from the tissue
+  /// (z_M = -z_D, x_M = x_D), the probe_dots grid centred on the probe axis.
   static Eigen::Isometry3d default_marker_from_transducer();
 };
 
