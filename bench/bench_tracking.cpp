@@ -8,6 +8,13 @@
 #include <stdexcept>
 #include <vector>
 
+#include <cstdlib>
+#include <filesystem>
+#include <optional>
+
+#include "mcscan/control/safety.h"
+#include "mcscan/control/visual_servo.h"
+#include "mcscan/sim/psm.h"
 #include "mcscan/tracking/marker.h"
 
 using namespace mcscan;
@@ -110,5 +117,50 @@ static void BM_TrackMarker_720x576_NotFound(benchmark::State& state) {
   state.counters["Hz"] = benchmark::Counter(static_cast<double>(n), benchmark::Counter::kIsRate);
 }
 BENCHMARK(BM_TrackMarker_720x576_NotFound)->Unit(benchmark::kMillisecond);
+
+// One whole control cycle as in `mcscan live` (stereo frame in -> command out): track the marker
+// (ROI), Eq. (2)-(4), the safety filter and the PSM's servo_cp (DLS inverse kinematics).
+static void BM_ControlCycle_720x576(benchmark::State& state) {
+  namespace fs = std::filesystem;
+  const char* env = std::getenv("MCSCAN_SHARED");
+  const fs::path shared = env && *env ? fs::path(env) : fs::path(__FILE__).parent_path().parent_path().parent_path() / "shared";
+  const auto kin = sim::load_psm_kinematics((shared / "data/dvrk/PSM.json").string(),
+                                            (shared / "data/dvrk/LARGE_NEEDLE_DRIVER_400006.json").string());
+  Eigen::VectorXd q0(6);
+  q0 << 0.1, -0.15, 120.0, 0.0, 0.1, 0.0;
+  sim::SimulatedPsm arm(kin, sim::SimulatedPsmOptions{}, q0);
+  const auto frames = sequence();
+  MarkerTracker tracker(options(true), intrinsics());
+  control::CompensationModel model;
+  model.model = motion::paper_profile(3);
+  model.direction_cam = Eigen::Vector3d(0.3, 0.8, 0.5).normalized();
+  control::ServoOptions so;
+  so.ee_from_marker = geometry::make_isometry(Eigen::Vector3d(0.1, 0.2, 0.3), Eigen::Vector3d(5, 0, 12));
+  const control::VisualServo servo(so, model);
+  control::SafetyFilter safety(control::SafetyOptions{});
+  size_t k = 0;
+  int sent = 0;
+  for (auto _ : state) {
+    const MarkerDetection d = tracker.track(frames[k]);
+    control::ServoInput in;
+    in.base_from_ee = arm.measured_cp();
+    in.cam_from_marker = d.cam_from_marker;
+    // A goal 1 mm from the detection: a realistic small step for the IK.
+    in.cam_from_marker_goal = geometry::make_translation(Eigen::Vector3d(0.5, 0.5, 0.5)) * d.cam_from_marker;
+    in.t_frames = static_cast<double>(k);
+    const control::ServoOutput out = servo.compute(in);
+    control::SafetyInput si;
+    si.base_from_ee_goal = out.base_from_ee_goal;
+    si.base_from_ee = in.base_from_ee;
+    si.now_s = si.measurement_time_s = 0.04 * static_cast<double>(k);
+    si.marker_found = d.found;
+    const control::SafetyDecision dec = safety.filter(si);
+    if (dec.send) sent += arm.servo_cp(dec.command).accepted ? 1 : 0;
+    k = (k + 1) % frames.size();
+  }
+  state.counters["accepted"] = static_cast<double>(sent) / static_cast<double>(std::max<benchmark::IterationCount>(state.iterations(), 1));
+  state.counters["Hz"] = benchmark::Counter(static_cast<double>(state.iterations()), benchmark::Counter::kIsRate);
+}
+BENCHMARK(BM_ControlCycle_720x576)->Unit(benchmark::kMillisecond);
 
 BENCHMARK_MAIN();
