@@ -57,7 +57,10 @@ int grid_flags(const MarkerPattern& p) {
 bool find_grid(const cv::Mat& grey, const MarkerPattern& p, const cv::Ptr<cv::Feature2D>& det,
                std::vector<cv::Point2f>& out) {
   out.clear();
-  const bool ok = cv::findCirclesGrid(grey, p.pattern_size(), out, grid_flags(p), det);
+  bool ok = cv::findCirclesGrid(grey, p.pattern_size(), out, grid_flags(p), det);
+  // The default grid finder misses some rotated, foreshortened asymmetric grids that the
+  // clustering one finds (seen on the simulated probe marker): try it second.
+  if (!ok) ok = cv::findCirclesGrid(grey, p.pattern_size(), out, grid_flags(p) | cv::CALIB_CB_CLUSTERING, det);
   return ok && static_cast<int>(out.size()) == p.dot_count();
 }
 

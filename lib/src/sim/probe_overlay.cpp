@@ -1,0 +1,188 @@
+#include "mcscan/sim/probe_overlay.h"
+
+#include <cmath>
+#include <opencv2/calib3d.hpp>
+#include <opencv2/imgproc.hpp>
+
+#include "mcscan/core/error.h"
+
+namespace mcscan::sim {
+namespace {
+
+cv::Mat ray_table(const cv::Mat& K, const cv::Mat& D, cv::Size size) {
+  std::vector<cv::Point2f> px;
+  px.reserve(static_cast<std::size_t>(size.area()));
+  for (int v = 0; v < size.height; ++v)
+    for (int u = 0; u < size.width; ++u) px.emplace_back(static_cast<float>(u), static_cast<float>(v));
+  std::vector<cv::Point2f> n;
+  cv::undistortPoints(px, n, K, D, cv::noArray(), cv::noArray(),
+                      cv::TermCriteria(cv::TermCriteria::COUNT | cv::TermCriteria::EPS, 20, 1e-9));
+  return cv::Mat(n, true).reshape(2, size.height);
+}
+
+/// Ray (origin o, direction d, in the box frame) against an axis-aligned box: entry distance and
+/// the axis of the entry face, or false.
+bool hit_box(const Eigen::Vector3d& o, const Eigen::Vector3d& d, const Eigen::AlignedBox3d& box, double& t_hit, int& axis) {
+  double t0 = 0.0, t1 = 1e9;
+  axis = -1;
+  for (int a = 0; a < 3; ++a) {
+    if (std::abs(d[a]) < 1e-12) {
+      if (o[a] < box.min()[a] || o[a] > box.max()[a]) return false;
+      continue;
+    }
+    double ta = (box.min()[a] - o[a]) / d[a], tb = (box.max()[a] - o[a]) / d[a];
+    if (ta > tb) std::swap(ta, tb);
+    if (ta > t0) {
+      t0 = ta;
+      axis = a;
+    }
+    t1 = std::min(t1, tb);
+    if (t0 > t1) return false;
+  }
+  t_hit = t0;
+  return axis >= 0;
+}
+
+}  // namespace
+
+ProbeOverlay::ProbeOverlay(const io::StereoCalibration& calibration, const tracking::MarkerPattern& pattern,
+                           const ultrasound::LinearProbe& probe, const ProbeLook& look)
+    : pattern_(pattern), probe_(probe), look_(look) {
+  calibration.validate();
+  pattern.validate();
+  probe.validate();
+  if (look.supersample < 1 || look.supersample > 8) throw InvalidArgument("supersample", "must be in 1..8");
+  eyes_[0].K = calibration.M1;
+  eyes_[0].D = calibration.D1;
+  eyes_[1].K = calibration.M2;
+  eyes_[1].D = calibration.D2;
+  Eigen::Matrix3d r;
+  Eigen::Vector3d t;
+  for (int i = 0; i < 3; ++i) {
+    t[i] = calibration.T.at<double>(i);
+    for (int j = 0; j < 3; ++j) r(i, j) = calibration.R.at<double>(i, j);
+  }
+  eyes_[1].eye_from_cam.linear() = r;
+  eyes_[1].eye_from_cam.translation() = t;
+  for (auto& e : eyes_) e.rays = ray_table(e.K, e.D, calibration.image_size);
+
+  for (const auto& p : pattern.object_points()) dots_in_marker_.emplace_back(p.x, p.y);
+  for (const auto& p : dots_in_marker_) plate_in_marker_.extend(p);
+  const double grow = 0.5 * pattern.dot_diameter_mm + look.plate_border_mm;
+  plate_in_marker_.min() -= Eigen::Vector2d::Constant(grow);
+  plate_in_marker_.max() += Eigen::Vector2d::Constant(grow);
+
+  // The body: from the face (z_D = 0) up to just under the plate, a little wider than the array.
+  const Eigen::Vector3d plate_origin_in_d = probe.marker_from_transducer.inverse().translation();
+  const double top = plate_origin_in_d.z() + 0.2;  // 0.2 mm below the plate (z_D up is negative)
+  body_in_transducer_ = Eigen::AlignedBox3d(
+      Eigen::Vector3d(-0.5 * probe.footprint_width_mm - 1.0, -0.5 * look.body_width_mm, top),
+      Eigen::Vector3d(0.5 * probe.footprint_width_mm + 1.0, 0.5 * look.body_width_mm, 0.0));
+}
+
+Eigen::Isometry3d ProbeOverlay::cam_from_marker() const {
+  return cam_from_transducer_ * probe_.marker_from_transducer.inverse();
+}
+
+void ProbeOverlay::draw(int eye, cv::Mat& image, const cv::Mat& depth_mm) const {
+  if (!visible_) return;
+  if (eye < 0 || eye > 1) throw InvalidArgument("eye", "must be 0 or 1");
+  const Eye& e = eyes_[eye];
+  const Eigen::Isometry3d eye_from_d = e.eye_from_cam * cam_from_transducer_;
+  const Eigen::Isometry3d eye_from_m = e.eye_from_cam * cam_from_marker();
+  const Eigen::Isometry3d d_from_eye = eye_from_d.inverse(), m_from_eye = eye_from_m.inverse();
+
+  // Image bounding box of the body and plate corners.
+  std::vector<cv::Point3d> corners;
+  for (int i = 0; i < 8; ++i) {
+    const Eigen::Vector3d c = eye_from_d * body_in_transducer_.corner(static_cast<Eigen::AlignedBox3d::CornerType>(i));
+    corners.emplace_back(c.x(), c.y(), c.z());
+  }
+  for (int i = 0; i < 4; ++i) {
+    const Eigen::Vector2d c2 = plate_in_marker_.corner(static_cast<Eigen::AlignedBox2d::CornerType>(i));
+    const Eigen::Vector3d c = eye_from_m * Eigen::Vector3d(c2.x(), c2.y(), 0.0);
+    corners.emplace_back(c.x(), c.y(), c.z());
+  }
+  for (const auto& c : corners)
+    if (c.z < 1.0) return;  // behind or at the lens: not drawn (the probe is out of view)
+  std::vector<cv::Point2d> proj;
+  cv::projectPoints(corners, cv::Vec3d(0, 0, 0), cv::Vec3d(0, 0, 0), e.K, e.D, proj);
+  cv::Rect box = cv::boundingRect(std::vector<cv::Point2f>(proj.begin(), proj.end()));
+  box.x -= 2;
+  box.y -= 2;
+  box.width += 4;
+  box.height += 4;
+  box &= cv::Rect(0, 0, image.cols, image.rows);
+  if (box.empty()) return;
+
+  const Eigen::Vector3d light_dir_in_d = d_from_eye.linear() * Eigen::Vector3d(0, 0, -1);  // light at the lens
+  const int ss = look_.supersample;
+  const bool colour = image.channels() == 3;
+  for (int v = box.y; v < box.y + box.height; ++v) {
+    const cv::Vec2f* ray = e.rays.ptr<cv::Vec2f>(v);
+    const float* depth = depth_mm.empty() ? nullptr : depth_mm.ptr<float>(v);
+    for (int u = box.x; u < box.x + box.width; ++u) {
+      // Plate: z_M = 0 plane, supersampled.
+      double plate_sum = 0.0;
+      int plate_hits = 0;
+      double plate_depth = 1e9;
+      const cv::Vec2f r0 = ray[u];
+      const cv::Vec2f rx = u + 1 < e.rays.cols ? ray[u + 1] - r0 : ray[u] - ray[u - 1];
+      const cv::Vec2f ry = v + 1 < e.rays.rows ? e.rays.at<cv::Vec2f>(v + 1, u) - r0 : r0 - e.rays.at<cv::Vec2f>(v - 1, u);
+      for (int sy = 0; sy < ss; ++sy)
+        for (int sx = 0; sx < ss; ++sx) {
+          const double fx = (sx + 0.5) / ss - 0.5, fy = (sy + 0.5) / ss - 0.5;
+          const Eigen::Vector3d d_eye(r0[0] + fx * rx[0] + fy * ry[0], r0[1] + fx * rx[1] + fy * ry[1], 1.0);
+          const Eigen::Vector3d o = m_from_eye.translation(), dm = m_from_eye.linear() * d_eye;
+          if (std::abs(dm.z()) < 1e-12) continue;
+          const double t = -o.z() / dm.z();
+          if (t <= 0) continue;
+          const Eigen::Vector3d p = o + t * dm;
+          if (!plate_in_marker_.contains(Eigen::Vector2d(p.x(), p.y()))) continue;
+          double grey = look_.plate_grey;
+          const double r2 = 0.25 * pattern_.dot_diameter_mm * pattern_.dot_diameter_mm;
+          for (const auto& c : dots_in_marker_)
+            if ((Eigen::Vector2d(p.x(), p.y()) - c).squaredNorm() <= r2) {
+              grey = look_.dot_grey;
+              break;
+            }
+          plate_sum += grey;
+          ++plate_hits;
+          plate_depth = std::min(plate_depth, t);  // ray z = 1: t is the depth
+        }
+      // Body box.
+      double t_body;
+      int axis;
+      const Eigen::Vector3d dd = d_from_eye.linear() * Eigen::Vector3d(r0[0], r0[1], 1.0);
+      const bool body = hit_box(d_from_eye.translation(), dd, body_in_transducer_, t_body, axis);
+      const double tissue = depth && std::isfinite(depth[u]) ? depth[u] : 1e9;
+      double out = -1.0, frac = 1.0;
+      if (plate_hits > 0 && plate_depth < tissue) {
+        frac = static_cast<double>(plate_hits) / (ss * ss);
+        out = plate_sum / plate_hits;
+      }
+      if (body && t_body < tissue && (out < 0 || frac < 1.0)) {
+        Eigen::Vector3d n = Eigen::Vector3d::Zero();
+        n[axis] = 1.0;
+        const double lambert = std::abs(n.dot(light_dir_in_d.normalized()));
+        const double g = look_.body_grey * (0.35 + 0.65 * lambert);
+        out = out < 0 ? g : frac * out + (1.0 - frac) * g;
+        frac = 1.0;
+      }
+      if (out < 0) continue;
+      auto blend = [&](uchar& px) { px = cv::saturate_cast<uchar>(frac * out + (1.0 - frac) * px); };
+      if (colour) {
+        cv::Vec3b& px = image.at<cv::Vec3b>(v, u);
+        for (int c = 0; c < 3; ++c) blend(px[c]);
+      } else {
+        blend(image.at<uchar>(v, u));
+      }
+    }
+  }
+}
+
+OverlayFn ProbeOverlay::overlay() {
+  return [this](int eye, double, cv::Mat& image, const cv::Mat& depth) { draw(eye, image, depth); };
+}
+
+}  // namespace mcscan::sim

@@ -1,0 +1,69 @@
+#pragma once
+// The live runner's back-end interfaces. The session loop (session.h) only sees these, so real
+// hardware (a dVRK over CRTK, a video capture card, an ultrasound machine over OpenIGTLink) plugs
+// in beside the simulated back-ends without touching the loop.
+#include <Eigen/Geometry>
+#include <memory>
+#include <opencv2/core.hpp>
+#include <string>
+#include <vector>
+
+#include "mcscan/io/calibration.h"
+
+namespace mcscan::live {
+
+struct StereoFrame {
+  std::size_t index = 0;
+  double t_s = 0.0;   // acquisition time (session clock)
+  cv::Mat left;       // 8-bit BGR or grey
+  cv::Mat right;      // empty when not requested
+};
+
+/// A stereo camera (the endoscope).
+class StereoSource {
+ public:
+  virtual ~StereoSource() = default;
+  virtual const io::StereoCalibration& calibration() const = 0;
+  virtual double fps() const = 0;
+  /// Blocks until the next frame. `need_right` = false lets a source skip the right image (only
+  /// the left one is used while scanning). Returns false when the stream has ended.
+  virtual bool grab(StereoFrame& frame, bool need_right) = 0;
+};
+
+struct RobotState {
+  Eigen::Isometry3d base_from_ee = Eigen::Isometry3d::Identity();  // measured_cp (mm)
+  double t_s = 0.0;  // time of the measurement (session clock)
+  bool valid = false;
+};
+
+/// A Cartesian-controlled arm (CRTK names: measured_cp, servo_cp, hold).
+class Robot {
+ public:
+  virtual ~Robot() = default;
+  virtual std::string name() const = 0;
+  virtual RobotState measured_cp() = 0;
+  /// Sends a goal (already checked by the safety filter: finite, in the workspace, speed-limited).
+  virtual void servo_cp(const Eigen::Isometry3d& base_from_ee_goal) = 0;
+  /// Stops at the current position.
+  virtual void hold() = 0;
+};
+
+struct UltrasoundFrame {
+  std::size_t index = 0;
+  double t_s = 0.0;
+  cv::Mat image;  // CV_8UC1 B-mode
+};
+
+/// An ultrasound machine streaming B-mode frames.
+class UltrasoundSource {
+ public:
+  virtual ~UltrasoundSource() = default;
+  virtual bool grab(UltrasoundFrame& frame) = 0;
+};
+
+/// Names of the back-ends this build provides (`sim` always; hardware back-ends when built).
+std::vector<std::string> robot_backends();
+std::vector<std::string> camera_backends();
+std::vector<std::string> ultrasound_backends();
+
+}  // namespace mcscan::live
