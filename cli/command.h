@@ -19,5 +19,6 @@ struct Command {
 void setup_simulate(CLI::App& app, RunFn& run);
 void setup_evaluate(CLI::App& app, RunFn& run);
 void setup_compare(CLI::App& app, RunFn& run);
+void setup_ncc(CLI::App& app, RunFn& run);
 
 }  // namespace mcscan::cli

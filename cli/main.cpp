@@ -21,6 +21,8 @@ const Command kCommands[] = {
      mcscan::cli::setup_evaluate},
     {"compare", "Compare a tumour mesh with the CT ground truth (location, diameter, Hausdorff, Dice)",
      mcscan::cli::setup_compare},
+    {"ncc", "NCC of every ultrasound frame to the exhale (or a given) frame; --compare two runs, plot",
+     mcscan::cli::setup_ncc},
 };
 
 std::string commands_text() {
