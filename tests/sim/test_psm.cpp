@@ -214,6 +214,14 @@ TEST(SimulatedPsm, RejectsUnreachableAndNonFiniteGoals) {
   ServoResult r = arm.servo_cp(k.forward(q_far));
   EXPECT_FALSE(r.accepted);
   EXPECT_THAT(r.message, ::testing::HasSubstr("rejected"));
+  // Just past the wrist-pitch limit (1 mrad): the closest reachable pose is accepted, at the limit.
+  Eigen::VectorXd q_edge = working_q(k);
+  q_edge[4] = k.joints[4].qmax + 0.001;
+  const ServoResult edge = arm.servo_cp(k.forward(q_edge));
+  EXPECT_TRUE(edge.accepted) << edge.message;
+  EXPECT_TRUE(k.within_limits(arm.setpoint_js()));
+  EXPECT_LE(edge.ik.rotation_error_rad, 0.002);
+  arm.servo_jp(before);
   geometry::Isometry3d nan_goal = arm.true_cp();
   nan_goal.translation().x() = std::nan("");
   r = arm.servo_cp(nan_goal);

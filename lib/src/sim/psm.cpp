@@ -359,6 +359,10 @@ void SimulatedPsmOptions::validate() const {
     throw InvalidArgument("noise_translation_mm", "must be >= 0");
   if (!(noise_rotation_rad >= 0 && std::isfinite(noise_rotation_rad)))
     throw InvalidArgument("noise_rotation_rad", "must be >= 0");
+  if (!(accept_position_mm >= 0 && std::isfinite(accept_position_mm)))
+    throw InvalidArgument("accept_position_mm", "must be >= 0");
+  if (!(accept_rotation_rad >= 0 && std::isfinite(accept_rotation_rad)))
+    throw InvalidArgument("accept_rotation_rad", "must be >= 0");
   ik.validate();
 }
 
@@ -381,14 +385,16 @@ ServoResult SimulatedPsm::servo_cp(const Isometry3d& base_from_ee_goal) {
     return out;
   }
   out.ik = inverse_kinematics(kin_, base_from_ee_goal, q_goal_, opt_.ik);
-  if (!out.ik.converged) {
+  const bool close_enough = out.ik.position_error_mm <= opt_.accept_position_mm &&
+                            out.ik.rotation_error_rad <= opt_.accept_rotation_rad;
+  if (!out.ik.converged && !close_enough) {
     out.message = "servo_cp rejected: IK " + out.ik.message;
     return out;
   }
   q_goal_ = out.ik.q;
   pending_.push_back({time_s_ + opt_.latency_s, q_goal_});
   out.accepted = true;
-  out.message = "accepted";
+  out.message = out.ik.converged ? "accepted" : "accepted (closest reachable pose: IK " + out.ik.message + ")";
   return out;
 }
 

@@ -100,6 +100,8 @@ struct SimulatedPsmOptions {
   double noise_rotation_rad = 0.0005;  // measured_cp noise, 1 sigma per axis (0: none)
   unsigned long long seed = 1;
   IkOptions ik;
+  double accept_position_mm = 0.05;   // servo_cp also accepts a non-converged IK within these
+  double accept_rotation_rad = 0.002;  // residuals (goal just past a joint limit); else rejected
   /// Throws InvalidArgument naming the field.
   void validate() const;
 };
