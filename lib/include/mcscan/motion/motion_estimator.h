@@ -1,0 +1,109 @@
+#pragma once
+// §2.1 motion estimation on stereo video. The first stereo pair is the reference. A grid of
+// points is sampled in the target region of the reference left image; Farneback optical flow
+// from the reference to frame t (and back) tracks them; points whose forward-backward error
+// exceeds a threshold are discarded; each consistent point gets its 3D position at t from the
+// disparity (SGBM over a band around the tracked points only); the tissue displacement at t is
+// the component-wise median over consistent points of d = P_t - P_0 (left camera frame, mm).
+// Sign convention: the paper writes Delta P_t = P_0 - P_t; we store d_t = P_t - P_0 = -Delta P_t
+// (so a tissue moving away from the camera has d_z > 0, matching the simulator's ground truth).
+// All image work is restricted to the region of interest plus a margin (rectification by remap
+// of sub-maps, flow, disparity); nothing is computed over the full frame.
+#include <Eigen/Core>
+#include <memory>
+#include <opencv2/core.hpp>
+#include <string>
+#include <vector>
+
+#include "mcscan/core/progress.h"
+#include "mcscan/io/recording.h"
+#include "mcscan/motion/trace.h"
+#include "mcscan/stereo/disparity.h"
+#include "mcscan/stereo/rectifier.h"
+
+namespace mcscan::motion {
+
+struct MotionEstimatorSettings {
+  cv::Rect roi;                   // target region in the RAW left image (px); empty = automatic
+  double auto_roi_fraction = 0.25;  // automatic ROI: this fraction of the image width/height
+  int grid_step_px = 6;           // spacing of the tracked grid (px, rectified image)
+  double fb_threshold_px = 0.5;   // forward-backward error above this discards a point (px)
+  int flow_margin_px = 40;        // flow is computed over the ROI grown by this (px): max motion
+  // Farneback (cv::calcOpticalFlowFarneback)
+  double fb_pyr_scale = 0.5;
+  int fb_levels = 3;
+  int fb_winsize = 15;
+  int fb_iterations = 3;
+  int fb_poly_n = 5;
+  double fb_poly_sigma = 1.1;
+  bool warm_start = true;         // start each frame's flow from the previous frame's (fewer levels needed)
+  stereo::DisparitySettings disparity;  // reference disparity range; later frames search +- disparity_margin_px
+  int disparity_margin_px = 10;   // per-frame disparity search margin around the reference range (px)
+  double min_texture = 2.0;       // ROI texture score (mean gradient magnitude, grey levels/px) below this: error
+  double min_valid_ratio = 0.3;   // reference grid points with valid disparity below this ratio: error
+  int min_consistent_points = 10; // fewer consistent points in a frame: the frame is marked invalid
+
+  /// Throws InvalidArgument naming the field.
+  void validate() const;
+};
+
+/// The motion of one frame.
+struct FrameMotion {
+  bool valid = false;              // enough consistent points with 3D
+  Eigen::Vector3d d_mm = Eigen::Vector3d::Constant(NAN);  // median of P_t - P_0 (camera frame)
+  int grid_points = 0;             // points sampled in the reference ROI
+  int consistent_points = 0;       // passed forward-backward check and have 3D at t and at 0
+  double consistent_ratio = 0.0;   // consistent_points / grid_points
+};
+
+class MotionEstimator {
+ public:
+  /// Rectification maps are built here once. Throws InvalidArgument on a bad calibration/settings.
+  MotionEstimator(const io::StereoCalibration& calib, const MotionEstimatorSettings& settings = {});
+  ~MotionEstimator();
+  MotionEstimator(const MotionEstimator&) = delete;
+  MotionEstimator& operator=(const MotionEstimator&) = delete;
+
+  /// Sets the reference pair (t = 0): chooses the ROI when none was given, samples the grid,
+  /// computes the reference 3D points. Throws InvalidArgument("roi", ...) when the ROI lies
+  /// outside the image, has no texture or no valid disparity.
+  void set_reference(const cv::Mat& left, const cv::Mat& right);
+  /// Motion of frame t relative to the reference.
+  FrameMotion estimate(const cv::Mat& left, const cv::Mat& right);
+
+  /// The ROI in raw left image coordinates and in rectified coordinates.
+  cv::Rect roi_raw() const;
+  cv::Rect roi_rectified() const;
+  bool roi_automatic() const;
+  const std::string& roi_reason() const;  // why the automatic ROI was chosen
+  const stereo::StereoRectifier& rectifier() const;
+  /// Reference grid (rectified left px) and its 3D points (camera frame; NaN when no disparity).
+  const std::vector<cv::Point2f>& grid() const;
+  const std::vector<Eigen::Vector3d>& reference_points() const;
+
+ private:
+  struct Impl;
+  std::unique_ptr<Impl> impl_;
+};
+
+/// Mean gradient magnitude (grey levels / px) of a grey or BGR image region: the texture score
+/// the automatic ROI maximises.
+double texture_score(const cv::Mat& image);
+
+struct RecordingMotion {
+  DisplacementTrace trace;          // valid frames only (t_s = frame / fps), consistent counts per frame
+  std::vector<FrameMotion> frames;  // every frame, including invalid ones
+  cv::Rect roi;                     // raw left image coordinates
+  bool roi_automatic = false;
+  std::string roi_reason;
+  std::size_t invalid_frames = 0;
+};
+
+/// Runs the estimator over a recording (frame 0 is the reference). Frames with too few
+/// consistent points are left out of the trace and counted (and named in trace.warnings).
+/// Throws FileError / InvalidArgument for unreadable frames or a bad ROI; an empty recording or
+/// one where more than half the frames are invalid throws InvalidArgument("recording", ...).
+RecordingMotion estimate_motion(io::Recording& recording, const MotionEstimatorSettings& settings = {},
+                                const ProgressFn& progress = {}, std::size_t max_frames = 0);
+
+}  // namespace mcscan::motion

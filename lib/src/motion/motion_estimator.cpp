@@ -1,0 +1,308 @@
+#include "mcscan/motion/motion_estimator.h"
+
+#include <algorithm>
+#include <cmath>
+#include <fmt/format.h>
+#include <opencv2/imgproc.hpp>
+#include <opencv2/video/tracking.hpp>
+
+#include "mcscan/core/error.h"
+
+namespace mcscan::motion {
+
+void MotionEstimatorSettings::validate() const {
+  if (roi.width < 0 || roi.height < 0) throw InvalidArgument("roi", "width and height must be >= 0");
+  if (!(auto_roi_fraction > 0.05 && auto_roi_fraction <= 1)) throw InvalidArgument("auto_roi_fraction", "must be in (0.05, 1]");
+  if (grid_step_px < 1) throw InvalidArgument("grid_step_px", "must be >= 1");
+  if (!(fb_threshold_px > 0)) throw InvalidArgument("fb_threshold_px", "must be > 0");
+  if (flow_margin_px < 0) throw InvalidArgument("flow_margin_px", "must be >= 0");
+  if (!(fb_pyr_scale > 0 && fb_pyr_scale < 1)) throw InvalidArgument("fb_pyr_scale", "must be in (0, 1)");
+  if (fb_levels < 1) throw InvalidArgument("fb_levels", "must be >= 1");
+  if (fb_winsize < 3) throw InvalidArgument("fb_winsize", "must be >= 3");
+  if (fb_iterations < 1) throw InvalidArgument("fb_iterations", "must be >= 1");
+  if (fb_poly_n != 5 && fb_poly_n != 7) throw InvalidArgument("fb_poly_n", "must be 5 or 7");
+  if (!(fb_poly_sigma > 0)) throw InvalidArgument("fb_poly_sigma", "must be > 0");
+  disparity.validate();
+  if (disparity_margin_px < 1) throw InvalidArgument("disparity_margin_px", "must be >= 1");
+  if (!(min_texture >= 0)) throw InvalidArgument("min_texture", "must be >= 0");
+  if (!(min_valid_ratio >= 0 && min_valid_ratio <= 1)) throw InvalidArgument("min_valid_ratio", "must be in [0, 1]");
+  if (min_consistent_points < 1) throw InvalidArgument("min_consistent_points", "must be >= 1");
+}
+
+double texture_score(const cv::Mat& image) {
+  if (image.empty()) return 0.0;
+  cv::Mat g;
+  if (image.channels() == 3) cv::cvtColor(image, g, cv::COLOR_BGR2GRAY);
+  else g = image;
+  cv::Mat gx, gy, mag;
+  cv::Sobel(g, gx, CV_32F, 1, 0, 3, 0.125);
+  cv::Sobel(g, gy, CV_32F, 0, 1, 3, 0.125);
+  cv::magnitude(gx, gy, mag);
+  return cv::mean(mag)[0];
+}
+
+namespace {
+cv::Mat to_grey(const cv::Mat& m) {
+  if (m.channels() == 1) return m;
+  cv::Mat g;
+  cv::cvtColor(m, g, m.channels() == 4 ? cv::COLOR_BGRA2GRAY : cv::COLOR_BGR2GRAY);
+  return g;
+}
+inline cv::Point2f bilinear_flow(const cv::Mat& flow, float x, float y) {
+  const int x0 = static_cast<int>(std::floor(x)), y0 = static_cast<int>(std::floor(y));
+  const float ax = x - x0, ay = y - y0;
+  const auto& a = flow.at<cv::Point2f>(y0, x0);
+  const auto& b = flow.at<cv::Point2f>(y0, x0 + 1);
+  const auto& c = flow.at<cv::Point2f>(y0 + 1, x0);
+  const auto& d = flow.at<cv::Point2f>(y0 + 1, x0 + 1);
+  return (1 - ay) * ((1 - ax) * a + ax * b) + ay * ((1 - ax) * c + ax * d);
+}
+double median_of(std::vector<double>& v) {
+  const std::size_t k = v.size() / 2;
+  std::nth_element(v.begin(), v.begin() + static_cast<std::ptrdiff_t>(k), v.end());
+  double m = v[k];
+  if (v.size() % 2 == 0) m = 0.5 * (m + *std::max_element(v.begin(), v.begin() + static_cast<std::ptrdiff_t>(k)));
+  return m;
+}
+}  // namespace
+
+struct MotionEstimator::Impl {
+  Impl(const io::StereoCalibration& c, const MotionEstimatorSettings& s)
+      : settings(s), rect(c), ref_disp(rect, s.disparity), frame_disp(rect, s.disparity) {}
+  MotionEstimatorSettings settings;
+  stereo::StereoRectifier rect;
+  stereo::BandDisparity ref_disp, frame_disp;
+  cv::Rect roi_raw, roi_rect, flow_rect;
+  bool automatic = false;
+  std::string reason;
+  cv::Mat ref_grey, flow_f, flow_b, cur_grey;
+  std::vector<cv::Point2f> grid;
+  std::vector<Eigen::Vector3d> ref_points;
+  bool have_reference = false;
+  bool warm = false;
+  // scratch
+  std::vector<cv::Point2f> cand_pt;
+  std::vector<int> cand_idx;
+  std::vector<double> dx, dy, dz;
+};
+
+MotionEstimator::MotionEstimator(const io::StereoCalibration& calib, const MotionEstimatorSettings& settings) {
+  settings.validate();
+  impl_ = std::make_unique<Impl>(calib, settings);
+}
+MotionEstimator::~MotionEstimator() = default;
+
+cv::Rect MotionEstimator::roi_raw() const { return impl_->roi_raw; }
+cv::Rect MotionEstimator::roi_rectified() const { return impl_->roi_rect; }
+bool MotionEstimator::roi_automatic() const { return impl_->automatic; }
+const std::string& MotionEstimator::roi_reason() const { return impl_->reason; }
+const stereo::StereoRectifier& MotionEstimator::rectifier() const { return impl_->rect; }
+const std::vector<cv::Point2f>& MotionEstimator::grid() const { return impl_->grid; }
+const std::vector<Eigen::Vector3d>& MotionEstimator::reference_points() const { return impl_->ref_points; }
+
+void MotionEstimator::set_reference(const cv::Mat& left, const cv::Mat& right) {
+  Impl& m = *impl_;
+  const auto& s = m.settings;
+  const cv::Size size = m.rect.size();
+  if (left.size() != size || right.size() != size)
+    throw InvalidArgument("image", fmt::format("reference pair is {}x{} / {}x{}, the calibration says {}x{}", left.cols,
+                                               left.rows, right.cols, right.rows, size.width, size.height));
+  const cv::Rect image(cv::Point(0, 0), size);
+  const cv::Rect valid = m.rect.valid_rect();
+  if (s.roi.area() > 0) {
+    if ((s.roi & image) != s.roi)
+      throw InvalidArgument("roi", fmt::format("{},{},{},{} lies outside the {}x{} image", s.roi.x, s.roi.y, s.roi.width,
+                                               s.roi.height, size.width, size.height));
+    m.roi_raw = s.roi;
+    m.roi_rect = m.rect.rectified_rect_of_raw(s.roi) & valid;
+    if (m.roi_rect.width < 2 * s.grid_step_px || m.roi_rect.height < 2 * s.grid_step_px)
+      throw InvalidArgument("roi", fmt::format("{},{},{},{} is too small or outside the rectified image", s.roi.x, s.roi.y,
+                                               s.roi.width, s.roi.height));
+    m.automatic = false;
+  } else {
+    // A well-textured central region: windows over the central 60% of the valid image, score =
+    // texture (mean gradient) weighted down by distance from the centre.
+    const int w = std::max(4 * s.grid_step_px, static_cast<int>(std::lround(s.auto_roi_fraction * size.width)));
+    const int h = std::max(4 * s.grid_step_px, static_cast<int>(std::lround(s.auto_roi_fraction * size.height)));
+    const cv::Point2d c(valid.x + valid.width / 2.0, valid.y + valid.height / 2.0);
+    const cv::Rect search(static_cast<int>(c.x - 0.3 * valid.width), static_cast<int>(c.y - 0.3 * valid.height),
+                          static_cast<int>(0.6 * valid.width), static_cast<int>(0.6 * valid.height));
+    cv::Mat area;
+    const cv::Rect got = m.rect.rectify_left(left, search | cv::Rect(cv::Point(int(c.x - w / 2.0), int(c.y - h / 2.0)), cv::Size(w, h)), area);
+    double best = -1, best_tex = 0;
+    int candidates = 0;
+    cv::Rect best_r;
+    const int sx = std::max(4, w / 4), sy = std::max(4, h / 4);
+    for (int y = got.y; y + h <= got.y + got.height; y += sy)
+      for (int x = got.x; x + w <= got.x + got.width; x += sx) {
+        const cv::Rect r(x, y, w, h);
+        const double tex = texture_score(area(r - got.tl()));
+        const double dist = std::hypot((x + w / 2.0 - c.x) / valid.width, (y + h / 2.0 - c.y) / valid.height);
+        const double score = tex * (1.0 - dist);
+        ++candidates;
+        if (score > best) { best = score; best_tex = tex; best_r = r; }
+      }
+    if (candidates == 0) {
+      best_r = cv::Rect(int(c.x - w / 2.0), int(c.y - h / 2.0), w, h) & valid;
+      best_tex = texture_score(area);
+    }
+    m.roi_rect = best_r;
+    m.roi_raw = m.rect.raw_rect_of_rectified(best_r) & image;
+    m.automatic = true;
+    m.reason = fmt::format("the most textured of {} central {}x{} windows (texture {:.1f} grey levels/px, weighted towards the centre)",
+                           candidates, w, h, best_tex);
+  }
+  m.flow_rect = cv::Rect(m.roi_rect.x - s.flow_margin_px, m.roi_rect.y - s.flow_margin_px,
+                         m.roi_rect.width + 2 * s.flow_margin_px, m.roi_rect.height + 2 * s.flow_margin_px) & image;
+  cv::Mat ref;
+  m.rect.rectify_left(left, m.flow_rect, ref);
+  m.ref_grey = to_grey(ref).clone();
+  const double tex = texture_score(m.ref_grey(m.roi_rect - m.flow_rect.tl()));
+  if (tex < s.min_texture)
+    throw InvalidArgument("roi", fmt::format("region {},{},{},{} has no texture to track (score {:.2f} < min_texture {:.2f})",
+                                             m.roi_raw.x, m.roi_raw.y, m.roi_raw.width, m.roi_raw.height, tex, s.min_texture));
+  // Grid and reference 3D points.
+  m.grid.clear();
+  m.ref_points.clear();
+  const int st = s.grid_step_px;
+  for (int y = m.roi_rect.y + st / 2; y < m.roi_rect.y + m.roi_rect.height; y += st)
+    for (int x = m.roi_rect.x + st / 2; x < m.roi_rect.x + m.roi_rect.width; x += st) m.grid.emplace_back(float(x), float(y));
+  cv::Rect dregion;
+  const cv::Mat disp = m.ref_disp.compute(left, right, m.roi_rect, &dregion);
+  std::size_t valid_n = 0;
+  float dmin = 1e9f, dmax = -1e9f;
+  for (const auto& p : m.grid) {
+    const float d = stereo::sample_disparity(disp, p.x - dregion.x, p.y - dregion.y);
+    if (std::isnan(d) || d <= 0) {
+      m.ref_points.emplace_back(Eigen::Vector3d::Constant(NAN));
+      continue;
+    }
+    ++valid_n;
+    dmin = std::min(dmin, d);
+    dmax = std::max(dmax, d);
+    m.ref_points.push_back(m.rect.point_cam(p.x, p.y, d));
+  }
+  const double ratio = m.grid.empty() ? 0.0 : double(valid_n) / double(m.grid.size());
+  if (ratio < s.min_valid_ratio)
+    throw InvalidArgument("roi", fmt::format("only {:.0f}% of the {} grid points in {},{},{},{} have a disparity (need {:.0f}%): "
+                                             "no surface, or outside the disparity range {}..{}",
+                                             100 * ratio, m.grid.size(), m.roi_raw.x, m.roi_raw.y, m.roi_raw.width,
+                                             m.roi_raw.height, 100 * s.min_valid_ratio, s.disparity.min_disparity,
+                                             s.disparity.min_disparity + s.disparity.num_disparities));
+  // Later frames search only around the reference range (the tissue moves a few mm).
+  const int lo = std::max(0, static_cast<int>(std::floor(dmin)) - s.disparity_margin_px);
+  const int span = static_cast<int>(std::ceil(dmax)) + s.disparity_margin_px - lo;
+  m.frame_disp.set_range(lo, std::max(16, (span + 15) / 16 * 16));
+  m.flow_f = cv::Mat::zeros(m.ref_grey.size(), CV_32FC2);
+  m.flow_b = cv::Mat::zeros(m.ref_grey.size(), CV_32FC2);
+  m.warm = false;
+  m.have_reference = true;
+}
+
+FrameMotion MotionEstimator::estimate(const cv::Mat& left, const cv::Mat& right) {
+  Impl& m = *impl_;
+  if (!m.have_reference) throw InvariantError("MotionEstimator::estimate before set_reference");
+  const auto& s = m.settings;
+  FrameMotion out;
+  out.grid_points = static_cast<int>(m.grid.size());
+  cv::Mat cur;
+  m.rect.rectify_left(left, m.flow_rect, cur);
+  m.cur_grey = to_grey(cur);
+  const int flags = (s.warm_start && m.warm) ? cv::OPTFLOW_USE_INITIAL_FLOW : 0;
+  cv::calcOpticalFlowFarneback(m.ref_grey, m.cur_grey, m.flow_f, s.fb_pyr_scale, s.fb_levels, s.fb_winsize,
+                               s.fb_iterations, s.fb_poly_n, s.fb_poly_sigma, flags);
+  cv::calcOpticalFlowFarneback(m.cur_grey, m.ref_grey, m.flow_b, s.fb_pyr_scale, s.fb_levels, s.fb_winsize,
+                               s.fb_iterations, s.fb_poly_n, s.fb_poly_sigma, flags);
+  m.warm = true;
+  // Forward-backward check.
+  m.cand_pt.clear();
+  m.cand_idx.clear();
+  const float ox = static_cast<float>(m.flow_rect.x), oy = static_cast<float>(m.flow_rect.y);
+  const float maxx = static_cast<float>(m.flow_rect.width - 2), maxy = static_cast<float>(m.flow_rect.height - 2);
+  const float thr2 = static_cast<float>(s.fb_threshold_px * s.fb_threshold_px);
+  float x0 = 1e9f, y0 = 1e9f, x1 = -1e9f, y1 = -1e9f;
+  for (std::size_t i = 0; i < m.grid.size(); ++i) {
+    if (std::isnan(m.ref_points[i].x())) continue;
+    const cv::Point2f q(m.grid[i].x - ox, m.grid[i].y - oy);
+    const cv::Point2f f = m.flow_f.at<cv::Point2f>(static_cast<int>(q.y), static_cast<int>(q.x));
+    const cv::Point2f pt = q + f;
+    if (!(pt.x >= 0 && pt.y >= 0 && pt.x < maxx && pt.y < maxy)) continue;
+    const cv::Point2f back = pt + bilinear_flow(m.flow_b, pt.x, pt.y) - q;
+    if (back.dot(back) > thr2) continue;
+    const cv::Point2f full(pt.x + ox, pt.y + oy);
+    m.cand_pt.push_back(full);
+    m.cand_idx.push_back(static_cast<int>(i));
+    x0 = std::min(x0, full.x); y0 = std::min(y0, full.y); x1 = std::max(x1, full.x); y1 = std::max(y1, full.y);
+  }
+  if (static_cast<int>(m.cand_pt.size()) < s.min_consistent_points) {
+    out.consistent_points = static_cast<int>(m.cand_pt.size());
+    out.consistent_ratio = out.grid_points ? double(out.consistent_points) / out.grid_points : 0.0;
+    return out;
+  }
+  // Disparity only over the band the consistent points occupy now.
+  const cv::Rect need(static_cast<int>(std::floor(x0)) - 1, static_cast<int>(std::floor(y0)) - 1,
+                      static_cast<int>(std::ceil(x1 - x0)) + 3, static_cast<int>(std::ceil(y1 - y0)) + 3);
+  cv::Rect dregion;
+  const cv::Mat disp = m.frame_disp.compute(left, right, need, &dregion);
+  m.dx.clear();
+  m.dy.clear();
+  m.dz.clear();
+  for (std::size_t k = 0; k < m.cand_pt.size(); ++k) {
+    const cv::Point2f& p = m.cand_pt[k];
+    const float d = stereo::sample_disparity(disp, p.x - dregion.x, p.y - dregion.y);
+    if (std::isnan(d) || d <= 0) continue;
+    const Eigen::Vector3d delta = m.rect.point_cam(p.x, p.y, d) - m.ref_points[m.cand_idx[k]];
+    m.dx.push_back(delta.x());
+    m.dy.push_back(delta.y());
+    m.dz.push_back(delta.z());
+  }
+  out.consistent_points = static_cast<int>(m.dx.size());
+  out.consistent_ratio = out.grid_points ? double(out.consistent_points) / out.grid_points : 0.0;
+  if (out.consistent_points < s.min_consistent_points) return out;
+  out.d_mm = Eigen::Vector3d(median_of(m.dx), median_of(m.dy), median_of(m.dz));
+  out.valid = out.d_mm.allFinite();
+  return out;
+}
+
+RecordingMotion estimate_motion(io::Recording& rec, const MotionEstimatorSettings& settings, const ProgressFn& progress,
+                                std::size_t max_frames) {
+  const std::size_t n = max_frames > 0 ? std::min(max_frames, rec.frame_count()) : rec.frame_count();
+  if (n < 2) throw InvalidArgument("recording", fmt::format("{}: {} frames; motion estimation needs at least 2", rec.source(), n));
+  MotionEstimator est(rec.calibration(), settings);
+  cv::Mat left, right;
+  rec.read(0, left, right);
+  est.set_reference(left, right);
+  RecordingMotion out;
+  out.roi = est.roi_raw();
+  out.roi_automatic = est.roi_automatic();
+  out.roi_reason = est.roi_reason();
+  out.trace.fps = rec.fps();
+  out.trace.source = rec.source();
+  for (std::size_t i = 0; i < n; ++i) {
+    if (i > 0) rec.read(i, left, right);
+    const FrameMotion fm = est.estimate(left, right);
+    out.frames.push_back(fm);
+    if (fm.valid) {
+      out.trace.t_s.push_back(static_cast<double>(i) / rec.fps());
+      out.trace.d_mm.push_back(fm.d_mm);
+      out.trace.consistent_points.push_back(fm.consistent_points);
+      out.trace.consistent_ratio.push_back(fm.consistent_ratio);
+    } else {
+      ++out.invalid_frames;
+      if (out.invalid_frames <= 5)
+        out.trace.warnings.push_back(fmt::format("frame {}: only {} consistent points of {}; frame skipped", i,
+                                                 fm.consistent_points, fm.grid_points));
+    }
+    report(progress, i + 1, n);
+  }
+  if (out.invalid_frames > 5)
+    out.trace.warnings.push_back(fmt::format("{} frames skipped in all (too few consistent points)", out.invalid_frames));
+  if (out.invalid_frames * 2 > n)
+    throw InvalidArgument("recording", fmt::format("{}: tracking failed in {} of {} frames (too few consistent points in ROI "
+                                                   "{},{},{},{}); choose another --roi",
+                                                   rec.source(), out.invalid_frames, n, out.roi.x, out.roi.y, out.roi.width,
+                                                   out.roi.height));
+  return out;
+}
+
+}  // namespace mcscan::motion

@@ -1,0 +1,118 @@
+#include "mcscan/stereo/disparity.h"
+
+#include <cmath>
+#include <limits>
+#include <opencv2/imgproc.hpp>
+
+#include "mcscan/core/error.h"
+
+namespace mcscan::stereo {
+
+void DisparitySettings::validate() const {
+  if (min_disparity < 0) throw InvalidArgument("min_disparity", "must be >= 0");
+  if (num_disparities < 16 || num_disparities % 16 != 0)
+    throw InvalidArgument("num_disparities", "must be a positive multiple of 16 (got " + std::to_string(num_disparities) + ")");
+  if (block_size < 1 || block_size % 2 == 0 || block_size > 21)
+    throw InvalidArgument("block_size", "must be odd in 1..21 (got " + std::to_string(block_size) + ")");
+  if (p1 < 0 || p2 < 0 || (p2 > 0 && p2 <= p1)) throw InvalidArgument("p2", "must be 0 (automatic) or > p1 >= 0");
+  if (uniqueness_ratio < 0 || uniqueness_ratio > 100) throw InvalidArgument("uniqueness_ratio", "must be 0..100");
+  if (speckle_window < 0) throw InvalidArgument("speckle_window", "must be >= 0");
+  if (speckle_range < 0) throw InvalidArgument("speckle_range", "must be >= 0");
+}
+
+BandDisparity::BandDisparity(const StereoRectifier& rectifier, const DisparitySettings& s) : rect_(&rectifier), s_(s) {
+  s_.validate();
+  sgbm_ = cv::StereoSGBM::create(s_.min_disparity, s_.num_disparities, s_.block_size);
+  sgbm_->setUniquenessRatio(s_.uniqueness_ratio);
+  sgbm_->setDisp12MaxDiff(s_.disp12_max_diff);
+  sgbm_->setSpeckleWindowSize(s_.speckle_window);
+  sgbm_->setSpeckleRange(s_.speckle_range);
+  sgbm_->setMode(s_.mode);
+}
+
+void BandDisparity::set_range(int min_disparity, int num_disparities) {
+  DisparitySettings s = s_;
+  s.min_disparity = min_disparity;
+  s.num_disparities = num_disparities;
+  s.validate();
+  s_ = s;
+  sgbm_->setMinDisparity(min_disparity);
+  sgbm_->setNumDisparities(num_disparities);
+}
+
+cv::Rect BandDisparity::band_for(const cv::Rect& region, cv::Size size) const {
+  const int half = s_.block_size / 2 + 1;
+  const int reach = s_.min_disparity + s_.num_disparities + half;
+  cv::Rect band(region.x - reach, region.y - half, region.width + reach + half, region.height + 2 * half);
+  return band & cv::Rect(cv::Point(0, 0), size);
+}
+
+cv::Mat BandDisparity::match(const cv::Mat& l0, const cv::Mat& r0, const cv::Rect& band, const cv::Rect& region) {
+  cv::Mat l = l0, r = r0;
+  if (l.channels() == 3) {  // match on grey: a third of the matching cost
+    cv::cvtColor(l0, l, cv::COLOR_BGR2GRAY);
+    cv::cvtColor(r0, r, cv::COLOR_BGR2GRAY);
+  }
+  if (channels_ != l.channels()) {
+    channels_ = l.channels();
+    const int area = s_.block_size * s_.block_size * channels_;
+    sgbm_->setP1(s_.p1 > 0 ? s_.p1 : 8 * area);
+    sgbm_->setP2(s_.p2 > 0 ? s_.p2 : 32 * area);
+  }
+  cv::Mat d16;
+  sgbm_->compute(l, r, d16);
+  cv::Mat out(region.size(), CV_32F);
+  const float nan = std::numeric_limits<float>::quiet_NaN();
+  const int ox = region.x - band.x, oy = region.y - band.y;
+  for (int y = 0; y < region.height; ++y) {
+    const short* src = d16.ptr<short>(y + oy) + ox;
+    float* dst = out.ptr<float>(y);
+    for (int x = 0; x < region.width; ++x)
+      dst[x] = src[x] < s_.min_disparity * 16 ? nan : static_cast<float>(src[x]) / 16.0f;
+  }
+  return out;
+}
+
+cv::Mat BandDisparity::compute(const cv::Mat& raw_left, const cv::Mat& raw_right, const cv::Rect& region_in,
+                               cv::Rect* region_out) {
+  const cv::Size size = rect_->size();
+  const cv::Rect region = region_in & cv::Rect(cv::Point(0, 0), size);
+  if (region.area() == 0) throw InvalidArgument("region", "disparity region lies outside the image");
+  const cv::Rect band = band_for(region, size);
+  cv::Mat l, r;
+  rect_->rectify_left(raw_left, band, l);
+  rect_->rectify_right(raw_right, band, r);
+  if (region_out) *region_out = region;
+  return match(l, r, band, region);
+}
+
+cv::Mat BandDisparity::compute_rectified(const cv::Mat& L, const cv::Mat& R, const cv::Rect& region_in,
+                                         cv::Rect* region_out) {
+  if (L.size() != R.size() || L.type() != R.type())
+    throw InvalidArgument("image", "left and right differ in size or type");
+  const cv::Rect region = region_in & cv::Rect(cv::Point(0, 0), L.size());
+  if (region.area() == 0) throw InvalidArgument("region", "disparity region lies outside the image");
+  const cv::Rect band = band_for(region, L.size());
+  if (region_out) *region_out = region;
+  return match(L(band), R(band), band, region);
+}
+
+float sample_disparity(const cv::Mat& d, float x, float y, float max_spread) {
+  const int x0 = static_cast<int>(std::floor(x)), y0 = static_cast<int>(std::floor(y));
+  if (x0 < 0 || y0 < 0 || x0 + 1 >= d.cols || y0 + 1 >= d.rows) return std::numeric_limits<float>::quiet_NaN();
+  const float ax = x - x0, ay = y - y0;
+  const float v[4] = {d.at<float>(y0, x0), d.at<float>(y0, x0 + 1), d.at<float>(y0 + 1, x0), d.at<float>(y0 + 1, x0 + 1)};
+  const float w[4] = {(1 - ax) * (1 - ay), ax * (1 - ay), (1 - ax) * ay, ax * ay};
+  float sw = 0, s = 0, lo = 1e30f, hi = -1e30f;
+  for (int i = 0; i < 4; ++i) {
+    if (std::isnan(v[i])) continue;
+    sw += w[i];
+    s += w[i] * v[i];
+    lo = std::min(lo, v[i]);
+    hi = std::max(hi, v[i]);
+  }
+  if (sw <= 1e-6f || hi - lo > max_spread) return std::numeric_limits<float>::quiet_NaN();
+  return s / sw;
+}
+
+}  // namespace mcscan::stereo
