@@ -17,10 +17,14 @@ using mcscan::cli::Command;
 const Command kCommands[] = {
     {"simulate", "Simulate recordings (stereo endoscope video, ultrasound) with exact ground truth",
      mcscan::cli::setup_simulate},
+    {"fit-motion", "Breathing motion (Eq. 1) from a stereo recording or a 3D trace: PCA, Ceres fit, JSON/CSV/plot",
+     mcscan::cli::setup_fit_motion},
     {"evaluate", "Batch evaluation from a manifest: the paper's tables, CSV/Markdown, an HTML report",
      mcscan::cli::setup_evaluate},
     {"compare", "Compare a tumour mesh with the CT ground truth (location, diameter, Hausdorff, Dice)",
      mcscan::cli::setup_compare},
+    {"segment", "Segment the tumour on every ultrasound frame (automatic or label masks) into contours JSON",
+     mcscan::cli::setup_segment},
     {"ncc", "NCC of every ultrasound frame to the exhale (or a given) frame; --compare two runs, plot",
      mcscan::cli::setup_ncc},
 };

@@ -1,0 +1,118 @@
+#pragma once
+// Tumour segmentation of ultrasound frames (paper §2.3: "any segmentation method can be
+// integrated"). A Segmenter turns one frame into one closed boundary polygon in pixels, with a
+// per-frame `found` flag. Provided: manual contours (JSON, docs/reconstruction.md), label masks
+// (PNG folder, as exported by 3D Slicer or ITK-SNAP) and an automatic baseline for hypo- or
+// hyperechoic inclusions.
+#include <Eigen/Core>
+#include <cstddef>
+#include <opencv2/core.hpp>
+#include <optional>
+#include <string>
+#include <vector>
+
+#include "mcscan/core/progress.h"
+
+namespace mcscan::reconstruction {
+
+/// One frame's boundary: a closed polygon of pixel positions (u = column, v = row).
+struct FrameContour {
+  std::size_t frame = 0;  // index into the sequence's frames
+  bool found = false;
+  std::vector<Eigen::Vector2d> points_px;
+  std::string message;  // why not found, or notes
+};
+
+struct Contours {
+  std::string method;    // "manual", "masks", "auto", ...
+  std::string sequence;  // source sequence file (informational)
+  int width = 0, height = 0;
+  std::vector<FrameContour> frames;
+  std::size_t found_count() const;
+};
+
+/// Throws InvalidArgument (naming `what`) unless >= 3 finite points, non-zero area, not
+/// self-intersecting.
+void validate_contour_px(const std::vector<Eigen::Vector2d>& points, const std::string& what);
+
+/// The documented JSON (docs/reconstruction.md). Reading validates every contour with found=true
+/// and throws FileError naming the file and the frame.
+Contours read_contours_json(const std::string& path);
+void write_contours_json(const std::string& path, const Contours& contours);
+
+class Segmenter {
+ public:
+  virtual ~Segmenter() = default;
+  virtual std::string name() const = 0;
+  /// Frames are given in sweep order; implementations may carry state between frames.
+  virtual FrameContour segment(const cv::Mat& image, std::size_t frame) = 0;
+};
+
+/// Runs a segmenter over frames (in order). Pixel sizes and types are the caller's.
+Contours segment_frames(const std::vector<cv::Mat>& images, Segmenter& segmenter, const ProgressFn& progress = {});
+
+struct AutoSegmentOptions {
+  enum class Polarity { automatic, bright, dark };
+  std::optional<Eigen::Vector2d> seed_px;  // first frame's seed; default: the image centre
+  Polarity polarity = Polarity::automatic;  // automatic: compare the seed with the threshold
+  int median_px = 5;                // speckle-reducing median filter aperture (odd)
+  double smooth_sigma_px = 2.0;     // Gaussian after the median (0: none)
+  double threshold_offset = 0.0;    // added to the Otsu threshold (grey levels, sign by polarity)
+  int open_px = 2;                  // opening radius (detaches thin bridges)
+  int close_px = 6;                 // closing radius (bridges thin dark gaps inside the inclusion)
+  double min_area_px = 150.0;       // smaller regions: not found
+  double max_area_fraction = 0.5;   // larger regions: leaked into the background, not found
+  double max_seed_distance_px = 40; // a component this close to the seed is accepted
+  bool track = true;                // next frame's seed: the deepest point of this frame's region
+  double max_growth = 1.3;          // tracking: area above this x the previous one raises the threshold
+  int track_margin_px = 12;         // tracking: the region stays within the previous one grown by this (0: off)
+  double simplify_px = 0.75;        // Douglas-Peucker tolerance of the output polygon
+  void validate() const;
+};
+
+/// Speckle-reducing filter (median + Gaussian), Otsu threshold over the imaged (non-zero) area,
+/// opening/closing, the connected component at (or nearest) the seed or the previous frame's
+/// region, holes filled, outer contour. When tracking, a region that grows by more than
+/// max_growth over the previous frame's gets a raised threshold (a leak through a bridge).
+class AutoSegmenter : public Segmenter {
+ public:
+  explicit AutoSegmenter(AutoSegmentOptions opt = {});
+  std::string name() const override { return "auto"; }
+  FrameContour segment(const cv::Mat& image, std::size_t frame) override;
+  /// The binary region of the last call (for overlays and tests).
+  const cv::Mat& last_region() const { return region_; }
+
+ private:
+  AutoSegmentOptions opt_;
+  std::optional<Eigen::Vector2d> seed_;
+  double prev_area_ = 0.0;
+  cv::Mat prev_region_;
+  cv::Mat region_;
+};
+
+/// Label masks, one PNG per frame in a folder. Frame index: the last number in the file name
+/// (e.g. mask_0007.png -> 7); a file per frame is not required (missing -> not found). `label`
+/// selects a label value (0: any non-zero pixel).
+class MaskSegmenter : public Segmenter {
+ public:
+  explicit MaskSegmenter(const std::string& folder, int label = 0);
+  std::string name() const override { return "masks"; }
+  FrameContour segment(const cv::Mat& image, std::size_t frame) override;
+  std::size_t mask_count() const { return files_.size(); }
+
+ private:
+  std::string folder_;
+  int label_;
+  std::vector<std::pair<std::size_t, std::string>> files_;  // frame -> path
+};
+
+/// The outer boundary of the largest region of a binary mask (non-zero = inside), simplified by
+/// `simplify_px`; empty if the mask is empty.
+std::vector<Eigen::Vector2d> outer_contour(const cv::Mat& mask, double simplify_px = 0.75);
+
+/// Frames with their contours drawn (found: green, not found: red note), tiled into one image
+/// no wider than `max_width_px`. Written by extension (PNG, JPG) with write_overlay.
+cv::Mat overlay_montage(const std::vector<cv::Mat>& images, const Contours& contours, int max_width_px = 2400);
+void write_overlay(const std::string& path, const std::vector<cv::Mat>& images, const Contours& contours);
+
+}  // namespace mcscan::reconstruction
