@@ -301,3 +301,69 @@ TEST(OnlineUpdate, RejectsTooFewPointsAndShortWindow) {
   EXPECT_FALSE(u.message.empty());
   EXPECT_THROW(OnlinePhaseUpdater(m, Eigen::Vector3d::Zero(), cv::Matx33d::eye()), InvalidArgument);
 }
+
+#include "mcscan/motion/motion_estimator.h"
+#include "synthetic_stereo.h"
+
+TEST(MotionEstimator, RecoversPlaneTranslationInAllAxes) {
+  const test::PlaneScene scene;
+  cv::Mat l, r;
+  scene.render(Eigen::Vector3d::Zero(), l, r);
+  {  // reference 3D points lie on the plane Z = depth + tilt * Y
+    MotionEstimator est(scene.calibration());
+    est.set_reference(l, r);
+    std::vector<double> err;
+    for (const auto& p : est.reference_points())
+      if (p.allFinite()) err.push_back(p.z() - (scene.depth + scene.tilt * p.y()));
+    std::sort(err.begin(), err.end());
+    std::cout << "reference depth error median " << err[err.size() / 2] << " p10 " << err[err.size() / 10] << " p90 "
+              << err[err.size() * 9 / 10] << "\n";
+  }
+  for (const Eigen::Vector3d shift : {Eigen::Vector3d(1.5, 0, 0), Eigen::Vector3d(0, -2, 0), Eigen::Vector3d(0, 0, 3),
+                                      Eigen::Vector3d(0.4, 0.3, -1.0)}) {
+    MotionEstimator est(scene.calibration());
+    scene.render(Eigen::Vector3d::Zero(), l, r);
+    est.set_reference(l, r);
+    EXPECT_TRUE(est.roi_automatic());
+    EXPECT_FALSE(est.roi_reason().empty());
+    EXPECT_GT(est.grid().size(), 300u);
+    FrameMotion m;
+    for (int k = 1; k <= 8; ++k) {  // a continuous motion, as breathing is
+      scene.render(shift * k / 8.0, l, r);
+      m = est.estimate(l, r);
+    }
+    ASSERT_TRUE(m.valid);
+    EXPECT_GT(m.consistent_ratio, 0.8);
+    EXPECT_THAT(m.d_mm, test::IsNearVector(shift, 0.05)) << "shift " << shift.transpose() << " got " << m.d_mm.transpose();
+  }
+}
+
+TEST(MotionEstimator, BadRoiGetsAClearError) {
+  const test::PlaneScene scene;
+  cv::Mat l, r;
+  scene.render(Eigen::Vector3d::Zero(), l, r);
+  MotionEstimatorSettings s;
+  s.roi = cv::Rect(700, 500, 100, 100);
+  MotionEstimator outside(scene.calibration(), s);
+  try {
+    outside.set_reference(l, r);
+    FAIL();
+  } catch (const InvalidArgument& e) {
+    EXPECT_EQ(e.field(), "roi");
+    EXPECT_THAT(e.what(), ::testing::HasSubstr("outside"));
+  }
+  // A flat grey region has nothing to track.
+  cv::Mat flat_l = l.clone(), flat_r = r.clone();
+  flat_l(cv::Rect(200, 150, 300, 250)).setTo(128);
+  flat_r(cv::Rect(180, 150, 340, 250)).setTo(128);
+  s.roi = cv::Rect(300, 220, 100, 100);
+  MotionEstimator flat(scene.calibration(), s);
+  try {
+    flat.set_reference(flat_l, flat_r);
+    FAIL();
+  } catch (const InvalidArgument& e) {
+    EXPECT_THAT(e.what(), ::testing::HasSubstr("no texture"));
+  }
+  MotionEstimator ok(scene.calibration());
+  EXPECT_THROW(ok.set_reference(l(cv::Rect(0, 0, 320, 240)).clone(), r), InvalidArgument);
+}

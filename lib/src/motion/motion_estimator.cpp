@@ -83,6 +83,7 @@ struct MotionEstimator::Impl {
   // scratch
   std::vector<cv::Point2f> cand_pt;
   std::vector<int> cand_idx;
+  std::vector<float> cand_d;
   std::vector<double> dx, dy, dz;
 };
 
@@ -171,8 +172,12 @@ void MotionEstimator::set_reference(const cv::Mat& left, const cv::Mat& right) {
   const cv::Mat disp = m.ref_disp.compute(left, right, m.roi_rect, &dregion);
   std::size_t valid_n = 0;
   float dmin = 1e9f, dmax = -1e9f;
-  for (const auto& p : m.grid) {
-    const float d = stereo::sample_disparity(disp, p.x - dregion.x, p.y - dregion.y);
+  std::vector<float> dref;
+  for (const auto& p : m.grid) dref.push_back(stereo::sample_disparity(disp, p.x - dregion.x, p.y - dregion.y));
+  if (s.refine_disparity) m.ref_disp.refine(m.grid, dref);
+  for (std::size_t i = 0; i < m.grid.size(); ++i) {
+    const cv::Point2f& p = m.grid[i];
+    const float d = dref[i];
     if (std::isnan(d) || d <= 0) {
       m.ref_points.emplace_back(Eigen::Vector3d::Constant(NAN));
       continue;
@@ -247,9 +252,13 @@ FrameMotion MotionEstimator::estimate(const cv::Mat& left, const cv::Mat& right)
   m.dx.clear();
   m.dy.clear();
   m.dz.clear();
+  m.cand_d.resize(m.cand_pt.size());
+  for (std::size_t k = 0; k < m.cand_pt.size(); ++k)
+    m.cand_d[k] = stereo::sample_disparity(disp, m.cand_pt[k].x - dregion.x, m.cand_pt[k].y - dregion.y);
+  if (s.refine_disparity) m.frame_disp.refine(m.cand_pt, m.cand_d);
   for (std::size_t k = 0; k < m.cand_pt.size(); ++k) {
     const cv::Point2f& p = m.cand_pt[k];
-    const float d = stereo::sample_disparity(disp, p.x - dregion.x, p.y - dregion.y);
+    const float d = m.cand_d[k];
     if (std::isnan(d) || d <= 0) continue;
     const Eigen::Vector3d delta = m.rect.point_cam(p.x, p.y, d) - m.ref_points[m.cand_idx[k]];
     m.dx.push_back(delta.x());

@@ -3,6 +3,7 @@
 #include <cmath>
 #include <limits>
 #include <opencv2/imgproc.hpp>
+#include <opencv2/video/tracking.hpp>
 
 #include "mcscan/core/error.h"
 
@@ -53,6 +54,9 @@ cv::Mat BandDisparity::match(const cv::Mat& l0, const cv::Mat& r0, const cv::Rec
     cv::cvtColor(l0, l, cv::COLOR_BGR2GRAY);
     cv::cvtColor(r0, r, cv::COLOR_BGR2GRAY);
   }
+  last_l_ = l;
+  last_r_ = r;
+  last_band_ = band;
   if (channels_ != l.channels()) {
     channels_ = l.channels();
     const int area = s_.block_size * s_.block_size * channels_;
@@ -95,6 +99,34 @@ cv::Mat BandDisparity::compute_rectified(const cv::Mat& L, const cv::Mat& R, con
   const cv::Rect band = band_for(region, L.size());
   if (region_out) *region_out = region;
   return match(L(band), R(band), band, region);
+}
+
+void BandDisparity::refine(const std::vector<cv::Point2f>& pts, std::vector<float>& disp, int window_px,
+                           float max_row_px, float max_change_px) const {
+  if (pts.size() != disp.size()) throw InvalidArgument("disp", "one initial disparity per point");
+  if (last_l_.empty()) throw InvariantError("BandDisparity::refine before compute");
+  std::vector<cv::Point2f> pl, pr;
+  std::vector<std::size_t> idx;
+  const cv::Point2f o(static_cast<float>(last_band_.x), static_cast<float>(last_band_.y));
+  for (std::size_t i = 0; i < pts.size(); ++i) {
+    if (std::isnan(disp[i])) continue;
+    pl.push_back(pts[i] - o);
+    pr.push_back(pts[i] - o - cv::Point2f(disp[i], 0.f));
+    idx.push_back(i);
+  }
+  if (pl.empty()) return;
+  std::vector<uchar> status;
+  std::vector<float> err;
+  cv::calcOpticalFlowPyrLK(last_l_, last_r_, pl, pr, status, err, cv::Size(window_px, window_px), 1,
+                           cv::TermCriteria(cv::TermCriteria::COUNT + cv::TermCriteria::EPS, 20, 0.005),
+                           cv::OPTFLOW_USE_INITIAL_FLOW);
+  const float nan = std::numeric_limits<float>::quiet_NaN();
+  for (std::size_t k = 0; k < idx.size(); ++k) {
+    float& d = disp[idx[k]];
+    const float nd = pl[k].x - pr[k].x;
+    if (!status[k] || std::abs(pr[k].y - pl[k].y) > max_row_px || std::abs(nd - d) > max_change_px || !(nd > 0)) d = nan;
+    else d = nd;
+  }
 }
 
 float sample_disparity(const cv::Mat& d, float x, float y, float max_spread) {

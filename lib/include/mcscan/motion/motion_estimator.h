@@ -38,6 +38,7 @@ struct MotionEstimatorSettings {
   double fb_poly_sigma = 1.1;
   bool warm_start = true;         // start each frame's flow from the previous frame's (fewer levels needed)
   stereo::DisparitySettings disparity;  // reference disparity range; later frames search +- disparity_margin_px
+  bool refine_disparity = true;   // sub-pixel disparity at the tracked points (Lucas-Kanade on the band)
   int disparity_margin_px = 10;   // per-frame disparity search margin around the reference range (px)
   double min_texture = 2.0;       // ROI texture score (mean gradient magnitude, grey levels/px) below this: error
   double min_valid_ratio = 0.3;   // reference grid points with valid disparity below this ratio: error

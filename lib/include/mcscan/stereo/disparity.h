@@ -35,6 +35,13 @@ class BandDisparity {
   cv::Mat compute_rectified(const cv::Mat& rect_left, const cv::Mat& rect_right, const cv::Rect& region,
                             cv::Rect* region_out = nullptr);
   void set_range(int min_disparity, int num_disparities);
+  /// Refines disparities `disp` (initial values, px) at points `pts` (rectified left px, full image
+  /// coordinates, inside the region of the last compute) to sub-pixel precision by pyramidal
+  /// Lucas-Kanade between the last rectified band pair (SGBM steps by 1/16 px and peak-locks,
+  /// which biases medians). A point whose refinement fails, leaves its row by more than
+  /// `max_row_px` or moves more than `max_change_px` from its initial value gets NaN.
+  void refine(const std::vector<cv::Point2f>& pts, std::vector<float>& disp, int window_px = 11,
+              float max_row_px = 0.5f, float max_change_px = 1.5f) const;
   const DisparitySettings& settings() const { return s_; }
 
  private:
@@ -44,6 +51,8 @@ class BandDisparity {
   DisparitySettings s_;
   cv::Ptr<cv::StereoSGBM> sgbm_;
   int channels_ = -1;
+  cv::Mat last_l_, last_r_;  // grey rectified band of the last compute
+  cv::Rect last_band_;
 };
 
 /// Bilinear sample of a disparity map with NaN holes: the mean of the valid neighbours weighted
