@@ -155,7 +155,7 @@ void read_args(const YAML::Node& n, const std::string& field, std::map<std::stri
 
 void read_truth(const YAML::Node& n, const std::string& field, const std::string& base, GroundTruth& t) {
   if (!n) return;
-  check_keys(n, field, {"tau_frames", "b_mm", "ct_mesh", "ct_from_cam"});
+  check_keys(n, field, {"tau_frames", "b_mm", "ct_mesh", "cam_from_ct"});
   if (n["tau_frames"]) {
     t.tau_frames = as<double>(n["tau_frames"], field + ".tau_frames", "a number");
     if (*t.tau_frames <= 0) throw InvalidArgument(field + ".tau_frames", "must be > 0");
@@ -165,8 +165,8 @@ void read_truth(const YAML::Node& n, const std::string& field, const std::string
     if (*t.b_mm < 0) throw InvalidArgument(field + ".b_mm", "must be >= 0");
   }
   if (n["ct_mesh"]) t.ct_mesh = resolve_path(scalar(n["ct_mesh"], field + ".ct_mesh"), base, field + ".ct_mesh");
-  if (n["ct_from_cam"])
-    t.ct_from_cam = resolve_path(scalar(n["ct_from_cam"], field + ".ct_from_cam"), base, field + ".ct_from_cam");
+  if (n["cam_from_ct"])
+    t.cam_from_ct = resolve_path(scalar(n["cam_from_ct"], field + ".cam_from_ct"), base, field + ".cam_from_ct");
 }
 
 void read_common(const YAML::Node& n, const std::string& field, const std::string& base, Common& c) {
@@ -190,7 +190,7 @@ Common merge(const Common& d, const Common& e) {
   if (e.truth.tau_frames) c.truth.tau_frames = e.truth.tau_frames;
   if (e.truth.b_mm) c.truth.b_mm = e.truth.b_mm;
   if (!e.truth.ct_mesh.empty()) c.truth.ct_mesh = e.truth.ct_mesh;
-  if (!e.truth.ct_from_cam.empty()) c.truth.ct_from_cam = e.truth.ct_from_cam;
+  if (!e.truth.cam_from_ct.empty()) c.truth.cam_from_ct = e.truth.cam_from_ct;
   if (e.timeout_s) c.timeout_s = e.timeout_s;
   if (e.seconds) c.seconds = e.seconds;
   if (e.seed) c.seed = e.seed;
@@ -228,8 +228,8 @@ void finish(Experiment& e, const Common& c, const std::string& field) {
   }
   if (e.kind == ExperimentKind::Tumour && e.truth.ct_mesh.empty())
     throw InvalidArgument(field + ".truth.ct_mesh", "a tumour experiment needs the CT mesh to compare with");
-  if (e.kind != ExperimentKind::Tumour && (!e.truth.ct_mesh.empty() || !e.truth.ct_from_cam.empty()))
-    throw InvalidArgument(field + ".truth", "ct_mesh / ct_from_cam only apply to tumour experiments");
+  if (e.kind != ExperimentKind::Tumour && (!e.truth.ct_mesh.empty() || !e.truth.cam_from_ct.empty()))
+    throw InvalidArgument(field + ".truth", "ct_mesh / cam_from_ct only apply to tumour experiments");
   if (e.kind != ExperimentKind::FitMotion && (e.truth.tau_frames || e.truth.b_mm))
     throw InvalidArgument(field + ".truth", "tau_frames / b_mm only apply to fit-motion experiments");
   if (e.simulate) {
@@ -409,7 +409,7 @@ std::vector<Experiment> expand_matrix(const YAML::Node& n, const std::string& fi
                 return replace_all(v, "{trial}", std::to_string(trial));
               };
               cv.truth.ct_mesh = subst(cv.truth.ct_mesh);
-              cv.truth.ct_from_cam = subst(cv.truth.ct_from_cam);
+              cv.truth.cam_from_ct = subst(cv.truth.cam_from_ct);
               for (auto& [k, g] : cv.groups) g = subst(g);
               finish(e, cv, field);
               e.groups["trial"] = std::to_string(trial);
@@ -493,7 +493,7 @@ nlohmann::json Experiment::definition() const {
   if (truth.tau_frames) t["tau_frames"] = *truth.tau_frames;
   if (truth.b_mm) t["b_mm"] = *truth.b_mm;
   if (!truth.ct_mesh.empty()) t["ct_mesh"] = truth.ct_mesh;
-  if (!truth.ct_from_cam.empty()) t["ct_from_cam"] = truth.ct_from_cam;
+  if (!truth.cam_from_ct.empty()) t["cam_from_ct"] = truth.cam_from_ct;
   j["truth"] = t;
   j["groups"] = groups;
   j["args"] = args;

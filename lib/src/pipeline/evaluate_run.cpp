@@ -138,7 +138,7 @@ std::vector<Step> plan_steps(const Experiment& e, const std::string& work_dir) {
       steps.push_back({"mesh", assemble({"mesh", seq}, {{"--contours", contours}, {"--out", mesh}, {"--json", (w / "mesh.json").string()}},
                                         args_of(e, "mesh"), work_dir)});
       std::vector<Flag> cf{{"--ct", work_path(e.truth.ct_mesh, work_dir)}};
-      if (!e.truth.ct_from_cam.empty()) cf.push_back({"--ct-to-cam", work_path(e.truth.ct_from_cam, work_dir)});
+      if (!e.truth.cam_from_ct.empty()) cf.push_back({"--ct-to-cam", work_path(e.truth.cam_from_ct, work_dir)});
       cf.push_back({"--json", (w / "compare.json").string()});
       steps.push_back({"compare", assemble({"compare", mesh}, cf, args_of(e, "compare"), work_dir)});
       break;
@@ -383,7 +383,7 @@ json extract(const Experiment& e, const fs::path& w) {
       r["raw"] = c;
       files["mesh"] = (w / "tumour.stl").string();
       files["ct_mesh"] = work_path(e.truth.ct_mesh, w.string());
-      if (!e.truth.ct_from_cam.empty()) files["ct_from_cam"] = work_path(e.truth.ct_from_cam, w.string());
+      if (!e.truth.cam_from_ct.empty()) files["cam_from_ct"] = work_path(e.truth.cam_from_ct, w.string());
       break;
     }
     case ExperimentKind::Session: {

@@ -110,6 +110,26 @@ struct Ordered {
   }
 };
 
+// Profiles in numeric order ("1" < "2" < "10"), whatever order the results came in.
+void sort_profiles(std::vector<std::string>& p) {
+  std::stable_sort(p.begin(), p.end(), [](const std::string& a, const std::string& b) {
+    return a.size() != b.size() ? a.size() < b.size() : a < b;
+  });
+}
+// Keys (pairs / tuples of scene, profile, ...) ordered by the scene's first appearance, then by
+// profile number.
+template <typename T>
+void sort_by_profile(std::vector<T>& keys) {
+  std::vector<std::string> scenes;
+  for (const auto& k : keys)
+    if (std::find(scenes.begin(), scenes.end(), std::get<0>(k)) == scenes.end()) scenes.push_back(std::get<0>(k));
+  auto rank = [&](const T& k) {
+    const std::string& p = std::get<1>(k);
+    return std::make_tuple(std::find(scenes.begin(), scenes.end(), std::get<0>(k)) - scenes.begin(), p.size(), p);
+  };
+  std::stable_sort(keys.begin(), keys.end(), [&](const T& a, const T& b) { return rank(a) < rank(b); });
+}
+
 std::string profile_name(const std::string& p) { return p == "-" ? "-" : "Profile " + p; }
 
 Table make_table1(const std::vector<json>& results) {
@@ -144,6 +164,7 @@ Table make_table1(const std::vector<json>& results) {
     if (auto v = number(r, "truth", "b_mm")) a.b_gt.push_back(*v);
   }
   // Paper shape: rows scene estimated / ground truth, columns profile x (tau, b).
+  sort_profiles(profiles.keys);
   t.header = {""};
   for (const auto& p : profiles.keys) {
     t.header.push_back(profile_name(p) + " τ (frames)");
@@ -194,6 +215,7 @@ Table make_table1_csv(const std::vector<json>& results) {
     keys.add(k);
     by[k].push_back(&r);
   }
+  sort_by_profile(keys.keys);
   for (const auto& k : keys.keys) {
     std::vector<double> tau, b, tg, bg;
     for (const json* r : by[k]) {
@@ -232,6 +254,7 @@ Table make_table2(const std::vector<json>& results, Table* csv_out) {
   std::vector<std::string> loc{"Location error (mm)"}, dia{"Diameter error (mm)"}, n{"trials used / run"};
   csv_out->name = "table2";
   csv_out->header = {"phantom", "profile", "trials", "used", "location_mean_mm", "location_std_mm", "diameter_mean_mm", "diameter_std_mm"};
+  sort_by_profile(cols.keys);
   for (const auto& k : cols.keys) {
     t.header.push_back(k.first + " " + profile_name(k.second));
     const Stat l = stat_of(acc[k].first), d = stat_of(acc[k].second);
@@ -269,6 +292,7 @@ Table make_ncc(const std::vector<json>& results, Table* csv_out) {
     if (auto v = number(r, "metrics", "min")) a.min.push_back(*v);
     if (auto v = number(r, "metrics", "p05")) a.p05.push_back(*v);
   }
+  sort_profiles(profiles.keys);
   t.header = {""};
   for (const auto& p : profiles.keys) t.header.push_back(profile_name(p));
   csv_out->name = "ncc";
@@ -324,6 +348,7 @@ Table make_sessions(const std::vector<json>& results) {
     if (auto v = number(r, "metrics", "latency_p99_ms")) a.p99.push_back(*v);
     if (auto v = number(r, "metrics", "realtime_factor")) a.rt.push_back(*v);
   }
+  sort_by_profile(keys.keys);
   for (const auto& k : keys.keys) {
     const Acc& a = acc[k];
     t.rows.push_back({std::get<0>(k), std::get<1>(k), std::get<2>(k), std::to_string(a.ncc.size()) + " / " + std::to_string(a.runs),

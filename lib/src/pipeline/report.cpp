@@ -2,7 +2,6 @@
 // and the results inlined, so the file opens from disk without a server or network.
 #include <unistd.h>
 
-#include <Eigen/Dense>
 #include <cmath>
 #include <cstdlib>
 #include <filesystem>
@@ -11,6 +10,7 @@
 
 #include "mcscan/core/error.h"
 #include "mcscan/pipeline/evaluate_report.h"
+#include "mcscan/reconstruction/compare.h"
 
 namespace fs = std::filesystem;
 using nlohmann::json;
@@ -123,42 +123,6 @@ bool report_dir_ok(const fs::path& d) {
   return true;
 }
 
-// A 4x4 from a transform file: JSON or YAML (a 4x4 nested list, 16 numbers, or an OpenCV
-// FileStorage matrix with `data`), first matrix found.
-std::optional<Eigen::Matrix4d> read_matrix(const std::string& path) {
-  std::ifstream f(path);
-  if (!f) return std::nullopt;
-  std::stringstream ss;
-  ss << f.rdbuf();
-  std::string text = ss.str();
-  // Prefer the numbers after `data:` (OpenCV) and skip a %YAML header line.
-  if (const auto p = text.find("data"); p != std::string::npos) text = text.substr(p);
-  std::vector<double> v;
-  const char* c = text.c_str();
-  while (*c) {
-    if ((*c >= '0' && *c <= '9') || *c == '-' || *c == '+' || *c == '.') {
-      char* end = nullptr;
-      const double x = std::strtod(c, &end);
-      if (end != c) {
-        v.push_back(x);
-        c = end;
-        continue;
-      }
-    }
-    // Skip identifiers with digits in them (ct_from_cam2, !!opencv-matrix).
-    if (std::isalpha(static_cast<unsigned char>(*c)) || *c == '_') {
-      while (*c && (std::isalnum(static_cast<unsigned char>(*c)) || *c == '_' || *c == '-')) ++c;
-      continue;
-    }
-    ++c;
-  }
-  if (v.size() < 12) return std::nullopt;
-  Eigen::Matrix4d m = Eigen::Matrix4d::Identity();
-  for (int r = 0; r < (v.size() >= 16 ? 4 : 3); ++r)
-    for (int k = 0; k < 4; ++k) m(r, k) = v[static_cast<std::size_t>(r * 4 + k)];
-  return m;
-}
-
 json mesh_entry(const std::string& path) {
   std::error_code ec;
   const auto size = fs::file_size(path, ec);
@@ -233,15 +197,23 @@ std::string write_report(const Manifest& manifest, const Aggregates& a, const st
     json ct = mesh_entry(files["ct_mesh"].get<std::string>());
     if (mesh.is_null() || ct.is_null()) continue;
     json view{{"id", r.value("id", "")}, {"mesh", mesh}, {"ct", ct}, {"metrics", r.value("metrics", json::object())}};
-    // The CT mesh is drawn in the camera frame: cam_from_ct = inverse(ct_from_cam).
-    if (files.contains("ct_from_cam"))
-      if (auto m = read_matrix(files["ct_from_cam"].get<std::string>())) {
-        const Eigen::Matrix4d cam_from_ct = m->inverse();
+    // The CT mesh is drawn in the camera frame, as `compare --ct-to-cam` puts it.
+    if (files.contains("cam_from_ct")) {
+      try {
+        const Eigen::Matrix4d cam_from_ct = reconstruction::read_transform_file(files["cam_from_ct"].get<std::string>()).matrix();
         json cm = json::array();
         for (int i = 0; i < 4; ++i)
           for (int k = 0; k < 4; ++k) cm.push_back(cam_from_ct(i, k));  // row-major
         view["cam_from_ct"] = cm;
+      } catch (const Error& ex) {
+        view["warning"] = std::string("CT mesh shown in its own frame: ") + ex.what();
       }
+    }
+    if (r.contains("definition") && r["definition"].contains("args") && r["definition"]["args"].contains("compare")) {
+      const auto& ca = r["definition"]["args"]["compare"];
+      for (std::size_t i = 0; i + 1 < ca.size(); ++i)
+        if (ca[i] == "--units" && ca[i + 1] == "m") view["ct_scale"] = 1000.0;
+    }
     meshes.push_back(view);
   }
   data["experiments"] = exps;

@@ -40,7 +40,7 @@ struct SimulatedSource {
 struct GroundTruth {
   std::optional<double> tau_frames, b_mm;  // Eq. (1) model of the motorised device
   std::string ct_mesh;                     // CT surface mesh of the tumour (tumour experiments)
-  std::string ct_from_cam;                 // file with the CT registration (`compare --ct-to-cam`)
+  std::string cam_from_ct;                 // file with the CT registration (`compare --ct-to-cam`)
 };
 
 struct Experiment {
