@@ -84,6 +84,10 @@ struct MotionEstimator::Impl {
   std::vector<cv::Point2f> cand_pt;
   std::vector<int> cand_idx;
   std::vector<float> cand_d;
+  std::vector<float> ref_d;        // reference disparity per grid point
+  cv::Point shift{0, 0}, prev_shift{0, 0};           // flow window offset of the current frame (follows the tissue)
+  float dmax_ref = 0, dmed_ref = 0;
+  cv::Mat right_grey;
   std::vector<double> dx, dy, dz;
 };
 
@@ -175,6 +179,7 @@ void MotionEstimator::set_reference(const cv::Mat& left, const cv::Mat& right) {
   std::vector<float> dref;
   for (const auto& p : m.grid) dref.push_back(stereo::sample_disparity(disp, p.x - dregion.x, p.y - dregion.y));
   if (s.refine_disparity) m.ref_disp.refine(m.grid, dref);
+  m.ref_d = dref;
   for (std::size_t i = 0; i < m.grid.size(); ++i) {
     const cv::Point2f& p = m.grid[i];
     const float d = dref[i];
@@ -198,6 +203,14 @@ void MotionEstimator::set_reference(const cv::Mat& left, const cv::Mat& right) {
   const int lo = std::max(0, static_cast<int>(std::floor(dmin)) - s.disparity_margin_px);
   const int span = static_cast<int>(std::ceil(dmax)) + s.disparity_margin_px - lo;
   m.frame_disp.set_range(lo, std::max(16, (span + 15) / 16 * 16));
+  m.dmax_ref = dmax;
+  {
+    std::vector<double> v;
+    for (float d : m.ref_d)
+      if (!std::isnan(d)) v.push_back(d);
+    m.dmed_ref = static_cast<float>(median_of(v));
+  }
+  m.shift = m.prev_shift = cv::Point(0, 0);
   m.flow_f = cv::Mat::zeros(m.ref_grey.size(), CV_32FC2);
   m.flow_b = cv::Mat::zeros(m.ref_grey.size(), CV_32FC2);
   m.warm = false;
@@ -208,54 +221,95 @@ FrameMotion MotionEstimator::estimate(const cv::Mat& left, const cv::Mat& right)
   Impl& m = *impl_;
   if (!m.have_reference) throw InvariantError("MotionEstimator::estimate before set_reference");
   const auto& s = m.settings;
+  const cv::Size size = m.rect.size();
+  if (left.size() != size || right.size() != size)
+    throw InvalidArgument("image", fmt::format("frame is {}x{} / {}x{}, the calibration says {}x{}", left.cols, left.rows,
+                                               right.cols, right.rows, size.width, size.height));
   FrameMotion out;
   out.grid_points = static_cast<int>(m.grid.size());
+  // The flow window follows the tissue: the reference window shifted by the last median motion,
+  // kept inside the image.
+  cv::Point sh = m.shift;
+  sh.x = std::clamp(sh.x, -m.flow_rect.x, size.width - m.flow_rect.br().x);
+  sh.y = std::clamp(sh.y, -m.flow_rect.y, size.height - m.flow_rect.br().y);
+  const cv::Rect cur_rect = m.flow_rect + sh;
   cv::Mat cur;
-  m.rect.rectify_left(left, m.flow_rect, cur);
+  m.rect.rectify_left(left, cur_rect, cur);
   m.cur_grey = to_grey(cur);
-  const int flags = (s.warm_start && m.warm) ? cv::OPTFLOW_USE_INITIAL_FLOW : 0;
+  int flags = 0;
+  if (s.warm_start && m.warm) {
+    const cv::Point d = sh - m.prev_shift;  // the window moved: the flows change by -d / +d
+    if (d != cv::Point(0, 0)) {
+      m.flow_f -= cv::Scalar(d.x, d.y);
+      m.flow_b += cv::Scalar(d.x, d.y);
+    }
+    flags = cv::OPTFLOW_USE_INITIAL_FLOW;
+  }
   cv::calcOpticalFlowFarneback(m.ref_grey, m.cur_grey, m.flow_f, s.fb_pyr_scale, s.fb_levels, s.fb_winsize,
                                s.fb_iterations, s.fb_poly_n, s.fb_poly_sigma, flags);
   cv::calcOpticalFlowFarneback(m.cur_grey, m.ref_grey, m.flow_b, s.fb_pyr_scale, s.fb_levels, s.fb_winsize,
                                s.fb_iterations, s.fb_poly_n, s.fb_poly_sigma, flags);
   m.warm = true;
-  // Forward-backward check.
+  m.prev_shift = sh;
+  // Forward-backward check (window coordinates), then full rectified coordinates.
   m.cand_pt.clear();
   m.cand_idx.clear();
+  m.cand_d.clear();
   const float ox = static_cast<float>(m.flow_rect.x), oy = static_cast<float>(m.flow_rect.y);
+  const float cx = static_cast<float>(cur_rect.x), cy = static_cast<float>(cur_rect.y);
   const float maxx = static_cast<float>(m.flow_rect.width - 2), maxy = static_cast<float>(m.flow_rect.height - 2);
   const float thr2 = static_cast<float>(s.fb_threshold_px * s.fb_threshold_px);
-  float x0 = 1e9f, y0 = 1e9f, x1 = -1e9f, y1 = -1e9f;
+  m.dx.clear();
+  m.dy.clear();
   for (std::size_t i = 0; i < m.grid.size(); ++i) {
     if (std::isnan(m.ref_points[i].x())) continue;
     const cv::Point2f q(m.grid[i].x - ox, m.grid[i].y - oy);
-    const cv::Point2f f = m.flow_f.at<cv::Point2f>(static_cast<int>(q.y), static_cast<int>(q.x));
-    const cv::Point2f pt = q + f;
+    const cv::Point2f pt = q + m.flow_f.at<cv::Point2f>(static_cast<int>(q.y), static_cast<int>(q.x));
     if (!(pt.x >= 0 && pt.y >= 0 && pt.x < maxx && pt.y < maxy)) continue;
     const cv::Point2f back = pt + bilinear_flow(m.flow_b, pt.x, pt.y) - q;
     if (back.dot(back) > thr2) continue;
-    const cv::Point2f full(pt.x + ox, pt.y + oy);
+    const cv::Point2f full(pt.x + cx, pt.y + cy);
     m.cand_pt.push_back(full);
     m.cand_idx.push_back(static_cast<int>(i));
-    x0 = std::min(x0, full.x); y0 = std::min(y0, full.y); x1 = std::max(x1, full.x); y1 = std::max(y1, full.y);
+    m.cand_d.push_back(m.ref_d[i]);
+    m.dx.push_back(full.x - m.grid[i].x);
+    m.dy.push_back(full.y - m.grid[i].y);
   }
   if (static_cast<int>(m.cand_pt.size()) < s.min_consistent_points) {
     out.consistent_points = static_cast<int>(m.cand_pt.size());
     out.consistent_ratio = out.grid_points ? double(out.consistent_points) / out.grid_points : 0.0;
     return out;
   }
-  // Disparity only over the band the consistent points occupy now.
-  const cv::Rect need(static_cast<int>(std::floor(x0)) - 1, static_cast<int>(std::floor(y0)) - 1,
-                      static_cast<int>(std::ceil(x1 - x0)) + 3, static_cast<int>(std::ceil(y1 - y0)) + 3);
-  cv::Rect dregion;
-  const cv::Mat disp = m.frame_disp.compute(left, right, need, &dregion);
+  m.shift = cv::Point(static_cast<int>(std::lround(median_of(m.dx))), static_cast<int>(std::lround(median_of(m.dy))));
+  // Disparity at the consistent points only.
+  if (s.sgbm_every_frame) {
+    float x0 = 1e9f, y0 = 1e9f, x1 = -1e9f, y1 = -1e9f;
+    for (const auto& p : m.cand_pt) {
+      x0 = std::min(x0, p.x); y0 = std::min(y0, p.y); x1 = std::max(x1, p.x); y1 = std::max(y1, p.y);
+    }
+    const cv::Rect need(static_cast<int>(std::floor(x0)) - 1, static_cast<int>(std::floor(y0)) - 1,
+                        static_cast<int>(std::ceil(x1 - x0)) + 3, static_cast<int>(std::ceil(y1 - y0)) + 3);
+    cv::Rect dregion;
+    const cv::Mat disp = m.frame_disp.compute(left, right, need, &dregion);
+    for (std::size_t k = 0; k < m.cand_pt.size(); ++k)
+      m.cand_d[k] = stereo::sample_disparity(disp, m.cand_pt[k].x - dregion.x, m.cand_pt[k].y - dregion.y);
+    if (s.refine_disparity) m.frame_disp.refine(m.cand_pt, m.cand_d);
+  } else {
+    // Lucas-Kanade along the row, seeded with the reference disparity: the right image is
+    // rectified only over the rows of the window and the columns the disparities reach.
+    // (Same size as the left window, shifted by the median reference disparity; LK needs equal sizes.)
+    int dx = static_cast<int>(std::lround(m.dmed_ref));
+    dx = std::clamp(dx, cur_rect.br().x - size.width, cur_rect.x);
+    const cv::Rect rr = cur_rect - cv::Point(dx, 0);
+    cv::Mat rc;
+    const cv::Rect got = m.rect.rectify_right(right, rr, rc);
+    m.right_grey = to_grey(rc);
+    stereo::refine_disparities(m.cur_grey, cur_rect.tl(), m.right_grey, got.tl(), m.cand_pt, m.cand_d, 11, 2, 0.5f,
+                               static_cast<float>(s.disparity_margin_px));
+  }
   m.dx.clear();
   m.dy.clear();
   m.dz.clear();
-  m.cand_d.resize(m.cand_pt.size());
-  for (std::size_t k = 0; k < m.cand_pt.size(); ++k)
-    m.cand_d[k] = stereo::sample_disparity(disp, m.cand_pt[k].x - dregion.x, m.cand_pt[k].y - dregion.y);
-  if (s.refine_disparity) m.frame_disp.refine(m.cand_pt, m.cand_d);
   for (std::size_t k = 0; k < m.cand_pt.size(); ++k) {
     const cv::Point2f& p = m.cand_pt[k];
     const float d = m.cand_d[k];

@@ -103,28 +103,35 @@ cv::Mat BandDisparity::compute_rectified(const cv::Mat& L, const cv::Mat& R, con
 
 void BandDisparity::refine(const std::vector<cv::Point2f>& pts, std::vector<float>& disp, int window_px,
                            float max_row_px, float max_change_px) const {
-  if (pts.size() != disp.size()) throw InvalidArgument("disp", "one initial disparity per point");
   if (last_l_.empty()) throw InvariantError("BandDisparity::refine before compute");
+  refine_disparities(last_l_, last_band_.tl(), last_r_, last_band_.tl(), pts, disp, window_px, 1, max_row_px, max_change_px);
+}
+
+void refine_disparities(const cv::Mat& L, cv::Point lo, const cv::Mat& R, cv::Point ro, const std::vector<cv::Point2f>& pts,
+                        std::vector<float>& disp, int window_px, int levels, float max_row_px, float max_change_px) {
+  if (pts.size() != disp.size()) throw InvalidArgument("disp", "one initial disparity per point");
   std::vector<cv::Point2f> pl, pr;
   std::vector<std::size_t> idx;
-  const cv::Point2f o(static_cast<float>(last_band_.x), static_cast<float>(last_band_.y));
+  const cv::Point2f l0(static_cast<float>(lo.x), static_cast<float>(lo.y));
+  const cv::Point2f r0(static_cast<float>(ro.x), static_cast<float>(ro.y));
   for (std::size_t i = 0; i < pts.size(); ++i) {
     if (std::isnan(disp[i])) continue;
-    pl.push_back(pts[i] - o);
-    pr.push_back(pts[i] - o - cv::Point2f(disp[i], 0.f));
+    pl.push_back(pts[i] - l0);
+    pr.push_back(pts[i] - r0 - cv::Point2f(disp[i], 0.f));
     idx.push_back(i);
   }
   if (pl.empty()) return;
   std::vector<uchar> status;
   std::vector<float> err;
-  cv::calcOpticalFlowPyrLK(last_l_, last_r_, pl, pr, status, err, cv::Size(window_px, window_px), 1,
+  cv::calcOpticalFlowPyrLK(L, R, pl, pr, status, err, cv::Size(window_px, window_px), levels,
                            cv::TermCriteria(cv::TermCriteria::COUNT + cv::TermCriteria::EPS, 20, 0.005),
                            cv::OPTFLOW_USE_INITIAL_FLOW);
   const float nan = std::numeric_limits<float>::quiet_NaN();
   for (std::size_t k = 0; k < idx.size(); ++k) {
     float& d = disp[idx[k]];
-    const float nd = pl[k].x - pr[k].x;
-    if (!status[k] || std::abs(pr[k].y - pl[k].y) > max_row_px || std::abs(nd - d) > max_change_px || !(nd > 0)) d = nan;
+    const cv::Point2f ql = pl[k] + l0, qr = pr[k] + r0;
+    const float nd = ql.x - qr.x;
+    if (!status[k] || std::abs(qr.y - ql.y) > max_row_px || std::abs(nd - d) > max_change_px || !(nd > 0)) d = nan;
     else d = nd;
   }
 }

@@ -8,7 +8,9 @@
 // Sign convention: the paper writes Delta P_t = P_0 - P_t; we store d_t = P_t - P_0 = -Delta P_t
 // (so a tissue moving away from the camera has d_z > 0, matching the simulator's ground truth).
 // All image work is restricted to the region of interest plus a margin (rectification by remap
-// of sub-maps, flow, disparity); nothing is computed over the full frame.
+// of sub-maps, flow, disparity); nothing is computed over the full frame. The reference disparity
+// is SGBM over the ROI band refined to sub-pixel at the grid points; at frame t the disparity is
+// computed only at the consistent points (see sgbm_every_frame).
 #include <Eigen/Core>
 #include <memory>
 #include <opencv2/core.hpp>
@@ -25,20 +27,25 @@ namespace mcscan::motion {
 
 struct MotionEstimatorSettings {
   cv::Rect roi;                   // target region in the RAW left image (px); empty = automatic
-  double auto_roi_fraction = 0.25;  // automatic ROI: this fraction of the image width/height
+  double auto_roi_fraction = 0.2;   // automatic ROI: this fraction of the image width/height
   int grid_step_px = 6;           // spacing of the tracked grid (px, rectified image)
   double fb_threshold_px = 0.5;   // forward-backward error above this discards a point (px)
-  int flow_margin_px = 40;        // flow is computed over the ROI grown by this (px): max motion
+  int flow_margin_px = 12;        // flow window = ROI grown by this (px); the window follows the
+                                  // tissue (shifted by the previous frame's median motion), so this
+                                  // bounds the motion between frames, not the breathing amplitude
   // Farneback (cv::calcOpticalFlowFarneback)
   double fb_pyr_scale = 0.5;
   int fb_levels = 3;
   int fb_winsize = 15;
-  int fb_iterations = 3;
+  int fb_iterations = 2;           // warm-started from the previous frame, 2 suffice
   int fb_poly_n = 5;
   double fb_poly_sigma = 1.1;
   bool warm_start = true;         // start each frame's flow from the previous frame's (fewer levels needed)
   stereo::DisparitySettings disparity;  // reference disparity range; later frames search +- disparity_margin_px
   bool refine_disparity = true;   // sub-pixel disparity at the tracked points (Lucas-Kanade on the band)
+  bool sgbm_every_frame = false;  // false: frame t's disparity at each point is found by Lucas-Kanade
+                                  // along its row seeded with the point's reference SGBM disparity
+                                  // (only where needed); true: SGBM over the points' band every frame
   int disparity_margin_px = 10;   // per-frame disparity search margin around the reference range (px)
   double min_texture = 2.0;       // ROI texture score (mean gradient magnitude, grey levels/px) below this: error
   double min_valid_ratio = 0.3;   // reference grid points with valid disparity below this ratio: error

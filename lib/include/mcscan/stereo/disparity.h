@@ -55,6 +55,16 @@ class BandDisparity {
   cv::Rect last_band_;
 };
 
+/// Sub-pixel disparities at points by pyramidal Lucas-Kanade from a rectified left patch to a
+/// rectified right patch (grey; each with its own origin in rectified image coordinates, so only
+/// the pixels the points need are rectified). `pts` are rectified left pixels (full coordinates),
+/// `disp` holds initial disparities (px) and receives the refined ones; NaN stays NaN, and a point
+/// whose refinement fails, leaves its row by more than `max_row_px` or changes by more than
+/// `max_change_px` gets NaN.
+void refine_disparities(const cv::Mat& left_grey, cv::Point left_origin, const cv::Mat& right_grey,
+                        cv::Point right_origin, const std::vector<cv::Point2f>& pts, std::vector<float>& disp,
+                        int window_px = 11, int levels = 1, float max_row_px = 0.5f, float max_change_px = 1.5f);
+
 /// Bilinear sample of a disparity map with NaN holes: the mean of the valid neighbours weighted
 /// bilinearly; NaN when all four are invalid or they disagree by more than `max_spread` px.
 float sample_disparity(const cv::Mat& disp32f, float x, float y, float max_spread = 1.0f);
