@@ -22,5 +22,6 @@ void setup_evaluate(CLI::App& app, RunFn& run);
 void setup_compare(CLI::App& app, RunFn& run);
 void setup_segment(CLI::App& app, RunFn& run);
 void setup_ncc(CLI::App& app, RunFn& run);
+void setup_track(CLI::App& app, RunFn& run);
 
 }  // namespace mcscan::cli

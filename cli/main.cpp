@@ -27,6 +27,7 @@ const Command kCommands[] = {
      mcscan::cli::setup_segment},
     {"ncc", "NCC of every ultrasound frame to the exhale (or a given) frame; --compare two runs, plot",
      mcscan::cli::setup_ncc},
+    {"track", "Detect the dot marker and its pose (solvePnP) in images; calibrates from the grids if no calibration", mcscan::cli::setup_track},
 };
 
 std::string commands_text() {
