@@ -200,6 +200,34 @@ TEST(MarkerTracker, RecoversRenderedProbeMarkerPose) {
   (void)roi;  // poses jump between frames; the ROI is exercised on the real photos
 }
 
+// A marker cut by the image border is not reported (its cut dots would bias the pose); the same
+// marker fully in view is.
+TEST(MarkerTracker, MarkerCutByTheBorderIsRejected) {
+  TrackerOptions opts;
+  opts.pattern = probe_pattern();
+  const CameraIntrinsics cam = endoscope_intrinsics();
+  MarkerTracker tracker(opts, cam);
+  const Eigen::Vector3d rv(M_PI, 0.1, 0.0);
+  int cut = 0;
+  for (double x = 20.0; x <= 40.0; x += 0.5) {  // slides out of the right border (u = 720)
+    const auto truth = geometry::make_isometry(rv, Eigen::Vector3d(x, 0, 80));
+    cv::Mat im = tissue_image(9);
+    draw_marker(im, opts.pattern, cam, truth);
+    const MarkerDetection d = tracker.track(im);
+    if (d.found) {
+      EXPECT_LT(d.reprojection_rms_px, 0.2) << "x " << x;
+      EXPECT_THAT(d.cam_from_marker, IsNearPose(truth, 0.01, 0.2)) << "x " << x;
+    } else {
+      ++cut;
+    }
+  }
+  EXPECT_GT(cut, 5);
+  const auto inside = geometry::make_isometry(rv, Eigen::Vector3d(5, 0, 80));
+  cv::Mat im = tissue_image(9);
+  draw_marker(im, opts.pattern, cam, inside);
+  EXPECT_TRUE(tracker.track(im).found);
+}
+
 TEST(MarkerTracker, SmallMotionStaysInRoi) {
   TrackerOptions opts;
   opts.pattern = probe_pattern();

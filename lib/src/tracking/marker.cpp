@@ -361,6 +361,20 @@ MarkerDetection MarkerTracker::track(const cv::Mat& image) {
     return det;
   }
   pts = canonical_order(pts, options_.pattern, previous_);
+  if (options_.reject_at_border) {
+    // Dot radius in pixels from the image distance of two neighbours in a row.
+    const cv::Point3f a = object_points_[0], b = object_points_[1];
+    const double mm = std::hypot(b.x - a.x, b.y - a.y);
+    const double px = cv::norm(pts[1] - pts[0]);
+    const double r_px = 0.5 * options_.pattern.dot_diameter_mm * px / mm;
+    for (const auto& p : pts) {
+      if (p.x < r_px + 1.0 || p.y < r_px + 1.0 || p.x > image.cols - 2.0 - r_px || p.y > image.rows - 2.0 - r_px) {
+        reset();
+        det.message = "marker at the image border (a dot is cut; pose would be biased)";
+        return det;
+      }
+    }
+  }
 
   cv::Mat rvec, tvec;
   const bool pnp = cv::solvePnP(object_points_, pts, intrinsics_.K, distortion_or_empty(intrinsics_), rvec, tvec,

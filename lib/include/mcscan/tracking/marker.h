@@ -63,6 +63,8 @@ struct TrackerOptions {
   double roi_margin = 0.6;          // ROI = previous dots' bounding box grown by this fraction per side
   int roi_min_size_px = 48;         // ROI at least this wide/high
   double max_reprojection_rms_px = 2.5;  // larger RMS -> found = false (wrong ordering / outliers)
+  bool reject_at_border = true;     // found = false when a dot is cut by the image border (its
+                                    // centroid, hence the pose, would be biased)
 
   /// Throws InvalidArgument naming the field.
   void validate() const;
