@@ -17,11 +17,14 @@ struct Command {
 
 // One line per command, defined in cli/commands/<name>.cpp; the table is in cli/main.cpp.
 void setup_simulate(CLI::App& app, RunFn& run);
+void setup_live(CLI::App& app, RunFn& run);
 void setup_fit_motion(CLI::App& app, RunFn& run);
 void setup_evaluate(CLI::App& app, RunFn& run);
 void setup_compare(CLI::App& app, RunFn& run);
 void setup_segment(CLI::App& app, RunFn& run);
+void setup_mesh(CLI::App& app, RunFn& run);
 void setup_ncc(CLI::App& app, RunFn& run);
+void setup_simulate_ultrasound(CLI::App& app, RunFn& run);
 void setup_track(CLI::App& app, RunFn& run);
 
 }  // namespace mcscan::cli

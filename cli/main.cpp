@@ -25,9 +25,12 @@ const Command kCommands[] = {
      mcscan::cli::setup_compare},
     {"segment", "Segment the tumour on every ultrasound frame (automatic or label masks) into contours JSON",
      mcscan::cli::setup_segment},
+    {"mesh", "Build the 3D tumour mesh (loft or CGAL alpha wrap) from contours and tracked poses",
+     mcscan::cli::setup_mesh},
     {"ncc", "NCC of every ultrasound frame to the exhale (or a given) frame; --compare two runs, plot",
      mcscan::cli::setup_ncc},
     {"track", "Detect the dot marker and its pose (solvePnP) in images; calibrates from the grids if no calibration", mcscan::cli::setup_track},
+    {"live", "Run a motion-compensated scanning session (simulated back-ends by default)", mcscan::cli::setup_live},
 };
 
 std::string commands_text() {

@@ -1,0 +1,59 @@
+// mcscan live: a motion-compensated scanning session on the chosen back-ends (default: simulator).
+#include <spdlog/spdlog.h>
+
+#include <csignal>
+#include <cstdio>
+
+#include "../command.h"
+#include "mcscan/live/session.h"
+
+namespace mcscan::cli {
+namespace {
+extern "C" void on_sigint(int) { live::g_stop_requested = true; }
+}  // namespace
+
+void setup_live(CLI::App& app, RunFn& run) {
+  struct Opts {
+    std::string robot = "sim", camera = "sim", ultrasound = "sim", scene = "phantom", axis = "z", config, out;
+    int profile = 2;
+    std::uint64_t seed = 1;
+    bool no_compensation = false;
+  };
+  auto o = std::make_shared<Opts>();
+  app.add_option("--robot", o->robot, "Robot back-end (sim)");
+  app.add_option("--camera", o->camera, "Stereo camera back-end (sim)");
+  app.add_option("--ultrasound", o->ultrasound, "Ultrasound back-end (sim)");
+  app.add_option("--scene", o->scene, "Simulated scene: phantom, phantom2, exvivo");
+  app.add_option("--profile", o->profile, "Motion profile 1, 2 or 3")->check(CLI::Range(1, 3));
+  app.add_option("--axis", o->axis, "Motion axis of the motorised device: x, y, z")->check(CLI::IsMember({"x", "y", "z"}));
+  app.add_option("--seed", o->seed, "Seed of the simulated world");
+  app.add_option("--config", o->config, "Session YAML (docs/live.md); command-line options override it")->check(CLI::ExistingFile);
+  app.add_option("--out", o->out, "Session folder")->required();
+  app.add_flag("--no-compensation", o->no_compensation, "Scan without motion compensation (Eq. (4) off)");
+  run = [o, &app]() {
+    live::SessionConfig c;
+    if (!o->config.empty()) c = live::read_session_config(o->config);
+    auto given = [&](const char* name) { return app.count(name) > 0; };
+    if (given("--robot") || o->config.empty()) c.robot = o->robot;
+    if (given("--camera") || o->config.empty()) c.camera = o->camera;
+    if (given("--ultrasound") || o->config.empty()) c.ultrasound = o->ultrasound;
+    if (given("--scene") || o->config.empty()) {
+      const sim::SceneName n = sim::parse_scene_name(o->scene);
+      c.scene.kind = n.kind;
+      c.scene.variant = n.variant;
+    }
+    if (given("--profile") || o->config.empty()) c.scene.profile = o->profile;
+    if (given("--axis") || o->config.empty()) c.scene.axis = sim::parse_axis(o->axis);
+    if (given("--seed") || o->config.empty()) c.scene.seed = o->seed;
+    if (o->no_compensation) c.compensation = false;
+    c.out_dir = o->out;
+    std::signal(SIGINT, on_sigint);
+    const live::SessionMetrics m = live::run_session(c);
+    std::signal(SIGINT, SIG_DFL);
+    std::printf("%s\n", live::to_json(m).c_str());
+    std::printf("session folder: %s\n", m.session_dir.c_str());
+    return m.completed ? 0 : 1;
+  };
+}
+
+}  // namespace mcscan::cli

@@ -1,0 +1,873 @@
+// The live session loop (see session.h). Real-time part: the per-frame cycle of phase 3
+// (track -> Eq. (2)-(4) -> safety -> servo_cp); everything else is offline work around it.
+#include "mcscan/live/session.h"
+
+#include <spdlog/sinks/basic_file_sink.h>
+#include <spdlog/sinks/stdout_color_sinks.h>
+#include <spdlog/spdlog.h>
+#include <yaml-cpp/yaml.h>
+
+#include <chrono>
+#include <cmath>
+#include <filesystem>
+#include <fstream>
+#include <nlohmann/json.hpp>
+#include <opencv2/calib3d.hpp>
+#include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgproc.hpp>
+#include <opencv2/video/tracking.hpp>
+#include <random>
+
+#include "mcscan/core/error.h"
+#include "mcscan/core/progress.h"
+#include "mcscan/io/recording_writer.h"
+#include "mcscan/live/sim_backends.h"
+#include "mcscan/motion/fit.h"
+#include "mcscan/motion/motion_estimator.h"
+#include "mcscan/motion/online_update.h"
+#include "mcscan/planning/zigzag.h"
+#include "mcscan/reconstruction/compare.h"
+#include "mcscan/reconstruction/slices.h"
+#include "mcscan/stereo/disparity.h"
+#include "mcscan/ultrasound/ncc.h"
+#include "mcscan/ultrasound/sequence.h"
+
+namespace fs = std::filesystem;
+
+namespace mcscan::live {
+
+std::atomic<bool> g_stop_requested{false};
+
+void SessionConfig::validate() const {
+  scene.validate();
+  auto known = [](const std::string& name, const std::vector<std::string>& names, const char* field) {
+    for (const auto& n : names)
+      if (n == name) return;
+    std::string list;
+    for (const auto& n : names) list += (list.empty() ? "" : ", ") + n;
+    throw InvalidArgument(field, "unknown back-end '" + name + "' (this build has: " + list + ")");
+  };
+  known(robot, robot_backends(), "robot");
+  known(camera, camera_backends(), "camera");
+  known(ultrasound, ultrasound_backends(), "ultrasound");
+  if (out_dir.empty()) throw InvalidArgument("out", "a session folder is required");
+  auto pos = [](double v) { return std::isfinite(v) && v > 0; };
+  if (!pos(learn_s) || learn_s > 120) throw InvalidArgument("learn_s", "must be in (0, 120] s");
+  if (!(std::isfinite(stabilise_cycles) && stabilise_cycles >= 0 && stabilise_cycles <= 20))
+    throw InvalidArgument("stabilise_cycles", "must be in [0, 20]");
+  if (!pos(scan_speed_mm_s) || scan_speed_mm_s > 30) throw InvalidArgument("scan_speed_mm_s", "must be in (0, 30] mm/s");
+  if (!pos(approach_s)) throw InvalidArgument("approach_s", "must be > 0");
+  if (!(std::isfinite(settle_s) && settle_s >= 0)) throw InvalidArgument("settle_s", "must be >= 0");
+  if (!(std::isfinite(hover_mm) && hover_mm >= 0 && hover_mm < 50)) throw InvalidArgument("hover_mm", "must be in [0, 50) mm");
+  if (roi_margin_px < 0) throw InvalidArgument("roi_margin_px", "must be >= 0");
+  if (!pos(max_scan_length_mm)) throw InvalidArgument("max_scan_length_mm", "must be > 0");
+  if (!(std::isfinite(hand_eye_error_mm) && hand_eye_error_mm >= 0)) throw InvalidArgument("hand_eye_error_mm", "must be >= 0");
+  if (!(std::isfinite(hand_eye_error_deg) && hand_eye_error_deg >= 0)) throw InvalidArgument("hand_eye_error_deg", "must be >= 0");
+  if (!(std::isfinite(lookahead_frames) && lookahead_frames >= 0 && lookahead_frames < 25))
+    throw InvalidArgument("lookahead_frames", "must be in [0, 25)");
+  if (!(std::isfinite(line_spacing_mm) && line_spacing_mm >= 0)) throw InvalidArgument("line_spacing_mm", "must be >= 0");
+  safety.validate();
+}
+
+SessionConfig read_session_config(const std::string& path, SessionConfig c) {
+  YAML::Node root;
+  try {
+    root = YAML::LoadFile(path);
+  } catch (const std::exception& e) {
+    throw FileError(path, std::string("cannot read session YAML: ") + e.what());
+  }
+  if (!root.IsMap()) throw FileError(path, "expected a map of session settings");
+  auto get = [&](const char* key, auto& value) {
+    if (!root[key]) return;
+    try {
+      value = root[key].as<std::decay_t<decltype(value)>>();
+    } catch (const std::exception&) {
+      throw FileError(path, std::string("key '") + key + "' has the wrong type");
+    }
+  };
+  static const std::vector<std::string> keys{
+      "robot", "camera", "ultrasound", "compensation", "learn_s", "stabilise_cycles", "scan_speed_mm_s",
+      "approach_s", "settle_s", "hover_mm", "roi_margin_px", "roi", "update_roi", "line_spacing_mm",
+      "max_scan_length_mm", "hand_eye_error_mm", "hand_eye_error_deg", "lookahead_frames", "online_update",
+      "probe_file", "marker_file", "psm_file", "tool_file", "save_stereo_video", "scene", "safety"};
+  for (const auto& kv : root) {
+    const std::string k = kv.first.as<std::string>();
+    if (std::find(keys.begin(), keys.end(), k) == keys.end()) throw FileError(path, "unknown key '" + k + "'");
+  }
+  get("robot", c.robot);
+  get("camera", c.camera);
+  get("ultrasound", c.ultrasound);
+  get("compensation", c.compensation);
+  get("learn_s", c.learn_s);
+  get("stabilise_cycles", c.stabilise_cycles);
+  get("scan_speed_mm_s", c.scan_speed_mm_s);
+  get("approach_s", c.approach_s);
+  get("settle_s", c.settle_s);
+  get("hover_mm", c.hover_mm);
+  get("roi_margin_px", c.roi_margin_px);
+  get("line_spacing_mm", c.line_spacing_mm);
+  get("max_scan_length_mm", c.max_scan_length_mm);
+  get("hand_eye_error_mm", c.hand_eye_error_mm);
+  get("hand_eye_error_deg", c.hand_eye_error_deg);
+  get("lookahead_frames", c.lookahead_frames);
+  get("online_update", c.online_update);
+  get("probe_file", c.probe_file);
+  get("marker_file", c.marker_file);
+  get("psm_file", c.psm_file);
+  get("tool_file", c.tool_file);
+  get("save_stereo_video", c.save_stereo_video);
+  auto rect = [&](const char* key, std::optional<cv::Rect>& r) {
+    if (!root[key]) return;
+    std::vector<int> v;
+    try {
+      v = root[key].as<std::vector<int>>();
+    } catch (const std::exception&) {
+    }
+    if (v.size() != 4 || v[2] <= 0 || v[3] <= 0) throw FileError(path, std::string("key '") + key + "' must be [x, y, w, h] with w, h > 0");
+    r = cv::Rect(v[0], v[1], v[2], v[3]);
+  };
+  rect("roi", c.roi);
+  rect("update_roi", c.update_roi);
+  if (const YAML::Node s = root["scene"]) {
+    try {
+      if (s["name"]) {
+        const sim::SceneName n = sim::parse_scene_name(s["name"].as<std::string>());
+        c.scene.kind = n.kind;
+        c.scene.variant = n.variant;
+      }
+      if (s["profile"]) c.scene.profile = s["profile"].as<int>();
+      if (s["axis"]) c.scene.axis = sim::parse_axis(s["axis"].as<std::string>());
+      if (s["seed"]) c.scene.seed = s["seed"].as<std::uint64_t>();
+      if (s["noise"]) c.scene.image_noise_sigma = s["noise"].as<double>();
+      if (s["period_jitter"]) c.scene.period_jitter = s["period_jitter"].as<double>();
+      if (s["amplitude_jitter"]) c.scene.amplitude_jitter = s["amplitude_jitter"].as<double>();
+      if (s["deformation_mm"]) c.scene.deformation_mm = s["deformation_mm"].as<double>();
+    } catch (const YAML::Exception& e) {
+      throw FileError(path, std::string("scene: ") + e.what());
+    } catch (const InvalidArgument& e) {
+      throw FileError(path, std::string("scene.") + e.what());
+    }
+  }
+  if (const YAML::Node s = root["safety"]) {
+    try {
+      if (s["max_linear_speed_mm_s"]) c.safety.max_linear_speed_mm_s = s["max_linear_speed_mm_s"].as<double>();
+      if (s["max_angular_speed_rad_s"]) c.safety.max_angular_speed_rad_s = s["max_angular_speed_rad_s"].as<double>();
+      if (s["max_lost_frames"]) c.safety.max_lost_frames = s["max_lost_frames"].as<int>();
+      if (s["watchdog_s"]) c.safety.watchdog_s = s["watchdog_s"].as<double>();
+    } catch (const YAML::Exception& e) {
+      throw FileError(path, std::string("safety: ") + e.what());
+    }
+  }
+  return c;
+}
+
+std::string to_json(const SessionMetrics& m) {
+  nlohmann::ordered_json j;
+  auto num = [](double v) { return std::isfinite(v) ? nlohmann::ordered_json(v) : nlohmann::ordered_json(nullptr); };
+  j["completed"] = m.completed;
+  j["stopped_reason"] = m.stopped_reason;
+  j["compensation"] = m.compensation;
+  j["profile"] = m.profile;
+  j["scene"] = m.scene;
+  j["axis"] = m.axis;
+  j["tau_frames"] = num(m.tau_frames);
+  j["b_mm"] = num(m.b_mm);
+  j["tau_gt_frames"] = num(m.tau_gt_frames);
+  j["b_gt_mm"] = num(m.b_gt_mm);
+  j["ncc_mean"] = num(m.ncc_mean);
+  j["ncc_min"] = num(m.ncc_min);
+  j["ncc_p05"] = num(m.ncc_p05);
+  j["ncc_frames"] = m.ncc_frames;
+  j["us_frames"] = m.us_frames;
+  j["segmented_frames"] = m.segmented_frames;
+  j["location_error_mm"] = m.location_error_mm >= 0 ? num(m.location_error_mm) : nullptr;
+  j["diameter_error_mm"] = m.diameter_error_mm >= 0 ? num(m.diameter_error_mm) : nullptr;
+  j["diameter_mm"] = num(m.diameter_mm);
+  j["ct_diameter_mm"] = num(m.ct_diameter_mm);
+  j["hausdorff_mm"] = m.hausdorff_mm >= 0 ? num(m.hausdorff_mm) : nullptr;
+  j["dice"] = m.dice >= 0 ? num(m.dice) : nullptr;
+  j["mesh_closed"] = m.mesh_closed;
+  j["tracking_error_mm_rms"] = num(m.tracking_error_mm_rms);
+  j["marker_lost_frames"] = m.marker_lost_frames;
+  j["safety_holds"] = m.safety_holds;
+  j["safety_clamps"] = m.safety_clamps;
+  j["phase_update_rad"] = num(m.phase_update_rad);
+  j["latency_p50_ms"] = num(m.latency_p50_ms);
+  j["latency_p99_ms"] = num(m.latency_p99_ms);
+  j["latency_max_ms"] = num(m.latency_max_ms);
+  j["realtime_factor"] = num(m.realtime_factor);
+  j["wall_s"] = num(m.wall_s);
+  j["session_dir"] = m.session_dir;
+  return j.dump(2);
+}
+
+namespace {
+
+double now_s() {
+  using namespace std::chrono;
+  return duration<double>(steady_clock::now().time_since_epoch()).count();
+}
+
+double percentile(std::vector<double> v, double p) {
+  if (v.empty()) return 0.0;
+  std::sort(v.begin(), v.end());
+  const double idx = p * static_cast<double>(v.size() - 1);
+  const auto lo = static_cast<std::size_t>(std::floor(idx));
+  const std::size_t hi = std::min(lo + 1, v.size() - 1);
+  return v[lo] + (idx - static_cast<double>(lo)) * (v[hi] - v[lo]);
+}
+
+/// The planned marker goals as a path parametrised by arc length of the transducer positions.
+class PathFollower {
+ public:
+  explicit PathFollower(const std::vector<planning::Waypoint>& wps) {
+    for (const auto& w : wps) {
+      const double s = goals_.empty() ? 0.0 : s_.back() + (w.cam_from_transducer_goal.translation() - last_).norm();
+      goals_.push_back(w.cam_from_marker_goal);
+      s_.push_back(s);
+      last_ = w.cam_from_transducer_goal.translation();
+    }
+  }
+  double length() const { return s_.empty() ? 0.0 : s_.back(); }
+  Eigen::Isometry3d at(double s) const {
+    if (s <= 0 || goals_.size() == 1) return goals_.front();
+    if (s >= length()) return goals_.back();
+    const auto it = std::upper_bound(s_.begin(), s_.end(), s);
+    const std::size_t i = static_cast<std::size_t>(it - s_.begin());
+    const double f = (s - s_[i - 1]) / std::max(1e-9, s_[i] - s_[i - 1]);
+    return geometry::interpolate(goals_[i - 1], goals_[i], f);
+  }
+
+ private:
+  std::vector<Eigen::Isometry3d> goals_;
+  std::vector<double> s_;
+  Eigen::Vector3d last_ = Eigen::Vector3d::Zero();
+};
+
+/// Closed triangulated ellipsoid (the "CT" surface of a simulated tumour) in the camera frame.
+reconstruction::Mesh ellipsoid_mesh(const sim::Tumour& t, const Eigen::Isometry3d& cam_from_surface, int stacks = 48, int slices = 96) {
+  reconstruction::Mesh m;
+  const Eigen::Isometry3d cam_from_tumour = cam_from_surface * t.surface_from_tumour;
+  m.vertices.push_back(cam_from_tumour * Eigen::Vector3d(0, 0, t.radii_mm.z()));
+  for (int i = 1; i < stacks; ++i) {
+    const double th = M_PI * i / stacks;
+    for (int j = 0; j < slices; ++j) {
+      const double ph = 2 * M_PI * j / slices;
+      m.vertices.push_back(cam_from_tumour * Eigen::Vector3d(t.radii_mm.x() * std::sin(th) * std::cos(ph),
+                                                             t.radii_mm.y() * std::sin(th) * std::sin(ph),
+                                                             t.radii_mm.z() * std::cos(th)));
+    }
+  }
+  m.vertices.push_back(cam_from_tumour * Eigen::Vector3d(0, 0, -t.radii_mm.z()));
+  const int south = static_cast<int>(m.vertices.size()) - 1;
+  auto ring = [&](int i, int j) { return 1 + (i - 1) * slices + (j % slices); };
+  for (int j = 0; j < slices; ++j) m.triangles.push_back({0, ring(1, j), ring(1, j + 1)});
+  for (int i = 1; i + 1 < stacks; ++i)
+    for (int j = 0; j < slices; ++j) {
+      m.triangles.push_back({ring(i, j), ring(i + 1, j), ring(i + 1, j + 1)});
+      m.triangles.push_back({ring(i, j), ring(i + 1, j + 1), ring(i, j + 1)});
+    }
+  for (int j = 0; j < slices; ++j) m.triangles.push_back({south, ring(stacks - 1, j + 1), ring(stacks - 1, j)});
+  return m;
+}
+
+/// Per-pixel 3D points (raw left image grid, camera frame) over `roi` of the reference pair.
+cv::Mat reference_points(const io::StereoCalibration& calib, const cv::Mat& left, const cv::Mat& right, const cv::Rect& roi) {
+  const stereo::StereoRectifier rect(calib);
+  stereo::BandDisparity bd(rect);
+  const cv::Rect rroi = rect.rectified_rect_of_raw(roi) & cv::Rect(0, 0, rect.size().width, rect.size().height);
+  cv::Rect got;
+  const cv::Mat disp = bd.compute(left, right, rroi, &got);
+  cv::Mat pts(left.size(), CV_64FC3, cv::Scalar::all(std::nan("")));
+  std::vector<cv::Point2f> raw;
+  for (int v = roi.y; v < roi.y + roi.height; ++v)
+    for (int u = roi.x; u < roi.x + roi.width; ++u) raw.emplace_back(static_cast<float>(u), static_cast<float>(v));
+  const std::vector<cv::Point2f> rp = rect.rectify_left_points(raw);
+  for (std::size_t i = 0; i < raw.size(); ++i) {
+    const float d = stereo::sample_disparity(disp, rp[i].x - static_cast<float>(got.x), rp[i].y - static_cast<float>(got.y));
+    if (!std::isfinite(d) || d <= 0) continue;
+    const Eigen::Vector3d p = rect.point_cam(rp[i].x, rp[i].y, d);
+    pts.at<cv::Vec3d>(static_cast<int>(raw[i].y), static_cast<int>(raw[i].x)) = cv::Vec3d(p.x(), p.y(), p.z());
+  }
+  return pts;
+}
+
+cv::Rect project_box(const io::StereoCalibration& calib, const std::vector<Eigen::Vector3d>& pts_cam) {
+  std::vector<cv::Point3d> p;
+  for (const auto& q : pts_cam) p.emplace_back(q.x(), q.y(), q.z());
+  std::vector<cv::Point2d> px;
+  cv::projectPoints(p, cv::Vec3d(0, 0, 0), cv::Vec3d(0, 0, 0), calib.M1, calib.D1, px);
+  return cv::boundingRect(std::vector<cv::Point2f>(px.begin(), px.end()));
+}
+
+/// Session log: the default logger writes to the terminal and session.log while the session runs.
+class SessionLog {
+ public:
+  explicit SessionLog(const std::string& path) : previous_(spdlog::default_logger()) {
+    auto file = std::make_shared<spdlog::sinks::basic_file_sink_mt>(path, true);
+    std::vector<spdlog::sink_ptr> sinks = previous_->sinks();
+    sinks.push_back(file);
+    auto logger = std::make_shared<spdlog::logger>("session", sinks.begin(), sinks.end());
+    logger->set_level(previous_->level());
+    logger->flush_on(spdlog::level::info);
+    spdlog::set_default_logger(logger);
+  }
+  ~SessionLog() { spdlog::set_default_logger(previous_); }
+
+ private:
+  std::shared_ptr<spdlog::logger> previous_;
+};
+
+void write_text(const fs::path& p, const std::string& text) {
+  std::ofstream f(p);
+  f << text << '\n';
+  if (!f) throw FileError(p.string(), "cannot write");
+}
+
+ultrasound::FrameTransform ft(const Eigen::Isometry3d& t, bool valid = true) {
+  ultrasound::FrameTransform f;
+  f.matrix = t.matrix();
+  f.valid = valid;
+  return f;
+}
+
+}  // namespace
+
+std::unique_ptr<SimWorld> make_sim_world(const SessionConfig& cfg) {
+  const fs::path src = MCSCAN_SOURCE_DIR;
+  SimWorldOptions wo;
+  wo.scene = cfg.scene;
+  wo.probe = ultrasound::read_probe(cfg.probe_file.empty() ? (src / "datasets/probes/linear_intraop.yaml").string() : cfg.probe_file);
+  wo.marker = tracking::read_marker_pattern(cfg.marker_file.empty() ? (src / "datasets/markers/probe_dots.yaml").string() : cfg.marker_file);
+  const char* shared_env = std::getenv("MCSCAN_SHARED");
+  const fs::path shared = shared_env && *shared_env ? fs::path(shared_env) : src / ".." / "shared";
+  wo.psm_file = cfg.psm_file.empty() ? (shared / "data/dvrk/PSM.json").string() : cfg.psm_file;
+  wo.tool_file = cfg.tool_file.empty() ? (shared / "data/dvrk/LARGE_NEEDLE_DRIVER_400006.json").string() : cfg.tool_file;
+  return std::make_unique<SimWorld>(wo);
+}
+
+SessionMetrics run_session(const SessionConfig& cfg) {
+  cfg.validate();
+  std::unique_ptr<SimWorld> world = make_sim_world(cfg);
+  SimStereoSource camera(*world);
+  SimRobot robot(*world);
+  SimUltrasoundSource us(*world);
+  return run_session(cfg, *world, camera, robot, us);
+}
+
+SessionMetrics run_session(const SessionConfig& cfg, SimWorld& world, StereoSource& camera, Robot& robot,
+                           UltrasoundSource& us) {
+  cfg.validate();
+  const fs::path out(cfg.out_dir);
+  fs::create_directories(out);
+  SessionLog log((out / "session.log").string());
+  const double wall0 = now_s();
+  SessionMetrics m;
+  m.compensation = cfg.compensation;
+  m.profile = cfg.scene.profile;
+  m.scene = cfg.scene.scene_name();
+  m.axis = sim::to_string(cfg.scene.axis);
+  m.session_dir = fs::absolute(out).string();
+
+  auto finish = [&](const std::string& reason) {
+    m.stopped_reason = reason;
+    m.wall_s = now_s() - wall0;
+    write_text(out / "metrics.json", to_json(m));
+    if (!reason.empty()) spdlog::warn("session stopped: {}", reason);
+    return m;
+  };
+  spdlog::info("session: scene {} profile {} axis {} seed {}, compensation {}", m.scene, m.profile, m.axis,
+               cfg.scene.seed, cfg.compensation ? "on" : "off");
+  const io::StereoCalibration& calib = world.calibration();
+  const double fps = camera.fps();
+  m.tau_gt_frames = world.scene().truth().tau_frames;
+  m.b_gt_mm = world.scene().truth().b_mm;
+
+  // ---- phase 1: learn the motion, probe out of view (§2.1) ----
+  world.set_probe_visible(false);
+  const std::size_t learn_frames = static_cast<std::size_t>(std::lround(cfg.learn_s * fps));
+  motion::MotionEstimator estimator(calib);
+  std::unique_ptr<io::RecordingWriter> learn_video;
+  if (cfg.save_stereo_video) {
+    io::RecordingWriterOptions ro;
+    ro.dir = (out / "learn").string();
+    ro.fps = fps;
+    ro.source = "mcscan live (learning phase, probe out of view)";
+    learn_video = std::make_unique<io::RecordingWriter>(ro, calib);
+  }
+  std::vector<double> t_learn;
+  std::vector<Eigen::Vector3d> d_learn;
+  cv::Mat ref_left, ref_right;
+  {
+    ProgressBar bar("1/5 learn");
+    StereoFrame f;
+    for (std::size_t k = 0; k < learn_frames; ++k) {
+      if (g_stop_requested) return finish("interrupted (SIGINT) while learning");
+      camera.grab(f, true);
+      if (k == 0) {
+        ref_left = f.left.clone();
+        ref_right = f.right.clone();
+        estimator.set_reference(f.left, f.right);
+        t_learn.push_back(0.0);
+        d_learn.push_back(Eigen::Vector3d::Zero());
+      } else {
+        const motion::FrameMotion fm = estimator.estimate(f.left, f.right);
+        if (fm.valid) {
+          t_learn.push_back(static_cast<double>(f.index));
+          d_learn.push_back(fm.d_mm);
+        }
+      }
+      if (learn_video) learn_video->write(f.left, f.right);
+      bar.update(k + 1, learn_frames);
+    }
+    if (learn_video) learn_video->finish();
+  }
+  const motion::MotionFit mf = motion::fit_motion(t_learn, d_learn, fps);
+  m.tau_frames = mf.fit.model.tau_frames;
+  m.b_mm = mf.fit.model.b_mm;
+  {
+    nlohmann::ordered_json j;
+    j["converged"] = mf.fit.converged;
+    j["message"] = mf.fit.message;
+    j["tau_frames"] = mf.fit.model.tau_frames;
+    j["tau_s"] = mf.fit.model.tau_s();
+    j["b_mm"] = mf.fit.model.b_mm;
+    j["z0_mm"] = mf.fit.model.z0_mm;
+    j["phi_rad"] = mf.fit.model.phi_rad;
+    j["n"] = mf.fit.model.n;
+    j["fps"] = fps;
+    j["direction_cam"] = {mf.pca.direction_cam.x(), mf.pca.direction_cam.y(), mf.pca.direction_cam.z()};
+    j["explained_variance"] = mf.pca.explained_variance;
+    j["rms_residual_mm"] = mf.fit.rms_residual_mm;
+    j["frames"] = t_learn.size();
+    j["roi"] = {estimator.roi_raw().x, estimator.roi_raw().y, estimator.roi_raw().width, estimator.roi_raw().height};
+    write_text(out / "model.json", j.dump(2));
+  }
+  if (!mf.fit.converged) return finish("motion model did not converge: " + mf.fit.message);
+  spdlog::info("learned: tau {:.2f} frames ({:.2f} s), b {:.2f} mm (truth {:.0f} frames, {:.1f} mm)", m.tau_frames,
+               mf.fit.model.tau_s(), m.b_mm, m.tau_gt_frames, m.b_gt_mm);
+
+  // ---- phase 2: plan on the reference image (§2.2) ----
+  const sim::Tumour& tumour = world.scene().tumours().front();
+  cv::Rect roi;
+  if (cfg.roi) {
+    roi = *cfg.roi;
+  } else {
+    // The user's target region: the tumour's footprint on the reference image (from pre-operative
+    // imaging), grown by the margin so that the sweep starts and ends beyond it.
+    std::vector<Eigen::Vector3d> pts;
+    const Eigen::Isometry3d cam_from_tumour = world.scene().cam_from_surface(0.0) * tumour.surface_from_tumour;
+    for (int i = 0; i < 64; ++i) {
+      const double a = 2 * M_PI * i / 64;
+      for (const double e : {-1.0, 0.0, 1.0})
+        pts.push_back(cam_from_tumour * Eigen::Vector3d(tumour.radii_mm.x() * std::cos(a), tumour.radii_mm.y() * std::sin(a), e * tumour.radii_mm.z()));
+    }
+    roi = project_box(calib, pts);
+    roi.x -= cfg.roi_margin_px;
+    roi.y -= cfg.roi_margin_px;
+    roi.width += 2 * cfg.roi_margin_px;
+    roi.height += 2 * cfg.roi_margin_px;
+  }
+  roi &= cv::Rect(0, 0, calib.image_size.width, calib.image_size.height);
+  if (roi.area() <= 0) return finish("the target region lies outside the image");
+  const cv::Mat points = reference_points(calib, ref_left, ref_right, roi);
+  planning::PlanOptions po;
+  po.transducer_width_mm = world.probe().footprint_width_mm;
+  po.line_spacing_mm = cfg.line_spacing_mm;
+  po.press_mm = 0.8;
+  const Eigen::Isometry3d transducer_from_marker = world.probe().marker_from_transducer.inverse();
+  planning::ScanPlan plan = planning::plan_zigzag(points, planning::rect_region(roi), cv::Point2d(roi.x, roi.y), transducer_from_marker, po);
+  if (!plan.ok) return finish("planning failed: " + plan.message);
+  {
+    // Cap the path length.
+    double len = 0;
+    std::size_t keep = 1;
+    for (; keep < plan.waypoints.size(); ++keep) {
+      len += (plan.waypoints[keep].p_in_cam - plan.waypoints[keep - 1].p_in_cam).norm();
+      if (len > cfg.max_scan_length_mm) break;
+    }
+    plan.waypoints.resize(keep);
+    nlohmann::ordered_json j;
+    j["roi"] = {roi.x, roi.y, roi.width, roi.height};
+    j["line_spacing_mm"] = plan.line_spacing_mm;
+    j["lines"] = plan.lines;
+    j["message"] = plan.message;
+    for (const auto& w : plan.waypoints) {
+      const Eigen::Matrix4d rm = w.cam_from_marker_goal.matrix().transpose();  // row-major
+      j["waypoints"].push_back({{"pixel", {w.pixel.x, w.pixel.y}}, {"line", w.line},
+                                {"p_in_cam", {w.p_in_cam.x(), w.p_in_cam.y(), w.p_in_cam.z()}},
+                                {"normal_in_cam", {w.normal_in_cam.x(), w.normal_in_cam.y(), w.normal_in_cam.z()}},
+                                {"cam_from_marker_goal", std::vector<double>(rm.data(), rm.data() + 16)}});
+    }
+    write_text(out / "plan.json", j.dump(2));
+    cv::imwrite((out / "plan.png").string(), planning::draw_plan(ref_left, plan));
+  }
+  const PathFollower path(plan.waypoints);
+  spdlog::info("plan: {} ({} waypoints kept, {:.1f} mm)", plan.message, plan.waypoints.size(), path.length());
+
+  // ---- the controller ----
+  control::ServoOptions so;
+  so.ee_from_marker = world.ee_from_marker();
+  so.marker_from_transducer = world.probe().marker_from_transducer;
+  so.compensation = cfg.compensation;
+  so.lookahead_frames = cfg.lookahead_frames;
+  so.reference_frame = 0.0;
+  std::optional<control::CompensationModel> cm;
+  if (cfg.compensation) cm = control::CompensationModel{mf.fit.model, mf.pca.direction_cam};
+  control::VisualServo servo(so, cm);
+
+  // The hand-eye calibration known to the controller, with a seeded error.
+  std::mt19937_64 rng(cfg.scene.seed * 7919 + 17);
+  std::normal_distribution<double> nd(0.0, 1.0);
+  const Eigen::Vector3d he_t = Eigen::Vector3d(nd(rng), nd(rng), nd(rng)).normalized() * cfg.hand_eye_error_mm;
+  const Eigen::Vector3d he_r = Eigen::Vector3d(nd(rng), nd(rng), nd(rng)).normalized() * cfg.hand_eye_error_deg * M_PI / 180;
+  const Eigen::Isometry3d base_from_cam_est = world.base_from_cam() * geometry::make_isometry(he_r, he_t);
+
+  // Safety: the workspace box spans the parked pose and the planned path (base frame), grown by 30 mm.
+  control::SafetyOptions sopt = cfg.safety;
+  {
+    Eigen::AlignedBox3d box;
+    box.extend(robot.measured_cp().base_from_ee.translation());
+    const Eigen::Isometry3d marker_from_ee = so.ee_from_marker.inverse();
+    for (const auto& w : plan.waypoints) box.extend((base_from_cam_est * w.cam_from_marker_goal * marker_from_ee).translation());
+    sopt.workspace_min_mm = box.min() - Eigen::Vector3d::Constant(30.0);
+    sopt.workspace_max_mm = box.max() + Eigen::Vector3d::Constant(30.0);
+  }
+  control::SafetyFilter safety(sopt);
+  tracking::TrackerOptions topt;
+  topt.pattern = world.marker();
+  tracking::MarkerTracker tracker(topt, {calib.M1, calib.D1});
+
+  // Online phase update (§2.1): a textured tissue region away from the probe's path.
+  std::optional<motion::OnlinePhaseUpdater> updater;
+  std::vector<cv::Point2f> region_ref_px, region_px;
+  std::vector<cv::Point3f> region_ref_3d;
+  cv::Mat ref_grey;
+  cv::cvtColor(ref_left, ref_grey, cv::COLOR_BGR2GRAY);
+  if (cfg.compensation && cfg.online_update) {
+    cv::Rect ur;
+    if (cfg.update_roi) {
+      ur = *cfg.update_roi & cv::Rect(0, 0, ref_left.cols, ref_left.rows);
+    } else {
+      // Candidates on a coarse grid; keep the most textured one that the probe never covers.
+      std::vector<Eigen::Vector3d> probe_pts;
+      for (const auto& w : plan.waypoints)
+        for (const double x : {-25.0, 25.0})
+          for (const double y : {-12.0, 12.0})
+            for (const double z : {0.0, -15.0}) probe_pts.push_back(w.cam_from_transducer_goal * Eigen::Vector3d(x, y, z));
+      cv::Rect probe_box = project_box(calib, probe_pts);
+      probe_box.x -= 30;
+      probe_box.y -= 30;
+      probe_box.width += 60;
+      probe_box.height += 60;
+      double best = -1;
+      const cv::Size cs(110, 110);
+      for (int y = 20; y + cs.height < ref_left.rows - 20; y += 40)
+        for (int x = 20; x + cs.width < ref_left.cols - 20; x += 40) {
+          const cv::Rect c(cv::Point(x, y), cs);
+          if ((c & probe_box).area() > 0) continue;
+          const cv::Mat pts = reference_points(calib, ref_left, ref_right, c);
+          int valid = 0;
+          for (int v = 0; v < pts.rows; v += 8)
+            for (int u = 0; u < pts.cols; u += 8) valid += std::isfinite(pts.at<cv::Vec3d>(v, u)[2]);
+          if (valid < 0.7 * (pts.rows / 8) * (pts.cols / 8) * static_cast<double>(c.area()) / pts.total()) continue;
+          const double score = motion::texture_score(ref_left(c));
+          if (score > best) {
+            best = score;
+            ur = c;
+          }
+        }
+    }
+    if (ur.area() > 0) {
+      const cv::Mat pts = reference_points(calib, ref_left, ref_right, ur);
+      std::vector<cv::Point2f> corners;
+      cv::Mat mask = cv::Mat::zeros(ref_grey.size(), CV_8U);
+      mask(ur).setTo(255);
+      cv::goodFeaturesToTrack(ref_grey, corners, 60, 0.01, 8, mask);
+      for (const auto& c : corners) {
+        const cv::Vec3d p = pts.at<cv::Vec3d>(cvRound(c.y), cvRound(c.x));
+        if (!std::isfinite(p[2])) continue;
+        region_ref_px.push_back(c);
+        region_ref_3d.emplace_back(static_cast<float>(p[0]), static_cast<float>(p[1]), static_cast<float>(p[2]));
+      }
+      region_px = region_ref_px;
+      if (region_ref_px.size() >= 8) {
+        updater.emplace(mf.fit.model, mf.pca.direction_cam, cv::Matx33d(calib.M1), calib.D1);
+        spdlog::info("online phase update on region {}x{} at ({}, {}) with {} points", ur.width, ur.height, ur.x, ur.y, region_ref_px.size());
+      } else {
+        spdlog::warn("online phase update disabled: too few trackable points in the region");
+      }
+    } else {
+      spdlog::warn("online phase update disabled: no textured tissue region clear of the probe");
+    }
+  }
+
+  // ---- phase 3: approach, stabilise, scan; phase 4: record ----
+  ultrasound::Sequence layout;
+  layout.width = world.probe().width_px;
+  layout.height = world.probe().height_px;
+  layout.spacing_mm = Eigen::Vector3d(world.probe().spacing_u_mm(), world.probe().spacing_v_mm(), 1.0);
+  layout.orientation = "MF";
+  layout.header["BreathingModel"] = ultrasound::format_breathing_model(mf.fit.model);
+  layout.header["ImageToTransducerTransform"] = geometry::format_matrix_row_major(world.probe().transducer_from_us_image().matrix());
+  ultrasound::SequenceWriter stab_writer((out / "stabilise.mhd").string(), layout);
+  ultrasound::SequenceWriter scan_writer((out / "scan.mhd").string(), layout);
+  std::ofstream robot_log(out / "robot_log.csv");
+  robot_log << "frame,t_s,phase,marker_found,reprojection_px,safety,ee_x,ee_y,ee_z,goal_x,goal_y,goal_z,cmd_x,cmd_y,cmd_z,"
+               "true_transducer_err_mm,latency_ms\n";
+
+  world.set_probe_visible(true);
+  enum class Phase { Approach, Settle, Stabilise, Scan };
+  auto phase_name = [](Phase p) {
+    switch (p) {
+      case Phase::Approach: return "approach";
+      case Phase::Settle: return "settle";
+      case Phase::Stabilise: return "stabilise";
+      default: return "scan";
+    }
+  };
+  const Eigen::Isometry3d ee_from_transducer = so.ee_from_marker * so.marker_from_transducer;
+  const Eigen::Isometry3d start_pose = robot.measured_cp().base_from_ee;
+  Eigen::Isometry3d hover = plan.waypoints.front().cam_from_transducer_goal;
+  hover.translation() -= hover.linear().col(2) * cfg.hover_mm;
+  const Eigen::Isometry3d base_from_ee_hover = base_from_cam_est * hover * ee_from_transducer.inverse();
+
+  const int approach_frames = std::max(1, static_cast<int>(std::lround(cfg.approach_s * fps)));
+  const int settle_frames = static_cast<int>(std::lround(cfg.settle_s * fps));
+  const int stab_frames = static_cast<int>(std::lround(cfg.stabilise_cycles * mf.fit.model.tau_frames));
+  const int scan_frames = static_cast<int>(std::ceil(path.length() / cfg.scan_speed_mm_s * fps)) + 1;
+  const int total = approach_frames + settle_frames + stab_frames + scan_frames;
+  std::vector<double> latency_ms;
+  std::vector<double> track_err;
+  std::vector<std::size_t> scan_frame_ids;
+  std::vector<Eigen::Isometry3d> scan_cam_from_marker;
+  std::vector<bool> scan_pose_ok;
+  std::vector<double> scan_t_frames;
+  std::vector<Eigen::Isometry3d> scan_true_pose;
+  std::vector<cv::Mat> scan_images;
+  Eigen::Isometry3d last_candidate = start_pose;
+  const double phi0 = mf.fit.model.phi_rad;
+  int next_update = 0;
+  std::string stop;
+  {
+    ProgressBar bar("3/5 approach+scan");
+    StereoFrame f;
+    for (int k = 0; k < total; ++k) {
+      if (g_stop_requested) {
+        stop = "interrupted (SIGINT) during the scan";
+        break;
+      }
+      const Phase phase = k < approach_frames ? Phase::Approach
+                          : k < approach_frames + settle_frames ? Phase::Settle
+                          : k < approach_frames + settle_frames + stab_frames ? Phase::Stabilise
+                                                                              : Phase::Scan;
+      try {
+      camera.grab(f, false);
+      const double t_frames = static_cast<double>(f.index);
+      const double c0 = now_s();
+      // --- the real-time cycle: frame in -> command out ---
+      tracking::MarkerDetection det;
+      const RobotState rs = robot.measured_cp();
+      Eigen::Isometry3d goal_ref = path.at(0.0);
+      if (phase == Phase::Scan) goal_ref = path.at(cfg.scan_speed_mm_s * (k - approach_frames - settle_frames - stab_frames) / fps);
+      Eigen::Isometry3d candidate;
+      bool marker_ok = true;
+      if (phase == Phase::Approach) {
+        // Kinematic approach through the hand-eye estimate (the marker may not be in view yet).
+        candidate = geometry::interpolate(start_pose, base_from_ee_hover, static_cast<double>(k + 1) / approach_frames);
+      } else {
+        det = tracker.track(f.left);
+        marker_ok = det.found;
+        if (det.found) {
+          const control::ServoOutput so_out = servo.compute({rs.base_from_ee, det.cam_from_marker, goal_ref, t_frames});
+          candidate = so_out.base_from_ee_goal;
+          last_candidate = candidate;
+        } else {
+          candidate = last_candidate;  // hold the last goal; the safety filter stops after a few frames
+          ++m.marker_lost_frames;
+        }
+      }
+      const control::SafetyDecision dec = safety.filter({candidate, rs.base_from_ee, f.t_s, rs.t_s, marker_ok});
+      if (dec.send) robot.servo_cp(dec.command);
+      if (dec.action == control::SafetyAction::Hold) ++m.safety_holds;
+      if (dec.action == control::SafetyAction::Clamped) ++m.safety_clamps;
+      if (phase == Phase::Approach) last_candidate = dec.command;
+      const double lat = (now_s() - c0) * 1e3;
+      if (phase != Phase::Approach) latency_ms.push_back(lat);
+      // --- end of the real-time cycle ---
+
+      // Online phase update: track the region (LK from the reference image) and refit phi.
+      if (updater && phase != Phase::Approach) {
+        cv::Mat grey;
+        cv::cvtColor(f.left, grey, cv::COLOR_BGR2GRAY);
+        std::vector<uchar> st;
+        std::vector<float> err;
+        std::vector<cv::Point2f> now = region_px;
+        cv::calcOpticalFlowPyrLK(ref_grey, grey, region_ref_px, now, st, err, cv::Size(21, 21), 3,
+                                 cv::TermCriteria(cv::TermCriteria::COUNT | cv::TermCriteria::EPS, 20, 0.01),
+                                 cv::OPTFLOW_USE_INITIAL_FLOW);
+        std::vector<cv::Point2f> ip;
+        std::vector<cv::Point3f> op;
+        for (std::size_t i = 0; i < st.size(); ++i)
+          if (st[i]) {
+            ip.push_back(now[i]);
+            op.push_back(region_ref_3d[i]);
+            region_px[i] = now[i];
+          }
+        if (ip.size() >= 6) updater->add_frame(t_frames, ip, op);
+        if (k >= next_update && updater->window_size() > 0) {
+          next_update = k + static_cast<int>(mf.fit.model.tau_frames / 2);
+          const motion::PhaseUpdate pu = updater->update();
+          if (pu.converged) {
+            servo.set_model(pu.model);
+            m.phase_update_rad = pu.phi_after_rad - phi0;
+          }
+        }
+      }
+
+      // Ground truth: where the transducer should be (the goal carried by the true tissue motion).
+      const Eigen::Isometry3d cam_from_transducer_true = world.cam_from_transducer_true();
+      Eigen::Isometry3d want = goal_ref * so.marker_from_transducer;
+      want.translation() += world.scene().displacement_in_cam(t_frames);
+      const double terr = (cam_from_transducer_true.translation() - want.translation()).norm();
+      if (phase == Phase::Scan || phase == Phase::Stabilise) track_err.push_back(terr);
+
+      // Record the ultrasound frame with its poses.
+      if (phase == Phase::Stabilise || phase == Phase::Scan) {
+        UltrasoundFrame uf;
+        us.grab(uf);
+        ultrasound::SequenceFrame sf;
+        sf.image = uf.image;
+        sf.timestamp_s = f.t_s;
+        sf.transforms["MarkerToCamera"] = ft(det.found ? det.cam_from_marker : Eigen::Isometry3d::Identity(), det.found);
+        sf.transforms["EeToBase"] = ft(rs.base_from_ee);
+        sf.transforms["TrueTransducerToCamera"] = ft(cam_from_transducer_true);
+        sf.fields["TissueOffset"] = std::to_string(world.scene().offset_mm(t_frames));
+        sf.fields["FrameTime"] = std::to_string(t_frames);
+        if (phase == Phase::Stabilise) {
+          stab_writer.append(sf);
+        } else {
+          scan_writer.append(sf);
+          scan_images.push_back(uf.image);
+          scan_cam_from_marker.push_back(det.cam_from_marker);
+          scan_pose_ok.push_back(det.found);
+          scan_t_frames.push_back(t_frames);
+          scan_true_pose.push_back(cam_from_transducer_true);
+        }
+      }
+      const Eigen::Vector3d e = rs.base_from_ee.translation(), g = candidate.translation(), c = dec.command.translation();
+      robot_log << f.index << ',' << f.t_s << ',' << phase_name(phase) << ',' << (phase == Phase::Approach ? -1 : int(marker_ok)) << ','
+                << det.reprojection_rms_px << ',' << control::to_string(dec.action) << ',' << e.x() << ',' << e.y() << ',' << e.z() << ','
+                << g.x() << ',' << g.y() << ',' << g.z() << ',' << c.x() << ',' << c.y() << ',' << c.z() << ',' << terr << ',' << lat << '\n';
+      if (k % 25 == 0) robot_log.flush();
+      bar.update(static_cast<std::size_t>(k + 1), static_cast<std::size_t>(total), phase_name(phase));
+      } catch (const std::exception& e) {
+        // Nothing from a failed cycle reaches the robot: hold and stop safely.
+        robot.hold();
+        stop = std::string("error in the control loop: ") + e.what();
+        break;
+      }
+    }
+  }
+  robot.hold();
+  robot_log.flush();
+  stab_writer.close();
+  scan_writer.close();
+  m.latency_p50_ms = percentile(latency_ms, 0.5);
+  m.latency_p99_ms = percentile(latency_ms, 0.99);
+  m.latency_max_ms = latency_ms.empty() ? 0.0 : *std::max_element(latency_ms.begin(), latency_ms.end());
+  double se = 0;
+  for (const double e : track_err) se += e * e;
+  m.tracking_error_mm_rms = track_err.empty() ? 0 : std::sqrt(se / static_cast<double>(track_err.size()));
+  m.us_frames = stab_writer.frames_written() + scan_writer.frames_written();
+  const double sim_s = world.t_s();
+  auto set_rt = [&] { m.realtime_factor = sim_s / std::max(1e-9, now_s() - wall0); };
+  set_rt();
+  // PLUS / 3D Slicer files of both sweeps.
+  for (const char* name : {"stabilise", "scan"}) {
+    const ultrasound::Sequence seq = ultrasound::read_sequence((out / (std::string(name) + ".mhd")).string());
+    if (!seq.frames.empty()) ultrasound::write_sequence((out / (std::string(name) + ".igs.mha")).string(), seq);
+  }
+  if (!stop.empty()) return finish(stop);
+
+  // NCC of the stabilisation frames against the exhale frame (paper §3, Fig. 4).
+  {
+    const ultrasound::Sequence seq = ultrasound::read_sequence((out / "stabilise.igs.mha").string());
+    ultrasound::NccOptions no;
+    no.reference = ultrasound::parse_reference("exhale");
+    no.model = servo.model() ? servo.model()->model : mf.fit.model;
+    const ultrasound::NccResult r = ultrasound::compute_ncc(seq, no);
+    m.ncc_mean = r.summary.mean;
+    m.ncc_min = r.summary.min;
+    m.ncc_p05 = r.summary.p05;
+    m.ncc_frames = r.summary.frames;
+  }
+
+  // ---- phase 5: segment, mesh, compare (§2.3) ----
+  if (scan_images.size() < 3) return finish("too few scan frames to reconstruct");
+  reconstruction::Contours contours;
+  {
+    // Seed: the tumour centre (known from pre-operative imaging, as a user's click) in the
+    // middle frame of the sweep.
+    const std::size_t mid = scan_images.size() / 2;
+    const Eigen::Vector3d c_cam = world.scene().cam_from_surface(scan_t_frames[mid]) * tumour.surface_from_tumour.translation();
+    const geometry::UsPixel seed = world.probe().transducer_from_us_image().pixel_of(scan_true_pose[mid].inverse() * c_cam);
+    auto run = [&](long from, long to, long step) {
+      reconstruction::AutoSegmentOptions ao;
+      ao.seed_px = Eigen::Vector2d(seed.u, seed.v);
+      reconstruction::AutoSegmenter seg(ao);
+      std::vector<reconstruction::FrameContour> outv;
+      for (long i = from; i != to; i += step) outv.push_back(seg.segment(scan_images[static_cast<std::size_t>(i)], static_cast<std::size_t>(i)));
+      return outv;
+    };
+    std::vector<reconstruction::FrameContour> back = run(static_cast<long>(mid), -1, -1);
+    std::vector<reconstruction::FrameContour> fwd = run(static_cast<long>(mid) + 1, static_cast<long>(scan_images.size()), 1);
+    contours.method = "auto";
+    contours.width = layout.width;
+    contours.height = layout.height;
+    contours.frames.assign(back.rbegin(), back.rend());
+    contours.frames.insert(contours.frames.end(), fwd.begin(), fwd.end());
+    reconstruction::write_contours_json((out / "contours.json").string(), contours);
+    m.segmented_frames = contours.found_count();
+  }
+  // Contours to the camera frame with the tracked marker poses, then back to the reference
+  // (exhale) tissue position with the learned motion: p_ref = p - (x_t - x_0).
+  reconstruction::SweepSlices sweep;
+  const geometry::TransducerFromUsImage t_from_u = world.probe().transducer_from_us_image();
+  const motion::BreathingModel final_model = servo.model() ? servo.model()->model : mf.fit.model;
+  const control::CompensationModel comp{final_model, mf.pca.direction_cam};
+  for (const auto& fc : contours.frames) {
+    if (!fc.found || !scan_pose_ok[fc.frame]) continue;
+    const double t = scan_t_frames[fc.frame];
+    const Eigen::Vector3d back_to_ref = comp.tissue_offset_in_cam(t) - comp.tissue_offset_in_cam(0.0);
+    reconstruction::Contour3d c;
+    for (const auto& p : fc.points_px)
+      c.push_back(scan_cam_from_marker[fc.frame] * (so.marker_from_transducer * (t_from_u * geometry::UsPixel{p.x(), p.y()})) - back_to_ref);
+    sweep.slices.push_back(std::move(c));
+    sweep.frames.push_back(fc.frame);
+  }
+  if (sweep.slices.size() < 3) return finish("segmentation found the tumour in only " + std::to_string(sweep.slices.size()) + " frames");
+  reconstruction::MeshReport mr;
+  try {
+    mr = reconstruction::reconstruct_mesh(sweep, reconstruction::MeshMethod::loft);
+  } catch (const Error& e) {
+    spdlog::warn("loft failed ({}), using the alpha wrap", e.what());
+    mr = reconstruction::reconstruct_mesh(sweep, reconstruction::MeshMethod::wrap);
+  }
+  reconstruction::write_mesh((out / "tumour.stl").string(), mr.mesh);
+  const reconstruction::Mesh ct = ellipsoid_mesh(tumour, world.scene().cam_from_surface(0.0));
+  reconstruction::write_mesh((out / "ct_tumour.stl").string(), ct);
+  const reconstruction::CompareResult cr = reconstruction::compare(mr.mesh, ct);
+  write_text(out / "compare.json", reconstruction::to_json(cr));
+  m.mesh_closed = cr.closed;
+  m.location_error_mm = cr.location_error_mm;
+  if (cr.diameter_error_mm) m.diameter_error_mm = *cr.diameter_error_mm;
+  if (cr.diameter_mm) m.diameter_mm = *cr.diameter_mm;
+  if (cr.ct_diameter_mm) m.ct_diameter_mm = *cr.ct_diameter_mm;
+  m.hausdorff_mm = cr.hausdorff_mm;
+  if (cr.dice) m.dice = *cr.dice;
+  m.completed = true;
+  return finish("");
+}
+
+}  // namespace mcscan::live

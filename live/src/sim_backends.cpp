@@ -1,0 +1,84 @@
+#include "mcscan/live/sim_backends.h"
+
+#include "mcscan/core/error.h"
+
+namespace mcscan::live {
+
+std::vector<std::string> robot_backends() { return {"sim"}; }
+std::vector<std::string> camera_backends() { return {"sim"}; }
+std::vector<std::string> ultrasound_backends() { return {"sim"}; }
+
+SimWorld::SimWorld(const SimWorldOptions& o)
+    : scene_(o.scene), probe_(o.probe), marker_(o.marker) {
+  sim::EndoscopeOptions eo;
+  eo.seed = o.scene.seed;
+  calib_ = sim::make_endoscope_calibration(eo);
+  sim::RenderOptions ro;
+  renderer_ = std::make_unique<sim::StereoRenderer>(scene_, calib_, ro);
+  overlay_ = std::make_unique<sim::ProbeOverlay>(calib_, marker_, probe_);
+  renderer_->set_overlay(overlay_->overlay());
+
+  sim::UltrasoundSimOptions uo;
+  uo.probe = probe_;
+  uo.seed = o.scene.seed;
+  us_ = std::make_unique<sim::UltrasoundSimulator>(sim::Phantom::from_scene(scene_), uo);
+
+  // The probe on the tool: transducer axes along the tool tip's, face ee_to_transducer_mm ahead.
+  ee_from_transducer_.setIdentity();
+  ee_from_transducer_.translation() = Eigen::Vector3d(0, 0, o.ee_to_transducer_mm);
+
+  // Place the camera so that, with the arm in the middle of its joint ranges, the probe touches
+  // the centre of the tissue along its normal with the array across the image rows (how a
+  // surgeon sets up port placement): base_from_cam = base_from_transducer_mid * transducer_from_cam.
+  sim::PsmKinematics kin = sim::load_psm_kinematics(o.psm_file, o.tool_file);
+  const Eigen::VectorXd q_mid = kin.mid_configuration(0.6);
+  const Eigen::Isometry3d base_from_transducer_mid = kin.forward(q_mid) * ee_from_transducer_;
+  const double yaw = M_PI / 2;  // x_D along S's y
+  const Eigen::Isometry3d cam_from_transducer_centre =
+      scene_.cam_from_surface_ref() * sim::transducer_on_surface(scene_, 0.0, 0.0, yaw, 0.5);
+  base_from_cam_ = base_from_transducer_mid * cam_from_transducer_centre.inverse();
+
+  // Start parked out of the camera's view: 25 mm back along the beam and 45 mm to the side.
+  Eigen::Isometry3d cam_from_parked = cam_from_transducer_centre;
+  cam_from_parked.translation() += cam_from_transducer_centre.linear() * Eigen::Vector3d(0, 0, -25.0) +
+                                   Eigen::Vector3d(-45.0, 0.0, 0.0);
+  const Eigen::Isometry3d base_from_ee_parked = base_from_cam_ * cam_from_parked * ee_from_transducer_.inverse();
+  const sim::IkResult ik = sim::inverse_kinematics(kin, base_from_ee_parked, q_mid);
+  if (!ik.converged)
+    throw InvariantError("simulated PSM cannot reach the parked pose (position error " +
+                         std::to_string(ik.position_error_mm) + " mm)");
+  psm_ = std::make_unique<sim::SimulatedPsm>(kin, o.psm, ik.q);
+}
+
+Eigen::Isometry3d SimWorld::ee_from_marker() const {
+  return ee_from_transducer_ * probe_.marker_from_transducer.inverse();
+}
+
+Eigen::Isometry3d SimWorld::cam_from_transducer_true() const {
+  return base_from_cam_.inverse() * psm_->true_cp() * ee_from_transducer_;
+}
+
+void SimWorld::grab(StereoFrame& frame, bool need_right) {
+  if (started_) {
+    // The next frame: time and the arm advance by one camera period.
+    ++frame_;
+    psm_->step(1.0 / fps());
+  }
+  started_ = true;
+  overlay_->set_pose(cam_from_transducer_true());
+  frame.index = frame_;
+  frame.t_s = t_s();
+  if (need_right) {
+    renderer_->render(t_frames(), frame.left, frame.right);
+  } else {
+    renderer_->render(t_frames(), frame.left, right_scratch_);
+    frame.right.release();
+  }
+}
+
+cv::Mat SimWorld::ultrasound_image() {
+  const Eigen::Isometry3d surface_from_transducer = scene_.cam_from_surface(t_frames()).inverse() * cam_from_transducer_true();
+  return us_->render(surface_from_transducer, frame_);
+}
+
+}  // namespace mcscan::live
