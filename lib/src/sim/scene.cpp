@@ -347,12 +347,16 @@ double Scene::fbm(double x, double y, double wavelength, int octaves, double gai
   return sum / norm;
 }
 
-double Scene::albedo(double x, double y) const {
-  // Tissue and tray blend over ~1.5 mm at the rim of the dome.
+double Scene::tissue_weight(double x, double y) const {
   const double c = std::cos(dome_rot_rad_), s = std::sin(dome_rot_rad_);
   const double u = (c * x + s * y) / dome_ax_mm_, v = (-s * x + c * y) / dome_ay_mm_;
   const double r = std::sqrt(u * u + v * v);
-  const double w_tissue = 1.0 - smoothstep(0.97, 1.02, r);
+  return 1.0 - smoothstep(0.97, 1.02, r);
+}
+
+double Scene::albedo(double x, double y) const {
+  // Tissue and tray blend over ~1.5 mm at the rim of the dome.
+  const double w_tissue = tissue_weight(x, y);
 
   double tissue = 0.0;
   if (w_tissue > 0.0) {

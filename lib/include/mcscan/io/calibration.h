@@ -4,6 +4,7 @@
 // T in mm), optional R1 R2 P1 P2 Q (rectification). The left camera is the camera frame C.
 #include <opencv2/core.hpp>
 #include <string>
+#include <vector>
 
 namespace mcscan::io {
 
@@ -16,6 +17,10 @@ struct StereoCalibration {
   /// Throws InvalidArgument naming the field on wrong sizes, non-finite values or a zero baseline.
   void validate() const;
   double baseline_mm() const;
+  /// True when R1 R2 P1 P2 Q are all present.
+  bool has_rectification() const;
+  /// Fills R1 R2 P1 P2 Q with cv::stereoRectify (CALIB_ZERO_DISPARITY, the given alpha).
+  void compute_rectification(double alpha = 0.0);
 };
 
 /// Reads an OpenCV FileStorage file (.yaml/.yml/.xml). Accepts the image size as `image_size`
@@ -23,6 +28,11 @@ struct StereoCalibration {
 /// Throws FileError naming the file and the missing/bad key.
 StereoCalibration read_stereo_calibration(const std::string& path,
                                           cv::Size image_size_fallback = cv::Size());
+/// The same from several files whose keys are merged, first file first: e.g. OpenCV's
+/// stereo_calib sample writes intrinsics.yml (M1 D1 M2 D2) and extrinsics.yml (R T R1 R2 P1 P2 Q).
+StereoCalibration read_stereo_calibration(const std::vector<std::string>& paths,
+                                          cv::Size image_size_fallback = cv::Size());
+/// Writes image_width image_height M1 D1 M2 D2 R T (and R1 R2 P1 P2 Q when present).
 void write_stereo_calibration(const std::string& path, const StereoCalibration& calib);
 
 }  // namespace mcscan::io

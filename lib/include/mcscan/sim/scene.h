@@ -65,7 +65,8 @@ struct Tumour {
 
 /// Surface look (for the renderer).
 struct Material {
-  Eigen::Vector3d tint_bgr{1, 1, 1};  // colour of albedo 1 (BGR, 0..1)
+  Eigen::Vector3d tint_bgr{1, 1, 1};       // tissue colour of albedo 1 (BGR, 0..1)
+  Eigen::Vector3d tray_tint_bgr{0.70, 0.60, 0.50};  // the drape/tray around the organ
   double specular = 0.0;              // Blinn-Phong specular weight (0 = matte)
   double shininess = 40.0;            // Blinn-Phong exponent
   double ambient = 0.08;
@@ -92,6 +93,8 @@ class Scene {
   double albedo(double x, double y) const;
   /// True where (x, y) is on the organ (not the tray).
   bool on_tissue(double x, double y) const;
+  /// 1 on the organ, 0 on the tray, blended over ~1.5 mm at the rim (as albedo() blends).
+  double tissue_weight(double x, double y) const;
   double tray_height_mm() const { return tray_height_mm_; }
   /// Largest |gradient| of height_mm + deformation anywhere (Lipschitz bound for ray marching).
   double max_slope() const { return max_slope_; }

@@ -1,0 +1,83 @@
+#pragma once
+// A da Vinci SD-like stereo endoscope looking at a Scene: calibration (OpenCV model with lens
+// distortion) and a ray-casting renderer of the tissue height field with correct occlusion,
+// a light at the endoscope tip (Lambert; Blinn-Phong highlights for ex vivo tissue) and
+// optional sensor noise. Images are rendered through the distorted camera model: each pixel is
+// undistorted to its ray once, so images carry the calibration's distortion exactly.
+#include <cstdint>
+#include <functional>
+#include <memory>
+#include <opencv2/core.hpp>
+
+#include "mcscan/io/calibration.h"
+#include "mcscan/sim/scene.h"
+
+namespace mcscan::sim {
+
+struct EndoscopeOptions {
+  int width = 720;            // per eye (da Vinci SD: PAL 720x576)
+  int height = 576;
+  double focal_px = 780.0;    // ~50 deg horizontal field of view
+  double baseline_mm = 5.0;   // distance between the two optical centres
+  double k1 = -0.10, k2 = 0.05;  // radial distortion (per-eye values vary slightly around these)
+  std::uint64_t seed = 1;     // small per-eye differences (principal point, focal, rotation)
+  /// Throws InvalidArgument naming the field.
+  void validate() const;
+};
+
+/// The stereo calibration of the simulated endoscope (M1 D1 M2 D2 R T; R1 R2 P1 P2 Q from
+/// cv::stereoRectify with CALIB_ZERO_DISPARITY, alpha 0). Deterministic for the options.
+io::StereoCalibration make_endoscope_calibration(const EndoscopeOptions& options);
+
+enum class ColorMode { Bgr, Grey };
+
+struct RenderOptions {
+  ColorMode color = ColorMode::Bgr;  // 8-bit BGR (CV_8UC3) or grey (CV_8UC1)
+  double noise_sigma = -1.0;         // grey levels; < 0: the scene's image_noise_sigma
+  double texel_mm = 0.1;             // resolution of the baked surface textures
+  double exposure = 1.0;             // overall brightness gain
+  int threads = 1;                   // 2: render the two eyes in parallel (same images)
+  void validate() const;
+};
+
+struct RenderStats {
+  std::size_t frames = 0;
+  std::size_t pixels = 0;          // pixel rays cast (both eyes)
+  std::size_t full_marches = 0;    // rays cast by full (conservative) ray marching
+  std::size_t newton_rays = 0;     // rays refined from the previous frame's depth
+  std::size_t risky_pixels = 0;    // rays near a silhouette or grazing: marched every frame
+};
+
+/// Hook for drawing things in front of the tissue (a probe, a marker) with correct occlusion:
+/// called after each eye is rendered with the eye (0 left, 1 right), the time, the image and the
+/// eye's depth buffer (z in that eye's camera, mm, CV_32F). Compose by writing only pixels where
+/// the overlay's depth is smaller.
+using OverlayFn = std::function<void(int eye, double t_frames, cv::Mat& image, const cv::Mat& depth_mm)>;
+
+class StereoRenderer {
+ public:
+  /// The scene must outlive the renderer. Throws InvalidArgument on bad calibration/options.
+  StereoRenderer(const Scene& scene, const io::StereoCalibration& calibration,
+                 const RenderOptions& options = {});
+  ~StereoRenderer();
+  StereoRenderer(const StereoRenderer&) = delete;
+  StereoRenderer& operator=(const StereoRenderer&) = delete;
+
+  /// Renders both eyes at time t (frames). Noise is a deterministic function of the scene seed
+  /// and t. Successive calls reuse each pixel's previous depth as the start of a few Newton steps;
+  /// pixels near silhouettes (where the motion could change what is visible) are always marched.
+  void render(double t_frames, cv::Mat& left, cv::Mat& right);
+  /// Depth (z in the eye's camera, mm; NaN where no surface) of the last render, eye 0 or 1.
+  const cv::Mat& depth(int eye) const;
+  void set_overlay(OverlayFn overlay);
+  /// Reference mode for tests: full ray march of every pixel every frame (slow).
+  void set_always_march(bool on);
+  const RenderStats& stats() const;
+  const io::StereoCalibration& calibration() const;
+
+ private:
+  struct Impl;
+  std::unique_ptr<Impl> impl_;
+};
+
+}  // namespace mcscan::sim

@@ -1,0 +1,345 @@
+#include "mcscan/io/recording.h"
+
+#include <spdlog/spdlog.h>
+#include <yaml-cpp/yaml.h>
+
+#include <algorithm>
+#include <cctype>
+#include <cstdio>
+#include <filesystem>
+#include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgproc.hpp>
+#include <opencv2/videoio.hpp>
+#include <vector>
+
+#include "mcscan/core/error.h"
+
+namespace fs = std::filesystem;
+
+namespace mcscan::io {
+
+namespace {
+
+std::string lower(std::string s) {
+  for (auto& c : s) c = static_cast<char>(std::tolower(static_cast<unsigned char>(c)));
+  return s;
+}
+
+bool is_image_file(const fs::path& p) {
+  static const char* exts[] = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm", ".ppm", ".pnm"};
+  const std::string e = lower(p.extension().string());
+  return std::any_of(std::begin(exts), std::end(exts), [&](const char* x) { return e == x; });
+}
+
+// Makes an 8-bit 1- or 3-channel image; `what` names the file for messages.
+cv::Mat to_8bit(cv::Mat m, const std::string& what) {
+  if (m.depth() != CV_8U) throw FileError(what, "only 8-bit images are supported (got depth " + std::to_string(m.depth()) + ")");
+  if (m.channels() == 4) cv::cvtColor(m, m, cv::COLOR_BGRA2BGR);
+  if (m.channels() != 1 && m.channels() != 3) throw FileError(what, "unsupported channel count " + std::to_string(m.channels()));
+  return m;
+}
+
+// A sequence of frames from a video file or a list of image files.
+class FrameSource {
+ public:
+  virtual ~FrameSource() = default;
+  virtual std::size_t count() const = 0;
+  virtual cv::Mat read(std::size_t i) = 0;
+  virtual const std::string& name() const = 0;
+  virtual double fps() const { return 0.0; }
+};
+
+class VideoSource : public FrameSource {
+ public:
+  explicit VideoSource(std::string path) : path_(std::move(path)) {
+    if (!fs::exists(path_)) throw FileError(path_, "video file not found");
+    cap_.open(path_, cv::CAP_FFMPEG);
+    if (!cap_.isOpened()) cap_.open(path_, cv::CAP_ANY);
+    if (!cap_.isOpened()) throw FileError(path_, "cannot open as a video");
+    fps_ = cap_.get(cv::CAP_PROP_FPS);
+    const double n = cap_.get(cv::CAP_PROP_FRAME_COUNT);
+    if (n >= 1 && n < 1e9) {
+      count_ = static_cast<std::size_t>(n);
+    } else {  // no index (e.g. an aborted recording): count by decoding
+      cv::Mat f;
+      while (cap_.read(f)) ++count_;
+      cap_.release();
+      cap_.open(path_, cv::CAP_FFMPEG);
+    }
+  }
+  std::size_t count() const override { return count_; }
+  double fps() const override { return fps_; }
+  const std::string& name() const override { return path_; }
+  cv::Mat read(std::size_t i) override {
+    if (i >= count_) throw FileError(path_, "frame " + std::to_string(i) + " out of range (" + std::to_string(count_) + " frames)");
+    if (i != next_) {
+      cap_.set(cv::CAP_PROP_POS_FRAMES, static_cast<double>(i));
+      next_ = i;
+    }
+    cv::Mat f;
+    if (!cap_.read(f) || f.empty()) throw FileError(path_, "cannot decode frame " + std::to_string(i));
+    ++next_;
+    return to_8bit(f, path_);
+  }
+
+ private:
+  std::string path_;
+  cv::VideoCapture cap_;
+  std::size_t count_ = 0, next_ = 0;
+  double fps_ = 0.0;
+};
+
+class ImageListSource : public FrameSource {
+ public:
+  ImageListSource(std::string name, std::vector<std::string> files) : name_(std::move(name)), files_(std::move(files)) {}
+  std::size_t count() const override { return files_.size(); }
+  const std::string& name() const override { return name_; }
+  cv::Mat read(std::size_t i) override {
+    if (i >= files_.size()) throw FileError(name_, "frame " + std::to_string(i) + " out of range");
+    cv::Mat m = cv::imread(files_[i], cv::IMREAD_UNCHANGED);
+    if (m.empty()) throw FileError(files_[i], "cannot read image");
+    return to_8bit(m, files_[i]);
+  }
+
+ private:
+  std::string name_;
+  std::vector<std::string> files_;
+};
+
+// `spec` relative to `base`: a video file, an image folder, or a printf pattern ("left/%06d.png").
+std::unique_ptr<FrameSource> open_source(const fs::path& base, const std::string& spec, const std::string& manifest,
+                                         const std::string& key) {
+  if (spec.empty()) throw FileError(manifest, "key '" + key + "' is empty");
+  const fs::path p = fs::path(spec).is_absolute() ? fs::path(spec) : base / spec;
+  if (spec.find('%') != std::string::npos) {
+    std::vector<std::string> files;
+    char buf[4096];
+    // Frames are numbered from 0 (or from 1 when there is no frame 0) without gaps.
+    std::snprintf(buf, sizeof buf, p.string().c_str(), 0);
+    int start = fs::exists(buf) ? 0 : 1;
+    for (int i = start;; ++i) {
+      std::snprintf(buf, sizeof buf, p.string().c_str(), i);
+      if (!fs::exists(buf)) break;
+      files.emplace_back(buf);
+    }
+    if (files.empty()) throw FileError(manifest, "key '" + key + "': no images match '" + p.string() + "'");
+    return std::make_unique<ImageListSource>(p.string(), std::move(files));
+  }
+  if (!fs::exists(p)) throw FileError(manifest, "key '" + key + "': '" + p.string() + "' not found");
+  if (fs::is_directory(p)) {
+    std::vector<std::string> files;
+    for (const auto& e : fs::directory_iterator(p))
+      if (e.is_regular_file() && is_image_file(e.path())) files.push_back(e.path().string());
+    std::sort(files.begin(), files.end());
+    if (files.empty()) throw FileError(manifest, "key '" + key + "': folder '" + p.string() + "' has no images");
+    return std::make_unique<ImageListSource>(p.string(), std::move(files));
+  }
+  if (is_image_file(p)) throw FileError(manifest, "key '" + key + "': '" + p.string() + "' is one image, not a stream (give a folder or a %d pattern)");
+  return std::make_unique<VideoSource>(p.string());
+}
+
+class FolderRecording : public Recording {
+ public:
+  std::size_t frame_count() const override { return frames_; }
+  double fps() const override { return fps_; }
+  const StereoCalibration& calibration() const override { return calib_; }
+  const std::string& source() const override { return source_; }
+  std::optional<std::string> ground_truth_path() const override { return ground_truth_; }
+
+  void read(std::size_t i, cv::Mat& left, cv::Mat& right) override {
+    if (i >= frames_)
+      throw FileError(source_, "frame " + std::to_string(i) + " out of range (" + std::to_string(frames_) + " frames)");
+    if (side_by_side_) {
+      cv::Mat both = left_->read(i);
+      if (both.cols != 2 * calib_.image_size.width || both.rows != calib_.image_size.height)
+        throw FileError(left_->name(), "frame " + std::to_string(i) + " has size " + std::to_string(both.cols) + "x" +
+                                           std::to_string(both.rows) + ", expected the first frame's size");
+      left = both.colRange(0, both.cols / 2).clone();
+      right = both.colRange(both.cols / 2, both.cols).clone();
+    } else {
+      left = left_->read(i);
+      right = right_->read(i);
+      check_size(left, left_->name(), i);
+      check_size(right, right_->name(), i);
+    }
+    if (grey_) {
+      if (left.channels() == 3) cv::cvtColor(left, left, cv::COLOR_BGR2GRAY);
+      if (right.channels() == 3) cv::cvtColor(right, right, cv::COLOR_BGR2GRAY);
+    }
+  }
+
+  void open(const fs::path& manifest_path);
+
+ private:
+  void check_size(const cv::Mat& m, const std::string& name, std::size_t i) const {
+    if (m.size() != calib_.image_size)
+      throw FileError(name, "frame " + std::to_string(i) + " is " + std::to_string(m.cols) + "x" + std::to_string(m.rows) +
+                                " but the calibration (image_width/image_height) says " +
+                                std::to_string(calib_.image_size.width) + "x" + std::to_string(calib_.image_size.height));
+  }
+
+  std::string source_;
+  StereoCalibration calib_;
+  std::unique_ptr<FrameSource> left_, right_;
+  bool side_by_side_ = false, grey_ = false;
+  std::size_t frames_ = 0;
+  double fps_ = 0.0;
+  std::optional<std::string> ground_truth_;
+};
+
+void FolderRecording::open(const fs::path& manifest_path) {
+  const std::string manifest = manifest_path.string();
+  source_ = manifest_path.parent_path().string();
+  const fs::path base = manifest_path.parent_path();
+  YAML::Node root;
+  try {
+    root = YAML::LoadFile(manifest);
+  } catch (const YAML::Exception& e) {
+    throw FileError(manifest, std::string("cannot parse YAML: ") + e.what());
+  }
+  if (!root.IsMap()) throw FileError(manifest, "must be a YAML map (keys calibration, left/right or side_by_side)");
+  auto get_string = [&](const char* key) -> std::string {
+    try {
+      return root[key].as<std::string>();
+    } catch (const YAML::Exception&) {
+      throw FileError(manifest, std::string("key '") + key + "' must be a string");
+    }
+  };
+
+  // Streams.
+  const bool has_lr = root["left"] || root["right"];
+  if (root["side_by_side"] && has_lr) throw FileError(manifest, "give either 'left' and 'right' or 'side_by_side', not both");
+  if (root["side_by_side"]) {
+    side_by_side_ = true;
+    left_ = open_source(base, get_string("side_by_side"), manifest, "side_by_side");
+  } else {
+    if (!root["left"]) throw FileError(manifest, "missing key 'left' (or 'side_by_side')");
+    if (!root["right"]) throw FileError(manifest, "missing key 'right'");
+    left_ = open_source(base, get_string("left"), manifest, "left");
+    right_ = open_source(base, get_string("right"), manifest, "right");
+  }
+  if (root["color"]) {
+    const std::string c = lower(get_string("color"));
+    if (c != "bgr" && c != "grey" && c != "gray") throw FileError(manifest, "key 'color' must be bgr or grey (got '" + c + "')");
+    grey_ = c != "bgr";
+  }
+
+  // Frame counts: equal streams; the manifest's frame_count must agree (a recording that was cut
+  // short, complete: false, is read up to the frames present).
+  std::size_t available = left_->count();
+  if (right_ && right_->count() != left_->count())
+    throw FileError(manifest, "left has " + std::to_string(left_->count()) + " frames (" + left_->name() + ") but right has " +
+                                  std::to_string(right_->count()) + " (" + right_->name() + ")");
+  bool complete = true;
+  if (root["complete"]) {
+    try {
+      complete = root["complete"].as<bool>();
+    } catch (const YAML::Exception&) {
+      throw FileError(manifest, "key 'complete' must be true or false");
+    }
+  }
+  frames_ = available;
+  if (root["frame_count"]) {
+    std::size_t n = 0;
+    try {
+      n = root["frame_count"].as<std::size_t>();
+    } catch (const YAML::Exception&) {
+      throw FileError(manifest, "key 'frame_count' must be a non-negative integer");
+    }
+    if (complete && n != available)
+      throw FileError(manifest, "key 'frame_count' says " + std::to_string(n) + " frames but the streams have " +
+                                    std::to_string(available));
+    if (!complete) {
+      frames_ = std::min(n, available);
+      spdlog::warn("{}: recording is incomplete (complete: false); reading its first {} frames", manifest, frames_);
+    }
+  }
+  if (frames_ == 0) throw FileError(manifest, "recording has no frames");
+
+  // fps: manifest, else the video's.
+  if (root["fps"]) {
+    try {
+      fps_ = root["fps"].as<double>();
+    } catch (const YAML::Exception&) {
+      throw FileError(manifest, "key 'fps' must be a number");
+    }
+  } else {
+    fps_ = left_->fps();
+  }
+  if (!(fps_ > 0 && fps_ <= 1000))
+    throw FileError(manifest, "missing or bad key 'fps' (needed for image streams; got " + std::to_string(fps_) + ")");
+
+  // First frames give the image size; the calibration must agree.
+  cv::Mat l0 = left_->read(0), r0;
+  cv::Size size = l0.size();
+  if (side_by_side_) {
+    if (l0.cols % 2 != 0) throw FileError(left_->name(), "side-by-side frame width " + std::to_string(l0.cols) + " is odd");
+    size = cv::Size(l0.cols / 2, l0.rows);
+  } else {
+    r0 = right_->read(0);
+    if (r0.size() != l0.size())
+      throw FileError(manifest, "left frames are " + std::to_string(l0.cols) + "x" + std::to_string(l0.rows) + " (" +
+                                    left_->name() + ") but right frames are " + std::to_string(r0.cols) + "x" +
+                                    std::to_string(r0.rows) + " (" + right_->name() + ")");
+  }
+  if (root["image_width"] && root["image_height"]) {
+    cv::Size declared;
+    try {
+      declared = cv::Size(root["image_width"].as<int>(), root["image_height"].as<int>());
+    } catch (const YAML::Exception&) {
+      throw FileError(manifest, "keys 'image_width'/'image_height' must be integers");
+    }
+    if (declared != size)
+      throw FileError(manifest, "keys 'image_width'/'image_height' say " + std::to_string(declared.width) + "x" +
+                                    std::to_string(declared.height) + " but frames are " + std::to_string(size.width) +
+                                    "x" + std::to_string(size.height));
+  }
+
+  if (!root["calibration"]) throw FileError(manifest, "missing key 'calibration'");
+  std::vector<std::string> calib_files;
+  const YAML::Node cn = root["calibration"];
+  auto resolve = [&](const std::string& s) { return (fs::path(s).is_absolute() ? fs::path(s) : base / s).string(); };
+  if (cn.IsSequence()) {
+    for (const auto& n : cn) {
+      if (!n.IsScalar()) throw FileError(manifest, "key 'calibration' must be a file name or a list of file names");
+      calib_files.push_back(resolve(n.as<std::string>()));
+    }
+  } else {
+    calib_files.push_back(resolve(get_string("calibration")));
+  }
+  for (const auto& f : calib_files)
+    if (!fs::exists(f)) throw FileError(manifest, "key 'calibration': '" + f + "' not found");
+  calib_ = read_stereo_calibration(calib_files, size);
+  if (calib_.image_size != size) {
+    std::string all;
+    for (const auto& f : calib_files) all += (all.empty() ? "" : " + ") + f;
+    throw FileError(all, "calibration image size (image_width/image_height) " + std::to_string(calib_.image_size.width) +
+                             "x" + std::to_string(calib_.image_size.height) + " does not match the frames (" +
+                             std::to_string(size.width) + "x" + std::to_string(size.height) + ", " + left_->name() + ")");
+  }
+
+  if (root["ground_truth"]) {
+    const std::string gt = resolve(get_string("ground_truth"));
+    if (!fs::exists(gt)) throw FileError(manifest, "key 'ground_truth': '" + gt + "' not found");
+    ground_truth_ = gt;
+  }
+}
+
+}  // namespace
+
+std::unique_ptr<Recording> open_recording(const std::string& path) {
+  fs::path p(path);
+  if (!fs::exists(p)) throw FileError(path, "recording not found");
+  if (fs::is_directory(p)) {
+    const fs::path m = p / "recording.yaml";
+    if (!fs::exists(m))
+      throw FileError(path, "folder has no recording.yaml (write one with calibration and left/right or side_by_side keys, "
+                            "see docs/formats.md)");
+    p = m;
+  }
+  auto rec = std::make_unique<FolderRecording>();
+  rec->open(p);
+  return rec;
+}
+
+}  // namespace mcscan::io

@@ -1,0 +1,522 @@
+#include "mcscan/sim/stereo_renderer.h"
+
+#include <algorithm>
+#include <cmath>
+#include <cstring>
+#include <limits>
+#include <mutex>
+#include <thread>
+#include <opencv2/calib3d.hpp>
+#include <opencv2/imgproc.hpp>
+#include <vector>
+
+#include "mcscan/core/error.h"
+#include "rng.h"
+
+namespace mcscan::sim {
+
+using detail::mix_seed;
+using detail::Rng;
+using detail::splitmix64;
+
+// ---------------------------------------------------------------- endoscope
+
+void EndoscopeOptions::validate() const {
+  if (width < 64 || width > 8192) throw InvalidArgument("width", "must be in [64, 8192] px");
+  if (height < 64 || height > 8192) throw InvalidArgument("height", "must be in [64, 8192] px");
+  if (!std::isfinite(focal_px) || focal_px < 50 || focal_px > 20000)
+    throw InvalidArgument("focal_px", "must be in [50, 20000] px");
+  if (!std::isfinite(baseline_mm) || baseline_mm <= 0.5 || baseline_mm > 100)
+    throw InvalidArgument("baseline_mm", "must be in (0.5, 100] mm");
+  if (!std::isfinite(k1) || std::abs(k1) > 0.5) throw InvalidArgument("k1", "must be in [-0.5, 0.5]");
+  if (!std::isfinite(k2) || std::abs(k2) > 0.5) throw InvalidArgument("k2", "must be in [-0.5, 0.5]");
+}
+
+io::StereoCalibration make_endoscope_calibration(const EndoscopeOptions& o) {
+  o.validate();
+  Rng rng(mix_seed(o.seed, 101));
+  io::StereoCalibration c;
+  c.image_size = cv::Size(o.width, o.height);
+  auto intrinsics = [&]() {
+    const double f = o.focal_px * (1.0 + rng.uniform(-0.01, 0.01));
+    const double fy = f * (1.0 + rng.uniform(-0.003, 0.003));
+    const double cx = 0.5 * (o.width - 1) + rng.uniform(-0.01, 0.01) * o.width;
+    const double cy = 0.5 * (o.height - 1) + rng.uniform(-0.01, 0.01) * o.height;
+    return cv::Mat((cv::Mat_<double>(3, 3) << f, 0, cx, 0, fy, cy, 0, 0, 1));
+  };
+  auto distortion = [&]() {
+    return cv::Mat((cv::Mat_<double>(1, 5) << o.k1 + rng.uniform(-0.01, 0.01), o.k2 + rng.uniform(-0.01, 0.01),
+                    rng.uniform(-3e-4, 3e-4), rng.uniform(-3e-4, 3e-4), 0.0));
+  };
+  c.M1 = intrinsics();
+  c.D1 = distortion();
+  c.M2 = intrinsics();
+  c.D2 = distortion();
+  // Right camera: slightly converged and rolled; centre about baseline_mm to the right.
+  const double deg = M_PI / 180.0;
+  cv::Mat rvec = (cv::Mat_<double>(3, 1) << rng.uniform(-0.3, 0.3) * deg, rng.uniform(-0.8, -0.2) * deg,
+                  rng.uniform(-0.3, 0.3) * deg);
+  cv::Rodrigues(rvec, c.R);
+  cv::Mat centre = (cv::Mat_<double>(3, 1) << o.baseline_mm, rng.uniform(-0.05, 0.05), rng.uniform(-0.05, 0.05));
+  centre *= o.baseline_mm / cv::norm(centre);
+  c.T = -c.R * centre;  // p_right = R p_left + T, right centre at `centre` in the left frame
+  c.compute_rectification(0.0);
+  c.validate();
+  return c;
+}
+
+void RenderOptions::validate() const {
+  if (!std::isfinite(noise_sigma) || noise_sigma > 64) throw InvalidArgument("noise_sigma", "must be <= 64");
+  if (!std::isfinite(texel_mm) || texel_mm < 0.02 || texel_mm > 0.5)
+    throw InvalidArgument("texel_mm", "must be in [0.02, 0.5] mm");
+  if (!std::isfinite(exposure) || exposure <= 0 || exposure > 10)
+    throw InvalidArgument("exposure", "must be in (0, 10]");
+  if (threads < 1 || threads > 2) throw InvalidArgument("threads", "must be 1 or 2");
+}
+
+// ---------------------------------------------------------------- renderer
+
+namespace {
+
+struct GeoTexel {
+  float h, hx, hy;  // height and gradient
+  float w, wx, wy;  // deformation weight and gradient
+};
+
+// Approximately standard normal from 64 random bits (Irwin-Hall sum of four 16-bit uniforms).
+inline float fast_normal(std::uint64_t r) {
+  const std::uint32_t a = static_cast<std::uint32_t>(r & 0xFFFF) + static_cast<std::uint32_t>((r >> 16) & 0xFFFF) +
+                          static_cast<std::uint32_t>((r >> 32) & 0xFFFF) + static_cast<std::uint32_t>(r >> 48);
+  return (static_cast<float>(a) - 131070.0f) * (1.0f / 37837.2f);
+}
+
+// x^n for a positive integer n by repeated squaring (Blinn-Phong exponent).
+inline float int_pow(float x, int n) {
+  float r = 1.0f;
+  while (n > 0) {
+    if (n & 1) r *= x;
+    x *= x;
+    n >>= 1;
+  }
+  return r;
+}
+
+}  // namespace
+
+struct StereoRenderer::Impl {
+  const Scene& scene;
+  io::StereoCalibration calib;
+  RenderOptions options;
+  float noise_sigma = 0;
+  bool always_march = false;
+  OverlayFn overlay;
+  RenderStats stats;
+  std::mutex stats_mutex;
+
+  // Baked surface in S: geometry on a grid of geo_texel (smooth: bilinear error ~1e-3 mm) and
+  // reflectance on a finer grid of texel (the texture), both from (x0, y0).
+  double x0 = 0, y0 = 0, texel = 0.1, geo_texel = 0.25;
+  float x0f = 0, y0f = 0, inv_texel = 10.0f, inv_geo = 4.0f, fx_max = 0, fy_max = 0, gx_max = 0, gy_max = 0;
+  int nx = 0, ny = 0, gnx = 0, gny = 0;
+  std::vector<GeoTexel> geo;
+  std::vector<std::uint8_t> colour;  // 3 per texel, BGR reflectance (albedo * tint) * 255
+
+  Eigen::Matrix3d surface_from_cam_rot;  // constant: the motion is a pure translation
+  Eigen::Vector3d t_ref;                 // cam_from_surface_ref translation
+  Eigen::Vector3d dir_cam;               // motion direction in C
+  Eigen::Vector3d light_cam;             // light at the endoscope tip (between the eyes)
+  double lipschitz = 1.0;                // bound of |grad H| (rigorous step for marching)
+  double risk_margin_mm = 1.0;           // f clearance below which a ray is marched every frame
+  double max_height = 0.0;
+
+  struct Eye {
+    Eigen::Vector3d centre_cam;
+    std::vector<float> dx, dy, dz;  // unit ray directions in S
+    std::vector<float> zfac;        // z component of the unit ray in the eye's camera
+    std::vector<float> hint;        // previous ray parameter (mm along the ray)
+    std::vector<std::uint8_t> risky;
+    bool hints_valid = false;
+    cv::Mat depth;
+  } eyes[2];
+
+  Impl(const Scene& s, const io::StereoCalibration& c, const RenderOptions& o) : scene(s), calib(c), options(o) {}
+
+  // H, dH/dx, dH/dy of the (deformed) surface at (x, y) by bilinear interpolation.
+  __attribute__((always_inline)) inline void sample(float x, float y, float defo, float* H, float* Hx, float* Hy) const {
+    float fx = (x - x0f) * inv_geo, fy = (y - y0f) * inv_geo;
+    fx = std::clamp(fx, 0.0f, gx_max);
+    fy = std::clamp(fy, 0.0f, gy_max);
+    const int ix = static_cast<int>(fx), iy = static_cast<int>(fy);
+    const float ax = fx - ix, ay = fy - iy;
+    const GeoTexel* t00 = &geo[static_cast<std::size_t>(iy) * gnx + ix];
+    const GeoTexel* t10 = t00 + 1;
+    const GeoTexel* t01 = t00 + gnx;
+    const GeoTexel* t11 = t01 + 1;
+    const float w00 = (1 - ax) * (1 - ay), w10 = ax * (1 - ay), w01 = (1 - ax) * ay, w11 = ax * ay;
+    *H = w00 * t00->h + w10 * t10->h + w01 * t01->h + w11 * t11->h;
+    *Hx = w00 * t00->hx + w10 * t10->hx + w01 * t01->hx + w11 * t11->hx;
+    *Hy = w00 * t00->hy + w10 * t10->hy + w01 * t01->hy + w11 * t11->hy;
+    if (defo != 0.0f) {
+      *H += defo * (w00 * t00->w + w10 * t10->w + w01 * t01->w + w11 * t11->w);
+      *Hx += defo * (w00 * t00->wx + w10 * t10->wx + w01 * t01->wx + w11 * t11->wx);
+      *Hy += defo * (w00 * t00->wy + w10 * t10->wy + w01 * t01->wy + w11 * t11->wy);
+    }
+  }
+
+  __attribute__((always_inline)) inline void sample_colour(float x, float y, float* bgr) const {
+    float fx = (x - x0f) * inv_texel, fy = (y - y0f) * inv_texel;
+    fx = std::clamp(fx, 0.0f, fx_max);
+    fy = std::clamp(fy, 0.0f, fy_max);
+    const int ix = static_cast<int>(fx), iy = static_cast<int>(fy);
+    const float ax = fx - ix, ay = fy - iy;
+    const std::uint8_t* c00 = &colour[3 * (static_cast<std::size_t>(iy) * nx + ix)];
+    const std::uint8_t* c10 = c00 + 3;
+    const std::uint8_t* c01 = c00 + 3 * nx;
+    const std::uint8_t* c11 = c01 + 3;
+    const float k = 1.0f / 255.0f;
+    const float w00 = (1 - ax) * (1 - ay) * k, w10 = ax * (1 - ay) * k, w01 = (1 - ax) * ay * k, w11 = ax * ay * k;
+    for (int c = 0; c < 3; ++c) bgr[c] = w00 * c00[c] + w10 * c10[c] + w01 * c01[c] + w11 * c11[c];
+  }
+
+  void setup();
+  void bake(double xa, double xb, double ya, double yb);
+  // Full ray march from above the surface; returns the ray parameter (NaN: no hit) and whether
+  // the ray is risky (passes close over the surface before the hit, or hits at a grazing angle).
+  float march(const Eigen::Vector3f& o, float dx, float dy, float dz, float defo, bool* risky) const;
+  void render_eye(int e, double t_frames, float offset, float defo, cv::Mat& out);
+};
+
+StereoRenderer::StereoRenderer(const Scene& scene, const io::StereoCalibration& calibration,
+                               const RenderOptions& options)
+    : impl_(std::make_unique<Impl>(scene, calibration, options)) {
+  options.validate();
+  calibration.validate();
+  impl_->setup();
+}
+
+StereoRenderer::~StereoRenderer() = default;
+
+void StereoRenderer::Impl::setup() {
+  noise_sigma = static_cast<float>(options.noise_sigma >= 0 ? options.noise_sigma : scene.options().image_noise_sigma);
+  texel = options.texel_mm;
+  const Eigen::Isometry3d& ref = scene.cam_from_surface_ref();
+  surface_from_cam_rot = ref.linear().transpose();
+  t_ref = ref.translation();
+  dir_cam = scene.direction_in_cam();
+
+  cv::Mat Rm = calib.R, Tm = calib.T;
+  Eigen::Matrix3d R;
+  Eigen::Vector3d T;
+  for (int i = 0; i < 3; ++i) {
+    T(i) = Tm.at<double>(i, 0);
+    for (int j = 0; j < 3; ++j) R(i, j) = Rm.at<double>(i, j);
+  }
+  eyes[0].centre_cam = Eigen::Vector3d::Zero();
+  eyes[1].centre_cam = -R.transpose() * T;
+  light_cam = 0.5 * (eyes[0].centre_cam + eyes[1].centre_cam);
+
+  // Per-pixel rays: undistort each (distorted) pixel centre to its normalised ray.
+  const int w = calib.image_size.width, h = calib.image_size.height;
+  std::vector<cv::Point2f> pix;
+  pix.reserve(static_cast<std::size_t>(w) * h);
+  for (int v = 0; v < h; ++v)
+    for (int u = 0; u < w; ++u) pix.emplace_back(static_cast<float>(u), static_cast<float>(v));
+  const double motion_extent = scene.truth().b_mm * (scene.options().amplitude_jitter > 0 ? 2.0 : 1.0);
+  double bx0 = 1e9, bx1 = -1e9, by0 = 1e9, by1 = -1e9;
+  for (int e = 0; e < 2; ++e) {
+    Eye& eye = eyes[e];
+    const cv::Mat& M = e == 0 ? calib.M1 : calib.M2;
+    const cv::Mat& D = e == 0 ? calib.D1 : calib.D2;
+    std::vector<cv::Point2f> und;
+    cv::undistortPoints(pix, und, M, D, cv::noArray(), cv::noArray(),
+                        cv::TermCriteria(cv::TermCriteria::COUNT | cv::TermCriteria::EPS, 100, 1e-12));
+    const Eigen::Matrix3d cam_from_eye = e == 0 ? Eigen::Matrix3d::Identity() : Eigen::Matrix3d(R.transpose());
+    const std::size_t n = und.size();
+    eye.dx.resize(n);
+    eye.dy.resize(n);
+    eye.dz.resize(n);
+    eye.zfac.resize(n);
+    eye.hint.assign(n, std::numeric_limits<float>::quiet_NaN());
+    eye.risky.assign(n, 0);
+    eye.depth.create(h, w, CV_32F);
+    for (std::size_t i = 0; i < n; ++i) {
+      const Eigen::Vector3d d_eye = Eigen::Vector3d(und[i].x, und[i].y, 1.0).normalized();
+      const Eigen::Vector3d d_s = surface_from_cam_rot * (cam_from_eye * d_eye);
+      eye.dx[i] = static_cast<float>(d_s.x());
+      eye.dy[i] = static_cast<float>(d_s.y());
+      eye.dz[i] = static_cast<float>(d_s.z());
+      eye.zfac[i] = static_cast<float>(d_eye.z());
+      // Extent of the baked grid: where rays meet the tray plane, at both ends of the motion.
+      if (d_s.z() < -1e-3) {
+        for (double off : {0.0, -motion_extent}) {
+          const Eigen::Vector3d o = surface_from_cam_rot * (eye.centre_cam - t_ref - off * dir_cam);
+          const double s = (scene.tray_height_mm() - 1.0 - o.z()) / d_s.z();
+          const Eigen::Vector3d p = o + s * d_s;
+          bx0 = std::min(bx0, p.x());
+          bx1 = std::max(bx1, p.x());
+          by0 = std::min(by0, p.y());
+          by1 = std::max(by1, p.y());
+        }
+      }
+    }
+  }
+  const double limit = 200.0;  // rays close to horizontal: cap the grid (clamped beyond)
+  bake(std::max(bx0 - 2.0, -limit), std::min(bx1 + 2.0, limit), std::max(by0 - 2.0, -limit),
+       std::min(by1 + 2.0, limit));
+
+  lipschitz = scene.max_slope() * 1.05 + 0.02;
+  max_height = scene.max_height_mm() + 0.5;
+  // The surface moves by at most motion_extent (+ deformation) between any two frames; the ray's
+  // f = z_ray - H changes by at most (1 + L) per mm of motion. Twice that plus 0.5 mm.
+  risk_margin_mm = 2.0 * (1.0 + lipschitz) * (motion_extent + 2.0 * scene.options().deformation_mm) + 0.5;
+}
+
+void StereoRenderer::Impl::bake(double xa, double xb, double ya, double yb) {
+  x0 = xa;
+  y0 = ya;
+  geo_texel = std::max(texel, 0.25);
+  nx = static_cast<int>(std::ceil((xb - xa) / texel)) + 2;
+  ny = static_cast<int>(std::ceil((yb - ya) / texel)) + 2;
+  gnx = static_cast<int>(std::ceil((xb - xa) / geo_texel)) + 2;
+  gny = static_cast<int>(std::ceil((yb - ya) / geo_texel)) + 2;
+  x0f = static_cast<float>(x0);
+  y0f = static_cast<float>(y0);
+  inv_texel = static_cast<float>(1.0 / texel);
+  inv_geo = static_cast<float>(1.0 / geo_texel);
+  fx_max = static_cast<float>(nx - 1) - 1e-3f;
+  fy_max = static_cast<float>(ny - 1) - 1e-3f;
+  gx_max = static_cast<float>(gnx - 1) - 1e-3f;
+  gy_max = static_cast<float>(gny - 1) - 1e-3f;
+  geo.resize(static_cast<std::size_t>(gnx) * gny);
+  const bool defo = scene.options().deformation_mm > 0;
+  for (int j = 0; j < gny; ++j)
+    for (int i = 0; i < gnx; ++i) {
+      const double x = x0 + i * geo_texel, y = y0 + j * geo_texel;
+      GeoTexel& g = geo[static_cast<std::size_t>(j) * gnx + i];
+      const Eigen::Vector2d grad = scene.height_gradient(x, y);
+      g.h = static_cast<float>(scene.height_mm(x, y));
+      g.hx = static_cast<float>(grad.x());
+      g.hy = static_cast<float>(grad.y());
+      if (defo) {
+        Eigen::Vector2d wg;
+        g.w = static_cast<float>(scene.deformation_weight(x, y, &wg));
+        g.wx = static_cast<float>(wg.x());
+        g.wy = static_cast<float>(wg.y());
+      } else {
+        g.w = g.wx = g.wy = 0.0f;
+      }
+    }
+  colour.resize(3 * static_cast<std::size_t>(nx) * ny);
+  const Material& mat = scene.material();
+  for (int j = 0; j < ny; ++j)
+    for (int i = 0; i < nx; ++i) {
+      const double x = x0 + i * texel, y = y0 + j * texel;
+      const double a = scene.albedo(x, y), wt = scene.tissue_weight(x, y);
+      const Eigen::Vector3d tint = wt * mat.tint_bgr + (1.0 - wt) * mat.tray_tint_bgr;
+      std::uint8_t* c = &colour[3 * (static_cast<std::size_t>(j) * nx + i)];
+      for (int k = 0; k < 3; ++k) c[k] = cv::saturate_cast<std::uint8_t>(255.0 * a * tint(k));
+    }
+}
+
+float StereoRenderer::Impl::march(const Eigen::Vector3f& o, float dx, float dy, float dz, float defo,
+                                  bool* risky) const {
+  *risky = false;
+  if (dz > -1e-4f) return std::numeric_limits<float>::quiet_NaN();  // never comes down to the surface
+  float s = std::max(0.0f, static_cast<float>((max_height - o.z()) / dz));
+  const float lip = -dz + static_cast<float>(lipschitz) * std::sqrt(dx * dx + dy * dy);
+  float H, Hx, Hy, f = 0, prev_f = std::numeric_limits<float>::infinity();
+  float min_dip = std::numeric_limits<float>::infinity();
+  bool converged = false;
+  for (int it = 0; it < 2000; ++it) {
+    sample(o.x() + s * dx, o.y() + s * dy, defo, &H, &Hx, &Hy);
+    f = o.z() + s * dz - H;
+    if (f < 2e-3f) {
+      converged = true;
+      break;
+    }
+    if (f > prev_f) min_dip = std::min(min_dip, prev_f);  // passed over a local minimum of clearance
+    prev_f = f;
+    s += f / lip;  // conservative: cannot step past the first intersection
+  }
+  if (!converged) *risky = true;
+  // Newton polish (the conservative steps stop just above the surface).
+  for (int k = 0; k < 3; ++k) {
+    sample(o.x() + s * dx, o.y() + s * dy, defo, &H, &Hx, &Hy);
+    f = o.z() + s * dz - H;
+    const float fp = dz - (Hx * dx + Hy * dy);
+    if (fp > -1e-3f) break;
+    s -= f / fp;
+  }
+  const float fp = dz - (Hx * dx + Hy * dy);
+  if (min_dip < risk_margin_mm || fp > -0.15f) *risky = true;
+  return s;
+}
+
+void StereoRenderer::Impl::render_eye(int e, double t_frames, float offset, float defo, cv::Mat& out) {
+  Eye& eye = eyes[e];
+  const int w = calib.image_size.width, h = calib.image_size.height;
+  const Eigen::Vector3d shift = t_ref + static_cast<double>(offset) * dir_cam;
+  const Eigen::Vector3f o = (surface_from_cam_rot * (eye.centre_cam - shift)).cast<float>();
+  const Eigen::Vector3f light = (surface_from_cam_rot * (light_cam - shift)).cast<float>();
+  const Material& mat = scene.material();
+  const float ambient = static_cast<float>(mat.ambient);
+  const float ks = static_cast<float>(mat.specular);
+  const int shin = std::max(1, static_cast<int>(std::lround(mat.shininess)));
+  const float gain = static_cast<float>(255.0 * options.exposure * 1.15);
+  const float r_ref2 = 60.0f * 60.0f;
+  const bool grey = options.color == ColorMode::Grey;
+  out.create(h, w, grey ? CV_8UC1 : CV_8UC3);
+  const bool full = always_march || !eye.hints_valid;
+  const float nan = std::numeric_limits<float>::quiet_NaN();
+
+  // Noise stream: scene seed, eye and the exact time.
+  std::uint64_t tbits;
+  static_assert(sizeof(tbits) == sizeof(t_frames));
+  std::memcpy(&tbits, &t_frames, sizeof tbits);
+  const std::uint64_t noise_key = mix_seed(scene.options().seed ^ 0xA5A5A5A5ull, tbits * 2 + static_cast<std::uint64_t>(e));
+  const float sigma = noise_sigma;
+  std::size_t n_marched = 0, n_newton = 0;
+
+  for (int v = 0; v < h; ++v) {
+    std::uint8_t* row = out.ptr<std::uint8_t>(v);
+    float* drow = eye.depth.ptr<float>(v);
+    for (int u = 0; u < w; ++u) {
+      const std::size_t i = static_cast<std::size_t>(v) * w + u;
+      const float dx = eye.dx[i], dy = eye.dy[i], dz = eye.dz[i];
+      float s = nan;
+      float H = 0, Hx = 0, Hy = 0;  // surface sample near the hit (for the normal)
+      bool have_sample = false;
+      if (full || eye.risky[i]) {
+        bool risky = false;
+        s = march(o, dx, dy, dz, defo, &risky);
+        ++n_marched;
+        if (full) eye.risky[i] = risky ? 1 : 0;
+      } else {
+        s = eye.hint[i];
+        bool ok = std::isfinite(s);
+        // Newton from the previous frame's hit. Between frames the surface moves < 0.3 mm, so
+        // one step leaves an error ~ curvature * step^2 < 5e-3 mm (0.005 px of disparity) that
+        // the next frame's step removes; larger steps get more iterations.
+        for (int k = 0; k < 6 && ok; ++k) {
+          sample(o.x() + s * dx, o.y() + s * dy, defo, &H, &Hx, &Hy);
+          const float f = o.z() + s * dz - H;
+          const float fp = dz - (Hx * dx + Hy * dy);
+          if (fp > -0.05f) {
+            ok = false;
+            break;
+          }
+          const float ds = f / fp;
+          s -= ds;
+          if (std::abs(ds) < 0.05f) {
+            have_sample = true;  // the sample is within 0.05 mm of the hit: its normal is exact enough
+            break;
+          }
+        }
+        if (ok && !have_sample) ok = false;  // did not settle: march
+        if (!ok) {
+          bool risky = false;
+          s = march(o, dx, dy, dz, defo, &risky);
+          eye.risky[i] = 1;  // march this pixel from now on
+          ++n_marched;
+        } else {
+          ++n_newton;
+        }
+      }
+      eye.hint[i] = s;
+      float bgr[3] = {0, 0, 0};
+      if (std::isfinite(s)) {
+        drow[u] = s * eye.zfac[i];
+        const float px = o.x() + s * dx, py = o.y() + s * dy;
+        // The last Newton sample is within 0.05 mm of the hit: reuse its normal.
+        if (!have_sample) sample(px, py, defo, &H, &Hx, &Hy);
+        const float pz = o.z() + s * dz;
+        const float inv_n = 1.0f / std::sqrt(Hx * Hx + Hy * Hy + 1.0f);
+        const float nx_ = -Hx * inv_n, ny_ = -Hy * inv_n, nz_ = inv_n;
+        float lx = light.x() - px, ly = light.y() - py, lz = light.z() - pz;
+        const float r2 = lx * lx + ly * ly + lz * lz;
+        const float inv_r = 1.0f / std::sqrt(r2);
+        lx *= inv_r;
+        ly *= inv_r;
+        lz *= inv_r;
+        const float ndl = std::max(0.0f, nx_ * lx + ny_ * ly + nz_ * lz);
+        const float fall = r_ref2 / r2;  // inverse-square falloff of the endoscope light
+        float refl[3];
+        sample_colour(px, py, refl);
+        const float diff = (ambient + (1.0f - ambient) * ndl) * fall * gain;
+        float spec = 0.0f;
+        if (ks > 0.0f && ndl > 0.0f) {
+          // Blinn-Phong: half vector between the light and the view (-ray) directions.
+          float hx = lx - dx, hy = ly - dy, hz = lz - dz;
+          const float inv_h = 1.0f / std::sqrt(hx * hx + hy * hy + hz * hz);
+          const float ndh = std::max(0.0f, (nx_ * hx + ny_ * hy + nz_ * hz) * inv_h);
+          spec = ks * int_pow(ndh, shin) * fall * gain;
+        }
+        for (int k = 0; k < 3; ++k) bgr[k] = refl[k] * diff + spec;
+      } else {
+        drow[u] = nan;
+      }
+      if (grey) {
+        float g = 0.114f * bgr[0] + 0.587f * bgr[1] + 0.299f * bgr[2];
+        if (sigma > 0) g += sigma * fast_normal(splitmix64(noise_key + i));
+        row[u] = cv::saturate_cast<std::uint8_t>(g);
+      } else {
+        std::uint8_t* px = row + 3 * u;
+        for (int k = 0; k < 3; ++k) {
+          float c = bgr[k];
+          if (sigma > 0) c += sigma * fast_normal(splitmix64(noise_key + 3 * i + static_cast<std::uint64_t>(k)));
+          px[k] = cv::saturate_cast<std::uint8_t>(c);
+        }
+      }
+    }
+  }
+  eye.hints_valid = true;
+  std::lock_guard<std::mutex> lock(stats_mutex);
+  stats.pixels += static_cast<std::size_t>(w) * h;
+  stats.full_marches += n_marched;
+  stats.newton_rays += n_newton;
+}
+
+void StereoRenderer::render(double t_frames, cv::Mat& left, cv::Mat& right) {
+  if (!std::isfinite(t_frames)) throw InvalidArgument("t_frames", "must be finite");
+  const float offset = static_cast<float>(impl_->scene.offset_mm(t_frames));
+  const float defo = impl_->scene.options().deformation_mm > 0
+                         ? static_cast<float>(impl_->scene.options().deformation_mm * impl_->scene.inhale_fraction(t_frames))
+                         : 0.0f;
+  if (impl_->options.threads >= 2) {
+    // The eyes are independent: render the right one on a second thread.
+    std::exception_ptr error;
+    std::thread worker([&] {
+      try {
+        impl_->render_eye(1, t_frames, offset, defo, right);
+      } catch (...) {
+        error = std::current_exception();
+      }
+    });
+    impl_->render_eye(0, t_frames, offset, defo, left);
+    worker.join();
+    if (error) std::rethrow_exception(error);
+  } else {
+    impl_->render_eye(0, t_frames, offset, defo, left);
+    impl_->render_eye(1, t_frames, offset, defo, right);
+  }
+  if (impl_->overlay) {
+    impl_->overlay(0, t_frames, left, impl_->eyes[0].depth);
+    impl_->overlay(1, t_frames, right, impl_->eyes[1].depth);
+  }
+  ++impl_->stats.frames;
+  std::size_t risky = 0;
+  for (const auto& eye : impl_->eyes) risky += static_cast<std::size_t>(std::count(eye.risky.begin(), eye.risky.end(), 1));
+  impl_->stats.risky_pixels = risky;
+}
+
+const cv::Mat& StereoRenderer::depth(int eye) const {
+  if (eye != 0 && eye != 1) throw InvalidArgument("eye", "must be 0 (left) or 1 (right)");
+  return impl_->eyes[eye].depth;
+}
+
+void StereoRenderer::set_overlay(OverlayFn overlay) { impl_->overlay = std::move(overlay); }
+void StereoRenderer::set_always_march(bool on) { impl_->always_march = on; }
+const RenderStats& StereoRenderer::stats() const { return impl_->stats; }
+const io::StereoCalibration& StereoRenderer::calibration() const { return impl_->calib; }
+
+}  // namespace mcscan::sim
