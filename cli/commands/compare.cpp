@@ -24,6 +24,7 @@ void setup_compare(CLI::App& app, RunFn& run) {
   app.add_option("--voxel", o->voxel_mm, "Dice voxel size, mm (0: automatic)");
   app.add_option("--sample-spacing", o->sample_mm, "Surface sampling for distances, mm (0: automatic)");
   app.add_option("--json", o->json, "Write the metrics as JSON to this file");
+  app.callback([o, &run] {
   run = [o]() {
     reconstruction::CompareOptions opt;
     if (!o->ct_to_cam.empty()) opt.cam_from_ct = reconstruction::read_transform_file(o->ct_to_cam);
@@ -57,6 +58,7 @@ void setup_compare(CLI::App& app, RunFn& run) {
     }
     return 0;
   };
+  });
 }
 
 }  // namespace mcscan::cli

@@ -32,6 +32,7 @@ void setup_segment(CLI::App& app, RunFn& run) {
   app.add_option("--close", o->close_px, "Closing radius, px (bridges dark gaps inside the inclusion)");
   app.add_option("--out", o->out, "Contours JSON to write (docs/reconstruction.md)")->required();
   app.add_option("--overlay", o->overlay, "Image (.png/.jpg) with the contours drawn on the frames");
+  app.callback([o, &run] {
   run = [o]() {
     const auto seq = ultrasound::read_sequence(o->sequence);
     std::vector<cv::Mat> images;
@@ -67,6 +68,7 @@ void setup_segment(CLI::App& app, RunFn& run) {
                 contours.method.c_str(), o->out.c_str());
     return contours.found_count() > 0 ? 0 : 1;
   };
+  });
 }
 
 }  // namespace mcscan::cli

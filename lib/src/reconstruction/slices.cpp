@@ -1,0 +1,206 @@
+#include "mcscan/reconstruction/slices.h"
+
+#include <spdlog/fmt/fmt.h>
+#include <yaml-cpp/yaml.h>
+
+#include <cmath>
+#include <filesystem>
+#include <nlohmann/json.hpp>
+
+#include "mcscan/core/error.h"
+#include "mcscan/geometry/transforms.h"
+
+namespace mcscan::reconstruction {
+namespace {
+
+Eigen::Matrix4d yaml_matrix(const YAML::Node& n, const std::string& path, const std::string& key) {
+  std::vector<double> v;
+  try {
+    if (n.IsSequence())
+      for (const auto& row : n) {
+        if (row.IsSequence())
+          for (const auto& x : row) v.push_back(x.as<double>());
+        else
+          v.push_back(row.as<double>());
+      }
+  } catch (const YAML::Exception& e) {
+    throw FileError(path, key + ": not a list of numbers (" + e.what() + ")");
+  }
+  if (v.size() != 16) throw FileError(path, key + ": expected 16 numbers (4x4 row-major), got " + std::to_string(v.size()));
+  Eigen::Matrix4d m;
+  for (int i = 0; i < 16; ++i) m(i / 4, i % 4) = v[std::size_t(i)];
+  if (!m.allFinite()) throw FileError(path, key + ": non-finite value");
+  return m;
+}
+
+}  // namespace
+
+ProbeGeometry read_probe_yaml(const std::string& path) {
+  if (!std::filesystem::is_regular_file(path)) throw FileError(path, "no such probe file");
+  YAML::Node root;
+  try {
+    root = YAML::LoadFile(path);
+  } catch (const YAML::Exception& e) {
+    throw FileError(path, std::string("not valid YAML: ") + e.what());
+  }
+  if (!root.IsMap()) throw FileError(path, "expected a YAML map of probe transforms");
+  ProbeGeometry g;
+  try {
+    if (root["marker_from_transducer"])
+      g.marker_from_transducer =
+          geometry::isometry_from_matrix(yaml_matrix(root["marker_from_transducer"], path, "marker_from_transducer"),
+                                         "marker_from_transducer");
+    if (root["transducer_from_us_image"]) {
+      g.transducer_from_us_image = geometry::TransducerFromUsImage::from_matrix(
+          yaml_matrix(root["transducer_from_us_image"], path, "transducer_from_us_image"), "transducer_from_us_image");
+    } else if (root["spacing_mm"]) {
+      const auto s = root["spacing_mm"];
+      if (!s.IsSequence() || s.size() != 2) throw FileError(path, "spacing_mm: expected [su, sv] in mm");
+      const double su = s[0].as<double>(), sv = s[1].as<double>();
+      if (!(su > 0) || !(sv > 0) || !std::isfinite(su) || !std::isfinite(sv))
+        throw FileError(path, fmt::format("spacing_mm: must be positive, got [{}, {}]", su, sv));
+      Eigen::Isometry3d plane = Eigen::Isometry3d::Identity();
+      if (root["transducer_from_us_plane"])
+        plane = geometry::isometry_from_matrix(
+            yaml_matrix(root["transducer_from_us_plane"], path, "transducer_from_us_plane"), "transducer_from_us_plane");
+      g.transducer_from_us_image = geometry::TransducerFromUsImage(plane, su, sv);
+    } else {
+      throw FileError(path, "needs transducer_from_us_image (4x4) or spacing_mm ([su, sv])");
+    }
+  } catch (const InvalidArgument& e) {
+    throw FileError(path, e.what());
+  } catch (const YAML::Exception& e) {
+    throw FileError(path, std::string("bad value: ") + e.what());
+  }
+  return g;
+}
+
+void PoseOptions::validate() const {
+  if (pose_transform.empty()) throw InvalidArgument("pose_transform", "must name a per-frame transform");
+  if (!(max_time_gap_s >= 0)) throw InvalidArgument("max_time_gap_s", "must be >= 0");
+}
+
+SweepSlices contours_to_camera(const Contours& contours, const ultrasound::Sequence& images,
+                               const ultrasound::Sequence& poses, const ProbeGeometry& probe, const PoseOptions& opt) {
+  opt.validate();
+  SweepSlices out;
+  std::size_t missing = 0;
+  for (const auto& fc : contours.frames) {
+    if (!fc.found) continue;
+    if (fc.frame >= images.frames.size())
+      throw InvalidArgument("contours", fmt::format("frame {} is outside the sequence ({} frames)", fc.frame,
+                                                    images.frames.size()));
+    const std::string where = "frame " + std::to_string(fc.frame);
+    // The pose frame.
+    std::optional<std::size_t> pi;
+    if (opt.match == PoseOptions::Match::index) {
+      if (fc.frame < poses.frames.size()) pi = fc.frame;
+    } else {
+      const double t = images.frames[fc.frame].timestamp_s;
+      if (std::isfinite(t)) {
+        double best = opt.max_time_gap_s;
+        for (std::size_t j = 0; j < poses.frames.size(); ++j)
+          if (std::abs(poses.frames[j].timestamp_s - t) <= best) best = std::abs(poses.frames[j].timestamp_s - t), pi = j;
+      }
+      if (!pi) {
+        out.warnings.push_back(where + ": no pose within " + std::to_string(opt.max_time_gap_s) + " s of its timestamp" +
+                               (std::isfinite(t) ? "" : " (the frame has no timestamp)") + "; skipped");
+        ++missing;
+        continue;
+      }
+    }
+    std::optional<Eigen::Matrix4d> m;
+    if (pi) m = poses.transform(*pi, opt.pose_transform);
+    if (!m) {
+      const bool present = pi && poses.frames[*pi].transforms.count(opt.pose_transform);
+      out.warnings.push_back(where + ": " + opt.pose_transform + (present ? " is INVALID" : " is missing") + "; skipped");
+      ++missing;
+      continue;
+    }
+    Eigen::Isometry3d cam_from_marker;
+    try {
+      cam_from_marker = geometry::isometry_from_matrix(*m, where + " " + opt.pose_transform);
+    } catch (const InvalidArgument& e) {
+      out.warnings.push_back(std::string(e.what()) + "; skipped");
+      ++missing;
+      continue;
+    }
+    const Eigen::Isometry3d cam_from_transducer = cam_from_marker * probe.marker_from_transducer;
+    Contour3d c;
+    c.reserve(fc.points_px.size());
+    for (const auto& p : fc.points_px)  // paper §2.3: P^C = T_M^C T_D^M T_U^D P^U
+      c.push_back(cam_from_transducer * (probe.transducer_from_us_image * geometry::UsPixel{p.x(), p.y()}));
+    out.slices.push_back(std::move(c));
+    out.frames.push_back(fc.frame);
+  }
+  if (out.slices.empty()) {
+    std::string names;
+    for (const auto& f : poses.frames)
+      for (const auto& [name, t] : f.transforms)
+        if (names.find(name) == std::string::npos) names += (names.empty() ? "" : ", ") + name;
+    throw InvalidArgument("pose_transform",
+                          fmt::format("no segmented frame has a valid '{}' pose ({} found frames, {} without pose); "
+                                      "transforms in the pose sequence: {}",
+                                      opt.pose_transform, contours.found_count(), missing, names.empty() ? "none" : names));
+  }
+  return out;
+}
+
+MeshReport reconstruct_mesh(const SweepSlices& sweep, MeshMethod method, const LoftOptions& loft_opt,
+                            const WrapOptions& wrap_opt) {
+  MeshReport r;
+  r.method = method;
+  r.warnings = sweep.warnings;
+  if (sweep.slices.size() < 2)
+    throw InvalidArgument("slices", "a mesh needs at least 2 segmented frames with poses, got " +
+                                        std::to_string(sweep.slices.size()));
+  r.spacing = slice_spacing(sweep.slices);
+  if (method == MeshMethod::loft) {
+    r.mesh = loft(sweep.slices, loft_opt);
+  } else {
+    const WrapResult w = wrap(sweep.slices, wrap_opt);
+    r.mesh = w.mesh;
+    r.alpha_mm = w.alpha_mm;
+    r.offset_mm = w.offset_mm;
+  }
+  r.properties = analyse(r.mesh);
+  if (method == MeshMethod::loft && r.properties.self_intersecting)
+    r.warnings.push_back("the loft intersects itself (crossing or irregular slices): try --method wrap");
+  if (!r.properties.closed) r.warnings.push_back("the mesh is not closed: " + r.properties.message);
+  if (r.properties.extents_mm[0] > 300.0)
+    r.warnings.push_back(fmt::format("the tumour is {:.0f} mm long: implausible, check the pixel spacing units",
+                                     r.properties.extents_mm[0]));
+  if (r.properties.extents_mm[0] < 0.5)
+    r.warnings.push_back(fmt::format("the tumour is {:.3f} mm long: implausible, check the pixel spacing units",
+                                     r.properties.extents_mm[0]));
+  return r;
+}
+
+std::string to_json(const MeshReport& r, const SweepSlices& sweep) {
+  using nlohmann::json;
+  const auto& p = r.properties;
+  auto vec = [](const Eigen::Vector3d& v) { return json::array({v.x(), v.y(), v.z()}); };
+  json j;
+  j["method"] = r.method == MeshMethod::loft ? "loft" : "wrap";
+  j["slices"] = sweep.slices.size();
+  j["frames"] = sweep.frames;
+  j["slice_spacing_median_mm"] = r.spacing.median_mm;
+  j["slice_spacing_max_mm"] = r.spacing.max_mm;
+  if (r.method == MeshMethod::wrap) j["alpha_mm"] = r.alpha_mm, j["offset_mm"] = r.offset_mm;
+  j["closed"] = p.closed;
+  j["self_intersecting"] = p.self_intersecting;
+  j["vertices"] = p.vertices;
+  j["triangles"] = p.triangles;
+  j["volume_mm3"] = p.closed ? json(p.volume_mm3) : json(nullptr);
+  j["diameter_mm"] = p.closed ? json(p.equivalent_diameter_mm) : json(nullptr);
+  j["area_mm2"] = p.area_mm2;
+  j["centroid_mm"] = vec(p.centroid);
+  j["extents_mm"] = vec(p.extents_mm);
+  json axes = json::array();
+  for (int k = 0; k < 3; ++k) axes.push_back(vec(p.principal_axes.col(k)));
+  j["principal_axes"] = axes;
+  j["warnings"] = r.warnings;
+  return j.dump(2);
+}
+
+}  // namespace mcscan::reconstruction

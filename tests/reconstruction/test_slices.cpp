@@ -1,0 +1,184 @@
+#include <fstream>
+#include <nlohmann/json.hpp>
+
+#include "mcscan/core/error.h"
+#include "mcscan/reconstruction/compare.h"
+#include "mcscan/reconstruction/slices.h"
+#include "mcscan/ultrasound/sequence.h"
+#include "mcscan_test.h"
+#include "synthetic.h"
+
+namespace mcscan::reconstruction {
+namespace {
+
+namespace us = ultrasound;
+
+/// A tracked sweep over an ellipsoid of semi-axes (a, b, c) posed by cam_from_e: image planes
+/// z_e = const, each rotated in-plane a little; contours are the exact cross-sections in pixels.
+struct SyntheticSweep {
+  us::Sequence seq;
+  Contours contours;
+  ProbeGeometry probe;
+  Eigen::Isometry3d cam_from_e;
+  double a = 9, b = 6, c = 7, z0 = -6.5, z1 = 6.5;
+};
+
+SyntheticSweep make_sweep(int count) {
+  SyntheticSweep s;
+  s.cam_from_e = geometry::make_isometry({0.3, -0.5, 0.2}, {15, -8, 95});
+  s.probe.marker_from_transducer = geometry::make_isometry({0.1, 0.2, -0.3}, {5, 30, -12});
+  const auto transducer_from_plane = geometry::make_isometry({M_PI / 2, 0, 0}, {-19, 0, 2});
+  s.probe.transducer_from_us_image = geometry::TransducerFromUsImage(transducer_from_plane, 0.2, 0.25);
+  s.seq.width = 200;
+  s.seq.height = 160;
+  s.contours.width = 200;
+  s.contours.height = 160;
+  for (int k = 0; k < count; ++k) {
+    const double z = s.z0 + (s.z1 - s.z0) * k / (count - 1);
+    // The image plane k in the ellipsoid frame: origin at (-20, -18, z), rotated in-plane by th.
+    const double th = 0.02 * k;
+    const Eigen::Isometry3d e_from_plane = geometry::make_isometry({0, 0, th}, {-20 * std::cos(th) + 18 * std::sin(th), -20 * std::sin(th) - 18 * std::cos(th), z});
+    const Eigen::Isometry3d cam_from_marker =
+        s.cam_from_e * e_from_plane *
+        (s.probe.marker_from_transducer * s.probe.transducer_from_us_image.transducer_from_us_plane()).inverse();
+    us::SequenceFrame f;
+    f.timestamp_s = 0.1 * k;
+    f.transforms["MarkerToCamera"] = {geometry::matrix_from_isometry(cam_from_marker), true};
+    s.seq.frames.push_back(f);
+    FrameContour fc;
+    fc.frame = std::size_t(k);
+    fc.found = true;
+    const double r = std::sqrt(1 - z * z / (s.c * s.c));
+    for (int i = 0; i < 180; ++i) {
+      const double t = 2 * M_PI * i / 180;
+      const Eigen::Vector3d p_plane = e_from_plane.inverse() * Eigen::Vector3d(s.a * r * std::cos(t), s.b * r * std::sin(t), z);
+      EXPECT_NEAR(p_plane.z(), 0.0, 1e-9);
+      fc.points_px.emplace_back(p_plane.x() / 0.2, p_plane.y() / 0.25);
+    }
+    s.contours.frames.push_back(fc);
+  }
+  return s;
+}
+
+TEST(Slices, ChainOfTransformsRecoversTheEllipsoid) {
+  const SyntheticSweep s = make_sweep(27);
+  const SweepSlices sweep = contours_to_camera(s.contours, s.seq, s.seq, s.probe);
+  ASSERT_EQ(sweep.slices.size(), 27u);
+  EXPECT_TRUE(sweep.warnings.empty());
+  // Each boundary point lies on the ellipsoid.
+  for (const auto& c : sweep.slices)
+    for (const auto& p_cam : c) {
+      const Eigen::Vector3d p = s.cam_from_e.inverse() * p_cam;
+      EXPECT_NEAR(p.x() * p.x() / 81 + p.y() * p.y() / 36 + p.z() * p.z() / 49, 1.0, 1e-6);
+    }
+  const double exact = test::ellipsoid_volume_between(s.a, s.b, s.c, s.z0, s.z1);
+  for (MeshMethod method : {MeshMethod::loft, MeshMethod::wrap}) {
+    SCOPED_TRACE(method == MeshMethod::loft ? "loft" : "wrap");
+    const MeshReport r = reconstruct_mesh(sweep, method);
+    EXPECT_TRUE(r.properties.closed);
+    EXPECT_FALSE(r.properties.self_intersecting);
+    EXPECT_NEAR(r.spacing.median_mm, 0.5, 1e-6);
+    EXPECT_NEAR(r.properties.volume_mm3, exact, (method == MeshMethod::loft ? 0.01 : 0.06) * exact);
+    EXPECT_LT((r.properties.centroid - s.cam_from_e.translation()).norm(), method == MeshMethod::loft ? 0.02 : 0.15);
+    const auto j = nlohmann::json::parse(to_json(r, sweep));
+    EXPECT_EQ(j["closed"].get<bool>(), r.properties.closed);
+    EXPECT_EQ(j["slices"].get<int>(), 27);
+  }
+}
+
+TEST(Slices, FramesWithoutValidPoseAreSkippedWithWarnings) {
+  SyntheticSweep s = make_sweep(15);
+  s.seq.frames[3].transforms["MarkerToCamera"].valid = false;  // status INVALID
+  s.seq.frames[7].transforms.clear();                           // no transform at all
+  s.contours.frames[10].found = false;                          // not segmented
+  s.contours.frames[10].points_px.clear();
+  const SweepSlices sweep = contours_to_camera(s.contours, s.seq, s.seq, s.probe);
+  EXPECT_EQ(sweep.slices.size(), 12u);
+  ASSERT_EQ(sweep.warnings.size(), 2u);
+  EXPECT_NE(sweep.warnings[0].find("frame 3: MarkerToCamera is INVALID"), std::string::npos);
+  EXPECT_NE(sweep.warnings[1].find("frame 7: MarkerToCamera is missing"), std::string::npos);
+  EXPECT_TRUE(reconstruct_mesh(sweep, MeshMethod::loft).properties.closed);
+  // A wrong transform name: a clear error listing what there is.
+  PoseOptions opt;
+  opt.pose_transform = "ProbeToTracker";
+  try {
+    contours_to_camera(s.contours, s.seq, s.seq, s.probe, opt);
+    FAIL() << "expected InvalidArgument";
+  } catch (const InvalidArgument& e) {
+    EXPECT_EQ(e.field(), "pose_transform");
+    EXPECT_NE(std::string(e.what()).find("MarkerToCamera"), std::string::npos) << e.what();
+  }
+  s.contours.frames[2].frame = 99;
+  EXPECT_THROW(contours_to_camera(s.contours, s.seq, s.seq, s.probe), InvalidArgument);
+}
+
+TEST(Slices, ProbeYaml) {
+  test::TempDir dir;
+  std::ofstream((dir / "p.yaml").string()) << "marker_from_transducer: [1,0,0,5, 0,1,0,0, 0,0,1,0, 0,0,0,1]\n"
+                                              "spacing_mm: [0.3, 0.3]\n";
+  const ProbeGeometry g = read_probe_yaml((dir / "p.yaml").string());
+  EXPECT_EQ(g.marker_from_transducer.translation(), Eigen::Vector3d(5, 0, 0));
+  EXPECT_DOUBLE_EQ(g.transducer_from_us_image.spacing_u_mm(), 0.3);
+  std::ofstream((dir / "q.yaml").string()) << "transducer_from_us_image: [[0.2,0,0,1],[0,0.2,0,2],[0,0,0.2,3],[0,0,0,1]]\n";
+  EXPECT_NEAR(read_probe_yaml((dir / "q.yaml").string()).transducer_from_us_image.spacing_v_mm(), 0.2, 1e-12);
+  for (const std::string bad : {"spacing_mm: [0.3]\n", "spacing_mm: [-1, 0.3]\n", "marker_from_transducer: [1,2,3]\nspacing_mm: [1,1]\n",
+                                "marker_from_transducer: [2,0,0,0, 0,1,0,0, 0,0,1,0, 0,0,0,1]\nspacing_mm: [1,1]\n",
+                                "foo: 1\n", "[1, 2\n"}) {
+    std::ofstream((dir / "bad.yaml").string()) << bad;
+    EXPECT_THROW(read_probe_yaml((dir / "bad.yaml").string()), FileError) << bad;
+  }
+  EXPECT_THROW(read_probe_yaml((dir / "none.yaml").string()), FileError);
+}
+
+TEST(Slices, ProstateGlandMeshFromRealTrackedTrus) {
+  const auto video = us::read_sequence(test::shared("data/plus/Prostate10_video.igs.mhd").string());
+  const auto tracker = us::read_sequence(test::shared("data/plus/Prostate10_tracker.igs.mha").string());
+  std::vector<cv::Mat> images;
+  for (const auto& f : video.frames) images.push_back(f.image);
+  AutoSegmentOptions seg_opt;
+  seg_opt.seed_px = Eigen::Vector2d(420, 240);
+  AutoSegmenter seg(seg_opt);
+  const Contours contours = segment_frames(images, seg);
+  ProbeGeometry probe;  // no ImageToProbe calibration ships with the sample: the image at the tool origin
+  probe.transducer_from_us_image = geometry::TransducerFromUsImage(Eigen::Isometry3d::Identity(), 0.3, 0.3);
+  PoseOptions opt;
+  opt.pose_transform = "ToolToTracker";
+  opt.match = PoseOptions::Match::timestamp;
+  const SweepSlices sweep = contours_to_camera(contours, video, tracker, probe, opt);
+  // Frame 2 of the video has no fields (no timestamp): skipped, the other 9 are posed.
+  EXPECT_EQ(sweep.slices.size(), 9u);
+  ASSERT_EQ(sweep.warnings.size(), 1u);
+  EXPECT_NE(sweep.warnings[0].find("frame 2"), std::string::npos);
+  for (MeshMethod method : {MeshMethod::loft, MeshMethod::wrap}) {
+    SCOPED_TRACE(method == MeshMethod::loft ? "loft" : "wrap");
+    const MeshReport r = reconstruct_mesh(sweep, method);
+    EXPECT_TRUE(r.properties.closed);
+    // The segmented section is about 290 x 140 px (87 x 42 mm at 0.3 mm); the sweep is a few
+    // degrees of rotation, 10-20 mm across.
+    EXPECT_GT(r.properties.extents_mm[0], 70.0);
+    EXPECT_LT(r.properties.extents_mm[0], 100.0);
+    EXPECT_GT(r.properties.extents_mm[2], 8.0);
+    EXPECT_LT(r.properties.extents_mm[2], 25.0);
+    // Volume: close to the slab estimate sum(mean section area x step along the slice normal).
+    double slab = 0.0;
+    for (std::size_t k = 0; k + 1 < sweep.slices.size(); ++k) {
+      auto area_vector = [](const Contour3d& c) {
+        Eigen::Vector3d n = Eigen::Vector3d::Zero();
+        for (std::size_t i = 0; i < c.size(); ++i) n += 0.5 * c[i].cross(c[(i + 1) % c.size()]);
+        return n;
+      };
+      auto area = [&](const Contour3d& c) { return area_vector(c).norm(); };
+      auto centre = [](const Contour3d& c) {
+        Eigen::Vector3d m = Eigen::Vector3d::Zero();
+        for (const auto& p : c) m += p;
+        return Eigen::Vector3d(m / double(c.size()));
+      };
+      slab += 0.5 * (area(sweep.slices[k]) + area(sweep.slices[k + 1])) *
+              std::abs((centre(sweep.slices[k + 1]) - centre(sweep.slices[k])).dot(area_vector(sweep.slices[k]).normalized()));
+    }
+    EXPECT_NEAR(r.properties.volume_mm3, slab, 0.35 * slab);
+  }
+}
+
+}  // namespace
+}  // namespace mcscan::reconstruction
