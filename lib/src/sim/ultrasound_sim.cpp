@@ -8,6 +8,8 @@
 #include <opencv2/imgproc.hpp>
 
 #include "mcscan/core/error.h"
+#include "mcscan/geometry/transforms.h"
+#include "mcscan/ultrasound/ncc.h"
 
 namespace mcscan::sim {
 namespace {
@@ -317,6 +319,115 @@ Eigen::Isometry3d transducer_on_surface(const Scene& scene, double x, double y, 
   t.linear().col(2) = zd;
   t.translation() = scene.surface_point(x, y) + zd * press_mm;
   return t;
+}
+
+}  // namespace mcscan::sim
+
+// ---- tracked sequences ----
+
+
+namespace mcscan::sim {
+
+ProbeMode parse_probe_mode(const std::string& text) {
+  if (text == "static") return ProbeMode::Static;
+  if (text == "compensated") return ProbeMode::Compensated;
+  throw InvalidArgument("mode", "expected static or compensated, got '" + text + "'");
+}
+
+std::string to_string(ProbeMode mode) { return mode == ProbeMode::Static ? "static" : "compensated"; }
+
+void UltrasoundRecordingOptions::validate() const {
+  scene.validate();
+  us.validate();
+  if (!(seconds > 0 && seconds <= 3600)) throw InvalidArgument("seconds", "must be in (0, 3600]");
+  if (!(press_mm >= 0 && press_mm < 10)) throw InvalidArgument("press_mm", "must be in [0, 10)");
+  if (!std::isfinite(yaw_rad)) throw InvalidArgument("yaw_rad", "must be finite");
+  if (std::isnan(target_x_mm) != std::isnan(target_y_mm))
+    throw InvalidArgument("target_x_mm/target_y_mm", "give both or neither");
+}
+
+namespace {
+
+Eigen::Vector2d probe_target(const Scene& scene, const UltrasoundRecordingOptions& o) {
+  if (!std::isnan(o.target_x_mm)) return {o.target_x_mm, o.target_y_mm};
+  if (scene.tumours().empty()) return {0, 0};
+  const Eigen::Vector3d c = scene.tumours().front().surface_from_tumour.translation();
+  return {c.x(), c.y()};
+}
+
+ultrasound::Sequence layout_of(const Scene& scene, const UltrasoundRecordingOptions& o) {
+  const ultrasound::LinearProbe& probe = o.us.probe;
+  const Eigen::Vector2d xy = probe_target(scene, o);
+  ultrasound::Sequence layout;
+  layout.width = probe.width_px;
+  layout.height = probe.height_px;
+  layout.spacing_mm = Eigen::Vector3d(probe.spacing_u_mm(), probe.spacing_v_mm(), 1.0);
+  layout.orientation = "MF";
+  layout.image_type = "BRIGHTNESS";
+  layout.header["BreathingModel"] = ultrasound::format_breathing_model(scene.truth());
+  layout.header["SimScene"] = o.scene.scene_name();
+  layout.header["SimProfile"] = std::to_string(o.scene.profile);
+  layout.header["SimAxis"] = to_string(o.scene.axis);
+  layout.header["SimMode"] = to_string(o.mode);
+  layout.header["SimSeed"] = std::to_string(o.scene.seed);
+  layout.header["SimProbe"] = probe.name;
+  layout.header["SimTargetMm"] = std::to_string(xy.x()) + " " + std::to_string(xy.y());
+  return layout;
+}
+
+}  // namespace
+
+ultrasound::Sequence ultrasound_layout(const UltrasoundRecordingOptions& o) {
+  o.validate();
+  return layout_of(Scene(o.scene), o);
+}
+
+ultrasound::Sequence simulate_ultrasound(const UltrasoundRecordingOptions& o,
+                                         const std::function<void(ultrasound::SequenceFrame&&)>& sink,
+                                         const ProgressFn& progress) {
+  o.validate();
+  const Scene scene(o.scene);
+  const Eigen::Vector2d xy = probe_target(scene, o);
+  const double x = xy.x(), y = xy.y();
+  const UltrasoundSimulator simulator(Phantom::from_scene(scene), o.us);
+  const ultrasound::LinearProbe& probe = o.us.probe;
+  const Eigen::Isometry3d surface_from_transducer0 = transducer_on_surface(scene, x, y, o.yaw_rad, o.press_mm);
+  // Placed at exhale (offset 0): the pose of the tissue at rest.
+  const Eigen::Isometry3d cam_from_transducer_rest = scene.cam_from_surface_ref() * surface_from_transducer0;
+  const Eigen::Isometry3d transducer_from_marker = probe.marker_from_transducer.inverse();
+  const Eigen::Matrix4d image_to_transducer = probe.transducer_from_us_image().matrix();
+
+  const ultrasound::Sequence layout = layout_of(scene, o);
+
+  const auto n = static_cast<std::size_t>(std::llround(o.seconds * o.scene.fps));
+  for (std::size_t i = 0; i < n; ++i) {
+    const double t = static_cast<double>(i);
+    const Eigen::Isometry3d cam_from_surface = scene.cam_from_surface(t);
+    Eigen::Isometry3d cam_from_transducer, surface_from_transducer;
+    if (o.mode == ProbeMode::Compensated) {
+      surface_from_transducer = surface_from_transducer0;
+      cam_from_transducer = cam_from_surface * surface_from_transducer0;
+    } else {
+      cam_from_transducer = cam_from_transducer_rest;
+      surface_from_transducer = cam_from_surface.inverse() * cam_from_transducer_rest;
+    }
+    ultrasound::SequenceFrame f;
+    simulator.render(surface_from_transducer, f.image, i);
+    f.timestamp_s = t / o.scene.fps;
+    f.transforms["TransducerToCamera"].matrix = cam_from_transducer.matrix();
+    f.transforms["MarkerToCamera"].matrix = (cam_from_transducer * transducer_from_marker).matrix();
+    f.transforms["ImageToTransducer"].matrix = image_to_transducer;
+    f.transforms["SurfaceToCamera"].matrix = cam_from_surface.matrix();
+    f.transforms["TransducerToSurface"].matrix = surface_from_transducer.matrix();
+    char buf[64];
+    std::snprintf(buf, sizeof buf, "%.6f", scene.offset_mm(t));
+    f.fields["TissueOffset"] = buf;
+    std::snprintf(buf, sizeof buf, "%.3f", simulator.contact_fraction(surface_from_transducer));
+    f.fields["ContactFraction"] = buf;
+    sink(std::move(f));
+    report(progress, i + 1, n);
+  }
+  return layout;
 }
 
 }  // namespace mcscan::sim

@@ -13,11 +13,15 @@
 #include <Eigen/Geometry>
 #include <cstdint>
 #include <functional>
+#include <limits>
 #include <opencv2/core.hpp>
+#include <string>
 #include <vector>
 
 #include "mcscan/sim/scene.h"
+#include "mcscan/core/progress.h"
 #include "mcscan/ultrasound/probe.h"
+#include "mcscan/ultrasound/sequence.h"
 
 namespace mcscan::sim {
 
@@ -89,5 +93,43 @@ class UltrasoundSimulator {
 /// below the surface.
 Eigen::Isometry3d transducer_on_surface(const Scene& scene, double x, double y, double yaw_rad = 0.0,
                                         double press_mm = 1.0);
+
+}  // namespace mcscan::sim
+
+// ---- tracked sequences of a probe on the breathing tissue (mcscan simulate ultrasound) ----
+
+namespace mcscan::sim {
+
+/// static: the probe stays where it was placed at exhale while the tissue moves under it (no
+/// compensation); compensated: the probe moves exactly with the tissue (ideal compensation).
+enum class ProbeMode { Static, Compensated };
+ProbeMode parse_probe_mode(const std::string& text);  // "static" / "compensated"; InvalidArgument("mode")
+std::string to_string(ProbeMode mode);
+
+struct UltrasoundRecordingOptions {
+  SceneOptions scene;
+  UltrasoundSimOptions us;
+  ProbeMode mode = ProbeMode::Compensated;
+  double seconds = 12.0;
+  /// Where the probe is placed (x, y in S); default (NaN): above the first tumour.
+  double target_x_mm = std::numeric_limits<double>::quiet_NaN();
+  double target_y_mm = std::numeric_limits<double>::quiet_NaN();
+  double yaw_rad = 0.0;
+  double press_mm = 1.5;
+  /// Throws InvalidArgument naming the field.
+  void validate() const;
+};
+
+/// Renders seconds * fps frames and hands each to `sink` (in order). Each frame carries the
+/// transforms TransducerToCamera, MarkerToCamera, ImageToTransducer (T_U^D) and the ground truth
+/// SurfaceToCamera and TransducerToSurface, and the fields TissueOffset (Eq. (1) offset, mm;
+/// 0 = exhale) and ContactFraction. Returns the sequence layout (size, spacing, header with
+/// BreathingModel and the simulation settings; no frames).
+ultrasound::Sequence simulate_ultrasound(
+    const UltrasoundRecordingOptions& options, const std::function<void(ultrasound::SequenceFrame&&)>& sink,
+    const ProgressFn& progress = {});
+/// The layout simulate_ultrasound returns, without rendering (e.g. to open a SequenceWriter first).
+ultrasound::Sequence ultrasound_layout(const UltrasoundRecordingOptions& options);
+
 
 }  // namespace mcscan::sim

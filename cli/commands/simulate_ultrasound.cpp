@@ -1,0 +1,103 @@
+// mcscan simulate ultrasound: a tracked B-mode sequence of a probe on the breathing tissue, with
+// the probe static (the tissue slides under it) or moving exactly with the tissue (compensated).
+#include <spdlog/spdlog.h>
+
+#include <chrono>
+#include <memory>
+#include <string>
+
+#include "../command.h"
+#include "mcscan/core/error.h"
+#include "mcscan/core/progress.h"
+#include "mcscan/sim/ultrasound_sim.h"
+#include "mcscan/ultrasound/probe.h"
+#include "mcscan/ultrasound/sequence.h"
+
+namespace mcscan::cli {
+
+void setup_simulate_ultrasound(CLI::App& app, RunFn& run) {
+  struct State {
+    std::string scene = "phantom", axis = "z", mode = "compensated", out, probe;
+    int profile = 2;
+    double seconds = 12.0, press = 1.5, noise = 0.03;
+    std::uint64_t seed = 1;
+    bool raw = false;
+  };
+  auto st = std::make_shared<State>();
+  app.add_option("--scene", st->scene, "Scene: phantom, phantom2 or exvivo (the same scenes as simulate recording)")
+      ->check(CLI::IsMember({"phantom", "phantom1", "phantom2", "exvivo"}))
+      ->capture_default_str();
+  app.add_option("--profile", st->profile, "Motion profile of the paper: 1 (tau 75 frames, b 3 mm), 2 (125, 3), 3 (125, 5)")
+      ->check(CLI::Range(1, 3))
+      ->capture_default_str();
+  app.add_option("--axis", st->axis, "Motion axis of the motorised device: x, y or z")
+      ->check(CLI::IsMember({"x", "y", "z"}))
+      ->capture_default_str();
+  app.add_option("--seconds", st->seconds, "Duration (s); 25 frames per second")->capture_default_str();
+  app.add_option("--mode", st->mode,
+                 "static: the probe stays at its exhale pose, the tissue moves under it; compensated: the probe "
+                 "moves exactly with the tissue")
+      ->check(CLI::IsMember({"static", "compensated"}))
+      ->capture_default_str();
+  app.add_option("--out", st->out, "Output sequence: .igs.mha / .mha (LOCAL data) or .mhd (+ .raw, written incrementally)")
+      ->required();
+  app.add_option("--seed", st->seed, "Seed of the scene (anatomy, speckle, phase)")->capture_default_str();
+  app.add_option("--probe", st->probe, "Probe YAML (default: the built-in linear intraoperative probe, "
+                                       "datasets/probes/linear_intraop.yaml)");
+  app.add_option("--press", st->press, "Transducer face this far into the tissue at exhale (mm)")->capture_default_str();
+  app.add_option("--noise", st->noise, "Electronic noise relative to the parenchyma echo")->capture_default_str();
+  app.add_flag("--uncompressed", st->raw, "Write the pixel data uncompressed (.mha)");
+
+  app.callback([st, &run] {
+    run = [st]() -> int {
+      sim::UltrasoundRecordingOptions o;
+      const sim::SceneName name = sim::parse_scene_name(st->scene);
+      o.scene.kind = name.kind;
+      o.scene.variant = name.variant;
+      o.scene.profile = st->profile;
+      o.scene.axis = sim::parse_axis(st->axis);
+      o.scene.seed = st->seed;
+      o.us.seed = st->seed;
+      o.us.noise_level = st->noise;
+      if (!st->probe.empty()) o.us.probe = ultrasound::read_probe(st->probe);
+      o.mode = sim::parse_probe_mode(st->mode);
+      o.seconds = st->seconds;
+      o.press_mm = st->press;
+      o.validate();
+      const bool mhd = st->out.size() > 4 && st->out.compare(st->out.size() - 4, 4, ".mhd") == 0;
+      const bool mha = st->out.size() > 4 && st->out.compare(st->out.size() - 4, 4, ".mha") == 0;
+      if (!mhd && !mha) throw InvalidArgument("--out", "'" + st->out + "': expected .igs.mha, .mha or .mhd");
+      spdlog::info("simulating {} s of ultrasound on {} (profile {}, axis {}, {} probe, seed {}) into {}", o.seconds,
+                   o.scene.scene_name(), o.scene.profile, st->axis, st->mode, o.scene.seed, st->out);
+      ProgressBar bar("rendering");
+      const auto t0 = std::chrono::steady_clock::now();
+      ultrasound::Sequence seq;
+      std::unique_ptr<ultrasound::SequenceWriter> writer;
+      std::size_t frames = 0;
+      auto sink = [&](ultrasound::SequenceFrame&& f) {
+        ++frames;
+        if (writer) writer->append(f);
+        else seq.frames.push_back(std::move(f));
+      };
+      // .mhd: frames go to disk as they are rendered (the header is rewritten every second).
+      if (mhd) writer = std::make_unique<ultrasound::SequenceWriter>(st->out, sim::ultrasound_layout(o), CV_8UC1, 25);
+      const ultrasound::Sequence layout = sim::simulate_ultrasound(o, sink, bar.fn());
+      bar.finish();
+      const double render_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+      if (writer) {
+        writer->close();
+      } else {
+        const auto frames_v = std::move(seq.frames);
+        seq = layout;
+        seq.frames = std::move(frames_v);
+        ultrasound::write_sequence(st->out, seq, {!st->raw});
+      }
+      spdlog::info("wrote {} frames ({}x{}) in {:.1f} s ({:.0f} frames/s including writing)", frames,
+                   o.us.probe.width_px, o.us.probe.height_px, render_s, frames / std::max(render_s, 1e-9));
+      std::printf("sequence: %s\n", st->out.c_str());
+      return 0;
+    };
+  });
+}
+
+}  // namespace mcscan::cli
