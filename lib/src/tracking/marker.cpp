@@ -312,8 +312,6 @@ MarkerTracker::MarkerTracker(TrackerOptions options, CameraIntrinsics intrinsics
 
 void MarkerTracker::reset() {
   previous_.clear();
-  rvec_.release();
-  tvec_.release();
 }
 
 MarkerDetection MarkerTracker::track(const cv::Mat& image) {
@@ -403,8 +401,6 @@ MarkerDetection MarkerTracker::track(const cv::Mat& image) {
   det.found = true;
   det.message = det.used_roi ? "found (ROI)" : "found (full image)";
   previous_ = pts;
-  rvec_ = rvec;
-  tvec_ = tvec;
   return det;
 }
 

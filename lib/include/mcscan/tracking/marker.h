@@ -120,7 +120,6 @@ class MarkerTracker {
   cv::Ptr<cv::Feature2D> detector_;
   std::vector<cv::Point3f> object_points_;
   std::vector<cv::Point2f> previous_;
-  cv::Mat rvec_, tvec_;  // previous PnP solution (extrinsic guess)
 };
 
 /// Draws the marker seen at `cam_from_marker` into `image` (8-bit grey or BGR, modified in place):
