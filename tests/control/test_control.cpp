@@ -41,6 +41,7 @@ ServoOptions servo_options(bool compensation) {
   o.marker_from_transducer = marker_from_transducer();
   o.compensation = compensation;
   o.gain = 1.0;
+  o.rotation_gain = 1.0;
   o.max_step_mm = 10.0;
   o.max_step_rad = 0.2;
   return o;
@@ -138,9 +139,29 @@ TEST(VisualServo, ScanTermConvergesWithGainAndIsClamped) {
   ServoOptions bad = servo_options(false);
   bad.gain = 0.0;
   EXPECT_THROW(bad.validate(), InvalidArgument);
+  bad = servo_options(false);
+  bad.rotation_gain = 1.5;
+  EXPECT_THROW(bad.validate(), InvalidArgument);
   ServoInput nan_in;
   nan_in.cam_from_marker.translation().x() = NAN;
   EXPECT_THROW(servo.compute(nan_in), InvalidArgument);
+}
+
+// Translation and rotation gains act separately on the scan term (marker frame).
+TEST(VisualServo, SeparateTranslationAndRotationGains) {
+  ServoOptions o = servo_options(false);
+  o.gain = 0.5;
+  o.rotation_gain = 0.25;
+  const VisualServo servo(o, std::nullopt);
+  ServoInput in;
+  in.cam_from_marker = geometry::make_isometry(Eigen::Vector3d(M_PI, 0, 0), Eigen::Vector3d(0, 0, 90));
+  const Isometry3d rel = geometry::make_isometry(Eigen::Vector3d(0, 0.04, 0), Eigen::Vector3d(0.8, -0.4, 0.2));
+  in.cam_from_marker_goal = in.cam_from_marker * rel;
+  const ServoOutput out = servo.compute(in);
+  EXPECT_NEAR((out.marker_from_marker_goal_scan.translation() - 0.5 * rel.translation()).norm(), 0.0, 1e-12);
+  EXPECT_NEAR(Eigen::AngleAxisd(out.marker_from_marker_goal_scan.linear()).angle(), 0.01, 1e-12);
+  EXPECT_NEAR(out.scan_error_rad, 0.04, 1e-12);
+  EXPECT_FALSE(out.step_clamped);
 }
 
 // Closed loop at 25 Hz with a lagging robot (3 ms latency, 10 Hz first-order Cartesian bandwidth
@@ -170,6 +191,7 @@ TEST(VisualServo, ClosedLoopWithLaggingRobotAndNoise) {
     const CompensationModel m = model(3);  // tau 125 frames, b 5 mm
     ServoOptions so = servo_options(compensation);
     so.gain = 0.6;
+    so.rotation_gain = 0.6;
     so.lookahead_frames = 1.0 + (0.003 + 1.0 / (2 * M_PI * 10.0)) * 25.0;
     const VisualServo servo(so, compensation ? std::optional(m) : std::nullopt);
     SafetyFilter safety(SafetyOptions{});

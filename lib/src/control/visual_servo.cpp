@@ -24,6 +24,7 @@ void ServoOptions::validate() const {
   if (!geometry::is_finite(ee_from_marker)) throw InvalidArgument("ee_from_marker", "must be finite");
   if (!geometry::is_finite(marker_from_transducer)) throw InvalidArgument("marker_from_transducer", "must be finite");
   if (!(gain > 0.0 && gain <= 1.0)) throw InvalidArgument("gain", "must be in (0, 1]");
+  if (!(rotation_gain > 0.0 && rotation_gain <= 1.0)) throw InvalidArgument("rotation_gain", "must be in (0, 1]");
   if (!(max_step_mm > 0.0 && std::isfinite(max_step_mm))) throw InvalidArgument("max_step_mm", "must be > 0");
   if (!(max_step_rad > 0.0 && max_step_rad <= M_PI)) throw InvalidArgument("max_step_rad", "must be in (0, pi]");
   if (!(lookahead_frames >= 0.0 && lookahead_frames <= 100.0))
@@ -76,7 +77,9 @@ ServoOutput VisualServo::compute(const ServoInput& in) const {
   const Isometry3d full = in.cam_from_marker.inverse() * out.cam_from_marker_goal_now;
   out.scan_error_mm = full.translation().norm();
   out.scan_error_rad = Eigen::AngleAxisd(full.linear()).angle();
-  Isometry3d scan = geometry::interpolate(Isometry3d::Identity(), full, opt_.gain);
+  Isometry3d scan = Isometry3d::Identity();
+  scan.translation() = opt_.gain * full.translation();
+  scan.linear() = Eigen::Quaterniond::Identity().slerp(opt_.rotation_gain, Eigen::Quaterniond(full.linear())).toRotationMatrix();
   const double t_norm = scan.translation().norm();
   if (t_norm > opt_.max_step_mm) {
     scan.translation() *= opt_.max_step_mm / t_norm;

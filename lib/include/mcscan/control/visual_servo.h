@@ -41,7 +41,9 @@ struct CompensationModel {
 struct ServoOptions {
   geometry::Isometry3d ee_from_marker = geometry::Isometry3d::Identity();          // mm, measured
   geometry::Isometry3d marker_from_transducer = geometry::Isometry3d::Identity();  // mm, measured
-  double gain = 0.6;               // fraction of the scan error corrected per cycle, (0, 1]
+  double gain = 0.6;               // fraction of the scan translation error corrected per cycle, (0, 1]
+  double rotation_gain = 0.6;      // same for the rotation error, (0, 1] (lower it to damp the
+                                   // orientation noise of a small marker)
   double max_step_mm = 3.0;        // scan-term translation clamp per cycle (mm)
   double max_step_rad = 0.05;      // scan-term rotation clamp per cycle (rad)
   double lookahead_frames = 1.0;   // Eq. (4) horizon h: dx = x_{t+h} - x_t (paper: one frame;
