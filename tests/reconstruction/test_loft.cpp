@@ -33,6 +33,34 @@ TEST(Loft, AlignsReversedAndShiftedContours) {
   EXPECT_NEAR(p.volume_mm3, exact, 0.015 * exact);
 }
 
+TEST(Loft, ConcaveContoursGetValidCaps) {
+  // A crescent prism: the vertex centroid lies in the notch, so a centroid fan would fold over.
+  // The disc r = 10 minus the disc r = 6 centred at (8, 0); the circles meet at (8, +-6).
+  Contour3d crescent;
+  const double a0 = std::atan2(6.0, 8.0);
+  for (int i = 0; i < 80; ++i) {
+    const double t = a0 + (2 * M_PI - 2 * a0) * i / 80;
+    crescent.emplace_back(10 * std::cos(t), 10 * std::sin(t), 0);
+  }
+  for (int i = 0; i < 40; ++i) {  // (8, -6) -> (2, 0) -> (8, 6) along the inner circle
+    const double t = 1.5 * M_PI - M_PI * i / 40;
+    crescent.emplace_back(8 + 6 * std::cos(t), 6 * std::sin(t), 0);
+  }
+  Eigen::Vector3d n = Eigen::Vector3d::Zero();
+  for (std::size_t i = 0; i < crescent.size(); ++i) n += 0.5 * crescent[i].cross(crescent[(i + 1) % crescent.size()]);
+  std::vector<Contour3d> slices;
+  for (int k = 0; k <= 10; ++k) {
+    Contour3d c = crescent;
+    for (auto& p : c) p.z() = k;
+    slices.push_back(c);
+  }
+  const MeshProperties p = analyse(loft(slices, {256}));
+  EXPECT_TRUE(p.closed);
+  EXPECT_TRUE(p.outward);
+  EXPECT_FALSE(p.self_intersecting);
+  EXPECT_NEAR(p.volume_mm3, n.norm() * 10, 0.02 * n.norm() * 10);
+}
+
 TEST(Wrap, EllipsoidIsWatertightAndCloseInSize) {
   const auto slices = test::ellipsoid_slices(7, 5, 9, -8.5, 8.5, 35, 300);
   const WrapResult w = wrap(slices);

@@ -128,6 +128,11 @@ TEST(Slices, ProbeYaml) {
     EXPECT_THROW(read_probe_yaml((dir / "bad.yaml").string()), FileError) << bad;
   }
   EXPECT_THROW(read_probe_yaml((dir / "none.yaml").string()), FileError);
+  // The ultrasound module's probe description.
+  const ProbeGeometry lin = read_probe_yaml((test::source_dir() / "datasets/probes/linear_intraop.yaml").string());
+  EXPECT_NEAR(lin.transducer_from_us_image.spacing_u_mm(), 38.0 / 640, 1e-9);
+  EXPECT_NEAR(lin.transducer_from_us_image.spacing_v_mm(), 40.0 / 480, 1e-9);
+  EXPECT_NEAR(lin.marker_from_transducer.translation().z(), -12.0, 1e-9);
 }
 
 TEST(Slices, ProstateGlandMeshFromRealTrackedTrus) {
@@ -152,7 +157,12 @@ TEST(Slices, ProstateGlandMeshFromRealTrackedTrus) {
   for (MeshMethod method : {MeshMethod::loft, MeshMethod::wrap}) {
     SCOPED_TRACE(method == MeshMethod::loft ? "loft" : "wrap");
     const MeshReport r = reconstruct_mesh(sweep, method);
+    std::printf("Prostate10 %s: closed %d, self-intersecting %d, volume %.0f mm^3, diameter %.2f mm, extents %.1f x %.1f x %.1f mm\n",
+                method == MeshMethod::loft ? "loft" : "wrap", r.properties.closed, r.properties.self_intersecting,
+                r.properties.volume_mm3, r.properties.equivalent_diameter_mm, r.properties.extents_mm[0],
+                r.properties.extents_mm[1], r.properties.extents_mm[2]);
     EXPECT_TRUE(r.properties.closed);
+    EXPECT_FALSE(r.properties.self_intersecting);
     // The segmented section is about 290 x 140 px (87 x 42 mm at 0.3 mm); the sweep is a few
     // degrees of rotation, 10-20 mm across.
     EXPECT_GT(r.properties.extents_mm[0], 70.0);

@@ -2,6 +2,7 @@
 
 #include <Eigen/Eigenvalues>
 #include <algorithm>
+#include <array>
 #include <cmath>
 #include <limits>
 
@@ -47,6 +48,42 @@ bool segments_cross(const Eigen::Vector2d& a, const Eigen::Vector2d& b, const Ei
   const double d1 = cross2(b - a, c - a), d2 = cross2(b - a, d - a), d3 = cross2(d - c, a - c),
                d4 = cross2(d - c, b - c);
   return ((d1 > 0 && d2 < 0) || (d1 < 0 && d2 > 0)) && ((d3 > 0 && d4 < 0) || (d3 < 0 && d4 > 0));
+}
+
+bool in_triangle(const Eigen::Vector2d& p, const Eigen::Vector2d& a, const Eigen::Vector2d& b, const Eigen::Vector2d& c) {
+  return cross2(b - a, p - a) >= 0 && cross2(c - b, p - b) >= 0 && cross2(a - c, p - c) >= 0;
+}
+
+/// Ear clipping of a closed contour projected onto its plane; triangles follow the contour's
+/// order (indices into it).
+std::vector<std::array<int, 3>> cap(const Contour3d& ring) {
+  const Plane pl = fit_plane(ring);  // normal along the winding: the projection turns counter-clockwise
+  const Eigen::Vector3d ex = pl.normal.unitOrthogonal(), ey = pl.normal.cross(ex);
+  std::vector<Eigen::Vector2d> q;
+  for (const auto& p : ring) q.emplace_back((p - pl.origin).dot(ex), (p - pl.origin).dot(ey));
+  std::vector<int> idx(ring.size());
+  for (std::size_t i = 0; i < idx.size(); ++i) idx[i] = int(i);
+  std::vector<std::array<int, 3>> tris;
+  while (idx.size() > 3) {
+    const std::size_t m = idx.size();
+    std::size_t ear = m;
+    for (std::size_t k = 0; k < m && ear == m; ++k) {
+      const int a = idx[(k + m - 1) % m], b = idx[k], c = idx[(k + 1) % m];
+      if (cross2(q[b] - q[a], q[c] - q[b]) <= 0) continue;  // reflex or degenerate
+      bool empty = true;
+      for (int p : idx)
+        if (p != a && p != b && p != c && in_triangle(q[p], q[a], q[b], q[c])) {
+          empty = false;
+          break;
+        }
+      if (empty) ear = k;
+    }
+    if (ear == m) ear = 0;  // numerically degenerate remainder: clip anyway
+    tris.push_back({idx[(ear + m - 1) % m], idx[ear], idx[(ear + 1) % m]});
+    idx.erase(idx.begin() + long(ear));
+  }
+  tris.push_back({idx[0], idx[1], idx[2]});
+  return tris;
 }
 
 Contour3d reversed(const Contour3d& c) {
@@ -167,15 +204,10 @@ Mesh loft(const std::vector<Contour3d>& slices, const LoftOptions& opt) {
       m.triangles.push_back({id(k, i), id(k, i + 1), id(k + 1, i + 1)});
       m.triangles.push_back({id(k, i), id(k + 1, i + 1), id(k + 1, i)});
     }
-  // Caps: fans from the centroids, wound against the strip edges they close.
-  const int c0 = int(m.vertices.size());
-  m.vertices.push_back(centroid_of(rings.front()));
-  const int c1 = int(m.vertices.size());
-  m.vertices.push_back(centroid_of(rings.back()));
-  for (int i = 0; i < n; ++i) {
-    m.triangles.push_back({c0, id(0, i + 1), id(0, i)});
-    m.triangles.push_back({c1, id(K - 1, i), id(K - 1, i + 1)});
-  }
+  // Caps: ear-clipped triangulations of the end contours in their planes (also right for concave
+  // contours), wound against the strip edges they close.
+  for (const auto& t : cap(rings.front())) m.triangles.push_back({id(0, t[0]), id(0, t[2]), id(0, t[1])});
+  for (const auto& t : cap(rings.back())) m.triangles.push_back({id(K - 1, t[0]), id(K - 1, t[1]), id(K - 1, t[2])});
   // Outward: positive signed volume.
   double vol = 0.0;
   for (const auto& t : m.triangles) vol += m.vertices[t[0]].dot(m.vertices[t[1]].cross(m.vertices[t[2]]));

@@ -9,6 +9,7 @@
 
 #include "mcscan/core/error.h"
 #include "mcscan/geometry/transforms.h"
+#include "mcscan/ultrasound/probe.h"
 
 namespace mcscan::reconstruction {
 namespace {
@@ -64,8 +65,14 @@ ProbeGeometry read_probe_yaml(const std::string& path) {
         plane = geometry::isometry_from_matrix(
             yaml_matrix(root["transducer_from_us_plane"], path, "transducer_from_us_plane"), "transducer_from_us_plane");
       g.transducer_from_us_image = geometry::TransducerFromUsImage(plane, su, sv);
+    } else if (root["footprint_width_mm"] || root["depth_mm"] || root["type"]) {
+      // The ultrasound module's linear probe YAML (datasets/probes/*.yaml).
+      const ultrasound::LinearProbe probe = ultrasound::read_probe(path);
+      g.transducer_from_us_image = probe.transducer_from_us_image();
+      if (!root["marker_from_transducer"]) g.marker_from_transducer = probe.marker_from_transducer;
     } else {
-      throw FileError(path, "needs transducer_from_us_image (4x4) or spacing_mm ([su, sv])");
+      throw FileError(path, "needs transducer_from_us_image (4x4), spacing_mm ([su, sv]) or a linear probe "
+                            "description (footprint_width_mm, depth_mm, width_px, height_px)");
     }
   } catch (const InvalidArgument& e) {
     throw FileError(path, e.what());

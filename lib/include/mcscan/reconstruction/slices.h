@@ -24,7 +24,9 @@ struct ProbeGeometry {
 /// Reads the probe YAML (docs/reconstruction.md): `marker_from_transducer` (16 numbers,
 /// row-major; default identity) and either `transducer_from_us_image` (16 numbers, a scaled
 /// rigid 4x4 as PLUS's ImageToProbe) or `spacing_mm: [su, sv]` with an optional
-/// `transducer_from_us_plane` (16 numbers, rigid). Throws FileError naming the file and key.
+/// `transducer_from_us_plane` (16 numbers, rigid), or a linear probe file of the ultrasound
+/// module (ultrasound::read_probe, datasets/probes/linear_intraop.yaml). Throws FileError naming
+/// the file and key.
 ProbeGeometry read_probe_yaml(const std::string& path);
 
 struct PoseOptions {
