@@ -1,4 +1,5 @@
 // B-mode simulator: tissue-fixed speckle, PSF, contact, attenuation, inclusions.
+#include <map>
 #include <opencv2/imgcodecs.hpp>
 
 #include "mcscan/core/error.h"
@@ -140,4 +141,54 @@ TEST(UltrasoundSim, OptionsAreValidated) {
   o.probe.depth_mm = -1;
   EXPECT_THROW(o.validate(), mcscan::InvalidArgument);
   EXPECT_THROW(sim::UltrasoundSimulator(sim::Phantom{}, {}), mcscan::InvalidArgument);
+}
+
+// The probe on the breathing tissue: compensated = the same anatomy every frame; static = the
+// tissue slides under the probe (the gap is the ceiling of what compensation can gain).
+TEST(UltrasoundSim, StaticVersusCompensatedSequences) {
+  sim::UltrasoundRecordingOptions o;
+  o.scene.profile = 1;  // tau 75 frames = 3 s, b 3 mm
+  o.scene.axis = sim::Axis::Z;
+  o.seconds = 3.0;
+  o.us.probe.width_px = 160;  // a small image keeps the test fast; the physics is per mm
+  o.us.probe.height_px = 120;
+  std::map<sim::ProbeMode, us::Sequence> seqs;
+  for (const auto mode : {sim::ProbeMode::Compensated, sim::ProbeMode::Static}) {
+    o.mode = mode;
+    us::Sequence seq;
+    const us::Sequence layout = sim::simulate_ultrasound(o, [&](us::SequenceFrame&& f) { seq.frames.push_back(std::move(f)); });
+    const auto frames = std::move(seq.frames);
+    seq = layout;
+    seq.frames = frames;
+    ASSERT_EQ(seq.frames.size(), 75u);
+    EXPECT_EQ(seq.header.at("SimMode"), sim::to_string(mode));
+    seqs[mode] = seq;
+  }
+  const us::Sequence& comp = seqs[sim::ProbeMode::Compensated];
+  const us::Sequence& stat = seqs[sim::ProbeMode::Static];
+  // Transforms: compensated keeps TransducerToSurface, static keeps TransducerToCamera.
+  for (std::size_t i = 1; i < 75; ++i) {
+    EXPECT_TRUE(comp.transform(i, "TransducerToSurface")->isApprox(*comp.transform(0, "TransducerToSurface"), 1e-12));
+    EXPECT_TRUE(stat.transform(i, "TransducerToCamera")->isApprox(*stat.transform(0, "TransducerToCamera"), 1e-12));
+    const Eigen::Matrix4d marker = *comp.transform(i, "MarkerToCamera");
+    const Eigen::Matrix4d expect = *comp.transform(i, "TransducerToCamera") * o.us.probe.marker_from_transducer.inverse().matrix();
+    EXPECT_TRUE(marker.isApprox(expect, 1e-9));
+    // SurfaceToCamera * TransducerToSurface = TransducerToCamera in both modes.
+    for (const us::Sequence* s : {&comp, &stat})
+      EXPECT_TRUE(((*s->transform(i, "SurfaceToCamera")) * (*s->transform(i, "TransducerToSurface")))
+                      .isApprox(*s->transform(i, "TransducerToCamera"), 1e-9));
+  }
+  us::NccOptions n;  // reference: exhale, from the BreathingModel the simulator writes
+  const us::NccResult rc = us::compute_ncc(comp, n), rs = us::compute_ncc(stat, n);
+  EXPECT_EQ(rc.reference_source, "model");
+  EXPECT_EQ(rc.reference_frame, rs.reference_frame);
+  EXPECT_GT(std::stod(comp.frames[rc.reference_frame].fields.at("TissueOffset")), -0.05);  // at exhale
+  EXPECT_GE(rc.summary.mean, 0.95);
+  EXPECT_LT(rs.summary.mean, rc.summary.mean - 0.15);
+  EXPECT_LT(rs.summary.min, 0.5);
+  // Written and read back, the sequence scores the same.
+  mcscan::test::TempDir tmp;
+  us::write_sequence((tmp / "s.igs.mha").string(), stat);
+  const us::NccResult back = us::compute_ncc(us::read_sequence((tmp / "s.igs.mha").string()), n);
+  EXPECT_EQ(back.ncc, rs.ncc);
 }
