@@ -360,6 +360,8 @@ TEST_F(Malformed, HeaderClaimingTerabytesAllocatesNothing) {
   expect_error(replace(bk_, "DimSize = 600                        400", "DimSize = 2000000 2000000"), "DimSize");
   expect_error(replace(nwire_, "DimSize = 200 150 20", "DimSize = 2147483648 2147483648 2147483648"), "DimSize");
   expect_error(replace(nwire_, "DimSize = 200 150 20", "DimSize = 200 150 99999999999999999999"), "DimSize");
+  // Tiny frames, very many of them: the per-frame overhead is bounded too.
+  expect_error(replace(nwire_, "DimSize = 200 150 20", "DimSize = 1 1 600000000"), "frames, more than the limit");
   spit((tmp_ / "tiny.raw").string(), std::string(10, '\0'));
   expect_error("NDims = 3\nDimSize = 100000 100000 100\nElementType = MET_FLOAT\nElementDataFile = tiny.raw\n",
                "DimSize", "tb.mhd");

@@ -461,6 +461,9 @@ Sequence parse_sequence(const std::string& bytes, const std::string& name, const
     throw FileError(name, "DimSize: " + dim_tok[0] + " x " + dim_tok[1] + " x " + std::to_string(n_frames) + " " +
                               met + " claims more pixel data than the limit of " +
                               std::to_string(opt.max_data_bytes) + " bytes");
+  if (n_frames > opt.max_frames)
+    throw FileError(name, "DimSize: " + std::to_string(n_frames) + " frames, more than the limit of " +
+                              std::to_string(opt.max_frames));
   const std::size_t frame_bytes = static_cast<std::size_t>(dims[0]) * dims[1] * channels * es;
   const std::size_t total = frame_bytes * n_frames;
 

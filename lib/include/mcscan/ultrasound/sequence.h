@@ -53,6 +53,8 @@ struct ReadOptions {
   bool require_frame_fields = false;
   /// Upper bound of the pixel data a header may claim (bytes); checked before any allocation.
   std::uint64_t max_data_bytes = std::uint64_t{8} << 30;
+  /// Upper bound of the frame count (each frame has a fixed overhead beyond its pixels).
+  std::size_t max_frames = 1000000;
   /// Skip the pixel data (frames get empty images); header and fields are still checked.
   bool header_only = false;
 };
