@@ -39,9 +39,16 @@ TEST(ZigZag, LinesAreHalfTheTransducerWidthApartAndNormalsMatchTheSurface) {
   ASSERT_TRUE(plan.ok) << plan.message;
   EXPECT_DOUBLE_EQ(plan.line_spacing_mm, 5.0);
   ASSERT_GE(plan.lines, 3);
-  // Starts at the corner nearest the start point (top-left) and zig-zags.
+  // Starts at the side nearest the start point (top-left): the left end of the top line, which
+  // lies at most half a spacing (~35 px here) inside the region.
   EXPECT_NEAR(plan.waypoints.front().pixel.x, 260, 2);
-  EXPECT_NEAR(plan.waypoints.front().pixel.y, 200, 2);
+  EXPECT_GE(plan.waypoints.front().pixel.y, 200);
+  EXPECT_LT(plan.waypoints.front().pixel.y, 240);
+  // Centred: the first and last lines are equally far inside the top and bottom edges (mm).
+  const cv::Vec3d top = pts.at<cv::Vec3d>(200, 360), bottom = pts.at<cv::Vec3d>(379, 360);
+  const cv::Vec3d first_line = pts.at<cv::Vec3d>(static_cast<int>(plan.waypoints.front().pixel.y), 360);
+  const cv::Vec3d last_line = pts.at<cv::Vec3d>(static_cast<int>(plan.waypoints.back().pixel.y), 360);
+  EXPECT_NEAR(cv::norm(first_line - top), cv::norm(last_line - bottom), 0.6);
   // Consecutive lines: the metric distance between the starts of line k and k+1's ends.
   std::vector<Eigen::Vector3d> line_mid(static_cast<std::size_t>(plan.lines));
   std::vector<double> line_y(static_cast<std::size_t>(plan.lines));
@@ -87,12 +94,14 @@ TEST(ZigZag, MarkerGoalComposesTheTransducerOffset) {
   const cv::Mat pts = sphere_points();
   const Eigen::Isometry3d transducer_from_marker = geometry::make_isometry({0.1, 0, 0.2}, {0, 0, -30});
   PlanOptions opt;
-  opt.transducer_width_mm = 12;
+  opt.transducer_width_mm = 24;
   const ScanPlan plan = plan_zigzag(pts, rect_region(cv::Rect(300, 250, 100, 80)), {400, 330}, transducer_from_marker, opt);
   ASSERT_TRUE(plan.ok) << plan.message;
-  // Start at the bottom-right corner.
+  // The region (about 9 mm high) is shorter than one spacing (12 mm): a single line through its
+  // middle, starting at the right end (nearest the start point).
+  EXPECT_EQ(plan.lines, 1);
   EXPECT_NEAR(plan.waypoints.front().pixel.x, 399, 2);
-  EXPECT_NEAR(plan.waypoints.front().pixel.y, 329, 2);
+  EXPECT_NEAR(plan.waypoints.front().pixel.y, 290, 4);
   for (const auto& w : plan.waypoints)
     EXPECT_THAT(w.cam_from_marker_goal, test::IsNearPose(Eigen::Isometry3d(w.cam_from_transducer_goal * transducer_from_marker), 1e-12, 1e-9));
   // Press: the face sits press_mm below the surface along the beam.

@@ -155,29 +155,35 @@ ScanPlan plan_zigzag(const PointImage& points_in_cam, const std::vector<cv::Poin
   const bool from_top = std::abs(start.y - box.y) <= std::abs(start.y - (box.y + box.height - 1));
   bool left_to_right = std::abs(start.x - box.x) <= std::abs(start.x - (box.x + box.width - 1));
 
-  // Rows of the zig-zag, spaced by the line spacing measured on the surface along image y.
-  std::vector<int> rows;
+  // Rows of the zig-zag, spaced by the line spacing measured on the surface along image y and
+  // centred on the region: n lines cover a region of metric height H with the first and last
+  // line (H - (n-1) spacing) / 2 inside its edges (one line through the middle of a short region).
+  std::vector<int> candidate_rows;
+  std::vector<double> arc;  // metric distance from the first row, along the rows' midpoints
   const int y_begin = from_top ? box.y : box.y + box.height - 1;
   const int dir = from_top ? 1 : -1;
-  double acc = 0.0;
   Eigen::Vector3d prev_mid = Eigen::Vector3d::Zero();
-  bool have_prev = false;
   for (int y = y_begin; y >= box.y && y < box.y + box.height; y += dir) {
     int x0 = 0, x1 = 0;
     if (!row_span(mask, y, x0, x1)) continue;
     Eigen::Vector3d mid;
     if (!lift(pts, (x0 + x1) / 2, y, mid)) continue;
-    if (!have_prev) {
-      rows.push_back(y);
-      prev_mid = mid;
-      have_prev = true;
-      continue;
-    }
-    acc += (mid - prev_mid).norm();
+    arc.push_back(arc.empty() ? 0.0 : arc.back() + (mid - prev_mid).norm());
+    candidate_rows.push_back(y);
     prev_mid = mid;
-    if (acc >= plan.line_spacing_mm) {
-      rows.push_back(y);
-      acc = 0.0;
+  }
+  std::vector<int> rows;
+  if (!arc.empty()) {
+    const double height = arc.back();
+    const int n = 1 + static_cast<int>(std::floor(height / plan.line_spacing_mm));
+    const double first = 0.5 * (height - (n - 1) * plan.line_spacing_mm);
+    for (int k = 0; k < n; ++k) {
+      const double target = first + k * plan.line_spacing_mm;
+      const auto it = std::lower_bound(arc.begin(), arc.end(), target);
+      std::size_t i = static_cast<std::size_t>(it - arc.begin());
+      if (i == arc.size()) i = arc.size() - 1;
+      if (i > 0 && target - arc[i - 1] < arc[i] - target) --i;
+      if (rows.empty() || rows.back() != candidate_rows[i]) rows.push_back(candidate_rows[i]);
     }
   }
   if (rows.empty()) {
