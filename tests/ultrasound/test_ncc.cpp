@@ -117,6 +117,19 @@ TEST(Ncc, ExhaleFromModelOrGroundTruth) {
   EXPECT_EQ(r.reference_frame, *fm);
   EXPECT_DOUBLE_EQ(r.ncc[*fm], 1.0);
   EXPECT_THROW(us::parse_breathing_model("1 2 3"), mcscan::InvalidArgument);
+  // A recording shorter than the way to the first exhale (44.6 frames): the ground truth decides,
+  // and without it the frame nearest the model's exhale.
+  us::Sequence shrt = seq;
+  shrt.frames.resize(30);
+  ASSERT_TRUE(us::exhale_frame(shrt, std::nullopt, &why));
+  EXPECT_EQ(why, "ground truth TissueOffset");
+  EXPECT_EQ(*us::exhale_frame(shrt, std::nullopt), 29u);  // offset still rising toward exhale
+  for (auto& f : shrt.frames) f.fields.erase("TissueOffset");
+  EXPECT_EQ(*us::exhale_frame(shrt, std::nullopt, &why), 29u);
+  EXPECT_EQ(why, "model");
+  shrt.header.erase("BreathingModel");
+  EXPECT_FALSE(us::exhale_frame(shrt, std::nullopt, &why));
+  EXPECT_THAT(why, ::testing::HasSubstr("no breathing model"));
 }
 
 TEST(Ncc, PlotsPngAndSvg) {

@@ -164,50 +164,57 @@ std::optional<std::size_t> exhale_frame(const Sequence& seq, const std::optional
   if (!model) {
     if (auto it = seq.header.find("BreathingModel"); it != seq.header.end()) model = parse_breathing_model(it->second);
   }
+  // Ground truth: the first frame with the largest TissueOffset (nullopt if any frame lacks it).
+  auto from_ground_truth = [&]() -> std::optional<std::size_t> {
+    std::optional<std::size_t> best;
+    double best_v = -std::numeric_limits<double>::infinity();
+    for (std::size_t i = 0; i < seq.frames.size(); ++i) {
+      const auto it = seq.frames[i].fields.find("TissueOffset");
+      if (it == seq.frames[i].fields.end()) return std::nullopt;
+      char* end = nullptr;
+      const double v = std::strtod(it->second.c_str(), &end);
+      if (end == it->second.c_str() || !std::isfinite(v))
+        throw InvalidArgument("Seq_Frame" + std::to_string(i) + "_TissueOffset", "not a number: '" + it->second + "'");
+      if (v > best_v + 1e-9) best_v = v, best = i;
+    }
+    return best;
+  };
   if (model) {
     double t0 = std::numeric_limits<double>::infinity(), t1 = -t0;
     for (const auto& f : seq.frames)
       if (std::isfinite(f.timestamp_s)) t0 = std::min(t0, f.timestamp_s), t1 = std::max(t1, f.timestamp_s);
     if (std::isfinite(t0)) {
       const double f0 = t0 * model->fps, f1 = t1 * model->fps;
-      const auto ex = exhale_times_frames(*model, f0 - model->tau_frames, f1 + model->tau_frames);
-      if (!ex.empty()) {
-        double best_t = ex.front();
-        bool inside = false;
-        for (double e : ex)
-          if (e >= f0 && e <= f1) {
-            best_t = e, inside = true;
-            break;
-          }
-        if (!inside)
-          for (double e : ex)
-            if (std::abs(e - f0) < std::abs(best_t - f0)) best_t = e;
-        std::size_t best = 0;
-        double best_d = std::numeric_limits<double>::infinity();
-        for (std::size_t i = 0; i < seq.frames.size(); ++i) {
-          if (!std::isfinite(seq.frames[i].timestamp_s)) continue;
-          const double d = std::abs(seq.frames[i].timestamp_s * model->fps - best_t);
-          if (d < best_d) best_d = d, best = i;
+      const auto inside = exhale_times_frames(*model, f0, f1);
+      double target = 0;
+      if (!inside.empty()) {
+        target = inside.front();
+      } else {
+        // No exhale inside the recording: the data's own ground truth knows better, else the
+        // model's exhale nearest to the recording.
+        if (auto gt = from_ground_truth()) {
+          say("ground truth TissueOffset");
+          return gt;
         }
-        say("model");
-        return best;
+        const auto around = exhale_times_frames(*model, f0 - model->tau_frames, f1 + model->tau_frames);
+        double best_d = std::numeric_limits<double>::infinity();
+        for (double e : around) {
+          const double d = e < f0 ? f0 - e : e - f1;
+          if (d < best_d) best_d = d, target = e;
+        }
       }
+      std::size_t best = 0;
+      double best_d = std::numeric_limits<double>::infinity();
+      for (std::size_t i = 0; i < seq.frames.size(); ++i) {
+        if (!std::isfinite(seq.frames[i].timestamp_s)) continue;
+        const double d = std::abs(seq.frames[i].timestamp_s * model->fps - target);
+        if (d < best_d) best_d = d, best = i;
+      }
+      say("model");
+      return best;
     }
   }
-  std::optional<std::size_t> best;
-  double best_v = -std::numeric_limits<double>::infinity();
-  for (std::size_t i = 0; i < seq.frames.size(); ++i) {
-    const auto it = seq.frames[i].fields.find("TissueOffset");
-    if (it == seq.frames[i].fields.end()) {
-      best.reset();
-      break;
-    }
-    char* end = nullptr;
-    const double v = std::strtod(it->second.c_str(), &end);
-    if (end == it->second.c_str() || !std::isfinite(v))
-      throw InvalidArgument("Seq_Frame" + std::to_string(i) + "_TissueOffset", "not a number: '" + it->second + "'");
-    if (v > best_v + 1e-9) best_v = v, best = i;
-  }
+  const std::optional<std::size_t> best = from_ground_truth();
   if (best) {
     say("ground truth TissueOffset");
     return best;

@@ -39,7 +39,10 @@ std::string to_string(const ReferenceSpec& r);
 ///     ("z0_mm b_mm tau_frames phi_rad n fps", written by `mcscan simulate ultrasound`): the frame
 ///     whose timestamp is nearest to the first exhale time of Eq. (1) within the recording;
 ///  2. the per-frame ground truth `TissueOffset` (mm, Eq. (1) offset; 0 = exhale, -b = inhale):
-///     the first frame with the largest offset.
+///     the first frame with the largest offset (also when the model has no exhale inside the
+///     recording);
+///  3. a model without an exhale inside the recording and no ground truth: the frame nearest the
+///     model's exhale closest to the recording.
 /// Returns nullopt (and says why in `why`) when the sequence has neither.
 std::optional<std::size_t> exhale_frame(const Sequence& seq, const std::optional<motion::BreathingModel>& model,
                                         std::string* why = nullptr);
