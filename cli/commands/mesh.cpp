@@ -14,7 +14,7 @@ namespace mcscan::cli {
 void setup_mesh(CLI::App& app, RunFn& run) {
   struct Opts {
     std::string sequence, contours, probe, out, json, poses, method = "loft", transform = "MarkerToCamera",
-                match = "auto";
+                match = "auto", reference;
     int points = 64;
     double alpha = 0.0, offset = 0.0, max_gap_s = 0.02;
   };
@@ -29,6 +29,9 @@ void setup_mesh(CLI::App& app, RunFn& run) {
   app.add_option("--match", o->match, "Pose matching: index, timestamp, auto (timestamp with --poses)")
       ->check(CLI::IsMember({"auto", "index", "timestamp"}));
   app.add_option("--max-time-gap", o->max_gap_s, "Timestamp matching tolerance, s");
+  app.add_option("--reference", o->reference,
+                 "Per-frame pose of a tracked reference (e.g. ReferenceToTracker, SurfaceToCamera): slices are "
+                 "carried with it back to its pose at the first frame (motion compensation)");
   app.add_option("--method", o->method, "loft (the paper's) or wrap (CGAL alpha wrap)")
       ->check(CLI::IsMember({"loft", "wrap"}));
   app.add_option("--points", o->points, "Loft: points per contour");
@@ -56,6 +59,7 @@ void setup_mesh(CLI::App& app, RunFn& run) {
     reconstruction::PoseOptions popt;
     popt.pose_transform = o->transform;
     popt.max_time_gap_s = o->max_gap_s;
+    popt.reference_transform = o->reference;
     const bool by_time = o->match == "timestamp" || (o->match == "auto" && !o->poses.empty());
     popt.match = by_time ? reconstruction::PoseOptions::Match::timestamp : reconstruction::PoseOptions::Match::index;
     const auto sweep = reconstruction::contours_to_camera(contours, images, poses, probe, popt);

@@ -112,6 +112,37 @@ TEST(Slices, FramesWithoutValidPoseAreSkippedWithWarnings) {
   EXPECT_THROW(contours_to_camera(s.contours, s.seq, s.seq, s.probe), InvalidArgument);
 }
 
+TEST(Slices, TrackedReferenceCompensatesMotion) {
+  // The tissue (and the ellipsoid in it) moves by a breathing-like offset; the probe follows it.
+  // With the tissue's tracked pose as the reference, the slices are brought back to frame 0.
+  SyntheticSweep s = make_sweep(21);
+  const Eigen::Isometry3d cam_from_ref0 = geometry::make_isometry({0.1, 0.0, 0.2}, {3, 4, 60});
+  for (std::size_t k = 0; k < s.seq.frames.size(); ++k) {
+    const Eigen::Isometry3d motion = geometry::make_translation(Eigen::Vector3d(0, 0, -4.0 * std::pow(std::sin(0.3 * k), 2)));
+    auto& f = s.seq.frames[k];
+    const Eigen::Isometry3d cam_from_marker = geometry::isometry_from_matrix(f.transforms["MarkerToCamera"].matrix);
+    f.transforms["MarkerToCamera"].matrix = geometry::matrix_from_isometry(motion * cam_from_marker);
+    f.transforms["SurfaceToCamera"] = {geometry::matrix_from_isometry(motion * cam_from_ref0), true};
+  }
+  const double exact = test::ellipsoid_volume_between(s.a, s.b, s.c, s.z0, s.z1);
+  const SweepSlices moving = contours_to_camera(s.contours, s.seq, s.seq, s.probe);
+  PoseOptions opt;
+  opt.reference_transform = "SurfaceToCamera";
+  const SweepSlices fixed = contours_to_camera(s.contours, s.seq, s.seq, s.probe, opt);
+  const MeshProperties p = analyse(loft(fixed.slices));
+  EXPECT_NEAR(p.volume_mm3, exact, 0.01 * exact);
+  EXPECT_LT((p.centroid - s.cam_from_e.translation()).norm(), 0.02);
+  // Without it the slices are scattered by the motion: the shape is wrong.
+  const MeshProperties q = analyse(loft(moving.slices));
+  EXPECT_GT((q.centroid - s.cam_from_e.translation()).norm(), 0.5);
+  // A reference missing on a frame: that frame is skipped with a warning.
+  s.seq.frames[4].transforms.erase("SurfaceToCamera");
+  const SweepSlices skipped = contours_to_camera(s.contours, s.seq, s.seq, s.probe, opt);
+  EXPECT_EQ(skipped.slices.size(), 20u);
+  ASSERT_EQ(skipped.warnings.size(), 1u);
+  EXPECT_NE(skipped.warnings[0].find("frame 4 SurfaceToCamera"), std::string::npos) << skipped.warnings[0];
+}
+
 TEST(Slices, ProbeYaml) {
   test::TempDir dir;
   std::ofstream((dir / "p.yaml").string()) << "marker_from_transducer: [1,0,0,5, 0,1,0,0, 0,0,1,0, 0,0,0,1]\n"

@@ -92,6 +92,7 @@ SweepSlices contours_to_camera(const Contours& contours, const ultrasound::Seque
   opt.validate();
   SweepSlices out;
   std::size_t missing = 0;
+  std::optional<Eigen::Isometry3d> reference_pose;  // the reference at the first posed frame
   for (const auto& fc : contours.frames) {
     if (!fc.found) continue;
     if (fc.frame >= images.frames.size())
@@ -132,7 +133,21 @@ SweepSlices contours_to_camera(const Contours& contours, const ultrasound::Seque
       ++missing;
       continue;
     }
-    const Eigen::Isometry3d cam_from_transducer = cam_from_marker * probe.marker_from_transducer;
+    Eigen::Isometry3d cam_from_transducer = cam_from_marker * probe.marker_from_transducer;
+    if (!opt.reference_transform.empty()) {
+      const auto rm = poses.transform(*pi, opt.reference_transform);
+      Eigen::Isometry3d cam_from_ref_t;
+      try {
+        if (!rm) throw InvalidArgument(where + " " + opt.reference_transform, "missing or INVALID");
+        cam_from_ref_t = geometry::isometry_from_matrix(*rm, where + " " + opt.reference_transform);
+      } catch (const InvalidArgument& e) {
+        out.warnings.push_back(std::string(e.what()) + "; skipped");
+        ++missing;
+        continue;
+      }
+      if (!reference_pose) reference_pose = cam_from_ref_t;
+      cam_from_transducer = *reference_pose * cam_from_ref_t.inverse() * cam_from_transducer;
+    }
     Contour3d c;
     c.reserve(fc.points_px.size());
     for (const auto& p : fc.points_px)  // paper §2.3: P^C = T_M^C T_D^M T_U^D P^U

@@ -34,6 +34,10 @@ struct PoseOptions {
   enum class Match { index, timestamp };
   Match match = Match::index;     // image frame i <-> pose frame i, or the nearest timestamp
   double max_time_gap_s = 0.02;   // timestamp matching: farther poses count as missing
+  /// Motion compensation by a tracked reference (e.g. PLUS "ReferenceToTracker", the simulator's
+  /// "SurfaceToCamera"): each slice is carried along with it back to its pose at the first posed
+  /// frame, p' = R_ref * R_t^-1 * p. Empty: none.
+  std::string reference_transform;
   void validate() const;
 };
 
