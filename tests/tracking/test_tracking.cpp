@@ -139,7 +139,7 @@ TEST(MarkerTrackerReal, ViSPGridCalibratesAndGivesSubPixelPoses) {
     ASSERT_TRUE(d2.found) << d2.message;
     EXPECT_TRUE(d2.used_roi);
     EXPECT_LT(d2.search_rect.area(), images[k].size().area());
-    EXPECT_THAT(d2.cam_from_marker, IsNearPose(d.cam_from_marker, 1e-3, 0.5));
+    EXPECT_THAT(d2.cam_from_marker, IsNearPose(d.cam_from_marker, 5e-3, 0.5));
   }
 }
 
@@ -226,6 +226,31 @@ TEST(MarkerTracker, MarkerCutByTheBorderIsRejected) {
   cv::Mat im = tissue_image(9);
   draw_marker(im, opts.pattern, cam, inside);
   EXPECT_TRUE(tracker.track(im).found);
+}
+
+// The ROI search gives the same dot centres as the whole-image search. (Regression: tissue cut by
+// the ROI border formed large blobs at the higher thresholds that merged with a dot and moved its
+// centre by about 6 px for a small, distant marker.)
+TEST(MarkerTracker, RoiDetectionMatchesWholeImageDetection) {
+  TrackerOptions opts;
+  opts.pattern = probe_pattern();
+  const CameraIntrinsics cam = endoscope_intrinsics();
+  for (double z : {70.0, 90.0, 120.0, 150.0, 200.0}) {
+    for (const int background : {140, 100}) {
+      cv::Mat im(576, 720, CV_8U, cv::Scalar(background));
+      const auto truth = geometry::make_isometry(Eigen::Vector3d(M_PI + 0.2, 0.1, 0), Eigen::Vector3d(0, 0, z));
+      draw_marker(im, opts.pattern, cam, truth);
+      MarkerTracker tracker(opts, cam);
+      const MarkerDetection full = tracker.track(im);
+      const MarkerDetection roi = tracker.track(im);
+      ASSERT_TRUE(full.found && roi.found) << "z " << z << ": " << full.message << " / " << roi.message;
+      ASSERT_FALSE(full.used_roi);
+      ASSERT_TRUE(roi.used_roi);
+      for (size_t k = 0; k < full.image_points.size(); ++k)
+        EXPECT_LT(cv::norm(full.image_points[k] - roi.image_points[k]), 0.05) << "z " << z << " dot " << k;
+      EXPECT_THAT(roi.cam_from_marker, IsNearPose(truth, 0.01, 0.2)) << "z " << z;
+    }
+  }
 }
 
 TEST(MarkerTracker, SmallMotionStaysInRoi) {

@@ -314,6 +314,24 @@ void MarkerTracker::reset() {
   previous_.clear();
 }
 
+double MarkerTracker::dot_radius_px(const std::vector<cv::Point2f>& pts) const {
+  // From the largest image distance of the first row's neighbours (foreshortening shrinks, never
+  // grows, a distance).
+  double px_per_mm = 0.0;
+  const cv::Point3f a = object_points_[0];
+  for (int j = 1; j < options_.pattern.cols; ++j) {
+    const cv::Point3f b = object_points_[static_cast<size_t>(j)];
+    const double mm = std::hypot(b.x - a.x, b.y - a.y);
+    px_per_mm = std::max(px_per_mm, cv::norm(pts[static_cast<size_t>(j)] - pts[0]) / mm);
+  }
+  for (int i = 1; i < options_.pattern.rows; ++i) {
+    const cv::Point3f b = object_points_[static_cast<size_t>(i * options_.pattern.cols)];
+    const double mm = std::hypot(b.x - a.x, b.y - a.y);
+    px_per_mm = std::max(px_per_mm, cv::norm(pts[static_cast<size_t>(i * options_.pattern.cols)] - pts[0]) / mm);
+  }
+  return 0.5 * options_.pattern.dot_diameter_mm * px_per_mm;
+}
+
 MarkerDetection MarkerTracker::track(const cv::Mat& image) {
   if (image.empty()) throw InvalidArgument("image", "is empty");
   if (image.depth() != CV_8U) throw InvalidArgument("image", "must be 8-bit (got depth " + std::to_string(image.depth()) + ")");
@@ -341,7 +359,14 @@ MarkerDetection MarkerTracker::track(const cv::Mat& image) {
     box &= full;
     if (box.area() > 0) {
       det.search_rect = box;
-      ok = find_grid(to_grey(image(box)), options_.pattern, detector_, pts);  // convert the ROI only
+      // Blob areas bounded around the previous dots' size: tissue cut by the ROI border at the
+      // higher thresholds must not form blobs that merge with (and bias) the dots' centres.
+      const double r_px = dot_radius_px(previous_);
+      TrackerOptions roi_opts = options_;
+      roi_opts.min_dot_area_px = std::max(options_.min_dot_area_px, 0.25 * M_PI * r_px * r_px);
+      roi_opts.max_dot_area_px = std::min(options_.max_dot_area_px, 4.0 * M_PI * r_px * r_px);
+      const auto roi_detector = roi_opts.max_dot_area_px > roi_opts.min_dot_area_px ? make_blob_detector(roi_opts) : detector_;
+      ok = find_grid(to_grey(image(box)), options_.pattern, roi_detector, pts);  // convert the ROI only
       if (ok) {
         for (auto& p : pts) p += cv::Point2f(static_cast<float>(box.x), static_cast<float>(box.y));
         det.used_roi = true;
@@ -360,11 +385,7 @@ MarkerDetection MarkerTracker::track(const cv::Mat& image) {
   }
   pts = canonical_order(pts, options_.pattern, previous_);
   if (options_.reject_at_border) {
-    // Dot radius in pixels from the image distance of two neighbours in a row.
-    const cv::Point3f a = object_points_[0], b = object_points_[1];
-    const double mm = std::hypot(b.x - a.x, b.y - a.y);
-    const double px = cv::norm(pts[1] - pts[0]);
-    const double r_px = 0.5 * options_.pattern.dot_diameter_mm * px / mm;
+    const double r_px = dot_radius_px(pts);
     for (const auto& p : pts) {
       if (p.x < r_px + 1.0 || p.y < r_px + 1.0 || p.x > image.cols - 2.0 - r_px || p.y > image.rows - 2.0 - r_px) {
         reset();

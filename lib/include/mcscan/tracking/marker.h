@@ -117,6 +117,7 @@ class MarkerTracker {
  private:
   TrackerOptions options_;
   CameraIntrinsics intrinsics_;
+  double dot_radius_px(const std::vector<cv::Point2f>& pts) const;  // printed dot radius in the image
   cv::Ptr<cv::Feature2D> detector_;
   std::vector<cv::Point3f> object_points_;
   std::vector<cv::Point2f> previous_;
