@@ -48,6 +48,14 @@ cv::Mat to_grey(const cv::Mat& m) {
   cv::cvtColor(m, g, m.channels() == 4 ? cv::COLOR_BGRA2GRAY : cv::COLOR_BGR2GRAY);
   return g;
 }
+// Band-pass for tracking: 128 + 2 (I - Gauss(I, sigma)), 8-bit. Keeps the texture, drops shading.
+cv::Mat highpass(const cv::Mat& grey, double sigma) {
+  if (sigma <= 0) return grey;
+  cv::Mat blur, out;
+  cv::GaussianBlur(grey, blur, cv::Size(), sigma, sigma, cv::BORDER_REPLICATE);
+  cv::addWeighted(grey, 2.0, blur, -2.0, 128.0, out, CV_8U);
+  return out;
+}
 inline cv::Point2f bilinear_flow(const cv::Mat& flow, float x, float y) {
   const int x0 = static_cast<int>(std::floor(x)), y0 = static_cast<int>(std::floor(y));
   const float ax = x - x0, ay = y - y0;
@@ -161,8 +169,9 @@ void MotionEstimator::set_reference(const cv::Mat& left, const cv::Mat& right) {
                          m.roi_rect.width + 2 * s.flow_margin_px, m.roi_rect.height + 2 * s.flow_margin_px) & image;
   cv::Mat ref;
   m.rect.rectify_left(left, m.flow_rect, ref);
-  m.ref_grey = to_grey(ref).clone();
-  const double tex = texture_score(m.ref_grey(m.roi_rect - m.flow_rect.tl()));
+  const cv::Mat ref_raw_grey = to_grey(ref);
+  m.ref_grey = highpass(ref_raw_grey, s.highpass_sigma_px).clone();
+  const double tex = texture_score(ref_raw_grey(m.roi_rect - m.flow_rect.tl()));
   if (tex < s.min_texture)
     throw InvalidArgument("roi", fmt::format("region {},{},{},{} has no texture to track (score {:.2f} < min_texture {:.2f})",
                                              m.roi_raw.x, m.roi_raw.y, m.roi_raw.width, m.roi_raw.height, tex, s.min_texture));
@@ -235,7 +244,7 @@ FrameMotion MotionEstimator::estimate(const cv::Mat& left, const cv::Mat& right)
   const cv::Rect cur_rect = m.flow_rect + sh;
   cv::Mat cur;
   m.rect.rectify_left(left, cur_rect, cur);
-  m.cur_grey = to_grey(cur);
+  m.cur_grey = highpass(to_grey(cur), s.highpass_sigma_px);
   int flags = 0;
   if (s.warm_start && m.warm) {
     const cv::Point d = sh - m.prev_shift;  // the window moved: the flows change by -d / +d
@@ -303,7 +312,7 @@ FrameMotion MotionEstimator::estimate(const cv::Mat& left, const cv::Mat& right)
     const cv::Rect rr = cur_rect - cv::Point(dx, 0);
     cv::Mat rc;
     const cv::Rect got = m.rect.rectify_right(right, rr, rc);
-    m.right_grey = to_grey(rc);
+    m.right_grey = highpass(to_grey(rc), s.highpass_sigma_px);
     stereo::refine_disparities(m.cur_grey, cur_rect.tl(), m.right_grey, got.tl(), m.cand_pt, m.cand_d, 11, 2, 0.5f,
                                static_cast<float>(s.disparity_margin_px));
   }

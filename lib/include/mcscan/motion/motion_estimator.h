@@ -40,6 +40,8 @@ struct MotionEstimatorSettings {
   int fb_iterations = 2;           // warm-started from the previous frame, 2 suffice
   int fb_poly_n = 5;
   double fb_poly_sigma = 1.1;
+  double highpass_sigma_px = 4.0;  // flow and disparity run on I - Gauss(I, sigma): removes shading
+                                   // that does not move with the tissue (light at the tip); 0 = off
   bool warm_start = true;         // start each frame's flow from the previous frame's (fewer levels needed)
   stereo::DisparitySettings disparity;  // reference disparity range; later frames search +- disparity_margin_px
   bool refine_disparity = true;   // sub-pixel disparity at the tracked points (Lucas-Kanade on the band)
@@ -47,7 +49,7 @@ struct MotionEstimatorSettings {
                                   // along its row seeded with the point's reference SGBM disparity
                                   // (only where needed); true: SGBM over the points' band every frame
   int disparity_margin_px = 10;   // per-frame disparity search margin around the reference range (px)
-  double min_texture = 2.0;       // ROI texture score (mean gradient magnitude, grey levels/px) below this: error
+  double min_texture = 0.5;       // ROI texture score (mean gradient magnitude, grey levels/px) below this: error
   double min_valid_ratio = 0.3;   // reference grid points with valid disparity below this ratio: error
   int min_consistent_points = 10; // fewer consistent points in a frame: the frame is marked invalid
 
