@@ -367,3 +367,93 @@ TEST(MotionEstimator, BadRoiGetsAClearError) {
   MotionEstimator ok(scene.calibration());
   EXPECT_THROW(ok.set_reference(l(cv::Rect(0, 0, 320, 240)).clone(), r), InvalidArgument);
 }
+
+// ---- CLI: mcscan fit-motion ----
+#include <nlohmann/json.hpp>
+
+namespace {
+struct Run {
+  int code = -1;
+  std::string out, err;
+};
+Run run_mcscan(const std::string& args, const test::TempDir& dir) {
+  const auto o = dir / "stdout.txt", e = dir / "stderr.txt";
+  const std::string cmd = test::mcscan_bin() + " " + args + " >" + o.string() + " 2>" + e.string();
+  const int rc = std::system(cmd.c_str());
+  Run r;
+  r.code = WIFEXITED(rc) ? WEXITSTATUS(rc) : -1;
+  auto slurp = [](const std::filesystem::path& p) {
+    std::ifstream in(p);
+    return std::string((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+  };
+  r.out = slurp(o);
+  r.err = slurp(e);
+  return r;
+}
+nlohmann::json read_json(const std::filesystem::path& p) {
+  std::ifstream in(p);
+  return nlohmann::json::parse(in);
+}
+}  // namespace
+
+TEST(FitMotionCli, RealBreathingTraceWritesJsonCsvAndPlots) {
+  test::TempDir dir;
+  const auto trace = test::shared("data/breathing/201205101522-LAC-1-N-138-6.csv");
+  const Run r = run_mcscan("fit-motion --trace " + trace.string() + " --json " + (dir / "f.json").string() + " --csv " +
+                               (dir / "f.csv").string() + " --plot " + (dir / "f.png").string(),
+                           dir);
+  ASSERT_EQ(r.code, 0) << r.out << r.err;
+  EXPECT_THAT(r.out, ::testing::HasSubstr("poor fit")) << "real breathing is irregular; the summary must say so";
+  const auto j = read_json(dir / "f.json");
+  for (const char* k : {"tau_frames", "tau_s", "b_mm", "z0_mm", "phi_rad", "n", "direction_cam", "explained_variance",
+                        "rms_residual_mm", "frames", "inlier_ratio_mean", "converged", "stderr"})
+    EXPECT_TRUE(j.contains(k)) << k;
+  for (const char* k : {"tau_frames", "b_mm", "z0_mm", "phi_rad"}) EXPECT_TRUE(j["stderr"][k].is_number()) << k;
+  EXPECT_TRUE(j["converged"].get<bool>());
+  EXPECT_NEAR(j["tau_s"].get<double>(), 6.6, 0.33);
+  EXPECT_EQ(j["n"].get<int>(), 3);
+  EXPECT_TRUE(j["inlier_ratio_mean"].is_null()) << "a file trace has no tracking";
+  const cv::Mat png = cv::imread((dir / "f.png").string());
+  EXPECT_FALSE(png.empty());
+  std::ifstream csv(dir / "f.csv");
+  std::string header;
+  std::getline(csv, header);
+  EXPECT_EQ(header, "frame,t_s,dx_mm,dy_mm,dz_mm,z_mm,model_mm,consistent_points,consistent_ratio");
+  int rows = 0;
+  for (std::string line; std::getline(csv, line);) ++rows;
+  EXPECT_EQ(rows, j["frames"].get<int>());
+  // SVG and automatic n.
+  const Run s = run_mcscan("fit-motion --trace " + trace.string() + " --n auto --plot " + (dir / "f.svg").string() +
+                               " --json " + (dir / "g.json").string(), dir);
+  ASSERT_EQ(s.code, 0) << s.err;
+  std::ifstream svg(dir / "f.svg");
+  std::string text((std::istreambuf_iterator<char>(svg)), std::istreambuf_iterator<char>());
+  EXPECT_THAT(text, ::testing::HasSubstr("<polyline"));
+  EXPECT_EQ(read_json(dir / "g.json")["rms_by_n"].size(), 4u);
+}
+
+TEST(FitMotionCli, BadInputGetsClearMessages) {
+  test::TempDir dir;
+  Run r = run_mcscan("fit-motion --trace " + (dir / "missing.csv").string(), dir);
+  EXPECT_EQ(r.code, 1);
+  EXPECT_THAT(r.err, ::testing::HasSubstr("missing.csv"));
+  r = run_mcscan("fit-motion --trace x.csv --n 9", dir);
+  EXPECT_NE(r.code, 0);
+  EXPECT_THAT(r.err, ::testing::HasSubstr("--n"));
+  r = run_mcscan("fit-motion", dir);
+  EXPECT_NE(r.code, 0);
+  EXPECT_THAT(r.err, ::testing::HasSubstr("RECORDING"));
+  r = run_mcscan("fit-motion " + (dir / "no_such_recording").string(), dir);
+  EXPECT_EQ(r.code, 1);
+  EXPECT_THAT(r.err, ::testing::HasSubstr("no_such_recording"));
+  {  // a trace with no motion: converged false with the reason, exit 3
+    std::ofstream f(dir / "still.csv");
+    for (int i = 0; i < 300; ++i) f << i * 0.04 << ",1,2,3\n";
+  }
+  r = run_mcscan("fit-motion --trace " + (dir / "still.csv").string() + " --json " + (dir / "s.json").string(), dir);
+  EXPECT_EQ(r.code, 3);
+  EXPECT_THAT(r.out, ::testing::HasSubstr("no motion"));
+  const auto j = read_json(dir / "s.json");
+  EXPECT_FALSE(j["converged"].get<bool>());
+  EXPECT_THAT(j["message"].get<std::string>(), ::testing::HasSubstr("no motion"));
+}
