@@ -372,15 +372,15 @@ TEST(MotionEstimator, BadRoiGetsAClearError) {
 #include <nlohmann/json.hpp>
 
 namespace {
-struct Run {
+struct CliRun {
   int code = -1;
   std::string out, err;
 };
-Run run_mcscan(const std::string& args, const test::TempDir& dir) {
+CliRun run_mcscan(const std::string& args, const test::TempDir& dir) {
   const auto o = dir / "stdout.txt", e = dir / "stderr.txt";
   const std::string cmd = test::mcscan_bin() + " " + args + " >" + o.string() + " 2>" + e.string();
   const int rc = std::system(cmd.c_str());
-  Run r;
+  CliRun r;
   r.code = WIFEXITED(rc) ? WEXITSTATUS(rc) : -1;
   auto slurp = [](const std::filesystem::path& p) {
     std::ifstream in(p);
@@ -399,7 +399,7 @@ nlohmann::json read_json(const std::filesystem::path& p) {
 TEST(FitMotionCli, RealBreathingTraceWritesJsonCsvAndPlots) {
   test::TempDir dir;
   const auto trace = test::shared("data/breathing/201205101522-LAC-1-N-138-6.csv");
-  const Run r = run_mcscan("fit-motion --trace " + trace.string() + " --json " + (dir / "f.json").string() + " --csv " +
+  const CliRun r = run_mcscan("fit-motion --trace " + trace.string() + " --json " + (dir / "f.json").string() + " --csv " +
                                (dir / "f.csv").string() + " --plot " + (dir / "f.png").string(),
                            dir);
   ASSERT_EQ(r.code, 0) << r.out << r.err;
@@ -423,7 +423,7 @@ TEST(FitMotionCli, RealBreathingTraceWritesJsonCsvAndPlots) {
   for (std::string line; std::getline(csv, line);) ++rows;
   EXPECT_EQ(rows, j["frames"].get<int>());
   // SVG and automatic n.
-  const Run s = run_mcscan("fit-motion --trace " + trace.string() + " --n auto --plot " + (dir / "f.svg").string() +
+  const CliRun s = run_mcscan("fit-motion --trace " + trace.string() + " --n auto --plot " + (dir / "f.svg").string() +
                                " --json " + (dir / "g.json").string(), dir);
   ASSERT_EQ(s.code, 0) << s.err;
   std::ifstream svg(dir / "f.svg");
@@ -434,7 +434,7 @@ TEST(FitMotionCli, RealBreathingTraceWritesJsonCsvAndPlots) {
 
 TEST(FitMotionCli, BadInputGetsClearMessages) {
   test::TempDir dir;
-  Run r = run_mcscan("fit-motion --trace " + (dir / "missing.csv").string(), dir);
+  CliRun r = run_mcscan("fit-motion --trace " + (dir / "missing.csv").string(), dir);
   EXPECT_EQ(r.code, 1);
   EXPECT_THAT(r.err, ::testing::HasSubstr("missing.csv"));
   r = run_mcscan("fit-motion --trace x.csv --n 9", dir);
