@@ -109,21 +109,21 @@ Scene::Scene(const SceneOptions& options) : options_(options) {
     material_.specular = 0.55;
     material_.shininess = 60.0;
     material_.ambient = 0.06;
-    tex_base_ = 0.52; tex_contrast_ = 0.16;
+    tex_base_ = 0.50; tex_contrast_ = 0.28;
   } else if (variant == 1) {  // kidney phantom 1: elongated, hilum indent on one long side
     dome_height_mm_ = 12.0; dome_ax_mm_ = 30.0; dome_ay_mm_ = 22.0; dome_rot_rad_ = 0.0;
     indent_x_ = 2; indent_y_ = 21; indent_s_ = 7; indent_depth_ = 4.0;
     material_.tint_bgr = {0.66, 0.70, 0.96};
     material_.specular = 0.03;
     material_.shininess = 12.0;
-    tex_base_ = 0.66; tex_contrast_ = 0.30;
+    tex_base_ = 0.64; tex_contrast_ = 0.42;
   } else {  // kidney phantom 2: shorter and rounder, taller, indent on the other side
     dome_height_mm_ = 14.0; dome_ax_mm_ = 27.0; dome_ay_mm_ = 24.0; dome_rot_rad_ = -0.2;
     indent_x_ = -4; indent_y_ = -22; indent_s_ = 8; indent_depth_ = 3.0;
     material_.tint_bgr = {0.60, 0.72, 0.93};
     material_.specular = 0.03;
     material_.shininess = 12.0;
-    tex_base_ = 0.62; tex_contrast_ = 0.32;
+    tex_base_ = 0.60; tex_contrast_ = 0.45;
   }
   tray_height_mm_ = -dome_height_mm_;
   for (int i = 0; i < 4; ++i) {
@@ -361,17 +361,18 @@ double Scene::albedo(double x, double y) const {
   double tissue = 0.0;
   if (w_tissue > 0.0) {
     if (options_.kind == SceneKind::ExVivo) {
-      // Liver: dark, low-contrast mottling plus faint lobules (~1.5 mm cells).
-      const double mott = fbm(x, y, 10.0, 4, 0.55);
+      // Liver: dark, lower-contrast mottling plus lobules (~1.5 mm cells) and fine grain.
+      const double mott = fbm(x, y, 10.0, 3, 0.55);
       const double lob = noise(x / 1.6, y / 1.6, 11);
-      const double fine = fbm(x, y, 2.0, 2, 0.5);
-      tissue = tex_base_ + tex_contrast_ * (0.9 * mott + 0.35 * std::abs(lob) + 0.4 * fine);
+      const double fine = fbm(x, y, 1.2, 2, 0.5);
+      tissue = tex_base_ + tex_contrast_ * (0.8 * mott + 0.9 * (std::abs(lob) - 0.2) + 0.6 * fine);
     } else {
-      // PVA phantom: moderate blotchy texture with small dark speckles.
-      const double blotch = fbm(x, y, 12.0, 5, 0.6);
-      const double fine = fbm(x, y, 1.6, 2, 0.6);
-      const double speck = noise(x / 0.9, y / 0.9, 21);
-      tissue = tex_base_ + tex_contrast_ * (1.1 * blotch + 0.5 * fine) - 0.12 * smoothstep(0.35, 0.6, speck);
+      // PVA phantom: blotchy texture at several scales with small dark speckles.
+      const double blotch = fbm(x, y, 12.0, 3, 0.6);
+      const double mid = fbm(x, y, 3.0, 2, 0.6);
+      const double fine = fbm(x, y, 1.0, 2, 0.6);
+      const double speck = noise(x / 0.8, y / 0.8, 21);
+      tissue = tex_base_ + tex_contrast_ * (0.9 * blotch + 0.8 * mid + 0.6 * fine) - 0.15 * smoothstep(0.3, 0.55, speck);
     }
   }
   double tray = 0.0;

@@ -1,0 +1,439 @@
+// io: stereo calibration files (ours and OpenCV's real samples), the recording writer and loader
+// (simulated recordings, user recordings), and the errors on bad input.
+#include <filesystem>
+#include <fstream>
+#include <opencv2/calib3d.hpp>
+#include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgproc.hpp>
+#include <opencv2/videoio.hpp>
+#include <sstream>
+
+#include "mcscan/core/error.h"
+#include "mcscan/io/calibration.h"
+#include "mcscan/io/recording.h"
+#include "mcscan/io/recording_writer.h"
+#include "mcscan_test.h"
+
+namespace fs = std::filesystem;
+
+namespace mcscan::io {
+namespace {
+
+using ::testing::HasSubstr;
+
+const fs::path kOpenCvData = "/usr/share/doc/opencv-doc/examples/data";
+
+std::string slurp(const fs::path& p) {
+  std::ifstream f(p, std::ios::binary);
+  std::ostringstream s;
+  s << f.rdbuf();
+  return s.str();
+}
+void spit(const fs::path& p, const std::string& text) {
+  std::ofstream f(p, std::ios::binary | std::ios::trunc);
+  f << text;
+}
+
+// Expects `fn` to throw FileError whose message contains every one of `parts`.
+template <typename Fn>
+void expect_file_error(Fn fn, std::initializer_list<std::string> parts) {
+  try {
+    fn();
+    ADD_FAILURE() << "no FileError thrown";
+  } catch (const FileError& e) {
+    for (const auto& p : parts) EXPECT_THAT(e.what(), HasSubstr(p));
+  }
+}
+
+// A stereo calibration like an endoscope's (without the simulator: tests/io links only io).
+StereoCalibration make_calibration(cv::Size size = cv::Size(240, 192)) {
+  StereoCalibration c;
+  c.image_size = size;
+  const double f = 1.08 * size.width;
+  c.M1 = (cv::Mat_<double>(3, 3) << f, 0, 0.5 * size.width + 2, 0, f, 0.5 * size.height - 1, 0, 0, 1);
+  c.M2 = (cv::Mat_<double>(3, 3) << f * 1.002, 0, 0.5 * size.width - 3, 0, f * 1.002, 0.5 * size.height + 1, 0, 0, 1);
+  c.D1 = (cv::Mat_<double>(1, 5) << -0.1, 0.05, 1e-4, -2e-4, 0);
+  c.D2 = (cv::Mat_<double>(1, 5) << -0.09, 0.04, -1e-4, 1e-4, 0);
+  cv::Rodrigues(cv::Vec3d(0.002, -0.008, 0.001), c.R);
+  c.T = (cv::Mat_<double>(3, 1) << -5.0, 0.02, 0.03);
+  c.compute_rectification();
+  return c;
+}
+
+// Textured frames that differ per frame and eye.
+cv::Mat make_frame(cv::Size size, int i, int eye, bool grey = false) {
+  cv::Mat m(size, grey ? CV_8UC1 : CV_8UC3);
+  cv::RNG rng(static_cast<std::uint64_t>(1000 + 2 * i + eye));
+  rng.fill(m, cv::RNG::UNIFORM, 0, 256);
+  cv::GaussianBlur(m, m, cv::Size(5, 5), 1.2);
+  return m;
+}
+
+// A recording folder written by RecordingWriter with `frames` synthetic frames (240x192).
+void write_recording(const fs::path& dir, StreamFormat format, std::size_t frames, std::vector<cv::Mat>* L = nullptr,
+                     std::vector<cv::Mat>* R = nullptr) {
+  RecordingWriterOptions o;
+  o.dir = dir.string();
+  o.format = format;
+  o.source = "tests/io";
+  RecordingWriter w(o, make_calibration());
+  for (std::size_t i = 0; i < frames; ++i) {
+    const cv::Mat l = make_frame(cv::Size(240, 192), static_cast<int>(i), 0), r = make_frame(cv::Size(240, 192), static_cast<int>(i), 1);
+    if (L) L->push_back(l);
+    if (R) R->push_back(r);
+    w.write(l, r);
+  }
+  w.finish();
+}
+
+// ---------------------------------------------------------------- calibration
+
+TEST(Calibration, WriteReadRoundTripKeepsEveryKey) {
+  test::TempDir tmp;
+  const StereoCalibration c = make_calibration(cv::Size(720, 576));
+  write_stereo_calibration((tmp / "c.yaml").string(), c);
+  const std::string text = slurp(tmp / "c.yaml");
+  for (const char* key : {"M1:", "D1:", "M2:", "D2:", "R:", "T:", "image_width:", "image_height:", "R1:", "R2:", "P1:",
+                          "P2:", "Q:"})
+    EXPECT_THAT(text, HasSubstr(key));
+  for (const char* ext : {"c.yaml", "c.xml"}) {
+    write_stereo_calibration((tmp / ext).string(), c);
+    const StereoCalibration r = read_stereo_calibration((tmp / ext).string());
+    EXPECT_EQ(r.image_size, c.image_size);
+    for (auto [a, b] : {std::pair{&r.M1, &c.M1}, {&r.D1, &c.D1}, {&r.M2, &c.M2}, {&r.D2, &c.D2}, {&r.R, &c.R},
+                        {&r.T, &c.T}, {&r.R1, &c.R1}, {&r.P2, &c.P2}, {&r.Q, &c.Q}})
+      EXPECT_EQ(cv::norm(*a, *b, cv::NORM_INF), 0.0);
+  }
+}
+
+TEST(Calibration, ValidateNamesTheField) {
+  StereoCalibration c = make_calibration(cv::Size(720, 576));
+  auto expect_field = [](StereoCalibration x, const std::string& field) {
+    try {
+      x.validate();
+      ADD_FAILURE() << "no throw for " << field;
+    } catch (const InvalidArgument& e) {
+      EXPECT_EQ(e.field(), field);
+    }
+  };
+  StereoCalibration x = c;
+  x.T = cv::Mat::zeros(3, 1, CV_64F);
+  expect_field(x, "T");
+  x = c;
+  x.R = cv::Mat::eye(3, 3, CV_64F) * 2;
+  expect_field(x, "R");
+  x = c;
+  x.D2 = cv::Mat::zeros(1, 3, CV_64F);
+  expect_field(x, "D2");
+  x = c;
+  x.M1 = c.M1.clone();
+  x.M1.at<double>(0, 0) = std::nan("");
+  expect_field(x, "M1");
+  x = c;
+  x.image_size = cv::Size(0, 10);
+  expect_field(x, "image_size");
+}
+
+TEST(Calibration, MissingFileKeyAndSizeAreNamed) {
+  test::TempDir tmp;
+  expect_file_error([&] { read_stereo_calibration((tmp / "nope.yaml").string()); }, {"nope.yaml", "not found"});
+  spit(tmp / "garbage.yaml", "%YAML:1.0\nM1: [1, 2\n");
+  expect_file_error([&] { read_stereo_calibration((tmp / "garbage.yaml").string()); }, {"garbage.yaml"});
+  // Drop one key from a good file.
+  const StereoCalibration c = make_calibration(cv::Size(720, 576));
+  write_stereo_calibration((tmp / "c.yaml").string(), c);
+  cv::FileStorage fs((tmp / "no_m2.yaml").string(), cv::FileStorage::WRITE);
+  fs << "image_width" << 720 << "image_height" << 576 << "M1" << c.M1 << "D1" << c.D1 << "D2" << c.D2 << "R" << c.R
+     << "T" << c.T;
+  fs.release();
+  expect_file_error([&] { read_stereo_calibration((tmp / "no_m2.yaml").string()); }, {"no_m2.yaml", "'M2'"});
+  cv::FileStorage fs2((tmp / "no_size.yaml").string(), cv::FileStorage::WRITE);
+  fs2 << "M1" << c.M1 << "D1" << c.D1 << "M2" << c.M2 << "D2" << c.D2 << "R" << c.R << "T" << c.T;
+  fs2.release();
+  expect_file_error([&] { read_stereo_calibration((tmp / "no_size.yaml").string()); }, {"no_size.yaml", "image_width"});
+  EXPECT_EQ(read_stereo_calibration((tmp / "no_size.yaml").string(), cv::Size(720, 576)).image_size, cv::Size(720, 576));
+}
+
+// The real files of OpenCV's stereo_calib sample (Debian opencv-doc): stereo_calib.xml is the
+// sample's image list (input), intrinsics.yml is the intrinsics half of its output.
+TEST(Calibration, RealOpenCvSampleFiles) {
+  if (!fs::exists(kOpenCvData / "stereo_calib.xml")) GTEST_SKIP() << "opencv-doc not installed";
+  expect_file_error([&] { read_stereo_calibration((kOpenCvData / "stereo_calib.xml").string()); },
+                    {"stereo_calib.xml", "'M1'", "image list"});
+  expect_file_error([&] { read_stereo_calibration((kOpenCvData / "intrinsics.yml").string(), cv::Size(640, 480)); },
+                    {"intrinsics.yml", "'R'"});
+
+  // Calibrate the real chessboard pairs listed in the real stereo_calib.xml, keeping the real
+  // intrinsics.yml fixed, and write extrinsics.yml as the sample does (R T R1 R2 P1 P2 Q).
+  cv::FileStorage list((kOpenCvData / "stereo_calib.xml").string(), cv::FileStorage::READ);
+  std::vector<std::string> names;
+  list["imagelist"] >> names;
+  ASSERT_EQ(names.size() % 2, 0u);
+  const cv::Size board(9, 6);
+  std::vector<std::vector<cv::Point3f>> obj;
+  std::vector<std::vector<cv::Point2f>> c1, c2;
+  cv::Size size;
+  for (std::size_t i = 0; i + 1 < names.size(); i += 2) {
+    cv::Mat l = cv::imread((kOpenCvData / names[i]).string(), cv::IMREAD_GRAYSCALE);
+    cv::Mat r = cv::imread((kOpenCvData / names[i + 1]).string(), cv::IMREAD_GRAYSCALE);
+    ASSERT_FALSE(l.empty());
+    size = l.size();
+    std::vector<cv::Point2f> pl, pr;
+    if (!cv::findChessboardCorners(l, board, pl) || !cv::findChessboardCorners(r, board, pr)) continue;
+    const cv::TermCriteria crit(cv::TermCriteria::COUNT + cv::TermCriteria::EPS, 30, 0.01);
+    cv::cornerSubPix(l, pl, cv::Size(11, 11), cv::Size(-1, -1), crit);
+    cv::cornerSubPix(r, pr, cv::Size(11, 11), cv::Size(-1, -1), crit);
+    std::vector<cv::Point3f> o;
+    for (int y = 0; y < board.height; ++y)
+      for (int x = 0; x < board.width; ++x) o.emplace_back(25.0f * x, 25.0f * y, 0.0f);  // 25 mm squares
+    obj.push_back(o);
+    c1.push_back(pl);
+    c2.push_back(pr);
+  }
+  ASSERT_GE(obj.size(), 8u);
+  cv::FileStorage in((kOpenCvData / "intrinsics.yml").string(), cv::FileStorage::READ);
+  cv::Mat M1, D1, M2, D2, R, T, E, F, R1, R2, P1, P2, Q;
+  in["M1"] >> M1;
+  in["D1"] >> D1;
+  in["M2"] >> M2;
+  in["D2"] >> D2;
+  const double rms = cv::stereoCalibrate(obj, c1, c2, M1, D1, M2, D2, size, R, T, E, F, cv::CALIB_FIX_INTRINSIC);
+  // The shipped intrinsics.yml was not made from exactly these detections (fixed, it leaves
+  // ~1.8 px); a stereo fit that converged at all stays well below 3 px.
+  EXPECT_LT(rms, 3.0);
+  cv::stereoRectify(M1, D1, M2, D2, size, R, T, R1, R2, P1, P2, Q, cv::CALIB_ZERO_DISPARITY, 1, size);
+  test::TempDir tmp;
+  cv::FileStorage ex((tmp / "extrinsics.yml").string(), cv::FileStorage::WRITE);
+  ex << "R" << R << "T" << T << "R1" << R1 << "R2" << R2 << "P1" << P1 << "P2" << P2 << "Q" << Q;
+  ex.release();
+
+  // The pair reads as one calibration; the image size comes from the first frame.
+  const cv::Size first = cv::imread((kOpenCvData / "left01.jpg").string()).size();
+  const StereoCalibration c = read_stereo_calibration(
+      {(kOpenCvData / "intrinsics.yml").string(), (tmp / "extrinsics.yml").string()}, first);
+  EXPECT_EQ(c.image_size, cv::Size(640, 480));
+  EXPECT_NEAR(c.M1.at<double>(0, 0), 534.80326845051309, 1e-9);
+  EXPECT_NEAR(c.D2.at<double>(0, 0), -0.16916358306948096, 1e-12);
+  EXPECT_TRUE(c.has_rectification());
+  // The sample's cameras sit side by side, a few squares apart.
+  EXPECT_GT(c.baseline_mm(), 25.0);
+  EXPECT_LT(c.baseline_mm(), 250.0);
+  EXPECT_GT(std::abs(c.T.at<double>(0)), 0.9 * c.baseline_mm());
+}
+
+// ---------------------------------------------------------------- recordings
+
+TEST(Recording, WriterLoaderRoundTripIsBitExactAndDeterministic) {
+  for (StreamFormat format : {StreamFormat::Video, StreamFormat::Png}) {
+    test::TempDir a, b;
+    std::vector<cv::Mat> L, R;
+    write_recording(a.path(), format, 6, &L, &R);
+    write_recording(b.path(), format, 6);
+    auto rec = open_recording(a.path().string());
+    ASSERT_EQ(rec->frame_count(), 6u);
+    EXPECT_DOUBLE_EQ(rec->fps(), 25.0);
+    EXPECT_EQ(rec->calibration().image_size, cv::Size(240, 192));
+    EXPECT_EQ(cv::norm(rec->calibration().Q, make_calibration().Q, cv::NORM_INF), 0.0);
+    EXPECT_EQ(rec->source(), a.path().string());
+    for (std::size_t i : {0, 1, 2, 3, 4, 5, 2, 0, 5}) {  // sequential, then random access
+      cv::Mat l, r;
+      rec->read(i, l, r);
+      EXPECT_EQ(cv::norm(l, L[i], cv::NORM_INF), 0.0) << to_string(format) << " frame " << i;
+      EXPECT_EQ(cv::norm(r, R[i], cv::NORM_INF), 0.0) << to_string(format) << " frame " << i;
+    }
+    cv::Mat l, r;
+    EXPECT_THROW(rec->read(6, l, r), FileError);
+    // Byte-identical files for identical frames.
+    std::size_t files = 0;
+    for (const auto& e : fs::recursive_directory_iterator(a.path())) {
+      if (!e.is_regular_file()) continue;
+      const fs::path rel = fs::relative(e.path(), a.path());
+      EXPECT_EQ(slurp(e.path()), slurp(b.path() / rel)) << rel << " differs";
+      ++files;
+    }
+    EXPECT_EQ(files, format == StreamFormat::Video ? 4u : 14u);
+  }
+}
+
+TEST(Recording, GreyStreamsRoundTrip) {
+  for (StreamFormat format : {StreamFormat::Video, StreamFormat::Png}) {
+    test::TempDir tmp;
+    RecordingWriterOptions o;
+    o.dir = tmp.path().string();
+    o.format = format;
+    o.grey = true;
+    std::vector<cv::Mat> L;
+    {
+      RecordingWriter w(o, make_calibration());
+      for (int i = 0; i < 3; ++i) {
+        L.push_back(make_frame(cv::Size(240, 192), i, 0, true));
+        w.write(L.back(), make_frame(cv::Size(240, 192), i, 1, true));
+      }
+      EXPECT_THROW(w.write(make_frame(cv::Size(240, 192), 0, 0), L[0]), InvalidArgument);
+      w.finish();
+    }
+    auto rec = open_recording(tmp.path().string());
+    for (std::size_t i = 0; i < 3; ++i) {
+      cv::Mat l, r;
+      rec->read(i, l, r);
+      ASSERT_EQ(l.type(), CV_8UC1);
+      EXPECT_EQ(cv::norm(l, L[i], cv::NORM_INF), 0.0);
+    }
+  }
+}
+
+TEST(Recording, LoaderErrorsNameFileAndField) {
+  test::TempDir tmp;
+  write_recording(tmp.path(), StreamFormat::Png, 4);
+  const std::string manifest = slurp(tmp / "recording.yaml");
+  expect_file_error([&] { open_recording((tmp / "missing").string()); }, {"missing", "not found"});
+  {
+    test::TempDir empty;
+    expect_file_error([&] { open_recording(empty.path().string()); }, {"recording.yaml"});
+  }
+  // Missing key.
+  std::string m = manifest;
+  m.replace(m.find("calibration: calibration.yaml"), 29, "");
+  spit(tmp / "recording.yaml", m);
+  expect_file_error([&] { open_recording(tmp.path().string()); }, {"recording.yaml", "'calibration'"});
+  m = manifest;
+  m.replace(m.find("right: right/%06d.png"), 21, "");
+  spit(tmp / "recording.yaml", m);
+  expect_file_error([&] { open_recording(tmp.path().string()); }, {"recording.yaml", "'right'"});
+  // Missing calibration file.
+  m = manifest;
+  m.replace(m.find("calibration: calibration.yaml"), 29, "calibration: nope.yaml");
+  spit(tmp / "recording.yaml", m);
+  expect_file_error([&] { open_recording(tmp.path().string()); }, {"nope.yaml", "'calibration'"});
+  spit(tmp / "recording.yaml", manifest);
+  // Missing key in the calibration.
+  const std::string calib = slurp(tmp / "calibration.yaml");
+  std::string c = calib;
+  c.replace(c.find("D2:"), 3, "XX:");
+  spit(tmp / "calibration.yaml", c);
+  expect_file_error([&] { open_recording(tmp.path().string()); }, {"calibration.yaml", "'D2'"});
+  // Calibration image size differs from the frames.
+  c = calib;
+  c.replace(c.find("image_width: 240"), 16, "image_width: 320");
+  spit(tmp / "calibration.yaml", c);
+  expect_file_error([&] { open_recording(tmp.path().string()); }, {"calibration.yaml", "image_width", "320x192", "240x192"});
+  spit(tmp / "calibration.yaml", calib);
+  // Unequal frame counts.
+  fs::rename(tmp / "right" / "000003.png", tmp / "moved.png");
+  expect_file_error([&] { open_recording(tmp.path().string()); }, {"recording.yaml", "4 frames", "3"});
+  fs::rename(tmp / "moved.png", tmp / "right" / "000003.png");
+  // frame_count disagrees with the streams.
+  m = manifest;
+  m.replace(m.find("frame_count: 4"), 14, "frame_count: 5");
+  spit(tmp / "recording.yaml", m);
+  expect_file_error([&] { open_recording(tmp.path().string()); }, {"recording.yaml", "'frame_count'", "5"});
+  // ... unless the recording says it is incomplete (an aborted run): the prefix is readable.
+  m = manifest;
+  m.replace(m.find("frame_count: 4"), 14, "frame_count: 2");
+  m.replace(m.find("complete: true"), 14, "complete: false");
+  spit(tmp / "recording.yaml", m);
+  EXPECT_EQ(open_recording(tmp.path().string())->frame_count(), 2u);
+  // A frame of another size.
+  spit(tmp / "recording.yaml", manifest);
+  cv::imwrite((tmp / "left" / "000002.png").string(), cv::Mat(100, 100, CV_8UC3, cv::Scalar::all(0)));
+  auto rec = open_recording(tmp.path().string());
+  cv::Mat l, r;
+  rec->read(1, l, r);
+  expect_file_error([&] { rec->read(2, l, r); }, {"left", "frame 2", "100x100", "240x192"});
+  // Not YAML.
+  spit(tmp / "recording.yaml", "left: [unclosed\n");
+  expect_file_error([&] { open_recording(tmp.path().string()); }, {"recording.yaml"});
+}
+
+TEST(Recording, UserRecordingsTwoFoldersTwoVideosSideBySide) {
+  test::TempDir ours;
+  std::vector<cv::Mat> L, R;
+  write_recording(ours.path(), StreamFormat::Png, 5, &L, &R);
+  auto ref = open_recording(ours.path().string());
+  test::TempDir user;
+  // The user's calibration in OpenCV's split form (intrinsics + extrinsics), no image size.
+  const StereoCalibration& c = ref->calibration();
+  {
+    cv::FileStorage in((user / "intrinsics.yml").string(), cv::FileStorage::WRITE);
+    in << "M1" << c.M1 << "D1" << c.D1 << "M2" << c.M2 << "D2" << c.D2;
+    cv::FileStorage ex((user / "extrinsics.xml").string(), cv::FileStorage::WRITE);
+    ex << "R" << c.R << "T" << c.T;
+  }
+  // Two image folders with their own names.
+  fs::create_directories(user / "cam_l");
+  fs::create_directories(user / "cam_r");
+  for (std::size_t i = 0; i < 5; ++i) {
+    cv::imwrite((user / "cam_l" / ("img_" + std::to_string(10 + i) + ".png")).string(), L[i]);
+    cv::imwrite((user / "cam_r" / ("img_" + std::to_string(10 + i) + ".png")).string(), R[i]);
+  }
+  spit(user / "folders.yaml", "fps: 25\ncalibration: [intrinsics.yml, extrinsics.xml]\nleft: cam_l\nright: cam_r\n");
+  // Two videos.
+  auto write_video = [&](const fs::path& p, const std::vector<cv::Mat>& frames) {
+    cv::VideoWriter w(p.string(), cv::CAP_FFMPEG, cv::VideoWriter::fourcc('F', 'F', 'V', '1'), 25.0, frames[0].size());
+    ASSERT_TRUE(w.isOpened());
+    for (const auto& f : frames) w.write(f);
+  };
+  write_video(user / "l.avi", L);
+  write_video(user / "r.avi", R);
+  spit(user / "videos.yaml", "calibration: [intrinsics.yml, extrinsics.xml]\nleft: l.avi\nright: r.avi\n");
+  // One side-by-side video.
+  std::vector<cv::Mat> sbs;
+  for (std::size_t i = 0; i < 5; ++i) {
+    cv::Mat both;
+    cv::hconcat(L[i], R[i], both);
+    sbs.push_back(both);
+  }
+  write_video(user / "sbs.avi", sbs);
+  spit(user / "sbs.yaml", "calibration: [intrinsics.yml, extrinsics.xml]\nside_by_side: sbs.avi\n");
+
+  for (const char* spec : {"folders.yaml", "videos.yaml", "sbs.yaml"}) {
+    auto rec = open_recording((user / spec).string());
+    ASSERT_EQ(rec->frame_count(), 5u) << spec;
+    EXPECT_DOUBLE_EQ(rec->fps(), 25.0) << spec;
+    EXPECT_EQ(rec->calibration().image_size, cv::Size(240, 192)) << spec;
+    EXPECT_FALSE(rec->ground_truth_path().has_value());
+    for (std::size_t i = 0; i < 5; ++i) {
+      cv::Mat l, r;
+      rec->read(i, l, r);
+      EXPECT_EQ(cv::norm(l, L[i], cv::NORM_INF), 0.0) << spec << " frame " << i;
+      EXPECT_EQ(cv::norm(r, R[i], cv::NORM_INF), 0.0) << spec << " frame " << i;
+    }
+  }
+  // Bad user specs.
+  spit(user / "both.yaml", "calibration: intrinsics.yml\nleft: l.avi\nright: r.avi\nside_by_side: sbs.avi\n");
+  expect_file_error([&] { open_recording((user / "both.yaml").string()); }, {"both.yaml", "side_by_side"});
+  write_video(user / "short.avi", std::vector<cv::Mat>(R.begin(), R.begin() + 3));
+  spit(user / "short.yaml", "calibration: [intrinsics.yml, extrinsics.xml]\nleft: l.avi\nright: short.avi\n");
+  expect_file_error([&] { open_recording((user / "short.yaml").string()); }, {"short.yaml", "5 frames", "3", "short.avi"});
+  spit(user / "nofps.yaml", "calibration: [intrinsics.yml, extrinsics.xml]\nleft: cam_l\nright: cam_r\n");
+  expect_file_error([&] { open_recording((user / "nofps.yaml").string()); }, {"nofps.yaml", "'fps'"});
+  spit(user / "only_intr.yaml", "fps: 25\ncalibration: intrinsics.yml\nleft: cam_l\nright: cam_r\n");
+  expect_file_error([&] { open_recording((user / "only_intr.yaml").string()); }, {"intrinsics.yml", "'R'"});
+}
+
+TEST(RecordingWriter, RejectsWrongFramesAndKeepsAReadablePrefix) {
+  test::TempDir tmp;
+  const StereoCalibration c = make_calibration(cv::Size(720, 576));
+  RecordingWriterOptions o;
+  o.dir = tmp.path().string();
+  o.format = StreamFormat::Png;
+  o.manifest_every = 2;
+  cv::Mat f(576, 720, CV_8UC3, cv::Scalar(10, 20, 30));
+  {
+    RecordingWriter w(o, c);
+    EXPECT_THROW(w.write(cv::Mat(100, 100, CV_8UC3), f), InvalidArgument);
+    EXPECT_THROW(w.write(f, cv::Mat(576, 720, CV_8UC1)), InvalidArgument);
+    for (int i = 0; i < 3; ++i) w.write(f, f);
+    // destroyed without finish(): like an aborted run
+  }
+  const std::string m = slurp(tmp / "recording.yaml");
+  EXPECT_THAT(m, HasSubstr("complete: false"));
+  auto rec = open_recording(tmp.path().string());
+  EXPECT_EQ(rec->frame_count(), 3u);
+  EXPECT_THROW(parse_stream_format("mp4"), InvalidArgument);
+  o.fps = -1;
+  EXPECT_THROW((RecordingWriter{o, c}), InvalidArgument);
+}
+
+}  // namespace
+}  // namespace mcscan::io
