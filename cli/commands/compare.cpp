@@ -1,4 +1,6 @@
 // mcscan compare: a reconstructed tumour mesh against the CT ground truth (paper Table 2).
+#include "mcscan/reconstruction/compare.h"
+
 #include <spdlog/spdlog.h>
 
 #include <fstream>
@@ -6,7 +8,6 @@
 
 #include "../command.h"
 #include "mcscan/core/error.h"
-#include "mcscan/reconstruction/compare.h"
 
 namespace mcscan::cli {
 
@@ -25,39 +26,40 @@ void setup_compare(CLI::App& app, RunFn& run) {
   app.add_option("--sample-spacing", o->sample_mm, "Surface sampling for distances, mm (0: automatic)");
   app.add_option("--json", o->json, "Write the metrics as JSON to this file");
   app.callback([o, &run] {
-  run = [o]() {
-    reconstruction::CompareOptions opt;
-    if (!o->ct_to_cam.empty()) opt.cam_from_ct = reconstruction::read_transform_file(o->ct_to_cam);
-    opt.ct_scale_to_mm = o->units == "m" ? 1000.0 : 1.0;
-    opt.mesh_scale_to_mm = o->mesh_units == "m" ? 1000.0 : 1.0;
-    opt.voxel_mm = o->voxel_mm;
-    opt.sample_spacing_mm = o->sample_mm;
-    const auto mesh = reconstruction::read_mesh(o->mesh);
-    const auto ct = reconstruction::read_mesh(o->ct);
-    const auto r = reconstruction::compare(mesh, ct, opt);
-    for (const auto& w : r.warnings) spdlog::warn("{}", w);
-    auto num = [](const std::optional<double>& v, const char* fmt_unit) {
-      return v ? fmt::format("{:.3f} {}", *v, fmt_unit) : std::string("n/a (not closed)");
+    run = [o]() {
+      reconstruction::CompareOptions opt;
+      if (!o->ct_to_cam.empty()) opt.cam_from_ct = reconstruction::read_transform_file(o->ct_to_cam);
+      opt.ct_scale_to_mm = o->units == "m" ? 1000.0 : 1.0;
+      opt.mesh_scale_to_mm = o->mesh_units == "m" ? 1000.0 : 1.0;
+      opt.voxel_mm = o->voxel_mm;
+      opt.sample_spacing_mm = o->sample_mm;
+      const auto mesh = reconstruction::read_mesh(o->mesh);
+      const auto ct = reconstruction::read_mesh(o->ct);
+      const auto r = reconstruction::compare(mesh, ct, opt);
+      for (const auto& w : r.warnings) spdlog::warn("{}", w);
+      auto num = [](const std::optional<double>& v, const char* fmt_unit) {
+        return v ? fmt::format("{:.3f} {}", *v, fmt_unit) : std::string("n/a (not closed)");
+      };
+      std::printf("closed:                   %s (CT %s)\n", r.closed ? "yes" : "no", r.ct_closed ? "yes" : "no");
+      std::printf("location error:           %.3f mm\n", r.location_error_mm);
+      std::printf("diameter error:           %s\n", num(r.diameter_error_mm, "mm").c_str());
+      std::printf("diameter (equiv. sphere): %s vs CT %s\n", num(r.diameter_mm, "mm").c_str(),
+                  num(r.ct_diameter_mm, "mm").c_str());
+      std::printf("principal extents:        %.2f %.2f %.2f mm vs CT %.2f %.2f %.2f mm\n", r.extents_mm[0],
+                  r.extents_mm[1], r.extents_mm[2], r.ct_extents_mm[0], r.ct_extents_mm[1], r.ct_extents_mm[2]);
+      std::printf("Hausdorff (symmetric):    %.3f mm\n", r.hausdorff_mm);
+      std::printf("mean surface distance:    %.3f mm\n", r.mean_surface_distance_mm);
+      std::printf("volume:                   %s vs CT %s\n", num(r.volume_mm3, "mm^3").c_str(),
+                  num(r.ct_volume_mm3, "mm^3").c_str());
+      std::printf("Dice:                     %s\n",
+                  r.dice ? fmt::format("{:.4f}", *r.dice).c_str() : "n/a (not closed)");
+      if (!o->json.empty()) {
+        std::ofstream out(o->json);
+        if (!out) throw FileError(o->json, "cannot write");
+        out << reconstruction::to_json(r) << "\n";
+      }
+      return 0;
     };
-    std::printf("closed:                   %s (CT %s)\n", r.closed ? "yes" : "no", r.ct_closed ? "yes" : "no");
-    std::printf("location error:           %.3f mm\n", r.location_error_mm);
-    std::printf("diameter error:           %s\n", num(r.diameter_error_mm, "mm").c_str());
-    std::printf("diameter (equiv. sphere): %s vs CT %s\n", num(r.diameter_mm, "mm").c_str(),
-                num(r.ct_diameter_mm, "mm").c_str());
-    std::printf("principal extents:        %.2f %.2f %.2f mm vs CT %.2f %.2f %.2f mm\n", r.extents_mm[0],
-                r.extents_mm[1], r.extents_mm[2], r.ct_extents_mm[0], r.ct_extents_mm[1], r.ct_extents_mm[2]);
-    std::printf("Hausdorff (symmetric):    %.3f mm\n", r.hausdorff_mm);
-    std::printf("mean surface distance:    %.3f mm\n", r.mean_surface_distance_mm);
-    std::printf("volume:                   %s vs CT %s\n", num(r.volume_mm3, "mm^3").c_str(),
-                num(r.ct_volume_mm3, "mm^3").c_str());
-    std::printf("Dice:                     %s\n", r.dice ? fmt::format("{:.4f}", *r.dice).c_str() : "n/a (not closed)");
-    if (!o->json.empty()) {
-      std::ofstream out(o->json);
-      if (!out) throw FileError(o->json, "cannot write");
-      out << reconstruction::to_json(r) << "\n";
-    }
-    return 0;
-  };
   });
 }
 

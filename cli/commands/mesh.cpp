@@ -14,7 +14,7 @@ namespace mcscan::cli {
 void setup_mesh(CLI::App& app, RunFn& run) {
   struct Opts {
     std::string sequence, contours, probe, out, json, poses, method = "loft", transform = "MarkerToCamera",
-                match = "auto", reference;
+                                                             match = "auto", reference;
     int points = 64;
     double alpha = 0.0, offset = 0.0, max_gap_s = 0.02;
   };
@@ -40,51 +40,52 @@ void setup_mesh(CLI::App& app, RunFn& run) {
   app.add_option("--out", o->out, "Mesh file: .stl, .obj, .ply, .gltf or .glb (mm)")->required();
   app.add_option("--json", o->json, "Write a JSON summary (volume, diameter, centroid, extents, warnings)");
   app.callback([o, &run] {
-  run = [o]() {
-    const auto images = ultrasound::read_sequence(o->sequence);
-    const auto poses = o->poses.empty() ? images : ultrasound::read_sequence(o->poses);
-    const auto contours = reconstruction::read_contours_json(o->contours);
-    if (contours.width > 0 && (contours.width != images.width || contours.height != images.height))
-      throw InvalidArgument("--contours", fmt::format("drawn on {}x{} images, but {} is {}x{}", contours.width,
-                                                      contours.height, o->sequence, images.width, images.height));
-    reconstruction::ProbeGeometry probe;
-    if (!o->probe.empty()) {
-      probe = reconstruction::read_probe_yaml(o->probe);
-    } else {
-      spdlog::warn("no --probe: marker_from_transducer = identity, image at the marker origin, spacing {} x {} mm",
-                   images.spacing_mm.x(), images.spacing_mm.y());
-      probe.transducer_from_us_image =
-          geometry::TransducerFromUsImage(Eigen::Isometry3d::Identity(), images.spacing_mm.x(), images.spacing_mm.y());
-    }
-    reconstruction::PoseOptions popt;
-    popt.pose_transform = o->transform;
-    popt.max_time_gap_s = o->max_gap_s;
-    popt.reference_transform = o->reference;
-    const bool by_time = o->match == "timestamp" || (o->match == "auto" && !o->poses.empty());
-    popt.match = by_time ? reconstruction::PoseOptions::Match::timestamp : reconstruction::PoseOptions::Match::index;
-    const auto sweep = reconstruction::contours_to_camera(contours, images, poses, probe, popt);
-    reconstruction::LoftOptions lopt;
-    lopt.points_per_contour = o->points;
-    reconstruction::WrapOptions wopt;
-    wopt.alpha_mm = o->alpha;
-    wopt.offset_mm = o->offset;
-    const auto method = o->method == "wrap" ? reconstruction::MeshMethod::wrap : reconstruction::MeshMethod::loft;
-    const auto r = reconstruction::reconstruct_mesh(sweep, method, lopt, wopt);
-    for (const auto& w : r.warnings) spdlog::warn("{}", w);
-    reconstruction::write_mesh(o->out, r.mesh);
-    const auto& p = r.properties;
-    std::printf("%s: %zu slices, %zu triangles, %s, volume %.1f mm^3, diameter %.2f mm, extents %.1f x %.1f x %.1f mm, "
-                "centroid (%.2f, %.2f, %.2f) mm\n",
-                o->out.c_str(), sweep.slices.size(), p.triangles, p.closed ? "closed" : "NOT closed", p.volume_mm3,
-                p.equivalent_diameter_mm, p.extents_mm[0], p.extents_mm[1], p.extents_mm[2], p.centroid.x(),
-                p.centroid.y(), p.centroid.z());
-    if (!o->json.empty()) {
-      std::ofstream out(o->json);
-      if (!out) throw FileError(o->json, "cannot write");
-      out << reconstruction::to_json(r, sweep) << "\n";
-    }
-    return p.closed ? 0 : 1;
-  };
+    run = [o]() {
+      const auto images = ultrasound::read_sequence(o->sequence);
+      const auto poses = o->poses.empty() ? images : ultrasound::read_sequence(o->poses);
+      const auto contours = reconstruction::read_contours_json(o->contours);
+      if (contours.width > 0 && (contours.width != images.width || contours.height != images.height))
+        throw InvalidArgument("--contours", fmt::format("drawn on {}x{} images, but {} is {}x{}", contours.width,
+                                                        contours.height, o->sequence, images.width, images.height));
+      reconstruction::ProbeGeometry probe;
+      if (!o->probe.empty()) {
+        probe = reconstruction::read_probe_yaml(o->probe);
+      } else {
+        spdlog::warn("no --probe: marker_from_transducer = identity, image at the marker origin, spacing {} x {} mm",
+                     images.spacing_mm.x(), images.spacing_mm.y());
+        probe.transducer_from_us_image = geometry::TransducerFromUsImage(Eigen::Isometry3d::Identity(),
+                                                                         images.spacing_mm.x(), images.spacing_mm.y());
+      }
+      reconstruction::PoseOptions popt;
+      popt.pose_transform = o->transform;
+      popt.max_time_gap_s = o->max_gap_s;
+      popt.reference_transform = o->reference;
+      const bool by_time = o->match == "timestamp" || (o->match == "auto" && !o->poses.empty());
+      popt.match = by_time ? reconstruction::PoseOptions::Match::timestamp : reconstruction::PoseOptions::Match::index;
+      const auto sweep = reconstruction::contours_to_camera(contours, images, poses, probe, popt);
+      reconstruction::LoftOptions lopt;
+      lopt.points_per_contour = o->points;
+      reconstruction::WrapOptions wopt;
+      wopt.alpha_mm = o->alpha;
+      wopt.offset_mm = o->offset;
+      const auto method = o->method == "wrap" ? reconstruction::MeshMethod::wrap : reconstruction::MeshMethod::loft;
+      const auto r = reconstruction::reconstruct_mesh(sweep, method, lopt, wopt);
+      for (const auto& w : r.warnings) spdlog::warn("{}", w);
+      reconstruction::write_mesh(o->out, r.mesh);
+      const auto& p = r.properties;
+      std::printf(
+          "%s: %zu slices, %zu triangles, %s, volume %.1f mm^3, diameter %.2f mm, extents %.1f x %.1f x %.1f mm, "
+          "centroid (%.2f, %.2f, %.2f) mm\n",
+          o->out.c_str(), sweep.slices.size(), p.triangles, p.closed ? "closed" : "NOT closed", p.volume_mm3,
+          p.equivalent_diameter_mm, p.extents_mm[0], p.extents_mm[1], p.extents_mm[2], p.centroid.x(), p.centroid.y(),
+          p.centroid.z());
+      if (!o->json.empty()) {
+        std::ofstream out(o->json);
+        if (!out) throw FileError(o->json, "cannot write");
+        out << reconstruction::to_json(r, sweep) << "\n";
+      }
+      return p.closed ? 0 : 1;
+    };
   });
 }
 

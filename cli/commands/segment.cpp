@@ -33,41 +33,43 @@ void setup_segment(CLI::App& app, RunFn& run) {
   app.add_option("--out", o->out, "Contours JSON to write (docs/reconstruction.md)")->required();
   app.add_option("--overlay", o->overlay, "Image (.png/.jpg) with the contours drawn on the frames");
   app.callback([o, &run] {
-  run = [o]() {
-    const auto seq = ultrasound::read_sequence(o->sequence);
-    std::vector<cv::Mat> images;
-    for (const auto& f : seq.frames) images.push_back(f.image);
-    std::unique_ptr<reconstruction::Segmenter> seg;
-    const std::string method = o->method.at(0);
-    if (method == "auto") {
-      if (o->method.size() != 1) throw InvalidArgument("--method", "'auto' takes no folder");
-      reconstruction::AutoSegmentOptions opt;
-      if (!o->seed.empty()) opt.seed_px = Eigen::Vector2d(o->seed[0], o->seed[1]);
-      else spdlog::warn("no --seed: starting at the image centre");
-      opt.polarity = o->polarity == "bright" ? reconstruction::AutoSegmentOptions::Polarity::bright
-                     : o->polarity == "dark" ? reconstruction::AutoSegmentOptions::Polarity::dark
-                                             : reconstruction::AutoSegmentOptions::Polarity::automatic;
-      opt.median_px = o->median_px;
-      if (o->close_px >= 0) opt.close_px = o->close_px;
-      seg = std::make_unique<reconstruction::AutoSegmenter>(opt);
-    } else if (method == "masks") {
-      if (o->method.size() != 2) throw InvalidArgument("--method", "'masks' needs the folder: --method masks DIR");
-      seg = std::make_unique<reconstruction::MaskSegmenter>(o->method[1], o->label);
-    } else {
-      throw InvalidArgument("--method", "unknown method '" + method + "' (auto or masks DIR)");
-    }
-    ProgressBar bar("segment");
-    auto contours = reconstruction::segment_frames(images, *seg, bar.fn());
-    bar.finish();
-    contours.sequence = o->sequence;
-    for (const auto& f : contours.frames)
-      if (!f.found) spdlog::warn("frame {}: not found: {}", f.frame, f.message);
-    reconstruction::write_contours_json(o->out, contours);
-    if (!o->overlay.empty()) reconstruction::write_overlay(o->overlay, images, contours);
-    std::printf("%zu of %zu frames segmented (%s) -> %s\n", contours.found_count(), contours.frames.size(),
-                contours.method.c_str(), o->out.c_str());
-    return contours.found_count() > 0 ? 0 : 1;
-  };
+    run = [o]() {
+      const auto seq = ultrasound::read_sequence(o->sequence);
+      std::vector<cv::Mat> images;
+      for (const auto& f : seq.frames) images.push_back(f.image);
+      std::unique_ptr<reconstruction::Segmenter> seg;
+      const std::string method = o->method.at(0);
+      if (method == "auto") {
+        if (o->method.size() != 1) throw InvalidArgument("--method", "'auto' takes no folder");
+        reconstruction::AutoSegmentOptions opt;
+        if (!o->seed.empty())
+          opt.seed_px = Eigen::Vector2d(o->seed[0], o->seed[1]);
+        else
+          spdlog::warn("no --seed: starting at the image centre");
+        opt.polarity = o->polarity == "bright" ? reconstruction::AutoSegmentOptions::Polarity::bright
+                       : o->polarity == "dark" ? reconstruction::AutoSegmentOptions::Polarity::dark
+                                               : reconstruction::AutoSegmentOptions::Polarity::automatic;
+        opt.median_px = o->median_px;
+        if (o->close_px >= 0) opt.close_px = o->close_px;
+        seg = std::make_unique<reconstruction::AutoSegmenter>(opt);
+      } else if (method == "masks") {
+        if (o->method.size() != 2) throw InvalidArgument("--method", "'masks' needs the folder: --method masks DIR");
+        seg = std::make_unique<reconstruction::MaskSegmenter>(o->method[1], o->label);
+      } else {
+        throw InvalidArgument("--method", "unknown method '" + method + "' (auto or masks DIR)");
+      }
+      ProgressBar bar("segment");
+      auto contours = reconstruction::segment_frames(images, *seg, bar.fn());
+      bar.finish();
+      contours.sequence = o->sequence;
+      for (const auto& f : contours.frames)
+        if (!f.found) spdlog::warn("frame {}: not found: {}", f.frame, f.message);
+      reconstruction::write_contours_json(o->out, contours);
+      if (!o->overlay.empty()) reconstruction::write_overlay(o->overlay, images, contours);
+      std::printf("%zu of %zu frames segmented (%s) -> %s\n", contours.found_count(), contours.frames.size(),
+                  contours.method.c_str(), o->out.c_str());
+      return contours.found_count() > 0 ? 0 : 1;
+    };
   });
 }
 

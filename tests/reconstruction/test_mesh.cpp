@@ -72,6 +72,7 @@ TEST(Mesh, ExportedFormatsLoadBackWithTheSameVolume) {
     write_mesh((dir / name).string(), m);
     const Mesh back = read_mesh((dir / name).string());
     const MeshProperties p = analyse(back);
+    std::printf("round trip %s: volume error %.2e (relative)\n", name.c_str(), std::abs(p.volume_mm3 - v) / v);
     EXPECT_TRUE(p.closed);
     EXPECT_NEAR(p.volume_mm3, v, 1e-3 * v);
     EXPECT_NEAR((p.centroid - analyse(m).centroid).norm(), 0.0, 1e-3);

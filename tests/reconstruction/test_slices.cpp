@@ -75,6 +75,10 @@ TEST(Slices, ChainOfTransformsRecoversTheEllipsoid) {
   for (MeshMethod method : {MeshMethod::loft, MeshMethod::wrap}) {
     SCOPED_TRACE(method == MeshMethod::loft ? "loft" : "wrap");
     const MeshReport r = reconstruct_mesh(sweep, method);
+    std::printf("synthetic sweep %s: volume error %.2f%%, centroid error %.3f mm, diameter error %.3f mm\n",
+                method == MeshMethod::loft ? "loft" : "wrap", 100 * (r.properties.volume_mm3 - exact) / exact,
+                (r.properties.centroid - s.cam_from_e.translation()).norm(),
+                r.properties.equivalent_diameter_mm - std::cbrt(6 * exact / M_PI));
     EXPECT_TRUE(r.properties.closed);
     EXPECT_FALSE(r.properties.self_intersecting);
     EXPECT_NEAR(r.spacing.median_mm, 0.5, 1e-6);
