@@ -57,10 +57,19 @@ int grid_flags(const MarkerPattern& p) {
 bool find_grid(const cv::Mat& grey, const MarkerPattern& p, const cv::Ptr<cv::Feature2D>& det,
                std::vector<cv::Point2f>& out) {
   out.clear();
-  bool ok = cv::findCirclesGrid(grey, p.pattern_size(), out, grid_flags(p), det);
+  // Blobs are detected once; both grid finders then work on the same candidate centres (a null
+  // detector makes cv::findCirclesGrid take the points as input).
+  std::vector<cv::KeyPoint> keypoints;
+  det->detect(grey, keypoints);
+  if (static_cast<int>(keypoints.size()) < p.dot_count()) return false;
+  std::vector<cv::Point2f> candidates;
+  candidates.reserve(keypoints.size());
+  for (const auto& k : keypoints) candidates.push_back(k.pt);
+  const cv::Ptr<cv::FeatureDetector> none;
+  bool ok = cv::findCirclesGrid(candidates, p.pattern_size(), out, grid_flags(p), none);
   // The default grid finder misses some rotated, foreshortened asymmetric grids that the
   // clustering one finds (seen on the simulated probe marker): try it second.
-  if (!ok) ok = cv::findCirclesGrid(grey, p.pattern_size(), out, grid_flags(p) | cv::CALIB_CB_CLUSTERING, det);
+  if (!ok) ok = cv::findCirclesGrid(candidates, p.pattern_size(), out, grid_flags(p) | cv::CALIB_CB_CLUSTERING, none);
   return ok && static_cast<int>(out.size()) == p.dot_count();
 }
 
