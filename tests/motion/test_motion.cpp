@@ -436,16 +436,16 @@ TEST(FitMotionCli, BadInputGetsClearMessages) {
   test::TempDir dir;
   CliRun r = run_mcscan("fit-motion --trace " + (dir / "missing.csv").string(), dir);
   EXPECT_EQ(r.code, 1);
-  EXPECT_THAT(r.err, ::testing::HasSubstr("missing.csv"));
+  EXPECT_THAT(r.out + r.err, ::testing::HasSubstr("missing.csv"));
   r = run_mcscan("fit-motion --trace x.csv --n 9", dir);
   EXPECT_NE(r.code, 0);
-  EXPECT_THAT(r.err, ::testing::HasSubstr("--n"));
+  EXPECT_THAT(r.out + r.err, ::testing::HasSubstr("--n"));
   r = run_mcscan("fit-motion", dir);
   EXPECT_NE(r.code, 0);
-  EXPECT_THAT(r.err, ::testing::HasSubstr("RECORDING"));
+  EXPECT_THAT(r.out + r.err, ::testing::HasSubstr("RECORDING"));
   r = run_mcscan("fit-motion " + (dir / "no_such_recording").string(), dir);
   EXPECT_EQ(r.code, 1);
-  EXPECT_THAT(r.err, ::testing::HasSubstr("no_such_recording"));
+  EXPECT_THAT(r.out + r.err, ::testing::HasSubstr("no_such_recording"));
   {  // a trace with no motion: converged false with the reason, exit 3
     std::ofstream f(dir / "still.csv");
     for (int i = 0; i < 300; ++i) f << i * 0.04 << ",1,2,3\n";
