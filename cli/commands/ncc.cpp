@@ -56,14 +56,16 @@ struct Run {
 };
 
 Run run_one(const std::string& path, const std::string& label, const std::string& reference,
-            const std::optional<cv::Rect>& roi, const cv::Mat& mask) {
+            const std::optional<cv::Rect>& roi, const cv::Mat& mask,
+            const std::optional<motion::BreathingModel>& model) {
   Run r{path, label.empty() ? label_of(path) : label, {}};
   const ultrasound::Sequence seq = ultrasound::read_sequence(path);
   ultrasound::NccOptions opt;
   opt.roi = roi;
   opt.mask = mask;
+  opt.model = model;
   if (reference == "auto") {
-    if (ultrasound::exhale_frame(seq, std::nullopt)) {
+    if (ultrasound::exhale_frame(seq, model)) {
       opt.reference.kind = ultrasound::ReferenceSpec::Kind::Exhale;
     } else {
       spdlog::info("{}: no breathing model or ground truth for the exhale frame; reference = first frame", path);
@@ -90,7 +92,7 @@ void print_summary(const Run& r) {
 
 void setup_ncc(CLI::App& app, RunFn& run) {
   struct State {
-    std::string sequence, compare, reference = "auto", roi, mask, csv, plot, json, label, compare_label, title;
+    std::string sequence, compare, reference = "auto", roi, mask, csv, plot, json, label, compare_label, title, model;
   };
   auto st = std::make_shared<State>();
   app.add_option("sequence", st->sequence, "Ultrasound sequence (.mha / .igs.mha / .mhd)")->required()->check(CLI::ExistingFile);
@@ -98,6 +100,9 @@ void setup_ncc(CLI::App& app, RunFn& run) {
                  "Reference frame: an index, 'first', or 'exhale' (breathing model / ground truth in the file); "
                  "auto = exhale when the file has it, else first")
       ->capture_default_str();
+  app.add_option("--model", st->model,
+                 "Breathing model for --reference exhale: \"z0_mm b_mm tau_frames phi_rad n fps\" (Eq. (1); default: "
+                 "the file's BreathingModel header)");
   app.add_option("--roi", st->roi, "Region x,y,w,h (pixels) over which NCC is computed");
   app.add_option("--mask", st->mask, "Mask image (non-zero = used), the size of the frames")->check(CLI::ExistingFile);
   app.add_option("--compare", st->compare, "A second sequence (e.g. without compensation) scored the same way")
@@ -117,9 +122,11 @@ void setup_ncc(CLI::App& app, RunFn& run) {
         mask = cv::imread(st->mask, cv::IMREAD_GRAYSCALE);
         if (mask.empty()) throw FileError(st->mask, "cannot read the mask image");
       }
+      std::optional<motion::BreathingModel> model;
+      if (!st->model.empty()) model = ultrasound::parse_breathing_model(st->model, "--model");
       std::vector<Run> runs;
-      runs.push_back(run_one(st->sequence, st->label, st->reference, roi, mask));
-      if (!st->compare.empty()) runs.push_back(run_one(st->compare, st->compare_label, st->reference, roi, mask));
+      runs.push_back(run_one(st->sequence, st->label, st->reference, roi, mask, model));
+      if (!st->compare.empty()) runs.push_back(run_one(st->compare, st->compare_label, st->reference, roi, mask, model));
       for (const auto& r : runs) print_summary(r);
       if (runs.size() == 2)
         std::printf("gap: mean %.4f  p05 %.4f  (%s - %s)\n", runs[0].result.summary.mean - runs[1].result.summary.mean,
