@@ -38,6 +38,8 @@ void setup_evaluate(CLI::App& app, RunFn& run) {
       "  mcscan evaluate evaluation/paper.yaml --out /tmp/e --shard 0/2            # job array element 0 of 2\n"
       "  mcscan evaluate evaluation/paper.yaml --out /tmp/e                        # aggregate the shards, run what is missing\n"
       "Exit code 0 when every experiment succeeded, 1 when any failed or is missing (all outputs are still written).");
+  // `run` is set only when this subcommand is the one parsed (all commands share it).
+  app.callback([s, &run] {
   run = [s]() {
     if (!s->shard.empty()) std::tie(s->o.shard_index, s->o.shard_count) = pipeline::parse_shard(s->shard);
     s->o.run = !s->no_run;
@@ -67,6 +69,7 @@ void setup_evaluate(CLI::App& app, RunFn& run) {
     std::printf("per-experiment results and logs: %s/experiments/<id>/\n", s->o.out_dir.c_str());
     return summary.failed + summary.missing == 0 ? 0 : 1;
   };
+  });
 }
 
 }  // namespace mcscan::cli

@@ -16,7 +16,9 @@
 #include <filesystem>
 #include <fstream>
 #include <mutex>
+#include <regex>
 #include <sstream>
+#include <functional>
 #include <thread>
 
 #include "mcscan/core/error.h"
@@ -146,6 +148,8 @@ std::vector<Step> plan_steps(const Experiment& e, const std::string& work_dir) {
     case ExperimentKind::Session: {
       if (e.simulate) {
         std::vector<Flag> f = sim_flags(*e.simulate, work_dir);
+        // `live` runs its session to the end of the scan; it takes no --seconds.
+        f.erase(std::remove_if(f.begin(), f.end(), [](const Flag& x) { return x.name == "--seconds"; }), f.end());
         if (!e.compensation) f.push_back({"--no-compensation", "", true});
         f.push_back({"--out", (w / "session").string()});
         std::vector<std::string> extra = args_of(e, "live");
@@ -228,6 +232,9 @@ std::string last_error_line(const std::string& log) {
     if (line.find("error") != std::string::npos || line.find("Error") != std::string::npos) last_err = line;
   }
   std::string s = last_err.empty() ? last : last_err;
+  // Drop the log's time stamp ("[19:19:53.136] "): the message must not change between runs.
+  static const std::regex stamp(R"(^\[[0-9:.]+\] )");
+  s = std::regex_replace(s, stamp, "");
   if (s.size() > 300) s = s.substr(0, 300) + "...";
   return s;
 }
@@ -242,28 +249,25 @@ json read_json_file(const fs::path& p) {
   }
 }
 
-// First value under `key` anywhere in `j` (breadth first), or nullptr.
-const json* find_key(const json& j, const std::string& key) {
+// First value under `key` in the objects of `j` (breadth first; arrays are not entered) that
+// `accept` takes, or nullptr. The commands' JSON differ in nesting (e.g. ncc's "summary").
+const json* find_key(const json& j, const std::string& key,
+                     const std::function<bool(const json&)>& accept = [](const json&) { return true; }) {
   std::deque<const json*> q{&j};
   while (!q.empty()) {
     const json* n = q.front();
     q.pop_front();
     if (n->is_object()) {
-      if (auto it = n->find(key); it != n->end()) return &*it;
-      for (const auto& [k, v] : n->items()) q.push_back(&v);
+      if (auto it = n->find(key); it != n->end() && accept(*it)) return &*it;
+      for (const auto& [k, v] : n->items())
+        if (v.is_object()) q.push_back(&v);
     }
   }
   return nullptr;
 }
 
-void copy_number(const json& from, json& to, const std::string& key, const std::vector<std::string>& aliases = {}) {
-  std::vector<std::string> names{key};
-  names.insert(names.end(), aliases.begin(), aliases.end());
-  for (const auto& k : names)
-    if (const json* v = find_key(from, k); v && (v->is_number() || v->is_boolean())) {
-      to[key] = *v;
-      return;
-    }
+void copy_number(const json& from, json& to, const std::string& key) {
+  if (const json* v = find_key(from, key, [](const json& x) { return x.is_number() || x.is_boolean(); })) to[key] = *v;
 }
 
 // Numeric columns of a CSV (header + rows), at most `max_rows` rows kept evenly.
@@ -346,6 +350,20 @@ void truth_from_yaml(const fs::path& p, json& truth) {
   truth["source"] = p.string();
 }
 
+// The child's JSON without long per-frame arrays (those are in the CSV series).
+json pruned(const json& j) {
+  if (j.is_array()) {
+    if (j.size() > 64) return {{"omitted_array_of", j.size()}};
+    json a = json::array();
+    for (const auto& v : j) a.push_back(pruned(v));
+    return a;
+  }
+  if (!j.is_object()) return j;
+  json o = json::object();
+  for (const auto& [k, v] : j.items()) o[k] = pruned(v);
+  return o;
+}
+
 json extract(const Experiment& e, const fs::path& w) {
   json r;
   json metrics = json::object(), truth = json::object(), files = json::object();
@@ -355,13 +373,15 @@ json extract(const Experiment& e, const fs::path& w) {
       for (const char* k : {"tau_frames", "tau_s", "b_mm", "z0_mm", "phi_rad", "n", "rms_residual_mm", "explained_variance",
                             "inlier_ratio_mean", "frames", "converged"})
         copy_number(fit, metrics, k);
-      if (const json* m = find_key(fit, "message"); m && m->is_string()) metrics["message"] = *m;
+      copy_number(fit, metrics, "poor_fit");
+      copy_number(fit, metrics, "r_squared");
+      if (const json* m = find_key(fit, "message", [](const json& x) { return x.is_string(); })) metrics["message"] = *m;
       if (!metrics.contains("tau_frames") || !metrics.contains("b_mm"))
         throw FileError((w / "fit.json").string(), "has no tau_frames / b_mm");
       if (e.truth.tau_frames) truth["tau_frames"] = *e.truth.tau_frames;
       if (e.truth.b_mm) truth["b_mm"] = *e.truth.b_mm;
       if (!e.input_is_trace) truth_from_yaml(fs::path(e.simulate ? (w / "recording").string() : e.input) / "ground_truth.yaml", truth);
-      r["raw"] = fit;
+      r["raw"] = pruned(fit);
       r["series"] = read_csv_series(w / "trace.csv");
       break;
     }
@@ -369,7 +389,7 @@ json extract(const Experiment& e, const fs::path& w) {
       const json n = read_json_file(w / "ncc.json");
       for (const char* k : {"frames", "mean", "std", "min", "p05"}) copy_number(n, metrics, k);
       if (!metrics.contains("mean")) throw FileError((w / "ncc.json").string(), "has no NCC mean");
-      r["raw"] = n;
+      r["raw"] = pruned(n);
       r["series"] = read_csv_series(w / "ncc.csv");
       break;
     }
@@ -380,7 +400,7 @@ json extract(const Experiment& e, const fs::path& w) {
         copy_number(c, metrics, k);
       if (!metrics.contains("location_error_mm")) throw FileError((w / "compare.json").string(), "has no location_error_mm");
       if (fs::exists(w / "mesh.json")) r["mesh"] = read_json_file(w / "mesh.json");
-      r["raw"] = c;
+      r["raw"] = pruned(c);
       files["mesh"] = (w / "tumour.stl").string();
       files["ct_mesh"] = work_path(e.truth.ct_mesh, w.string());
       if (!e.truth.cam_from_ct.empty()) files["cam_from_ct"] = work_path(e.truth.cam_from_ct, w.string());
@@ -392,7 +412,7 @@ json extract(const Experiment& e, const fs::path& w) {
       for (const char* k : {"ncc_mean", "ncc_min", "location_error_mm", "diameter_error_mm", "latency_p50_ms", "latency_p99_ms",
                             "realtime_factor"})
         copy_number(m, metrics, k);
-      r["raw"] = m;
+      r["raw"] = pruned(m);
       files["session"] = dir.string();
       // Meshes the session wrote, for the 3D view: the tumour mesh and a CT / ground-truth mesh.
       std::error_code ec;
@@ -453,7 +473,9 @@ json run_experiment(const Experiment& e, const std::string& out_dir, const std::
     const ChildResult c = run_child(mcscan_exe, s.args, log, e.timeout_s);
     steps.push_back({{"name", s.name}, {"args", s.args}, {"exit_code", c.exit_code}, {"signal", c.signal},
                      {"timed_out", c.timed_out}, {"seconds", c.seconds}});
-    if (c.exit_code != 0) {
+    // fit-motion exits 3 when the fit did not converge: a result (converged: false), not a crash.
+    const bool accepted = c.exit_code == 0 || (s.name == "fit-motion" && c.exit_code == 3 && !c.timed_out);
+    if (!accepted) {
       std::string why;
       if (c.timed_out) why = "timed out after " + num(e.timeout_s) + " s";
       else if (c.signal) why = std::string("crashed (signal ") + std::to_string(c.signal) + " " + strsignal(c.signal) + ")";

@@ -130,7 +130,7 @@ void sort_by_profile(std::vector<T>& keys) {
   std::stable_sort(keys.begin(), keys.end(), [&](const T& a, const T& b) { return rank(a) < rank(b); });
 }
 
-std::string profile_name(const std::string& p) { return p == "-" ? "-" : "Profile " + p; }
+std::string profile_name(const std::string& p) { return p == "-" ? "" : "Profile " + p; }
 
 Table make_table1(const std::vector<json>& results) {
   Table t;
@@ -167,8 +167,9 @@ Table make_table1(const std::vector<json>& results) {
   sort_profiles(profiles.keys);
   t.header = {""};
   for (const auto& p : profiles.keys) {
-    t.header.push_back(profile_name(p) + " τ (frames)");
-    t.header.push_back(profile_name(p) + " b (mm)");
+    const std::string pn = profile_name(p).empty() ? "" : profile_name(p) + " ";
+    t.header.push_back(pn + "τ (frames)");
+    t.header.push_back(pn + "b (mm)");
   }
   t.header.push_back("trials used / run");
   std::string counts_note;
@@ -197,7 +198,7 @@ Table make_table1(const std::vector<json>& results) {
     t.rows.push_back(est);
     t.rows.push_back(gt);
   }
-  t.note = "τ in frames (25 Hz), b in mm; mean ± sample std over the trials of a profile (all axes).";
+  t.note = "τ in frames of the recording (25 Hz for the endoscope), b in mm; mean ± sample std over the trials of a profile (all axes).";
   if (!counts_note.empty()) t.note += "\n\n" + counts_note;
   return t;
 }
@@ -256,7 +257,7 @@ Table make_table2(const std::vector<json>& results, Table* csv_out) {
   csv_out->header = {"phantom", "profile", "trials", "used", "location_mean_mm", "location_std_mm", "diameter_mean_mm", "diameter_std_mm"};
   sort_by_profile(cols.keys);
   for (const auto& k : cols.keys) {
-    t.header.push_back(k.first + " " + profile_name(k.second));
+    t.header.push_back(k.first + (profile_name(k.second).empty() ? "" : " " + profile_name(k.second)));
     const Stat l = stat_of(acc[k].first), d = stat_of(acc[k].second);
     loc.push_back(pm(l, 2));
     dia.push_back(pm(d, 2));
@@ -294,7 +295,7 @@ Table make_ncc(const std::vector<json>& results, Table* csv_out) {
   }
   sort_profiles(profiles.keys);
   t.header = {""};
-  for (const auto& p : profiles.keys) t.header.push_back(profile_name(p));
+  for (const auto& p : profiles.keys) t.header.push_back(profile_name(p).empty() ? "NCC" : profile_name(p));
   csv_out->name = "ncc";
   csv_out->header = {"scene", "profile", "compensation", "trials", "used", "ncc_mean", "ncc_std", "ncc_min", "ncc_p05_mean"};
   for (const auto& sc : scenes.keys) {
