@@ -111,6 +111,39 @@ TEST(VisualServo, PerfectModelFollowsTheTissueExactly) {
   }
 }
 
+// The online phase update (§2.1) swaps the model during the scan: a drifted phase leaves a residual
+// error that disappears once the corrected model is set.
+TEST(VisualServo, SetModelAppliesTheOnlinePhaseUpdate) {
+  const CompensationModel truth = model(2);
+  CompensationModel drifted = truth;
+  drifted.model.phi_rad += 0.25;
+  VisualServo servo(servo_options(true), drifted);
+  const Isometry3d cam_from_base = base_from_cam().inverse();
+  const Isometry3d goal_ref = geometry::make_isometry(Eigen::Vector3d(M_PI, 0.1, 0.0), Eigen::Vector3d(2, 4, 95));
+  // The plan was made at frame 0 with the tissue at truth's x_0; the goal is carried by truth.
+  Isometry3d base_from_ee = base_from_cam() * goal_ref * ee_from_marker().inverse();
+  double worst_before = 0.0, worst_after = 0.0;
+  for (int t = 0; t < 400; ++t) {
+    if (t == 200) servo.set_model(truth.model);
+    ServoInput in;
+    in.base_from_ee = base_from_ee;
+    in.cam_from_marker = cam_from_base * base_from_ee * ee_from_marker();
+    // The camera sees the marker on the true tissue: the plan is carried by the true motion.
+    const Eigen::Vector3d x = truth.tissue_offset_in_cam(t) - truth.tissue_offset_in_cam(0);
+    in.cam_from_marker_goal = goal_ref;
+    in.t_frames = t;
+    const double err = geometry::translation_error_mm(in.cam_from_marker, Isometry3d(geometry::make_translation(x) * goal_ref));
+    if (t > 10 && t < 200) worst_before = std::max(worst_before, err);
+    if (t > 201) worst_after = std::max(worst_after, err);
+    base_from_ee = servo.compute(in).base_from_ee_goal;
+  }
+  EXPECT_GT(worst_before, 0.5);
+  EXPECT_LT(worst_after, 1e-9);
+  EXPECT_THROW(servo.set_model(motion::BreathingModel{0, 1, 0.5, 0, 3, 25}), InvalidArgument);  // tau <= 1
+  VisualServo no_comp(servo_options(false), std::nullopt);
+  EXPECT_THROW(no_comp.set_model(truth.model), InvalidArgument);
+}
+
 TEST(VisualServo, ScanTermConvergesWithGainAndIsClamped) {
   ServoOptions o = servo_options(false);
   o.gain = 0.5;
