@@ -112,6 +112,19 @@ TEST(Slices, FramesWithoutValidPoseAreSkippedWithWarnings) {
     EXPECT_EQ(e.field(), "pose_transform");
     EXPECT_NE(std::string(e.what()).find("MarkerToCamera"), std::string::npos) << e.what();
   }
+  // A probe held still: every slice the same: no volume, a clear error.
+  SyntheticSweep still = make_sweep(5);
+  for (auto& f : still.seq.frames) f.transforms = still.seq.frames[2].transforms;
+  for (auto& c : still.contours.frames) c.points_px = still.contours.frames[2].points_px;
+  const SweepSlices flat = contours_to_camera(still.contours, still.seq, still.seq, still.probe);
+  for (MeshMethod method : {MeshMethod::loft, MeshMethod::wrap}) {
+    try {
+      reconstruct_mesh(flat, method);
+      ADD_FAILURE() << "expected InvalidArgument";
+    } catch (const InvalidArgument& e) {
+      EXPECT_NE(std::string(e.what()).find("did not sweep"), std::string::npos) << e.what();
+    }
+  }
   s.contours.frames[2].frame = 99;
   EXPECT_THROW(contours_to_camera(s.contours, s.seq, s.seq, s.probe), InvalidArgument);
 }

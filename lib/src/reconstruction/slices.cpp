@@ -177,6 +177,16 @@ MeshReport reconstruct_mesh(const SweepSlices& sweep, MeshMethod method, const L
     throw InvalidArgument("slices", "a mesh needs at least 2 segmented frames with poses, got " +
                                         std::to_string(sweep.slices.size()));
   r.spacing = slice_spacing(sweep.slices);
+  {  // A probe that did not move gives coinciding slices: there is no volume to reconstruct.
+    Eigen::AlignedBox3d box;
+    for (const auto& c : sweep.slices)
+      for (const auto& p : c) box.extend(p);
+    const double size = box.diagonal().norm();
+    if (!(r.spacing.max_mm > 1e-3 * size))
+      throw InvalidArgument("slices", fmt::format("the {} slices lie in one plane (largest gap {:.2g} mm for a {:.3g} mm "
+                                                  "contour): the probe did not sweep across the tumour",
+                                                  sweep.slices.size(), r.spacing.max_mm, size));
+  }
   if (method == MeshMethod::loft) {
     r.mesh = loft(sweep.slices, loft_opt);
   } else {
