@@ -21,6 +21,7 @@ void setup_simulate_recording(CLI::App& app, RunFn& run) {
     int profile = 2;
     double seconds = 12.0, noise = 2.0, jitter = 0.0, amplitude_jitter = -1.0, deformation = 0.0;
     std::uint64_t seed = 1;
+    int threads = 2;
     bool overwrite = false;
   };
   auto st = std::make_shared<State>();
@@ -48,6 +49,9 @@ void setup_simulate_recording(CLI::App& app, RunFn& run) {
   app.add_option("--amplitude-jitter", st->amplitude_jitter,
                  "Cycle-to-cycle jitter of the amplitude (relative std; default: same as --jitter)");
   app.add_option("--deformation", st->deformation, "Peak non-rigid swelling at inhale (mm)")->capture_default_str();
+  app.add_option("--threads", st->threads, "Render threads: 1, or 2 (the eyes in parallel; same images)")
+      ->check(CLI::Range(1, 2))
+      ->capture_default_str();
   app.add_flag("--overwrite", st->overwrite, "Replace the recording files in a non-empty --out folder");
 
   app.callback([st, &run] {
@@ -67,6 +71,7 @@ void setup_simulate_recording(CLI::App& app, RunFn& run) {
       o.seconds = st->seconds;
       o.format = io::parse_stream_format(st->format);
       o.render.color = st->color == "bgr" ? sim::ColorMode::Bgr : sim::ColorMode::Grey;
+      o.render.threads = st->threads;
       o.out_dir = st->out;
       o.source = "mcscan simulate recording --scene " + o.scene.scene_name() + " --profile " +
                  std::to_string(st->profile) + " --axis " + st->axis + " --seconds " + std::to_string(st->seconds) +
@@ -89,8 +94,8 @@ void setup_simulate_recording(CLI::App& app, RunFn& run) {
       const sim::SimulatedRecordingResult r = sim::simulate_recording(o, bar.fn());
       bar.finish();
       const double fps = r.render_s > 0 ? static_cast<double>(r.frames) / r.render_s : 0.0;
-      spdlog::info("wrote {} stereo frames in {:.1f} s (rendering {:.1f} s, {:.1f} stereo frames/s on one thread)",
-                   r.frames, r.total_s, r.render_s, fps);
+      spdlog::info("wrote {} stereo frames in {:.1f} s (rendering {:.1f} s: {:.1f} stereo frames/s with {} thread{})",
+                   r.frames, r.total_s, r.render_s, fps, st->threads, st->threads > 1 ? "s" : "");
       spdlog::debug("rays: {} by Newton from the previous depth, {} fully marched ({} risky pixels)",
                     r.stats.newton_rays, r.stats.full_marches, r.stats.risky_pixels);
       std::printf("recording: %s\n", (fs::path(r.dir) / "recording.yaml").string().c_str());
