@@ -35,14 +35,25 @@ const flags = ['--headless', '--no-sandbox', '--disable-gpu', '--disable-quic', 
   '--disable-background-networking', '--disable-component-update', '--disable-sync',
   '--enable-unsafe-swiftshader', '--use-angle=swiftshader', '--window-size=1280,1000',
   `--user-data-dir=${profile}`, '--remote-debugging-port=0', 'about:blank'];
-const browser = spawn(chromium, flags, { stdio: ['ignore', 'ignore', 'pipe'] });
+// TMPDIR inside the profile: Chromium's own scratch folders go away with it.
+const browser = spawn(chromium, flags, { stdio: ['ignore', 'ignore', 'pipe'], env: { ...process.env, TMPDIR: profile } });
+let exited = false;
+browser.on('exit', () => { exited = true; });
 let stderrText = '';
 const result = { ok: false, errors: [], requests_blocked: [], ready: false, webgl: false };
+let finishing = false;
 const done = (code) => {
-  try { browser.kill('SIGKILL'); } catch { /* already gone */ }
-  try { rmSync(profile, { recursive: true, force: true }); } catch { /* best effort */ }
+  if (finishing) return;
+  finishing = true;
   console.log(JSON.stringify(result));
-  process.exit(code);
+  const cleanup = () => {
+    try { rmSync(profile, { recursive: true, force: true }); } catch { /* best effort */ }
+    process.exit(code);
+  };
+  if (exited) return cleanup();
+  browser.on('exit', cleanup);
+  setTimeout(cleanup, 3000);  // do not hang on a browser that will not die
+  try { browser.kill('SIGKILL'); } catch { cleanup(); }
 };
 const timer = setTimeout(() => { result.errors.push(`timeout after ${timeoutMs} ms`); done(1); }, timeoutMs);
 browser.on('error', (e) => { result.errors.push(`cannot start ${chromium}: ${e.message}`); done(2); });
@@ -53,7 +64,7 @@ const endpoint = await new Promise((res) => {
     const m = stderrText.match(/DevTools listening on (ws:\/\/\S+)/);
     if (m) res(m[1]);
   });
-  browser.on('exit', () => { result.errors.push('chromium exited early: ' + stderrText.slice(-500)); done(2); });
+  browser.on('exit', () => { if (!finishing) { result.errors.push('chromium exited early: ' + stderrText.slice(-500)); done(2); } });
 });
 
 const ws = new WebSocket(endpoint, { perMessageDeflate: false });
