@@ -457,3 +457,92 @@ TEST(FitMotionCli, BadInputGetsClearMessages) {
   EXPECT_FALSE(j["converged"].get<bool>());
   EXPECT_THAT(j["message"].get<std::string>(), ::testing::HasSubstr("no motion"));
 }
+
+#include "mcscan/io/recording_writer.h"
+
+namespace {
+// A breathing textured plane written as a recording folder (PNG streams), with its true model.
+struct PlaneRecording {
+  BreathingModel model;
+  Eigen::Vector3d dir = Eigen::Vector3d(0.3, -0.4, 0.866).normalized();
+};
+PlaneRecording write_plane_recording(const std::filesystem::path& dir, int frames, double tau) {
+  PlaneRecording pr;
+  pr.model = truth(tau, 2.0, 0.4);
+  const test::PlaneScene scene;
+  io::RecordingWriterOptions o;
+  o.dir = dir.string();
+  o.fps = 25;
+  o.format = io::StreamFormat::Png;
+  o.grey = true;
+  o.source = "test_motion plane scene";
+  io::RecordingWriter w(o, scene.calibration());
+  cv::Mat l, r;
+  for (int i = 0; i < frames; ++i) {
+    scene.render(pr.dir * (pr.model.at_frame(i) - pr.model.at_frame(0)), l, r);
+    w.write(l, r);
+  }
+  w.finish();
+  return pr;
+}
+}  // namespace
+
+TEST(FitMotionCli, RecordingOfABreathingPlaneRecoversTheModel) {
+  test::TempDir dir;
+  const auto rec = dir / "rec";
+  const PlaneRecording pr = write_plane_recording(rec, 100, 40.0);  // 2.5 cycles
+  const CliRun r = run_mcscan("fit-motion " + rec.string() + " --quiet --json " + (dir / "f.json").string() + " --csv " +
+                                  (dir / "f.csv").string() + " --roi-image " + (dir / "roi.png").string(),
+                              dir);
+  ASSERT_EQ(r.code, 0) << r.out << r.err;
+  EXPECT_THAT(r.out, ::testing::HasSubstr("chosen automatically"));
+  const auto j = read_json(dir / "f.json");
+  EXPECT_TRUE(j["converged"].get<bool>()) << j["message"];
+  EXPECT_NEAR(j["tau_frames"].get<double>(), 40.0, 0.2);
+  EXPECT_NEAR(j["b_mm"].get<double>(), 2.0, 0.05);
+  const Eigen::Vector3d d(j["direction_cam"][0].get<double>(), j["direction_cam"][1].get<double>(),
+                          j["direction_cam"][2].get<double>());
+  EXPECT_GT(d.dot(pr.dir), 0.999) << "direction and its sign (inhale = z0 - b)";
+  EXPECT_GT(j["inlier_ratio_mean"].get<double>(), 0.8);
+  EXPECT_EQ(j["frames"].get<int>(), 100);
+  EXPECT_EQ(j["roi"].size(), 4u);
+  EXPECT_FALSE(cv::imread((dir / "roi.png").string()).empty());
+
+  // Bad input on the same recording.
+  CliRun b = run_mcscan("fit-motion " + rec.string() + " --quiet --roi 700,500,100,100", dir);
+  EXPECT_EQ(b.code, 1);
+  EXPECT_THAT(b.out + b.err, ::testing::HasSubstr("outside"));
+  b = run_mcscan("fit-motion " + rec.string() + " --quiet --roi 1,2,3", dir);
+  EXPECT_NE(b.code, 0);
+  EXPECT_THAT(b.out + b.err, ::testing::HasSubstr("--roi"));
+  // Calibration without M1.
+  {
+    std::ifstream in(rec / "calibration.yaml");
+    std::string text((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+    const auto a = text.find("M1:"), e = text.find("D1:");
+    ASSERT_NE(a, std::string::npos);
+    ASSERT_NE(e, std::string::npos);
+    std::ofstream(rec / "calibration.yaml") << text.substr(0, a) + text.substr(e);
+  }
+  b = run_mcscan("fit-motion " + rec.string() + " --quiet", dir);
+  EXPECT_EQ(b.code, 1);
+  EXPECT_THAT(b.out + b.err, ::testing::HasSubstr("M1"));
+}
+
+TEST(FitMotionCli, RecordingWithLeftRightCountMismatchOrTooFewCycles) {
+  test::TempDir dir;
+  const auto rec = dir / "rec";
+  write_plane_recording(rec, 40, 40.0);  // one cycle only
+  CliRun r = run_mcscan("fit-motion " + rec.string() + " --quiet --json " + (dir / "f.json").string(), dir);
+  EXPECT_EQ(r.code, 3) << r.out << r.err;
+  EXPECT_THAT(read_json(dir / "f.json")["message"].get<std::string>(), ::testing::HasSubstr("cycles"));
+  // Drop one right frame: the streams disagree.
+  std::vector<std::filesystem::path> rights;
+  for (const auto& e : std::filesystem::directory_iterator(rec / "right")) rights.push_back(e.path());
+  ASSERT_FALSE(rights.empty());
+  std::sort(rights.begin(), rights.end());
+  std::filesystem::remove(rights.back());
+  r = run_mcscan("fit-motion " + rec.string() + " --quiet", dir);
+  EXPECT_EQ(r.code, 1);
+  EXPECT_THAT(r.out + r.err, ::testing::HasSubstr("right"));
+}
