@@ -243,7 +243,9 @@ Table make_table2(const std::vector<json>& results, Table* csv_out) {
   std::map<std::pair<std::string, std::string>, std::size_t> runs;
   Ordered<std::pair<std::string, std::string>> cols;
   for (const auto& r : results) {
-    if (r.value("kind", "") != "tumour") continue;
+    // Tumour experiments, and closed-loop sessions with compensation (the paper's Table 2 setup).
+    const std::string kind = r.value("kind", "");
+    if (kind != "tumour" && !(kind == "session" && group(r, "compensation", "with") == "with")) continue;
     const auto k = std::make_pair(scene_label(r), group(r, "profile", "-"));
     cols.add(k);
     ++runs[k];
@@ -267,7 +269,8 @@ Table make_table2(const std::vector<json>& results, Table* csv_out) {
   }
   if (!cols.keys.empty()) t.rows = {loc, dia, n};
   t.note = "Location error: distance between the centroids of the reconstructed and the CT tumour mesh; diameter error: "
-           "|equivalent-sphere diameter difference| (`mcscan compare`).";
+           "|equivalent-sphere diameter difference| (`mcscan compare`). From tumour experiments (segment, mesh, compare) "
+           "and closed-loop sessions with motion compensation (`mcscan live`).";
   return t;
 }
 
