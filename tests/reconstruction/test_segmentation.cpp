@@ -65,6 +65,15 @@ TEST(Segmentation, AutoReportsMissingInclusion) {
   const FrameContour c = seg.segment(plain, 0);
   EXPECT_FALSE(c.found);
   EXPECT_FALSE(c.message.empty());
+  // An uncoupled probe: an almost black frame of electronic noise.
+  cv::Mat dark(400, 500, CV_8U);
+  cv::randu(dark, 0, 3);
+  cv::Mat faint = cv::Mat::zeros(dark.size(), CV_8U);
+  cv::circle(faint, {250, 200}, 30, cv::Scalar(5), cv::FILLED);  // a faint blob: 5 grey levels
+  dark += faint;
+  const FrameContour d = AutoSegmenter(opt).segment(dark, 0);
+  EXPECT_FALSE(d.found);
+  EXPECT_NE(d.message.find("contrast"), std::string::npos) << d.message;
   opt.seed_px = Eigen::Vector2d(900, 10);
   AutoSegmenter outside(opt);
   EXPECT_THROW(outside.segment(plain, 0), InvalidArgument);

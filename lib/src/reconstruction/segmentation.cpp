@@ -88,6 +88,8 @@ void AutoSegmentOptions::validate() const {
   if (!(simplify_px >= 0)) throw InvalidArgument("simplify_px", "must be >= 0");
   if (!(max_growth >= 1.0)) throw InvalidArgument("max_growth", "must be >= 1");
   if (track_margin_px < 0 || track_margin_px > 200) throw InvalidArgument("track_margin_px", "must be in [0, 200]");
+  if (!(min_contrast >= 0)) throw InvalidArgument("min_contrast", "must be >= 0");
+  if (!(min_cnr >= 0)) throw InvalidArgument("min_cnr", "must be >= 0");
 }
 
 AutoSegmenter::AutoSegmenter(AutoSegmentOptions opt) : opt_(std::move(opt)) { opt_.validate(); }
@@ -178,6 +180,24 @@ FrameContour AutoSegmenter::segment(const cv::Mat& image, std::size_t frame) {
   if (area > opt_.max_area_fraction * double(gray.total())) {
     out.message = fmt::format("region of {:.0f} px leaks into the background ({})", area, where);
     return out;
+  }
+  {  // Contrast with the tissue around it: noise or an empty (uncoupled) frame has none.
+    cv::Mat ring;
+    cv::dilate(region_, ring, disk(8));
+    ring &= ~region_;
+    ring &= imaged;
+    cv::Scalar mi, si, mo, so;
+    cv::meanStdDev(f, mi, si, region_);
+    cv::meanStdDev(f, mo, so, ring);
+    const double contrast = std::abs(mi[0] - mo[0]);
+    const double cnr = contrast / std::max(1e-9, std::sqrt(0.5 * (si[0] * si[0] + so[0] * so[0])));
+    if (cv::countNonZero(ring) == 0 || contrast < opt_.min_contrast || cnr < opt_.min_cnr) {
+      out.message = fmt::format("region of {:.0f} px has too little contrast with its surroundings (mean {:.1f} vs "
+                                "{:.1f}, CNR {:.2f}; {})",
+                                area, mi[0], mo[0], cnr, where);
+      region_.setTo(0);
+      return out;
+    }
   }
   out.points_px = outer_contour(region_, opt_.simplify_px);
   try {

@@ -67,6 +67,8 @@ struct AutoSegmentOptions {
   double max_growth = 1.3;          // tracking: area above this x the previous one raises the threshold
   int track_margin_px = 12;         // tracking: the region stays within the previous one grown by this (0: off)
   double simplify_px = 0.75;        // Douglas-Peucker tolerance of the output polygon
+  double min_contrast = 12.0;       // |mean inside - mean of an 8 px ring| (filtered grey levels)
+  double min_cnr = 0.8;             // and contrast / pooled std: below either, not found
   void validate() const;
 };
 
