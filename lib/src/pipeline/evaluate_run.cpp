@@ -414,7 +414,13 @@ json extract(const Experiment& e, const fs::path& w) {
         copy_number(m, metrics, k);
       r["raw"] = pruned(m);
       files["session"] = dir.string();
-      // Meshes the session wrote, for the 3D view: the tumour mesh and a CT / ground-truth mesh.
+      // Meshes the session wrote, for the 3D view: the tumour mesh and a CT / ground-truth mesh
+      // (mcscan live: tumour.stl and ct_tumour.stl, both in the camera frame).
+      if (fs::exists(dir / "tumour.stl") && fs::exists(dir / "ct_tumour.stl")) {
+        files["mesh"] = (dir / "tumour.stl").string();
+        files["ct_mesh"] = (dir / "ct_tumour.stl").string();
+        break;
+      }
       std::error_code ec;
       for (const auto& d : fs::recursive_directory_iterator(dir, ec)) {
         const std::string name = d.path().filename().string();
