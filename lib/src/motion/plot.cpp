@@ -15,7 +15,7 @@ namespace mcscan::motion {
 namespace {
 struct Frame {
   double t0, t1, z0, z1;
-  int w = 1000, h = 420, left = 70, right = 20, top = 40, bottom = 50;
+  int w = 1000, h = 440, left = 70, right = 20, top = 64, bottom = 50;
   double x(double t) const { return left + (t - t0) / (t1 - t0) * (w - left - right); }
   double y(double z) const { return top + (z1 - z) / (z1 - z0) * (h - top - bottom); }
 };
@@ -75,8 +75,8 @@ void write_motion_plot(const std::string& path, const PlotData& d) {
       for (const auto& [t, z] : model) out << fmt::format("{:.1f},{:.1f} ", f.x(t), f.y(z));
       out << "'/>\n";
     }
-    out << fmt::format("<text x='{}' y='{}' fill='#1f77b4'>trace (PCA projection)</text>\n", f.left + 8, f.top + 16);
-    out << fmt::format("<text x='{}' y='{}' fill='#d62728'>{}</text>\n", f.left + 8, f.top + 32, legend);
+    out << fmt::format("<text x='{}' y='{}' fill='#1f77b4'>trace (PCA projection)</text>\n", f.left, 38);
+    out << fmt::format("<text x='{}' y='{}' fill='#d62728'>{}</text>\n", f.left, 55, legend);
     out << "</svg>\n";
     if (!out) throw FileError(path, "write failed");
     return;
@@ -98,8 +98,8 @@ void write_motion_plot(const std::string& path, const PlotData& d) {
   pts.clear();
   for (const auto& [t, z] : model) pts.push_back(P(t, z));
   if (!pts.empty()) cv::polylines(img, pts, false, cv::Scalar(40, 39, 214), 2, cv::LINE_AA);
-  cv::putText(img, "trace (PCA projection)", cv::Point(f.left + 8, f.top + 16), font, 0.45, cv::Scalar(180, 119, 31));
-  cv::putText(img, legend, cv::Point(f.left + 8, f.top + 34), font, 0.45, cv::Scalar(40, 39, 214));
+  cv::putText(img, "trace (PCA projection)", cv::Point(f.left, 38), font, 0.45, cv::Scalar(180, 119, 31));
+  cv::putText(img, legend, cv::Point(f.left, 56), font, 0.45, cv::Scalar(40, 39, 214));
   bool ok = false;
   try {
     ok = cv::imwrite(path, img);
