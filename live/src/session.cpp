@@ -448,7 +448,21 @@ SessionMetrics run_session(const SessionConfig& cfg, SimWorld& world, StereoSour
                mf.fit.model.tau_s(), m.b_mm, m.tau_gt_frames, m.b_gt_mm);
 
   // ---- phase 2: plan on the reference image (§2.2) ----
-  const sim::Tumour& tumour = world.scene().tumours().front();
+  // The target: the tumour seen nearest the image centre (the surgeon points the endoscope at it).
+  const sim::Tumour* target = nullptr;
+  {
+    double best = 1e18;
+    for (const auto& t : world.scene().tumours()) {
+      const cv::Rect r = project_box(calib, {world.scene().cam_from_surface(0.0) * t.surface_from_tumour.translation()});
+      const double d = std::hypot(r.x - calib.image_size.width / 2.0, r.y - calib.image_size.height / 2.0);
+      if (d < best) {
+        best = d;
+        target = &t;
+      }
+    }
+  }
+  if (!target) return finish("the scene has no tumour to scan");
+  const sim::Tumour& tumour = *target;
   cv::Rect roi;
   if (cfg.roi) {
     roi = *cfg.roi;
@@ -474,7 +488,14 @@ SessionMetrics run_session(const SessionConfig& cfg, SimWorld& world, StereoSour
   planning::PlanOptions po;
   po.transducer_width_mm = world.probe().footprint_width_mm;
   po.line_spacing_mm = cfg.line_spacing_mm;
-  po.press_mm = 0.8;
+  po.press_mm = 1.5;  // pressed into the soft tissue for contact
+  // Scan lines toward the image centre keep the probe (and its marker, which parallax pushes
+  // outward) inside the view: lines along y when the region is off-centre mostly in x.
+  {
+    const double dx = roi.x + roi.width / 2.0 - calib.image_size.width / 2.0;
+    const double dy = roi.y + roi.height / 2.0 - calib.image_size.height / 2.0;
+    po.lines_along = std::abs(dx) > std::abs(dy) ? planning::PlanOptions::LineAxis::ImageY : planning::PlanOptions::LineAxis::ImageX;
+  }
   const Eigen::Isometry3d transducer_from_marker = world.probe().marker_from_transducer.inverse();
   planning::ScanPlan plan = planning::plan_zigzag(points, planning::rect_region(roi), cv::Point2d(roi.x, roi.y), transducer_from_marker, po);
   if (!plan.ok) return finish("planning failed: " + plan.message);
@@ -632,11 +653,13 @@ SessionMetrics run_session(const SessionConfig& cfg, SimWorld& world, StereoSour
   hover.translation() -= hover.linear().col(2) * cfg.hover_mm;
   const Eigen::Isometry3d base_from_ee_hover = base_from_cam_est * hover * ee_from_transducer.inverse();
 
-  const int approach_frames = std::max(1, static_cast<int>(std::lround(cfg.approach_s * fps)));
+  // The approach lasts until the arm is at the hover pose (at least approach_s, at most 15 s).
+  const int approach_min_frames = std::max(1, static_cast<int>(std::lround(cfg.approach_s * fps)));
+  const int approach_max_frames = static_cast<int>(std::lround(15.0 * fps));
+  int approach_frames = approach_max_frames;
   const int settle_frames = static_cast<int>(std::lround(cfg.settle_s * fps));
   const int stab_frames = static_cast<int>(std::lround(cfg.stabilise_cycles * mf.fit.model.tau_frames));
   const int scan_frames = static_cast<int>(std::ceil(path.length() / cfg.scan_speed_mm_s * fps)) + 1;
-  const int total = approach_frames + settle_frames + stab_frames + scan_frames;
   std::vector<double> latency_ms;
   std::vector<double> track_err;
   std::vector<std::size_t> scan_frame_ids;
@@ -652,7 +675,7 @@ SessionMetrics run_session(const SessionConfig& cfg, SimWorld& world, StereoSour
   {
     ProgressBar bar("3/5 approach+scan");
     StereoFrame f;
-    for (int k = 0; k < total; ++k) {
+    for (int k = 0; k < approach_frames + settle_frames + stab_frames + scan_frames; ++k) {
       if (g_stop_requested) {
         stop = "interrupted (SIGINT) during the scan";
         break;
@@ -673,11 +696,24 @@ SessionMetrics run_session(const SessionConfig& cfg, SimWorld& world, StereoSour
       Eigen::Isometry3d candidate;
       bool marker_ok = true;
       if (phase == Phase::Approach) {
-        // Kinematic approach through the hand-eye estimate (the marker may not be in view yet).
-        candidate = geometry::interpolate(start_pose, base_from_ee_hover, static_cast<double>(k + 1) / approach_frames);
+        // Kinematic approach through the hand-eye estimate (the marker may not be in view yet),
+        // speed-limited by the safety filter; done when the arm has arrived.
+        candidate = geometry::interpolate(start_pose, base_from_ee_hover, std::min(1.0, static_cast<double>(k + 1) / approach_min_frames));
+        const geometry::PoseError pe = geometry::pose_error(rs.base_from_ee, base_from_ee_hover);
+        if (k + 1 >= approach_min_frames && pe.translation_mm < 0.5 && pe.rotation_deg < 0.5) approach_frames = k + 1;
+        if (k + 1 == approach_max_frames && approach_frames == approach_max_frames) {
+          stop = "the arm did not reach the hover pose above the first waypoint (" + std::to_string(pe.translation_mm) +
+                 " mm, " + std::to_string(pe.rotation_deg) + " deg away)";
+          break;
+        }
       } else {
         det = tracker.track(f.left);
         marker_ok = det.found;
+        if (k == approach_frames) {
+          cv::imwrite((out / "first_view.png").string(), f.left);  // the probe arriving
+          const geometry::PoseError pe = geometry::pose_error(world.cam_from_transducer_true(), hover);
+          spdlog::info("approach done: transducer {:.2f} mm / {:.2f} deg from the hover pose", pe.translation_mm, pe.rotation_deg);
+        }
         if (det.found) {
           const control::ServoOutput so_out = servo.compute({rs.base_from_ee, det.cam_from_marker, goal_ref, t_frames});
           candidate = so_out.base_from_ee_goal;
@@ -760,7 +796,7 @@ SessionMetrics run_session(const SessionConfig& cfg, SimWorld& world, StereoSour
                 << det.reprojection_rms_px << ',' << control::to_string(dec.action) << ',' << e.x() << ',' << e.y() << ',' << e.z() << ','
                 << g.x() << ',' << g.y() << ',' << g.z() << ',' << c.x() << ',' << c.y() << ',' << c.z() << ',' << terr << ',' << lat << '\n';
       if (k % 25 == 0) robot_log.flush();
-      bar.update(static_cast<std::size_t>(k + 1), static_cast<std::size_t>(total), phase_name(phase));
+      bar.update(static_cast<std::size_t>(k + 1), static_cast<std::size_t>(approach_frames + settle_frames + stab_frames + scan_frames), phase_name(phase));
       } catch (const std::exception& e) {
         // Nothing from a failed cycle reaches the robot: hold and stop safely.
         robot.hold();

@@ -21,6 +21,9 @@ SimWorld::SimWorld(const SimWorldOptions& o)
   sim::UltrasoundSimOptions uo;
   uo.probe = probe_;
   uo.seed = o.scene.seed;
+  // Soft tissue conforms to a probe pressed onto it: the face couples where it is within 2.5 mm of
+  // the undeformed dome (a rigid flat face on a curved surface would touch along one line only).
+  uo.contact_tolerance_mm = 2.5;
   us_ = std::make_unique<sim::UltrasoundSimulator>(sim::Phantom::from_scene(scene_), uo);
 
   // The probe on the tool: transducer axes along the tool tip's, face ee_to_transducer_mm ahead.
@@ -33,9 +36,15 @@ SimWorld::SimWorld(const SimWorldOptions& o)
   sim::PsmKinematics kin = sim::load_psm_kinematics(o.psm_file, o.tool_file);
   const Eigen::VectorXd q_mid = kin.mid_configuration(0.6);
   const Eigen::Isometry3d base_from_transducer_mid = kin.forward(q_mid) * ee_from_transducer_;
-  const double yaw = M_PI / 2;  // x_D along S's y
-  const Eigen::Isometry3d cam_from_transducer_centre =
-      scene_.cam_from_surface_ref() * sim::transducer_on_surface(scene_, 0.0, 0.0, yaw, 0.5);
+  // Nominal probe pose at the tissue centre: beam along the inward normal, array along the
+  // image rows' direction (image y), as the planner lays the footprint across its scan lines.
+  Eigen::Isometry3d cam_from_transducer_centre = scene_.cam_from_surface_ref() * sim::transducer_on_surface(scene_, 0.0, 0.0, 0.0, 0.5);
+  {
+    const Eigen::Vector3d z = cam_from_transducer_centre.linear().col(2);
+    Eigen::Vector3d x = Eigen::Vector3d::UnitY() - z.y() * z;
+    x.normalize();
+    cam_from_transducer_centre.linear() << x, z.cross(x), z;
+  }
   base_from_cam_ = base_from_transducer_mid * cam_from_transducer_centre.inverse();
 
   // Start parked out of the camera's view: 25 mm back along the beam and 45 mm to the side.

@@ -121,3 +121,20 @@ TEST(ZigZag, ExpectedFailuresAndBadInput) {
   opt.transducer_width_mm = -1;
   EXPECT_THROW(opt.validate(), InvalidArgument);
 }
+
+TEST(ZigZag, LinesAlongImageYSwapTheRoles) {
+  const cv::Mat pts = sphere_points();
+  PlanOptions opt;
+  opt.transducer_width_mm = 10.0;
+  opt.lines_along = PlanOptions::LineAxis::ImageY;
+  const ScanPlan plan = plan_zigzag(pts, rect_region(cv::Rect(260, 200, 200, 180)), {260, 200}, Eigen::Isometry3d::Identity(), opt);
+  ASSERT_TRUE(plan.ok) << plan.message;
+  ASSERT_GE(plan.lines, 3);
+  // Within a line x is constant and y changes; the footprint axis follows image x.
+  for (std::size_t i = 1; i < plan.waypoints.size(); ++i)
+    if (plan.waypoints[i].line == plan.waypoints[i - 1].line) {
+      EXPECT_EQ(plan.waypoints[i].pixel.x, plan.waypoints[i - 1].pixel.x);
+    }
+  EXPECT_NEAR(plan.waypoints.front().pixel.y, 200, 2);
+  for (const auto& w : plan.waypoints) EXPECT_GT(w.cam_from_transducer_goal.linear().col(0).x(), 0.5);
+}

@@ -86,6 +86,19 @@ ScanPlan plan_zigzag(const PointImage& points_in_cam, const std::vector<cv::Poin
                      const cv::Point2d& start, const Eigen::Isometry3d& transducer_from_marker,
                      const PlanOptions& options) {
   options.validate();
+  if (options.lines_along == PlanOptions::LineAxis::ImageY) {
+    // Lines along y: plan on the transposed image and swap the pixel coordinates back.
+    if (points_in_cam.empty()) throw InvalidArgument("points_in_cam", "expected a 3-channel point image");
+    PlanOptions o = options;
+    o.lines_along = PlanOptions::LineAxis::ImageX;
+    std::vector<cv::Point> tr;
+    for (const auto& p : region) tr.emplace_back(p.y, p.x);
+    ScanPlan plan = plan_zigzag(points_in_cam.t(), tr, cv::Point2d(start.y, start.x), transducer_from_marker, o);
+    plan.region = region;
+    plan.start = start;
+    for (auto& w : plan.waypoints) std::swap(w.pixel.x, w.pixel.y);
+    return plan;
+  }
   if (points_in_cam.empty() || points_in_cam.channels() != 3)
     throw InvalidArgument("points_in_cam", "expected a 3-channel point image");
   if (region.size() < 3) throw InvalidArgument("region", "needs at least 3 points");
@@ -236,8 +249,8 @@ ScanPlan plan_zigzag(const PointImage& points_in_cam, const std::vector<cv::Poin
   pcl::PointCloud<pcl::Normal> normals;
   ne.compute(normals);
 
-  // The footprint lies across the scan lines: x_D follows image y (line to line), constant along
-  // the whole path so the probe never spins between lines.
+  // The footprint lies across the scan lines: x_D follows image y (line to line; image x when
+  // planning on the transposed image), constant along the whole path so the probe never spins.
   const cv::Point c(box.x + box.width / 2, box.y + box.height / 2);
   Eigen::Vector3d a, b, across = Eigen::Vector3d::UnitY();
   const int dy = std::max(2, box.height / 4);

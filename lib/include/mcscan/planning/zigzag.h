@@ -16,6 +16,8 @@ struct PlanOptions {
   double normal_radius_mm = 4.0;      // neighbourhood radius for the surface normals (mm)
   double press_mm = 0.5;              // transducer face this far below the surface (contact), mm
   double margin_mm = 0.0;             // keep the path this far inside the region (mm)
+  enum class LineAxis { ImageX, ImageY };
+  LineAxis lines_along = LineAxis::ImageX;  // scan lines along image x (stepping in y) or along y
   /// Throws InvalidArgument naming the field.
   void validate() const;
 };
@@ -45,8 +47,8 @@ struct ScanPlan {
 using PointImage = cv::Mat;
 
 /// Plans the zig-zag over `region` (polygon in pixels; a rectangle is 4 points) from `start`
-/// (the path starts at the region corner nearest to it). Lines run along the image x axis and
-/// step along y by the metric line spacing measured on the surface. Expected failures (region
+/// (the path starts at the region corner nearest to it). Lines run along image x (or y, see
+/// PlanOptions::lines_along) and step across by the metric line spacing measured on the surface. Expected failures (region
 /// without depth, too small for one line) come back with ok = false and a message.
 ScanPlan plan_zigzag(const PointImage& points_in_cam, const std::vector<cv::Point>& region,
                      const cv::Point2d& start, const Eigen::Isometry3d& transducer_from_marker,

@@ -34,7 +34,7 @@ struct SessionConfig {
   double scan_speed_mm_s = 4.0;    // speed along the planned path (mm/s)
   double approach_s = 2.0;         // kinematic approach to the hover pose above the first waypoint
   double settle_s = 1.0;           // visual servoing down onto the first waypoint before recording
-  double hover_mm = 8.0;           // hover height above the first waypoint before contact (mm)
+  double hover_mm = 3.0;           // hover height above the first waypoint before contact (mm)
   int roi_margin_px = 20;          // automatic target region: the tumour's image footprint grown by this
   std::optional<cv::Rect> roi;     // target region on the reference image (px); default: automatic
   std::optional<cv::Rect> update_roi;  // tissue region for the online phase update; default: automatic
