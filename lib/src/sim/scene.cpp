@@ -114,14 +114,14 @@ Scene::Scene(const SceneOptions& options) : options_(options) {
     dome_height_mm_ = 12.0; dome_ax_mm_ = 30.0; dome_ay_mm_ = 22.0; dome_rot_rad_ = 0.0;
     indent_x_ = 2; indent_y_ = 21; indent_s_ = 7; indent_depth_ = 4.0;
     material_.tint_bgr = {0.66, 0.70, 0.96};
-    material_.specular = 0.03;
+    material_.specular = 0.0;  // matte PVA
     material_.shininess = 12.0;
     tex_base_ = 0.64; tex_contrast_ = 0.42;
   } else {  // kidney phantom 2: shorter and rounder, taller, indent on the other side
     dome_height_mm_ = 14.0; dome_ax_mm_ = 27.0; dome_ay_mm_ = 24.0; dome_rot_rad_ = -0.2;
     indent_x_ = -4; indent_y_ = -22; indent_s_ = 8; indent_depth_ = 3.0;
     material_.tint_bgr = {0.60, 0.72, 0.93};
-    material_.specular = 0.03;
+    material_.specular = 0.0;  // matte PVA
     material_.shininess = 12.0;
     tex_base_ = 0.60; tex_contrast_ = 0.45;
   }

@@ -90,6 +90,13 @@ inline float fast_normal(std::uint64_t r) {
   return (static_cast<float>(a) - 131070.0f) * (1.0f / 37837.2f);
 }
 
+// Approximately standard normal from 21 random bits (Irwin-Hall sum of three 7-bit uniforms):
+// three per 64-bit draw, for the three colour channels.
+inline float fast_normal21(std::uint32_t r) {
+  const std::uint32_t a = (r & 127u) + ((r >> 7) & 127u) + ((r >> 14) & 127u);
+  return (static_cast<float>(a) - 190.5f) * (1.0f / 63.9980f);
+}
+
 // x^n for a positive integer n by repeated squaring (Blinn-Phong exponent).
 inline float int_pow(float x, int n) {
   float r = 1.0f;
@@ -116,31 +123,15 @@ struct StereoRenderer::Impl {
   // Baked surface in S: geometry on a grid of geo_texel (smooth: bilinear error ~1e-3 mm) and
   // reflectance on a finer grid of texel (the texture), both from (x0, y0).
   double x0 = 0, y0 = 0, texel = 0.1, geo_texel = 0.25;
-  float x0f = 0, y0f = 0, inv_texel = 10.0f, inv_geo = 4.0f, fx_max = 0, fy_max = 0, gx_max = 0, gy_max = 0;
   int nx = 0, ny = 0, gnx = 0, gny = 0;
   std::vector<GeoTexel> geo;
   std::vector<std::uint8_t> colour;  // 3 per texel, BGR reflectance (albedo * tint) * 255
 
-  Eigen::Matrix3d surface_from_cam_rot;  // constant: the motion is a pure translation
-  Eigen::Vector3d t_ref;                 // cam_from_surface_ref translation
-  Eigen::Vector3d dir_cam;               // motion direction in C
-  Eigen::Vector3d light_cam;             // light at the endoscope tip (between the eyes)
-  double lipschitz = 1.0;                // bound of |grad H| (rigorous step for marching)
-  double risk_margin_mm = 1.0;           // f clearance below which a ray is marched every frame
-  double max_height = 0.0;
-
-  struct Eye {
-    Eigen::Vector3d centre_cam;
-    std::vector<float> dx, dy, dz;  // unit ray directions in S
-    std::vector<float> zfac;        // z component of the unit ray in the eye's camera
-    std::vector<float> hint;        // previous ray parameter (mm along the ray)
-    std::vector<std::uint8_t> risky;
-    bool hints_valid = false;
-    cv::Mat depth;
-  } eyes[2];
-
-  Impl(const Scene& s, const io::StereoCalibration& c, const RenderOptions& o) : scene(s), calib(c), options(o) {}
-
+  struct Grid {
+    const GeoTexel* geo = nullptr;
+    const std::uint8_t* colour = nullptr;
+    int nx = 0, gnx = 0;
+    float x0f = 0, y0f = 0, inv_texel = 10.0f, inv_geo = 4.0f, fx_max = 0, fy_max = 0, gx_max = 0, gy_max = 0;
   // H, dH/dx, dH/dy of the (deformed) surface at (x, y) by bilinear interpolation.
   __attribute__((always_inline)) inline void sample(float x, float y, float defo, float* H, float* Hx, float* Hy) const {
     float fx = (x - x0f) * inv_geo, fy = (y - y0f) * inv_geo;
@@ -173,10 +164,39 @@ struct StereoRenderer::Impl {
     const std::uint8_t* c10 = c00 + 3;
     const std::uint8_t* c01 = c00 + 3 * nx;
     const std::uint8_t* c11 = c01 + 3;
-    const float k = 1.0f / 255.0f;
-    const float w00 = (1 - ax) * (1 - ay) * k, w10 = ax * (1 - ay) * k, w01 = (1 - ax) * ay * k, w11 = ax * ay * k;
-    for (int c = 0; c < 3; ++c) bgr[c] = w00 * c00[c] + w10 * c10[c] + w01 * c01[c] + w11 * c11[c];
+    // Fixed-point bilinear weights (8 fractional bits each).
+    const int wx = static_cast<int>(ax * 256.0f), wy = static_cast<int>(ay * 256.0f);
+    const int vx = 256 - wx, vy = 256 - wy;
+    const float k = 1.0f / (255.0f * 65536.0f);
+    for (int c = 0; c < 3; ++c)
+      bgr[c] = static_cast<float>((c00[c] * vx + c10[c] * wx) * vy + (c01[c] * vx + c11[c] * wx) * wy) * k;
   }
+
+  } grid;
+
+  Eigen::Matrix3d surface_from_cam_rot;  // constant: the motion is a pure translation
+  Eigen::Vector3d t_ref;                 // cam_from_surface_ref translation
+  Eigen::Vector3d dir_cam;               // motion direction in C
+  Eigen::Vector3d light_cam;             // light at the endoscope tip (between the eyes)
+  double lipschitz = 1.0;                // bound of |grad H| (rigorous step for marching)
+  double risk_margin_mm = 1.0;           // f clearance below which a ray is marched every frame
+  double max_height = 0.0;
+
+  struct Eye {
+    Eigen::Vector3d centre_cam;
+    std::vector<float> dx, dy, dz;  // unit ray directions in S
+    std::vector<float> zfac;        // z component of the unit ray in the eye's camera
+    std::vector<float> hint;        // previous ray parameter (mm along the ray)
+    std::vector<std::uint8_t> risky;
+    bool hints_valid = false;
+    cv::Mat depth;
+  } eyes[2];
+
+  Impl(const Scene& s, const io::StereoCalibration& c, const RenderOptions& o) : scene(s), calib(c), options(o) {}
+
+  // Sampling through a local copy of `grid` (see render_eye): lets the compiler keep it in
+  // registers across the byte stores of the image.
+  void sample(float x, float y, float defo, float* H, float* Hx, float* Hy) const { grid.sample(x, y, defo, H, Hx, Hy); }
 
   void setup();
   void bake(double xa, double xb, double ya, double yb);
@@ -279,14 +299,16 @@ void StereoRenderer::Impl::bake(double xa, double xb, double ya, double yb) {
   ny = static_cast<int>(std::ceil((yb - ya) / texel)) + 2;
   gnx = static_cast<int>(std::ceil((xb - xa) / geo_texel)) + 2;
   gny = static_cast<int>(std::ceil((yb - ya) / geo_texel)) + 2;
-  x0f = static_cast<float>(x0);
-  y0f = static_cast<float>(y0);
-  inv_texel = static_cast<float>(1.0 / texel);
-  inv_geo = static_cast<float>(1.0 / geo_texel);
-  fx_max = static_cast<float>(nx - 1) - 1e-3f;
-  fy_max = static_cast<float>(ny - 1) - 1e-3f;
-  gx_max = static_cast<float>(gnx - 1) - 1e-3f;
-  gy_max = static_cast<float>(gny - 1) - 1e-3f;
+  grid.nx = nx;
+  grid.gnx = gnx;
+  grid.x0f = static_cast<float>(x0);
+  grid.y0f = static_cast<float>(y0);
+  grid.inv_texel = static_cast<float>(1.0 / texel);
+  grid.inv_geo = static_cast<float>(1.0 / geo_texel);
+  grid.fx_max = static_cast<float>(nx - 1) - 1e-3f;
+  grid.fy_max = static_cast<float>(ny - 1) - 1e-3f;
+  grid.gx_max = static_cast<float>(gnx - 1) - 1e-3f;
+  grid.gy_max = static_cast<float>(gny - 1) - 1e-3f;
   geo.resize(static_cast<std::size_t>(gnx) * gny);
   const bool defo = scene.options().deformation_mm > 0;
   for (int j = 0; j < gny; ++j)
@@ -316,6 +338,8 @@ void StereoRenderer::Impl::bake(double xa, double xb, double ya, double yb) {
       std::uint8_t* c = &colour[3 * (static_cast<std::size_t>(j) * nx + i)];
       for (int k = 0; k < 3; ++k) c[k] = cv::saturate_cast<std::uint8_t>(255.0 * a * tint(k));
     }
+  grid.geo = geo.data();
+  grid.colour = colour.data();
 }
 
 float StereoRenderer::Impl::march(const Eigen::Vector3f& o, float dx, float dy, float dz, float defo,
@@ -376,29 +400,36 @@ void StereoRenderer::Impl::render_eye(int e, double t_frames, float offset, floa
   const std::uint64_t noise_key = mix_seed(scene.options().seed ^ 0xA5A5A5A5ull, tbits * 2 + static_cast<std::uint64_t>(e));
   const float sigma = noise_sigma;
   std::size_t n_marched = 0, n_newton = 0;
+  const Grid g = grid;
+  const float* const dxs = eye.dx.data();
+  const float* const dys = eye.dy.data();
+  const float* const dzs = eye.dz.data();
+  const float* const zfac = eye.zfac.data();
+  float* const hint = eye.hint.data();
+  std::uint8_t* const risky_px = eye.risky.data();
 
   for (int v = 0; v < h; ++v) {
     std::uint8_t* row = out.ptr<std::uint8_t>(v);
     float* drow = eye.depth.ptr<float>(v);
     for (int u = 0; u < w; ++u) {
       const std::size_t i = static_cast<std::size_t>(v) * w + u;
-      const float dx = eye.dx[i], dy = eye.dy[i], dz = eye.dz[i];
+      const float dx = dxs[i], dy = dys[i], dz = dzs[i];
       float s = nan;
       float H = 0, Hx = 0, Hy = 0;  // surface sample near the hit (for the normal)
       bool have_sample = false;
-      if (full || eye.risky[i]) {
+      if (full || risky_px[i]) {
         bool risky = false;
         s = march(o, dx, dy, dz, defo, &risky);
         ++n_marched;
-        if (full) eye.risky[i] = risky ? 1 : 0;
+        if (full) risky_px[i] = risky ? 1 : 0;
       } else {
-        s = eye.hint[i];
+        s = hint[i];
         bool ok = std::isfinite(s);
         // Newton from the previous frame's hit. Between frames the surface moves < 0.3 mm, so
         // one step leaves an error ~ curvature * step^2 < 5e-3 mm (0.005 px of disparity) that
         // the next frame's step removes; larger steps get more iterations.
         for (int k = 0; k < 6 && ok; ++k) {
-          sample(o.x() + s * dx, o.y() + s * dy, defo, &H, &Hx, &Hy);
+          g.sample(o.x() + s * dx, o.y() + s * dy, defo, &H, &Hx, &Hy);
           const float f = o.z() + s * dz - H;
           const float fp = dz - (Hx * dx + Hy * dy);
           if (fp > -0.05f) {
@@ -416,19 +447,19 @@ void StereoRenderer::Impl::render_eye(int e, double t_frames, float offset, floa
         if (!ok) {
           bool risky = false;
           s = march(o, dx, dy, dz, defo, &risky);
-          eye.risky[i] = 1;  // march this pixel from now on
+          risky_px[i] = 1;  // march this pixel from now on
           ++n_marched;
         } else {
           ++n_newton;
         }
       }
-      eye.hint[i] = s;
+      hint[i] = s;
       float bgr[3] = {0, 0, 0};
       if (std::isfinite(s)) {
-        drow[u] = s * eye.zfac[i];
+        drow[u] = s * zfac[i];
         const float px = o.x() + s * dx, py = o.y() + s * dy;
         // The last Newton sample is within 0.05 mm of the hit: reuse its normal.
-        if (!have_sample) sample(px, py, defo, &H, &Hx, &Hy);
+        if (!have_sample) g.sample(px, py, defo, &H, &Hx, &Hy);
         const float pz = o.z() + s * dz;
         const float inv_n = 1.0f / std::sqrt(Hx * Hx + Hy * Hy + 1.0f);
         const float nx_ = -Hx * inv_n, ny_ = -Hy * inv_n, nz_ = inv_n;
@@ -441,7 +472,7 @@ void StereoRenderer::Impl::render_eye(int e, double t_frames, float offset, floa
         const float ndl = std::max(0.0f, nx_ * lx + ny_ * ly + nz_ * lz);
         const float fall = r_ref2 / r2;  // inverse-square falloff of the endoscope light
         float refl[3];
-        sample_colour(px, py, refl);
+        g.sample_colour(px, py, refl);
         const float diff = (ambient + (1.0f - ambient) * ndl) * fall * gain;
         float spec = 0.0f;
         if (ks > 0.0f && ndl > 0.0f) {
@@ -461,11 +492,13 @@ void StereoRenderer::Impl::render_eye(int e, double t_frames, float offset, floa
         row[u] = cv::saturate_cast<std::uint8_t>(g);
       } else {
         std::uint8_t* px = row + 3 * u;
-        for (int k = 0; k < 3; ++k) {
-          float c = bgr[k];
-          if (sigma > 0) c += sigma * fast_normal(splitmix64(noise_key + 3 * i + static_cast<std::uint64_t>(k)));
-          px[k] = cv::saturate_cast<std::uint8_t>(c);
+        if (sigma > 0) {
+          const std::uint64_t r = splitmix64(noise_key + i);
+          bgr[0] += sigma * fast_normal21(static_cast<std::uint32_t>(r));
+          bgr[1] += sigma * fast_normal21(static_cast<std::uint32_t>(r >> 21));
+          bgr[2] += sigma * fast_normal21(static_cast<std::uint32_t>(r >> 42));
         }
+        for (int k = 0; k < 3; ++k) px[k] = cv::saturate_cast<std::uint8_t>(bgr[k]);
       }
     }
   }
