@@ -135,6 +135,7 @@ void BM_NaivePort(benchmark::State& state) {
     const Eigen::Vector3d d = naive.estimate(f.left[k], f.right[k]);
     benchmark::DoNotOptimize(d);
     if (d.allFinite()) err = std::max(err, (d - f.truth[k]).norm());
+    i += 4;  // spread the few iterations over the breathing cycle
     ++n;
   }
   state.counters["fps"] = benchmark::Counter(static_cast<double>(n), benchmark::Counter::kIsRate);
@@ -158,7 +159,7 @@ class RateCapture : public benchmark::ConsoleReporter {
 }  // namespace
 
 BENCHMARK(BM_RoiPipeline)->Unit(benchmark::kMillisecond)->UseRealTime()->MinTime(2.0);
-BENCHMARK(BM_NaivePort)->Unit(benchmark::kMillisecond)->UseRealTime()->MinTime(2.0);
+BENCHMARK(BM_NaivePort)->Unit(benchmark::kMillisecond)->UseRealTime()->Iterations(8);
 
 int main(int argc, char** argv) {
   benchmark::Initialize(&argc, argv);

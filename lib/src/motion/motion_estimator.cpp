@@ -20,6 +20,7 @@ void MotionEstimatorSettings::validate() const {
   if (fb_levels < 1) throw InvalidArgument("fb_levels", "must be >= 1");
   if (fb_winsize < 3) throw InvalidArgument("fb_winsize", "must be >= 3");
   if (fb_iterations < 1) throw InvalidArgument("fb_iterations", "must be >= 1");
+  if (fb_backward_iterations < 1) throw InvalidArgument("fb_backward_iterations", "must be >= 1");
   if (fb_poly_n != 5 && fb_poly_n != 7) throw InvalidArgument("fb_poly_n", "must be 5 or 7");
   if (!(fb_poly_sigma > 0)) throw InvalidArgument("fb_poly_sigma", "must be > 0");
   disparity.validate();
@@ -257,7 +258,7 @@ FrameMotion MotionEstimator::estimate(const cv::Mat& left, const cv::Mat& right)
   cv::calcOpticalFlowFarneback(m.ref_grey, m.cur_grey, m.flow_f, s.fb_pyr_scale, s.fb_levels, s.fb_winsize,
                                s.fb_iterations, s.fb_poly_n, s.fb_poly_sigma, flags);
   cv::calcOpticalFlowFarneback(m.cur_grey, m.ref_grey, m.flow_b, s.fb_pyr_scale, s.fb_levels, s.fb_winsize,
-                               s.fb_iterations, s.fb_poly_n, s.fb_poly_sigma, flags);
+                               flags ? s.fb_backward_iterations : s.fb_iterations, s.fb_poly_n, s.fb_poly_sigma, flags);
   m.warm = true;
   m.prev_shift = sh;
   // Forward-backward check (window coordinates), then full rectified coordinates.

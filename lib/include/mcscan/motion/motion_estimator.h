@@ -38,6 +38,7 @@ struct MotionEstimatorSettings {
   int fb_levels = 3;
   int fb_winsize = 15;
   int fb_iterations = 2;           // warm-started from the previous frame, 2 suffice
+  int fb_backward_iterations = 1;  // the backward flow only checks consistency (warm-started too)
   int fb_poly_n = 5;
   double fb_poly_sigma = 1.1;
   double highpass_sigma_px = 4.0;  // flow and disparity run on I - Gauss(I, sigma): removes shading
