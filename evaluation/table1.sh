@@ -5,6 +5,7 @@
 # A second pass (--perturbed) switches on image noise, period/amplitude jitter and deformation.
 #
 #   evaluation/table1.sh [--mcscan BIN] [--out DIR] [--trials N] [--jobs J] [--perturbed] [--only-perturbed]
+#                        [--scenes "phantom exvivo"] [--profiles "1 2 3"] [--axes "x y z"]
 #
 # Recordings and fits are kept in DIR (default /tmp/mcscan-table1) and reused when present, so
 # an interrupted run resumes. The Markdown table is printed and written to DIR/table1.md.
@@ -16,6 +17,9 @@ TRIALS=3
 JOBS=2
 CLEAN=1
 PERTURBED=0
+SCENES="phantom exvivo"
+PROFILES="1 2 3"
+AXES="x y z"
 # Perturbed run: sensor noise 4 grey levels, 3 % cycle-to-cycle period/amplitude jitter, 0.3 mm swelling at inhale.
 PERTURB_ARGS="--noise 4 --jitter 0.03 --deformation 0.3"
 while [[ $# -gt 0 ]]; do
@@ -26,7 +30,10 @@ while [[ $# -gt 0 ]]; do
     --jobs) JOBS="$2"; shift 2 ;;
     --perturbed) PERTURBED=1; shift ;;
     --only-perturbed) PERTURBED=1; CLEAN=0; shift ;;
-    -h|--help) sed -n '2,12p' "$0"; exit 0 ;;
+    --scenes) SCENES="$2"; shift 2 ;;
+    --profiles) PROFILES="$2"; shift 2 ;;
+    --axes) AXES="$2"; shift 2 ;;
+    -h|--help) sed -n '2,13p' "$0"; exit 0 ;;
     *) echo "table1.sh: unknown option '$1'" >&2; exit 2 ;;
   esac
 done
@@ -42,9 +49,9 @@ variants=()
 [[ $CLEAN == 1 ]] && variants+=(clean)
 [[ $PERTURBED == 1 ]] && variants+=(perturbed)
 for variant in "${variants[@]}"; do
-  for scene in phantom exvivo; do
-    for profile in 1 2 3; do
-      for axis in x y z; do
+  for scene in $SCENES; do
+    for profile in $PROFILES; do
+      for axis in $AXES; do
         for trial in $(seq 1 "$TRIALS"); do
           echo "$variant $scene $profile $axis $trial" >> "$jobs_file"
         done
