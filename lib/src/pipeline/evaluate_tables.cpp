@@ -138,7 +138,7 @@ Table make_table1(const std::vector<json>& results) {
   t.title = "Table 1: breathing-model parameters, estimated vs ground truth (mean ± std over trials)";
   struct Acc {
     std::vector<double> tau, b, tau_gt, b_gt;
-    std::size_t runs = 0, not_converged = 0, failed = 0;
+    std::size_t runs = 0, not_converged = 0, failed = 0, missing = 0;
   };
   std::map<std::pair<std::string, std::string>, Acc> acc;
   Ordered<std::string> scenes, profiles;
@@ -150,7 +150,7 @@ Table make_table1(const std::vector<json>& results) {
     Acc& a = acc[{sc, pr}];
     ++a.runs;
     if (!ok(r)) {
-      ++a.failed;
+      ++(r.value("status", "") == "missing" ? a.missing : a.failed);
       continue;
     }
     const bool conv = !r["metrics"].contains("converged") || r["metrics"]["converged"] == true;
@@ -189,9 +189,13 @@ Table make_table1(const std::vector<json>& results) {
       gt.push_back(a.b_gt.empty() ? "–" : fmt(stat_of(a.b_gt).mean, 2));
       used += a.tau.size();
       runs += a.runs;
-      if (a.failed || a.not_converged)
-        counts_note += "- " + sc + ", " + profile_name(p) + ": " + std::to_string(a.failed) + " failed, " +
-                       std::to_string(a.not_converged) + " not converged (excluded)\n";
+      if (a.failed || a.not_converged || a.missing) {
+        std::string what;
+        if (a.failed) what += std::to_string(a.failed) + " failed";
+        if (a.not_converged) what += (what.empty() ? "" : ", ") + std::to_string(a.not_converged) + " not converged";
+        if (a.missing) what += (what.empty() ? "" : ", ") + std::to_string(a.missing) + " not run yet";
+        counts_note += "- " + sc + (p == "-" ? "" : ", " + profile_name(p)) + ": " + what + " (excluded)\n";
+      }
     }
     est.push_back(std::to_string(used) + " / " + std::to_string(runs));
     gt.push_back("");
