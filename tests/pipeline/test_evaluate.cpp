@@ -321,6 +321,21 @@ TEST_F(EvaluateRunner, ShardsThenAggregateEqualOneRun) {
     EXPECT_EQ(read_text(tmp_ / "sharded" / f), read_text(tmp_ / "one" / f)) << f;
 }
 
+TEST_F(EvaluateRunner, HungChildIsKilledAtItsTimeoutAndOthersFinish) {
+  const std::string b = test::shared("data/breathing").string();
+  write_text(tmp_ / "t.yaml", "experiments:\n"
+                              "  - {id: slow, kind: ncc, simulate: {scene: phantom, profile: 1, axis: z, seconds: 60}, timeout_s: 0.3}\n"
+                              "  - {id: lac, kind: fit-motion, trace: " + b + "/201205101522-LAC-1-N-138-6.csv}\n");
+  const EvaluateSummary s = evaluate(load_manifest((tmp_ / "t.yaml").string()), options_for(tmp_ / "out"));
+  EXPECT_EQ(outcome(s, "slow").status, Status::Failed);
+  EXPECT_THAT(outcome(s, "slow").message, HasSubstr("step simulate timed out after 0.3 s"));
+  EXPECT_LT(outcome(s, "slow").seconds, 10.0);
+  EXPECT_EQ(outcome(s, "lac").status, Status::Ok);
+  const json r = result_of(tmp_ / "out", "slow");
+  EXPECT_EQ(r["steps"][0]["signal"], 9);
+  EXPECT_EQ(r["steps"].size(), 1u) << "no step runs after a failed one";
+}
+
 // ---- tables and the report ----
 
 namespace {
