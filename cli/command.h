@@ -1,6 +1,6 @@
 #pragma once
-// A subcommand: `setup` declares its options on `app` and sets `run`, which does the job and
-// returns the exit code. Options parse into state owned by the closure. Commands stay thin:
+// A subcommand: `setup` declares its options on `app` and sets `run` (its own, not shared with
+// other commands; directly or from a parse callback), which does the job and returns the exit code. Options parse into state owned by the closure. Commands stay thin:
 // parse, call the library, report.
 #include <CLI/CLI.hpp>
 #include <functional>
@@ -18,6 +18,7 @@ struct Command {
 // One line per command, defined in cli/commands/<name>.cpp; the table is in cli/main.cpp.
 void setup_simulate(CLI::App& app, RunFn& run);
 void setup_live(CLI::App& app, RunFn& run);
+void setup_plan(CLI::App& app, RunFn& run);
 void setup_fit_motion(CLI::App& app, RunFn& run);
 void setup_evaluate(CLI::App& app, RunFn& run);
 void setup_compare(CLI::App& app, RunFn& run);

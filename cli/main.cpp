@@ -30,6 +30,7 @@ const Command kCommands[] = {
     {"ncc", "NCC of every ultrasound frame to the exhale (or a given) frame; --compare two runs, plot",
      mcscan::cli::setup_ncc},
     {"track", "Detect the dot marker and its pose (solvePnP) in images; calibrates from the grids if no calibration", mcscan::cli::setup_track},
+    {"plan", "Plan the zig-zag scan path over a target region of a recording (desired marker poses)", mcscan::cli::setup_plan},
     {"live", "Run a motion-compensated scanning session (simulated back-ends by default)", mcscan::cli::setup_live},
 };
 
@@ -59,10 +60,12 @@ int main(int argc, char** argv) {
   app.require_subcommand(1);
   app.footer("Run 'mcscan <command> --help' for the options of a command; formats and frames are in docs/.");
 
-  mcscan::cli::RunFn run;
-  for (const auto& c : kCommands) {
-    CLI::App* sub = app.add_subcommand(c.name, c.summary);
-    c.setup(*sub, run);
+  // Each command owns its RunFn; the one of the command that was parsed runs.
+  std::vector<mcscan::cli::RunFn> runs(std::size(kCommands));
+  std::vector<CLI::App*> subs;
+  for (std::size_t i = 0; i < std::size(kCommands); ++i) {
+    subs.push_back(app.add_subcommand(kCommands[i].name, kCommands[i].summary));
+    kCommands[i].setup(*subs.back(), runs[i]);
   }
 
   // An unknown command gets its own message (CLI11 would only say a subcommand is required).
@@ -96,6 +99,9 @@ int main(int argc, char** argv) {
 
   spdlog::set_level(levels.at(log_level));
   spdlog::set_pattern("[%H:%M:%S.%e] [%^%l%$] %v");
+  mcscan::cli::RunFn run;
+  for (std::size_t i = 0; i < subs.size(); ++i)
+    if (subs[i]->parsed()) run = runs[i];
   if (!run) {
     print_commands(stderr);
     return 2;

@@ -25,6 +25,7 @@
 #include "mcscan/motion/fit.h"
 #include "mcscan/motion/motion_estimator.h"
 #include "mcscan/motion/online_update.h"
+#include "mcscan/planning/lift.h"
 #include "mcscan/planning/zigzag.h"
 #include "mcscan/reconstruction/compare.h"
 #include "mcscan/reconstruction/slices.h"
@@ -271,27 +272,6 @@ reconstruction::Mesh ellipsoid_mesh(const sim::Tumour& t, const Eigen::Isometry3
   return m;
 }
 
-/// Per-pixel 3D points (raw left image grid, camera frame) over `roi` of the reference pair.
-cv::Mat reference_points(const io::StereoCalibration& calib, const cv::Mat& left, const cv::Mat& right, const cv::Rect& roi) {
-  const stereo::StereoRectifier rect(calib);
-  stereo::BandDisparity bd(rect);
-  const cv::Rect rroi = rect.rectified_rect_of_raw(roi) & cv::Rect(0, 0, rect.size().width, rect.size().height);
-  cv::Rect got;
-  const cv::Mat disp = bd.compute(left, right, rroi, &got);
-  cv::Mat pts(left.size(), CV_64FC3, cv::Scalar::all(std::nan("")));
-  std::vector<cv::Point2f> raw;
-  for (int v = roi.y; v < roi.y + roi.height; ++v)
-    for (int u = roi.x; u < roi.x + roi.width; ++u) raw.emplace_back(static_cast<float>(u), static_cast<float>(v));
-  const std::vector<cv::Point2f> rp = rect.rectify_left_points(raw);
-  for (std::size_t i = 0; i < raw.size(); ++i) {
-    const float d = stereo::sample_disparity(disp, rp[i].x - static_cast<float>(got.x), rp[i].y - static_cast<float>(got.y));
-    if (!std::isfinite(d) || d <= 0) continue;
-    const Eigen::Vector3d p = rect.point_cam(rp[i].x, rp[i].y, d);
-    pts.at<cv::Vec3d>(static_cast<int>(raw[i].y), static_cast<int>(raw[i].x)) = cv::Vec3d(p.x(), p.y(), p.z());
-  }
-  return pts;
-}
-
 cv::Rect project_box(const io::StereoCalibration& calib, const std::vector<Eigen::Vector3d>& pts_cam) {
   std::vector<cv::Point3d> p;
   for (const auto& q : pts_cam) p.emplace_back(q.x(), q.y(), q.z());
@@ -484,7 +464,7 @@ SessionMetrics run_session(const SessionConfig& cfg, SimWorld& world, StereoSour
   }
   roi &= cv::Rect(0, 0, calib.image_size.width, calib.image_size.height);
   if (roi.area() <= 0) return finish("the target region lies outside the image");
-  const cv::Mat points = reference_points(calib, ref_left, ref_right, roi);
+  const cv::Mat points = planning::points_in_cam(calib, ref_left, ref_right, roi);
   planning::PlanOptions po;
   po.transducer_width_mm = world.probe().footprint_width_mm;
   po.line_spacing_mm = cfg.line_spacing_mm;
@@ -508,19 +488,7 @@ SessionMetrics run_session(const SessionConfig& cfg, SimWorld& world, StereoSour
       if (len > cfg.max_scan_length_mm) break;
     }
     plan.waypoints.resize(keep);
-    nlohmann::ordered_json j;
-    j["roi"] = {roi.x, roi.y, roi.width, roi.height};
-    j["line_spacing_mm"] = plan.line_spacing_mm;
-    j["lines"] = plan.lines;
-    j["message"] = plan.message;
-    for (const auto& w : plan.waypoints) {
-      const Eigen::Matrix4d rm = w.cam_from_marker_goal.matrix().transpose();  // row-major
-      j["waypoints"].push_back({{"pixel", {w.pixel.x, w.pixel.y}}, {"line", w.line},
-                                {"p_in_cam", {w.p_in_cam.x(), w.p_in_cam.y(), w.p_in_cam.z()}},
-                                {"normal_in_cam", {w.normal_in_cam.x(), w.normal_in_cam.y(), w.normal_in_cam.z()}},
-                                {"cam_from_marker_goal", std::vector<double>(rm.data(), rm.data() + 16)}});
-    }
-    write_text(out / "plan.json", j.dump(2));
+    write_text(out / "plan.json", planning::to_json(plan));
     cv::imwrite((out / "plan.png").string(), planning::draw_plan(ref_left, plan));
   }
   const PathFollower path(plan.waypoints);
@@ -587,7 +555,7 @@ SessionMetrics run_session(const SessionConfig& cfg, SimWorld& world, StereoSour
         for (int x = 20; x + cs.width < ref_left.cols - 20; x += 40) {
           const cv::Rect c(cv::Point(x, y), cs);
           if ((c & probe_box).area() > 0) continue;
-          const cv::Mat pts = reference_points(calib, ref_left, ref_right, c);
+          const cv::Mat pts = planning::points_in_cam(calib, ref_left, ref_right, c);
           int valid = 0;
           for (int v = 0; v < pts.rows; v += 8)
             for (int u = 0; u < pts.cols; u += 8) valid += std::isfinite(pts.at<cv::Vec3d>(v, u)[2]);
@@ -600,7 +568,7 @@ SessionMetrics run_session(const SessionConfig& cfg, SimWorld& world, StereoSour
         }
     }
     if (ur.area() > 0) {
-      const cv::Mat pts = reference_points(calib, ref_left, ref_right, ur);
+      const cv::Mat pts = planning::points_in_cam(calib, ref_left, ref_right, ur);
       std::vector<cv::Point2f> corners;
       cv::Mat mask = cv::Mat::zeros(ref_grey.size(), CV_8U);
       mask(ur).setTo(255);

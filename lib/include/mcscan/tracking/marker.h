@@ -52,7 +52,7 @@ struct TrackerOptions {
   MarkerPattern pattern;
   bool dark_dots = true;            // dots darker than the background (blobColor 0), else light
   double min_dot_area_px = 12.0;    // blob area bounds (px^2)
-  double max_dot_area_px = 40000.0;
+  double max_dot_area_px = 20000.0;  // larger bounds let the probe body in and break the asymmetric grid finder
   double min_circularity = 0.55;    // 4 pi A / P^2 (perspective makes dots ellipses)
   double min_convexity = 0.85;
   double min_inertia_ratio = 0.2;   // minor/major axis ratio, allows oblique views
