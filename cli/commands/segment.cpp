@@ -16,7 +16,7 @@ void setup_segment(CLI::App& app, RunFn& run) {
     std::string sequence, out, overlay, polarity = "auto";
     std::vector<std::string> method{"auto"};
     std::vector<double> seed;
-    int label = 0, close_px = -1, median_px = 5;
+    int label = 0, close_px = -1, median_px = 0;
   };
   auto o = std::make_shared<Opts>();
   app.add_option("SEQUENCE", o->sequence, "Ultrasound sequence (.mha/.igs.mha/.mhd)")->required();
@@ -28,7 +28,7 @@ void setup_segment(CLI::App& app, RunFn& run) {
   app.add_option("--polarity", o->polarity, "auto, bright (hyperechoic) or dark (hypoechoic)")
       ->check(CLI::IsMember({"auto", "bright", "dark"}));
   app.add_option("--label", o->label, "Label value in the masks (0: any non-zero)");
-  app.add_option("--median", o->median_px, "Speckle median filter aperture, px (odd)");
+  app.add_option("--median", o->median_px, "Speckle median filter aperture, px (odd; 0: automatic from the speckle size)");
   app.add_option("--close", o->close_px, "Closing radius, px (bridges dark gaps inside the inclusion)");
   app.add_option("--out", o->out, "Contours JSON to write (docs/reconstruction.md)")->required();
   app.add_option("--overlay", o->overlay, "Image (.png/.jpg) with the contours drawn on the frames");

@@ -54,6 +54,35 @@ double otsu(const cv::Mat& gray, const cv::Mat& mask) {
   return t;
 }
 
+/// Speckle grain size: the largest lag (px, along rows or columns) at which the autocorrelation
+/// of the high-passed image over `mask` is still above one half.
+int speckle_half_width(const cv::Mat& g, const cv::Mat& mask) {
+  cv::Mat f, background;
+  g.convertTo(f, CV_32F);
+  cv::GaussianBlur(f, background, cv::Size(), 12.0);  // remove anatomy-scale structure
+  f -= background;
+  cv::Scalar mu, sd;
+  cv::meanStdDev(f, mu, sd, mask);
+  if (sd[0] <= 0) return 1;
+  f -= mu[0];
+  const double var = sd[0] * sd[0];
+  int best = 1;
+  for (int axis = 0; axis < 2; ++axis)
+    for (int lag = 1; lag <= 30; ++lag) {
+      const cv::Rect a = axis == 0 ? cv::Rect(0, 0, f.cols - lag, f.rows) : cv::Rect(0, 0, f.cols, f.rows - lag);
+      const cv::Rect b = axis == 0 ? cv::Rect(lag, 0, f.cols - lag, f.rows) : cv::Rect(0, lag, f.cols, f.rows - lag);
+      if (a.width <= 0 || a.height <= 0) break;
+      cv::Mat both = mask(a) & mask(b);
+      const double n = cv::countNonZero(both);
+      if (n < 100) break;
+      cv::Mat prod = f(a).mul(f(b));
+      const double corr = cv::sum(prod.setTo(0, ~both))[0] / n / var;
+      if (corr < 0.5) break;
+      best = std::max(best, lag);
+    }
+  return best;
+}
+
 cv::Mat disk(int r) { return cv::getStructuringElement(cv::MORPH_ELLIPSE, cv::Size(2 * r + 1, 2 * r + 1)); }
 
 }  // namespace
@@ -77,8 +106,8 @@ std::vector<Eigen::Vector2d> outer_contour(const cv::Mat& mask_in, double simpli
 
 void AutoSegmentOptions::validate() const {
   if (seed_px && !seed_px->allFinite()) throw InvalidArgument("seed_px", "is not finite");
-  if (median_px < 1 || median_px % 2 == 0 || median_px > 31)
-    throw InvalidArgument("median_px", "must be odd in [1, 31], got " + std::to_string(median_px));
+  if (median_px != 0 && (median_px < 1 || median_px % 2 == 0 || median_px > 31))
+    throw InvalidArgument("median_px", "must be 0 (automatic) or odd in [1, 31], got " + std::to_string(median_px));
   if (!(smooth_sigma_px >= 0)) throw InvalidArgument("smooth_sigma_px", "must be >= 0");
   if (open_px < 0 || open_px > 50) throw InvalidArgument("open_px", "must be in [0, 50]");
   if (close_px < 0 || close_px > 50) throw InvalidArgument("close_px", "must be in [0, 50]");
@@ -104,25 +133,30 @@ FrameContour AutoSegmenter::segment(const cv::Mat& image, std::size_t frame) {
     throw InvalidArgument("seed_px", fmt::format("({:.1f}, {:.1f}) is outside the {}x{} image", seed.x(), seed.y(),
                                                  gray.cols, gray.rows));
   // Speckle reduction.
-  cv::Mat f;
-  cv::medianBlur(gray, f, opt_.median_px);
-  if (opt_.smooth_sigma_px > 0) cv::GaussianBlur(f, f, cv::Size(), opt_.smooth_sigma_px);
   // Imaged area: outside a curvilinear fan the pixels are exactly 0.
   cv::Mat imaged = gray > 0;
   cv::morphologyEx(imaged, imaged, cv::MORPH_CLOSE, disk(3));
   if (std::size_t(cv::countNonZero(imaged)) < gray.total() / 20) imaged.setTo(255);
-  const double t = otsu(f, imaged);
+  int median = opt_.median_px;
+  if (median == 0) {  // automatic: about 2.5 speckle grains (its autocorrelation half width)
+    if (!auto_median_) auto_median_ = std::clamp(2 * int(std::lround(1.25 * speckle_half_width(gray, imaged))) + 1, 3, 25);
+    median = *auto_median_;
+  }
+  cv::Mat f;
+  cv::medianBlur(gray, f, median);
+  if (opt_.smooth_sigma_px > 0) cv::GaussianBlur(f, f, cv::Size(), opt_.smooth_sigma_px);
   const cv::Point sp(int(seed.x()), int(seed.y()));
-  const cv::Rect win = cv::Rect(sp.x - 3, sp.y - 3, 7, 7) & cv::Rect(0, 0, f.cols, f.rows);
+  // The seed's level over a neighbourhood larger than a speckle grain decides the polarity.
+  const cv::Rect win = cv::Rect(sp.x - 10, sp.y - 10, 21, 21) & cv::Rect(0, 0, f.cols, f.rows);
   const double seed_level = cv::mean(f(win))[0];
-  const bool bright = opt_.polarity == AutoSegmentOptions::Polarity::bright ||
-                      (opt_.polarity == AutoSegmentOptions::Polarity::automatic && seed_level > t);
-  const std::string where = fmt::format("seed ({:.0f}, {:.0f}), {} threshold {:.0f}", seed.x(), seed.y(),
-                                        bright ? "bright" : "dark", t);
+  double t = 0.0;
+  bool bright = true;
+  std::string where;
   // Threshold, morphology, the component at (or nearest) the seed, holes filled.
   auto grow = [&](double offset) -> bool {
     cv::Mat bin = bright ? f > t + offset : f < t - offset;
     bin &= imaged;
+    bin &= window_;
     if (opt_.open_px > 0) cv::morphologyEx(bin, bin, cv::MORPH_OPEN, disk(opt_.open_px));
     if (opt_.close_px > 0) cv::morphologyEx(bin, bin, cv::MORPH_CLOSE, disk(opt_.close_px));
     if (opt_.track && !prev_region_.empty() && opt_.track_margin_px > 0) {
@@ -154,20 +188,69 @@ FrameContour AutoSegmenter::segment(const cv::Mat& image, std::size_t frame) {
     cv::drawContours(region_, cs, -1, cv::Scalar(255), cv::FILLED);
     return true;
   };
-  double offset = opt_.threshold_offset;
-  if (!grow(offset)) {
-    out.message = "no inclusion at or near the " + where;
+  // Contrast with the tissue around the region: noise or an empty (uncoupled) frame has none.
+  std::string contrast_msg;
+  auto contrast_ok = [&](std::string* why) {
+    cv::Mat ring;
+    cv::dilate(region_, ring, disk(8));
+    ring &= ~region_;
+    ring &= imaged;
+    if (cv::countNonZero(ring) == 0 || cv::countNonZero(region_) == 0) {
+      *why = "no surroundings";
+      return false;
+    }
+    cv::Scalar mi, si, mo, so;
+    cv::meanStdDev(f, mi, si, region_);
+    cv::meanStdDev(f, mo, so, ring);
+    const double contrast = std::abs(mi[0] - mo[0]);
+    const double cnr = contrast / std::max(1e-9, std::sqrt(0.5 * (si[0] * si[0] + so[0] * so[0])));
+    *why = fmt::format("mean {:.1f} vs {:.1f}, CNR {:.2f}", mi[0], mo[0], cnr);
+    return contrast >= opt_.min_contrast && cnr >= opt_.min_cnr;
+  };
+  // Local Otsu: windows of growing size centred on the seed; the first whose component at the
+  // seed closes inside the window (does not run into a window edge inside the image) is taken.
+  // Local thresholds cope with depth-dependent brightness and dark uncoupled columns.
+  const cv::Rect full(0, 0, f.cols, f.rows);
+  double offset = 0.0;
+  int raised = 0;
+  const int sizes[] = {128, 192, 288, 432, 648, 0};
+  for (int w : sizes) {
+    const cv::Rect roi = w > 0 ? cv::Rect(sp.x - w / 2, sp.y - w / 2, w, w) & full : full;
+    window_ = cv::Mat::zeros(f.size(), CV_8U);
+    window_(roi).setTo(255);
+    const cv::Mat population = imaged & window_;
+    if (cv::countNonZero(population) < 4 * opt_.min_area_px) continue;
+    t = otsu(f, population);
+    bright = opt_.polarity == AutoSegmentOptions::Polarity::bright ||
+             (opt_.polarity == AutoSegmentOptions::Polarity::automatic &&
+              (opt_.track && prev_bright_ ? *prev_bright_ : seed_level > t));
+    where = fmt::format("seed ({:.0f}, {:.0f}), {} threshold {:.0f} in a {}x{} window", seed.x(), seed.y(),
+                        bright ? "bright" : "dark", t, roi.width, roi.height);
+    offset = opt_.threshold_offset;
+    raised = 0;
+    if (!grow(offset)) continue;
+    // Tracking: a region that suddenly grows has leaked into neighbouring tissue through a
+    // bridge; raise the threshold until it is back within max_growth of the previous region.
+    if (opt_.track && prev_area_ > 0)
+      while (cv::countNonZero(region_) > opt_.max_growth * prev_area_ && raised < 15) {
+        offset += 3.0;
+        ++raised;
+        if (!grow(offset)) break;
+      }
+    if (roi == full) break;
+    // Does the region reach an edge of the window that lies inside the image?
+    const cv::Rect bb = cv::boundingRect(region_);
+    const bool open_edge = (bb.x <= roi.x && roi.x > 0) || (bb.y <= roi.y && roi.y > 0) ||
+                           (bb.br().x >= roi.br().x && roi.br().x < f.cols) ||
+                           (bb.br().y >= roi.br().y && roi.br().y < f.rows);
+    if (cv::countNonZero(region_) >= opt_.min_area_px && !open_edge && contrast_ok(&contrast_msg)) break;
+  }
+  if (where.empty() || cv::countNonZero(region_) == 0) {
+    out.message = "no inclusion at or near the " +
+                  (where.empty() ? fmt::format("seed ({:.0f}, {:.0f})", seed.x(), seed.y()) : where);
+    region_.setTo(0);
     return out;
   }
-  // Tracking: a region that suddenly grows has leaked into neighbouring tissue through a bridge;
-  // raise the threshold until it is back within max_growth of the previous frame's region.
-  int raised = 0;
-  if (opt_.track && prev_area_ > 0)
-    while (cv::countNonZero(region_) > opt_.max_growth * prev_area_ && raised < 15) {
-      offset += 3.0;
-      ++raised;
-      if (!grow(offset)) break;
-    }
   if (cv::countNonZero(region_) == 0) {
     out.message = "the region vanished while limiting its growth (" + where + ")";
     return out;
@@ -181,37 +264,39 @@ FrameContour AutoSegmenter::segment(const cv::Mat& image, std::size_t frame) {
     out.message = fmt::format("region of {:.0f} px leaks into the background ({})", area, where);
     return out;
   }
-  {  // Contrast with the tissue around it: noise or an empty (uncoupled) frame has none.
-    cv::Mat ring;
-    cv::dilate(region_, ring, disk(8));
-    ring &= ~region_;
-    ring &= imaged;
-    cv::Scalar mi, si, mo, so;
-    cv::meanStdDev(f, mi, si, region_);
-    cv::meanStdDev(f, mo, so, ring);
-    const double contrast = std::abs(mi[0] - mo[0]);
-    const double cnr = contrast / std::max(1e-9, std::sqrt(0.5 * (si[0] * si[0] + so[0] * so[0])));
-    if (cv::countNonZero(ring) == 0 || contrast < opt_.min_contrast || cnr < opt_.min_cnr) {
-      out.message = fmt::format("region of {:.0f} px has too little contrast with its surroundings (mean {:.1f} vs "
-                                "{:.1f}, CNR {:.2f}; {})",
-                                area, mi[0], mo[0], cnr, where);
-      region_.setTo(0);
-      return out;
+  if (!contrast_ok(&contrast_msg)) {
+    out.message = fmt::format("region of {:.0f} px has too little contrast with its surroundings ({}; {})", area,
+                              contrast_msg, where);
+    region_.setTo(0);
+    return out;
+  }
+  // Outer contour; a simplified outline can touch itself at narrow necks: retry on a smoothed
+  // region, then unsimplified.
+  std::string invalid;
+  for (int attempt = 0; attempt < 3; ++attempt) {
+    cv::Mat r = region_;
+    if (attempt == 1) cv::morphologyEx(region_, r, cv::MORPH_OPEN, disk(2));
+    out.points_px = outer_contour(r, attempt == 2 ? 0.0 : opt_.simplify_px);
+    try {
+      validate_contour_px(out.points_px, "frame " + std::to_string(frame));
+      invalid.clear();
+      break;
+    } catch (const InvalidArgument& e) {
+      invalid = e.what();
     }
   }
-  out.points_px = outer_contour(region_, opt_.simplify_px);
-  try {
-    validate_contour_px(out.points_px, "frame " + std::to_string(frame));
-  } catch (const InvalidArgument& e) {
+  if (!invalid.empty()) {
     out.points_px.clear();
-    out.message = e.what();
+    out.message = invalid;
     return out;
   }
   out.found = true;
   prev_area_ = area;
   prev_region_ = region_.clone();
+  prev_bright_ = bright;
   out.message = fmt::format("{:.0f} px ({}{})", area, where,
                             raised ? fmt::format(", raised by {:.0f} to stop a leak", offset - opt_.threshold_offset) : "");
+  if (median != opt_.median_px) out.message += fmt::format(", median {} px", median);
   if (opt_.track) {  // deepest interior point: robust for concave regions
     cv::Mat dist;
     cv::distanceTransform(region_, dist, cv::DIST_L2, 3);

@@ -55,7 +55,7 @@ struct AutoSegmentOptions {
   enum class Polarity { automatic, bright, dark };
   std::optional<Eigen::Vector2d> seed_px;  // first frame's seed; default: the image centre
   Polarity polarity = Polarity::automatic;  // automatic: compare the seed with the threshold
-  int median_px = 5;                // speckle-reducing median filter aperture (odd)
+  int median_px = 0;                // speckle-reducing median aperture (odd); 0: ~2.5 speckle grains (autocorrelation)
   double smooth_sigma_px = 2.0;     // Gaussian after the median (0: none)
   double threshold_offset = 0.0;    // added to the Otsu threshold (grey levels, sign by polarity)
   int open_px = 2;                  // opening radius (detaches thin bridges)
@@ -72,7 +72,8 @@ struct AutoSegmentOptions {
   void validate() const;
 };
 
-/// Speckle-reducing filter (median + Gaussian), Otsu threshold over the imaged (non-zero) area,
+/// Speckle-reducing filter (median + Gaussian), Otsu threshold over the imaged (non-zero) part of
+/// the smallest window around the seed (128 px, growing x1.5) in which the region closes,
 /// opening/closing, the connected component at (or nearest) the seed or the previous frame's
 /// region, holes filled, outer contour. When tracking, a region that grows by more than
 /// max_growth over the previous frame's gets a raised threshold (a leak through a bridge).
@@ -89,6 +90,9 @@ class AutoSegmenter : public Segmenter {
   std::optional<Eigen::Vector2d> seed_;
   double prev_area_ = 0.0;
   cv::Mat prev_region_;
+  cv::Mat window_;  // the analysis window of the current frame
+  std::optional<bool> prev_bright_;
+  std::optional<int> auto_median_;  // the automatic median aperture, measured on the first frame  // polarity of the last region found (kept while tracking)
   cv::Mat region_;
 };
 
