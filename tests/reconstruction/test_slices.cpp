@@ -125,6 +125,18 @@ TEST(Slices, FramesWithoutValidPoseAreSkippedWithWarnings) {
       EXPECT_NE(std::string(e.what()).find("did not sweep"), std::string::npos) << e.what();
     }
   }
+  // Slices only 0.05 mm apart: a mesh, but a warning that it is a thin slab.
+  SyntheticSweep thin = make_sweep(5);
+  for (std::size_t k = 0; k < thin.seq.frames.size(); ++k) {
+    auto& m = thin.seq.frames[k].transforms["MarkerToCamera"].matrix;
+    m = thin.seq.frames[2].transforms["MarkerToCamera"].matrix;
+    m.block<3, 1>(0, 3) += 0.05 * double(k) * thin.cam_from_e.rotation().col(2);
+    thin.contours.frames[k].points_px = thin.contours.frames[2].points_px;
+  }
+  const MeshReport slab = reconstruct_mesh(contours_to_camera(thin.contours, thin.seq, thin.seq, thin.probe), MeshMethod::loft);
+  bool warned = false;
+  for (const auto& w : slab.warnings) warned = warned || w.find("thin slab") != std::string::npos;
+  EXPECT_TRUE(warned);
   s.contours.frames[2].frame = 99;
   EXPECT_THROW(contours_to_camera(s.contours, s.seq, s.seq, s.probe), InvalidArgument);
 }

@@ -202,6 +202,10 @@ MeshReport reconstruct_mesh(const SweepSlices& sweep, MeshMethod method, const L
   if (r.properties.extents_mm[0] > 300.0)
     r.warnings.push_back(fmt::format("the tumour is {:.0f} mm long: implausible, check the pixel spacing units",
                                      r.properties.extents_mm[0]));
+  if (r.properties.extents_mm[2] < 0.1 * r.properties.extents_mm[0])
+    r.warnings.push_back(fmt::format("the sweep covers only {:.2f} mm across a {:.1f} mm section: the mesh is a thin "
+                                     "slab, not the whole tumour (did the probe sweep across it?)",
+                                     r.properties.extents_mm[2], r.properties.extents_mm[0]));
   if (r.properties.extents_mm[0] < 0.5)
     r.warnings.push_back(fmt::format("the tumour is {:.3f} mm long: implausible, check the pixel spacing units",
                                      r.properties.extents_mm[0]));
