@@ -442,7 +442,14 @@ std::vector<std::string> write_tables(const Aggregates& a, const Manifest& manif
         " missing (of " + std::to_string(manifest.experiments.size()) + ").\n\n";
   for (const Table* t : {&a.table1, &a.table2, &a.ncc, &a.sessions})
     if (!t->rows.empty()) md += t->markdown() + "\n";
-  if (!a.failures.rows.empty()) md += a.failures.markdown() + "\n";
+  // Failed experiments are listed; missing ones only counted (failures.md lists them too).
+  Table failed = a.failures;
+  failed.title = "Failed experiments";
+  failed.rows.clear();
+  for (const auto& r : a.failures.rows)
+    if (r.size() > 2 && r[2] == "failed") failed.rows.push_back(r);
+  if (!failed.rows.empty()) md += failed.markdown() + "\n";
+  if (a.missing) md += std::to_string(a.missing) + " experiments have no result yet (listed in failures.md).\n\n";
   if (!manifest.pending.empty()) {
     md += "### Pending\n\n";
     for (const auto& p : manifest.pending) md += "- " + p + "\n";
