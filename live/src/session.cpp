@@ -539,22 +539,30 @@ SessionMetrics run_session(const SessionConfig& cfg, SimWorld& world, StereoSour
       ur = *cfg.update_roi & cv::Rect(0, 0, ref_left.cols, ref_left.rows);
     } else {
       // Candidates on a coarse grid; keep the most textured one that the probe never covers.
-      std::vector<Eigen::Vector3d> probe_pts;
-      for (const auto& w : plan.waypoints)
-        for (const double x : {-25.0, 25.0})
-          for (const double y : {-12.0, 12.0})
-            for (const double z : {0.0, -15.0}) probe_pts.push_back(w.cam_from_transducer_goal * Eigen::Vector3d(x, y, z));
-      cv::Rect probe_box = project_box(calib, probe_pts);
-      probe_box.x -= 30;
-      probe_box.y -= 30;
-      probe_box.width += 60;
-      probe_box.height += 60;
+      // The probe's image footprint over the path (its body, up to the marker plate, plus the
+      // breathing excursion), as a mask.
+      cv::Mat covered = cv::Mat::zeros(ref_left.size(), CV_8U);
+      const double f = calib.M1.at<double>(0, 0);
+      for (const auto& w : plan.waypoints) {
+        std::vector<Eigen::Vector3d> body;
+        for (const double x : {-21.0, 21.0})
+          for (const double y : {-7.0, 7.0})
+            for (const double z : {0.0, -13.0}) body.push_back(w.cam_from_transducer_goal * Eigen::Vector3d(x, y, z));
+        cv::Rect r = project_box(calib, body);
+        const int grow = static_cast<int>(f * (mf.fit.model.b_mm + 2.0) / w.p_in_cam.z());
+        r.x -= grow;
+        r.y -= grow;
+        r.width += 2 * grow;
+        r.height += 2 * grow;
+        r &= cv::Rect(0, 0, ref_left.cols, ref_left.rows);
+        covered(r).setTo(255);
+      }
       double best = -1;
-      const cv::Size cs(110, 110);
-      for (int y = 20; y + cs.height < ref_left.rows - 20; y += 40)
-        for (int x = 20; x + cs.width < ref_left.cols - 20; x += 40) {
+      const cv::Size cs(80, 80);
+      for (int y = 10; y + cs.height < ref_left.rows - 10; y += 30)
+        for (int x = 10; x + cs.width < ref_left.cols - 10; x += 30) {
           const cv::Rect c(cv::Point(x, y), cs);
-          if ((c & probe_box).area() > 0) continue;
+          if (cv::countNonZero(covered(c)) > 0) continue;
           const cv::Mat pts = planning::points_in_cam(calib, ref_left, ref_right, c);
           int valid = 0;
           for (int v = 0; v < pts.rows; v += 8)
