@@ -188,7 +188,21 @@ void MotionEstimator::set_reference(const cv::Mat& left, const cv::Mat& right) {
   float dmin = 1e9f, dmax = -1e9f;
   std::vector<float> dref;
   for (const auto& p : m.grid) dref.push_back(stereo::sample_disparity(disp, p.x - dregion.x, p.y - dregion.y));
-  if (s.refine_disparity) m.ref_disp.refine(m.grid, dref);
+  if (s.refine_disparity) {
+    // Sub-pixel, on the same high-passed images as later frames (consistent P_0 and P_t): the
+    // right window has the left window's size, shifted by the median SGBM disparity.
+    std::vector<double> v;
+    for (float d : dref)
+      if (!std::isnan(d)) v.push_back(d);
+    if (!v.empty()) {
+      int dx = static_cast<int>(std::lround(median_of(v)));
+      dx = std::clamp(dx, m.flow_rect.br().x - size.width, m.flow_rect.x);
+      cv::Mat rc;
+      const cv::Rect got = m.rect.rectify_right(right, m.flow_rect - cv::Point(dx, 0), rc);
+      const cv::Mat rhp = highpass(to_grey(rc), s.highpass_sigma_px);
+      stereo::refine_disparities(m.ref_grey, m.flow_rect.tl(), rhp, got.tl(), m.grid, dref, 11, 1, 3.0f, 8.0f);
+    }
+  }
   m.ref_d = dref;
   for (std::size_t i = 0; i < m.grid.size(); ++i) {
     const cv::Point2f& p = m.grid[i];

@@ -125,7 +125,7 @@ void refine_disparities(const cv::Mat& L, cv::Point lo, const cv::Mat& R, cv::Po
   std::vector<float> err;
   cv::calcOpticalFlowPyrLK(L, R, pl, pr, status, err, cv::Size(window_px, window_px), levels,
                            cv::TermCriteria(cv::TermCriteria::COUNT + cv::TermCriteria::EPS, 20, 0.005),
-                           cv::OPTFLOW_USE_INITIAL_FLOW);
+                           cv::OPTFLOW_USE_INITIAL_FLOW, 1e-6);
   const float nan = std::numeric_limits<float>::quiet_NaN();
   for (std::size_t k = 0; k < idx.size(); ++k) {
     float& d = disp[idx[k]];
