@@ -14,7 +14,8 @@ extern "C" void on_sigint(int) { live::g_stop_requested = true; }
 
 void setup_live(CLI::App& app, RunFn& run) {
   struct Opts {
-    std::string robot = "sim", camera = "sim", ultrasound = "sim", scene = "phantom", axis = "z", config, out;
+    std::string robot = "sim", camera = "sim", ultrasound = "sim", scene = "phantom", axis = "z", config, out,
+        segmentation = "expert";
     int profile = 2;
     std::uint64_t seed = 1;
     bool no_compensation = false;
@@ -29,6 +30,9 @@ void setup_live(CLI::App& app, RunFn& run) {
   app.add_option("--seed", o->seed, "Seed of the simulated world");
   app.add_option("--config", o->config, "Session YAML (docs/live.md); command-line options override it")->check(CLI::ExistingFile);
   app.add_option("--out", o->out, "Session folder")->required();
+  app.add_option("--segmentation", o->segmentation,
+                 "expert (the tumour's true cross-sections, standing in for the paper's manual segmentation) or auto")
+      ->check(CLI::IsMember({"expert", "auto"}));
   app.add_flag("--no-compensation", o->no_compensation, "Scan without motion compensation (Eq. (4) off)");
   run = [o, &app]() {
     live::SessionConfig c;
@@ -46,6 +50,7 @@ void setup_live(CLI::App& app, RunFn& run) {
     if (given("--axis") || o->config.empty()) c.scene.axis = sim::parse_axis(o->axis);
     if (given("--seed") || o->config.empty()) c.scene.seed = o->seed;
     if (o->no_compensation) c.compensation = false;
+    if (given("--segmentation") || o->config.empty()) c.segmentation = o->segmentation;
     c.out_dir = o->out;
     std::signal(SIGINT, on_sigint);
     const live::SessionMetrics m = live::run_session(c);

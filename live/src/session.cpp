@@ -67,6 +67,7 @@ void SessionConfig::validate() const {
   if (!(std::isfinite(lookahead_frames) && lookahead_frames >= 0 && lookahead_frames < 25))
     throw InvalidArgument("lookahead_frames", "must be in [0, 25)");
   if (!(std::isfinite(line_spacing_mm) && line_spacing_mm >= 0)) throw InvalidArgument("line_spacing_mm", "must be >= 0");
+  if (segmentation != "expert" && segmentation != "auto") throw InvalidArgument("segmentation", "must be 'expert' or 'auto'");
   safety.validate();
 }
 
@@ -90,7 +91,7 @@ SessionConfig read_session_config(const std::string& path, SessionConfig c) {
       "robot", "camera", "ultrasound", "compensation", "learn_s", "stabilise_cycles", "scan_speed_mm_s",
       "approach_s", "settle_s", "hover_mm", "roi_margin_px", "roi", "update_roi", "line_spacing_mm",
       "max_scan_length_mm", "hand_eye_error_mm", "hand_eye_error_deg", "lookahead_frames", "online_update",
-      "probe_file", "marker_file", "psm_file", "tool_file", "save_stereo_video", "scene", "safety"};
+      "probe_file", "marker_file", "psm_file", "tool_file", "save_stereo_video", "segmentation", "scene", "safety"};
   for (const auto& kv : root) {
     const std::string k = kv.first.as<std::string>();
     if (std::find(keys.begin(), keys.end(), k) == keys.end()) throw FileError(path, "unknown key '" + k + "'");
@@ -117,6 +118,7 @@ SessionConfig read_session_config(const std::string& path, SessionConfig c) {
   get("psm_file", c.psm_file);
   get("tool_file", c.tool_file);
   get("save_stereo_video", c.save_stereo_video);
+  get("segmentation", c.segmentation);
   auto rect = [&](const char* key, std::optional<cv::Rect>& r) {
     if (!root[key]) return;
     std::vector<int> v;
@@ -819,26 +821,57 @@ SessionMetrics run_session(const SessionConfig& cfg, SimWorld& world, StereoSour
   if (scan_images.size() < 3) return finish("too few scan frames to reconstruct");
   reconstruction::Contours contours;
   {
-    // Seed: the tumour centre (known from pre-operative imaging, as a user's click) in the
-    // middle frame of the sweep.
-    const std::size_t mid = scan_images.size() / 2;
-    const Eigen::Vector3d c_cam = world.scene().cam_from_surface(scan_t_frames[mid]) * tumour.surface_from_tumour.translation();
-    const geometry::UsPixel seed = world.probe().transducer_from_us_image().pixel_of(scan_true_pose[mid].inverse() * c_cam);
-    auto run = [&](long from, long to, long step) {
-      reconstruction::AutoSegmentOptions ao;
-      ao.seed_px = Eigen::Vector2d(seed.u, seed.v);
-      reconstruction::AutoSegmenter seg(ao);
-      std::vector<reconstruction::FrameContour> outv;
-      for (long i = from; i != to; i += step) outv.push_back(seg.segment(scan_images[static_cast<std::size_t>(i)], static_cast<std::size_t>(i)));
-      return outv;
-    };
-    std::vector<reconstruction::FrameContour> back = run(static_cast<long>(mid), -1, -1);
-    std::vector<reconstruction::FrameContour> fwd = run(static_cast<long>(mid) + 1, static_cast<long>(scan_images.size()), 1);
-    contours.method = "auto";
     contours.width = layout.width;
     contours.height = layout.height;
-    contours.frames.assign(back.rbegin(), back.rend());
-    contours.frames.insert(contours.frames.end(), fwd.begin(), fwd.end());
+    if (cfg.segmentation == "expert") {
+      // The stand-in for the paper's manual segmentation: the tumour's cross-section with the
+      // true image plane, traced on the pixel grid (as an annotator would trace it).
+      contours.method = "expert (simulated manual segmentation)";
+      for (std::size_t i = 0; i < scan_images.size(); ++i) {
+        const Eigen::Isometry3d tumour_from_transducer =
+            (world.scene().cam_from_surface(scan_t_frames[i]) * tumour.surface_from_tumour).inverse() * scan_true_pose[i];
+        const Eigen::Matrix4d a = world.probe().transducer_from_us_image().matrix();
+        // p_in_tumour(u, v) = o + u du + v dv, scaled by the radii.
+        const Eigen::Vector3d inv_r = tumour.radii_mm.cwiseInverse();
+        const Eigen::Vector3d o = (tumour_from_transducer * Eigen::Vector3d(a.block<3, 1>(0, 3))).cwiseProduct(inv_r);
+        const Eigen::Vector3d du = (tumour_from_transducer.linear() * a.block<3, 1>(0, 0)).cwiseProduct(inv_r);
+        const Eigen::Vector3d dv = (tumour_from_transducer.linear() * a.block<3, 1>(0, 1)).cwiseProduct(inv_r);
+        cv::Mat mask(layout.height, layout.width, CV_8U);
+        for (int v = 0; v < mask.rows; ++v) {
+          uchar* row = mask.ptr<uchar>(v);
+          for (int u = 0; u < mask.cols; ++u) row[u] = (o + u * du + v * dv).squaredNorm() <= 1.0 ? 255 : 0;
+        }
+        reconstruction::FrameContour fc;
+        fc.frame = i;
+        if (cv::countNonZero(mask) >= 30) {
+          fc.points_px = reconstruction::outer_contour(mask);
+          fc.found = fc.points_px.size() >= 3;
+        }
+        if (!fc.found) fc.message = "the tumour is not in this frame";
+        contours.frames.push_back(std::move(fc));
+      }
+    } else {
+      // Seed: the tumour centre (known from pre-operative imaging, as a user's click) in the
+      // middle frame of the sweep; segmented from there toward both ends.
+      const std::size_t mid = scan_images.size() / 2;
+      const Eigen::Vector3d c_cam = world.scene().cam_from_surface(scan_t_frames[mid]) * tumour.surface_from_tumour.translation();
+      const geometry::UsPixel seed = world.probe().transducer_from_us_image().pixel_of(scan_true_pose[mid].inverse() * c_cam);
+      auto run = [&](long from, long to, long step) {
+        reconstruction::AutoSegmentOptions ao;
+        ao.seed_px = Eigen::Vector2d(seed.u, seed.v);
+        ao.polarity = tumour.echogenicity > 1 ? reconstruction::AutoSegmentOptions::Polarity::bright
+                                              : reconstruction::AutoSegmentOptions::Polarity::dark;
+        reconstruction::AutoSegmenter seg(ao);
+        std::vector<reconstruction::FrameContour> outv;
+        for (long i = from; i != to; i += step) outv.push_back(seg.segment(scan_images[static_cast<std::size_t>(i)], static_cast<std::size_t>(i)));
+        return outv;
+      };
+      std::vector<reconstruction::FrameContour> back = run(static_cast<long>(mid), -1, -1);
+      std::vector<reconstruction::FrameContour> fwd = run(static_cast<long>(mid) + 1, static_cast<long>(scan_images.size()), 1);
+      contours.method = "auto";
+      contours.frames.assign(back.rbegin(), back.rend());
+      contours.frames.insert(contours.frames.end(), fwd.begin(), fwd.end());
+    }
     reconstruction::write_contours_json((out / "contours.json").string(), contours);
     m.segmented_frames = contours.found_count();
   }

@@ -49,7 +49,11 @@ struct SessionConfig {
   std::string marker_file;         // marker YAML (default datasets/markers/probe_dots.yaml)
   std::string psm_file;            // dVRK PSM.json (default ../shared/data/dvrk/PSM.json)
   std::string tool_file;           // tool json (default LARGE_NEEDLE_DRIVER_400006.json)
-  bool save_stereo_video = true;   // stereo video of the learning phase and left video of the scan
+  bool save_stereo_video = true;   // stereo video of the learning phase
+  /// Tumour segmentation of the scan: "expert" (simulator only) stands in for the paper's manual
+  /// segmentation: the tumour's true cross-section in each frame, traced to the pixel; "auto" is
+  /// the automatic baseline (reconstruction::AutoSegmenter) seeded at the tumour centre.
+  std::string segmentation = "expert";
 
   /// Throws InvalidArgument naming the field.
   void validate() const;
