@@ -290,6 +290,13 @@ TEST_F(EvaluateRunner, FailingExperimentDoesNotStopOthersAndResumeSkipsDone) {
 }
 
 TEST_F(EvaluateRunner, ShardsThenAggregateEqualOneRun) {
+  // The short trace only (the suite's time), a failure, and a second group.
+  const std::string b = test::shared("data/breathing").string();
+  write_text(tmp_ / "m.yaml", "experiments:\n"
+             "  - {id: lac, kind: fit-motion, trace: " + b + "/201205101522-LAC-1-N-138-6.csv, groups: {scene: volunteer}}\n"
+             "  - {id: lac-n2, kind: fit-motion, trace: " + b + "/201205101522-LAC-1-N-138-6.csv, groups: {scene: n2}, args: {fit-motion: [--n, '2']}}\n"
+             "  - {id: broken, kind: fit-motion, trace: " + (tmp_ / "no-such-trace.csv").string() + ", groups: {scene: volunteer}}\n"
+             "  - {id: lac-n4, kind: fit-motion, trace: " + b + "/201205101522-LAC-1-N-138-6.csv, groups: {scene: n4}, args: {fit-motion: [--n, '4']}}\n");
   const Manifest m = load_manifest((tmp_ / "m.yaml").string());
   const EvaluateSummary one = evaluate(m, options_for(tmp_ / "one"));
   ASSERT_TRUE(one.aggregated);
