@@ -222,16 +222,19 @@ ChildResult run_child(const std::string& exe, const std::vector<std::string>& ar
   return r;
 }
 
-// The last error-looking line of a log (for the failure message).
+// The most telling line of a log for the failure message: the last "[error]" line, else the
+// last "[warning]" line, else the last line mentioning an error, else the last line.
 std::string last_error_line(const std::string& log) {
   std::ifstream f(log);
-  std::string line, last, last_err;
+  std::string line, last, last_err, last_logged_err, last_warn;
   while (std::getline(f, line)) {
     if (line.empty() || line.rfind("$ ", 0) == 0) continue;
     last = line;
-    if (line.find("error") != std::string::npos || line.find("Error") != std::string::npos) last_err = line;
+    if (line.find("[error]") != std::string::npos) last_logged_err = line;
+    else if (line.find("[warning]") != std::string::npos || line.find("[warn]") != std::string::npos) last_warn = line;
+    else if (line.find("error") != std::string::npos || line.find("Error") != std::string::npos) last_err = line;
   }
-  std::string s = last_err.empty() ? last : last_err;
+  std::string s = !last_logged_err.empty() ? last_logged_err : !last_warn.empty() ? last_warn : !last_err.empty() ? last_err : last;
   // Drop the log's time stamp ("[19:19:53.136] "): the message must not change between runs.
   static const std::regex stamp(R"(^\[[0-9:.]+\] )");
   s = std::regex_replace(s, stamp, "");
