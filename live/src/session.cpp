@@ -459,10 +459,16 @@ SessionMetrics run_session(const SessionConfig& cfg, SimWorld& world, StereoSour
         pts.push_back(cam_from_tumour * Eigen::Vector3d(tumour.radii_mm.x() * std::cos(a), tumour.radii_mm.y() * std::sin(a), e * tumour.radii_mm.z()));
     }
     roi = project_box(calib, pts);
-    roi.x -= cfg.roi_margin_px;
-    roi.y -= cfg.roi_margin_px;
-    roi.width += 2 * cfg.roi_margin_px;
-    roi.height += 2 * cfg.roi_margin_px;
+    // Grown along the scan direction (toward the image centre, see below) so that the sweep
+    // starts and ends beyond the tumour; across it one line's footprint covers the tumour.
+    const double dx = roi.x + roi.width / 2.0 - calib.image_size.width / 2.0;
+    const double dy = roi.y + roi.height / 2.0 - calib.image_size.height / 2.0;
+    const int along = cfg.roi_margin_px, across = 4;
+    const int gx = std::abs(dx) > std::abs(dy) ? across : along, gy = std::abs(dx) > std::abs(dy) ? along : across;
+    roi.x -= gx;
+    roi.y -= gy;
+    roi.width += 2 * gx;
+    roi.height += 2 * gy;
   }
   roi &= cv::Rect(0, 0, calib.image_size.width, calib.image_size.height);
   if (roi.area() <= 0) return finish("the target region lies outside the image");
@@ -470,7 +476,7 @@ SessionMetrics run_session(const SessionConfig& cfg, SimWorld& world, StereoSour
   planning::PlanOptions po;
   po.transducer_width_mm = world.probe().footprint_width_mm;
   po.line_spacing_mm = cfg.line_spacing_mm;
-  po.press_mm = 1.5;  // pressed into the soft tissue for contact
+  po.press_mm = 2.0;  // pressed into the soft tissue for contact
   // Scan lines toward the image centre keep the probe (and its marker, which parallax pushes
   // outward) inside the view: lines along y when the region is off-centre mostly in x.
   {
@@ -479,7 +485,12 @@ SessionMetrics run_session(const SessionConfig& cfg, SimWorld& world, StereoSour
     po.lines_along = std::abs(dx) > std::abs(dy) ? planning::PlanOptions::LineAxis::ImageY : planning::PlanOptions::LineAxis::ImageX;
   }
   const Eigen::Isometry3d transducer_from_marker = world.probe().marker_from_transducer.inverse();
-  planning::ScanPlan plan = planning::plan_zigzag(points, planning::rect_region(roi), cv::Point2d(roi.x, roi.y), transducer_from_marker, po);
+  // Start at the region's corner nearest the image centre: the approach and the stabilisation
+  // happen where the marker is best seen.
+  cv::Point2d start(roi.x, roi.y);
+  if (roi.x + roi.width / 2.0 < calib.image_size.width / 2.0) start.x = roi.x + roi.width - 1;
+  if (roi.y + roi.height / 2.0 < calib.image_size.height / 2.0) start.y = roi.y + roi.height - 1;
+  planning::ScanPlan plan = planning::plan_zigzag(points, planning::rect_region(roi), start, transducer_from_marker, po);
   if (!plan.ok) return finish("planning failed: " + plan.message);
   {
     // Cap the path length.
@@ -536,6 +547,8 @@ SessionMetrics run_session(const SessionConfig& cfg, SimWorld& world, StereoSour
   cv::Mat ref_grey;
   cv::cvtColor(ref_left, ref_grey, cv::COLOR_BGR2GRAY);
   if (cfg.compensation && cfg.online_update) {
+    // Stereo depth of the reference frame (one band SGBM over the image, reused for every candidate).
+    const cv::Mat scene_pts = planning::points_in_cam(calib, ref_left, ref_right, cv::Rect(0, 8, ref_left.cols, ref_left.rows - 16));
     cv::Rect ur;
     if (cfg.update_roi) {
       ur = *cfg.update_roi & cv::Rect(0, 0, ref_left.cols, ref_left.rows);
@@ -565,11 +578,10 @@ SessionMetrics run_session(const SessionConfig& cfg, SimWorld& world, StereoSour
         for (int x = 10; x + cs.width < ref_left.cols - 10; x += 30) {
           const cv::Rect c(cv::Point(x, y), cs);
           if (cv::countNonZero(covered(c)) > 0) continue;
-          const cv::Mat pts = planning::points_in_cam(calib, ref_left, ref_right, c);
-          int valid = 0;
-          for (int v = 0; v < pts.rows; v += 8)
-            for (int u = 0; u < pts.cols; u += 8) valid += std::isfinite(pts.at<cv::Vec3d>(v, u)[2]);
-          if (valid < 0.7 * (pts.rows / 8) * (pts.cols / 8) * static_cast<double>(c.area()) / pts.total()) continue;
+          int valid = 0, samples = 0;
+          for (int v = c.y; v < c.y + c.height; v += 8)
+            for (int u = c.x; u < c.x + c.width; u += 8, ++samples) valid += std::isfinite(scene_pts.at<cv::Vec3d>(v, u)[2]);
+          if (valid < 0.7 * samples) continue;
           const double score = motion::texture_score(ref_left(c));
           if (score > best) {
             best = score;
@@ -578,7 +590,7 @@ SessionMetrics run_session(const SessionConfig& cfg, SimWorld& world, StereoSour
         }
     }
     if (ur.area() > 0) {
-      const cv::Mat pts = planning::points_in_cam(calib, ref_left, ref_right, ur);
+      const cv::Mat& pts = scene_pts;
       std::vector<cv::Point2f> corners;
       cv::Mat mask = cv::Mat::zeros(ref_grey.size(), CV_8U);
       mask(ur).setTo(255);

@@ -21,9 +21,10 @@ SimWorld::SimWorld(const SimWorldOptions& o)
   sim::UltrasoundSimOptions uo;
   uo.probe = probe_;
   uo.seed = o.scene.seed;
-  // Soft tissue conforms to a probe pressed onto it: the face couples where it is within 2.5 mm of
-  // the undeformed dome (a rigid flat face on a curved surface would touch along one line only).
-  uo.contact_tolerance_mm = 2.5;
+  // The probe is pressed 2 mm into the soft tissue (the plan's press_mm) so that its flat face
+  // couples over most of its width on the curved dome; a face more than 0.5 mm above the
+  // undeformed surface does not couple (the tissue moving away from an uncompensated probe).
+  uo.contact_tolerance_mm = 0.5;
   us_ = std::make_unique<sim::UltrasoundSimulator>(sim::Phantom::from_scene(scene_), uo);
 
   // The probe on the tool: transducer axes along the tool tip's, face ee_to_transducer_mm ahead.

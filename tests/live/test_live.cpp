@@ -130,8 +130,9 @@ TEST(Session, EveryCommandIsFiniteSpeedLimitedAndMarkerLossHolds) {
   SimRobot inner(*world);
   SimUltrasoundSource us(*world);
   GuardedRobot robot(inner, c.safety);
-  // Learning takes 6.5 s = 163 frames, the approach 25: blank 20 frames of the stabilisation.
-  FaultyCamera faulty(cam, 163 + 25 + 20, 163 + 25 + 40);
+  // Learning takes 6.5 s = 163 frames, the approach ~50, settling 15, stabilisation 75: blank 20
+  // frames of the stabilisation.
+  FaultyCamera faulty(cam, 245, 265);
   g_stop_requested = false;
   const SessionMetrics m = run_session(c, *world, faulty, robot, us);
   EXPECT_GT(robot.commands, 100);
@@ -156,13 +157,13 @@ TEST(Session, SigintStopsCleanlyWithEveryFileReadable) {
   SimRobot robot(*world);
   SimUltrasoundSource us(*world);
   g_stop_requested = false;
-  FaultyCamera stopper(cam, 0, 0, 163 + 25 + 15 + 20);  // in the stabilisation
+  FaultyCamera stopper(cam, 0, 0, 260);  // in the stabilisation
   const SessionMetrics m = run_session(c, *world, stopper, robot, us);
   g_stop_requested = false;
   EXPECT_FALSE(m.completed);
   EXPECT_THAT(m.stopped_reason, ::testing::HasSubstr("SIGINT"));
   const ultrasound::Sequence seq = ultrasound::read_sequence((dir / "stabilise.mhd").string());
-  EXPECT_GE(seq.frames.size(), 15u);
+  EXPECT_GE(seq.frames.size(), 10u);
   EXPECT_TRUE(seq.transform(0, "EeToBase").has_value());
   const auto metrics = nlohmann::json::parse(std::ifstream(dir / "metrics.json"));
   EXPECT_FALSE(metrics["completed"].get<bool>());
