@@ -76,6 +76,12 @@ run_one() {
     "$MCSCAN" --log-level warn fit-motion "$dir" --quiet --json "$dir/fit.json.tmp" > "$dir.fit.log" 2>&1 || true
     [[ -f "$dir/fit.json.tmp" ]] && mv "$dir/fit.json.tmp" "$dir/fit.json"
   fi
+  # Eq. (1) fitted to the simulator's true trajectory (ground_truth.csv): what a perfect tracker
+  # would give. With jitter the realised period and amplitude differ from the nominal ones.
+  if [[ -f "$dir/ground_truth.csv" && ! -f "$dir/gt_fit.json" ]]; then
+    awk -F, 'NR > 1 { print $2 "," $3 "," $4 "," $5 }' "$dir/ground_truth.csv" > "$dir/gt_trace.csv"
+    "$MCSCAN" --log-level warn fit-motion --trace "$dir/gt_trace.csv" --json "$dir/gt_fit.json" > /dev/null 2>&1 || true
+  fi
   echo "done $name"
 }
 export -f run_one seconds_for
@@ -99,12 +105,17 @@ for line in open(jobs):
             m = re.match(r"^(tau_frames|b_mm):\s*([-0-9.eE]+)", l)
             if m: gt[m.group(1)] = float(m.group(2))
         fit = json.load(open(os.path.join(d, "fit.json")))
+        try: gfit = json.load(open(os.path.join(d, "gt_fit.json")))
+        except (OSError, ValueError): gfit = None
     except (OSError, ValueError) as e:
         failures.append(f"{d}: {e}"); continue
     if not fit.get("converged"):
         failures.append(f"{d}: not converged: {fit.get('message')}"); continue
-    r = rows.setdefault((variant, scene, int(profile)), {"tau": [], "b": [], "tau_gt": gt["tau_frames"], "b_gt": gt["b_mm"]})
+    r = rows.setdefault((variant, scene, int(profile)), {"tau": [], "b": [], "tau_gt": gt["tau_frames"], "b_gt": gt["b_mm"],
+                                                          "gtau": [], "gb": []})
     r["tau"].append(fit["tau_frames"]); r["b"].append(fit["b_mm"])
+    if gfit and gfit.get("converged"):
+        r["gtau"].append(gfit["tau_frames"]); r["gb"].append(gfit["b_mm"])
 def ms(v):
     n = len(v); m = sum(v) / n
     s = math.sqrt(sum((x - m) ** 2 for x in v) / (n - 1)) if n > 1 else 0.0
@@ -112,23 +123,31 @@ def ms(v):
 print("| Scene (run) | P1 tau (frames) | P1 b (mm) | P2 tau (frames) | P2 b (mm) | P3 tau (frames) | P3 b (mm) |")
 print("|---|---|---|---|---|---|---|")
 ok = True
+checked = 0
 for variant in ("clean", "perturbed"):
     for scene in ("phantom", "exvivo"):
         if not any(k[0] == variant and k[1] == scene for k in rows): continue
-        est, gtr = [], []
+        est, gtr, tru = [], [], []
         for p in (1, 2, 3):
             r = rows.get((variant, scene, p))
-            if not r: est += ["-", "-"]; gtr += ["-", "-"]; continue
+            if not r: est += ["-", "-"]; gtr += ["-", "-"]; tru += ["-", "-"]; continue
             mt, st = ms(r["tau"]); mb, sb = ms(r["b"])
             est += [f"{mt:.2f} ± {st:.2f} (n={len(r['tau'])})", f"{mb:.3f} ± {sb:.3f}"]
             gtr += [f"{r['tau_gt']:.2f}", f"{r['b_gt']:.2f}"]
+            if r["gtau"]:
+                gmt, gst = ms(r["gtau"]); gmb, gsb = ms(r["gb"])
+                tru += [f"{gmt:.2f} ± {gst:.2f}", f"{gmb:.3f} ± {gsb:.3f}"]
+            else:
+                tru += ["-", "-"]
             if variant == "clean":
+                checked += 1
                 ok &= abs(mt - r["tau_gt"]) <= 0.1 and st <= 0.25 and abs(mb - r["b_gt"]) <= 0.05 and sb <= 0.08
         label = "Phantom" if scene == "phantom" else "Ex vivo"
         print(f"| {label} estimated ({variant}) | " + " | ".join(est) + " |")
-        print(f"| {label} ground truth | " + " | ".join(gtr) + " |")
+        print(f"| {label} ground truth (nominal) | " + " | ".join(gtr) + " |")
+        print(f"| {label} Eq. (1) fit to the true trajectory | " + " | ".join(tru) + " |")
 print()
 print("Targets (clean): |mean tau - gt| <= 0.1 frames, std <= 0.25; |mean b - gt| <= 0.05 mm, std <= 0.08 mm: "
-      + ("MET" if ok and rows else "NOT MET"))
+      + (("MET" if ok else "NOT MET") if checked else "n/a (no clean run)"))
 for f in failures: print("FAILED:", f)
 PY
