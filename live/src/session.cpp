@@ -451,12 +451,17 @@ SessionMetrics run_session(const SessionConfig& cfg, SimWorld& world, StereoSour
   } else {
     // The user's target region: the tumour's footprint on the reference image (from pre-operative
     // imaging), grown by the margin so that the sweep starts and ends beyond it.
+    // The surface above the tumour (along the surface normal, where the probe will stand), not
+    // the tumour's own projection: the camera looks at the tissue obliquely.
     std::vector<Eigen::Vector3d> pts;
-    const Eigen::Isometry3d cam_from_tumour = world.scene().cam_from_surface(0.0) * tumour.surface_from_tumour;
+    const Eigen::Isometry3d cam_from_surface0 = world.scene().cam_from_surface(0.0);
     for (int i = 0; i < 64; ++i) {
       const double a = 2 * M_PI * i / 64;
-      for (const double e : {-1.0, 0.0, 1.0})
-        pts.push_back(cam_from_tumour * Eigen::Vector3d(tumour.radii_mm.x() * std::cos(a), tumour.radii_mm.y() * std::sin(a), e * tumour.radii_mm.z()));
+      for (const double e : {-1.0, 0.0, 1.0}) {
+        const Eigen::Vector3d p_in_surface = tumour.surface_from_tumour *
+            Eigen::Vector3d(tumour.radii_mm.x() * std::cos(a), tumour.radii_mm.y() * std::sin(a), e * tumour.radii_mm.z());
+        pts.push_back(cam_from_surface0 * world.scene().surface_point(p_in_surface.x(), p_in_surface.y()));
+      }
     }
     roi = project_box(calib, pts);
     // Grown along the scan direction (toward the image centre, see below) so that the sweep
