@@ -35,7 +35,7 @@ struct SessionConfig {
   double approach_s = 2.0;         // kinematic approach to the hover pose above the first waypoint
   double settle_s = 1.0;           // visual servoing down onto the first waypoint before recording
   double hover_mm = 3.0;           // hover height above the first waypoint before contact (mm)
-  int roi_margin_px = 40;          // automatic target region: the tumour's image footprint grown by this along the scan (~3 mm)
+  int roi_margin_px = 40;          // automatic target region: the surface above the tumour grown by this along the scan (px)
   std::optional<cv::Rect> roi;     // target region on the reference image (px); default: automatic
   std::optional<cv::Rect> update_roi;  // tissue region for the online phase update; default: automatic
   double line_spacing_mm = 0.0;    // 0: half the transducer width (§2.2)
