@@ -81,7 +81,7 @@ void SimWorld::grab(StereoFrame& frame, bool need_right) {
   if (need_right) {
     renderer_->render(t_frames(), frame.left, frame.right);
   } else {
-    renderer_->render(t_frames(), frame.left, right_scratch_);
+    renderer_->render_left(t_frames(), frame.left);
     frame.right.release();
   }
 }

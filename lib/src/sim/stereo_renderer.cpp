@@ -542,6 +542,19 @@ void StereoRenderer::render(double t_frames, cv::Mat& left, cv::Mat& right) {
   impl_->stats.risky_pixels = risky;
 }
 
+void StereoRenderer::render_left(double t_frames, cv::Mat& left) {
+  if (!std::isfinite(t_frames)) throw InvalidArgument("t_frames", "must be finite");
+  const float offset = static_cast<float>(impl_->scene.offset_mm(t_frames));
+  const float defo = impl_->scene.options().deformation_mm > 0
+                         ? static_cast<float>(impl_->scene.options().deformation_mm * impl_->scene.inhale_fraction(t_frames))
+                         : 0.0f;
+  impl_->render_eye(0, t_frames, offset, defo, left);
+  // The right eye's depths are now stale as starting points: its next render marches fully.
+  impl_->eyes[1].hints_valid = false;
+  if (impl_->overlay) impl_->overlay(0, t_frames, left, impl_->eyes[0].depth);
+  ++impl_->stats.frames;
+}
+
 const cv::Mat& StereoRenderer::depth(int eye) const {
   if (eye != 0 && eye != 1) throw InvalidArgument("eye", "must be 0 (left) or 1 (right)");
   return impl_->eyes[eye].depth;

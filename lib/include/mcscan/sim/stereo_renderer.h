@@ -67,6 +67,9 @@ class StereoRenderer {
   /// and t. Successive calls reuse each pixel's previous depth as the start of a few Newton steps;
   /// pixels near silhouettes (where the motion could change what is visible) are always marched.
   void render(double t_frames, cv::Mat& left, cv::Mat& right);
+  /// The left eye only (for phases that use one eye, e.g. marker tracking while scanning); the
+  /// left image is identical to the one render() gives at the same time.
+  void render_left(double t_frames, cv::Mat& left);
   /// Depth (z in the eye's camera, mm; NaN where no surface) of the last render, eye 0 or 1.
   const cv::Mat& depth(int eye) const;
   void set_overlay(OverlayFn overlay);

@@ -66,7 +66,6 @@ class SimWorld {
   Eigen::Isometry3d base_from_cam_ = Eigen::Isometry3d::Identity();
   std::size_t frame_ = 0;
   bool started_ = false;
-  cv::Mat right_scratch_;
 };
 
 class SimStereoSource : public StereoSource {
