@@ -77,9 +77,10 @@ void setup_plan(CLI::App& app, RunFn& run) {
     po.line_spacing_mm = o->spacing_mm;
     po.step_mm = o->step_mm;
     po.press_mm = o->press_mm;
-    const double dx = roi.x + roi.width / 2.0 - left.cols / 2.0, dy = roi.y + roi.height / 2.0 - left.rows / 2.0;
-    const bool along_y = o->lines_along == "y" || (o->lines_along == "auto" && std::abs(dx) > std::abs(dy));
-    po.lines_along = along_y ? planning::PlanOptions::LineAxis::ImageY : planning::PlanOptions::LineAxis::ImageX;
+    po.lines_along = o->lines_along == "y"   ? planning::PlanOptions::LineAxis::ImageY
+                     : o->lines_along == "x" ? planning::PlanOptions::LineAxis::ImageX
+                                             : planning::lines_toward_centre(roi, left.size());
+    const bool along_y = po.lines_along == planning::PlanOptions::LineAxis::ImageY;
     const cv::Mat pts = planning::points_in_cam(rec->calibration(), left, right, roi);
     const planning::ScanPlan plan =
         planning::plan_zigzag(pts, planning::rect_region(roi), start, probe.marker_from_transducer.inverse(), po);

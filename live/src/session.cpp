@@ -29,7 +29,6 @@
 #include "mcscan/planning/zigzag.h"
 #include "mcscan/reconstruction/compare.h"
 #include "mcscan/reconstruction/slices.h"
-#include "mcscan/stereo/disparity.h"
 #include "mcscan/ultrasound/ncc.h"
 #include "mcscan/ultrasound/sequence.h"
 
@@ -466,10 +465,9 @@ SessionMetrics run_session(const SessionConfig& cfg, SimWorld& world, StereoSour
     roi = project_box(calib, pts);
     // Grown along the scan direction (toward the image centre, see below) so that the sweep
     // starts and ends beyond the tumour; across it one line's footprint covers the tumour.
-    const double dx = roi.x + roi.width / 2.0 - calib.image_size.width / 2.0;
-    const double dy = roi.y + roi.height / 2.0 - calib.image_size.height / 2.0;
+    const bool along_y = planning::lines_toward_centre(roi, calib.image_size) == planning::PlanOptions::LineAxis::ImageY;
     const int along = cfg.roi_margin_px, across = 4;
-    const int gx = std::abs(dx) > std::abs(dy) ? across : along, gy = std::abs(dx) > std::abs(dy) ? along : across;
+    const int gx = along_y ? across : along, gy = along_y ? along : across;
     roi.x -= gx;
     roi.y -= gy;
     roi.width += 2 * gx;
@@ -484,11 +482,7 @@ SessionMetrics run_session(const SessionConfig& cfg, SimWorld& world, StereoSour
   po.press_mm = 2.0;  // pressed into the soft tissue for contact
   // Scan lines toward the image centre keep the probe (and its marker, which parallax pushes
   // outward) inside the view: lines along y when the region is off-centre mostly in x.
-  {
-    const double dx = roi.x + roi.width / 2.0 - calib.image_size.width / 2.0;
-    const double dy = roi.y + roi.height / 2.0 - calib.image_size.height / 2.0;
-    po.lines_along = std::abs(dx) > std::abs(dy) ? planning::PlanOptions::LineAxis::ImageY : planning::PlanOptions::LineAxis::ImageX;
-  }
+  po.lines_along = planning::lines_toward_centre(roi, calib.image_size);
   const Eigen::Isometry3d transducer_from_marker = world.probe().marker_from_transducer.inverse();
   // Start at the region's corner nearest the image centre: the approach and the stabilisation
   // happen where the marker is best seen.

@@ -138,3 +138,11 @@ TEST(ZigZag, LinesAlongImageYSwapTheRoles) {
   EXPECT_NEAR(plan.waypoints.front().pixel.y, 200, 2);
   for (const auto& w : plan.waypoints) EXPECT_GT(w.cam_from_transducer_goal.linear().col(0).x(), 0.5);
 }
+
+TEST(ZigZag, LinesRunTowardTheImageCentre) {
+  const cv::Size image(720, 576);
+  // Off-centre mostly in x: lines along y (the probe stays at the region's x, nearer the centre).
+  EXPECT_EQ(lines_toward_centre(cv::Rect(500, 250, 100, 80), image), PlanOptions::LineAxis::ImageY);
+  // Off-centre mostly in y: lines along x.
+  EXPECT_EQ(lines_toward_centre(cv::Rect(330, 20, 60, 80), image), PlanOptions::LineAxis::ImageX);
+}

@@ -25,6 +25,12 @@ void PlanOptions::validate() const {
   if (!(std::isfinite(margin_mm) && margin_mm >= 0)) throw InvalidArgument("margin_mm", "must be >= 0");
 }
 
+PlanOptions::LineAxis lines_toward_centre(const cv::Rect& region, const cv::Size& image) {
+  const double dx = region.x + region.width / 2.0 - image.width / 2.0;
+  const double dy = region.y + region.height / 2.0 - image.height / 2.0;
+  return std::abs(dx) > std::abs(dy) ? PlanOptions::LineAxis::ImageY : PlanOptions::LineAxis::ImageX;
+}
+
 std::vector<cv::Point> rect_region(const cv::Rect& r) {
   return {{r.x, r.y}, {r.x + r.width - 1, r.y}, {r.x + r.width - 1, r.y + r.height - 1}, {r.x, r.y + r.height - 1}};
 }

@@ -54,6 +54,10 @@ ScanPlan plan_zigzag(const PointImage& points_in_cam, const std::vector<cv::Poin
                      const cv::Point2d& start, const Eigen::Isometry3d& transducer_from_marker,
                      const PlanOptions& options);
 
+/// The line direction that keeps the probe toward the image centre (its marker, pushed outward
+/// by parallax, stays in view): along y when the region is off-centre mostly in x, else along x.
+PlanOptions::LineAxis lines_toward_centre(const cv::Rect& region, const cv::Size& image);
+
 /// Rectangle helper: x, y, w, h -> 4-point polygon.
 std::vector<cv::Point> rect_region(const cv::Rect& r);
 
