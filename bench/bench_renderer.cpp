@@ -1,22 +1,34 @@
-// Stereo endoscope rendering (sim::StereoRenderer), 720x576 per eye, one thread: frames after
-// the first (Newton from the previous depth), for the phantom and the ex vivo scene. A 12 s
+// Stereo endoscope rendering (sim::StereoRenderer), 720x576 per eye: frames after the first
+// (Newton from the previous depth), for the phantom and the ex vivo scene, with 1 and 2 render
+// threads; the left eye alone (the session's scan phase); and the probe overlay. A 12 s
 // recording is 300 stereo frames (600 images). Run: build/bench/bench_renderer (or bin/).
+// Reported: real time and process CPU time per call (all threads).
 #include <benchmark/benchmark.h>
 
 #include <opencv2/core/utility.hpp>
 
+#include "mcscan/sim/probe_overlay.h"
+#include "mcscan/sim/ultrasound_sim.h"
 #include "mcscan/sim/scene.h"
 #include "mcscan/sim/stereo_renderer.h"
 
 namespace {
 
+mcscan::sim::SceneOptions scene_options(int kind) {
+  mcscan::sim::SceneOptions o;
+  o.kind = kind == 0 ? mcscan::sim::SceneKind::Phantom : mcscan::sim::SceneKind::ExVivo;
+  return o;
+}
+
+// Args: scene (0 phantom, 1 ex vivo), render threads.
 void BM_RenderStereoFrame(benchmark::State& state) {
   cv::setNumThreads(1);
-  mcscan::sim::SceneOptions o;
-  o.kind = state.range(0) == 0 ? mcscan::sim::SceneKind::Phantom : mcscan::sim::SceneKind::ExVivo;
+  const mcscan::sim::SceneOptions o = scene_options(static_cast<int>(state.range(0)));
   const mcscan::sim::Scene scene(o);
   const auto calib = mcscan::sim::make_endoscope_calibration({});
-  mcscan::sim::StereoRenderer renderer(scene, calib);
+  mcscan::sim::RenderOptions ro;
+  ro.threads = static_cast<int>(state.range(1));
+  mcscan::sim::StereoRenderer renderer(scene, calib, ro);
   cv::Mat l, r;
   renderer.render(0.0, l, r);
   double t = 1.0;
@@ -28,7 +40,60 @@ void BM_RenderStereoFrame(benchmark::State& state) {
   state.counters["stereo_fps"] = benchmark::Counter(static_cast<double>(state.iterations()), benchmark::Counter::kIsRate);
   state.SetLabel(o.kind == mcscan::sim::SceneKind::Phantom ? "phantom" : "exvivo");
 }
-BENCHMARK(BM_RenderStereoFrame)->Arg(0)->Arg(1)->Unit(benchmark::kMillisecond)->MeasureProcessCPUTime()->UseRealTime();
+BENCHMARK(BM_RenderStereoFrame)
+    ->Args({0, 1})
+    ->Args({1, 1})
+    ->Args({0, 2})
+    ->Args({1, 2})
+    ->Unit(benchmark::kMillisecond)
+    ->MeasureProcessCPUTime()
+    ->UseRealTime();
+
+// Arg: render threads. The phantom, left eye only.
+void BM_RenderLeftFrame(benchmark::State& state) {
+  cv::setNumThreads(1);
+  const mcscan::sim::Scene scene(scene_options(0));
+  const auto calib = mcscan::sim::make_endoscope_calibration({});
+  mcscan::sim::RenderOptions ro;
+  ro.threads = static_cast<int>(state.range(0));
+  mcscan::sim::StereoRenderer renderer(scene, calib, ro);
+  cv::Mat l;
+  renderer.render_left(0.0, l);
+  double t = 1.0;
+  for (auto _ : state) {
+    renderer.render_left(t, l);
+    t += 1.0;
+    benchmark::DoNotOptimize(l.data);
+  }
+}
+BENCHMARK(BM_RenderLeftFrame)->Arg(1)->Arg(2)->Unit(benchmark::kMillisecond)->MeasureProcessCPUTime()->UseRealTime();
+
+// The probe (array across the image rows) on the centre of the phantom, drawn into the left eye.
+void BM_ProbeOverlayDraw(benchmark::State& state) {
+  cv::setNumThreads(1);
+  const mcscan::sim::Scene scene(scene_options(0));
+  const auto calib = mcscan::sim::make_endoscope_calibration({});
+  mcscan::sim::StereoRenderer renderer(scene, calib);
+  mcscan::tracking::MarkerPattern pattern;  // datasets/markers/probe_dots.yaml
+  pattern.rows = 5;
+  pattern.cols = 3;
+  pattern.kind = mcscan::tracking::GridKind::Asymmetric;
+  pattern.spacing_mm = 2.5;
+  pattern.dot_diameter_mm = 1.8;
+  const mcscan::ultrasound::LinearProbe probe;
+  mcscan::sim::ProbeOverlay overlay(calib, pattern, probe);
+  overlay.set_pose(scene.cam_from_surface_ref() * mcscan::sim::transducer_on_surface(scene, 0.0, 0.0, 0.3, 0.5));
+  overlay.set_visible(true);
+  cv::Mat l;
+  renderer.render_left(0.0, l);
+  cv::Mat image;
+  for (auto _ : state) {
+    l.copyTo(image);
+    overlay.draw(0, image, renderer.depth(0));
+    benchmark::DoNotOptimize(image.data);
+  }
+}
+BENCHMARK(BM_ProbeOverlayDraw)->Unit(benchmark::kMillisecond)->MeasureProcessCPUTime()->UseRealTime();
 
 }  // namespace
 

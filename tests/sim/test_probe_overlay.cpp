@@ -95,3 +95,44 @@ TEST(ProbeOverlay, TheProbeOccludesTheTissue) {
   EXPECT_GT(changed, 2000);                     // the probe covers a good part of the view
   EXPECT_LT(changed, bare.rows * bare.cols / 2);  // but not everything
 }
+
+// Drawing only the probe's projected bounding box with the dots looked up by plate cell gives
+// the same bytes as visiting every pixel and testing every dot, in both eyes, colour and grey,
+// including poses where the probe leaves the image.
+TEST(ProbeOverlay, BoundingBoxAndDotCellsGiveTheBytesOfTheFullImageReference) {
+  sim::SceneOptions so;
+  so.image_noise_sigma = 2.0;
+  const sim::Scene scene(so);
+  const io::StereoCalibration calib = sim::make_endoscope_calibration(sim::EndoscopeOptions{});
+  const ultrasound::LinearProbe probe;
+  sim::ProbeOverlay fast(calib, probe_pattern(), probe), reference(calib, probe_pattern(), probe);
+  reference.set_reference_mode(true);
+  sim::RenderOptions grey;
+  grey.color = sim::ColorMode::Grey;
+  int compared = 0, drawn = 0;
+  for (const sim::RenderOptions& ro : {sim::RenderOptions{}, grey}) {
+    sim::StereoRenderer renderer(scene, calib, ro);
+    cv::Mat left, right;
+    renderer.render(0.0, left, right);
+    for (const auto& [x, y, yaw, lift] : std::vector<std::tuple<double, double, double, double>>{
+             {0, 0, 0.2, 0}, {-8, 5, -0.4, 0}, {6, -6, 1.2, 5}, {30, 0, 0.7, 0}, {-5, 24, 2.5, 12}}) {
+      Eigen::Isometry3d pose = transducer_on_surface(scene, x, y, yaw);
+      pose.translation() -= lift * pose.linear().col(2);  // back along the beam
+      fast.set_pose(pose);
+      reference.set_pose(pose);
+      fast.set_visible(true);
+      reference.set_visible(true);
+      for (int eye = 0; eye < 2; ++eye) {
+        const cv::Mat& base = eye == 0 ? left : right;
+        cv::Mat a = base.clone(), b = base.clone();
+        fast.draw(eye, a, renderer.depth(eye));
+        reference.draw(eye, b, renderer.depth(eye));
+        EXPECT_EQ(cv::norm(a, b, cv::NORM_INF), 0.0) << "pose " << x << "," << y << " eye " << eye;
+        if (cv::norm(a, base, cv::NORM_INF) > 0) ++drawn;
+        ++compared;
+      }
+    }
+  }
+  EXPECT_EQ(compared, 20);
+  EXPECT_GE(drawn, 16);  // the probe is drawn in most of them
+}

@@ -1,5 +1,6 @@
 #include "mcscan/sim/probe_overlay.h"
 
+#include <algorithm>
 #include <cmath>
 #include <opencv2/calib3d.hpp>
 #include <opencv2/imgproc.hpp>
@@ -71,6 +72,23 @@ ProbeOverlay::ProbeOverlay(const io::StereoCalibration& calibration, const track
   const double grow = 0.5 * pattern.dot_diameter_mm + look.plate_border_mm;
   plate_in_marker_.min() -= Eigen::Vector2d::Constant(grow);
   plate_in_marker_.max() += Eigen::Vector2d::Constant(grow);
+  // Cells over the plate listing the dots whose disc reaches into them (with a little slack):
+  // a point on a dot is on one of its cell's dots.
+  const double dot_r = 0.5 * pattern.dot_diameter_mm;
+  dot_cell_mm_ = std::max(pattern.dot_diameter_mm, 1e-3);
+  dot_grid_origin_ = plate_in_marker_.min();
+  const Eigen::Vector2d plate_size = plate_in_marker_.sizes();
+  dot_grid_nx_ = std::max(1, static_cast<int>(std::ceil(plate_size.x() / dot_cell_mm_)));
+  dot_grid_ny_ = std::max(1, static_cast<int>(std::ceil(plate_size.y() / dot_cell_mm_)));
+  dot_cells_.assign(static_cast<std::size_t>(dot_grid_nx_) * dot_grid_ny_, {});
+  for (int cy = 0; cy < dot_grid_ny_; ++cy)
+    for (int cx = 0; cx < dot_grid_nx_; ++cx) {
+      const Eigen::Vector2d lo = dot_grid_origin_ + dot_cell_mm_ * Eigen::Vector2d(cx, cy);
+      const Eigen::AlignedBox2d cell(lo, lo + Eigen::Vector2d::Constant(dot_cell_mm_));
+      for (std::size_t k = 0; k < dots_in_marker_.size(); ++k)
+        if (cell.squaredExteriorDistance(dots_in_marker_[k]) <= (dot_r + 1e-6) * (dot_r + 1e-6) * 1.01)
+          dot_cells_[static_cast<std::size_t>(cy) * dot_grid_nx_ + cx].push_back(static_cast<int>(k));
+    }
 
   // The body: from the face (z_D = 0) up to just under the plate, a little wider than the array.
   const Eigen::Vector3d plate_origin_in_d = probe.marker_from_transducer.inverse().translation();
@@ -115,9 +133,28 @@ void ProbeOverlay::draw(int eye, cv::Mat& image, const cv::Mat& depth_mm) const 
   box &= cv::Rect(0, 0, image.cols, image.rows);
   if (box.empty()) return;
 
+  if (reference_) box = cv::Rect(0, 0, image.cols, image.rows);  // test reference: every pixel
+
   const Eigen::Vector3d light_dir_in_d = d_from_eye.linear() * Eigen::Vector3d(0, 0, -1);  // light at the lens
   const int ss = look_.supersample;
   const bool colour = image.channels() == 3;
+  const double r2 = 0.25 * pattern_.dot_diameter_mm * pattern_.dot_diameter_mm;
+  const Eigen::Vector3d o = m_from_eye.translation();
+  const Eigen::Matrix3d m_rot = m_from_eye.linear();
+  // Whether the plate point p lies on a printed dot: only the dots listed for p's cell can
+  // contain it (the reference mode tests every dot; both give the same answer).
+  auto on_dot = [&](const Eigen::Vector2d& p) {
+    if (reference_) {
+      for (const auto& c : dots_in_marker_)
+        if ((p - c).squaredNorm() <= r2) return true;
+      return false;
+    }
+    const int cx = std::clamp(static_cast<int>(std::floor((p.x() - dot_grid_origin_.x()) / dot_cell_mm_)), 0, dot_grid_nx_ - 1);
+    const int cy = std::clamp(static_cast<int>(std::floor((p.y() - dot_grid_origin_.y()) / dot_cell_mm_)), 0, dot_grid_ny_ - 1);
+    for (const int k : dot_cells_[static_cast<std::size_t>(cy) * dot_grid_nx_ + cx])
+      if ((p - dots_in_marker_[static_cast<std::size_t>(k)]).squaredNorm() <= r2) return true;
+    return false;
+  };
   for (int v = box.y; v < box.y + box.height; ++v) {
     const cv::Vec2f* ray = e.rays.ptr<cv::Vec2f>(v);
     const float* depth = depth_mm.empty() ? nullptr : depth_mm.ptr<float>(v);
@@ -129,24 +166,43 @@ void ProbeOverlay::draw(int eye, cv::Mat& image, const cv::Mat& depth_mm) const 
       const cv::Vec2f r0 = ray[u];
       const cv::Vec2f rx = u + 1 < e.rays.cols ? ray[u + 1] - r0 : ray[u] - ray[u - 1];
       const cv::Vec2f ry = v + 1 < e.rays.rows ? e.rays.at<cv::Vec2f>(v + 1, u) - r0 : r0 - e.rays.at<cv::Vec2f>(v - 1, u);
-      for (int sy = 0; sy < ss; ++sy)
+      // The sub-pixel rays' plate points lie in the convex hull of the four corner rays' points
+      // (a projective map of a square, when all four meet the plane in front of the lens): when
+      // that hull is off the plate, no sub-pixel ray hits it and the supersampling is skipped.
+      bool may_hit_plate = true;
+      if (!reference_) {
+        const double fc = 0.5 / ss - 0.5;  // corner sub-pixel offsets: +-fc
+        Eigen::AlignedBox2d hull;
+        for (int k = 0; k < 4 && may_hit_plate; ++k) {
+          const double fx = k & 1 ? -fc : fc, fy = k & 2 ? -fc : fc;
+          const Eigen::Vector3d dm = m_rot * Eigen::Vector3d(r0[0] + fx * rx[0] + fy * ry[0], r0[1] + fx * rx[1] + fy * ry[1], 1.0);
+          const double t = -o.z() / dm.z();
+          if (!(std::abs(dm.z()) > 1e-9) || !(t > 0)) {
+            hull.setEmpty();
+            break;  // unknown: supersample
+          }
+          hull.extend(Eigen::Vector2d(o.x() + t * dm.x(), o.y() + t * dm.y()));
+        }
+        if (!hull.isEmpty()) {
+          const double slack = 1e-6;  // mm, far above the rounding of the points
+          may_hit_plate = !(hull.min().x() > plate_in_marker_.max().x() + slack ||
+                            hull.max().x() < plate_in_marker_.min().x() - slack ||
+                            hull.min().y() > plate_in_marker_.max().y() + slack ||
+                            hull.max().y() < plate_in_marker_.min().y() - slack);
+        }
+      }
+      for (int sy = 0; sy < ss && may_hit_plate; ++sy)
         for (int sx = 0; sx < ss; ++sx) {
           const double fx = (sx + 0.5) / ss - 0.5, fy = (sy + 0.5) / ss - 0.5;
           const Eigen::Vector3d d_eye(r0[0] + fx * rx[0] + fy * ry[0], r0[1] + fx * rx[1] + fy * ry[1], 1.0);
-          const Eigen::Vector3d o = m_from_eye.translation(), dm = m_from_eye.linear() * d_eye;
+          const Eigen::Vector3d dm = m_rot * d_eye;
           if (std::abs(dm.z()) < 1e-12) continue;
           const double t = -o.z() / dm.z();
           if (t <= 0) continue;
           const Eigen::Vector3d p = o + t * dm;
-          if (!plate_in_marker_.contains(Eigen::Vector2d(p.x(), p.y()))) continue;
-          double grey = look_.plate_grey;
-          const double r2 = 0.25 * pattern_.dot_diameter_mm * pattern_.dot_diameter_mm;
-          for (const auto& c : dots_in_marker_)
-            if ((Eigen::Vector2d(p.x(), p.y()) - c).squaredNorm() <= r2) {
-              grey = look_.dot_grey;
-              break;
-            }
-          plate_sum += grey;
+          const Eigen::Vector2d p2(p.x(), p.y());
+          if (!plate_in_marker_.contains(p2)) continue;
+          plate_sum += on_dot(p2) ? look_.dot_grey : look_.plate_grey;
           ++plate_hits;
           plate_depth = std::min(plate_depth, t);  // ray z = 1: t is the depth
         }

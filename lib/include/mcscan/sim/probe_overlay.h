@@ -4,6 +4,7 @@
 // with correct occlusion against the tissue depth buffer. Marker pixels are supersampled so dot
 // centroids are sub-pixel accurate, as a printed marker seen by a real camera.
 #include <Eigen/Geometry>
+#include <vector>
 #include <opencv2/core.hpp>
 
 #include "mcscan/io/calibration.h"
@@ -37,6 +38,9 @@ class ProbeOverlay {
   /// Draws eye 0 (left) or 1 (right) over `image`, where nearer than `depth_mm` (NaN = no tissue).
   void draw(int eye, cv::Mat& image, const cv::Mat& depth_mm) const;
   OverlayFn overlay();
+  /// Reference mode for tests: visit every pixel of the image and test every dot (slow; the
+  /// normal mode visits the probe's projected bounding box and gives the same bytes).
+  void set_reference_mode(bool on) { reference_ = on; }
 
  private:
   struct Eye {
@@ -53,6 +57,12 @@ class ProbeOverlay {
   Eigen::AlignedBox3d body_in_transducer_;
   Eigen::Isometry3d cam_from_transducer_ = Eigen::Isometry3d::Identity();
   bool visible_ = false;
+  bool reference_ = false;
+  // Dots by plate cell (a few per cell instead of all per supersample).
+  Eigen::Vector2d dot_grid_origin_ = Eigen::Vector2d::Zero();
+  double dot_cell_mm_ = 1.0;
+  int dot_grid_nx_ = 1, dot_grid_ny_ = 1;
+  std::vector<std::vector<int>> dot_cells_;
 };
 
 }  // namespace mcscan::sim
