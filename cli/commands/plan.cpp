@@ -39,7 +39,7 @@ std::vector<int> parse_ints(const std::string& text, std::size_t n, const std::s
 void setup_plan(CLI::App& app, RunFn& run) {
   struct Opts {
     std::string recording, roi, start, probe, out, overlay, lines_along = "auto";
-    double spacing_mm = 0, step_mm = 1.0, press_mm = 1.5;
+    double spacing_mm = 0, step_mm = 1.0, press_mm = 1.5, max_elevation_tilt_deg = 90.0;
   };
   auto o = std::make_shared<Opts>();
   app.add_option("RECORDING", o->recording, "Stereo recording folder (its first frame is the reference)")->required();
@@ -53,6 +53,9 @@ void setup_plan(CLI::App& app, RunFn& run) {
   app.add_option("--spacing", o->spacing_mm, "Line spacing (mm); default half the transducer width (§2.2)");
   app.add_option("--step", o->step_mm, "Waypoint spacing along a line (mm)");
   app.add_option("--press", o->press_mm, "Transducer face below the surface for contact (mm)");
+  app.add_option("--max-elevation-tilt", o->max_elevation_tilt_deg,
+                 "Largest transducer tilt about its array axis from the line's mean normal (deg); 90 follows the normal (the paper), "
+                 "small values keep the image planes parallel on curved tissue");
   run = [o]() {
     const std::vector<int> r = parse_ints(o->roi, 4, "--roi");
     if (r[2] <= 0 || r[3] <= 0) throw InvalidArgument("--roi", "width and height must be > 0");
@@ -77,6 +80,7 @@ void setup_plan(CLI::App& app, RunFn& run) {
     po.line_spacing_mm = o->spacing_mm;
     po.step_mm = o->step_mm;
     po.press_mm = o->press_mm;
+    po.max_elevation_tilt_deg = o->max_elevation_tilt_deg;
     po.lines_along = o->lines_along == "y"   ? planning::PlanOptions::LineAxis::ImageY
                      : o->lines_along == "x" ? planning::PlanOptions::LineAxis::ImageX
                                              : planning::lines_toward_centre(roi, left.size());

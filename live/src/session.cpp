@@ -61,6 +61,8 @@ void SessionConfig::validate() const {
   if (!(std::isfinite(hover_mm) && hover_mm >= 0 && hover_mm < 50)) throw InvalidArgument("hover_mm", "must be in [0, 50) mm");
   if (roi_margin_px < 0) throw InvalidArgument("roi_margin_px", "must be >= 0");
   if (!pos(max_scan_length_mm)) throw InvalidArgument("max_scan_length_mm", "must be > 0");
+  if (!(std::isfinite(max_elevation_tilt_deg) && max_elevation_tilt_deg >= 0 && max_elevation_tilt_deg <= 90))
+    throw InvalidArgument("max_elevation_tilt_deg", "must be in [0, 90] deg");
   if (!(std::isfinite(hand_eye_error_mm) && hand_eye_error_mm >= 0)) throw InvalidArgument("hand_eye_error_mm", "must be >= 0");
   if (!(std::isfinite(hand_eye_error_deg) && hand_eye_error_deg >= 0)) throw InvalidArgument("hand_eye_error_deg", "must be >= 0");
   if (!(std::isfinite(lookahead_frames) && lookahead_frames >= 0 && lookahead_frames < 25))
@@ -89,7 +91,7 @@ SessionConfig read_session_config(const std::string& path, SessionConfig c) {
   static const std::vector<std::string> keys{
       "robot", "camera", "ultrasound", "compensation", "learn_s", "stabilise_cycles", "scan_speed_mm_s",
       "approach_s", "settle_s", "hover_mm", "roi_margin_px", "roi", "update_roi", "line_spacing_mm",
-      "max_scan_length_mm", "hand_eye_error_mm", "hand_eye_error_deg", "lookahead_frames", "online_update",
+      "max_scan_length_mm", "max_elevation_tilt_deg", "hand_eye_error_mm", "hand_eye_error_deg", "lookahead_frames", "online_update",
       "probe_file", "marker_file", "psm_file", "tool_file", "save_stereo_video", "segmentation", "scene", "safety"};
   for (const auto& kv : root) {
     const std::string k = kv.first.as<std::string>();
@@ -108,6 +110,7 @@ SessionConfig read_session_config(const std::string& path, SessionConfig c) {
   get("roi_margin_px", c.roi_margin_px);
   get("line_spacing_mm", c.line_spacing_mm);
   get("max_scan_length_mm", c.max_scan_length_mm);
+  get("max_elevation_tilt_deg", c.max_elevation_tilt_deg);
   get("hand_eye_error_mm", c.hand_eye_error_mm);
   get("hand_eye_error_deg", c.hand_eye_error_deg);
   get("lookahead_frames", c.lookahead_frames);
@@ -480,6 +483,7 @@ SessionMetrics run_session(const SessionConfig& cfg, SimWorld& world, StereoSour
   po.transducer_width_mm = world.probe().footprint_width_mm;
   po.line_spacing_mm = cfg.line_spacing_mm;
   po.press_mm = 2.0;  // pressed into the soft tissue for contact
+  po.max_elevation_tilt_deg = cfg.max_elevation_tilt_deg;
   // Scan lines toward the image centre keep the probe (and its marker, which parallax pushes
   // outward) inside the view: lines along y when the region is off-centre mostly in x.
   po.lines_along = planning::lines_toward_centre(roi, calib.image_size);

@@ -1,3 +1,4 @@
+#include <algorithm>
 #include <cmath>
 #include <opencv2/core.hpp>
 
@@ -145,4 +146,44 @@ TEST(ZigZag, LinesRunTowardTheImageCentre) {
   EXPECT_EQ(lines_toward_centre(cv::Rect(500, 250, 100, 80), image), PlanOptions::LineAxis::ImageY);
   // Off-centre mostly in y: lines along x.
   EXPECT_EQ(lines_toward_centre(cv::Rect(330, 20, 60, 80), image), PlanOptions::LineAxis::ImageX);
+}
+
+TEST(ZigZag, ElevationTiltLimitKeepsImagePlanesParallelOnACurvedSurface) {
+  // On the sphere every normal passes through its centre: normal-following image planes (spanned by
+  // the array axis x_D and the beam z_D) all contain the centre, so a target there is never swept.
+  const cv::Mat pts = sphere_points();
+  PlanOptions opt;
+  opt.transducer_width_mm = 40;  // spacing 20 mm: one line through the region
+  opt.press_mm = 0.0;
+  const auto region = rect_region(cv::Rect(250, 270, 220, 40));
+  auto plane_offsets = [&](double limit_deg) {
+    opt.max_elevation_tilt_deg = limit_deg;
+    const ScanPlan plan = plan_zigzag(pts, region, {250, 270}, Eigen::Isometry3d::Identity(), opt);
+    EXPECT_TRUE(plan.ok) << plan.message;
+    EXPECT_EQ(plan.lines, 1);
+    std::vector<double> off;  // signed distance of the sphere centre from each image plane (mm)
+    for (const auto& w : plan.waypoints) {
+      const Eigen::Matrix3d r = w.cam_from_transducer_goal.linear();
+      off.push_back(r.col(1).dot(kCentre - w.cam_from_transducer_goal.translation()));
+      EXPECT_NEAR((r.transpose() * r - Eigen::Matrix3d::Identity()).norm(), 0, 1e-9);
+      // The lateral tilt follows the surface: the beam has no component along the array axis
+      // beyond the normal's own.
+      EXPECT_NEAR(r.col(2).dot(r.col(0)), 0, 1e-9);
+      EXPECT_NEAR(r.col(0).dot(w.normal_in_cam), 0, 0.02) << w.pixel;
+    }
+    return std::make_pair(plan, off);
+  };
+  const auto [follow, follow_off] = plane_offsets(90.0);
+  const auto [parallel, parallel_off] = plane_offsets(0.0);
+  ASSERT_GE(follow_off.size(), 10u);
+  const auto spread = [](const std::vector<double>& v) { return *std::max_element(v.begin(), v.end()) - *std::min_element(v.begin(), v.end()); };
+  EXPECT_LT(spread(follow_off), 1.5);  // the fan pivots about the centre (normals within 2 deg)
+  // Parallel planes: the centre is swept across nearly the whole path (chord of the line).
+  const double chord = (parallel.waypoints.back().p_in_cam - parallel.waypoints.front().p_in_cam).norm();
+  EXPECT_GT(spread(parallel_off), 0.9 * chord);
+  // All parallel planes share one beam direction (zero tilt from the line's mean normal).
+  const Eigen::Vector3d z0 = parallel.waypoints.front().cam_from_transducer_goal.linear().col(2);
+  for (const auto& w : parallel.waypoints) EXPECT_GT(w.cam_from_transducer_goal.linear().col(2).dot(z0), std::cos(0.5 * M_PI / 180));
+  opt.max_elevation_tilt_deg = 91;
+  EXPECT_THROW(opt.validate(), InvalidArgument);
 }

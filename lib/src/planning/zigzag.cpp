@@ -23,6 +23,8 @@ void PlanOptions::validate() const {
   if (!pos(normal_radius_mm)) throw InvalidArgument("normal_radius_mm", "must be > 0");
   if (!(std::isfinite(press_mm) && press_mm >= 0 && press_mm < 10)) throw InvalidArgument("press_mm", "must be in [0, 10) mm");
   if (!(std::isfinite(margin_mm) && margin_mm >= 0)) throw InvalidArgument("margin_mm", "must be >= 0");
+  if (!(std::isfinite(max_elevation_tilt_deg) && max_elevation_tilt_deg >= 0 && max_elevation_tilt_deg <= 90))
+    throw InvalidArgument("max_elevation_tilt_deg", "must be in [0, 90] deg");
 }
 
 PlanOptions::LineAxis lines_toward_centre(const cv::Rect& region, const cv::Size& image) {
@@ -263,16 +265,42 @@ ScanPlan plan_zigzag(const PointImage& points_in_cam, const std::vector<cv::Poin
   if (lift(pts, c.x, std::max(0, c.y - dy), a) && lift(pts, c.x, std::min(pts.rows - 1, c.y + dy), b) && (b - a).norm() > 1e-6)
     across = (b - a).normalized();
 
+  // Unit normals toward the camera (out of the tissue); zero where too few neighbours.
+  std::vector<Eigen::Vector3d> nvs(plan.waypoints.size(), Eigen::Vector3d::Zero());
+  std::vector<Eigen::Vector3d> line_mean(rows.size(), Eigen::Vector3d::Zero());
+  for (std::size_t i = 0; i < plan.waypoints.size(); ++i) {
+    const pcl::Normal& n = normals[i];
+    Eigen::Vector3d nv(n.normal_x, n.normal_y, n.normal_z);
+    if (!nv.allFinite() || nv.norm() < 0.5) continue;
+    nv.normalize();
+    if (nv.dot(-plan.waypoints[i].p_in_cam) < 0) nv = -nv;
+    nvs[i] = nv;
+    line_mean[static_cast<std::size_t>(plan.waypoints[i].line)] += nv;
+  }
+  const double max_tilt = options.max_elevation_tilt_deg * M_PI / 180.0;
+
   std::vector<Waypoint> kept;
   for (std::size_t i = 0; i < plan.waypoints.size(); ++i) {
     Waypoint w = plan.waypoints[i];
-    const pcl::Normal& n = normals[i];
-    Eigen::Vector3d nv(n.normal_x, n.normal_y, n.normal_z);
-    if (!nv.allFinite() || nv.norm() < 0.5) continue;  // too few neighbours
-    nv.normalize();
-    if (nv.dot(-w.p_in_cam) < 0) nv = -nv;  // toward the camera
+    const Eigen::Vector3d nv = nvs[i];
+    if (nv.squaredNorm() < 0.25) continue;  // too few neighbours
     w.normal_in_cam = nv;
-    const Eigen::Vector3d z = -nv;
+    Eigen::Vector3d beam_normal = nv;  // the transducer's axis (out of the tissue)
+    const Eigen::Vector3d& mean = line_mean[static_cast<std::size_t>(w.line)];
+    if (max_tilt < M_PI / 2 && mean.norm() > 1e-6) {
+      // Elevation tilt: the angle of the normal about the lateral axis `a`, measured from the
+      // line's mean normal `m` toward the elevation direction `e`; clamp it, keep the lateral part.
+      const Eigen::Vector3d m = mean.normalized();
+      Eigen::Vector3d a = across - across.dot(m) * m;
+      if (a.norm() > 1e-6) {
+        a.normalize();
+        const Eigen::Vector3d e = m.cross(a);
+        const double tilt = std::atan2(nv.dot(e), nv.dot(m));
+        const double excess = tilt - std::clamp(tilt, -max_tilt, max_tilt);
+        beam_normal = Eigen::AngleAxisd(excess, a) * nv;  // rotating about a by +angle moves e toward m
+      }
+    }
+    const Eigen::Vector3d z = -beam_normal;
     Eigen::Vector3d x = across - across.dot(z) * z;
     if (x.norm() < 1e-6) x = Eigen::Vector3d::UnitX() - z.x() * z;
     x.normalize();

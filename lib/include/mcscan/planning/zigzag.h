@@ -16,6 +16,12 @@ struct PlanOptions {
   double normal_radius_mm = 4.0;      // neighbourhood radius for the surface normals (mm)
   double press_mm = 0.5;              // transducer face this far below the surface (contact), mm
   double margin_mm = 0.0;             // keep the path this far inside the region (mm)
+  /// Largest tilt of the transducer about its lateral (array) axis away from its line's mean
+  /// surface normal (deg). 90: follow the local normal everywhere (the paper). On a strongly curved
+  /// surface the normals converge below it, so normal-following image planes fan about a point at
+  /// depth and a sweep never leaves a deep tumour; a small limit keeps the planes nearly parallel.
+  /// The lateral tilt always follows the surface, so the array keeps its contact line.
+  double max_elevation_tilt_deg = 90.0;
   enum class LineAxis { ImageX, ImageY };
   LineAxis lines_along = LineAxis::ImageX;  // scan lines along image x (stepping in y) or along y
   /// Throws InvalidArgument naming the field.

@@ -40,6 +40,7 @@ struct SessionConfig {
   std::optional<cv::Rect> update_roi;  // tissue region for the online phase update; default: automatic
   double line_spacing_mm = 0.0;    // 0: half the transducer width (§2.2)
   double max_scan_length_mm = 40;  // cap on the path length (mm)
+  double max_elevation_tilt_deg = 5.0;  // transducer tilt about its array axis from the line's mean normal (deg; 90 = follow the normal)
   double hand_eye_error_mm = 0.5;  // error of the base_from_cam known to the controller (mm)
   double hand_eye_error_deg = 0.3; // and its rotation error (deg)
   double lookahead_frames = 1.5;   // Eq. (4) horizon (camera + robot latency, frames)
