@@ -68,7 +68,8 @@ void BM_RenderLeftFrame(benchmark::State& state) {
 }
 BENCHMARK(BM_RenderLeftFrame)->Arg(1)->Arg(2)->Unit(benchmark::kMillisecond)->MeasureProcessCPUTime()->UseRealTime();
 
-// The probe (array across the image rows) on the centre of the phantom, drawn into the left eye.
+// The probe (array across the image rows) on the centre of the phantom, drawn into the left eye
+// (a close view: the probe covers a third of the image). Arg: threads.
 void BM_ProbeOverlayDraw(benchmark::State& state) {
   cv::setNumThreads(1);
   const mcscan::sim::Scene scene(scene_options(0));
@@ -82,6 +83,7 @@ void BM_ProbeOverlayDraw(benchmark::State& state) {
   pattern.dot_diameter_mm = 1.8;
   const mcscan::ultrasound::LinearProbe probe;
   mcscan::sim::ProbeOverlay overlay(calib, pattern, probe);
+  overlay.set_threads(static_cast<int>(state.range(0)));
   overlay.set_pose(scene.cam_from_surface_ref() * mcscan::sim::transducer_on_surface(scene, 0.0, 0.0, 0.3, 0.5));
   overlay.set_visible(true);
   cv::Mat l;
@@ -93,7 +95,7 @@ void BM_ProbeOverlayDraw(benchmark::State& state) {
     benchmark::DoNotOptimize(image.data);
   }
 }
-BENCHMARK(BM_ProbeOverlayDraw)->Unit(benchmark::kMillisecond)->MeasureProcessCPUTime()->UseRealTime();
+BENCHMARK(BM_ProbeOverlayDraw)->Arg(1)->Arg(2)->Unit(benchmark::kMillisecond)->MeasureProcessCPUTime()->UseRealTime();
 
 }  // namespace
 

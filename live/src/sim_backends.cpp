@@ -14,8 +14,10 @@ SimWorld::SimWorld(const SimWorldOptions& o)
   eo.seed = o.scene.seed;
   calib_ = sim::make_endoscope_calibration(eo);
   sim::RenderOptions ro;
+  ro.threads = kRenderThreads;  // row bands: stereo (learning) and left-only (scan) frames alike
   renderer_ = std::make_unique<sim::StereoRenderer>(scene_, calib_, ro);
   overlay_ = std::make_unique<sim::ProbeOverlay>(calib_, marker_, probe_);
+  overlay_->set_threads(kRenderThreads);
   renderer_->set_overlay(overlay_->overlay());
 
   sim::UltrasoundSimOptions uo;

@@ -3,6 +3,7 @@
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 
+#include "mcscan/core/error.h"
 #include "mcscan/sim/probe_overlay.h"
 #include "mcscan/sim/scene.h"
 #include "mcscan/sim/stereo_renderer.h"
@@ -98,15 +99,18 @@ TEST(ProbeOverlay, TheProbeOccludesTheTissue) {
 
 // Drawing only the probe's projected bounding box with the dots looked up by plate cell gives
 // the same bytes as visiting every pixel and testing every dot, in both eyes, colour and grey,
-// including poses where the probe leaves the image.
+// including poses where the probe leaves the image, and over three threads.
 TEST(ProbeOverlay, BoundingBoxAndDotCellsGiveTheBytesOfTheFullImageReference) {
   sim::SceneOptions so;
   so.image_noise_sigma = 2.0;
   const sim::Scene scene(so);
   const io::StereoCalibration calib = sim::make_endoscope_calibration(sim::EndoscopeOptions{});
   const ultrasound::LinearProbe probe;
-  sim::ProbeOverlay fast(calib, probe_pattern(), probe), reference(calib, probe_pattern(), probe);
+  sim::ProbeOverlay fast(calib, probe_pattern(), probe), reference(calib, probe_pattern(), probe),
+      threaded(calib, probe_pattern(), probe);
   reference.set_reference_mode(true);
+  threaded.set_threads(3);
+  EXPECT_THROW(threaded.set_threads(0), InvalidArgument);
   sim::RenderOptions grey;
   grey.color = sim::ColorMode::Grey;
   int compared = 0, drawn = 0;
@@ -118,16 +122,18 @@ TEST(ProbeOverlay, BoundingBoxAndDotCellsGiveTheBytesOfTheFullImageReference) {
              {0, 0, 0.2, 0}, {-8, 5, -0.4, 0}, {6, -6, 1.2, 5}, {30, 0, 0.7, 0}, {-5, 24, 2.5, 12}}) {
       Eigen::Isometry3d pose = transducer_on_surface(scene, x, y, yaw);
       pose.translation() -= lift * pose.linear().col(2);  // back along the beam
-      fast.set_pose(pose);
-      reference.set_pose(pose);
-      fast.set_visible(true);
-      reference.set_visible(true);
+      for (sim::ProbeOverlay* o : {&fast, &reference, &threaded}) {
+        o->set_pose(pose);
+        o->set_visible(true);
+      }
       for (int eye = 0; eye < 2; ++eye) {
         const cv::Mat& base = eye == 0 ? left : right;
-        cv::Mat a = base.clone(), b = base.clone();
+        cv::Mat a = base.clone(), b = base.clone(), c = base.clone();
         fast.draw(eye, a, renderer.depth(eye));
         reference.draw(eye, b, renderer.depth(eye));
+        threaded.draw(eye, c, renderer.depth(eye));
         EXPECT_EQ(cv::norm(a, b, cv::NORM_INF), 0.0) << "pose " << x << "," << y << " eye " << eye;
+        EXPECT_EQ(cv::norm(c, b, cv::NORM_INF), 0.0) << "threads, pose " << x << "," << y << " eye " << eye;
         if (cv::norm(a, base, cv::NORM_INF) > 0) ++drawn;
         ++compared;
       }

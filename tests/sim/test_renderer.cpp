@@ -4,6 +4,8 @@
 // shading and noise.
 #include <algorithm>
 #include <cmath>
+#include <cstring>
+#include <memory>
 #include <opencv2/calib3d.hpp>
 #include <opencv2/imgproc.hpp>
 
@@ -340,8 +342,62 @@ TEST(Renderer, TwoThreadsGiveTheSameImagesAndOverlaySeesTheDepth) {
   lb(cv::Rect(0, 0, 4, 4)).copyTo(la(cv::Rect(0, 0, 4, 4)));
   EXPECT_EQ(cv::norm(la, lb, cv::NORM_INF), 0.0);
   RenderOptions bad;
-  bad.threads = 3;
+  bad.threads = 0;
   EXPECT_THROW((StereoRenderer{scene, calib, bad}), InvalidArgument);
+}
+
+// Row bands over any number of threads: the same bytes (images, depths) and the same stats as
+// one thread, for stereo and left-only frames, colour with noise and grey, the ex vivo scene
+// (specular, deformation) included.
+TEST(Renderer, AnyThreadCountGivesTheSameImagesDepthsAndStats) {
+  EndoscopeOptions eo;
+  eo.width = 320;
+  eo.height = 256;
+  eo.focal_px = 350;
+  const io::StereoCalibration calib = make_endoscope_calibration(eo);
+  for (const SceneKind kind : {SceneKind::Phantom, SceneKind::ExVivo}) {
+    SceneOptions so = quiet(kind, kind == SceneKind::Phantom ? 2 : 1);
+    so.image_noise_sigma = 2.0;
+    const Scene scene(so);
+    for (const ColorMode colour : {ColorMode::Bgr, ColorMode::Grey}) {
+      RenderOptions one;
+      one.color = colour;
+      StereoRenderer ref(scene, calib, one);
+      std::vector<std::unique_ptr<StereoRenderer>> others;
+      for (const int n : {2, 3, 5}) {
+        RenderOptions ro = one;
+        ro.threads = n;
+        others.push_back(std::make_unique<StereoRenderer>(scene, calib, ro));
+      }
+      for (int t = 0; t < 6; ++t) {
+        cv::Mat l0, r0;
+        const bool left_only = t == 2 || t == 3;
+        if (left_only) ref.render_left(10.0 * t, l0);
+        else ref.render(10.0 * t, l0, r0);
+        for (auto& other : others) {
+          cv::Mat l, r;
+          if (left_only) other->render_left(10.0 * t, l);
+          else other->render(10.0 * t, l, r);
+          ASSERT_EQ(cv::norm(l0, l, cv::NORM_INF), 0.0) << "frame " << t;
+          if (!left_only) {
+            ASSERT_EQ(cv::norm(r0, r, cv::NORM_INF), 0.0) << "frame " << t;
+          }
+          for (int e = 0; e < (left_only ? 1 : 2); ++e) {
+            // NaN-aware byte comparison of the depth buffers.
+            const cv::Mat& a = ref.depth(e);
+            const cv::Mat& b = other->depth(e);
+            ASSERT_EQ(std::memcmp(a.data, b.data, a.total() * a.elemSize()), 0) << "depth, eye " << e;
+          }
+          EXPECT_EQ(other->stats().pixels, ref.stats().pixels);
+          EXPECT_EQ(other->stats().full_marches, ref.stats().full_marches);
+          EXPECT_EQ(other->stats().newton_rays, ref.stats().newton_rays);
+          EXPECT_EQ(other->stats().risky_pixels, ref.stats().risky_pixels);
+          EXPECT_EQ(other->stats().frames, ref.stats().frames);
+        }
+      }
+      EXPECT_GT(ref.stats().newton_rays, ref.stats().pixels / 4);
+    }
+  }
 }
 
 }  // namespace

@@ -6,6 +6,7 @@
 #include <opencv2/imgproc.hpp>
 
 #include "mcscan/core/error.h"
+#include "row_pool.h"
 
 namespace mcscan::sim {
 namespace {
@@ -98,6 +99,13 @@ ProbeOverlay::ProbeOverlay(const io::StereoCalibration& calibration, const track
       Eigen::Vector3d(0.5 * probe.footprint_width_mm + 1.0, 0.5 * look.body_width_mm, 0.0));
 }
 
+ProbeOverlay::~ProbeOverlay() = default;
+
+void ProbeOverlay::set_threads(int threads) {
+  if (threads < 1 || threads > 64) throw InvalidArgument("threads", "must be in [1, 64]");
+  pool_ = threads > 1 ? std::make_unique<detail::RowPool>(threads) : nullptr;
+}
+
 Eigen::Isometry3d ProbeOverlay::cam_from_marker() const {
   return cam_from_transducer_ * probe_.marker_from_transducer.inverse();
 }
@@ -155,86 +163,91 @@ void ProbeOverlay::draw(int eye, cv::Mat& image, const cv::Mat& depth_mm) const 
       if ((p - dots_in_marker_[static_cast<std::size_t>(k)]).squaredNorm() <= r2) return true;
     return false;
   };
-  for (int v = box.y; v < box.y + box.height; ++v) {
-    const cv::Vec2f* ray = e.rays.ptr<cv::Vec2f>(v);
-    const float* depth = depth_mm.empty() ? nullptr : depth_mm.ptr<float>(v);
-    for (int u = box.x; u < box.x + box.width; ++u) {
-      // Plate: z_M = 0 plane, supersampled.
-      double plate_sum = 0.0;
-      int plate_hits = 0;
-      double plate_depth = 1e9;
-      const cv::Vec2f r0 = ray[u];
-      const cv::Vec2f rx = u + 1 < e.rays.cols ? ray[u + 1] - r0 : ray[u] - ray[u - 1];
-      const cv::Vec2f ry = v + 1 < e.rays.rows ? e.rays.at<cv::Vec2f>(v + 1, u) - r0 : r0 - e.rays.at<cv::Vec2f>(v - 1, u);
-      // The sub-pixel rays' plate points lie in the convex hull of the four corner rays' points
-      // (a projective map of a square, when all four meet the plane in front of the lens): when
-      // that hull is off the plate, no sub-pixel ray hits it and the supersampling is skipped.
-      bool may_hit_plate = true;
-      if (!reference_) {
-        const double fc = 0.5 / ss - 0.5;  // corner sub-pixel offsets: +-fc
-        Eigen::AlignedBox2d hull;
-        for (int k = 0; k < 4 && may_hit_plate; ++k) {
-          const double fx = k & 1 ? -fc : fc, fy = k & 2 ? -fc : fc;
-          const Eigen::Vector3d dm = m_rot * Eigen::Vector3d(r0[0] + fx * rx[0] + fy * ry[0], r0[1] + fx * rx[1] + fy * ry[1], 1.0);
-          const double t = -o.z() / dm.z();
-          if (!(std::abs(dm.z()) > 1e-9) || !(t > 0)) {
-            hull.setEmpty();
-            break;  // unknown: supersample
+  // Rows in bands: each pixel depends only on its own ray and depth.
+  auto band = [&](int b0, int b1) {
+    for (int v = box.y + b0; v < box.y + b1; ++v) {
+      const cv::Vec2f* ray = e.rays.ptr<cv::Vec2f>(v);
+      const float* depth = depth_mm.empty() ? nullptr : depth_mm.ptr<float>(v);
+      for (int u = box.x; u < box.x + box.width; ++u) {
+        // Plate: z_M = 0 plane, supersampled.
+        double plate_sum = 0.0;
+        int plate_hits = 0;
+        double plate_depth = 1e9;
+        const cv::Vec2f r0 = ray[u];
+        const cv::Vec2f rx = u + 1 < e.rays.cols ? ray[u + 1] - r0 : ray[u] - ray[u - 1];
+        const cv::Vec2f ry = v + 1 < e.rays.rows ? e.rays.at<cv::Vec2f>(v + 1, u) - r0 : r0 - e.rays.at<cv::Vec2f>(v - 1, u);
+        // The sub-pixel rays' plate points lie in the convex hull of the four corner rays' points
+        // (a projective map of a square, when all four meet the plane in front of the lens): when
+        // that hull is off the plate, no sub-pixel ray hits it and the supersampling is skipped.
+        bool may_hit_plate = true;
+        if (!reference_) {
+          const double fc = 0.5 / ss - 0.5;  // corner sub-pixel offsets: +-fc
+          Eigen::AlignedBox2d hull;
+          for (int k = 0; k < 4 && may_hit_plate; ++k) {
+            const double fx = k & 1 ? -fc : fc, fy = k & 2 ? -fc : fc;
+            const Eigen::Vector3d dm = m_rot * Eigen::Vector3d(r0[0] + fx * rx[0] + fy * ry[0], r0[1] + fx * rx[1] + fy * ry[1], 1.0);
+            const double t = -o.z() / dm.z();
+            if (!(std::abs(dm.z()) > 1e-9) || !(t > 0)) {
+              hull.setEmpty();
+              break;  // unknown: supersample
+            }
+            hull.extend(Eigen::Vector2d(o.x() + t * dm.x(), o.y() + t * dm.y()));
           }
-          hull.extend(Eigen::Vector2d(o.x() + t * dm.x(), o.y() + t * dm.y()));
+          if (!hull.isEmpty()) {
+            const double slack = 1e-6;  // mm, far above the rounding of the points
+            may_hit_plate = !(hull.min().x() > plate_in_marker_.max().x() + slack ||
+                              hull.max().x() < plate_in_marker_.min().x() - slack ||
+                              hull.min().y() > plate_in_marker_.max().y() + slack ||
+                              hull.max().y() < plate_in_marker_.min().y() - slack);
+          }
         }
-        if (!hull.isEmpty()) {
-          const double slack = 1e-6;  // mm, far above the rounding of the points
-          may_hit_plate = !(hull.min().x() > plate_in_marker_.max().x() + slack ||
-                            hull.max().x() < plate_in_marker_.min().x() - slack ||
-                            hull.min().y() > plate_in_marker_.max().y() + slack ||
-                            hull.max().y() < plate_in_marker_.min().y() - slack);
+        for (int sy = 0; sy < ss && may_hit_plate; ++sy)
+          for (int sx = 0; sx < ss; ++sx) {
+            const double fx = (sx + 0.5) / ss - 0.5, fy = (sy + 0.5) / ss - 0.5;
+            const Eigen::Vector3d d_eye(r0[0] + fx * rx[0] + fy * ry[0], r0[1] + fx * rx[1] + fy * ry[1], 1.0);
+            const Eigen::Vector3d dm = m_rot * d_eye;
+            if (std::abs(dm.z()) < 1e-12) continue;
+            const double t = -o.z() / dm.z();
+            if (t <= 0) continue;
+            const Eigen::Vector3d p = o + t * dm;
+            const Eigen::Vector2d p2(p.x(), p.y());
+            if (!plate_in_marker_.contains(p2)) continue;
+            plate_sum += on_dot(p2) ? look_.dot_grey : look_.plate_grey;
+            ++plate_hits;
+            plate_depth = std::min(plate_depth, t);  // ray z = 1: t is the depth
+          }
+        // Body box.
+        double t_body;
+        int axis;
+        const Eigen::Vector3d dd = d_from_eye.linear() * Eigen::Vector3d(r0[0], r0[1], 1.0);
+        const bool body = hit_box(d_from_eye.translation(), dd, body_in_transducer_, t_body, axis);
+        const double tissue = depth && std::isfinite(depth[u]) ? depth[u] : 1e9;
+        double out = -1.0, frac = 1.0;
+        if (plate_hits > 0 && plate_depth < tissue) {
+          frac = static_cast<double>(plate_hits) / (ss * ss);
+          out = plate_sum / plate_hits;
         }
-      }
-      for (int sy = 0; sy < ss && may_hit_plate; ++sy)
-        for (int sx = 0; sx < ss; ++sx) {
-          const double fx = (sx + 0.5) / ss - 0.5, fy = (sy + 0.5) / ss - 0.5;
-          const Eigen::Vector3d d_eye(r0[0] + fx * rx[0] + fy * ry[0], r0[1] + fx * rx[1] + fy * ry[1], 1.0);
-          const Eigen::Vector3d dm = m_rot * d_eye;
-          if (std::abs(dm.z()) < 1e-12) continue;
-          const double t = -o.z() / dm.z();
-          if (t <= 0) continue;
-          const Eigen::Vector3d p = o + t * dm;
-          const Eigen::Vector2d p2(p.x(), p.y());
-          if (!plate_in_marker_.contains(p2)) continue;
-          plate_sum += on_dot(p2) ? look_.dot_grey : look_.plate_grey;
-          ++plate_hits;
-          plate_depth = std::min(plate_depth, t);  // ray z = 1: t is the depth
+        if (body && t_body < tissue && (out < 0 || frac < 1.0)) {
+          Eigen::Vector3d n = Eigen::Vector3d::Zero();
+          n[axis] = 1.0;
+          const double lambert = std::abs(n.dot(light_dir_in_d.normalized()));
+          const double g = look_.body_grey * (0.35 + 0.65 * lambert);
+          out = out < 0 ? g : frac * out + (1.0 - frac) * g;
+          frac = 1.0;
         }
-      // Body box.
-      double t_body;
-      int axis;
-      const Eigen::Vector3d dd = d_from_eye.linear() * Eigen::Vector3d(r0[0], r0[1], 1.0);
-      const bool body = hit_box(d_from_eye.translation(), dd, body_in_transducer_, t_body, axis);
-      const double tissue = depth && std::isfinite(depth[u]) ? depth[u] : 1e9;
-      double out = -1.0, frac = 1.0;
-      if (plate_hits > 0 && plate_depth < tissue) {
-        frac = static_cast<double>(plate_hits) / (ss * ss);
-        out = plate_sum / plate_hits;
-      }
-      if (body && t_body < tissue && (out < 0 || frac < 1.0)) {
-        Eigen::Vector3d n = Eigen::Vector3d::Zero();
-        n[axis] = 1.0;
-        const double lambert = std::abs(n.dot(light_dir_in_d.normalized()));
-        const double g = look_.body_grey * (0.35 + 0.65 * lambert);
-        out = out < 0 ? g : frac * out + (1.0 - frac) * g;
-        frac = 1.0;
-      }
-      if (out < 0) continue;
-      auto blend = [&](uchar& px) { px = cv::saturate_cast<uchar>(frac * out + (1.0 - frac) * px); };
-      if (colour) {
-        cv::Vec3b& px = image.at<cv::Vec3b>(v, u);
-        for (int c = 0; c < 3; ++c) blend(px[c]);
-      } else {
-        blend(image.at<uchar>(v, u));
+        if (out < 0) continue;
+        auto blend = [&](uchar& px) { px = cv::saturate_cast<uchar>(frac * out + (1.0 - frac) * px); };
+        if (colour) {
+          cv::Vec3b& px = image.at<cv::Vec3b>(v, u);
+          for (int c = 0; c < 3; ++c) blend(px[c]);
+        } else {
+          blend(image.at<uchar>(v, u));
+        }
       }
     }
-  }
+  };
+  if (pool_) pool_->run_rows(box.height, band);
+  else band(0, box.height);
 }
 
 OverlayFn ProbeOverlay::overlay() {

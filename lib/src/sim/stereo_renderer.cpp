@@ -4,14 +4,14 @@
 #include <cmath>
 #include <cstring>
 #include <limits>
-#include <mutex>
-#include <thread>
+#include <atomic>
 #include <opencv2/calib3d.hpp>
 #include <opencv2/imgproc.hpp>
 #include <vector>
 
 #include "mcscan/core/error.h"
 #include "rng.h"
+#include "row_pool.h"
 
 namespace mcscan::sim {
 
@@ -71,7 +71,7 @@ void RenderOptions::validate() const {
     throw InvalidArgument("texel_mm", "must be in [0.02, 0.5] mm");
   if (!std::isfinite(exposure) || exposure <= 0 || exposure > 10)
     throw InvalidArgument("exposure", "must be in (0, 10]");
-  if (threads < 1 || threads > 2) throw InvalidArgument("threads", "must be 1 or 2");
+  if (threads < 1 || threads > 64) throw InvalidArgument("threads", "must be in [1, 64]");
 }
 
 // ---------------------------------------------------------------- renderer
@@ -118,7 +118,7 @@ struct StereoRenderer::Impl {
   bool always_march = false;
   OverlayFn overlay;
   RenderStats stats;
-  std::mutex stats_mutex;
+  std::unique_ptr<detail::RowPool> pool;
 
   // Baked surface in S: geometry on a grid of geo_texel (smooth: bilinear error ~1e-3 mm) and
   // reflectance on a finer grid of texel (the texture), both from (x0, y0).
@@ -203,7 +203,21 @@ struct StereoRenderer::Impl {
   // Full ray march from above the surface; returns the ray parameter (NaN: no hit) and whether
   // the ray is risky (passes close over the surface before the hit, or hits at a grazing angle).
   float march(const Eigen::Vector3f& o, float dx, float dy, float dz, float defo, bool* risky) const;
-  void render_eye(int e, double t_frames, float offset, float defo, cv::Mat& out);
+  // One eye's per-frame constants (render_eye) and a band of its rows [v0, v1) (render_rows).
+  struct EyeFrame {
+    int e = 0;
+    Eigen::Vector3f o, light;
+    float defo = 0;
+    bool full = false;
+    std::uint64_t noise_key = 0;
+    cv::Mat* out = nullptr;
+    std::atomic<std::size_t> marched{0}, newton{0};
+  };
+  void begin_eye(EyeFrame& f, int e, double t_frames, float offset, float defo, cv::Mat& out);
+  void render_rows(EyeFrame& f, int v0, int v1);
+  void end_eye(EyeFrame& f);
+  // Renders the given eyes (0, 1 or both) at t, the rows of all in bands over the pool.
+  void render_eyes(std::initializer_list<int> which, double t_frames, cv::Mat* outs[2]);
 };
 
 StereoRenderer::StereoRenderer(const Scene& scene, const io::StereoCalibration& calibration,
@@ -212,6 +226,7 @@ StereoRenderer::StereoRenderer(const Scene& scene, const io::StereoCalibration& 
   options.validate();
   calibration.validate();
   impl_->setup();
+  impl_->pool = std::make_unique<detail::RowPool>(options.threads);
 }
 
 StereoRenderer::~StereoRenderer() = default;
@@ -376,12 +391,60 @@ float StereoRenderer::Impl::march(const Eigen::Vector3f& o, float dx, float dy, 
   return s;
 }
 
-void StereoRenderer::Impl::render_eye(int e, double t_frames, float offset, float defo, cv::Mat& out) {
-  Eye& eye = eyes[e];
-  const int w = calib.image_size.width, h = calib.image_size.height;
+void StereoRenderer::Impl::begin_eye(EyeFrame& f, int e, double t_frames, float offset, float defo, cv::Mat& out) {
+  const Eye& eye = eyes[e];
   const Eigen::Vector3d shift = t_ref + static_cast<double>(offset) * dir_cam;
-  const Eigen::Vector3f o = (surface_from_cam_rot * (eye.centre_cam - shift)).cast<float>();
-  const Eigen::Vector3f light = (surface_from_cam_rot * (light_cam - shift)).cast<float>();
+  f.e = e;
+  f.o = (surface_from_cam_rot * (eye.centre_cam - shift)).cast<float>();
+  f.light = (surface_from_cam_rot * (light_cam - shift)).cast<float>();
+  f.defo = defo;
+  f.full = always_march || !eye.hints_valid;
+  out.create(calib.image_size.height, calib.image_size.width, options.color == ColorMode::Grey ? CV_8UC1 : CV_8UC3);
+  f.out = &out;
+  // Noise stream: scene seed, eye and the exact time.
+  std::uint64_t tbits;
+  static_assert(sizeof(tbits) == sizeof(t_frames));
+  std::memcpy(&tbits, &t_frames, sizeof tbits);
+  f.noise_key = mix_seed(scene.options().seed ^ 0xA5A5A5A5ull, tbits * 2 + static_cast<std::uint64_t>(e));
+  f.marched = 0;
+  f.newton = 0;
+}
+
+void StereoRenderer::Impl::end_eye(EyeFrame& f) {
+  eyes[f.e].hints_valid = true;
+  stats.pixels += static_cast<std::size_t>(calib.image_size.width) * calib.image_size.height;
+  stats.full_marches += f.marched;
+  stats.newton_rays += f.newton;
+}
+
+void StereoRenderer::Impl::render_eyes(std::initializer_list<int> which, double t_frames, cv::Mat* outs[2]) {
+  const float offset = static_cast<float>(scene.offset_mm(t_frames));
+  const float defo = scene.options().deformation_mm > 0
+                         ? static_cast<float>(scene.options().deformation_mm * scene.inhale_fraction(t_frames))
+                         : 0.0f;
+  EyeFrame frames[2];
+  int n = 0;
+  for (const int e : which) begin_eye(frames[n++], e, t_frames, offset, defo, *outs[e]);
+  // The eyes' rows in bands: the output of a pixel depends only on that pixel's state, so any
+  // split and any thread count give the same bytes.
+  const int h = calib.image_size.height;
+  const int bands_per_eye = pool->threads() == 1 ? 1 : 4 * pool->threads();
+  pool->run(n * bands_per_eye, [&](int i) {
+    const int k = i / bands_per_eye, b = i % bands_per_eye;
+    render_rows(frames[k], h * b / bands_per_eye, h * (b + 1) / bands_per_eye);
+  });
+  for (int k = 0; k < n; ++k) end_eye(frames[k]);
+}
+
+void StereoRenderer::Impl::render_rows(EyeFrame& f, int v0, int v1) {
+  Eye& eye = eyes[f.e];
+  const int w = calib.image_size.width;
+  const Eigen::Vector3f o = f.o;
+  const Eigen::Vector3f light = f.light;
+  const float defo = f.defo;
+  const bool full = f.full;
+  const std::uint64_t noise_key = f.noise_key;
+  cv::Mat& out = *f.out;
   const Material& mat = scene.material();
   const float ambient = static_cast<float>(mat.ambient);
   const float ks = static_cast<float>(mat.specular);
@@ -389,15 +452,7 @@ void StereoRenderer::Impl::render_eye(int e, double t_frames, float offset, floa
   const float gain = static_cast<float>(255.0 * options.exposure * 1.15);
   const float r_ref2 = 60.0f * 60.0f;
   const bool grey = options.color == ColorMode::Grey;
-  out.create(h, w, grey ? CV_8UC1 : CV_8UC3);
-  const bool full = always_march || !eye.hints_valid;
   const float nan = std::numeric_limits<float>::quiet_NaN();
-
-  // Noise stream: scene seed, eye and the exact time.
-  std::uint64_t tbits;
-  static_assert(sizeof(tbits) == sizeof(t_frames));
-  std::memcpy(&tbits, &t_frames, sizeof tbits);
-  const std::uint64_t noise_key = mix_seed(scene.options().seed ^ 0xA5A5A5A5ull, tbits * 2 + static_cast<std::uint64_t>(e));
   const float sigma = noise_sigma;
   std::size_t n_marched = 0, n_newton = 0;
   const Grid g = grid;
@@ -405,12 +460,14 @@ void StereoRenderer::Impl::render_eye(int e, double t_frames, float offset, floa
   const float* const dys = eye.dy.data();
   const float* const dzs = eye.dz.data();
   const float* const zfac = eye.zfac.data();
+  // Per-pixel state: each pixel is written by exactly one band.
   float* const hint = eye.hint.data();
   std::uint8_t* const risky_px = eye.risky.data();
+  cv::Mat& depth_out = eye.depth;
 
-  for (int v = 0; v < h; ++v) {
+  for (int v = v0; v < v1; ++v) {
     std::uint8_t* row = out.ptr<std::uint8_t>(v);
-    float* drow = eye.depth.ptr<float>(v);
+    float* drow = depth_out.ptr<float>(v);
     for (int u = 0; u < w; ++u) {
       const std::size_t i = static_cast<std::size_t>(v) * w + u;
       const float dx = dxs[i], dy = dys[i], dz = dzs[i];
@@ -502,36 +559,14 @@ void StereoRenderer::Impl::render_eye(int e, double t_frames, float offset, floa
       }
     }
   }
-  eye.hints_valid = true;
-  std::lock_guard<std::mutex> lock(stats_mutex);
-  stats.pixels += static_cast<std::size_t>(w) * h;
-  stats.full_marches += n_marched;
-  stats.newton_rays += n_newton;
+  f.marched += n_marched;
+  f.newton += n_newton;
 }
 
 void StereoRenderer::render(double t_frames, cv::Mat& left, cv::Mat& right) {
   if (!std::isfinite(t_frames)) throw InvalidArgument("t_frames", "must be finite");
-  const float offset = static_cast<float>(impl_->scene.offset_mm(t_frames));
-  const float defo = impl_->scene.options().deformation_mm > 0
-                         ? static_cast<float>(impl_->scene.options().deformation_mm * impl_->scene.inhale_fraction(t_frames))
-                         : 0.0f;
-  if (impl_->options.threads >= 2) {
-    // The eyes are independent: render the right one on a second thread.
-    std::exception_ptr error;
-    std::thread worker([&] {
-      try {
-        impl_->render_eye(1, t_frames, offset, defo, right);
-      } catch (...) {
-        error = std::current_exception();
-      }
-    });
-    impl_->render_eye(0, t_frames, offset, defo, left);
-    worker.join();
-    if (error) std::rethrow_exception(error);
-  } else {
-    impl_->render_eye(0, t_frames, offset, defo, left);
-    impl_->render_eye(1, t_frames, offset, defo, right);
-  }
+  cv::Mat* outs[2] = {&left, &right};
+  impl_->render_eyes({0, 1}, t_frames, outs);
   if (impl_->overlay) {
     impl_->overlay(0, t_frames, left, impl_->eyes[0].depth);
     impl_->overlay(1, t_frames, right, impl_->eyes[1].depth);
@@ -544,11 +579,8 @@ void StereoRenderer::render(double t_frames, cv::Mat& left, cv::Mat& right) {
 
 void StereoRenderer::render_left(double t_frames, cv::Mat& left) {
   if (!std::isfinite(t_frames)) throw InvalidArgument("t_frames", "must be finite");
-  const float offset = static_cast<float>(impl_->scene.offset_mm(t_frames));
-  const float defo = impl_->scene.options().deformation_mm > 0
-                         ? static_cast<float>(impl_->scene.options().deformation_mm * impl_->scene.inhale_fraction(t_frames))
-                         : 0.0f;
-  impl_->render_eye(0, t_frames, offset, defo, left);
+  cv::Mat* outs[2] = {&left, nullptr};
+  impl_->render_eyes({0}, t_frames, outs);
   // The right eye's depths are now stale as starting points: its next render marches fully.
   impl_->eyes[1].hints_valid = false;
   if (impl_->overlay) impl_->overlay(0, t_frames, left, impl_->eyes[0].depth);

@@ -4,6 +4,7 @@
 // with correct occlusion against the tissue depth buffer. Marker pixels are supersampled so dot
 // centroids are sub-pixel accurate, as a printed marker seen by a real camera.
 #include <Eigen/Geometry>
+#include <memory>
 #include <vector>
 #include <opencv2/core.hpp>
 
@@ -13,6 +14,9 @@
 #include "mcscan/ultrasound/probe.h"
 
 namespace mcscan::sim {
+namespace detail {
+class RowPool;
+}
 
 struct ProbeLook {
   double plate_border_mm = 1.5;  // white border around the outer dots
@@ -27,6 +31,13 @@ class ProbeOverlay {
  public:
   ProbeOverlay(const io::StereoCalibration& calibration, const tracking::MarkerPattern& pattern,
                const ultrasound::LinearProbe& probe, const ProbeLook& look = {});
+  ~ProbeOverlay();
+  ProbeOverlay(const ProbeOverlay&) = delete;
+  ProbeOverlay& operator=(const ProbeOverlay&) = delete;
+
+  /// Threads drawing the rows (same bytes for any count); 1 by default. Throws InvalidArgument
+  /// outside [1, 64].
+  void set_threads(int threads);
 
   /// Pose of the transducer in the (left) camera; the marker follows through marker_from_transducer.
   void set_pose(const Eigen::Isometry3d& cam_from_transducer) { cam_from_transducer_ = cam_from_transducer; }
@@ -63,6 +74,7 @@ class ProbeOverlay {
   double dot_cell_mm_ = 1.0;
   int dot_grid_nx_ = 1, dot_grid_ny_ = 1;
   std::vector<std::vector<int>> dot_cells_;
+  std::unique_ptr<detail::RowPool> pool_;
 };
 
 }  // namespace mcscan::sim

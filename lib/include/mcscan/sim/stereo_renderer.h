@@ -36,7 +36,7 @@ struct RenderOptions {
   double noise_sigma = -1.0;         // grey levels; < 0: the scene's image_noise_sigma
   double texel_mm = 0.1;             // resolution of the baked surface textures
   double exposure = 1.0;             // overall brightness gain
-  int threads = 1;                   // 2: render the two eyes in parallel (same images)
+  int threads = 1;                   // render threads (row bands of both eyes; same images for any count)
   void validate() const;
 };
 

@@ -27,6 +27,10 @@ struct SimWorldOptions {
 
 class SimWorld {
  public:
+  /// Threads rendering the endoscope images and the probe overlay (the machine's two cores;
+  /// the images do not depend on it).
+  static constexpr int kRenderThreads = 2;
+
   explicit SimWorld(const SimWorldOptions& options);
 
   const sim::Scene& scene() const { return scene_; }
