@@ -6,8 +6,10 @@
 #include <algorithm>
 #include <cmath>
 #include <filesystem>
+#include <opencv2/core/optim.hpp>
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
+#include <optional>
 #include <regex>
 
 #include "mcscan/core/error.h"
@@ -119,6 +121,13 @@ void AutoSegmentOptions::validate() const {
   if (track_margin_px < 0 || track_margin_px > 200) throw InvalidArgument("track_margin_px", "must be in [0, 200]");
   if (!(min_contrast >= 0)) throw InvalidArgument("min_contrast", "must be >= 0");
   if (!(min_cnr >= 0)) throw InvalidArgument("min_cnr", "must be >= 0");
+  if (!(sweep_scale >= 0.1 && sweep_scale <= 1)) throw InvalidArgument("sweep_scale", "must be in [0.1, 1]");
+  if (!(sweep_max_shift_px >= 1 && sweep_max_shift_px <= 200)) throw InvalidArgument("sweep_max_shift_px", "must be in [1, 200]");
+  if (!(sweep_max_area_change > 1)) throw InvalidArgument("sweep_max_area_change", "must be > 1");
+  if (!(sweep_min_area_px >= 3)) throw InvalidArgument("sweep_min_area_px", "must be >= 3");
+  if (!(sweep_min_cnr >= 0)) throw InvalidArgument("sweep_min_cnr", "must be >= 0");
+  if (!(sweep_min_evidence >= 0)) throw InvalidArgument("sweep_min_evidence", "must be >= 0");
+  if (sweep_max_lost_frames < 0) throw InvalidArgument("sweep_max_lost_frames", "must be >= 0");
 }
 
 AutoSegmenter::AutoSegmenter(AutoSegmentOptions opt) : opt_(std::move(opt)) { opt_.validate(); }
@@ -372,6 +381,399 @@ Contours segment_frames(const std::vector<cv::Mat>& images, Segmenter& segmenter
     report(progress, i + 1, images.size());
   }
   return c;
+}
+
+}  // namespace mcscan::reconstruction
+
+// ---------------------------------------------------------------------------------------------
+// Sweep-level segmentation: an active ellipse tracked from the seed frame toward both ends.
+namespace mcscan::reconstruction {
+namespace {
+
+cv::Mat filled_polygon(const std::vector<Eigen::Vector2d>& pts, cv::Size size) {
+  cv::Mat m = cv::Mat::zeros(size, CV_8U);
+  if (pts.size() < 3) return m;
+  std::vector<cv::Point> poly;
+  poly.reserve(pts.size());
+  for (const auto& p : pts) poly.emplace_back(int(std::lround(p.x())), int(std::lround(p.y())));
+  cv::fillPoly(m, std::vector<std::vector<cv::Point>>{poly}, cv::Scalar(255));
+  return m;
+}
+
+/// The mask with its enclosed holes (zeros not connected to the border) set.
+cv::Mat fill_holes(const cv::Mat& mask) {
+  cv::Mat padded;
+  cv::copyMakeBorder(mask, padded, 1, 1, 1, 1, cv::BORDER_CONSTANT, cv::Scalar(0));
+  cv::floodFill(padded, cv::Point(0, 0), cv::Scalar(128));
+  return padded(cv::Rect(1, 1, mask.cols, mask.rows)) != 128;
+}
+
+/// One frame at the working scale.
+struct WorkFrame {
+  cv::Mat s;       // speckle-reduced (median + Gaussian), CV_32F
+  cv::Mat imaged;  // 255 where the probe receives echo (not an uncoupled, black area)
+  double imaged_fraction = 0;
+};
+
+WorkFrame prepare(const cv::Mat& image, double scale, int median, double sigma) {
+  const cv::Mat gray = to_gray8(image);
+  cv::Mat small;
+  if (scale < 1) cv::resize(gray, small, cv::Size(), scale, scale, cv::INTER_AREA);
+  else small = gray;
+  WorkFrame w;
+  cv::Mat med;
+  cv::medianBlur(small, med, median);
+  med.convertTo(w.s, CV_32F);
+  if (sigma > 0) cv::GaussianBlur(w.s, w.s, cv::Size(), sigma);
+  // Imaged: a local mean above the electronic noise floor (a few grey levels); enclosed
+  // (anechoic) areas count as imaged.
+  cv::Mat local;
+  const int k = std::max(3, int(std::lround(16 * scale)) | 1);
+  cv::blur(small, local, cv::Size(k, k));
+  w.imaged = fill_holes(local > 10);
+  cv::erode(w.imaged, w.imaged, disk(std::max(1, int(std::lround(8 * scale)))));  // the dim edge of the imaged area
+  w.imaged_fraction = double(cv::countNonZero(w.imaged)) / double(w.imaged.total());
+  return w;
+}
+
+/// An ellipse at the working scale: centre, semi-axes, angle (rad).
+struct Ellipse {
+  double cx = 0, cy = 0, a = 1, b = 1, theta = 0;
+  double area() const { return CV_PI * a * b; }
+};
+
+/// Contrast of the ellipse's edge: the mean of an inner band (normalised radius 1 - w_in .. 1)
+/// against an outer band (1 .. 1 + w_out), over imaged pixels, in pooled standard deviations.
+/// Positive: brighter inside.
+struct EdgeContrast {
+  double mean_in = 0, mean_out = 0, sd_in = 0, sd_out = 0;
+  double n_in = 0, n_out = 0;
+  double unimaged = 0;  // fraction of the ellipse's interior outside the imaged area
+  bool valid = false;
+  double cnr() const {
+    return valid ? (mean_in - mean_out) / std::max(1e-6, std::sqrt(0.5 * (sd_in * sd_in + sd_out * sd_out))) : 0.0;
+  }
+};
+
+constexpr double kBandPx = 6;  // width of both bands, working px (about 2 speckle grains)
+
+EdgeContrast edge_contrast(const WorkFrame& w, const Ellipse& e) {
+  EdgeContrast c;
+  const double rmean = std::sqrt(e.a * e.b);
+  const double out = 1.0 + kBandPx / rmean, in = std::max(0.0, 1.0 - kBandPx / rmean);
+  const double ext = std::max(e.a, e.b) * out + 1;
+  const int x0 = std::max(0, int(std::floor(e.cx - ext))), x1 = std::min(w.s.cols - 1, int(std::ceil(e.cx + ext)));
+  const int y0 = std::max(0, int(std::floor(e.cy - ext))), y1 = std::min(w.s.rows - 1, int(std::ceil(e.cy + ext)));
+  const double ct = std::cos(e.theta), st = std::sin(e.theta);
+  const double ia2 = 1.0 / (e.a * e.a), ib2 = 1.0 / (e.b * e.b);
+  const double in2 = in * in, out2 = out * out;
+  double s_in = 0, q_in = 0, s_out = 0, q_out = 0, inside = 0, inside_imaged = 0;
+  for (int y = y0; y <= y1; ++y) {
+    const float* s = w.s.ptr<float>(y);
+    const uchar* m = w.imaged.ptr<uchar>(y);
+    const double dy = y - e.cy;
+    for (int x = x0; x <= x1; ++x) {
+      const double dx = x - e.cx;
+      const double u = ct * dx + st * dy, v = -st * dx + ct * dy;
+      const double r2 = u * u * ia2 + v * v * ib2;
+      if (r2 <= 1.0) inside += 1, inside_imaged += m[x] ? 1 : 0;
+      if (!m[x] || r2 > out2 || r2 < in2) continue;
+      const double val = s[x];
+      if (r2 <= 1.0) s_in += val, q_in += val * val, c.n_in += 1;
+      else s_out += val, q_out += val * val, c.n_out += 1;
+    }
+  }
+  c.unimaged = inside > 0 ? 1.0 - inside_imaged / inside : 1.0;
+  if (c.n_in < 12 || c.n_out < 12) return c;
+  c.mean_in = s_in / c.n_in;
+  c.mean_out = s_out / c.n_out;
+  c.sd_in = std::sqrt(std::max(0.0, q_in / c.n_in - c.mean_in * c.mean_in));
+  c.sd_out = std::sqrt(std::max(0.0, q_out / c.n_out - c.mean_out * c.mean_out));
+  c.valid = true;
+  return c;
+}
+
+/// Cost for the downhill simplex: minus the signed edge contrast, plus a penalty for leaving the
+/// neighbourhood of the previous frame's ellipse (shift, area change) or becoming degenerate.
+constexpr double kUnimagedWeight = 0.5;
+
+class EllipseCost : public cv::MinProblemSolver::Function {
+ public:
+  EllipseCost(const WorkFrame& w, bool bright, std::optional<Ellipse> prev, double max_shift, double max_log_area,
+              double min_axis, double max_axis)
+      : w_(w), sign_(bright ? 1.0 : -1.0), prev_(prev), max_shift_(max_shift), max_log_area_(max_log_area),
+        min_axis_(min_axis), max_axis_(max_axis) {}
+  int getDims() const override { return 5; }
+  static Ellipse unpack(const double* x) { return {x[0], x[1], std::exp(x[2]), std::exp(x[3]), x[4]}; }
+  double calc(const double* x) const override {
+    const Ellipse e = unpack(x);
+    double pen = 0;
+    for (double r : {e.a, e.b}) {
+      if (r < min_axis_) pen += (min_axis_ - r) * 0.5;
+      if (r > max_axis_) pen += (r - max_axis_) * 0.5;
+    }
+    const double ratio = std::max(e.a, e.b) / std::min(e.a, e.b);
+    if (ratio > 4) pen += ratio - 4;
+    if (prev_) {  // neighbouring slices of one inclusion: similar place and size
+      const double d = std::hypot(e.cx - prev_->cx, e.cy - prev_->cy) / max_shift_;
+      pen += 0.5 * d * d + (d > 1 ? 10 * (d - 1) : 0);
+      const double la = std::abs(std::log(e.area() / prev_->area())) / max_log_area_;
+      pen += 0.5 * la * la + (la > 1 ? 10 * (la - 1) : 0);
+    }
+    const EdgeContrast c = edge_contrast(w_, e);
+    if (!c.valid) return 10 + pen;
+    // Where the inclusion runs out of the imaged area nothing bounds it: prefer the imaged part.
+    return -sign_ * c.cnr() + pen + kUnimagedWeight * c.unimaged;
+  }
+
+ private:
+  const WorkFrame& w_;
+  double sign_;
+  std::optional<Ellipse> prev_;
+  double max_shift_, max_log_area_, min_axis_, max_axis_;
+};
+
+Ellipse refine(const cv::Ptr<EllipseCost>& cost, const Ellipse& start, double* value) {
+  cv::Ptr<cv::DownhillSolver> solver = cv::DownhillSolver::create();
+  solver->setFunction(cost);
+  const double step_px = std::max(1.5, 0.15 * std::sqrt(start.a * start.b));
+  solver->setInitStep(cv::Mat(std::vector<double>{step_px, step_px, 0.12, 0.12, 0.2}).t());
+  solver->setTermCriteria(cv::TermCriteria(cv::TermCriteria::MAX_ITER + cv::TermCriteria::EPS, 300, 1e-4));
+  cv::Mat x = (cv::Mat_<double>(1, 5) << start.cx, start.cy, std::log(start.a), std::log(start.b), start.theta);
+  *value = solver->minimize(x);
+  return EllipseCost::unpack(x.ptr<double>());
+}
+
+struct FitResult {
+  Ellipse e;
+  EdgeContrast contrast;
+  double cost = 0;
+};
+
+/// Best ellipse starting from each of `starts` (downhill simplex from each, the lowest cost).
+FitResult fit(const WorkFrame& w, bool bright, const std::optional<Ellipse>& prev, const std::vector<Ellipse>& starts,
+              double max_shift, double max_log_area) {
+  const double min_axis = 3.0, max_axis = 0.45 * std::max(w.s.cols, w.s.rows);
+  auto cost = cv::makePtr<EllipseCost>(w, bright, prev, max_shift, max_log_area, min_axis, max_axis);
+  FitResult best;
+  best.cost = 1e300;
+  for (const Ellipse& s : starts) {
+    double v = 0;
+    const Ellipse e = refine(cost, s, &v);
+    if (v < best.cost) best.cost = v, best.e = e;
+  }
+  best.contrast = edge_contrast(w, best.e);
+  return best;
+}
+
+/// Starting ellipses for the seed frame: circles and ellipses of several sizes and orientations
+/// at the seed; the few with the highest edge contrast.
+std::vector<Ellipse> seed_starts(const WorkFrame& w, cv::Point2d seed, bool bright) {
+  std::vector<std::pair<double, Ellipse>> scored;
+  const double rmax = 0.3 * std::max(w.s.cols, w.s.rows);
+  for (double r = 5; r <= rmax; r *= 1.2)
+    for (double ratio : {1.0, 1.5, 2.2})
+      for (double th : {0.0, CV_PI / 4, CV_PI / 2, 3 * CV_PI / 4}) {
+        if (ratio == 1.0 && th > 0) continue;
+        const Ellipse e{seed.x, seed.y, r * std::sqrt(ratio), r / std::sqrt(ratio), th};
+        const EdgeContrast c = edge_contrast(w, e);
+        if (c.valid) scored.emplace_back((bright ? 1 : -1) * c.cnr(), e);
+      }
+  std::sort(scored.begin(), scored.end(), [](const auto& p, const auto& q) { return p.first > q.first; });
+  std::vector<Ellipse> out;
+  for (std::size_t i = 0; i < scored.size() && i < 4; ++i) out.push_back(scored[i].second);
+  return out;
+}
+
+}  // namespace
+
+std::vector<FrameContour> segment_sweep(const std::vector<cv::Mat>& frames, std::size_t seed_frame,
+                                        const Eigen::Vector2d& seed_px, const AutoSegmentOptions& opt,
+                                        const ProgressFn& progress) {
+  opt.validate();
+  if (frames.empty()) throw InvalidArgument("frames", "the sweep has no frames");
+  if (seed_frame >= frames.size())
+    throw InvalidArgument("seed_frame", fmt::format("{} is beyond the last frame ({})", seed_frame, frames.size() - 1));
+  const cv::Size size = frames[seed_frame].size();
+  for (std::size_t i = 0; i < frames.size(); ++i)
+    if (frames[i].size() != size)
+      throw InvalidArgument("frames", fmt::format("frame {} is {}x{}, frame {} is {}x{}", i, frames[i].cols,
+                                                  frames[i].rows, seed_frame, size.width, size.height));
+  if (!(seed_px.allFinite() && seed_px.x() >= 0 && seed_px.y() >= 0 && seed_px.x() < size.width && seed_px.y() < size.height))
+    throw InvalidArgument("seed_px", fmt::format("({:.1f}, {:.1f}) is outside the {}x{} image", seed_px.x(), seed_px.y(),
+                                                 size.width, size.height));
+  const double sc = opt.sweep_scale;
+  const double px_area = 1.0 / (sc * sc);  // full-resolution pixels per working pixel
+  const int median = opt.median_px > 0 ? std::max(3, int(std::lround(opt.median_px * sc)) | 1) : 5;
+  const double sigma = opt.smooth_sigma_px * sc;
+  const double shift = opt.sweep_max_shift_px * sc;
+  const double max_log_area = std::log(opt.sweep_max_area_change);
+  std::vector<FrameContour> out(frames.size());
+  for (std::size_t i = 0; i < frames.size(); ++i) out[i].frame = i;
+  std::size_t done = 0;
+
+  // The found decision: imaged, large enough, contrast at the edge.
+  auto decide = [&](std::size_t i, const WorkFrame& w, const FitResult& r, bool bright) {
+    FrameContour& fc = out[i];
+    const double area = r.e.area() * px_area;
+    const double cnr = (bright ? 1 : -1) * r.contrast.cnr();
+    // Evidence: the contrast in units of the standard error of a band mean (pixels at the working
+    // scale; the maximum over the ellipse parameters of pure speckle stays well below).
+    const double evidence = cnr * std::sqrt(std::min(r.contrast.n_in, r.contrast.n_out));
+    const std::string stats = fmt::format("mean {:.0f} inside vs {:.0f} outside its edge, CNR {:.2f}, evidence {:.0f}",
+                                          r.contrast.mean_in, r.contrast.mean_out, cnr, evidence);
+    if (w.imaged_fraction < 0.02) fc.message = "no echo in the frame (probe uncoupled)";
+    else if (!r.contrast.valid) fc.message = "the ellipse left the imaged area";
+    else if (r.contrast.unimaged > 0.5)
+      fc.message = fmt::format("{:.0f} % of the ellipse is outside the imaged area", 100 * r.contrast.unimaged);
+    else if (cnr < opt.sweep_min_cnr) fc.message = fmt::format("no edge: {} (sweep_min_cnr {:.2f})", stats, opt.sweep_min_cnr);
+    else if (evidence < opt.sweep_min_evidence)
+      fc.message = fmt::format("too weak an edge: {} (sweep_min_evidence {:.0f})", stats, opt.sweep_min_evidence);
+    else if (area < opt.sweep_min_area_px)
+      fc.message = fmt::format("{:.0f} px is below sweep_min_area_px ({:.0f}): the inclusion leaves the plane", area,
+                               opt.sweep_min_area_px);
+    else if (area > opt.max_area_fraction * double(size.area()))
+      fc.message = fmt::format("{:.0f} px is more than max_area_fraction of the image", area);
+    if (!fc.message.empty()) return false;
+    std::vector<cv::Point> poly;
+    cv::ellipse2Poly(cv::Point2d(r.e.cx / sc, r.e.cy / sc), cv::Size2d(r.e.a / sc, r.e.b / sc), r.e.theta * 180 / CV_PI, 0,
+                     360, 4, poly);
+    // Clip to the image (the inclusion can extend past the imaged area; its polygon cannot).
+    fc.points_px.clear();
+    for (const auto& p : poly) {
+      const Eigen::Vector2d q(std::clamp(double(p.x), 0.0, size.width - 1.0), std::clamp(double(p.y), 0.0, size.height - 1.0));
+      if (fc.points_px.empty() || (q - fc.points_px.back()).norm() > 0) fc.points_px.push_back(q);
+    }
+    if (fc.points_px.size() > 1 && fc.points_px.front() == fc.points_px.back()) fc.points_px.pop_back();
+    try {
+      validate_contour_px(fc.points_px, "frame " + std::to_string(i));
+    } catch (const InvalidArgument& e) {
+      fc.points_px.clear();
+      fc.message = e.what();
+      return false;
+    }
+    fc.found = true;
+    fc.message = fmt::format("ellipse {:.0f}x{:.0f} px at ({:.0f}, {:.0f}), {:.0f} deg; {}", 2 * r.e.a / sc, 2 * r.e.b / sc,
+                             r.e.cx / sc, r.e.cy / sc, r.e.theta * 180 / CV_PI, stats);
+    return true;
+  };
+
+  // Seed frame: the ellipse around the seed with the strongest edge.
+  const WorkFrame w0 = prepare(frames[seed_frame], sc, median, sigma);
+  const cv::Point2d seed(seed_px.x() * sc, seed_px.y() * sc);
+  bool bright = opt.polarity != AutoSegmentOptions::Polarity::dark;
+  if (opt.polarity == AutoSegmentOptions::Polarity::automatic) {
+    // The seed's neighbourhood against a wide annulus around it.
+    cv::Mat core = cv::Mat::zeros(w0.s.size(), CV_8U), ring = core.clone();
+    cv::circle(core, seed, std::max(3, w0.s.cols / 64), cv::Scalar(255), cv::FILLED);
+    cv::circle(ring, seed, w0.s.cols / 4, cv::Scalar(255), cv::FILLED);
+    cv::circle(ring, seed, w0.s.cols / 8, cv::Scalar(0), cv::FILLED);
+    bright = cv::mean(w0.s, core & w0.imaged)[0] > cv::mean(w0.s, ring & w0.imaged)[0];
+  }
+  FitResult r0;
+  bool seed_ok = false;
+  if (w0.imaged_fraction >= 0.02 && w0.imaged.at<uchar>(cv::Point(seed)) != 0) {
+    const std::vector<Ellipse> starts = seed_starts(w0, seed, bright);
+    if (!starts.empty()) {
+      Ellipse anchor{seed.x, seed.y, 1, 1, 0};  // the centre stays near the seed; any size
+      r0 = fit(w0, bright, std::nullopt, starts, shift, max_log_area);
+      if (std::hypot(r0.e.cx - anchor.cx, r0.e.cy - anchor.cy) > std::max(r0.e.a, r0.e.b))
+        out[seed_frame].message = "the best ellipse does not contain the seed";
+      else
+        seed_ok = decide(seed_frame, w0, r0, bright);
+    } else {
+      out[seed_frame].message = "no imaged tissue around the seed";
+    }
+  } else {
+    out[seed_frame].message = "the seed is in an unimaged (black) area";
+  }
+  if (!seed_ok) out[seed_frame].message = "seed frame: " + out[seed_frame].message;
+  report(progress, ++done, frames.size());
+
+  for (int dir : {-1, +1}) {
+    std::optional<Ellipse> prev;
+    if (seed_ok) prev = r0.e;
+    int lost = 0;
+    for (long i = long(seed_frame) + dir; i >= 0 && i < long(frames.size()); i += dir) {
+      FrameContour& fc = out[std::size_t(i)];
+      report(progress, ++done, frames.size());
+      if (!prev) {
+        fc.message = "the seed frame has no inclusion to track";
+        continue;
+      }
+      if (lost > opt.sweep_max_lost_frames) {
+        fc.message = fmt::format("tracking stopped: not found in {} frames in a row", lost);
+        continue;
+      }
+      const WorkFrame w = prepare(frames[std::size_t(i)], sc, median, sigma);
+      std::vector<Ellipse> starts{*prev};
+      for (double f : {0.8, 1.2}) {
+        Ellipse e = *prev;
+        e.a *= f, e.b *= f;
+        starts.push_back(e);
+      }
+      const FitResult r = fit(w, bright, prev, starts, shift * (lost + 1), max_log_area * (lost + 1));
+      if (decide(std::size_t(i), w, r, bright)) {
+        prev = r.e;
+        lost = 0;
+      } else {
+        ++lost;
+      }
+    }
+  }
+  return out;
+}
+
+SegmentationScore score_segmentation(const std::vector<FrameContour>& reference, const std::vector<FrameContour>& result,
+                                     int width, int height, double min_reference_area_px) {
+  if (width <= 0 || height <= 0) throw InvalidArgument("width/height", fmt::format("must be positive, got {}x{}", width, height));
+  SegmentationScore s;
+  const cv::Size size(width, height);
+  std::vector<const FrameContour*> by_frame;
+  for (const auto& f : result) {
+    if (f.frame >= by_frame.size()) by_frame.resize(f.frame + 1, nullptr);
+    by_frame[f.frame] = &f;
+  }
+  double dice_sum = 0, err_sum = 0;
+  s.min_dice = 1.0;
+  for (const auto& ref : reference) {
+    ++s.frames;
+    const FrameContour* got = ref.frame < by_frame.size() ? by_frame[ref.frame] : nullptr;
+    const bool found = got && got->found && got->points_px.size() >= 3;
+    if (found) ++s.found;
+    cv::Mat a;
+    double ref_area = 0;
+    if (ref.found) {
+      a = filled_polygon(ref.points_px, size);
+      ref_area = cv::countNonZero(a);
+    }
+    const bool counted = ref.found && ref_area >= min_reference_area_px;
+    if (counted) ++s.reference_frames;
+    if (!found) continue;
+    if (!ref.found) {
+      ++s.false_positives;
+      continue;
+    }
+    if (counted) ++s.recalled;
+    ++s.hits;
+    const cv::Mat b = filled_polygon(got->points_px, size);
+    const double nb = cv::countNonZero(b), both = cv::countNonZero(a & b);
+    const double dice = ref_area + nb > 0 ? 2 * both / (ref_area + nb) : 0.0;
+    dice_sum += dice;
+    s.min_dice = std::min(s.min_dice, dice);
+    const cv::Moments ma = cv::moments(a, true), mb = cv::moments(b, true);
+    double err = 0;
+    if (ma.m00 > 0 && mb.m00 > 0)
+      err = std::hypot(ma.m10 / ma.m00 - mb.m10 / mb.m00, ma.m01 / ma.m00 - mb.m01 / mb.m00);
+    err_sum += err;
+    s.max_centroid_error_px = std::max(s.max_centroid_error_px, err);
+  }
+  if (s.hits == 0) s.min_dice = 0;
+  s.mean_dice = s.hits ? dice_sum / double(s.hits) : 0.0;
+  s.mean_centroid_error_px = s.hits ? err_sum / double(s.hits) : 0.0;
+  s.recall = s.reference_frames ? double(s.recalled) / double(s.reference_frames) : 0.0;
+  s.false_positive_fraction = s.frames ? double(s.false_positives) / double(s.frames) : 0.0;
+  return s;
 }
 
 }  // namespace mcscan::reconstruction

@@ -69,6 +69,14 @@ struct AutoSegmentOptions {
   double simplify_px = 0.75;        // Douglas-Peucker tolerance of the output polygon
   double min_contrast = 12.0;       // |mean inside - mean of an 8 px ring| (filtered grey levels)
   double min_cnr = 0.8;             // and contrast / pooled std: below either, not found
+  // segment_sweep (region tracking from the seed frame toward both ends):
+  double sweep_scale = 0.5;         // working resolution (fraction of the frame size)
+  double sweep_max_shift_px = 24;   // the region moves at most this far between neighbouring frames
+  double sweep_max_area_change = 1.5;  // and its area changes by at most this factor
+  double sweep_min_area_px = 300;   // smaller regions: not found (the inclusion leaves the plane)
+  double sweep_min_cnr = 1.0;       // edge contrast: |mean inner band - mean outer band| / pooled std
+  double sweep_min_evidence = 35;   // and CNR x sqrt(pixels in the smaller band at sweep_scale)
+  int sweep_max_lost_frames = 3;    // after this many consecutive misses a direction stops (inclusion gone)
   void validate() const;
 };
 
@@ -95,6 +103,45 @@ class AutoSegmenter : public Segmenter {
   std::optional<int> auto_median_;  // the automatic median aperture, measured on the first frame  // polarity of the last region found (kept while tracking)
   cv::Mat region_;
 };
+
+/// Sweep-level automatic segmentation (paper §2.3), as the session runs it: `seed_px` is the
+/// tumour centre (from pre-operative imaging) projected into frame `seed_frame`; the sweep is
+/// segmented from there backward to frame 0 and forward to the last frame, each frame starting
+/// from the previous frame's region. Per frame: speckle reduction (median + Gaussian at the speckle
+/// scale, at `sweep_scale`), a two-class region competition (threshold halfway between the mean
+/// inside the previous region and the mean of a ring around it, re-estimated a few times), the
+/// component overlapping the previous region within `sweep_max_shift_px`, holes filled. A frame is
+/// found when the region is large enough, changed its area by at most `sweep_max_area_change`
+/// and stands out of its ring (`sweep_min_cnr`); an unimaged (uncoupled, black) area never is.
+/// After `sweep_max_lost_frames` consecutive misses the inclusion has left the plane and the rest
+/// of that direction is not found. opt.seed_px is ignored (the seed is given); opt.polarity
+/// automatic compares the seed's neighbourhood with its surroundings. Returns one FrameContour per
+/// frame, in frame order. Throws InvalidArgument for an empty sweep, a seed_frame out of range or
+/// a seed outside the image.
+std::vector<FrameContour> segment_sweep(const std::vector<cv::Mat>& frames, std::size_t seed_frame,
+                                        const Eigen::Vector2d& seed_px, const AutoSegmentOptions& opt = {},
+                                        const ProgressFn& progress = {});
+
+/// Agreement of automatic contours with reference (expert) contours of the same sweep.
+struct SegmentationScore {
+  std::size_t frames = 0;            // frames compared (the reference's)
+  std::size_t reference_frames = 0;  // reference found with >= min_reference_area_px
+  std::size_t found = 0;             // found by the method
+  std::size_t hits = 0;              // found by both (any reference area)
+  std::size_t recalled = 0;          // reference_frames that the method found
+  std::size_t false_positives = 0;   // found where the reference is not
+  double recall = 0;                 // recalled / reference_frames
+  double false_positive_fraction = 0;  // false_positives / frames
+  double mean_dice = 0, min_dice = 0;  // of the filled polygons over the hits
+  double mean_centroid_error_px = 0, max_centroid_error_px = 0;  // over the hits
+};
+
+/// Scores `result` against `reference` frame by frame (matched by FrameContour::frame); the
+/// polygons are filled on a width x height grid. Throws InvalidArgument if width/height are not
+/// positive.
+SegmentationScore score_segmentation(const std::vector<FrameContour>& reference,
+                                     const std::vector<FrameContour>& result, int width, int height,
+                                     double min_reference_area_px = 300);
 
 /// Label masks, one PNG per frame in a folder. Frame index: the last number in the file name
 /// (e.g. mask_0007.png -> 7); a file per frame is not required (missing -> not found). `label`
