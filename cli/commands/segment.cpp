@@ -1,7 +1,9 @@
 // mcscan segment: tumour contours on every frame of an ultrasound sequence.
 #include <spdlog/spdlog.h>
 
+#include <chrono>
 #include <memory>
+#include <opencv2/imgproc.hpp>
 
 #include "../command.h"
 #include "mcscan/core/error.h"
@@ -10,26 +12,54 @@
 #include "mcscan/ultrasound/sequence.h"
 
 namespace mcscan::cli {
+namespace {
+
+/// Evaluation protocol of the session's seed: the middle frame among the reference's found
+/// frames and the centroid of its contour there.
+std::pair<std::size_t, Eigen::Vector2d> seed_from_reference(const reconstruction::Contours& ref, const std::string& path) {
+  std::vector<const reconstruction::FrameContour*> found;
+  for (const auto& f : ref.frames)
+    if (f.found && f.points_px.size() >= 3) found.push_back(&f);
+  if (found.empty()) throw FileError(path, "no frame with found=true to take the seed from");
+  const auto* mid = found[found.size() / 2];
+  std::vector<cv::Point2f> poly;
+  for (const auto& p : mid->points_px) poly.emplace_back(float(p.x()), float(p.y()));
+  const cv::Moments m = cv::moments(poly);
+  if (std::abs(m.m00) < 1e-9) throw FileError(path, "frame " + std::to_string(mid->frame) + " has a contour without area");
+  return {mid->frame, Eigen::Vector2d(m.m10 / m.m00, m.m01 / m.m00)};
+}
+
+}  // namespace
 
 void setup_segment(CLI::App& app, RunFn& run) {
   struct Opts {
-    std::string sequence, out, overlay, polarity = "auto";
+    std::string sequence, out, overlay, polarity = "auto", truth;
     std::vector<std::string> method{"auto"};
     std::vector<double> seed;
     int label = 0, close_px = -1, median_px = 0;
+    std::size_t seed_frame = 0;
+    bool seed_from_truth = false;
   };
   auto o = std::make_shared<Opts>();
   app.add_option("SEQUENCE", o->sequence, "Ultrasound sequence (.mha/.igs.mha/.mhd)")->required();
-  app.add_option("--method", o->method, "'auto' (default) or 'masks DIR' (one PNG label mask per frame)")
+  app.add_option("--method", o->method,
+                 "'sweep' (from --seed-frame toward both ends: active ellipse, reconstruction::segment_sweep), "
+                 "'auto' (default: frame by frame from frame 0, threshold and region) or 'masks DIR' (one PNG label "
+                 "mask per frame)")
       ->expected(1, 2);
-  app.add_option("--seed", o->seed, "Seed pixel x,y (column,row) inside the inclusion on the first frame")
+  app.add_option("--seed", o->seed, "Seed pixel x,y (column,row) inside the inclusion (its centre) on the seed frame")
       ->delimiter(',')
       ->expected(2);
+  app.add_option("--seed-frame", o->seed_frame, "sweep: frame of the seed (segmented from there toward both ends)");
   app.add_option("--polarity", o->polarity, "auto, bright (hyperechoic) or dark (hypoechoic)")
       ->check(CLI::IsMember({"auto", "bright", "dark"}));
   app.add_option("--label", o->label, "Label value in the masks (0: any non-zero)");
-  app.add_option("--median", o->median_px, "Speckle median filter aperture, px (odd; 0: automatic from the speckle size)");
-  app.add_option("--close", o->close_px, "Closing radius, px (bridges dark gaps inside the inclusion)");
+  app.add_option("--median", o->median_px, "Speckle median filter aperture, px (odd; 0: automatic)");
+  app.add_option("--close", o->close_px, "auto: closing radius, px (bridges dark gaps inside the inclusion)");
+  app.add_option("--truth", o->truth,
+                 "Reference contours JSON (e.g. expert): print recall, Dice, false positives and centroid error");
+  app.add_flag("--seed-from-truth", o->seed_from_truth,
+               "Evaluation: seed as the session does, from --truth (its middle found frame, contour centroid)");
   app.add_option("--out", o->out, "Contours JSON to write (docs/reconstruction.md)")->required();
   app.add_option("--overlay", o->overlay, "Image (.png/.jpg) with the contours drawn on the frames");
   app.callback([o, &run] {
@@ -37,37 +67,75 @@ void setup_segment(CLI::App& app, RunFn& run) {
       const auto seq = ultrasound::read_sequence(o->sequence);
       std::vector<cv::Mat> images;
       for (const auto& f : seq.frames) images.push_back(f.image);
-      std::unique_ptr<reconstruction::Segmenter> seg;
+      std::optional<reconstruction::Contours> truth;
+      if (!o->truth.empty()) truth = reconstruction::read_contours_json(o->truth);
       const std::string method = o->method.at(0);
-      if (method == "auto") {
-        if (o->method.size() != 1) throw InvalidArgument("--method", "'auto' takes no folder");
-        reconstruction::AutoSegmentOptions opt;
-        if (!o->seed.empty())
-          opt.seed_px = Eigen::Vector2d(o->seed[0], o->seed[1]);
-        else
-          spdlog::warn("no --seed: starting at the image centre");
-        opt.polarity = o->polarity == "bright" ? reconstruction::AutoSegmentOptions::Polarity::bright
-                       : o->polarity == "dark" ? reconstruction::AutoSegmentOptions::Polarity::dark
-                                               : reconstruction::AutoSegmentOptions::Polarity::automatic;
-        opt.median_px = o->median_px;
-        if (o->close_px >= 0) opt.close_px = o->close_px;
-        seg = std::make_unique<reconstruction::AutoSegmenter>(opt);
-      } else if (method == "masks") {
-        if (o->method.size() != 2) throw InvalidArgument("--method", "'masks' needs the folder: --method masks DIR");
-        seg = std::make_unique<reconstruction::MaskSegmenter>(o->method[1], o->label);
-      } else {
-        throw InvalidArgument("--method", "unknown method '" + method + "' (auto or masks DIR)");
+      reconstruction::AutoSegmentOptions opt;
+      opt.polarity = o->polarity == "bright" ? reconstruction::AutoSegmentOptions::Polarity::bright
+                     : o->polarity == "dark" ? reconstruction::AutoSegmentOptions::Polarity::dark
+                                             : reconstruction::AutoSegmentOptions::Polarity::automatic;
+      opt.median_px = o->median_px;
+      if (o->close_px >= 0) opt.close_px = o->close_px;
+      Eigen::Vector2d seed = images.empty() ? Eigen::Vector2d::Zero()
+                                            : Eigen::Vector2d(images[0].cols / 2.0, images[0].rows / 2.0);
+      std::size_t seed_frame = o->seed_frame;
+      if (o->seed_from_truth) {
+        if (!truth) throw InvalidArgument("--seed-from-truth", "needs --truth");
+        if (!o->seed.empty()) throw InvalidArgument("--seed-from-truth", "and --seed are exclusive");
+        std::tie(seed_frame, seed) = seed_from_reference(*truth, o->truth);
+        spdlog::info("seed from {}: frame {}, ({:.1f}, {:.1f})", o->truth, seed_frame, seed.x(), seed.y());
+      } else if (!o->seed.empty()) {
+        seed = Eigen::Vector2d(o->seed[0], o->seed[1]);
+      } else if (method != "masks") {
+        spdlog::warn("no --seed: starting at the image centre");
       }
-      ProgressBar bar("segment");
-      auto contours = reconstruction::segment_frames(images, *seg, bar.fn());
-      bar.finish();
+      reconstruction::Contours contours;
+      const auto t0 = std::chrono::steady_clock::now();
+      if (method == "sweep") {
+        if (o->method.size() != 1) throw InvalidArgument("--method", "'sweep' takes no folder");
+        if (!images.empty() && seed_frame >= images.size())
+          throw InvalidArgument("--seed-frame", std::to_string(seed_frame) + " is beyond the last frame (" +
+                                                    std::to_string(images.size() - 1) + ")");
+        ProgressBar bar("segment");
+        contours.method = "sweep";
+        if (!images.empty()) contours.width = images[0].cols, contours.height = images[0].rows;
+        contours.frames = reconstruction::segment_sweep(images, seed_frame, seed, opt, bar.fn());
+        bar.finish();
+      } else {
+        std::unique_ptr<reconstruction::Segmenter> seg;
+        if (method == "auto") {
+          if (o->method.size() != 1) throw InvalidArgument("--method", "'auto' takes no folder");
+          if (seed_frame != 0) throw InvalidArgument("--seed-frame", "'auto' starts at frame 0 (use --method sweep)");
+          opt.seed_px = seed;
+          seg = std::make_unique<reconstruction::AutoSegmenter>(opt);
+        } else if (method == "masks") {
+          if (o->method.size() != 2) throw InvalidArgument("--method", "'masks' needs the folder: --method masks DIR");
+          seg = std::make_unique<reconstruction::MaskSegmenter>(o->method[1], o->label);
+        } else {
+          throw InvalidArgument("--method", "unknown method '" + method + "' (sweep, auto or masks DIR)");
+        }
+        ProgressBar bar("segment");
+        contours = reconstruction::segment_frames(images, *seg, bar.fn());
+        bar.finish();
+      }
+      const double ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
       contours.sequence = o->sequence;
       for (const auto& f : contours.frames)
-        if (!f.found) spdlog::warn("frame {}: not found: {}", f.frame, f.message);
+        if (!f.found) spdlog::debug("frame {}: not found: {}", f.frame, f.message);
       reconstruction::write_contours_json(o->out, contours);
       if (!o->overlay.empty()) reconstruction::write_overlay(o->overlay, images, contours);
-      std::printf("%zu of %zu frames segmented (%s) -> %s\n", contours.found_count(), contours.frames.size(),
-                  contours.method.c_str(), o->out.c_str());
+      std::printf("%zu of %zu frames segmented (%s, %.1f ms a frame) -> %s\n", contours.found_count(),
+                  contours.frames.size(), contours.method.c_str(), images.empty() ? 0.0 : ms / double(images.size()),
+                  o->out.c_str());
+      if (truth) {
+        const auto s = reconstruction::score_segmentation(truth->frames, contours.frames, contours.width, contours.height);
+        std::printf(
+            "vs %s: recall %.3f (%zu of %zu frames >= 300 px), mean Dice %.3f (min %.3f) over %zu frames found by "
+            "both, false positives %zu (%.1f %% of %zu frames), centroid error %.1f px mean, %.1f px max\n",
+            o->truth.c_str(), s.recall, s.recalled, s.reference_frames, s.mean_dice, s.min_dice, s.hits,
+            s.false_positives, 100 * s.false_positive_fraction, s.frames, s.mean_centroid_error_px,
+            s.max_centroid_error_px);
+      }
       return contours.found_count() > 0 ? 0 : 1;
     };
   });
