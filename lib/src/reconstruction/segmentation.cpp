@@ -412,6 +412,7 @@ cv::Mat fill_holes(const cv::Mat& mask) {
 struct WorkFrame {
   cv::Mat s;       // speckle-reduced (median + Gaussian), CV_32F
   cv::Mat imaged;  // 255 where the probe receives echo (not an uncoupled, black area)
+  cv::Mat imaged_cum;  // CV_32S, cols + 1: per row, the count of imaged pixels left of x
   double imaged_fraction = 0;
 };
 
@@ -433,6 +434,12 @@ WorkFrame prepare(const cv::Mat& image, double scale, int median, double sigma) 
   w.imaged = fill_holes(local > 10);
   cv::erode(w.imaged, w.imaged, disk(std::max(1, int(std::lround(8 * scale)))));  // the dim edge of the imaged area
   w.imaged_fraction = double(cv::countNonZero(w.imaged)) / double(w.imaged.total());
+  w.imaged_cum = cv::Mat::zeros(w.imaged.rows, w.imaged.cols + 1, CV_32S);
+  for (int y = 0; y < w.imaged.rows; ++y) {
+    const uchar* m = w.imaged.ptr<uchar>(y);
+    int* cum = w.imaged_cum.ptr<int>(y);
+    for (int x = 0; x < w.imaged.cols; ++x) cum[x + 1] = cum[x] + (m[x] ? 1 : 0);
+  }
   return w;
 }
 
@@ -461,23 +468,51 @@ EdgeContrast edge_contrast(const WorkFrame& w, const Ellipse& e) {
   EdgeContrast c;
   const double rmean = std::sqrt(e.a * e.b);
   const double out = 1.0 + kBandPx / rmean, in = std::max(0.0, 1.0 - kBandPx / rmean);
-  const double ext = std::max(e.a, e.b) * out + 1;
-  const int x0 = std::max(0, int(std::floor(e.cx - ext))), x1 = std::min(w.s.cols - 1, int(std::ceil(e.cx + ext)));
-  const int y0 = std::max(0, int(std::floor(e.cy - ext))), y1 = std::min(w.s.rows - 1, int(std::ceil(e.cy + ext)));
   const double ct = std::cos(e.theta), st = std::sin(e.theta);
   const double ia2 = 1.0 / (e.a * e.a), ib2 = 1.0 / (e.b * e.b);
+  // Normalised radius squared along a row: r2(dx) = A dx^2 + B dx + C (dx, dy from the centre).
+  const double A = ct * ct * ia2 + st * st * ib2, B1 = 2 * ct * st * (ia2 - ib2), C1 = st * st * ia2 + ct * ct * ib2;
+  auto span = [&](double B, double C, double k, double* lo, double* hi) {  // dx with r2 <= k
+    const double disc = B * B - 4 * A * (C - k);
+    if (disc < 0) return false;
+    const double sq = std::sqrt(disc);
+    *lo = (-B - sq) / (2 * A), *hi = (-B + sq) / (2 * A);
+    return true;
+  };
   const double in2 = in * in, out2 = out * out;
+  const double ext = std::max(e.a, e.b) * out + 1;
   double s_in = 0, q_in = 0, s_out = 0, q_out = 0, inside = 0, inside_imaged = 0;
-  for (int y = y0; y <= y1; ++y) {
+  for (int y = int(std::floor(e.cy - ext)); y <= int(std::ceil(e.cy + ext)); ++y) {
+    const double dy = y - e.cy, B = B1 * dy, C = C1 * dy * dy;
+    double lo = 0, hi = 0;
+    if (!span(B, C, out2, &lo, &hi)) continue;
+    double ilo = 0, ihi = -1;
+    if (span(B, C, 1.0, &ilo, &ihi)) {  // interior: its imaged share from the row's prefix sums
+      const int xa = int(std::ceil(e.cx + ilo)), xb = int(std::floor(e.cx + ihi));
+      if (xb >= xa) {
+        inside += xb - xa + 1;
+        if (y >= 0 && y < w.s.rows) {
+          const int ca = std::clamp(xa, 0, w.s.cols), cb = std::clamp(xb + 1, 0, w.s.cols);
+          const int* cum = w.imaged_cum.ptr<int>(y);
+          inside_imaged += cum[cb] - cum[ca];
+        }
+      }
+    }
+    if (y < 0 || y >= w.s.rows) continue;
+    double clo = 1, chi = -1;  // the core inside the inner band (skipped)
+    if (in2 > 0 && span(B, C, in2, &clo, &chi)) clo += 1, chi -= 1;
     const float* s = w.s.ptr<float>(y);
     const uchar* m = w.imaged.ptr<uchar>(y);
-    const double dy = y - e.cy;
+    const int x0 = std::max(0, int(std::ceil(e.cx + lo))), x1 = std::min(w.s.cols - 1, int(std::floor(e.cx + hi)));
     for (int x = x0; x <= x1; ++x) {
       const double dx = x - e.cx;
-      const double u = ct * dx + st * dy, v = -st * dx + ct * dy;
-      const double r2 = u * u * ia2 + v * v * ib2;
-      if (r2 <= 1.0) inside += 1, inside_imaged += m[x] ? 1 : 0;
-      if (!m[x] || r2 > out2 || r2 < in2) continue;
+      if (dx > clo && dx < chi) {
+        x = int(std::ceil(e.cx + chi)) - 1;
+        continue;
+      }
+      if (!m[x]) continue;
+      const double r2 = (A * dx + B) * dx + C;
+      if (r2 > out2 || r2 < in2) continue;
       const double val = s[x];
       if (r2 <= 1.0) s_in += val, q_in += val * val, c.n_in += 1;
       else s_out += val, q_out += val * val, c.n_out += 1;
