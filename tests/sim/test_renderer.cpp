@@ -400,5 +400,48 @@ TEST(Renderer, AnyThreadCountGivesTheSameImagesDepthsAndStats) {
   }
 }
 
+// The 8-pixel AVX2 kernel and the scalar per-pixel code give the same bytes (images, depths)
+// and stats over a breathing cycle, for both scenes (the ex vivo one deforms and has
+// highlights), colour and grey with noise, an odd width (scalar tail) and left-only frames.
+TEST(Renderer, SimdKernelGivesTheBytesOfTheScalarPath) {
+  EndoscopeOptions eo;
+  eo.width = 333;
+  eo.height = 200;
+  eo.focal_px = 360;
+  const io::StereoCalibration calib = make_endoscope_calibration(eo);
+  std::size_t newton = 0;
+  for (const SceneKind kind : {SceneKind::Phantom, SceneKind::ExVivo}) {
+    SceneOptions so = quiet(kind, kind == SceneKind::Phantom ? 2 : 1);
+    so.image_noise_sigma = 2.0;
+    const Scene scene(so);
+    for (const ColorMode colour : {ColorMode::Bgr, ColorMode::Grey}) {
+      RenderOptions ro;
+      ro.color = colour;
+      StereoRenderer simd(scene, calib, ro), scalar(scene, calib, ro);
+      scalar.set_simd(false);
+      for (int t = 0; t < 14; ++t) {
+        const double tf = 9.0 * t + 0.25;  // 14 phases over about one breathing cycle
+        cv::Mat la, ra, lb, rb;
+        if (t == 5 || t == 6) {
+          simd.render_left(tf, la);
+          scalar.render_left(tf, lb);
+        } else {
+          simd.render(tf, la, ra);
+          scalar.render(tf, lb, rb);
+          ASSERT_EQ(cv::norm(ra, rb, cv::NORM_INF), 0.0) << "right, frame " << t;
+          ASSERT_EQ(std::memcmp(simd.depth(1).data, scalar.depth(1).data, simd.depth(1).total() * 4), 0);
+        }
+        ASSERT_EQ(cv::norm(la, lb, cv::NORM_INF), 0.0) << "left, frame " << t;
+        ASSERT_EQ(std::memcmp(simd.depth(0).data, scalar.depth(0).data, simd.depth(0).total() * 4), 0);
+      }
+      EXPECT_EQ(simd.stats().newton_rays, scalar.stats().newton_rays);
+      EXPECT_EQ(simd.stats().full_marches, scalar.stats().full_marches);
+      EXPECT_EQ(simd.stats().risky_pixels, scalar.stats().risky_pixels);
+      newton += simd.stats().newton_rays;
+    }
+  }
+  EXPECT_GT(newton, 4u * 333u * 200u * 10u);  // most pixels took the Newton path
+}
+
 }  // namespace
 }  // namespace mcscan::sim

@@ -9,6 +9,11 @@
 #include <opencv2/imgproc.hpp>
 #include <vector>
 
+#if defined(__x86_64__) && defined(__GNUC__)
+#define MCSCAN_SIM_AVX2 1
+#include <immintrin.h>
+#endif
+
 #include "mcscan/core/error.h"
 #include "rng.h"
 #include "row_pool.h"
@@ -116,6 +121,7 @@ struct StereoRenderer::Impl {
   RenderOptions options;
   float noise_sigma = 0;
   bool always_march = false;
+  bool use_avx2 = false;  // the 8-pixel kernel (same bytes as the scalar path), if the CPU has it
   OverlayFn overlay;
   RenderStats stats;
   std::unique_ptr<detail::RowPool> pool;
@@ -215,6 +221,9 @@ struct StereoRenderer::Impl {
   };
   void begin_eye(EyeFrame& f, int e, double t_frames, float offset, float defo, cv::Mat& out);
   void render_rows(EyeFrame& f, int v0, int v1);
+  // Row v in blocks of 8 pixels with AVX2 (no FMA: the same IEEE operations in the same order
+  // as the scalar path, hence the same bytes); returns the pixels done (the rest: scalar).
+  int row_avx2(EyeFrame& f, int v, std::uint8_t* row, float* drow, std::size_t* n_newton, std::size_t* n_marched);
   void end_eye(EyeFrame& f);
   // Renders the given eyes (0, 1 or both) at t, the rows of all in bands over the pool.
   void render_eyes(std::initializer_list<int> which, double t_frames, cv::Mat* outs[2]);
@@ -227,6 +236,9 @@ StereoRenderer::StereoRenderer(const Scene& scene, const io::StereoCalibration& 
   calibration.validate();
   impl_->setup();
   impl_->pool = std::make_unique<detail::RowPool>(options.threads);
+#ifdef MCSCAN_SIM_AVX2
+  impl_->use_avx2 = __builtin_cpu_supports("avx2");
+#endif
 }
 
 StereoRenderer::~StereoRenderer() = default;
@@ -343,7 +355,7 @@ void StereoRenderer::Impl::bake(double xa, double xb, double ya, double yb) {
         g.w = g.wx = g.wy = 0.0f;
       }
     }
-  colour.resize(3 * static_cast<std::size_t>(nx) * ny);
+  colour.resize(3 * static_cast<std::size_t>(nx) * ny + 4);  // + 4: 32-bit loads of the last texel
   const Material& mat = scene.material();
   for (int j = 0; j < ny; ++j)
     for (int i = 0; i < nx; ++i) {
@@ -468,7 +480,11 @@ void StereoRenderer::Impl::render_rows(EyeFrame& f, int v0, int v1) {
   for (int v = v0; v < v1; ++v) {
     std::uint8_t* row = out.ptr<std::uint8_t>(v);
     float* drow = depth_out.ptr<float>(v);
-    for (int u = 0; u < w; ++u) {
+    int u0 = 0;
+#ifdef MCSCAN_SIM_AVX2
+    if (use_avx2 && !full) u0 = row_avx2(f, v, row, drow, &n_newton, &n_marched);
+#endif
+    for (int u = u0; u < w; ++u) {
       const std::size_t i = static_cast<std::size_t>(v) * w + u;
       const float dx = dxs[i], dy = dys[i], dz = dzs[i];
       float s = nan;
@@ -563,6 +579,235 @@ void StereoRenderer::Impl::render_rows(EyeFrame& f, int v0, int v1) {
   f.newton += n_newton;
 }
 
+#ifdef MCSCAN_SIM_AVX2
+namespace {
+
+__attribute__((target("avx2"))) inline bool any(__m256 m) { return _mm256_movemask_ps(m) != 0; }
+__attribute__((target("avx2"))) inline __m256 clamp_ps(__m256 v, __m256 lo, __m256 hi) {
+  return _mm256_min_ps(_mm256_max_ps(v, lo), hi);  // std::clamp for finite v; NaN -> lo
+}
+
+}  // namespace
+
+__attribute__((target("avx2"))) int StereoRenderer::Impl::row_avx2(EyeFrame& f, int v, std::uint8_t* row, float* drow,
+                                                                   std::size_t* n_newton, std::size_t* n_marched) {
+  Eye& eye = eyes[f.e];
+  const int w = calib.image_size.width;
+  const int n_blocks = w / 8;
+  const Grid& g = grid;
+  const Material& mat = scene.material();
+  const float ambient = static_cast<float>(mat.ambient);
+  const float ks = static_cast<float>(mat.specular);
+  const int shin = std::max(1, static_cast<int>(std::lround(mat.shininess)));
+  const float gain = static_cast<float>(255.0 * options.exposure * 1.15);
+  const float r_ref2 = 60.0f * 60.0f;
+  const bool grey = options.color == ColorMode::Grey;
+  const float sigma = noise_sigma;
+  const bool defo_on = f.defo != 0.0f;
+
+  const __m256 ox = _mm256_set1_ps(f.o.x()), oy = _mm256_set1_ps(f.o.y()), oz = _mm256_set1_ps(f.o.z());
+  const __m256 zero = _mm256_setzero_ps(), one = _mm256_set1_ps(1.0f);
+  const __m256 sign = _mm256_set1_ps(-0.0f);
+  const __m256 inf = _mm256_set1_ps(std::numeric_limits<float>::infinity());
+  const __m256 defo = _mm256_set1_ps(f.defo);
+  const __m256 x0f = _mm256_set1_ps(g.x0f), y0f = _mm256_set1_ps(g.y0f);
+  const __m256 inv_geo = _mm256_set1_ps(g.inv_geo), inv_texel = _mm256_set1_ps(g.inv_texel);
+  const __m256 gx_max = _mm256_set1_ps(g.gx_max), gy_max = _mm256_set1_ps(g.gy_max);
+  const __m256 fx_max = _mm256_set1_ps(g.fx_max), fy_max = _mm256_set1_ps(g.fy_max);
+  const __m256i gnx6 = _mm256_set1_epi32(6 * g.gnx), nx3 = _mm256_set1_epi32(3 * g.nx);
+  const float* const geo_f = reinterpret_cast<const float*>(g.geo);
+  const int* const colour_i = reinterpret_cast<const int*>(g.colour);
+  static_assert(sizeof(GeoTexel) == 6 * sizeof(float));
+
+  // Grid::sample for 8 points.
+  auto sample8 = [&](__m256 x, __m256 y, __m256& H, __m256& Hx, __m256& Hy) __attribute__((target("avx2"))) {
+    __m256 fx = _mm256_mul_ps(_mm256_sub_ps(x, x0f), inv_geo), fy = _mm256_mul_ps(_mm256_sub_ps(y, y0f), inv_geo);
+    fx = clamp_ps(fx, zero, gx_max);
+    fy = clamp_ps(fy, zero, gy_max);
+    const __m256i ix = _mm256_cvttps_epi32(fx), iy = _mm256_cvttps_epi32(fy);
+    const __m256 ax = _mm256_sub_ps(fx, _mm256_cvtepi32_ps(ix)), ay = _mm256_sub_ps(fy, _mm256_cvtepi32_ps(iy));
+    const __m256i i00 = _mm256_add_epi32(_mm256_mullo_epi32(iy, gnx6), _mm256_mullo_epi32(ix, _mm256_set1_epi32(6)));
+    const __m256i i10 = _mm256_add_epi32(i00, _mm256_set1_epi32(6));
+    const __m256i i01 = _mm256_add_epi32(i00, gnx6);
+    const __m256i i11 = _mm256_add_epi32(i01, _mm256_set1_epi32(6));
+    const __m256 bx = _mm256_sub_ps(one, ax), by = _mm256_sub_ps(one, ay);
+    const __m256 w00 = _mm256_mul_ps(bx, by), w10 = _mm256_mul_ps(ax, by), w01 = _mm256_mul_ps(bx, ay),
+                 w11 = _mm256_mul_ps(ax, ay);
+    auto field = [&](int k) __attribute__((target("avx2"))) {
+      const __m256i kk = _mm256_set1_epi32(k);
+      __m256 r = _mm256_mul_ps(w00, _mm256_i32gather_ps(geo_f, _mm256_add_epi32(i00, kk), 4));
+      r = _mm256_add_ps(r, _mm256_mul_ps(w10, _mm256_i32gather_ps(geo_f, _mm256_add_epi32(i10, kk), 4)));
+      r = _mm256_add_ps(r, _mm256_mul_ps(w01, _mm256_i32gather_ps(geo_f, _mm256_add_epi32(i01, kk), 4)));
+      return _mm256_add_ps(r, _mm256_mul_ps(w11, _mm256_i32gather_ps(geo_f, _mm256_add_epi32(i11, kk), 4)));
+    };
+    H = field(0);
+    Hx = field(1);
+    Hy = field(2);
+    if (defo_on) {
+      H = _mm256_add_ps(H, _mm256_mul_ps(defo, field(3)));
+      Hx = _mm256_add_ps(Hx, _mm256_mul_ps(defo, field(4)));
+      Hy = _mm256_add_ps(Hy, _mm256_mul_ps(defo, field(5)));
+    }
+  };
+
+  alignas(32) float s_arr[8], noise[3][8];
+  alignas(32) int out_i[3][8];
+  for (int b = 0; b < n_blocks; ++b) {
+    const int u0 = 8 * b;
+    const std::size_t i0 = static_cast<std::size_t>(v) * w + u0;
+    const __m256 dx = _mm256_loadu_ps(&eye.dx[i0]), dy = _mm256_loadu_ps(&eye.dy[i0]), dz = _mm256_loadu_ps(&eye.dz[i0]);
+    __m256 s = _mm256_loadu_ps(&eye.hint[i0]);
+    std::uint64_t risky8;
+    std::memcpy(&risky8, &eye.risky[i0], 8);
+    // Newton candidates: not risky (byte 0) and a finite previous hit.
+    const __m128i rb = _mm_cvtsi64_si128(static_cast<long long>(risky8));
+    const __m256 not_risky = _mm256_castsi256_ps(_mm256_cmpeq_epi32(_mm256_cvtepu8_epi32(rb), _mm256_setzero_si256()));
+    const __m256 finite0 = _mm256_cmp_ps(_mm256_andnot_ps(sign, s), inf, _CMP_LT_OQ);
+    __m256 active = _mm256_and_ps(not_risky, finite0);
+    __m256 have = zero;
+    __m256 H = zero, Hx = zero, Hy = zero;
+    for (int k = 0; k < 6 && any(active); ++k) {
+      __m256 h, hx, hy;
+      sample8(_mm256_add_ps(ox, _mm256_mul_ps(s, dx)), _mm256_add_ps(oy, _mm256_mul_ps(s, dy)), h, hx, hy);
+      H = _mm256_blendv_ps(H, h, active);
+      Hx = _mm256_blendv_ps(Hx, hx, active);
+      Hy = _mm256_blendv_ps(Hy, hy, active);
+      const __m256 fv = _mm256_sub_ps(_mm256_add_ps(oz, _mm256_mul_ps(s, dz)), h);
+      const __m256 fp = _mm256_sub_ps(dz, _mm256_add_ps(_mm256_mul_ps(hx, dx), _mm256_mul_ps(hy, dy)));
+      const __m256 bad = _mm256_cmp_ps(fp, _mm256_set1_ps(-0.05f), _CMP_GT_OQ);
+      active = _mm256_andnot_ps(bad, active);  // fails: marched below
+      const __m256 ds = _mm256_div_ps(fv, fp);
+      s = _mm256_blendv_ps(s, _mm256_sub_ps(s, ds), active);
+      const __m256 conv = _mm256_and_ps(active, _mm256_cmp_ps(_mm256_andnot_ps(sign, ds), _mm256_set1_ps(0.05f), _CMP_LT_OQ));
+      have = _mm256_or_ps(have, conv);
+      active = _mm256_andnot_ps(conv, active);
+    }
+    // Lanes that did not settle, failed, were risky or had no hit: full march (scalar).
+    const int have_mask = _mm256_movemask_ps(have);
+    _mm256_store_ps(s_arr, s);
+    *n_newton += static_cast<std::size_t>(__builtin_popcount(static_cast<unsigned>(have_mask)));
+    if (have_mask != 0xFF) {
+      for (int j = 0; j < 8; ++j) {
+        if (have_mask & (1 << j)) continue;
+        bool risky = false;
+        s_arr[j] = march(f.o, eye.dx[i0 + j], eye.dy[i0 + j], eye.dz[i0 + j], f.defo, &risky);
+        eye.risky[i0 + j] = 1;  // march this pixel from now on (already 1 for the risky ones)
+        ++*n_marched;
+      }
+      s = _mm256_load_ps(s_arr);
+    }
+    _mm256_storeu_ps(&eye.hint[i0], s);
+    const __m256 fin = _mm256_cmp_ps(_mm256_andnot_ps(sign, s), inf, _CMP_LT_OQ);
+    _mm256_storeu_ps(drow + u0, _mm256_blendv_ps(_mm256_set1_ps(std::numeric_limits<float>::quiet_NaN()),
+                                                  _mm256_mul_ps(s, _mm256_loadu_ps(&eye.zfac[i0])), fin));
+    const __m256 px = _mm256_add_ps(ox, _mm256_mul_ps(s, dx)), py = _mm256_add_ps(oy, _mm256_mul_ps(s, dy));
+    const __m256 need = _mm256_andnot_ps(have, fin);
+    if (any(need)) {
+      __m256 h, hx, hy;
+      sample8(px, py, h, hx, hy);
+      H = _mm256_blendv_ps(H, h, need);
+      Hx = _mm256_blendv_ps(Hx, hx, need);
+      Hy = _mm256_blendv_ps(Hy, hy, need);
+    }
+    const __m256 pz = _mm256_add_ps(oz, _mm256_mul_ps(s, dz));
+    const __m256 inv_n = _mm256_div_ps(
+        one, _mm256_sqrt_ps(_mm256_add_ps(_mm256_add_ps(_mm256_mul_ps(Hx, Hx), _mm256_mul_ps(Hy, Hy)), one)));
+    const __m256 nx_ = _mm256_mul_ps(_mm256_xor_ps(Hx, sign), inv_n), ny_ = _mm256_mul_ps(_mm256_xor_ps(Hy, sign), inv_n),
+                 nz_ = inv_n;
+    __m256 lx = _mm256_sub_ps(_mm256_set1_ps(f.light.x()), px), ly = _mm256_sub_ps(_mm256_set1_ps(f.light.y()), py),
+           lz = _mm256_sub_ps(_mm256_set1_ps(f.light.z()), pz);
+    const __m256 r2 = _mm256_add_ps(_mm256_add_ps(_mm256_mul_ps(lx, lx), _mm256_mul_ps(ly, ly)), _mm256_mul_ps(lz, lz));
+    const __m256 inv_r = _mm256_div_ps(one, _mm256_sqrt_ps(r2));
+    lx = _mm256_mul_ps(lx, inv_r);
+    ly = _mm256_mul_ps(ly, inv_r);
+    lz = _mm256_mul_ps(lz, inv_r);
+    const __m256 ndl = _mm256_max_ps(
+        _mm256_add_ps(_mm256_add_ps(_mm256_mul_ps(nx_, lx), _mm256_mul_ps(ny_, ly)), _mm256_mul_ps(nz_, lz)), zero);
+    const __m256 fall = _mm256_div_ps(_mm256_set1_ps(r_ref2), r2);
+    const __m256 diff = _mm256_mul_ps(
+        _mm256_mul_ps(_mm256_add_ps(_mm256_set1_ps(ambient), _mm256_mul_ps(_mm256_set1_ps(1.0f - ambient), ndl)), fall),
+        _mm256_set1_ps(gain));
+    __m256 spec = zero;
+    if (ks > 0.0f) {
+      const __m256 hx = _mm256_sub_ps(lx, dx), hy = _mm256_sub_ps(ly, dy), hz = _mm256_sub_ps(lz, dz);
+      const __m256 inv_h = _mm256_div_ps(
+          one, _mm256_sqrt_ps(_mm256_add_ps(_mm256_add_ps(_mm256_mul_ps(hx, hx), _mm256_mul_ps(hy, hy)), _mm256_mul_ps(hz, hz))));
+      __m256 x = _mm256_max_ps(
+          _mm256_mul_ps(_mm256_add_ps(_mm256_add_ps(_mm256_mul_ps(nx_, hx), _mm256_mul_ps(ny_, hy)), _mm256_mul_ps(nz_, hz)), inv_h),
+          zero);
+      __m256 p = one;  // int_pow
+      for (int n = shin; n > 0; n >>= 1) {
+        if (n & 1) p = _mm256_mul_ps(p, x);
+        x = _mm256_mul_ps(x, x);
+      }
+      spec = _mm256_mul_ps(_mm256_mul_ps(_mm256_mul_ps(_mm256_set1_ps(ks), p), fall), _mm256_set1_ps(gain));
+      spec = _mm256_and_ps(spec, _mm256_cmp_ps(ndl, zero, _CMP_GT_OQ));
+    }
+    // Grid::sample_colour for 8 points (32-bit loads at each texel's first byte).
+    __m256 refl[3];
+    {
+      __m256 fx = _mm256_mul_ps(_mm256_sub_ps(px, x0f), inv_texel), fy = _mm256_mul_ps(_mm256_sub_ps(py, y0f), inv_texel);
+      fx = clamp_ps(fx, zero, fx_max);
+      fy = clamp_ps(fy, zero, fy_max);
+      const __m256i ix = _mm256_cvttps_epi32(fx), iy = _mm256_cvttps_epi32(fy);
+      const __m256 ax = _mm256_sub_ps(fx, _mm256_cvtepi32_ps(ix)), ay = _mm256_sub_ps(fy, _mm256_cvtepi32_ps(iy));
+      const __m256i wx = _mm256_cvttps_epi32(_mm256_mul_ps(ax, _mm256_set1_ps(256.0f)));
+      const __m256i wy = _mm256_cvttps_epi32(_mm256_mul_ps(ay, _mm256_set1_ps(256.0f)));
+      const __m256i c256 = _mm256_set1_epi32(256);
+      const __m256i vx = _mm256_sub_epi32(c256, wx), vy = _mm256_sub_epi32(c256, wy);
+      const __m256i i00 = _mm256_add_epi32(_mm256_mullo_epi32(iy, nx3), _mm256_mullo_epi32(ix, _mm256_set1_epi32(3)));
+      const __m256i i10 = _mm256_add_epi32(i00, _mm256_set1_epi32(3));
+      const __m256i i01 = _mm256_add_epi32(i00, nx3);
+      const __m256i i11 = _mm256_add_epi32(i01, _mm256_set1_epi32(3));
+      const __m256i c00 = _mm256_i32gather_epi32(colour_i, i00, 1), c10 = _mm256_i32gather_epi32(colour_i, i10, 1);
+      const __m256i c01 = _mm256_i32gather_epi32(colour_i, i01, 1), c11 = _mm256_i32gather_epi32(colour_i, i11, 1);
+      const __m256i m8 = _mm256_set1_epi32(0xFF);
+      const __m256 k = _mm256_set1_ps(1.0f / (255.0f * 65536.0f));
+      for (int c = 0; c < 3; ++c) {
+        const __m128i cnt = _mm_cvtsi32_si128(8 * c);
+        const __m256i a00 = _mm256_and_si256(_mm256_srl_epi32(c00, cnt), m8), a10 = _mm256_and_si256(_mm256_srl_epi32(c10, cnt), m8);
+        const __m256i a01 = _mm256_and_si256(_mm256_srl_epi32(c01, cnt), m8), a11 = _mm256_and_si256(_mm256_srl_epi32(c11, cnt), m8);
+        const __m256i top = _mm256_mullo_epi32(_mm256_add_epi32(_mm256_mullo_epi32(a00, vx), _mm256_mullo_epi32(a10, wx)), vy);
+        const __m256i bot = _mm256_mullo_epi32(_mm256_add_epi32(_mm256_mullo_epi32(a01, vx), _mm256_mullo_epi32(a11, wx)), wy);
+        refl[c] = _mm256_mul_ps(_mm256_cvtepi32_ps(_mm256_add_epi32(top, bot)), k);
+      }
+    }
+    __m256 bgr[3];
+    for (int c = 0; c < 3; ++c) bgr[c] = _mm256_and_ps(_mm256_add_ps(_mm256_mul_ps(refl[c], diff), spec), fin);
+    if (sigma > 0) {
+      for (int j = 0; j < 8; ++j) {
+        const std::uint64_t r = splitmix64(f.noise_key + i0 + static_cast<std::size_t>(j));
+        if (grey) {
+          noise[0][j] = fast_normal(r);
+        } else {
+          noise[0][j] = fast_normal21(static_cast<std::uint32_t>(r));
+          noise[1][j] = fast_normal21(static_cast<std::uint32_t>(r >> 21));
+          noise[2][j] = fast_normal21(static_cast<std::uint32_t>(r >> 42));
+        }
+      }
+    }
+    const __m256 sig = _mm256_set1_ps(sigma);
+    if (grey) {
+      __m256 gv = _mm256_add_ps(_mm256_add_ps(_mm256_mul_ps(_mm256_set1_ps(0.114f), bgr[0]), _mm256_mul_ps(_mm256_set1_ps(0.587f), bgr[1])),
+                                _mm256_mul_ps(_mm256_set1_ps(0.299f), bgr[2]));
+      if (sigma > 0) gv = _mm256_add_ps(gv, _mm256_mul_ps(sig, _mm256_load_ps(noise[0])));
+      _mm256_store_si256(reinterpret_cast<__m256i*>(out_i[0]), _mm256_cvtps_epi32(gv));  // cvRound
+      for (int j = 0; j < 8; ++j) row[u0 + j] = cv::saturate_cast<std::uint8_t>(out_i[0][j]);
+    } else {
+      for (int c = 0; c < 3; ++c) {
+        __m256 x = bgr[c];
+        if (sigma > 0) x = _mm256_add_ps(x, _mm256_mul_ps(sig, _mm256_load_ps(noise[c])));
+        _mm256_store_si256(reinterpret_cast<__m256i*>(out_i[c]), _mm256_cvtps_epi32(x));
+      }
+      std::uint8_t* out = row + 3 * u0;
+      for (int j = 0; j < 8; ++j)
+        for (int c = 0; c < 3; ++c) out[3 * j + c] = cv::saturate_cast<std::uint8_t>(out_i[c][j]);
+    }
+  }
+  return 8 * n_blocks;
+}
+#endif
+
 void StereoRenderer::render(double t_frames, cv::Mat& left, cv::Mat& right) {
   if (!std::isfinite(t_frames)) throw InvalidArgument("t_frames", "must be finite");
   cv::Mat* outs[2] = {&left, &right};
@@ -594,6 +839,13 @@ const cv::Mat& StereoRenderer::depth(int eye) const {
 
 void StereoRenderer::set_overlay(OverlayFn overlay) { impl_->overlay = std::move(overlay); }
 void StereoRenderer::set_always_march(bool on) { impl_->always_march = on; }
+void StereoRenderer::set_simd(bool on) {
+#ifdef MCSCAN_SIM_AVX2
+  impl_->use_avx2 = on && __builtin_cpu_supports("avx2");
+#else
+  (void)on;
+#endif
+}
 const RenderStats& StereoRenderer::stats() const { return impl_->stats; }
 const io::StereoCalibration& StereoRenderer::calibration() const { return impl_->calib; }
 

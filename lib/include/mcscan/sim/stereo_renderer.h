@@ -75,6 +75,10 @@ class StereoRenderer {
   void set_overlay(OverlayFn overlay);
   /// Reference mode for tests: full ray march of every pixel every frame (slow).
   void set_always_march(bool on);
+  /// Reference mode for tests: false renders every pixel with the scalar per-pixel code instead
+  /// of the 8-pixel AVX2 kernel (used when the CPU has AVX2; same IEEE operations in the same
+  /// order, so the same bytes).
+  void set_simd(bool on);
   const RenderStats& stats() const;
   const io::StereoCalibration& calibration() const;
 
