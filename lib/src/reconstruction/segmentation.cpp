@@ -5,6 +5,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstdlib>
 #include <filesystem>
 #include <opencv2/core/optim.hpp>
 #include <opencv2/imgcodecs.hpp>
@@ -528,6 +529,64 @@ EdgeContrast edge_contrast(const WorkFrame& w, const Ellipse& e) {
   return c;
 }
 
+/// Mean of the filtered image against the distance from the ellipse's edge, approximated as
+/// (normalised radius - 1) x sqrt(a b), in 1 px bins from -kProfilePx to +kProfilePx (imaged
+/// pixels; NaN for an empty bin).
+constexpr int kProfilePx = 12;
+std::vector<double> radial_profile(const WorkFrame& w, const Ellipse& e) {
+  const int nb = 2 * kProfilePx + 1;
+  std::vector<double> sum(std::size_t(nb), 0.0), n(std::size_t(nb), 0.0);
+  const double rmean = std::sqrt(e.a * e.b);
+  const double ext = std::max(e.a, e.b) * (1 + (kProfilePx + 1) / rmean) + 1;
+  const double ct = std::cos(e.theta), st = std::sin(e.theta);
+  const double ia2 = 1.0 / (e.a * e.a), ib2 = 1.0 / (e.b * e.b);
+  const int x0 = std::max(0, int(std::floor(e.cx - ext))), x1 = std::min(w.s.cols - 1, int(std::ceil(e.cx + ext)));
+  const int y0 = std::max(0, int(std::floor(e.cy - ext))), y1 = std::min(w.s.rows - 1, int(std::ceil(e.cy + ext)));
+  for (int y = y0; y <= y1; ++y) {
+    const float* sp = w.s.ptr<float>(y);
+    const uchar* m = w.imaged.ptr<uchar>(y);
+    for (int x = x0; x <= x1; ++x) {
+      if (!m[x]) continue;
+      const double dx = x - e.cx, dy = y - e.cy;
+      const double u = ct * dx + st * dy, v = -st * dx + ct * dy;
+      const double d = (std::sqrt(u * u * ia2 + v * v * ib2) - 1) * rmean;
+      const int k = int(std::lround(d)) + kProfilePx;
+      if (k < 0 || k >= nb) continue;
+      sum[std::size_t(k)] += sp[x], n[std::size_t(k)] += 1;
+    }
+  }
+  for (int k = 0; k < nb; ++k) sum[std::size_t(k)] = n[std::size_t(k)] > 0 ? sum[std::size_t(k)] / n[std::size_t(k)] : NAN;
+  return sum;
+}
+
+/// A hyperechoic rim (capsule) at the inclusion's boundary biases the edge contrast: the
+/// maximum lies at the rim's outer foot for a bright inclusion, at its inner foot for a dark one.
+/// If the radial profile has such a ridge near the edge (above both the interior and the exterior
+/// level), returns its position (px from the edge, sub-bin), else 0.
+double rim_offset(const std::vector<double>& prof) {
+  const int c = kProfilePx;
+  auto level = [&](int from, int to) {
+    double s = 0, n = 0;
+    for (int k = from; k <= to; ++k)
+      if (!std::isnan(prof[std::size_t(c + k)])) s += prof[std::size_t(c + k)], n += 1;
+    return n > 0 ? s / n : NAN;
+  };
+  const double in = level(-kProfilePx, -8), out = level(8, kProfilePx);
+  if (std::isnan(in) || std::isnan(out)) return 0.0;
+  int best = 0;
+  for (int k = -6; k <= 6; ++k)
+    if (!std::isnan(prof[std::size_t(c + k)]) && (std::isnan(prof[std::size_t(c + best)]) || prof[std::size_t(c + k)] > prof[std::size_t(c + best)]))
+      best = k;
+  const double peak = prof[std::size_t(c + best)];
+  if (std::isnan(peak) || best == -6 || best == 6) return 0.0;
+  if (peak - std::max(in, out) < std::max(2.0, 0.15 * std::abs(in - out))) return 0.0;
+  // Parabola through the peak bin and its neighbours.
+  const double l = prof[std::size_t(c + best - 1)], r = prof[std::size_t(c + best + 1)];
+  double sub = 0;
+  if (!std::isnan(l) && !std::isnan(r) && l - 2 * peak + r < 0) sub = std::clamp(0.5 * (l - r) / (l - 2 * peak + r), -0.5, 0.5);
+  return best + sub;
+}
+
 /// Cost for the downhill simplex: minus the signed edge contrast, plus a penalty for leaving the
 /// neighbourhood of the previous frame's ellipse (shift, area change) or becoming degenerate.
 constexpr double kUnimagedWeight = 0.5;
@@ -670,9 +729,14 @@ std::vector<FrameContour> segment_sweep(const std::vector<cv::Mat>& frames, std:
     else if (area > opt.max_area_fraction * double(size.area()))
       fc.message = fmt::format("{:.0f} px is more than max_area_fraction of the image", area);
     if (!fc.message.empty()) return false;
+    // The boundary at the rim's crest, if the inclusion has one.
+    Ellipse e = r.e;
+    const double rim = rim_offset(radial_profile(w, e));
+    const double f = std::max(0.5, 1.0 + rim / std::sqrt(e.a * e.b));
+    e.a *= f, e.b *= f;
     std::vector<cv::Point> poly;
-    cv::ellipse2Poly(cv::Point2d(r.e.cx / sc, r.e.cy / sc), cv::Size2d(r.e.a / sc, r.e.b / sc), r.e.theta * 180 / CV_PI, 0,
-                     360, 4, poly);
+    cv::ellipse2Poly(cv::Point2d(e.cx / sc, e.cy / sc), cv::Size2d(e.a / sc, e.b / sc), e.theta * 180 / CV_PI, 0, 360, 4,
+                     poly);
     // Clip to the image (the inclusion can extend past the imaged area; its polygon cannot).
     fc.points_px.clear();
     for (const auto& p : poly) {
@@ -688,8 +752,14 @@ std::vector<FrameContour> segment_sweep(const std::vector<cv::Mat>& frames, std:
       return false;
     }
     fc.found = true;
-    fc.message = fmt::format("ellipse {:.0f}x{:.0f} px at ({:.0f}, {:.0f}), {:.0f} deg; {}", 2 * r.e.a / sc, 2 * r.e.b / sc,
-                             r.e.cx / sc, r.e.cy / sc, r.e.theta * 180 / CV_PI, stats);
+    if (std::getenv("MCSCAN_SEG_PROFILE")) {
+      std::string prof;
+      for (double v : radial_profile(w, r.e)) prof += fmt::format(" {:.0f}", v);
+      fc.message += "profile" + prof + "; ";
+    }
+    fc.message += fmt::format("ellipse {:.0f}x{:.0f} px at ({:.0f}, {:.0f}), {:.0f} deg{}; {}", 2 * e.a / sc, 2 * e.b / sc,
+                              e.cx / sc, e.cy / sc, e.theta * 180 / CV_PI,
+                              rim != 0 ? fmt::format(" (on its rim, {:+.1f} px)", rim / sc) : std::string(), stats);
     return true;
   };
 
