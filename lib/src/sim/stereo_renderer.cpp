@@ -583,6 +583,21 @@ void StereoRenderer::Impl::render_rows(EyeFrame& f, int v0, int v1) {
 namespace {
 
 __attribute__((target("avx2"))) inline bool any(__m256 m) { return _mm256_movemask_ps(m) != 0; }
+// Eight scalar loads instead of vgatherdps/vpgatherdd (slow on CPUs with the gather microcode
+// mitigation); the same values.
+__attribute__((target("avx2"))) inline __m256 gather_ps(const float* base, __m256i idx) {
+  alignas(32) int i[8];
+  _mm256_store_si256(reinterpret_cast<__m256i*>(i), idx);
+  return _mm256_setr_ps(base[i[0]], base[i[1]], base[i[2]], base[i[3]], base[i[4]], base[i[5]], base[i[6]], base[i[7]]);
+}
+__attribute__((target("avx2"))) inline __m256i gather_u32(const std::uint8_t* base, __m256i idx) {
+  alignas(32) int i[8];
+  _mm256_store_si256(reinterpret_cast<__m256i*>(i), idx);
+  std::uint32_t x[8];
+  for (int k = 0; k < 8; ++k) std::memcpy(&x[k], base + i[k], 4);
+  return _mm256_setr_epi32(static_cast<int>(x[0]), static_cast<int>(x[1]), static_cast<int>(x[2]), static_cast<int>(x[3]),
+                           static_cast<int>(x[4]), static_cast<int>(x[5]), static_cast<int>(x[6]), static_cast<int>(x[7]));
+}
 __attribute__((target("avx2"))) inline __m256 clamp_ps(__m256 v, __m256 lo, __m256 hi) {
   return _mm256_min_ps(_mm256_max_ps(v, lo), hi);  // std::clamp for finite v; NaN -> lo
 }
@@ -616,7 +631,6 @@ __attribute__((target("avx2"))) int StereoRenderer::Impl::row_avx2(EyeFrame& f, 
   const __m256 fx_max = _mm256_set1_ps(g.fx_max), fy_max = _mm256_set1_ps(g.fy_max);
   const __m256i gnx6 = _mm256_set1_epi32(6 * g.gnx), nx3 = _mm256_set1_epi32(3 * g.nx);
   const float* const geo_f = reinterpret_cast<const float*>(g.geo);
-  const int* const colour_i = reinterpret_cast<const int*>(g.colour);
   static_assert(sizeof(GeoTexel) == 6 * sizeof(float));
 
   // Grid::sample for 8 points.
@@ -635,10 +649,10 @@ __attribute__((target("avx2"))) int StereoRenderer::Impl::row_avx2(EyeFrame& f, 
                  w11 = _mm256_mul_ps(ax, ay);
     auto field = [&](int k) __attribute__((target("avx2"))) {
       const __m256i kk = _mm256_set1_epi32(k);
-      __m256 r = _mm256_mul_ps(w00, _mm256_i32gather_ps(geo_f, _mm256_add_epi32(i00, kk), 4));
-      r = _mm256_add_ps(r, _mm256_mul_ps(w10, _mm256_i32gather_ps(geo_f, _mm256_add_epi32(i10, kk), 4)));
-      r = _mm256_add_ps(r, _mm256_mul_ps(w01, _mm256_i32gather_ps(geo_f, _mm256_add_epi32(i01, kk), 4)));
-      return _mm256_add_ps(r, _mm256_mul_ps(w11, _mm256_i32gather_ps(geo_f, _mm256_add_epi32(i11, kk), 4)));
+      __m256 r = _mm256_mul_ps(w00, gather_ps(geo_f, _mm256_add_epi32(i00, kk)));
+      r = _mm256_add_ps(r, _mm256_mul_ps(w10, gather_ps(geo_f, _mm256_add_epi32(i10, kk))));
+      r = _mm256_add_ps(r, _mm256_mul_ps(w01, gather_ps(geo_f, _mm256_add_epi32(i01, kk))));
+      return _mm256_add_ps(r, _mm256_mul_ps(w11, gather_ps(geo_f, _mm256_add_epi32(i11, kk))));
     };
     H = field(0);
     Hx = field(1);
@@ -759,8 +773,8 @@ __attribute__((target("avx2"))) int StereoRenderer::Impl::row_avx2(EyeFrame& f, 
       const __m256i i10 = _mm256_add_epi32(i00, _mm256_set1_epi32(3));
       const __m256i i01 = _mm256_add_epi32(i00, nx3);
       const __m256i i11 = _mm256_add_epi32(i01, _mm256_set1_epi32(3));
-      const __m256i c00 = _mm256_i32gather_epi32(colour_i, i00, 1), c10 = _mm256_i32gather_epi32(colour_i, i10, 1);
-      const __m256i c01 = _mm256_i32gather_epi32(colour_i, i01, 1), c11 = _mm256_i32gather_epi32(colour_i, i11, 1);
+      const __m256i c00 = gather_u32(g.colour, i00), c10 = gather_u32(g.colour, i10);
+      const __m256i c01 = gather_u32(g.colour, i01), c11 = gather_u32(g.colour, i11);
       const __m256i m8 = _mm256_set1_epi32(0xFF);
       const __m256 k = _mm256_set1_ps(1.0f / (255.0f * 65536.0f));
       for (int c = 0; c < 3; ++c) {
