@@ -129,6 +129,7 @@ void AutoSegmentOptions::validate() const {
   if (!(sweep_min_cnr >= 0)) throw InvalidArgument("sweep_min_cnr", "must be >= 0");
   if (!(sweep_min_evidence >= 0)) throw InvalidArgument("sweep_min_evidence", "must be >= 0");
   if (sweep_max_lost_frames < 0) throw InvalidArgument("sweep_max_lost_frames", "must be >= 0");
+  if (sweep_seed_search_frames < 0) throw InvalidArgument("sweep_seed_search_frames", "must be >= 0");
 }
 
 AutoSegmenter::AutoSegmenter(AutoSegmentOptions opt) : opt_(std::move(opt)) { opt_.validate(); }
@@ -709,6 +710,8 @@ std::vector<FrameContour> segment_sweep(const std::vector<cv::Mat>& frames, std:
   // The found decision: imaged, large enough, contrast at the edge.
   auto decide = [&](std::size_t i, const WorkFrame& w, const FitResult& r, bool bright) {
     FrameContour& fc = out[i];
+    fc = FrameContour{};
+    fc.frame = i;
     const double area = r.e.area() * px_area;
     const double cnr = (bright ? 1 : -1) * r.contrast.cnr();
     // Evidence: the contrast in units of the standard error of a band mean (pixels at the working
@@ -763,49 +766,76 @@ std::vector<FrameContour> segment_sweep(const std::vector<cv::Mat>& frames, std:
     return true;
   };
 
-  // Seed frame: the ellipse around the seed with the strongest edge.
-  const WorkFrame w0 = prepare(frames[seed_frame], sc, median, sigma);
+  // Seed frame: the ellipse around the seed with the strongest edge (both polarities when
+  // automatic: the one with more evidence). If the seed frame has none, the nearest frame within
+  // sweep_seed_search_frames that has one starts the tracking.
   const cv::Point2d seed(seed_px.x() * sc, seed_px.y() * sc);
   bool bright = opt.polarity != AutoSegmentOptions::Polarity::dark;
-  if (opt.polarity == AutoSegmentOptions::Polarity::automatic) {
-    // The seed's neighbourhood against a wide annulus around it.
-    cv::Mat core = cv::Mat::zeros(w0.s.size(), CV_8U), ring = core.clone();
-    cv::circle(core, seed, std::max(3, w0.s.cols / 64), cv::Scalar(255), cv::FILLED);
-    cv::circle(ring, seed, w0.s.cols / 4, cv::Scalar(255), cv::FILLED);
-    cv::circle(ring, seed, w0.s.cols / 8, cv::Scalar(0), cv::FILLED);
-    bright = cv::mean(w0.s, core & w0.imaged)[0] > cv::mean(w0.s, ring & w0.imaged)[0];
-  }
   FitResult r0;
-  bool seed_ok = false;
-  if (w0.imaged_fraction >= 0.02 && w0.imaged.at<uchar>(cv::Point(seed)) != 0) {
-    const std::vector<Ellipse> starts = seed_starts(w0, seed, bright);
-    if (!starts.empty()) {
-      Ellipse anchor{seed.x, seed.y, 1, 1, 0};  // the centre stays near the seed; any size
-      r0 = fit(w0, bright, std::nullopt, starts, shift, max_log_area);
-      if (std::hypot(r0.e.cx - anchor.cx, r0.e.cy - anchor.cy) > std::max(r0.e.a, r0.e.b))
-        out[seed_frame].message = "the best ellipse does not contain the seed";
-      else
-        seed_ok = decide(seed_frame, w0, r0, bright);
-    } else {
-      out[seed_frame].message = "no imaged tissue around the seed";
+  auto detect = [&](std::size_t i) {
+    const WorkFrame w = prepare(frames[i], sc, median, sigma);
+    FrameContour& fc = out[i];
+    fc = FrameContour{};
+    fc.frame = i;
+    if (w.imaged_fraction < 0.02) {
+      fc.message = "no echo in the frame (probe uncoupled)";
+      return false;
     }
-  } else {
-    out[seed_frame].message = "the seed is in an unimaged (black) area";
+    if (w.imaged.at<uchar>(cv::Point(seed)) == 0) {
+      fc.message = "the seed is in an unimaged (black) area";
+      return false;
+    }
+    std::optional<FitResult> best;
+    bool best_bright = bright;
+    for (bool b : {true, false}) {
+      if (opt.polarity != AutoSegmentOptions::Polarity::automatic && b != bright) continue;
+      const std::vector<Ellipse> starts = seed_starts(w, seed, b);
+      if (starts.empty()) continue;
+      FitResult r = fit(w, b, std::nullopt, starts, shift, max_log_area);
+      if (std::hypot(r.e.cx - seed.x, r.e.cy - seed.y) > std::max(r.e.a, r.e.b)) continue;  // must contain the seed
+      const double ev = (b ? 1 : -1) * r.contrast.cnr() * std::sqrt(std::min(r.contrast.n_in, r.contrast.n_out));
+      const double best_ev = best ? (best_bright ? 1 : -1) * best->contrast.cnr() *
+                                        std::sqrt(std::min(best->contrast.n_in, best->contrast.n_out))
+                                  : -1e300;
+      if (ev > best_ev) best = r, best_bright = b;
+    }
+    if (!best) {
+      fc.message = "no ellipse with an edge around the seed";
+      return false;
+    }
+    if (!decide(i, w, *best, best_bright)) return false;
+    r0 = *best;
+    bright = best_bright;
+    return true;
+  };
+  std::optional<std::size_t> start;
+  for (int k = 0; k <= opt.sweep_seed_search_frames && !start; ++k)
+    for (int sgn : {-1, +1}) {
+      const long i = long(seed_frame) + sgn * k;
+      if ((k == 0 && sgn > 0) || i < 0 || i >= long(frames.size())) continue;
+      if (detect(std::size_t(i))) {
+        start = std::size_t(i);
+        break;
+      }
+    }
+  if (!start) {
+    out[seed_frame].message = "seed frame: " + out[seed_frame].message;
+    for (auto& fc : out)
+      if (fc.frame != seed_frame)
+        fc.found = false, fc.points_px.clear(), fc.message = "no inclusion at the seed to track (" + out[seed_frame].message + ")";
+    report(progress, frames.size(), frames.size());
+    return out;
   }
-  if (!seed_ok) out[seed_frame].message = "seed frame: " + out[seed_frame].message;
+  const std::size_t first = *start;
+  if (first != seed_frame) out[first].message += fmt::format(" (tracking starts here: nothing at the seed in frame {})", seed_frame);
   report(progress, ++done, frames.size());
 
   for (int dir : {-1, +1}) {
-    std::optional<Ellipse> prev;
-    if (seed_ok) prev = r0.e;
+    std::optional<Ellipse> prev = r0.e;
     int lost = 0;
-    for (long i = long(seed_frame) + dir; i >= 0 && i < long(frames.size()); i += dir) {
+    for (long i = long(first) + dir; i >= 0 && i < long(frames.size()); i += dir) {
       FrameContour& fc = out[std::size_t(i)];
       report(progress, ++done, frames.size());
-      if (!prev) {
-        fc.message = "the seed frame has no inclusion to track";
-        continue;
-      }
       if (lost > opt.sweep_max_lost_frames) {
         fc.message = fmt::format("tracking stopped: not found in {} frames in a row", lost);
         continue;

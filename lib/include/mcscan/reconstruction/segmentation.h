@@ -77,6 +77,7 @@ struct AutoSegmentOptions {
   double sweep_min_cnr = 1.0;       // edge contrast: |mean inner band - mean outer band| / pooled std
   double sweep_min_evidence = 35;   // and CNR x sqrt(pixels in the smaller band at sweep_scale)
   int sweep_max_lost_frames = 3;    // after this many consecutive misses a direction stops (inclusion gone)
+  int sweep_seed_search_frames = 5; // nothing at the seed: the nearest frame this close that has it starts
   void validate() const;
 };
 
