@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <limits>
 #include <opencv2/calib3d.hpp>
 #include <opencv2/imgproc.hpp>
 
@@ -163,86 +164,120 @@ void ProbeOverlay::draw(int eye, cv::Mat& image, const cv::Mat& depth_mm) const 
       if ((p - dots_in_marker_[static_cast<std::size_t>(k)]).squaredNorm() <= r2) return true;
     return false;
   };
-  // Rows in bands: each pixel depends only on its own ray and depth.
+  // Whether rays whose d_eye = (x, y, 1) lie in the convex hull of the four given ones can meet
+  // the plate: their plate points lie in the convex hull of the four corner rays' points (a
+  // projective map of a convex set, when all four meet the plane in front of the lens). False
+  // only when that hull is off the plate; then no such ray hits it.
+  auto may_hit_plate = [&](const Eigen::Vector2d (&corner)[4]) {
+    Eigen::AlignedBox2d hull;
+    for (const Eigen::Vector2d& c : corner) {
+      const Eigen::Vector3d dm = m_rot * Eigen::Vector3d(c.x(), c.y(), 1.0);
+      const double t = -o.z() / dm.z();
+      if (!(std::abs(dm.z()) > 1e-9) || !(t > 0)) return true;  // unknown
+      hull.extend(Eigen::Vector2d(o.x() + t * dm.x(), o.y() + t * dm.y()));
+    }
+    const double slack = 1e-6;  // mm, far above the rounding of the points
+    return !(hull.min().x() > plate_in_marker_.max().x() + slack || hull.max().x() < plate_in_marker_.min().x() - slack ||
+             hull.min().y() > plate_in_marker_.max().y() + slack || hull.max().y() < plate_in_marker_.min().y() - slack);
+  };
+  const double fc = 0.5 / ss - 0.5;  // the outermost sub-pixel offsets: +-fc
+  // Pixel (u, v)'s ray and its per-pixel steps.
+  auto pixel_rays = [&](int v, int u, cv::Vec2f& r0, cv::Vec2f& rx, cv::Vec2f& ry) {
+    const cv::Vec2f* ray = e.rays.ptr<cv::Vec2f>(v);
+    r0 = ray[u];
+    rx = u + 1 < e.rays.cols ? ray[u + 1] - r0 : ray[u] - ray[u - 1];
+    ry = v + 1 < e.rays.rows ? e.rays.at<cv::Vec2f>(v + 1, u) - r0 : r0 - e.rays.at<cv::Vec2f>(v - 1, u);
+  };
+  auto pixel = [&](int v, int u, bool tile_may_hit_plate) {
+    const float* depth = depth_mm.empty() ? nullptr : depth_mm.ptr<float>(v);
+    // Plate: z_M = 0 plane, supersampled.
+    double plate_sum = 0.0;
+    int plate_hits = 0;
+    double plate_depth = 1e9;
+    cv::Vec2f r0, rx, ry;
+    pixel_rays(v, u, r0, rx, ry);
+    bool supersample = tile_may_hit_plate;
+    if (supersample && !reference_) {
+      Eigen::Vector2d corner[4];
+      for (int k = 0; k < 4; ++k) {
+        const double fx = k & 1 ? -fc : fc, fy = k & 2 ? -fc : fc;
+        corner[k] = Eigen::Vector2d(r0[0] + fx * rx[0] + fy * ry[0], r0[1] + fx * rx[1] + fy * ry[1]);
+      }
+      supersample = may_hit_plate(corner);
+    }
+    for (int sy = 0; sy < ss && supersample; ++sy)
+      for (int sx = 0; sx < ss; ++sx) {
+        const double fx = (sx + 0.5) / ss - 0.5, fy = (sy + 0.5) / ss - 0.5;
+        const Eigen::Vector3d d_eye(r0[0] + fx * rx[0] + fy * ry[0], r0[1] + fx * rx[1] + fy * ry[1], 1.0);
+        const Eigen::Vector3d dm = m_rot * d_eye;
+        if (std::abs(dm.z()) < 1e-12) continue;
+        const double t = -o.z() / dm.z();
+        if (t <= 0) continue;
+        const Eigen::Vector3d p = o + t * dm;
+        const Eigen::Vector2d p2(p.x(), p.y());
+        if (!plate_in_marker_.contains(p2)) continue;
+        plate_sum += on_dot(p2) ? look_.dot_grey : look_.plate_grey;
+        ++plate_hits;
+        plate_depth = std::min(plate_depth, t);  // ray z = 1: t is the depth
+      }
+    // Body box.
+    double t_body;
+    int axis;
+    const Eigen::Vector3d dd = d_from_eye.linear() * Eigen::Vector3d(r0[0], r0[1], 1.0);
+    const bool body = hit_box(d_from_eye.translation(), dd, body_in_transducer_, t_body, axis);
+    const double tissue = depth && std::isfinite(depth[u]) ? depth[u] : 1e9;
+    double out = -1.0, frac = 1.0;
+    if (plate_hits > 0 && plate_depth < tissue) {
+      frac = static_cast<double>(plate_hits) / (ss * ss);
+      out = plate_sum / plate_hits;
+    }
+    if (body && t_body < tissue && (out < 0 || frac < 1.0)) {
+      Eigen::Vector3d n = Eigen::Vector3d::Zero();
+      n[axis] = 1.0;
+      const double lambert = std::abs(n.dot(light_dir_in_d.normalized()));
+      const double g = look_.body_grey * (0.35 + 0.65 * lambert);
+      out = out < 0 ? g : frac * out + (1.0 - frac) * g;
+      frac = 1.0;
+    }
+    if (out < 0) return;
+    auto blend = [&](uchar& px) { px = cv::saturate_cast<uchar>(frac * out + (1.0 - frac) * px); };
+    if (colour) {
+      cv::Vec3b& px = image.at<cv::Vec3b>(v, u);
+      for (int c = 0; c < 3; ++c) blend(px[c]);
+    } else {
+      blend(image.at<uchar>(v, u));
+    }
+  };
+  // Rows in bands, each in tiles of kTile x kTile pixels: a tile whose sub-pixel rays all lie in
+  // a rectangle of rays that cannot meet the plate skips the per-pixel plate test. Each pixel
+  // depends only on its own rays and depth, so neither bands nor tiles change a byte.
+  constexpr int kTile = 8;
   auto band = [&](int b0, int b1) {
-    for (int v = box.y + b0; v < box.y + b1; ++v) {
-      const cv::Vec2f* ray = e.rays.ptr<cv::Vec2f>(v);
-      const float* depth = depth_mm.empty() ? nullptr : depth_mm.ptr<float>(v);
-      for (int u = box.x; u < box.x + box.width; ++u) {
-        // Plate: z_M = 0 plane, supersampled.
-        double plate_sum = 0.0;
-        int plate_hits = 0;
-        double plate_depth = 1e9;
-        const cv::Vec2f r0 = ray[u];
-        const cv::Vec2f rx = u + 1 < e.rays.cols ? ray[u + 1] - r0 : ray[u] - ray[u - 1];
-        const cv::Vec2f ry = v + 1 < e.rays.rows ? e.rays.at<cv::Vec2f>(v + 1, u) - r0 : r0 - e.rays.at<cv::Vec2f>(v - 1, u);
-        // The sub-pixel rays' plate points lie in the convex hull of the four corner rays' points
-        // (a projective map of a square, when all four meet the plane in front of the lens): when
-        // that hull is off the plate, no sub-pixel ray hits it and the supersampling is skipped.
-        bool may_hit_plate = true;
+    for (int vt = box.y + b0; vt < box.y + b1; vt += kTile) {
+      const int vt1 = std::min(vt + kTile, box.y + b1);
+      for (int ut = box.x; ut < box.x + box.width; ut += kTile) {
+        const int ut1 = std::min(ut + kTile, box.x + box.width);
+        bool tile_may_hit = true;
         if (!reference_) {
-          const double fc = 0.5 / ss - 0.5;  // corner sub-pixel offsets: +-fc
-          Eigen::AlignedBox2d hull;
-          for (int k = 0; k < 4 && may_hit_plate; ++k) {
-            const double fx = k & 1 ? -fc : fc, fy = k & 2 ? -fc : fc;
-            const Eigen::Vector3d dm = m_rot * Eigen::Vector3d(r0[0] + fx * rx[0] + fy * ry[0], r0[1] + fx * rx[1] + fy * ry[1], 1.0);
-            const double t = -o.z() / dm.z();
-            if (!(std::abs(dm.z()) > 1e-9) || !(t > 0)) {
-              hull.setEmpty();
-              break;  // unknown: supersample
+          double x0 = std::numeric_limits<double>::infinity(), x1 = -x0, y0 = x0, y1 = -x0;
+          for (int v = vt; v < vt1; ++v)
+            for (int u = ut; u < ut1; ++u) {
+              cv::Vec2f r0, rx, ry;
+              pixel_rays(v, u, r0, rx, ry);
+              for (int k = 0; k < 4; ++k) {
+                const double fx = k & 1 ? -fc : fc, fy = k & 2 ? -fc : fc;
+                const double x = r0[0] + fx * rx[0] + fy * ry[0], y = r0[1] + fx * rx[1] + fy * ry[1];
+                x0 = std::min(x0, x);
+                x1 = std::max(x1, x);
+                y0 = std::min(y0, y);
+                y1 = std::max(y1, y);
+              }
             }
-            hull.extend(Eigen::Vector2d(o.x() + t * dm.x(), o.y() + t * dm.y()));
-          }
-          if (!hull.isEmpty()) {
-            const double slack = 1e-6;  // mm, far above the rounding of the points
-            may_hit_plate = !(hull.min().x() > plate_in_marker_.max().x() + slack ||
-                              hull.max().x() < plate_in_marker_.min().x() - slack ||
-                              hull.min().y() > plate_in_marker_.max().y() + slack ||
-                              hull.max().y() < plate_in_marker_.min().y() - slack);
-          }
+          const Eigen::Vector2d corner[4] = {{x0, y0}, {x1, y0}, {x0, y1}, {x1, y1}};
+          tile_may_hit = may_hit_plate(corner);
         }
-        for (int sy = 0; sy < ss && may_hit_plate; ++sy)
-          for (int sx = 0; sx < ss; ++sx) {
-            const double fx = (sx + 0.5) / ss - 0.5, fy = (sy + 0.5) / ss - 0.5;
-            const Eigen::Vector3d d_eye(r0[0] + fx * rx[0] + fy * ry[0], r0[1] + fx * rx[1] + fy * ry[1], 1.0);
-            const Eigen::Vector3d dm = m_rot * d_eye;
-            if (std::abs(dm.z()) < 1e-12) continue;
-            const double t = -o.z() / dm.z();
-            if (t <= 0) continue;
-            const Eigen::Vector3d p = o + t * dm;
-            const Eigen::Vector2d p2(p.x(), p.y());
-            if (!plate_in_marker_.contains(p2)) continue;
-            plate_sum += on_dot(p2) ? look_.dot_grey : look_.plate_grey;
-            ++plate_hits;
-            plate_depth = std::min(plate_depth, t);  // ray z = 1: t is the depth
-          }
-        // Body box.
-        double t_body;
-        int axis;
-        const Eigen::Vector3d dd = d_from_eye.linear() * Eigen::Vector3d(r0[0], r0[1], 1.0);
-        const bool body = hit_box(d_from_eye.translation(), dd, body_in_transducer_, t_body, axis);
-        const double tissue = depth && std::isfinite(depth[u]) ? depth[u] : 1e9;
-        double out = -1.0, frac = 1.0;
-        if (plate_hits > 0 && plate_depth < tissue) {
-          frac = static_cast<double>(plate_hits) / (ss * ss);
-          out = plate_sum / plate_hits;
-        }
-        if (body && t_body < tissue && (out < 0 || frac < 1.0)) {
-          Eigen::Vector3d n = Eigen::Vector3d::Zero();
-          n[axis] = 1.0;
-          const double lambert = std::abs(n.dot(light_dir_in_d.normalized()));
-          const double g = look_.body_grey * (0.35 + 0.65 * lambert);
-          out = out < 0 ? g : frac * out + (1.0 - frac) * g;
-          frac = 1.0;
-        }
-        if (out < 0) continue;
-        auto blend = [&](uchar& px) { px = cv::saturate_cast<uchar>(frac * out + (1.0 - frac) * px); };
-        if (colour) {
-          cv::Vec3b& px = image.at<cv::Vec3b>(v, u);
-          for (int c = 0; c < 3; ++c) blend(px[c]);
-        } else {
-          blend(image.at<uchar>(v, u));
-        }
+        for (int v = vt; v < vt1; ++v)
+          for (int u = ut; u < ut1; ++u) pixel(v, u, tile_may_hit);
       }
     }
   };
