@@ -74,22 +74,34 @@ ProbeOverlay::ProbeOverlay(const io::StereoCalibration& calibration, const track
   const double grow = 0.5 * pattern.dot_diameter_mm + look.plate_border_mm;
   plate_in_marker_.min() -= Eigen::Vector2d::Constant(grow);
   plate_in_marker_.max() += Eigen::Vector2d::Constant(grow);
-  // Cells over the plate listing the dots whose disc reaches into them (with a little slack):
-  // a point on a dot is on one of its cell's dots.
+  // A fine grid of cells over the plate, each classified (with a little slack, far above the
+  // rounding of the sampled points) as off every dot, inside a dot, or touching the rim of one
+  // dot (tested exactly) or of several (all tested): a sample costs a lookup, rarely a test.
   const double dot_r = 0.5 * pattern.dot_diameter_mm;
-  dot_cell_mm_ = std::max(pattern.dot_diameter_mm, 1e-3);
+  const double slack = 1e-6;
+  dot_cell_mm_ = std::max(pattern.dot_diameter_mm / 32.0, 1e-3);
   dot_grid_origin_ = plate_in_marker_.min();
   const Eigen::Vector2d plate_size = plate_in_marker_.sizes();
   dot_grid_nx_ = std::max(1, static_cast<int>(std::ceil(plate_size.x() / dot_cell_mm_)));
   dot_grid_ny_ = std::max(1, static_cast<int>(std::ceil(plate_size.y() / dot_cell_mm_)));
-  dot_cells_.assign(static_cast<std::size_t>(dot_grid_nx_) * dot_grid_ny_, {});
+  dot_cells_.assign(static_cast<std::size_t>(dot_grid_nx_) * dot_grid_ny_, kCellOff);
   for (int cy = 0; cy < dot_grid_ny_; ++cy)
     for (int cx = 0; cx < dot_grid_nx_; ++cx) {
       const Eigen::Vector2d lo = dot_grid_origin_ + dot_cell_mm_ * Eigen::Vector2d(cx, cy);
       const Eigen::AlignedBox2d cell(lo, lo + Eigen::Vector2d::Constant(dot_cell_mm_));
-      for (std::size_t k = 0; k < dots_in_marker_.size(); ++k)
-        if (cell.squaredExteriorDistance(dots_in_marker_[k]) <= (dot_r + 1e-6) * (dot_r + 1e-6) * 1.01)
-          dot_cells_[static_cast<std::size_t>(cy) * dot_grid_nx_ + cx].push_back(static_cast<int>(k));
+      std::int16_t& code = dot_cells_[static_cast<std::size_t>(cy) * dot_grid_nx_ + cx];
+      int touching = 0;
+      for (std::size_t k = 0; k < dots_in_marker_.size(); ++k) {
+        const Eigen::Vector2d& c = dots_in_marker_[k];
+        if (cell.squaredExteriorDistance(c) > (dot_r + slack) * (dot_r + slack)) continue;  // off this dot
+        const Eigen::Vector2d far(std::max(std::abs(cell.min().x() - c.x()), std::abs(cell.max().x() - c.x())),
+                                  std::max(std::abs(cell.min().y() - c.y()), std::abs(cell.max().y() - c.y())));
+        if (far.norm() < dot_r - slack) {
+          code = kCellInside;  // wholly inside dot k
+          break;
+        }
+        code = ++touching == 1 && k < 30000 ? static_cast<std::int16_t>(k) : kCellTestAll;
+      }
     }
 
   // The body: from the face (z_D = 0) up to just under the plate, a little wider than the array.
@@ -152,16 +164,21 @@ void ProbeOverlay::draw(int eye, cv::Mat& image, const cv::Mat& depth_mm) const 
   const Eigen::Matrix3d m_rot = m_from_eye.linear();
   // Whether the plate point p lies on a printed dot: only the dots listed for p's cell can
   // contain it (the reference mode tests every dot; both give the same answer).
+  const double inv_cell = 1.0 / dot_cell_mm_;
   auto on_dot = [&](const Eigen::Vector2d& p) {
     if (reference_) {
       for (const auto& c : dots_in_marker_)
         if ((p - c).squaredNorm() <= r2) return true;
       return false;
     }
-    const int cx = std::clamp(static_cast<int>(std::floor((p.x() - dot_grid_origin_.x()) / dot_cell_mm_)), 0, dot_grid_nx_ - 1);
-    const int cy = std::clamp(static_cast<int>(std::floor((p.y() - dot_grid_origin_.y()) / dot_cell_mm_)), 0, dot_grid_ny_ - 1);
-    for (const int k : dot_cells_[static_cast<std::size_t>(cy) * dot_grid_nx_ + cx])
-      if ((p - dots_in_marker_[static_cast<std::size_t>(k)]).squaredNorm() <= r2) return true;
+    const int cx = std::clamp(static_cast<int>(std::floor((p.x() - dot_grid_origin_.x()) * inv_cell)), 0, dot_grid_nx_ - 1);
+    const int cy = std::clamp(static_cast<int>(std::floor((p.y() - dot_grid_origin_.y()) * inv_cell)), 0, dot_grid_ny_ - 1);
+    const std::int16_t code = dot_cells_[static_cast<std::size_t>(cy) * dot_grid_nx_ + cx];
+    if (code == kCellOff) return false;
+    if (code == kCellInside) return true;
+    if (code >= 0) return (p - dots_in_marker_[static_cast<std::size_t>(code)]).squaredNorm() <= r2;
+    for (const auto& c : dots_in_marker_)
+      if ((p - c).squaredNorm() <= r2) return true;
     return false;
   };
   // Whether rays whose d_eye = (x, y, 1) lie in the convex hull of the four given ones can meet

@@ -4,6 +4,7 @@
 // with correct occlusion against the tissue depth buffer. Marker pixels are supersampled so dot
 // centroids are sub-pixel accurate, as a printed marker seen by a real camera.
 #include <Eigen/Geometry>
+#include <cstdint>
 #include <memory>
 #include <vector>
 #include <opencv2/core.hpp>
@@ -69,11 +70,13 @@ class ProbeOverlay {
   Eigen::Isometry3d cam_from_transducer_ = Eigen::Isometry3d::Identity();
   bool visible_ = false;
   bool reference_ = false;
-  // Dots by plate cell (a few per cell instead of all per supersample).
+  // Plate cells: kCellOff (no dot), kCellInside (inside a dot), a dot index (on its rim: test
+  // it) or kCellTestAll (near several: test all).
+  static constexpr std::int16_t kCellOff = -1, kCellInside = -2, kCellTestAll = -3;
   Eigen::Vector2d dot_grid_origin_ = Eigen::Vector2d::Zero();
   double dot_cell_mm_ = 1.0;
   int dot_grid_nx_ = 1, dot_grid_ny_ = 1;
-  std::vector<std::vector<int>> dot_cells_;
+  std::vector<std::int16_t> dot_cells_;
   std::unique_ptr<detail::RowPool> pool_;
 };
 
