@@ -177,5 +177,158 @@ TEST(Segmentation, ContoursJsonRoundTripAndBadFiles) {
   EXPECT_EQ(read_contours_json((dir / "ok.json").string()).found_count(), 0u);
 }
 
+// ---- segment_sweep --------------------------------------------------------------------------
+
+/// A cropped real sweep (tests/data/segmentation) with its expert contours and the session's seed:
+/// the middle frame among the expert's found frames and the centroid of its contour there.
+struct SweepFixture {
+  std::vector<cv::Mat> images;
+  Contours truth;
+  std::size_t seed_frame = 0;
+  Eigen::Vector2d seed;
+};
+
+SweepFixture load_sweep(const std::string& name) {
+  const auto dir = test::source_dir() / "tests/data/segmentation";
+  SweepFixture f;
+  for (const auto& fr : ultrasound::read_sequence((dir / (name + ".igs.mha")).string()).frames) f.images.push_back(fr.image);
+  f.truth = read_contours_json((dir / (name + ".contours.json")).string());
+  std::vector<std::size_t> found;
+  for (const auto& c : f.truth.frames)
+    if (c.found) found.push_back(c.frame);
+  f.seed_frame = found.at(found.size() / 2);
+  const cv::Moments m = cv::moments(fill(f.truth.frames.at(f.seed_frame), f.images[0].size()), true);
+  f.seed = Eigen::Vector2d(m.m10 / m.m00, m.m01 / m.m00);
+  return f;
+}
+
+TEST(Segmentation, SweepFindsLowContrastBrightInclusionOnRealSweep) {
+  const SweepFixture f = load_sweep("phantom_crop");
+  ASSERT_EQ(f.images.size(), f.truth.frames.size());
+  AutoSegmentOptions opt;
+  opt.polarity = AutoSegmentOptions::Polarity::bright;
+  const auto got = segment_sweep(f.images, f.seed_frame, f.seed, opt);
+  ASSERT_EQ(got.size(), f.images.size());
+  for (std::size_t i = 0; i < got.size(); ++i) {
+    EXPECT_EQ(got[i].frame, i);
+    if (!got[i].found) {
+      EXPECT_FALSE(got[i].message.empty()) << i;
+    }
+  }
+  const SegmentationScore s = score_segmentation(f.truth.frames, got, f.images[0].cols, f.images[0].rows);
+  EXPECT_GE(s.reference_frames, 20u);
+  EXPECT_GE(s.recall, 0.9);
+  EXPECT_GE(s.mean_dice, 0.85);
+  EXPECT_LE(s.false_positives, 1u);
+  EXPECT_LT(s.mean_centroid_error_px, 5.0);
+  // The polarity from the data: the same frames.
+  const auto automatic = segment_sweep(f.images, f.seed_frame, f.seed);
+  for (std::size_t i = 0; i < got.size(); ++i) EXPECT_EQ(automatic[i].found, got[i].found) << i;
+}
+
+TEST(Segmentation, SweepFindsDarkInclusionWithRimOnRealSweep) {
+  const SweepFixture f = load_sweep("phantom2_crop");
+  AutoSegmentOptions opt;
+  opt.polarity = AutoSegmentOptions::Polarity::dark;
+  const auto got = segment_sweep(f.images, f.seed_frame, f.seed, opt);
+  const SegmentationScore s = score_segmentation(f.truth.frames, got, f.images[0].cols, f.images[0].rows);
+  // The first frames are mostly outside the imaged column: not found, said so.
+  EXPECT_GE(s.recall, 0.8);
+  EXPECT_GE(s.mean_dice, 0.9);
+  EXPECT_EQ(s.false_positives, 0u);
+  EXPECT_LT(s.mean_centroid_error_px, 5.0);
+  // Seeded a few frames off the middle and 8 px off the centre, as a projected pre-operative
+  // centre may be: the same frames, nearly the same contours.
+  const std::size_t off_frame = f.seed_frame - 3;
+  const auto shifted = segment_sweep(f.images, off_frame, f.seed + Eigen::Vector2d(6, -5), opt);
+  const SegmentationScore t = score_segmentation(f.truth.frames, shifted, f.images[0].cols, f.images[0].rows);
+  EXPECT_GE(t.recall, s.recall - 0.1);
+  EXPECT_GE(t.mean_dice, 0.9);
+  EXPECT_EQ(t.false_positives, 0u);
+}
+
+TEST(Segmentation, SweepStopsWhereTheInclusionLeavesThePlane) {
+  for (bool dark : {true, false}) {
+    SCOPED_TRACE(dark ? "hypoechoic" : "hyperechoic");
+    // An ellipsoid swept through: its section grows from nothing and vanishes again.
+    std::vector<cv::Mat> images;
+    std::vector<bool> present;
+    std::vector<cv::Mat> truths(15);
+    for (int k = 0; k < 15; ++k) {
+      const double q = (k - 7) / 6.0, scale = q * q < 1 ? std::sqrt(1 - q * q) : 0.0;
+      present.push_back(scale > 0.5);
+      const unsigned noise = 100 + unsigned(k);
+      images.push_back(scale > 0 ? speckle_frame({250.0 + k, 200.0}, {150 * scale, 100 * scale}, 10, dark, noise, &truths[std::size_t(k)])
+                                 : speckle_frame({-100, -100}, {10, 10}, 0, dark, noise));
+    }
+    const auto got = segment_sweep(images, 7, Eigen::Vector2d(257, 200));
+    for (int k = 0; k < 15; ++k) {
+      const auto& c = got[std::size_t(k)];
+      if (k <= 1 || k >= 13) {
+        EXPECT_FALSE(c.found) << k << ": " << c.message;
+        EXPECT_FALSE(c.message.empty()) << k;
+      }
+      if (present[std::size_t(k)]) {
+        EXPECT_TRUE(c.found) << k << ": " << c.message;
+      }
+      if (c.found && k >= 3 && k <= 11) {
+        EXPECT_GT(iou(fill(c, images[0].size()), truths[std::size_t(k)]), 0.85) << k;
+      }
+    }
+  }
+}
+
+TEST(Segmentation, SweepFindsNothingInSpeckleOrUncoupledFrames) {
+  std::vector<cv::Mat> plain, uncoupled;
+  for (unsigned k = 0; k < 6; ++k) {
+    plain.push_back(speckle_frame({-100, -100}, {10, 10}, 0, true, 300 + k));
+    cv::Mat noise(400, 500, CV_8U);
+    cv::randu(noise, 0, 7);  // electronic noise only: the probe is off the skin
+    uncoupled.push_back(noise);
+  }
+  for (const auto& c : segment_sweep(plain, 3, Eigen::Vector2d(250, 200))) EXPECT_FALSE(c.found) << c.message;
+  const auto u = segment_sweep(uncoupled, 3, Eigen::Vector2d(250, 200));
+  for (const auto& c : u) EXPECT_FALSE(c.found) << c.message;
+  EXPECT_NE(u[3].message.find("uncoupled"), std::string::npos) << u[3].message;
+}
+
+TEST(Segmentation, SweepRejectsBadInput) {
+  const std::vector<cv::Mat> frames(3, cv::Mat(100, 120, CV_8U, cv::Scalar(90)));
+  EXPECT_THROW(segment_sweep({}, 0, Eigen::Vector2d(10, 10)), InvalidArgument);
+  EXPECT_THROW(segment_sweep(frames, 3, Eigen::Vector2d(10, 10)), InvalidArgument);
+  EXPECT_THROW(segment_sweep(frames, 0, Eigen::Vector2d(120, 10)), InvalidArgument);
+  EXPECT_THROW(segment_sweep(frames, 0, Eigen::Vector2d(NAN, 10)), InvalidArgument);
+  std::vector<cv::Mat> mixed = frames;
+  mixed.push_back(cv::Mat(50, 50, CV_8U, cv::Scalar(0)));
+  EXPECT_THROW(segment_sweep(mixed, 0, Eigen::Vector2d(10, 10)), InvalidArgument);
+  AutoSegmentOptions bad;
+  bad.sweep_scale = 2;
+  EXPECT_THROW(segment_sweep(frames, 0, Eigen::Vector2d(10, 10), bad), InvalidArgument);
+}
+
+TEST(Segmentation, ScoreAgainstReferenceContours) {
+  auto square = [](std::size_t frame, double x, double y, double side) {
+    return FrameContour{frame, true, {{x, y}, {x + side, y}, {x + side, y + side}, {x, y + side}}, ""};
+  };
+  std::vector<FrameContour> ref{square(0, 10, 10, 40), square(1, 10, 10, 40), square(2, 10, 10, 10), {3, false, {}, ""},
+                                {4, false, {}, ""}};
+  std::vector<FrameContour> got{square(0, 10, 10, 40), square(1, 30, 10, 40), {2, false, {}, "no"}, square(3, 50, 50, 20),
+                                {4, false, {}, "no"}};
+  const SegmentationScore s = score_segmentation(ref, got, 120, 100, 300);
+  EXPECT_EQ(s.frames, 5u);
+  EXPECT_EQ(s.reference_frames, 2u);  // frame 2's square (121 px) is below 300 px
+  EXPECT_EQ(s.recalled, 2u);
+  EXPECT_DOUBLE_EQ(s.recall, 1.0);
+  EXPECT_EQ(s.hits, 2u);
+  EXPECT_EQ(s.false_positives, 1u);
+  EXPECT_DOUBLE_EQ(s.false_positive_fraction, 0.2);
+  // Frame 0 identical; frame 1 shifted by half its side: 41 x 41 px squares sharing 21 x 41 px.
+  EXPECT_NEAR(s.min_dice, 2.0 * 21 * 41 / (2.0 * 41 * 41), 1e-9);
+  EXPECT_NEAR(s.mean_dice, 0.5 * (1 + 21.0 / 41), 1e-9);
+  EXPECT_NEAR(s.mean_centroid_error_px, 10.0, 1e-6);
+  EXPECT_NEAR(s.max_centroid_error_px, 20.0, 1e-6);
+  EXPECT_THROW(score_segmentation(ref, got, 0, 100), InvalidArgument);
+}
+
 }  // namespace
 }  // namespace mcscan::reconstruction
