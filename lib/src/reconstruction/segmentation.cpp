@@ -1,11 +1,11 @@
-// Segmenters: automatic baseline (speckle filter, Otsu, morphology, seeded component) and masks.
+// Segmenters: automatic baseline (speckle filter, Otsu, morphology, seeded component), masks, and the
+// sweep-level active ellipse (segment_sweep) with its scoring against reference contours.
 #include "mcscan/reconstruction/segmentation.h"
 
 #include <spdlog/fmt/fmt.h>
 
 #include <algorithm>
 #include <cmath>
-#include <cstdlib>
 #include <filesystem>
 #include <opencv2/core/optim.hpp>
 #include <opencv2/imgcodecs.hpp>
@@ -755,12 +755,7 @@ std::vector<FrameContour> segment_sweep(const std::vector<cv::Mat>& frames, std:
       return false;
     }
     fc.found = true;
-    if (std::getenv("MCSCAN_SEG_PROFILE")) {
-      std::string prof;
-      for (double v : radial_profile(w, r.e)) prof += fmt::format(" {:.0f}", v);
-      fc.message += "profile" + prof + "; ";
-    }
-    fc.message += fmt::format("ellipse {:.0f}x{:.0f} px at ({:.0f}, {:.0f}), {:.0f} deg{}; {}", 2 * e.a / sc, 2 * e.b / sc,
+    fc.message = fmt::format("ellipse {:.0f}x{:.0f} px at ({:.0f}, {:.0f}), {:.0f} deg{}; {}", 2 * e.a / sc, 2 * e.b / sc,
                               e.cx / sc, e.cy / sc, e.theta * 180 / CV_PI,
                               rim != 0 ? fmt::format(" (on its rim, {:+.1f} px)", rim / sc) : std::string(), stats);
     return true;

@@ -2,8 +2,8 @@
 // Tumour segmentation of ultrasound frames (paper §2.3: "any segmentation method can be
 // integrated"). A Segmenter turns one frame into one closed boundary polygon in pixels, with a
 // per-frame `found` flag. Provided: manual contours (JSON, docs/reconstruction.md), label masks
-// (PNG folder, as exported by 3D Slicer or ITK-SNAP) and an automatic baseline for hypo- or
-// hyperechoic inclusions.
+// (PNG folder, as exported by 3D Slicer or ITK-SNAP), an automatic frame-by-frame baseline for hypo-
+// or hyperechoic inclusions, and segment_sweep: a whole sweep from a seeded frame (the session's).
 #include <Eigen/Core>
 #include <cstddef>
 #include <opencv2/core.hpp>
@@ -108,17 +108,24 @@ class AutoSegmenter : public Segmenter {
 /// Sweep-level automatic segmentation (paper §2.3), as the session runs it: `seed_px` is the
 /// tumour centre (from pre-operative imaging) projected into frame `seed_frame`; the sweep is
 /// segmented from there backward to frame 0 and forward to the last frame, each frame starting
-/// from the previous frame's region. Per frame: speckle reduction (median + Gaussian at the speckle
-/// scale, at `sweep_scale`), a two-class region competition (threshold halfway between the mean
-/// inside the previous region and the mean of a ring around it, re-estimated a few times), the
-/// component overlapping the previous region within `sweep_max_shift_px`, holes filled. A frame is
-/// found when the region is large enough, changed its area by at most `sweep_max_area_change`
-/// and stands out of its ring (`sweep_min_cnr`); an unimaged (uncoupled, black) area never is.
-/// After `sweep_max_lost_frames` consecutive misses the inclusion has left the plane and the rest
-/// of that direction is not found. opt.seed_px is ignored (the seed is given); opt.polarity
-/// automatic compares the seed's neighbourhood with its surroundings. Returns one FrameContour per
-/// frame, in frame order. Throws InvalidArgument for an empty sweep, a seed_frame out of range or
-/// a seed outside the image.
+/// from the previous frame's result. The model: a plane cuts an ellipsoidal inclusion in an
+/// ellipse. Per frame, at `sweep_scale`: speckle reduction (median `median_px` (0: 5 working px) +
+/// Gaussian `smooth_sigma_px`), then an active ellipse — centre, axes, angle maximising the edge
+/// contrast (mean of a band just inside against a band just outside, in pooled standard
+/// deviations, imaged pixels only), by downhill simplex from the previous frame's ellipse, with
+/// penalties for moving more than `sweep_max_shift_px` or changing the area by more than
+/// `sweep_max_area_change` between frames. A hyperechoic rim moves the boundary onto its crest.
+/// The seed frame searches sizes and orientations around the seed (and both polarities when
+/// `polarity` is automatic, keeping the one with more evidence); if it has no inclusion, the
+/// nearest frame within `sweep_seed_search_frames` that has one starts the tracking.
+/// Found when: the frame has echo (not uncoupled), at most half the ellipse lies outside the
+/// imaged area, CNR >= `sweep_min_cnr`, evidence (CNR x sqrt(band pixels)) >= `sweep_min_evidence`,
+/// area >= `sweep_min_area_px`. After `sweep_max_lost_frames` misses in a row the inclusion has
+/// left the plane and the rest of that direction is not found. Every not-found frame has a message.
+/// Ignores opt.seed_px and the options of AutoSegmenter's threshold (threshold_offset, open/close,
+/// tracking). Returns one FrameContour per frame, in frame order (polygon in full-resolution px,
+/// clipped to the image). Throws InvalidArgument for an empty sweep, frames of different sizes, a
+/// seed_frame out of range or a seed outside the image.
 std::vector<FrameContour> segment_sweep(const std::vector<cv::Mat>& frames, std::size_t seed_frame,
                                         const Eigen::Vector2d& seed_px, const AutoSegmentOptions& opt = {},
                                         const ProgressFn& progress = {});
