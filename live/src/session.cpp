@@ -16,6 +16,8 @@
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 #include <opencv2/video/tracking.hpp>
+#include <map>
+#include <optional>
 #include <random>
 
 #include "mcscan/core/error.h"
@@ -192,6 +194,13 @@ std::string to_json(const SessionMetrics& m) {
   j["hausdorff_mm"] = m.hausdorff_mm >= 0 ? num(m.hausdorff_mm) : nullptr;
   j["dice"] = m.dice >= 0 ? num(m.dice) : nullptr;
   j["mesh_closed"] = m.mesh_closed;
+  j["mesh_method"] = m.mesh_method;
+  j["mesh_line"] = m.mesh_line;
+  auto opt = [&](double v) { return v >= 0 ? num(v) : nlohmann::ordered_json(nullptr); };
+  j["loft_location_error_mm"] = opt(m.loft_location_error_mm);
+  j["loft_diameter_error_mm"] = opt(m.loft_diameter_error_mm);
+  j["wrap_location_error_mm"] = opt(m.wrap_location_error_mm);
+  j["wrap_diameter_error_mm"] = opt(m.wrap_diameter_error_mm);
   j["tracking_error_mm_rms"] = num(m.tracking_error_mm_rms);
   j["marker_lost_frames"] = m.marker_lost_frames;
   j["safety_holds"] = m.safety_holds;
@@ -229,6 +238,7 @@ class PathFollower {
     for (const auto& w : wps) {
       const double s = goals_.empty() ? 0.0 : s_.back() + (w.cam_from_transducer_goal.translation() - last_).norm();
       goals_.push_back(w.cam_from_marker_goal);
+      lines_.push_back(w.line);
       s_.push_back(s);
       last_ = w.cam_from_transducer_goal.translation();
     }
@@ -242,9 +252,17 @@ class PathFollower {
     const double f = (s - s_[i - 1]) / std::max(1e-9, s_[i] - s_[i - 1]);
     return geometry::interpolate(goals_[i - 1], goals_[i], f);
   }
+  /// The zig-zag line at arc length s (of the waypoint segment it lies on).
+  int line_at(double s) const {
+    if (s <= 0 || lines_.size() == 1) return lines_.front();
+    if (s >= length()) return lines_.back();
+    const auto it = std::upper_bound(s_.begin(), s_.end(), s);
+    return lines_[static_cast<std::size_t>(it - s_.begin()) - 1];
+  }
 
  private:
   std::vector<Eigen::Isometry3d> goals_;
+  std::vector<int> lines_;
   std::vector<double> s_;
   Eigen::Vector3d last_ = Eigen::Vector3d::Zero();
 };
@@ -488,25 +506,71 @@ SessionMetrics run_session(const SessionConfig& cfg, SimWorld& world, StereoSour
   // outward) inside the view: lines along y when the region is off-centre mostly in x.
   po.lines_along = planning::lines_toward_centre(roi, calib.image_size);
   const Eigen::Isometry3d transducer_from_marker = world.probe().marker_from_transducer.inverse();
-  // Start at the region's corner nearest the image centre: the approach and the stabilisation
-  // happen where the marker is best seen.
-  cv::Point2d start(roi.x, roi.y);
-  if (roi.x + roi.width / 2.0 < calib.image_size.width / 2.0) start.x = roi.x + roi.width - 1;
-  if (roi.y + roi.height / 2.0 < calib.image_size.height / 2.0) start.y = roi.y + roi.height - 1;
-  planning::ScanPlan plan = planning::plan_zigzag(points, planning::rect_region(roi), start, transducer_from_marker, po);
-  if (!plan.ok) return finish("planning failed: " + plan.message);
-  {
-    // Cap the path length.
+  // The marker must stay in view along the whole path (the servo loop runs on it): a waypoint
+  // counts when every dot, at both ends of the breathing excursion, projects at least a dot
+  // radius plus 6 px inside the left image.
+  const std::vector<cv::Point3f> dots = world.marker().object_points();
+  auto marker_in_view = [&](const planning::Waypoint& w) {
+    std::vector<cv::Point3d> p;
+    for (const double s : {0.0, 1.0, -1.0}) {
+      const Eigen::Vector3d shift = s * mf.fit.model.b_mm * mf.pca.direction_cam;
+      for (const auto& d : dots) {
+        const Eigen::Vector3d q = w.cam_from_marker_goal * Eigen::Vector3d(d.x, d.y, d.z) + shift;
+        if (q.z() <= 1.0) return false;
+        p.emplace_back(q.x(), q.y(), q.z());
+      }
+    }
+    std::vector<cv::Point2d> px;
+    cv::projectPoints(p, cv::Vec3d(0, 0, 0), cv::Vec3d(0, 0, 0), calib.M1, calib.D1, px);
+    const double f = calib.M1.at<double>(0, 0);
+    const double margin = 0.5 * world.marker().dot_diameter_mm * f / w.cam_from_marker_goal.translation().z() + 6.0;
+    for (const auto& q : px)
+      if (q.x < margin || q.y < margin || q.x > calib.image_size.width - 1 - margin || q.y > calib.image_size.height - 1 - margin)
+        return false;
+    return true;
+  };
+  auto cap_length = [&](planning::ScanPlan& p) {
     double len = 0;
     std::size_t keep = 1;
-    for (; keep < plan.waypoints.size(); ++keep) {
-      len += (plan.waypoints[keep].p_in_cam - plan.waypoints[keep - 1].p_in_cam).norm();
+    for (; keep < p.waypoints.size(); ++keep) {
+      len += (p.waypoints[keep].p_in_cam - p.waypoints[keep - 1].p_in_cam).norm();
       if (len > cfg.max_scan_length_mm) break;
     }
-    plan.waypoints.resize(keep);
-    write_text(out / "plan.json", planning::to_json(plan));
-    cv::imwrite((out / "plan.png").string(), planning::draw_plan(ref_left, plan));
+    p.waypoints.resize(std::min(keep, p.waypoints.size()));
+  };
+  // The path may start at any corner of the region: take the one whose (capped) path keeps the
+  // marker in view longest from its start, ties to the corner nearest the image centre.
+  planning::ScanPlan plan;
+  std::size_t best_run = 0;
+  double best_centre = 1e18;
+  for (const cv::Point2d corner : {cv::Point2d(roi.x, roi.y), cv::Point2d(roi.x + roi.width - 1, roi.y),
+                                   cv::Point2d(roi.x, roi.y + roi.height - 1), cv::Point2d(roi.x + roi.width - 1, roi.y + roi.height - 1)}) {
+    planning::ScanPlan p = planning::plan_zigzag(points, planning::rect_region(roi), corner, transducer_from_marker, po);
+    if (!p.ok) {
+      if (!plan.ok) plan = p;  // keep the message
+      continue;
+    }
+    cap_length(p);
+    std::size_t run = 0;
+    while (run < p.waypoints.size() && marker_in_view(p.waypoints[run])) ++run;
+    const double centre = std::hypot(corner.x - calib.image_size.width / 2.0, corner.y - calib.image_size.height / 2.0);
+    if (!plan.ok || run > best_run || (run == best_run && centre < best_centre)) {
+      plan = std::move(p);
+      best_run = run;
+      best_centre = centre;
+    }
   }
+  if (!plan.ok) return finish("planning failed: " + plan.message);
+  if (best_run < 2) return finish("planning failed: the probe's marker would leave the camera's view at the start of every path over the region");
+  if (best_run < plan.waypoints.size()) {
+    spdlog::warn("plan: the marker would leave the view after {} of {} waypoints; the scan ends there", best_run, plan.waypoints.size());
+    plan.waypoints.resize(best_run);
+  }
+  plan.path_length_mm = 0;
+  for (std::size_t i = 1; i < plan.waypoints.size(); ++i)
+    plan.path_length_mm += (plan.waypoints[i].p_in_cam - plan.waypoints[i - 1].p_in_cam).norm();
+  write_text(out / "plan.json", planning::to_json(plan));
+  cv::imwrite((out / "plan.png").string(), planning::draw_plan(ref_left, plan));
   const PathFollower path(plan.waypoints);
   spdlog::info("plan: {} ({} waypoints kept, {:.1f} mm)", plan.message, plan.waypoints.size(), path.length());
 
@@ -659,6 +723,7 @@ SessionMetrics run_session(const SessionConfig& cfg, SimWorld& world, StereoSour
   std::vector<Eigen::Isometry3d> scan_cam_from_marker;
   std::vector<bool> scan_pose_ok;
   std::vector<double> scan_t_frames;
+  std::vector<int> scan_line;  // zig-zag line of each scan frame
   std::vector<Eigen::Isometry3d> scan_true_pose;
   std::vector<cv::Mat> scan_images;
   Eigen::Isometry3d last_candidate = start_pose;
@@ -685,7 +750,8 @@ SessionMetrics run_session(const SessionConfig& cfg, SimWorld& world, StereoSour
       tracking::MarkerDetection det;
       const RobotState rs = robot.measured_cp();
       Eigen::Isometry3d goal_ref = path.at(0.0);
-      if (phase == Phase::Scan) goal_ref = path.at(cfg.scan_speed_mm_s * (k - approach_frames - settle_frames - stab_frames) / fps);
+      const double s_path = cfg.scan_speed_mm_s * (k - approach_frames - settle_frames - stab_frames) / fps;
+      if (phase == Phase::Scan) goal_ref = path.at(s_path);
       Eigen::Isometry3d candidate;
       bool marker_ok = true;
       if (phase == Phase::Approach) {
@@ -713,7 +779,10 @@ SessionMetrics run_session(const SessionConfig& cfg, SimWorld& world, StereoSour
           last_candidate = candidate;
         } else {
           candidate = last_candidate;  // hold the last goal; the safety filter stops after a few frames
-          ++m.marker_lost_frames;
+          if (m.marker_lost_frames++ == 0) {
+            cv::imwrite((out / "marker_lost.png").string(), f.left);  // the first frame without the marker
+            spdlog::warn("marker lost at frame {} ({}): {}", f.index, phase_name(phase), det.message);
+          }
         }
       }
       const control::SafetyDecision dec = safety.filter({candidate, rs.base_from_ee, f.t_s, rs.t_s, marker_ok});
@@ -781,6 +850,7 @@ SessionMetrics run_session(const SessionConfig& cfg, SimWorld& world, StereoSour
           scan_cam_from_marker.push_back(det.cam_from_marker);
           scan_pose_ok.push_back(det.found);
           scan_t_frames.push_back(t_frames);
+          scan_line.push_back(path.line_at(s_path));
           scan_true_pose.push_back(cam_from_transducer_true);
         }
       }
@@ -867,37 +937,53 @@ SessionMetrics run_session(const SessionConfig& cfg, SimWorld& world, StereoSour
       }
     } else {
       // Seed: the tumour centre (known from pre-operative imaging, as a user's click) in the
-      // middle frame of the sweep; segmented from there toward both ends.
-      const std::size_t mid = scan_images.size() / 2;
-      const Eigen::Vector3d c_cam = world.scene().cam_from_surface(scan_t_frames[mid]) * tumour.surface_from_tumour.translation();
-      const geometry::UsPixel seed = world.probe().transducer_from_us_image().pixel_of(scan_true_pose[mid].inverse() * c_cam);
-      auto run = [&](long from, long to, long step) {
-        reconstruction::AutoSegmentOptions ao;
-        ao.seed_px = Eigen::Vector2d(seed.u, seed.v);
-        ao.polarity = tumour.echogenicity > 1 ? reconstruction::AutoSegmentOptions::Polarity::bright
-                                              : reconstruction::AutoSegmentOptions::Polarity::dark;
-        reconstruction::AutoSegmenter seg(ao);
-        std::vector<reconstruction::FrameContour> outv;
-        for (long i = from; i != to; i += step) outv.push_back(seg.segment(scan_images[static_cast<std::size_t>(i)], static_cast<std::size_t>(i)));
-        return outv;
-      };
-      std::vector<reconstruction::FrameContour> back = run(static_cast<long>(mid), -1, -1);
-      std::vector<reconstruction::FrameContour> fwd = run(static_cast<long>(mid) + 1, static_cast<long>(scan_images.size()), 1);
+      // frame whose image plane passes nearest to it; segment_sweep tracks it from there toward
+      // both ends of the sweep.
+      std::size_t seed_frame = 0;
+      double nearest = 1e18;
+      Eigen::Vector3d c_in_d = Eigen::Vector3d::Zero();
+      for (std::size_t i = 0; i < scan_images.size(); ++i) {
+        const Eigen::Vector3d c = scan_true_pose[i].inverse() *
+                                  (world.scene().cam_from_surface(scan_t_frames[i]) * tumour.surface_from_tumour.translation());
+        if (std::abs(c.y()) < nearest) {
+          nearest = std::abs(c.y());
+          seed_frame = i;
+          c_in_d = c;
+        }
+      }
+      const geometry::UsPixel seed = world.probe().transducer_from_us_image().pixel_of(c_in_d);
+      reconstruction::AutoSegmentOptions ao;
+      ao.polarity = tumour.echogenicity > 1 ? reconstruction::AutoSegmentOptions::Polarity::bright
+                                            : reconstruction::AutoSegmentOptions::Polarity::dark;
+      const Eigen::Vector2d seed_px(std::clamp(seed.u, 0.0, layout.width - 1.0), std::clamp(seed.v, 0.0, layout.height - 1.0));
       contours.method = "auto";
-      contours.frames.assign(back.rbegin(), back.rend());
-      contours.frames.insert(contours.frames.end(), fwd.begin(), fwd.end());
+      contours.frames = reconstruction::segment_sweep(scan_images, seed_frame, seed_px, ao);
     }
     reconstruction::write_contours_json((out / "contours.json").string(), contours);
     m.segmented_frames = contours.found_count();
   }
   // Contours to the camera frame with the tracked marker poses, then back to the reference
   // (exhale) tissue position with the learned motion: p_ref = p - (x_t - x_0).
+  // A zig-zag crosses the tumour once per line: mesh the slices of the line with the most of
+  // them (a loft needs one monotonic sweep; lines overlap, they do not add to one another).
+  std::map<int, std::size_t> per_line;
+  for (const auto& fc : contours.frames)
+    if (fc.found && scan_pose_ok[fc.frame]) ++per_line[scan_line[fc.frame]];
+  int mesh_line = -1;
+  std::size_t most = 0;
+  for (const auto& [line, n] : per_line)
+    if (n > most) {
+      most = n;
+      mesh_line = line;
+    }
+  if (per_line.size() > 1) spdlog::info("reconstruct: the tumour is crossed by {} lines; meshing line {} ({} slices)", per_line.size(), mesh_line, most);
+  m.mesh_line = mesh_line;
   reconstruction::SweepSlices sweep;
   const geometry::TransducerFromUsImage t_from_u = world.probe().transducer_from_us_image();
   const motion::BreathingModel final_model = servo.model() ? servo.model()->model : mf.fit.model;
   const control::CompensationModel comp{final_model, mf.pca.direction_cam};
   for (const auto& fc : contours.frames) {
-    if (!fc.found || !scan_pose_ok[fc.frame]) continue;
+    if (!fc.found || !scan_pose_ok[fc.frame] || scan_line[fc.frame] != mesh_line) continue;
     const double t = scan_t_frames[fc.frame];
     const Eigen::Vector3d back_to_ref = comp.tissue_offset_in_cam(t) - comp.tissue_offset_in_cam(0.0);
     reconstruction::Contour3d c;
@@ -907,17 +993,33 @@ SessionMetrics run_session(const SessionConfig& cfg, SimWorld& world, StereoSour
     sweep.frames.push_back(fc.frame);
   }
   if (sweep.slices.size() < 3) return finish("segmentation found the tumour in only " + std::to_string(sweep.slices.size()) + " frames");
-  reconstruction::MeshReport mr;
-  try {
-    mr = reconstruction::reconstruct_mesh(sweep, reconstruction::MeshMethod::loft);
-  } catch (const Error& e) {
-    spdlog::warn("loft failed ({}), using the alpha wrap", e.what());
-    mr = reconstruction::reconstruct_mesh(sweep, reconstruction::MeshMethod::wrap);
-  }
-  reconstruction::write_mesh((out / "tumour.stl").string(), mr.mesh);
+  // Both meshes (Table 2 reports them side by side): the paper's loft, and the CGAL alpha wrap.
   const reconstruction::Mesh ct = ellipsoid_mesh(tumour, world.scene().cam_from_surface(0.0));
   reconstruction::write_mesh((out / "ct_tumour.stl").string(), ct);
-  const reconstruction::CompareResult cr = reconstruction::compare(mr.mesh, ct);
+  std::optional<reconstruction::CompareResult> loft_cr, wrap_cr;
+  std::optional<reconstruction::Mesh> loft_mesh, wrap_mesh;
+  for (const auto method : {reconstruction::MeshMethod::loft, reconstruction::MeshMethod::wrap}) {
+    const bool loft = method == reconstruction::MeshMethod::loft;
+    try {
+      reconstruction::MeshReport r = reconstruction::reconstruct_mesh(sweep, method);
+      reconstruction::write_mesh((out / (loft ? "tumour_loft.stl" : "tumour_wrap.stl")).string(), r.mesh);
+      const reconstruction::CompareResult c = reconstruction::compare(r.mesh, ct);
+      write_text(out / (loft ? "compare_loft.json" : "compare_wrap.json"), reconstruction::to_json(c));
+      (loft ? loft_cr : wrap_cr) = c;
+      (loft ? loft_mesh : wrap_mesh) = std::move(r.mesh);
+      (loft ? m.loft_location_error_mm : m.wrap_location_error_mm) = c.location_error_mm;
+      if (c.diameter_error_mm) (loft ? m.loft_diameter_error_mm : m.wrap_diameter_error_mm) = *c.diameter_error_mm;
+    } catch (const Error& e) {
+      spdlog::warn("{} mesh failed: {}", loft ? "loft" : "alpha-wrap", e.what());
+    }
+  }
+  if (!loft_cr && !wrap_cr) return finish("neither the loft nor the alpha wrap gave a mesh");
+  // The loft (the paper's method) unless it failed or folded through itself; then the wrap.
+  const bool use_loft = loft_cr && (loft_cr->diameter_mm || !wrap_cr);
+  if (loft_cr && !use_loft) spdlog::warn("the loft has no valid volume ({}); reporting the alpha wrap", loft_cr->self_intersecting ? "self-intersecting" : "open");
+  m.mesh_method = use_loft ? "loft" : "wrap";
+  const reconstruction::CompareResult& cr = use_loft ? *loft_cr : *wrap_cr;
+  reconstruction::write_mesh((out / "tumour.stl").string(), use_loft ? *loft_mesh : *wrap_mesh);
   write_text(out / "compare.json", reconstruction::to_json(cr));
   m.mesh_closed = cr.closed;
   m.location_error_mm = cr.location_error_mm;

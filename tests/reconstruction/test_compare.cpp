@@ -54,6 +54,29 @@ TEST(Compare, KnownOffsetScaleAndRegistration) {
   EXPECT_TRUE(j["closed"].get<bool>());
 }
 
+TEST(Compare, FoldedSweepIsSelfIntersectingAndGetsNoVolumeMetrics) {
+  // A sweep that runs up through the tumour and comes back (the probe reversing): the loft joins
+  // the return slices to the outgoing ones, a closed tube folded through itself. Its signed
+  // volume means nothing: no diameter, no Dice, a warning; distances are still reported.
+  auto slices = test::ellipsoid_slices(6, 5, 8, -7.7, 7.7, 31, 120);
+  const auto back = test::ellipsoid_slices(6, 5, 8, 7.2, -3.0, 21, 120, geometry::make_translation({1.5, 0.0, 0.0}));
+  slices.insert(slices.end(), back.begin(), back.end());
+  const Mesh folded = loft(slices, {96});
+  const CompareResult r = compare(folded, ellipsoid(6, 5, 8));
+  EXPECT_TRUE(r.self_intersecting);
+  EXPECT_FALSE(r.diameter_mm.has_value());
+  EXPECT_FALSE(r.diameter_error_mm.has_value());
+  EXPECT_FALSE(r.dice.has_value());
+  EXPECT_TRUE(r.ct_diameter_mm.has_value());
+  EXPECT_GT(r.hausdorff_mm, 0.0);
+  bool warned = false;
+  for (const auto& w : r.warnings) warned |= w.find("intersects itself") != std::string::npos;
+  EXPECT_TRUE(warned);
+  EXPECT_TRUE(nlohmann::json::parse(to_json(r))["self_intersecting"].get<bool>());
+  // The single sweep is clean.
+  EXPECT_FALSE(compare(ellipsoid(6, 5, 8), ellipsoid(6, 5, 8)).self_intersecting);
+}
+
 TEST(Compare, OpenMeshGetsVolumeFreeMetricsOnly) {
   Mesh rec = ellipsoid(6, 5, 8);
   rec.triangles.resize(rec.triangles.size() - 40);

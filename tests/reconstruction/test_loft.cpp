@@ -1,3 +1,5 @@
+#include <numeric>
+#include <random>
 #include "mcscan/core/error.h"
 #include "mcscan/reconstruction/loft.h"
 #include "mcscan_test.h"
@@ -17,6 +19,35 @@ TEST(Loft, EllipsoidVolumeAndOrientation) {
   const double exact = test::ellipsoid_volume_between(7, 5, 9, -8.5, 8.5);
   EXPECT_NEAR(p.volume_mm3, exact, 0.01 * exact);
   EXPECT_LT((p.centroid - pose.translation()).norm(), 0.01);
+}
+
+TEST(Loft, DenseJitteredSweepIsThinnedToTheSliceSpacing) {
+  // A sweep sampled every 0.16 mm (4 mm/s at 25 Hz) with 0.25 mm of per-slice segmentation
+  // jitter: the default thinning (slices >= 0.5 mm apart) lofts a clean closed mesh of the right
+  // volume from about a third of the slices.
+  auto slices = test::ellipsoid_slices(6, 5, 7, -6.8, 6.8, 86, 160);
+  std::mt19937 rng(7);
+  std::normal_distribution<double> n(0.0, 0.25);
+  for (auto& c : slices) {
+    const Eigen::Vector3d shift(n(rng), n(rng), 0.0);
+    const double scale = 1.0 + 0.03 * n(rng);
+    const Eigen::Vector3d o = std::accumulate(c.begin(), c.end(), Eigen::Vector3d(Eigen::Vector3d::Zero())) / c.size();
+    for (auto& p : c) p = o + scale * (p - o) + shift;
+  }
+  LoftOptions all;
+  all.min_slice_spacing_mm = 0.0;
+  const Mesh dense = loft(slices, all), thinned = loft(slices, {});
+  EXPECT_GE(dense.vertices.size(), 86u * 64u);  // every ring (64 points each) kept
+  EXPECT_LT(thinned.vertices.size(), dense.vertices.size() / 2);
+  EXPECT_GT(thinned.vertices.size(), dense.vertices.size() / 4);
+  const MeshProperties p = analyse(thinned);
+  EXPECT_TRUE(p.closed);
+  EXPECT_FALSE(p.self_intersecting);
+  const double exact = test::ellipsoid_volume_between(6, 5, 7, -6.8, 6.8);
+  EXPECT_NEAR(p.volume_mm3, exact, 0.05 * exact);
+  LoftOptions bad;
+  bad.min_slice_spacing_mm = -1;
+  EXPECT_THROW(bad.validate(), InvalidArgument);
 }
 
 TEST(Loft, AlignsReversedAndShiftedContours) {

@@ -402,7 +402,10 @@ json extract(const Experiment& e, const fs::path& w) {
                             "mean_surface_distance_mm", "volume_mm3", "ct_volume_mm3", "dice", "closed"})
         copy_number(c, metrics, k);
       if (!metrics.contains("location_error_mm")) throw FileError((w / "compare.json").string(), "has no location_error_mm");
-      if (fs::exists(w / "mesh.json")) r["mesh"] = read_json_file(w / "mesh.json");
+      if (fs::exists(w / "mesh.json")) {
+        r["mesh"] = read_json_file(w / "mesh.json");
+        if (r["mesh"].contains("method") && r["mesh"]["method"].is_string()) metrics["method"] = r["mesh"]["method"];
+      }
       r["raw"] = pruned(c);
       files["mesh"] = (w / "tumour.stl").string();
       files["ct_mesh"] = work_path(e.truth.ct_mesh, w.string());
@@ -413,8 +416,10 @@ json extract(const Experiment& e, const fs::path& w) {
       const fs::path dir = e.simulate ? w / "session" : fs::path(e.input);
       const json m = read_json_file(dir / "metrics.json");
       for (const char* k : {"ncc_mean", "ncc_min", "location_error_mm", "diameter_error_mm", "latency_p50_ms", "latency_p99_ms",
-                            "realtime_factor"})
+                            "realtime_factor", "loft_location_error_mm", "loft_diameter_error_mm", "wrap_location_error_mm",
+                            "wrap_diameter_error_mm"})
         copy_number(m, metrics, k);
+      if (m.contains("mesh_method") && m["mesh_method"].is_string()) metrics["mesh_method"] = m["mesh_method"];
       r["raw"] = pruned(m);
       files["session"] = dir.string();
       // Meshes the session wrote, for the 3D view: the tumour mesh and a CT / ground-truth mesh

@@ -238,12 +238,17 @@ Table make_table1_csv(const std::vector<json>& results) {
   return t;
 }
 
-// Table 2 (tumour experiments) and the closed-loop sessions share the location/diameter errors.
+// Table 2 (tumour experiments) and the closed-loop sessions share the location/diameter errors;
+// the paper's loft and the CGAL alpha wrap side by side (sessions mesh both; a tumour experiment
+// reports the method it ran).
 Table make_table2(const std::vector<json>& results, Table* csv_out) {
   Table t;
   t.name = "table2";
   t.title = "Table 2: tumour location and diameter error vs CT (mean ± std over trials)";
-  std::map<std::pair<std::string, std::string>, std::pair<std::vector<double>, std::vector<double>>> acc;
+  struct Acc {
+    std::vector<double> loc[2], dia[2];  // [0] loft, [1] wrap
+  };
+  std::map<std::pair<std::string, std::string>, Acc> acc;
   std::map<std::pair<std::string, std::string>, std::size_t> runs;
   Ordered<std::pair<std::string, std::string>> cols;
   for (const auto& r : results) {
@@ -254,27 +259,57 @@ Table make_table2(const std::vector<json>& results, Table* csv_out) {
     cols.add(k);
     ++runs[k];
     if (!ok(r)) continue;
-    if (auto v = number(r, "metrics", "location_error_mm")) acc[k].first.push_back(*v);
-    if (auto v = number(r, "metrics", "diameter_error_mm")) acc[k].second.push_back(std::abs(*v));
+    Acc& a = acc[k];
+    if (number(r, "metrics", "loft_location_error_mm") || number(r, "metrics", "wrap_location_error_mm")) {
+      for (int m = 0; m < 2; ++m) {
+        const std::string pre = m == 0 ? "loft_" : "wrap_";
+        if (auto v = number(r, "metrics", (pre + "location_error_mm").c_str())) a.loc[m].push_back(*v);
+        if (auto v = number(r, "metrics", (pre + "diameter_error_mm").c_str())) a.dia[m].push_back(std::abs(*v));
+      }
+    } else {
+      std::string method = "loft";
+      if (r.contains("metrics") && r["metrics"].is_object()) method = r["metrics"].value("method", r["metrics"].value("mesh_method", "loft"));
+      const int m = method == "wrap" ? 1 : 0;
+      if (auto v = number(r, "metrics", "location_error_mm")) a.loc[m].push_back(*v);
+      if (auto v = number(r, "metrics", "diameter_error_mm")) a.dia[m].push_back(std::abs(*v));
+    }
   }
   t.header = {""};
-  std::vector<std::string> loc{"Location error (mm)"}, dia{"Diameter error (mm)"}, n{"trials used / run"};
+  std::vector<std::string> loc[2] = {{"Location error, loft (mm)"}, {"Location error, alpha wrap (mm)"}};
+  std::vector<std::string> dia[2] = {{"Diameter error, loft (mm)"}, {"Diameter error, alpha wrap (mm)"}};
+  std::vector<std::string> n{"trials used (loft / wrap) / run"};
   csv_out->name = "table2";
-  csv_out->header = {"phantom", "profile", "trials", "used", "location_mean_mm", "location_std_mm", "diameter_mean_mm", "diameter_std_mm"};
+  csv_out->header = {"phantom", "profile", "trials", "method", "used", "location_mean_mm", "location_std_mm", "diameter_mean_mm", "diameter_std_mm"};
   sort_by_profile(cols.keys);
+  bool any_wrap = false;
   for (const auto& k : cols.keys) {
     t.header.push_back(k.first + (profile_name(k.second).empty() ? "" : " " + profile_name(k.second)));
-    const Stat l = stat_of(acc[k].first), d = stat_of(acc[k].second);
-    loc.push_back(pm(l, 2));
-    dia.push_back(pm(d, 2));
-    n.push_back(std::to_string(l.n) + " / " + std::to_string(runs[k]));
-    csv_out->rows.push_back({k.first, k.second, std::to_string(runs[k]), std::to_string(l.n), fnum(l.n ? l.mean : NAN),
-                             fnum(l.n ? l.std : NAN), fnum(d.n ? d.mean : NAN), fnum(d.n ? d.std : NAN)});
+    Stat l[2], d[2];
+    for (int m = 0; m < 2; ++m) {
+      l[m] = stat_of(acc[k].loc[m]);
+      d[m] = stat_of(acc[k].dia[m]);
+      loc[m].push_back(pm(l[m], 2));
+      dia[m].push_back(pm(d[m], 2));
+      if (m == 1 && l[m].n) any_wrap = true;
+      if (l[m].n || m == 0)
+        csv_out->rows.push_back({k.first, k.second, std::to_string(runs[k]), m == 0 ? "loft" : "wrap", std::to_string(l[m].n),
+                                 fnum(l[m].n ? l[m].mean : NAN), fnum(l[m].n ? l[m].std : NAN), fnum(d[m].n ? d[m].mean : NAN),
+                                 fnum(d[m].n ? d[m].std : NAN)});
+    }
+    n.push_back(std::to_string(l[0].n) + " / " + std::to_string(l[1].n) + " / " + std::to_string(runs[k]));
   }
-  if (!cols.keys.empty()) t.rows = {loc, dia, n};
+  if (!cols.keys.empty()) {
+    t.rows = {loc[0], dia[0]};
+    if (any_wrap) {
+      t.rows.push_back(loc[1]);
+      t.rows.push_back(dia[1]);
+    }
+    t.rows.push_back(n);
+  }
   t.note = "Location error: distance between the centroids of the reconstructed and the CT tumour mesh; diameter error: "
-           "|equivalent-sphere diameter difference| (`mcscan compare`). From tumour experiments (segment, mesh, compare) "
-           "and closed-loop sessions with motion compensation (`mcscan live`).";
+           "|equivalent-sphere diameter difference| (`mcscan compare`). Loft: the paper's slice-to-slice triangle strips; "
+           "alpha wrap: CGAL::alpha_wrap_3 on the same contour points. From tumour experiments (segment, mesh, compare) "
+           "and closed-loop sessions with motion compensation (`mcscan live`), which mesh both.";
   return t;
 }
 

@@ -49,6 +49,12 @@ CompareResult compare(const Mesh& mesh_in, const Mesh& ct_in, const CompareOptio
                                                "(ratio {:.3g}): the units differ (--units mm|m)",
                                                size, ct_size, ratio));
   if (!p.closed) r.warnings.push_back("the reconstructed mesh is not closed: " + p.message + "volume metrics skipped");
+  // A closed mesh that passes through itself has no well-defined inside: its signed volume (and
+  // the diameter and Dice from it) would be silently wrong.
+  r.self_intersecting = p.self_intersecting;
+  const bool has_volume = p.closed && !p.self_intersecting;
+  if (p.closed && p.self_intersecting)
+    r.warnings.push_back("the reconstructed mesh intersects itself (folded slices?): volume metrics skipped");
   if (!q.closed) r.warnings.push_back("the CT mesh is not closed: " + q.message + "volume metrics skipped");
 
   r.centroid = p.centroid;
@@ -56,7 +62,7 @@ CompareResult compare(const Mesh& mesh_in, const Mesh& ct_in, const CompareOptio
   r.location_error_mm = (p.centroid - q.centroid).norm();
   r.extents_mm = p.extents_mm;
   r.ct_extents_mm = q.extents_mm;
-  if (p.closed) r.volume_mm3 = p.volume_mm3, r.diameter_mm = p.equivalent_diameter_mm;
+  if (has_volume) r.volume_mm3 = p.volume_mm3, r.diameter_mm = p.equivalent_diameter_mm;
   if (q.closed) r.ct_volume_mm3 = q.volume_mm3, r.ct_diameter_mm = q.equivalent_diameter_mm;
   if (r.diameter_mm && r.ct_diameter_mm) r.diameter_error_mm = std::abs(*r.diameter_mm - *r.ct_diameter_mm);
 
@@ -65,7 +71,7 @@ CompareResult compare(const Mesh& mesh_in, const Mesh& ct_in, const CompareOptio
   r.hausdorff_mm = d.hausdorff_mm;
   r.mean_surface_distance_mm = d.mean_mm;
 
-  if (p.closed && q.closed) {
+  if (has_volume && q.closed) {
     Eigen::AlignedBox3d box;
     for (const auto& v : mesh.vertices) box.extend(v);
     for (const auto& v : ct.vertices) box.extend(v);
@@ -82,6 +88,7 @@ std::string to_json(const CompareResult& r) {
   json j;
   j["closed"] = r.closed;
   j["ct_closed"] = r.ct_closed;
+  j["self_intersecting"] = r.self_intersecting;
   j["location_error_mm"] = r.location_error_mm;
   j["diameter_error_mm"] = opt(r.diameter_error_mm);
   j["diameter_mm"] = opt(r.diameter_mm);

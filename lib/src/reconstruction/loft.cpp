@@ -97,6 +97,8 @@ Contour3d reversed(const Contour3d& c) {
 void LoftOptions::validate() const {
   if (points_per_contour < 8 || points_per_contour > 4096)
     throw InvalidArgument("points_per_contour", "must be in [8, 4096], got " + std::to_string(points_per_contour));
+  if (!(std::isfinite(min_slice_spacing_mm) && min_slice_spacing_mm >= 0))
+    throw InvalidArgument("min_slice_spacing_mm", "must be >= 0 mm (0 keeps every slice)");
 }
 
 void WrapOptions::validate() const {
@@ -167,11 +169,23 @@ SliceSpacing slice_spacing(const std::vector<Contour3d>& slices) {
   return s;
 }
 
-Mesh loft(const std::vector<Contour3d>& slices, const LoftOptions& opt) {
+Mesh loft(const std::vector<Contour3d>& all_slices, const LoftOptions& opt) {
   opt.validate();
-  if (slices.size() < 2)
-    throw InvalidArgument("slices", "lofting needs at least 2 contours, got " + std::to_string(slices.size()));
-  for (std::size_t k = 0; k < slices.size(); ++k) validate_contour(slices[k], "slice " + std::to_string(k));
+  if (all_slices.size() < 2)
+    throw InvalidArgument("slices", "lofting needs at least 2 contours, got " + std::to_string(all_slices.size()));
+  for (std::size_t k = 0; k < all_slices.size(); ++k) validate_contour(all_slices[k], "slice " + std::to_string(k));
+  // Thin dense sweeps: keep slices at least min_slice_spacing_mm apart (first and last always).
+  // Distance along the sweep (in-plane jitter of the contours does not count); 5 % slack: a
+  // sweep sampled at exactly the spacing keeps all its slices.
+  const double min_gap = 0.95 * opt.min_slice_spacing_mm;
+  Eigen::Vector3d along = centroid_of(all_slices.back()) - centroid_of(all_slices.front());
+  along = along.norm() > 1e-9 ? along.normalized() : newell(all_slices.front()).normalized();
+  auto gap = [&](const Contour3d& a, const Contour3d& b) { return std::abs((centroid_of(a) - centroid_of(b)).dot(along)); };
+  std::vector<Contour3d> slices{all_slices.front()};
+  for (std::size_t k = 1; k + 1 < all_slices.size(); ++k)
+    if (gap(all_slices[k], slices.back()) >= min_gap) slices.push_back(all_slices[k]);
+  if (slices.size() > 1 && gap(all_slices.back(), slices.back()) < min_gap) slices.pop_back();
+  slices.push_back(all_slices.back());
   const int n = opt.points_per_contour;
 
   // Common winding: every contour turns the same way about the sweep direction.

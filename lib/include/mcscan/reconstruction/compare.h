@@ -23,6 +23,7 @@ struct CompareOptions {
 struct CompareResult {
   bool closed = false;     // the reconstructed mesh
   bool ct_closed = false;  // the CT mesh
+  bool self_intersecting = false;  // the reconstructed mesh folds through itself: no volume metrics
   Eigen::Vector3d centroid = Eigen::Vector3d::Zero(), ct_centroid = Eigen::Vector3d::Zero();  // cam, mm
   double location_error_mm = 0.0;  // volume centroids when both closed, else area centroids
   std::optional<double> diameter_mm, ct_diameter_mm, diameter_error_mm;  // |d - d_ct|

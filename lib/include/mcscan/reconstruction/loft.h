@@ -17,7 +17,11 @@ using Contour3d = std::vector<Eigen::Vector3d>;
 
 struct LoftOptions {
   int points_per_contour = 64;  // N
-  void validate() const;        // N in [8, 4096]
+  /// Slices closer than this to the last one kept are skipped (mm, centroid distance; the first
+  /// and last are always kept): dense sweeps with segmentation jitter otherwise give sliver
+  /// strips that fold through one another. 0 keeps every slice.
+  double min_slice_spacing_mm = 0.5;
+  void validate() const;        // N in [8, 4096], spacing >= 0
 };
 
 struct WrapOptions {

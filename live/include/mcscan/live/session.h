@@ -81,6 +81,10 @@ struct SessionMetrics {
   double location_error_mm = -1, diameter_error_mm = -1, diameter_mm = 0, ct_diameter_mm = 0;
   double hausdorff_mm = -1, dice = -1;
   bool mesh_closed = false;
+  std::string mesh_method;           // which mesh the fields above describe: "loft" (the paper) or "wrap" (its fallback)
+  int mesh_line = -1;                // the zig-zag line whose slices were meshed (the one crossing the most tumour)
+  /// Both methods side by side (Table 2), -1 where that method failed.
+  double loft_location_error_mm = -1, loft_diameter_error_mm = -1, wrap_location_error_mm = -1, wrap_diameter_error_mm = -1;
   double tracking_error_mm_rms = 0;  // true transducer vs goal carried by the tissue, during the scan
   std::size_t marker_lost_frames = 0, safety_holds = 0, safety_clamps = 0;
   double phase_update_rad = 0;       // total phase correction of the online update
