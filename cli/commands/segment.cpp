@@ -109,6 +109,7 @@ void setup_segment(CLI::App& app, RunFn& run) {
           opt.seed_px = seed;
           seg = std::make_unique<reconstruction::AutoSegmenter>(opt);
         } else if (method == "masks") {
+          if (seed_frame != 0) throw InvalidArgument("--seed-frame", "is for --method sweep");
           if (o->method.size() != 2) throw InvalidArgument("--method", "'masks' needs the folder: --method masks DIR");
           seg = std::make_unique<reconstruction::MaskSegmenter>(o->method[1], o->label);
         } else {

@@ -15,6 +15,8 @@
 
 #include "mcscan/core/error.h"
 
+
+
 namespace mcscan::reconstruction {
 namespace {
 
@@ -662,21 +664,26 @@ FitResult fit(const WorkFrame& w, bool bright, const std::optional<Ellipse>& pre
 }
 
 /// Starting ellipses for the seed frame: circles and ellipses of several sizes and orientations
-/// at the seed; the few with the highest edge contrast.
+/// at and around the seed; the few with the most evidence (contrast x sqrt(band pixels): a long
+/// consistent edge rather than a speckle blob).
 std::vector<Ellipse> seed_starts(const WorkFrame& w, cv::Point2d seed, bool bright) {
   std::vector<std::pair<double, Ellipse>> scored;
   const double rmax = 0.3 * std::max(w.s.cols, w.s.rows);
+  // The seed is the projected pre-operative centre: the section's centre may be off by a fraction
+  // of its size, so centres around the seed too.
+  const double offsets[5][2] = {{0, 0}, {0.5, 0}, {-0.5, 0}, {0, 0.5}, {0, -0.5}};
   for (double r = 5; r <= rmax; r *= 1.2)
-    for (double ratio : {1.0, 1.5, 2.2})
-      for (double th : {0.0, CV_PI / 4, CV_PI / 2, 3 * CV_PI / 4}) {
-        if (ratio == 1.0 && th > 0) continue;
-        const Ellipse e{seed.x, seed.y, r * std::sqrt(ratio), r / std::sqrt(ratio), th};
-        const EdgeContrast c = edge_contrast(w, e);
-        if (c.valid) scored.emplace_back((bright ? 1 : -1) * c.cnr(), e);
-      }
+    for (const auto& o : offsets)
+      for (double ratio : {1.0, 1.5, 2.2})
+        for (double th : {0.0, CV_PI / 4, CV_PI / 2, 3 * CV_PI / 4}) {
+          if (ratio == 1.0 && th > 0) continue;
+          const Ellipse e{seed.x + o[0] * r, seed.y + o[1] * r, r * std::sqrt(ratio), r / std::sqrt(ratio), th};
+          const EdgeContrast c = edge_contrast(w, e);
+          if (c.valid) scored.emplace_back((bright ? 1 : -1) * c.cnr() * std::sqrt(std::min(c.n_in, c.n_out)), e);
+        }
   std::sort(scored.begin(), scored.end(), [](const auto& p, const auto& q) { return p.first > q.first; });
   std::vector<Ellipse> out;
-  for (std::size_t i = 0; i < scored.size() && i < 4; ++i) out.push_back(scored[i].second);
+  for (std::size_t i = 0; i < scored.size() && i < 6; ++i) out.push_back(scored[i].second);
   return out;
 }
 
