@@ -205,6 +205,32 @@ TEST(Trace, ReadsCsvAndRejectsBadInput) {
   EXPECT_THROW(read_trace((dir / "missing.csv").string()), FileError);
 }
 
+TEST(Trace, ColumnsByHeaderNameAsInTheSimulatorsGroundTruth) {
+  // `simulate recording` writes ground_truth.csv as frame,t_s,dx_mm,dy_mm,dz_mm.
+  test::TempDir dir;
+  {
+    std::ofstream f(dir / "gt.csv");
+    f << "frame,t_s,dx_mm,dy_mm,dz_mm\n";
+    for (int i = 0; i < 30; ++i) f << i << "," << i * 0.04 << "," << 0.5 * i << ",-1," << 2 + 0.1 * i << "\n";
+  }
+  const auto tr = read_trace((dir / "gt.csv").string());
+  ASSERT_EQ(tr.d_mm.size(), 30u);
+  EXPECT_NEAR(tr.fps, 25.0, 1e-6);
+  EXPECT_NEAR(tr.d_mm[10].x(), 5.0, 1e-12);
+  EXPECT_NEAR(tr.d_mm[10].y(), 0.0, 1e-12);
+  EXPECT_NEAR(tr.d_mm[10].z(), 1.0, 1e-12);
+  {
+    std::ofstream f(dir / "noz.csv");
+    f << "frame,t_s,dx_mm,dy_mm,speed\n0,0,0,0,0\n";
+  }
+  try {
+    read_trace((dir / "noz.csv").string());
+    FAIL();
+  } catch (const FileError& e) {
+    EXPECT_THAT(e.what(), ::testing::HasSubstr("no columns t"));
+  }
+}
+
 class RealBreathing : public ::testing::TestWithParam<const char*> {};
 
 TEST_P(RealBreathing, PeriodMatchesSpectrumWithin5Percent) {

@@ -4,6 +4,7 @@
 #include <cmath>
 #include <fmt/format.h>
 #include <fstream>
+#include <optional>
 #include <sstream>
 
 #include "mcscan/core/error.h"
@@ -50,6 +51,11 @@ DisplacementTrace read_trace(const std::string& path) {
   bool breathing = false, decided = false;
   std::vector<Eigen::Vector3d> pos;
   std::size_t dropped = 0;
+  // CSV columns: t,x,y,z by position, or by header name (e.g. the simulator's ground_truth.csv:
+  // frame,t_s,dx_mm,dy_mm,dz_mm).
+  std::vector<std::size_t> cols{0, 1, 2, 3};
+  std::size_t width = 4;
+  bool first_row = true;
   while (std::getline(in, line)) {
     ++lineno;
     if (!line.empty() && line.back() == '\r') line.pop_back();
@@ -59,17 +65,47 @@ DisplacementTrace read_trace(const std::string& path) {
       decided = true;
     }
     const auto f = split(line, breathing ? ';' : ',');
-    const std::size_t need = breathing ? 5 : 4;
+    if (!breathing && first_row) {
+      first_row = false;
+      double x;
+      if (!parse_number(f[0], false, x)) {  // a header
+        auto find = [&](std::initializer_list<const char*> names) -> std::optional<std::size_t> {
+          for (std::size_t i = 0; i < f.size(); ++i) {
+            std::string h = f[i];
+            h.erase(std::remove_if(h.begin(), h.end(), [](char c) { return c == ' ' || c == '"'; }), h.end());
+            std::transform(h.begin(), h.end(), h.begin(), [](unsigned char c) { return static_cast<char>(std::tolower(c)); });
+            for (const char* n : names)
+              if (h == n) return i;
+          }
+          return std::nullopt;
+        };
+        const auto t = find({"t", "t_s", "time", "time_s"}), cx = find({"x", "x_mm", "dx", "dx_mm"}),
+                   cy = find({"y", "y_mm", "dy", "dy_mm"}), cz = find({"z", "z_mm", "dz", "dz_mm"});
+        if (t && cx && cy && cz) {
+          cols = {*t, *cx, *cy, *cz};
+          width = f.size();
+        } else if (f.size() != 4) {
+          throw FileError(path, fmt::format("line 1: header '{}' has no columns t (or t_s), x, y, z (or dx_mm, dy_mm, dz_mm)", line));
+        }
+        continue;
+      }
+    }
+    first_row = false;
+    const std::size_t need = breathing ? 5 : width;
     if (f.size() != need) {
       throw FileError(path, fmt::format("line {}: expected {} {}-separated fields ({}), got {}", lineno, need,
                                         breathing ? "semicolon" : "comma",
-                                        breathing ? "Frame;Timestamp;x;y;z" : "t,x,y,z", f.size()));
+                                        breathing ? "Frame;Timestamp;x;y;z" : (width == 4 ? "t,x,y,z" : "as in the header"), f.size()));
     }
-    std::vector<double> v(need);
+    std::vector<double> v(breathing ? 5 : 4);
     bool ok = true;
-    for (std::size_t i = 0; i < need && ok; ++i) ok = parse_number(f[i], breathing, v[i]);
+    if (breathing) {
+      for (std::size_t i = 0; i < 5 && ok; ++i) ok = parse_number(f[i], true, v[i]);
+    } else {
+      for (std::size_t i = 0; i < 4 && ok; ++i) ok = parse_number(f[cols[i]], false, v[i]);
+    }
     if (!ok) {
-      if (tr.t_s.empty() && pos.empty() && lineno == 1) continue;  // header line
+      if (breathing && tr.t_s.empty() && pos.empty() && lineno == 1) continue;  // header line
       throw FileError(path, fmt::format("line {}: not a number in '{}'", lineno, line));
     }
     if (breathing) {

@@ -116,6 +116,11 @@ std::vector<Step> plan_steps(const Experiment& e, const std::string& work_dir) {
       head.push_back(rec);
       steps.push_back({"fit-motion", assemble(head, {{"--json", (w / "fit.json").string()}, {"--csv", (w / "trace.csv").string()}},
                                               args_of(e, "fit-motion"), work_dir)});
+      // The same fit on the simulator's true trajectory: what a perfect tracker would give (with
+      // jitter the realised period and amplitude differ from the nominal ones).
+      if (e.simulate)
+        steps.push_back({"fit-truth", {"fit-motion", "--trace", (fs::path(rec) / "ground_truth.csv").string(), "--quiet", "--json",
+                                       (w / "fit_truth.json").string()}});
       break;
     }
     case ExperimentKind::Ncc: {
@@ -384,6 +389,11 @@ json extract(const Experiment& e, const fs::path& w) {
       if (e.truth.tau_frames) truth["tau_frames"] = *e.truth.tau_frames;
       if (e.truth.b_mm) truth["b_mm"] = *e.truth.b_mm;
       if (!e.input_is_trace) truth_from_yaml(fs::path(e.simulate ? (w / "recording").string() : e.input) / "ground_truth.yaml", truth);
+      if (fs::exists(w / "fit_truth.json")) {
+        const json tf = read_json_file(w / "fit_truth.json");
+        if (tf.contains("tau_frames") && tf["tau_frames"].is_number()) truth["tau_trajectory_fit_frames"] = tf["tau_frames"];
+        if (tf.contains("b_mm") && tf["b_mm"].is_number()) truth["b_trajectory_fit_mm"] = tf["b_mm"];
+      }
       r["raw"] = pruned(fit);
       r["series"] = read_csv_series(w / "trace.csv");
       break;
@@ -488,7 +498,7 @@ json run_experiment(const Experiment& e, const std::string& out_dir, const std::
     steps.push_back({{"name", s.name}, {"args", s.args}, {"exit_code", c.exit_code}, {"signal", c.signal},
                      {"timed_out", c.timed_out}, {"seconds", c.seconds}});
     // fit-motion exits 3 when the fit did not converge: a result (converged: false), not a crash.
-    const bool accepted = c.exit_code == 0 || (s.name == "fit-motion" && c.exit_code == 3 && !c.timed_out);
+    const bool accepted = c.exit_code == 0 || ((s.name == "fit-motion" || s.name == "fit-truth") && c.exit_code == 3 && !c.timed_out);
     if (!accepted) {
       std::string why;
       if (c.timed_out) why = "timed out after " + num(e.timeout_s) + " s";

@@ -137,7 +137,7 @@ Table make_table1(const std::vector<json>& results) {
   t.name = "table1";
   t.title = "Table 1: breathing-model parameters, estimated vs ground truth (mean ± std over trials)";
   struct Acc {
-    std::vector<double> tau, b, tau_gt, b_gt;
+    std::vector<double> tau, b, tau_gt, b_gt, tau_traj, b_traj;
     std::size_t runs = 0, not_converged = 0, failed = 0, missing = 0;
   };
   std::map<std::pair<std::string, std::string>, Acc> acc;
@@ -162,6 +162,8 @@ Table make_table1(const std::vector<json>& results) {
     if (auto v = number(r, "metrics", "b_mm")) a.b.push_back(*v);
     if (auto v = number(r, "truth", "tau_frames")) a.tau_gt.push_back(*v);
     if (auto v = number(r, "truth", "b_mm")) a.b_gt.push_back(*v);
+    if (auto v = number(r, "truth", "tau_trajectory_fit_frames")) a.tau_traj.push_back(*v);
+    if (auto v = number(r, "truth", "b_trajectory_fit_mm")) a.b_traj.push_back(*v);
   }
   // Paper shape: rows scene estimated / ground truth, columns profile x (tau, b).
   sort_profiles(profiles.keys);
@@ -174,15 +176,21 @@ Table make_table1(const std::vector<json>& results) {
   t.header.push_back("trials used / run");
   std::string counts_note;
   for (const auto& sc : scenes.keys) {
-    std::vector<std::string> est{sc + " estimated"}, gt{sc + " ground truth"};
+    std::vector<std::string> est{sc + " estimated"}, gt{sc + " ground truth"}, traj{sc + " fit to the true trajectory"};
     std::size_t used = 0, runs = 0;
+    bool show_traj = false;  // only where the realised motion differs from the nominal (jitter)
     for (const auto& p : profiles.keys) {
       const auto it = acc.find({sc, p});
       if (it == acc.end()) {
-        for (int k = 0; k < 2; ++k) est.push_back("–"), gt.push_back("–");
+        for (int k = 0; k < 2; ++k) est.push_back("–"), gt.push_back("–"), traj.push_back("–");
         continue;
       }
       const Acc& a = it->second;
+      traj.push_back(pm(stat_of(a.tau_traj), 2));
+      traj.push_back(pm(stat_of(a.b_traj), 2));
+      if (!a.tau_traj.empty() && !a.tau_gt.empty() &&
+          (std::abs(stat_of(a.tau_traj).mean - stat_of(a.tau_gt).mean) > 0.05 || std::abs(stat_of(a.b_traj).mean - stat_of(a.b_gt).mean) > 0.005))
+        show_traj = true;
       est.push_back(pm(stat_of(a.tau), 2));
       est.push_back(pm(stat_of(a.b), 2));
       gt.push_back(a.tau_gt.empty() ? "–" : fmt(stat_of(a.tau_gt).mean, 2));
@@ -199,10 +207,14 @@ Table make_table1(const std::vector<json>& results) {
     }
     est.push_back(std::to_string(used) + " / " + std::to_string(runs));
     gt.push_back("");
+    traj.push_back("");
     t.rows.push_back(est);
     t.rows.push_back(gt);
+    if (show_traj) t.rows.push_back(traj);
   }
-  t.note = "τ in frames of the recording (25 Hz for the endoscope), b in mm; mean ± sample std over the trials of a profile (all axes).";
+  t.note = "τ in frames of the recording (25 Hz for the endoscope), b in mm; mean ± sample std over the trials of a profile (all axes). "
+           "Ground truth: the profile's nominal τ and b; where the motion has cycle-to-cycle jitter, a third row gives Eq. (1) "
+           "fitted to the simulator's true trajectory (`fit-motion --trace ground_truth.csv`): what a perfect tracker would give.";
   if (!counts_note.empty()) t.note += "\n\n" + counts_note;
   return t;
 }
