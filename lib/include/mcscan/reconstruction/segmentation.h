@@ -69,7 +69,7 @@ struct AutoSegmentOptions {
   double simplify_px = 0.75;        // Douglas-Peucker tolerance of the output polygon
   double min_contrast = 12.0;       // |mean inside - mean of an 8 px ring| (filtered grey levels)
   double min_cnr = 0.8;             // and contrast / pooled std: below either, not found
-  // segment_sweep (region tracking from the seed frame toward both ends):
+  // segment_sweep (an active ellipse tracked from the seed frame toward both ends):
   double sweep_scale = 0.5;         // working resolution (fraction of the frame size)
   double sweep_max_shift_px = 24;   // the region moves at most this far between neighbouring frames
   double sweep_max_area_change = 1.5;  // and its area changes by at most this factor
