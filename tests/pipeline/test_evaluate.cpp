@@ -162,12 +162,16 @@ experiments:
     compensation: false
 )", "/data", "t.yaml");
   auto steps = plan_steps(m.experiments[0], "/w");
-  ASSERT_EQ(steps.size(), 2u);
+  ASSERT_EQ(steps.size(), 3u);
   EXPECT_EQ(steps[0].args, (std::vector<std::string>{"simulate", "recording", "--scene", "exvivo", "--profile", "3", "--axis", "y",
                                                      "--seconds", "8", "--seed", "4", "--jitter", "--noise", "2", "--out", "/w/recording"}));
   // --json given in args replaces the default one.
   EXPECT_EQ(steps[1].args, (std::vector<std::string>{"fit-motion", "/w/recording", "--csv", "/w/trace.csv", "--n", "auto", "--json",
                                                      "/w/other.json"}));
+  // And the same fit on the simulator's true trajectory (the reference with jitter).
+  EXPECT_EQ(steps[2].name, "fit-truth");
+  EXPECT_EQ(steps[2].args, (std::vector<std::string>{"fit-motion", "--trace", "/w/recording/ground_truth.csv", "--quiet", "--json",
+                                                     "/w/fit_truth.json"}));
   steps = plan_steps(m.experiments[1], "/w");
   ASSERT_EQ(steps.size(), 3u);
   EXPECT_EQ(steps[0].args[1], "/data/sweep.igs.mha");
