@@ -590,6 +590,50 @@ __attribute__((target("avx2"))) inline __m256 gather_ps(const float* base, __m25
   _mm256_store_si256(reinterpret_cast<__m256i*>(i), idx);
   return _mm256_setr_ps(base[i[0]], base[i[1]], base[i[2]], base[i[3]], base[i[4]], base[i[5]], base[i[6]], base[i[7]]);
 }
+// Low 64 bits of a * b per 64-bit lane.
+__attribute__((target("avx2"))) inline __m256i mul64(__m256i a, __m256i b) {
+  const __m256i lo = _mm256_mul_epu32(a, b);
+  const __m256i cross = _mm256_add_epi64(_mm256_mul_epu32(_mm256_srli_epi64(a, 32), b), _mm256_mul_epu32(a, _mm256_srli_epi64(b, 32)));
+  return _mm256_add_epi64(lo, _mm256_slli_epi64(cross, 32));
+}
+// detail::splitmix64 on four 64-bit lanes.
+__attribute__((target("avx2"))) inline __m256i splitmix64_4(__m256i x) {
+  x = _mm256_add_epi64(x, _mm256_set1_epi64x(static_cast<long long>(0x9E3779B97F4A7C15ull)));
+  x = mul64(_mm256_xor_si256(x, _mm256_srli_epi64(x, 30)), _mm256_set1_epi64x(static_cast<long long>(0xBF58476D1CE4E5B9ull)));
+  x = mul64(_mm256_xor_si256(x, _mm256_srli_epi64(x, 27)), _mm256_set1_epi64x(static_cast<long long>(0x94D049BB133111EBull)));
+  return _mm256_xor_si256(x, _mm256_srli_epi64(x, 31));
+}
+// (sum of the bit fields of r at shifts a, b, c (and d >= 0), each masked, - offset) * scale
+// for the 8 values of r0 (lanes 0-3) and r1 (lanes 4-7): fast_normal / fast_normal21.
+__attribute__((target("avx2"))) inline __m256 normal_from_fields(__m256i r0, __m256i r1, int a, int b, int c, int d, int mask,
+                                                                float offset, float scale) {
+  const __m256i m = _mm256_set1_epi64x(mask);
+  auto sum = [&](__m256i r) __attribute__((target("avx2"))) {
+    __m256i t = _mm256_add_epi64(_mm256_and_si256(_mm256_srli_epi64(r, a), m), _mm256_and_si256(_mm256_srli_epi64(r, b), m));
+    t = _mm256_add_epi64(t, _mm256_and_si256(_mm256_srli_epi64(r, c), m));
+    if (d >= 0) t = _mm256_add_epi64(t, _mm256_and_si256(_mm256_srli_epi64(r, d), m));
+    return t;
+  };
+  // The low 32 bits of the 64-bit sums, in pixel order.
+  const __m256 packed = _mm256_shuffle_ps(_mm256_castsi256_ps(sum(r0)), _mm256_castsi256_ps(sum(r1)), _MM_SHUFFLE(2, 0, 2, 0));
+  const __m256i ordered = _mm256_permute4x64_epi64(_mm256_castps_si256(packed), _MM_SHUFFLE(3, 1, 2, 0));
+  return _mm256_mul_ps(_mm256_sub_ps(_mm256_cvtepi32_ps(ordered), _mm256_set1_ps(offset)), _mm256_set1_ps(scale));
+}
+// Fields off..off+3 of the eight texels starting at float offsets i[0..7]: f0..f3, one lane per
+// texel (16-byte loads and a transpose).
+__attribute__((target("avx2"))) inline void load_fields(const float* base, const int* i, int off, __m256& f0, __m256& f1,
+                                                        __m256& f2, __m256& f3) {
+  __m128 a0 = _mm_loadu_ps(base + i[0] + off), a1 = _mm_loadu_ps(base + i[1] + off), a2 = _mm_loadu_ps(base + i[2] + off),
+         a3 = _mm_loadu_ps(base + i[3] + off);
+  __m128 b0 = _mm_loadu_ps(base + i[4] + off), b1 = _mm_loadu_ps(base + i[5] + off), b2 = _mm_loadu_ps(base + i[6] + off),
+         b3 = _mm_loadu_ps(base + i[7] + off);
+  _MM_TRANSPOSE4_PS(a0, a1, a2, a3);
+  _MM_TRANSPOSE4_PS(b0, b1, b2, b3);
+  f0 = _mm256_set_m128(b0, a0);
+  f1 = _mm256_set_m128(b1, a1);
+  f2 = _mm256_set_m128(b2, a2);
+  f3 = _mm256_set_m128(b3, a3);
+}
 __attribute__((target("avx2"))) inline __m256i gather_u32(const std::uint8_t* base, __m256i idx) {
   alignas(32) int i[8];
   _mm256_store_si256(reinterpret_cast<__m256i*>(i), idx);
@@ -647,12 +691,27 @@ __attribute__((target("avx2"))) int StereoRenderer::Impl::row_avx2(EyeFrame& f, 
     const __m256 bx = _mm256_sub_ps(one, ax), by = _mm256_sub_ps(one, ay);
     const __m256 w00 = _mm256_mul_ps(bx, by), w10 = _mm256_mul_ps(ax, by), w01 = _mm256_mul_ps(bx, ay),
                  w11 = _mm256_mul_ps(ax, ay);
+    // The four corners' texels: fields 0-3 (h, hx, hy, w) and, when deforming, 2-5 (hy, w,
+    // wx, wy) of each lane's texel by one 16-byte load each, transposed to one vector per field.
+    alignas(32) int c00[8], c10[8], c01[8], c11[8];
+    _mm256_store_si256(reinterpret_cast<__m256i*>(c00), i00);
+    _mm256_store_si256(reinterpret_cast<__m256i*>(c10), i10);
+    _mm256_store_si256(reinterpret_cast<__m256i*>(c01), i01);
+    _mm256_store_si256(reinterpret_cast<__m256i*>(c11), i11);
+    __m256 t[4][6];  // corner, field
+    const int* const corners[4] = {c00, c10, c01, c11};
+    for (int c = 0; c < 4; ++c) {
+      load_fields(geo_f, corners[c], 0, t[c][0], t[c][1], t[c][2], t[c][3]);
+      if (defo_on) {
+        __m256 dummy0, dummy1;
+        load_fields(geo_f, corners[c], 2, dummy0, dummy1, t[c][4], t[c][5]);
+      }
+    }
     auto field = [&](int k) __attribute__((target("avx2"))) {
-      const __m256i kk = _mm256_set1_epi32(k);
-      __m256 r = _mm256_mul_ps(w00, gather_ps(geo_f, _mm256_add_epi32(i00, kk)));
-      r = _mm256_add_ps(r, _mm256_mul_ps(w10, gather_ps(geo_f, _mm256_add_epi32(i10, kk))));
-      r = _mm256_add_ps(r, _mm256_mul_ps(w01, gather_ps(geo_f, _mm256_add_epi32(i01, kk))));
-      return _mm256_add_ps(r, _mm256_mul_ps(w11, gather_ps(geo_f, _mm256_add_epi32(i11, kk))));
+      __m256 r = _mm256_mul_ps(w00, t[0][k]);
+      r = _mm256_add_ps(r, _mm256_mul_ps(w10, t[1][k]));
+      r = _mm256_add_ps(r, _mm256_mul_ps(w01, t[2][k]));
+      return _mm256_add_ps(r, _mm256_mul_ps(w11, t[3][k]));
     };
     H = field(0);
     Hx = field(1);
@@ -664,7 +723,7 @@ __attribute__((target("avx2"))) int StereoRenderer::Impl::row_avx2(EyeFrame& f, 
     }
   };
 
-  alignas(32) float s_arr[8], noise[3][8];
+  alignas(32) float s_arr[8], noise[3][8] = {};
   alignas(32) int out_i[3][8];
   for (int b = 0; b < n_blocks; ++b) {
     const int u0 = 8 * b;
@@ -789,15 +848,16 @@ __attribute__((target("avx2"))) int StereoRenderer::Impl::row_avx2(EyeFrame& f, 
     __m256 bgr[3];
     for (int c = 0; c < 3; ++c) bgr[c] = _mm256_and_ps(_mm256_add_ps(_mm256_mul_ps(refl[c], diff), spec), fin);
     if (sigma > 0) {
-      for (int j = 0; j < 8; ++j) {
-        const std::uint64_t r = splitmix64(f.noise_key + i0 + static_cast<std::size_t>(j));
-        if (grey) {
-          noise[0][j] = fast_normal(r);
-        } else {
-          noise[0][j] = fast_normal21(static_cast<std::uint32_t>(r));
-          noise[1][j] = fast_normal21(static_cast<std::uint32_t>(r >> 21));
-          noise[2][j] = fast_normal21(static_cast<std::uint32_t>(r >> 42));
-        }
+      // splitmix64(noise_key + i) for the 8 pixels, 4 per vector, and the noise's bit fields.
+      const std::uint64_t key = f.noise_key + i0;
+      const __m256i r0 = splitmix64_4(_mm256_add_epi64(_mm256_set1_epi64x(static_cast<long long>(key)), _mm256_setr_epi64x(0, 1, 2, 3)));
+      const __m256i r1 = splitmix64_4(_mm256_add_epi64(_mm256_set1_epi64x(static_cast<long long>(key)), _mm256_setr_epi64x(4, 5, 6, 7)));
+      if (grey) {
+        _mm256_store_ps(noise[0], normal_from_fields(r0, r1, 0, 16, 32, 48, 0xFFFF, 131070.0f, 1.0f / 37837.2f));
+      } else {
+        _mm256_store_ps(noise[0], normal_from_fields(r0, r1, 0, 7, 14, -1, 127, 190.5f, 1.0f / 63.9980f));
+        _mm256_store_ps(noise[1], normal_from_fields(r0, r1, 21, 28, 35, -1, 127, 190.5f, 1.0f / 63.9980f));
+        _mm256_store_ps(noise[2], normal_from_fields(r0, r1, 42, 49, 56, -1, 127, 190.5f, 1.0f / 63.9980f));
       }
     }
     const __m256 sig = _mm256_set1_ps(sigma);
