@@ -205,8 +205,18 @@ void ProbeOverlay::draw(int eye, cv::Mat& image, const cv::Mat& depth_mm) const 
     rx = u + 1 < e.rays.cols ? ray[u + 1] - r0 : ray[u] - ray[u - 1];
     ry = v + 1 < e.rays.rows ? e.rays.at<cv::Vec2f>(v + 1, u) - r0 : r0 - e.rays.at<cv::Vec2f>(v - 1, u);
   };
-  auto pixel = [&](int v, int u, bool tile_may_hit_plate) {
+  // A tile whose sub-pixel rays all meet the plate in front of the lens, within one class of
+  // plate cells (off every dot or inside one), at ray depths below t_max: each of its pixels
+  // has all ss*ss samples on the plate with the same grey.
+  struct TileFill {
+    bool valid = false;
+    double sum = 0.0;  // the samples' grey summed as the supersampling does
+    double t_max = 0.0;
+  };
+  const double tissue_far = 1e9;
+  auto pixel = [&](int v, int u, bool tile_may_hit_plate, const TileFill& fill) {
     const float* depth = depth_mm.empty() ? nullptr : depth_mm.ptr<float>(v);
+    const double tissue = depth && std::isfinite(depth[u]) ? depth[u] : tissue_far;
     // Plate: z_M = 0 plane, supersampled.
     double plate_sum = 0.0;
     int plate_hits = 0;
@@ -214,6 +224,12 @@ void ProbeOverlay::draw(int eye, cv::Mat& image, const cv::Mat& depth_mm) const 
     cv::Vec2f r0, rx, ry;
     pixel_rays(v, u, r0, rx, ry);
     bool supersample = tile_may_hit_plate;
+    if (fill.valid && fill.t_max < tissue) {
+      plate_hits = ss * ss;
+      plate_sum = fill.sum;
+      plate_depth = fill.t_max;  // an upper bound of the samples' depths: the same comparison
+      supersample = false;
+    }
     if (supersample && !reference_) {
       Eigen::Vector2d corner[4];
       for (int k = 0; k < 4; ++k) {
@@ -237,18 +253,19 @@ void ProbeOverlay::draw(int eye, cv::Mat& image, const cv::Mat& depth_mm) const 
         ++plate_hits;
         plate_depth = std::min(plate_depth, t);  // ray z = 1: t is the depth
       }
-    // Body box.
-    double t_body;
-    int axis;
-    const Eigen::Vector3d dd = d_from_eye.linear() * Eigen::Vector3d(r0[0], r0[1], 1.0);
-    const bool body = hit_box(d_from_eye.translation(), dd, body_in_transducer_, t_body, axis);
-    const double tissue = depth && std::isfinite(depth[u]) ? depth[u] : 1e9;
     double out = -1.0, frac = 1.0;
     if (plate_hits > 0 && plate_depth < tissue) {
       frac = static_cast<double>(plate_hits) / (ss * ss);
       out = plate_sum / plate_hits;
     }
-    if (body && t_body < tissue && (out < 0 || frac < 1.0)) {
+    // Body box (only where the plate does not cover the whole pixel).
+    double t_body = 0;
+    int axis = 0;
+    const auto body_hit = [&] {
+      const Eigen::Vector3d dd = d_from_eye.linear() * Eigen::Vector3d(r0[0], r0[1], 1.0);
+      return hit_box(d_from_eye.translation(), dd, body_in_transducer_, t_body, axis);
+    };
+    if ((out < 0 || frac < 1.0) && body_hit() && t_body < tissue) {
       Eigen::Vector3d n = Eigen::Vector3d::Zero();
       n[axis] = 1.0;
       const double lambert = std::abs(n.dot(light_dir_in_d.normalized()));
@@ -268,6 +285,37 @@ void ProbeOverlay::draw(int eye, cv::Mat& image, const cv::Mat& depth_mm) const 
   // Rows in bands, each in tiles of kTile x kTile pixels: a tile whose sub-pixel rays all lie in
   // a rectangle of rays that cannot meet the plate skips the per-pixel plate test. Each pixel
   // depends only on its own rays and depth, so neither bands nor tiles change a byte.
+  auto tile_fill = [&](const Eigen::Vector2d (&corner)[4]) {
+    TileFill fill;
+    if (look_.plate_grey < 0 || look_.dot_grey < 0) return fill;
+    Eigen::AlignedBox2d hull;
+    double t_max = 0;
+    for (const Eigen::Vector2d& c : corner) {
+      const Eigen::Vector3d dm = m_rot * Eigen::Vector3d(c.x(), c.y(), 1.0);
+      const double t = -o.z() / dm.z();
+      if (!(std::abs(dm.z()) > 1e-9) || !(t > 0)) return fill;
+      hull.extend(Eigen::Vector2d(o.x() + t * dm.x(), o.y() + t * dm.y()));
+      t_max = std::max(t_max, t);  // t is monotonic in dm.z, which is affine in the ray
+    }
+    const double slack = 1e-6;  // mm, far above the rounding of the sampled points
+    hull.min() -= Eigen::Vector2d::Constant(slack);
+    hull.max() += Eigen::Vector2d::Constant(slack);
+    if (!plate_in_marker_.contains(hull)) return fill;
+    const int cx0 = std::clamp(static_cast<int>(std::floor((hull.min().x() - dot_grid_origin_.x()) * inv_cell)) - 1, 0, dot_grid_nx_ - 1);
+    const int cx1 = std::clamp(static_cast<int>(std::floor((hull.max().x() - dot_grid_origin_.x()) * inv_cell)) + 1, 0, dot_grid_nx_ - 1);
+    const int cy0 = std::clamp(static_cast<int>(std::floor((hull.min().y() - dot_grid_origin_.y()) * inv_cell)) - 1, 0, dot_grid_ny_ - 1);
+    const int cy1 = std::clamp(static_cast<int>(std::floor((hull.max().y() - dot_grid_origin_.y()) * inv_cell)) + 1, 0, dot_grid_ny_ - 1);
+    const std::int16_t code = dot_cells_[static_cast<std::size_t>(cy0) * dot_grid_nx_ + cx0];
+    if (code != kCellOff && code != kCellInside) return fill;
+    for (int cy = cy0; cy <= cy1; ++cy)
+      for (int cx = cx0; cx <= cx1; ++cx)
+        if (dot_cells_[static_cast<std::size_t>(cy) * dot_grid_nx_ + cx] != code) return fill;
+    const double grey = code == kCellInside ? look_.dot_grey : look_.plate_grey;
+    for (int k = 0; k < ss * ss; ++k) fill.sum += grey;  // as the supersampling adds them
+    fill.t_max = t_max * (1.0 + 1e-12) + 1e-9;  // above the samples' depths, rounding included
+    fill.valid = true;
+    return fill;
+  };
   constexpr int kTile = 8;
   auto band = [&](int b0, int b1) {
     for (int vt = box.y + b0; vt < box.y + b1; vt += kTile) {
@@ -275,6 +323,7 @@ void ProbeOverlay::draw(int eye, cv::Mat& image, const cv::Mat& depth_mm) const 
       for (int ut = box.x; ut < box.x + box.width; ut += kTile) {
         const int ut1 = std::min(ut + kTile, box.x + box.width);
         bool tile_may_hit = true;
+        TileFill fill;
         if (!reference_) {
           double x0 = std::numeric_limits<double>::infinity(), x1 = -x0, y0 = x0, y1 = -x0;
           for (int v = vt; v < vt1; ++v)
@@ -292,9 +341,10 @@ void ProbeOverlay::draw(int eye, cv::Mat& image, const cv::Mat& depth_mm) const 
             }
           const Eigen::Vector2d corner[4] = {{x0, y0}, {x1, y0}, {x0, y1}, {x1, y1}};
           tile_may_hit = may_hit_plate(corner);
+          if (tile_may_hit) fill = tile_fill(corner);
         }
         for (int v = vt; v < vt1; ++v)
-          for (int u = ut; u < ut1; ++u) pixel(v, u, tile_may_hit);
+          for (int u = ut; u < ut1; ++u) pixel(v, u, tile_may_hit, fill);
       }
     }
   };
