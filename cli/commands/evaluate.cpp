@@ -29,6 +29,8 @@ void setup_evaluate(CLI::App& app, RunFn& run) {
   app.add_flag("--resume", s->o.resume, "Keep results whose experiment definition is unchanged (same hash); run the rest");
   app.add_flag("--retry-failed", s->o.retry_failed, "With --resume: rerun failed experiments too");
   app.add_flag("--force", s->o.force, "Rerun every selected experiment, even over earlier shard results");
+  app.add_flag("--keep-videos", s->o.keep_videos,
+               "Keep the simulated stereo videos (~0.4 GB an experiment); by default they are removed once the experiment succeeded");
   app.add_flag("--no-run", s->no_run, "Run nothing: aggregate the results on disk (others are reported missing)");
   app.add_option("--only", s->o.only, "Run only experiments whose id matches (glob, repeatable); the tables cover all");
   app.footer(

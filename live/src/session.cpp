@@ -399,7 +399,8 @@ SessionMetrics run_session(const SessionConfig& cfg, SimWorld& world, StereoSour
   }
   std::vector<double> t_learn;
   std::vector<Eigen::Vector3d> d_learn;
-  cv::Mat ref_left, ref_right;
+  cv::Mat ref_left, ref_right, peak_left;
+  double peak_mm = 0.0;
   {
     ProgressBar bar("1/5 learn");
     StereoFrame f;
@@ -417,6 +418,11 @@ SessionMetrics run_session(const SessionConfig& cfg, SimWorld& world, StereoSour
         if (fm.valid) {
           t_learn.push_back(static_cast<double>(f.index));
           d_learn.push_back(fm.d_mm);
+          // The frame farthest from the reference: the online-update region is checked to move.
+          if (fm.d_mm.norm() > peak_mm) {
+            peak_mm = fm.d_mm.norm();
+            peak_left = f.left.clone();
+          }
         }
       }
       if (learn_video) learn_video->write(f.left, f.right);
@@ -543,9 +549,13 @@ SessionMetrics run_session(const SessionConfig& cfg, SimWorld& world, StereoSour
   planning::ScanPlan plan;
   std::size_t best_run = 0;
   double best_centre = 1e18;
+  // Both ways round about the beam (the marker on either side), from each corner.
+  for (const bool flip : {false, true})
   for (const cv::Point2d corner : {cv::Point2d(roi.x, roi.y), cv::Point2d(roi.x + roi.width - 1, roi.y),
                                    cv::Point2d(roi.x, roi.y + roi.height - 1), cv::Point2d(roi.x + roi.width - 1, roi.y + roi.height - 1)}) {
-    planning::ScanPlan p = planning::plan_zigzag(points, planning::rect_region(roi), corner, transducer_from_marker, po);
+    planning::PlanOptions pf = po;
+    pf.flip_lateral = flip;
+    planning::ScanPlan p = planning::plan_zigzag(points, planning::rect_region(roi), corner, transducer_from_marker, pf);
     if (!p.ok) {
       if (!plan.ok) plan = p;  // keep the message
       continue;
@@ -623,26 +633,55 @@ SessionMetrics run_session(const SessionConfig& cfg, SimWorld& world, StereoSour
       // Candidates on a coarse grid; keep the most textured one that the probe never covers.
       // The probe's image footprint over the path (its body, up to the marker plate, plus the
       // breathing excursion), as a mask.
+      // The probe body's silhouette (convex hull of its projected box) at every waypoint, grown
+      // by the breathing excursion plus 2 mm.
       cv::Mat covered = cv::Mat::zeros(ref_left.size(), CV_8U);
       const double f = calib.M1.at<double>(0, 0);
+      int grow = 0;
       for (const auto& w : plan.waypoints) {
-        std::vector<Eigen::Vector3d> body;
+        std::vector<cv::Point3d> body;
         for (const double x : {-21.0, 21.0})
           for (const double y : {-7.0, 7.0})
-            for (const double z : {0.0, -13.0}) body.push_back(w.cam_from_transducer_goal * Eigen::Vector3d(x, y, z));
-        cv::Rect r = project_box(calib, body);
-        const int grow = static_cast<int>(f * (mf.fit.model.b_mm + 2.0) / w.p_in_cam.z());
-        r.x -= grow;
-        r.y -= grow;
-        r.width += 2 * grow;
-        r.height += 2 * grow;
-        r &= cv::Rect(0, 0, ref_left.cols, ref_left.rows);
-        covered(r).setTo(255);
+            for (const double z : {0.0, -13.0}) {
+              const Eigen::Vector3d p = w.cam_from_transducer_goal * Eigen::Vector3d(x, y, z);
+              body.emplace_back(p.x(), p.y(), p.z());
+            }
+        std::vector<cv::Point2d> px;
+        cv::projectPoints(body, cv::Vec3d(0, 0, 0), cv::Vec3d(0, 0, 0), calib.M1, calib.D1, px);
+        std::vector<cv::Point> pts_i, hull;
+        for (const auto& q : px) pts_i.emplace_back(cvRound(q.x), cvRound(q.y));
+        cv::convexHull(pts_i, hull);
+        cv::fillConvexPoly(covered, hull, cv::Scalar(255));
+        grow = std::max(grow, static_cast<int>(f * (mf.fit.model.b_mm + 2.0) / w.p_in_cam.z()));
       }
+      cv::dilate(covered, covered, cv::getStructuringElement(cv::MORPH_ELLIPSE, cv::Size(2 * grow + 1, 2 * grow + 1)));
+      // The region must move with the tissue: its features, tracked from the reference to the
+      // learning frame farthest from it, move at least a third of the expected image motion.
+      cv::Mat peak_grey;
+      if (!peak_left.empty()) cv::cvtColor(peak_left, peak_grey, cv::COLOR_BGR2GRAY);
+      auto moves_with_tissue = [&](const cv::Rect& c) {
+        if (peak_grey.empty()) return false;
+        std::vector<cv::Point2f> a, b;
+        cv::Mat mask = cv::Mat::zeros(ref_grey.size(), CV_8U);
+        mask(c).setTo(255);
+        cv::goodFeaturesToTrack(ref_grey, a, 30, 0.01, 6, mask);
+        if (a.size() < 8) return false;
+        std::vector<uchar> st;
+        std::vector<float> err;
+        cv::calcOpticalFlowPyrLK(ref_grey, peak_grey, a, b, st, err, cv::Size(21, 21), 3);
+        std::vector<double> d;
+        for (std::size_t i = 0; i < a.size(); ++i)
+          if (st[i]) d.push_back(cv::norm(b[i] - a[i]));
+        if (d.size() < 8) return false;
+        std::nth_element(d.begin(), d.begin() + static_cast<std::ptrdiff_t>(d.size() / 2), d.end());
+        const cv::Vec3d p = scene_pts.at<cv::Vec3d>(c.y + c.height / 2, c.x + c.width / 2);
+        const double z = std::isfinite(p[2]) ? p[2] : plan.waypoints.front().p_in_cam.z();
+        return d[d.size() / 2] > f * peak_mm / z / 3.0;
+      };
       double best = -1;
-      const cv::Size cs(80, 80);
-      for (int y = 10; y + cs.height < ref_left.rows - 10; y += 30)
-        for (int x = 10; x + cs.width < ref_left.cols - 10; x += 30) {
+      const cv::Size cs(64, 64);
+      for (int y = 8; y + cs.height < ref_left.rows - 8; y += 16)
+        for (int x = 8; x + cs.width < ref_left.cols - 8; x += 16) {
           const cv::Rect c(cv::Point(x, y), cs);
           if (cv::countNonZero(covered(c)) > 0) continue;
           int valid = 0, samples = 0;
@@ -650,7 +689,7 @@ SessionMetrics run_session(const SessionConfig& cfg, SimWorld& world, StereoSour
             for (int u = c.x; u < c.x + c.width; u += 8, ++samples) valid += std::isfinite(scene_pts.at<cv::Vec3d>(v, u)[2]);
           if (valid < 0.7 * samples) continue;
           const double score = motion::texture_score(ref_left(c));
-          if (score > best) {
+          if (score > best && moves_with_tissue(c)) {
             best = score;
             ur = c;
           }

@@ -187,3 +187,23 @@ TEST(ZigZag, ElevationTiltLimitKeepsImagePlanesParallelOnACurvedSurface) {
   opt.max_elevation_tilt_deg = 91;
   EXPECT_THROW(opt.validate(), InvalidArgument);
 }
+
+TEST(ZigZag, FlipLateralTurnsTheProbeAboutItsBeam) {
+  const cv::Mat pts = sphere_points();
+  PlanOptions opt;
+  opt.transducer_width_mm = 24;
+  const auto region = rect_region(cv::Rect(300, 250, 100, 80));
+  const Eigen::Isometry3d transducer_from_marker = geometry::make_translation({8, 0, -30});  // marker off-centre along x_D
+  const ScanPlan a = plan_zigzag(pts, region, {400, 330}, transducer_from_marker, opt);
+  opt.flip_lateral = true;
+  const ScanPlan b = plan_zigzag(pts, region, {400, 330}, transducer_from_marker, opt);
+  ASSERT_TRUE(a.ok && b.ok);
+  ASSERT_EQ(a.waypoints.size(), b.waypoints.size());
+  for (std::size_t i = 0; i < a.waypoints.size(); ++i) {
+    const Eigen::Matrix3d ra = a.waypoints[i].cam_from_transducer_goal.linear(), rb = b.waypoints[i].cam_from_transducer_goal.linear();
+    EXPECT_NEAR(ra.col(2).dot(rb.col(2)), 1.0, 1e-9);   // same beam
+    EXPECT_NEAR(ra.col(0).dot(rb.col(0)), -1.0, 1e-9);  // array axis reversed
+    // The marker sits on the other side of the transducer: 16 mm apart.
+    EXPECT_NEAR((a.waypoints[i].cam_from_marker_goal.translation() - b.waypoints[i].cam_from_marker_goal.translation()).norm(), 16.0, 1e-6);
+  }
+}

@@ -469,7 +469,7 @@ void write_atomic(const fs::path& p, const std::string& text) {
 
 }  // namespace
 
-json run_experiment(const Experiment& e, const std::string& out_dir, const std::string& mcscan_exe) {
+json run_experiment(const Experiment& e, const std::string& out_dir, const std::string& mcscan_exe, bool keep_videos) {
   const fs::path w = fs::path(out_dir) / "experiments" / e.id;
   std::error_code ec;
   fs::remove_all(w, ec);  // stale outputs of an earlier definition must not leak into this result
@@ -520,6 +520,19 @@ json run_experiment(const Experiment& e, const std::string& out_dir, const std::
       r["status"] = "failed";
       r["message"] = std::string("reading the results: ") + ex.what();
     }
+  }
+  if (r["status"] == "ok" && e.simulate && !keep_videos) {
+    // The simulated stereo videos are the bulk of an experiment (~0.4 GB) and regenerable.
+    std::error_code ec;
+    std::uintmax_t freed = 0;
+    for (const fs::path dir : {w / "recording", w / "session" / "learn"})
+      for (const char* name : {"left.avi", "right.avi"}) {
+        const fs::path f = dir / name;
+        if (!fs::exists(f, ec)) continue;
+        freed += fs::file_size(f, ec);
+        fs::remove(f, ec);
+      }
+    if (freed) r["videos_removed_bytes"] = freed;
   }
   r["seconds"] = now_s() - t0;
   r["finished_utc"] = utc_now();
@@ -623,7 +636,7 @@ EvaluateSummary evaluate(const Manifest& manifest, const EvaluateOptions& o, con
       ExperimentOutcome oc;
       oc.id = manifest.experiments[i].id;
       try {
-        const json r = run_experiment(manifest.experiments[i], o.out_dir, o.mcscan_exe);
+        const json r = run_experiment(manifest.experiments[i], o.out_dir, o.mcscan_exe, o.keep_videos);
         oc.status = r["status"] == "ok" ? Status::Ok : Status::Failed;
         oc.message = r.value("message", "");
         oc.seconds = r.value("seconds", 0.0);

@@ -264,6 +264,7 @@ ScanPlan plan_zigzag(const PointImage& points_in_cam, const std::vector<cv::Poin
   const int dy = std::max(2, box.height / 4);
   if (lift(pts, c.x, std::max(0, c.y - dy), a) && lift(pts, c.x, std::min(pts.rows - 1, c.y + dy), b) && (b - a).norm() > 1e-6)
     across = (b - a).normalized();
+  if (options.flip_lateral) across = -across;
 
   // Unit normals toward the camera (out of the tissue); zero where too few neighbours.
   std::vector<Eigen::Vector3d> nvs(plan.waypoints.size(), Eigen::Vector3d::Zero());

@@ -103,6 +103,10 @@ struct EvaluateOptions {
   bool run = true;            // false (--no-run): only aggregate what is on disk
   std::vector<std::string> only;  // run only these ids (glob * ?), others untouched
   std::string mcscan_exe = "/proc/self/exe";  // the binary the children run
+  /// Keep the simulated stereo videos (recording/*.avi, session/learn/*.avi, ~0.4 GB each) after
+  /// an experiment succeeded; by default they go (regenerable from the definition and seed),
+  /// everything else (fits, traces, sequences, meshes, logs) stays.
+  bool keep_videos = false;
   void validate() const;
 };
 
@@ -143,7 +147,7 @@ EvaluateSummary evaluate(const Manifest& manifest, const EvaluateOptions& option
 /// Runs one experiment now (no resume logic) and returns its result JSON (also written to
 /// OUT/experiments/<id>/result.json).
 nlohmann::json run_experiment(const Experiment& e, const std::string& out_dir,
-                              const std::string& mcscan_exe);
+                              const std::string& mcscan_exe, bool keep_videos = true);
 
 /// "i/n" -> (i, n); throws InvalidArgument("--shard") unless 0 <= i < n.
 std::pair<int, int> parse_shard(const std::string& text);

@@ -22,6 +22,9 @@ struct PlanOptions {
   /// depth and a sweep never leaves a deep tumour; a small limit keeps the planes nearly parallel.
   /// The lateral tilt always follows the surface, so the array keeps its contact line.
   double max_elevation_tilt_deg = 90.0;
+  /// Hold the probe turned by 180 deg about its beam: x_D (the array axis) against the default
+  /// direction, which puts a marker mounted off-centre on the other side of the image.
+  bool flip_lateral = false;
   enum class LineAxis { ImageX, ImageY };
   LineAxis lines_along = LineAxis::ImageX;  // scan lines along image x (stepping in y) or along y
   /// Throws InvalidArgument naming the field.

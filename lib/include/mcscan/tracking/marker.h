@@ -55,7 +55,7 @@ struct TrackerOptions {
   double max_dot_area_px = 20000.0;  // larger bounds let the probe body in and break the asymmetric grid finder
   double min_circularity = 0.55;    // 4 pi A / P^2 (perspective makes dots ellipses)
   double min_convexity = 0.85;
-  double min_inertia_ratio = 0.2;   // minor/major axis ratio, allows oblique views
+  double min_inertia_ratio = 0.05;  // (minor/major)^2 of the blob moments: 0.05 keeps dots seen 75 deg off-axis
   double threshold_min = 40.0;      // SimpleBlobDetector threshold sweep (grey levels)
   double threshold_max = 220.0;
   double threshold_step = 30.0;     // fewer levels = faster; centres are averaged over levels
