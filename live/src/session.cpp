@@ -514,9 +514,12 @@ SessionMetrics run_session(const SessionConfig& cfg, SimWorld& world, StereoSour
   const Eigen::Isometry3d transducer_from_marker = world.probe().marker_from_transducer.inverse();
   // The marker must stay in view along the whole path (the servo loop runs on it): a waypoint
   // counts when every dot, at both ends of the breathing excursion, projects at least a dot
-  // radius plus 6 px inside the left image.
+  // radius plus 6 px inside the left image, and the plate faces the camera within 50 deg.
   const std::vector<cv::Point3f> dots = world.marker().object_points();
   auto marker_in_view = [&](const planning::Waypoint& w) {
+    // Seen at most 50 deg off its normal (a grid foreshortened further is often not detected).
+    const Eigen::Vector3d to_cam = -w.cam_from_marker_goal.translation().normalized();
+    if (std::abs(w.cam_from_marker_goal.linear().col(2).dot(to_cam)) < std::cos(50.0 * M_PI / 180.0)) return false;
     std::vector<cv::Point3d> p;
     for (const double s : {0.0, 1.0, -1.0}) {
       const Eigen::Vector3d shift = s * mf.fit.model.b_mm * mf.pca.direction_cam;
