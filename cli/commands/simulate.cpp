@@ -49,8 +49,8 @@ void setup_simulate_recording(CLI::App& app, RunFn& run) {
   app.add_option("--amplitude-jitter", st->amplitude_jitter,
                  "Cycle-to-cycle jitter of the amplitude (relative std; default: same as --jitter)");
   app.add_option("--deformation", st->deformation, "Peak non-rigid swelling at inhale (mm)")->capture_default_str();
-  app.add_option("--threads", st->threads, "Render threads: 1, or 2 (the eyes in parallel; same images)")
-      ->check(CLI::Range(1, 2))
+  app.add_option("--threads", st->threads, "Render threads (row bands of both eyes, 1-64; the same images for any count)")
+      ->check(CLI::Range(1, 64))
       ->capture_default_str();
   app.add_flag("--overwrite", st->overwrite, "Replace the recording files in a non-empty --out folder");
 

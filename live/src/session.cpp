@@ -11,6 +11,7 @@
 #include <cmath>
 #include <filesystem>
 #include <fstream>
+#include <future>
 #include <nlohmann/json.hpp>
 #include <opencv2/calib3d.hpp>
 #include <opencv2/imgcodecs.hpp>
@@ -404,8 +405,12 @@ SessionMetrics run_session(const SessionConfig& cfg, SimWorld& world, StereoSour
   {
     ProgressBar bar("1/5 learn");
     StereoFrame f;
+    std::future<void> pending;
     for (std::size_t k = 0; k < learn_frames; ++k) {
-      if (g_stop_requested) return finish("interrupted (SIGINT) while learning");
+      if (g_stop_requested) {
+        if (pending.valid()) pending.wait();
+        return finish("interrupted (SIGINT) while learning");
+      }
       camera.grab(f, true);
       if (k == 0) {
         ref_left = f.left.clone();
@@ -414,20 +419,26 @@ SessionMetrics run_session(const SessionConfig& cfg, SimWorld& world, StereoSour
         t_learn.push_back(0.0);
         d_learn.push_back(Eigen::Vector3d::Zero());
       } else {
-        const motion::FrameMotion fm = estimator.estimate(f.left, f.right);
-        if (fm.valid) {
-          t_learn.push_back(static_cast<double>(f.index));
-          d_learn.push_back(fm.d_mm);
-          // The frame farthest from the reference: the online-update region is checked to move.
-          if (fm.d_mm.norm() > peak_mm) {
-            peak_mm = fm.d_mm.norm();
-            peak_left = f.left.clone();
+        // Pipelined: frame k is estimated on a worker while the camera delivers frame k+1 (as a
+        // real camera does, free-running); one estimate at a time, in frame order.
+        if (pending.valid()) pending.get();  // rethrows the worker's exception
+        pending = std::async(std::launch::async, [&, left = f.left.clone(), right = f.right.clone(), index = f.index]() {
+          const motion::FrameMotion fm = estimator.estimate(left, right);
+          if (fm.valid) {
+            t_learn.push_back(static_cast<double>(index));
+            d_learn.push_back(fm.d_mm);
+            // The frame farthest from the reference: the online-update region is checked to move.
+            if (fm.d_mm.norm() > peak_mm) {
+              peak_mm = fm.d_mm.norm();
+              peak_left = left;
+            }
           }
-        }
+        });
       }
       if (learn_video) learn_video->write(f.left, f.right);
       bar.update(k + 1, learn_frames);
     }
+    if (pending.valid()) pending.get();
     if (learn_video) learn_video->finish();
   }
   const motion::MotionFit mf = motion::fit_motion(t_learn, d_learn, fps);
@@ -514,12 +525,15 @@ SessionMetrics run_session(const SessionConfig& cfg, SimWorld& world, StereoSour
   const Eigen::Isometry3d transducer_from_marker = world.probe().marker_from_transducer.inverse();
   // The marker must stay in view along the whole path (the servo loop runs on it): a waypoint
   // counts when every dot, at both ends of the breathing excursion, projects at least a dot
-  // radius plus 6 px inside the left image, and the plate faces the camera within 50 deg.
+  // radius plus 6 px inside the left image, and the plate faces the camera within 70 deg.
   const std::vector<cv::Point3f> dots = world.marker().object_points();
-  auto marker_in_view = [&](const planning::Waypoint& w) {
-    // Seen at most 50 deg off its normal (a grid foreshortened further is often not detected).
+  auto view_angle_deg = [](const planning::Waypoint& w) {
     const Eigen::Vector3d to_cam = -w.cam_from_marker_goal.translation().normalized();
-    if (std::abs(w.cam_from_marker_goal.linear().col(2).dot(to_cam)) < std::cos(50.0 * M_PI / 180.0)) return false;
+    return std::acos(std::min(1.0, std::abs(w.cam_from_marker_goal.linear().col(2).dot(to_cam)))) * 180.0 / M_PI;
+  };
+  auto marker_in_view = [&](const planning::Waypoint& w) {
+    // Seen at most 70 deg off its normal (a grid foreshortened further is often not detected).
+    if (view_angle_deg(w) > 70.0) return false;
     std::vector<cv::Point3d> p;
     for (const double s : {0.0, 1.0, -1.0}) {
       const Eigen::Vector3d shift = s * mf.fit.model.b_mm * mf.pca.direction_cam;
@@ -585,7 +599,13 @@ SessionMetrics run_session(const SessionConfig& cfg, SimWorld& world, StereoSour
   write_text(out / "plan.json", planning::to_json(plan));
   cv::imwrite((out / "plan.png").string(), planning::draw_plan(ref_left, plan));
   const PathFollower path(plan.waypoints);
-  spdlog::info("plan: {} ({} waypoints kept, {:.1f} mm)", plan.message, plan.waypoints.size(), path.length());
+  double view_min = 180, view_max = 0;
+  for (const auto& w : plan.waypoints) {
+    view_min = std::min(view_min, view_angle_deg(w));
+    view_max = std::max(view_max, view_angle_deg(w));
+  }
+  spdlog::info("plan: {} ({} waypoints kept, {:.1f} mm; the marker seen {:.0f}-{:.0f} deg off its normal)", plan.message,
+               plan.waypoints.size(), path.length(), view_min, view_max);
 
   // ---- the controller ----
   control::ServoOptions so;

@@ -525,7 +525,7 @@ json run_experiment(const Experiment& e, const std::string& out_dir, const std::
     // The simulated stereo videos are the bulk of an experiment (~0.4 GB) and regenerable.
     std::error_code ec;
     std::uintmax_t freed = 0;
-    for (const fs::path dir : {w / "recording", w / "session" / "learn"})
+    for (const fs::path& dir : {w / "recording", w / "session" / "learn"})
       for (const char* name : {"left.avi", "right.avi"}) {
         const fs::path f = dir / name;
         if (!fs::exists(f, ec)) continue;
