@@ -104,6 +104,28 @@ TEST(Wrap, EllipsoidIsWatertightAndCloseInSize) {
   EXPECT_LT(p.centroid.norm(), 0.1);
 }
 
+TEST(Wrap, DenseJitteredSweepIsOneSolidNotAHollowShell) {
+  // Slices 0.16 mm apart with 0.25 mm of contour jitter (an automatic segmentation of a slow
+  // sweep): the alpha ball slips between neighbouring contours and carves the inside, leaving an
+  // inner shell besides the outer one; the wrap keeps the outer shell only.
+  auto slices = test::ellipsoid_slices(6, 5, 7, -6.8, 6.8, 86, 160);
+  std::mt19937 rng(11);
+  std::normal_distribution<double> n(0.0, 0.25);
+  for (auto& c : slices) {
+    const Eigen::Vector3d shift(n(rng), n(rng), 0.0);
+    for (auto& p : c) p += shift;
+  }
+  const double exact = test::ellipsoid_volume_between(6, 5, 7, -6.8, 6.8);
+  WrapOptions opt;
+  opt.alpha_mm = 0.87;
+  const MeshProperties p = analyse(wrap(slices, opt).mesh);
+  EXPECT_TRUE(p.closed);
+  // The outer shell wraps the jitter's envelope (~0.3 mm beyond the true surface): a little
+  // larger than the ellipsoid; a hollow shell would be a fraction of it.
+  EXPECT_GT(p.volume_mm3, 0.95 * exact);
+  EXPECT_LT(p.volume_mm3, 1.25 * exact);
+}
+
 TEST(Loft, BadContoursAreRejected) {
   auto slices = test::ellipsoid_slices(7, 5, 9, -8, 8, 5, 40);
   EXPECT_THROW(loft({slices[0]}), InvalidArgument);  // one slice

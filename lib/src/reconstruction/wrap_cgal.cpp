@@ -1,6 +1,7 @@
 // CGAL::alpha_wrap_3 (the only user of the Alpha_wrap_3 package; its own translation unit).
 #include <CGAL/Exact_predicates_inexact_constructions_kernel.h>
 #include <CGAL/Surface_mesh.h>
+#include <CGAL/Polygon_mesh_processing/connected_components.h>
 #include <CGAL/alpha_wrap_3.h>
 
 #include "cgal_ops.h"
@@ -18,6 +19,11 @@ Mesh alpha_wrap(const std::vector<Eigen::Vector3d>& points, double alpha_mm, dou
   for (const auto& p : points) pts.emplace_back(p.x(), p.y(), p.z());
   CGAL::Surface_mesh<K::Point_3> wrap;
   CGAL::alpha_wrap_3(pts, alpha_mm, offset_mm, wrap);
+  // A tumour is one solid: where the carving reached the inside of the sampled surface (through
+  // a gap between jittery contours) the wrap has an inner, inward-facing shell as well, which
+  // would hollow the volume out. Keep the outer shell (the largest component).
+  CGAL::Polygon_mesh_processing::keep_largest_connected_components(wrap, 1);
+  wrap.collect_garbage();
   Mesh m;
   std::vector<int> index(wrap.number_of_vertices() + wrap.number_of_removed_vertices(), -1);
   for (auto v : wrap.vertices()) {
