@@ -107,6 +107,8 @@ void WrapOptions::validate() const {
   if (!(alpha_factor > 0.0)) throw InvalidArgument("alpha_factor", "must be > 0");
   if (!(offset_factor > 0.0)) throw InvalidArgument("offset_factor", "must be > 0");
   if (!(point_spacing_mm >= 0.0)) throw InvalidArgument("point_spacing_mm", "must be >= 0 (0 = automatic)");
+  if (!(std::isfinite(min_slice_spacing_mm) && min_slice_spacing_mm >= 0))
+    throw InvalidArgument("min_slice_spacing_mm", "must be >= 0 mm (0 keeps every slice)");
 }
 
 void validate_contour(const Contour3d& c, const std::string& what) {
@@ -169,15 +171,12 @@ SliceSpacing slice_spacing(const std::vector<Contour3d>& slices) {
   return s;
 }
 
-Mesh loft(const std::vector<Contour3d>& all_slices, const LoftOptions& opt) {
-  opt.validate();
-  if (all_slices.size() < 2)
-    throw InvalidArgument("slices", "lofting needs at least 2 contours, got " + std::to_string(all_slices.size()));
-  for (std::size_t k = 0; k < all_slices.size(); ++k) validate_contour(all_slices[k], "slice " + std::to_string(k));
-  // Thin dense sweeps: keep slices at least min_slice_spacing_mm apart (first and last always).
-  // Distance along the sweep (in-plane jitter of the contours does not count); 5 % slack: a
-  // sweep sampled at exactly the spacing keeps all its slices.
-  const double min_gap = 0.95 * opt.min_slice_spacing_mm;
+namespace {
+// Slices at least min_spacing apart along the sweep (in-plane jitter of the contours does not
+// count), first and last kept; 5 % slack: a sweep sampled at exactly the spacing keeps them all.
+std::vector<Contour3d> thin_slices(const std::vector<Contour3d>& all_slices, double min_spacing) {
+  if (all_slices.size() < 3 || min_spacing <= 0) return all_slices;
+  const double min_gap = 0.95 * min_spacing;
   Eigen::Vector3d along = centroid_of(all_slices.back()) - centroid_of(all_slices.front());
   along = along.norm() > 1e-9 ? along.normalized() : newell(all_slices.front()).normalized();
   auto gap = [&](const Contour3d& a, const Contour3d& b) { return std::abs((centroid_of(a) - centroid_of(b)).dot(along)); };
@@ -186,6 +185,17 @@ Mesh loft(const std::vector<Contour3d>& all_slices, const LoftOptions& opt) {
     if (gap(all_slices[k], slices.back()) >= min_gap) slices.push_back(all_slices[k]);
   if (slices.size() > 1 && gap(all_slices.back(), slices.back()) < min_gap) slices.pop_back();
   slices.push_back(all_slices.back());
+  return slices;
+}
+}  // namespace
+
+Mesh loft(const std::vector<Contour3d>& all_slices, const LoftOptions& opt) {
+  opt.validate();
+  if (all_slices.size() < 2)
+    throw InvalidArgument("slices", "lofting needs at least 2 contours, got " + std::to_string(all_slices.size()));
+  for (std::size_t k = 0; k < all_slices.size(); ++k) validate_contour(all_slices[k], "slice " + std::to_string(k));
+  // Thin dense sweeps: keep slices at least min_slice_spacing_mm apart (first and last always).
+  const std::vector<Contour3d> slices = thin_slices(all_slices, opt.min_slice_spacing_mm);
   const int n = opt.points_per_contour;
 
   // Common winding: every contour turns the same way about the sweep direction.
@@ -230,17 +240,19 @@ Mesh loft(const std::vector<Contour3d>& all_slices, const LoftOptions& opt) {
   return m;
 }
 
-WrapResult wrap(const std::vector<Contour3d>& slices, const WrapOptions& opt) {
+WrapResult wrap(const std::vector<Contour3d>& all_slices, const WrapOptions& opt) {
   opt.validate();
-  if (slices.size() < 2)
-    throw InvalidArgument("slices", "wrapping needs at least 2 contours, got " + std::to_string(slices.size()));
-  for (std::size_t k = 0; k < slices.size(); ++k) {
-    if (slices[k].size() < 3)
+  if (all_slices.size() < 2)
+    throw InvalidArgument("slices", "wrapping needs at least 2 contours, got " + std::to_string(all_slices.size()));
+  for (std::size_t k = 0; k < all_slices.size(); ++k) {
+    if (all_slices[k].size() < 3)
       throw InvalidArgument("slice " + std::to_string(k), "a contour needs at least 3 points, got " +
-                                                              std::to_string(slices[k].size()));
-    for (const auto& p : slices[k])
+                                                              std::to_string(all_slices[k].size()));
+    for (const auto& p : all_slices[k])
       if (!p.allFinite()) throw InvalidArgument("slice " + std::to_string(k), "non-finite point");
   }
+  // As for the loft: dense slices give an alpha (from their gap) below the contours' jitter.
+  const std::vector<Contour3d> slices = thin_slices(all_slices, opt.min_slice_spacing_mm);
   const SliceSpacing sp = slice_spacing(slices);
   WrapResult r;
   r.alpha_mm = opt.alpha_mm > 0 ? opt.alpha_mm : opt.alpha_factor * sp.max_mm;
@@ -259,14 +271,19 @@ WrapResult wrap(const std::vector<Contour3d>& slices, const WrapOptions& opt) {
     pts.insert(pts.end(), d.begin(), d.end());
   }
   // Fill both end contours (shrunk copies towards the centroid) so that the wrap closes there.
-  for (const Contour3d* end : {&slices.front(), &slices.back()}) {
-    const Contour3d d = dense(*end);
+  // The sections between the ends are filled too, more coarsely (alpha / 2): where consecutive contours are
+  // far apart along the surface (near the tumour's poles the section shrinks fast) the alpha ball
+  // slips between them, and without interior points it would carve the inside out.
+  for (std::size_t k = 0; k < slices.size(); ++k) {
+    const bool end = k == 0 || k + 1 == slices.size();
+    const double fill_step = end ? step : 0.5 * r.alpha_mm;
+    const Contour3d d = dense(slices[k]);
     const Eigen::Vector3d c = centroid_of(d);
     double radius = 0.0;
     for (const auto& p : d) radius = std::max(radius, (p - c).norm());
-    const int rings = std::max(1, int(std::ceil(radius / step)));
-    for (int k = 1; k < rings; ++k) {
-      const double s = 1.0 - double(k) / double(rings);
+    const int rings = std::max(1, int(std::ceil(radius / fill_step)));
+    for (int j = 1; j < rings; ++j) {
+      const double s = 1.0 - double(j) / double(rings);
       const auto stride = std::max<std::size_t>(1, std::size_t(std::lround(1.0 / s)));
       for (std::size_t i = 0; i < d.size(); i += stride) pts.push_back(c + s * (d[i] - c));
     }

@@ -30,6 +30,10 @@ struct WrapOptions {
   double alpha_factor = 1.5;
   double offset_factor = 1.0 / 30.0;  // CGAL's default ratio
   double point_spacing_mm = 0.0;  // 0: alpha / 4 (boundary points along each contour)
+  /// Slices thinned as for the loft first (mm along the sweep; 0 keeps all): the alpha comes
+  /// from the largest slice gap, and 0.16 mm gaps give an alpha below the contours' jitter, which
+  /// lets the carving into the inside (a hollow shell).
+  double min_slice_spacing_mm = 0.5;
   void validate() const;
 };
 
