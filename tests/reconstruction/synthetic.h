@@ -1,6 +1,7 @@
 #pragma once
 // Synthetic sweeps with exact geometry for the reconstruction tests.
 #include <cmath>
+#include <random>
 #include <vector>
 
 #include "mcscan/reconstruction/loft.h"
@@ -24,6 +25,22 @@ inline std::vector<reconstruction::Contour3d> ellipsoid_slices(double a, double 
     out.push_back(ring);
   }
   return out;
+}
+
+/// Segmentation jitter: each contour shifted in its (z) plane by N(0, shift_sigma_mm) per axis and,
+/// if scale_sigma > 0, scaled about its centroid by 1 + N(0, scale_sigma); seeded.
+inline void jitter_slices(std::vector<reconstruction::Contour3d>& slices, double shift_sigma_mm, double scale_sigma,
+                          unsigned seed) {
+  std::mt19937 rng(seed);
+  std::normal_distribution<double> n(0.0, 1.0);
+  for (auto& c : slices) {
+    const Eigen::Vector3d shift(shift_sigma_mm * n(rng), shift_sigma_mm * n(rng), 0.0);
+    const double scale = scale_sigma > 0 ? 1.0 + scale_sigma * n(rng) : 1.0;
+    Eigen::Vector3d o = Eigen::Vector3d::Zero();
+    for (const auto& p : c) o += p;
+    o /= static_cast<double>(c.size());
+    for (auto& p : c) p = o + scale * (p - o) + shift;
+  }
 }
 
 /// Volume of the ellipsoid between the planes z0 and z1.

@@ -1,5 +1,3 @@
-#include <numeric>
-#include <random>
 #include "mcscan/core/error.h"
 #include "mcscan/reconstruction/loft.h"
 #include "mcscan_test.h"
@@ -26,14 +24,7 @@ TEST(Loft, DenseJitteredSweepIsThinnedToTheSliceSpacing) {
   // jitter: the default thinning (slices >= 0.5 mm apart) lofts a clean closed mesh of the right
   // volume from about a third of the slices.
   auto slices = test::ellipsoid_slices(6, 5, 7, -6.8, 6.8, 86, 160);
-  std::mt19937 rng(7);
-  std::normal_distribution<double> n(0.0, 0.25);
-  for (auto& c : slices) {
-    const Eigen::Vector3d shift(n(rng), n(rng), 0.0);
-    const double scale = 1.0 + 0.03 * n(rng);
-    const Eigen::Vector3d o = std::accumulate(c.begin(), c.end(), Eigen::Vector3d(Eigen::Vector3d::Zero())) / c.size();
-    for (auto& p : c) p = o + scale * (p - o) + shift;
-  }
+  test::jitter_slices(slices, 0.25, 0.0075, 7);
   LoftOptions all;
   all.min_slice_spacing_mm = 0.0;
   const Mesh dense = loft(slices, all), thinned = loft(slices, {});
@@ -106,15 +97,10 @@ TEST(Wrap, EllipsoidIsWatertightAndCloseInSize) {
 
 TEST(Wrap, DenseJitteredSweepIsOneSolidNotAHollowShell) {
   // Slices 0.16 mm apart with 0.25 mm of contour jitter (an automatic segmentation of a slow
-  // sweep): the alpha ball slips between neighbouring contours and carves the inside, leaving an
-  // inner shell besides the outer one; the wrap keeps the outer shell only.
+  // sweep): with a small alpha the ball slips between neighbouring contours and carves the inside
+  // (a hollow shell); the sections' interior points keep the wrap one solid.
   auto slices = test::ellipsoid_slices(6, 5, 7, -6.8, 6.8, 86, 160);
-  std::mt19937 rng(11);
-  std::normal_distribution<double> n(0.0, 0.25);
-  for (auto& c : slices) {
-    const Eigen::Vector3d shift(n(rng), n(rng), 0.0);
-    for (auto& p : c) p += shift;
-  }
+  test::jitter_slices(slices, 0.25, 0.0, 11);
   const double exact = test::ellipsoid_volume_between(6, 5, 7, -6.8, 6.8);
   WrapOptions opt;
   opt.alpha_mm = 0.87;
