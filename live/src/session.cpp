@@ -593,9 +593,7 @@ SessionMetrics run_session(const SessionConfig& cfg, SimWorld& world, StereoSour
     spdlog::warn("plan: the marker would leave the view after {} of {} waypoints; the scan ends there", best_run, plan.waypoints.size());
     plan.waypoints.resize(best_run);
   }
-  plan.path_length_mm = 0;
-  for (std::size_t i = 1; i < plan.waypoints.size(); ++i)
-    plan.path_length_mm += (plan.waypoints[i].p_in_cam - plan.waypoints[i - 1].p_in_cam).norm();
+  plan.path_length_mm = planning::path_length_mm(plan.waypoints);
   write_text(out / "plan.json", planning::to_json(plan));
   cv::imwrite((out / "plan.png").string(), planning::draw_plan(ref_left, plan));
   const PathFollower path(plan.waypoints);

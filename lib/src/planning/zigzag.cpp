@@ -27,6 +27,12 @@ void PlanOptions::validate() const {
     throw InvalidArgument("max_elevation_tilt_deg", "must be in [0, 90] deg");
 }
 
+double path_length_mm(const std::vector<Waypoint>& waypoints) {
+  double len = 0.0;
+  for (std::size_t i = 1; i < waypoints.size(); ++i) len += (waypoints[i].p_in_cam - waypoints[i - 1].p_in_cam).norm();
+  return len;
+}
+
 PlanOptions::LineAxis lines_toward_centre(const cv::Rect& region, const cv::Size& image) {
   const double dx = region.x + region.width / 2.0 - image.width / 2.0;
   const double dy = region.y + region.height / 2.0 - image.height / 2.0;
@@ -319,8 +325,7 @@ ScanPlan plan_zigzag(const PointImage& points_in_cam, const std::vector<cv::Poin
     return plan;
   }
   plan.lines = static_cast<int>(rows.size());
-  for (std::size_t i = 1; i < plan.waypoints.size(); ++i)
-    plan.path_length_mm += (plan.waypoints[i].p_in_cam - plan.waypoints[i - 1].p_in_cam).norm();
+  plan.path_length_mm = path_length_mm(plan.waypoints);
   plan.ok = true;
   plan.message = std::to_string(plan.lines) + " lines, " + std::to_string(plan.waypoints.size()) + " waypoints";
   return plan;

@@ -63,6 +63,10 @@ ScanPlan plan_zigzag(const PointImage& points_in_cam, const std::vector<cv::Poin
                      const cv::Point2d& start, const Eigen::Isometry3d& transducer_from_marker,
                      const PlanOptions& options);
 
+/// Length of the path through the waypoints' surface points (mm): ScanPlan::path_length_mm, and
+/// what to set it to after trimming the waypoints.
+double path_length_mm(const std::vector<Waypoint>& waypoints);
+
 /// The line direction that keeps the probe toward the image centre (its marker, pushed outward
 /// by parallax, stays in view): along y when the region is off-centre mostly in x, else along x.
 PlanOptions::LineAxis lines_toward_centre(const cv::Rect& region, const cv::Size& image);
