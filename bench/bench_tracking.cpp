@@ -12,6 +12,7 @@
 #include <filesystem>
 #include <optional>
 
+#include "mcscan/core/data_path.h"
 #include "mcscan/control/safety.h"
 #include "mcscan/control/visual_servo.h"
 #include "mcscan/sim/psm.h"
@@ -121,11 +122,7 @@ BENCHMARK(BM_TrackMarker_720x576_NotFound)->Unit(benchmark::kMillisecond);
 // One whole control cycle as in `mcscan live` (stereo frame in -> command out): track the marker
 // (ROI), Eq. (2)-(4), the safety filter and the PSM's servo_cp (DLS inverse kinematics).
 static void BM_ControlCycle_720x576(benchmark::State& state) {
-  namespace fs = std::filesystem;
-  const char* env = std::getenv("MCSCAN_SHARED");
-  const fs::path shared = env && *env ? fs::path(env) : fs::path(__FILE__).parent_path().parent_path().parent_path() / "shared";
-  const auto kin = sim::load_psm_kinematics((shared / "data/dvrk/PSM.json").string(),
-                                            (shared / "data/dvrk/LARGE_NEEDLE_DRIVER_400006.json").string());
+  const auto kin = sim::load_psm_kinematics(data_path("dvrk/PSM.json"), data_path("dvrk/LARGE_NEEDLE_DRIVER_400006.json"));
   Eigen::VectorXd q0(6);
   q0 << 0.1, -0.15, 120.0, 0.0, 0.1, 0.0;
   sim::SimulatedPsm arm(kin, sim::SimulatedPsmOptions{}, q0);

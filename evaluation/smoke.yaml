@@ -9,11 +9,11 @@ defaults:
 experiments:
   - id: breathing-lac
     kind: fit-motion
-    trace: ${MCSCAN_SHARED:-../../shared}/data/breathing/201205101522-LAC-1-N-138-6.csv
+    trace: ../datasets/breathing/201205101522-LAC-1-N-138-6.csv
     groups: {scene: volunteer}
   - id: breathing-uac
     kind: fit-motion
-    trace: ${MCSCAN_SHARED:-../../shared}/data/breathing/201205181211-UAC-1-N-320-6.csv
+    trace: ../datasets/breathing/201205181211-UAC-1-N-320-6.csv
     groups: {scene: volunteer}
 matrix:
   - name: ncc

@@ -16,6 +16,7 @@ function(mcscan_module name)
 endfunction()
 
 mcscan_module(core PUBLIC spdlog::spdlog Threads::Threads)
+target_compile_definitions(mcscan_core PRIVATE MCSCAN_DATASETS_DIR="${CMAKE_SOURCE_DIR}/datasets")
 mcscan_module(geometry PUBLIC mcscan::core Eigen3::Eigen)
 mcscan_module(io PUBLIC mcscan::geometry ${OpenCV_LIBS} yaml-cpp nlohmann_json::nlohmann_json)
 mcscan_module(stereo PUBLIC mcscan::io)

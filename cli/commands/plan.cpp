@@ -6,6 +6,7 @@
 #include <opencv2/imgcodecs.hpp>
 
 #include "../command.h"
+#include "mcscan/core/data_path.h"
 #include "mcscan/core/error.h"
 #include "mcscan/io/recording.h"
 #include "mcscan/planning/lift.h"
@@ -66,7 +67,7 @@ void setup_plan(CLI::App& app, RunFn& run) {
       start = cv::Point2d(s[0], s[1]);
     }
     const ultrasound::LinearProbe probe =
-        ultrasound::read_probe(o->probe.empty() ? std::string(MCSCAN_SOURCE_DIR) + "/datasets/probes/linear_intraop.yaml" : o->probe);
+        ultrasound::read_probe(o->probe.empty() ? data_path("probes/linear_intraop.yaml") : o->probe);
     auto rec = io::open_recording(o->recording);
     if (rec->frame_count() == 0) throw FileError(o->recording, "the recording has no frames");
     cv::Mat left, right;

@@ -21,6 +21,7 @@
 #include <optional>
 #include <random>
 
+#include "mcscan/core/data_path.h"
 #include "mcscan/core/error.h"
 #include "mcscan/core/progress.h"
 #include "mcscan/io/recording_writer.h"
@@ -337,15 +338,12 @@ ultrasound::FrameTransform ft(const Eigen::Isometry3d& t, bool valid = true) {
 }  // namespace
 
 std::unique_ptr<SimWorld> make_sim_world(const SessionConfig& cfg) {
-  const fs::path src = MCSCAN_SOURCE_DIR;
   SimWorldOptions wo;
   wo.scene = cfg.scene;
-  wo.probe = ultrasound::read_probe(cfg.probe_file.empty() ? (src / "datasets/probes/linear_intraop.yaml").string() : cfg.probe_file);
-  wo.marker = tracking::read_marker_pattern(cfg.marker_file.empty() ? (src / "datasets/markers/probe_dots.yaml").string() : cfg.marker_file);
-  const char* shared_env = std::getenv("MCSCAN_SHARED");
-  const fs::path shared = shared_env && *shared_env ? fs::path(shared_env) : src / ".." / "shared";
-  wo.psm_file = cfg.psm_file.empty() ? (shared / "data/dvrk/PSM.json").string() : cfg.psm_file;
-  wo.tool_file = cfg.tool_file.empty() ? (shared / "data/dvrk/LARGE_NEEDLE_DRIVER_400006.json").string() : cfg.tool_file;
+  wo.probe = ultrasound::read_probe(cfg.probe_file.empty() ? data_path("probes/linear_intraop.yaml") : cfg.probe_file);
+  wo.marker = tracking::read_marker_pattern(cfg.marker_file.empty() ? data_path("markers/probe_dots.yaml") : cfg.marker_file);
+  wo.psm_file = cfg.psm_file.empty() ? data_path("dvrk/PSM.json") : cfg.psm_file;
+  wo.tool_file = cfg.tool_file.empty() ? data_path("dvrk/LARGE_NEEDLE_DRIVER_400006.json") : cfg.tool_file;
   return std::make_unique<SimWorld>(wo);
 }
 

@@ -7,17 +7,29 @@
 #include <filesystem>
 #include <random>
 #include <string>
+#include <utility>
 
 #include "mcscan/geometry/transforms.h"
 
 namespace mcscan::test {
 
-/// ../shared (or $MCSCAN_SHARED): the paper, PLUS sequences, breathing traces, dVRK files.
+/// ../shared (or $MCSCAN_SHARED): only optional, larger checks may read it, and must skip when
+/// it is absent (a user's clone has no ../shared).
 inline std::filesystem::path shared_dir() {
   if (const char* env = std::getenv("MCSCAN_SHARED"); env && *env) return env;
   return MCSCAN_SHARED_DEFAULT;
 }
-inline std::filesystem::path shared(const std::string& rel) { return shared_dir() / rel; }
+/// The repository's copies of the real data in ../shared (sources and licences beside each):
+/// "data/plus/X" -> tests/data/plus/X, "data/breathing/X" -> datasets/breathing/X,
+/// "data/dvrk/X" -> datasets/dvrk/X. The suite needs nothing outside the clone.
+inline std::filesystem::path shared(const std::string& rel) {
+  const std::filesystem::path src = MCSCAN_SOURCE_DIR;
+  for (const auto& [prefix, dir] : {std::pair<std::string, std::string>{"data/plus", "tests/data/plus"},
+                                    {"data/breathing", "datasets/breathing"},
+                                    {"data/dvrk", "datasets/dvrk"}})
+    if (rel.rfind(prefix, 0) == 0) return src / dir / rel.substr(prefix.size() + (rel.size() > prefix.size() ? 1 : 0));
+  return shared_dir() / rel;
+}
 inline std::filesystem::path source_dir() { return MCSCAN_SOURCE_DIR; }
 
 /// The mcscan executable (set by CTest; falls back to the build tree).

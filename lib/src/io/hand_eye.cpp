@@ -1,0 +1,99 @@
+// Hand-eye calibration file (see hand_eye.h).
+#include "mcscan/io/hand_eye.h"
+
+#include <yaml-cpp/yaml.h>
+
+#include <cmath>
+#include <sstream>
+#include <vector>
+
+#include "mcscan/core/error.h"
+#include "mcscan/geometry/transforms.h"
+#include "mcscan/io/atomic_file.h"
+
+namespace mcscan::io {
+
+namespace {
+
+Eigen::Isometry3d read_pose(const std::string& path, const YAML::Node& node, const std::string& key) {
+  std::vector<double> v;
+  try {
+    v = node.as<std::vector<double>>();
+  } catch (const std::exception&) {
+    throw FileError(path, key + ": expected a list of 16 numbers (4x4 row-major, mm)");
+  }
+  if (v.size() != 16) throw FileError(path, key + ": expected 16 numbers (4x4 row-major, mm), got " + std::to_string(v.size()));
+  Eigen::Matrix4d m;
+  for (int i = 0; i < 16; ++i) {
+    if (!std::isfinite(v[static_cast<std::size_t>(i)])) throw FileError(path, key + ": value " + std::to_string(i) + " is not finite");
+    m(i / 4, i % 4) = v[static_cast<std::size_t>(i)];
+  }
+  try {
+    return geometry::isometry_from_matrix(m, key);
+  } catch (const Error& e) {
+    throw FileError(path, e.what());
+  }
+}
+
+std::string flow(const Eigen::Isometry3d& t) {
+  std::ostringstream s;
+  s.precision(12);
+  s << '[';
+  for (int i = 0; i < 16; ++i) s << (i ? ", " : "") << t.matrix()(i / 4, i % 4);
+  s << ']';
+  return s.str();
+}
+
+}  // namespace
+
+HandEyeCalibration read_hand_eye(const std::string& path) {
+  YAML::Node root;
+  try {
+    root = YAML::LoadFile(path);
+  } catch (const std::exception& e) {
+    throw FileError(path, std::string("cannot read hand-eye calibration: ") + e.what());
+  }
+  if (!root.IsMap()) throw FileError(path, "expected a map with base_from_cam (and optionally ee_from_marker, residuals, source)");
+  for (const auto& kv : root) {
+    const std::string k = kv.first.as<std::string>();
+    if (k != "base_from_cam" && k != "ee_from_marker" && k != "residuals" && k != "source")
+      throw FileError(path, "unknown key '" + k + "' (valid: base_from_cam, ee_from_marker, residuals, source)");
+  }
+  if (!root["base_from_cam"]) throw FileError(path, "missing key 'base_from_cam' (16 numbers, 4x4 row-major, mm)");
+  HandEyeCalibration c;
+  c.base_from_cam = read_pose(path, root["base_from_cam"], "base_from_cam");
+  if (root["ee_from_marker"]) c.ee_from_marker = read_pose(path, root["ee_from_marker"], "ee_from_marker");
+  if (const YAML::Node r = root["residuals"]) {
+    try {
+      if (r["translation_mm"]) c.residuals.translation_mm = r["translation_mm"].as<double>();
+      if (r["rotation_deg"]) c.residuals.rotation_deg = r["rotation_deg"].as<double>();
+      if (r["reprojection_px"]) c.residuals.reprojection_px = r["reprojection_px"].as<double>();
+      if (r["poses"]) c.residuals.poses = r["poses"].as<int>();
+    } catch (const std::exception&) {
+      throw FileError(path, "residuals: expected numbers translation_mm, rotation_deg, reprojection_px, poses");
+    }
+  }
+  if (root["source"]) c.source = root["source"].as<std::string>();
+  return c;
+}
+
+void write_hand_eye(const std::string& path, const HandEyeCalibration& c) {
+  std::ostringstream s;
+  s.precision(9);
+  s << "# mcscan hand-eye calibration: 4x4 row-major, millimetres (docs/robot.md)\n";
+  if (!c.source.empty()) {
+    YAML::Emitter e;
+    e << c.source;
+    s << "source: " << e.c_str() << "\n";
+  }
+  s << "base_from_cam: " << flow(c.base_from_cam) << "\n";
+  if (c.ee_from_marker) s << "ee_from_marker: " << flow(*c.ee_from_marker) << "\n";
+  s << "residuals:\n"
+    << "  translation_mm: " << c.residuals.translation_mm << "\n"
+    << "  rotation_deg: " << c.residuals.rotation_deg << "\n"
+    << "  reprojection_px: " << c.residuals.reprojection_px << "\n"
+    << "  poses: " << c.residuals.poses << "\n";
+  write_text_atomic(path, s.str());
+}
+
+}  // namespace mcscan::io
