@@ -8,9 +8,6 @@
 #include "mcscan/live/session.h"
 
 namespace mcscan::cli {
-namespace {
-extern "C" void on_sigint(int) { live::g_stop_requested = true; }
-}  // namespace
 
 void setup_live(CLI::App& app, RunFn& run) {
   struct Opts {
@@ -18,7 +15,8 @@ void setup_live(CLI::App& app, RunFn& run) {
         segmentation = "expert";
     int profile = 2;
     std::uint64_t seed = 1;
-    bool no_compensation = false;
+    bool no_compensation = false, overwrite = false;
+    std::string sim_clock = "free";
   };
   auto o = std::make_shared<Opts>();
   app.add_option("--robot", o->robot, "Robot back-end (sim)");
@@ -34,6 +32,9 @@ void setup_live(CLI::App& app, RunFn& run) {
                  "expert (the tumour's true cross-sections, standing in for the paper's manual segmentation) or auto")
       ->check(CLI::IsMember({"expert", "auto"}));
   app.add_flag("--no-compensation", o->no_compensation, "Scan without motion compensation (Eq. (4) off)");
+  app.add_flag("--overwrite", o->overwrite, "Clear an existing, non-empty --out folder first (otherwise it is refused)");
+  app.add_option("--sim-clock", o->sim_clock, "The simulator's clock: free (as fast as it can) or wall (real time)")
+      ->check(CLI::IsMember({"free", "wall"}));
   run = [o, &app]() {
     live::SessionConfig c;
     if (!o->config.empty()) c = live::read_session_config(o->config);
@@ -51,10 +52,14 @@ void setup_live(CLI::App& app, RunFn& run) {
     if (given("--seed") || o->config.empty()) c.scene.seed = o->seed;
     if (o->no_compensation) c.compensation = false;
     if (given("--segmentation") || o->config.empty()) c.segmentation = o->segmentation;
+    if (given("--sim-clock")) c.sim_clock = o->sim_clock;
     c.out_dir = o->out;
-    std::signal(SIGINT, on_sigint);
-    const live::SessionMetrics m = live::run_session(c);
-    std::signal(SIGINT, SIG_DFL);
+    c.overwrite = o->overwrite;
+    live::SessionMetrics m;
+    {
+      const live::StopSignals signals;  // SIGINT, SIGTERM, SIGHUP: hold, metrics.json with the reason, exit 1
+      m = live::run_session(c);
+    }
     std::printf("%s\n", live::to_json(m).c_str());
     std::printf("session folder: %s\n", m.session_dir.c_str());
     return m.completed ? 0 : 1;

@@ -3,18 +3,50 @@
 
 #include <fstream>
 #include <memory>
+#include <nlohmann/json.hpp>
 
 #include "../command.h"
 #include "mcscan/core/error.h"
+#include "mcscan/control/visual_servo.h"
 #include "mcscan/reconstruction/slices.h"
 #include "mcscan/ultrasound/sequence.h"
 
 namespace mcscan::cli {
 
+namespace {
+
+/// The breathing model and its principal direction from a session's model.json.
+control::CompensationModel read_session_model(const std::string& path) {
+  std::ifstream in(path);
+  if (!in) throw FileError(path, "cannot read the model");
+  nlohmann::json j;
+  try {
+    j = nlohmann::json::parse(in);
+    control::CompensationModel m;
+    m.model.tau_frames = j.at("tau_frames").get<double>();
+    m.model.b_mm = j.at("b_mm").get<double>();
+    m.model.z0_mm = j.at("z0_mm").get<double>();
+    m.model.phi_rad = j.at("phi_rad").get<double>();
+    m.model.n = j.at("n").get<int>();
+    if (j.contains("fps")) m.model.fps = j.at("fps").get<double>();
+    const auto d = j.at("direction_cam").get<std::vector<double>>();
+    if (d.size() != 3) throw InvalidArgument("direction_cam", "expected 3 numbers");
+    m.direction_cam = Eigen::Vector3d(d[0], d[1], d[2]);
+    m.validate();
+    return m;
+  } catch (const Error& e) {
+    throw FileError(path, e.what());
+  } catch (const std::exception& e) {
+    throw FileError(path, std::string("expected a session model.json (tau_frames, b_mm, z0_mm, phi_rad, n, direction_cam): ") + e.what());
+  }
+}
+
+}  // namespace
+
 void setup_mesh(CLI::App& app, RunFn& run) {
   struct Opts {
     std::string sequence, contours, probe, out, json, poses, method = "loft", transform = "MarkerToCamera",
-                                                             match = "auto", reference;
+                                                             match = "auto", reference, model, line = "all";
     int points = 64;
     double alpha = 0.0, offset = 0.0, max_gap_s = 0.02;
   };
@@ -32,6 +64,12 @@ void setup_mesh(CLI::App& app, RunFn& run) {
   app.add_option("--reference", o->reference,
                  "Per-frame pose of a tracked reference (e.g. ReferenceToTracker, SurfaceToCamera): slices are "
                  "carried with it back to its pose at the first frame (motion compensation)");
+  app.add_option("--model", o->model,
+                 "Learned breathing model (mcscan live's model.json): slices are moved back to the reference tissue "
+                 "position with it, as the session does (needs the per-frame FrameTime field of a session sweep)");
+  app.add_option("--line", o->line,
+                 "Zig-zag line to mesh (per-frame ScanLine field of a session sweep): a number, 'auto' (the line with the "
+                 "most segmented frames, as the session does) or 'all'");
   app.add_option("--method", o->method, "loft (the paper's) or wrap (CGAL alpha wrap)")
       ->check(CLI::IsMember({"loft", "wrap"}));
   app.add_option("--points", o->points, "Loft: points per contour");
@@ -62,6 +100,21 @@ void setup_mesh(CLI::App& app, RunFn& run) {
       popt.reference_transform = o->reference;
       const bool by_time = o->match == "timestamp" || (o->match == "auto" && !o->poses.empty());
       popt.match = by_time ? reconstruction::PoseOptions::Match::timestamp : reconstruction::PoseOptions::Match::index;
+      if (!o->model.empty()) {
+        const control::CompensationModel motion = read_session_model(o->model);
+        popt.motion_offset_in_cam = [motion](double t) { return Eigen::Vector3d(motion.tissue_offset_in_cam(t) - motion.tissue_offset_in_cam(0.0)); };
+      }
+      if (o->line == "auto") {
+        popt.scan_line = reconstruction::PoseOptions::kMostSlicesLine;
+      } else if (o->line != "all") {
+        try {
+          std::size_t used = 0;
+          popt.scan_line = std::stoi(o->line, &used);
+          if (used != o->line.size() || popt.scan_line < 0) throw std::invalid_argument("line");
+        } catch (const std::exception&) {
+          throw InvalidArgument("--line", "expected a line number >= 0, 'auto' or 'all', got '" + o->line + "'");
+        }
+      }
       const auto sweep = reconstruction::contours_to_camera(contours, images, poses, probe, popt);
       reconstruction::LoftOptions lopt;
       lopt.points_per_contour = o->points;

@@ -94,3 +94,45 @@ cv::Mat SimWorld::ultrasound_image() {
 }
 
 }  // namespace mcscan::live
+
+#include <filesystem>
+
+#include "mcscan/core/data_path.h"
+
+namespace mcscan::live {
+
+std::unique_ptr<SimWorld> make_sim_world(const SessionConfig& cfg) {
+  SimWorldOptions wo;
+  wo.scene = cfg.scene;
+  wo.probe = ultrasound::read_probe(cfg.inputs.probe.empty() ? data_path("probes/linear_intraop.yaml") : cfg.inputs.probe);
+  wo.marker = tracking::read_marker_pattern(cfg.inputs.marker.empty() ? data_path("markers/probe_dots.yaml") : cfg.inputs.marker);
+  wo.psm_file = cfg.psm_file.empty() ? data_path("dvrk/PSM.json") : cfg.psm_file;
+  wo.tool_file = cfg.tool_file.empty() ? data_path("dvrk/LARGE_NEEDLE_DRIVER_400006.json") : cfg.tool_file;
+  auto w = std::make_unique<SimWorld>(wo);
+  w->set_probe_visible(false);
+  return w;
+}
+
+SimSetup make_sim_setup(const SessionConfig& cfg) {
+  SimSetup s;
+  s.world = make_sim_world(cfg);
+  SimInputOptions o;
+  o.roi_margin_px = cfg.roi_margin_px;
+  o.hand_eye_error_mm = cfg.hand_eye_error_mm;
+  o.hand_eye_error_deg = cfg.hand_eye_error_deg;
+  o.seed = cfg.scene.seed;
+  o.marker_file = cfg.inputs.marker.empty() ? data_path("markers/probe_dots.yaml") : cfg.inputs.marker;
+  s.written = write_sim_inputs(*s.world, o, (std::filesystem::path(cfg.out_dir) / "inputs").string());
+  SessionInputFiles files = s.written.files;
+  // A target, seed or CT the user gave wins over the simulator's own.
+  if (cfg.inputs.target.roi || cfg.inputs.target.point_px || cfg.inputs.target.point_cam) files.target = cfg.inputs.target;
+  if (cfg.inputs.tumour_seed_cam) files.tumour_seed_cam = cfg.inputs.tumour_seed_cam;
+  s.inputs = read_session_inputs(files);
+  s.camera = std::make_unique<SimStereoSource>(*s.world, cfg.sim_clock == "wall");
+  s.robot = std::make_unique<SimRobot>(*s.world);
+  s.ultrasound = std::make_unique<SimUltrasoundSource>(*s.world);
+  s.truth = std::make_unique<SimGroundTruth>(*s.world, s.written.tumour);
+  return s;
+}
+
+}  // namespace mcscan::live

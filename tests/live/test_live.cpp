@@ -79,7 +79,7 @@ class FaultyCamera : public StereoSource {
   bool grab(StereoFrame& f, bool need_right) override {
     const bool ok = inner_.grab(f, need_right);
     if (n_ >= from_ && n_ < to_) f.left.setTo(cv::Scalar::all(90));
-    if (stop_at_ && n_ == stop_at_) g_stop_requested = true;
+    if (stop_at_ && n_ == stop_at_) g_stop_signal = SIGINT;
     ++n_;
     return ok;
   }
@@ -125,16 +125,14 @@ TEST(SessionConfig, ValidationAndYamlErrorsNameTheField) {
 TEST(Session, EveryCommandIsFiniteSpeedLimitedAndMarkerLossHolds) {
   test::TempDir dir;
   SessionConfig c = short_config(dir.path());
-  auto world = make_sim_world(c);
-  SimStereoSource cam(*world);
-  SimRobot inner(*world);
-  SimUltrasoundSource us(*world);
-  GuardedRobot robot(inner, c.safety);
+  fs::create_directories(dir.path());
+  SimSetup sim = make_sim_setup(c);
+  GuardedRobot robot(*sim.robot, c.safety);
   // Learning takes 6.5 s = 163 frames, the approach ~50, settling 15, stabilisation 75: blank 20
   // frames of the stabilisation.
-  FaultyCamera faulty(cam, 245, 265);
-  g_stop_requested = false;
-  const SessionMetrics m = run_session(c, *world, faulty, robot, us);
+  FaultyCamera faulty(*sim.camera, 245, 265);
+  g_stop_signal = 0;
+  const SessionMetrics m = run_session(c, sim.inputs, {&faulty, &robot, sim.ultrasound.get(), sim.truth.get()});
   EXPECT_GT(robot.commands, 100);
   EXPECT_EQ(robot.non_finite, 0);
   // Speed limits: one frame is 40 ms.
@@ -145,24 +143,21 @@ TEST(Session, EveryCommandIsFiniteSpeedLimitedAndMarkerLossHolds) {
   // Every command lies in the workspace box the session set (the box spans the path).
   const auto metrics = nlohmann::json::parse(std::ifstream(dir / "metrics.json"));
   EXPECT_TRUE(metrics.contains("latency_p99_ms"));
-  EXPECT_TRUE(fs::exists(dir / "scan.igs.mha"));
+  EXPECT_TRUE(fs::exists(dir / "scan.igs.mhd"));
   EXPECT_TRUE(fs::exists(dir / "robot_log.csv"));
 }
 
 TEST(Session, SigintStopsCleanlyWithEveryFileReadable) {
   test::TempDir dir;
   SessionConfig c = short_config(dir.path());
-  auto world = make_sim_world(c);
-  SimStereoSource cam(*world);
-  SimRobot robot(*world);
-  SimUltrasoundSource us(*world);
-  g_stop_requested = false;
-  FaultyCamera stopper(cam, 0, 0, 260);  // in the stabilisation
-  const SessionMetrics m = run_session(c, *world, stopper, robot, us);
-  g_stop_requested = false;
+  SimSetup sim = make_sim_setup(c);
+  g_stop_signal = 0;
+  FaultyCamera stopper(*sim.camera, 0, 0, 260);  // in the stabilisation
+  const SessionMetrics m = run_session(c, sim.inputs, {&stopper, sim.robot.get(), sim.ultrasound.get(), sim.truth.get()});
+  g_stop_signal = 0;
   EXPECT_FALSE(m.completed);
   EXPECT_THAT(m.stopped_reason, ::testing::HasSubstr("SIGINT"));
-  const ultrasound::Sequence seq = ultrasound::read_sequence((dir / "stabilise.mhd").string());
+  const ultrasound::Sequence seq = ultrasound::read_sequence((dir / "stabilise.igs.mhd").string());
   EXPECT_GE(seq.frames.size(), 10u);
   EXPECT_TRUE(seq.transform(0, "EeToBase").has_value());
   const auto metrics = nlohmann::json::parse(std::ifstream(dir / "metrics.json"));
@@ -194,7 +189,7 @@ TEST(Session, AKilledSessionLeavesAReadableFolder) {
   for (int i = 0; i < 1200 && !started; ++i) {
     std::this_thread::sleep_for(std::chrono::milliseconds(250));
     std::error_code ec;
-    started = fs::exists(out / "stabilise.mhd", ec) && fs::file_size(out / "stabilise.raw", ec) > 30u * 640 * 480;
+    started = fs::exists(out / "stabilise.igs.mhd", ec) && fs::file_size(out / "stabilise.raw", ec) > 30u * 640 * 480;
     int status = 0;
     if (waitpid(pid, &status, WNOHANG) == pid) FAIL() << "session ended before it could be killed";
   }
@@ -202,7 +197,7 @@ TEST(Session, AKilledSessionLeavesAReadableFolder) {
   int status = 0;
   waitpid(pid, &status, 0);
   ASSERT_TRUE(started) << "the session did not reach the stabilisation phase in time";
-  const ultrasound::Sequence seq = ultrasound::read_sequence((out / "stabilise.mhd").string());
+  const ultrasound::Sequence seq = ultrasound::read_sequence((out / "stabilise.igs.mhd").string());
   EXPECT_GE(seq.frames.size(), 25u);  // flushed every 25 frames
   auto rec = io::open_recording((out / "learn").string());
   EXPECT_GT(rec->frame_count(), 100u);

@@ -4,6 +4,7 @@
 #include <yaml-cpp/yaml.h>
 
 #include <cmath>
+#include <map>
 #include <filesystem>
 #include <nlohmann/json.hpp>
 
@@ -93,11 +94,42 @@ SweepSlices contours_to_camera(const Contours& contours, const ultrasound::Seque
   SweepSlices out;
   std::size_t missing = 0;
   std::optional<Eigen::Isometry3d> reference_pose;  // the reference at the first posed frame
+  auto field = [&](std::size_t frame, const char* name) -> std::optional<double> {
+    const auto& f = images.frames[frame].fields;
+    const auto it = f.find(name);
+    if (it == f.end()) return std::nullopt;
+    try {
+      return std::stod(it->second);
+    } catch (const std::exception&) {
+      throw InvalidArgument(name, fmt::format("frame {}: '{}' is not a number", frame, it->second));
+    }
+  };
+  for (const auto& fc : contours.frames)
+    if (fc.found && fc.frame >= images.frames.size())
+      throw InvalidArgument("contours", fmt::format("frame {} is outside the sequence ({} frames)", fc.frame, images.frames.size()));
+  if (opt.scan_line != PoseOptions::kAllLines) {
+    out.line = opt.scan_line;
+    if (opt.scan_line == PoseOptions::kMostSlicesLine) {  // a loft needs one monotonic sweep: lines overlap
+      std::map<int, std::size_t> per_line;
+      for (const auto& fc : contours.frames) {
+        if (!fc.found) continue;
+        const auto line = field(fc.frame, "ScanLine");
+        if (!line) throw InvalidArgument("scan_line", fmt::format("frame {} has no ScanLine field (a session sweep has one)", fc.frame));
+        const bool posed = opt.match == PoseOptions::Match::index && fc.frame < poses.frames.size() && poses.transform(fc.frame, opt.pose_transform);
+        if (posed || opt.match != PoseOptions::Match::index) ++per_line[static_cast<int>(*line)];
+      }
+      std::size_t most = 0;
+      for (const auto& [line, n] : per_line)
+        if (n > most) most = n, out.line = line;
+    }
+  }
   for (const auto& fc : contours.frames) {
     if (!fc.found) continue;
-    if (fc.frame >= images.frames.size())
-      throw InvalidArgument("contours", fmt::format("frame {} is outside the sequence ({} frames)", fc.frame,
-                                                    images.frames.size()));
+    if (out.line >= 0) {
+      const auto line = field(fc.frame, "ScanLine");
+      if (!line) throw InvalidArgument("scan_line", fmt::format("frame {} has no ScanLine field (a session sweep has one)", fc.frame));
+      if (static_cast<int>(*line) != out.line) continue;
+    }
     const std::string where = "frame " + std::to_string(fc.frame);
     // The pose frame.
     std::optional<std::size_t> pi;
@@ -148,10 +180,17 @@ SweepSlices contours_to_camera(const Contours& contours, const ultrasound::Seque
       if (!reference_pose) reference_pose = cam_from_ref_t;
       cam_from_transducer = *reference_pose * cam_from_ref_t.inverse() * cam_from_transducer;
     }
+    // Back to the reference (exhale) tissue position with the learned motion: p_ref = p - (x_t - x_0).
+    Eigen::Vector3d back_to_ref = Eigen::Vector3d::Zero();
+    if (opt.motion_offset_in_cam) {
+      const auto t = field(fc.frame, "FrameTime");
+      if (!t) throw InvalidArgument("motion", fmt::format("frame {} has no FrameTime field (needed to undo the breathing motion)", fc.frame));
+      back_to_ref = opt.motion_offset_in_cam(*t);
+    }
     Contour3d c;
     c.reserve(fc.points_px.size());
     for (const auto& p : fc.points_px)  // paper §2.3: P^C = T_M^C T_D^M T_U^D P^U
-      c.push_back(cam_from_transducer * (probe.transducer_from_us_image * geometry::UsPixel{p.x(), p.y()}));
+      c.push_back(cam_from_transducer * (probe.transducer_from_us_image * geometry::UsPixel{p.x(), p.y()}) - back_to_ref);
     out.slices.push_back(std::move(c));
     out.frames.push_back(fc.frame);
   }

@@ -4,6 +4,7 @@
 // The per-frame pose (cam_from_marker) comes from a tracked sequence, the transform name being an
 // option ("MarkerToCamera", or PLUS's "ProbeToTracker"); the constant parts from the probe file.
 // Then the mesh: loft (the paper's) or CGAL alpha wrap.
+#include <functional>
 #include <optional>
 #include <string>
 #include <vector>
@@ -38,6 +39,14 @@ struct PoseOptions {
   /// "SurfaceToCamera"): each slice is carried along with it back to its pose at the first posed
   /// frame, p' = R_ref * R_t^-1 * p. Empty: none.
   std::string reference_transform;
+  /// Motion compensation by a learned breathing model (as mcscan live does, model.json): each
+  /// slice is moved by -offset(t) back to the reference tissue position, t the frame's
+  /// `FrameTime` field (frames on the model's clock). Empty: none.
+  std::function<Eigen::Vector3d(double t_frames)> motion_offset_in_cam;
+  /// Only the frames of one zig-zag line (per-frame field `ScanLine`): a line number, kAllLines,
+  /// or kMostSlicesLine (the line with the most segmented, posed frames: the one crossing the tumour).
+  static constexpr int kAllLines = -1, kMostSlicesLine = -2;
+  int scan_line = kAllLines;
   void validate() const;
 };
 
@@ -45,6 +54,7 @@ struct SweepSlices {
   std::vector<Contour3d> slices;     // camera frame, mm, in sweep order
   std::vector<std::size_t> frames;   // the image frame of each slice
   std::vector<std::string> warnings; // skipped frames and why
+  int line = -1;                     // the zig-zag line meshed (PoseOptions::scan_line), -1: all
 };
 
 /// Contours (found ones) to the camera frame. `images` supplies image timestamps for timestamp

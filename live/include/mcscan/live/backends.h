@@ -28,12 +28,19 @@ class StereoSource {
   /// Blocks until the next frame. `need_right` = false lets a source skip the right image (only
   /// the left one is used while scanning). Returns false when the stream has ended.
   virtual bool grab(StereoFrame& frame, bool need_right) = 0;
+  /// True when frames arrive on the wall clock (a camera, a replay, the served simulator): the
+  /// supervisor's camera timeout applies. A free-running simulator renders as fast as it can.
+  virtual bool real_time() const { return true; }
 };
+
+/// Wall-clock seconds (steady clock): what every watchdog and timeout compares.
+double wall_now_s();
 
 struct RobotState {
   Eigen::Isometry3d base_from_ee = Eigen::Isometry3d::Identity();  // measured_cp (mm)
   double t_s = 0.0;  // time of the measurement (session clock)
   bool valid = false;
+  double received_wall_s = 0.0;  // wall_now_s() when the measurement arrived (watchdog)
 };
 
 /// A Cartesian-controlled arm (CRTK names: measured_cp, servo_cp, hold).
@@ -42,6 +49,16 @@ class Robot {
   virtual ~Robot() = default;
   virtual std::string name() const = 0;
   virtual RobotState measured_cp() = 0;
+  /// The measurement nearest in time to `t_s` (session clock); back-ends that keep a history
+  /// override it, the default is the newest one.
+  virtual RobotState measured_cp_near(double t_s) {
+    (void)t_s;
+    return measured_cp();
+  }
+  /// "" when the arm may be commanded, else why not (not enabled, not homed, no connection).
+  virtual std::string not_ready_reason() { return ""; }
+  /// "" while the connection is healthy, else why it was lost (checked every cycle).
+  virtual std::string fault() { return ""; }
   /// Sends a goal (already checked by the safety filter: finite, in the workspace, speed-limited).
   virtual void servo_cp(const Eigen::Isometry3d& base_from_ee_goal) = 0;
   /// Stops at the current position.
@@ -59,6 +76,8 @@ class UltrasoundSource {
  public:
   virtual ~UltrasoundSource() = default;
   virtual bool grab(UltrasoundFrame& frame) = 0;
+  /// "" while the stream is healthy, else why it stopped.
+  virtual std::string fault() { return ""; }
 };
 
 /// Names of the back-ends this build provides (`sim` always; hardware back-ends when built).

@@ -7,7 +7,9 @@
 //            update,
 //   4 record  ultrasound frames with their poses (PLUS sequence, written incrementally),
 //   5 segment, mesh and compare the tumour with the ground truth (§2.3).
-// A session folder holds everything (docs/formats.md, "Session folder").
+// A session folder holds everything (docs/formats.md, "Session folder"). The session sees only the
+// back-end interfaces (backends.h) and the files a real user has (session_inputs.h); ground truth
+// reaches it only through the optional GroundTruth observer (ground_truth.h), for metrics.
 #include <Eigen/Geometry>
 #include <atomic>
 #include <memory>
@@ -17,17 +19,29 @@
 
 #include "mcscan/control/safety.h"
 #include "mcscan/control/visual_servo.h"
+#include "mcscan/live/session_inputs.h"
 #include "mcscan/sim/scene.h"
 
 namespace mcscan::live {
+
+/// The session's supervisor (the same for every back-end): limits on the wall clock.
+struct SupervisorOptions {
+  double robot_watchdog_s = 0.05;   // hold and stop when the newest robot measurement is older (wall clock, s)
+  double camera_timeout_s = 0.5;    // hold and stop when no camera frame arrives for this long (wall clock, s)
+  double marker_lost_stop_s = 1.0;  // hold and stop after the marker has been lost this long (session clock, s)
+  double max_servo_error_mm = 15.0; // stop when the tracked marker is this far from its goal during the scan (mm)
+  double max_measurement_skew_s = 0.1;  // a robot measurement farther in time from the frame is refused (s)
+  /// Throws InvalidArgument naming the field and its allowed range.
+  void validate() const;
+};
 
 struct SessionConfig {
   std::string robot = "sim";       // back-end names (robot_backends() etc.)
   std::string camera = "sim";
   std::string ultrasound = "sim";
-  sim::SceneOptions scene;         // the simulated world (sim back-ends)
   bool compensation = true;        // false: --no-compensation
   std::string out_dir;
+  bool overwrite = false;          // an existing non-empty out_dir is refused unless set (then it is cleared)
 
   double learn_s = 12.0;           // stereo video for learning the motion (>= 2 cycles of the slowest profile)
   double stabilise_cycles = 2.0;   // hold at the first waypoint this many breathing cycles (NCC)
@@ -35,26 +49,32 @@ struct SessionConfig {
   double approach_s = 2.0;         // kinematic approach to the hover pose above the first waypoint
   double settle_s = 1.0;           // visual servoing down onto the first waypoint before recording
   double hover_mm = 3.0;           // hover height above the first waypoint before contact (mm)
-  int roi_margin_px = 40;          // automatic target region: the surface above the tumour grown by this along the scan (px)
-  std::optional<cv::Rect> roi;     // target region on the reference image (px); default: automatic
   std::optional<cv::Rect> update_roi;  // tissue region for the online phase update; default: automatic
   double line_spacing_mm = 0.0;    // 0: half the transducer width (§2.2)
   double max_scan_length_mm = 40;  // cap on the path length (mm)
   double max_elevation_tilt_deg = 5.0;  // transducer tilt about its array axis from the line's mean normal (deg; 90 = follow the normal)
-  double hand_eye_error_mm = 0.5;  // error of the base_from_cam known to the controller (mm)
-  double hand_eye_error_deg = 0.3; // and its rotation error (deg)
   double lookahead_frames = 1.5;   // Eq. (4) horizon (camera + robot latency, frames)
   bool online_update = true;       // §2.1 online phase update during the scan
-  control::SafetyOptions safety;   // workspace, speed limits, marker loss, watchdog
-  std::string probe_file;          // probe YAML (default datasets/probes/linear_intraop.yaml)
-  std::string marker_file;         // marker YAML (default datasets/markers/probe_dots.yaml)
-  std::string psm_file;            // dVRK PSM.json (default ../shared/data/dvrk/PSM.json)
-  std::string tool_file;           // tool json (default LARGE_NEEDLE_DRIVER_400006.json)
+  control::SafetyOptions safety;   // workspace, speed limits, marker loss, measurement age
+  SupervisorOptions supervisor;    // wall-clock watchdogs and stop rules (safety: keys too)
+  double servo_rate_hz = 0.0;      // servo_cp goals interpolated between camera frames at this rate (0: one per frame)
+  /// The files a real user has (calibrations, probe, marker, target, CT). With the simulator
+  /// back-ends they are written by the simulator into <out>/inputs/ and read back from there.
+  SessionInputFiles inputs;
   bool save_stereo_video = true;   // stereo video of the learning phase
-  /// Tumour segmentation of the scan: "expert" (simulator only) stands in for the paper's manual
-  /// segmentation: the tumour's true cross-section in each frame, traced to the pixel; "auto" is
-  /// the automatic baseline (reconstruction::AutoSegmenter) seeded at the tumour centre.
+  /// Tumour segmentation of the scan: "expert" (needs a ground-truth observer: the simulator)
+  /// stands in for the paper's manual segmentation; "auto" is segment_sweep seeded at the tumour
+  /// seed (inputs.tumour_seed_cam, else the CT mesh's centroid).
   std::string segmentation = "expert";
+
+  // The simulated world (sim back-ends only).
+  sim::SceneOptions scene;
+  std::string sim_clock = "free";  // "free": as fast as it can (evaluation); "wall": real time
+  int roi_margin_px = 40;          // the simulator's target region: the surface above the tumour grown by this along the scan (px)
+  double hand_eye_error_mm = 0.5;  // error of the hand-eye calibration the simulator writes (mm)
+  double hand_eye_error_deg = 0.3; // and its rotation error (deg)
+  std::string psm_file;            // dVRK PSM.json (default datasets/dvrk/PSM.json)
+  std::string tool_file;           // tool json (default datasets/dvrk/LARGE_NEEDLE_DRIVER_400006.json)
 
   /// Throws InvalidArgument naming the field.
   void validate() const;
@@ -85,7 +105,11 @@ struct SessionMetrics {
   int mesh_line = -1;                // the zig-zag line whose slices were meshed (the one crossing the most tumour)
   /// Both methods side by side (Table 2), -1 where that method failed.
   double loft_location_error_mm = -1, loft_diameter_error_mm = -1, wrap_location_error_mm = -1, wrap_diameter_error_mm = -1;
-  double tracking_error_mm_rms = 0;  // true transducer vs goal carried by the tissue, during the scan
+  bool ground_truth = false;         // a ground-truth observer was present (the *_gt and tracking metrics)
+  double tracking_error_mm_rms = -1; // true transducer vs goal carried by the tissue, during the scan (truth only)
+  double compensation_residual_mm_rms = -1;  // true transducer motion vs true tissue motion while stabilised (truth only)
+  double servo_error_mm_rms = -1;    // tracked marker vs its goal during the scan (no truth needed)
+  std::vector<std::string> warnings; // settings or results that need a look (e.g. a lookahead worse than none)
   std::size_t marker_lost_frames = 0, safety_holds = 0, safety_clamps = 0;
   double phase_update_rad = 0;       // total phase correction of the online update
   // timing
@@ -95,24 +119,38 @@ struct SessionMetrics {
   std::string session_dir;
 };
 
-/// Set by a signal handler (SIGINT) to stop a running session cleanly.
-extern std::atomic<bool> g_stop_requested;
+/// Set by a signal handler (SIGINT, SIGTERM, SIGHUP) to stop a running session cleanly: the
+/// session holds the robot, writes metrics.json with the reason and returns completed = false.
+extern std::atomic<int> g_stop_signal;
+/// Installs the handlers for SIGINT, SIGTERM and SIGHUP (restored by the destructor).
+class StopSignals {
+ public:
+  StopSignals();
+  ~StopSignals();
+  StopSignals(const StopSignals&) = delete;
+  StopSignals& operator=(const StopSignals&) = delete;
+};
 
-class SimWorld;
 class StereoSource;
 class Robot;
 class UltrasoundSource;
+class GroundTruth;
 
-/// Runs the session; files are flushed as it goes (a killed session leaves a readable folder).
-/// Expected failures (no convergence, marker never found) end the session early with
-/// completed = false and the reason; metrics.json is written in every case.
+/// The back-ends a session runs on. `truth` is optional (metrics only).
+struct Backends {
+  StereoSource* camera = nullptr;
+  Robot* robot = nullptr;
+  UltrasoundSource* ultrasound = nullptr;
+  GroundTruth* truth = nullptr;
+};
+
+/// Runs the session on the back-ends the config names (the simulator: it writes its input files
+/// into <out>/inputs/ first). Files are flushed as it goes (a killed session leaves a readable
+/// folder). Expected failures end the session early with completed = false and the reason;
+/// metrics.json is written in every case. Refuses an out_dir that holds a finished session.
 SessionMetrics run_session(const SessionConfig& config);
-/// The same on given back-ends (e.g. wrapped to inject faults in tests); `world` provides the
-/// scene's ground truth and the probe mounting.
-SessionMetrics run_session(const SessionConfig& config, SimWorld& world, StereoSource& camera, Robot& robot,
-                           UltrasoundSource& ultrasound);
-/// The simulated world a config describes (probe, marker and dVRK files resolved).
-std::unique_ptr<SimWorld> make_sim_world(const SessionConfig& config);
+/// The session on given back-ends and inputs (e.g. wrapped to inject faults in tests).
+SessionMetrics run_session(const SessionConfig& config, const SessionInputs& inputs, const Backends& backends);
 
 std::string to_json(const SessionMetrics& m);
 

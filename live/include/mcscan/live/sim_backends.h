@@ -3,8 +3,15 @@
 // simulator, a clock advanced one camera frame per grab) behind the StereoSource, Robot and
 // UltrasoundSource interfaces, plus the ground truth the session's metrics are computed from.
 #include <memory>
+#include <optional>
+
+#include <chrono>
+#include <thread>
 
 #include "mcscan/live/backends.h"
+#include "mcscan/live/ground_truth.h"
+#include "mcscan/live/session.h"
+#include "mcscan/live/session_inputs.h"
 #include "mcscan/sim/probe_overlay.h"
 #include "mcscan/sim/psm.h"
 #include "mcscan/sim/scene.h"
@@ -72,26 +79,39 @@ class SimWorld {
   bool started_ = false;
 };
 
+/// The endoscope. Free-running (as fast as it renders: evaluation) or on the wall clock (each
+/// frame delivered at its time, as a real camera: the served simulator and real-time tests).
 class SimStereoSource : public StereoSource {
  public:
-  explicit SimStereoSource(SimWorld& w) : w_(w) {}
+  explicit SimStereoSource(SimWorld& w, bool wall_clock = false) : w_(w), wall_clock_(wall_clock) {}
   const io::StereoCalibration& calibration() const override { return w_.calibration(); }
   double fps() const override { return w_.fps(); }
+  bool real_time() const override { return wall_clock_; }
   bool grab(StereoFrame& frame, bool need_right) override {
     w_.grab(frame, need_right);
+    if (wall_clock_) {
+      const auto now = std::chrono::steady_clock::now();
+      if (!start_) start_ = now - std::chrono::duration_cast<std::chrono::steady_clock::duration>(std::chrono::duration<double>(frame.t_s));
+      std::this_thread::sleep_until(*start_ + std::chrono::duration_cast<std::chrono::steady_clock::duration>(std::chrono::duration<double>(frame.t_s)));
+    }
     return true;
   }
 
  private:
   SimWorld& w_;
+  bool wall_clock_;
+  std::optional<std::chrono::steady_clock::time_point> start_;
 };
 
 class SimRobot : public Robot {
  public:
   explicit SimRobot(SimWorld& w) : w_(w) {}
   std::string name() const override { return "sim-psm"; }
-  RobotState measured_cp() override { return {w_.psm().measured_cp(), w_.t_s(), true}; }
-  void servo_cp(const Eigen::Isometry3d& goal) override { last_ok_ = w_.psm().servo_cp(goal).accepted; }
+  RobotState measured_cp() override { return {w_.psm().measured_cp(), w_.t_s(), true, wall_now_s()}; }
+  void servo_cp(const Eigen::Isometry3d& goal) override {
+    w_.set_probe_visible(true);  // parked out of view until first commanded
+    last_ok_ = w_.psm().servo_cp(goal).accepted;
+  }
   void hold() override { w_.psm().servo_jp(w_.psm().measured_js()); }
   bool last_accepted() const { return last_ok_; }
 
@@ -114,5 +134,66 @@ class SimUltrasoundSource : public UltrasoundSource {
   SimWorld& w_;
   std::size_t n_ = 0;
 };
+
+/// The simulator's ground truth, for the session's metrics only.
+class SimGroundTruth : public GroundTruth {
+ public:
+  /// `tumour`: index of the scanned tumour in the scene (the one the written target names).
+  SimGroundTruth(SimWorld& w, std::size_t tumour) : w_(w), tumour_(tumour) {}
+  motion::BreathingModel motion_model() const override { return w_.scene().truth(); }
+  Eigen::Isometry3d cam_from_transducer() const override { return w_.cam_from_transducer_true(); }
+  Eigen::Vector3d tissue_displacement_in_cam(double t_s) const override { return w_.scene().displacement_in_cam(t_s * w_.fps()); }
+  std::vector<Eigen::Vector2d> expert_contour_px(const Eigen::Isometry3d& cam_from_transducer, double t_s,
+                                                 const geometry::TransducerFromUsImage& transducer_from_us_image, int width,
+                                                 int height) const override;
+
+ private:
+  SimWorld& w_;
+  std::size_t tumour_;
+};
+
+/// Settings of the files the simulator writes for its world.
+struct SimInputOptions {
+  int roi_margin_px = 40;          // target region: the surface above the tumour grown by this along the scan (px)
+  double hand_eye_error_mm = 0.5;  // error put into the written hand-eye calibration (mm)
+  double hand_eye_error_deg = 0.3; // and its rotation (deg)
+  std::uint64_t seed = 1;          // of that error's direction
+  std::string probe_file, marker_file;  // the files the world was made from (copied)
+};
+
+struct SimInputs {
+  SessionInputFiles files;  // what was written (absolute paths)
+  std::size_t tumour = 0;   // the target tumour (for SimGroundTruth)
+};
+
+/// Writes what a real user would have for this world into `dir`: calibration.yaml, hand_eye.yaml
+/// (with the set calibration error), probe.yaml, marker.yaml, ct_tumour.stl (in its own CT frame)
+/// + cam_from_ct.txt, and session_inputs.yaml naming them with the target region (the surface
+/// above the tumour nearest the image centre, as a surgeon points the endoscope) and the tumour
+/// seed. Throws FileError when a file cannot be written.
+SimInputs write_sim_inputs(const SimWorld& world, const SimInputOptions& options, const std::string& dir);
+
+/// The simulated world a config describes (probe, marker and dVRK files resolved from the data
+/// folder), the probe parked out of the camera's view until the arm is first commanded.
+std::unique_ptr<SimWorld> make_sim_world(const SessionConfig& config);
+
+/// Everything a simulated session runs on: the world, the input files it wrote (read back as a
+/// real user's), the back-ends and the ground-truth observer.
+struct SimSetup {
+  std::unique_ptr<SimWorld> world;
+  SimInputs written;
+  SessionInputs inputs;
+  std::unique_ptr<SimStereoSource> camera;
+  std::unique_ptr<SimRobot> robot;
+  std::unique_ptr<SimUltrasoundSource> ultrasound;
+  std::unique_ptr<SimGroundTruth> truth;
+  /// The back-ends, with or without the observer.
+  Backends backends(bool with_truth = true) const { return {camera.get(), robot.get(), ultrasound.get(), with_truth ? truth.get() : nullptr}; }
+};
+/// Makes the world, writes its inputs into `<out_dir>/inputs/` and reads them back.
+SimSetup make_sim_setup(const SessionConfig& config);
+
+/// Closed triangulated ellipsoid (a simulated tumour's "CT" surface) in the tumour's own frame.
+reconstruction::Mesh ellipsoid_mesh(const Eigen::Vector3d& radii_mm, int stacks = 48, int slices = 96);
 
 }  // namespace mcscan::live

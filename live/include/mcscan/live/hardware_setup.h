@@ -1,0 +1,23 @@
+#pragma once
+// The hardware back-ends a config names (dVRK over CRTK/ROS 1, ROS or capture-device cameras,
+// PlusServer over OpenIGTLink) with the session inputs read from the user's files.
+#include <memory>
+
+#include "mcscan/live/backends.h"
+#include "mcscan/live/session.h"
+#include "mcscan/live/session_inputs.h"
+
+namespace mcscan::live {
+
+struct HardwareSetup {
+  SessionInputs inputs;
+  std::unique_ptr<StereoSource> camera;
+  std::unique_ptr<Robot> robot;
+  std::unique_ptr<UltrasoundSource> ultrasound;
+  Backends backends() const { return {camera.get(), robot.get(), ultrasound.get(), nullptr}; }
+};
+
+/// Throws InvalidArgument naming the back-end this build does not have.
+HardwareSetup make_hardware_setup(SessionConfig& config);
+
+}  // namespace mcscan::live

@@ -1,0 +1,124 @@
+// The tissue region for the online phase update (§2.1): textured, clear of the probe along the
+// whole path (its silhouette grown by the breathing excursion), and checked to move with the tissue.
+#include <spdlog/spdlog.h>
+
+#include <opencv2/calib3d.hpp>
+#include <opencv2/imgproc.hpp>
+#include <opencv2/video/tracking.hpp>
+
+#include "mcscan/live/phases.h"
+#include "mcscan/motion/motion_estimator.h"
+#include "mcscan/motion/online_update.h"
+#include "mcscan/planning/lift.h"
+
+namespace mcscan::live {
+
+namespace {
+
+/// The probe body's silhouette (convex hull of its projected box) at every waypoint, grown by the
+/// breathing excursion plus 2 mm.
+cv::Mat probe_footprint(const io::StereoCalibration& calib, cv::Size size, const planning::ScanPlan& plan, double b_mm) {
+  cv::Mat covered = cv::Mat::zeros(size, CV_8U);
+  const double f = calib.M1.at<double>(0, 0);
+  int grow = 0;
+  for (const auto& w : plan.waypoints) {
+    std::vector<cv::Point3d> body;
+    for (const double x : {-21.0, 21.0})
+      for (const double y : {-7.0, 7.0})
+        for (const double z : {0.0, -13.0}) {
+          const Eigen::Vector3d p = w.cam_from_transducer_goal * Eigen::Vector3d(x, y, z);
+          body.emplace_back(p.x(), p.y(), p.z());
+        }
+    std::vector<cv::Point2d> px;
+    cv::projectPoints(body, cv::Vec3d(0, 0, 0), cv::Vec3d(0, 0, 0), calib.M1, calib.D1, px);
+    std::vector<cv::Point> pts, hull;
+    for (const auto& q : px) pts.emplace_back(cvRound(q.x), cvRound(q.y));
+    cv::convexHull(pts, hull);
+    cv::fillConvexPoly(covered, hull, cv::Scalar(255));
+    grow = std::max(grow, static_cast<int>(f * (b_mm + 2.0) / w.p_in_cam.z()));
+  }
+  cv::dilate(covered, covered, cv::getStructuringElement(cv::MORPH_ELLIPSE, cv::Size(2 * grow + 1, 2 * grow + 1)));
+  return covered;
+}
+
+/// Its features, tracked from the reference to the learning frame farthest from it, move at least
+/// a third of the expected image motion.
+bool moves_with_tissue(const cv::Mat& ref_grey, const cv::Mat& peak_grey, const cv::Rect& c, double expected_px) {
+  if (peak_grey.empty()) return false;
+  std::vector<cv::Point2f> a, b;
+  cv::Mat mask = cv::Mat::zeros(ref_grey.size(), CV_8U);
+  mask(c).setTo(255);
+  cv::goodFeaturesToTrack(ref_grey, a, 30, 0.01, 6, mask);
+  if (a.size() < 8) return false;
+  std::vector<uchar> st;
+  std::vector<float> err;
+  cv::calcOpticalFlowPyrLK(ref_grey, peak_grey, a, b, st, err, cv::Size(21, 21), 3);
+  std::vector<double> d;
+  for (std::size_t i = 0; i < a.size(); ++i)
+    if (st[i]) d.push_back(cv::norm(b[i] - a[i]));
+  if (d.size() < 8) return false;
+  std::nth_element(d.begin(), d.begin() + static_cast<std::ptrdiff_t>(d.size() / 2), d.end());
+  return d[d.size() / 2] > expected_px / 3.0;
+}
+
+}  // namespace
+
+UpdateRegion choose_update_region(SessionContext& ctx, const LearnResult& learned, const planning::ScanPlan& plan) {
+  const io::StereoCalibration& calib = ctx.inputs.calibration;
+  const cv::Mat& ref_left = learned.ref_left;
+  UpdateRegion r;
+  auto grey = [](const cv::Mat& m) {
+    cv::Mat g;
+    if (m.channels() == 3) cv::cvtColor(m, g, cv::COLOR_BGR2GRAY);
+    else g = m;
+    return g;
+  };
+  const cv::Mat ref_grey = grey(ref_left);
+  const cv::Mat peak_grey = learned.peak_left.empty() ? cv::Mat() : grey(learned.peak_left);
+  // Stereo depth of the reference frame (one band SGBM over the image, reused for every candidate).
+  const cv::Mat pts = planning::points_in_cam(calib, ref_left, learned.ref_right, cv::Rect(0, 8, ref_left.cols, ref_left.rows - 16));
+  if (ctx.config.update_roi) {
+    r.rect = *ctx.config.update_roi & cv::Rect(0, 0, ref_left.cols, ref_left.rows);
+  } else {
+    // Candidates on a coarse grid; keep the most textured one that the probe never covers.
+    const cv::Mat covered = probe_footprint(calib, ref_left.size(), plan, learned.fit.fit.model.b_mm);
+    const double f = calib.M1.at<double>(0, 0);
+    double best = -1;
+    const cv::Size cs(64, 64);
+    for (int y = 8; y + cs.height < ref_left.rows - 8; y += 16)
+      for (int x = 8; x + cs.width < ref_left.cols - 8; x += 16) {
+        const cv::Rect c(cv::Point(x, y), cs);
+        if (cv::countNonZero(covered(c)) > 0) continue;
+        int valid = 0, samples = 0;
+        for (int v = c.y; v < c.y + c.height; v += 8)
+          for (int u = c.x; u < c.x + c.width; u += 8, ++samples) valid += std::isfinite(pts.at<cv::Vec3d>(v, u)[2]);
+        if (valid < 0.7 * samples) continue;
+        const double score = motion::texture_score(ref_left(c));
+        if (score <= best) continue;
+        const cv::Vec3d p = pts.at<cv::Vec3d>(c.y + c.height / 2, c.x + c.width / 2);
+        const double z = std::isfinite(p[2]) ? p[2] : plan.waypoints.front().p_in_cam.z();
+        if (moves_with_tissue(ref_grey, peak_grey, c, f * learned.peak_mm / z)) {
+          best = score;
+          r.rect = c;
+        }
+      }
+  }
+  if (r.rect.area() <= 0) {
+    r.message = "no textured tissue region clear of the probe";
+    return r;
+  }
+  std::vector<cv::Point2f> corners;
+  cv::Mat mask = cv::Mat::zeros(ref_grey.size(), CV_8U);
+  mask(r.rect).setTo(255);
+  cv::goodFeaturesToTrack(ref_grey, corners, 60, 0.01, 8, mask);
+  for (const auto& c : corners) {
+    const cv::Vec3d p = pts.at<cv::Vec3d>(cvRound(c.y), cvRound(c.x));
+    if (!std::isfinite(p[2])) continue;
+    r.ref_px.push_back(c);
+    r.ref_cam.emplace_back(static_cast<float>(p[0]), static_cast<float>(p[1]), static_cast<float>(p[2]));
+  }
+  if (!r.ok()) r.message = "too few trackable points in the region";
+  return r;
+}
+
+}  // namespace mcscan::live

@@ -1,0 +1,112 @@
+// Phase 1, learn (§2.1): stereo video with the probe out of view -> per-frame tissue motion ->
+// PCA + Eq. (1). Pipelined: frame k is estimated on a worker while the camera delivers k+1.
+#include <future>
+#include <nlohmann/json.hpp>
+
+#include "mcscan/core/progress.h"
+#include "mcscan/io/atomic_file.h"
+#include "mcscan/io/recording_writer.h"
+#include "mcscan/live/phases.h"
+#include "mcscan/live/supervisor.h"
+#include "mcscan/motion/motion_estimator.h"
+
+namespace mcscan::live {
+
+namespace {
+
+void write_model_json(const SessionContext& ctx, const LearnResult& r, const motion::MotionEstimator& est) {
+  const motion::MotionFit& mf = r.fit;
+  nlohmann::ordered_json j;
+  j["converged"] = mf.fit.converged;
+  j["message"] = mf.fit.message;
+  j["tau_frames"] = mf.fit.model.tau_frames;
+  j["tau_s"] = mf.fit.model.tau_s();
+  j["b_mm"] = mf.fit.model.b_mm;
+  j["z0_mm"] = mf.fit.model.z0_mm;
+  j["phi_rad"] = mf.fit.model.phi_rad;
+  j["n"] = mf.fit.model.n;
+  j["fps"] = ctx.fps;
+  j["t0_s"] = ctx.t0_s;
+  j["direction_cam"] = {mf.pca.direction_cam.x(), mf.pca.direction_cam.y(), mf.pca.direction_cam.z()};
+  j["explained_variance"] = mf.pca.explained_variance;
+  j["rms_residual_mm"] = mf.fit.rms_residual_mm;
+  j["frames"] = r.frames;
+  j["roi"] = {est.roi_raw().x, est.roi_raw().y, est.roi_raw().width, est.roi_raw().height};
+  io::write_text_atomic((ctx.out / "model.json").string(), j.dump(2) + "\n");
+}
+
+}  // namespace
+
+LearnResult learn_motion(SessionContext& ctx) {
+  const SessionConfig& cfg = ctx.config;
+  StereoSource& camera = *ctx.backends.camera;
+  const io::StereoCalibration& calib = ctx.inputs.calibration;
+  LearnResult r;
+  const std::size_t learn_frames = static_cast<std::size_t>(std::lround(cfg.learn_s * ctx.fps));
+  motion::MotionEstimator estimator(calib);
+  std::unique_ptr<io::RecordingWriter> video;
+  if (cfg.save_stereo_video) {
+    io::RecordingWriterOptions ro;
+    ro.dir = (ctx.out / "learn").string();
+    ro.fps = ctx.fps;
+    ro.source = "mcscan live (learning phase, probe out of view)";
+    video = std::make_unique<io::RecordingWriter>(ro, calib);
+  }
+  std::vector<double> t_learn;
+  std::vector<Eigen::Vector3d> d_learn;
+  ProgressBar bar("1/5 learn");
+  StereoFrame f;
+  std::future<void> pending;
+  auto finish_pending = [&] {
+    if (pending.valid()) pending.get();  // rethrows the worker's exception
+  };
+  for (std::size_t k = 0; k < learn_frames; ++k) {
+    if (const std::string why = stop_requested_reason(); !why.empty()) {
+      if (pending.valid()) pending.wait();
+      r.stop = PhaseStop{why + " while learning"};
+      return r;
+    }
+    // The first frame may take the stream's start-up time.
+    const double timeout_s = k == 0 ? std::max(5.0, cfg.supervisor.camera_timeout_s) : cfg.supervisor.camera_timeout_s;
+    if (const std::string why = grab_with_timeout(camera, f, true, timeout_s); !why.empty()) {
+      if (pending.valid()) pending.wait();
+      r.stop = PhaseStop{why + " while learning"};
+      return r;
+    }
+    ctx.last_t_s = f.t_s;
+    if (k == 0) {
+      ctx.t0_s = f.t_s;
+      r.ref_left = f.left.clone();
+      r.ref_right = f.right.clone();
+      estimator.set_reference(f.left, f.right);
+      t_learn.push_back(0.0);
+      d_learn.push_back(Eigen::Vector3d::Zero());
+    } else {
+      finish_pending();
+      pending = std::async(std::launch::async, [&, left = f.left.clone(), right = f.right.clone(), t = ctx.t_frames(f.t_s)]() {
+        const motion::FrameMotion fm = estimator.estimate(left, right);
+        if (!fm.valid) return;
+        t_learn.push_back(t);
+        d_learn.push_back(fm.d_mm);
+        // The frame farthest from the reference: the online-update region is checked to move.
+        if (fm.d_mm.norm() > r.peak_mm) {
+          r.peak_mm = fm.d_mm.norm();
+          r.peak_left = left;
+        }
+      });
+    }
+    if (video) video->write(f.left, f.right);
+    bar.update(k + 1, learn_frames);
+  }
+  finish_pending();
+  if (video) video->finish();
+  r.frames = t_learn.size();
+  r.fit = motion::fit_motion(t_learn, d_learn, ctx.fps);
+  ctx.metrics.tau_frames = r.fit.fit.model.tau_frames;
+  ctx.metrics.b_mm = r.fit.fit.model.b_mm;
+  write_model_json(ctx, r, estimator);
+  if (!r.fit.fit.converged) r.stop = PhaseStop{"motion model did not converge: " + r.fit.fit.message};
+  return r;
+}
+
+}  // namespace mcscan::live

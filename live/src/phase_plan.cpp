@@ -1,0 +1,167 @@
+// Phase 2, plan (§2.2): the zig-zag over the target region on the reference image, as desired
+// marker poses, trimmed to where the probe's marker stays in the camera's view.
+#include <spdlog/spdlog.h>
+
+#include <cmath>
+#include <opencv2/calib3d.hpp>
+#include <opencv2/imgcodecs.hpp>
+
+#include "mcscan/io/atomic_file.h"
+#include "mcscan/live/phases.h"
+#include "mcscan/planning/lift.h"
+
+namespace mcscan::live {
+
+namespace {
+
+double view_angle_deg(const planning::Waypoint& w) {
+  const Eigen::Vector3d to_cam = -w.cam_from_marker_goal.translation().normalized();
+  return std::acos(std::min(1.0, std::abs(w.cam_from_marker_goal.linear().col(2).dot(to_cam)))) * 180.0 / M_PI;
+}
+
+/// A waypoint keeps the marker in view when every dot, at both ends of the breathing excursion,
+/// projects a dot radius plus 6 px inside the left image and the plate faces the camera within
+/// 70 deg (a grid foreshortened further is often not detected).
+bool marker_in_view(const planning::Waypoint& w, const SessionInputs& in, const motion::MotionFit& mf) {
+  if (view_angle_deg(w) > 70.0) return false;
+  const io::StereoCalibration& calib = in.calibration;
+  std::vector<cv::Point3d> p;
+  for (const double s : {0.0, 1.0, -1.0}) {
+    const Eigen::Vector3d shift = s * mf.fit.model.b_mm * mf.pca.direction_cam;
+    for (const auto& d : in.marker.object_points()) {
+      const Eigen::Vector3d q = w.cam_from_marker_goal * Eigen::Vector3d(d.x, d.y, d.z) + shift;
+      if (q.z() <= 1.0) return false;
+      p.emplace_back(q.x(), q.y(), q.z());
+    }
+  }
+  std::vector<cv::Point2d> px;
+  cv::projectPoints(p, cv::Vec3d(0, 0, 0), cv::Vec3d(0, 0, 0), calib.M1, calib.D1, px);
+  const double f = calib.M1.at<double>(0, 0);
+  const double margin = 0.5 * in.marker.dot_diameter_mm * f / w.cam_from_marker_goal.translation().z() + 6.0;
+  for (const auto& q : px)
+    if (q.x < margin || q.y < margin || q.x > calib.image_size.width - 1 - margin || q.y > calib.image_size.height - 1 - margin)
+      return false;
+  return true;
+}
+
+void cap_length(planning::ScanPlan& p, double max_mm) {
+  double len = 0;
+  std::size_t keep = 1;
+  for (; keep < p.waypoints.size(); ++keep) {
+    len += (p.waypoints[keep].p_in_cam - p.waypoints[keep - 1].p_in_cam).norm();
+    if (len > max_mm) break;
+  }
+  p.waypoints.resize(std::min(keep, p.waypoints.size()));
+}
+
+}  // namespace
+
+std::optional<cv::Rect> target_region(const SessionInputs& in, const cv::Mat& ref_left, const cv::Mat& ref_right, std::string* why) {
+  const io::StereoCalibration& calib = in.calibration;
+  const cv::Rect image(0, 0, calib.image_size.width, calib.image_size.height);
+  if (in.target.roi) return *in.target.roi & image;
+  // Grown from a point: a square surface patch of size_mm about it, at its stereo depth.
+  Eigen::Vector2d px;
+  double depth_mm = 0;
+  if (in.target.point_cam) {
+    std::vector<cv::Point2d> q;
+    const Eigen::Vector3d& p = *in.target.point_cam;
+    cv::projectPoints(std::vector<cv::Point3d>{{p.x(), p.y(), p.z()}}, cv::Vec3d(0, 0, 0), cv::Vec3d(0, 0, 0), calib.M1, calib.D1, q);
+    px = Eigen::Vector2d(q[0].x, q[0].y);
+  } else {
+    px = *in.target.point_px;
+  }
+  if (!image.contains(cv::Point(static_cast<int>(px.x()), static_cast<int>(px.y())))) {
+    if (why) *why = "the target point projects outside the reference image";
+    return std::nullopt;
+  }
+  const int r0 = 24;
+  const cv::Rect around(static_cast<int>(px.x()) - r0, static_cast<int>(px.y()) - r0, 2 * r0 + 1, 2 * r0 + 1);
+  const cv::Mat pts = planning::points_in_cam(calib, ref_left, ref_right, around & image);
+  std::vector<double> z;
+  for (int v = 0; v < pts.rows; ++v)
+    for (int u = 0; u < pts.cols; ++u)
+      if (const cv::Vec3d q = pts.at<cv::Vec3d>(v, u); std::isfinite(q[2])) z.push_back(q[2]);
+  if (z.empty()) {
+    if (why) *why = "no stereo depth around the target point";
+    return std::nullopt;
+  }
+  std::nth_element(z.begin(), z.begin() + static_cast<std::ptrdiff_t>(z.size() / 2), z.end());
+  depth_mm = z[z.size() / 2];
+  const int half = static_cast<int>(std::lround(0.5 * in.target.size_mm * calib.M1.at<double>(0, 0) / depth_mm));
+  return cv::Rect(static_cast<int>(px.x()) - half, static_cast<int>(px.y()) - half, 2 * half + 1, 2 * half + 1) & image;
+}
+
+PlanResult plan_scan(SessionContext& ctx, const LearnResult& learned) {
+  const SessionConfig& cfg = ctx.config;
+  const SessionInputs& in = ctx.inputs;
+  const io::StereoCalibration& calib = in.calibration;
+  PlanResult r;
+  std::string why;
+  const std::optional<cv::Rect> roi = target_region(in, learned.ref_left, learned.ref_right, &why);
+  if (!roi || roi->area() <= 0) {
+    r.stop = PhaseStop{"the target region lies outside the image" + (why.empty() ? "" : ": " + why)};
+    return r;
+  }
+  r.roi = *roi;
+  const cv::Mat points = planning::points_in_cam(calib, learned.ref_left, learned.ref_right, r.roi);
+  planning::PlanOptions po;
+  po.transducer_width_mm = in.probe.footprint_width_mm;
+  po.line_spacing_mm = cfg.line_spacing_mm;
+  po.press_mm = 2.0;  // pressed into the soft tissue for contact
+  po.max_elevation_tilt_deg = cfg.max_elevation_tilt_deg;
+  // Scan lines toward the image centre keep the probe (and its marker, which parallax pushes
+  // outward) inside the view.
+  po.lines_along = planning::lines_toward_centre(r.roi, calib.image_size);
+  const Eigen::Isometry3d transducer_from_marker = in.probe.marker_from_transducer.inverse();
+  // From any corner, either way round about the beam: the plan that keeps the marker in view
+  // longest from its start, ties to the corner nearest the image centre.
+  std::size_t best_run = 0;
+  double best_centre = 1e18;
+  const cv::Rect& q = r.roi;
+  for (const bool flip : {false, true})
+    for (const cv::Point2d corner : {cv::Point2d(q.x, q.y), cv::Point2d(q.x + q.width - 1, q.y), cv::Point2d(q.x, q.y + q.height - 1),
+                                     cv::Point2d(q.x + q.width - 1, q.y + q.height - 1)}) {
+      planning::PlanOptions pf = po;
+      pf.flip_lateral = flip;
+      planning::ScanPlan p = planning::plan_zigzag(points, planning::rect_region(q), corner, transducer_from_marker, pf);
+      if (!p.ok) {
+        if (!r.plan.ok) r.plan = p;  // keep the message
+        continue;
+      }
+      cap_length(p, cfg.max_scan_length_mm);
+      std::size_t run = 0;
+      while (run < p.waypoints.size() && marker_in_view(p.waypoints[run], in, learned.fit)) ++run;
+      const double centre = std::hypot(corner.x - calib.image_size.width / 2.0, corner.y - calib.image_size.height / 2.0);
+      if (!r.plan.ok || run > best_run || (run == best_run && centre < best_centre)) {
+        r.plan = std::move(p);
+        best_run = run;
+        best_centre = centre;
+      }
+    }
+  if (!r.plan.ok) {
+    r.stop = PhaseStop{"planning failed: " + r.plan.message};
+    return r;
+  }
+  if (best_run < 2) {
+    r.stop = PhaseStop{"planning failed: the probe's marker would leave the camera's view at the start of every path over the region"};
+    return r;
+  }
+  if (best_run < r.plan.waypoints.size()) {
+    spdlog::warn("plan: the marker would leave the view after {} of {} waypoints; the scan ends there", best_run, r.plan.waypoints.size());
+    r.plan.waypoints.resize(best_run);
+  }
+  r.plan.path_length_mm = planning::path_length_mm(r.plan.waypoints);
+  io::write_text_atomic((ctx.out / "plan.json").string(), planning::to_json(r.plan) + "\n");
+  cv::imwrite((ctx.out / "plan.png").string(), planning::draw_plan(learned.ref_left, r.plan));
+  double view_min = 180, view_max = 0;
+  for (const auto& w : r.plan.waypoints) {
+    view_min = std::min(view_min, view_angle_deg(w));
+    view_max = std::max(view_max, view_angle_deg(w));
+  }
+  spdlog::info("plan: {} ({} waypoints kept, {:.1f} mm; the marker seen {:.0f}-{:.0f} deg off its normal)", r.plan.message,
+               r.plan.waypoints.size(), r.plan.path_length_mm, view_min, view_max);
+  return r;
+}
+
+}  // namespace mcscan::live

@@ -1,0 +1,281 @@
+// The hardware-neutral session: inputs only from files a user has, the session without its
+// ground-truth observer, the offline chain reproducing the session, and the supervisor's stops.
+#include <signal.h>
+#include <sys/wait.h>
+#include <unistd.h>
+
+#include <thread>
+
+#include <fstream>
+#include <nlohmann/json.hpp>
+
+#include "mcscan/core/error.h"
+#include "mcscan/io/hand_eye.h"
+#include "mcscan/live/phases.h"
+#include "mcscan/live/session.h"
+#include "mcscan/live/sim_backends.h"
+#include "mcscan/live/supervisor.h"
+#include "mcscan/reconstruction/compare.h"
+#include "mcscan_test.h"
+
+using namespace mcscan;
+using namespace mcscan::live;
+namespace fs = std::filesystem;
+
+namespace {
+
+SessionConfig short_config(const fs::path& out) {
+  SessionConfig c;
+  c.scene.profile = 1;
+  c.scene.seed = 3;
+  c.learn_s = 6.5;
+  c.stabilise_cycles = 1.0;
+  c.max_scan_length_mm = 14.0;
+  c.scan_speed_mm_s = 6.0;
+  c.approach_s = 1.0;
+  c.settle_s = 0.6;
+  c.save_stereo_video = false;
+  c.out_dir = out.string();
+  return c;
+}
+
+nlohmann::json metrics_of(const fs::path& dir) { return nlohmann::json::parse(std::ifstream(dir / "metrics.json")); }
+
+int run(const std::string& args) {
+  const std::string cmd = test::mcscan_bin() + " --log-level warn " + args + " > /dev/null 2>&1";
+  return std::system(cmd.c_str()) >> 8;
+}
+
+/// Delivers the newest measurement as if it had arrived `age_s` ago (a stalled robot link).
+class StaleRobot : public Robot {
+ public:
+  StaleRobot(Robot& inner, int stale_after) : inner_(inner), stale_after_(stale_after) {}
+  std::string name() const override { return inner_.name(); }
+  RobotState measured_cp() override {
+    RobotState s = inner_.measured_cp();
+    if (++calls_ > stale_after_) s.received_wall_s -= 0.2;
+    return s;
+  }
+  void servo_cp(const Eigen::Isometry3d& g) override { inner_.servo_cp(g); }
+  void hold() override {
+    ++holds;
+    inner_.hold();
+  }
+  int holds = 0;
+
+ private:
+  Robot& inner_;
+  int stale_after_, calls_ = 0;
+};
+
+/// Blanks every left image from grab `from` on (the marker never comes back).
+class BlindCamera : public StereoSource {
+ public:
+  BlindCamera(StereoSource& inner, std::size_t from) : inner_(inner), from_(from) {}
+  const io::StereoCalibration& calibration() const override { return inner_.calibration(); }
+  double fps() const override { return inner_.fps(); }
+  bool real_time() const override { return inner_.real_time(); }
+  bool grab(StereoFrame& f, bool need_right) override {
+    const bool ok = inner_.grab(f, need_right);
+    if (n_++ >= from_) f.left.setTo(cv::Scalar::all(90));
+    return ok;
+  }
+
+ private:
+  StereoSource& inner_;
+  std::size_t from_, n_ = 0;
+};
+
+}  // namespace
+
+TEST(SessionInputs, TheSimulatorWritesWhatAUserHasAndTheSessionReadsIt) {
+  test::TempDir dir;
+  SessionConfig c = short_config(dir.path());
+  SimSetup sim = make_sim_setup(c);
+  const fs::path in = dir / "inputs";
+  for (const char* f : {"calibration.yaml", "hand_eye.yaml", "probe.yaml", "marker.yaml", "ct_tumour.stl", "cam_from_ct.txt", "session_inputs.yaml"})
+    EXPECT_TRUE(fs::exists(in / f)) << f;
+  // The calibration error written is the one set, the mounting exact.
+  const Eigen::Isometry3d e = sim.world->base_from_cam().inverse() * sim.inputs.base_from_cam;
+  EXPECT_NEAR(e.translation().norm(), c.hand_eye_error_mm, 1e-6);
+  EXPECT_THAT(sim.inputs.ee_from_marker, test::IsNearPose(sim.world->ee_from_marker(), 1e-9, 1e-9));
+  ASSERT_TRUE(sim.inputs.ct_in_cam.has_value());
+  ASSERT_TRUE(sim.inputs.target.roi.has_value());
+  // Read back through a session YAML from another folder: paths relative to the YAML.
+  const SessionConfig back = read_session_config((in / "session_inputs.yaml").string());
+  const SessionInputs again = read_session_inputs(back.inputs);
+  EXPECT_THAT(again.base_from_cam, test::IsNearPose(sim.inputs.base_from_cam, 1e-9, 1e-6));
+  EXPECT_EQ(again.target.roi, sim.inputs.target.roi);
+  EXPECT_NEAR((reconstruction::analyse(*again.ct_in_cam).centroid - *again.tumour_seed_cam).norm(), 0.0, 0.05);
+}
+
+TEST(SessionInputs, ErrorsNameTheFileAndField) {
+  test::TempDir dir;
+  auto yaml = [&](const std::string& text) {
+    std::ofstream(dir / "s.yaml") << text;
+    return (dir / "s.yaml").string();
+  };
+  try {
+    read_session_config(yaml("safety: {watchdog: 1}\n"));
+    FAIL();
+  } catch (const FileError& e) {
+    EXPECT_THAT(e.what(), ::testing::HasSubstr("safety.watchdog"));
+    EXPECT_THAT(e.what(), ::testing::HasSubstr("watchdog_s"));  // the valid keys are listed
+  }
+  try {
+    read_session_config(yaml("safety: {watchdog_s: 1e9}\n"));
+    FAIL();
+  } catch (const FileError& e) {
+    EXPECT_THAT(e.what(), ::testing::HasSubstr("safety.watchdog_s: must be in [0.001"));
+  }
+  EXPECT_THROW(read_session_config(yaml("safety: {max_lost_frames: 2147483647}\n")), FileError);
+  EXPECT_THROW(read_session_config(yaml("target: {roi: [1, 2, 3, 4], point_px: [5, 6]}\n")), FileError);
+  EXPECT_THROW(read_session_config(yaml("target: {point_cam: [0, 0, -5]}\n")), FileError);
+  // A real-style session: every file named, relative to the YAML; a missing file is named.
+  SessionInputFiles f = read_session_config(yaml("calibration: calib.yaml\nhand_eye: he.yaml\ntarget: {point_px: [300, 200]}\n")).inputs;
+  EXPECT_EQ(f.calibration, (dir / "calib.yaml").string());
+  try {
+    read_session_inputs(f);
+    FAIL();
+  } catch (const FileError& e) {
+    EXPECT_THAT(e.what(), ::testing::HasSubstr("calib.yaml"));
+  }
+  // A hand-eye file without the marker mounting is refused with the key.
+  io::HandEyeCalibration he;
+  io::write_hand_eye((dir / "he.yaml").string(), he);
+  SessionConfig c = short_config(dir / "sim");
+  SimSetup sim = make_sim_setup(c);
+  f.calibration = sim.written.files.calibration;
+  try {
+    read_session_inputs(f);
+    FAIL();
+  } catch (const FileError& e) {
+    EXPECT_THAT(e.what(), ::testing::HasSubstr("ee_from_marker"));
+  }
+}
+
+TEST(SessionInputs, ATargetPointGrowsARegionAroundIt) {
+  test::TempDir dir;
+  SessionConfig c = short_config(dir.path());
+  SimSetup sim = make_sim_setup(c);
+  StereoFrame f;
+  sim.camera->grab(f, true);
+  SessionInputs in = sim.inputs;
+  const cv::Rect roi = *in.target.roi;
+  in.target = {};
+  in.target.point_px = Eigen::Vector2d(roi.x + roi.width / 2.0, roi.y + roi.height / 2.0);
+  in.target.size_mm = 16;
+  std::string why;
+  const auto grown = target_region(in, f.left, f.right, &why);
+  ASSERT_TRUE(grown) << why;
+  EXPECT_TRUE(grown->contains(cv::Point(roi.x + roi.width / 2, roi.y + roi.height / 2)));
+  // 16 mm at ~60 mm depth with f ~780 px is ~210 px across.
+  EXPECT_GT(grown->width, 150);
+  EXPECT_LT(grown->width, 280);
+  in.target = {};
+  in.target.point_cam = *sim.inputs.tumour_seed_cam;
+  EXPECT_TRUE(target_region(in, f.left, f.right, &why).has_value()) << why;
+}
+
+// The session with the ground-truth observer withheld: what a real set-up runs. It completes with
+// automatic segmentation, and its mesh compares with the CT file within the Table 2 targets.
+TEST(Session, RunsWithoutGroundTruthAndMeetsTheTable2Targets) {
+  test::TempDir dir;
+  SessionConfig c = short_config(dir.path());
+  c.segmentation = "auto";
+  SimSetup sim = make_sim_setup(c);
+  g_stop_signal = 0;
+  const SessionMetrics m = run_session(c, sim.inputs, sim.backends(/*with_truth=*/false));
+  ASSERT_TRUE(m.completed) << m.stopped_reason;
+  EXPECT_FALSE(m.ground_truth);
+  EXPECT_LT(m.tracking_error_mm_rms, 0);  // not computed without truth
+  EXPECT_GT(m.servo_error_mm_rms, 0);
+  EXPECT_GT(m.ncc_mean, 0.9);
+  EXPECT_LE(m.location_error_mm, 1.0);
+  EXPECT_LE(m.diameter_error_mm, 0.5);
+  EXPECT_TRUE(fs::exists(dir / "tumour.stl"));
+  const auto j = metrics_of(dir.path());
+  EXPECT_TRUE(j["tau_gt_frames"].is_null());
+  EXPECT_TRUE(j["tracking_error_mm_rms"].is_null());
+  // The sweep carries the chain a Slicer user needs: ImageToReference = MarkerToCamera x TransducerToMarker x ImageToTransducer.
+  const ultrasound::Sequence seq = ultrasound::read_sequence((dir / "scan.igs.mhd").string());
+  ASSERT_FALSE(seq.frames.empty());
+  for (std::size_t i = 0; i < seq.frames.size(); ++i) {
+    const auto m2c = seq.transform(i, "MarkerToCamera");
+    if (!m2c) continue;
+    const Eigen::Matrix4d chain = *m2c * *seq.transform(i, "TransducerToMarker") * *seq.transform(i, "ImageToTransducer");
+    EXPECT_LT((chain - *seq.transform(i, "ImageToReference")).norm(), 1e-6);
+    EXPECT_FALSE(seq.transform(i, "TrueTransducerToCamera").has_value());
+    break;
+  }
+
+  // Offline chain = live chain: mesh --model and compare on the session folder reproduce it.
+  const std::string d = dir.path().string();
+  ASSERT_EQ(run("mesh " + d + "/scan.igs.mhd --contours " + d + "/contours.json --probe " + d + "/inputs/probe.yaml --model " + d +
+                "/model.json --line auto --out " + d + "/offline.stl"),
+            0);
+  ASSERT_EQ(run("compare " + d + "/offline.stl --ct " + d + "/ct_tumour.stl --json " + d + "/offline.json"), 0);
+  const auto off = nlohmann::json::parse(std::ifstream(dir / "offline.json"));
+  const auto live = nlohmann::json::parse(std::ifstream(dir / "compare_loft.json"));
+  EXPECT_NEAR(off["location_error_mm"].get<double>(), live["location_error_mm"].get<double>(), 1e-6);
+  EXPECT_NEAR(off["diameter_mm"].get<double>(), live["diameter_mm"].get<double>(), 1e-6);
+}
+
+TEST(Supervisor, AStaleRobotMeasurementHoldsAndStops) {
+  test::TempDir dir;
+  SessionConfig c = short_config(dir.path());
+  SimSetup sim = make_sim_setup(c);
+  StaleRobot robot(*sim.robot, 30);  // stale after the approach has begun
+  g_stop_signal = 0;
+  const SessionMetrics m = run_session(c, sim.inputs, {sim.camera.get(), &robot, sim.ultrasound.get(), sim.truth.get()});
+  EXPECT_FALSE(m.completed);
+  EXPECT_THAT(m.stopped_reason, ::testing::HasSubstr("robot watchdog"));
+  EXPECT_GE(robot.holds, 1);
+  EXPECT_TRUE(fs::exists(dir / "metrics.json"));
+}
+
+TEST(Supervisor, AMarkerLostLongerThanTheLimitStopsTheSession) {
+  test::TempDir dir;
+  SessionConfig c = short_config(dir.path());
+  c.supervisor.marker_lost_stop_s = 0.6;
+  SimSetup sim = make_sim_setup(c);
+  BlindCamera blind(*sim.camera, 240);  // from the stabilisation on
+  g_stop_signal = 0;
+  const SessionMetrics m = run_session(c, sim.inputs, {&blind, sim.robot.get(), sim.ultrasound.get(), sim.truth.get()});
+  EXPECT_FALSE(m.completed);
+  EXPECT_THAT(m.stopped_reason, ::testing::HasSubstr("marker lost for"));
+  // Stopped after ~0.6 s of loss (15 frames at 25 Hz), not at the end of the scan.
+  EXPECT_LE(m.marker_lost_frames, 20u);
+}
+
+TEST(Supervisor, SigtermDuringLearningHoldsAndWritesTheReason) {
+  test::TempDir dir;
+  const fs::path out = dir / "s";
+  const pid_t pid = fork();
+  ASSERT_GE(pid, 0);
+  if (pid == 0) {
+    const std::string bin = test::mcscan_bin(), o = out.string();
+    execl(bin.c_str(), bin.c_str(), "--log-level", "warn", "live", "--profile", "1", "--seed", "3", "--out", o.c_str(), static_cast<char*>(nullptr));
+    _exit(127);
+  }
+  for (int i = 0; i < 400 && !fs::exists(out / "inputs" / "session_inputs.yaml"); ++i) std::this_thread::sleep_for(std::chrono::milliseconds(50));
+  std::this_thread::sleep_for(std::chrono::milliseconds(500));
+  kill(pid, SIGTERM);
+  int status = 0;
+  waitpid(pid, &status, 0);
+  ASSERT_TRUE(WIFEXITED(status));
+  EXPECT_EQ(WEXITSTATUS(status), 1);
+  const auto j = metrics_of(out);
+  EXPECT_FALSE(j["completed"].get<bool>());
+  EXPECT_THAT(j["stopped_reason"].get<std::string>(), ::testing::HasSubstr("SIGTERM"));
+}
+
+TEST(Session, AFinishedSessionIsNeverOverwritten) {
+  test::TempDir dir;
+  std::ofstream(dir / "metrics.json") << "{}";
+  SessionConfig c = short_config(dir.path());
+  EXPECT_THROW(run_session(c), InvalidArgument);
+  EXPECT_NE(run("live --profile 1 --out " + dir.path().string()), 0);
+  EXPECT_TRUE(fs::exists(dir / "metrics.json"));  // untouched
+  EXPECT_FALSE(fs::exists(dir / "inputs"));
+}
