@@ -27,5 +27,7 @@ void setup_mesh(CLI::App& app, RunFn& run);
 void setup_ncc(CLI::App& app, RunFn& run);
 void setup_simulate_ultrasound(CLI::App& app, RunFn& run);
 void setup_track(CLI::App& app, RunFn& run);
+void setup_calibrate(CLI::App& app, RunFn& run);
+void setup_simulate_hand_eye(CLI::App& app, RunFn& run);
 
 }  // namespace mcscan::cli

@@ -22,6 +22,7 @@ mcscan_module(io PUBLIC mcscan::geometry ${OpenCV_LIBS} yaml-cpp nlohmann_json::
 mcscan_module(stereo PUBLIC mcscan::io)
 mcscan_module(motion PUBLIC mcscan::stereo PRIVATE Ceres::ceres)
 mcscan_module(tracking PUBLIC mcscan::io)
+mcscan_module(calibration PUBLIC mcscan::tracking PRIVATE Ceres::ceres)
 mcscan_module(ultrasound PUBLIC mcscan::io PRIVATE ZLIB::ZLIB)
 mcscan_module(control PUBLIC mcscan::motion)
 mcscan_module(sim PUBLIC mcscan::motion mcscan::ultrasound mcscan::tracking)
@@ -46,4 +47,4 @@ find_package(CGAL REQUIRED)
 find_package(assimp REQUIRED)
 mcscan_module(reconstruction PUBLIC mcscan::ultrasound PRIVATE CGAL::CGAL assimp::assimp)
 
-mcscan_module(pipeline PUBLIC mcscan::sim mcscan::planning mcscan::reconstruction mcscan::control)
+mcscan_module(pipeline PUBLIC mcscan::sim mcscan::planning mcscan::reconstruction mcscan::control mcscan::calibration)

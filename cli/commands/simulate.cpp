@@ -115,6 +115,8 @@ const SubCommand kSimulateCommands[] = {
     {"recording", "Stereo endoscope recording of a breathing tissue scene with exact ground truth",
      setup_simulate_recording},
     {"ultrasound", "Tracked B-mode sequence of a probe on the breathing tissue (static or compensated)", setup_simulate_ultrasound},
+    {"hand-eye", "(image, measured_cp) pairs of the PSM moving the probe's marker in view, with the true hand-eye",
+     setup_simulate_hand_eye},
 };
 
 }  // namespace

@@ -1,0 +1,133 @@
+// mcscan calibrate <kind>: calibrations a user makes before scanning. Sub-subcommands in the table
+// below (same pattern as cli/main.cpp). hand-eye: base_from_cam and ee_from_marker from a folder
+// of (image, measured_cp) pairs (docs/robot.md, "Hand-eye calibration").
+#include <spdlog/spdlog.h>
+
+#include <algorithm>
+#include <cstdio>
+#include <filesystem>
+#include <memory>
+#include <optional>
+
+#include "../command.h"
+#include "mcscan/calibration/hand_eye.h"
+#include "mcscan/calibration/hand_eye_dataset.h"
+#include "mcscan/core/data_path.h"
+#include "mcscan/core/error.h"
+#include "mcscan/io/calibration.h"
+#include "mcscan/io/hand_eye.h"
+
+namespace mcscan::cli {
+
+namespace {
+
+namespace fs = std::filesystem;
+
+struct HandEyeArgs {
+  std::string dir, pattern, calibration, out, truth;
+  int max_poses = 0;
+  calibration::HandEyeSettings settings;
+  bool per_pose = false;
+};
+
+int run_hand_eye(const HandEyeArgs& a) {
+  std::vector<calibration::HandEyePair> pairs;
+  tracking::TrackerOptions topts;
+  tracking::CameraIntrinsics intr;
+  std::optional<io::HandEyeCalibration> truth;
+  try {  // bad options and unreadable inputs: exit 2
+    a.settings.validate();
+    if (a.max_poses < 0) throw InvalidArgument("--max-poses", "must be >= 0 (0: all pairs)");
+    topts.pattern = tracking::read_marker_pattern(a.pattern.empty() ? data_path("markers/probe_dots.yaml") : a.pattern);
+    auto entries = calibration::read_hand_eye_poses(a.dir);
+    if (a.max_poses > 0 && static_cast<int>(entries.size()) > a.max_poses) entries.resize(static_cast<std::size_t>(a.max_poses));
+    pairs = calibration::load_hand_eye_pairs(a.dir, entries);
+    const std::string calib_path =
+        a.calibration.empty() ? (fs::path(a.dir) / calibration::kHandEyeCalibrationFile).string() : a.calibration;
+    if (!fs::exists(calib_path)) throw FileError(calib_path, "camera calibration not found (give --calibration)");
+    const io::StereoCalibration calib = io::read_stereo_calibration(calib_path, pairs.front().image.size());
+    intr.K = calib.M1;
+    intr.D = calib.D1.reshape(1, 1);
+    if (!a.truth.empty()) truth = io::read_hand_eye(a.truth);
+  } catch (const Error& e) {
+    std::fprintf(stderr, "mcscan calibrate hand-eye: error: %s\n", e.what());
+    return 2;
+  }
+
+  const calibration::HandEyeResult r = calibration::calibrate_hand_eye(pairs, topts, intr, a.settings);
+  for (const auto& nf : r.not_found) std::printf("marker not found: %s\n", nf.c_str());
+  if (a.per_pose)
+    for (const auto& p : r.per_pose)
+      std::printf("  %s: loop %.3f mm %.3f deg, reprojection %.3f px\n", p.name.c_str(), p.translation_mm, p.rotation_deg,
+                  p.reprojection_px);
+  std::printf("poses: %d of %zu (rotation spread %.1f deg, axis spread %.1f deg)\n", r.poses_used, pairs.size(),
+              r.rotation_spread_deg, r.axis_spread_deg);
+  if (!r.ok) {
+    std::fprintf(stderr, "mcscan calibrate hand-eye: %s\n", r.message.c_str());
+    return 1;
+  }
+  std::printf("residuals: loop closure %.4f mm %.4f deg RMS; reprojection %.4f px RMS (max %.3f px; closed form %.4f px)\n",
+              r.loop_translation_rms_mm, r.loop_rotation_rms_deg, r.reprojection_rms_px, r.reprojection_max_px,
+              r.initial_reprojection_rms_px);
+  const io::HandEyeCalibration out = r.to_file("mcscan calibrate hand-eye " + a.dir + " (" + std::to_string(r.poses_used) + " poses)");
+  if (truth) {
+    const calibration::HandEyeError e = calibration::error_against(out, *truth);
+    std::printf("error vs truth: base_from_cam %.4f mm %.4f deg; ee_from_marker %.4f mm %.4f deg\n", e.base_from_cam_mm,
+                e.base_from_cam_deg, e.ee_from_marker_mm, e.ee_from_marker_deg);
+  }
+  if (!a.out.empty()) {
+    io::write_hand_eye(a.out, out);
+    std::printf("hand-eye calibration: %s\n", a.out.c_str());
+  }
+  return 0;
+}
+
+void setup_calibrate_hand_eye(CLI::App& app, RunFn& run) {
+  auto a = std::make_shared<HandEyeArgs>();
+  app.add_option("dir", a->dir, "Dataset folder: poses.csv (image,measured_cp) and the images (docs/formats.md)")
+      ->required()
+      ->check(CLI::ExistingDirectory);
+  app.add_option("--pattern", a->pattern, "Marker YAML of the probe's dots; default markers/probe_dots.yaml")
+      ->check(CLI::ExistingFile);
+  app.add_option("--calibration", a->calibration, "Stereo calibration (M1 D1 used); default DIR/calibration.yaml")
+      ->check(CLI::ExistingFile);
+  app.add_option("--out", a->out, "Hand-eye file to write (base_from_cam, ee_from_marker, residuals)");
+  app.add_option("--truth", a->truth, "Known hand-eye file (e.g. DIR/ground_truth.yaml): prints the error against it")
+      ->check(CLI::ExistingFile);
+  app.add_option("--max-poses", a->max_poses, "Use only the first N pairs (0: all)");
+  app.add_option("--min-poses", a->settings.min_poses, "Fewest pairs with the marker found")->capture_default_str();
+  app.add_option("--min-rotation-deg", a->settings.min_rotation_spread_deg,
+                 "Smallest acceptable largest rotation between two poses (deg)")
+      ->capture_default_str();
+  app.add_option("--min-axis-spread-deg", a->settings.min_axis_spread_deg,
+                 "Smallest acceptable spread of the rotation axes (deg)")
+      ->capture_default_str();
+  app.add_option("--max-rms-px", a->settings.max_reprojection_rms_px, "Largest acceptable reprojection RMS (px)")
+      ->capture_default_str();
+  app.add_option("--huber-px", a->settings.huber_px, "Huber loss scale of the refinement (px; 0: least squares)")
+      ->capture_default_str();
+  app.add_flag("--per-pose", a->per_pose, "Print every pose's residuals");
+  app.footer("Exit code 0 on success, 1 when the pose set is degenerate or the calibration fails (reason printed), "
+             "2 for bad options or unreadable files.");
+  app.callback([a, &run] { run = [a] { return run_hand_eye(*a); }; });
+}
+
+struct SubCommand {
+  const char* name;
+  const char* summary;
+  void (*setup)(CLI::App& app, RunFn& run);
+};
+
+const SubCommand kCalibrateCommands[] = {
+    {"hand-eye", "base_from_cam and ee_from_marker from (image, measured_cp) pairs: AX = ZB + Ceres reprojection refinement",
+     setup_calibrate_hand_eye},
+};
+
+}  // namespace
+
+void setup_calibrate(CLI::App& app, RunFn& run) {
+  app.require_subcommand(1);
+  for (const auto& c : kCalibrateCommands) c.setup(*app.add_subcommand(c.name, c.summary), run);
+}
+
+}  // namespace mcscan::cli
