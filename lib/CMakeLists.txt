@@ -22,8 +22,9 @@ mcscan_module(io PUBLIC mcscan::geometry ${OpenCV_LIBS} yaml-cpp nlohmann_json::
 mcscan_module(stereo PUBLIC mcscan::io)
 mcscan_module(motion PUBLIC mcscan::stereo PRIVATE Ceres::ceres)
 mcscan_module(tracking PUBLIC mcscan::io)
-mcscan_module(calibration PUBLIC mcscan::tracking PRIVATE Ceres::ceres)
 mcscan_module(ultrasound PUBLIC mcscan::io PRIVATE ZLIB::ZLIB)
+# Hand-eye (Ceres) and probe calibration checks (PLUS ImageToProbe against the sequences).
+mcscan_module(calibration PUBLIC mcscan::tracking mcscan::ultrasound PRIVATE Ceres::ceres)
 mcscan_module(control PUBLIC mcscan::motion)
 mcscan_module(sim PUBLIC mcscan::motion mcscan::ultrasound mcscan::tracking)
 

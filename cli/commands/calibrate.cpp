@@ -12,10 +12,12 @@
 #include "../command.h"
 #include "mcscan/calibration/hand_eye.h"
 #include "mcscan/calibration/hand_eye_dataset.h"
+#include "mcscan/calibration/probe_check.h"
 #include "mcscan/core/data_path.h"
 #include "mcscan/core/error.h"
 #include "mcscan/io/calibration.h"
 #include "mcscan/io/hand_eye.h"
+#include "mcscan/ultrasound/sequence.h"
 
 namespace mcscan::cli {
 
@@ -112,6 +114,50 @@ void setup_calibrate_hand_eye(CLI::App& app, RunFn& run) {
   app.callback([a, &run] { run = [a] { return run_hand_eye(*a); }; });
 }
 
+void setup_calibrate_probe_check(CLI::App& app, RunFn& run) {
+  struct Args {
+    std::string device_set, sequence, from = "Image", to = "Probe";
+  };
+  auto a = std::make_shared<Args>();
+  app.add_option("device_set", a->device_set, "PlusDeviceSet XML with the probe calibration (CoordinateDefinitions)")
+      ->required()
+      ->check(CLI::ExistingFile);
+  app.add_option("--sequence", a->sequence, "Sequence metafile whose image size (and ElementSpacing) to check against")
+      ->required()
+      ->check(CLI::ExistingFile);
+  app.add_option("--from", a->from, "Transform From")->capture_default_str();
+  app.add_option("--to", a->to, "Transform To")->capture_default_str();
+  app.footer("Prints the pixel spacing, skew, handedness and image extent of the calibration. Exit 1 when it is "
+             "implausible (skew > 5 deg, mirrored, or a sequence that already carries a pixel spacing), 2 for bad files.");
+  app.callback([a, &run] {
+    run = [a]() -> int {
+      Eigen::Matrix4d m;
+      ultrasound::Sequence seq;
+      try {
+        m = calibration::read_plus_transform(a->device_set, a->from, a->to);
+        ultrasound::ReadOptions ro;
+        ro.header_only = true;
+        seq = ultrasound::read_sequence(a->sequence, ro);
+      } catch (const Error& e) {
+        std::fprintf(stderr, "mcscan calibrate probe-check: error: %s\n", e.what());
+        return 2;
+      }
+      const calibration::ImageToProbeCheck c = calibration::check_image_to_probe(m, seq.width, seq.height);
+      std::printf("%sTo%s: spacing %.5f x %.5f mm/px (z %.5f), skew %.2f deg, %s\n", a->from.c_str(), a->to.c_str(),
+                  c.spacing_mm.x(), c.spacing_mm.y(), c.spacing_mm.z(), c.skew_deg, c.mirrored ? "mirrored" : "right-handed");
+      std::printf("image %d x %d px: %.2f x %.2f mm; pixel (0,0) at (%.2f, %.2f, %.2f) mm\n", seq.width, seq.height,
+                  c.width_mm.norm(), c.height_mm.norm(), c.origin_mm.x(), c.origin_mm.y(), c.origin_mm.z());
+      bool ok = true;
+      if (c.skew_deg > 5.0) ok = false, std::printf("implausible: image axes %.2f deg from orthogonal\n", c.skew_deg);
+      if (c.mirrored) ok = false, std::printf("implausible: mirrored (left-handed) image axes\n");
+      if (!seq.spacing_mm.isApprox(Eigen::Vector3d(1, 1, 1)))
+        ok = false, std::printf("implausible: the sequence has ElementSpacing %g %g: the calibration's scale would apply twice\n",
+                                seq.spacing_mm.x(), seq.spacing_mm.y());
+      return ok ? 0 : 1;
+    };
+  });
+}
+
 struct SubCommand {
   const char* name;
   const char* summary;
@@ -121,6 +167,8 @@ struct SubCommand {
 const SubCommand kCalibrateCommands[] = {
     {"hand-eye", "base_from_cam and ee_from_marker from (image, measured_cp) pairs: AX = ZB + Ceres reprojection refinement",
      setup_calibrate_hand_eye},
+    {"probe-check", "Check a PLUS probe calibration (ImageToProbe): spacing, skew, handedness, image extent",
+     setup_calibrate_probe_check},
 };
 
 }  // namespace
