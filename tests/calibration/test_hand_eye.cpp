@@ -205,6 +205,7 @@ TEST(HandEye, InconsistentPairsAreNotOk) {
   const auto r = calibration::solve_hand_eye(obs, probe_pattern(), endoscope());
   EXPECT_FALSE(r.ok);
   EXPECT_THAT(r.message, ::testing::HasSubstr("inconsistent"));
+  EXPECT_GT(r.reprojection_rms_px, 8.0);
 }
 
 TEST(HandEye, SettingsAreValidated) {

@@ -1,6 +1,9 @@
 // Probe calibration check on PLUS's real SpinePhantom device set and sequence (tests/data/plus).
 #include "mcscan/calibration/probe_check.h"
 
+#include <sys/wait.h>
+
+#include <cstdlib>
 #include <fstream>
 
 #include "mcscan/core/error.h"
@@ -53,6 +56,23 @@ TEST(ProbeCheck, ErrorsNameTheFileAndTheTransform) {
   Eigen::Matrix4d zero = Eigen::Matrix4d::Identity();
   zero.col(1).setZero();
   EXPECT_THROW(calibration::check_image_to_probe(zero, 10, 10), InvalidArgument);
+}
+
+TEST(ProbeCheckCli, AcceptsThePlusCalibrationAndRefusesBadInput) {
+  const std::string bin = test::mcscan_bin();
+  if (!std::filesystem::exists(bin)) GTEST_SKIP() << "mcscan not built at " << bin;
+  const std::string seq = test::shared("data/plus/SpinePhantomFreehand.igs.mha").string();
+  auto code = [](const std::string& cmd) {
+    const int s = std::system((cmd + " > /dev/null 2>&1").c_str());
+    return WIFEXITED(s) ? WEXITSTATUS(s) : -1;
+  };
+  const std::string base = "'" + bin + "' calibrate probe-check '" + kDeviceSet + "' --sequence '" + seq + "'";
+  EXPECT_EQ(code(base), 0);
+  EXPECT_EQ(code(base + " --to Transducer"), 2);  // no such transform in the file
+  // Prostate10_video has ElementSpacing 0.3: the calibration's scale would apply twice.
+  EXPECT_EQ(code("'" + bin + "' calibrate probe-check '" + kDeviceSet + "' --sequence '" +
+                 test::shared("data/plus/Prostate10_video.igs.mhd").string() + "'"),
+            1);
 }
 
 }  // namespace

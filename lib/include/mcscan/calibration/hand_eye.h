@@ -23,7 +23,8 @@ struct HandEyeSettings {
   bool refine = true;                     // Ceres refinement of the reprojection error
   double huber_px = 0.0;                  // Huber loss scale (px); 0 = plain least squares
   int max_iterations = 200;               // Ceres iterations
-  double max_reprojection_rms_px = 3.0;   // refined RMS above this: ok = false (wrong pairs, outliers)
+  double max_reprojection_rms_px = 8.0;   // refined RMS above this: ok = false (wrong pairs, outliers);
+                                          // 0.1 mm / 0.05 deg of measured_cp noise alone gives ~2.8 px
   /// Throws InvalidArgument naming the field.
   void validate() const;
 };
