@@ -30,7 +30,7 @@ const Command kCommands[] = {
     {"ncc", "NCC of every ultrasound frame to the exhale (or a given) frame; --compare two runs, plot",
      mcscan::cli::setup_ncc},
     {"track", "Detect the dot marker and its pose (solvePnP) in images; calibrates from the grids if no calibration", mcscan::cli::setup_track},
-    {"calibrate", "Calibrations made before scanning: hand-eye (base_from_cam, ee_from_marker) from (image, measured_cp) pairs",
+    {"calibrate", "Calibrations made before scanning: hand-eye from (image, measured_cp) pairs; PLUS probe-calibration check",
      mcscan::cli::setup_calibrate},
     {"plan", "Plan the zig-zag scan path over a target region of a recording (desired marker poses)", mcscan::cli::setup_plan},
     {"live", "Run a motion-compensated scanning session (simulated back-ends by default)", mcscan::cli::setup_live},

@@ -64,7 +64,10 @@ void setup_simulate_hand_eye(CLI::App& app, RunFn& run) {
       o.out_dir = st->out;
       try {
         o.validate();
-      } catch (const InvalidArgument& e) {
+        namespace fs = std::filesystem;
+        if (fs::exists(o.out_dir) && (!fs::is_directory(o.out_dir) || !fs::is_empty(o.out_dir)))
+          throw FileError(o.out_dir, "--out must be an empty folder or absent");
+      } catch (const Error& e) {
         std::fprintf(stderr, "mcscan simulate hand-eye: error: %s\n", e.what());
         return 2;
       }

@@ -297,6 +297,7 @@ TEST(HandEyeCli, SimulateThenCalibrateRecoversTheTruth) {
   // Exit 1 with the reason on a degenerate set, 2 on bad options / missing files.
   const std::string quiet = " > /dev/null 2>&1";
   EXPECT_EQ(exit_code(calibrate + "--max-poses 4" + quiet), 1);
+  EXPECT_EQ(exit_code("'" + bin + "' simulate hand-eye --out '" + dir + "' --poses 2" + quiet), 2);  // not empty
   EXPECT_EQ(exit_code(calibrate + "--min-poses 2" + quiet), 2);
   EXPECT_EQ(exit_code("'" + bin + "' calibrate hand-eye '" + (tmp / "absent").string() + "'" + quiet), 2);
   std::filesystem::remove(std::filesystem::path(dir) / "left/000003.png");

@@ -207,7 +207,12 @@ HandEyeResult solve_hand_eye(const std::vector<HandEyeObservation>& obs, const t
   }
 
   // ---- closed form, then refinement ----
-  closed_form(obs, res.base_from_cam_initial, res.ee_from_marker_initial);
+  try {
+    closed_form(obs, res.base_from_cam_initial, res.ee_from_marker_initial);
+  } catch (const std::exception& e) {  // a non-rigid result (InvalidArgument) or cv::Exception
+    res.message = std::string("the closed-form AX = ZB solution failed (degenerate or inconsistent poses): ") + e.what();
+    return res;
+  }
   double max0 = 0.0;
   reprojection(obs, pts, intr, res.base_from_cam_initial, res.ee_from_marker_initial, res.initial_reprojection_rms_px, max0,
                nullptr);
