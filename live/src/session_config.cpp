@@ -63,6 +63,9 @@ void SessionConfig::validate() const {
   in_range(lookahead_frames, 0.0, 24.99, "lookahead_frames", "frames");
   in_range(line_spacing_mm, 0.0, 50.0, "line_spacing_mm", "mm");
   in_range(servo_rate_hz, 0.0, 1000.0, "servo_rate_hz", "Hz (0: one goal per camera frame)");
+  if (servo_rate_hz > 0 && robot == "sim")
+    throw InvalidArgument("servo_rate_hz", "the in-process simulator steps its arm once per camera frame; interpolated goals need "
+                                           "a real-time arm (a dVRK, or 'mcscan serve sim-dvrk')");
   if (segmentation != "expert" && segmentation != "auto") throw InvalidArgument("segmentation", "must be 'expert' or 'auto'");
   if (sim_clock != "free" && sim_clock != "wall") throw InvalidArgument("sim_clock", "must be 'free' or 'wall'");
   safety.validate();

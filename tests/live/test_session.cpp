@@ -4,6 +4,7 @@
 #include <sys/wait.h>
 #include <unistd.h>
 
+#include <mutex>
 #include <thread>
 
 #include <fstream>
@@ -12,6 +13,7 @@
 #include "mcscan/core/error.h"
 #include "mcscan/io/hand_eye.h"
 #include "mcscan/live/phases.h"
+#include "mcscan/live/servo_interpolator.h"
 #include "mcscan/live/session.h"
 #include "mcscan/live/sim_backends.h"
 #include "mcscan/live/supervisor.h"
@@ -278,4 +280,44 @@ TEST(Session, AFinishedSessionIsNeverOverwritten) {
   EXPECT_NE(run("live --profile 1 --out " + dir.path().string()), 0);
   EXPECT_TRUE(fs::exists(dir / "metrics.json"));  // untouched
   EXPECT_FALSE(fs::exists(dir / "inputs"));
+}
+
+namespace {
+/// Records every goal it is sent (a stand-in for the arm's controller, not for the middleware).
+class RecordingRobot : public Robot {
+ public:
+  std::string name() const override { return "recorder"; }
+  RobotState measured_cp() override { return {Eigen::Isometry3d::Identity(), wall_now_s(), true, wall_now_s()}; }
+  void servo_cp(const Eigen::Isometry3d& g) override {
+    std::lock_guard<std::mutex> l(m);
+    goals.push_back(g.translation());
+  }
+  void hold() override { ++holds; }
+  std::mutex m;
+  std::vector<Eigen::Vector3d> goals;
+  std::atomic<int> holds{0};
+};
+}  // namespace
+
+TEST(ServoInterpolator, StreamsTheWayToEachGoalAndStopsOnHold) {
+  RecordingRobot arm;
+  {
+    ServoInterpolator servo(arm, 200.0, 0.04);
+    Eigen::Isometry3d g = Eigen::Isometry3d::Identity();
+    servo.servo_cp(g);  // sent at once
+    g.translation() = Eigen::Vector3d(4, 0, 0);
+    servo.servo_cp(g);
+    std::this_thread::sleep_for(std::chrono::milliseconds(80));
+    servo.hold();
+    const std::size_t after_hold = servo.commands_sent();
+    std::this_thread::sleep_for(std::chrono::milliseconds(30));
+    EXPECT_EQ(servo.commands_sent(), after_hold);  // nothing after a hold
+  }
+  std::lock_guard<std::mutex> l(arm.m);
+  ASSERT_GE(arm.goals.size(), 6u);  // ~8 intermediate goals in one 40 ms frame at 200 Hz
+  for (std::size_t i = 1; i < arm.goals.size(); ++i) EXPECT_GE(arm.goals[i].x(), arm.goals[i - 1].x() - 1e-12);  // monotonic
+  EXPECT_NEAR(arm.goals.back().x(), 4.0, 1e-9);  // reaches the goal
+  EXPECT_GT(arm.goals[1].x(), 0.0);
+  EXPECT_LT(arm.goals[1].x(), 4.0);  // through intermediate goals
+  EXPECT_EQ(arm.holds, 1);
 }
