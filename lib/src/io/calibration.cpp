@@ -7,6 +7,7 @@
 #include <vector>
 
 #include "mcscan/core/error.h"
+#include "mcscan/io/ros_camera_info.h"
 
 namespace mcscan::io {
 
@@ -103,6 +104,15 @@ struct Found {
 
 StereoCalibration read_stereo_calibration(const std::vector<std::string>& paths, cv::Size image_size_fallback) {
   if (paths.empty()) throw InvalidArgument("calibration", "no calibration file given");
+  // ROS camera_info YAML (left + right), as camera_calibration and the dVRK write them.
+  std::size_t ros = 0;
+  for (const auto& p : paths) ros += is_ros_camera_info(p);
+  if (ros > 0) {
+    if (ros != paths.size() || paths.size() != 2)
+      throw FileError(paths[0], "ROS camera_info: a stereo calibration needs two camera_info files, left then right (got " +
+                                    std::to_string(paths.size()) + " file(s), " + std::to_string(ros) + " camera_info)");
+    return stereo_from_camera_info(read_ros_camera_info(paths[0]), read_ros_camera_info(paths[1]));
+  }
   std::vector<cv::FileStorage> files;
   for (const auto& p : paths) {
     if (!std::filesystem::exists(p)) throw FileError(p, "calibration file not found");

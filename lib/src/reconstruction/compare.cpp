@@ -3,6 +3,7 @@
 #include <spdlog/fmt/fmt.h>
 
 #include <cmath>
+#include <filesystem>
 #include <fstream>
 #include <nlohmann/json.hpp>
 #include <sstream>
@@ -10,6 +11,7 @@
 #include "cgal_ops.h"
 #include "mcscan/core/error.h"
 #include "mcscan/geometry/transforms.h"
+#include "mcscan/io/transform_file.h"
 
 namespace mcscan::reconstruction {
 
@@ -110,6 +112,8 @@ std::string to_json(const CompareResult& r) {
 }
 
 Eigen::Isometry3d read_transform_file(const std::string& path) {
+  // ITK/Slicer .tfm (LPS, "from parent"): converted to cam_from_ct, docs/formats.md.
+  if (io::is_itk_transform_file(path) || std::filesystem::path(path).extension() == ".tfm") return io::read_registration_tfm(path, "cam_from_ct");
   std::ifstream in(path);
   if (!in) throw FileError(path, "cannot open the transform file");
   std::stringstream ss;

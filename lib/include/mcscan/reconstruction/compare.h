@@ -43,7 +43,8 @@ CompareResult compare(const Mesh& mesh, const Mesh& ct, const CompareOptions& op
 /// metric needs a volume that an open mesh does not have), and more.
 std::string to_json(const CompareResult& r);
 
-/// A rigid 4x4 transform from a text file: 16 numbers, row-major, in any layout (plain text, a
+/// A rigid 4x4 transform from a file: an ITK/Slicer .tfm (io::read_registration_tfm: the node's
+/// ToParent, LPS->RAS converted), or 16 numbers, row-major, in any layout (plain text, a
 /// JSON or YAML list; non-numeric tokens such as keys are ignored). Throws FileError naming the
 /// file if it does not hold exactly 16 numbers or the matrix is not rigid.
 Eigen::Isometry3d read_transform_file(const std::string& path);
