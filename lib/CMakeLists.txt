@@ -22,7 +22,9 @@ mcscan_module(io PUBLIC mcscan::geometry ${OpenCV_LIBS} yaml-cpp nlohmann_json::
 mcscan_module(stereo PUBLIC mcscan::io)
 mcscan_module(motion PUBLIC mcscan::stereo PRIVATE Ceres::ceres)
 mcscan_module(tracking PUBLIC mcscan::io)
-mcscan_module(ultrasound PUBLIC mcscan::io PRIVATE ZLIB::ZLIB)
+# tinyxml2: PLUS device-set XML (probe calibration, volume reconstruction settings).
+find_package(tinyxml2 REQUIRED)
+mcscan_module(ultrasound PUBLIC mcscan::io PRIVATE ZLIB::ZLIB tinyxml2::tinyxml2)
 mcscan_module(control PUBLIC mcscan::motion)
 mcscan_module(sim PUBLIC mcscan::motion mcscan::ultrasound mcscan::tracking)
 

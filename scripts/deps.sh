@@ -2,7 +2,7 @@
 MCSCAN_PACKAGES=(
   build-essential cmake ninja-build ccache pkg-config git
   libopencv-dev libpcl-dev libcgal-dev libeigen3-dev libceres-dev libassimp-dev
-  libcli11-dev libyaml-cpp-dev nlohmann-json3-dev libspdlog-dev zlib1g-dev
+  libcli11-dev libyaml-cpp-dev nlohmann-json3-dev libspdlog-dev zlib1g-dev libtinyxml2-dev
   libgtest-dev libgmock-dev libbenchmark-dev
   clang-14 libclang-rt-14-dev
   opencv-doc visp-images-data

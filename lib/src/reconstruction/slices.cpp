@@ -1,6 +1,7 @@
 #include "mcscan/reconstruction/slices.h"
 
 #include <spdlog/fmt/fmt.h>
+#include <spdlog/spdlog.h>
 #include <yaml-cpp/yaml.h>
 
 #include <cmath>
@@ -9,6 +10,7 @@
 
 #include "mcscan/core/error.h"
 #include "mcscan/geometry/transforms.h"
+#include "mcscan/ultrasound/plus_config.h"
 #include "mcscan/ultrasound/probe.h"
 
 namespace mcscan::reconstruction {
@@ -38,6 +40,14 @@ Eigen::Matrix4d yaml_matrix(const YAML::Node& n, const std::string& path, const 
 
 ProbeGeometry read_probe_yaml(const std::string& path) {
   if (!std::filesystem::is_regular_file(path)) throw FileError(path, "no such probe file");
+  if (std::filesystem::path(path).extension() == ".xml") {
+    // A PLUS device set: ImageToProbe, where Probe is the tracked marker (marker_from_transducer = I).
+    ProbeGeometry g;
+    double shear_deg = 0;
+    g.transducer_from_us_image = ultrasound::scaled_rigid(ultrasound::image_to_probe(ultrasound::read_plus_config(path)), &shear_deg);
+    if (shear_deg > 0.5) spdlog::warn("{}: ImageToProbe has {:.1f} deg of shear; its nearest scaled rigid transform is used", path, shear_deg);
+    return g;
+  }
   YAML::Node root;
   try {
     root = YAML::LoadFile(path);

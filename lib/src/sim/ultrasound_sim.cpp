@@ -9,6 +9,7 @@
 
 #include "mcscan/core/error.h"
 #include "mcscan/geometry/transforms.h"
+#include "mcscan/ultrasound/chain.h"
 #include "mcscan/ultrasound/ncc.h"
 
 namespace mcscan::sim {
@@ -419,6 +420,8 @@ ultrasound::Sequence simulate_ultrasound(const UltrasoundRecordingOptions& o,
     f.transforms["ImageToTransducer"].matrix = image_to_transducer;
     f.transforms["SurfaceToCamera"].matrix = cam_from_surface.matrix();
     f.transforms["TransducerToSurface"].matrix = surface_from_transducer.matrix();
+    // PLUS/Slicer chain: Probe = transducer D, Reference = camera C (docs/ultrasound.md).
+    ultrasound::add_slicer_chain(f, image_to_transducer, cam_from_transducer.matrix());
     char buf[64];
     std::snprintf(buf, sizeof buf, "%.6f", scene.offset_mm(t));
     f.fields["TissueOffset"] = buf;
