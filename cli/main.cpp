@@ -27,6 +27,8 @@ const Command kCommands[] = {
      mcscan::cli::setup_segment},
     {"mesh", "Build the 3D tumour mesh (loft or CGAL alpha wrap) from contours and tracked poses",
      mcscan::cli::setup_mesh},
+    {"reconstruct-volume", "Freehand 3D volume from a tracked sweep (PLUS VolumeReconstructor: nearest pixel, compounding, hole filling)",
+     mcscan::cli::setup_reconstruct_volume},
     {"ncc", "NCC of every ultrasound frame to the exhale (or a given) frame; --compare two runs, plot",
      mcscan::cli::setup_ncc},
     {"track", "Detect the dot marker and its pose (solvePnP) in images; calibrates from the grids if no calibration", mcscan::cli::setup_track},

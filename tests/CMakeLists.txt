@@ -28,3 +28,9 @@ foreach(dir ${test_dirs})
   gtest_discover_tests(mcscan_test_${mod} TEST_PREFIX "${mod}." DISCOVERY_TIMEOUT 60
                        PROPERTIES ENVIRONMENT "MCSCAN_BIN=${CMAKE_BINARY_DIR}/bin/mcscan")
 endforeach()
+
+# The mesh tests check GLB files with assimp's own reader (units, extensions).
+find_package(assimp REQUIRED)
+if(TARGET mcscan_test_reconstruction)
+  target_link_libraries(mcscan_test_reconstruction PRIVATE assimp::assimp)
+endif()

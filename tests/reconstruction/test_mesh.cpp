@@ -1,4 +1,9 @@
+#include <assimp/Importer.hpp>
+#include <assimp/postprocess.h>
+#include <assimp/scene.h>
 #include <fstream>
+#include <iterator>
+#include <numeric>
 
 #include "mcscan/core/error.h"
 #include "mcscan/reconstruction/loft.h"
@@ -76,6 +81,42 @@ TEST(Mesh, ExportedFormatsLoadBackWithTheSameVolume) {
     EXPECT_TRUE(p.closed);
     EXPECT_NEAR(p.volume_mm3, v, 1e-3 * v);
     EXPECT_NEAR((p.centroid - analyse(m).centroid).norm(), 0.0, 1e-3);
+  }
+}
+
+// glTF is metres (spec 3.1): assimp's own importer, without mcscan's conversion, sees metres, and
+// the file declares no extension (VTK's glTF reader warns about unsupported ones).
+TEST(Mesh, GlbIsWrittenInMetresWithoutExtensions) {
+  test::TempDir dir;
+  const Mesh m = ellipsoid_mesh();  // mm
+  const Eigen::Vector3d lo = std::accumulate(m.vertices.begin(), m.vertices.end(), m.vertices[0],
+                                             [](const Eigen::Vector3d& a, const Eigen::Vector3d& b) { return a.cwiseMin(b); });
+  const Eigen::Vector3d hi = std::accumulate(m.vertices.begin(), m.vertices.end(), m.vertices[0],
+                                             [](const Eigen::Vector3d& a, const Eigen::Vector3d& b) { return a.cwiseMax(b); });
+  for (const std::string name : {"t.glb", "t.gltf"}) {
+    SCOPED_TRACE(name);
+    write_mesh((dir / name).string(), m);
+    Assimp::Importer importer;
+    const aiScene* scene = importer.ReadFile((dir / name).string(), aiProcess_PreTransformVertices);
+    ASSERT_TRUE(scene) << importer.GetErrorString();
+    aiString format;
+    ASSERT_TRUE(scene->mMetaData && scene->mMetaData->Get(AI_METADATA_SOURCE_FORMAT, format));
+    std::printf("%s: assimp reads format '%s'\n", name.c_str(), format.C_Str());
+    EXPECT_THAT(std::string(format.C_Str()), ::testing::HasSubstr("glTF2"));
+    Eigen::Vector3d flo = Eigen::Vector3d::Constant(1e30), fhi = -flo;
+    for (unsigned i = 0; i < scene->mMeshes[0]->mNumVertices; ++i) {
+      const aiVector3D& v = scene->mMeshes[0]->mVertices[i];
+      flo = flo.cwiseMin(Eigen::Vector3d(v.x, v.y, v.z)), fhi = fhi.cwiseMax(Eigen::Vector3d(v.x, v.y, v.z));
+    }
+    std::printf("%s: extent %.4f x %.4f x %.4f (file units), mesh %.1f x %.1f x %.1f mm\n", name.c_str(), fhi.x() - flo.x(),
+                fhi.y() - flo.y(), fhi.z() - flo.z(), hi.x() - lo.x(), hi.y() - lo.y(), hi.z() - lo.z());
+    EXPECT_TRUE(((fhi - flo) * 1000.0).isApprox(hi - lo, 1e-5));  // metres in the file
+    // The JSON part names no extension.
+    std::ifstream in(dir / name, std::ios::binary);
+    const std::string bytes((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+    EXPECT_EQ(bytes.find("extensionsUsed"), std::string::npos);
+    EXPECT_EQ(bytes.find("extensionsRequired"), std::string::npos);
+    EXPECT_EQ(bytes.find("KHR_"), std::string::npos);
   }
 }
 

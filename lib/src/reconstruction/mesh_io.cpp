@@ -22,6 +22,9 @@ std::string lower_extension(const std::string& path) {
   return ext;
 }
 
+// glTF 2.0 fixes its unit to the metre (spec 3.1 "Coordinate system and units"); mcscan is in mm.
+bool is_gltf(const std::string& ext) { return ext == ".gltf" || ext == ".glb"; }
+
 }  // namespace
 
 Mesh read_mesh(const std::string& path) {
@@ -46,6 +49,8 @@ Mesh read_mesh(const std::string& path) {
     }
   }
   if (mesh.triangles.empty()) throw FileError(path, "the file has no triangles");
+  if (is_gltf(lower_extension(path)))
+    for (auto& v : mesh.vertices) v *= 1000.0;  // metres -> mm
   for (const auto& v : mesh.vertices)
     if (!v.allFinite()) throw FileError(path, "non-finite vertex coordinates");
   return mesh;
@@ -83,8 +88,9 @@ void write_mesh(const std::string& path, const Mesh& mesh) {
   m->mNumVertices = unsigned(mesh.vertices.size());
   m->mVertices = new aiVector3D[m->mNumVertices];
   m->mNormals = new aiVector3D[m->mNumVertices];
+  const double scale = is_gltf(ext) ? 1e-3 : 1.0;  // glTF in metres, STL/OBJ/PLY in mm
   for (unsigned i = 0; i < m->mNumVertices; ++i) {
-    const auto& v = mesh.vertices[i];
+    const Eigen::Vector3d v = mesh.vertices[i] * scale;
     m->mVertices[i] = aiVector3D(ai_real(v.x()), ai_real(v.y()), ai_real(v.z()));
     const Eigen::Vector3d n = normals[i].norm() > 0 ? normals[i].normalized() : Eigen::Vector3d::UnitZ();
     m->mNormals[i] = aiVector3D(ai_real(n.x()), ai_real(n.y()), ai_real(n.z()));

@@ -48,10 +48,12 @@ MeshProperties analyse(const Mesh& mesh);
 Mesh transformed(const Mesh& mesh, const Eigen::Isometry3d& t, double scale = 1.0);
 
 /// Reads any format assimp reads (STL, OBJ, PLY, glTF/GLB, ...); all meshes of the scene, node
-/// transforms applied. Throws FileError if unreadable or without triangles.
+/// transforms applied. glTF is metres by its spec and is converted to mm; other files are taken as
+/// mm. Throws FileError if unreadable or without triangles.
 Mesh read_mesh(const std::string& path);
 
-/// Writes by extension: .stl (binary), .obj, .ply (binary), .gltf, .glb. Throws FileError on an
+/// Writes by extension: .stl (binary), .obj, .ply (binary) in mm; .gltf, .glb in metres (glTF 2.0
+/// spec). Throws FileError on an
 /// unknown extension or a write failure.
 void write_mesh(const std::string& path, const Mesh& mesh);
 

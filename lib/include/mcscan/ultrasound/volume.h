@@ -25,7 +25,7 @@ struct VolumeOptions {
   bool fill_holes = true;                       // PLUS FillHoles
   int stick_length_vox = 9;                     // STICK kernel: StickLengthLimit
   int sticks_to_use = 1;                        // STICK kernel: NumberOfSticksToUse
-  std::uint64_t max_voxels = std::uint64_t{1} << 30;  // refuse larger grids (spacing too fine / bad poses)
+  std::uint64_t max_voxels = std::uint64_t{1} << 28;  // refuse larger grids (10 bytes each while pasting)
   void validate() const;
 };
 
