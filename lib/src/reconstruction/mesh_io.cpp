@@ -8,9 +8,15 @@
 #include <algorithm>
 #include <cctype>
 #include <filesystem>
+#include <cstring>
+#include <fstream>
+#include <iterator>
 #include <map>
+#include <nlohmann/json.hpp>
+#include <set>
 
 #include "mcscan/core/error.h"
+#include "mcscan/io/atomic_file.h"
 #include "mcscan/reconstruction/mesh.h"
 
 namespace mcscan::reconstruction {
@@ -24,6 +30,70 @@ std::string lower_extension(const std::string& path) {
 
 // glTF 2.0 fixes its unit to the metre (spec 3.1 "Coordinate system and units"); mcscan is in mm.
 bool is_gltf(const std::string& ext) { return ext == ".gltf" || ext == ".glb"; }
+
+// Names of the extensions an "extensions" object anywhere in the document actually uses.
+void used_extensions(const nlohmann::json& j, std::set<std::string>& out) {
+  if (j.is_object()) {
+    for (const auto& [k, v] : j.items()) {
+      if (k == "extensions" && v.is_object())
+        for (const auto& [name, unused] : v.items()) out.insert(name);
+      used_extensions(v, out);
+    }
+  } else if (j.is_array()) {
+    for (const auto& v : j) used_extensions(v, out);
+  }
+}
+
+// assimp 5.2 always declares FB_ngon_encoding (and KHR_materials_volume) in extensionsUsed, which
+// VTK's glTF reader warns about; keep only the extensions the file uses (none for our meshes).
+void strip_unused_extensions(nlohmann::json& doc) {
+  std::set<std::string> used;
+  used_extensions(doc, used);
+  for (const char* key : {"extensionsUsed", "extensionsRequired"}) {
+    if (!doc.contains(key)) continue;
+    nlohmann::json kept = nlohmann::json::array();
+    for (const auto& name : doc[key])
+      if (name.is_string() && used.count(name.get<std::string>())) kept.push_back(name);
+    if (kept.empty()) doc.erase(key);
+    else doc[key] = kept;
+  }
+}
+
+std::string slurp(const std::string& path) {
+  std::ifstream in(path, std::ios::binary);
+  if (!in) throw FileError(path, "cannot read back the exported file");
+  return std::string((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+}
+
+void clean_gltf(const std::string& path, bool binary) {
+  std::string bytes = slurp(path);
+  auto u32 = [&](std::size_t at) {
+    std::uint32_t v = 0;
+    std::memcpy(&v, bytes.data() + at, 4);
+    return v;
+  };
+  std::string json_text = bytes, rest;
+  if (binary) {  // header (magic, version, length), chunk 0 = JSON, then the BIN chunk
+    if (bytes.size() < 20 || bytes.compare(0, 4, "glTF") != 0 || u32(16) != 0x4E4F534A)
+      throw FileError(path, "assimp wrote an unexpected GLB layout");
+    const std::uint32_t json_len = u32(12);
+    json_text = bytes.substr(20, json_len);
+    rest = bytes.substr(20 + json_len);
+  }
+  nlohmann::json doc = nlohmann::json::parse(json_text);
+  strip_unused_extensions(doc);
+  std::string out = doc.dump(binary ? -1 : 4);
+  if (!binary) return io::write_text_atomic(path, out + "\n");
+  while (out.size() % 4) out += ' ';  // chunks are 4-byte aligned, JSON padded with spaces
+  std::string glb = bytes.substr(0, 12);
+  const std::uint32_t json_len = std::uint32_t(out.size()), json_type = 0x4E4F534A;
+  const std::uint32_t total = std::uint32_t(12 + 8 + out.size() + rest.size());
+  std::memcpy(glb.data() + 8, &total, 4);
+  glb.append(reinterpret_cast<const char*>(&json_len), 4).append(reinterpret_cast<const char*>(&json_type), 4);
+  glb += out;
+  glb += rest;
+  io::write_text_atomic(path, glb);
+}
 
 }  // namespace
 
@@ -106,6 +176,7 @@ void write_mesh(const std::string& path, const Mesh& mesh) {
   Assimp::Exporter exporter;
   if (exporter.Export(&scene, it->second, path) != aiReturn_SUCCESS)
     throw FileError(path, std::string("assimp cannot write it: ") + exporter.GetErrorString());
+  if (is_gltf(ext)) clean_gltf(path, ext == ".glb");
 }
 
 }  // namespace mcscan::reconstruction
