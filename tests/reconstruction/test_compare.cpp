@@ -1,6 +1,9 @@
 #include <nlohmann/json.hpp>
 
+#include <fstream>
+
 #include "mcscan/core/error.h"
+#include "mcscan/io/transform_file.h"
 #include "mcscan/reconstruction/compare.h"
 #include "mcscan/reconstruction/loft.h"
 #include "mcscan_test.h"
@@ -114,6 +117,28 @@ TEST(Compare, UnitsThatMakeNoSense) {
   CompareOptions bad;
   bad.ct_scale_to_mm = -1;
   EXPECT_THROW(compare(huge, huge, bad), InvalidArgument);
+}
+
+}  // namespace
+}  // namespace mcscan::reconstruction
+
+namespace mcscan::reconstruction {
+namespace {
+
+// --ct-to-cam with a Slicer .tfm: the ITK header line "#Transform 0" used to be counted as one of
+// 16 plain numbers (with 12 parameters and 3 fixed ones), silently giving a wrong matrix.
+TEST(Compare, TransformFileReadsSlicerTfm) {
+  test::TempDir dir;
+  // Slicer: ToParent RAS translation (10, 20, 30) is saved inverted and in LPS.
+  std::ofstream(dir / "ct_to_cam.tfm") << "#Insight Transform File V1.0\n#Transform 0\nTransform: AffineTransform_double_3_3\n"
+                                          "Parameters: 1 0 0 0 1 0 0 0 1 10 20 -30\nFixedParameters: 0 0 0\n";
+  EXPECT_THAT(read_transform_file((dir / "ct_to_cam.tfm").string()),
+              test::IsNearPose(geometry::make_translation({10, 20, 30}), 1e-12, 1e-12));
+  const Eigen::Isometry3d cam_from_ct = geometry::make_isometry({0.4, 0.1, -0.2}, {3, -7, 55});
+  io::write_registration_tfm((dir / "w.txt").string(), cam_from_ct.matrix());  // .txt with the ITK header
+  EXPECT_THAT(read_transform_file((dir / "w.txt").string()), test::IsNearPose(cam_from_ct, 1e-12, 1e-9));
+  std::ofstream(dir / "plain.tfm") << "1 0 0 1\n0 1 0 2\n0 0 1 3\n0 0 0 1\n";  // .tfm without the header
+  EXPECT_THROW(read_transform_file((dir / "plain.tfm").string()), FileError);
 }
 
 }  // namespace
