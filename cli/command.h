@@ -29,5 +29,6 @@ void setup_simulate_ultrasound(CLI::App& app, RunFn& run);
 void setup_track(CLI::App& app, RunFn& run);
 void setup_calibrate(CLI::App& app, RunFn& run);
 void setup_simulate_hand_eye(CLI::App& app, RunFn& run);
+void setup_reconstruct_volume(CLI::App& app, RunFn& run);
 
 }  // namespace mcscan::cli
