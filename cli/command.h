@@ -20,6 +20,7 @@ void setup_simulate(CLI::App& app, RunFn& run);
 void setup_live(CLI::App& app, RunFn& run);
 void setup_plan(CLI::App& app, RunFn& run);
 void setup_fit_motion(CLI::App& app, RunFn& run);
+void setup_predict(CLI::App& app, RunFn& run);
 void setup_evaluate(CLI::App& app, RunFn& run);
 void setup_compare(CLI::App& app, RunFn& run);
 void setup_segment(CLI::App& app, RunFn& run);

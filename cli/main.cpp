@@ -19,6 +19,8 @@ const Command kCommands[] = {
      mcscan::cli::setup_simulate},
     {"fit-motion", "Breathing motion (Eq. 1) from a stereo recording or a 3D trace: PCA, Ceres fit, JSON/CSV/plot",
      mcscan::cli::setup_fit_motion},
+    {"predict", "Causal breathing prediction h s ahead on a trace, against persistence and online linear AR",
+     mcscan::cli::setup_predict},
     {"evaluate", "Batch evaluation from a manifest: the paper's tables, CSV/Markdown, an HTML report",
      mcscan::cli::setup_evaluate},
     {"compare", "Compare a tumour mesh with the CT ground truth (location, diameter, Hausdorff, Dice)",

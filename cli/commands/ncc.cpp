@@ -76,8 +76,11 @@ Run run_one(const std::string& path, const std::string& label, const std::string
   }
   r.result = ultrasound::compute_ncc(seq, opt);
   if (r.result.constant_frames)
-    spdlog::warn("{}: {} frame(s) are constant in the region (NCC 0, or 1 if equal to a constant reference)", path,
-                 r.result.constant_frames);
+    spdlog::warn("{}: {} frame(s) are constant in the region (NCC 0 against a textured reference, undefined against a "
+                 "constant one)", path, r.result.constant_frames);
+  if (r.result.undefined_frames)
+    spdlog::warn("{}: NCC undefined for {} frame(s) (constant, as the reference is): not scored, left out of the summary",
+                 path, r.result.undefined_frames);
   if (r.result.clamped_frames) spdlog::info("{}: {} frame(s) had negative NCC, clamped to 0", path, r.result.clamped_frames);
   return r;
 }
@@ -166,6 +169,7 @@ void setup_ncc(CLI::App& app, RunFn& run) {
           j["summary"] = summary_json(r.result.summary);
           j["clamped_frames"] = r.result.clamped_frames;
           j["constant_frames"] = r.result.constant_frames;
+          j["undefined_frames"] = r.result.undefined_frames;
           nlohmann::json f = nlohmann::json::array();
           for (std::size_t i = 0; i < r.result.ncc.size(); ++i)
             f.push_back({{"frame", i}, {"timestamp_s", num_or_null(r.result.timestamp_s[i])},

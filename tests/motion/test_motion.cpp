@@ -231,6 +231,121 @@ TEST(Trace, ColumnsByHeaderNameAsInTheSimulatorsGroundTruth) {
   }
 }
 
+// ---- issue 13: robust learning ----
+
+TEST(Trace, ClockResetSplitsTheFileIntoSegmentsAndAGlitchIsDropped) {
+  test::TempDir dir;
+  {  // 40 rows, one corrupted stamp at row 25 of 300 (dropped), then the clock restarts at row 200
+    std::ofstream f(dir / "reset.csv");
+    f << "t,x,y,z\n";
+    for (int i = 0; i < 300; ++i) {
+      const double t = i == 25 ? 0.3 : (i < 200 ? i * 0.1 : (i - 200) * 0.1);
+      f << t << "," << std::sin(i * 0.3) << ",0," << (i < 200 ? 0 : 50) << "\n";
+    }
+  }
+  const auto seg = read_trace_segments((dir / "reset.csv").string());
+  ASSERT_EQ(seg.size(), 2u);
+  EXPECT_EQ(seg[0].t_s.size(), 199u) << "the corrupted stamp is dropped, not a segment";
+  EXPECT_EQ(seg[1].t_s.size(), 100u);
+  EXPECT_NEAR(seg[1].d_mm.back().z(), 0.0, 1e-12) << "displacements from the segment's own first sample";
+  EXPECT_EQ(seg[1].first_line, 202);
+  const auto tr = read_trace((dir / "reset.csv").string());
+  EXPECT_EQ(tr.t_s.size(), 199u);
+  EXPECT_EQ(tr.segments, 2u);
+  ASSERT_FALSE(tr.warnings.empty());
+  EXPECT_THAT(tr.warnings.back(), ::testing::HasSubstr("segments"));
+  bool glitch = false, reset = false;
+  for (const auto& w : tr.warnings) {
+    glitch |= w.find("line 27") != std::string::npos && w.find("dropped") != std::string::npos;
+    reset |= w.find("resets") != std::string::npos;
+  }
+  EXPECT_TRUE(glitch);
+  EXPECT_TRUE(reset);
+  for (std::size_t i = 1; i < tr.t_s.size(); ++i) ASSERT_GT(tr.t_s[i], tr.t_s[i - 1]);
+}
+
+TEST(Fit, DriftingBaselineDoesNotCaptureThePeriod) {
+  // 10 Hz, a 6 s breath of 4 mm on a wander of 10 mm over 90 s plus a ramp: the spectral peak of
+  // the whole trace is the drift.
+  for (double tau_s : {3.5, 6.0}) {
+    BreathingModel m = truth(tau_s * 10, 4, 0.5, 3);
+    m.fps = 10;
+    std::vector<double> t, z;
+    std::mt19937 rng(5);
+    std::normal_distribution<double> g(0, 0.1);
+    for (int i = 0; i < 1200; ++i) {
+      t.push_back(i);
+      z.push_back(m.at_frame(i) + 10 * std::sin(2 * M_PI * i / 900.0) + 0.01 * i + g(rng));
+    }
+    FitSettings s;
+    s.n = 0;
+    const FitResult f = fit_breathing(t, z, 10, s);
+    ASSERT_TRUE(f.converged) << f.message;
+    EXPECT_NEAR(f.model.tau_frames, tau_s * 10, 0.05 * tau_s * 10) << "tau " << tau_s << " s";
+    // Over a short window the drift is nearly linear: the drift term takes it and the fit is exact.
+    const std::vector<double> tw(t.begin(), t.begin() + 200), zw(z.begin(), z.begin() + 200);
+    const FitResult w = fit_breathing(tw, zw, 10, s);
+    ASSERT_TRUE(w.converged) << w.message;
+    EXPECT_NEAR(w.model.tau_frames, tau_s * 10, 0.02 * tau_s * 10);
+    EXPECT_NEAR(w.model.b_mm, 4, 0.3);
+    EXPECT_NE(w.drift_mm_per_frame, 0.0);
+    EXPECT_GT(w.r_squared, 0.95);
+  }
+}
+
+TEST(Fit, TwoCycleRecordingsGiveTheRightModelOrSaySo) {
+  // The issue's case: about two cycles (1.9-2.1), every phase. A converged, well-fitting result
+  // must be right (tau and b within 5 %); anything else must be flagged (not converged / poor fit).
+  int exact = 0, flagged = 0, total = 0;
+  for (double cycles : {1.9, 1.95, 1.99, 2.0, 2.05, 2.1})
+    for (double phi : {0.0, 0.4, 0.8, 1.2, 1.6, 2.0, 2.4, 2.8}) {
+      const BreathingModel m = truth(50, 3, phi, 3);
+      const auto s = synth(m, Eigen::Vector3d(0.2, 0.3, 0.9).normalized(), static_cast<int>(cycles * 50) + 1, 0.02,
+                           static_cast<unsigned>(100 * phi + cycles * 10));
+      const MotionFit f = fit_motion(s.t, s.d, 25.0);
+      ++total;
+      if (f.fit.converged && !f.fit.poor_fit) {
+        EXPECT_NEAR(f.fit.model.tau_frames, 50, 2.5) << cycles << " cycles, phi " << phi;
+        EXPECT_NEAR(f.fit.model.b_mm, 3, 0.15) << cycles << " cycles, phi " << phi;
+        ++exact;
+      } else {
+        ++flagged;
+      }
+    }
+  std::cout << "two-cycle recordings: " << exact << " exact, " << flagged << " flagged of " << total << "\n";
+  EXPECT_GE(exact, total * 3 / 4) << "two cycles of data are enough for the exact model";
+}
+
+TEST(Fit, AutoNKeepsTheExactCandidateAndDefaultNDoesNotHideABias) {
+  // Noise-free n = 3: auto must return n = 3 with a (near) zero residual, never another n.
+  const auto s3 = synth(truth(60, 3, 1.0, 3), Eigen::Vector3d::UnitZ(), 200, 1e-6, 1);
+  FitSettings a;
+  a.n = 0;
+  const MotionFit f3 = fit_motion(s3.t, s3.d, 25.0, a);
+  ASSERT_TRUE(f3.fit.converged) << f3.fit.message;
+  EXPECT_EQ(f3.fit.model.n, 3);
+  EXPECT_LT(f3.fit.rms_residual_mm, 1e-3);
+  // n = 1 motion: auto is exact.
+  const auto s1 = synth(truth(60, 3, 1.0, 1), Eigen::Vector3d::UnitZ(), 200, 0.01, 2);
+  const MotionFit f1 = fit_motion(s1.t, s1.d, 25.0, a);
+  ASSERT_TRUE(f1.fit.converged) << f1.fit.message;
+  EXPECT_EQ(f1.fit.model.n, 1);
+  EXPECT_NEAR(f1.fit.model.b_mm, 3, 0.03);
+}
+
+TEST(Fit, SelectionIsByCriterionNotByConvergence) {
+  // Both signs are fitted; the sign with the lower BIC is kept even when the other passed more
+  // gates. On clean data the kept fit has the lower residual of the two.
+  const auto s = synth(truth(80, 3, 0.9, 2), Eigen::Vector3d::UnitX(), 300, 0.02, 3);
+  PcaResult p = principal_motion(s.d);
+  const FitResult pos = fit_breathing(s.t, p.projection_mm, 25.0);
+  p.flip();
+  const FitResult neg = fit_breathing(s.t, p.projection_mm, 25.0);
+  const MotionFit f = fit_motion(s.t, s.d, 25.0);
+  EXPECT_DOUBLE_EQ(f.fit.bic, std::min(pos.bic, neg.bic));
+  EXPECT_LE(f.fit.rms_residual_mm, std::min(pos.rms_residual_mm, neg.rms_residual_mm) + 1e-12);
+}
+
 class RealBreathing : public ::testing::TestWithParam<const char*> {};
 
 TEST_P(RealBreathing, PeriodMatchesSpectrumWithin5Percent) {

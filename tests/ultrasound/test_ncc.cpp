@@ -30,8 +30,10 @@ TEST(Ncc, BasicPropertiesAndNegativeClamp) {
   EXPECT_EQ(us::ncc(a, neg), 0.0);  // clamped
   const cv::Mat black = cv::Mat::zeros(a.size(), CV_8UC1);
   EXPECT_EQ(us::ncc(a, black), 0.0);
-  EXPECT_EQ(us::ncc(black, black), 1.0);
-  EXPECT_EQ(us::ncc(black, black + 3), 0.0);
+  // Two constant images: 0 / 0, undefined (not 1 when equal, issue 13).
+  EXPECT_TRUE(std::isnan(us::ncc(black, black)));
+  EXPECT_TRUE(std::isnan(us::ncc_raw(black, black)));
+  EXPECT_TRUE(std::isnan(us::ncc(black, black + 3)));
   // A mask restricts the pixels: where a and b agree, NCC is 1.
   cv::Mat c = b.clone(), mask = cv::Mat::zeros(a.size(), CV_8UC1);
   a(cv::Rect(0, 0, 20, 20)).copyTo(c(cv::Rect(0, 0, 20, 20)));
@@ -67,9 +69,18 @@ TEST(Ncc, RunsOnEveryRealFile) {
     EXPECT_THROW(us::compute_ncc(seq, us::NccOptions{}), mcscan::InvalidArgument);  // no exhale information
     const auto r = us::compute_ncc(seq, o);
     ASSERT_EQ(r.ncc.size(), seq.frames.size());
+    if (std::string(f) == "Prostate10_tracker.igs.mha") {
+      // 1x1 pixel images: every frame is constant, as the reference is: NCC undefined, not 1.
+      EXPECT_EQ(r.undefined_frames, seq.frames.size());
+      EXPECT_EQ(r.constant_frames, seq.frames.size());
+      for (double v : r.ncc) EXPECT_TRUE(std::isnan(v));
+      EXPECT_EQ(r.summary.frames, 0u);
+      continue;
+    }
     EXPECT_DOUBLE_EQ(r.ncc[0], 1.0);
     for (double v : r.ncc) EXPECT_TRUE(v >= 0 && v <= 1) << v;
     EXPECT_EQ(r.summary.frames, seq.frames.size());
+    EXPECT_EQ(r.undefined_frames, 0u);
   }
   // The freehand spine sweep decorrelates as the probe moves away from the first frame.
   const us::Sequence spine = us::read_sequence(shared("data/plus/SpinePhantomFreehand.igs.mha").string());
@@ -154,4 +165,38 @@ TEST(Ncc, PlotsPngAndSvg) {
   EXPECT_EQ(n, 2u);
   EXPECT_NE(svg.find("without MC"), std::string::npos);
   EXPECT_THROW(us::plot_ncc((tmp / "p.jpg").string(), curves), mcscan::InvalidArgument);
+}
+
+// Issue 13: a constant frame against a constant reference is undefined (not 1): counted and left
+// out of the mean; a constant frame against a textured reference scores 0 (no shared structure).
+TEST(Ncc, ConstantFramesAreUndefinedAgainstAConstantReference) {
+  us::Sequence seq;
+  seq.width = 64, seq.height = 48;
+  const cv::Mat black = cv::Mat::zeros(48, 64, CV_8UC1);
+  for (const cv::Mat& m : {black, cv::Mat(black.clone()), noise_image(5), cv::Mat(black + 3), noise_image(6)}) {
+    us::SequenceFrame f;
+    f.image = m;
+    f.timestamp_s = static_cast<double>(seq.frames.size()) / 25.0;
+    seq.frames.push_back(f);
+  }
+  us::NccOptions o;
+  o.reference.kind = us::ReferenceSpec::Kind::First;  // the constant black frame
+  const auto r = us::compute_ncc(seq, o);
+  EXPECT_TRUE(std::isnan(r.ncc[0])) << "the reference against itself is 0/0 when it is constant";
+  EXPECT_TRUE(std::isnan(r.ncc[1]));
+  EXPECT_EQ(r.ncc[2], 0.0);
+  EXPECT_TRUE(std::isnan(r.ncc[3]));
+  EXPECT_EQ(r.undefined_frames, 3u);
+  EXPECT_EQ(r.constant_frames, 3u);
+  EXPECT_EQ(r.summary.frames, 2u);
+  EXPECT_DOUBLE_EQ(r.summary.mean, 0.0);
+  // A textured reference: the constant frames score 0 and count in the mean.
+  o.reference = us::parse_reference("2");
+  const auto t = us::compute_ncc(seq, o);
+  EXPECT_EQ(t.undefined_frames, 0u);
+  EXPECT_EQ(t.constant_frames, 3u);
+  EXPECT_EQ(t.ncc[0], 0.0);
+  EXPECT_DOUBLE_EQ(t.ncc[2], 1.0);
+  EXPECT_EQ(t.summary.frames, 5u);
+  EXPECT_LT(t.summary.mean, 0.25);
 }

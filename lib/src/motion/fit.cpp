@@ -21,7 +21,13 @@ void FitSettings::validate() const {
   if (max_iterations < 1) throw InvalidArgument("max_iterations", "must be >= 1");
   if (!(poor_fit_r2 <= 1)) throw InvalidArgument("poor_fit_r2", "must be <= 1");
   if (!(min_r2 <= poor_fit_r2)) throw InvalidArgument("min_r2", "must be <= poor_fit_r2");
+  if (!(period_min_s > 0)) throw InvalidArgument("period_min_s", "must be > 0");
+  if (!(period_max_s > period_min_s)) throw InvalidArgument("period_max_s", "must be > period_min_s");
+  if (!(max_period_cv > 0)) throw InvalidArgument("max_period_cv", "must be > 0");
+  if (!(max_period_mismatch > 0)) throw InvalidArgument("max_period_mismatch", "must be > 0");
 }
+
+double FitResult::at_frame(double t) const { return model.at_frame(t) + drift_mm_per_frame * (t - t_last_frames); }
 
 namespace {
 
@@ -34,6 +40,17 @@ struct Eq1Residual {
     return true;
   }
   double t_, z_;
+  int n_;
+};
+// Eq. (1) on a linear baseline: z0 + c (t - t_ref) - b cos^2n(...).
+struct Eq1DriftResidual {
+  Eq1DriftResidual(double t, double z, int n, double t_ref) : t_(t), z_(z), t_ref_(t_ref), n_(n) {}
+  template <typename T>
+  bool operator()(const T* z0, const T* b, const T* tau, const T* phi, const T* c, T* r) const {
+    r[0] = breathing_eq1(T(t_), z0[0], b[0], tau[0], phi[0], n_) + c[0] * T(t_ - t_ref_) - T(z_);
+    return true;
+  }
+  double t_, z_, t_ref_;
   int n_;
 };
 
@@ -98,27 +115,47 @@ GridBest scan(const std::vector<double>& t, const std::vector<double>& z, int n,
   return best;
 }
 
-FitResult fit_fixed_n(const std::vector<double>& t, const std::vector<double>& z, double fps,
-                      const FitSettings& s, int n, double spectral_tau, double tau_lo, double tau_hi,
-                      double sst) {
+// One candidate: n, initial period, drift on/off. No gates (they run on the retained candidate).
+FitResult fit_candidate(const std::vector<double>& t, const std::vector<double>& z, double fps, const FitSettings& s,
+                        int n, double tau0, double tau_lo, double tau_hi, double sst, bool drift) {
   FitResult r;
   r.samples = t.size();
-  r.spectral_tau_frames = spectral_tau;
   r.model.fps = fps;
   r.model.n = n;
+  r.t_last_frames = t.back();
   const double duration = t.back() - t.front();
-
-  GridBest g = scan(t, z, n, std::max(tau_lo, 0.7 * spectral_tau), std::min(tau_hi, 1.4 * spectral_tau), 57, 40);
+  // With drift, the scan runs on the linearly detrended series (the drift is linear given tau, phi).
+  const std::vector<double> zs = drift ? remove_linear_trend(t, z) : z;
+  GridBest g = scan(t, zs, n, std::max(tau_lo, 0.75 * tau0), std::min(tau_hi, 1.33 * tau0), 49, 40);
   if (!std::isfinite(g.cost)) {
     r.message = "no positive-amplitude Eq. (1) model fits the data";
     return r;
   }
-  double z0 = g.z0, b = g.b, tau = g.tau, phi = g.phi;
+  double z0 = g.z0, b = g.b, tau = g.tau, phi = g.phi, c = 0;
+  const double t_ref = t.back();
+  if (drift) {  // back onto the raw series: the trend removed by remove_linear_trend
+    const std::vector<double> d = remove_linear_trend(t, z);
+    double st = 0, stt = 0, sz = 0, stz = 0;
+    const double N = static_cast<double>(t.size());
+    for (std::size_t k = 0; k < t.size(); ++k) {
+      const double tr = z[k] - d[k];  // the line
+      st += t[k]; stt += t[k] * t[k]; sz += tr; stz += t[k] * tr;
+    }
+    c = (N * stz - st * sz) / std::max(1e-300, N * stt - st * st);
+    z0 += (sz - c * st) / N + c * t_ref;
+  }
   ceres::Problem problem;
-  for (std::size_t k = 0; k < t.size(); ++k)
-    problem.AddResidualBlock(new ceres::AutoDiffCostFunction<Eq1Residual, 1, 1, 1, 1, 1>(new Eq1Residual(t[k], z[k], n)),
-                             nullptr, &z0, &b, &tau, &phi);
-  problem.SetParameterLowerBound(&tau, 0, 2.0);
+  for (std::size_t k = 0; k < t.size(); ++k) {
+    if (drift)
+      problem.AddResidualBlock(new ceres::AutoDiffCostFunction<Eq1DriftResidual, 1, 1, 1, 1, 1, 1>(
+                                   new Eq1DriftResidual(t[k], z[k], n, t_ref)),
+                               nullptr, &z0, &b, &tau, &phi, &c);
+    else
+      problem.AddResidualBlock(new ceres::AutoDiffCostFunction<Eq1Residual, 1, 1, 1, 1, 1>(new Eq1Residual(t[k], z[k], n)),
+                               nullptr, &z0, &b, &tau, &phi);
+  }
+  problem.SetParameterLowerBound(&tau, 0, std::max(2.0, 0.8 * tau_lo));
+  problem.SetParameterUpperBound(&tau, 0, 1.25 * tau_hi);
   ceres::Solver::Options opt;
   opt.minimizer_type = ceres::TRUST_REGION;
   opt.trust_region_strategy_type = ceres::LEVENBERG_MARQUARDT;
@@ -138,12 +175,16 @@ FitResult fit_fixed_n(const std::vector<double>& t, const std::vector<double>& z
   r.model.b_mm = b;
   r.model.tau_frames = tau;
   r.model.phi_rad = wrap_phase(phi);
+  r.drift_mm_per_frame = c;
   const double sse = 2.0 * sum.final_cost;
-  r.rms_residual_mm = std::sqrt(sse / static_cast<double>(t.size()));
+  const double N = static_cast<double>(t.size());
+  const int k = drift ? 5 : 4;
+  r.rms_residual_mm = std::sqrt(sse / N);
   r.r_squared = sst > 0 ? 1.0 - sse / sst : 0.0;
+  r.bic = N * std::log(std::max(sse / N, 1e-300)) + k * std::log(N);
   r.cycles = duration / tau;
 
-  if (s.compute_covariance && sum.IsSolutionUsable() && t.size() > 4) {
+  if (s.compute_covariance && sum.IsSolutionUsable() && static_cast<int>(t.size()) > k) {
     ceres::Covariance::Options copt;
     copt.algorithm_type = ceres::DENSE_SVD;
     copt.null_space_rank = -1;  // drop tiny singular values instead of failing
@@ -151,7 +192,7 @@ FitResult fit_fixed_n(const std::vector<double>& t, const std::vector<double>& z
     ceres::Covariance cov(copt);
     std::vector<std::pair<const double*, const double*>> blocks{{&z0, &z0}, {&b, &b}, {&tau, &tau}, {&phi, &phi}};
     if (cov.Compute(blocks, &problem)) {
-      const double sigma2 = sse / static_cast<double>(t.size() - 4);
+      const double sigma2 = sse / static_cast<double>(t.size() - static_cast<std::size_t>(k));
       auto se = [&](const double* p) {
         double v = NAN;
         cov.GetCovarianceBlock(p, p, &v);
@@ -160,32 +201,56 @@ FitResult fit_fixed_n(const std::vector<double>& t, const std::vector<double>& z
       r.std_error = {se(&z0), se(&b), se(&tau), se(&phi)};
     }
   }
-
-  if (!sum.IsSolutionUsable() || sum.termination_type == ceres::FAILURE) {
+  // Usable: the gates decide the rest. An LM that ran out of iterations on a near-exact fit is
+  // still a solution (the scan started it next to the optimum).
+  if (!sum.IsSolutionUsable() || sum.termination_type == ceres::FAILURE || !std::isfinite(sse)) {
     r.message = "Levenberg-Marquardt failed: " + sum.message;
-  } else if (sum.termination_type == ceres::NO_CONVERGENCE) {
-    r.message = fmt::format("Levenberg-Marquardt did not converge in {} iterations", s.max_iterations);
+    r.bic = INFINITY;
   } else if (!(b > 0) || !std::isfinite(b)) {
     r.message = fmt::format("amplitude b = {:.4g} mm is not positive", b);
-  } else if (tau < tau_lo * 0.9 || tau > tau_hi * 1.1) {
+    r.bic = INFINITY;
+  } else {
+    r.converged = true;  // provisional: apply_gates
+  }
+  return r;
+}
+
+// The gates, on the retained candidate: data cycles, R^2, amplitude; then poor-fit reasons.
+void apply_gates(FitResult& r, const FitSettings& s, double duration, double tau_lo, double tau_hi) {
+  if (!r.converged) return;
+  r.converged = false;
+  const double tau = r.model.tau_frames, b = r.model.b_mm;
+  const CycleStats& c = r.data_cycles;
+  if (tau < tau_lo * 0.9 || tau > tau_hi * 1.1) {
     r.message = fmt::format("period {:.2f} frames left the searched range [{:.1f}, {:.1f}]", tau, tau_lo, tau_hi);
-  } else if (r.cycles < s.min_cycles) {
-    r.message = fmt::format("only {:.2f} breathing cycles (period {:.1f} frames in {:.1f} frames); need >= {:.1f}",
-                            r.cycles, tau, duration, s.min_cycles);
+  } else if (c.cycles < s.min_cycles) {
+    r.message = fmt::format("only {:.0f} breathing cycles in the data ({} down and {} up crossings of the mid level in "
+                            "{:.1f} frames; fitted period {:.1f} frames); need >= {:.1f}",
+                            c.cycles, c.down_crossings, c.up_crossings, duration, tau, s.min_cycles);
   } else if (r.r_squared < s.min_r2) {
     r.message = fmt::format("no periodic motion: Eq. (1) explains only R^2 = {:.2f} of the variance", r.r_squared);
   } else if (b < s.min_amplitude_mm) {
     r.message = fmt::format("no motion: amplitude {:.4f} mm below {:.4f} mm", b, s.min_amplitude_mm);
   } else {
     r.converged = true;
-    if (r.r_squared < s.poor_fit_r2) {
+    r.message.clear();
+    std::vector<std::string> why;
+    if (r.r_squared < s.poor_fit_r2)
+      why.push_back(fmt::format("R^2 = {:.2f} < {:.2f}, RMS residual {:.3f} mm = {:.0f}% of b", r.r_squared, s.poor_fit_r2,
+                                r.rms_residual_mm, 100 * r.rms_residual_mm / b));
+    if (c.periods >= 2 && c.period_cv() > s.max_period_cv)
+      why.push_back(fmt::format("the period varies {:.0f}% (std/mean) from cycle to cycle ({:.1f}-{:.1f} frames)",
+                                100 * c.period_cv(), c.period_min_frames, c.period_max_frames));
+    if (c.periods >= 1 && std::abs(tau / c.period_median_frames - 1) > s.max_period_mismatch)
+      why.push_back(fmt::format("fitted period {:.1f} frames disagrees with the data's cycles (median {:.1f} frames)", tau,
+                                c.period_median_frames));
+    if (!why.empty()) {
       r.poor_fit = true;
-      r.message = fmt::format("poor fit: R^2 = {:.2f} < {:.2f}, RMS residual {:.3f} mm = {:.0f}% of b; the motion is "
-                              "irregular (period/amplitude drift or baseline wander)",
-                              r.r_squared, s.poor_fit_r2, r.rms_residual_mm, 100 * r.rms_residual_mm / b);
+      r.poor_fit_reason = why.front();
+      for (std::size_t i = 1; i < why.size(); ++i) r.poor_fit_reason += "; " + why[i];
+      r.message = "poor fit: " + r.poor_fit_reason + "; the motion is irregular (period/amplitude variation or baseline wander)";
     }
   }
-  return r;
 }
 
 }  // namespace
@@ -238,36 +303,60 @@ FitResult fit_breathing(const std::vector<double>& t, const std::vector<double>&
   fail.samples = t.size();
   fail.model.fps = fps;
   fail.model.n = s.n == 0 ? 3 : s.n;
+  fail.t_last_frames = t.back();
   const double duration = t.back() - t.front();
   const double p2p = percentile(z, 0.99) - percentile(z, 0.01);
   if (p2p < s.min_amplitude_mm) {
     fail.message = fmt::format("no motion: peak-to-peak {:.4f} mm is below min_amplitude_mm {:.4f}", p2p, s.min_amplitude_mm);
     return fail;
   }
-  const double tau_lo = s.tau_min_frames;
-  const double tau_hi = s.tau_max_frames > 0 ? s.tau_max_frames : duration;
+  const double tau_lo = std::max(s.tau_min_frames, s.period_min_s * fps);
+  const double tau_hi = std::min({s.tau_max_frames > 0 ? s.tau_max_frames : duration, s.period_max_s * fps, duration});
   if (!(tau_hi > tau_lo)) {
     fail.message = fmt::format("trace too short: {:.1f} frames, shortest period searched {:.1f}", duration, tau_lo);
     return fail;
   }
-  const double spectral = dominant_period_frames(t, z, tau_lo, tau_hi);
-  fail.spectral_tau_frames = spectral;
+  std::vector<double> cands = period_candidates(t, z, tau_lo, tau_hi);
+  fail.candidate_tau_frames = cands;
+  if (cands.empty()) {
+    fail.data_cycles = detect_cycles(t, z, 0.0);
+    fail.message = fmt::format("no periodic motion: no breathing cycles with a period in [{:.2f}, {:.2f}] s in the "
+                               "data (the autocorrelation has no peak there)", tau_lo / fps, tau_hi / fps);
+    return fail;
+  }
+  fail.spectral_tau_frames = cands.front();
   const double mz = std::accumulate(z.begin(), z.end(), 0.0) / static_cast<double>(z.size());
   double sst = 0;
   for (double v : z) sst += (v - mz) * (v - mz);
 
-  if (s.n != 0) return fit_fixed_n(t, z, fps, s, s.n, spectral, tau_lo, tau_hi, sst);
   FitResult best;
+  bool have = false;
   std::vector<double> rms;
-  for (int n = 1; n <= 4; ++n) {
-    FitResult r = fit_fixed_n(t, z, fps, s, n, spectral, tau_lo, tau_hi, sst);
-    rms.push_back(r.rms_residual_mm);
-    const bool better = (r.converged && !best.converged) ||
-                        (r.converged == best.converged && r.rms_residual_mm < best.rms_residual_mm) ||
-                        std::isnan(best.rms_residual_mm);
-    if (better) best = r;
+  const int n_lo = s.n == 0 ? 1 : s.n, n_hi = s.n == 0 ? 4 : s.n;
+  for (int n = n_lo; n <= n_hi; ++n) {
+    double best_n = INFINITY;
+    for (double c : cands)
+      for (bool drift : {false, true}) {
+        if (drift && !s.drift) continue;
+        FitResult r = fit_candidate(t, z, fps, s, n, c, tau_lo, tau_hi, sst, drift);
+        if (r.converged) best_n = std::min(best_n, r.rms_residual_mm);
+        if (!have || r.bic < best.bic) {
+          best = std::move(r);
+          have = true;
+        }
+      }
+    rms.push_back(best_n);
   }
-  best.rms_by_n = rms;
+  if (!std::isfinite(best.bic)) {
+    fail.message = best.message.empty() ? "no Eq. (1) candidate could be fitted" : best.message;
+    fail.data_cycles = detect_cycles(t, z, cands.front());
+    return fail;
+  }
+  best.spectral_tau_frames = cands.front();
+  best.candidate_tau_frames = cands;
+  best.data_cycles = detect_cycles(t, z, best.model.tau_frames);
+  apply_gates(best, s, duration, tau_lo, tau_hi);
+  if (s.n == 0) best.rms_by_n = rms;
   return best;
 }
 
@@ -280,11 +369,10 @@ MotionFit fit_motion(const std::vector<double>& t, const std::vector<Eigen::Vect
   PcaResult flipped = out.pca;
   flipped.flip();
   FitResult neg = fit_breathing(t, flipped.projection_mm, fps, s);
-  auto score = [](const FitResult& r) {
-    return std::isfinite(r.rms_residual_mm) ? r.rms_residual_mm : INFINITY;
-  };
-  const bool take_neg = (neg.converged && !pos.converged) ||
-                        (neg.converged == pos.converged && score(neg) < score(pos) * (1 - 1e-9));
+  // By the information criterion only (the same number of parameters: the residual), never by
+  // which candidate passed the gates.
+  auto score = [](const FitResult& r) { return std::isfinite(r.bic) ? r.bic : INFINITY; };
+  const bool take_neg = score(neg) < score(pos) - 1e-9 * std::abs(score(pos));
   if (take_neg) {
     out.pca = std::move(flipped);
     out.fit = std::move(neg);

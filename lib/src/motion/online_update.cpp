@@ -32,6 +32,17 @@ struct PhaseResidual {
   double t_, z_;
   BreathingModel m_;
 };
+// phi, z0, b together (the ones not updated are held constant in Ceres).
+struct PhaseOffsetAmplitudeResidual {
+  PhaseOffsetAmplitudeResidual(double t, double z, const BreathingModel& m) : t_(t), z_(z), m_(m) {}
+  template <typename T>
+  bool operator()(const T* phi, const T* z0, const T* b, T* r) const {
+    r[0] = breathing_eq1(T(t_), z0[0], b[0], T(m_.tau_frames), phi[0], m_.n) - T(z_);
+    return true;
+  }
+  double t_, z_;
+  BreathingModel m_;
+};
 
 double wrap_pi(double phi) {
   double w = std::fmod(phi, M_PI);
@@ -143,24 +154,67 @@ PhaseUpdate OnlinePhaseUpdater::update() {
                             window_.size(), span, s_.min_samples, s_.min_window_cycles * model_.tau_frames);
     return u;
   }
-  auto rms_of = [&](double phi) {
+  const bool extra = s_.update_offset || s_.update_amplitude;
+  // For a given phi: z0 and/or b by linear least squares (z = z0 - b c), the others as learned.
+  auto solve_linear = [&](double phi, double& z0, double& b) {
+    z0 = model_.z0_mm;
+    b = model_.b_mm;
+    if (!extra) return;
     BreathingModel m = model_;
     m.phi_rad = phi;
+    m.z0_mm = 0;
+    m.b_mm = -1;  // at_frame = c
+    double N = 0, Sc = 0, Scc = 0, Sz = 0, Szc = 0;
+    for (const auto& [t, z] : window_) {
+      const double c = m.at_frame(t);
+      N += 1; Sc += c; Scc += c * c; Sz += z; Szc += z * c;
+    }
+    if (s_.update_offset && s_.update_amplitude) {
+      const double det = N * Scc - Sc * Sc;
+      if (det > 1e-12 * N * N) {
+        const double z0n = (Sz * Scc - Sc * Szc) / det, bn = (Sc * Sz - N * Szc) / det;
+        if (bn > 0.2 * model_.b_mm) { z0 = z0n; b = bn; return; }
+      }
+      z0 = (Sz + b * Sc) / N;  // amplitude unusable: offset only
+    } else if (s_.update_offset) {
+      z0 = (Sz + b * Sc) / N;
+    } else if (Scc > 0) {
+      b = std::max(0.2 * model_.b_mm, (z0 * Sc - Szc) / Scc);
+    }
+  };
+  auto rms_of = [&](double phi, double z0, double b) {
+    BreathingModel m = model_;
+    m.phi_rad = phi;
+    m.z0_mm = z0;
+    m.b_mm = b;
     double s = 0;
     for (const auto& [t, z] : window_) s += std::pow(m.at_frame(t) - z, 2);
     return std::sqrt(s / static_cast<double>(window_.size()));
   };
-  u.rms_before_mm = rms_of(model_.phi_rad);
-  double phi = model_.phi_rad, best = u.rms_before_mm;
+  u.rms_before_mm = rms_of(model_.phi_rad, model_.z0_mm, model_.b_mm);
+  double phi = model_.phi_rad, z0 = model_.z0_mm, b = model_.b_mm, best = u.rms_before_mm;
   for (int i = 0; i < 90; ++i) {  // scan, then refine: the cost has a local minimum per pi/n
     const double p = M_PI * i / 90.0;
-    const double r = rms_of(p);
-    if (r < best) { best = r; phi = p; }
+    double z0p, bp;
+    solve_linear(p, z0p, bp);
+    const double r = rms_of(p, z0p, bp);
+    if (r < best) { best = r; phi = p; z0 = z0p; b = bp; }
   }
   ceres::Problem problem;
-  for (const auto& [t, z] : window_)
-    problem.AddResidualBlock(new ceres::AutoDiffCostFunction<PhaseResidual, 1, 1>(new PhaseResidual(t, z, model_)),
-                             nullptr, &phi);
+  for (const auto& [t, z] : window_) {
+    if (extra)
+      problem.AddResidualBlock(new ceres::AutoDiffCostFunction<PhaseOffsetAmplitudeResidual, 1, 1, 1, 1>(
+                                   new PhaseOffsetAmplitudeResidual(t, z, model_)),
+                               nullptr, &phi, &z0, &b);
+    else
+      problem.AddResidualBlock(new ceres::AutoDiffCostFunction<PhaseResidual, 1, 1>(new PhaseResidual(t, z, model_)),
+                               nullptr, &phi);
+  }
+  if (extra) {
+    if (!s_.update_offset) problem.SetParameterBlockConstant(&z0);
+    if (!s_.update_amplitude) problem.SetParameterBlockConstant(&b);
+    else problem.SetParameterLowerBound(&b, 0, 0.2 * model_.b_mm);
+  }
   ceres::Solver::Options opt;
   opt.trust_region_strategy_type = ceres::LEVENBERG_MARQUARDT;
   opt.linear_solver_type = ceres::DENSE_QR;
@@ -169,13 +223,15 @@ PhaseUpdate OnlinePhaseUpdater::update() {
   opt.num_threads = 1;
   ceres::Solver::Summary sum;
   ceres::Solve(opt, &problem, &sum);
-  if (!sum.IsSolutionUsable() || !std::isfinite(phi)) {
+  if (!sum.IsSolutionUsable() || !std::isfinite(phi) || !std::isfinite(z0) || !std::isfinite(b)) {
     u.message = "phase refinement failed: " + sum.message;
     return u;
   }
-  u.rms_after_mm = rms_of(phi);
+  u.rms_after_mm = rms_of(phi, z0, b);
   u.phi_after_rad = wrap_pi(phi);
   model_.phi_rad = u.phi_after_rad;
+  model_.z0_mm = z0;
+  model_.b_mm = b;
   u.model = model_;
   u.converged = true;
   return u;

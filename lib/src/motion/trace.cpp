@@ -41,16 +41,22 @@ bool parse_number(std::string s, bool decimal_comma, double& v) {
 
 }  // namespace
 
-DisplacementTrace read_trace(const std::string& path) {
+namespace {
+struct Row {
+  int line;
+  double t_s;
+  Eigen::Vector3d p;
+};
+
+// Parses every data row of the file (times in s, positions in mm); no ordering checks.
+std::vector<Row> parse_rows(const std::string& path, bool& breathing) {
   std::ifstream in(path, std::ios::binary);
   if (!in) throw FileError(path, "cannot open trace file");
-  DisplacementTrace tr;
-  tr.source = path;
   std::string line;
   int lineno = 0;
-  bool breathing = false, decided = false;
-  std::vector<Eigen::Vector3d> pos;
-  std::size_t dropped = 0;
+  bool decided = false;
+  breathing = false;
+  std::vector<Row> rows;
   // CSV columns: t,x,y,z by position, or by header name (e.g. the simulator's ground_truth.csv:
   // frame,t_s,dx_mm,dy_mm,dz_mm).
   std::vector<std::size_t> cols{0, 1, 2, 3};
@@ -105,7 +111,7 @@ DisplacementTrace read_trace(const std::string& path) {
       for (std::size_t i = 0; i < 4 && ok; ++i) ok = parse_number(f[cols[i]], false, v[i]);
     }
     if (!ok) {
-      if (breathing && tr.t_s.empty() && pos.empty() && lineno == 1) continue;  // header line
+      if (breathing && rows.empty() && lineno == 1) continue;  // header line
       throw FileError(path, fmt::format("line {}: not a number in '{}'", lineno, line));
     }
     if (breathing) {
@@ -113,27 +119,84 @@ DisplacementTrace read_trace(const std::string& path) {
       v.erase(v.begin());   // drop the frame counter
       v[0] *= 1e-3;         // ms -> s
     }
-    if (!tr.t_s.empty() && !(v[0] > tr.t_s.back()) && breathing) {
-      tr.warnings.push_back(fmt::format("line {}: timestamp {} ms does not increase (previous {} ms); row dropped",
-                                        lineno, v[0] * 1e3, tr.t_s.back() * 1e3));
-      ++dropped;
-      continue;
-    }
-    if (!tr.t_s.empty() && !(v[0] > tr.t_s.back()))
-      throw FileError(path, fmt::format("line {}: time {} s does not increase (previous {} s)", lineno, v[0], tr.t_s.back()));
-    tr.t_s.push_back(v[0]);
-    pos.emplace_back(v[1], v[2], v[3]);
+    rows.push_back({lineno, v[0], Eigen::Vector3d(v[1], v[2], v[3])});
   }
-  if (pos.size() < 8)
-    throw FileError(path, fmt::format("only {} samples; a trace needs at least 8", pos.size()));
-  if (dropped * 100 > pos.size())
-    throw FileError(path, fmt::format("{} of {} rows have out-of-order timestamps (first: {})", dropped,
-                                      pos.size() + dropped, tr.warnings.front()));
-  for (const auto& p : pos) tr.d_mm.push_back(p - pos.front());
+  return rows;
+}
+
+DisplacementTrace make_trace(const std::string& path, const std::vector<Row>& rows, std::size_t a, std::size_t b) {
+  DisplacementTrace tr;
+  tr.source = path;
+  for (std::size_t i = a; i < b; ++i) {
+    tr.t_s.push_back(rows[i].t_s);
+    tr.d_mm.push_back(rows[i].p - rows[a].p);
+  }
   std::vector<double> dt;
   for (std::size_t i = 1; i < tr.t_s.size(); ++i) dt.push_back(tr.t_s[i] - tr.t_s[i - 1]);
-  std::nth_element(dt.begin(), dt.begin() + static_cast<std::ptrdiff_t>(dt.size() / 2), dt.end());
-  tr.fps = 1.0 / dt[dt.size() / 2];
+  if (!dt.empty()) {
+    std::nth_element(dt.begin(), dt.begin() + static_cast<std::ptrdiff_t>(dt.size() / 2), dt.end());
+    tr.fps = 1.0 / dt[dt.size() / 2];
+  }
+  return tr;
+}
+
+}  // namespace
+
+std::vector<DisplacementTrace> read_trace_segments(const std::string& path) {
+  bool breathing = false;
+  std::vector<Row> all = parse_rows(path, breathing);
+  // A time that does not increase is either one corrupted stamp (the next row continues after the
+  // previous one: the row is dropped) or a reset of the clock (a new segment starts).
+  std::vector<Row> rows;
+  std::vector<std::size_t> starts{0};
+  std::vector<std::string> notes;
+  std::size_t dropped = 0;
+  for (std::size_t i = 0; i < all.size(); ++i) {
+    if (rows.size() > starts.back() && !(all[i].t_s > rows.back().t_s)) {
+      const bool glitch = i + 1 < all.size() && all[i + 1].t_s > rows.back().t_s;
+      if (glitch) {
+        notes.push_back(fmt::format("line {}: time {} s does not increase (previous {} s, next {} s); row dropped",
+                                    all[i].line, all[i].t_s, rows.back().t_s, all[i + 1].t_s));
+        ++dropped;
+        continue;
+      }
+      notes.push_back(fmt::format("line {}: time resets to {} s after {} s; a new segment starts", all[i].line,
+                                  all[i].t_s, rows.back().t_s));
+      starts.push_back(rows.size());
+    }
+    rows.push_back(all[i]);
+  }
+  if (dropped * 100 > all.size())
+    throw FileError(path, fmt::format("{} of {} rows have out-of-order timestamps (first: {})", dropped, all.size(),
+                                      notes.front()));
+  (void)breathing;
+  starts.push_back(rows.size());
+  std::vector<DisplacementTrace> out;
+  for (std::size_t s = 0; s + 1 < starts.size(); ++s) {
+    if (starts[s + 1] - starts[s] < 2) continue;  // a lone row between two resets
+    DisplacementTrace tr = make_trace(path, rows, starts[s], starts[s + 1]);
+    tr.segment = out.size();
+    tr.first_line = rows[starts[s]].line;
+    tr.last_line = rows[starts[s + 1] - 1].line;
+    tr.warnings = notes;
+    out.push_back(std::move(tr));
+  }
+  for (auto& tr : out) tr.segments = out.size();
+  if (out.empty()) throw FileError(path, fmt::format("only {} samples; a trace needs at least 8", rows.size()));
+  return out;
+}
+
+DisplacementTrace read_trace(const std::string& path) {
+  std::vector<DisplacementTrace> seg = read_trace_segments(path);
+  std::size_t best = 0;
+  for (std::size_t i = 1; i < seg.size(); ++i)
+    if (seg[i].t_s.size() > seg[best].t_s.size()) best = i;
+  DisplacementTrace tr = std::move(seg[best]);
+  if (tr.t_s.size() < 8)
+    throw FileError(path, fmt::format("only {} samples; a trace needs at least 8", tr.t_s.size()));
+  if (tr.segments > 1)
+    tr.warnings.push_back(fmt::format("the clock resets: {} segments; using the longest, segment {} (lines {}-{}, {} samples)",
+                                      tr.segments, tr.segment + 1, tr.first_line, tr.last_line, tr.t_s.size()));
   return tr;
 }
 

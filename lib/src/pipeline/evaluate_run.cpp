@@ -497,8 +497,10 @@ json run_experiment(const Experiment& e, const std::string& out_dir, const std::
     const ChildResult c = run_child(mcscan_exe, s.args, log, e.timeout_s);
     steps.push_back({{"name", s.name}, {"args", s.args}, {"exit_code", c.exit_code}, {"signal", c.signal},
                      {"timed_out", c.timed_out}, {"seconds", c.seconds}});
-    // fit-motion exits 3 when the fit did not converge: a result (converged: false), not a crash.
-    const bool accepted = c.exit_code == 0 || ((s.name == "fit-motion" || s.name == "fit-truth") && c.exit_code == 3 && !c.timed_out);
+    // fit-motion exits 3 when the fit did not converge, 4 when it fits poorly: results
+    // (converged: false / poor_fit: true), not crashes.
+    const bool accepted = c.exit_code == 0 || ((s.name == "fit-motion" || s.name == "fit-truth") &&
+                                               (c.exit_code == 3 || c.exit_code == 4) && !c.timed_out);
     if (!accepted) {
       std::string why;
       if (c.timed_out) why = "timed out after " + num(e.timeout_s) + " s";

@@ -51,7 +51,7 @@ bool is_constant(const Stats& s) { return s.ss <= 1e-9 * s.n * std::max(1.0, s.m
 
 double ncc_prepared(const cv::Mat& a, const Stats& sa, const cv::Mat& b, const Stats& sb, const cv::Mat& mask) {
   const bool ca = is_constant(sa), cb = is_constant(sb);
-  if (ca && cb) return std::abs(sa.mean - sb.mean) <= 1e-9 * std::max(1.0, std::abs(sa.mean)) ? 1.0 : 0.0;
+  if (ca && cb) return std::numeric_limits<double>::quiet_NaN();  // 0 / 0: undefined, equal or not
   if (ca || cb) return 0.0;
   double cross = 0;
   for (int r = 0; r < a.rows; ++r) {
@@ -101,7 +101,10 @@ double ncc_raw(const cv::Mat& a, const cv::Mat& b, const cv::Mat& mask) {
   return ncc_prepared(ga, stats(ga, mask), gb, stats(gb, mask), mask);
 }
 
-double ncc(const cv::Mat& a, const cv::Mat& b, const cv::Mat& mask) { return std::max(0.0, ncc_raw(a, b, mask)); }
+double ncc(const cv::Mat& a, const cv::Mat& b, const cv::Mat& mask) {
+  const double r = ncc_raw(a, b, mask);
+  return std::isnan(r) ? r : std::max(0.0, r);
+}
 
 ReferenceSpec parse_reference(const std::string& text) {
   ReferenceSpec r;
@@ -304,11 +307,12 @@ NccResult compute_ncc(const Sequence& seq, const NccOptions& opt) {
     const Stats s = stats(g, mask);
     if (is_constant(s)) ++res.constant_frames;
     const double r = ncc_prepared(ref, sref, g, s, mask);
+    if (std::isnan(r)) ++res.undefined_frames;
     if (r < 0) ++res.clamped_frames;
     res.ncc_raw.push_back(r);
-    res.ncc.push_back(std::max(0.0, r));
+    res.ncc.push_back(std::isnan(r) ? r : std::max(0.0, r));
   }
-  res.summary = summarize(res.ncc);
+  res.summary = summarize(res.ncc);  // undefined (NaN) frames are left out
   return res;
 }
 

@@ -23,6 +23,10 @@ struct OnlineUpdateSettings {
   int ransac_iterations = 200;       // solvePnPRansac iterations
   int min_points = 6;                // fewer tracked points (or PnP inliers) than this: frame skipped
   int max_iterations = 50;           // Levenberg-Marquardt iterations for phi
+  // Beyond the paper (issue 13, real breathing drifts): also re-estimate the exhale position z0
+  // and/or the amplitude b from the window, with phi. Off in the session (the paper's update).
+  bool update_offset = false;
+  bool update_amplitude = false;
 
   /// Throws InvalidArgument naming the field.
   void validate() const;
@@ -41,7 +45,7 @@ struct RegionPose {
 struct PhaseUpdate {
   bool converged = false;
   std::string message;
-  BreathingModel model;      // the corrected model (only phi changed); the old one if not converged
+  BreathingModel model;      // the corrected model (phi, and z0 / b if enabled); the old one if not converged
   double phi_before_rad = 0.0;
   double phi_after_rad = 0.0;
   double rms_before_mm = NAN;  // RMS of the window against the old / new model
@@ -66,7 +70,8 @@ class OnlinePhaseUpdater {
   void add_sample(double t_frames, double z_mm);
 
   /// Re-estimates phi only from the window (scan over [0, pi), then Levenberg-Marquardt) and,
-  /// when it converged, replaces the model's phi.
+  /// when it converged, replaces the model's phi (and z0 / b when update_offset /
+  /// update_amplitude: linear for each phi in the scan, then refined with phi).
   PhaseUpdate update();
 
   const BreathingModel& model() const { return model_; }

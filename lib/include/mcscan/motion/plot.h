@@ -21,3 +21,17 @@ struct PlotData {
 void write_motion_plot(const std::string& path, const PlotData& data);
 
 }  // namespace mcscan::motion
+
+namespace mcscan::motion {
+
+/// Several curves over time (s) in one plot, e.g. truth against predictions: PNG or SVG by the
+/// extension. NaN values are gaps. Throws InvalidArgument("plot") for another extension, no
+/// curve or mismatched sizes, FileError when the file cannot be written.
+struct Curve {
+  std::string label;
+  std::vector<double> values;  // one per time
+};
+void write_curves_plot(const std::string& path, const std::vector<double>& t_s, const std::vector<Curve>& curves,
+                       const std::string& title, const std::string& y_label = "projection (mm)");
+
+}  // namespace mcscan::motion

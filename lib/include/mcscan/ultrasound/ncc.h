@@ -6,8 +6,9 @@
 // NCC(a, b) = sum (a - mean a)(b - mean b) / sqrt(sum (a - mean a)^2 * sum (b - mean b)^2),
 // which lies in [-1, 1]. The paper's range is [0, 1]: negative correlation (an anti-correlated,
 // i.e. unrelated, image) is clamped to 0. Constant images have no correlation: two constant images
-// score 1 if they are equal and 0 otherwise; one constant image scores 0 (a probe without contact
-// gives a black frame, which shares nothing with the reference).
+// (equal or not) give 0/0, undefined: NaN, counted as undefined_frames and left out of the
+// summary (issue 13; it used to score 1 when equal); one constant image scores 0 (a probe without
+// contact gives a black frame, which shares nothing with a textured reference).
 #include <opencv2/core.hpp>
 #include <optional>
 #include <string>
@@ -19,10 +20,11 @@
 namespace mcscan::ultrasound {
 
 /// Raw NCC in [-1, 1] of two single- or multi-channel images of the same size (converted to grey),
-/// over the non-zero pixels of `mask` (CV_8UC1, same size) when given. Constant images: see above.
+/// over the non-zero pixels of `mask` (CV_8UC1, same size) when given. Constant images: see above
+/// (NaN when both are constant).
 /// Throws InvalidArgument on size/type mismatch or an empty mask.
 double ncc_raw(const cv::Mat& a, const cv::Mat& b, const cv::Mat& mask = cv::Mat());
-/// The paper's measure: max(0, ncc_raw).
+/// The paper's measure: max(0, ncc_raw); NaN (undefined) when both images are constant.
 double ncc(const cv::Mat& a, const cv::Mat& b, const cv::Mat& mask = cv::Mat());
 
 struct ReferenceSpec {
@@ -65,13 +67,14 @@ struct NccSummary {
 };
 
 struct NccResult {
-  std::vector<double> ncc;      // per frame, [0, 1]; NaN for frames not scored (ImageStatus != OK)
+  std::vector<double> ncc;      // per frame, [0, 1]; NaN for frames not scored (ImageStatus != OK) or undefined
   std::vector<double> ncc_raw;  // per frame, [-1, 1] before clamping
   std::vector<double> timestamp_s;
   std::size_t reference_frame = 0;
   std::string reference_source;  // "index", "first", "model", "ground truth TissueOffset"
   std::size_t clamped_frames = 0;   // raw NCC < 0
   std::size_t constant_frames = 0;  // frames (in the region) without any variation
+  std::size_t undefined_frames = 0; // constant frames against a constant reference: NaN, not in the summary
   NccSummary summary;
 };
 

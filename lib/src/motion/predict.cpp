@@ -1,0 +1,207 @@
+// Causal prediction of the breathing motion, scored against persistence and online linear AR.
+#include "mcscan/motion/predict.h"
+
+#include <Eigen/Cholesky>
+#include <algorithm>
+#include <cmath>
+#include <fmt/format.h>
+#include <functional>
+#include <optional>
+
+#include "mcscan/core/error.h"
+
+namespace mcscan::motion {
+
+void PredictSettings::validate() const {
+  if (!(learn_s > 0) || !std::isfinite(learn_s)) throw InvalidArgument("learn_s", "must be > 0 s");
+  if (horizons_s.empty()) throw InvalidArgument("horizons_s", "needs at least one horizon");
+  for (double h : horizons_s)
+    if (!(h > 0) || !std::isfinite(h)) throw InvalidArgument("horizons_s", fmt::format("must be > 0 s (got {})", h));
+  if (ar_order < 1 || ar_order > 100) throw InvalidArgument("ar_order", "must be in 1..100");
+  if (!(ar_window_s > 0)) throw InvalidArgument("ar_window_s", "must be > 0 s");
+  if (!(ridge >= 0)) throw InvalidArgument("ridge", "must be >= 0");
+  fit.validate();
+}
+
+namespace {
+
+// z at time T by linear interpolation (T within [t.front(), t.back()]).
+double interp(const std::vector<double>& t, const std::vector<double>& z, double T) {
+  auto it = std::upper_bound(t.begin(), t.end(), T);
+  if (it == t.begin()) return z.front();
+  if (it == t.end()) return z.back();
+  const std::size_t j = static_cast<std::size_t>(it - t.begin());
+  const double a = (T - t[j - 1]) / (t[j] - t[j - 1]);
+  return (1 - a) * z[j - 1] + a * z[j];
+}
+
+// Online least squares: at sample i, fits w on the pairs (features(j), z(t_j + h)) whose target
+// is already observed (t_j + h <= t_i) within the last `window` seconds, and returns w . features(i).
+class OnlineLeastSquares {
+ public:
+  OnlineLeastSquares(const std::vector<double>& t, const std::vector<double>& z, int first, double h, double window,
+                     double ridge)
+      : t_(t), z_(z), first_(first), h_(h), window_(window), ridge_(ridge) {}
+
+  // features(j, out) fills out (size k); returns false when j has no features.
+  double predict(std::size_t i, int k, const std::function<bool(std::size_t, Eigen::VectorXd&)>& features) const {
+    Eigen::MatrixXd A = Eigen::MatrixXd::Zero(k, k);
+    Eigen::VectorXd b = Eigen::VectorXd::Zero(k), x(k);
+    int pairs = 0;
+    for (std::size_t j = i; j-- > static_cast<std::size_t>(first_);) {
+      if (t_[j] + h_ > t_[i]) continue;
+      if (t_[j] < t_[i] - window_) break;
+      if (!features(j, x)) continue;
+      A.noalias() += x * x.transpose();
+      b += x * interp(t_, z_, t_[j] + h_);
+      ++pairs;
+    }
+    if (!features(i, x)) return NAN;
+    if (pairs < 2 * k) return NAN;
+    const double lambda = ridge_ * std::max(1e-12, A.diagonal().mean());
+    A.diagonal().array() += lambda;
+    const Eigen::VectorXd w = A.ldlt().solve(b);
+    return w.allFinite() ? w.dot(x) : NAN;
+  }
+
+ private:
+  const std::vector<double>& t_;
+  const std::vector<double>& z_;
+  int first_;
+  double h_, window_, ridge_;
+};
+
+HorizonError score(const std::vector<double>& pred, const std::vector<double>& t, const std::vector<double>& z,
+                   double h, std::size_t first) {
+  HorizonError e;
+  e.horizon_s = h;
+  double s2 = 0, s1 = 0, mx = 0;
+  std::size_t n = 0;
+  for (std::size_t i = first; i < t.size(); ++i) {
+    if (t[i] + h > t.back() || !std::isfinite(pred[i])) continue;
+    const double d = pred[i] - interp(t, z, t[i] + h);
+    s2 += d * d;
+    s1 += std::abs(d);
+    mx = std::max(mx, std::abs(d));
+    ++n;
+  }
+  e.samples = n;
+  if (n > 0) {
+    e.rmse_mm = std::sqrt(s2 / static_cast<double>(n));
+    e.mae_mm = s1 / static_cast<double>(n);
+    e.max_mm = mx;
+  }
+  return e;
+}
+
+}  // namespace
+
+PredictionRun predict_motion(const std::vector<double>& t_s, const std::vector<Eigen::Vector3d>& d, double fps,
+                             const PredictSettings& s) {
+  s.validate();
+  if (t_s.size() != d.size()) throw InvalidArgument("trace", fmt::format("{} times but {} displacements", t_s.size(), d.size()));
+  if (!(fps > 0)) throw InvalidArgument("fps", "must be > 0");
+  for (std::size_t i = 1; i < t_s.size(); ++i)
+    if (!(t_s[i] > t_s[i - 1])) throw InvalidArgument("trace", fmt::format("times must increase (sample {})", i));
+  PredictionRun run;
+  const std::size_t N = t_s.size();
+  std::size_t L = 0;
+  while (L < N && t_s[L] - t_s.front() <= s.learn_s) ++L;
+  const double h_max = *std::max_element(s.horizons_s.begin(), s.horizons_s.end());
+  if (L < 8) throw InvalidArgument("learn_s", fmt::format("{} s holds only {} samples; need >= 8", s.learn_s, L));
+  if (L + 10 > N || t_s.back() - t_s[L] < 2 * h_max)
+    throw InvalidArgument("learn_s", fmt::format("{} s leaves {} samples ({:.1f} s) to predict; the trace is {:.1f} s long",
+                                                 s.learn_s, N - L, t_s.back() - t_s[std::min(L, N - 1)], t_s.back() - t_s.front()));
+  run.learn_samples = L;
+  std::vector<double> tf(N);
+  for (std::size_t i = 0; i < N; ++i) tf[i] = (t_s[i] - t_s.front()) * fps;
+  run.learned = fit_motion(std::vector<double>(tf.begin(), tf.begin() + static_cast<std::ptrdiff_t>(L)),
+                           std::vector<Eigen::Vector3d>(d.begin(), d.begin() + static_cast<std::ptrdiff_t>(L)), fps, s.fit);
+  const Eigen::Vector3d dir = run.learned.pca.direction_cam;
+  run.t_s = t_s;
+  run.z_mm.resize(N);
+  for (std::size_t i = 0; i < N; ++i) run.z_mm[i] = dir.dot(d[i]);
+  const auto& t = run.t_s;
+  const auto& z = run.z_mm;
+  const std::size_t H = s.horizons_s.size();
+  const int p = s.ar_order;
+  auto blank = [&](const std::string& name, const std::string& desc) {
+    PredictorResult r;
+    r.name = name;
+    r.description = desc;
+    r.predictions.assign(H, std::vector<double>(N, NAN));
+    return r;
+  };
+  PredictorResult persistence = blank("persistence", "the last sample");
+  PredictorResult ar = blank("ar", fmt::format("linear autoregression on the last {} samples, least squares refitted at "
+                                               "every sample on the last {:.0f} s", p, s.ar_window_s));
+  PredictorResult session = blank("eq1-session", "Eq. (1) learned, phase-only online update every tau/2 on the last "
+                                                 "2 cycles (the session's)");
+  PredictorResult adaptive = blank("eq1-adaptive", fmt::format("Eq. (1) learned, phase + offset + amplitude updated at every "
+                                                               "sample on the last 2 cycles, with a linear correction on the "
+                                                               "last {} samples refitted online (least squares)", p));
+  auto ar_features = [&](std::size_t j, Eigen::VectorXd& x) {
+    if (j + 1 < static_cast<std::size_t>(p)) return false;
+    for (int k = 0; k < p; ++k) x[k] = z[j - static_cast<std::size_t>(k)];
+    x[p] = 1.0;
+    return true;
+  };
+  std::vector<OnlineLeastSquares> ols;
+  for (double h : s.horizons_s) ols.emplace_back(t, z, 0, h, s.ar_window_s, s.ridge);
+
+  const bool have_model = run.learned.fit.converged;
+  std::optional<OnlinePhaseUpdater> up_session, up_adaptive;
+  const cv::Matx33d K(1, 0, 0, 0, 1, 0, 0, 0, 1);  // samples are added directly (no PnP)
+  BreathingModel learned_model = run.learned.fit.model;
+  if (have_model) {
+    up_session.emplace(learned_model, dir, K);
+    OnlineUpdateSettings ad;
+    ad.update_offset = ad.update_amplitude = true;
+    up_adaptive.emplace(learned_model, dir, K, cv::Mat(), ad);
+    for (std::size_t i = 0; i < L; ++i) {
+      up_session->add_sample(tf[i], z[i]);
+      up_adaptive->add_sample(tf[i], z[i]);
+    }
+  }
+  double next_session_update = tf[L];
+  for (std::size_t i = L; i < N; ++i) {
+    // Sample i arrives: the online updates see it, then every predictor predicts from it.
+    if (have_model) {
+      up_session->add_sample(tf[i], z[i]);
+      up_adaptive->add_sample(tf[i], z[i]);
+      if (tf[i] >= next_session_update) {
+        up_session->update();
+        next_session_update = tf[i] + learned_model.tau_frames / 2;
+      }
+      const PhaseUpdate u = up_adaptive->update();
+      ++run.updates;
+      if (!u.converged) ++run.failed_updates;
+    }
+    for (std::size_t k = 0; k < H; ++k) {
+      const double h = s.horizons_s[k];
+      if (t[i] + h > t.back()) continue;
+      persistence.predictions[k][i] = z[i];
+      ar.predictions[k][i] = ols[k].predict(i, p + 1, ar_features);
+      if (!have_model) continue;
+      const double th = tf[i] + h * fps;
+      session.predictions[k][i] = up_session->model().at_frame(th);
+      const BreathingModel& m = up_adaptive->model();
+      auto arx_features = [&](std::size_t j, Eigen::VectorXd& x) {
+        if (!ar_features(j, x)) return false;
+        x[p + 1] = m.at_frame(tf[j] + h * fps);
+        x[p + 2] = m.at_frame(tf[j]);
+        return true;
+      };
+      double v = ols[k].predict(i, p + 3, arx_features);
+      if (!std::isfinite(v)) v = m.at_frame(th);
+      adaptive.predictions[k][i] = v;
+    }
+  }
+  for (PredictorResult* r : {&persistence, &ar, &session, &adaptive}) {
+    for (std::size_t k = 0; k < H; ++k) r->errors.push_back(score(r->predictions[k], t, z, s.horizons_s[k], L));
+    run.predictors.push_back(std::move(*r));
+  }
+  return run;
+}
+
+}  // namespace mcscan::motion
