@@ -29,7 +29,7 @@ namespace mcscan::cli {
 namespace {
 
 struct FitMotionOptions {
-  std::string recording, trace, json, csv, plot, n = "3", roi, roi_image, window = "auto";
+  std::string recording, trace, json, csv, plot, n = "auto", roi, roi_image, window = "auto";
   double fb_threshold_px = -1;
   int grid_step_px = 0;
   bool quiet = false;
@@ -279,8 +279,8 @@ void setup_fit_motion(CLI::App& app, RunFn& run) {
                  "Fit a given displacement trace instead: CSV t,x,y,z (s, mm) or the breathing-marker format "
                  "(semicolons, decimal commas, ms)");
   app.add_option("--roi", o->roi, "Target region x,y,w,h in the left image (px); default: a well-textured central region");
-  app.add_option("--n", o->n, "Asymmetry degree of Eq. (1): 1..8 or 'auto' (chosen from 1..4 by BIC)")
-      ->default_val("3");
+  app.add_option("--n", o->n, "Asymmetry degree of Eq. (1): 1..8 or 'auto' (chosen from 1..4 by BIC; the paper uses 3)")
+      ->default_val("auto");
   app.add_option("--window", o->window,
                  "Learning window from the first sample: seconds (15 or 15s), cycles (3c), all, or auto (3 cycles, "
                  "at least 12 s: the session's learning time)")

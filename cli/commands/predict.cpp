@@ -25,6 +25,8 @@ struct PredictOptions {
   std::string trace, horizons = "0.1,0.2,0.5", n = "auto", json, csv, plot, plot_predictor = "eq1-adaptive";
   double learn_s = 15.0, plot_horizon_s = NAN, ar_window_s = 30.0;
   int ar_order = 6;
+  double adaptive_cycles = 2.0;
+  bool adaptive_period = false;
   bool json_stdout = false;
 };
 
@@ -48,6 +50,8 @@ int run_predict(const PredictOptions& o) {
   ps.horizons_s = parse_horizons(o.horizons);
   ps.ar_order = o.ar_order;
   ps.ar_window_s = o.ar_window_s;
+  ps.adaptive_cycles_kept = o.adaptive_cycles;
+  ps.adaptive_period = o.adaptive_period;
   if (o.n == "auto") ps.fit.n = 0;
   else {
     std::size_t pos = 0;
@@ -182,6 +186,9 @@ void setup_predict(CLI::App& app, RunFn& run) {
   app.add_option("--n", o->n, "Asymmetry degree of Eq. (1): 1..8 or 'auto'")->default_val("auto");
   app.add_option("--ar-order", o->ar_order, "Past samples in the AR baseline and the correction")->default_val(6);
   app.add_option("--ar-window-s", o->ar_window_s, "Training window of the online least squares (s)")->default_val(30.0);
+  app.add_option("--adaptive-cycles", o->adaptive_cycles, "Window of the adaptive model's online update (cycles)")
+      ->default_val(2.0);
+  app.add_flag("--adaptive-period", o->adaptive_period, "The adaptive online update re-estimates the period too");
   app.add_option("--json", o->json, "Write the result as JSON to FILE");
   app.add_flag("--json-stdout", o->json_stdout, "Also print the JSON on stdout");
   app.add_option("--csv", o->csv, "Per-sample truth and every prediction (made h earlier), one column per predictor and horizon");

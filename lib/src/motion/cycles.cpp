@@ -103,7 +103,11 @@ std::vector<double> period_candidates(const std::vector<double>& t, const std::v
                                       double tau_max) {
   std::vector<double> out;
   if (t.size() < 8 || !(tau_max > tau_min)) return out;
-  const std::vector<double> d = remove_linear_trend(t, z);
+  // High-pass: drift slower than the longest period searched goes (a moving average over it on
+  // long series, the linear trend on short ones).
+  const bool long_series = t.back() - t.front() >= 3 * tau_max;
+  const std::vector<double> d = long_series ? remove_moving_average(t, remove_linear_trend(t, z), tau_max)
+                                            : remove_linear_trend(t, z);
   double step = 1;
   const std::vector<double> u = resample(t, d, step);
   const std::size_t n = u.size();

@@ -36,8 +36,8 @@ struct PhaseResidual {
 struct PhaseOffsetAmplitudeResidual {
   PhaseOffsetAmplitudeResidual(double t, double z, const BreathingModel& m) : t_(t), z_(z), m_(m) {}
   template <typename T>
-  bool operator()(const T* phi, const T* z0, const T* b, T* r) const {
-    r[0] = breathing_eq1(T(t_), z0[0], b[0], T(m_.tau_frames), phi[0], m_.n) - T(z_);
+  bool operator()(const T* phi, const T* z0, const T* b, const T* tau, T* r) const {
+    r[0] = breathing_eq1(T(t_), z0[0], b[0], tau[0], phi[0], m_.n) - T(z_);
     return true;
   }
   double t_, z_;
@@ -61,7 +61,7 @@ double phase_error_rad(const BreathingModel& a, const BreathingModel& b, double 
 OnlinePhaseUpdater::OnlinePhaseUpdater(const BreathingModel& learned, const Eigen::Vector3d& direction_cam,
                                        const cv::Matx33d& K, const cv::Mat& dist,
                                        const OnlineUpdateSettings& settings)
-    : model_(learned), K_(K), dist_(dist.clone()), s_(settings) {
+    : model_(learned), learned_tau_(learned.tau_frames), K_(K), dist_(dist.clone()), s_(settings) {
   learned.validate();
   s_.validate();
   if (!direction_cam.allFinite() || direction_cam.norm() < 1e-9)
@@ -139,7 +139,7 @@ void OnlinePhaseUpdater::add_sample(double t, double z) {
 }
 
 void OnlinePhaseUpdater::trim() {
-  const double keep = s_.cycles_kept * model_.tau_frames;
+  const double keep = s_.cycles_kept * learned_tau_;
   while (!window_.empty() && window_.back().first - window_.front().first > keep) window_.pop_front();
 }
 
@@ -149,12 +149,12 @@ PhaseUpdate OnlinePhaseUpdater::update() {
   u.phi_before_rad = u.phi_after_rad = model_.phi_rad;
   u.samples = window_.size();
   const double span = window_.empty() ? 0.0 : window_.back().first - window_.front().first;
-  if (static_cast<int>(window_.size()) < s_.min_samples || span < s_.min_window_cycles * model_.tau_frames) {
+  if (static_cast<int>(window_.size()) < s_.min_samples || span < s_.min_window_cycles * learned_tau_) {
     u.message = fmt::format("window holds {} samples over {:.1f} frames; need >= {} samples over {:.1f} frames",
-                            window_.size(), span, s_.min_samples, s_.min_window_cycles * model_.tau_frames);
+                            window_.size(), span, s_.min_samples, s_.min_window_cycles * learned_tau_);
     return u;
   }
-  const bool extra = s_.update_offset || s_.update_amplitude;
+  const bool extra = s_.update_offset || s_.update_amplitude || s_.update_period;
   // For a given phi: z0 and/or b by linear least squares (z = z0 - b c), the others as learned.
   auto solve_linear = [&](double phi, double& z0, double& b) {
     z0 = model_.z0_mm;
@@ -192,7 +192,7 @@ PhaseUpdate OnlinePhaseUpdater::update() {
     return std::sqrt(s / static_cast<double>(window_.size()));
   };
   u.rms_before_mm = rms_of(model_.phi_rad, model_.z0_mm, model_.b_mm);
-  double phi = model_.phi_rad, z0 = model_.z0_mm, b = model_.b_mm, best = u.rms_before_mm;
+  double phi = model_.phi_rad, z0 = model_.z0_mm, b = model_.b_mm, tau = model_.tau_frames, best = u.rms_before_mm;
   for (int i = 0; i < 90; ++i) {  // scan, then refine: the cost has a local minimum per pi/n
     const double p = M_PI * i / 90.0;
     double z0p, bp;
@@ -203,9 +203,9 @@ PhaseUpdate OnlinePhaseUpdater::update() {
   ceres::Problem problem;
   for (const auto& [t, z] : window_) {
     if (extra)
-      problem.AddResidualBlock(new ceres::AutoDiffCostFunction<PhaseOffsetAmplitudeResidual, 1, 1, 1, 1>(
+      problem.AddResidualBlock(new ceres::AutoDiffCostFunction<PhaseOffsetAmplitudeResidual, 1, 1, 1, 1, 1>(
                                    new PhaseOffsetAmplitudeResidual(t, z, model_)),
-                               nullptr, &phi, &z0, &b);
+                               nullptr, &phi, &z0, &b, &tau);
     else
       problem.AddResidualBlock(new ceres::AutoDiffCostFunction<PhaseResidual, 1, 1>(new PhaseResidual(t, z, model_)),
                                nullptr, &phi);
@@ -214,6 +214,12 @@ PhaseUpdate OnlinePhaseUpdater::update() {
     if (!s_.update_offset) problem.SetParameterBlockConstant(&z0);
     if (!s_.update_amplitude) problem.SetParameterBlockConstant(&b);
     else problem.SetParameterLowerBound(&b, 0, 0.2 * model_.b_mm);
+    if (!s_.update_period) {
+      problem.SetParameterBlockConstant(&tau);
+    } else {  // bounded around the learned period (the model's own, which trim() uses)
+      problem.SetParameterLowerBound(&tau, 0, 0.75 * learned_tau_);
+      problem.SetParameterUpperBound(&tau, 0, 1.25 * learned_tau_);
+    }
   }
   ceres::Solver::Options opt;
   opt.trust_region_strategy_type = ceres::LEVENBERG_MARQUARDT;
@@ -223,7 +229,7 @@ PhaseUpdate OnlinePhaseUpdater::update() {
   opt.num_threads = 1;
   ceres::Solver::Summary sum;
   ceres::Solve(opt, &problem, &sum);
-  if (!sum.IsSolutionUsable() || !std::isfinite(phi) || !std::isfinite(z0) || !std::isfinite(b)) {
+  if (!sum.IsSolutionUsable() || !std::isfinite(phi) || !std::isfinite(z0) || !std::isfinite(b) || !std::isfinite(tau)) {
     u.message = "phase refinement failed: " + sum.message;
     return u;
   }
@@ -232,6 +238,7 @@ PhaseUpdate OnlinePhaseUpdater::update() {
   model_.phi_rad = u.phi_after_rad;
   model_.z0_mm = z0;
   model_.b_mm = b;
+  model_.tau_frames = tau;
   u.model = model_;
   u.converged = true;
   return u;

@@ -157,12 +157,24 @@ PredictionRun predict_motion(const std::vector<double>& t_s, const std::vector<E
     up_session.emplace(learned_model, dir, K);
     OnlineUpdateSettings ad;
     ad.update_offset = ad.update_amplitude = true;
+    ad.update_period = s.adaptive_period;
+    ad.cycles_kept = s.adaptive_cycles_kept;
+    ad.min_window_cycles = std::min(ad.min_window_cycles, ad.cycles_kept);
     up_adaptive.emplace(learned_model, dir, K, cv::Mat(), ad);
     for (std::size_t i = 0; i < L; ++i) {
       up_session->add_sample(tf[i], z[i]);
       up_adaptive->add_sample(tf[i], z[i]);
     }
   }
+  // The adaptive model's prediction for t_j + h and its value at t_j, as known at t_j (frozen:
+  // the correction learns how far the model's own past predictions were off).
+  std::vector<std::vector<double>> m_ahead(H, std::vector<double>(N, NAN)), m_now(H, std::vector<double>(N, NAN));
+  if (have_model)
+    for (std::size_t j = 0; j < L; ++j)
+      for (std::size_t k = 0; k < H; ++k) {
+        m_ahead[k][j] = learned_model.at_frame(tf[j] + s.horizons_s[k] * fps);
+        m_now[k][j] = learned_model.at_frame(tf[j]);
+      }
   double next_session_update = tf[L];
   for (std::size_t i = L; i < N; ++i) {
     // Sample i arrives: the online updates see it, then every predictor predicts from it.
@@ -186,10 +198,12 @@ PredictionRun predict_motion(const std::vector<double>& t_s, const std::vector<E
       const double th = tf[i] + h * fps;
       session.predictions[k][i] = up_session->model().at_frame(th);
       const BreathingModel& m = up_adaptive->model();
+      m_ahead[k][i] = m.at_frame(th);
+      m_now[k][i] = m.at_frame(tf[i]);
       auto arx_features = [&](std::size_t j, Eigen::VectorXd& x) {
-        if (!ar_features(j, x)) return false;
-        x[p + 1] = m.at_frame(tf[j] + h * fps);
-        x[p + 2] = m.at_frame(tf[j]);
+        if (!ar_features(j, x) || !std::isfinite(m_ahead[k][j])) return false;
+        x[p + 1] = m_ahead[k][j];
+        x[p + 2] = m_now[k][j];
         return true;
       };
       double v = ols[k].predict(i, p + 3, arx_features);

@@ -28,7 +28,7 @@ struct FitSettings {
   double period_max_s = 15.0;
   bool drift = true;                // also try a linear baseline drift term (kept when the BIC says so)
   double max_period_cv = 0.2;       // per-cycle period variation (std / mean) above this: poor fit
-  double max_period_mismatch = 0.15;  // |fitted tau / median data cycle - 1| above this: poor fit
+  double max_period_mismatch = 0.1;   // |fitted tau / median data cycle - 1| above this: poor fit
   int max_iterations = 100;         // Levenberg-Marquardt iterations
   double poor_fit_r2 = 0.8;         // R^2 below this: poor_fit=true, said in the message
   double min_r2 = 0.1;              // R^2 below this: converged=false (no periodic motion)

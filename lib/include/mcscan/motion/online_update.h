@@ -27,6 +27,7 @@ struct OnlineUpdateSettings {
   // and/or the amplitude b from the window, with phi. Off in the session (the paper's update).
   bool update_offset = false;
   bool update_amplitude = false;
+  bool update_period = false;        // tau too (within +-25 % of the learned one), with phi
 
   /// Throws InvalidArgument naming the field.
   void validate() const;
@@ -81,6 +82,7 @@ class OnlinePhaseUpdater {
  private:
   void trim();
   BreathingModel model_;
+  double learned_tau_;  // the window length and the period bounds follow the learned period
   Eigen::Vector3d direction_;
   cv::Matx33d K_;
   cv::Mat dist_;

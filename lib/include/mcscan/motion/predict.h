@@ -22,6 +22,8 @@ struct PredictSettings {
   int ar_order = 6;                            // past samples in the AR / ARX regressors
   double ar_window_s = 30.0;                   // training pairs kept for the online least squares (s)
   double ridge = 1e-4;                         // Tikhonov weight (relative to the mean diagonal)
+  double adaptive_cycles_kept = 2.0;           // window of the adaptive model's online update (cycles)
+  bool adaptive_period = false;                // the adaptive update re-estimates tau too
 
   static FitSettings auto_n() {
     FitSettings f;
