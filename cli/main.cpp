@@ -30,6 +30,8 @@ const Command kCommands[] = {
     {"ncc", "NCC of every ultrasound frame to the exhale (or a given) frame; --compare two runs, plot",
      mcscan::cli::setup_ncc},
     {"track", "Detect the dot marker and its pose (solvePnP) in images; calibrates from the grids if no calibration", mcscan::cli::setup_track},
+    {"surface", "Dense tissue surface of a stereo pair or recording frame: PLY point cloud with normals (camera frame, mm)",
+     mcscan::cli::setup_surface},
     {"plan", "Plan the zig-zag scan path over a target region of a recording (desired marker poses)", mcscan::cli::setup_plan},
     {"live", "Run a motion-compensated scanning session (simulated back-ends by default)", mcscan::cli::setup_live},
 };

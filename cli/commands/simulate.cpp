@@ -15,6 +15,56 @@ namespace mcscan::cli {
 
 namespace {
 
+// Real breathing and the endoscope's nuisances (SceneOptions; docs/datasets/README.md).
+void add_realism_options(CLI::App& app, sim::SceneOptions& r) {
+  app.add_option("--motion-trace", r.motion_trace,
+                 "Drive the tissue by a recorded breathing trace (t,x,y,z CSV or ExtMarker file) instead of Eq. (1)");
+  app.add_option("--trace-start", r.motion_trace_start_s, "Skip this many seconds of the trace")->capture_default_str();
+  app.add_option("--trace-amplitude", r.motion_trace_amplitude_mm,
+                 "The trace's median breathing cycle is scaled to this (mm; 0: the profile's b)")
+      ->capture_default_str();
+  app.add_option("--specular", r.specular,
+                 "Specular highlight weight (Blinn-Phong; highlights move with the light; < 0: the scene's own)")
+      ->capture_default_str();
+  app.add_option("--blur", r.motion_blur, "Motion blur: exposure as a fraction of the frame period (0-1)")
+      ->capture_default_str();
+  app.add_option("--blur-samples", r.motion_blur_samples, "Renders averaged over the exposure (2-16)")
+      ->capture_default_str();
+  app.add_option("--jpeg-quality", r.jpeg_quality, "Compress every image by JPEG at this quality (1-100; 0: none)")
+      ->capture_default_str();
+  app.add_option("--illumination-drift", r.illumination_drift,
+                 "Slow brightness change: gain 1 + A sin(2 pi t / period) (A in 0-0.5)")
+      ->capture_default_str();
+  app.add_option("--illumination-period", r.illumination_period_s, "Period of the brightness change (s)")
+      ->capture_default_str();
+}
+
+void copy_realism(const sim::SceneOptions& r, sim::SceneOptions& s) {
+  s.motion_trace = r.motion_trace;
+  s.motion_trace_start_s = r.motion_trace_start_s;
+  s.motion_trace_amplitude_mm = r.motion_trace_amplitude_mm;
+  s.specular = r.specular;
+  s.motion_blur = r.motion_blur;
+  s.motion_blur_samples = r.motion_blur_samples;
+  s.jpeg_quality = r.jpeg_quality;
+  s.illumination_drift = r.illumination_drift;
+  s.illumination_period_s = r.illumination_period_s;
+}
+
+std::string realism_args(const sim::SceneOptions& s) {
+  std::string a;
+  if (!s.motion_trace.empty())
+    a += " --motion-trace " + s.motion_trace + " --trace-start " + std::to_string(s.motion_trace_start_s) +
+         " --trace-amplitude " + std::to_string(s.motion_trace_amplitude_mm);
+  if (s.specular >= 0) a += " --specular " + std::to_string(s.specular);
+  if (s.motion_blur > 0) a += " --blur " + std::to_string(s.motion_blur) + " --blur-samples " + std::to_string(s.motion_blur_samples);
+  if (s.jpeg_quality > 0) a += " --jpeg-quality " + std::to_string(s.jpeg_quality);
+  if (s.illumination_drift > 0)
+    a += " --illumination-drift " + std::to_string(s.illumination_drift) + " --illumination-period " +
+         std::to_string(s.illumination_period_s);
+  return a;
+}
+
 void setup_simulate_recording(CLI::App& app, RunFn& run) {
   struct State {
     std::string scene = "phantom", axis = "z", out, format = "video", color = "bgr";
@@ -23,6 +73,7 @@ void setup_simulate_recording(CLI::App& app, RunFn& run) {
     std::uint64_t seed = 1;
     int threads = 2;
     bool overwrite = false;
+    sim::SceneOptions realism;  // the trace and the nuisances, straight into the scene
   };
   auto st = std::make_shared<State>();
   app.add_option("--scene", st->scene, "Scene: phantom, phantom2 (the second kidney phantom) or exvivo")
@@ -52,6 +103,7 @@ void setup_simulate_recording(CLI::App& app, RunFn& run) {
   app.add_option("--threads", st->threads, "Render threads (row bands of both eyes, 1-64; the same images for any count)")
       ->check(CLI::Range(1, 64))
       ->capture_default_str();
+  add_realism_options(app, st->realism);
   app.add_flag("--overwrite", st->overwrite, "Replace the recording files in a non-empty --out folder");
 
   app.callback([st, &run] {
@@ -68,6 +120,7 @@ void setup_simulate_recording(CLI::App& app, RunFn& run) {
       o.scene.period_jitter = st->jitter;
       o.scene.amplitude_jitter = st->amplitude_jitter < 0 ? st->jitter : st->amplitude_jitter;
       o.scene.deformation_mm = st->deformation;
+      copy_realism(st->realism, o.scene);
       o.seconds = st->seconds;
       o.format = io::parse_stream_format(st->format);
       o.render.color = st->color == "bgr" ? sim::ColorMode::Bgr : sim::ColorMode::Grey;
@@ -78,7 +131,7 @@ void setup_simulate_recording(CLI::App& app, RunFn& run) {
                  " --seed " + std::to_string(st->seed) + " --format " + st->format + " --color " + st->color +
                  " --noise " + std::to_string(st->noise) + " --jitter " + std::to_string(o.scene.period_jitter) +
                  " --amplitude-jitter " + std::to_string(o.scene.amplitude_jitter) + " --deformation " +
-                 std::to_string(st->deformation);
+                 std::to_string(st->deformation) + realism_args(o.scene);
       o.validate();
       if (fs::exists(o.out_dir) && !fs::is_directory(o.out_dir))
         throw FileError(o.out_dir, "exists and is not a folder");

@@ -19,6 +19,7 @@ SimWorld::SimWorld(const SimWorldOptions& o)
   overlay_ = std::make_unique<sim::ProbeOverlay>(calib_, marker_, probe_);
   overlay_->set_threads(kRenderThreads);
   renderer_->set_overlay(overlay_->overlay());
+  renderer_->set_indenter(overlay_->indenter(scene_));  // the tissue yields under the pressed probe
 
   sim::UltrasoundSimOptions uo;
   uo.probe = probe_;

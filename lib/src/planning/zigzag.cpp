@@ -1,4 +1,4 @@
-// §2.2 zig-zag planning. The only translation unit of mcscan that includes PCL.
+// §2.2 zig-zag planning. PCL stays in the planning module (this file and surface.cpp).
 #include "mcscan/planning/zigzag.h"
 
 #include <pcl/features/normal_3d.h>

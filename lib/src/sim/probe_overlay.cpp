@@ -112,6 +112,14 @@ ProbeOverlay::ProbeOverlay(const io::StereoCalibration& calibration, const track
       Eigen::Vector3d(0.5 * probe.footprint_width_mm + 1.0, 0.5 * look.body_width_mm, 0.0));
 }
 
+IndenterFn ProbeOverlay::indenter(const Scene& scene) const {
+  return [this, &scene](double t_frames) {
+    if (!visible_) return Indenter{};
+    return Indenter::from_probe(probe_, scene.cam_from_surface(t_frames).inverse() * cam_from_transducer_,
+                                look_.body_width_mm);
+  };
+}
+
 ProbeOverlay::~ProbeOverlay() = default;
 
 void ProbeOverlay::set_threads(int threads) {

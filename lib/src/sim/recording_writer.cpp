@@ -64,6 +64,18 @@ YAML::Node scene_node(const SceneOptions& o) {
   n["period_jitter"] = o.period_jitter;
   n["amplitude_jitter"] = o.amplitude_jitter;
   n["deformation_mm"] = o.deformation_mm;
+  if (!o.motion_trace.empty()) n["motion_trace"] = o.motion_trace;
+  if (!o.motion_trace_mm.empty()) n["motion_trace_samples"] = o.motion_trace_mm.size();
+  if (o.trace_driven()) {
+    n["motion_trace_start_s"] = o.motion_trace_start_s;
+    n["motion_trace_amplitude_mm"] = o.motion_trace_amplitude_mm;
+  }
+  n["specular"] = o.specular;
+  n["motion_blur"] = o.motion_blur;
+  n["motion_blur_samples"] = o.motion_blur_samples;
+  n["jpeg_quality"] = o.jpeg_quality;
+  n["illumination_drift"] = o.illumination_drift;
+  n["illumination_period_s"] = o.illumination_period_s;
   return n;
 }
 

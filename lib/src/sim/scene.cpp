@@ -5,6 +5,8 @@
 #include <cmath>
 
 #include "mcscan/core/error.h"
+#include "mcscan/motion/pca.h"
+#include "mcscan/motion/trace.h"
 #include "rng.h"
 
 namespace mcscan::sim {
@@ -70,6 +72,36 @@ void SceneOptions::validate() const {
     throw InvalidArgument("amplitude_jitter", "must be in [0, 0.5] (relative std per cycle)");
   if (!finite(deformation_mm) || deformation_mm < 0 || deformation_mm > 3)
     throw InvalidArgument("deformation_mm", "must be in [0, 3] mm");
+  if (!motion_trace.empty() && !motion_trace_mm.empty())
+    throw InvalidArgument("motion_trace", "give a trace file or samples, not both");
+  if (motion_trace_t_s.size() != motion_trace_mm.size())
+    throw InvalidArgument("motion_trace_t_s", "needs one time per sample of motion_trace_mm (" +
+                                                  std::to_string(motion_trace_t_s.size()) + " vs " +
+                                                  std::to_string(motion_trace_mm.size()) + ")");
+  if (!motion_trace_mm.empty()) {
+    if (motion_trace_mm.size() < 8) throw InvalidArgument("motion_trace_mm", "needs at least 8 samples");
+    for (std::size_t i = 0; i < motion_trace_mm.size(); ++i) {
+      if (!finite(motion_trace_mm[i]) || !finite(motion_trace_t_s[i]))
+        throw InvalidArgument("motion_trace_mm", "sample " + std::to_string(i) + " is not finite");
+      if (i > 0 && !(motion_trace_t_s[i] > motion_trace_t_s[i - 1]))
+        throw InvalidArgument("motion_trace_t_s", "must increase (sample " + std::to_string(i) + ")");
+    }
+  }
+  if (!finite(motion_trace_start_s) || motion_trace_start_s < 0)
+    throw InvalidArgument("motion_trace_start_s", "must be >= 0 s");
+  if (!finite(motion_trace_amplitude_mm) || motion_trace_amplitude_mm < 0 || motion_trace_amplitude_mm > 30)
+    throw InvalidArgument("motion_trace_amplitude_mm", "must be in [0, 30] mm (0: the profile's b)");
+  if (!finite(specular) || specular > 2) throw InvalidArgument("specular", "must be <= 2 (< 0: the material's)");
+  if (!finite(motion_blur) || motion_blur < 0 || motion_blur > 1)
+    throw InvalidArgument("motion_blur", "must be in [0, 1] (exposure / frame period)");
+  if (motion_blur_samples < 2 || motion_blur_samples > 16)
+    throw InvalidArgument("motion_blur_samples", "must be in [2, 16]");
+  if (jpeg_quality < 0 || jpeg_quality > 100)
+    throw InvalidArgument("jpeg_quality", "must be in [0, 100] (0: no compression)");
+  if (!finite(illumination_drift) || illumination_drift < 0 || illumination_drift > 0.5)
+    throw InvalidArgument("illumination_drift", "must be in [0, 0.5] (relative gain change)");
+  if (!finite(illumination_period_s) || illumination_period_s < 1 || illumination_period_s > 3600)
+    throw InvalidArgument("illumination_period_s", "must be in [1, 3600] s");
 }
 
 bool Tumour::contains(const Eigen::Vector3d& p_in_surface) const {
@@ -125,6 +157,7 @@ Scene::Scene(const SceneOptions& options) : options_(options) {
     material_.shininess = 12.0;
     tex_base_ = 0.60; tex_contrast_ = 0.45;
   }
+  if (options_.specular >= 0) material_.specular = options_.specular;
   tray_height_mm_ = -dome_height_mm_;
   for (int i = 0; i < 4; ++i) {
     Bump b;
@@ -184,7 +217,10 @@ Scene::Scene(const SceneOptions& options) : options_(options) {
       cycles_.push_back(c);
       start += c.tau_frames;
     }
+    max_excursion_mm_ = 0.0;
+    for (const Cycle& c : cycles_) max_excursion_mm_ = std::max(max_excursion_mm_, c.b_mm);
   }
+  if (options_.trace_driven()) setup_trace();
 
   // Tumours: sizes fixed per variant (8-15 mm across), positions and orientations seeded a little.
   Rng tumour_rng(mix_seed(options_.seed, 5));
@@ -224,7 +260,8 @@ Scene::Scene(const SceneOptions& options) : options_(options) {
       deformation_weight(x, y, &wg);
       max_wslope = std::max(max_wslope, wg.norm());
     }
-  const double max_s = options_.amplitude_jitter > 0 ? 2.0 : 1.0;
+  const double max_s = options_.trace_driven() ? max_excursion_mm_ / trace_scale_mm_
+                       : options_.amplitude_jitter > 0 ? 2.0 : 1.0;
   max_slope_ = 1.05 * max_slope + options_.deformation_mm * max_s * max_wslope + 0.02;
   max_height_mm_ = max_h + options_.deformation_mm * max_s + 0.1;
 }
@@ -405,6 +442,7 @@ double Scene::deformation_weight(double x, double y, Eigen::Vector2d* gradient) 
 }
 
 double Scene::inhale_fraction(double t_frames) const {
+  if (!trace_offset_.empty()) return std::max(0.0, -trace_at(t_frames) / trace_scale_mm_);
   const Cycle* cyc = nullptr;
   const double c2n = cycle_cos2n(t_frames, &cyc);
   return c2n * (truth_.b_mm > 0 ? cyc->b_mm / truth_.b_mm : 1.0);
@@ -416,6 +454,143 @@ double Scene::deformation_mm(double x, double y, double t_frames) const {
 }
 
 // ---------------------------------------------------------------- motion
+
+namespace {
+
+double percentile(std::vector<double> v, double q) {
+  const auto k = static_cast<std::size_t>(std::clamp(q, 0.0, 1.0) * static_cast<double>(v.size() - 1));
+  std::nth_element(v.begin(), v.begin() + static_cast<std::ptrdiff_t>(k), v.end());
+  return v[k];
+}
+
+// Centred moving average over `half` samples each side (shrinking at the ends).
+std::vector<double> moving_average(const std::vector<double>& x, int half) {
+  std::vector<double> c(x.size() + 1, 0.0), out(x.size());
+  for (std::size_t i = 0; i < x.size(); ++i) c[i + 1] = c[i] + x[i];
+  const int n = static_cast<int>(x.size());
+  for (int i = 0; i < n; ++i) {
+    const int a = std::max(0, i - half), b = std::min(n, i + half + 1);
+    out[i] = (c[b] - c[a]) / (b - a);
+  }
+  return out;
+}
+
+}  // namespace
+
+// A recorded trace as the scene's motion: 1-D (principal axis), resampled to the frame rate,
+// exhale up (the plateau where breathing dwells), cycles detected by hysteresis on the detrended
+// signal, scaled so the median cycle (exhale peak to inhale trough) is the requested amplitude.
+void Scene::setup_trace() {
+  std::vector<double> t_s, x;
+  std::string what = "motion_trace_mm";
+  if (!options_.motion_trace.empty()) {
+    const motion::DisplacementTrace tr = motion::read_trace(options_.motion_trace);
+    t_s = tr.t_s;
+    x = motion::principal_motion(tr.d_mm).projection_mm;
+    what = options_.motion_trace;
+  } else {
+    t_s = options_.motion_trace_t_s;
+    x = options_.motion_trace_mm;
+  }
+  const double fps = options_.fps;
+  const double t_first = t_s.front() + options_.motion_trace_start_s;
+  std::vector<double> u;
+  for (std::size_t j = 0;; ++j) {
+    const double t = t_first + static_cast<double>(j) / fps;
+    if (t > t_s.back()) break;
+    const auto it = std::upper_bound(t_s.begin(), t_s.end(), t);
+    const std::size_t i1 = std::min<std::size_t>(static_cast<std::size_t>(it - t_s.begin()), t_s.size() - 1);
+    const std::size_t i0 = i1 == 0 ? 0 : i1 - 1;
+    const double a = t_s[i1] > t_s[i0] ? std::clamp((t - t_s[i0]) / (t_s[i1] - t_s[i0]), 0.0, 1.0) : 0.0;
+    u.push_back(x[i0] + a * (x[i1] - x[i0]));
+  }
+  if (u.size() < static_cast<std::size_t>(std::ceil(3.0 * fps)))
+    throw InvalidArgument("motion_trace_start_s", what + ": less than 3 s of trace left after skipping " +
+                                                      std::to_string(options_.motion_trace_start_s) + " s");
+  // Sign: exhale is the end breathing dwells at (more time in the top quarter of the range).
+  {
+    const std::vector<double> d = moving_average(u, static_cast<int>(std::lround(5.0 * fps)));
+    std::vector<double> r(u.size());
+    for (std::size_t i = 0; i < u.size(); ++i) r[i] = u[i] - d[i];
+    const double lo = percentile(r, 0.05), hi = percentile(r, 0.95);
+    std::size_t top = 0, bottom = 0;
+    for (double v : r) {
+      if (v > hi - 0.25 * (hi - lo)) ++top;
+      if (v < lo + 0.25 * (hi - lo)) ++bottom;
+    }
+    if (bottom > top)
+      for (double& v : u) v = -v;
+  }
+  // Cycles: hysteresis at 30 / 70 % of the detrended signal's 5-95 % range.
+  const std::vector<double> sm = moving_average(u, static_cast<int>(std::lround(0.15 * fps)));
+  const std::vector<double> trend = moving_average(sm, static_cast<int>(std::lround(5.0 * fps)));
+  std::vector<double> r(u.size());
+  for (std::size_t i = 0; i < u.size(); ++i) r[i] = sm[i] - trend[i];
+  const double lo = percentile(r, 0.05), hi = percentile(r, 0.95);
+  const double th_lo = lo + 0.3 * (hi - lo), th_hi = lo + 0.7 * (hi - lo);
+  std::vector<double> peak_level, trough_level;
+  trace_exhales_.clear();
+  {
+    int state = 0;  // 0 unknown, 1 above th_hi (exhale phase), -1 below th_lo (inhale phase)
+    std::size_t best = 0;
+    double trough = 0.0;
+    for (std::size_t i = 0; i < r.size(); ++i) {
+      if (state != 1 && r[i] > th_hi) {
+        if (state == -1) trough_level.push_back(trough);
+        state = 1;
+        best = i;
+      } else if (state == 1 && r[i] < th_lo) {
+        trace_exhales_.push_back(static_cast<double>(best));
+        peak_level.push_back(sm[best]);
+        state = -1;
+        trough = sm[i];
+      }
+      if (state == 1 && sm[i] > sm[best]) best = i;
+      if (state == -1) trough = std::min(trough, sm[i]);
+    }
+  }
+  double amp = percentile(u, 0.95) - percentile(u, 0.05), exhale_level = percentile(u, 0.95);
+  if (trough_level.size() >= 2) {
+    std::vector<double> amps;
+    for (std::size_t k = 0; k < trough_level.size() && k + 1 < peak_level.size() + 1; ++k)
+      amps.push_back(peak_level[k] - trough_level[k]);
+    amp = percentile(amps, 0.5);
+    exhale_level = percentile(peak_level, 0.5);
+  }
+  if (!(amp > 1e-9))
+    throw InvalidArgument("motion_trace", what + ": the trace does not move (no breathing cycles)");
+  const double target = options_.motion_trace_amplitude_mm > 0 ? options_.motion_trace_amplitude_mm : truth_.b_mm;
+  trace_scale_mm_ = target;
+  trace_offset_.resize(u.size());
+  max_excursion_mm_ = 0.0;
+  for (std::size_t i = 0; i < u.size(); ++i) {
+    trace_offset_[i] = target * (u[i] - exhale_level) / amp;
+    max_excursion_mm_ = std::max(max_excursion_mm_, std::abs(trace_offset_[i]));
+  }
+  // The nominal model: the median cycle period, the amplitude, the first exhale's phase.
+  truth_.b_mm = target;
+  if (trace_exhales_.size() >= 2) {
+    std::vector<double> periods;
+    for (std::size_t k = 1; k < trace_exhales_.size(); ++k) periods.push_back(trace_exhales_[k] - trace_exhales_[k - 1]);
+    truth_.tau_frames = percentile(periods, 0.5);
+  }
+  if (!trace_exhales_.empty()) {
+    const double phi = M_PI * trace_exhales_.front() / truth_.tau_frames - 0.5 * M_PI;
+    truth_.phi_rad = phi - M_PI * std::floor(phi / M_PI);
+  }
+  truth_.validate();
+}
+
+double Scene::trace_at(double t_frames) const {
+  // Mirrored continuation: forward over [0, n], backward over [n, 2n], and so on.
+  const double n = static_cast<double>(trace_offset_.size() - 1);
+  double t = std::fmod(std::abs(t_frames), 2.0 * n);
+  if (t > n) t = 2.0 * n - t;
+  const auto i0 = static_cast<std::size_t>(std::floor(t));
+  const std::size_t i1 = std::min(i0 + 1, trace_offset_.size() - 1);
+  const double a = t - static_cast<double>(i0);
+  return trace_offset_[i0] + a * (trace_offset_[i1] - trace_offset_[i0]);
+}
 
 const Scene::Cycle& Scene::cycle_at(double t_frames) const {
   // Before the first or after the last stored cycle the motion continues with the last known
@@ -438,6 +613,7 @@ double Scene::cycle_cos2n(double t_frames, const Cycle** cycle) const {
 }
 
 double Scene::offset_mm(double t_frames) const {
+  if (!trace_offset_.empty()) return trace_at(t_frames);
   const Cycle* cyc = nullptr;
   const double c2n = cycle_cos2n(t_frames, &cyc);
   return truth_.z0_mm - cyc->b_mm * c2n;  // Eq. (1)
@@ -445,6 +621,19 @@ double Scene::offset_mm(double t_frames) const {
 
 std::vector<double> Scene::exhale_frames(double t0, double t1) const {
   std::vector<double> out;
+  if (!trace_offset_.empty()) {
+    // Detected once over the stored horizon; beyond it the mirrored trace repeats them.
+    const double n = static_cast<double>(trace_offset_.size() - 1);
+    for (double base = 0.0; base <= t1 + 2 * n; base += 2 * n) {
+      for (double e : trace_exhales_) {
+        for (double t : {base + e, base + 2 * n - e})
+          if (t >= t0 && t <= t1) out.push_back(t);
+      }
+    }
+    std::sort(out.begin(), out.end());
+    out.erase(std::unique(out.begin(), out.end(), [](double a, double b) { return std::abs(a - b) < 1.0; }), out.end());
+    return out;
+  }
   if (cycles_.empty()) return out;
   for (const auto& c : cycles_)
     if (c.start_frames >= t0 && c.start_frames <= t1) out.push_back(c.start_frames);

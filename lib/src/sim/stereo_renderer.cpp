@@ -6,6 +6,7 @@
 #include <limits>
 #include <atomic>
 #include <opencv2/calib3d.hpp>
+#include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 #include <vector>
 
@@ -158,6 +159,34 @@ struct StereoRenderer::Impl {
       *Hx += defo * (w00 * t00->wx + w10 * t10->wx + w01 * t01->wx + w11 * t11->wx);
       *Hy += defo * (w00 * t00->wy + w10 * t10->wy + w01 * t01->wy + w11 * t11->wy);
     }
+    if (ind_on) indent(x, y, H, Hx, Hy);
+  }
+
+  // The pressed probe face (indentation.h, indented_height in float): min(H, plane + wall).
+  bool ind_on = false;
+  float ind_o[3] = {0, 0, 0}, ind_gp[2] = {0, 0}, ind_r0[3] = {1, 0, 0}, ind_r1[3] = {0, 1, 0};
+  float ind_hw = 1, ind_hl = 1, ind_rr = 1, ind_k = 1;
+  __attribute__((always_inline)) inline void indent(float x, float y, float* H, float* Hx, float* Hy) const {
+    const float rx = x - ind_o[0], ry = y - ind_o[1];
+    const float rz = ind_gp[0] * rx + ind_gp[1] * ry;  // zp - o.z
+    const float zp = ind_o[2] + rz;
+    if (zp >= *H) return;
+    const float qx = ind_r0[0] * rx + ind_r0[1] * ry + ind_r0[2] * rz;
+    const float qy = ind_r1[0] * rx + ind_r1[1] * ry + ind_r1[2] * rz;
+    const float ex = std::max(0.0f, std::abs(qx) - ind_hw), ey = std::max(0.0f, std::abs(qy) - ind_hl);
+    const float d = std::sqrt(ex * ex + ey * ey);
+    const float wall = ind_k * (d < ind_rr ? 0.5f * d * d / ind_rr : d - 0.5f * ind_rr);
+    if (zp + wall >= *H) return;
+    *H = zp + wall;
+    float gx = ind_gp[0], gy = ind_gp[1];
+    if (d > 0) {
+      const float slope = ind_k * (d < ind_rr ? d / ind_rr : 1.0f);
+      const float sx = qx < 0 ? -ex : ex, sy = qy < 0 ? -ey : ey;
+      gx += slope * (sx * (ind_r0[0] + ind_r0[2] * ind_gp[0]) + sy * (ind_r1[0] + ind_r1[2] * ind_gp[0])) / d;
+      gy += slope * (sx * (ind_r0[1] + ind_r0[2] * ind_gp[1]) + sy * (ind_r1[1] + ind_r1[2] * ind_gp[1])) / d;
+    }
+    *Hx = gx;
+    *Hy = gy;
   }
 
   __attribute__((always_inline)) inline void sample_colour(float x, float y, float* bgr) const {
@@ -185,6 +214,9 @@ struct StereoRenderer::Impl {
   Eigen::Vector3d dir_cam;               // motion direction in C
   Eigen::Vector3d light_cam;             // light at the endoscope tip (between the eyes)
   double lipschitz = 1.0;                // bound of |grad H| (rigorous step for marching)
+  double base_lipschitz = 1.0;           // of the free surface (lipschitz without an indenter)
+  IndenterFn indenter;                   // the pressed probe (none: the free surface)
+  int ind_v0[2] = {0, 0}, ind_v1[2] = {0, 0};  // per eye: rows the indentation can reach
   double risk_margin_mm = 1.0;           // f clearance below which a ray is marched every frame
   double max_height = 0.0;
 
@@ -227,6 +259,11 @@ struct StereoRenderer::Impl {
   void end_eye(EyeFrame& f);
   // Renders the given eyes (0, 1 or both) at t, the rows of all in bands over the pool.
   void render_eyes(std::initializer_list<int> which, double t_frames, cv::Mat* outs[2]);
+  // The indenter at t into `grid` and the rows it can reach per eye (none: off).
+  void setup_indent(double t_frames);
+  // A frame with the scene's nuisances: motion blur (mean of sub-frames), then the overlay,
+  // illumination drift and JPEG compression.
+  void render_frame(std::initializer_list<int> which, double t_frames, cv::Mat* outs[2]);
 };
 
 StereoRenderer::StereoRenderer(const Scene& scene, const io::StereoCalibration& calibration,
@@ -268,7 +305,9 @@ void StereoRenderer::Impl::setup() {
   pix.reserve(static_cast<std::size_t>(w) * h);
   for (int v = 0; v < h; ++v)
     for (int u = 0; u < w; ++u) pix.emplace_back(static_cast<float>(u), static_cast<float>(v));
-  const double motion_extent = scene.truth().b_mm * (scene.options().amplitude_jitter > 0 ? 2.0 : 1.0);
+  const bool traced = scene.options().trace_driven();
+  const double motion_extent = traced ? scene.max_excursion_mm()
+                                      : scene.truth().b_mm * (scene.options().amplitude_jitter > 0 ? 2.0 : 1.0);
   double bx0 = 1e9, bx1 = -1e9, by0 = 1e9, by1 = -1e9;
   for (int e = 0; e < 2; ++e) {
     Eye& eye = eyes[e];
@@ -295,7 +334,7 @@ void StereoRenderer::Impl::setup() {
       eye.zfac[i] = static_cast<float>(d_eye.z());
       // Extent of the baked grid: where rays meet the tray plane, at both ends of the motion.
       if (d_s.z() < -1e-3) {
-        for (double off : {0.0, -motion_extent}) {
+        for (double off : {traced ? motion_extent : 0.0, -motion_extent}) {
           const Eigen::Vector3d o = surface_from_cam_rot * (eye.centre_cam - t_ref - off * dir_cam);
           const double s = (scene.tray_height_mm() - 1.0 - o.z()) / d_s.z();
           const Eigen::Vector3d p = o + s * d_s;
@@ -311,7 +350,7 @@ void StereoRenderer::Impl::setup() {
   bake(std::max(bx0 - 2.0, -limit), std::min(bx1 + 2.0, limit), std::max(by0 - 2.0, -limit),
        std::min(by1 + 2.0, limit));
 
-  lipschitz = scene.max_slope() * 1.05 + 0.02;
+  lipschitz = base_lipschitz = scene.max_slope() * 1.05 + 0.02;
   max_height = scene.max_height_mm() + 0.5;
   // The surface moves by at most motion_extent (+ deformation) between any two frames; the ray's
   // f = z_ray - H changes by at most (1 + L) per mm of motion. Twice that plus 0.5 mm.
@@ -434,6 +473,7 @@ void StereoRenderer::Impl::render_eyes(std::initializer_list<int> which, double 
   const float defo = scene.options().deformation_mm > 0
                          ? static_cast<float>(scene.options().deformation_mm * scene.inhale_fraction(t_frames))
                          : 0.0f;
+  setup_indent(t_frames);
   EyeFrame frames[2];
   int n = 0;
   for (const int e : which) begin_eye(frames[n++], e, t_frames, offset, defo, *outs[e]);
@@ -482,7 +522,8 @@ void StereoRenderer::Impl::render_rows(EyeFrame& f, int v0, int v1) {
     float* drow = depth_out.ptr<float>(v);
     int u0 = 0;
 #ifdef MCSCAN_SIM_AVX2
-    if (use_avx2 && !full) u0 = row_avx2(f, v, row, drow, &n_newton, &n_marched);
+    // Rows the pressed probe reaches take the scalar path (Grid::sample applies the indentation).
+    if (use_avx2 && !full && (v < ind_v0[f.e] || v >= ind_v1[f.e])) u0 = row_avx2(f, v, row, drow, &n_newton, &n_marched);
 #endif
     for (int u = u0; u < w; ++u) {
       const std::size_t i = static_cast<std::size_t>(v) * w + u;
@@ -882,14 +923,128 @@ __attribute__((target("avx2"))) int StereoRenderer::Impl::row_avx2(EyeFrame& f, 
 }
 #endif
 
+void StereoRenderer::Impl::setup_indent(double t_frames) {
+  grid.ind_on = false;
+  lipschitz = base_lipschitz;
+  for (int e = 0; e < 2; ++e) ind_v0[e] = ind_v1[e] = 0;
+  if (!indenter) return;
+  const Indenter ind = indenter(t_frames);
+  if (!ind.active) return;
+  ind.validate();
+  const Eigen::Matrix3d& r = ind.surface_from_transducer.linear();
+  const Eigen::Vector3d o = ind.surface_from_transducer.translation();
+  const Eigen::Vector3d n = r.col(2);
+  if (indenter_max_slope(ind) == 0.0) return;  // not facing down into the tissue
+  const double gpx = -n.x() / n.z(), gpy = -n.y() / n.z(), k = 1.0 + std::hypot(gpx, gpy);
+  grid.ind_on = true;
+  for (int i = 0; i < 3; ++i) {
+    grid.ind_o[i] = static_cast<float>(o(i));
+    grid.ind_r0[i] = static_cast<float>(r(i, 0));
+    grid.ind_r1[i] = static_cast<float>(r(i, 1));
+  }
+  grid.ind_gp[0] = static_cast<float>(gpx);
+  grid.ind_gp[1] = static_cast<float>(gpy);
+  grid.ind_hw = static_cast<float>(ind.half_width_mm);
+  grid.ind_hl = static_cast<float>(ind.half_length_mm);
+  grid.ind_rr = static_cast<float>(ind.falloff_mm);
+  grid.ind_k = static_cast<float>(k);
+  lipschitz = std::max(base_lipschitz, 1.05 * indenter_max_slope(ind) + 0.02);
+  // Where the surface can be pressed: within `grow` of the face, the wall having climbed from
+  // the lowest face corner to the highest tissue by then; heights from the face plane up.
+  double zmin = 1e9;
+  for (double sx : {-1.0, 1.0})
+    for (double sy : {-1.0, 1.0})
+      zmin = std::min(zmin, (o + r.col(0) * (sx * ind.half_width_mm) + r.col(1) * (sy * ind.half_length_mm)).z());
+  const double grow = std::min(60.0, std::max(0.0, max_height - zmin) + k * ind.falloff_mm + 1.0);
+  std::vector<cv::Point3f> corners;
+  const Eigen::Isometry3d cam_from_surface = scene.cam_from_surface(t_frames);
+  for (double sx : {-1.0, 1.0})
+    for (double sy : {-1.0, 1.0}) {
+      const Eigen::Vector3d p =
+          o + r.col(0) * (sx * (ind.half_width_mm + grow)) + r.col(1) * (sy * (ind.half_length_mm + grow));
+      for (double z : {p.z() - 1.0, max_height}) {
+        const Eigen::Vector3d c = cam_from_surface * Eigen::Vector3d(p.x(), p.y(), z);
+        corners.emplace_back(static_cast<float>(c.x()), static_cast<float>(c.y()), static_cast<float>(c.z()));
+      }
+    }
+  const int h = calib.image_size.height;
+  for (int e = 0; e < 2; ++e) {
+    cv::Mat rvec, tvec;
+    if (e == 0) {
+      rvec = cv::Mat::zeros(3, 1, CV_64F);
+      tvec = cv::Mat::zeros(3, 1, CV_64F);
+    } else {
+      cv::Rodrigues(calib.R, rvec);
+      tvec = calib.T.clone();
+    }
+    bool behind = false;
+    for (const auto& c : corners)
+      if (c.z < 1.0f) behind = true;  // both eyes look along +z_C, 5 mm apart
+    if (behind) {
+      ind_v0[e] = 0;
+      ind_v1[e] = h;
+      continue;
+    }
+    std::vector<cv::Point2f> px;
+    cv::projectPoints(corners, rvec, tvec, e == 0 ? calib.M1 : calib.M2, e == 0 ? calib.D1 : calib.D2, px);
+    float v0 = 1e9f, v1 = -1e9f;
+    for (const auto& p : px) {
+      v0 = std::min(v0, p.y);
+      v1 = std::max(v1, p.y);
+    }
+    ind_v0[e] = std::clamp(static_cast<int>(std::floor(v0)) - 8, 0, h);
+    ind_v1[e] = std::clamp(static_cast<int>(std::ceil(v1)) + 9, 0, h);
+  }
+}
+
+void StereoRenderer::Impl::render_frame(std::initializer_list<int> which, double t_frames, cv::Mat* outs[2]) {
+  const SceneOptions& so = scene.options();
+  if (so.motion_blur > 0) {
+    // Sub-frames over the exposure, centred on t; the centre one last (its depth and hints are
+    // the frame's). Noise scaled by sqrt(K) so the mean keeps the sensor's sigma.
+    const int k_n = so.motion_blur_samples;
+    const float sigma0 = noise_sigma;
+    noise_sigma = sigma0 * std::sqrt(static_cast<float>(k_n));
+    std::vector<int> order;
+    for (int k = 0; k < k_n; ++k)
+      if (k != k_n / 2) order.push_back(k);
+    order.push_back(k_n / 2);
+    cv::Mat acc[2], sub[2];
+    cv::Mat* sub_outs[2] = {&sub[0], &sub[1]};
+    for (int k : order) {
+      const double tk = t_frames + so.motion_blur * (static_cast<double>(k) / (k_n - 1) - 0.5);
+      render_eyes(which, tk, sub_outs);
+      for (int e : which) {
+        if (acc[e].empty()) acc[e] = cv::Mat::zeros(sub[e].size(), CV_32FC(sub[e].channels()));
+        cv::accumulate(sub[e], acc[e]);
+      }
+    }
+    noise_sigma = sigma0;
+    for (int e : which) acc[e].convertTo(*outs[e], sub[e].type(), 1.0 / k_n);
+    setup_indent(t_frames);
+  } else {
+    render_eyes(which, t_frames, outs);
+  }
+  for (int e : which) {
+    cv::Mat& img = *outs[e];
+    if (overlay) overlay(e, t_frames, img, eyes[e].depth);
+    if (so.illumination_drift > 0) {
+      const double t_s = t_frames / so.fps;
+      const double gain = 1.0 + so.illumination_drift * std::sin(2.0 * M_PI * t_s / so.illumination_period_s);
+      img.convertTo(img, -1, gain);
+    }
+    if (so.jpeg_quality > 0) {
+      std::vector<std::uint8_t> buf;
+      cv::imencode(".jpg", img, buf, {cv::IMWRITE_JPEG_QUALITY, so.jpeg_quality});
+      img = cv::imdecode(buf, img.channels() == 1 ? cv::IMREAD_GRAYSCALE : cv::IMREAD_COLOR);
+    }
+  }
+}
+
 void StereoRenderer::render(double t_frames, cv::Mat& left, cv::Mat& right) {
   if (!std::isfinite(t_frames)) throw InvalidArgument("t_frames", "must be finite");
   cv::Mat* outs[2] = {&left, &right};
-  impl_->render_eyes({0, 1}, t_frames, outs);
-  if (impl_->overlay) {
-    impl_->overlay(0, t_frames, left, impl_->eyes[0].depth);
-    impl_->overlay(1, t_frames, right, impl_->eyes[1].depth);
-  }
+  impl_->render_frame({0, 1}, t_frames, outs);
   ++impl_->stats.frames;
   std::size_t risky = 0;
   for (const auto& eye : impl_->eyes) risky += static_cast<std::size_t>(std::count(eye.risky.begin(), eye.risky.end(), 1));
@@ -899,10 +1054,9 @@ void StereoRenderer::render(double t_frames, cv::Mat& left, cv::Mat& right) {
 void StereoRenderer::render_left(double t_frames, cv::Mat& left) {
   if (!std::isfinite(t_frames)) throw InvalidArgument("t_frames", "must be finite");
   cv::Mat* outs[2] = {&left, nullptr};
-  impl_->render_eyes({0}, t_frames, outs);
+  impl_->render_frame({0}, t_frames, outs);
   // The right eye's depths are now stale as starting points: its next render marches fully.
   impl_->eyes[1].hints_valid = false;
-  if (impl_->overlay) impl_->overlay(0, t_frames, left, impl_->eyes[0].depth);
   ++impl_->stats.frames;
 }
 
@@ -912,6 +1066,7 @@ const cv::Mat& StereoRenderer::depth(int eye) const {
 }
 
 void StereoRenderer::set_overlay(OverlayFn overlay) { impl_->overlay = std::move(overlay); }
+void StereoRenderer::set_indenter(IndenterFn indenter) { impl_->indenter = std::move(indenter); }
 void StereoRenderer::set_always_march(bool on) { impl_->always_march = on; }
 void StereoRenderer::set_simd(bool on) {
 #ifdef MCSCAN_SIM_AVX2

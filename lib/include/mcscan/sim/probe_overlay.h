@@ -50,6 +50,10 @@ class ProbeOverlay {
   /// Draws eye 0 (left) or 1 (right) over `image`, where nearer than `depth_mm` (NaN = no tissue).
   void draw(int eye, cv::Mat& image, const cv::Mat& depth_mm) const;
   OverlayFn overlay();
+  /// The probe's face pressing the tissue of `scene` (StereoRenderer::set_indenter): the face
+  /// (footprint x body width) at the current pose while visible, so the rendered surface yields
+  /// where the probe is. The scene must outlive the function.
+  IndenterFn indenter(const Scene& scene) const;
   /// Reference mode for tests: visit every pixel of the image and test every dot (slow; the
   /// normal mode visits the probe's projected bounding box and gives the same bytes).
   void set_reference_mode(bool on) { reference_ = on; }

@@ -47,10 +47,41 @@ struct SceneOptions {
   double amplitude_jitter = 0.0;   // relative std of the amplitude, drawn per breathing cycle
   double deformation_mm = 0.0;     // peak non-rigid swelling at full inhale (mm), 0 = rigid
 
+  // ---- real breathing: the motion from a recorded trace instead of Eq. (1) ----
+  // A trace file (motion::read_trace formats: `t,x,y,z` CSV or the ExtMarker breathing files),
+  // or samples given directly (motion_trace_t_s / motion_trace_mm, 1-D). The trace's principal
+  // axis (PCA) is projected onto, resampled to the frame rate (linear interpolation), signed so
+  // that its exhale plateau (where it dwells) is offset 0, and scaled so that its 5-95 % range
+  // is motion_trace_amplitude_mm along the device's motion axis. Past its end it plays backward
+  // (mirrored), so it never jumps. Period/amplitude jitter do not apply to a trace.
+  std::string motion_trace;                // file; empty: Eq. (1) (or the samples below)
+  std::vector<double> motion_trace_t_s;    // samples (s), increasing; used when motion_trace is empty
+  std::vector<double> motion_trace_mm;     // 1-D positions (mm), any sign and offset
+  double motion_trace_start_s = 0.0;       // skip this much of the trace
+  double motion_trace_amplitude_mm = 0.0;  // 5-95 % range mapped to this; 0: the profile's b
+
+  // ---- endoscope nuisances (StereoRenderer; each 0 / off by default) ----
+  // Specular highlights: Blinn-Phong weight of the tissue (< 0: the material's: 0 for the matte
+  // phantoms, 0.55 ex vivo). The light is at the endoscope tip, so highlights stay with the light
+  // and the view, sliding over the tissue as it moves.
+  double specular = -1.0;
+  // Motion blur: exposure as a fraction of the frame period (0: instantaneous). The frame is the
+  // mean of motion_blur_samples renders spread over the exposure, centred on the frame time.
+  double motion_blur = 0.0;
+  int motion_blur_samples = 5;
+  // Lossy compression: each image (after the probe is drawn) goes through JPEG at this quality
+  // (1-100; 0: none), the 8x8-block artefacts of an H.264-like endoscope video link.
+  int jpeg_quality = 0;
+  // Slow illumination change: the brightness gain is 1 + illumination_drift sin(2 pi t / period)
+  // (auto-exposure hunting, the light source warming up).
+  double illumination_drift = 0.0;
+  double illumination_period_s = 17.0;
+
   /// Throws InvalidArgument naming the field.
   void validate() const;
   /// "phantom", "phantom2" or "exvivo".
   std::string scene_name() const { return format_scene_name(kind, variant); }
+  bool trace_driven() const { return !motion_trace.empty() || !motion_trace_mm.empty(); }
 };
 
 /// An ellipsoidal inclusion (tumour; an olive for ex vivo). Its centre and axes are given by
@@ -123,6 +154,8 @@ class Scene {
   /// The offset actually applied at t (mm along direction_in_cam()); equals truth().at_frame(t)
   /// without jitter, else Eq. (1) with a per-cycle period and amplitude.
   double offset_mm(double t_frames) const;
+  /// Bound of |offset_mm(t)| over the simulated horizon (the renderer's motion extent, mm).
+  double max_excursion_mm() const { return max_excursion_mm_; }
   /// Exhale times (fractional frames) in [t0, t1] of the applied (possibly jittered) motion.
   std::vector<double> exhale_frames(double t0_frames, double t1_frames) const;
   /// Rigid part of the tissue pose at t: cam_from_surface_ref translated by offset * direction.
@@ -150,6 +183,13 @@ class Scene {
   Eigen::Isometry3d cam_from_surface_ref_ = Eigen::Isometry3d::Identity();
   Eigen::Matrix3d cam_from_device_ = Eigen::Matrix3d::Identity();
   std::vector<Cycle> cycles_;
+  // Trace-driven motion: offset per frame (frame k at t = k frames), mirrored past the end.
+  std::vector<double> trace_offset_;
+  std::vector<double> trace_exhales_;  // detected exhale frames of the trace
+  double trace_scale_mm_ = 1.0;        // mm of offset per unit of inhale fraction
+  double max_excursion_mm_ = 0.0;
+  void setup_trace();
+  double trace_at(double t_frames) const;
   std::vector<Tumour> tumours_;
 
   // shape parameters

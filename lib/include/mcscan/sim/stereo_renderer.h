@@ -10,6 +10,7 @@
 #include <opencv2/core.hpp>
 
 #include "mcscan/io/calibration.h"
+#include "mcscan/sim/indentation.h"
 #include "mcscan/sim/scene.h"
 
 namespace mcscan::sim {
@@ -53,6 +54,8 @@ struct RenderStats {
 /// eye's depth buffer (z in that eye's camera, mm, CV_32F). Compose by writing only pixels where
 /// the overlay's depth is smaller.
 using OverlayFn = std::function<void(int eye, double t_frames, cv::Mat& image, const cv::Mat& depth_mm)>;
+/// The probe pressed into the tissue at a time (in S at that time; inactive: the free surface).
+using IndenterFn = std::function<Indenter(double t_frames)>;
 
 class StereoRenderer {
  public:
@@ -63,8 +66,9 @@ class StereoRenderer {
   StereoRenderer(const StereoRenderer&) = delete;
   StereoRenderer& operator=(const StereoRenderer&) = delete;
 
-  /// Renders both eyes at time t (frames). Noise is a deterministic function of the scene seed
-  /// and t. Successive calls reuse each pixel's previous depth as the start of a few Newton steps;
+  /// Renders both eyes at time t (frames), with the scene's nuisances (SceneOptions: motion blur,
+  /// illumination drift, JPEG; the overlay is drawn before the last two). Noise is a
+  /// deterministic function of the scene seed and t. Successive calls reuse each pixel's previous depth as the start of a few Newton steps;
   /// pixels near silhouettes (where the motion could change what is visible) are always marched.
   void render(double t_frames, cv::Mat& left, cv::Mat& right);
   /// The left eye only (for phases that use one eye, e.g. marker tracking while scanning); the
@@ -73,6 +77,9 @@ class StereoRenderer {
   /// Depth (z in the eye's camera, mm; NaN where no surface) of the last render, eye 0 or 1.
   const cv::Mat& depth(int eye) const;
   void set_overlay(OverlayFn overlay);
+  /// Tissue that yields: each frame asks where the probe face is and renders the surface pressed
+  /// down to it (indentation.h); rows the indentation can reach use the scalar path.
+  void set_indenter(IndenterFn indenter);
   /// Reference mode for tests: full ray march of every pixel every frame (slow).
   void set_always_march(bool on);
   /// Reference mode for tests: false renders every pixel with the scalar per-pixel code instead
