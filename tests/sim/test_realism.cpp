@@ -98,7 +98,13 @@ TEST(TraceMotion, PastTheEndPlaysBackwardWithoutAJump) {
 
 TEST(TraceMotion, SamplesExhaleWhereTheBreathDwellsWhateverTheSign) {
   // Eq. (1) with n = 3 (long exhale plateau), 4 s period, 10 Hz, given upside down and shifted.
-  const motion::BreathingModel m{40.0, 7.0, 3.0, 0.3, 3, 10.0};
+  motion::BreathingModel m;
+  m.z0_mm = 3.0;
+  m.b_mm = 7.0;
+  m.tau_frames = 40.0;
+  m.phi_rad = 0.3;
+  m.n = 3;
+  m.fps = 10.0;
   for (double sign : {1.0, -1.0}) {
     SceneOptions o;
     for (int i = 0; i < 600; ++i) {
@@ -189,17 +195,23 @@ double sharpness(const cv::Mat& bgr) {
 }
 
 TEST(Nuisances, MotionBlurSmearsOnlyWhileTheTissueMoves) {
+  // A fast breath (1.6 s, 12 mm) so that the tissue moves several pixels in one exposure.
   SceneOptions o = quiet();
-  const Scene s(o);
-  const double t_fast = s.exhale_frames(0, 200).front() + 0.3 * s.truth().tau_frames;  // mid-inhale
-  const double t_still = s.exhale_frames(0, 200).front();                               // exhale plateau
+  for (int i = 0; i < 400; ++i) {
+    o.motion_trace_t_s.push_back(i / 25.0);
+    o.motion_trace_mm.push_back(6.0 * std::cos(2.0 * M_PI * i / 40.0));
+  }
+  o.motion_trace_amplitude_mm = 12.0;
+  const double t_fast = 10.0, t_still = 20.0;  // quarter cycle: fastest; half cycle: turning
   SceneOptions b = o;
   b.motion_blur = 1.0;
   b.motion_blur_samples = 7;
-  const double sharp_fast = sharpness(render_left(o, t_fast)), blur_fast = sharpness(render_left(b, t_fast));
-  const double sharp_still = sharpness(render_left(o, t_still)), blur_still = sharpness(render_left(b, t_still));
-  EXPECT_LT(blur_fast, 0.85 * sharp_fast);
-  EXPECT_GT(blur_still, 0.97 * sharp_still);
+  const cv::Mat sharp_fast = render_left(o, t_fast), blur_fast = render_left(b, t_fast);
+  const cv::Mat sharp_still = render_left(o, t_still), blur_still = render_left(b, t_still);
+  EXPECT_LT(sharpness(blur_fast), 0.8 * sharpness(sharp_fast));
+  EXPECT_GT(sharpness(blur_still), 0.9 * sharpness(sharp_still));
+  // The blurred frame is still centred on the frame time (ground truth unchanged).
+  EXPECT_GT(cv::PSNR(blur_still, sharp_still), 35.0);
 }
 
 TEST(Nuisances, JpegQualityTradesFidelity) {
@@ -227,34 +239,34 @@ TEST(Nuisances, IlluminationDriftsSlowly) {
   EXPECT_NEAR(cv::mean(render_left(o, 0.0))[1] / cv::mean(render_left(flat, 0.0))[1], 1.0, 0.01);
 }
 
-TEST(Nuisances, HighlightsStayWithTheLightNotTheTissue) {
+TEST(Nuisances, HighlightsSlideOverTheTissue) {
+  // The light is at the endoscope tip: as the tissue moves, its highlight moves to another part
+  // of the tissue (a texture point stays put in S; the highlight does not).
   SceneOptions matte = quiet();
   SceneOptions shiny = matte;
   shiny.specular = 0.8;
-  const Scene s(matte);
+  const Scene s(shiny), sm(matte);
+  const io::StereoCalibration c = make_endoscope_calibration({});
   const double t0 = s.exhale_frames(0, 200).front(), t1 = s.truth().inhale_frames(t0, t0 + 200).front();
-  auto highlight = [&](double t) {
-    cv::Mat d;
-    cv::subtract(render_left(shiny, t), render_left(matte, t), d);
-    cv::Mat g;
+  StereoRenderer rs(s, c), rm(sm, c);
+  auto highlight_in_surface = [&](double t) {
+    cv::Mat ls, lm, d, g;
+    rs.render_left(t, ls);
+    rm.render_left(t, lm);
+    cv::subtract(ls, lm, d);
     cv::cvtColor(d, g, cv::COLOR_BGR2GRAY);
     cv::threshold(g, g, 20, 255, cv::THRESH_TOZERO);
     const cv::Moments m = cv::moments(g);
     EXPECT_GT(m.m00, 1000.0);
-    return cv::Point2d(m.m10 / m.m00, m.m01 / m.m00);
+    const cv::Point2f px(static_cast<float>(m.m10 / m.m00), static_cast<float>(m.m01 / m.m00));
+    std::vector<cv::Point2f> ray;
+    cv::undistortPoints(std::vector<cv::Point2f>{px}, ray, c.M1, c.D1);
+    const float z = rs.depth(0).at<float>(cvRound(px.y), cvRound(px.x));
+    const Eigen::Vector3d p_cam(ray[0].x * z, ray[0].y * z, z);
+    return Eigen::Vector3d(s.cam_from_surface(t).inverse() * p_cam);
   };
-  const cv::Point2d h0 = highlight(t0), h1 = highlight(t1);
-  // The tissue's image motion over the same time (a surface point at the tissue centre).
-  const io::StereoCalibration c = make_endoscope_calibration({});
-  auto project = [&](const Eigen::Vector3d& p) {
-    std::vector<cv::Point2f> px;
-    cv::projectPoints(std::vector<cv::Point3f>{cv::Point3f(p.x(), p.y(), p.z())}, cv::Mat::zeros(3, 1, CV_64F),
-                      cv::Mat::zeros(3, 1, CV_64F), c.M1, c.D1, px);
-    return cv::Point2d(px[0].x, px[0].y);
-  };
-  const double tissue_px = cv::norm(project(s.point_in_cam(0, 0, t1)) - project(s.point_in_cam(0, 0, t0)));
-  ASSERT_GT(tissue_px, 10.0);
-  EXPECT_LT(cv::norm(h1 - h0), 0.5 * tissue_px);
+  const Eigen::Vector3d h0 = highlight_in_surface(t0), h1 = highlight_in_surface(t1);
+  EXPECT_GT((h1 - h0).head<2>().norm(), 1.0) << h0.transpose() << " / " << h1.transpose();
 }
 
 // ---- tissue that yields under the pressed probe ----
@@ -361,7 +373,7 @@ TEST(Indentation, RenderedSurfaceAndUltrasoundAgreeUnderThePressedProbe) {
   uo.contact_tolerance_mm = 0.5;
   const UltrasoundSimulator us(Phantom::from_scene(s), uo);
   const cv::Mat img = us.render(sft, 1);
-  EXPECT_GT(us.contact_fraction(sft), 0.8);
+  EXPECT_GT(us.contact_fraction(sft), 0.4);  // the flat face on the dome: its ends lift off
   const cv::Mat top = img(cv::Rect(img.cols / 4, 0, img.cols / 2, img.rows / 40));
   EXPECT_GT(cv::mean(top)[0], 60.0);
   // Far from the probe the pressed render is the free render.

@@ -531,22 +531,25 @@ void Scene::setup_trace() {
   std::vector<double> peak_level, trough_level;
   trace_exhales_.clear();
   {
+    // Exhale time: the smoothed signal's peak; levels: the raw extremes of each phase.
     int state = 0;  // 0 unknown, 1 above th_hi (exhale phase), -1 below th_lo (inhale phase)
     std::size_t best = 0;
-    double trough = 0.0;
+    double peak = 0.0, trough = 0.0;
     for (std::size_t i = 0; i < r.size(); ++i) {
       if (state != 1 && r[i] > th_hi) {
         if (state == -1) trough_level.push_back(trough);
         state = 1;
         best = i;
+        peak = u[i];
       } else if (state == 1 && r[i] < th_lo) {
         trace_exhales_.push_back(static_cast<double>(best));
-        peak_level.push_back(sm[best]);
+        peak_level.push_back(peak);
         state = -1;
-        trough = sm[i];
+        trough = u[i];
       }
       if (state == 1 && sm[i] > sm[best]) best = i;
-      if (state == -1) trough = std::min(trough, sm[i]);
+      if (state == 1) peak = std::max(peak, u[i]);
+      if (state == -1) trough = std::min(trough, u[i]);
     }
   }
   double amp = percentile(u, 0.95) - percentile(u, 0.05), exhale_level = percentile(u, 0.95);
