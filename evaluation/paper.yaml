@@ -34,6 +34,20 @@ matrix:
     trials: 3
     seed: 1
     options: {noise: "2"}
+  # Table 1 on real breathing (ExtMarker traces) and with a realistic video (highlights, motion
+  # blur, JPEG, illumination drift, swelling): evaluation/table1.yaml, docs/datasets/README.md.
+  - name: t1-real
+    kind: fit-motion
+    scenes: [phantom, exvivo]
+    profiles: [2]
+    axes: [x, y, z]
+    seed: 201
+    seconds: 30
+    variants:
+      - {name: real-breathing-trace, options: {noise: "2", motion-trace: "breathing/201205101522-LAC-1-N-138-6.csv"}}
+      - name: realistic-video
+        options: {noise: "3", motion-trace: "breathing/201205181211-UAC-1-N-320-6.csv", specular: "0.5",
+                  blur: "0.5", jpeg-quality: "75", illumination-drift: "0.1", deformation: "0.3"}
   # NCC figure: every frame's NCC to the exhale frame, with (probe moving with the tissue) and
   # without (probe resting still) compensation; one trial per axis.
   - name: ncc

@@ -48,3 +48,20 @@ matrix:
     seconds: 12
     variants:
       - {name: perturbed, options: {noise: "4", jitter: "0.03", amplitude-jitter: "0.03", deformation: "0.3"}}
+  # A person, not a motor: the tissue driven by the real ExtMarker breathing traces (cycle period
+  # and amplitude varying from breath to breath, drifting baseline; median cycle scaled to the
+  # profile's b), and the same with the endoscope's nuisances (specular highlights, motion blur
+  # over half a frame, JPEG quality 75, 10 % illumination drift, 0.3 mm swelling). Truth: the
+  # trace's median cycle period and amplitude (ground_truth.yaml). docs/datasets/README.md.
+  - name: t1-real
+    kind: fit-motion
+    scenes: [phantom, exvivo]
+    profiles: [2]
+    axes: [x, y, z]
+    seed: 201
+    seconds: 30
+    variants:
+      - {name: real-breathing-trace, options: {noise: "2", motion-trace: "breathing/201205101522-LAC-1-N-138-6.csv"}}
+      - name: realistic-video
+        options: {noise: "3", motion-trace: "breathing/201205181211-UAC-1-N-320-6.csv", specular: "0.5",
+                  blur: "0.5", jpeg-quality: "75", illumination-drift: "0.1", deformation: "0.3"}

@@ -1,5 +1,6 @@
 #include <cstdlib>
 #include <fstream>
+#include <iostream>
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 #include <random>
@@ -112,6 +113,57 @@ TEST(Segmentation, ProstateGlandOnRealTrus) {
     EXPECT_LT(cv::norm(centres[i] - centres[i - 1]), 25.0) << i;
     EXPECT_LT(std::abs(std::log(areas[i] / areas[i - 1])), std::log(1.3)) << i;
   }
+}
+
+// The real Prostate10 TRUS sweep against the gland outlined once on every frame
+// (tests/data/segmentation/prostate10_gland, README there): segment_sweep seeded as the session
+// seeds it (the reference's middle frame, its centroid) follows the gland through all 10 frames.
+struct ProstateReference {
+  std::vector<cv::Mat> images;
+  Contours reference;
+};
+const ProstateReference& prostate_reference() {
+  static const ProstateReference r = [] {
+    ProstateReference p;
+    const auto seq = ultrasound::read_sequence(test::shared("data/plus/Prostate10_video.igs.mhd").string());
+    for (const auto& f : seq.frames) p.images.push_back(f.image);
+    MaskSegmenter masks((test::source_dir() / "tests/data/segmentation/prostate10_gland").string());
+    p.reference = segment_frames(p.images, masks);
+    return p;
+  }();
+  return r;
+}
+
+TEST(Segmentation, SweepFollowsTheRealProstateGlandInEveryFrame) {
+  const ProstateReference& p = prostate_reference();
+  ASSERT_EQ(p.reference.found_count(), 10u);
+  const FrameContour& mid = p.reference.frames[5];
+  const cv::Moments m = cv::moments(fill(mid, p.images[0].size()), true);
+  const std::vector<FrameContour> got =
+      segment_sweep(p.images, 5, Eigen::Vector2d(m.m10 / m.m00, m.m01 / m.m00), AutoSegmentOptions{});
+  const SegmentationScore s = score_segmentation(p.reference.frames, got, 640, 480);
+  std::cout << "Prostate10 sweep: recall " << s.recall << ", Dice mean " << s.mean_dice << " min " << s.min_dice
+            << ", centroid error mean " << s.mean_centroid_error_px << " px max " << s.max_centroid_error_px << " px\n";
+  for (const auto& f : got) EXPECT_TRUE(f.found) << "frame " << f.frame << ": " << f.message;
+  EXPECT_EQ(s.recall, 1.0);
+  EXPECT_GT(s.min_dice, 0.85);
+  EXPECT_GT(s.mean_dice, 0.9);
+  EXPECT_LT(s.max_centroid_error_px, 15.0);
+}
+
+TEST(Segmentation, SweepBeatsTheFrameByFrameBaselineOnTheRealGland) {
+  const ProstateReference& p = prostate_reference();
+  const cv::Moments m = cv::moments(fill(p.reference.frames[5], p.images[0].size()), true);
+  const Eigen::Vector2d seed(m.m10 / m.m00, m.m01 / m.m00);
+  const SegmentationScore sweep =
+      score_segmentation(p.reference.frames, segment_sweep(p.images, 5, seed, AutoSegmentOptions{}), 640, 480);
+  AutoSegmentOptions ao;
+  ao.seed_px = Eigen::Vector2d(420, 240);  // the documented seed of the baseline (frame 0)
+  AutoSegmenter baseline(ao);
+  const SegmentationScore frame_by_frame =
+      score_segmentation(p.reference.frames, segment_frames(p.images, baseline).frames, 640, 480);
+  std::cout << "Prostate10 Dice: sweep " << sweep.mean_dice << ", auto " << frame_by_frame.mean_dice << "\n";
+  EXPECT_GT(sweep.mean_dice, frame_by_frame.mean_dice);
 }
 
 TEST(Segmentation, LabelMasksFolder) {

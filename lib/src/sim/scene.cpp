@@ -3,7 +3,9 @@
 #include <algorithm>
 #include <cctype>
 #include <cmath>
+#include <filesystem>
 
+#include "mcscan/core/data_path.h"
 #include "mcscan/core/error.h"
 #include "mcscan/motion/pca.h"
 #include "mcscan/motion/trace.h"
@@ -484,7 +486,15 @@ void Scene::setup_trace() {
   std::vector<double> t_s, x;
   std::string what = "motion_trace_mm";
   if (!options_.motion_trace.empty()) {
-    const motion::DisplacementTrace tr = motion::read_trace(options_.motion_trace);
+    // A file, or a name under mcscan's data folder ("breathing/<file>.csv").
+    std::string path = options_.motion_trace;
+    if (!std::filesystem::exists(path) && std::filesystem::path(path).is_relative()) {
+      try {
+        path = data_path(path);
+      } catch (const FileError&) {
+      }
+    }
+    const motion::DisplacementTrace tr = motion::read_trace(path);
     t_s = tr.t_s;
     x = motion::principal_motion(tr.d_mm).projection_mm;
     what = options_.motion_trace;

@@ -51,14 +51,15 @@ struct SceneOptions {
   // A trace file (motion::read_trace formats: `t,x,y,z` CSV or the ExtMarker breathing files),
   // or samples given directly (motion_trace_t_s / motion_trace_mm, 1-D). The trace's principal
   // axis (PCA) is projected onto, resampled to the frame rate (linear interpolation), signed so
-  // that its exhale plateau (where it dwells) is offset 0, and scaled so that its 5-95 % range
-  // is motion_trace_amplitude_mm along the device's motion axis. Past its end it plays backward
+  // that its exhale plateau (where it dwells) is offset 0, and scaled so that its median breathing
+  // cycle (exhale peak to inhale trough, cycles found by hysteresis on the detrended trace) is
+  // motion_trace_amplitude_mm along the device's motion axis. Past its end it plays backward
   // (mirrored), so it never jumps. Period/amplitude jitter do not apply to a trace.
-  std::string motion_trace;                // file; empty: Eq. (1) (or the samples below)
+  std::string motion_trace;                // file, or a name under the data folder ("breathing/X.csv"); empty: Eq. (1)
   std::vector<double> motion_trace_t_s;    // samples (s), increasing; used when motion_trace is empty
   std::vector<double> motion_trace_mm;     // 1-D positions (mm), any sign and offset
   double motion_trace_start_s = 0.0;       // skip this much of the trace
-  double motion_trace_amplitude_mm = 0.0;  // 5-95 % range mapped to this; 0: the profile's b
+  double motion_trace_amplitude_mm = 0.0;  // the median cycle is scaled to this; 0: the profile's b
 
   // ---- endoscope nuisances (StereoRenderer; each 0 / off by default) ----
   // Specular highlights: Blinn-Phong weight of the tissue (< 0: the material's: 0 for the matte
