@@ -40,7 +40,10 @@ std::string stop_requested_reason() {
 
 std::string grab_with_timeout(StereoSource& camera, StereoFrame& frame, bool need_right, double timeout_s) {
   const double t0 = wall_now_s();
-  if (!camera.grab(frame, need_right)) return "the camera stream ended";
+  if (!camera.grab(frame, need_right)) {
+    const std::string why = camera.stop_reason();
+    return "camera: " + (why.empty() ? std::string("the stream ended") : why);
+  }
   const double waited = wall_now_s() - t0;
   if (camera.real_time() && waited > timeout_s) {
     char b[160];
@@ -93,8 +96,8 @@ std::string Supervisor::check_servo_error(double e) const {
 }
 
 std::string Supervisor::check_faults(Robot& robot, UltrasoundSource& us) {
-  if (std::string f = robot.fault(); !f.empty()) return "robot: " + f;
-  if (std::string f = us.fault(); !f.empty()) return "ultrasound: " + f;
+  if (std::string f = robot.stop_reason(); !f.empty()) return "robot: " + f;
+  if (std::string f = us.stop_reason(); !f.empty()) return "ultrasound: " + f;
   return "";
 }
 

@@ -31,6 +31,8 @@ class StereoSource {
   /// True when frames arrive on the wall clock (a camera, a replay, the served simulator): the
   /// supervisor's camera timeout applies. A free-running simulator renders as fast as it can.
   virtual bool real_time() const { return true; }
+  /// Why the stream ended or failed (lost connection, stalled topic); "" while it runs.
+  virtual std::string stop_reason() const { return ""; }
 };
 
 /// Wall-clock seconds (steady clock): what every watchdog and timeout compares.
@@ -55,10 +57,12 @@ class Robot {
     (void)t_s;
     return measured_cp();
   }
-  /// "" when the arm may be commanded, else why not (not enabled, not homed, no connection).
-  virtual std::string not_ready_reason() { return ""; }
-  /// "" while the connection is healthy, else why it was lost (checked every cycle).
-  virtual std::string fault() { return ""; }
+  /// "" when the arm may be driven, else why not (e.g. "not ENABLED", "not homed"): checked
+  /// before the first servo_cp.
+  virtual std::string not_ready_reason() const { return ""; }
+  /// "" while the arm is usable, else why it stopped (stale or non-finite measured_cp, arm
+  /// disabled, lost connection); the back-end has then already sent a hold. Checked every cycle.
+  virtual std::string stop_reason() const { return ""; }
   /// Sends a goal (already checked by the safety filter: finite, in the workspace, speed-limited).
   virtual void servo_cp(const Eigen::Isometry3d& base_from_ee_goal) = 0;
   /// Stops at the current position.
@@ -76,8 +80,8 @@ class UltrasoundSource {
  public:
   virtual ~UltrasoundSource() = default;
   virtual bool grab(UltrasoundFrame& frame) = 0;
-  /// "" while the stream is healthy, else why it stopped.
-  virtual std::string fault() { return ""; }
+  /// Why the stream ended or failed (e.g. connection closed by the server); "" while it runs.
+  virtual std::string stop_reason() const { return ""; }
 };
 
 /// Names of the back-ends this build provides (`sim` always; hardware back-ends when built).

@@ -20,8 +20,8 @@ class ServoInterpolator : public Robot {
   std::string name() const override { return inner_.name() + " (servo_cp at " + std::to_string(static_cast<int>(rate_hz_)) + " Hz)"; }
   RobotState measured_cp() override { return inner_.measured_cp(); }
   RobotState measured_cp_near(double t_s) override { return inner_.measured_cp_near(t_s); }
-  std::string not_ready_reason() override { return inner_.not_ready_reason(); }
-  std::string fault() override { return inner_.fault(); }
+  std::string not_ready_reason() const override { return inner_.not_ready_reason(); }
+  std::string stop_reason() const override { return inner_.stop_reason(); }
   /// The new goal; the stream moves from where it is now to it over one frame period.
   void servo_cp(const Eigen::Isometry3d& base_from_ee_goal) override;
   /// Stops streaming and holds.
