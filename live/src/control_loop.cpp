@@ -220,7 +220,7 @@ bool ControlLoop::approach() {
     bool arrived = false;
     approach_frames_ = min_frames;
     if (!cycle(Phase::Approach, 0.0, &arrived)) return false;
-    if (arrived && k + 1 >= min_frames) {
+    if ((arrived || cfg_.hardware.dry_run) && k + 1 >= min_frames) {  // a dry run does not move the arm
       approach_frames_ = k + 1;
       return true;
     }

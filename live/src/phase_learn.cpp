@@ -12,9 +12,7 @@
 
 namespace mcscan::live {
 
-namespace {
-
-void write_model_json(const SessionContext& ctx, const LearnResult& r, const motion::MotionEstimator& est) {
+void write_model_json(const SessionContext& ctx, const LearnResult& r, const motion::BreathingModel& model) {
   const motion::MotionFit& mf = r.fit;
   nlohmann::ordered_json j;
   j["converged"] = mf.fit.converged;
@@ -23,7 +21,8 @@ void write_model_json(const SessionContext& ctx, const LearnResult& r, const mot
   j["tau_s"] = mf.fit.model.tau_s();
   j["b_mm"] = mf.fit.model.b_mm;
   j["z0_mm"] = mf.fit.model.z0_mm;
-  j["phi_rad"] = mf.fit.model.phi_rad;
+  j["phi_rad"] = model.phi_rad;  // after the online phase updates once the scan has run
+  j["phi_learned_rad"] = mf.fit.model.phi_rad;
   j["n"] = mf.fit.model.n;
   j["fps"] = ctx.fps;
   j["t0_s"] = ctx.t0_s;
@@ -31,11 +30,9 @@ void write_model_json(const SessionContext& ctx, const LearnResult& r, const mot
   j["explained_variance"] = mf.pca.explained_variance;
   j["rms_residual_mm"] = mf.fit.rms_residual_mm;
   j["frames"] = r.frames;
-  j["roi"] = {est.roi_raw().x, est.roi_raw().y, est.roi_raw().width, est.roi_raw().height};
+  j["roi"] = {r.roi.x, r.roi.y, r.roi.width, r.roi.height};
   io::write_text_atomic((ctx.out / "model.json").string(), j.dump(2) + "\n");
 }
-
-}  // namespace
 
 LearnResult learn_motion(SessionContext& ctx) {
   const SessionConfig& cfg = ctx.config;
@@ -104,7 +101,8 @@ LearnResult learn_motion(SessionContext& ctx) {
   r.fit = motion::fit_motion(t_learn, d_learn, ctx.fps);
   ctx.metrics.tau_frames = r.fit.fit.model.tau_frames;
   ctx.metrics.b_mm = r.fit.fit.model.b_mm;
-  write_model_json(ctx, r, estimator);
+  r.roi = estimator.roi_raw();
+  write_model_json(ctx, r, r.fit.fit.model);
   if (!r.fit.fit.converged) r.stop = PhaseStop{"motion model did not converge: " + r.fit.fit.message};
   return r;
 }

@@ -90,7 +90,7 @@ SessionMetrics run_session(const SessionConfig& cfg, const SessionInputs& inputs
   auto finish = [&](const std::string& reason) {
     m.stopped_reason = reason;
     m.wall_s = wall_now_s() - wall0;
-    m.realtime_factor = (ctx.last_t_s - ctx.t0_s + 1.0 / ctx.fps) / std::max(1e-9, m.wall_s);
+    if (m.realtime_factor == 0) m.realtime_factor = (ctx.last_t_s - ctx.t0_s + 1.0 / ctx.fps) / std::max(1e-9, m.wall_s);
     io::write_text_atomic((out / "metrics.json").string(), to_json(m) + "\n");
     if (!reason.empty()) spdlog::warn("session stopped: {}", reason);
     return m;
@@ -115,7 +115,14 @@ SessionMetrics run_session(const SessionConfig& cfg, const SessionInputs& inputs
     // 3 approach, stabilise (NCC), scan with compensation (Eq. (2)-(4)); 4 record
     const ScanRecord scan = approach_and_scan(ctx, learned, planned.plan, region);
     report_latency(m, scan.latency_ms);
+    // Session seconds per wall second over learning and the control loop (not the post-processing).
+    m.realtime_factor = (ctx.last_t_s - ctx.t0_s + 1.0 / ctx.fps) / std::max(1e-9, wall_now_s() - wall0);
     if (scan.stop) return finish(scan.stop->reason);
+    if (cfg.hardware.dry_run) {  // learn, plan and tracking ran; nothing was sent on servo_cp
+      m.dry_run = m.completed = true;
+      return finish("");
+    }
+    write_model_json(ctx, learned, scan.final_model);  // the phase the reconstruction uses
     report_ncc(ctx, scan);
     // 5 segment, mesh, compare with the CT (§2.3)
     const control::CompensationModel motion{scan.final_model, learned.fit.pca.direction_cam};

@@ -63,6 +63,11 @@ void SessionConfig::validate() const {
   in_range(lookahead_frames, 0.0, 24.99, "lookahead_frames", "frames");
   in_range(line_spacing_mm, 0.0, 50.0, "line_spacing_mm", "mm");
   in_range(servo_rate_hz, 0.0, 1000.0, "servo_rate_hz", "Hz (0: one goal per camera frame)");
+  const int sims = (robot == "sim") + (camera == "sim") + (ultrasound == "sim");
+  if (sims != 0 && sims != 3)
+    throw InvalidArgument("robot", "the simulator's back-ends run together (robot, camera and ultrasound all 'sim'); serve the "
+                                   "simulator with 'mcscan serve sim-dvrk' to use it with the hardware back-ends");
+  if (hardware.dry_run && robot != "crtk") throw InvalidArgument("dry_run", "a dry run is for the crtk robot (the simulator needs none)");
   if (servo_rate_hz > 0 && robot == "sim")
     throw InvalidArgument("servo_rate_hz", "the in-process simulator steps its arm once per camera frame; interpolated goals need "
                                            "a real-time arm (a dVRK, or 'mcscan serve sim-dvrk')");
@@ -78,7 +83,7 @@ void SessionConfig::validate() const {
     if (inputs.calibration.empty() && camera != "ros") throw InvalidArgument("calibration", "a stereo calibration file is required with real back-ends");
     if (inputs.hand_eye.empty()) throw InvalidArgument("hand_eye", "a hand-eye calibration file is required with real back-ends");
   }
-  if (!inputs.empty()) inputs.target.validate();
+  if (!inputs.empty() || inputs.target.roi || inputs.target.point_px || inputs.target.point_cam) inputs.target.validate();
   if (segmentation == "expert" && (robot != "sim" || camera != "sim" || ultrasound != "sim"))
     throw InvalidArgument("segmentation", "'expert' needs the simulator's ground truth; use 'auto' on real back-ends");
 }
@@ -132,7 +137,7 @@ SessionConfig read_session_config(const std::string& path, SessionConfig c) {
               "settle_s", "hover_mm", "roi_margin_px", "roi", "update_roi", "line_spacing_mm", "max_scan_length_mm",
               "max_elevation_tilt_deg", "hand_eye_error_mm", "hand_eye_error_deg", "lookahead_frames", "online_update",
               "servo_rate_hz", "sim_clock", "calibration", "hand_eye", "probe", "marker", "probe_file", "marker_file", "target",
-              "ct", "tumour_seed_cam", "tumour_echo", "psm_file", "tool_file", "save_stereo_video", "segmentation", "scene", "safety"},
+              "ct", "tumour_seed_cam", "tumour_echo", "hardware", "psm_file", "tool_file", "save_stereo_video", "segmentation", "scene", "safety"},
              "");
   get(root, "robot", c.robot);
   get(root, "camera", c.camera);
@@ -218,6 +223,25 @@ SessionConfig read_session_config(const std::string& path, SessionConfig c) {
       throw FileError(path, std::string("scene.") + e.what());
     }
   }
+  if (const YAML::Node h = root["hardware"]) {
+    check_keys(h, {"arm", "dry_run", "left_image", "right_image", "left_info", "right_info", "capture_left", "capture_right",
+                   "capture_gstreamer", "capture_side_by_side", "replay", "igtl", "igtl_device"},
+               "hardware.");
+    HardwareConfig& hw = c.hardware;
+    get(h, "arm", hw.arm, "hardware.");
+    get(h, "dry_run", hw.dry_run, "hardware.");
+    get(h, "left_image", hw.left_image, "hardware.");
+    get(h, "right_image", hw.right_image, "hardware.");
+    get(h, "left_info", hw.left_info, "hardware.");
+    get(h, "right_info", hw.right_info, "hardware.");
+    get(h, "capture_left", hw.capture_left, "hardware.");
+    get(h, "capture_right", hw.capture_right, "hardware.");
+    get(h, "capture_gstreamer", hw.capture_gstreamer, "hardware.");
+    get(h, "capture_side_by_side", hw.capture_side_by_side, "hardware.");
+    file(h, "replay", hw.replay, "hardware.");
+    get(h, "igtl", hw.igtl, "hardware.");
+    get(h, "igtl_device", hw.igtl_device, "hardware.");
+  }
   if (const YAML::Node s = root["safety"]) {
     check_keys(s, {"max_linear_speed_mm_s", "max_angular_speed_rad_s", "max_lost_frames", "watchdog_s", "camera_timeout_s",
                    "marker_lost_stop_s", "max_servo_error_mm", "max_measurement_skew_s"},
@@ -288,6 +312,7 @@ std::string to_json(const SessionMetrics& m) {
   j["realtime_factor"] = num(m.realtime_factor);
   j["wall_s"] = num(m.wall_s);
   j["warnings"] = m.warnings;
+  j["dry_run"] = m.dry_run;
   j["session_dir"] = m.session_dir;
   return j.dump(2);
 }

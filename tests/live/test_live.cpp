@@ -76,6 +76,7 @@ class FaultyCamera : public StereoSource {
       : inner_(inner), from_(from), to_(to), stop_at_(stop_at) {}
   const io::StereoCalibration& calibration() const override { return inner_.calibration(); }
   double fps() const override { return inner_.fps(); }
+  bool real_time() const override { return inner_.real_time(); }
   bool grab(StereoFrame& f, bool need_right) override {
     const bool ok = inner_.grab(f, need_right);
     if (n_ >= from_ && n_ < to_) f.left.setTo(cv::Scalar::all(90));

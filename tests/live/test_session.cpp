@@ -185,6 +185,8 @@ TEST(Session, RunsWithoutGroundTruthAndMeetsTheTable2Targets) {
   test::TempDir dir;
   SessionConfig c = short_config(dir.path());
   c.segmentation = "auto";
+  c.max_scan_length_mm = 40;  // the whole tumour (the defaults of a session)
+  c.scan_speed_mm_s = 4;
   SimSetup sim = make_sim_setup(c);
   g_stop_signal = 0;
   const SessionMetrics m = run_session(c, sim.inputs, sim.backends(/*with_truth=*/false));
@@ -219,8 +221,9 @@ TEST(Session, RunsWithoutGroundTruthAndMeetsTheTable2Targets) {
   ASSERT_EQ(run("compare " + d + "/offline.stl --ct " + d + "/ct_tumour.stl --json " + d + "/offline.json"), 0);
   const auto off = nlohmann::json::parse(std::ifstream(dir / "offline.json"));
   const auto live = nlohmann::json::parse(std::ifstream(dir / "compare_loft.json"));
-  EXPECT_NEAR(off["location_error_mm"].get<double>(), live["location_error_mm"].get<double>(), 1e-6);
-  EXPECT_NEAR(off["diameter_mm"].get<double>(), live["diameter_mm"].get<double>(), 1e-6);
+  // (STL stores float vertices: equal to ~1e-5 mm.)
+  EXPECT_NEAR(off["location_error_mm"].get<double>(), live["location_error_mm"].get<double>(), 1e-3);
+  EXPECT_NEAR(off["diameter_mm"].get<double>(), live["diameter_mm"].get<double>(), 1e-3);
 }
 
 TEST(Supervisor, AStaleRobotMeasurementHoldsAndStops) {

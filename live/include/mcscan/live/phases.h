@@ -46,9 +46,12 @@ struct LearnResult {
   cv::Mat peak_left;             // the learning frame farthest from the reference
   double peak_mm = 0.0;          // its displacement (mm)
   std::size_t frames = 0;
+  cv::Rect roi;                  // the tissue region the motion was measured on (px)
   std::optional<PhaseStop> stop;
 };
 LearnResult learn_motion(SessionContext& ctx);
+/// model.json: the learned model with `model`'s phase (the online updates' result after the scan).
+void write_model_json(const SessionContext& ctx, const LearnResult& learned, const motion::BreathingModel& model);
 
 // ---- 2 plan (§2.2) ----
 struct PlanResult {

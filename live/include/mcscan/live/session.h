@@ -35,6 +35,19 @@ struct SupervisorOptions {
   void validate() const;
 };
 
+/// The hardware back-ends' settings (docs/robot.md "Running on a dVRK"; YAML under `hardware:`).
+struct HardwareConfig {
+  std::string arm = "/PSM1";                 // crtk: ROS namespace of the arm
+  bool dry_run = false;                      // crtk: learn, plan and track, but publish nothing on servo_cp
+  std::string left_image = "/jhu_daVinci/left/image_raw", right_image = "/jhu_daVinci/right/image_raw";  // ros camera
+  std::string left_info = "/jhu_daVinci/left/camera_info", right_info = "/jhu_daVinci/right/camera_info";
+  std::string capture_left, capture_right, capture_gstreamer;  // capture camera: devices or a pipeline
+  bool capture_side_by_side = false;
+  std::string replay;                        // replay camera: a recording folder
+  std::string igtl = "localhost:18944";      // igtl: PlusServer host:port
+  std::string igtl_device = "Image_Reference";
+};
+
 struct SessionConfig {
   std::string robot = "sim";       // back-end names (robot_backends() etc.)
   std::string camera = "sim";
@@ -58,6 +71,7 @@ struct SessionConfig {
   control::SafetyOptions safety;   // workspace, speed limits, marker loss, measurement age
   SupervisorOptions supervisor;    // wall-clock watchdogs and stop rules (safety: keys too)
   double servo_rate_hz = 0.0;      // servo_cp goals interpolated between camera frames at this rate (0: one per frame)
+  HardwareConfig hardware;         // the hardware back-ends (robot/camera/ultrasound not "sim")
   /// The files a real user has (calibrations, probe, marker, target, CT). With the simulator
   /// back-ends they are written by the simulator into <out>/inputs/ and read back from there.
   SessionInputFiles inputs;
@@ -110,6 +124,7 @@ struct SessionMetrics {
   double compensation_residual_mm_rms = -1;  // true transducer motion vs true tissue motion while stabilised (truth only)
   double servo_error_mm_rms = -1;    // tracked marker vs its goal during the scan (no truth needed)
   std::vector<std::string> warnings; // settings or results that need a look (e.g. a lookahead worse than none)
+  bool dry_run = false;              // nothing was sent on servo_cp (learn, plan and tracking only)
   std::size_t marker_lost_frames = 0, safety_holds = 0, safety_clamps = 0;
   double phase_update_rad = 0;       // total phase correction of the online update
   // timing
