@@ -31,6 +31,7 @@ find_package(nlohmann_json REQUIRED)
 find_package(spdlog REQUIRED)
 find_package(CLI11 REQUIRED)
 find_package(ZLIB REQUIRED)
+include(${CMAKE_SOURCE_DIR}/cmake/mcscan_ros1.cmake)
 
 add_library(mcscan_warnings INTERFACE)
 target_compile_options(mcscan_warnings INTERFACE -Wall -Wextra -Wpedantic -Wno-deprecated-enum-enum-conversion -Wno-deprecated-anon-enum-enum-conversion)

@@ -27,5 +27,6 @@ void setup_mesh(CLI::App& app, RunFn& run);
 void setup_ncc(CLI::App& app, RunFn& run);
 void setup_simulate_ultrasound(CLI::App& app, RunFn& run);
 void setup_track(CLI::App& app, RunFn& run);
+void setup_serve(CLI::App& app, RunFn& run);
 
 }  // namespace mcscan::cli

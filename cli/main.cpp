@@ -9,6 +9,7 @@
 #include "command.h"
 #include "mcscan/core/error.h"
 #include "mcscan/core/version.h"
+#include "mcscan/live/backends.h"
 
 namespace {
 
@@ -32,7 +33,21 @@ const Command kCommands[] = {
     {"track", "Detect the dot marker and its pose (solvePnP) in images; calibrates from the grids if no calibration", mcscan::cli::setup_track},
     {"plan", "Plan the zig-zag scan path over a target region of a recording (desired marker poses)", mcscan::cli::setup_plan},
     {"live", "Run a motion-compensated scanning session (simulated back-ends by default)", mcscan::cli::setup_live},
+    {"serve", "Serve the simulator as the real devices: dVRK (CRTK/ROS 1), ROS endoscope, PlusServer (OpenIGTLink)",
+     mcscan::cli::setup_serve},
 };
+
+std::string join(const std::vector<std::string>& v) {
+  std::string s;
+  for (const auto& x : v) s += (s.empty() ? "" : ", ") + x;
+  return s;
+}
+
+// `mcscan --version`: the version and the back-ends built in.
+std::string version_text() {
+  return std::string("mcscan ") + mcscan::kVersion + "\nback-ends: robot " + join(mcscan::live::robot_backends()) +
+         "; camera " + join(mcscan::live::camera_backends()) + "; ultrasound " + join(mcscan::live::ultrasound_backends());
+}
 
 std::string commands_text() {
   std::string s = "Commands:\n";
@@ -50,7 +65,7 @@ void print_commands(std::FILE* out) { std::fprintf(out, "%s\n", commands_text().
 
 int main(int argc, char** argv) {
   CLI::App app{"mcscan: motion-compensated autonomous ultrasound scanning (Zhang et al., MICCAI 2017)", "mcscan"};
-  app.set_version_flag("--version", std::string("mcscan ") + mcscan::kVersion);
+  app.set_version_flag("--version", version_text());
   std::string log_level = "info";
   const std::map<std::string, spdlog::level::level_enum> levels{
       {"trace", spdlog::level::trace}, {"debug", spdlog::level::debug}, {"info", spdlog::level::info},

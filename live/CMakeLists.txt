@@ -1,10 +1,29 @@
 # The live runner: back-end interfaces (Robot, StereoSource, UltrasoundSource), their simulated
-# and hardware implementations, and the session loop. Built on the library.
+# and hardware implementations, the served simulator, and the session loop. Built on the library.
+# Hardware files by name: src/**/ros_*.cpp need ROS 1, src/**/igtl_*.cpp need OpenIGTLink
+# (cmake/mcscan_ros1.cmake); they are left out when their middleware was not found.
 file(GLOB_RECURSE live_srcs CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/src/*.cpp)
+if(NOT MCSCAN_HAVE_ROS1)
+  list(FILTER live_srcs EXCLUDE REGEX "/ros_[^/]*\\.cpp$")
+endif()
+if(NOT MCSCAN_HAVE_IGTL)
+  list(FILTER live_srcs EXCLUDE REGEX "/igtl_[^/]*\\.cpp$")
+endif()
 if(live_srcs)
   add_library(mcscan_live STATIC ${live_srcs})
   target_include_directories(mcscan_live PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)
   target_link_libraries(mcscan_live PUBLIC mcscan::pipeline PRIVATE mcscan::warnings)
+  if(MCSCAN_HAVE_ROS1)
+    target_link_libraries(mcscan_live PRIVATE mcscan_ros1)
+    # ROS 1 (Noetic) message headers need std::allocator<void>::rebind, removed in C++20: the files
+    # that include them are C++17 (they include only C++17-clean mcscan headers).
+    set(ros_srcs ${live_srcs})
+    list(FILTER ros_srcs INCLUDE REGEX "/ros_[^/]*\\.cpp$")
+    set_source_files_properties(${ros_srcs} PROPERTIES COMPILE_OPTIONS "-std=c++17")
+  endif()
+  if(MCSCAN_HAVE_IGTL)
+    target_link_libraries(mcscan_live PRIVATE mcscan_igtl)
+  endif()
 else()
   add_library(mcscan_live INTERFACE)
   target_include_directories(mcscan_live INTERFACE ${CMAKE_CURRENT_SOURCE_DIR}/include)

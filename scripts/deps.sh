@@ -7,6 +7,10 @@ MCSCAN_PACKAGES=(
   clang-14 libclang-rt-14-dev
   opencv-doc visp-images-data
   chromium
+  # hardware back-ends (optional at configure time): ROS 1 (CRTK, endoscope topics, rosmaster for
+  # the tests) and OpenIGTLink (PlusServer)
+  libroscpp-dev librosbag-dev libstd-msgs-dev libgeometry-msgs-dev libsensor-msgs-dev
+  ros-std-msgs python3-genmsg python3-gencpp python3-rosmaster libopenigtlink-dev
 )
 
 mcscan_install_deps() {

@@ -4,9 +4,28 @@
 
 namespace mcscan::live {
 
-std::vector<std::string> robot_backends() { return {"sim"}; }
-std::vector<std::string> camera_backends() { return {"sim"}; }
-std::vector<std::string> ultrasound_backends() { return {"sim"}; }
+// The simulator always; the hardware back-ends this build has (hardware_backends.h).
+std::vector<std::string> robot_backends() {
+#ifdef MCSCAN_HAVE_ROS1
+  return {"sim", "crtk"};
+#else
+  return {"sim"};
+#endif
+}
+std::vector<std::string> camera_backends() {
+#ifdef MCSCAN_HAVE_ROS1
+  return {"sim", "ros", "capture", "replay"};
+#else
+  return {"sim", "capture", "replay"};
+#endif
+}
+std::vector<std::string> ultrasound_backends() {
+#ifdef MCSCAN_HAVE_IGTL
+  return {"sim", "igtl"};
+#else
+  return {"sim"};
+#endif
+}
 
 SimWorld::SimWorld(const SimWorldOptions& o)
     : scene_(o.scene), probe_(o.probe), marker_(o.marker) {
@@ -91,6 +110,23 @@ void SimWorld::grab(StereoFrame& frame, bool need_right) {
 cv::Mat SimWorld::ultrasound_image() {
   const Eigen::Isometry3d surface_from_transducer = scene_.cam_from_surface(t_frames()).inverse() * cam_from_transducer_true();
   return us_->render(surface_from_transducer, frame_);
+}
+
+void SimWorld::render_at(double t_frames, const Eigen::Isometry3d& cam_from_transducer, StereoFrame& frame,
+                         bool need_right) {
+  overlay_->set_pose(cam_from_transducer);
+  frame.t_s = t_frames / fps();
+  if (need_right) {
+    renderer_->render(t_frames, frame.left, frame.right);
+  } else {
+    renderer_->render_left(t_frames, frame.left);
+    frame.right.release();
+  }
+}
+
+cv::Mat SimWorld::ultrasound_image_at(double t_frames, const Eigen::Isometry3d& cam_from_transducer,
+                                      std::uint64_t noise_seed) const {
+  return us_->render(scene_.cam_from_surface(t_frames).inverse() * cam_from_transducer, noise_seed);
 }
 
 }  // namespace mcscan::live

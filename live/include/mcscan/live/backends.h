@@ -28,6 +28,8 @@ class StereoSource {
   /// Blocks until the next frame. `need_right` = false lets a source skip the right image (only
   /// the left one is used while scanning). Returns false when the stream has ended.
   virtual bool grab(StereoFrame& frame, bool need_right) = 0;
+  /// Why the stream ended or failed (lost connection, stalled topic); "" while it runs.
+  virtual std::string stop_reason() const { return ""; }
 };
 
 struct RobotState {
@@ -46,6 +48,12 @@ class Robot {
   virtual void servo_cp(const Eigen::Isometry3d& base_from_ee_goal) = 0;
   /// Stops at the current position.
   virtual void hold() = 0;
+  /// "" when the arm may be driven, else why not (e.g. "not ENABLED", "not homed"): checked
+  /// before the first servo_cp.
+  virtual std::string not_ready_reason() const { return ""; }
+  /// "" while the arm is usable, else why it stopped (stale or non-finite measured_cp, arm
+  /// disabled, lost connection); the back-end has then already sent a hold.
+  virtual std::string stop_reason() const { return ""; }
 };
 
 struct UltrasoundFrame {
@@ -59,6 +67,8 @@ class UltrasoundSource {
  public:
   virtual ~UltrasoundSource() = default;
   virtual bool grab(UltrasoundFrame& frame) = 0;
+  /// Why the stream ended or failed (e.g. connection closed by the server); "" while it runs.
+  virtual std::string stop_reason() const { return ""; }
 };
 
 /// Names of the back-ends this build provides (`sim` always; hardware back-ends when built).

@@ -45,6 +45,12 @@ class SimWorld {
   void grab(StereoFrame& frame, bool need_right);
   /// B-mode image for the true transducer pose at the current frame.
   cv::Mat ultrasound_image();
+  /// For a wall-clock driver (mcscan serve sim-dvrk) that steps psm() itself on its own thread:
+  /// the stereo frame at time t_frames with the probe at cam_from_transducer, and the B-mode image
+  /// for it. Neither advances the clock nor touches the robot (call them without the robot's
+  /// lock); render_at is for one thread, ultrasound_image_at for one (other) thread.
+  void render_at(double t_frames, const Eigen::Isometry3d& cam_from_transducer, StereoFrame& frame, bool need_right);
+  cv::Mat ultrasound_image_at(double t_frames, const Eigen::Isometry3d& cam_from_transducer, std::uint64_t noise_seed) const;
 
   sim::SimulatedPsm& psm() { return *psm_; }
   /// Mounting: ee_from_transducer and ee_from_marker (exact, "measured" by calibration).
