@@ -125,7 +125,7 @@ class RosStereo : public StereoSource {
         pairs_.emplace_back(std::move(left_.front()), std::move(right_.front()));
         left_.pop_front();
         right_.pop_front();
-        if (pairs_.size() > 3) {  // the session is slower than the camera: keep the newest
+        if (pairs_.size() > 1) {  // live: the session gets the newest pair, never a queued old one
           pairs_.pop_front();
           ++dropped_;
         }

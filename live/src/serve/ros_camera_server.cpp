@@ -3,6 +3,7 @@
 #include <sensor_msgs/CameraInfo.h>
 #include <sensor_msgs/Image.h>
 
+#include <algorithm>
 #include <chrono>
 #include <cmath>
 #include <thread>
@@ -45,8 +46,9 @@ class CameraPart : public Part {
 
   void run(std::atomic<bool>& stop) override {
     const double fps = w_.world.fps();
-    std::size_t k = 0;
+    std::size_t k = 0, published = 0;
     bool stalled = false;
+    std::vector<double> delays_ms;
     while (!stop) {
       // Frame k is due at start + k / fps; a late render skips to the current frame.
       const double due = w_.start_utc_s + static_cast<double>(k) / fps;
@@ -72,7 +74,16 @@ class CameraPart : public Part {
       right_pub_.publish(to_msg(f.right, stamp, "right"));
       left_info_pub_.publish(left_info_);
       right_info_pub_.publish(right_info_);
+      delays_ms.push_back(1000.0 * (wall_clock_s() - t));
+      ++published;
     }
+    // The served camera's own delay (render + serialisation): part of any latency measured from
+    // its stamps; on a loaded machine it can exceed the frame period (frames are then skipped).
+    std::sort(delays_ms.begin(), delays_ms.end());
+    if (!delays_ms.empty())
+      w_.say("camera: " + std::to_string(published) + " frames published, " + std::to_string(k - published) +
+             " skipped or stalled; stamp -> publish p50 " + std::to_string(delays_ms[delays_ms.size() / 2]) + " ms, p99 " +
+             std::to_string(delays_ms[delays_ms.size() * 99 / 100]) + " ms");
   }
 
  private:
