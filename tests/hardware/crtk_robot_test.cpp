@@ -100,6 +100,7 @@ TEST(CrtkRobot, DroppedMeasuredCpHoldsWithin100ms) {
   ASSERT_TRUE(hold.has_value()) << sim.child().log();
   const double latency_ms = 1000.0 * (event_time(*hold) - event_time(*fault));
   RecordProperty("hold_latency_ms", std::to_string(latency_ms));
+  std::printf("measured_cp dropped -> hold received by the arm: %.1f ms (watchdog 50 ms)\n", latency_ms);
   EXPECT_LT(latency_ms, 100.0);
   EXPECT_GE(latency_ms, 40.0);  // the watchdog (50 ms) and not something else
   EXPECT_FALSE(robot->measured_cp().valid);
