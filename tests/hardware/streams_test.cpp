@@ -159,6 +159,46 @@ TEST(ReplayStereo, DeliversARecordingAtItsFrameRate) {
   EXPECT_NE(cam->stop_reason().find("end of the recording"), std::string::npos);
 }
 
+// Capture from two "devices" (image sequences through OpenCV's VideoCapture, as a V4L2 device
+// would be opened): frames in order, left and right from their own streams, end of stream reported.
+TEST(CaptureStereo, TwoDevicesDeliverFramesInOrder) {
+  TempDir dir;
+  io::StereoCalibration c;
+  c.image_size = cv::Size(64, 48);
+  c.M1 = (cv::Mat_<double>(3, 3) << 80, 0, 32, 0, 80, 24, 0, 0, 1);
+  c.M2 = c.M1.clone();
+  c.D1 = cv::Mat::zeros(1, 5, CV_64F);
+  c.D2 = c.D1.clone();
+  c.R = cv::Mat::eye(3, 3, CV_64F);
+  c.T = (cv::Mat_<double>(3, 1) << -5.0, 0, 0);
+  io::RecordingWriterOptions wo;
+  wo.dir = (dir / "rec").string();
+  wo.format = io::StreamFormat::Png;
+  const int n = 6;
+  {
+    io::RecordingWriter w(wo, c);
+    for (int i = 0; i < n; ++i)
+      w.write(cv::Mat(48, 64, CV_8UC3, cv::Scalar::all(20 * i)), cv::Mat(48, 64, CV_8UC3, cv::Scalar::all(20 * i + 7)));
+    w.finish();
+  }
+  live::CaptureOptions o;
+  o.left = wo.dir + "/left/%06d.png";
+  o.right = wo.dir + "/right/%06d.png";
+  o.calibration_file = wo.dir + "/calibration.yaml";
+  auto cam = live::make_capture_stereo(o);
+  live::StereoFrame f;
+  double last_t = -1e9;
+  for (int i = 0; i < n; ++i) {
+    ASSERT_TRUE(cam->grab(f, true)) << cam->stop_reason();
+    EXPECT_EQ(f.left.at<cv::Vec3b>(0, 0)[0], 20 * i);
+    EXPECT_EQ(f.right.at<cv::Vec3b>(0, 0)[0], 20 * i + 7);
+    EXPECT_GE(f.t_s, last_t);
+    last_t = f.t_s;
+  }
+  EXPECT_FALSE(cam->grab(f, true));
+  EXPECT_NE(cam->stop_reason().find("ended"), std::string::npos) << cam->stop_reason();
+}
+
 TEST(HardwareOptions, BadValuesNameTheField) {
   live::CrtkOptions c;
   c.watchdog_s = 0;
