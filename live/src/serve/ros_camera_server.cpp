@@ -5,6 +5,7 @@
 
 #include <algorithm>
 #include <chrono>
+#include <deque>
 #include <cmath>
 #include <thread>
 
@@ -45,17 +46,21 @@ class CameraPart : public Part {
   }
 
   void run(std::atomic<bool>& stop) override {
-    const double fps = w_.world.fps();
+    const double fps = w_.world.fps(), period = 1.0 / fps;
     std::size_t k = 0, published = 0;
     bool stalled = false;
     std::vector<double> delays_ms;
+    std::deque<double> render_s;  // the last renders' durations
+    double lead = 0.02;           // render this long ahead of the stamp (max of the last 25 + 2 ms)
     while (!stop) {
-      // Frame k is due at start + k / fps; a late render skips to the current frame.
+      // Frame k depicts time start + k / fps and is published at that time: it is rendered ahead
+      // (the probe at its pose `lead` earlier, <= 0.2 mm at the session's speeds), so the served
+      // camera adds no delay of its own when the machine keeps up. A late frame skips ahead.
       const double due = w_.start_utc_s + static_cast<double>(k) / fps;
-      const double wait = due - wall_clock_s();
+      const double wait = due - lead - wall_clock_s();
       if (wait > 0) std::this_thread::sleep_for(std::chrono::duration<double>(std::min(wait, 0.1)));
-      if (wall_clock_s() < due) continue;
-      const auto behind = static_cast<std::size_t>((wall_clock_s() - w_.start_utc_s) * fps);
+      if (wall_clock_s() < due - lead) continue;
+      const auto behind = static_cast<std::size_t>((wall_clock_s() + lead - w_.start_utc_s) * fps);
       if (behind > k) k = behind;
       const double t = w_.start_utc_s + static_cast<double>(k) / fps;
       ++k;
@@ -66,19 +71,26 @@ class CameraPart : public Part {
       }
       stalled = false;
       StereoFrame f;
+      const double r0 = wall_clock_s();
       w_.world.render_at(w_.t_frames(t), w_.cam_from_transducer(), f, true);
+      render_s.push_back(wall_clock_s() - r0 + 0.003);  // + the copy into the messages
+      if (render_s.size() > 25) render_s.pop_front();
+      lead = std::min(period, *std::max_element(render_s.begin(), render_s.end()) + 0.002);
       ros::Time stamp;
       stamp.fromSec(t);
       left_info_.header.stamp = right_info_.header.stamp = stamp;
-      left_pub_.publish(to_msg(f.left, stamp, "left"));
-      right_pub_.publish(to_msg(f.right, stamp, "right"));
+      const sensor_msgs::Image left = to_msg(f.left, stamp, "left"), right = to_msg(f.right, stamp, "right");
+      const double early = t - wall_clock_s();
+      if (early > 0) std::this_thread::sleep_for(std::chrono::duration<double>(early));
+      left_pub_.publish(left);
+      right_pub_.publish(right);
       left_info_pub_.publish(left_info_);
       right_info_pub_.publish(right_info_);
       delays_ms.push_back(1000.0 * (wall_clock_s() - t));
       ++published;
     }
-    // The served camera's own delay (render + serialisation): part of any latency measured from
-    // its stamps; on a loaded machine it can exceed the frame period (frames are then skipped).
+    // The served camera's own delay (a render longer than the lead, serialisation): part of any
+    // latency measured from its stamps; a loaded machine can exceed the frame period (frames skipped).
     std::sort(delays_ms.begin(), delays_ms.end());
     if (!delays_ms.empty())
       w_.say("camera: " + std::to_string(published) + " frames published, " + std::to_string(k - published) +
