@@ -12,9 +12,12 @@
 namespace mcscan::test {
 namespace {
 
+// Tests not about the watchdog relax it to 0.5 s: on the loaded CI machine a starved server can
+// miss the default 50 ms (which then holds the arm, correctly, and fails an unrelated test).
 live::CrtkOptions crtk() {
   live::CrtkOptions o;
   o.connect_timeout_s = 20.0;
+  o.watchdog_s = 0.5;
   return o;
 }
 
@@ -91,8 +94,10 @@ TEST(CrtkRobot, DroppedMeasuredCpHoldsWithin100ms) {
   MCSCAN_REQUIRE_MASTER();
   SimDvrk sim;
   ASSERT_TRUE(sim.ready()) << sim.child().log();
-  auto robot = live::make_crtk_robot(crtk());
-  ASSERT_TRUE(robot->measured_cp().valid);
+  live::CrtkOptions o = crtk();
+  o.watchdog_s = live::CrtkOptions{}.watchdog_s;  // the default, 50 ms
+  auto robot = live::make_crtk_robot(o);
+  ASSERT_TRUE(robot->measured_cp().valid) << robot->stop_reason();
   sim.child().write_line("drop-measured-cp");
   const auto fault = sim.child().wait_line("fault drop-measured-cp", 2.0);
   ASSERT_TRUE(fault.has_value()) << sim.child().log();

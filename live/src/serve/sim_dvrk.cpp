@@ -4,11 +4,14 @@
 
 #include <chrono>
 #include <cmath>
+#include <filesystem>
 #include <limits>
 #include <thread>
 
 #include "mcscan/core/data_path.h"
 #include "mcscan/core/error.h"
+#include "mcscan/io/calibration.h"
+#include "mcscan/io/hand_eye.h"
 #include "mcscan/live/hardware_backends.h"
 #include "mcscan/tracking/marker.h"
 #include "mcscan/ultrasound/probe.h"
@@ -129,6 +132,15 @@ void serve_sim_dvrk(const SimDvrkServeOptions& o, std::atomic<bool>& stop) {
   wo.psm_file = o.psm_file.empty() ? data_path("dvrk/PSM.json") : o.psm_file;
   wo.tool_file = o.tool_file.empty() ? data_path("dvrk/LARGE_NEEDLE_DRIVER_400006.json") : o.tool_file;
   SimWorld world(wo);
+  if (!o.inputs_dir.empty()) {
+    std::filesystem::create_directories(o.inputs_dir);
+    io::write_stereo_calibration((std::filesystem::path(o.inputs_dir) / "calibration.yaml").string(), world.calibration());
+    io::HandEyeCalibration he;
+    he.base_from_cam = world.base_from_cam();
+    he.ee_from_marker = world.ee_from_marker();
+    he.source = "mcscan serve sim-dvrk: the served world's exact hand-eye transform";
+    io::write_hand_eye((std::filesystem::path(o.inputs_dir) / "hand_eye.yaml").string(), he);
+  }
   serve::ServedWorld w{world};
 
   std::vector<std::unique_ptr<serve::Part>> parts;

@@ -38,6 +38,10 @@ struct SimDvrkServeOptions {
   double duration_s = 0.0;                    // 0: until stop
   std::vector<Fault> faults;                  // scheduled
   bool faults_from_stdin = true;
+  /// When set: the files a session on the served world needs, as a real set-up has them, written
+  /// here at start: calibration.yaml (stereo, OpenCV keys) and hand_eye.yaml (base_from_cam and
+  /// ee_from_marker, exact). The probe and marker files are the datasets/ defaults.
+  std::string inputs_dir;
   void validate() const;
 };
 
