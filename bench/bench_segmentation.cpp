@@ -1,7 +1,7 @@
 // segment_sweep speed on one thread (CPU time): a whole recorded sweep, seeded as the session does (the
 // middle frame of the reference's found frames, its contour centroid). Sweeps: the cropped
 // fixtures in tests/data/segmentation, plus the folders in MCSCAN_SEG_SWEEPS (colon-separated,
-// each with scan.igs.mha and contours.json, e.g. full-size closed-loop sweeps).
+// each with scan.igs.mhd and contours.json, e.g. full-size closed-loop sweeps).
 #include <benchmark/benchmark.h>
 
 #include <cstdlib>
@@ -84,7 +84,7 @@ int main(int argc, char** argv) {
   if (const char* extra = std::getenv("MCSCAN_SEG_SWEEPS")) {
     std::stringstream ss(extra);
     for (std::string dir; std::getline(ss, dir, ':');)
-      if (!dir.empty()) sweeps.push_back({fs::path(dir).filename().string(), {fs::path(dir) / "scan.igs.mha", fs::path(dir) / "contours.json"}});
+      if (!dir.empty()) sweeps.push_back({fs::path(dir).filename().string(), {fs::path(dir) / "scan.igs.mhd", fs::path(dir) / "contours.json"}});
   }
   std::vector<Sweep> loaded;
   loaded.reserve(sweeps.size());
