@@ -15,13 +15,13 @@ void setup_live(CLI::App& app, RunFn& run) {
         segmentation = "expert";
     int profile = 2;
     std::uint64_t seed = 1;
-    bool no_compensation = false, overwrite = false;
-    std::string sim_clock = "free";
+    bool no_compensation = false, overwrite = false, dry_run = false;
+    std::string sim_clock = "free", arm, igtl, igtl_device, replay, calibration, hand_eye;
   };
   auto o = std::make_shared<Opts>();
-  app.add_option("--robot", o->robot, "Robot back-end (sim)");
-  app.add_option("--camera", o->camera, "Stereo camera back-end (sim)");
-  app.add_option("--ultrasound", o->ultrasound, "Ultrasound back-end (sim)");
+  app.add_option("--robot", o->robot, "Robot back-end: sim or crtk (mcscan --version lists the ones built in)");
+  app.add_option("--camera", o->camera, "Stereo camera back-end: sim, ros, capture or replay");
+  app.add_option("--ultrasound", o->ultrasound, "Ultrasound back-end: sim or igtl");
   app.add_option("--scene", o->scene, "Simulated scene: phantom, phantom2, exvivo");
   app.add_option("--profile", o->profile, "Motion profile 1, 2 or 3")->check(CLI::Range(1, 3));
   app.add_option("--axis", o->axis, "Motion axis of the motorised device: x, y, z")->check(CLI::IsMember({"x", "y", "z"}));
@@ -32,6 +32,14 @@ void setup_live(CLI::App& app, RunFn& run) {
                  "expert (the tumour's true cross-sections, standing in for the paper's manual segmentation) or auto")
       ->check(CLI::IsMember({"expert", "auto"}));
   app.add_flag("--no-compensation", o->no_compensation, "Scan without motion compensation (Eq. (4) off)");
+  app.add_option("--calibration", o->calibration, "Stereo calibration (OpenCV file); real back-ends (the simulator writes its own)")
+      ->check(CLI::ExistingFile);
+  app.add_option("--hand-eye", o->hand_eye, "Hand-eye calibration (mcscan calibrate hand-eye); real back-ends")->check(CLI::ExistingFile);
+  app.add_option("--arm", o->arm, "crtk: ROS namespace of the arm (default /PSM1)");
+  app.add_flag("--dry-run", o->dry_run, "crtk: learn, plan and track, but publish nothing on servo_cp");
+  app.add_option("--igtl", o->igtl, "igtl: PlusServer host:port (default localhost:18944)");
+  app.add_option("--igtl-device", o->igtl_device, "igtl: IMAGE device name (default Image_Reference)");
+  app.add_option("--replay", o->replay, "replay camera: a recording folder delivered at its frame rate")->check(CLI::ExistingDirectory);
   app.add_flag("--overwrite", o->overwrite, "Clear an existing, non-empty --out folder first (otherwise it is refused)");
   app.add_option("--sim-clock", o->sim_clock, "The simulator's clock: free (as fast as it can) or wall (real time)")
       ->check(CLI::IsMember({"free", "wall"}));
@@ -53,6 +61,13 @@ void setup_live(CLI::App& app, RunFn& run) {
     if (o->no_compensation) c.compensation = false;
     if (given("--segmentation") || o->config.empty()) c.segmentation = o->segmentation;
     if (given("--sim-clock")) c.sim_clock = o->sim_clock;
+    if (given("--calibration")) c.inputs.calibration = o->calibration;
+    if (given("--hand-eye")) c.inputs.hand_eye = o->hand_eye;
+    if (given("--arm")) c.hardware.arm = o->arm;
+    if (o->dry_run) c.hardware.dry_run = true;
+    if (given("--igtl")) c.hardware.igtl = o->igtl;
+    if (given("--igtl-device")) c.hardware.igtl_device = o->igtl_device;
+    if (given("--replay")) c.hardware.replay = o->replay;
     c.out_dir = o->out;
     c.overwrite = o->overwrite;
     live::SessionMetrics m;

@@ -67,12 +67,6 @@ class Robot {
   virtual void servo_cp(const Eigen::Isometry3d& base_from_ee_goal) = 0;
   /// Stops at the current position.
   virtual void hold() = 0;
-  /// "" when the arm may be driven, else why not (e.g. "not ENABLED", "not homed"): checked
-  /// before the first servo_cp.
-  virtual std::string not_ready_reason() const { return ""; }
-  /// "" while the arm is usable, else why it stopped (stale or non-finite measured_cp, arm
-  /// disabled, lost connection); the back-end has then already sent a hold.
-  virtual std::string stop_reason() const { return ""; }
 };
 
 struct UltrasoundFrame {

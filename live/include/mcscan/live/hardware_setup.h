@@ -4,6 +4,7 @@
 #include <memory>
 
 #include "mcscan/live/backends.h"
+#include "mcscan/live/servo_interpolator.h"
 #include "mcscan/live/session.h"
 #include "mcscan/live/session_inputs.h"
 
@@ -14,7 +15,10 @@ struct HardwareSetup {
   std::unique_ptr<StereoSource> camera;
   std::unique_ptr<Robot> robot;
   std::unique_ptr<UltrasoundSource> ultrasound;
-  Backends backends() const { return {camera.get(), robot.get(), ultrasound.get(), nullptr}; }
+  std::unique_ptr<ServoInterpolator> interpolator;  // servo_rate_hz > 0: goals streamed to `robot` (destroyed first)
+  Backends backends() const {
+    return {camera.get(), interpolator ? static_cast<Robot*>(interpolator.get()) : robot.get(), ultrasound.get(), nullptr};
+  }
 };
 
 /// Throws InvalidArgument naming the back-end this build does not have.
