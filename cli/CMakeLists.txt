@@ -2,3 +2,12 @@ file(GLOB cli_srcs CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/*.cpp ${CMAKE_C
 add_executable(mcscan ${cli_srcs})
 target_link_libraries(mcscan PRIVATE mcscan::pipeline mcscan::live CLI11::CLI11 mcscan::warnings)
 target_compile_definitions(mcscan PRIVATE MCSCAN_SOURCE_DIR="${CMAKE_SOURCE_DIR}")
+
+# `cmake --install build [--prefix P]`: P/bin/mcscan and its data (probes, markers, dVRK
+# kinematics, breathing traces) in P/share/mcscan, where mcscan::data_dir() looks first (next to
+# the executable), and the HTML report template (with its npm libraries when fetched) in
+# P/share/mcscan/report. The installed binary reads no file of the source tree.
+install(TARGETS mcscan RUNTIME DESTINATION bin)
+install(DIRECTORY ${CMAKE_SOURCE_DIR}/datasets/ DESTINATION share/mcscan)
+install(FILES ${CMAKE_SOURCE_DIR}/report/template.html DESTINATION share/mcscan/report)
+install(DIRECTORY ${CMAKE_SOURCE_DIR}/report/node_modules DESTINATION share/mcscan/report OPTIONAL)

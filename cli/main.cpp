@@ -1,4 +1,5 @@
 // mcscan: one subcommand per job, table-driven (as COLMAP's).
+#include <spdlog/sinks/stdout_color_sinks.h>
 #include <spdlog/spdlog.h>
 
 #include <CLI/CLI.hpp>
@@ -7,6 +8,7 @@
 #include <map>
 
 #include "command.h"
+#include "error_path.h"
 #include "mcscan/core/error.h"
 #include "mcscan/core/version.h"
 
@@ -32,6 +34,7 @@ const Command kCommands[] = {
     {"track", "Detect the dot marker and its pose (solvePnP) in images; calibrates from the grids if no calibration", mcscan::cli::setup_track},
     {"plan", "Plan the zig-zag scan path over a target region of a recording (desired marker poses)", mcscan::cli::setup_plan},
     {"live", "Run a motion-compensated scanning session (simulated back-ends by default)", mcscan::cli::setup_live},
+    {"view", "One ultrasound frame as a PNG with pixel and mm axes (to pick a segment --seed)", mcscan::cli::setup_view},
 };
 
 std::string commands_text() {
@@ -67,6 +70,7 @@ int main(int argc, char** argv) {
     subs.push_back(app.add_subcommand(kCommands[i].name, kCommands[i].summary));
     kCommands[i].setup(*subs.back(), runs[i]);
   }
+  mcscan::cli::harden_options(app);
 
   // An unknown command gets its own message (CLI11 would only say a subcommand is required).
   for (int i = 1; i < argc; ++i) {
@@ -92,11 +96,11 @@ int main(int argc, char** argv) {
   } catch (const CLI::CallForVersion& e) {
     return app.exit(e);
   } catch (const CLI::ParseError& e) {
-    std::fprintf(stderr, "mcscan: error: %s\n", e.what());
-    print_commands(stderr);
-    return 2;
+    return mcscan::cli::report_parse_error(app, argc, argv, e);
   }
 
+  // Log lines (and errors) on stderr: stdout carries each command's results only.
+  spdlog::set_default_logger(spdlog::stderr_color_mt("mcscan"));
   spdlog::set_level(levels.at(log_level));
   spdlog::set_pattern("[%H:%M:%S.%e] [%^%l%$] %v");
   mcscan::cli::RunFn run;
@@ -106,13 +110,5 @@ int main(int argc, char** argv) {
     print_commands(stderr);
     return 2;
   }
-  try {
-    return run();
-  } catch (const mcscan::Error& e) {
-    spdlog::error("{}", e.what());
-    return 1;
-  } catch (const std::exception& e) {
-    spdlog::error("unexpected error: {}", e.what());
-    return 1;
-  }
+  return mcscan::cli::run_reporting_errors(app, run);
 }

@@ -28,3 +28,7 @@ foreach(dir ${test_dirs})
   gtest_discover_tests(mcscan_test_${mod} TEST_PREFIX "${mod}." DISCOVERY_TIMEOUT 60
                        PROPERTIES ENVIRONMENT "MCSCAN_BIN=${CMAKE_BINARY_DIR}/bin/mcscan")
 endforeach()
+# The CLI suite runs the mcscan executable.
+if(TARGET mcscan_test_cli)
+  add_dependencies(mcscan_test_cli mcscan)
+endif()

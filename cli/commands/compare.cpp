@@ -8,6 +8,7 @@
 
 #include "../command.h"
 #include "mcscan/core/error.h"
+#include "mcscan/core/progress.h"
 
 namespace mcscan::cli {
 
@@ -17,13 +18,14 @@ void setup_compare(CLI::App& app, RunFn& run) {
     double voxel_mm = 0.0, sample_mm = 0.0;
   };
   auto o = std::make_shared<Opts>();
-  app.add_option("MESH", o->mesh, "Reconstructed tumour mesh (any assimp format), camera frame")->required();
-  app.add_option("--ct", o->ct, "CT ground-truth mesh (any assimp format)")->required();
-  app.add_option("--ct-to-cam", o->ct_to_cam, "File with the 4x4 row-major cam_from_ct (CtToCam) transform, mm");
+  app.add_option("MESH", o->mesh, "Reconstructed tumour mesh (any assimp format), camera frame")->required()->check(CLI::ExistingFile);
+  app.add_option("--ct", o->ct, "CT ground-truth mesh (any assimp format)")->required()->check(CLI::ExistingFile);
+  app.add_option("--ct-to-cam", o->ct_to_cam, "File with the 4x4 row-major cam_from_ct (CtToCam) transform, mm")
+      ->check(CLI::ExistingFile);
   app.add_option("--units", o->units, "Units of the CT mesh file: mm or m")->check(CLI::IsMember({"mm", "m"}));
   app.add_option("--mesh-units", o->mesh_units, "Units of MESH: mm or m")->check(CLI::IsMember({"mm", "m"}));
-  app.add_option("--voxel", o->voxel_mm, "Dice voxel size, mm (0: automatic)");
-  app.add_option("--sample-spacing", o->sample_mm, "Surface sampling for distances, mm (0: automatic)");
+  app.add_option("--voxel", o->voxel_mm, "Dice voxel size, mm (0: automatic)")->check(CLI::NonNegativeNumber);
+  app.add_option("--sample-spacing", o->sample_mm, "Surface sampling for distances, mm (0: automatic)")->check(CLI::NonNegativeNumber);
   app.add_option("--json", o->json, "Write the metrics as JSON to this file");
   app.callback([o, &run] {
     run = [o]() {
@@ -35,12 +37,23 @@ void setup_compare(CLI::App& app, RunFn& run) {
       opt.sample_spacing_mm = o->sample_mm;
       const auto mesh = reconstruction::read_mesh(o->mesh);
       const auto ct = reconstruction::read_mesh(o->ct);
+      for (const auto& [m, path] : {std::pair{&mesh, o->mesh}, std::pair{&ct, o->ct}})
+        if (m->triangles.size() < 4)
+          throw FileError(path, fmt::format("has {} triangle(s): not a closed surface (a tumour mesh needs >= 4)",
+                                            m->triangles.size()));
+      ProgressBar bar("1/1 comparing (distances, Dice)");
       const auto r = reconstruction::compare(mesh, ct, opt);
+      bar.finish();
       for (const auto& w : r.warnings) spdlog::warn("{}", w);
-      auto num = [](const std::optional<double>& v, const char* fmt_unit) {
-        return v ? fmt::format("{:.3f} {}", *v, fmt_unit) : std::string("n/a (not closed)");
+      // "closed" only for a watertight mesh that does not fold through itself: volume metrics
+      // exist exactly then, so the lines below never contradict this one.
+      const bool closed = r.closed && !r.self_intersecting;
+      const std::string why = !r.closed ? "not closed" : r.self_intersecting ? "self-intersecting" : "CT not closed";
+      auto num = [&](const std::optional<double>& v, const char* fmt_unit) {
+        return v ? fmt::format("{:.3f} {}", *v, fmt_unit) : "n/a (" + why + ")";
       };
-      std::printf("closed:                   %s (CT %s)\n", r.closed ? "yes" : "no", r.ct_closed ? "yes" : "no");
+      std::printf("closed:                   %s (CT %s)\n",
+                  closed ? "yes" : r.closed ? "no (watertight but self-intersecting)" : "no", r.ct_closed ? "yes" : "no");
       std::printf("location error:           %.3f mm\n", r.location_error_mm);
       std::printf("diameter error:           %s\n", num(r.diameter_error_mm, "mm").c_str());
       std::printf("diameter (equiv. sphere): %s vs CT %s\n", num(r.diameter_mm, "mm").c_str(),
@@ -52,7 +65,7 @@ void setup_compare(CLI::App& app, RunFn& run) {
       std::printf("volume:                   %s vs CT %s\n", num(r.volume_mm3, "mm^3").c_str(),
                   num(r.ct_volume_mm3, "mm^3").c_str());
       std::printf("Dice:                     %s\n",
-                  r.dice ? fmt::format("{:.4f}", *r.dice).c_str() : "n/a (not closed)");
+                  r.dice ? fmt::format("{:.4f}", *r.dice).c_str() : ("n/a (" + why + ")").c_str());
       if (!o->json.empty()) {
         std::ofstream out(o->json);
         if (!out) throw FileError(o->json, "cannot write");

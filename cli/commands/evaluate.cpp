@@ -4,6 +4,8 @@
 
 #include <cstdio>
 #include <filesystem>
+#include <fstream>
+#include <iterator>
 
 #include "../command.h"
 #include "mcscan/core/progress.h"
@@ -65,6 +67,13 @@ void setup_evaluate(CLI::App& app, RunFn& run) {
       std::printf("shard %d/%d done; aggregate with: mcscan evaluate %s --out %s\n", s->o.shard_index, s->o.shard_count,
                   s->manifest.c_str(), s->o.out_dir.c_str());
     } else {
+      // The tables themselves (results.md: Table 1, Table 2, NCC, sessions, failures), then where
+      // everything is.
+      for (const auto& w : summary.written)
+        if (std::filesystem::path(w).filename() == "results.md") {
+          std::ifstream f(w);
+          std::printf("\n%s\n", std::string(std::istreambuf_iterator<char>(f), {}).c_str());
+        }
       std::printf("wrote:\n");
       for (const auto& w : summary.written) std::printf("  %s\n", w.c_str());
     }

@@ -71,7 +71,7 @@ int run_fit_motion(const FitMotionOptions& o) {
     if (!o.roi.empty()) ms.roi = parse_roi(o.roi);
     if (o.fb_threshold_px > 0) ms.fb_threshold_px = o.fb_threshold_px;
     if (o.grid_step_px > 0) ms.grid_step_px = o.grid_step_px;
-    ProgressBar bar("tracking");
+    ProgressBar bar("1/2 tracking");
     motion::RecordingMotion rm = motion::estimate_motion(*rec, ms, o.quiet ? ProgressFn() : bar.fn());
     bar.finish();
     tr = std::move(rm.trace);
@@ -90,7 +90,9 @@ int run_fit_motion(const FitMotionOptions& o) {
   }
 
   const auto t_frames = tr.t_frames();
+  ProgressBar fbar(o.trace.empty() ? "2/2 fitting Eq. (1)" : "1/1 fitting Eq. (1)");
   const motion::MotionFit mf = motion::fit_motion(t_frames, tr.d_mm, tr.fps, fs);
+  fbar.finish();
   const auto& f = mf.fit;
   const auto& m = f.model;
   double ratio_mean = NAN;
@@ -181,21 +183,24 @@ int run_fit_motion(const FitMotionOptions& o) {
 
 void setup_fit_motion(CLI::App& app, RunFn& run) {
   auto o = std::make_shared<FitMotionOptions>();
-  app.add_option("RECORDING", o->recording, "Stereo recording folder (recording.yaml) to track");
+  app.add_option("RECORDING", o->recording, "Stereo recording folder (recording.yaml) to track")->check(CLI::ExistingPath);
   app.add_option("--trace", o->trace,
                  "Fit a given displacement trace instead: CSV t,x,y,z (s, mm) or the breathing-marker format "
-                 "(semicolons, decimal commas, ms)");
+                 "(semicolons, decimal commas, ms)")
+      ->check(CLI::ExistingFile);
   app.add_option("--roi", o->roi, "Target region x,y,w,h in the left image (px); default: a well-textured central region");
   app.add_option("--n", o->n, "Asymmetry degree of Eq. (1): 1..8 or 'auto' (chosen from 1..4 by residual)")
       ->default_val("3");
-  app.add_option("--fb-threshold", o->fb_threshold_px, "Forward-backward consistency threshold (px), default 0.5");
-  app.add_option("--grid-step", o->grid_step_px, "Grid spacing of tracked points (px), default 6");
+  app.add_option("--fb-threshold", o->fb_threshold_px, "Forward-backward consistency threshold (px), default 0.5")
+      ->check(CLI::PositiveNumber);
+  app.add_option("--grid-step", o->grid_step_px, "Grid spacing of tracked points (px), default 6")->check(CLI::PositiveNumber);
   app.add_option("--json", o->json, "Write the result as JSON");
   app.add_option("--csv", o->csv, "Write the per-frame trace (displacement, projection, model, consistent points)");
   app.add_option("--plot", o->plot, "Plot the projected trace and the model (.png or .svg)");
   app.add_option("--roi-image", o->roi_image, "Write the reference left image with the ROI drawn (PNG)");
   app.add_flag("--quiet", o->quiet, "No progress output");
-  app.footer("Exit code 0: converged; 3: the fit did not converge (the reason is printed and in the JSON); 1: bad input.");
+  app.footer("Exit code 0: converged; 3: the fit did not converge (the reason is printed and in the JSON); 2: bad command line or "
+             "missing input; 1: the job failed (unreadable input).");
   app.callback([o, &run] { run = [o] { return run_fit_motion(*o); }; });
 }
 

@@ -6,10 +6,39 @@
 
 #include "../command.h"
 #include "mcscan/core/error.h"
+#include "mcscan/core/progress.h"
 #include "mcscan/reconstruction/slices.h"
 #include "mcscan/ultrasound/sequence.h"
 
 namespace mcscan::cli {
+namespace {
+
+/// Slices that do not sweep across anything (the probe stood still, or one frame) cannot bound a
+/// volume: refused rather than meshed into a sliver with a meaningless (even negative) volume.
+void refuse_degenerate(const reconstruction::SweepSlices& sweep, const std::string& contours) {
+  constexpr double kMinSpanMm = 1.0;
+  if (sweep.slices.size() < 2)
+    throw FileError(contours, fmt::format("{} slice(s) with a pose: a mesh needs at least 2 slices across the tumour",
+                                          sweep.slices.size()));
+  std::vector<Eigen::Vector3d> c;
+  Eigen::Vector3d mean = Eigen::Vector3d::Zero();
+  for (const auto& s : sweep.slices) {
+    Eigen::Vector3d m = Eigen::Vector3d::Zero();
+    for (const auto& p : s) m += p;
+    c.push_back(m / double(std::max<std::size_t>(s.size(), 1)));
+    mean += c.back();
+  }
+  mean /= double(c.size());
+  double span = 0;
+  for (const auto& a : c)
+    for (const auto& b : {c.front(), c.back(), mean}) span = std::max(span, (a - b).norm());
+  if (span < kMinSpanMm)
+    throw FileError(contours, fmt::format("degenerate sweep: the {} slices' centres lie within {:.2f} mm of each other "
+                                          "(the probe stood still?); a mesh needs a sweep across the tumour (>= {} mm)",
+                                          sweep.slices.size(), span, kMinSpanMm));
+}
+
+}  // namespace
 
 void setup_mesh(CLI::App& app, RunFn& run) {
   struct Opts {
@@ -19,28 +48,33 @@ void setup_mesh(CLI::App& app, RunFn& run) {
     double alpha = 0.0, offset = 0.0, max_gap_s = 0.02;
   };
   auto o = std::make_shared<Opts>();
-  app.add_option("SEQUENCE", o->sequence, "The ultrasound sequence the contours were drawn on")->required();
-  app.add_option("--contours", o->contours, "Contours JSON (mcscan segment, or manual)")->required();
+  app.add_option("SEQUENCE", o->sequence, "The ultrasound sequence the contours were drawn on")->required()->check(CLI::ExistingFile);
+  app.add_option("--contours", o->contours, "Contours JSON (mcscan segment, or manual)")->required()->check(CLI::ExistingFile);
   app.add_option("--probe", o->probe,
                  "Probe YAML: marker_from_transducer and transducer_from_us_image (or spacing_mm); default: "
-                 "identity and the sequence's pixel spacing");
-  app.add_option("--poses", o->poses, "Sequence with the per-frame poses, if not SEQUENCE (e.g. a PLUS _tracker file)");
+                 "identity and the sequence's pixel spacing")
+      ->transform(DataFile());
+  app.add_option("--poses", o->poses, "Sequence with the per-frame poses, if not SEQUENCE (e.g. a PLUS _tracker file)")
+      ->check(CLI::ExistingFile);
   app.add_option("--pose-transform", o->transform, "Per-frame cam_from_marker transform name (e.g. ProbeToTracker)");
   app.add_option("--match", o->match, "Pose matching: index, timestamp, auto (timestamp with --poses)")
       ->check(CLI::IsMember({"auto", "index", "timestamp"}));
-  app.add_option("--max-time-gap", o->max_gap_s, "Timestamp matching tolerance, s");
+  app.add_option("--max-time-gap", o->max_gap_s, "Timestamp matching tolerance, s")->check(CLI::PositiveNumber);
   app.add_option("--reference", o->reference,
                  "Per-frame pose of a tracked reference (e.g. ReferenceToTracker, SurfaceToCamera): slices are "
                  "carried with it back to its pose at the first frame (motion compensation)");
   app.add_option("--method", o->method, "loft (the paper's) or wrap (CGAL alpha wrap)")
       ->check(CLI::IsMember({"loft", "wrap"}));
-  app.add_option("--points", o->points, "Loft: points per contour");
-  app.add_option("--alpha", o->alpha, "Wrap: alpha, mm (0: 1.5 x the largest slice gap)");
-  app.add_option("--offset", o->offset, "Wrap: offset, mm (0: alpha / 30)");
+  app.add_option("--points", o->points, "Loft: points per contour (3-4096)")->check(CLI::Range(3, 4096));
+  app.add_option("--alpha", o->alpha, "Wrap: alpha, mm (0: 1.5 x the largest slice gap)")->check(CLI::NonNegativeNumber);
+  app.add_option("--offset", o->offset, "Wrap: offset, mm (0: alpha / 30)")->check(CLI::NonNegativeNumber);
   app.add_option("--out", o->out, "Mesh file: .stl, .obj, .ply, .gltf or .glb (mm)")->required();
   app.add_option("--json", o->json, "Write a JSON summary (volume, diameter, centroid, extents, warnings)");
+  app.footer("Exit code 0: a closed mesh; 3: the mesh is not closed (written, with the reason); 2: bad command line; "
+             "1: the job failed (e.g. a degenerate sweep).");
   app.callback([o, &run] {
     run = [o]() {
+      ProgressBar rbar("1/2 reading " + o->sequence);
       const auto images = ultrasound::read_sequence(o->sequence);
       const auto poses = o->poses.empty() ? images : ultrasound::read_sequence(o->poses);
       const auto contours = reconstruction::read_contours_json(o->contours);
@@ -63,6 +97,9 @@ void setup_mesh(CLI::App& app, RunFn& run) {
       const bool by_time = o->match == "timestamp" || (o->match == "auto" && !o->poses.empty());
       popt.match = by_time ? reconstruction::PoseOptions::Match::timestamp : reconstruction::PoseOptions::Match::index;
       const auto sweep = reconstruction::contours_to_camera(contours, images, poses, probe, popt);
+      refuse_degenerate(sweep, o->contours);
+      rbar.finish();
+      ProgressBar mbar(std::string("2/2 meshing (") + o->method + ", " + std::to_string(sweep.slices.size()) + " slices)");
       reconstruction::LoftOptions lopt;
       lopt.points_per_contour = o->points;
       reconstruction::WrapOptions wopt;
@@ -70,21 +107,30 @@ void setup_mesh(CLI::App& app, RunFn& run) {
       wopt.offset_mm = o->offset;
       const auto method = o->method == "wrap" ? reconstruction::MeshMethod::wrap : reconstruction::MeshMethod::loft;
       const auto r = reconstruction::reconstruct_mesh(sweep, method, lopt, wopt);
+      mbar.finish();
       for (const auto& w : r.warnings) spdlog::warn("{}", w);
       reconstruction::write_mesh(o->out, r.mesh);
       const auto& p = r.properties;
+      // "closed" only when watertight, not self-intersecting and of positive volume (CGAL's
+      // is_closed alone says nothing of folds; a negative volume is an inverted surface).
+      const bool closed = p.closed && !p.self_intersecting && p.volume_mm3 > 0;
+      if (p.closed && !closed)
+        spdlog::warn("{}: watertight but {}: volume and diameter are not meaningful", o->out,
+                     p.self_intersecting ? "self-intersecting" : "of non-positive volume");
+      const std::string vol = closed ? fmt::format("volume {:.1f} mm^3, diameter {:.2f} mm", p.volume_mm3,
+                                                   p.equivalent_diameter_mm)
+                                     : std::string("volume n/a, diameter n/a");
       std::printf(
-          "%s: %zu slices, %zu triangles, %s, volume %.1f mm^3, diameter %.2f mm, extents %.1f x %.1f x %.1f mm, "
-          "centroid (%.2f, %.2f, %.2f) mm\n",
-          o->out.c_str(), sweep.slices.size(), p.triangles, p.closed ? "closed" : "NOT closed", p.volume_mm3,
-          p.equivalent_diameter_mm, p.extents_mm[0], p.extents_mm[1], p.extents_mm[2], p.centroid.x(), p.centroid.y(),
-          p.centroid.z());
+          "%s: %zu slices, %zu triangles, %s, %s, extents %.1f x %.1f x %.1f mm, centroid (%.2f, %.2f, %.2f) mm\n",
+          o->out.c_str(), sweep.slices.size(), p.triangles,
+          closed ? "closed" : p.self_intersecting ? "NOT closed (self-intersecting)" : "NOT closed", vol.c_str(),
+          p.extents_mm[0], p.extents_mm[1], p.extents_mm[2], p.centroid.x(), p.centroid.y(), p.centroid.z());
       if (!o->json.empty()) {
         std::ofstream out(o->json);
         if (!out) throw FileError(o->json, "cannot write");
         out << reconstruction::to_json(r, sweep) << "\n";
       }
-      return p.closed ? 0 : 1;
+      return closed ? 0 : 3;
     };
   });
 }

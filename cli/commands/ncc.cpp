@@ -11,6 +11,7 @@
 
 #include "../command.h"
 #include "mcscan/core/error.h"
+#include "mcscan/core/progress.h"
 #include "mcscan/ultrasound/ncc.h"
 #include "mcscan/ultrasound/sequence.h"
 
@@ -55,11 +56,14 @@ struct Run {
   ultrasound::NccResult result;
 };
 
-Run run_one(const std::string& path, const std::string& label, const std::string& reference,
+Run run_one(const std::string& phase, const std::string& path, const std::string& label, const std::string& reference,
             const std::optional<cv::Rect>& roi, const cv::Mat& mask,
             const std::optional<motion::BreathingModel>& model) {
   Run r{path, label.empty() ? label_of(path) : label, {}};
+  ProgressBar bar(phase + " reading " + path);
   const ultrasound::Sequence seq = ultrasound::read_sequence(path);
+  bar.finish();
+  ProgressBar nbar(phase + " NCC of " + std::to_string(seq.frames.size()) + " frames");
   ultrasound::NccOptions opt;
   opt.roi = roi;
   opt.mask = mask;
@@ -75,6 +79,7 @@ Run run_one(const std::string& path, const std::string& label, const std::string
     opt.reference = ultrasound::parse_reference(reference);
   }
   r.result = ultrasound::compute_ncc(seq, opt);
+  nbar.finish();
   if (r.result.constant_frames)
     spdlog::warn("{}: {} frame(s) are constant in the region (NCC 0, or 1 if equal to a constant reference)", path,
                  r.result.constant_frames);
@@ -125,8 +130,8 @@ void setup_ncc(CLI::App& app, RunFn& run) {
       std::optional<motion::BreathingModel> model;
       if (!st->model.empty()) model = ultrasound::parse_breathing_model(st->model, "--model");
       std::vector<Run> runs;
-      runs.push_back(run_one(st->sequence, st->label, st->reference, roi, mask, model));
-      if (!st->compare.empty()) runs.push_back(run_one(st->compare, st->compare_label, st->reference, roi, mask, model));
+      runs.push_back(run_one(st->compare.empty() ? "1/1" : "1/2", st->sequence, st->label, st->reference, roi, mask, model));
+      if (!st->compare.empty()) runs.push_back(run_one("2/2", st->compare, st->compare_label, st->reference, roi, mask, model));
       for (const auto& r : runs) print_summary(r);
       if (runs.size() == 2)
         std::printf("gap: mean %.4f  p05 %.4f  (%s - %s)\n", runs[0].result.summary.mean - runs[1].result.summary.mean,
@@ -154,7 +159,7 @@ void setup_ncc(CLI::App& app, RunFn& run) {
       }
       if (!st->plot.empty()) {
         std::vector<ultrasound::NccCurve> curves;
-        for (const auto& r : runs) curves.push_back({r.label, r.result.ncc});
+        for (const auto& r : runs) curves.push_back({r.label, r.result.ncc, r.result.timestamp_s, r.result.reference_frame});
         ultrasound::plot_ncc(st->plot, curves, st->title.empty() ? "NCC to the reference frame" : st->title);
       }
       if (!st->json.empty()) {

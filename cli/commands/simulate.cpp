@@ -34,7 +34,7 @@ void setup_simulate_recording(CLI::App& app, RunFn& run) {
   app.add_option("--axis", st->axis, "Motion axis of the motorised device: x, y or z")
       ->check(CLI::IsMember({"x", "y", "z"}))
       ->capture_default_str();
-  app.add_option("--seconds", st->seconds, "Duration (s); 25 frames per second")->capture_default_str();
+  app.add_option("--seconds", st->seconds, "Duration (s); 25 frames per second")->check(CLI::PositiveNumber)->capture_default_str();
   app.add_option("--seed", st->seed, "Seed: texture, poses, phase, jitter, noise")->capture_default_str();
   app.add_option("--out", st->out, "Output folder (created; must be empty or absent unless --overwrite)")->required();
   app.add_option("--format", st->format, "Streams: video (lossless AVI: HuffYUV colour, FFV1 grey) or png (PNG folders)")
@@ -43,12 +43,14 @@ void setup_simulate_recording(CLI::App& app, RunFn& run) {
   app.add_option("--color", st->color, "Pixel format: bgr (8-bit colour) or grey (8-bit)")
       ->check(CLI::IsMember({"bgr", "grey", "gray"}))
       ->capture_default_str();
-  app.add_option("--noise", st->noise, "Image noise std (grey levels)")->capture_default_str();
+  app.add_option("--noise", st->noise, "Image noise std (grey levels)")->check(CLI::NonNegativeNumber)->capture_default_str();
   app.add_option("--jitter", st->jitter, "Cycle-to-cycle jitter of the period (relative std, e.g. 0.05)")
+      ->check(CLI::NonNegativeNumber)
       ->capture_default_str();
   app.add_option("--amplitude-jitter", st->amplitude_jitter,
-                 "Cycle-to-cycle jitter of the amplitude (relative std; default: same as --jitter)");
-  app.add_option("--deformation", st->deformation, "Peak non-rigid swelling at inhale (mm)")->capture_default_str();
+                 "Cycle-to-cycle jitter of the amplitude (relative std; default: same as --jitter)")
+      ->check(CLI::NonNegativeNumber);
+  app.add_option("--deformation", st->deformation, "Peak non-rigid swelling at inhale (mm)")->check(CLI::NonNegativeNumber)->capture_default_str();
   app.add_option("--threads", st->threads, "Render threads (row bands of both eyes, 1-64; the same images for any count)")
       ->check(CLI::Range(1, 64))
       ->capture_default_str();

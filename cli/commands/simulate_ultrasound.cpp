@@ -33,7 +33,7 @@ void setup_simulate_ultrasound(CLI::App& app, RunFn& run) {
   app.add_option("--axis", st->axis, "Motion axis of the motorised device: x, y or z")
       ->check(CLI::IsMember({"x", "y", "z"}))
       ->capture_default_str();
-  app.add_option("--seconds", st->seconds, "Duration (s); 25 frames per second")->capture_default_str();
+  app.add_option("--seconds", st->seconds, "Duration (s); 25 frames per second")->check(CLI::PositiveNumber)->capture_default_str();
   app.add_option("--mode", st->mode,
                  "static: the probe stays at its exhale pose, the tissue moves under it; compensated: the probe "
                  "moves exactly with the tissue")
@@ -43,9 +43,10 @@ void setup_simulate_ultrasound(CLI::App& app, RunFn& run) {
       ->required();
   app.add_option("--seed", st->seed, "Seed of the scene (anatomy, speckle, phase)")->capture_default_str();
   app.add_option("--probe", st->probe, "Probe YAML (default: the built-in linear intraoperative probe, "
-                                       "datasets/probes/linear_intraop.yaml)");
-  app.add_option("--press", st->press, "Transducer face this far into the tissue at exhale (mm)")->capture_default_str();
-  app.add_option("--noise", st->noise, "Electronic noise relative to the parenchyma echo")->capture_default_str();
+                                       "datasets/probes/linear_intraop.yaml)")
+      ->transform(DataFile());
+  app.add_option("--press", st->press, "Transducer face this far into the tissue at exhale (mm)")->check(CLI::NonNegativeNumber)->capture_default_str();
+  app.add_option("--noise", st->noise, "Electronic noise relative to the parenchyma echo")->check(CLI::NonNegativeNumber)->capture_default_str();
   app.add_flag("--uncompressed", st->raw, "Write the pixel data uncompressed (.mha)");
 
   app.callback([st, &run] {
@@ -69,7 +70,7 @@ void setup_simulate_ultrasound(CLI::App& app, RunFn& run) {
       if (!mhd && !mha) throw InvalidArgument("--out", "'" + st->out + "': expected .igs.mha, .mha or .mhd");
       spdlog::info("simulating {} s of ultrasound on {} (profile {}, axis {}, {} probe, seed {}) into {}", o.seconds,
                    o.scene.scene_name(), o.scene.profile, st->axis, st->mode, o.scene.seed, st->out);
-      ProgressBar bar("rendering");
+      ProgressBar bar(mhd ? "1/1 rendering + writing" : "1/2 rendering");
       const auto t0 = std::chrono::steady_clock::now();
       ultrasound::Sequence seq;
       std::unique_ptr<ultrasound::SequenceWriter> writer;
@@ -90,7 +91,9 @@ void setup_simulate_ultrasound(CLI::App& app, RunFn& run) {
         const auto frames_v = std::move(seq.frames);
         seq = layout;
         seq.frames = std::move(frames_v);
+        ProgressBar wbar("2/2 writing " + st->out);
         ultrasound::write_sequence(st->out, seq, {!st->raw});
+        wbar.finish();
       }
       spdlog::info("wrote {} frames ({}x{}) in {:.1f} s ({:.0f} frames/s including writing)", frames,
                    o.us.probe.width_px, o.us.probe.height_px, render_s, frames / std::max(render_s, 1e-9));

@@ -117,7 +117,7 @@ int run_track(const TrackArgs& a) {
   std::printf("marker found in %d of %zu images; mean RMS %.3f px; %.2f ms per image\n", found, images.size(),
               found ? rms_sum / found : 0.0, ms_sum / static_cast<double>(images.size()));
   if (csv.is_open()) std::printf("poses written to %s\n", a.out.c_str());
-  return found > 0 ? 0 : 1;
+  return found > 0 ? 0 : 3;
 }
 
 }  // namespace
@@ -127,14 +127,14 @@ void setup_track(CLI::App& app, RunFn& run) {
   app.add_option("images", a->images, "Images (8-bit grey or colour), tracked in order")->required()->check(CLI::ExistingFile);
   app.add_option("--pattern", a->pattern, "Marker YAML (rows, cols, kind, spacing_mm, dot_diameter_mm), e.g. datasets/markers/visp_grid36.yaml")
       ->required()
-      ->check(CLI::ExistingFile);
+      ->transform(DataFile());
   app.add_option("--calibration", a->calibration,
                  "Stereo calibration (OpenCV YAML/XML, M1 D1 used); default: calibrate from the images' dot grids")
       ->check(CLI::ExistingFile);
   app.add_option("--out", a->out, "CSV of per-image results (cam_from_marker row-major, mm)");
   app.add_option("--overlay", a->overlay, "Folder for overlay PNGs (dots, axes, RMS)");
   app.add_flag("--no-roi", a->no_roi, "Search the whole image every frame (no ROI around the previous detection)");
-  app.footer("Exit code 1 when the marker is found in no image.");
+  app.footer("Exit code 0: the marker was found; 3: found in no image; 2: bad command line; 1: the job failed.");
   run = [a] { return run_track(*a); };
 }
 

@@ -417,9 +417,9 @@ TEST(EvaluateTables, Table1MeanStdAgainstTruthAndNccGain) {
   EXPECT_THAT(t1, HasSubstr("| Profile 1 τ (frames) | Profile 1 b (mm) | Profile 2 τ (frames) |"));
   EXPECT_THAT(t1, HasSubstr("| phantom estimated | – | – | 125.10 ± 0.26 | 3.00 ± 0.10 | 3 / 4 |"));
   EXPECT_THAT(t1, HasSubstr("| phantom ground truth | – | – | 125.00 | 3.00 |"));
-  EXPECT_THAT(t1, HasSubstr("| exvivo estimated | 75.20 ± 0.00 | 3.05 ± 0.00 | – | – | 1 / 1 |"));
+  EXPECT_THAT(t1, HasSubstr("| exvivo estimated | 75.20 (n = 1) | 3.05 (n = 1) | – | – | 1 / 1 |"));
   EXPECT_THAT(t1, HasSubstr("1 failed"));
-  EXPECT_THAT(a.ncc.markdown(), HasSubstr("| phantom with MC | 0.970 ± 0.000 |"));
+  EXPECT_THAT(a.ncc.markdown(), HasSubstr("| phantom with MC | 0.970 (n = 1) |"));
   EXPECT_THAT(a.ncc.markdown(), HasSubstr("| phantom gain | 0.360 |"));
   EXPECT_EQ(a.failures.rows.size(), 1u);
   EXPECT_EQ(a.ok, 6u);

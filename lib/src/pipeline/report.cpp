@@ -144,7 +144,13 @@ std::string find_report_dir(const std::string& mcscan_exe) {
   std::vector<fs::path> starts;
   std::error_code ec;
   const fs::path exe = fs::canonical(mcscan_exe, ec);
-  if (!ec) starts.push_back(exe.parent_path());
+  if (!ec) {
+    // An installation: <prefix>/bin/mcscan and <prefix>/share/mcscan/report (cli/CMakeLists.txt).
+    const fs::path installed = exe.parent_path().parent_path() / "share" / "mcscan" / "report";
+    tried.push_back(installed);
+    if (report_dir_ok(installed)) return installed.string();
+    starts.push_back(exe.parent_path());
+  }
   starts.push_back(fs::current_path(ec));
   for (fs::path d : starts) {
     for (int up = 0; up < 6 && !d.empty(); ++up) {

@@ -1,4 +1,5 @@
 // §2.2 zig-zag planning. The only translation unit of mcscan that includes PCL.
+#include <fmt/format.h>
 #include "mcscan/planning/zigzag.h"
 
 #include <pcl/features/normal_3d.h>
@@ -331,16 +332,65 @@ ScanPlan plan_zigzag(const PointImage& points_in_cam, const std::vector<cv::Poin
   return plan;
 }
 
-cv::Mat draw_plan(const cv::Mat& image, const ScanPlan& plan) {
-  cv::Mat out;
+cv::Mat draw_plan(const cv::Mat& image, const ScanPlan& plan, const std::vector<std::vector<cv::Point>>& footprints) {
+  cv::Mat img;
   if (image.channels() == 1)
-    cv::cvtColor(image, out, cv::COLOR_GRAY2BGR);
+    cv::cvtColor(image, img, cv::COLOR_GRAY2BGR);
   else
-    out = image.clone();
-  cv::polylines(out, std::vector<std::vector<cv::Point>>{plan.region}, true, cv::Scalar(0, 255, 255), 1, cv::LINE_AA);
-  for (std::size_t i = 1; i < plan.waypoints.size(); ++i)
-    cv::line(out, plan.waypoints[i - 1].pixel, plan.waypoints[i].pixel, cv::Scalar(0, 255, 0), 1, cv::LINE_AA);
-  if (!plan.waypoints.empty()) cv::circle(out, plan.waypoints.front().pixel, 4, cv::Scalar(0, 0, 255), 2, cv::LINE_AA);
+    img = image.clone();
+  const cv::Scalar region_c(0, 255, 255), path_c(0, 230, 0), start_c(0, 0, 255), tumour_c(255, 0, 255), white(255, 255, 255);
+  const auto font = cv::FONT_HERSHEY_SIMPLEX;
+  cv::polylines(img, std::vector<std::vector<cv::Point>>{plan.region}, true, region_c, 1, cv::LINE_AA);
+  for (const auto& f : footprints) {
+    // Dashed outline: every other segment of the polygon, densified.
+    for (std::size_t k = 0; k < f.size(); ++k) {
+      const cv::Point2d a = f[k], b = f[(k + 1) % f.size()];
+      const double len = cv::norm(b - a);
+      for (double s = 0; s < len; s += 8)
+        cv::line(img, a + (b - a) * (s / len), a + (b - a) * (std::min(s + 4, len) / len), tumour_c, 2, cv::LINE_AA);
+    }
+  }
+  const auto& w = plan.waypoints;
+  for (std::size_t i = 1; i < w.size(); ++i) cv::line(img, w[i - 1].pixel, w[i].pixel, path_c, 2, cv::LINE_AA);
+  // An arrow in the middle of each line (scan direction) and the line's number at its start.
+  for (std::size_t a = 0; a < w.size();) {
+    std::size_t b = a;
+    while (b + 1 < w.size() && w[b + 1].line == w[a].line) ++b;
+    if (b > a) {
+      const std::size_t m = (a + b) / 2;
+      const cv::Point2d d = w[std::min(m + 1, b)].pixel - w[m].pixel;
+      const double n = cv::norm(d);
+      if (n > 0) cv::arrowedLine(img, w[m].pixel - d * (6 / n), w[m].pixel + d * (10 / n), path_c, 2, cv::LINE_AA, 0, 0.6);
+    }
+    cv::putText(img, std::to_string(w[a].line + 1), w[a].pixel + cv::Point2d(-14, -6), font, 0.4, path_c, 1, cv::LINE_AA);
+    a = b + 1;
+  }
+  if (!w.empty()) cv::circle(img, w.front().pixel, 6, start_c, 2, cv::LINE_AA);
+  // Legend and summary on a strip under the image.
+  constexpr int kStrip = 48;
+  cv::Mat out(img.rows + kStrip, img.cols, CV_8UC3, cv::Scalar(40, 40, 40));
+  img.copyTo(out(cv::Rect(0, 0, img.cols, img.rows)));
+  int x = 8;
+  const int y = img.rows + 18;
+  auto entry = [&](const std::string& label, const cv::Scalar& c, int kind) {
+    if (kind == 0) cv::line(out, {x, y - 4}, {x + 22, y - 4}, c, 2, cv::LINE_AA);
+    if (kind == 1) cv::circle(out, {x + 11, y - 4}, 5, c, 2, cv::LINE_AA);
+    if (kind == 2) cv::arrowedLine(out, {x, y - 4}, {x + 22, y - 4}, c, 2, cv::LINE_AA, 0, 0.4);
+    if (kind == 3)
+      for (int s = 0; s < 22; s += 8) cv::line(out, {x + s, y - 4}, {x + s + 4, y - 4}, c, 2, cv::LINE_AA);
+    cv::putText(out, label, {x + 28, y}, font, 0.42, white, 1, cv::LINE_AA);
+    int base = 0;
+    x += 28 + cv::getTextSize(label, font, 0.42, 1, &base).width + 18;
+  };
+  entry("target region", region_c, 0);
+  entry("scan path (numbered lines)", path_c, 0);
+  entry("direction", path_c, 2);
+  entry("start", start_c, 1);
+  if (!footprints.empty()) entry("tumour footprint", tumour_c, 3);
+  const std::string summary = plan.ok ? fmt::format("{} lines, spacing {:.1f} mm, path {:.1f} mm, {} waypoints", plan.lines,
+                                                    plan.line_spacing_mm, plan.path_length_mm, w.size())
+                                      : "no plan: " + plan.message;
+  cv::putText(out, summary, {8, img.rows + 40}, font, 0.42, white, 1, cv::LINE_AA);
   return out;
 }
 

@@ -75,6 +75,9 @@ PlanOptions::LineAxis lines_toward_centre(const cv::Rect& region, const cv::Size
 std::vector<cv::Point> rect_region(const cv::Rect& r);
 
 /// Draws the region and path on a copy of `image` (BGR).
-cv::Mat draw_plan(const cv::Mat& image, const ScanPlan& plan);
+/// The plan over `image`: region, zig-zag path with direction arrows and line numbers, start,
+/// the tumour footprints (polygons, px; e.g. projected from pre-operative imaging) when given, a
+/// legend and a summary line (lines, spacing, path length).
+cv::Mat draw_plan(const cv::Mat& image, const ScanPlan& plan, const std::vector<std::vector<cv::Point>>& footprints = {});
 
 }  // namespace mcscan::planning

@@ -171,9 +171,14 @@ class MaskSegmenter : public Segmenter {
 /// `simplify_px`; empty if the mask is empty.
 std::vector<Eigen::Vector2d> outer_contour(const cv::Mat& mask, double simplify_px = 0.75);
 
-/// Frames with their contours drawn (found: green, not found: red note), tiled into one image
-/// no wider than `max_width_px`. Written by extension (PNG, JPG) with write_overlay.
-cv::Mat overlay_montage(const std::vector<cv::Mat>& images, const Contours& contours, int max_width_px = 2400);
-void write_overlay(const std::string& path, const std::vector<cv::Mat>& images, const Contours& contours);
+/// A readable mosaic of the segmentation: at most `max_tiles` frames (evenly spaced over the part
+/// of the sweep where the inclusion was found, plus a margin), each with its contour (green) and
+/// a caption strip under the image (frame, found and area, or the reason), a scale bar of
+/// `mm_per_px` (0: none) and a header line; no wider than `max_width_px`. Written by extension
+/// (PNG, JPG) with write_overlay.
+cv::Mat overlay_montage(const std::vector<cv::Mat>& images, const Contours& contours, int max_width_px = 2400,
+                        double mm_per_px = 0.0, int max_tiles = 24);
+void write_overlay(const std::string& path, const std::vector<cv::Mat>& images, const Contours& contours,
+                   double mm_per_px = 0.0);
 
 }  // namespace mcscan::reconstruction

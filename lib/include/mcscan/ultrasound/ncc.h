@@ -80,11 +80,14 @@ struct NccResult {
 NccResult compute_ncc(const Sequence& seq, const NccOptions& opt);
 NccSummary summarize(const std::vector<double>& values);
 
-/// Plots NCC curves (frame index on x, NCC in [0, 1] on y) with a legend, as the paper's Fig. 4.
-/// The format follows the extension: .png (OpenCV drawing) or .svg (hand-written SVG).
+/// Plots NCC curves (NCC in [0, 1] on y) with a legend and the reference frame marked, as the
+/// paper's Fig. 4: time in seconds on x when every curve has finite timestamps (from the first
+/// frame), else the frame index. The format follows the extension: .png or .svg (io::write_chart).
 struct NccCurve {
   std::string label;
   std::vector<double> ncc;
+  std::vector<double> timestamp_s;             // per frame (may be empty)
+  std::optional<std::size_t> reference_frame;  // marked with a dashed line
 };
 void plot_ncc(const std::string& path, const std::vector<NccCurve>& curves, const std::string& title = "");
 

@@ -1,0 +1,183 @@
+// The CLI's one error path (README "Exit codes"), command by command: (arguments, exit code,
+// message). Exit 2 = bad command line or missing input file, with the error and that option's
+// one-line help (never the whole command list); 1 = the job failed; 3 = a poor result.
+#include <sys/wait.h>
+
+#include <cctype>
+#include <fstream>
+#include <sstream>
+
+#include "mcscan_test.h"
+
+namespace mcscan {
+namespace {
+
+using ::testing::HasSubstr;
+using ::testing::Not;
+
+struct Outcome {
+  int code = -1;
+  std::string out, err;
+};
+
+std::string slurp(const std::filesystem::path& p) {
+  std::ifstream f(p);
+  std::stringstream s;
+  s << f.rdbuf();
+  return s.str();
+}
+
+/// Runs `mcscan ARGS` in `cwd` (the repository root, so that the table can name its files).
+Outcome run(const std::string& args, const test::TempDir& tmp) {
+  const auto out = tmp / "stdout.txt", err = tmp / "stderr.txt";
+  const std::string cmd = "cd '" + test::source_dir().string() + "' && '" + test::mcscan_bin() + "' " + args + " >'" +
+                          out.string() + "' 2>'" + err.string() + "' </dev/null";
+  const int status = std::system(cmd.c_str());
+  Outcome r;
+  r.code = WIFEXITED(status) ? WEXITSTATUS(status) : 128 + WTERMSIG(status);
+  r.out = slurp(out);
+  r.err = slurp(err);
+  return r;
+}
+
+struct Case {
+  std::string args;     // {tmp} is a scratch folder
+  int code;             // expected exit code
+  std::string message;  // in stderr
+  std::string help;     // the option's help line in stderr ("" = none expected)
+};
+
+std::string expand(std::string s, const std::string& tmp) {
+  for (std::size_t p; (p = s.find("{tmp}")) != std::string::npos;) s.replace(p, 5, tmp);
+  return s;
+}
+
+const std::string kSeq = "tests/data/segmentation/phantom_crop.igs.mha";
+const std::string kContours = "tests/data/segmentation/phantom_crop.contours.json";
+const std::string kTrace = "datasets/breathing/201205101522-LAC-1-N-138-6.csv";
+const std::string kImage = "/usr/share/visp-images-data/ViSP-images/calibration/grid36-01.pgm";
+const std::string kNotSeq = "tests/data/plus/LICENSE";
+
+// clang-format off
+const Case kCases[] = {
+    // the command level: the command list is the help here
+    {"", 2, "A subcommand is required", "fit-motion"},
+    {"bogus", 2, "unknown command 'bogus'", "fit-motion"},
+    {"--log-level loud view " + kSeq, 2, "--log-level", ""},
+    {"simulate", 2, "A subcommand is required", "ultrasound"},
+    {"simulate wave --out {tmp}/r", 2, "wave", "recording"},
+    // simulate recording / ultrasound
+    {"simulate recording", 2, "--out is required", "Output folder"},
+    {"simulate recording --out {tmp}/r --seconds -1", 2, "--seconds", "Duration (s)"},
+    {"simulate recording --out {tmp}/r --seconds 0", 2, "--seconds", "Duration (s)"},
+    {"simulate recording --out {tmp}/r --seconds nan", 2, "finite", "Duration (s)"},
+    {"simulate recording --out {tmp}/r --seconds inf", 2, "finite", "Duration (s)"},
+    {"simulate recording --out {tmp}/r --seed -1", 2, "0..18446744073709551615", "Seed: texture"},
+    {"simulate recording --out {tmp}/r --seed 1e20", 2, "0..18446744073709551615", "Seed: texture"},
+    {"simulate recording --out {tmp}/r --seed 18446744073709551616", 2, "0..18446744073709551615", "Seed: texture"},
+    {"simulate recording --out {tmp}/r --profile 4", 2, "--profile", "Motion profile"},
+    {"simulate recording --out {tmp}/r --scene moon", 2, "moon", "Scene: phantom"},
+    {"simulate recording --out {tmp}/r --noise -2", 2, "--noise", "Image noise"},
+    {"simulate recording --out {tmp}/r --secnds 3", 2, "Did you mean --seconds?", "Duration (s)"},
+    {"simulate ultrasound --out {tmp}/u.png", 2, "expected .igs.mha", "Output sequence"},
+    {"simulate ultrasound --out {tmp}/u.mha --probe {tmp}/nope.yaml", 2, "nope.yaml", "Probe YAML"},
+    {"simulate ultrasound --out {tmp}/u.mha --press nan", 2, "finite", "Transducer face"},
+    // fit-motion (3 = the fit did not converge is covered in tests/motion)
+    {"fit-motion", 2, "give exactly one", "Stereo recording folder"},
+    {"fit-motion {tmp}/no_such_recording", 2, "no_such_recording", "Stereo recording folder"},
+    {"fit-motion --trace {tmp}/missing.csv", 2, "missing.csv", "displacement trace"},
+    {"fit-motion --trace " + kTrace + " --n 9", 2, "--n", "Asymmetry degree"},
+    {"fit-motion --trace " + kTrace + " --grid-step 0", 2, "--grid-step", "Grid spacing"},
+    {"fit-motion --trace " + kTrace + " --fb-threshold -1", 2, "--fb-threshold", "Forward-backward"},
+    {"fit-motion --trace " + kTrace + " --fb-threshold nan", 2, "finite", "Forward-backward"},
+    {"fit-motion --trace " + kTrace + " --jsn {tmp}/f.json", 2, "Did you mean --json?", "Write the result as JSON"},
+    {"fit-motion --trace " + kNotSeq, 1, "LICENSE", ""},
+    // evaluate
+    {"evaluate", 2, "manifest is required", "Evaluation manifest"},
+    {"evaluate {tmp}/none.yaml --out {tmp}/e", 2, "none.yaml", "Evaluation manifest"},
+    {"evaluate evaluation/table1.yaml --out {tmp}/e --shard 2/2", 2, "--shard", "i/n: run only"},
+    {"evaluate evaluation/table1.yaml --out {tmp}/e --jobs 0", 2, "--jobs", "in parallel"},
+    {"evaluate " + kNotSeq + " --out {tmp}/e", 1, "LICENSE", ""},
+    // compare
+    {"compare {tmp}/none.stl --ct {tmp}/ct.stl", 2, "none.stl", "Reconstructed tumour mesh"},
+    {"compare tests/data --ct {tmp}/ct.stl", 2, "directory", "Reconstructed tumour mesh"},
+    {"compare {tmp}/tet.stl --ct {tmp}/tet.stl --voxel -1", 2, "--voxel", "Dice voxel size"},
+    {"compare {tmp}/tet.stl --ct {tmp}/tet.stl --sample-spacing nan", 2, "finite", "Surface sampling"},
+    {"compare {tmp}/bad.stl --ct {tmp}/tet.stl", 1, "bad.stl", ""},
+    // segment
+    {"segment {tmp}/none.mha --out {tmp}/c.json", 2, "none.mha", "Ultrasound sequence"},
+    {"segment " + kSeq, 2, "--out is required", "Contours JSON to write"},
+    {"segment " + kSeq + " --out {tmp}/c.json --seed 1", 2, "--seed", "Seed pixel"},
+    {"segment " + kSeq + " --out {tmp}/c.json --seed -5,3", 2, "--seed", "Seed pixel"},
+    {"segment " + kSeq + " --out {tmp}/c.json --method fancy", 2, "unknown method 'fancy'", "'sweep'"},
+    {"segment " + kSeq + " --out {tmp}/c.json --method sweep --seed-frame 99999", 2, "beyond the last frame", "sweep: frame of the seed"},
+    {"segment " + kSeq + " --out {tmp}/c.json --method masks {tmp}/nowhere", 2, "nowhere", "'masks DIR'"},
+    {"segment " + kNotSeq + " --out {tmp}/c.json", 1, "LICENSE", ""},
+    {"segment " + kSeq + " --out {tmp}/c.json --seed 2,2 --stop-after 5", 3, "stopped after 5 frames, none segmented", ""},
+    // mesh
+    {"mesh " + kSeq + " --contours {tmp}/none.json --out {tmp}/m.stl", 2, "none.json", "Contours JSON (mcscan segment"},
+    {"mesh " + kSeq + " --contours " + kContours + " --out {tmp}/m.stl --points 2", 2, "--points", "Loft: points per contour"},
+    {"mesh " + kSeq + " --contours " + kContours + " --out {tmp}/m.stl --alpha -1", 2, "--alpha", "Wrap: alpha"},
+    {"mesh " + kSeq + " --contours " + kContours + " --out {tmp}/m.stl --max-time-gap 0", 2, "--max-time-gap", "Timestamp matching"},
+    {"mesh " + kSeq + " --contours " + kContours + " --out {tmp}/m.stl --probe {tmp}/p.yaml", 2, "p.yaml", "Probe YAML"},
+    {"mesh " + kSeq + " --contours " + kNotSeq + " --out {tmp}/m.stl", 1, "LICENSE", ""},
+    // ncc
+    {"ncc {tmp}/none.mha", 2, "none.mha", "Ultrasound sequence"},
+    {"ncc " + kSeq + " --roi a,b,c,d", 2, "--roi", "Region x,y,w,h"},
+    {"ncc " + kNotSeq, 1, "LICENSE", ""},
+    // track
+    {"track " + kImage, 2, "--pattern is required", "Marker YAML"},
+    {"track {tmp}/none.png --pattern markers/visp_grid36.yaml", 2, "none.png", "Images (8-bit"},
+    {"track " + kImage + " --pattern {tmp}/nope.yaml", 2, "nope.yaml", "Marker YAML"},
+    // plan
+    {"plan {tmp}/none --roi 1,2,3,4 --out {tmp}/p.json", 2, "none", "Stereo recording folder"},
+    {"plan tests/data --roi 1,2 --out {tmp}/p.json", 2, "--roi", "Target region"},
+    {"plan tests/data --roi 1,2,3,4 --out {tmp}/p.json --step 0", 2, "--step", "Waypoint spacing"},
+    {"plan tests/data --roi 1,2,3,4 --out {tmp}/p.json", 2, "recording.yaml", "Stereo recording folder"},
+    // view
+    {"view " + kSeq + " --frame 99999 --out {tmp}/f.png", 2, "--frame", "Frame index"},
+    {"view " + kSeq + " --seed 3 --out {tmp}/f.png", 2, "--seed", "Draw this seed"},
+    {"view " + kSeq + " --frame -1 --out {tmp}/f.png", 2, "--frame", "Frame index"},
+    {"view " + kSeq + " --out {tmp}/f.txt", 2, "f.txt", "PNG to write"},
+    {"view " + kNotSeq + " --out {tmp}/f.png", 1, "LICENSE", ""},
+    // live (its options get the same checks)
+    {"live --out {tmp}/s --seed -1", 2, "0..18446744073709551615", "Seed of the simulated world"},
+    {"live --out {tmp}/s --profile 9", 2, "--profile", "Motion profile"},
+    {"live --out {tmp}/s --config {tmp}/none.yaml", 2, "none.yaml", "Session YAML"},
+};
+// clang-format on
+
+class CliErrors : public ::testing::TestWithParam<Case> {};
+
+TEST_P(CliErrors, ExitCodeAndMessage) {
+  const test::TempDir tmp;
+  // Fixtures the table names: a valid and a malformed mesh.
+  std::ofstream(tmp / "tet.stl") << "solid t\n"
+                                    "facet normal 0 0 -1\nouter loop\nvertex 0 0 0\nvertex 0 10 0\nvertex 10 0 0\nendloop\nendfacet\n"
+                                    "facet normal 0 -1 0\nouter loop\nvertex 0 0 0\nvertex 10 0 0\nvertex 0 0 10\nendloop\nendfacet\n"
+                                    "facet normal -1 0 0\nouter loop\nvertex 0 0 0\nvertex 0 0 10\nvertex 0 10 0\nendloop\nendfacet\n"
+                                    "facet normal 1 1 1\nouter loop\nvertex 10 0 0\nvertex 0 10 0\nvertex 0 0 10\nendloop\nendfacet\n"
+                                    "endsolid t\n";
+  std::ofstream(tmp / "bad.stl") << "solid broken\nfacet normal 0 0 1\nouter loop\nvertex 0 0\n";
+  const Case& c = GetParam();
+  const Outcome r = run(expand(c.args, tmp.path().string()), tmp);
+  EXPECT_EQ(r.code, c.code) << "mcscan " << c.args << "\nstdout:\n" << r.out << "stderr:\n" << r.err;
+  EXPECT_THAT(r.err, HasSubstr(expand(c.message, tmp.path().string()))) << "mcscan " << c.args;
+  if (!c.help.empty()) EXPECT_THAT(r.err, HasSubstr(c.help)) << "mcscan " << c.args;
+  if (c.code == 2 && c.args.find(' ') != std::string::npos && c.args.rfind("simulate wave", 0) != 0 &&
+      c.args.rfind("--log-level", 0) != 0)  // a command's error: its own help, not the list of commands
+    EXPECT_THAT(r.err, Not(HasSubstr("Breathing motion (Eq. 1)"))) << "mcscan " << c.args;
+  EXPECT_THAT(r.err, Not(HasSubstr("unexpected error"))) << "mcscan " << c.args;
+}
+
+std::string case_name(const ::testing::TestParamInfo<Case>& info) {
+  std::string n = std::to_string(info.index) + "_";
+  for (char ch : info.param.args.substr(0, info.param.args.find(' ')))
+    n += std::isalnum(static_cast<unsigned char>(ch)) ? ch : '_';
+  return n;
+}
+
+INSTANTIATE_TEST_SUITE_P(Table, CliErrors, ::testing::ValuesIn(kCases), case_name);
+
+}  // namespace
+}  // namespace mcscan
