@@ -461,7 +461,7 @@ TEST(FitMotionCli, RealBreathingTraceWritesJsonCsvAndPlots) {
 TEST(FitMotionCli, BadInputGetsClearMessages) {
   test::TempDir dir;
   CliRun r = run_mcscan("fit-motion --trace " + (dir / "missing.csv").string(), dir);
-  EXPECT_EQ(r.code, 1);
+  EXPECT_EQ(r.code, 2);  // a missing input file is a command-line error
   EXPECT_THAT(r.out + r.err, ::testing::HasSubstr("missing.csv"));
   r = run_mcscan("fit-motion --trace x.csv --n 9", dir);
   EXPECT_NE(r.code, 0);
@@ -470,7 +470,7 @@ TEST(FitMotionCli, BadInputGetsClearMessages) {
   EXPECT_NE(r.code, 0);
   EXPECT_THAT(r.out + r.err, ::testing::HasSubstr("RECORDING"));
   r = run_mcscan("fit-motion " + (dir / "no_such_recording").string(), dir);
-  EXPECT_EQ(r.code, 1);
+  EXPECT_EQ(r.code, 2);
   EXPECT_THAT(r.out + r.err, ::testing::HasSubstr("no_such_recording"));
   {  // a trace with no motion: converged false with the reason, exit 3
     std::ofstream f(dir / "still.csv");
@@ -536,7 +536,7 @@ TEST(FitMotionCli, RecordingOfABreathingPlaneRecoversTheModel) {
 
   // Bad input on the same recording.
   CliRun b = run_mcscan("fit-motion " + rec.string() + " --quiet --roi 700,500,100,100", dir);
-  EXPECT_EQ(b.code, 1);
+  EXPECT_EQ(b.code, 2);  // --roi outside the image: a bad option value
   EXPECT_THAT(b.out + b.err, ::testing::HasSubstr("outside"));
   b = run_mcscan("fit-motion " + rec.string() + " --quiet --roi 1,2,3", dir);
   EXPECT_NE(b.code, 0);

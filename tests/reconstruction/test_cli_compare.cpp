@@ -30,8 +30,8 @@ TEST(CliCompare, WritesTheDocumentedJson) {
   EXPECT_NEAR(j["hausdorff_mm"].get<double>(), 0.5, 0.05);
   EXPECT_TRUE(j["closed"].get<bool>());
   EXPECT_GT(j["dice"].get<double>(), 0.85);
-  // Without --units m the sizes differ by 1000: a clear error, exit code 1.
-  EXPECT_EQ(run("compare " + (dir / "rec.stl").string() + " --ct " + (dir / "ct.glb").string() + " 2>/dev/null"), 1);
+  // Without --units m the sizes differ by 1000: a clear error naming --units, exit code 2.
+  EXPECT_EQ(run("compare " + (dir / "rec.stl").string() + " --ct " + (dir / "ct.glb").string() + " 2>/dev/null"), 2);
   // Unreadable mesh and bad transform file.
   std::ofstream((dir / "bad.stl").string()) << "solid nothing\n";
   EXPECT_EQ(run("compare " + (dir / "bad.stl").string() + " --ct " + (dir / "ct.glb").string() + " 2>/dev/null"), 1);

@@ -219,16 +219,14 @@ void draw(Surface& g, const Chart& c) {
 
 std::vector<double> nice_ticks(double lo, double hi, int n) {
   if (!(hi > lo) || !std::isfinite(lo) || !std::isfinite(hi)) return {lo};
+  // The 1-2-5 step nearest (in ratio) to the range / n.
   const double raw = (hi - lo) / std::max(n, 1);
   const double mag = std::pow(10.0, std::floor(std::log10(raw)));
-  double step = 10 * mag;
-  for (double m : {1.0, 2.0, 5.0})
-    if (m * mag >= raw) {
-      step = m * mag;
-      break;
-    }
+  double step = mag;
+  for (double m : {2.0, 5.0, 10.0})
+    if (std::abs(std::log(m * mag / raw)) < std::abs(std::log(step / raw))) step = m * mag;
   std::vector<double> t;
-  for (double v = std::ceil(lo / step - 1e-9) * step; v <= hi + step * 1e-9; v += step) t.push_back(v);
+  for (long k = static_cast<long>(std::ceil(lo / step - 1e-9)); k * step <= hi + step * 1e-9; ++k) t.push_back(k * step);
   return t;
 }
 
