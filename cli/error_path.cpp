@@ -10,6 +10,7 @@
 #include <cstdlib>
 #include <filesystem>
 #include <new>
+#include <sstream>
 
 #include "mcscan/core/error.h"
 
@@ -117,9 +118,15 @@ std::string suggestion(const CLI::App* cmd, const std::string& msg) {
   const std::string key = "not expected: ";
   const auto p = msg.find(key);
   if (p == std::string::npos) return {};
-  std::string arg = msg.substr(p + key.size());
-  arg = arg.substr(0, arg.find_first_of(" =\n"));
-  if (arg.rfind("--", 0) != 0) return {};
+  // The first unexpected token that looks like an option (CLI11 lists them in any order).
+  std::istringstream in(msg.substr(p + key.size()));
+  std::string arg;
+  for (std::string tok; in >> tok;)
+    if (tok.rfind("--", 0) == 0) {
+      arg = tok.substr(0, tok.find('='));
+      break;
+    }
+  if (arg.empty()) return {};
   std::string best;
   std::size_t best_d = 3;
   for (const CLI::Option* o : cmd->get_options())
@@ -155,8 +162,9 @@ CLI::App* parsed_command(CLI::App& app) {
 void harden_options(CLI::App& app) {
   for (CLI::Option* o : app.get_options()) {
     const std::string t = o->get_type_name();
-    if (t.rfind("FLOAT", 0) == 0) o->check(CLI::Validator(finite_check, "", "FINITE"));
-    if (t.rfind("UINT", 0) == 0) o->check(CLI::Validator(unsigned_check, "", "UNSIGNED"));
+    // First in line (transform = front), so these messages win over a command's range check.
+    if (t.rfind("FLOAT", 0) == 0) o->transform(CLI::Validator(finite_check, "", "FINITE"));
+    if (t.rfind("UINT", 0) == 0) o->transform(CLI::Validator(unsigned_check, "", "UNSIGNED"));
   }
   for (CLI::App* s : app.get_subcommands([](CLI::App*) { return true; })) harden_options(*s);
 }

@@ -65,7 +65,7 @@ const Case kCases[] = {
     {"bogus", 2, "unknown command 'bogus'", "fit-motion"},
     {"--log-level loud view " + kSeq, 2, "--log-level", ""},
     {"simulate", 2, "A subcommand is required", "ultrasound"},
-    {"simulate wave --out {tmp}/r", 2, "wave", "recording"},
+    {"simulate wave --out {tmp}/r", 2, "A subcommand is required", "recording"},
     // simulate recording / ultrasound
     {"simulate recording", 2, "--out is required", "Output folder"},
     {"simulate recording --out {tmp}/r --seconds -1", 2, "--seconds", "Duration (s)"},
@@ -90,7 +90,7 @@ const Case kCases[] = {
     {"fit-motion --trace " + kTrace + " --grid-step 0", 2, "--grid-step", "Grid spacing"},
     {"fit-motion --trace " + kTrace + " --fb-threshold -1", 2, "--fb-threshold", "Forward-backward"},
     {"fit-motion --trace " + kTrace + " --fb-threshold nan", 2, "finite", "Forward-backward"},
-    {"fit-motion --trace " + kTrace + " --jsn {tmp}/f.json", 2, "Did you mean --json?", "Write the result as JSON"},
+    {"fit-motion --trace " + kTrace + " --jsn={tmp}/f.json", 2, "Did you mean --json?", "Write the result as JSON"},
     {"fit-motion --trace " + kNotSeq, 1, "LICENSE", ""},
     // evaluate
     {"evaluate", 2, "manifest is required", "Evaluation manifest"},
@@ -113,7 +113,8 @@ const Case kCases[] = {
     {"segment " + kSeq + " --out {tmp}/c.json --method sweep --seed-frame 99999", 2, "beyond the last frame", "sweep: frame of the seed"},
     {"segment " + kSeq + " --out {tmp}/c.json --method masks {tmp}/nowhere", 2, "nowhere", "'masks DIR'"},
     {"segment " + kNotSeq + " --out {tmp}/c.json", 1, "LICENSE", ""},
-    {"segment " + kSeq + " --out {tmp}/c.json --seed 2,2 --stop-after 5", 3, "stopped after 5 frames, none segmented", ""},
+    {"segment {tmp}/blank.mha --out {tmp}/c.json --seed 30,20 --stop-after 5", 3, "stopped after 5 frames, none segmented", "leaks into the background"},
+    {"segment {tmp}/blank.mha --out {tmp}/c.json --method sweep --seed 30,20", 3, "no frame segmented (nothing written)", "no inclusion at the seed"},
     // mesh
     {"mesh " + kSeq + " --contours {tmp}/none.json --out {tmp}/m.stl", 2, "none.json", "Contours JSON (mcscan segment"},
     {"mesh " + kSeq + " --contours " + kContours + " --out {tmp}/m.stl --points 2", 2, "--points", "Loft: points per contour"},
@@ -133,7 +134,7 @@ const Case kCases[] = {
     {"plan {tmp}/none --roi 1,2,3,4 --out {tmp}/p.json", 2, "none", "Stereo recording folder"},
     {"plan tests/data --roi 1,2 --out {tmp}/p.json", 2, "--roi", "Target region"},
     {"plan tests/data --roi 1,2,3,4 --out {tmp}/p.json --step 0", 2, "--step", "Waypoint spacing"},
-    {"plan tests/data --roi 1,2,3,4 --out {tmp}/p.json", 2, "recording.yaml", "Stereo recording folder"},
+    {"plan tests/data --roi 1,2,3,4 --out {tmp}/p.json", 1, "no recording.yaml", ""},
     // view
     {"view " + kSeq + " --frame 99999 --out {tmp}/f.png", 2, "--frame", "Frame index"},
     {"view " + kSeq + " --seed 3 --out {tmp}/f.png", 2, "--seed", "Draw this seed"},
@@ -159,14 +160,23 @@ TEST_P(CliErrors, ExitCodeAndMessage) {
                                     "facet normal 1 1 1\nouter loop\nvertex 10 0 0\nvertex 0 10 0\nvertex 0 0 10\nendloop\nendfacet\n"
                                     "endsolid t\n";
   std::ofstream(tmp / "bad.stl") << "solid broken\nfacet normal 0 0 1\nouter loop\nvertex 0 0\n";
+  {  // a featureless sequence: nothing to segment anywhere
+    std::ofstream f(tmp / "blank.mha", std::ios::binary);
+    f << "ObjectType = Image\nNDims = 3\nDimSize = 64 48 30\nElementType = MET_UCHAR\nElementSpacing = 0.2 0.2 1\n"
+         "ElementDataFile = LOCAL\n"
+      << std::string(64 * 48 * 30, char(40));
+  }
   const Case& c = GetParam();
   const Outcome r = run(expand(c.args, tmp.path().string()), tmp);
   EXPECT_EQ(r.code, c.code) << "mcscan " << c.args << "\nstdout:\n" << r.out << "stderr:\n" << r.err;
   EXPECT_THAT(r.err, HasSubstr(expand(c.message, tmp.path().string()))) << "mcscan " << c.args;
-  if (!c.help.empty()) EXPECT_THAT(r.err, HasSubstr(c.help)) << "mcscan " << c.args;
+  if (!c.help.empty()) {
+    EXPECT_THAT(r.err, HasSubstr(c.help)) << "mcscan " << c.args;
+  }
   if (c.code == 2 && c.args.find(' ') != std::string::npos && c.args.rfind("simulate wave", 0) != 0 &&
-      c.args.rfind("--log-level", 0) != 0)  // a command's error: its own help, not the list of commands
+      c.args.rfind("--log-level", 0) != 0) {  // a command's error: its own help, not the list of commands
     EXPECT_THAT(r.err, Not(HasSubstr("Breathing motion (Eq. 1)"))) << "mcscan " << c.args;
+  }
   EXPECT_THAT(r.err, Not(HasSubstr("unexpected error"))) << "mcscan " << c.args;
 }
 

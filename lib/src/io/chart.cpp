@@ -182,7 +182,7 @@ void draw(Surface& g, const Chart& c) {
     for (const auto& m : p.marks) {
       if (m.vertical) {
         g.line({X(m.at), py}, {X(m.at), py + ph}, m.bgr, 1.5, true);
-        if (!m.label.empty()) g.text({X(m.at) + 4, py + 14}, m.label, 12, m.bgr, X(m.at) > left + 0.7 * plot_w ? 2 : 0);
+        if (!m.label.empty()) g.text({X(m.at) + (X(m.at) > left + 0.7 * plot_w ? -4 : 4), py + ph - 8}, m.label, 12, m.bgr, X(m.at) > left + 0.7 * plot_w ? 2 : 0);
       } else {
         g.line({left, Y(m.at)}, {left + plot_w, Y(m.at)}, m.bgr, 1, true);
         if (!m.label.empty()) g.text({left + plot_w - 4, Y(m.at) - 4}, m.label, 12, m.bgr, 2);
