@@ -41,17 +41,18 @@ TEST(CliPipeline, SegmentMeshCompareOnProstate10) {
   EXPECT_LT(r["diameter_error_mm"].get<double>(), 2.0);
   EXPECT_GT(r["dice"].get<double>(), 0.9);
 
-  // Bad input: every one a clear error (exit 1 or 2), never a crash.
+  // Bad input: every one a clear error, never a crash; 2 for a bad option value or a missing
+  // input file, 1 for malformed input data (README "Exit codes").
   EXPECT_EQ(run("mesh " + video + " --poses " + tracker + " --pose-transform NoSuchTransform --contours " + contours +
                 " --out " + (dir / "x.stl").string()),
-            1);
-  EXPECT_EQ(run(common + " --out " + (dir / "x.xyz").string()), 1);  // unknown mesh extension
+            2);
+  EXPECT_EQ(run(common + " --out " + (dir / "x.xyz").string()), 2);  // unknown mesh extension
   std::ofstream((dir / "bad.json").string()) << R"({"format":"mcscan-contours","version":1,"frames":[{"frame":0,"points_px":[[1,1],[2,2]]}]})";
   EXPECT_EQ(run("mesh " + video + " --contours " + (dir / "bad.json").string() + " --out " + (dir / "x.stl").string()), 1);
-  EXPECT_EQ(run("segment " + video + " --seed 9999,1 --out " + (dir / "x.json").string()), 1);
-  EXPECT_EQ(run("segment " + video + " --method masks " + (dir / "nowhere").string() + " --out " + (dir / "x.json").string()), 1);
-  EXPECT_EQ(run("segment " + video + " --method fancy --out " + (dir / "x.json").string()), 1);
-  EXPECT_EQ(run("segment " + (dir / "missing.mha").string() + " --out " + (dir / "x.json").string()), 1);
+  EXPECT_EQ(run("segment " + video + " --seed 9999,1 --out " + (dir / "x.json").string()), 2);
+  EXPECT_EQ(run("segment " + video + " --method masks " + (dir / "nowhere").string() + " --out " + (dir / "x.json").string()), 2);
+  EXPECT_EQ(run("segment " + video + " --method fancy --out " + (dir / "x.json").string()), 2);
+  EXPECT_EQ(run("segment " + (dir / "missing.mha").string() + " --out " + (dir / "x.json").string()), 2);
   EXPECT_FALSE(std::filesystem::exists(dir / "x.stl"));
 }
 
