@@ -34,3 +34,7 @@ find_package(assimp REQUIRED)
 if(TARGET mcscan_test_reconstruction)
   target_link_libraries(mcscan_test_reconstruction PRIVATE assimp::assimp)
 endif()
+# The CLI suite runs the mcscan executable.
+if(TARGET mcscan_test_cli)
+  add_dependencies(mcscan_test_cli mcscan)
+endif()
