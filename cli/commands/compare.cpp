@@ -7,7 +7,9 @@
 #include <memory>
 
 #include "../command.h"
+#include "../output_guard.h"
 #include "mcscan/core/error.h"
+#include "mcscan/io/atomic_file.h"
 
 namespace mcscan::cli {
 
@@ -27,6 +29,7 @@ void setup_compare(CLI::App& app, RunFn& run) {
   app.add_option("--json", o->json, "Write the metrics as JSON to this file");
   app.callback([o, &run] {
     run = [o]() {
+      guard_outputs({o->mesh, o->ct, o->ct_to_cam}, {{"--json", o->json}});
       reconstruction::CompareOptions opt;
       if (!o->ct_to_cam.empty()) opt.cam_from_ct = reconstruction::read_transform_file(o->ct_to_cam);
       opt.ct_scale_to_mm = o->units == "m" ? 1000.0 : 1.0;
@@ -54,9 +57,7 @@ void setup_compare(CLI::App& app, RunFn& run) {
       std::printf("Dice:                     %s\n",
                   r.dice ? fmt::format("{:.4f}", *r.dice).c_str() : "n/a (not closed)");
       if (!o->json.empty()) {
-        std::ofstream out(o->json);
-        if (!out) throw FileError(o->json, "cannot write");
-        out << reconstruction::to_json(r) << "\n";
+        io::write_text_atomic(o->json, reconstruction::to_json(r) + "\n");
       }
       return 0;
     };

@@ -13,7 +13,9 @@
 #include <sstream>
 
 #include "../command.h"
+#include "../output_guard.h"
 #include "mcscan/core/error.h"
+#include "mcscan/io/atomic_file.h"
 #include "mcscan/core/progress.h"
 #include "mcscan/io/recording.h"
 #include "mcscan/motion/fit.h"
@@ -46,6 +48,7 @@ cv::Rect parse_roi(const std::string& s) {
 int run_fit_motion(const FitMotionOptions& o) {
   if (o.recording.empty() == o.trace.empty())
     throw InvalidArgument("RECORDING/--trace", "give exactly one: a recording folder or --trace FILE");
+  guard_outputs({o.recording, o.trace}, {{"--json", o.json}, {"--csv", o.csv}, {"--plot", o.plot}, {"--roi-image", o.roi_image}});
   motion::FitSettings fs;
   if (o.n == "auto") fs.n = 0;
   else {
@@ -80,7 +83,7 @@ int run_fit_motion(const FitMotionOptions& o) {
       rec->read(0, l, r);
       if (l.channels() == 1) cv::cvtColor(l, l, cv::COLOR_GRAY2BGR);
       cv::rectangle(l, rm.roi, cv::Scalar(0, 255, 0), 2);
-      if (!cv::imwrite(o.roi_image, l)) throw FileError(o.roi_image, "cannot write the ROI image");
+      io::write_image_atomic(o.roi_image, l);
     }
     const cv::Rect& r = rm.roi;
     roi_json = {r.x, r.y, r.width, r.height};
@@ -149,13 +152,11 @@ int run_fit_motion(const FitMotionOptions& o) {
                             "z(t) = direction_cam . d_t, inhale at z0 - b"},
     };
     if (!f.rms_by_n.empty()) j["rms_by_n"] = f.rms_by_n;
-    std::ofstream out(o.json);
-    if (!out) throw FileError(o.json, "cannot write JSON");
-    out << j.dump(2) << "\n";
+    io::write_text_atomic(o.json, j.dump(2) + "\n");
   }
   if (!o.csv.empty()) {
-    std::ofstream out(o.csv);
-    if (!out) throw FileError(o.csv, "cannot write CSV");
+    io::AtomicOutput file(o.csv);
+    std::ostream& out = file.out();
     out << "frame,t_s,dx_mm,dy_mm,dz_mm,z_mm,model_mm,consistent_points,consistent_ratio\n";
     for (std::size_t i = 0; i < t_frames.size(); ++i) {
       const auto& d = tr.d_mm[i];
@@ -164,6 +165,7 @@ int run_fit_motion(const FitMotionOptions& o) {
                          tr.consistent_points.empty() ? "" : std::to_string(tr.consistent_points[i]),
                          tr.consistent_ratio.empty() ? "" : fmt::format("{:.4f}", tr.consistent_ratio[i]));
     }
+    file.commit();
   }
   if (!o.plot.empty()) {
     motion::PlotData pd;

@@ -5,7 +5,9 @@
 #include <memory>
 
 #include "../command.h"
+#include "../output_guard.h"
 #include "mcscan/core/error.h"
+#include "mcscan/io/atomic_file.h"
 #include "mcscan/reconstruction/slices.h"
 #include "mcscan/ultrasound/sequence.h"
 
@@ -41,6 +43,7 @@ void setup_mesh(CLI::App& app, RunFn& run) {
   app.add_option("--json", o->json, "Write a JSON summary (volume, diameter, centroid, extents, warnings)");
   app.callback([o, &run] {
     run = [o]() {
+      guard_outputs({o->sequence, o->poses, o->contours, o->probe}, {{"--out", o->out}, {"--json", o->json}});
       const auto images = ultrasound::read_sequence(o->sequence);
       const auto poses = o->poses.empty() ? images : ultrasound::read_sequence(o->poses);
       const auto contours = reconstruction::read_contours_json(o->contours);
@@ -80,9 +83,7 @@ void setup_mesh(CLI::App& app, RunFn& run) {
           p.equivalent_diameter_mm, p.extents_mm[0], p.extents_mm[1], p.extents_mm[2], p.centroid.x(), p.centroid.y(),
           p.centroid.z());
       if (!o->json.empty()) {
-        std::ofstream out(o->json);
-        if (!out) throw FileError(o->json, "cannot write");
-        out << reconstruction::to_json(r, sweep) << "\n";
+        io::write_text_atomic(o->json, reconstruction::to_json(r, sweep) + "\n");
       }
       return p.closed ? 0 : 1;
     };

@@ -10,7 +10,9 @@
 #include <string>
 
 #include "../command.h"
+#include "../output_guard.h"
 #include "mcscan/core/error.h"
+#include "mcscan/io/atomic_file.h"
 #include "mcscan/ultrasound/ncc.h"
 #include "mcscan/ultrasound/sequence.h"
 
@@ -115,6 +117,7 @@ void setup_ncc(CLI::App& app, RunFn& run) {
   app.add_option("--json", st->json, "Summary and per-frame values as JSON");
   app.callback([st, &run] {
     run = [st]() -> int {
+      guard_outputs({st->sequence, st->compare, st->mask}, {{"--csv", st->csv}, {"--plot", st->plot}, {"--json", st->json}});
       std::optional<cv::Rect> roi;
       if (!st->roi.empty()) roi = parse_roi(st->roi);
       cv::Mat mask;
@@ -133,8 +136,8 @@ void setup_ncc(CLI::App& app, RunFn& run) {
                     runs[0].result.summary.p05 - runs[1].result.summary.p05, runs[0].label.c_str(), runs[1].label.c_str());
 
       if (!st->csv.empty()) {
-        std::ofstream out(st->csv);
-        if (!out) throw FileError(st->csv, "cannot write");
+        io::AtomicOutput file(st->csv);
+        std::ostream& out = file.out();
         out.precision(8);
         std::size_t n = 0;
         for (const auto& r : runs) n = std::max(n, r.result.ncc.size());
@@ -150,7 +153,7 @@ void setup_ncc(CLI::App& app, RunFn& run) {
           out << i << "," << cell(runs[0].result.timestamp_s, i) << "," << cell(runs[0].result.ncc, i) << ",";
           out << (runs.size() == 1 ? cell(runs[0].result.ncc_raw, i) : cell(runs[1].result.ncc, i)) << "\n";
         }
-        if (!out) throw FileError(st->csv, "write failed");
+        file.commit();
       }
       if (!st->plot.empty()) {
         std::vector<ultrasound::NccCurve> curves;
@@ -181,10 +184,7 @@ void setup_ncc(CLI::App& app, RunFn& run) {
           j["gap"] = {{"mean", runs[0].result.summary.mean - runs[1].result.summary.mean},
                       {"p05", runs[0].result.summary.p05 - runs[1].result.summary.p05}};
         }
-        std::ofstream out(st->json);
-        if (!out) throw FileError(st->json, "cannot write");
-        out << j.dump(2) << "\n";
-        if (!out) throw FileError(st->json, "write failed");
+        io::write_text_atomic(st->json, j.dump(2) + "\n");
       }
       return 0;
     };

@@ -6,8 +6,10 @@
 #include <opencv2/imgcodecs.hpp>
 
 #include "../command.h"
+#include "../output_guard.h"
 #include "mcscan/core/data_path.h"
 #include "mcscan/core/error.h"
+#include "mcscan/io/atomic_file.h"
 #include "mcscan/io/recording.h"
 #include "mcscan/planning/lift.h"
 #include "mcscan/planning/zigzag.h"
@@ -58,6 +60,7 @@ void setup_plan(CLI::App& app, RunFn& run) {
                  "Largest transducer tilt about its array axis from the line's mean normal (deg); 90 follows the normal (the paper), "
                  "small values keep the image planes parallel on curved tissue");
   run = [o]() {
+    guard_outputs({o->recording, o->probe}, {{"--out", o->out}, {"--overlay", o->overlay}});
     const std::vector<int> r = parse_ints(o->roi, 4, "--roi");
     if (r[2] <= 0 || r[3] <= 0) throw InvalidArgument("--roi", "width and height must be > 0");
     const cv::Rect roi(r[0], r[1], r[2], r[3]);
@@ -89,9 +92,8 @@ void setup_plan(CLI::App& app, RunFn& run) {
     const cv::Mat pts = planning::points_in_cam(rec->calibration(), left, right, roi);
     const planning::ScanPlan plan =
         planning::plan_zigzag(pts, planning::rect_region(roi), start, probe.marker_from_transducer.inverse(), po);
-    std::ofstream(o->out) << planning::to_json(plan) << '\n';
-    if (!o->overlay.empty() && !cv::imwrite(o->overlay, planning::draw_plan(left, plan)))
-      throw FileError(o->overlay, "cannot write the overlay image");
+    io::write_text_atomic(o->out, planning::to_json(plan) + "\n");
+    if (!o->overlay.empty()) io::write_image_atomic(o->overlay, planning::draw_plan(left, plan));
     if (!plan.ok) {
       spdlog::error("planning failed: {}", plan.message);
       return 1;

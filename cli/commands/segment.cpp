@@ -6,6 +6,7 @@
 #include <opencv2/imgproc.hpp>
 
 #include "../command.h"
+#include "../output_guard.h"
 #include "mcscan/core/error.h"
 #include "mcscan/core/progress.h"
 #include "mcscan/reconstruction/segmentation.h"
@@ -64,6 +65,8 @@ void setup_segment(CLI::App& app, RunFn& run) {
   app.add_option("--overlay", o->overlay, "Image (.png/.jpg) with the contours drawn on the frames");
   app.callback([o, &run] {
     run = [o]() {
+      guard_outputs({o->sequence, o->truth, o->method.size() > 1 ? o->method[1] : ""},
+                    {{"--out", o->out}, {"--overlay", o->overlay}});
       const auto seq = ultrasound::read_sequence(o->sequence);
       std::vector<cv::Mat> images;
       for (const auto& f : seq.frames) images.push_back(f.image);
@@ -123,6 +126,9 @@ void setup_segment(CLI::App& app, RunFn& run) {
       contours.sequence = o->sequence;
       for (const auto& f : contours.frames)
         if (!f.found) spdlog::debug("frame {}: not found: {}", f.frame, f.message);
+      if (contours.found_count() == 0)  // nothing to write: an existing --out stays as it was
+        throw Error("no frame of " + o->sequence + " was segmented (" + std::to_string(contours.frames.size()) +
+                    " frames; check --seed and --polarity); " + o->out + " not written");
       reconstruction::write_contours_json(o->out, contours);
       if (!o->overlay.empty()) reconstruction::write_overlay(o->overlay, images, contours);
       std::printf("%zu of %zu frames segmented (%s, %.1f ms a frame) -> %s\n", contours.found_count(),

@@ -7,6 +7,7 @@
 #include <string>
 
 #include "../command.h"
+#include "../output_guard.h"
 #include "mcscan/core/error.h"
 #include "mcscan/core/progress.h"
 #include "mcscan/sim/recording.h"
@@ -52,7 +53,7 @@ void setup_simulate_recording(CLI::App& app, RunFn& run) {
   app.add_option("--threads", st->threads, "Render threads (row bands of both eyes, 1-64; the same images for any count)")
       ->check(CLI::Range(1, 64))
       ->capture_default_str();
-  app.add_flag("--overwrite", st->overwrite, "Replace the recording files in a non-empty --out folder");
+  app.add_flag("--overwrite", st->overwrite, "Clear a non-empty --out recording folder first (only an mcscan recording)");
 
   app.callback([st, &run] {
     run = [st]() -> int {
@@ -80,14 +81,7 @@ void setup_simulate_recording(CLI::App& app, RunFn& run) {
                  " --amplitude-jitter " + std::to_string(o.scene.amplitude_jitter) + " --deformation " +
                  std::to_string(st->deformation);
       o.validate();
-      if (fs::exists(o.out_dir) && !fs::is_directory(o.out_dir))
-        throw FileError(o.out_dir, "exists and is not a folder");
-      if (fs::exists(o.out_dir) && !fs::is_empty(o.out_dir)) {
-        if (!st->overwrite) throw FileError(o.out_dir, "folder is not empty (use --overwrite to replace a recording)");
-        for (const char* f : {"recording.yaml", "calibration.yaml", "ground_truth.yaml", "ground_truth.csv",
-                              "left.avi", "right.avi", "left", "right"})
-          fs::remove_all(fs::path(o.out_dir) / f);
-      }
+      prepare_output_folder("--out", o.out_dir, st->overwrite, {"recording.yaml", "ground_truth.yaml"});
       spdlog::info("simulating {} s of scene {} (profile {}, axis {}, seed {}) into {}", o.seconds,
                    o.scene.scene_name(), o.scene.profile, st->axis, o.scene.seed, o.out_dir);
       ProgressBar bar("rendering");

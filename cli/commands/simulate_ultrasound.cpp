@@ -7,6 +7,7 @@
 #include <string>
 
 #include "../command.h"
+#include "../output_guard.h"
 #include "mcscan/core/error.h"
 #include "mcscan/core/progress.h"
 #include "mcscan/sim/ultrasound_sim.h"
@@ -21,7 +22,7 @@ void setup_simulate_ultrasound(CLI::App& app, RunFn& run) {
     int profile = 2;
     double seconds = 12.0, press = 1.5, noise = 0.03;
     std::uint64_t seed = 1;
-    bool raw = false;
+    bool raw = false, overwrite = false;
   };
   auto st = std::make_shared<State>();
   app.add_option("--scene", st->scene, "Scene: phantom, phantom2 or exvivo (the same scenes as simulate recording)")
@@ -47,6 +48,7 @@ void setup_simulate_ultrasound(CLI::App& app, RunFn& run) {
   app.add_option("--press", st->press, "Transducer face this far into the tissue at exhale (mm)")->capture_default_str();
   app.add_option("--noise", st->noise, "Electronic noise relative to the parenchyma echo")->capture_default_str();
   app.add_flag("--uncompressed", st->raw, "Write the pixel data uncompressed (.mha)");
+  app.add_flag("--overwrite", st->overwrite, "Replace an existing .mhd/.raw --out (written in place as it grows)");
 
   app.callback([st, &run] {
     run = [st]() -> int {
@@ -67,6 +69,12 @@ void setup_simulate_ultrasound(CLI::App& app, RunFn& run) {
       const bool mhd = st->out.size() > 4 && st->out.compare(st->out.size() - 4, 4, ".mhd") == 0;
       const bool mha = st->out.size() > 4 && st->out.compare(st->out.size() - 4, 4, ".mha") == 0;
       if (!mhd && !mha) throw InvalidArgument("--out", "'" + st->out + "': expected .igs.mha, .mha or .mhd");
+      guard_outputs({st->probe}, {{"--out", st->out}});
+      if (mhd) {  // written in place as it grows: an existing sequence is only replaced with --overwrite
+        std::string stem = st->out.substr(0, st->out.size() - 4);
+        if (stem.size() > 4 && stem.compare(stem.size() - 4, 4, ".igs") == 0) stem.resize(stem.size() - 4);
+        refuse_existing_file("--out", st->out, st->overwrite, {stem + ".raw"});
+      }
       spdlog::info("simulating {} s of ultrasound on {} (profile {}, axis {}, {} probe, seed {}) into {}", o.seconds,
                    o.scene.scene_name(), o.scene.profile, st->axis, st->mode, o.scene.seed, st->out);
       ProgressBar bar("rendering");

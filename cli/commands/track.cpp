@@ -7,6 +7,7 @@
 
 #include <chrono>
 #include <filesystem>
+#include <memory>
 #include <fstream>
 #include <opencv2/calib3d.hpp>
 #include <opencv2/core/eigen.hpp>
@@ -16,8 +17,11 @@
 #include <vector>
 
 #include "../command.h"
+#include "../output_guard.h"
 #include "mcscan/core/error.h"
+#include "mcscan/io/atomic_file.h"
 #include "mcscan/io/calibration.h"
+#include "mcscan/io/image.h"
 #include "mcscan/tracking/marker.h"
 
 namespace mcscan::cli {
@@ -50,17 +54,21 @@ void draw_overlay(const std::string& path, const cv::Mat& image, const tracking:
   }
   const std::string text = d.found ? cv::format("found, RMS %.3f px", d.reprojection_rms_px) : d.message;
   cv::putText(bgr, text, {10, 24}, cv::FONT_HERSHEY_SIMPLEX, 0.6, d.found ? cv::Scalar(0, 200, 0) : cv::Scalar(0, 0, 255), 2);
-  if (!cv::imwrite(path, bgr)) throw FileError(path, "cannot write the overlay image");
+  io::write_image_atomic(path, bgr, /*sync=*/false);
 }
 
 int run_track(const TrackArgs& a) {
+  std::vector<std::string> inputs = a.images;
+  inputs.push_back(a.pattern), inputs.push_back(a.calibration);
+  guard_outputs(inputs, {{"--out", a.out}});
+  if (!a.overlay.empty() && std::filesystem::exists(a.overlay) && !std::filesystem::is_directory(a.overlay))
+    throw InvalidArgument("--overlay", "'" + a.overlay + "' exists and is not a folder (give a folder for the overlay PNGs)");
   tracking::TrackerOptions opts;
   opts.pattern = tracking::read_marker_pattern(a.pattern);
   opts.use_roi = !a.no_roi;
   std::vector<cv::Mat> images;
   for (const auto& path : a.images) {
-    cv::Mat im = cv::imread(path, cv::IMREAD_UNCHANGED);
-    if (im.empty()) throw FileError(path, "cannot read the image");
+    cv::Mat im = io::read_image(path, cv::IMREAD_UNCHANGED);
     if (im.depth() != CV_8U) throw FileError(path, "must be an 8-bit image");
     images.push_back(im);
   }
@@ -68,6 +76,14 @@ int run_track(const TrackArgs& a) {
   tracking::CameraIntrinsics intr;
   if (!a.calibration.empty()) {
     const io::StereoCalibration calib = io::read_stereo_calibration(a.calibration, images.front().size());
+    // Intrinsics hold for the image size they were calibrated at: another size gives wrong poses.
+    for (std::size_t k = 0; k < images.size(); ++k)
+      if (images[k].size() != calib.image_size)
+        throw FileError(a.calibration, "calibration image size (image_width/image_height) " +
+                                           std::to_string(calib.image_size.width) + "x" +
+                                           std::to_string(calib.image_size.height) + " differs from " + a.images[k] +
+                                           " (" + std::to_string(images[k].cols) + "x" + std::to_string(images[k].rows) +
+                                           "): recalibrate at this size or resize the images");
     intr.K = calib.M1;
     intr.D = calib.D1.reshape(1, 1);
     spdlog::info("left-camera intrinsics from {}", a.calibration);
@@ -80,10 +96,11 @@ int run_track(const TrackArgs& a) {
   }
 
   tracking::MarkerTracker tracker(opts, intr);
-  std::ofstream csv;
-  if (!a.out.empty()) {
-    csv.open(a.out);
-    if (!csv) throw FileError(a.out, "cannot write");
+  std::unique_ptr<io::AtomicOutput> csv_file;
+  if (!a.out.empty()) csv_file = std::make_unique<io::AtomicOutput>(a.out);
+  std::ostream* csv_stream = csv_file ? &csv_file->out() : nullptr;
+  if (csv_stream) {
+    std::ostream& csv = *csv_stream;
     csv << "image,found,rms_px,max_px,tx_mm,ty_mm,tz_mm,cam_from_marker_row_major,message\n";
   }
   if (!a.overlay.empty()) std::filesystem::create_directories(a.overlay);
@@ -103,7 +120,8 @@ int run_track(const TrackArgs& a) {
     } else {
       std::printf("%s: %s (%.2f ms)\n", a.images[k].c_str(), d.message.c_str(), ms);
     }
-    if (csv.is_open()) {
+    if (csv_stream) {
+      std::ostream& csv = *csv_stream;
       csv << '"' << a.images[k] << "\"," << (d.found ? 1 : 0) << ',' << d.reprojection_rms_px << ','
           << d.reprojection_max_px << ',' << t.x() << ',' << t.y() << ',' << t.z() << ",\""
           << (d.found ? geometry::format_matrix_row_major(d.cam_from_marker.matrix()) : std::string()) << "\",\""
@@ -116,7 +134,10 @@ int run_track(const TrackArgs& a) {
   }
   std::printf("marker found in %d of %zu images; mean RMS %.3f px; %.2f ms per image\n", found, images.size(),
               found ? rms_sum / found : 0.0, ms_sum / static_cast<double>(images.size()));
-  if (csv.is_open()) std::printf("poses written to %s\n", a.out.c_str());
+  if (csv_file) {
+    csv_file->commit();
+    std::printf("poses written to %s\n", a.out.c_str());
+  }
   return found > 0 ? 0 : 1;
 }
 

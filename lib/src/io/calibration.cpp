@@ -7,6 +7,7 @@
 #include <vector>
 
 #include "mcscan/core/error.h"
+#include "mcscan/io/atomic_file.h"
 
 namespace mcscan::io {
 
@@ -213,9 +214,11 @@ StereoCalibration read_stereo_calibration(const std::string& path, cv::Size imag
 
 void write_stereo_calibration(const std::string& path, const StereoCalibration& calib) {
   calib.validate();
+  // Formatted in memory (YAML, XML or JSON as the file is named), then written atomically.
+  const std::string ext = std::filesystem::path(path).extension().string();
   cv::FileStorage fs;
   try {
-    fs.open(path, cv::FileStorage::WRITE);
+    fs.open(ext == ".xml" || ext == ".json" ? ext : ".yaml", cv::FileStorage::WRITE | cv::FileStorage::MEMORY);
   } catch (const cv::Exception& e) {
     throw FileError(path, "cannot write: " + e.err);
   }
@@ -229,7 +232,7 @@ void write_stereo_calibration(const std::string& path, const StereoCalibration& 
   if (!calib.P1.empty()) fs << "P1" << calib.P1;
   if (!calib.P2.empty()) fs << "P2" << calib.P2;
   if (!calib.Q.empty()) fs << "Q" << calib.Q;
-  fs.release();
+  write_text_atomic(path, fs.releaseAndGetString());
 }
 
 }  // namespace mcscan::io

@@ -7,12 +7,15 @@
 #include <cctype>
 #include <cstdio>
 #include <filesystem>
+#include <limits>
+#include <optional>
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 #include <opencv2/videoio.hpp>
 #include <vector>
 
 #include "mcscan/core/error.h"
+#include "mcscan/io/image.h"
 
 namespace fs = std::filesystem;
 
@@ -47,6 +50,9 @@ class FrameSource {
   virtual cv::Mat read(std::size_t i) = 0;
   virtual const std::string& name() const = 0;
   virtual double fps() const { return 0.0; }
+  /// For a stream that may have been cut short: counts only the frames that decode (a prefix, at
+  /// most `up_to`).
+  virtual void count_decodable(std::size_t up_to) = 0;
 };
 
 class VideoSource : public FrameSource {
@@ -70,6 +76,17 @@ class VideoSource : public FrameSource {
   std::size_t count() const override { return count_; }
   double fps() const override { return fps_; }
   const std::string& name() const override { return path_; }
+  void count_decodable(std::size_t up_to) override {
+    cap_.release();
+    cap_.open(path_, cv::CAP_FFMPEG);
+    if (!cap_.isOpened()) throw FileError(path_, "cannot open as a video");
+    cv::Mat f;
+    count_ = 0;
+    while (count_ < up_to && cap_.grab() && cap_.retrieve(f) && !f.empty()) ++count_;
+    cap_.release();
+    cap_.open(path_, cv::CAP_FFMPEG);
+    next_ = 0;
+  }
   cv::Mat read(std::size_t i) override {
     if (i >= count_) throw FileError(path_, "frame " + std::to_string(i) + " out of range (" + std::to_string(count_) + " frames)");
     if (i != next_) {
@@ -94,11 +111,13 @@ class ImageListSource : public FrameSource {
   ImageListSource(std::string name, std::vector<std::string> files) : name_(std::move(name)), files_(std::move(files)) {}
   std::size_t count() const override { return files_.size(); }
   const std::string& name() const override { return name_; }
+  void count_decodable(std::size_t up_to) override {  // frames are written whole (temporary + rename)
+    if (files_.size() > up_to) files_.resize(up_to);
+    while (!files_.empty() && cv::imread(files_.back(), cv::IMREAD_UNCHANGED).empty()) files_.pop_back();
+  }
   cv::Mat read(std::size_t i) override {
     if (i >= files_.size()) throw FileError(name_, "frame " + std::to_string(i) + " out of range");
-    cv::Mat m = cv::imread(files_[i], cv::IMREAD_UNCHANGED);
-    if (m.empty()) throw FileError(files_[i], "cannot read image");
-    return to_8bit(m, files_[i]);
+    return to_8bit(read_image(files_[i], cv::IMREAD_UNCHANGED), files_[i]);
   }
 
  private:
@@ -106,25 +125,79 @@ class ImageListSource : public FrameSource {
   std::vector<std::string> files_;
 };
 
-// `spec` relative to `base`: a video file, an image folder, or a printf pattern ("left/%06d.png").
+}  // namespace
+
+std::optional<FramePattern> parse_frame_pattern(const std::string& spec) {
+  FramePattern fp;
+  bool found = false;
+  std::string* out = &fp.prefix;
+  for (std::size_t i = 0; i < spec.size(); ++i) {
+    if (spec[i] != '%') {
+      *out += spec[i];
+      continue;
+    }
+    if (i + 1 < spec.size() && spec[i + 1] == '%') {  // "%%": a literal '%'
+      *out += '%';
+      ++i;
+      continue;
+    }
+    // "%d", "%6d", "%06d" (also i/u): the frame number; anything else is an ordinary character.
+    std::size_t j = i + 1;
+    const bool zero = j < spec.size() && spec[j] == '0';
+    if (zero) ++j;
+    int width = 0;
+    while (j < spec.size() && std::isdigit(static_cast<unsigned char>(spec[j])) && width < 100) width = width * 10 + (spec[j++] - '0');
+    if (j < spec.size() && (spec[j] == 'd' || spec[j] == 'i' || spec[j] == 'u') && width <= 32) {
+      if (found) throw InvalidArgument("pattern", "'" + spec + "' has more than one frame-number conversion (%d)");
+      found = true;
+      fp.width = width;
+      fp.zero_pad = zero;
+      out = &fp.suffix;
+      i = j;
+      continue;
+    }
+    *out += '%';
+  }
+  if (!found) return std::nullopt;
+  return fp;
+}
+
+std::string FramePattern::file(std::size_t i) const {
+  std::string n = std::to_string(i);
+  if (n.size() < static_cast<std::size_t>(width)) n.insert(0, static_cast<std::size_t>(width) - n.size(), zero_pad ? '0' : ' ');
+  return prefix + n + suffix;
+}
+
+namespace {
+
+// `spec` relative to `base`: a video file, an image folder, or a frame pattern ("left/%06d.png",
+// parsed by parse_frame_pattern; `base` and any other '%' are taken literally).
 std::unique_ptr<FrameSource> open_source(const fs::path& base, const std::string& spec, const std::string& manifest,
                                          const std::string& key) {
   if (spec.empty()) throw FileError(manifest, "key '" + key + "' is empty");
-  const fs::path p = fs::path(spec).is_absolute() ? fs::path(spec) : base / spec;
-  if (spec.find('%') != std::string::npos) {
-    std::vector<std::string> files;
-    char buf[4096];
-    // Frames are numbered from 0 (or from 1 when there is no frame 0) without gaps.
-    std::snprintf(buf, sizeof buf, p.string().c_str(), 0);
-    int start = fs::exists(buf) ? 0 : 1;
-    for (int i = start;; ++i) {
-      std::snprintf(buf, sizeof buf, p.string().c_str(), i);
-      if (!fs::exists(buf)) break;
-      files.emplace_back(buf);
-    }
-    if (files.empty()) throw FileError(manifest, "key '" + key + "': no images match '" + p.string() + "'");
-    return std::make_unique<ImageListSource>(p.string(), std::move(files));
+  std::optional<FramePattern> pattern;
+  try {
+    pattern = parse_frame_pattern(spec);
+  } catch (const InvalidArgument& e) {
+    throw FileError(manifest, "key '" + key + "': " + e.what());
   }
+  auto resolve = [&](const std::string& s) { return fs::path(s).is_absolute() ? fs::path(s) : base / s; };
+  if (pattern) {
+    std::vector<std::string> files;
+    // Frames are numbered from 0 (or from 1 when there is no frame 0) without gaps.
+    const std::size_t start = fs::exists(resolve(pattern->file(0))) ? 0 : 1;
+    for (std::size_t i = start;; ++i) {
+      const fs::path f = resolve(pattern->file(i));
+      if (!fs::exists(f)) break;
+      files.push_back(f.string());
+    }
+    const std::string shown = resolve(spec).string();
+    if (files.empty())
+      throw FileError(manifest, "key '" + key + "': no images match the pattern '" + shown + "' (looked for " +
+                                    resolve(pattern->file(0)).string() + " and " + resolve(pattern->file(1)).string() + ")");
+    return std::make_unique<ImageListSource>(shown, std::move(files));
+  }
+  const fs::path p = resolve(spec);
   if (!fs::exists(p)) throw FileError(manifest, "key '" + key + "': '" + p.string() + "' not found");
   if (fs::is_directory(p)) {
     std::vector<std::string> files;
@@ -224,12 +297,9 @@ void FolderRecording::open(const fs::path& manifest_path) {
     grey_ = c != "bgr";
   }
 
-  // Frame counts: equal streams; the manifest's frame_count must agree (a recording that was cut
-  // short, complete: false, is read up to the frames present).
-  std::size_t available = left_->count();
-  if (right_ && right_->count() != left_->count())
-    throw FileError(manifest, "left has " + std::to_string(left_->count()) + " frames (" + left_->name() + ") but right has " +
-                                  std::to_string(right_->count()) + " (" + right_->name() + ")");
+  // Frame counts: equal streams; the manifest's frame_count must agree. A recording that was cut
+  // short (complete: false, e.g. a killed run) is read up to the frames every stream has whole:
+  // its videos are counted by decoding (a killed writer leaves no index and maybe a partial frame).
   bool complete = true;
   if (root["complete"]) {
     try {
@@ -238,22 +308,38 @@ void FolderRecording::open(const fs::path& manifest_path) {
       throw FileError(manifest, "key 'complete' must be true or false");
     }
   }
-  frames_ = available;
+  std::optional<std::size_t> declared_count;
   if (root["frame_count"]) {
-    std::size_t n = 0;
     try {
-      n = root["frame_count"].as<std::size_t>();
+      declared_count = root["frame_count"].as<std::size_t>();
     } catch (const YAML::Exception&) {
       throw FileError(manifest, "key 'frame_count' must be a non-negative integer");
     }
+  }
+  if (!complete) {
+    const std::size_t up_to = declared_count.value_or(std::numeric_limits<std::size_t>::max());
+    left_->count_decodable(up_to);
+    if (right_) right_->count_decodable(up_to);
+  }
+  std::size_t available = left_->count();
+  if (right_ && right_->count() != left_->count()) {
+    if (complete)
+      throw FileError(manifest, "left has " + std::to_string(left_->count()) + " frames (" + left_->name() +
+                                    ") but right has " + std::to_string(right_->count()) + " (" + right_->name() + ")");
+    available = std::min(left_->count(), right_->count());
+  }
+  frames_ = available;
+  if (declared_count) {
+    const std::size_t n = *declared_count;
     if (complete && n != available)
       throw FileError(manifest, "key 'frame_count' says " + std::to_string(n) + " frames but the streams have " +
                                     std::to_string(available));
-    if (!complete) {
-      frames_ = std::min(n, available);
-      spdlog::warn("{}: recording is incomplete (complete: false); reading its first {} frames", manifest, frames_);
-    }
+    // Incomplete: the frames the manifest counts that every stream has whole (the writer counts
+    // only frames already handed to the streams, the streams may hold more).
+    if (!complete) frames_ = std::min(n, available);
   }
+  if (!complete)
+    spdlog::warn("{}: recording is incomplete (complete: false); reading its first {} frames", manifest, frames_);
   if (frames_ == 0) throw FileError(manifest, "recording has no frames");
 
   // fps: manifest, else the video's.

@@ -13,6 +13,7 @@
 #include <thread>
 
 #include "mcscan/core/error.h"
+#include "mcscan/io/atomic_file.h"
 #include "mcscan/core/version.h"
 
 namespace fs = std::filesystem;
@@ -108,12 +109,15 @@ class StreamWorker {
         if (format_ == StreamFormat::Video) {
           writer_.write(frame);
         } else {
+          // Encoded in memory, written to a temporary name and renamed: a killed run never leaves a
+          // half-written PNG under a frame's name, and a full disk is an error here.
           char name[32];
           std::snprintf(name, sizeof name, "%06zu.png", written_.load());
-          const std::string file = (fs::path(path_) / name).string();
-          if (!cv::imwrite(file, frame)) err = "cannot write " + file;
+          write_image_atomic((fs::path(path_) / name).string(), frame, /*sync=*/false);
         }
       } catch (const cv::Exception& e) {
+        err = e.what();
+      } catch (const Error& e) {
         err = e.what();
       }
       {
@@ -167,20 +171,29 @@ struct RecordingWriter::Impl {
     out << YAML::Key << "source" << YAML::Value << (options.source.empty() ? std::string("mcscan ") + kVersion : options.source);
     if (options.scene && options.scene.IsMap()) out << YAML::Key << "scene" << YAML::Value << options.scene;
     out << YAML::EndMap;
-    const fs::path final_path = fs::path(options.dir) / "recording.yaml";
-    const fs::path tmp = fs::path(options.dir) / "recording.yaml.tmp";
-    {
-      std::ofstream f(tmp, std::ios::binary | std::ios::trunc);
-      if (!f) throw FileError(tmp.string(), "cannot write");
-      f << out.c_str() << "\n";
-      if (!f) throw FileError(tmp.string(), "write failed");
-    }
-    std::error_code ec;
-    fs::rename(tmp, final_path, ec);
-    if (ec) throw FileError(final_path.string(), "cannot write: " + ec.message());
+    write_text_atomic((fs::path(options.dir) / "recording.yaml").string(), std::string(out.c_str()) + "\n",
+                      /*sync=*/complete);
   }
   std::size_t on_disk() const { return std::min(left->written(), right->written()); }
 };
+
+namespace {
+
+// OpenCV's VideoWriter reports no write errors (a full disk loses frames silently): read the
+// finished file back (its index and its last frame) before the manifest may say complete.
+void verify_video(const std::string& path, std::size_t frames) {
+  cv::VideoCapture cap(path, cv::CAP_FFMPEG);
+  if (!cap.isOpened()) throw FileError(path, "cannot read the finished video back (disk full?)");
+  const double n = cap.get(cv::CAP_PROP_FRAME_COUNT);
+  if (!(n >= 0) || static_cast<std::size_t>(n) != frames)
+    throw FileError(path, "the finished video has " + std::to_string(static_cast<long long>(n)) + " of " +
+                              std::to_string(frames) + " frames (disk full?)");
+  cv::Mat last;
+  if (frames > 0 && (!cap.set(cv::CAP_PROP_POS_FRAMES, static_cast<double>(frames - 1)) || !cap.read(last) || last.empty()))
+    throw FileError(path, "the last frame (" + std::to_string(frames - 1) + ") of the finished video cannot be decoded (disk full?)");
+}
+
+}  // namespace
 
 RecordingWriter::RecordingWriter(const RecordingWriterOptions& options, const StereoCalibration& calibration)
     : impl_(std::make_unique<Impl>()) {
@@ -239,6 +252,11 @@ void RecordingWriter::finish() {
   if (impl_->on_disk() != impl_->queued)
     throw FileError(impl_->options.dir, "only " + std::to_string(impl_->on_disk()) + " of " +
                                             std::to_string(impl_->queued) + " frames were written");
+  if (impl_->options.format == StreamFormat::Video) {
+    const fs::path d(impl_->options.dir);
+    verify_video((d / "left.avi").string(), impl_->queued);
+    verify_video((d / "right.avi").string(), impl_->queued);
+  }
   impl_->write_manifest(impl_->queued, true);
   impl_->finished = true;
 }

@@ -9,6 +9,7 @@
 #include <opencv2/imgproc.hpp>
 
 #include "mcscan/core/error.h"
+#include "mcscan/io/atomic_file.h"
 
 namespace mcscan::motion {
 
@@ -53,8 +54,8 @@ void write_motion_plot(const std::string& path, const PlotData& d) {
                                             : std::string("no model (fit did not converge)");
   const int ticks = 6;
   if (ext == ".svg") {
-    std::ofstream out(path);
-    if (!out) throw FileError(path, "cannot write plot");
+    io::AtomicOutput file(path);
+    std::ostream& out = file.out();
     out << fmt::format("<svg xmlns='http://www.w3.org/2000/svg' width='{}' height='{}' font-family='sans-serif' font-size='12'>\n", f.w, f.h);
     out << "<rect width='100%' height='100%' fill='white'/>\n";
     out << fmt::format("<text x='{}' y='20' font-size='14'>{}</text>\n", f.left, d.title);
@@ -78,7 +79,7 @@ void write_motion_plot(const std::string& path, const PlotData& d) {
     out << fmt::format("<text x='{}' y='{}' fill='#1f77b4'>trace (PCA projection)</text>\n", f.left, 38);
     out << fmt::format("<text x='{}' y='{}' fill='#d62728'>{}</text>\n", f.left, 55, legend);
     out << "</svg>\n";
-    if (!out) throw FileError(path, "write failed");
+    file.commit();
     return;
   }
   cv::Mat img(f.h, f.w, CV_8UC3, cv::Scalar(255, 255, 255));
@@ -100,13 +101,7 @@ void write_motion_plot(const std::string& path, const PlotData& d) {
   if (!pts.empty()) cv::polylines(img, pts, false, cv::Scalar(40, 39, 214), 2, cv::LINE_AA);
   cv::putText(img, "trace (PCA projection)", cv::Point(f.left, 38), font, 0.45, cv::Scalar(180, 119, 31));
   cv::putText(img, legend, cv::Point(f.left, 56), font, 0.45, cv::Scalar(40, 39, 214));
-  bool ok = false;
-  try {
-    ok = cv::imwrite(path, img);
-  } catch (const cv::Exception& e) {
-    throw FileError(path, std::string("cannot write plot: ") + e.what());
-  }
-  if (!ok) throw FileError(path, "cannot write plot");
+  io::write_image_atomic(path, img);
 }
 
 }  // namespace mcscan::motion

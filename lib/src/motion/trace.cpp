@@ -8,6 +8,7 @@
 #include <sstream>
 
 #include "mcscan/core/error.h"
+#include "mcscan/core/limits.h"
 
 namespace mcscan::motion {
 
@@ -39,6 +40,22 @@ bool parse_number(std::string s, bool decimal_comma, double& v) {
   return end == s.c_str() + s.size() && std::isfinite(v);
 }
 
+// std::getline with a cap: a file without line breaks (/dev/zero, a binary file) is an error, not
+// gigabytes of one line.
+bool read_line(std::istream& in, std::string& line, std::size_t max_bytes, const std::string& path, int lineno) {
+  line.clear();
+  std::streambuf* sb = in.rdbuf();
+  for (;;) {
+    const int c = sb->sbumpc();
+    if (c == std::char_traits<char>::eof()) return !line.empty();
+    if (c == '\n') return true;
+    if (line.size() >= max_bytes)
+      throw FileError(path, fmt::format("line {}: longer than {} bytes (not a trace file? set {} to raise the limit)",
+                                        lineno, max_bytes, limits::trace_line_bytes.env));
+    line.push_back(static_cast<char>(c));
+  }
+}
+
 }  // namespace
 
 DisplacementTrace read_trace(const std::string& path) {
@@ -56,7 +73,9 @@ DisplacementTrace read_trace(const std::string& path) {
   std::vector<std::size_t> cols{0, 1, 2, 3};
   std::size_t width = 4;
   bool first_row = true;
-  while (std::getline(in, line)) {
+  const std::size_t max_line = limit_value(limits::trace_line_bytes);
+  const std::uint64_t max_samples = limit_value(limits::trace_samples);
+  while (read_line(in, line, max_line, path, lineno + 1)) {
     ++lineno;
     if (!line.empty() && line.back() == '\r') line.pop_back();
     if (line.find_first_not_of(" \t") == std::string::npos) continue;
@@ -114,13 +133,15 @@ DisplacementTrace read_trace(const std::string& path) {
       v[0] *= 1e-3;         // ms -> s
     }
     if (!tr.t_s.empty() && !(v[0] > tr.t_s.back()) && breathing) {
-      tr.warnings.push_back(fmt::format("line {}: timestamp {} ms does not increase (previous {} ms); row dropped",
-                                        lineno, v[0] * 1e3, tr.t_s.back() * 1e3));
+      if (dropped < 20)  // the count is in the error below; the list stays short
+        tr.warnings.push_back(fmt::format("line {}: timestamp {} ms does not increase (previous {} ms); row dropped",
+                                          lineno, v[0] * 1e3, tr.t_s.back() * 1e3));
       ++dropped;
       continue;
     }
     if (!tr.t_s.empty() && !(v[0] > tr.t_s.back()))
       throw FileError(path, fmt::format("line {}: time {} s does not increase (previous {} s)", lineno, v[0], tr.t_s.back()));
+    if (pos.size() >= max_samples) check_limit(limits::trace_samples, static_cast<long double>(pos.size()) + 1, path);
     tr.t_s.push_back(v[0]);
     pos.emplace_back(v[1], v[2], v[3]);
   }

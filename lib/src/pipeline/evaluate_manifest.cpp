@@ -12,6 +12,7 @@
 #include <sstream>
 
 #include "mcscan/core/error.h"
+#include "mcscan/core/limits.h"
 #include "mcscan/pipeline/evaluate.h"
 
 namespace fs = std::filesystem;
@@ -380,6 +381,10 @@ std::vector<Experiment> expand_matrix(const YAML::Node& n, const std::string& fi
   const double seconds = c.seconds.value_or(12.0);
   if (!(seconds > 0) || seconds > 3600) throw InvalidArgument(field + ".seconds", "must be in (0, 3600]");
 
+  // The product is checked before anything is built (core/limits.h).
+  check_limit(limits::experiments,
+              static_cast<long double>(variants.size()) * scenes.size() * profiles.size() * axes.size() * trials * comps.size(),
+              field + " (variants x scenes x profiles x axes x trials x compensation)");
   std::vector<Experiment> out;
   for (const auto& var : variants)
     for (const auto& scene : scenes)
@@ -441,6 +446,7 @@ Manifest parse_manifest(const std::string& yaml_text, const std::string& base_di
   }
   if (const YAML::Node ex = root["experiments"]) {
     if (!ex.IsSequence()) throw InvalidArgument("experiments", "must be a list");
+    check_limit(limits::experiments, static_cast<long double>(ex.size()), "experiments");
     for (std::size_t i = 0; i < ex.size(); ++i)
       m.experiments.push_back(read_experiment(ex[i], "experiments[" + std::to_string(i) + "]", base_dir, defaults));
   }
@@ -450,6 +456,7 @@ Manifest parse_manifest(const std::string& yaml_text, const std::string& base_di
       for (auto& e : expand_matrix(mx[i], "matrix[" + std::to_string(i) + "]", base_dir, defaults))
         m.experiments.push_back(std::move(e));
   }
+  check_limit(limits::experiments, static_cast<long double>(m.experiments.size()), "manifest (experiments after matrix expansion)");
   if (const YAML::Node p = root["pending"]) {
     if (!p.IsSequence()) throw InvalidArgument("pending", "must be a list of strings");
     for (std::size_t i = 0; i < p.size(); ++i) m.pending.push_back(scalar(p[i], "pending[" + std::to_string(i) + "]"));

@@ -22,6 +22,7 @@
 #include <thread>
 
 #include "mcscan/core/error.h"
+#include "mcscan/io/atomic_file.h"
 #include "mcscan/core/version.h"
 #include "mcscan/pipeline/evaluate.h"
 #include "mcscan/pipeline/evaluate_report.h"
@@ -456,16 +457,7 @@ json extract(const Experiment& e, const fs::path& w) {
   return r;
 }
 
-void write_atomic(const fs::path& p, const std::string& text) {
-  const fs::path tmp = p.string() + ".tmp";
-  {
-    std::ofstream f(tmp, std::ios::binary);
-    if (!f) throw FileError(tmp.string(), "cannot write");
-    f << text;
-    if (!f) throw FileError(tmp.string(), "write failed");
-  }
-  fs::rename(tmp, p);
-}
+void write_atomic(const fs::path& p, const std::string& text) { io::write_text_atomic(p.string(), text); }
 
 }  // namespace
 

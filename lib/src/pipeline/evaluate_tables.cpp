@@ -8,6 +8,7 @@
 #include <numeric>
 
 #include "mcscan/core/error.h"
+#include "mcscan/io/atomic_file.h"
 #include "mcscan/pipeline/evaluate_report.h"
 
 namespace fs = std::filesystem;
@@ -440,12 +441,7 @@ CsvTwins csv_twins(const std::vector<json>& results) {
   return c;
 }
 
-void write_text(const fs::path& p, const std::string& s) {
-  std::ofstream f(p, std::ios::binary);
-  if (!f) throw FileError(p.string(), "cannot write");
-  f << s;
-  if (!f) throw FileError(p.string(), "write failed");
-}
+void write_text(const fs::path& p, const std::string& s) { io::write_text_atomic(p.string(), s); }
 
 }  // namespace
 

@@ -9,6 +9,7 @@
 #include <sstream>
 
 #include "mcscan/core/error.h"
+#include "mcscan/io/atomic_file.h"
 #include "mcscan/pipeline/evaluate_report.h"
 #include "mcscan/reconstruction/compare.h"
 
@@ -224,14 +225,7 @@ std::string write_report(const Manifest& manifest, const Aggregates& a, const st
   html = replace_once(html, "/*__MCSCAN_CHARTJS__*/", js_safe(chart), template_path.string());
   html = replace_once(html, "__MCSCAN_DATA__", script_safe(data.dump()), template_path.string());
   const fs::path out = fs::path(out_dir) / "report.html";
-  const fs::path tmp = out.string() + ".tmp";
-  {
-    std::ofstream f(tmp, std::ios::binary);
-    if (!f) throw FileError(tmp.string(), "cannot write");
-    f << html;
-    if (!f) throw FileError(tmp.string(), "write failed");
-  }
-  fs::rename(tmp, out);
+  io::write_text_atomic(out.string(), html);
   return out.string();
 }
 

@@ -8,6 +8,8 @@
 #include <opencv2/imgproc.hpp>
 
 #include "mcscan/core/error.h"
+#include "mcscan/core/limits.h"
+#include "mcscan/io/atomic_file.h"
 #include "mcscan/reconstruction/loft.h"
 #include "mcscan/reconstruction/segmentation.h"
 
@@ -49,13 +51,24 @@ Contours read_contours_json(const std::string& path) {
     if (!j.contains("frames") || !j["frames"].is_array()) throw FileError(path, "\"frames\" must be an array");
     for (const auto& f : j["frames"]) {
       FrameContour fc;
+      if (!f.is_object() || !f.contains("frame") || !f["frame"].is_number_integer())
+        throw FileError(path, "frames[" + std::to_string(c.frames.size()) + "]: \"frame\" must be an integer (got " +
+                                  (f.is_object() && f.contains("frame") ? f["frame"].dump() : std::string("none")) + ")");
       const long long frame = f.at("frame").get<long long>();
       if (frame < 0) throw FileError(path, "frame " + std::to_string(frame) + ": \"frame\" must be >= 0");
       fc.frame = std::size_t(frame);
       fc.found = f.value("found", true);
       fc.message = f.value("message", std::string());
       const std::string where = "frame " + std::to_string(fc.frame);
-      for (const auto& p : f.value("points_px", nlohmann::json::array())) {
+      const nlohmann::json pts = f.value("points_px", nlohmann::json::array());
+      if (!pts.is_array()) throw FileError(path, where + ": \"points_px\" must be an array of [u, v]");
+      // The self-intersection check is quadratic in the points: bounded (core/limits.h).
+      try {
+        check_limit(limits::contour_points, static_cast<long double>(pts.size()), where + " points_px");
+      } catch (const InvalidArgument& e) {
+        throw FileError(path, e.what());
+      }
+      for (const auto& p : pts) {
         if (!p.is_array() || p.size() != 2 || !p[0].is_number() || !p[1].is_number())
           throw FileError(path, where + ": each point must be [u, v] in pixels");
         fc.points_px.emplace_back(p[0].get<double>(), p[1].get<double>());
@@ -94,10 +107,7 @@ void write_contours_json(const std::string& path, const Contours& c) {
     for (const auto& p : f.points_px) pts.push_back({p.x(), p.y()});
     j["frames"].push_back({{"frame", f.frame}, {"found", f.found}, {"message", f.message}, {"points_px", pts}});
   }
-  std::ofstream out(path);
-  if (!out) throw FileError(path, "cannot write the contours file");
-  out << j.dump(1) << "\n";
-  if (!out) throw FileError(path, "write failed");
+  io::write_text_atomic(path, j.dump(1) + "\n");
 }
 
 cv::Mat overlay_montage(const std::vector<cv::Mat>& images, const Contours& contours, int max_width_px) {
@@ -136,13 +146,7 @@ cv::Mat overlay_montage(const std::vector<cv::Mat>& images, const Contours& cont
 
 void write_overlay(const std::string& path, const std::vector<cv::Mat>& images, const Contours& contours) {
   const cv::Mat m = overlay_montage(images, contours);
-  bool ok = false;
-  try {
-    ok = cv::imwrite(path, m);
-  } catch (const cv::Exception& e) {
-    throw FileError(path, std::string("cannot write the overlay: ") + e.what());
-  }
-  if (!ok) throw FileError(path, "cannot write the overlay (use .png or .jpg)");
+  io::write_image_atomic(path, m);  // FileError names an unknown extension (use .png or .jpg)
 }
 
 }  // namespace mcscan::reconstruction

@@ -1,6 +1,7 @@
 #include "mcscan/reconstruction/loft.h"
 
 #include <Eigen/Eigenvalues>
+#include <Eigen/Geometry>
 #include <algorithm>
 #include <array>
 #include <cmath>
@@ -8,6 +9,7 @@
 
 #include "cgal_ops.h"
 #include "mcscan/core/error.h"
+#include "mcscan/core/limits.h"
 
 namespace mcscan::reconstruction {
 namespace {
@@ -259,6 +261,17 @@ WrapResult wrap(const std::vector<Contour3d>& all_slices, const WrapOptions& opt
   if (!(r.alpha_mm > 0.0)) throw InvalidArgument("alpha_mm", "slices coincide: give alpha explicitly");
   r.offset_mm = opt.offset_mm > 0 ? opt.offset_mm : opt.offset_factor * r.alpha_mm;
   const double step = opt.point_spacing_mm > 0 ? opt.point_spacing_mm : r.alpha_mm / 4.0;
+  // Bounded work (core/limits.h): the wrap's cost grows with (size / alpha)^2, the points with
+  // the contours' length / step.
+  {
+    Eigen::AlignedBox3d box;
+    double length = 0.0;
+    for (const auto& c : slices)
+      for (std::size_t i = 0; i < c.size(); ++i) box.extend(c[i]), length += (c[(i + 1) % c.size()] - c[i]).norm();
+    const long double res = static_cast<long double>(box.diagonal().norm() / r.alpha_mm);
+    check_limit(limits::wrap_resolution, res * res, "alpha_mm");
+    check_limit(limits::sample_points, static_cast<long double>(length / step), "point_spacing_mm");
+  }
 
   std::vector<Eigen::Vector3d> pts;
   auto dense = [&](const Contour3d& c) {

@@ -21,6 +21,7 @@
 
 #include "cgal_ops.h"
 #include "mcscan/core/error.h"
+#include "mcscan/core/limits.h"
 
 namespace mcscan::reconstruction {
 namespace {
@@ -98,6 +99,9 @@ MeshProperties analyse(const Mesh& mesh) {
   r.self_intersecting = PMP::does_self_intersect(sm);
   r.area_mm2 = PMP::area(sm);
   if (r.closed) {
+    // A volume is never negative: where orient_to_bound_a_volume could not decide (a folded,
+    // self-intersecting surface) the faces are turned so that the signed volume is positive.
+    if (PMP::volume(sm) < 0) PMP::reverse_face_orientations(sm);
     r.outward = PMP::is_outward_oriented(sm);
     r.volume_mm3 = PMP::volume(sm);
     r.centroid = eig(PMP::centroid(sm));
@@ -170,6 +174,10 @@ std::vector<Point> samples(const SMesh& sm, double spacing) {
 SurfaceDistances surface_distances(const Mesh& a, const Mesh& b, double spacing) {
   if (!(spacing > 0.0)) throw InvalidArgument("sample_spacing_mm", "must be > 0");
   const SMesh sa = to_repaired_smesh(a, nullptr), sb = to_repaired_smesh(b, nullptr);
+  // Grid sampling puts about area / spacing^2 points on each surface: bounded (core/limits.h).
+  const double area = double(PMP::area(sa)) + double(PMP::area(sb));
+  check_limit(limits::sample_points, static_cast<long double>(area) / (static_cast<long double>(spacing) * spacing),
+              "sample_spacing_mm");
   Tree ta(faces(sa).first, faces(sa).second, sa), tb(faces(sb).first, faces(sb).second, sb);
   ta.accelerate_distance_queries();
   tb.accelerate_distance_queries();

@@ -11,6 +11,7 @@
 #include <map>
 
 #include "mcscan/core/error.h"
+#include "mcscan/io/atomic_file.h"
 #include "mcscan/reconstruction/mesh.h"
 
 namespace mcscan::reconstruction {
@@ -97,9 +98,30 @@ void write_mesh(const std::string& path, const Mesh& mesh) {
     for (int k = 0; k < 3; ++k) m->mFaces[f].mIndices[k] = unsigned(mesh.triangles[f][k]);
   }
 
+  // Exported into a temporary folder beside `path` under the final file names (a .gltf's buffer
+  // and an .obj's .mtl keep their references), then renamed into place, the main file last: a
+  // failed or killed export never leaves a half mesh under `path` nor replaces an existing one.
+  namespace fs = std::filesystem;
+  const fs::path final_path(path);
+  const fs::path tmp_dir = io::temporary_path_for(path);
+  std::error_code ec;
+  fs::create_directories(tmp_dir, ec);
+  if (ec) throw FileError(path, "cannot create a temporary folder beside it: " + ec.message());
+  struct Cleanup {
+    fs::path dir;
+    ~Cleanup() {
+      std::error_code e;
+      fs::remove_all(dir, e);
+    }
+  } cleanup{tmp_dir};
+  const fs::path tmp_main = tmp_dir / final_path.filename();
   Assimp::Exporter exporter;
-  if (exporter.Export(&scene, it->second, path) != aiReturn_SUCCESS)
+  if (exporter.Export(&scene, it->second, tmp_main.string()) != aiReturn_SUCCESS)
     throw FileError(path, std::string("assimp cannot write it: ") + exporter.GetErrorString());
+  for (const auto& e : fs::directory_iterator(tmp_dir))
+    if (e.path().filename() != final_path.filename())
+      io::commit_temporary(e.path().string(), (final_path.parent_path() / e.path().filename()).string());
+  io::commit_temporary(tmp_main.string(), path);
 }
 
 }  // namespace mcscan::reconstruction

@@ -85,12 +85,52 @@ ProbeGeometry read_probe_yaml(const std::string& path) {
 void PoseOptions::validate() const {
   if (pose_transform.empty()) throw InvalidArgument("pose_transform", "must name a per-frame transform");
   if (!(max_time_gap_s >= 0)) throw InvalidArgument("max_time_gap_s", "must be >= 0");
+  if (!(max_speed_mm_s >= 0) || !std::isfinite(max_speed_mm_s))
+    throw InvalidArgument("max_speed_mm_s", "must be >= 0 and finite (0: no check)");
 }
+
+namespace {
+
+// Drops isolated pose jumps: slice k whose transducer origin moves faster than `vmax` from both
+// neighbours while the neighbours agree with each other (or, at an end, with the next one).
+void drop_pose_outliers(SweepSlices& out, const std::vector<Eigen::Vector3d>& origin, const std::vector<double>& t_s,
+                        double vmax) {
+  const std::size_t n = out.slices.size();
+  if (vmax <= 0 || n < 3) return;
+  auto fast = [&](std::size_t a, std::size_t b) {
+    const double dt = std::max(std::abs(t_s[b] - t_s[a]), 1e-3);
+    return (origin[b] - origin[a]).norm() / dt > vmax;
+  };
+  std::vector<bool> drop(n, false);
+  for (std::size_t k = 0; k < n; ++k) {
+    if (k == 0) drop[k] = fast(0, 1) && fast(0, 2) && !fast(1, 2);
+    else if (k + 1 == n) drop[k] = fast(k - 1, k) && fast(k - 2, k) && !fast(k - 2, k - 1);
+    else drop[k] = fast(k - 1, k) && fast(k, k + 1) && !fast(k - 1, k + 1);
+  }
+  SweepSlices kept;
+  kept.warnings = std::move(out.warnings);
+  for (std::size_t k = 0; k < n; ++k) {
+    if (drop[k]) {
+      const double v = (origin[k] - origin[k > 0 ? k - 1 : 1]).norm() / std::max(std::abs(t_s[k] - t_s[k > 0 ? k - 1 : 1]), 1e-3);
+      kept.warnings.push_back(fmt::format("frame {}: the probe pose jumps at {:.0f} mm/s (limit {:.0f}): a tracking "
+                                          "outlier; slice dropped", out.frames[k], v, vmax));
+      ++kept.pose_outliers;
+      continue;
+    }
+    kept.slices.push_back(std::move(out.slices[k]));
+    kept.frames.push_back(out.frames[k]);
+  }
+  out = std::move(kept);
+}
+
+}  // namespace
 
 SweepSlices contours_to_camera(const Contours& contours, const ultrasound::Sequence& images,
                                const ultrasound::Sequence& poses, const ProbeGeometry& probe, const PoseOptions& opt) {
   opt.validate();
   SweepSlices out;
+  std::vector<Eigen::Vector3d> origins;  // transducer origin per slice (plausibility)
+  std::vector<double> times;
   std::size_t missing = 0;
   std::optional<Eigen::Isometry3d> reference_pose;  // the reference at the first posed frame
   for (const auto& fc : contours.frames) {
@@ -154,7 +194,11 @@ SweepSlices contours_to_camera(const Contours& contours, const ultrasound::Seque
       c.push_back(cam_from_transducer * (probe.transducer_from_us_image * geometry::UsPixel{p.x(), p.y()}));
     out.slices.push_back(std::move(c));
     out.frames.push_back(fc.frame);
+    origins.push_back(cam_from_transducer.translation());
+    const double ts = poses.frames[*pi].timestamp_s;
+    times.push_back(std::isfinite(ts) ? ts : static_cast<double>(fc.frame) / 25.0);
   }
+  drop_pose_outliers(out, origins, times, opt.max_speed_mm_s);
   if (out.slices.empty()) {
     std::string names;
     for (const auto& f : poses.frames)
@@ -220,6 +264,7 @@ std::string to_json(const MeshReport& r, const SweepSlices& sweep) {
   j["method"] = r.method == MeshMethod::loft ? "loft" : "wrap";
   j["slices"] = sweep.slices.size();
   j["frames"] = sweep.frames;
+  j["pose_outliers_dropped"] = sweep.pose_outliers;
   j["slice_spacing_median_mm"] = r.spacing.median_mm;
   j["slice_spacing_max_mm"] = r.spacing.max_mm;
   if (r.method == MeshMethod::wrap) j["alpha_mm"] = r.alpha_mm, j["offset_mm"] = r.offset_mm;

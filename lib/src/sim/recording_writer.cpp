@@ -11,6 +11,7 @@
 #include "mcscan/core/error.h"
 #include "mcscan/core/version.h"
 #include "mcscan/geometry/transforms.h"
+#include "mcscan/io/atomic_file.h"
 #include "mcscan/sim/recording.h"
 
 namespace fs = std::filesystem;
@@ -110,21 +111,17 @@ void write_ground_truth(const std::string& dir, const Scene& scene, std::size_t 
   out << YAML::Key << "displacement_csv" << YAML::Value << "ground_truth.csv";
   out << YAML::EndMap;
   const fs::path yaml_path = fs::path(dir) / "ground_truth.yaml";
-  {
-    std::ofstream f(yaml_path, std::ios::binary | std::ios::trunc);
-    if (!f) throw FileError(yaml_path.string(), "cannot write");
-    f << out.c_str() << "\n";
-  }
   const fs::path csv_path = fs::path(dir) / "ground_truth.csv";
-  std::ofstream csv(csv_path, std::ios::binary | std::ios::trunc);
-  if (!csv) throw FileError(csv_path.string(), "cannot write");
+  io::AtomicOutput csv_file(csv_path.string());  // both files written whole or not at all
+  std::ostream& csv = csv_file.out();
   csv << "frame,t_s,dx_mm,dy_mm,dz_mm\n";
   for (std::size_t i = 0; i < frames; ++i) {
     const Eigen::Vector3d d = scene.displacement_in_cam(static_cast<double>(i));
     csv << i << "," << fixed(static_cast<double>(i) / o.fps, 6) << "," << fixed(d.x(), 9) << "," << fixed(d.y(), 9)
         << "," << fixed(d.z(), 9) << "\n";
   }
-  if (!csv) throw FileError(csv_path.string(), "write failed");
+  csv_file.commit();
+  io::write_text_atomic(yaml_path.string(), std::string(out.c_str()) + "\n");
 }
 
 namespace {

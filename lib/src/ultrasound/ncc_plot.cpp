@@ -8,6 +8,7 @@
 #include <sstream>
 
 #include "mcscan/core/error.h"
+#include "mcscan/io/atomic_file.h"
 #include "mcscan/ultrasound/ncc.h"
 
 namespace mcscan::ultrasound {
@@ -100,10 +101,7 @@ void plot_ncc(const std::string& path, const std::vector<NccCurve>& curves, cons
       s << "<text x=\"" << kLeft + pw - 228 << "\" y=\"" << ly << "\">" << esc(curves[c].label) << " (mean " << fmt(sm.mean) << ")</text>\n";
     }
     s << "</svg>\n";
-    std::ofstream out(path);
-    if (!out) throw FileError(path, "cannot write");
-    out << s.str();
-    if (!out) throw FileError(path, "write failed");
+    io::write_text_atomic(path, s.str());
     return;
   }
   if (!ends_with(path, ".png")) throw InvalidArgument("plot", "'" + path + "': expected a .png or .svg file name");
@@ -145,11 +143,7 @@ void plot_ncc(const std::string& path, const std::vector<NccCurve>& curves, cons
     cv::putText(img, curves[c].label + " (mean " + fmt(sm.mean) + ")", {kLeft + static_cast<int>(pw) - 262, ly}, font, 0.45,
                 cv::Scalar(0, 0, 0), 1, cv::LINE_AA);
   }
-  try {
-    if (!cv::imwrite(path, img)) throw FileError(path, "cannot write PNG");
-  } catch (const cv::Exception& e) {
-    throw FileError(path, std::string("cannot write PNG: ") + e.what());
-  }
+  io::write_image_atomic(path, img);
 }
 
 }  // namespace mcscan::ultrasound

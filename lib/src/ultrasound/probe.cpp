@@ -7,6 +7,7 @@
 #include <fstream>
 
 #include "mcscan/core/error.h"
+#include "mcscan/io/atomic_file.h"
 #include "mcscan/geometry/transforms.h"
 
 namespace mcscan::ultrasound {
@@ -151,10 +152,7 @@ void write_probe(const std::string& path, const LinearProbe& p) {
   e << YAML::Key << "marker_from_transducer" << YAML::Value << YAML::Flow << YAML::BeginSeq;
   for (int i = 0; i < 16; ++i) e << p.marker_from_transducer.matrix()(i / 4, i % 4);
   e << YAML::EndSeq << YAML::EndMap;
-  std::ofstream out(path);
-  if (!out) throw FileError(path, "cannot write");
-  out << e.c_str() << "\n";
-  if (!out) throw FileError(path, "write failed");
+  io::write_text_atomic(path, std::string(e.c_str()) + "\n");
 }
 
 }  // namespace mcscan::ultrasound

@@ -18,6 +18,7 @@
 
 #include "mcscan/core/error.h"
 #include "mcscan/geometry/transforms.h"
+#include "mcscan/io/atomic_file.h"
 
 namespace mcscan::ultrasound {
 namespace fs = std::filesystem;
@@ -274,20 +275,14 @@ void swap_bytes(unsigned char* p, std::size_t n, std::size_t es) {
   for (std::size_t i = 0; i + es <= n; i += es) std::reverse(p + i, p + i + es);
 }
 
-void write_atomically(const std::string& path, const std::string& a, const std::string& b = {}) {
-  const std::string tmp = path + ".tmp";
-  std::FILE* f = std::fopen(tmp.c_str(), "wb");
-  if (!f) throw FileError(path, std::string("cannot write: ") + std::strerror(errno));
-  const bool ok = std::fwrite(a.data(), 1, a.size(), f) == a.size() &&
-                  (b.empty() || std::fwrite(b.data(), 1, b.size(), f) == b.size()) && std::fflush(f) == 0;
-  std::fclose(f);
-  if (!ok) {
-    std::remove(tmp.c_str());
-    throw FileError(path, "write failed (disk full?)");
-  }
-  std::error_code ec;
-  fs::rename(tmp, path, ec);
-  if (ec) throw FileError(path, "cannot rename temporary file: " + ec.message());
+// Temporary name + rename (io/atomic_file.h): a killed or failed write never leaves a half file
+// under `path` nor replaces an existing one. `sync`: fsync before the rename.
+void write_atomically(const std::string& path, const std::string& a, const std::string& b = {}, bool sync = true) {
+  if (b.empty()) return io::write_text_atomic(path, a, sync);
+  io::AtomicOutput out(path);
+  out.out().write(a.data(), static_cast<std::streamsize>(a.size()));
+  out.out().write(b.data(), static_cast<std::streamsize>(b.size()));
+  out.commit();
 }
 
 // "<dir>/x.igs.mhd" -> "x" (PLUS names the pixel file after the header without .igs).
@@ -460,7 +455,7 @@ Sequence parse_sequence(const std::string& bytes, const std::string& name, const
   if (total_ld > static_cast<long double>(opt.max_data_bytes) || frame_ld > static_cast<long double>(opt.max_data_bytes))
     throw FileError(name, "DimSize: " + dim_tok[0] + " x " + dim_tok[1] + " x " + std::to_string(n_frames) + " " +
                               met + " claims more pixel data than the limit of " +
-                              std::to_string(opt.max_data_bytes) + " bytes");
+                              std::to_string(opt.max_data_bytes) + " bytes (MCSCAN_MAX_SEQUENCE_BYTES)");
   if (n_frames > opt.max_frames)
     throw FileError(name, "DimSize: " + std::to_string(n_frames) + " frames, more than the limit of " +
                               std::to_string(opt.max_frames));
@@ -513,8 +508,9 @@ Sequence parse_sequence(const std::string& bytes, const std::string& name, const
       throw FileError(name, data_prefix + "DimSize: claims " + std::to_string(total) + " bytes, more than " +
                                      std::to_string(data_len) + " bytes of zlib data can hold");
   } else if (src_len != total) {
-    const bool trailing_frames = data_file != "LOCAL" && frame_bytes > 0 && src_len > total &&
-                                 (src_len - total) % frame_bytes == 0;
+    // An external .raw written incrementally (SequenceWriter) may hold frames beyond the header's
+    // count, the last one partial when the writer was killed mid-frame: the header decides.
+    const bool trailing_frames = data_file != "LOCAL" && frame_bytes > 0 && src_len > total;
     if (src_len < total)
       throw FileError(name, data_prefix + "truncated: DimSize " + std::to_string(dims[0]) + " " + std::to_string(dims[1]) + " " +
                                      std::to_string(n_frames) + " (" + met + ") needs " + std::to_string(total) +
@@ -522,8 +518,8 @@ Sequence parse_sequence(const std::string& bytes, const std::string& name, const
     if (!trailing_frames)
       throw FileError(name, data_prefix + "DimSize: needs " + std::to_string(total) + " bytes of pixel data but " +
                                      std::to_string(src_len) + " are present");
-    spdlog::warn("{}: {} whole frame(s) in {} beyond DimSize ignored (header not rewritten after the last frames?)",
-                 name, (src_len - total) / frame_bytes, data_file);
+    spdlog::warn("{}: {} frame(s) ({} bytes) in {} beyond DimSize ignored (header not rewritten after the last frames?)",
+                 name, (src_len - total + frame_bytes - 1) / frame_bytes, src_len - total, data_file);
   }
 
   // --- frames: fields
@@ -609,10 +605,15 @@ Sequence parse_sequence(const std::string& bytes, const std::string& name, const
 Sequence read_sequence(const std::string& path) { return read_sequence(path, ReadOptions{}); }
 
 Sequence read_sequence(const std::string& path, const ReadOptions& opt) {
-  const std::string bytes = read_file_bytes(path, opt.max_data_bytes);
-  std::string dir = fs::path(path).parent_path().string();
-  if (dir.empty()) dir = ".";
-  return parse_sequence(bytes, path, opt, dir);
+  try {
+    const std::string bytes = read_file_bytes(path, opt.max_data_bytes);
+    std::string dir = fs::path(path).parent_path().string();
+    if (dir.empty()) dir = ".";
+    return parse_sequence(bytes, path, opt, dir);
+  } catch (const std::bad_alloc&) {
+    throw FileError(path, "out of memory reading the sequence (lower MCSCAN_MAX_SEQUENCE_BYTES, now " +
+                              std::to_string(opt.max_data_bytes) + " bytes, to refuse such files early)");
+  }
 }
 
 std::string format_header(const Sequence& seq, const std::string& data_file, long long compressed_size) {
@@ -678,7 +679,7 @@ void SequenceWriter::append(const SequenceFrame& frame) {
   if (frame.image.type() != cv_type_) throw InvalidArgument(what, "image type differs from the writer's type");
   const cv::Mat m = frame.image.isContinuous() ? frame.image : frame.image.clone();
   const std::size_t n = m.total() * m.elemSize();
-  if (std::fwrite(m.data, 1, n, raw_) != n) throw FileError(raw_path_, "write failed (disk full?)");
+  if (std::fwrite(m.data, 1, n, raw_) != n) throw FileError(raw_path_, std::string("write failed: ") + std::strerror(errno));
   SequenceFrame meta = frame;
   meta.image = cv::Mat();
   meta_.frames.push_back(std::move(meta));
@@ -687,17 +688,31 @@ void SequenceWriter::append(const SequenceFrame& frame) {
 
 void SequenceWriter::flush() {
   if (!raw_) return;
-  if (std::fflush(raw_) != 0) throw FileError(raw_path_, "flush failed (disk full?)");
-  ::fdatasync(fileno(raw_));
-  write_atomically(path_, format_header_impl(meta_, cv_type_, meta_.frames, fs::path(raw_path_).filename().string(), -1));
+  // Pixels first, then the header that counts them: a kill between the two leaves frames beyond the
+  // header's count, which the reader ignores.
+  if (std::fflush(raw_) != 0) throw FileError(raw_path_, std::string("write failed: ") + std::strerror(errno));
+  write_atomically(path_, format_header_impl(meta_, cv_type_, meta_.frames, fs::path(raw_path_).filename().string(), -1),
+                   {}, /*sync=*/false);
   since_flush_ = 0;
 }
 
 void SequenceWriter::close() {
   if (!raw_) return;
-  flush();
-  std::fclose(raw_);
+  std::FILE* f = raw_;
+  try {
+    flush();
+  } catch (...) {
+    std::fclose(f);
+    raw_ = nullptr;
+    throw;
+  }
+  const bool synced = io::sync_fd(fileno(f));
+  const int err = errno;
   raw_ = nullptr;
+  if (std::fclose(f) != 0 || !synced)
+    throw FileError(raw_path_, std::string("write failed: ") + std::strerror(synced ? errno : err));
+  // The final header, durable.
+  write_atomically(path_, format_header_impl(meta_, cv_type_, meta_.frames, fs::path(raw_path_).filename().string(), -1));
 }
 
 }  // namespace mcscan::ultrasound

@@ -25,6 +25,19 @@ class Recording {
   virtual std::optional<std::string> ground_truth_path() const = 0;
 };
 
+/// A numbered file pattern such as "left/%06d.png": prefix, the frame number (printf-style width
+/// and zero padding, "%d", "%6d", "%06d"; also i/u) and suffix; "%%" is a literal '%'.
+/// Parsed by mcscan itself (never handed to printf), so any other '%' in a path is an ordinary character.
+struct FramePattern {
+  std::string prefix, suffix;
+  int width = 0;
+  bool zero_pad = false;
+  std::string file(std::size_t i) const;
+};
+/// The pattern in `spec`, or nullopt when it has no frame-number conversion (a plain path).
+/// Throws InvalidArgument("pattern") when it has more than one.
+std::optional<FramePattern> parse_frame_pattern(const std::string& spec);
+
 /// Opens a recording folder (with recording.yaml) or a user recording described by `spec`.
 /// Validates equal left/right frame counts, image size against the calibration and required keys;
 /// every error names the file and field.

@@ -38,6 +38,10 @@ struct PoseOptions {
   /// "SurfaceToCamera"): each slice is carried along with it back to its pose at the first posed
   /// frame, p' = R_ref * R_t^-1 * p. Empty: none.
   std::string reference_transform;
+  /// Plausibility: a slice whose transducer position jumps faster than this from both its
+  /// neighbours (a tracking outlier: a pose 100 mm off in one frame) is dropped and counted.
+  /// Times from the pose timestamps, else 25 frames a second. 0: no check.
+  double max_speed_mm_s = 500.0;
   void validate() const;
 };
 
@@ -45,6 +49,7 @@ struct SweepSlices {
   std::vector<Contour3d> slices;     // camera frame, mm, in sweep order
   std::vector<std::size_t> frames;   // the image frame of each slice
   std::vector<std::string> warnings; // skipped frames and why
+  std::size_t pose_outliers = 0;     // slices dropped by PoseOptions::max_speed_mm_s
 };
 
 /// Contours (found ones) to the camera frame. `images` supplies image timestamps for timestamp

@@ -13,6 +13,8 @@
 #include <string>
 #include <vector>
 
+#include "mcscan/core/limits.h"
+
 namespace mcscan::ultrasound {
 
 struct FrameTransform {
@@ -52,7 +54,8 @@ struct ReadOptions {
   /// it with a warning and `has_fields = false` (PLUS itself reads such files).
   bool require_frame_fields = false;
   /// Upper bound of the pixel data a header may claim (bytes); checked before any allocation.
-  std::uint64_t max_data_bytes = std::uint64_t{8} << 30;
+  /// Default 4 GiB, or $MCSCAN_MAX_SEQUENCE_BYTES (core/limits.h).
+  std::uint64_t max_data_bytes = limit_value(limits::sequence_bytes);
   /// Upper bound of the frame count (each frame has a fixed overhead beyond its pixels).
   std::size_t max_frames = 1000000;
   /// Skip the pixel data (frames get empty images); header and fields are still checked.

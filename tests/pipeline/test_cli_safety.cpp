@@ -1,0 +1,245 @@
+// Never overwrite by accident, bounded resources and crash-consistent outputs, through the CLI
+// (docs/robustness.md). The kill loop runs MCSCAN_KILLS kills of each writer (default 6 here;
+// scripts/crash-test runs 50+ and prints the figure).
+#include <signal.h>
+#include <sys/wait.h>
+#include <unistd.h>
+
+#include <chrono>
+#include <cmath>
+#include <cstdlib>
+#include <filesystem>
+#include <fstream>
+#include <random>
+#include <sstream>
+#include <thread>
+
+#include "mcscan/core/error.h"
+#include "mcscan/io/recording.h"
+#include "mcscan/ultrasound/sequence.h"
+#include "mcscan_test.h"
+
+namespace fs = std::filesystem;
+
+namespace mcscan {
+namespace {
+
+using ::testing::HasSubstr;
+
+std::string slurp(const fs::path& p) {
+  std::ifstream f(p, std::ios::binary);
+  std::ostringstream s;
+  s << f.rdbuf();
+  return s.str();
+}
+void spit(const fs::path& p, const std::string& text) {
+  std::ofstream f(p, std::ios::binary | std::ios::trunc);
+  f << text;
+}
+
+// Runs mcscan with `args`; returns the exit code, stderr in *err.
+int run(const std::string& args, std::string* err = nullptr) {
+  test::TempDir tmp;
+  const std::string cmd = test::mcscan_bin() + " --log-level error " + args + " >/dev/null 2>" + (tmp / "err").string();
+  const int rc = std::system(cmd.c_str());
+  if (err) *err = slurp(tmp / "err");
+  return WIFEXITED(rc) ? WEXITSTATUS(rc) : 128;
+}
+
+const fs::path kPlus = test::shared("data/plus");
+
+TEST(OutputGuard, AnOutputThatIsAnInputIsRefusedAndTheInputKept) {
+  test::TempDir tmp;
+  const fs::path seq = tmp / "X.igs.mha";
+  fs::copy_file(kPlus / "NwirePhantomFreehandCropped.igs.mha", seq);
+  const std::string before = slurp(seq);
+  std::string err;
+  EXPECT_NE(run("segment " + seq.string() + " --out " + seq.string(), &err), 0);
+  EXPECT_THAT(err, HasSubstr("--out"));
+  EXPECT_THAT(err, HasSubstr("input"));
+  EXPECT_NE(run("ncc " + seq.string() + " --json " + seq.string(), &err), 0);
+  EXPECT_THAT(err, HasSubstr("--json"));
+  // Another spelling of the same file, and a hard link to it.
+  EXPECT_NE(run("ncc " + seq.string() + " --csv " + (tmp / "." / "X.igs.mha").string()), 0);
+  fs::create_hard_link(seq, tmp / "link.mha");
+  EXPECT_NE(run("ncc " + seq.string() + " --plot " + (tmp / "link.mha").string()), 0);
+  EXPECT_EQ(slurp(seq), before);
+  // compare M --json M
+  const fs::path mesh = tmp / "m.stl";
+  spit(mesh, "solid t\nendsolid t\n");
+  EXPECT_NE(run("compare " + mesh.string() + " --ct " + mesh.string() + " --json " + mesh.string(), &err), 0);
+  EXPECT_THAT(err, HasSubstr("--json"));
+  EXPECT_EQ(slurp(mesh), "solid t\nendsolid t\n");
+  // Two outputs on one file.
+  EXPECT_NE(run("ncc " + seq.string() + " --csv " + (tmp / "o").string() + " --json " + (tmp / "o").string(), &err), 0);
+  EXPECT_THAT(err, HasSubstr("also given as --csv"));
+}
+
+TEST(OutputGuard, AFailedCommandLeavesAnExistingOutput) {
+  test::TempDir tmp;
+  const fs::path out = tmp / "x.contours.json";
+  spit(out, "keep\n");
+  // Nothing segmented (a seed outside the image): an error, and no contours file written.
+  std::string err;
+  EXPECT_NE(run("segment " + (kPlus / "NwirePhantomFreehandCropped.igs.mha").string() + " --seed 9999,1 --out " +
+                    out.string(), &err),
+            0);
+  EXPECT_EQ(slurp(out), "keep\n");
+  for (const auto& e : fs::directory_iterator(tmp.path())) EXPECT_EQ(e.path().filename(), "x.contours.json");  // no temporaries
+}
+
+TEST(OutputGuard, RecordingFolderNeedsOverwriteAndOnlyOursIsCleared) {
+  test::TempDir tmp;
+  const fs::path rec = tmp / "rec";
+  const std::string sim = "simulate recording --seconds 0.2 --format png --out " + rec.string();
+  ASSERT_EQ(run(sim), 0);
+  std::string err;
+  EXPECT_NE(run(sim, &err), 0);
+  EXPECT_THAT(err, HasSubstr("--overwrite"));
+  spit(rec / "stale.txt", "from another run");
+  ASSERT_EQ(run(sim + " --overwrite"), 0);
+  EXPECT_FALSE(fs::exists(rec / "stale.txt"));  // cleared first: no mixing of two runs
+  EXPECT_EQ(io::open_recording(rec.string())->frame_count(), 5u);
+  // A folder that is not an mcscan recording is never cleared.
+  const fs::path mine = tmp / "mine";
+  fs::create_directories(mine);
+  spit(mine / "thesis.tex", "precious");
+  EXPECT_NE(run("simulate recording --seconds 0.2 --format png --overwrite --out " + mine.string(), &err), 0);
+  EXPECT_THAT(err, HasSubstr("not an mcscan output"));
+  EXPECT_EQ(slurp(mine / "thesis.tex"), "precious");
+  // A file where a folder is expected.
+  EXPECT_NE(run("simulate recording --seconds 0.2 --out " + (mine / "thesis.tex").string(), &err), 0);
+  EXPECT_THAT(err, HasSubstr("not a folder"));
+  // An incremental sequence (.mhd + .raw) is not replaced without --overwrite.
+  const fs::path mhd = tmp / "us.mhd";
+  ASSERT_EQ(run("simulate ultrasound --seconds 0.2 --out " + mhd.string()), 0);
+  EXPECT_NE(run("simulate ultrasound --seconds 0.2 --out " + mhd.string(), &err), 0);
+  EXPECT_THAT(err, HasSubstr("--overwrite"));
+  EXPECT_EQ(run("simulate ultrasound --seconds 0.2 --overwrite --out " + mhd.string()), 0);
+}
+
+TEST(Plausibility, TrackRefusesACalibrationOfAnotherImageSize) {
+  const std::string img = "/usr/share/visp-images-data/ViSP-images/calibration/grid36-01.pgm";
+  if (!fs::exists(img)) GTEST_SKIP() << "visp-images-data not installed";
+  test::TempDir tmp;
+  spit(tmp / "calib.yaml",
+       "%YAML:1.0\n---\nimage_width: 720\nimage_height: 576\n"
+       "M1: !!opencv-matrix\n   rows: 3\n   cols: 3\n   dt: d\n   data: [ 800., 0., 360., 0., 800., 288., 0., 0., 1. ]\n"
+       "D1: !!opencv-matrix\n   rows: 1\n   cols: 5\n   dt: d\n   data: [ 0., 0., 0., 0., 0. ]\n"
+       "M2: !!opencv-matrix\n   rows: 3\n   cols: 3\n   dt: d\n   data: [ 800., 0., 360., 0., 800., 288., 0., 0., 1. ]\n"
+       "D2: !!opencv-matrix\n   rows: 1\n   cols: 5\n   dt: d\n   data: [ 0., 0., 0., 0., 0. ]\n"
+       "R: !!opencv-matrix\n   rows: 3\n   cols: 3\n   dt: d\n   data: [ 1., 0., 0., 0., 1., 0., 0., 0., 1. ]\n"
+       "T: !!opencv-matrix\n   rows: 3\n   cols: 1\n   dt: d\n   data: [ -5., 0., 0. ]\n");
+  std::string err;
+  EXPECT_NE(run("track " + img + " --pattern " + (test::source_dir() / "datasets/markers/visp_grid36.yaml").string() +
+                    " --calibration " + (tmp / "calib.yaml").string(),
+                &err),
+            0);
+  EXPECT_THAT(err, HasSubstr("720x576"));
+  EXPECT_THAT(err, HasSubstr("grid36-01.pgm"));
+}
+
+TEST(Limits, UnboundedInputsFailFastNamingTheCap) {
+  test::TempDir tmp;
+  std::string err;
+  // A trace without line breaks (was 2.2 GB and 31 s on /dev/zero).
+  const auto t0 = std::chrono::steady_clock::now();
+  EXPECT_NE(run("fit-motion --trace /dev/zero", &err), 0);
+  EXPECT_LT(std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count(), 20.0);
+  EXPECT_THAT(err, HasSubstr("MCSCAN_MAX_LINE_BYTES"));
+  // A manifest matrix expanding to 10^12 experiments.
+  spit(tmp / "m.yaml",
+       "name: huge\nmatrix:\n  - name: h\n    kind: fit-motion\n    scenes: [phantom, phantom, phantom, phantom, phantom, phantom, phantom, phantom, phantom, phantom]\n"
+       "    profiles: [1, 2, 3, 1, 2, 3, 1, 2, 3, 1]\n    axes: [x, y, z, x, y, z, x, y, z, x]\n    trials: 1000\n");
+  EXPECT_NE(run("evaluate " + (tmp / "m.yaml").string() + " --out " + (tmp / "ev").string(), &err), 0);
+  EXPECT_THAT(err, HasSubstr("MCSCAN_MAX_EXPERIMENTS"));
+  // A contour of 10^5 points (the self-intersection check is quadratic).
+  {
+    std::ofstream f(tmp / "c.json");
+    f << "{\"format\": \"mcscan-contours\", \"version\": 1, \"frames\": [{\"frame\": 0, \"points_px\": [";
+    for (int i = 0; i < 100000; ++i) f << (i ? "," : "") << "[" << 50 + 40 * std::cos(i * 6.283185307 / 100000) << ","
+                                       << 50 + 40 * std::sin(i * 6.283185307 / 100000) << "]";
+    f << "]}]}\n";
+  }
+  EXPECT_NE(run("mesh " + (kPlus / "NwirePhantomFreehandCropped.igs.mha").string() + " --contours " +
+                    (tmp / "c.json").string() + " --out " + (tmp / "m.stl").string(),
+                &err),
+            0);
+  EXPECT_THAT(err, HasSubstr("MCSCAN_MAX_CONTOUR_POINTS"));
+}
+
+// ------------------------------------------------------------------ kill at random points
+
+int kills() {
+  const char* e = std::getenv("MCSCAN_KILLS");
+  return e && *e ? std::max(1, std::atoi(e)) : 6;
+}
+
+// Starts mcscan `args` and SIGKILLs it after `delay_s` (or lets it finish first).
+void run_and_kill(const std::string& args, double delay_s) {
+  const pid_t pid = ::fork();
+  ASSERT_GE(pid, 0);
+  if (pid == 0) {
+    const std::string cmd = "exec " + test::mcscan_bin() + " --log-level off " + args + " >/dev/null 2>&1";
+    ::execl("/bin/sh", "sh", "-c", cmd.c_str(), static_cast<char*>(nullptr));
+    ::_exit(127);
+  }
+  std::this_thread::sleep_for(std::chrono::duration<double>(delay_s));
+  ::kill(pid, SIGKILL);
+  int status = 0;
+  ::waitpid(pid, &status, 0);
+}
+
+// Every killed recording folder opens and every frame it admits decodes; a folder killed before
+// its first frame has at most a manifest with no frames.
+TEST(KillLoop, SimulateRecordingLeavesAReadablePrefix) {
+  std::mt19937 rng(12345);
+  std::uniform_real_distribution<double> when(0.05, 2.5);
+  int readable = 0, empty = 0;
+  for (int k = 0; k < kills(); ++k) {
+    test::TempDir tmp;
+    const std::string format = k % 2 ? "png" : "video";
+    run_and_kill("simulate recording --seconds 4 --format " + format + " --out " + (tmp / "rec").string(), when(rng));
+    if (!fs::exists(tmp / "rec" / "recording.yaml")) {
+      ++empty;
+      continue;
+    }
+    try {
+      auto rec = io::open_recording((tmp / "rec").string());
+      cv::Mat l, r;
+      for (std::size_t i = 0; i < rec->frame_count(); ++i) rec->read(i, l, r);
+      ++readable;
+    } catch (const FileError& e) {
+      if (std::string(e.what()).find("no frames") != std::string::npos) ++empty;
+      else ADD_FAILURE() << "kill " << k << " (" << format << "): " << e.what();
+    }
+  }
+  std::printf("kill loop: %d kills of simulate recording, %d readable with frames, %d killed before the first frame\n",
+              kills(), readable, empty);
+}
+
+TEST(KillLoop, SimulateUltrasoundLeavesAReadablePrefix) {
+  std::mt19937 rng(54321);
+  std::uniform_real_distribution<double> when(0.05, 2.0);
+  int readable = 0, empty = 0;
+  for (int k = 0; k < kills(); ++k) {
+    test::TempDir tmp;
+    run_and_kill("simulate ultrasound --seconds 6 --out " + (tmp / "us.mhd").string(), when(rng));
+    if (!fs::exists(tmp / "us.mhd")) {
+      ++empty;
+      continue;
+    }
+    try {
+      const auto seq = ultrasound::read_sequence((tmp / "us.mhd").string());
+      for (const auto& f : seq.frames) ASSERT_FALSE(f.image.empty());
+      ++readable;
+    } catch (const FileError& e) {
+      ADD_FAILURE() << "kill " << k << ": " << e.what();
+    }
+  }
+  std::printf("kill loop: %d kills of simulate ultrasound, %d readable, %d killed before the header\n", kills(),
+              readable, empty);
+}
+
+}  // namespace
+}  // namespace mcscan
