@@ -175,8 +175,10 @@ int kills() {
   return e && *e ? std::max(1, std::atoi(e)) : 6;
 }
 
-// Starts mcscan `args` and SIGKILLs it after `delay_s` (or lets it finish first).
-void run_and_kill(const std::string& args, double delay_s) {
+// Starts mcscan `args` and SIGKILLs it `delay_s` after `started` exists (the writer is under
+// way; the start-up time varies with the machine's load), or after `delay_s` from the start when
+// `started` is empty.
+void run_and_kill(const std::string& args, double delay_s, const fs::path& started = {}) {
   const pid_t pid = ::fork();
   ASSERT_GE(pid, 0);
   if (pid == 0) {
@@ -184,6 +186,9 @@ void run_and_kill(const std::string& args, double delay_s) {
     ::execl("/bin/sh", "sh", "-c", cmd.c_str(), static_cast<char*>(nullptr));
     ::_exit(127);
   }
+  if (!started.empty())
+    for (int i = 0; i < 600 && !fs::exists(started) && ::waitpid(pid, nullptr, WNOHANG) == 0; ++i)
+      std::this_thread::sleep_for(std::chrono::milliseconds(50));
   std::this_thread::sleep_for(std::chrono::duration<double>(delay_s));
   ::kill(pid, SIGKILL);
   int status = 0;
@@ -194,12 +199,14 @@ void run_and_kill(const std::string& args, double delay_s) {
 // its first frame has at most a manifest with no frames.
 TEST(KillLoop, SimulateRecordingLeavesAReadablePrefix) {
   std::mt19937 rng(12345);
-  std::uniform_real_distribution<double> when(0.05, 2.5);
+  std::uniform_real_distribution<double> when(0.0, 3.0);
   int readable = 0, empty = 0;
   for (int k = 0; k < kills(); ++k) {
     test::TempDir tmp;
     const std::string format = k % 2 ? "png" : "video";
-    run_and_kill("simulate recording --seconds 4 --format " + format + " --out " + (tmp / "rec").string(), when(rng));
+    // Every 5th kill during start-up, the others while frames are written.
+    run_and_kill("simulate recording --seconds 4 --threads 1 --format " + format + " --out " + (tmp / "rec").string(),
+                 when(rng), k % 5 == 4 ? fs::path() : tmp / "rec" / "recording.yaml");
     if (!fs::exists(tmp / "rec" / "recording.yaml")) {
       ++empty;
       continue;
@@ -220,11 +227,12 @@ TEST(KillLoop, SimulateRecordingLeavesAReadablePrefix) {
 
 TEST(KillLoop, SimulateUltrasoundLeavesAReadablePrefix) {
   std::mt19937 rng(54321);
-  std::uniform_real_distribution<double> when(0.05, 2.0);
+  std::uniform_real_distribution<double> when(0.0, 3.0);
   int readable = 0, empty = 0;
   for (int k = 0; k < kills(); ++k) {
     test::TempDir tmp;
-    run_and_kill("simulate ultrasound --seconds 6 --out " + (tmp / "us.mhd").string(), when(rng));
+    run_and_kill("simulate ultrasound --seconds 6 --out " + (tmp / "us.mhd").string(), when(rng),
+                 k % 5 == 4 ? fs::path() : tmp / "us.mhd");
     if (!fs::exists(tmp / "us.mhd")) {
       ++empty;
       continue;
@@ -232,12 +240,12 @@ TEST(KillLoop, SimulateUltrasoundLeavesAReadablePrefix) {
     try {
       const auto seq = ultrasound::read_sequence((tmp / "us.mhd").string());
       for (const auto& f : seq.frames) ASSERT_FALSE(f.image.empty());
-      ++readable;
+      ++(seq.frames.empty() ? empty : readable);
     } catch (const FileError& e) {
       ADD_FAILURE() << "kill " << k << ": " << e.what();
     }
   }
-  std::printf("kill loop: %d kills of simulate ultrasound, %d readable, %d killed before the header\n", kills(),
+  std::printf("kill loop: %d kills of simulate ultrasound, %d readable with frames, %d killed before the first frame\n", kills(),
               readable, empty);
 }
 

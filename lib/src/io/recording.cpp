@@ -66,6 +66,7 @@ class VideoSource : public FrameSource {
     const double n = cap_.get(cv::CAP_PROP_FRAME_COUNT);
     if (n >= 1 && n < 1e9) {
       count_ = static_cast<std::size_t>(n);
+      indexed_ = true;
     } else {  // no index (e.g. an aborted recording): count by decoding
       cv::Mat f;
       while (cap_.read(f)) ++count_;
@@ -83,6 +84,7 @@ class VideoSource : public FrameSource {
     cv::Mat f;
     count_ = 0;
     while (count_ < up_to && cap_.grab() && cap_.retrieve(f) && !f.empty()) ++count_;
+    indexed_ = false;  // an incomplete file: its index (if any) is not to be trusted for seeking
     cap_.release();
     cap_.open(path_, cv::CAP_FFMPEG);
     next_ = 0;
@@ -90,8 +92,18 @@ class VideoSource : public FrameSource {
   cv::Mat read(std::size_t i) override {
     if (i >= count_) throw FileError(path_, "frame " + std::to_string(i) + " out of range (" + std::to_string(count_) + " frames)");
     if (i != next_) {
-      cap_.set(cv::CAP_PROP_POS_FRAMES, static_cast<double>(i));
-      next_ = i;
+      if (indexed_) {
+        cap_.set(cv::CAP_PROP_POS_FRAMES, static_cast<double>(i));
+        next_ = i;
+      } else {  // no index (a killed writer's file): seeking fails; reopen and decode up to frame i
+        if (i < next_) {
+          cap_.release();
+          cap_.open(path_, cv::CAP_FFMPEG);
+          next_ = 0;
+        }
+        for (; next_ < i; ++next_)
+          if (!cap_.grab()) throw FileError(path_, "cannot decode frame " + std::to_string(next_));
+      }
     }
     cv::Mat f;
     if (!cap_.read(f) || f.empty()) throw FileError(path_, "cannot decode frame " + std::to_string(i));
@@ -103,6 +115,7 @@ class VideoSource : public FrameSource {
   std::string path_;
   cv::VideoCapture cap_;
   std::size_t count_ = 0, next_ = 0;
+  bool indexed_ = false;  // the container has a frame index: seeking works
   double fps_ = 0.0;
 };
 
