@@ -243,7 +243,8 @@ TEST(WriteErrors, FileSizeLimitNeverGivesCompleteTrue) {
       EXPECT_EQ(read_all(*rec), "") << to_string(format);
       EXPECT_LT(rec->frame_count(), 30u);
     } catch (const FileError& e) {
-      EXPECT_THAT(e.what(), HasSubstr("no frames")) << to_string(format);  // failed before the first frame
+      // Failed before the first frame: a recording without frames (the PNG pattern matches none).
+      EXPECT_THAT(e.what(), ::testing::AnyOf(HasSubstr("no frames"), HasSubstr("no images match"))) << to_string(format);
     }
   }
 }

@@ -37,10 +37,10 @@ void spit(const fs::path& p, const std::string& text) {
   f << text;
 }
 
-// Runs mcscan with `args`; returns the exit code, stderr in *err.
+// Runs mcscan with `args`; returns the exit code, its output (the log goes to stdout) in *err.
 int run(const std::string& args, std::string* err = nullptr) {
   test::TempDir tmp;
-  const std::string cmd = test::mcscan_bin() + " --log-level error " + args + " >/dev/null 2>" + (tmp / "err").string();
+  const std::string cmd = test::mcscan_bin() + " --log-level error " + args + " >" + (tmp / "err").string() + " 2>&1";
   const int rc = std::system(cmd.c_str());
   if (err) *err = slurp(tmp / "err");
   return WIFEXITED(rc) ? WEXITSTATUS(rc) : 128;
@@ -217,7 +217,8 @@ TEST(KillLoop, SimulateRecordingLeavesAReadablePrefix) {
       for (std::size_t i = 0; i < rec->frame_count(); ++i) rec->read(i, l, r);
       ++readable;
     } catch (const FileError& e) {
-      if (std::string(e.what()).find("no frames") != std::string::npos) ++empty;
+      const std::string what = e.what();
+      if (what.find("no frames") != std::string::npos || what.find("no images match") != std::string::npos) ++empty;
       else ADD_FAILURE() << "kill " << k << " (" << format << "): " << e.what();
     }
   }

@@ -39,7 +39,11 @@ cv::Mat read_image(const std::string& path, int flags) {
   if (m.empty())
     throw FileError(path, "cannot read the image (not an image, corrupt, or more than " + std::to_string(cap) + " " +
                               limits::image_pixels.what + ": " + limits::image_pixels.env + ")");
-  check_limit(limits::image_pixels, static_cast<long double>(m.total()), path);
+  try {
+    check_limit(limits::image_pixels, static_cast<long double>(m.total()), "decoded image");
+  } catch (const InvalidArgument& e) {
+    throw FileError(path, e.what());
+  }
   return m;
 }
 
