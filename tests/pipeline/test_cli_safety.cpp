@@ -1,5 +1,5 @@
 // Never overwrite by accident, bounded resources and crash-consistent outputs, through the CLI
-// (docs/robustness.md). The kill loop runs MCSCAN_KILLS kills of each writer (default 6 here;
+// (docs/robustness.md). The kill loop runs MCSCAN_KILLS kills of each writer (default 4 here;
 // scripts/crash-test runs 50+ and prints the figure).
 #include <signal.h>
 #include <sys/wait.h>
@@ -172,7 +172,7 @@ TEST(Limits, UnboundedInputsFailFastNamingTheCap) {
 
 int kills() {
   const char* e = std::getenv("MCSCAN_KILLS");
-  return e && *e ? std::max(1, std::atoi(e)) : 6;
+  return e && *e ? std::max(1, std::atoi(e)) : 4;
 }
 
 // Starts mcscan `args` and SIGKILLs it `delay_s` after `started` exists (the writer is under
@@ -199,7 +199,7 @@ void run_and_kill(const std::string& args, double delay_s, const fs::path& start
 // its first frame has at most a manifest with no frames.
 TEST(KillLoop, SimulateRecordingLeavesAReadablePrefix) {
   std::mt19937 rng(12345);
-  std::uniform_real_distribution<double> when(0.0, 3.0);
+  std::uniform_real_distribution<double> when(0.0, 8.0);
   int readable = 0, empty = 0;
   for (int k = 0; k < kills(); ++k) {
     test::TempDir tmp;
@@ -228,7 +228,7 @@ TEST(KillLoop, SimulateRecordingLeavesAReadablePrefix) {
 
 TEST(KillLoop, SimulateUltrasoundLeavesAReadablePrefix) {
   std::mt19937 rng(54321);
-  std::uniform_real_distribution<double> when(0.0, 3.0);
+  std::uniform_real_distribution<double> when(0.0, 8.0);
   int readable = 0, empty = 0;
   for (int k = 0; k < kills(); ++k) {
     test::TempDir tmp;

@@ -292,6 +292,25 @@ void FolderRecording::open(const fs::path& manifest_path) {
     }
   };
 
+  bool complete = true;
+  if (root["complete"]) {
+    try {
+      complete = root["complete"].as<bool>();
+    } catch (const YAML::Exception&) {
+      throw FileError(manifest, "key 'complete' must be true or false");
+    }
+  }
+  std::optional<std::size_t> declared_count;
+  if (root["frame_count"]) {
+    try {
+      declared_count = root["frame_count"].as<std::size_t>();
+    } catch (const YAML::Exception&) {
+      throw FileError(manifest, "key 'frame_count' must be a non-negative integer");
+    }
+  }
+  if (!complete && declared_count && *declared_count == 0)  // killed before its first frame
+    throw FileError(manifest, "recording has no frames (complete: false, frame_count: 0: the run stopped before its first frame)");
+
   // Streams.
   const bool has_lr = root["left"] || root["right"];
   if (root["side_by_side"] && has_lr) throw FileError(manifest, "give either 'left' and 'right' or 'side_by_side', not both");
@@ -313,22 +332,6 @@ void FolderRecording::open(const fs::path& manifest_path) {
   // Frame counts: equal streams; the manifest's frame_count must agree. A recording that was cut
   // short (complete: false, e.g. a killed run) is read up to the frames every stream has whole:
   // its videos are counted by decoding (a killed writer leaves no index and maybe a partial frame).
-  bool complete = true;
-  if (root["complete"]) {
-    try {
-      complete = root["complete"].as<bool>();
-    } catch (const YAML::Exception&) {
-      throw FileError(manifest, "key 'complete' must be true or false");
-    }
-  }
-  std::optional<std::size_t> declared_count;
-  if (root["frame_count"]) {
-    try {
-      declared_count = root["frame_count"].as<std::size_t>();
-    } catch (const YAML::Exception&) {
-      throw FileError(manifest, "key 'frame_count' must be a non-negative integer");
-    }
-  }
   if (!complete) {
     const std::size_t up_to = declared_count.value_or(std::numeric_limits<std::size_t>::max());
     left_->count_decodable(up_to);
