@@ -178,7 +178,9 @@ int kills() {
 // Starts mcscan `args` and SIGKILLs it `delay_s` after `started` exists (the writer is under
 // way; the start-up time varies with the machine's load), or after `delay_s` from the start when
 // `started` is empty.
-void run_and_kill(const std::string& args, double delay_s, const fs::path& started = {}) {
+// `started` is reached when the file exists and no longer contains `not_yet` (the writer has
+// counted frames in it).
+void run_and_kill(const std::string& args, double delay_s, const fs::path& started = {}, const std::string& not_yet = {}) {
   const pid_t pid = ::fork();
   ASSERT_GE(pid, 0);
   if (pid == 0) {
@@ -187,8 +189,10 @@ void run_and_kill(const std::string& args, double delay_s, const fs::path& start
     ::_exit(127);
   }
   if (!started.empty())
-    for (int i = 0; i < 600 && !fs::exists(started) && ::waitpid(pid, nullptr, WNOHANG) == 0; ++i)
+    for (int i = 0; i < 1200 && ::waitpid(pid, nullptr, WNOHANG) == 0; ++i) {
+      if (fs::exists(started) && (not_yet.empty() || slurp(started).find(not_yet) == std::string::npos)) break;
       std::this_thread::sleep_for(std::chrono::milliseconds(50));
+    }
   std::this_thread::sleep_for(std::chrono::duration<double>(delay_s));
   ::kill(pid, SIGKILL);
   int status = 0;
@@ -199,14 +203,14 @@ void run_and_kill(const std::string& args, double delay_s, const fs::path& start
 // its first frame has at most a manifest with no frames.
 TEST(KillLoop, SimulateRecordingLeavesAReadablePrefix) {
   std::mt19937 rng(12345);
-  std::uniform_real_distribution<double> when(0.0, 8.0);
+  std::uniform_real_distribution<double> when(0.0, 3.0);
   int readable = 0, empty = 0;
   for (int k = 0; k < kills(); ++k) {
     test::TempDir tmp;
     const std::string format = k % 2 ? "png" : "video";
-    // Every 5th kill during start-up, the others while frames are written.
+    // Every 5th kill during start-up, the others 0-3 s after the manifest first counts frames.
     run_and_kill("simulate recording --seconds 4 --threads 1 --format " + format + " --out " + (tmp / "rec").string(),
-                 when(rng), k % 5 == 4 ? fs::path() : tmp / "rec" / "recording.yaml");
+                 when(rng), k % 5 == 4 ? fs::path() : tmp / "rec" / "recording.yaml", "frame_count: 0\n");
     if (!fs::exists(tmp / "rec" / "recording.yaml")) {
       ++empty;
       continue;
@@ -228,12 +232,12 @@ TEST(KillLoop, SimulateRecordingLeavesAReadablePrefix) {
 
 TEST(KillLoop, SimulateUltrasoundLeavesAReadablePrefix) {
   std::mt19937 rng(54321);
-  std::uniform_real_distribution<double> when(0.0, 8.0);
+  std::uniform_real_distribution<double> when(0.0, 3.0);
   int readable = 0, empty = 0;
   for (int k = 0; k < kills(); ++k) {
     test::TempDir tmp;
     run_and_kill("simulate ultrasound --seconds 6 --out " + (tmp / "us.mhd").string(), when(rng),
-                 k % 5 == 4 ? fs::path() : tmp / "us.mhd");
+                 k % 5 == 4 ? fs::path() : tmp / "us.mhd", " 0\nKinds");  // DimSize = w h 0
     if (!fs::exists(tmp / "us.mhd")) {
       ++empty;
       continue;
