@@ -14,7 +14,9 @@
 #include <sstream>
 
 #include "../command.h"
+#include "../output_guard.h"
 #include "mcscan/core/error.h"
+#include "mcscan/io/atomic_file.h"
 #include "mcscan/core/progress.h"
 #include "mcscan/io/atomic_file.h"
 #include "mcscan/motion/cycles.h"
@@ -87,6 +89,7 @@ nlohmann::json cycles_json(const motion::CycleStats& c, double fps) {
 int run_fit_motion(const FitMotionOptions& o) {
   if (o.recording.empty() == o.trace.empty())
     throw InvalidArgument("RECORDING/--trace", "give exactly one: a recording folder or --trace FILE");
+  guard_outputs({o.recording, o.trace}, {{"--json", o.json}, {"--csv", o.csv}, {"--plot", o.plot}, {"--roi-image", o.roi_image}});
   motion::FitSettings fs;
   const Window window = parse_window(o.window);
   if (o.n == "auto") fs.n = 0;
@@ -122,7 +125,7 @@ int run_fit_motion(const FitMotionOptions& o) {
       rec->read(0, l, r);
       if (l.channels() == 1) cv::cvtColor(l, l, cv::COLOR_GRAY2BGR);
       cv::rectangle(l, rm.roi, cv::Scalar(0, 255, 0), 2);
-      if (!cv::imwrite(o.roi_image, l)) throw FileError(o.roi_image, "cannot write the ROI image");
+      io::write_image_atomic(o.roi_image, l);
     }
     const cv::Rect& r = rm.roi;
     roi_json = {r.x, r.y, r.width, r.height};

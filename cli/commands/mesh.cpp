@@ -6,9 +6,11 @@
 #include <nlohmann/json.hpp>
 
 #include "../command.h"
+#include "../output_guard.h"
 #include "mcscan/core/error.h"
 #include "mcscan/control/visual_servo.h"
 #include "mcscan/core/progress.h"
+#include "mcscan/io/atomic_file.h"
 #include "mcscan/reconstruction/slices.h"
 #include "mcscan/ultrasound/sequence.h"
 
@@ -113,6 +115,7 @@ void setup_mesh(CLI::App& app, RunFn& run) {
   app.callback([o, &run] {
     run = [o]() {
       ProgressBar rbar("1/2 reading " + o->sequence);
+      guard_outputs({o->sequence, o->poses, o->contours, o->probe}, {{"--out", o->out}, {"--json", o->json}});
       const auto images = ultrasound::read_sequence(o->sequence);
       const auto poses = o->poses.empty() ? images : ultrasound::read_sequence(o->poses);
       const auto contours = reconstruction::read_contours_json(o->contours);
@@ -179,9 +182,7 @@ void setup_mesh(CLI::App& app, RunFn& run) {
           closed ? "closed" : p.self_intersecting ? "NOT closed (self-intersecting)" : "NOT closed", vol.c_str(),
           p.extents_mm[0], p.extents_mm[1], p.extents_mm[2], p.centroid.x(), p.centroid.y(), p.centroid.z());
       if (!o->json.empty()) {
-        std::ofstream out(o->json);
-        if (!out) throw FileError(o->json, "cannot write");
-        out << reconstruction::to_json(r, sweep) << "\n";
+        io::write_text_atomic(o->json, reconstruction::to_json(r, sweep) + "\n");
       }
       return closed ? 0 : 3;
     };

@@ -9,9 +9,11 @@
 #include <opencv2/imgproc.hpp>
 
 #include "../command.h"
+#include "../output_guard.h"
 #include "mcscan/core/data_path.h"
 #include "mcscan/core/error.h"
 #include "mcscan/core/progress.h"
+#include "mcscan/io/atomic_file.h"
 #include "mcscan/io/recording.h"
 #include "mcscan/planning/lift.h"
 #include "mcscan/planning/zigzag.h"
@@ -93,6 +95,7 @@ void setup_plan(CLI::App& app, RunFn& run) {
       ->check(CLI::Range(0.0, 90.0));
   app.footer("Exit code 0: planned; 3: no plan over the region (the reason is printed); 2: bad command line; 1: the job failed.");
   run = [o]() {
+    guard_outputs({o->recording, o->probe}, {{"--out", o->out}, {"--overlay", o->overlay}});
     const std::vector<int> r = parse_ints(o->roi, 4, "--roi");
     if (r[2] <= 0 || r[3] <= 0) throw InvalidArgument("--roi", "width and height must be > 0");
     const cv::Rect roi(r[0], r[1], r[2], r[3]);
@@ -126,9 +129,8 @@ void setup_plan(CLI::App& app, RunFn& run) {
     const planning::ScanPlan plan =
         planning::plan_zigzag(pts, planning::rect_region(roi), start, probe.marker_from_transducer.inverse(), po);
     bar.finish();
-    std::ofstream(o->out) << planning::to_json(plan) << '\n';
-    if (!o->overlay.empty() && !cv::imwrite(o->overlay, planning::draw_plan(left, plan, tumour_footprints(*rec))))
-      throw FileError(o->overlay, "cannot write the overlay image");
+    io::write_text_atomic(o->out, planning::to_json(plan) + "\n");
+    if (!o->overlay.empty()) io::write_image_atomic(o->overlay, planning::draw_plan(left, plan, tumour_footprints(*rec)));
     if (!plan.ok) {
       spdlog::error("planning failed: {}", plan.message);
       return 3;

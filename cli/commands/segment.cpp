@@ -9,6 +9,7 @@
 
 #include "../command.h"
 #include "../error_path.h"
+#include "../output_guard.h"
 #include "mcscan/core/error.h"
 #include "mcscan/core/progress.h"
 #include "mcscan/reconstruction/segmentation.h"
@@ -94,6 +95,8 @@ void setup_segment(CLI::App& app, RunFn& run) {
   app.callback([o, &run] {
     run = [o]() {
       ProgressBar rbar("1/2 reading " + o->sequence);
+      guard_outputs({o->sequence, o->truth, o->method.size() > 1 ? o->method[1] : ""},
+                    {{"--out", o->out}, {"--overlay", o->overlay}});
       const auto seq = ultrasound::read_sequence(o->sequence);
       rbar.finish();
       std::vector<cv::Mat> images;

@@ -5,6 +5,7 @@
 
 #include "mcscan/core/error.h"
 #include "mcscan/io/chart.h"
+#include "mcscan/io/atomic_file.h"
 
 namespace mcscan::motion {
 
@@ -95,8 +96,8 @@ void write_curves_plot(const std::string& path, const std::vector<double>& t, co
   };
   const int ticks = 8;
   if (ext == ".svg") {
-    std::ofstream out(path);
-    if (!out) throw FileError(path, "cannot write plot");
+    io::AtomicOutput file(path);
+    std::ostream& out = file.out();
     out << fmt::format("<svg xmlns='http://www.w3.org/2000/svg' width='{}' height='{}' font-family='sans-serif' font-size='12'>\n", f.w, f.h);
     out << "<rect width='100%' height='100%' fill='white'/>\n";
     out << fmt::format("<text x='{}' y='18' font-size='14'>{}</text>\n", f.left, title);
@@ -120,7 +121,7 @@ void write_curves_plot(const std::string& path, const std::vector<double>& t, co
       out << fmt::format("<text x='{}' y='{}' fill='{}'>{}</text>\n", f.left, 34 + 16 * static_cast<int>(c), col, curves[c].label);
     }
     out << "</svg>\n";
-    if (!out) throw FileError(path, "write failed");
+    file.commit();
     return;
   }
   cv::Mat img(f.h, f.w, CV_8UC3, cv::Scalar(255, 255, 255));
@@ -142,13 +143,7 @@ void write_curves_plot(const std::string& path, const std::vector<double>& t, co
     }
     cv::putText(img, curves[c].label, cv::Point(f.left, 34 + 16 * static_cast<int>(c)), font, 0.45, bgr[c % 6]);
   }
-  bool ok = false;
-  try {
-    ok = cv::imwrite(path, img);
-  } catch (const cv::Exception& e) {
-    throw FileError(path, std::string("cannot write plot: ") + e.what());
-  }
-  if (!ok) throw FileError(path, "cannot write plot");
+  io::write_image_atomic(path, img);
 }
 
 }  // namespace mcscan::motion

@@ -8,6 +8,7 @@
 #include <sstream>
 
 #include "mcscan/core/error.h"
+#include "mcscan/core/limits.h"
 
 namespace mcscan::motion {
 
@@ -39,6 +40,22 @@ bool parse_number(std::string s, bool decimal_comma, double& v) {
   return end == s.c_str() + s.size() && std::isfinite(v);
 }
 
+// std::getline with a cap: a file without line breaks (/dev/zero, a binary file) is an error, not
+// gigabytes of one line.
+bool read_line(std::istream& in, std::string& line, std::size_t max_bytes, const std::string& path, int lineno) {
+  line.clear();
+  std::streambuf* sb = in.rdbuf();
+  for (;;) {
+    const int c = sb->sbumpc();
+    if (c == std::char_traits<char>::eof()) return !line.empty();
+    if (c == '\n') return true;
+    if (line.size() >= max_bytes)
+      throw FileError(path, fmt::format("line {}: longer than {} bytes (not a trace file? set {} to raise the limit)",
+                                        lineno, max_bytes, limits::trace_line_bytes.env));
+    line.push_back(static_cast<char>(c));
+  }
+}
+
 }  // namespace
 
 namespace {
@@ -62,7 +79,9 @@ std::vector<Row> parse_rows(const std::string& path, bool& breathing) {
   std::vector<std::size_t> cols{0, 1, 2, 3};
   std::size_t width = 4;
   bool first_row = true;
-  while (std::getline(in, line)) {
+  const std::size_t max_line = limit_value(limits::trace_line_bytes);
+  const std::uint64_t max_samples = limit_value(limits::trace_samples);
+  while (read_line(in, line, max_line, path, lineno + 1)) {
     ++lineno;
     if (!line.empty() && line.back() == '\r') line.pop_back();
     if (line.find_first_not_of(" \t") == std::string::npos) continue;
@@ -119,6 +138,7 @@ std::vector<Row> parse_rows(const std::string& path, bool& breathing) {
       v.erase(v.begin());   // drop the frame counter
       v[0] *= 1e-3;         // ms -> s
     }
+    if (rows.size() >= max_samples) check_limit(limits::trace_samples, static_cast<long double>(rows.size()) + 1, path);
     rows.push_back({lineno, v[0], Eigen::Vector3d(v[1], v[2], v[3])});
   }
   return rows;

@@ -5,6 +5,7 @@
 
 #include "mcscan/core/error.h"
 #include "mcscan/io/chart.h"
+#include "mcscan/io/atomic_file.h"
 #include "mcscan/ultrasound/ncc.h"
 
 namespace mcscan::ultrasound {

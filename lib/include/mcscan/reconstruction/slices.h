@@ -47,6 +47,10 @@ struct PoseOptions {
   /// or kMostSlicesLine (the line with the most segmented, posed frames: the one crossing the tumour).
   static constexpr int kAllLines = -1, kMostSlicesLine = -2;
   int scan_line = kAllLines;
+  /// Plausibility: a slice whose transducer position jumps faster than this from both its
+  /// neighbours (a tracking outlier: a pose 100 mm off in one frame) is dropped and counted.
+  /// Times from the pose timestamps, else 25 frames a second. 0: no check.
+  double max_speed_mm_s = 500.0;
   void validate() const;
 };
 
@@ -55,6 +59,7 @@ struct SweepSlices {
   std::vector<std::size_t> frames;   // the image frame of each slice
   std::vector<std::string> warnings; // skipped frames and why
   int line = -1;                     // the zig-zag line meshed (PoseOptions::scan_line), -1: all
+  std::size_t pose_outliers = 0;     // slices dropped by PoseOptions::max_speed_mm_s
 };
 
 /// Contours (found ones) to the camera frame. `images` supplies image timestamps for timestamp
