@@ -39,7 +39,7 @@ void setup_serve(CLI::App& app, RunFn& run) {
                   "Scheduled fault kind[@at_s][+for_s]: drop-measured-cp, disable-arm, close-igtl, stall-camera (repeatable; "
                   "also as lines on stdin or on the ROS topic /sim_dvrk/fault)");
   sim->add_option("--inputs", o->s.inputs_dir,
-                  "Write the session inputs of the served world here (calibration.yaml, hand_eye.yaml)");
+                  "Write the session inputs of the served world here (calibration, hand-eye, probe, marker, target, CT: session_inputs.yaml)");
   sim->add_flag("--no-ros", o->no_ros, "Serve only the ultrasound (OpenIGTLink)");
   sim->add_flag("--no-igtl", o->no_igtl, "Serve only the ROS topics");
   sim->add_flag("--no-stdin", o->no_stdin, "Do not read fault commands from stdin");

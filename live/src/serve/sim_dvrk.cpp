@@ -133,13 +133,12 @@ void serve_sim_dvrk(const SimDvrkServeOptions& o, std::atomic<bool>& stop) {
   wo.tool_file = o.tool_file.empty() ? data_path("dvrk/LARGE_NEEDLE_DRIVER_400006.json") : o.tool_file;
   SimWorld world(wo);
   if (!o.inputs_dir.empty()) {
-    std::filesystem::create_directories(o.inputs_dir);
-    io::write_stereo_calibration((std::filesystem::path(o.inputs_dir) / "calibration.yaml").string(), world.calibration());
-    io::HandEyeCalibration he;
-    he.base_from_cam = world.base_from_cam();
-    he.ee_from_marker = world.ee_from_marker();
-    he.source = "mcscan serve sim-dvrk: the served world's exact hand-eye transform";
-    io::write_hand_eye((std::filesystem::path(o.inputs_dir) / "hand_eye.yaml").string(), he);
+    // Every file a user of this world would have (session_inputs.yaml names them), as the
+    // in-process simulator writes them (hand-eye with its default calibration error).
+    SimInputOptions io;
+    io.seed = o.scene.seed;
+    io.marker_file = o.marker_file.empty() ? data_path("markers/probe_dots.yaml") : o.marker_file;
+    write_sim_inputs(world, io, o.inputs_dir);
   }
   serve::ServedWorld w{world};
 
