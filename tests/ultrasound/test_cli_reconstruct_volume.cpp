@@ -65,18 +65,18 @@ TEST(CliReconstructVolume, ErrorsNameWhatIsMissing) {
   test::TempDir dir;
   const std::string seq = test::shared("data/plus/SpinePhantomFreehand.igs.mha").string();
   const std::string err = (dir / "err.txt").string();
-  auto stderr_text = [&] {
+  auto output = [&] {  // the message goes to stdout or stderr (spdlog)
     std::ifstream in(err);
     return std::string((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
   };
   // Without the device set there is no ImageToProbe: the message lists the transforms there are.
-  EXPECT_NE(run("reconstruct-volume '" + seq + "' --out '" + (dir / "v.mha").string() + "' 2> '" + err + "'"), 0);
-  EXPECT_THAT(stderr_text(), ::testing::HasSubstr("ProbeToTracker"));
-  EXPECT_THAT(stderr_text(), ::testing::HasSubstr("--config"));
+  EXPECT_NE(run("reconstruct-volume '" + seq + "' --out '" + (dir / "v.mha").string() + "' > '" + err + "' 2>&1"), 0);
+  EXPECT_THAT(output(), ::testing::HasSubstr("ProbeToTracker"));
+  EXPECT_THAT(output(), ::testing::HasSubstr("--config"));
   EXPECT_FALSE(std::filesystem::exists(dir / "v.mha"));
   const std::string cfg = test::shared("data/plus/PlusDeviceSet_VolumeReconstructionOnly_SpinePhantom_NN_MAXI.xml").string();
-  EXPECT_NE(run("reconstruct-volume '" + seq + "' --config '" + cfg + "' --out '" + (dir / "v.png").string() + "' 2> '" + err + "'"), 0);
-  EXPECT_THAT(stderr_text(), ::testing::HasSubstr(".nrrd"));
+  EXPECT_NE(run("reconstruct-volume '" + seq + "' --config '" + cfg + "' --out '" + (dir / "v.png").string() + "' > '" + err + "' 2>&1"), 0);
+  EXPECT_THAT(output(), ::testing::HasSubstr(".nrrd"));
   EXPECT_NE(run("reconstruct-volume '" + seq + "' --config '" + (dir / "none.xml").string() + "' --out '" +
                 (dir / "v.mha").string() + "' 2> /dev/null"),
             0);
