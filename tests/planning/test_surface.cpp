@@ -108,7 +108,7 @@ TEST(Surface, PlyHasTheDocumentedLayout) {
   SurfaceCloud c;
   c.points_in_cam = {{1, 2, 3}, {4, 5, 6}};
   c.normals_in_cam = {{0, 0, -1}, {0, 1, 0}};
-  c.colours_bgr = {{10, 20, 30}, {1, 2, 3}};
+  c.colours_bgr = {cv::Vec3b(10, 20, 30), cv::Vec3b(1, 2, 3)};
   c.pixels = {{0, 0}, {1, 1}};
   test::TempDir dir;
   const std::string path = (dir / "cloud.ply").string();
