@@ -16,6 +16,7 @@
 #include "mcscan/live/supervisor.h"
 #include "mcscan/motion/online_update.h"
 #include "mcscan/tracking/marker.h"
+#include "mcscan/ultrasound/chain.h"
 #include "mcscan/ultrasound/ncc.h"
 
 namespace mcscan::live {
@@ -363,8 +364,10 @@ void ControlLoop::record(Phase phase, const StereoFrame& f, const tracking::Mark
   sf.transforms["ImageToTransducer"] = ft(image_to_transducer);
   sf.transforms["TransducerToMarker"] = ft(transducer_to_marker);
   sf.transforms["MarkerToCamera"] = ft(det.found ? det.cam_from_marker.matrix() : Eigen::Matrix4d::Identity(), det.found);
-  sf.transforms["ImageToReference"] =
-      ft(det.found ? Eigen::Matrix4d(det.cam_from_marker.matrix() * transducer_to_marker * image_to_transducer) : Eigen::Matrix4d::Identity(), det.found);
+  // ImageToProbe, ProbeToReference (Probe = transducer, Reference = camera) and ImageToReference.
+  ultrasound::add_slicer_chain(sf, image_to_transducer,
+                               det.found ? Eigen::Matrix4d(det.cam_from_marker.matrix() * transducer_to_marker) : Eigen::Matrix4d::Identity(),
+                               det.found);
   sf.transforms["EeToBase"] = ft(rs.base_from_ee.matrix());
   sf.fields["FrameTime"] = std::to_string(ctx_.t_frames(f.t_s));
   SweepFrame sw;

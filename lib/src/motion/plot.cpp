@@ -2,6 +2,7 @@
 
 #include <cmath>
 #include <fmt/format.h>
+#include <opencv2/imgproc.hpp>
 
 #include "mcscan/core/error.h"
 #include "mcscan/io/chart.h"
@@ -67,83 +68,17 @@ void write_curves_plot(const std::string& path, const std::vector<double>& t, co
   if (t.size() < 2 || curves.empty()) throw InvalidArgument("plot", "needs >= 2 times and at least one curve");
   for (const auto& c : curves)
     if (c.values.size() != t.size()) throw InvalidArgument("plot", "curve '" + c.label + "' has a different length");
-  std::string ext = std::filesystem::path(path).extension().string();
-  std::transform(ext.begin(), ext.end(), ext.begin(), [](unsigned char c) { return std::tolower(c); });
-  if (ext != ".png" && ext != ".svg") throw InvalidArgument("plot", "file must end in .png or .svg (got '" + path + "')");
-  Frame f;
-  f.w = 1200;
-  f.top = 30 + 16 * static_cast<int>(curves.size());
-  f.t0 = t.front();
-  f.t1 = std::max(t.back(), f.t0 + 1e-6);
-  double lo = INFINITY, hi = -INFINITY;
-  for (const auto& c : curves)
-    for (double v : c.values)
-      if (std::isfinite(v)) lo = std::min(lo, v), hi = std::max(hi, v);
-  if (!std::isfinite(lo)) lo = 0, hi = 1;
-  const double pad = std::max(0.05 * (hi - lo), 1e-3);
-  f.z0 = lo - pad;
-  f.z1 = hi + pad;
-  static const char* svg_colours[] = {"#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b"};
   static const cv::Scalar bgr[] = {{180, 119, 31}, {40, 39, 214}, {44, 160, 44}, {189, 103, 148}, {14, 127, 255}, {75, 86, 140}};
-  // Runs of finite values.
-  auto runs = [&](const std::vector<double>& v) {
-    std::vector<std::vector<std::pair<double, double>>> out(1);
-    for (std::size_t i = 0; i < v.size(); ++i) {
-      if (std::isfinite(v[i])) out.back().emplace_back(f.x(t[i]), f.y(v[i]));
-      else if (!out.back().empty()) out.emplace_back();
-    }
-    return out;
-  };
-  const int ticks = 8;
-  if (ext == ".svg") {
-    io::AtomicOutput file(path);
-    std::ostream& out = file.out();
-    out << fmt::format("<svg xmlns='http://www.w3.org/2000/svg' width='{}' height='{}' font-family='sans-serif' font-size='12'>\n", f.w, f.h);
-    out << "<rect width='100%' height='100%' fill='white'/>\n";
-    out << fmt::format("<text x='{}' y='18' font-size='14'>{}</text>\n", f.left, title);
-    out << fmt::format("<rect x='{}' y='{}' width='{}' height='{}' fill='none' stroke='black'/>\n", f.left, f.top,
-                       f.w - f.left - f.right, f.h - f.top - f.bottom);
-    for (int i = 0; i <= ticks; ++i) {
-      const double tt = f.t0 + (f.t1 - f.t0) * i / ticks, z = f.z0 + (f.z1 - f.z0) * i / ticks;
-      out << fmt::format("<text x='{:.1f}' y='{}' text-anchor='middle'>{:.1f}</text>\n", f.x(tt), f.h - f.bottom + 16, tt);
-      out << fmt::format("<text x='{}' y='{:.1f}' text-anchor='end'>{:.2f}</text>\n", f.left - 4, f.y(z) + 4, z);
-    }
-    out << fmt::format("<text x='{}' y='{}' text-anchor='middle'>time (s)</text>\n", f.w / 2, f.h - 8);
-    out << fmt::format("<text x='14' y='{}' transform='rotate(-90 14 {})' text-anchor='middle'>{}</text>\n", f.h / 2, f.h / 2, y_label);
-    for (std::size_t c = 0; c < curves.size(); ++c) {
-      const char* col = svg_colours[c % 6];
-      for (const auto& r : runs(curves[c].values)) {
-        if (r.size() < 2) continue;
-        out << fmt::format("<polyline fill='none' stroke='{}' stroke-width='1.2' points='", col);
-        for (const auto& [x, y] : r) out << fmt::format("{:.1f},{:.1f} ", x, y);
-        out << "'/>\n";
-      }
-      out << fmt::format("<text x='{}' y='{}' fill='{}'>{}</text>\n", f.left, 34 + 16 * static_cast<int>(c), col, curves[c].label);
-    }
-    out << "</svg>\n";
-    file.commit();
-    return;
-  }
-  cv::Mat img(f.h, f.w, CV_8UC3, cv::Scalar(255, 255, 255));
-  const auto font = cv::FONT_HERSHEY_SIMPLEX;
-  cv::rectangle(img, cv::Point(f.left, f.top), cv::Point(f.w - f.right, f.h - f.bottom), cv::Scalar(0, 0, 0));
-  for (int i = 0; i <= ticks; ++i) {
-    const double tt = f.t0 + (f.t1 - f.t0) * i / ticks, z = f.z0 + (f.z1 - f.z0) * i / ticks;
-    cv::putText(img, fmt::format("{:.1f}", tt), cv::Point(static_cast<int>(f.x(tt)) - 10, f.h - f.bottom + 18), font, 0.4,
-                cv::Scalar(0, 0, 0));
-    cv::putText(img, fmt::format("{:.2f}", z), cv::Point(8, static_cast<int>(f.y(z)) + 4), font, 0.4, cv::Scalar(0, 0, 0));
-  }
-  cv::putText(img, "time (s)", cv::Point(f.w / 2 - 30, f.h - 10), font, 0.45, cv::Scalar(0, 0, 0));
-  cv::putText(img, title, cv::Point(f.left, 18), font, 0.5, cv::Scalar(0, 0, 0));
-  for (std::size_t c = 0; c < curves.size(); ++c) {
-    for (const auto& r : runs(curves[c].values)) {
-      std::vector<cv::Point> pts;
-      for (const auto& [x, y] : r) pts.emplace_back(static_cast<int>(std::lround(x)), static_cast<int>(std::lround(y)));
-      if (pts.size() >= 2) cv::polylines(img, pts, false, bgr[c % 6], 1, cv::LINE_AA);
-    }
-    cv::putText(img, curves[c].label, cv::Point(f.left, 34 + 16 * static_cast<int>(c)), font, 0.45, bgr[c % 6]);
-  }
-  io::write_image_atomic(path, img);
+  io::Chart ch;
+  ch.title = title;
+  ch.xlabel = "time (s)";
+  ch.width = 1200;
+  io::ChartPanel p;
+  p.ylabel = y_label;
+  for (std::size_t c = 0; c < curves.size(); ++c)
+    p.series.push_back({curves[c].label, t, curves[c].values, bgr[c % 6], c == 0 ? 1.0 : 1.4, false, false});
+  ch.panels.push_back(std::move(p));
+  io::write_chart(path, ch);
 }
 
 }  // namespace mcscan::motion
