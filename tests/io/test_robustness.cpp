@@ -249,5 +249,17 @@ TEST(WriteErrors, FileSizeLimitNeverGivesCompleteTrue) {
   }
 }
 
+// fuzz_calibration's finding: OpenCV's FileStorage parser let a std::length_error out of
+// read_stereo_calibration (an abort); now a FileError naming the file. The input is kept in
+// tests/data/fuzz (its first byte is the fuzzer's reader selector).
+TEST(FuzzFindings, CalibrationParserLengthErrorIsAFileError) {
+  const std::string bytes = slurp(test::source_dir() / "tests/data/fuzz/calibration-length-error.bin");
+  ASSERT_FALSE(bytes.empty());
+  test::TempDir tmp;
+  const std::string ext = static_cast<unsigned char>(bytes[0]) % 3 == 1 ? "c.xml" : "c.yaml";
+  spit(tmp / ext, bytes.substr(1));
+  EXPECT_THROW(read_stereo_calibration((tmp / ext).string(), cv::Size(640, 480)), FileError);
+}
+
 }  // namespace
 }  // namespace mcscan::io

@@ -112,6 +112,8 @@ StereoCalibration read_stereo_calibration(const std::vector<std::string>& paths,
       fs.open(p, cv::FileStorage::READ);
     } catch (const cv::Exception& e) {
       throw FileError(p, "cannot parse as an OpenCV FileStorage file (YAML/XML): " + e.err);
+    } catch (const std::exception& e) {  // OpenCV's parser also lets std::length_error out (found by fuzz_calibration)
+      throw FileError(p, std::string("cannot parse as an OpenCV FileStorage file (YAML/XML): ") + e.what());
     }
     if (!fs.isOpened()) throw FileError(p, "cannot open as an OpenCV FileStorage file (YAML/XML)");
     files.push_back(std::move(fs));
