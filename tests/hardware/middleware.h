@@ -107,6 +107,24 @@ class Child {
     }
   }
   const std::string& log() const { return log_; }
+  /// Waits up to timeout_s for the process to exit by itself (then SIGKILL), reading its output
+  /// meanwhile (a full pipe would block it); the exit status, or -1.
+  int wait(double timeout_s) {
+    if (pid_ <= 0) return status_;
+    const auto until = std::chrono::steady_clock::now() + std::chrono::duration<double>(timeout_s);
+    int st = 0;
+    while (waitpid(pid_, &st, WNOHANG) == 0) {
+      if (std::chrono::steady_clock::now() > until) {
+        kill(pid_, SIGKILL);
+        waitpid(pid_, &st, 0);
+        break;
+      }
+      (void)wait_line("\x01never\x01", 0.05);  // drains the pipe into the log
+    }
+    pid_ = -1;
+    status_ = WIFEXITED(st) ? WEXITSTATUS(st) : -1;
+    return status_;
+  }
   /// Sends `sig` and waits up to timeout_s (then SIGKILL); the exit status, or -1.
   int stop(int sig, double timeout_s) {
     if (pid_ <= 0) return status_;

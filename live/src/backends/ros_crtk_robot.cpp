@@ -55,6 +55,8 @@ class CrtkRobot : public Robot {
     s.base_from_ee = measured_;
     s.t_s = to_session_s(measured_stamp_s_);
     s.valid = have_measured_ && stop_.empty();
+    // Its arrival on the wall clock (wall_now_s's steady clock): the session's watchdog.
+    s.received_wall_s = std::chrono::duration<double>(measured_arrival_.time_since_epoch()).count();
     return s;
   }
 
