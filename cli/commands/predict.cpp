@@ -26,7 +26,8 @@ struct PredictOptions {
   double learn_s = 15.0, plot_horizon_s = NAN, ar_window_s = 30.0;
   int ar_order = 6;
   double adaptive_cycles = 2.0;
-  bool adaptive_period = false;
+  bool adaptive_period = true;
+  double combine_window_s = 10.0;
   bool json_stdout = false;
 };
 
@@ -52,6 +53,7 @@ int run_predict(const PredictOptions& o) {
   ps.ar_window_s = o.ar_window_s;
   ps.adaptive_cycles_kept = o.adaptive_cycles;
   ps.adaptive_period = o.adaptive_period;
+  ps.combine_window_s = o.combine_window_s;
   if (o.n == "auto") ps.fit.n = 0;
   else {
     std::size_t pos = 0;
@@ -188,7 +190,11 @@ void setup_predict(CLI::App& app, RunFn& run) {
   app.add_option("--ar-window-s", o->ar_window_s, "Training window of the online least squares (s)")->default_val(30.0);
   app.add_option("--adaptive-cycles", o->adaptive_cycles, "Window of the adaptive model's online update (cycles)")
       ->default_val(2.0);
-  app.add_flag("--adaptive-period", o->adaptive_period, "The adaptive online update re-estimates the period too");
+  app.add_option("--adaptive-period", o->adaptive_period, "The adaptive online update re-estimates the period too (true/false)")
+      ->default_val(true);
+  app.add_option("--combine-window-s", o->combine_window_s,
+                 "Recent-error window weighting the model-corrected and the AR predictions (s; 0: model-corrected only)")
+      ->default_val(10.0);
   app.add_option("--json", o->json, "Write the result as JSON to FILE");
   app.add_flag("--json-stdout", o->json_stdout, "Also print the JSON on stdout");
   app.add_option("--csv", o->csv, "Per-sample truth and every prediction (made h earlier), one column per predictor and horizon");

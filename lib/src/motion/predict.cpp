@@ -20,6 +20,8 @@ void PredictSettings::validate() const {
   if (ar_order < 1 || ar_order > 100) throw InvalidArgument("ar_order", "must be in 1..100");
   if (!(ar_window_s > 0)) throw InvalidArgument("ar_window_s", "must be > 0 s");
   if (!(ridge >= 0)) throw InvalidArgument("ridge", "must be >= 0");
+  if (!(combine_window_s >= 0)) throw InvalidArgument("combine_window_s", "must be >= 0 s");
+  if (!(adaptive_cycles_kept > 0)) throw InvalidArgument("adaptive_cycles_kept", "must be > 0");
   fit.validate();
 }
 
@@ -137,9 +139,14 @@ PredictionRun predict_motion(const std::vector<double>& t_s, const std::vector<E
                                                "every sample on the last {:.0f} s", p, s.ar_window_s));
   PredictorResult session = blank("eq1-session", "Eq. (1) learned, phase-only online update every tau/2 on the last "
                                                  "2 cycles (the session's)");
-  PredictorResult adaptive = blank("eq1-adaptive", fmt::format("Eq. (1) learned, phase + offset + amplitude updated at every "
-                                                               "sample on the last 2 cycles, with a linear correction on the "
-                                                               "last {} samples refitted online (least squares)", p));
+  PredictorResult adaptive = blank(
+      "eq1-adaptive",
+      fmt::format("Eq. (1) learned, phase + offset + amplitude{} updated at every sample on the last {:g} cycles; its "
+                  "predictions corrected by a least-squares regression on them and the last {} samples (refitted "
+                  "online){}",
+                  s.adaptive_period ? " + period" : "", s.adaptive_cycles_kept, p,
+                  s.combine_window_s > 0 ? fmt::format(", combined with the AR by inverse recent error ({:g} s)", s.combine_window_s)
+                                         : std::string()));
   auto ar_features = [&](std::size_t j, Eigen::VectorXd& x) {
     if (j + 1 < static_cast<std::size_t>(p)) return false;
     for (int k = 0; k < p; ++k) x[k] = z[j - static_cast<std::size_t>(k)];
@@ -175,6 +182,7 @@ PredictionRun predict_motion(const std::vector<double>& t_s, const std::vector<E
         m_ahead[k][j] = learned_model.at_frame(tf[j] + s.horizons_s[k] * fps);
         m_now[k][j] = learned_model.at_frame(tf[j]);
       }
+  std::vector<std::vector<double>> arx(H, std::vector<double>(N, NAN));
   double next_session_update = tf[L];
   for (std::size_t i = L; i < N; ++i) {
     // Sample i arrives: the online updates see it, then every predictor predicts from it.
@@ -208,6 +216,26 @@ PredictionRun predict_motion(const std::vector<double>& t_s, const std::vector<E
       };
       double v = ols[k].predict(i, p + 3, arx_features);
       if (!std::isfinite(v)) v = m.at_frame(th);
+      arx[k][i] = v;
+      // Forecast combination: the model-corrected and the plain AR predictions weighted by the
+      // inverse of their recent realised squared errors (targets already observed, last
+      // combine_window_s).
+      double ea = 0, ex = 0;
+      int ne = 0;
+      for (std::size_t j = i; j-- > L;) {
+        if (t[j] + h > t[i]) continue;
+        if (t[j] < t[i] - s.combine_window_s) break;
+        const double truth = interp(t, z, t[j] + h);
+        if (!std::isfinite(ar.predictions[k][j]) || !std::isfinite(arx[k][j])) continue;
+        ea += std::pow(ar.predictions[k][j] - truth, 2);
+        ex += std::pow(arx[k][j] - truth, 2);
+        ++ne;
+      }
+      const double a = ar.predictions[k][i];
+      if (ne >= 5 && std::isfinite(a) && s.combine_window_s > 0) {
+        const double wx = 1.0 / std::max(ex, 1e-12), wa = 1.0 / std::max(ea, 1e-12);
+        v = (wx * v + wa * a) / (wx + wa);
+      }
       adaptive.predictions[k][i] = v;
     }
   }

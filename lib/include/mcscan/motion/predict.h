@@ -23,7 +23,8 @@ struct PredictSettings {
   double ar_window_s = 30.0;                   // training pairs kept for the online least squares (s)
   double ridge = 1e-4;                         // Tikhonov weight (relative to the mean diagonal)
   double adaptive_cycles_kept = 2.0;           // window of the adaptive model's online update (cycles)
-  bool adaptive_period = false;                // the adaptive update re-estimates tau too
+  bool adaptive_period = true;                 // the adaptive update re-estimates tau too
+  double combine_window_s = 10.0;              // recent errors weighting model-corrected vs AR (0: off)
 
   static FitSettings auto_n() {
     FitSettings f;
