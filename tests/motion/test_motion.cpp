@@ -369,7 +369,7 @@ TEST_P(RealBreathing, PeriodMatchesSpectrumWithin5Percent) {
     EXPECT_TRUE(f.fit.poor_fit);
   }
   // Issue 13: the right period (within 5 % of the data's cycle period) or a poor fit, said.
-  const double cycle = f.fit.data_cycles.period_median_frames;
+  const double cycle = f.fit.data_cycles.period_mean_frames;
   EXPECT_TRUE(std::abs(f.fit.model.tau_frames / cycle - 1) < 0.05 || f.fit.poor_fit)
       << "tau " << f.fit.model.tau_frames << " cycles " << cycle;
   // A learning window of ~3 cycles (20 s) from the start, and one in the middle: fitted well, and
@@ -386,7 +386,7 @@ TEST_P(RealBreathing, PeriodMatchesSpectrumWithin5Percent) {
     a.n = 0;
     const MotionFit w = fit_motion(t, d, tr.fps, a);
     ASSERT_TRUE(w.fit.converged) << w.fit.message;
-    const double c = w.fit.data_cycles.period_median_frames;
+    const double c = w.fit.data_cycles.period_mean_frames;
     std::cout << "  window from " << start_s << " s: tau " << w.fit.model.tau_s() << " s, cycles " << c / tr.fps
               << " s, n " << w.fit.model.n << ", R^2 " << w.fit.r_squared << "\n";
     EXPECT_TRUE(std::abs(w.fit.model.tau_frames / c - 1) < 0.05 || w.fit.poor_fit) << start_s;

@@ -24,8 +24,14 @@ TEST(CliNcc, RunsOnEveryRealFile) {
     std::ifstream in(json);
     const auto j = nlohmann::json::parse(in);
     const auto s = mcscan::ultrasound::read_sequence(seq);
-    EXPECT_EQ(j["summary"]["frames"].get<std::size_t>(), s.frames.size());
     EXPECT_EQ(j["frames"].size(), s.frames.size());
+    if (std::string(f) == "Prostate10_tracker.igs.mha") {  // 1x1 images: constant, NCC undefined (issue 13)
+      EXPECT_EQ(j["undefined_frames"].get<std::size_t>(), s.frames.size());
+      EXPECT_EQ(j["summary"]["frames"].get<std::size_t>(), 0u);
+      continue;
+    }
+    EXPECT_EQ(j["summary"]["frames"].get<std::size_t>(), s.frames.size());
+    EXPECT_EQ(j["undefined_frames"].get<std::size_t>(), 0u);
     EXPECT_EQ(j["reference"]["source"], "first");  // no exhale information in these files
     const double mean = j["summary"]["mean"].get<double>();
     EXPECT_GE(mean, 0.0);

@@ -106,10 +106,18 @@ std::vector<double> period_candidates(const std::vector<double>& t, const std::v
   // High-pass: drift slower than the longest period searched goes (a moving average over it on
   // long series, the linear trend on short ones).
   const bool long_series = t.back() - t.front() >= 3 * tau_max;
-  const std::vector<double> d = long_series ? remove_moving_average(t, remove_linear_trend(t, z), tau_max)
-                                            : remove_linear_trend(t, z);
+  std::vector<double> d = long_series ? remove_moving_average(t, remove_linear_trend(t, z), tau_max)
+                                      : remove_linear_trend(t, z);
+  std::vector<double> tt = t;
+  if (long_series) {  // the truncated average at the ends is not a high-pass: drop half a window each side
+    std::vector<double> t2, d2;
+    for (std::size_t i = 0; i < t.size(); ++i)
+      if (t[i] - t.front() >= tau_max / 2 && t.back() - t[i] >= tau_max / 2) t2.push_back(t[i]), d2.push_back(d[i]);
+    tt = std::move(t2);
+    d = std::move(d2);
+  }
   double step = 1;
-  const std::vector<double> u = resample(t, d, step);
+  const std::vector<double> u = resample(tt, d, step);
   const std::size_t n = u.size();
   const auto lag_hi = std::min(n - 2, static_cast<std::size_t>(std::ceil(tau_max / step)) + 1);
   const auto lag_lo = static_cast<std::size_t>(std::max(1.0, std::floor(tau_min / step)));
@@ -129,7 +137,7 @@ std::vector<double> period_candidates(const std::vector<double>& t, const std::v
   };
   std::vector<Peak> peaks;
   for (std::size_t L = std::max<std::size_t>(lag_lo, 1); L <= lag_hi && L + 1 < r.size(); ++L) {
-    if (r[L] > r[L - 1] && r[L] >= r[L + 1] && r[L] > 0.1) {
+    if (r[L] > r[L - 1] && r[L] >= r[L + 1] && r[L] > 0.2) {
       const double a = r[L - 1], b = r[L], c = r[L + 1], den = a - 2 * b + c;
       const double off = den < 0 ? 0.5 * (a - c) / den : 0.0;
       peaks.push_back({(static_cast<double>(L) + off) * step, b});
@@ -150,7 +158,7 @@ std::vector<double> period_candidates(const std::vector<double>& t, const std::v
       }
     add(best->lag);
   }
-  add(spectral_peak(t, d, tau_min, tau_max));
+  if (!out.empty()) add(spectral_peak(tt, d, tau_min, tau_max));  // a second opinion, not a lone one
   return out;
 }
 

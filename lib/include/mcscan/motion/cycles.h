@@ -18,8 +18,8 @@ std::vector<double> remove_moving_average(const std::vector<double>& t, const st
 /// Candidate periods (frames) in [tau_min, tau_max], best first: the highest local maximum of
 /// the autocorrelation of the detrended series (linear trend, and a moving average over tau_max
 /// when the series spans >= 3 tau_max; resampled uniformly), the first local
-/// maximum within 80 % of it (a multiple of the period is not the period) and the spectral peak
-/// when it is an interior local maximum. A monotone autocorrelation (drift, no cycle) has no
+/// maximum within 80 % of it (a multiple of the period is not the period) and, when there is one,
+/// the spectral peak if it is an interior local maximum. A monotone autocorrelation (drift, no cycle) has no
 /// local maximum and gives no candidate from it. Duplicates within 3 % are merged.
 std::vector<double> period_candidates(const std::vector<double>& t, const std::vector<double>& z, double tau_min,
                                       double tau_max);
