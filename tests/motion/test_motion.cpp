@@ -612,7 +612,7 @@ TEST(FitMotionCli, BadInputGetsClearMessages) {
   CliRun r = run_mcscan("fit-motion --trace " + (dir / "missing.csv").string(), dir);
   EXPECT_EQ(r.code, 2);  // a missing input file is a command-line error
   EXPECT_THAT(r.out + r.err, ::testing::HasSubstr("missing.csv"));
-  r = run_mcscan("fit-motion --trace x.csv --n 9", dir);
+  r = run_mcscan("fit-motion --trace " + test::shared("data/breathing/201205101522-LAC-1-N-138-6.csv").string() + " --n 9", dir);
   EXPECT_NE(r.code, 0);
   EXPECT_THAT(r.out + r.err, ::testing::HasSubstr("--n"));
   r = run_mcscan("fit-motion", dir);

@@ -147,8 +147,8 @@ TEST(PredictCli, RealTraceJsonCsvPlotAndBadInput) {
   EXPECT_THAT(header, ::testing::HasSubstr("eq1-adaptive_0.5s"));
   EXPECT_NE(run("predict --trace " + trace + " --horizon 0.1,x", dir, &out), 0);
   EXPECT_THAT(out, ::testing::HasSubstr("--horizon"));
-  EXPECT_EQ(run("predict --trace " + trace + " --learn-s 500", dir, &out), 1);
+  EXPECT_EQ(run("predict --trace " + trace + " --learn-s 500", dir, &out), 2);  // a bad value: bad input
   EXPECT_THAT(out, ::testing::HasSubstr("learn_s"));
-  EXPECT_EQ(run("predict --trace " + (dir / "missing.csv").string(), dir, &out), 1);
+  EXPECT_EQ(run("predict --trace " + (dir / "missing.csv").string(), dir, &out), 2);
   EXPECT_THAT(out, ::testing::HasSubstr("missing.csv"));
 }

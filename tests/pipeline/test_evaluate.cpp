@@ -235,7 +235,7 @@ TEST_F(EvaluateRunner, FailingExperimentDoesNotStopOthersAndResumeSkipsDone) {
   EXPECT_EQ(s.ok, 3u);
   EXPECT_TRUE(s.aggregated);
   EXPECT_EQ(outcome(s, "broken").status, Status::Failed);
-  EXPECT_THAT(outcome(s, "broken").message, HasSubstr("step fit-motion exited 1"));
+  EXPECT_THAT(outcome(s, "broken").message, HasSubstr("step fit-motion exited 2"));  // a missing input: bad input
   EXPECT_THAT(outcome(s, "broken").message, HasSubstr("no-such-trace.csv"));
   ASSERT_FALSE(progress.empty());
   EXPECT_EQ(progress.front().left, 4u);

@@ -180,8 +180,8 @@ TEST(SimulatedRecording, CommandLine) {
   EXPECT_EQ(gt.axis, Axis::X);
   EXPECT_DOUBLE_EQ(gt.period_jitter, 0.05);
   EXPECT_DOUBLE_EQ(gt.deformation_mm, 0.5);
-  // A non-empty folder is refused (exit 1), a bad option is a usage error (exit 2).
-  EXPECT_EQ(WEXITSTATUS(std::system(cmd.c_str())), 1);
+  // A non-empty folder is refused and a bad option is a usage error (both exit 2: bad input).
+  EXPECT_EQ(WEXITSTATUS(std::system(cmd.c_str())), 2);
   const std::string bad = bin + " simulate recording --scene liver --out " + out + "2 > /dev/null 2>&1";
   EXPECT_EQ(WEXITSTATUS(std::system(bad.c_str())), 2);
 }
