@@ -14,6 +14,7 @@
 #include "mcscan/live/sim_backends.h"
 #include "mcscan/ultrasound/sequence.h"
 #include "mcscan_test.h"
+#include "short_session.h"
 
 using namespace mcscan;
 using namespace mcscan::live;
@@ -21,21 +22,7 @@ namespace fs = std::filesystem;
 
 namespace {
 
-/// A short session: profile 1 (3 s cycles), the minimum learning, one stabilisation cycle.
-SessionConfig short_config(const fs::path& out) {
-  SessionConfig c;
-  c.scene.profile = 1;
-  c.scene.seed = 3;
-  c.learn_s = 6.5;
-  c.stabilise_cycles = 1.0;
-  c.max_scan_length_mm = 8.0;
-  c.scan_speed_mm_s = 6.0;
-  c.approach_s = 1.0;
-  c.settle_s = 0.6;
-  c.save_stereo_video = false;
-  c.out_dir = out.string();
-  return c;
-}
+SessionConfig short_config(const fs::path& out) { return test::short_session_config(out); }
 
 /// Records every command and checks it against the safety rules as it arrives.
 class GuardedRobot : public Robot {

@@ -19,6 +19,7 @@
 #include "mcscan/live/supervisor.h"
 #include "mcscan/reconstruction/compare.h"
 #include "mcscan_test.h"
+#include "short_session.h"
 
 using namespace mcscan;
 using namespace mcscan::live;
@@ -26,20 +27,7 @@ namespace fs = std::filesystem;
 
 namespace {
 
-SessionConfig short_config(const fs::path& out) {
-  SessionConfig c;
-  c.scene.profile = 1;
-  c.scene.seed = 3;
-  c.learn_s = 6.5;
-  c.stabilise_cycles = 1.0;
-  c.max_scan_length_mm = 14.0;
-  c.scan_speed_mm_s = 6.0;
-  c.approach_s = 1.0;
-  c.settle_s = 0.6;
-  c.save_stereo_video = false;
-  c.out_dir = out.string();
-  return c;
-}
+SessionConfig short_config(const fs::path& out) { return test::short_session_config(out, 14.0); }
 
 nlohmann::json metrics_of(const fs::path& dir) { return nlohmann::json::parse(std::ifstream(dir / "metrics.json")); }
 
