@@ -101,6 +101,7 @@ class ArmPart : public Part {
     if (!can_move()) return;  // a disabled dVRK ignores servo commands
     {
       std::lock_guard<std::mutex> lock(w_.mu);
+      w_.world.set_probe_visible(true);  // parked out of view, as in-process, until first commanded
       w_.world.psm().servo_cp(goal);
       setpoint_ = goal;
     }
