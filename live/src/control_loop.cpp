@@ -74,12 +74,6 @@ ultrasound::FrameTransform ft(const Eigen::Matrix4d& m, bool valid = true) {
   return f;
 }
 
-cv::Mat grey_of(const cv::Mat& image) {
-  if (image.channels() == 1) return image;
-  cv::Mat g;
-  cv::cvtColor(image, g, cv::COLOR_BGR2GRAY);
-  return g;
-}
 
 class ControlLoop {
  public:
@@ -388,6 +382,13 @@ void ControlLoop::record(Phase phase, const StereoFrame& f, const tracking::Mark
 }
 
 }  // namespace
+
+cv::Mat grey_of(const cv::Mat& image) {
+  if (image.channels() == 1) return image;
+  cv::Mat g;
+  cv::cvtColor(image, g, cv::COLOR_BGR2GRAY);
+  return g;
+}
 
 ScanRecord approach_and_scan(SessionContext& ctx, const LearnResult& learned, const planning::ScanPlan& plan, const UpdateRegion& region) {
   ControlLoop loop(ctx, learned, plan, region);

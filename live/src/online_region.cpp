@@ -67,14 +67,8 @@ UpdateRegion choose_update_region(SessionContext& ctx, const LearnResult& learne
   const io::StereoCalibration& calib = ctx.inputs.calibration;
   const cv::Mat& ref_left = learned.ref_left;
   UpdateRegion r;
-  auto grey = [](const cv::Mat& m) {
-    cv::Mat g;
-    if (m.channels() == 3) cv::cvtColor(m, g, cv::COLOR_BGR2GRAY);
-    else g = m;
-    return g;
-  };
-  const cv::Mat ref_grey = grey(ref_left);
-  const cv::Mat peak_grey = learned.peak_left.empty() ? cv::Mat() : grey(learned.peak_left);
+  const cv::Mat ref_grey = grey_of(ref_left);
+  const cv::Mat peak_grey = learned.peak_left.empty() ? cv::Mat() : grey_of(learned.peak_left);
   // Stereo depth of the reference frame (one band SGBM over the image, reused for every candidate).
   const cv::Mat pts = planning::points_in_cam(calib, ref_left, learned.ref_right, cv::Rect(0, 8, ref_left.cols, ref_left.rows - 16));
   if (ctx.config.update_roi) {

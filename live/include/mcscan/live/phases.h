@@ -34,6 +34,9 @@ struct SessionContext {
   double t_frames(double t_s) const { return (t_s - t0_s) * fps; }
 };
 
+/// An 8-bit BGR or grey image as grey (the same Mat when already grey).
+cv::Mat grey_of(const cv::Mat& image);
+
 /// A phase that could not complete: why (the session stops with it).
 struct PhaseStop {
   std::string reason;
