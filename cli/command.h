@@ -66,5 +66,6 @@ void setup_reconstruct_volume(CLI::App& app, RunFn& run);
 void setup_surface(CLI::App& app, RunFn& run);
 void setup_serve(CLI::App& app, RunFn& run);
 void setup_view(CLI::App& app, RunFn& run);
+void setup_export_slicer(CLI::App& app, RunFn& run);
 
 }  // namespace mcscan::cli

@@ -7,6 +7,7 @@
 #include <iostream>
 #include <map>
 
+#include "mcscan/rosbag/bag.h"
 #include "command.h"
 #include "error_path.h"
 #include "mcscan/core/error.h"
@@ -46,6 +47,8 @@ const Command kCommands[] = {
     {"serve", "Serve the simulator as the real devices: dVRK (CRTK/ROS 1), ROS endoscope, PlusServer (OpenIGTLink)",
      mcscan::cli::setup_serve},
     {"view", "One ultrasound frame as a PNG with pixel and mm axes (to pick a segment --seed)", mcscan::cli::setup_view},
+    {"export-slicer", "A 3D Slicer scene (.mrml) of a session: meshes, sweeps and volumes with their transforms",
+     mcscan::cli::setup_export_slicer},
 };
 
 std::string join(const std::vector<std::string>& v) {
@@ -57,7 +60,8 @@ std::string join(const std::vector<std::string>& v) {
 // `mcscan --version`: the version and the back-ends built in.
 std::string version_text() {
   return std::string("mcscan ") + mcscan::kVersion + "\nback-ends: robot " + join(mcscan::live::robot_backends()) +
-         "; camera " + join(mcscan::live::camera_backends()) + "; ultrasound " + join(mcscan::live::ultrasound_backends());
+         "; camera " + join(mcscan::live::camera_backends()) + "; ultrasound " + join(mcscan::live::ultrasound_backends()) +
+         "\nROS bag input: " + (mcscan::rosbag::bag_support() ? "yes" : "no (built without rosbag_storage)");
 }
 
 std::string commands_text() {

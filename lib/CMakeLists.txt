@@ -50,4 +50,21 @@ find_package(CGAL REQUIRED)
 find_package(assimp REQUIRED)
 mcscan_module(reconstruction PUBLIC mcscan::ultrasound PRIVATE CGAL::CGAL assimp::assimp)
 
+# ROS 1 bags in (optional): bag_input.cpp always (the dispatch; "not built" without rosbag), ros_*.cpp
+# only with Debian's rosbag_storage, compiled as C++17 (ROS 1 message headers are not C++20).
+file(GLOB rosbag_srcs CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/src/rosbag/*.cpp)
+if(NOT MCSCAN_HAVE_ROSBAG)
+  list(FILTER rosbag_srcs EXCLUDE REGEX "/ros_[^/]*\\.cpp$")
+endif()
+add_library(mcscan_rosbag STATIC ${rosbag_srcs})
+target_include_directories(mcscan_rosbag PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)
+target_link_libraries(mcscan_rosbag PUBLIC mcscan::ultrasound PRIVATE mcscan::warnings)
+if(MCSCAN_HAVE_ROSBAG)
+  target_link_libraries(mcscan_rosbag PRIVATE mcscan_rosbag_deps)
+  set(ros_srcs ${rosbag_srcs})
+  list(FILTER ros_srcs INCLUDE REGEX "/ros_[^/]*\\.cpp$")
+  set_source_files_properties(${ros_srcs} PROPERTIES COMPILE_OPTIONS "-std=c++17")
+endif()
+add_library(mcscan::rosbag ALIAS mcscan_rosbag)
+
 mcscan_module(pipeline PUBLIC mcscan::sim mcscan::planning mcscan::reconstruction mcscan::control mcscan::calibration)

@@ -13,6 +13,7 @@
 #include <optional>
 #include <sstream>
 
+#include "../bag_options.h"
 #include "../command.h"
 #include "../output_guard.h"
 #include "mcscan/core/error.h"
@@ -35,6 +36,7 @@ struct FitMotionOptions {
   double fb_threshold_px = -1;
   int grid_step_px = 0;
   bool quiet = false;
+  BagStereoOptions bag;
 };
 
 cv::Rect parse_roi(const std::string& s) {
@@ -111,7 +113,7 @@ int run_fit_motion(const FitMotionOptions& o) {
     tr = motion::read_trace(o.trace);
     for (const auto& w : tr.warnings) spdlog::warn("{}: {}", o.trace, w);
   } else {
-    auto rec = io::open_recording(o.recording);
+    auto rec = rosbag::open_stereo_input(o.recording, o.bag.resolved());
     motion::MotionEstimatorSettings ms;
     if (!o.roi.empty()) ms.roi = parse_roi(o.roi);
     if (o.fb_threshold_px > 0) ms.fb_threshold_px = o.fb_threshold_px;
@@ -279,7 +281,7 @@ int run_fit_motion(const FitMotionOptions& o) {
 
 void setup_fit_motion(CLI::App& app, RunFn& run) {
   auto o = std::make_shared<FitMotionOptions>();
-  app.add_option("RECORDING", o->recording, "Stereo recording folder (recording.yaml) to track")->check(CLI::ExistingPath);
+  app.add_option("RECORDING", o->recording, "Stereo recording folder (recording.yaml), user recording or ROS bag (--left/--right topics) to track")->check(CLI::ExistingPath);
   app.add_option("--trace", o->trace,
                  "Fit a given displacement trace instead: CSV t,x,y,z (s, mm) or the breathing-marker format "
                  "(semicolons, decimal commas, ms)")
@@ -298,6 +300,7 @@ void setup_fit_motion(CLI::App& app, RunFn& run) {
   app.add_option("--csv", o->csv, "Write the per-frame trace (displacement, projection, model, consistent points)");
   app.add_option("--plot", o->plot, "Plot the projected trace and the model (.png or .svg)");
   app.add_option("--roi-image", o->roi_image, "Write the reference left image with the ROI drawn (PNG)");
+  add_bag_stereo_options(app, o->bag);
   app.add_flag("--quiet", o->quiet, "No progress output");
   app.footer("Exit code 0: converged and fits well; 4: converged but fits poorly (poor_fit, poor_fit_reason in the JSON: "
              "low R^2, irregular cycles, or a period that disagrees with the data's cycles); 3: the fit did not converge "

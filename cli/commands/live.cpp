@@ -16,7 +16,8 @@ void setup_live(CLI::App& app, RunFn& run) {
     int profile = 2;
     std::uint64_t seed = 1;
     bool no_compensation = false, overwrite = false, dry_run = false;
-    std::string sim_clock = "free", arm, igtl, igtl_device, replay, calibration, hand_eye;
+    std::string sim_clock = "free", arm, igtl, igtl_device, replay, calibration, hand_eye, left, right;
+    std::vector<std::string> camera_info;
   };
   auto o = std::make_shared<Opts>();
   app.add_option("--robot", o->robot, "Robot back-end: sim or crtk (mcscan --version lists the ones built in)");
@@ -39,7 +40,12 @@ void setup_live(CLI::App& app, RunFn& run) {
   app.add_flag("--dry-run", o->dry_run, "crtk: learn, plan and track, but publish nothing on servo_cp");
   app.add_option("--igtl", o->igtl, "igtl: PlusServer host:port (default localhost:18944)");
   app.add_option("--igtl-device", o->igtl_device, "igtl: IMAGE device name (default Image_Reference)");
-  app.add_option("--replay", o->replay, "replay camera: a recording folder delivered at its frame rate")->check(CLI::ExistingDirectory);
+  app.add_option("--replay", o->replay, "replay camera: a recording folder or a ROS bag delivered at its frame rate")
+      ->check(CLI::ExistingPath);
+  app.add_option("--left", o->left, "ros camera / replay of a bag: left image topic (default /jhu_daVinci/left/image_raw)");
+  app.add_option("--right", o->right, "ros camera / replay of a bag: right image topic (default /jhu_daVinci/right/image_raw)");
+  app.add_option("--camera-info", o->camera_info, "ros camera / replay of a bag: camera_info topics LEFT,RIGHT")
+      ->delimiter(',')->expected(2);
   app.add_flag("--overwrite", o->overwrite, "Clear an existing, non-empty --out folder first (otherwise it is refused)");
   app.add_option("--sim-clock", o->sim_clock, "The simulator's clock: free (as fast as it can) or wall (real time)")
       ->check(CLI::IsMember({"free", "wall"}));
@@ -68,6 +74,14 @@ void setup_live(CLI::App& app, RunFn& run) {
     if (given("--igtl")) c.hardware.igtl = o->igtl;
     if (given("--igtl-device")) c.hardware.igtl_device = o->igtl_device;
     if (given("--replay")) c.hardware.replay = o->replay;
+    // A topic's camera_info is in its namespace (ROS convention) unless --camera-info says otherwise.
+    auto info_of = [](const std::string& image) { return image.substr(0, image.rfind('/') + 1) + "camera_info"; };
+    if (given("--left")) c.hardware.left_image = o->left, c.hardware.left_info = info_of(o->left);
+    if (given("--right")) c.hardware.right_image = o->right, c.hardware.right_info = info_of(o->right);
+    if (given("--camera-info")) {
+      c.hardware.left_info = o->camera_info.at(0);
+      c.hardware.right_info = o->camera_info.at(1);
+    }
     c.out_dir = o->out;
     c.overwrite = o->overwrite;
     live::SessionMetrics m;

@@ -5,6 +5,7 @@
 #include <memory>
 #include <nlohmann/json.hpp>
 
+#include "../bag_options.h"
 #include "../command.h"
 #include "../output_guard.h"
 #include "mcscan/core/error.h"
@@ -80,9 +81,10 @@ void setup_mesh(CLI::App& app, RunFn& run) {
                                                              match = "auto", reference, model, line = "all";
     int points = 64;
     double alpha = 0.0, offset = 0.0, max_gap_s = 0.02;
+    BagUltrasoundOptions bag;
   };
   auto o = std::make_shared<Opts>();
-  app.add_option("SEQUENCE", o->sequence, "The ultrasound sequence the contours were drawn on")->required()->check(CLI::ExistingFile);
+  app.add_option("SEQUENCE", o->sequence, "The ultrasound sequence (or ROS bag, --image-topic --pose-topic) the contours were drawn on")->required()->check(CLI::ExistingFile);
   app.add_option("--contours", o->contours, "Contours JSON (mcscan segment, or manual)")->required()->check(CLI::ExistingFile);
   app.add_option("--probe", o->probe,
                  "Probe YAML: marker_from_transducer and transducer_from_us_image (or spacing_mm); default: "
@@ -110,14 +112,17 @@ void setup_mesh(CLI::App& app, RunFn& run) {
   app.add_option("--offset", o->offset, "Wrap: offset, mm (0: alpha / 30)")->check(CLI::NonNegativeNumber);
   app.add_option("--out", o->out, "Mesh file: .stl, .obj, .ply, .gltf or .glb (mm)")->required();
   app.add_option("--json", o->json, "Write a JSON summary (volume, diameter, centroid, extents, warnings)");
+  add_bag_ultrasound_options(app, o->bag);
   app.footer("Exit code 0: a closed mesh; 3: the mesh is not closed (written, with the reason); 2: bad command line; "
              "1: the job failed (e.g. a degenerate sweep).");
   app.callback([o, &run] {
     run = [o]() {
       ProgressBar rbar("1/2 reading " + o->sequence);
       guard_outputs({o->sequence, o->poses, o->contours, o->probe}, {{"--out", o->out}, {"--json", o->json}});
-      const auto images = ultrasound::read_sequence(o->sequence);
-      const auto poses = o->poses.empty() ? images : ultrasound::read_sequence(o->poses);
+      rosbag::UltrasoundTopics topics = o->bag.resolved();
+      topics.pose_name = o->transform;  // a bag's pose topic becomes the per-frame --pose-transform
+      const auto images = rosbag::read_ultrasound_input(o->sequence, topics);
+      const auto poses = o->poses.empty() ? images : rosbag::read_ultrasound_input(o->poses, topics);
       const auto contours = reconstruction::read_contours_json(o->contours);
       if (contours.width > 0 && (contours.width != images.width || contours.height != images.height))
         throw InvalidArgument("--contours", fmt::format("drawn on {}x{} images, but {} is {}x{}", contours.width,

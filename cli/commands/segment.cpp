@@ -7,6 +7,7 @@
 #include <memory>
 #include <opencv2/imgproc.hpp>
 
+#include "../bag_options.h"
 #include "../command.h"
 #include "../error_path.h"
 #include "../output_guard.h"
@@ -61,9 +62,10 @@ void setup_segment(CLI::App& app, RunFn& run) {
     int label = 0, close_px = -1, median_px = 0;
     std::size_t seed_frame = 0, stop_after = 50;
     bool seed_from_truth = false;
+    BagUltrasoundOptions bag;
   };
   auto o = std::make_shared<Opts>();
-  app.add_option("SEQUENCE", o->sequence, "Ultrasound sequence (.mha/.igs.mha/.mhd)")->required()->check(CLI::ExistingFile);
+  app.add_option("SEQUENCE", o->sequence, "Ultrasound sequence (.mha/.igs.mha/.mhd) or ROS bag (--image-topic)")->required()->check(CLI::ExistingFile);
   app.add_option("--method", o->method,
                  "'sweep' (from --seed-frame toward both ends: active ellipse, reconstruction::segment_sweep), "
                  "'auto' (default: frame by frame from frame 0, threshold and region) or 'masks DIR' (one PNG label "
@@ -90,6 +92,7 @@ void setup_segment(CLI::App& app, RunFn& run) {
                "Evaluation: seed as the session does, from --truth (its middle found frame, contour centroid)");
   app.add_option("--out", o->out, "Contours JSON to write (docs/reconstruction.md)")->required();
   app.add_option("--overlay", o->overlay, "Image (.png/.jpg) with the contours drawn on the frames");
+  add_bag_ultrasound_options(app, o->bag);
   app.footer("Exit code 0: frames segmented; 3: none (the reason is printed, nothing is written); 2: bad command line; "
              "1: the job failed.");
   app.callback([o, &run] {
@@ -97,7 +100,7 @@ void setup_segment(CLI::App& app, RunFn& run) {
       ProgressBar rbar("1/2 reading " + o->sequence);
       guard_outputs({o->sequence, o->truth, o->method.size() > 1 ? o->method[1] : ""},
                     {{"--out", o->out}, {"--overlay", o->overlay}});
-      const auto seq = ultrasound::read_sequence(o->sequence);
+      const auto seq = rosbag::read_ultrasound_input(o->sequence, o->bag.resolved());
       rbar.finish();
       std::vector<cv::Mat> images;
       for (const auto& f : seq.frames) images.push_back(f.image);

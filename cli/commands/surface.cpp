@@ -7,6 +7,7 @@
 #include <filesystem>
 #include <opencv2/imgcodecs.hpp>
 
+#include "../bag_options.h"
 #include "../command.h"
 #include "mcscan/core/error.h"
 #include "mcscan/io/calibration.h"
@@ -23,9 +24,10 @@ void setup_surface(CLI::App& app, RunFn& run) {
     std::size_t frame = 0;
     int step = 1;
     double normal_radius = 2.0;
+    BagStereoOptions bag;
   };
   auto o = std::make_shared<Opts>();
-  app.add_option("INPUT", o->inputs, "A stereo recording folder, or the LEFT and RIGHT images")->required()->expected(1, 2);
+  app.add_option("INPUT", o->inputs, "A stereo recording folder, a ROS bag (--left/--right topics), or the LEFT and RIGHT images")->required()->expected(1, 2);
   app.add_option("--calibration", o->calibration,
                  "Stereo calibration (OpenCV YAML: M1 D1 M2 D2 R T); required for an image pair, default: the recording's");
   app.add_option("--roi", o->roi, "Region x,y,w,h of the left image (px; default: the whole image)")->delimiter(',')->expected(4);
@@ -33,11 +35,14 @@ void setup_surface(CLI::App& app, RunFn& run) {
   app.add_option("--step", o->step, "Keep every step-th pixel in x and y")->check(CLI::Range(1, 64))->capture_default_str();
   app.add_option("--normal-radius", o->normal_radius, "Neighbourhood radius of the normals (mm)")->capture_default_str();
   app.add_option("--out", o->out, "PLY point cloud to write (x y z nx ny nz red green blue; C, mm)")->required();
+  add_bag_stereo_options(app, o->bag);
   run = [o]() {
     cv::Mat left, right;
     io::StereoCalibration calib;
     if (o->inputs.size() == 1) {
-      auto rec = io::open_recording(o->inputs[0]);
+      rosbag::StereoTopics topics = o->bag.resolved();
+      if (!o->calibration.empty()) topics.calibration_files = {o->calibration};  // instead of camera_info
+      auto rec = rosbag::open_stereo_input(o->inputs[0], topics);
       if (o->frame >= rec->frame_count())
         throw InvalidArgument("--frame", std::to_string(o->frame) + " is beyond the recording's " +
                                              std::to_string(rec->frame_count()) + " frames");

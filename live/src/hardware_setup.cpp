@@ -32,8 +32,17 @@ std::unique_ptr<StereoSource> make_camera(const SessionConfig& cfg) {
     return make_capture_stereo(o);
   }
   if (cfg.camera == "replay") {
-    if (hw.replay.empty()) throw InvalidArgument("hardware.replay", "the replay camera needs a recording folder (--replay DIR)");
-    return make_replay_stereo(hw.replay);
+    if (hw.replay.empty()) throw InvalidArgument("hardware.replay", "the replay camera needs a recording folder or a ROS bag (--replay PATH)");
+    rosbag::StereoTopics t;  // a bag is read on the ros camera's topics
+    t.left = hw.left_image;
+    t.right = hw.right_image;
+    t.left_info = hw.left_info;
+    t.right_info = hw.right_info;
+    if (!cfg.inputs.calibration.empty()) t.calibration_files = {cfg.inputs.calibration};
+    t.left_option = "hardware.left_image";
+    t.right_option = "hardware.right_image";
+    t.info_option = "hardware.left_info/hardware.right_info";
+    return make_replay_stereo(hw.replay, t);
   }
   throw InvalidArgument("camera", "'" + cfg.camera + "' is not a hardware camera back-end");
 }

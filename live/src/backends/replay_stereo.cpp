@@ -3,6 +3,7 @@
 #include <thread>
 
 #include "mcscan/io/recording.h"
+#include "mcscan/rosbag/bag.h"
 #include "mcscan/live/hardware_backends.h"
 #include "mcscan/live/session_clock.h"
 
@@ -11,7 +12,7 @@ namespace {
 
 class ReplayStereo : public StereoSource {
  public:
-  explicit ReplayStereo(const std::string& spec) : rec_(io::open_recording(spec)) {}
+  ReplayStereo(const std::string& spec, const rosbag::StereoTopics& topics) : rec_(rosbag::open_stereo_input(spec, topics)) {}
   const io::StereoCalibration& calibration() const override { return rec_->calibration(); }
   double fps() const override { return rec_->fps(); }
 
@@ -45,8 +46,8 @@ class ReplayStereo : public StereoSource {
 
 }  // namespace
 
-std::unique_ptr<StereoSource> make_replay_stereo(const std::string& recording) {
-  return std::make_unique<ReplayStereo>(recording);
+std::unique_ptr<StereoSource> make_replay_stereo(const std::string& recording, const rosbag::StereoTopics& bag_topics) {
+  return std::make_unique<ReplayStereo>(recording, bag_topics);
 }
 
 }  // namespace mcscan::live

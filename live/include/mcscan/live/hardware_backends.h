@@ -3,13 +3,16 @@
 //   crtk     a dVRK PSM (or any CRTK arm) over ROS 1: measured_cp / servo_cp / hold / operating_state
 //   ros      a stereo endoscope as two sensor_msgs/Image topics + camera_info
 //   capture  OpenCV VideoCapture: two devices, one side-by-side device, or a GStreamer pipeline
-//   replay   a recording folder (io::open_recording) delivered at its frame rate in wall-clock time
+//   replay   a recording folder (io::open_recording) or a ROS bag (rosbag::open_stereo_bag)
+//            delivered at its frame rate in wall-clock time
 //   igtl     B-mode IMAGE messages from PlusServer over OpenIGTLink
 // Each factory throws mcscan::Error with a clear message when the back-end was not built
 // (hardware_backend_built()) or cannot start. Units: metres and ROS/IGTL stamps on the wire,
 // millimetres and the session clock (session_clock.h) inside.
 #include <memory>
 #include <string>
+
+#include "mcscan/rosbag/bag.h"
 
 #include "mcscan/core/error.h"
 #include "mcscan/live/backends.h"
@@ -68,7 +71,8 @@ std::unique_ptr<StereoSource> make_capture_stereo(const CaptureOptions& options)
 
 /// A recording folder (or any io::open_recording spec) played at its own frame rate in wall-clock
 /// time (frame i is delivered at start + i / fps; a slow reader drops no frame but falls behind).
-std::unique_ptr<StereoSource> make_replay_stereo(const std::string& recording);
+/// A ROS bag is read on `bag_topics` (the ros camera's topics, rosbag/bag.h).
+std::unique_ptr<StereoSource> make_replay_stereo(const std::string& recording, const rosbag::StereoTopics& bag_topics = {});
 
 struct IgtlOptions {
   std::string host = "localhost";
