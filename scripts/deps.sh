@@ -11,6 +11,9 @@ MCSCAN_PACKAGES=(
   # the tests) and OpenIGTLink (PlusServer)
   libroscpp-dev librosbag-dev libstd-msgs-dev libgeometry-msgs-dev libsensor-msgs-dev
   ros-std-msgs python3-genmsg python3-gencpp python3-rosmaster libopenigtlink-dev
+  # ROS bag input (optional): rosbag_storage's headers include pluginlib, whose ROS 2 headers
+  # need rcpputils, rcutils and ament_index_cpp
+  librosbag-storage-dev pluginlib-dev libclass-loader-dev librcpputils-dev librcutils-dev libament-index-cpp-dev
 )
 
 mcscan_install_deps() {
