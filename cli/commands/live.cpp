@@ -18,6 +18,7 @@ void setup_live(CLI::App& app, RunFn& run) {
     bool no_compensation = false, overwrite = false, dry_run = false;
     std::string sim_clock = "free", arm, igtl, igtl_device, replay, calibration, hand_eye, left, right;
     std::vector<std::string> camera_info;
+    std::string keep;
   };
   auto o = std::make_shared<Opts>();
   app.add_option("--robot", o->robot, "Robot back-end: sim or crtk (mcscan --version lists the ones built in)");
@@ -46,6 +47,9 @@ void setup_live(CLI::App& app, RunFn& run) {
   app.add_option("--right", o->right, "ros camera / replay of a bag: right image topic (default /jhu_daVinci/right/image_raw)");
   app.add_option("--camera-info", o->camera_info, "ros camera / replay of a bag: camera_info topics LEFT,RIGHT")
       ->delimiter(',')->expected(2);
+  app.add_option("--keep", o->keep,
+                 "Also keep: learn-video (learn/, lossless, ~400 MB), stabilise (the stabilisation sweep, ~80 MB), "
+                 "pictures (first_view.png, marker_lost.png); a comma list, all or none (default: none)");
   app.add_flag("--overwrite", o->overwrite, "Clear an existing, non-empty --out folder first (otherwise it is refused)");
   app.add_option("--sim-clock", o->sim_clock, "The simulator's clock: free (as fast as it can) or wall (real time)")
       ->check(CLI::IsMember({"free", "wall"}));
@@ -82,6 +86,7 @@ void setup_live(CLI::App& app, RunFn& run) {
       c.hardware.left_info = o->camera_info.at(0);
       c.hardware.right_info = o->camera_info.at(1);
     }
+    if (given("--keep")) live::apply_keep(c, o->keep, "--keep");
     c.out_dir = o->out;
     c.overwrite = o->overwrite;
     live::SessionMetrics m;

@@ -257,7 +257,7 @@ bool ControlLoop::cycle(Phase phase, double s_path, bool* arrived) {
   } else {
     det = tracker_->track(f.left);
     marker_ok = det.found;
-    if (phase == Phase::Settle && k_ == approach_frames_) cv::imwrite((ctx_.out / "first_view.png").string(), f.left);  // the probe arriving
+    if (phase == Phase::Settle && k_ == approach_frames_ && ctx_.config.keep_pictures) cv::imwrite((ctx_.out / "first_view.png").string(), f.left);  // the probe arriving
     if (det.found) {
       const control::ServoOutput out = servo_->compute({rs.base_from_ee, det.cam_from_marker, goal_ref, t_frames});
       candidate = out.base_from_ee_goal;
@@ -273,7 +273,7 @@ bool ControlLoop::cycle(Phase phase, double s_path, bool* arrived) {
     } else {
       candidate = last_candidate_;  // hold the last goal; the safety filter holds after a few frames
       if (ctx_.metrics.marker_lost_frames++ == 0) {
-        cv::imwrite((ctx_.out / "marker_lost.png").string(), f.left);  // the first frame without the marker
+        if (ctx_.config.keep_pictures) cv::imwrite((ctx_.out / "marker_lost.png").string(), f.left);  // the first frame without the marker
         spdlog::warn("marker lost at frame {} ({}): {}", f.index, phase_name(phase), det.message);
       }
     }

@@ -124,6 +124,11 @@ SessionMetrics run_session(const SessionConfig& cfg, const SessionInputs& inputs
     }
     write_model_json(ctx, learned, scan.final_model);  // the phase the reconstruction uses
     report_ncc(ctx, scan);
+    if (!cfg.keep_stabilise) {  // measured (metrics.json); kept only when asked (--keep stabilise)
+      std::error_code ec;
+      fs::remove(ctx.out / "stabilise.igs.mhd", ec);
+      fs::remove(ctx.out / "stabilise.raw", ec);
+    }
     // 5 segment, mesh, compare with the CT (§2.3)
     const control::CompensationModel motion{scan.final_model, learned.fit.pca.direction_cam};
     const reconstruction::Contours contours = segment_scan(ctx, scan, motion);

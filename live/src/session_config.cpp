@@ -88,6 +88,22 @@ void SessionConfig::validate() const {
     throw InvalidArgument("segmentation", "'expert' needs the simulator's ground truth; use 'auto' on real back-ends");
 }
 
+void apply_keep(SessionConfig& c, const std::string& list, const std::string& field) {
+  c.save_stereo_video = c.keep_stabilise = c.keep_pictures = false;
+  std::size_t p = 0;
+  while (p <= list.size()) {
+    const std::size_t q = std::min(list.find(',', p), list.size());
+    const std::string item = list.substr(p, q - p);
+    if (item == "learn-video" || item == "learn_video") c.save_stereo_video = true;
+    else if (item == "stabilise" || item == "stabilize") c.keep_stabilise = true;
+    else if (item == "pictures") c.keep_pictures = true;
+    else if (item == "all") c.save_stereo_video = c.keep_stabilise = c.keep_pictures = true;
+    else if (item != "none" && !(item.empty() && list.empty()))
+      throw InvalidArgument(field, "'" + item + "' is not one of learn-video, stabilise, pictures, all, none");
+    p = q + 1;
+  }
+}
+
 SessionConfig read_session_config(const std::string& path, SessionConfig c) {
   YAML::Node root;
   try {
@@ -137,7 +153,7 @@ SessionConfig read_session_config(const std::string& path, SessionConfig c) {
               "settle_s", "hover_mm", "roi_margin_px", "roi", "update_roi", "line_spacing_mm", "max_scan_length_mm",
               "max_elevation_tilt_deg", "hand_eye_error_mm", "hand_eye_error_deg", "lookahead_frames", "online_update",
               "servo_rate_hz", "sim_clock", "calibration", "hand_eye", "probe", "marker", "probe_file", "marker_file", "target",
-              "ct", "tumour_seed_cam", "tumour_echo", "hardware", "psm_file", "tool_file", "save_stereo_video", "segmentation", "scene", "safety"},
+              "ct", "tumour_seed_cam", "tumour_echo", "hardware", "psm_file", "tool_file", "save_stereo_video", "keep", "segmentation", "scene", "safety"},
              "");
   get(root, "robot", c.robot);
   get(root, "camera", c.camera);
@@ -160,6 +176,20 @@ SessionConfig read_session_config(const std::string& path, SessionConfig c) {
   get(root, "servo_rate_hz", c.servo_rate_hz);
   get(root, "sim_clock", c.sim_clock);
   get(root, "save_stereo_video", c.save_stereo_video);
+  if (const YAML::Node k = root["keep"]) {  // a list or a comma string
+    std::string list;
+    try {
+      if (k.IsSequence())
+        for (const auto& e : k) list += (list.empty() ? "" : ",") + e.as<std::string>();
+      else
+        list = k.as<std::string>();
+      apply_keep(c, list);
+    } catch (const InvalidArgument& e) {
+      throw FileError(path, e.what());
+    } catch (const YAML::Exception&) {
+      throw FileError(path, "'keep': expected a list of learn-video, stabilise, pictures (or all, none)");
+    }
+  }
   get(root, "segmentation", c.segmentation);
   file(root, "psm_file", c.psm_file);
   file(root, "tool_file", c.tool_file);

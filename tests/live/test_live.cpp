@@ -168,7 +168,7 @@ TEST(Session, AKilledSessionLeavesAReadableFolder) {
   ASSERT_GE(pid, 0);
   if (pid == 0) {
     const std::string bin = test::mcscan_bin(), o = out.string();
-    execl(bin.c_str(), bin.c_str(), "--log-level", "warn", "live", "--profile", "1", "--seed", "3", "--out", o.c_str(),
+    execl(bin.c_str(), bin.c_str(), "--log-level", "warn", "live", "--profile", "1", "--seed", "3", "--keep", "learn-video", "--out", o.c_str(),
           static_cast<char*>(nullptr));
     _exit(127);
   }

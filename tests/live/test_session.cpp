@@ -167,6 +167,32 @@ TEST(SessionInputs, ATargetPointGrowsARegionAroundIt) {
   EXPECT_TRUE(target_region(in, f.left, f.right, &why).has_value()) << why;
 }
 
+TEST(SessionConfig, KeepListSetsWhatASessionKeeps) {
+  SessionConfig c;
+  EXPECT_FALSE(c.save_stereo_video || c.keep_stabilise || c.keep_pictures);
+  apply_keep(c, "learn-video,pictures");
+  EXPECT_TRUE(c.save_stereo_video && c.keep_pictures);
+  EXPECT_FALSE(c.keep_stabilise);
+  apply_keep(c, "all");
+  EXPECT_TRUE(c.save_stereo_video && c.keep_stabilise && c.keep_pictures);
+  apply_keep(c, "none");
+  EXPECT_FALSE(c.save_stereo_video || c.keep_stabilise || c.keep_pictures);
+  try {
+    apply_keep(c, "stabilise,videos", "--keep");
+    FAIL() << "accepted 'videos'";
+  } catch (const InvalidArgument& e) {
+    EXPECT_EQ(e.field(), "--keep");
+    EXPECT_THAT(e.what(), ::testing::AllOf(::testing::HasSubstr("'videos'"), ::testing::HasSubstr("learn-video, stabilise, pictures")));
+  }
+  test::TempDir dir;
+  std::ofstream(dir / "s.yaml") << "keep: [stabilise]\n";
+  const SessionConfig r = read_session_config((dir / "s.yaml").string());
+  EXPECT_TRUE(r.keep_stabilise);
+  EXPECT_FALSE(r.save_stereo_video);
+  std::ofstream(dir / "bad.yaml") << "keep: [everything]\n";
+  EXPECT_THROW(read_session_config((dir / "bad.yaml").string()), FileError);
+}
+
 // The session with the ground-truth observer withheld: what a real set-up runs. It completes with
 // automatic segmentation, and its mesh compares with the CT file within the Table 2 targets.
 TEST(Session, RunsWithoutGroundTruthAndMeetsTheTable2Targets) {
@@ -186,6 +212,9 @@ TEST(Session, RunsWithoutGroundTruthAndMeetsTheTable2Targets) {
   EXPECT_LE(m.location_error_mm, 1.0);
   EXPECT_LE(m.diameter_error_mm, 0.5);
   EXPECT_TRUE(fs::exists(dir / "tumour.stl"));
+  // Kept only as asked (default: none): no learning video, stabilisation sweep or debug picture;
+  // the stabilisation's NCC is in the metrics.
+  for (const char* f : {"learn", "stabilise.igs.mhd", "stabilise.raw", "first_view.png"}) EXPECT_FALSE(fs::exists(dir / f)) << f;
   const auto j = metrics_of(dir.path());
   EXPECT_TRUE(j["tau_gt_frames"].is_null());
   EXPECT_TRUE(j["tracking_error_mm_rms"].is_null());

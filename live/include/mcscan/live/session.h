@@ -75,7 +75,12 @@ struct SessionConfig {
   /// The files a real user has (calibrations, probe, marker, target, CT). With the simulator
   /// back-ends they are written by the simulator into <out>/inputs/ and read back from there.
   SessionInputFiles inputs;
-  bool save_stereo_video = true;   // stereo video of the learning phase
+  /// What a session keeps beyond its results (`keep:` / `--keep`, docs/live.md "Disk use"): the
+  /// learning phase's stereo video (learn/, lossless, ~400 MB), the stabilisation sweep (its NCC
+  /// is in metrics.json either way) and the debug pictures (first_view.png, marker_lost.png).
+  bool save_stereo_video = false;  // keep: learn-video
+  bool keep_stabilise = false;     // keep: stabilise
+  bool keep_pictures = false;      // keep: pictures
   /// Tumour segmentation of the scan: "expert" (needs a ground-truth observer: the simulator)
   /// stands in for the paper's manual segmentation; "auto" is segment_sweep seeded at the tumour
   /// seed (inputs.tumour_seed_cam, else the CT mesh's centroid).
@@ -93,6 +98,10 @@ struct SessionConfig {
   /// Throws InvalidArgument naming the field.
   void validate() const;
 };
+
+/// Sets the keep_* flags from a comma list of learn-video, stabilise, pictures, all, none.
+/// Throws InvalidArgument(`field`) naming the valid items.
+void apply_keep(SessionConfig& c, const std::string& list, const std::string& field = "keep");
 
 /// Reads a session YAML (keys as the fields above, scene keys under `scene:`) over `base`.
 /// Throws FileError naming the file and key.
