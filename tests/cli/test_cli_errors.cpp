@@ -141,6 +141,12 @@ const Case kCases[] = {
     {"view " + kSeq + " --frame -1 --out {tmp}/f.png", 2, "--frame", "Frame index"},
     {"view " + kSeq + " --out {tmp}/f.txt", 2, "f.txt", "PNG to write"},
     {"view " + kNotSeq + " --out {tmp}/f.png", 1, "LICENSE", ""},
+    // export-slicer
+    {"export-slicer {tmp}/missing", 2, "missing", "Session folder"},
+    {"export-slicer tests/data/plus --out {tmp}/s.mrml", 1, "holds no mesh", ""},
+    // ROS bags: a file that says it is a bag and is not one
+    {"fit-motion {tmp}/fake.bag", 1, "fake.bag", ""},
+    {"segment {tmp}/fake.bag --out {tmp}/c.json", 1, "fake.bag", ""},
     // live (its options get the same checks)
     {"live --out {tmp}/s --seed -1", 2, "0..18446744073709551615", "Seed of the simulated world"},
     {"live --out {tmp}/s --profile 9", 2, "--profile", "Motion profile"},
@@ -166,6 +172,7 @@ TEST_P(CliErrors, ExitCodeAndMessage) {
          "ElementDataFile = LOCAL\n"
       << std::string(64 * 48 * 30, char(40));
   }
+  std::ofstream(tmp / "fake.bag") << "#ROSBAG V2.0\nnot a bag\n";
   const Case& c = GetParam();
   const Outcome r = run(expand(c.args, tmp.path().string()), tmp);
   EXPECT_EQ(r.code, c.code) << "mcscan " << c.args << "\nstdout:\n" << r.out << "stderr:\n" << r.err;
