@@ -3,6 +3,7 @@
 #include <spdlog/spdlog.h>
 
 #include <cmath>
+#include <filesystem>
 #include <fmt/format.h>
 #include <memory>
 #include <opencv2/imgcodecs.hpp>
@@ -90,7 +91,7 @@ void setup_view(CLI::App& app, RunFn& run) {
         text(fmt::format("{:g}", v), {L - 8, Y(v) + 5}, 0.42, black, 2);
       }
       text("x (px, column)", {L + im.cols / 2, T + im.rows + 44}, 0.5, black, 1);
-      text("y (px, row)", {4, T - 10}, 0.45, black, 0);
+      text("y (px, row)", {4, T - 28}, 0.45, black, 0);  // above the mm ticks, clear of them
       // Millimetre axes (top, right) from the sequence's pixel spacing.
       const double sx = seq.spacing_mm.x(), sy = seq.spacing_mm.y();
       const double smm = nice_step(std::max(src.cols * sx, src.rows * sy), 8);
@@ -104,12 +105,17 @@ void setup_view(CLI::App& app, RunFn& run) {
         cv::line(canvas, {L + im.cols, y}, {L + im.cols + 5, y}, blue, 1);
         text(fmt::format("{:g}", mm), {L + im.cols + 8, y + 5}, 0.42, blue, 0);
       }
-      text("mm", {L + im.cols + 8, T - 9}, 0.45, blue, 0);
+      text("mm", {L + im.cols + 8, T - 28}, 0.45, blue, 0);
       cv::rectangle(canvas, {L - 1, T - 1}, {L + im.cols, T + im.rows}, black, 1);
       const double t = seq.frames[k].timestamp_s;
-      text(fmt::format("{}  frame {} of {}{}  ({}x{} px, {:.3g} x {:.3g} mm/px)", o->sequence, k, seq.frames.size(),
-                       std::isfinite(t) ? fmt::format(", t = {:.2f} s", t) : std::string(), src.cols, src.rows, sx, sy),
-           {4, 20}, 0.45, black, 0);
+      // The title: the file's name (not its folders), shrunk to fit the picture's width.
+      const std::string title = fmt::format("{}  frame {} of {}{}  ({}x{} px, {:.3g} x {:.3g} mm/px)",
+                                            std::filesystem::path(o->sequence).filename().string(), k, seq.frames.size(),
+                                            std::isfinite(t) ? fmt::format(", t = {:.2f} s", t) : std::string(), src.cols,
+                                            src.rows, sx, sy);
+      double tsize = 0.45;
+      for (int base = 0; tsize > 0.25 && cv::getTextSize(title, font, tsize, 1, &base).width > canvas.cols - 8;) tsize -= 0.02;
+      text(title, {4, 20}, tsize, black, 0);
       if (!o->seed.empty()) {
         const cv::Point c(X(o->seed[0]), Y(o->seed[1]));
         cv::drawMarker(canvas, c, cv::Scalar(0, 0, 255), cv::MARKER_CROSS, 24, 2, cv::LINE_AA);

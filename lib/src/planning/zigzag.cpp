@@ -362,7 +362,10 @@ cv::Mat draw_plan(const cv::Mat& image, const ScanPlan& plan, const std::vector<
       const double n = cv::norm(d);
       if (n > 0) cv::arrowedLine(img, w[m].pixel - d * (6 / n), w[m].pixel + d * (10 / n), path_c, 2, cv::LINE_AA, 0, 0.6);
     }
-    cv::putText(img, std::to_string(w[a].line + 1), w[a].pixel + cv::Point2d(-14, -6), font, 0.4, path_c, 1, cv::LINE_AA);
+    // Outlined so that it reads on any tissue, left of the line's first waypoint (clear of the start mark).
+    const cv::Point at = cv::Point(w[a].pixel + cv::Point2d(-24, 5));
+    cv::putText(img, std::to_string(w[a].line + 1), at, font, 0.5, cv::Scalar(0, 0, 0), 3, cv::LINE_AA);
+    cv::putText(img, std::to_string(w[a].line + 1), at, font, 0.5, path_c, 1, cv::LINE_AA);
     a = b + 1;
   }
   if (!w.empty()) cv::circle(img, w.front().pixel, 6, start_c, 2, cv::LINE_AA);
@@ -387,8 +390,9 @@ cv::Mat draw_plan(const cv::Mat& image, const ScanPlan& plan, const std::vector<
   entry("direction", path_c, 2);
   entry("start", start_c, 1);
   if (!footprints.empty()) entry("tumour footprint", tumour_c, 3);
-  const std::string summary = plan.ok ? fmt::format("{} lines, spacing {:.1f} mm, path {:.1f} mm, {} waypoints", plan.lines,
-                                                    plan.line_spacing_mm, plan.path_length_mm, w.size())
+  const std::string lines = plan.lines == 1 ? std::string("1 line")
+                                             : fmt::format("{} lines, spacing {:.1f} mm", plan.lines, plan.line_spacing_mm);
+  const std::string summary = plan.ok ? fmt::format("{}, path {:.1f} mm, {} waypoints", lines, plan.path_length_mm, w.size())
                                       : "no plan: " + plan.message;
   cv::putText(out, summary, {8, img.rows + 40}, font, 0.42, white, 1, cv::LINE_AA);
   return out;
