@@ -7,6 +7,7 @@
 #include <std_msgs/String.h>
 
 #include <Eigen/Geometry>
+#include <cstring>
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 

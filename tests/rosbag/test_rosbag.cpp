@@ -17,13 +17,13 @@
 namespace mcscan::test {
 namespace {
 
-struct Run {
+struct CliRun {
   int status = -1;
   std::string out;
 };
 
-Run run(const std::string& args) {
-  Run r;
+CliRun run(const std::string& args) {
+  CliRun r;
   const std::string cmd = mcscan_bin() + " " + args + " 2>&1";
   FILE* p = popen(cmd.c_str(), "r");
   char buf[4096];
@@ -43,7 +43,7 @@ class StereoBag : public ::testing::Test {
  protected:
   static void SetUpTestSuite() {
     dir_ = new TempDir;
-    const Run r = run("simulate recording --seconds 8 --profile 1 --format png --out " + (*dir_ / "rec").string());
+    const CliRun r = run("simulate recording --seconds 8 --profile 1 --format png --out " + (*dir_ / "rec").string());
     ASSERT_EQ(r.status, 0) << r.out;
     auto rec = io::open_recording((*dir_ / "rec").string());
     StereoBagOptions o;
@@ -87,8 +87,8 @@ TEST_F(StereoBag, OpensWithTheRecordingsFramesCalibrationAndRate) {
 TEST_F(StereoBag, FitMotionGivesTheRecordingsResult) {
   const std::string out = (*dir_ / "fit").string();
   std::filesystem::create_directories(out);
-  const Run a = run("fit-motion " + rec() + " --window all --quiet --json " + out + "/rec.json");
-  const Run b = run("fit-motion " + bag() + " --window all --quiet --json " + out + "/bag.json");
+  const CliRun a = run("fit-motion " + rec() + " --window all --quiet --json " + out + "/rec.json");
+  const CliRun b = run("fit-motion " + bag() + " --window all --quiet --json " + out + "/bag.json");
   ASSERT_EQ(a.status, 0) << a.out;
   ASSERT_EQ(b.status, 0) << b.out;
   const auto ja = read_json(out + "/rec.json"), jb = read_json(out + "/bag.json");
@@ -119,17 +119,17 @@ TEST_F(StereoBag, ReplayCameraDeliversTheRecordingsFrames) {
 }
 
 TEST_F(StereoBag, MissingTopicExitsTwoNamingItAndListingTheBagsTopics) {
-  const Run r = run("fit-motion " + bag() + " --left /ecm/left/image_raw --quiet");
+  const CliRun r = run("fit-motion " + bag() + " --left /ecm/left/image_raw --quiet");
   EXPECT_EQ(r.status, 2) << r.out;
   EXPECT_NE(r.out.find("/ecm/left/image_raw"), std::string::npos) << r.out;
   EXPECT_NE(r.out.find("/jhu_daVinci/left/image_raw (sensor_msgs/Image)"), std::string::npos) << r.out;
   EXPECT_NE(r.out.find("/jhu_daVinci/right/camera_info (sensor_msgs/CameraInfo)"), std::string::npos) << r.out;
   EXPECT_NE(r.out.find("--left"), std::string::npos) << r.out;
   // A topic of another type, and a missing camera_info.
-  const Run t = run("fit-motion " + bag() + " --left /rosout_note --quiet");
+  const CliRun t = run("fit-motion " + bag() + " --left /rosout_note --quiet");
   EXPECT_EQ(t.status, 2) << t.out;
   EXPECT_NE(t.out.find("std_msgs/String"), std::string::npos) << t.out;
-  const Run c = run("fit-motion " + bag() + " --camera-info /nope/camera_info --quiet");
+  const CliRun c = run("fit-motion " + bag() + " --camera-info /nope/camera_info --quiet");
   EXPECT_EQ(c.status, 2) << c.out;
   EXPECT_NE(c.out.find("/nope/camera_info"), std::string::npos) << c.out;
 }
@@ -166,7 +166,7 @@ TEST_F(StereoBag, CompressedMonoAndUnpairedImages) {
 TEST(UltrasoundBag, ReadsTheSequencesImagesAndPosesBackInMillimetres) {
   TempDir dir;
   const std::string mha = (dir / "us.igs.mha").string();
-  const Run r = run("simulate ultrasound --seconds 2 --out " + mha);
+  const CliRun r = run("simulate ultrasound --seconds 2 --out " + mha);
   ASSERT_EQ(r.status, 0) << r.out;
   const auto seq = ultrasound::read_sequence(mha);
   ASSERT_GT(seq.frames.size(), 10u);
@@ -187,8 +187,8 @@ TEST(UltrasoundBag, ReadsTheSequencesImagesAndPosesBackInMillimetres) {
     EXPECT_LT((*pb - *ps).cwiseAbs().maxCoeff(), 1e-6) << i;  // mm (m on the wire)
   }
   // Segmenting the bag gives the sequence file's contours.
-  const Run a = run("segment " + mha + " --out " + (dir / "a.json").string());
-  const Run c = run("segment " + bag + " --out " + (dir / "b.json").string());
+  const CliRun a = run("segment " + mha + " --out " + (dir / "a.json").string());
+  const CliRun c = run("segment " + bag + " --out " + (dir / "b.json").string());
   EXPECT_EQ(a.status, c.status) << a.out << c.out;
   if (a.status == 0) {
     auto ja = read_json(dir / "a.json"), jc = read_json(dir / "b.json");
@@ -196,7 +196,7 @@ TEST(UltrasoundBag, ReadsTheSequencesImagesAndPosesBackInMillimetres) {
     for (std::size_t i = 0; i < ja["frames"].size(); ++i) EXPECT_EQ(ja["frames"][i]["points_px"], jc["frames"][i]["points_px"]) << i;
   }
   // Missing topic: exit 2, the topic and the bag's topics named.
-  const Run m = run("segment " + bag + " --image-topic /us/missing --out " + (dir / "m.json").string());
+  const CliRun m = run("segment " + bag + " --image-topic /us/missing --out " + (dir / "m.json").string());
   EXPECT_EQ(m.status, 2) << m.out;
   EXPECT_NE(m.out.find("/us/missing"), std::string::npos) << m.out;
   EXPECT_NE(m.out.find("/PSM1/probe/measured_cp (geometry_msgs/PoseStamped)"), std::string::npos) << m.out;
