@@ -11,6 +11,9 @@ namespace fz = mcscan::fuzz;
 
 extern "C" int LLVMFuzzerInitialize(int*, char***) {
   fz::quiet();
+  // OpenCV's gPhoto2 back-end looks for USB cameras whenever a file is opened as a video, and
+  // leaks in libgphoto2/libusb each time (not mcscan's): off, so that leaks are findings here.
+  ::setenv("OPENCV_VIDEOIO_PRIORITY_GPHOTO2", "0", 1);
   const auto d = fz::scratch() / "rec";
   std::filesystem::create_directories(d / "left");
   std::filesystem::create_directories(d / "right");

@@ -63,7 +63,8 @@ Run run_one(const std::string& phase, const std::string& path, const std::string
             const std::optional<motion::BreathingModel>& model) {
   Run r{path, label.empty() ? label_of(path) : label, {}};
   ProgressBar bar(phase + " reading " + path);
-  const ultrasound::Sequence seq = ultrasound::read_sequence(path);
+  ultrasound::SequenceReader reader(path);  // streaming: one frame in memory at a time
+  const ultrasound::Sequence& seq = reader.layout();
   bar.finish();
   ProgressBar nbar(phase + " NCC of " + std::to_string(seq.frames.size()) + " frames");
   ultrasound::NccOptions opt;
@@ -80,7 +81,7 @@ Run run_one(const std::string& phase, const std::string& path, const std::string
   } else {
     opt.reference = ultrasound::parse_reference(reference);
   }
-  r.result = ultrasound::compute_ncc(seq, opt);
+  r.result = ultrasound::compute_ncc(reader, opt);
   nbar.finish();
   if (r.result.constant_frames)
     spdlog::warn("{}: {} frame(s) are constant in the region (NCC 0 against a textured reference, undefined against a "

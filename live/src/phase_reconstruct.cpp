@@ -84,7 +84,9 @@ ReconstructResult reconstruct_tumour(SessionContext& ctx, const ScanRecord&, con
                                      const control::CompensationModel& motion) {
   ReconstructResult r;
   const SessionInputs& in = ctx.inputs;
-  const ultrasound::Sequence sweep = ultrasound::read_sequence((ctx.out / "scan.igs.mhd").string());
+  ultrasound::ReadOptions poses_only;  // the poses and timestamps: the pixels were segmented above
+  poses_only.header_only = true;
+  const ultrasound::Sequence sweep = ultrasound::read_sequence((ctx.out / "scan.igs.mhd").string(), poses_only);
   reconstruction::ProbeGeometry probe;
   probe.marker_from_transducer = in.probe.marker_from_transducer;
   probe.transducer_from_us_image = in.probe.transducer_from_us_image();

@@ -7,11 +7,11 @@ namespace mcscan::live {
 
 void report_ncc(SessionContext& ctx, const ScanRecord& scan) {
   if (scan.stabilise.empty()) return;
-  const ultrasound::Sequence seq = ultrasound::read_sequence((ctx.out / "stabilise.igs.mhd").string());
   ultrasound::NccOptions no;
   no.reference = ultrasound::parse_reference("exhale");
   no.model = scan.final_model;
-  const ultrasound::NccResult r = ultrasound::compute_ncc(seq, no);
+  // Streaming: one frame in memory at a time, whatever the length of the stabilisation.
+  const ultrasound::NccResult r = ultrasound::compute_ncc((ctx.out / "stabilise.igs.mhd").string(), no);
   ctx.metrics.ncc_mean = r.summary.mean;
   ctx.metrics.ncc_min = r.summary.min;
   ctx.metrics.ncc_p05 = r.summary.p05;

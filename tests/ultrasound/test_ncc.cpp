@@ -200,3 +200,22 @@ TEST(Ncc, ConstantFramesAreUndefinedAgainstAConstantReference) {
   EXPECT_EQ(t.summary.frames, 5u);
   EXPECT_LT(t.summary.mean, 0.25);
 }
+
+TEST(Ncc, StreamingEqualsInMemoryOnEveryRealFile) {
+  for (const char* f : {"NwirePhantomFreehandCropped.igs.mha", "SpinePhantomFreehand.igs.mha", "Prostate10_video.igs.mhd",
+                        "BkCurvilinearScanConvertedData.igs.mha"}) {
+    SCOPED_TRACE(f);
+    const std::string path = shared(std::string("data/plus/") + f).string();
+    const us::Sequence seq = us::read_sequence(path);
+    us::NccOptions o;
+    o.reference.kind = us::ReferenceSpec::Kind::Index;
+    o.reference.index = seq.frames.size() / 2;  // a reference after the first frames: read, then rewound
+    const auto a = us::compute_ncc(seq, o);
+    const auto b = us::compute_ncc(path, o);
+    ASSERT_EQ(a.ncc.size(), b.ncc.size());
+    for (std::size_t i = 0; i < a.ncc.size(); ++i) EXPECT_DOUBLE_EQ(a.ncc_raw[i], b.ncc_raw[i]) << i;
+    EXPECT_DOUBLE_EQ(a.summary.mean, b.summary.mean);
+    EXPECT_EQ(b.reference_frame, o.reference.index);
+    EXPECT_DOUBLE_EQ(b.ncc[o.reference.index], 1.0);
+  }
+}

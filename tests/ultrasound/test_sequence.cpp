@@ -453,3 +453,53 @@ TEST(SequenceWriter, KilledSessionLeavesReadableSequence) {
   }
   EXPECT_FALSE(std::filesystem::exists(path + ".tmp"));
 }
+
+// --- the streaming reader (read_sequence is built on it; parse_sequence decodes in memory)
+
+TEST(SequenceReader, StreamsEveryRealFileAsTheInMemoryParserDecodesIt) {
+  for (const char* f : {"NwirePhantomFreehandCropped.igs.mha", "SpinePhantomFreehand.igs.mha", "Prostate10_video.igs.mhd",
+                        "Prostate10_tracker.igs.mha", "BkCurvilinearScanConvertedData.igs.mha"}) {
+    SCOPED_TRACE(f);
+    const std::string path = plus(f);
+    const us::Sequence whole = us::parse_sequence(slurp(path), path, {}, std::filesystem::path(path).parent_path().string());
+    us::SequenceReader r(path);
+    ASSERT_EQ(r.frame_count(), whole.frames.size());
+    EXPECT_EQ(r.layout().width, whole.width);
+    for (const auto& fr : r.layout().frames) EXPECT_TRUE(fr.image.empty());  // fields only
+    cv::Mat img;
+    for (std::size_t i = 0; i < whole.frames.size(); ++i) {
+      ASSERT_TRUE(r.next(img));
+      EXPECT_EQ(cv::norm(img, whole.frames[i].image, cv::NORM_INF), 0) << i;
+      EXPECT_DOUBLE_EQ(r.layout().frames[i].timestamp_s, whole.frames[i].timestamp_s);
+    }
+    EXPECT_FALSE(r.next(img));
+    r.finish();
+    // Random access, backwards too (zlib data is decoded again from the start).
+    const std::size_t last = whole.frames.size() - 1;
+    EXPECT_EQ(cv::norm(r.read(last), whole.frames[last].image, cv::NORM_INF), 0);
+    EXPECT_EQ(cv::norm(r.read(0), whole.frames[0].image, cv::NORM_INF), 0);
+    EXPECT_EQ(r.position(), 1u);
+    EXPECT_THROW(r.read(last + 1), mcscan::InvalidArgument);
+  }
+}
+
+TEST(SequenceReader, CorruptZlibIsFoundAtTheFrameThatHoldsIt) {
+  TempDir tmp;
+  std::string b = slurp(plus("NwirePhantomFreehandCropped.igs.mha"));
+  for (std::size_t i = b.size() - 3000; i < b.size() - 2000; ++i) b[i] = static_cast<char>(b[i] ^ 0x5a);
+  const std::string p = (tmp / "late.mha").string();
+  spit(p, b);
+  us::SequenceReader r(p);  // the header is fine
+  cv::Mat img;
+  std::size_t read = 0;
+  try {
+    while (r.next(img)) ++read;
+    r.finish();
+    ADD_FAILURE() << "expected a FileError";
+  } catch (const FileError& e) {
+    EXPECT_THAT(e.what(), HasSubstr("late.mha"));
+    EXPECT_THAT(e.what(), HasSubstr("CompressedData"));
+  }
+  EXPECT_GT(read, 10u);  // the frames before the damage were delivered
+  EXPECT_LT(read, 20u);
+}

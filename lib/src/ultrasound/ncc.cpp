@@ -267,10 +267,12 @@ NccSummary summarize(const std::vector<double>& values) {
   return s;
 }
 
-NccResult compute_ncc(const Sequence& seq, const NccOptions& opt) {
+namespace {
+
+// The reference frame of `seq` (whose frames need their fields only, not their images).
+void choose_reference(const Sequence& seq, const NccOptions& opt, NccResult& res) {
   if (seq.frames.empty()) throw InvalidArgument("sequence", "has no frames");
   opt.validate(seq.width, seq.height);
-  NccResult res;
   switch (opt.reference.kind) {
     case ReferenceSpec::Kind::First:
       res.reference_frame = 0, res.reference_source = "first";
@@ -289,31 +291,71 @@ NccResult compute_ncc(const Sequence& seq, const NccOptions& opt) {
       break;
     }
   }
-  // The region: roi (cropping) and mask (within the crop).
-  const cv::Rect rect = opt.roi ? *opt.roi : cv::Rect(0, 0, seq.width, seq.height);
-  cv::Mat mask = opt.mask.empty() ? cv::Mat() : opt.mask(rect);
-  if (!mask.empty() && cv::countNonZero(mask) == 0) throw InvalidArgument("mask", "selects no pixel inside the roi");
-  const cv::Mat ref = to_grey64(seq.frames[res.reference_frame].image(rect));
-  const Stats sref = stats(ref, mask);
-  for (std::size_t i = 0; i < seq.frames.size(); ++i) {
-    const SequenceFrame& f = seq.frames[i];
+}
+
+// Scores frames one at a time against the reference, over the region (roi crop, mask within it).
+class Scorer {
+ public:
+  Scorer(const Sequence& seq, const NccOptions& opt, const cv::Mat& reference_image)
+      : rect_(opt.roi ? *opt.roi : cv::Rect(0, 0, seq.width, seq.height)) {
+    if (!opt.mask.empty()) mask_ = opt.mask(rect_);
+    if (!mask_.empty() && cv::countNonZero(mask_) == 0) throw InvalidArgument("mask", "selects no pixel inside the roi");
+    ref_ = to_grey64(reference_image(rect_));
+    sref_ = stats(ref_, mask_);
+  }
+  void score(const SequenceFrame& f, const cv::Mat& image, NccResult& res) const {
     res.timestamp_s.push_back(f.timestamp_s);
-    if (f.image_status != "OK" || f.image.empty()) {
+    if (f.image_status != "OK" || image.empty()) {
       res.ncc.push_back(std::numeric_limits<double>::quiet_NaN());
       res.ncc_raw.push_back(std::numeric_limits<double>::quiet_NaN());
-      continue;
+      return;
     }
-    const cv::Mat g = to_grey64(f.image(rect));
-    const Stats s = stats(g, mask);
+    const cv::Mat g = to_grey64(image(rect_));
+    const Stats s = stats(g, mask_);
     if (is_constant(s)) ++res.constant_frames;
-    const double r = ncc_prepared(ref, sref, g, s, mask);
+    const double r = ncc_prepared(ref_, sref_, g, s, mask_);
     if (std::isnan(r)) ++res.undefined_frames;
     if (r < 0) ++res.clamped_frames;
     res.ncc_raw.push_back(r);
     res.ncc.push_back(std::isnan(r) ? r : std::max(0.0, r));
   }
+
+ private:
+  cv::Rect rect_;
+  cv::Mat mask_, ref_;
+  Stats sref_;
+};
+
+}  // namespace
+
+NccResult compute_ncc(const Sequence& seq, const NccOptions& opt) {
+  NccResult res;
+  choose_reference(seq, opt, res);
+  const Scorer scorer(seq, opt, seq.frames[res.reference_frame].image);
+  for (const SequenceFrame& f : seq.frames) scorer.score(f, f.image, res);
   res.summary = summarize(res.ncc);  // undefined (NaN) frames are left out
   return res;
+}
+
+NccResult compute_ncc(SequenceReader& reader, const NccOptions& opt) {
+  const Sequence& seq = reader.layout();
+  NccResult res;
+  choose_reference(seq, opt, res);
+  const Scorer scorer(seq, opt, reader.read(res.reference_frame));
+  reader.rewind();
+  cv::Mat image;
+  for (const SequenceFrame& f : seq.frames) {
+    if (!reader.next(image)) throw InvariantError("sequence reader: fewer frames than its header lists");
+    scorer.score(f, image, res);
+  }
+  reader.finish();
+  res.summary = summarize(res.ncc);
+  return res;
+}
+
+NccResult compute_ncc(const std::string& path, const NccOptions& opt) {
+  SequenceReader reader(path);
+  return compute_ncc(reader, opt);
 }
 
 }  // namespace mcscan::ultrasound

@@ -19,6 +19,7 @@
 #include "mcscan/core/error.h"
 #include "mcscan/geometry/transforms.h"
 #include "mcscan/io/atomic_file.h"
+#include "sequence_detail.h"
 
 namespace mcscan::ultrasound {
 namespace fs = std::filesystem;
@@ -270,11 +271,6 @@ std::string read_file_bytes(const std::string& path, std::uint64_t max_bytes) {
   return bytes;
 }
 
-void swap_bytes(unsigned char* p, std::size_t n, std::size_t es) {
-  if (es <= 1) return;
-  for (std::size_t i = 0; i + es <= n; i += es) std::reverse(p + i, p + i + es);
-}
-
 // Temporary name + rename (io/atomic_file.h): a killed or failed write never leaves a half file
 // under `path` nor replaces an existing one. `sync`: fsync before the rename.
 void write_atomically(const std::string& path, const std::string& a, const std::string& b = {}, bool sync = true) {
@@ -330,8 +326,32 @@ std::optional<Eigen::Matrix4d> Sequence::transform(std::size_t i, const std::str
   return it->second.matrix;
 }
 
-Sequence parse_sequence(const std::string& bytes, const std::string& name, const ReadOptions& opt,
-                        const std::string& data_dir) {
+namespace detail {
+
+std::size_t header_end(std::string_view bytes) {
+  std::size_t pos = 0;
+  while (pos < bytes.size()) {
+    const std::size_t nl = bytes.find('\n', pos);
+    if (nl == std::string_view::npos) return std::string_view::npos;  // a line not complete yet
+    const std::string_view line = bytes.substr(pos, nl - pos);
+    pos = nl + 1;
+    const std::size_t eq = line.find('=');
+    if (eq != std::string_view::npos && trim(line.substr(0, eq)) == "ElementDataFile") return pos;
+  }
+  return std::string_view::npos;
+}
+
+std::string zlib_name(const std::string& name, const DataLayout& d) {
+  return name + (d.data_prefix.empty() ? "" : " (" + d.data_name + ")");
+}
+
+void swap_bytes(unsigned char* p, std::size_t n, std::size_t es) {
+  if (es <= 1) return;
+  for (std::size_t i = 0; i + es <= n; i += es) std::reverse(p + i, p + i + es);
+}
+
+Sequence parse_metadata(std::string_view bytes, std::uint64_t total_size, const std::string& name,
+                        const ReadOptions& opt, const std::string& data_dir, DataLayout& d) {
   // --- header lines up to and including ElementDataFile
   std::vector<std::pair<std::string, std::string>> entries;
   std::size_t pos = 0, data_offset = std::string::npos;
@@ -462,33 +482,35 @@ Sequence parse_sequence(const std::string& bytes, const std::string& name, const
   const std::size_t frame_bytes = static_cast<std::size_t>(dims[0]) * dims[1] * channels * es;
   const std::size_t total = frame_bytes * n_frames;
 
-  // --- the bytes that hold the pixels
-  std::string external;
-  const unsigned char* src = nullptr;
+  // --- the bytes that hold the pixels (their size only: nothing is read here)
   std::size_t src_len = 0;
-  std::string data_name = name, data_prefix;
-  if (data_file == "LOCAL") {
-    src = reinterpret_cast<const unsigned char*>(bytes.data()) + data_offset;
-    src_len = bytes.size() - data_offset;
+  d.data_name = name;
+  d.data_prefix.clear();
+  d.local = data_file == "LOCAL";
+  d.data_offset = data_offset;
+  if (d.local) {
+    src_len = total_size >= data_offset ? static_cast<std::size_t>(total_size - data_offset) : 0;
   } else {
     if (data_file.empty() || data_file == "LIST" || data_file.find('%') != std::string::npos)
       throw FileError(name, "ElementDataFile: '" + data_file + "' is not supported (LOCAL or one file name)");
     if (data_dir.empty()) throw FileError(name, "ElementDataFile: external data file '" + data_file + "' not allowed here");
-    data_name = (fs::path(data_dir) / data_file).string();
-    data_prefix = "ElementDataFile " + data_name + ": ";
+    d.data_name = (fs::path(data_dir) / data_file).string();
+    d.data_prefix = "ElementDataFile " + d.data_name + ": ";
+    const std::string& data_prefix = d.data_prefix;
     std::error_code ec;
-    const auto size = fs::file_size(data_name, ec);
-    if (ec) throw FileError(name, "ElementDataFile: cannot open '" + data_name + "': " + ec.message());
+    const auto size = fs::file_size(d.data_name, ec);
+    if (ec) throw FileError(name, "ElementDataFile: cannot open '" + d.data_name + "': " + ec.message());
     if (!compressed && size < total)
       throw FileError(name, data_prefix + "truncated: DimSize and ElementType need " + std::to_string(total) +
                                      " bytes, the file has " + std::to_string(size));
     if (compressed && static_cast<long double>(size) * 1032.0L + 1024.0L < static_cast<long double>(total))
       throw FileError(name, data_prefix + "DimSize: claims " + std::to_string(total) + " bytes, more than " +
                                      std::to_string(size) + " bytes of zlib data can hold");
-    if (!opt.header_only || compressed) external = read_file_bytes(data_name, opt.max_data_bytes);
-    src = reinterpret_cast<const unsigned char*>(external.data());
-    src_len = opt.header_only && !compressed ? size : external.size();
+    if (size > opt.max_data_bytes + (std::uint64_t{64} << 20))
+      throw FileError(d.data_name, "file of " + std::to_string(size) + " bytes is larger than the read limit");
+    src_len = static_cast<std::size_t>(size);
   }
+  const std::string& data_prefix = d.data_prefix;
 
   std::size_t data_len = src_len;
   if (compressed) {
@@ -578,25 +600,44 @@ Sequence parse_sequence(const std::string& bytes, const std::string& name, const
     spdlog::warn("{}: {} frame(s) have an image but no Seq_Frame fields (numbering gap): {}", name, gaps.size(), list);
   }
 
-  // --- frames: pixels
-  if (opt.header_only) {
-    if (compressed) {
-      std::vector<unsigned char> tmp(total);
-      inflate_exact(name + (data_prefix.empty() ? "" : " (" + data_name + ")"), src, data_len, tmp.data(), total);
-    }
-    return seq;
+  d.cv_type = cv_type;
+  d.elem_size = es;
+  d.frame_bytes = frame_bytes;
+  d.n_frames = n_frames;
+  d.total = total;
+  d.compressed = compressed;
+  d.msb = msb;
+  d.data_len = data_len;
+  return seq;
+}
+
+}  // namespace detail
+
+Sequence parse_sequence(const std::string& bytes, const std::string& name, const ReadOptions& opt,
+                        const std::string& data_dir) {
+  detail::DataLayout d;
+  Sequence seq = detail::parse_metadata(bytes, bytes.size(), name, opt, data_dir, d);
+  std::string external;
+  const unsigned char* src = reinterpret_cast<const unsigned char*>(bytes.data()) + d.data_offset;
+  if (!d.local) {
+    if (opt.header_only && !d.compressed) return seq;
+    external = read_file_bytes(d.data_name, opt.max_data_bytes);
+    if (external.size() < (d.compressed ? d.data_len : d.total))
+      throw FileError(name, d.data_prefix + "changed while being read (now " + std::to_string(external.size()) + " bytes)");
+    src = reinterpret_cast<const unsigned char*>(external.data());
   }
   std::vector<unsigned char> inflated;
   const unsigned char* pix = src;
-  if (compressed) {
-    inflated.resize(total);
-    inflate_exact(name + (data_prefix.empty() ? "" : " (" + data_name + ")"), src, data_len, inflated.data(), total);
+  if (d.compressed) {
+    inflated.resize(d.total);
+    inflate_exact(detail::zlib_name(name, d), src, d.data_len, inflated.data(), d.total);
     pix = inflated.data();
   }
-  for (std::size_t i = 0; i < n_frames; ++i) {
-    cv::Mat m(seq.height, seq.width, cv_type);
-    std::memcpy(m.data, pix + i * frame_bytes, frame_bytes);
-    if (msb) swap_bytes(m.data, frame_bytes, es);
+  if (opt.header_only) return seq;
+  for (std::size_t i = 0; i < d.n_frames; ++i) {
+    cv::Mat m(seq.height, seq.width, d.cv_type);
+    std::memcpy(m.data, pix + i * d.frame_bytes, d.frame_bytes);
+    if (d.msb) detail::swap_bytes(m.data, d.frame_bytes, d.elem_size);
     seq.frames[i].image = m;
   }
   return seq;
@@ -606,10 +647,16 @@ Sequence read_sequence(const std::string& path) { return read_sequence(path, Rea
 
 Sequence read_sequence(const std::string& path, const ReadOptions& opt) {
   try {
-    const std::string bytes = read_file_bytes(path, opt.max_data_bytes);
-    std::string dir = fs::path(path).parent_path().string();
-    if (dir.empty()) dir = ".";
-    return parse_sequence(bytes, path, opt, dir);
+    // One frame at a time from the file: the pixels are held once (not also as the file's bytes).
+    SequenceReader reader(path, opt);
+    Sequence seq = reader.layout();
+    if (opt.header_only) {
+      reader.validate();
+      return seq;
+    }
+    for (auto& f : seq.frames) reader.next(f.image);
+    reader.finish();
+    return seq;
   } catch (const std::bad_alloc&) {
     throw FileError(path, "out of memory reading the sequence (lower MCSCAN_MAX_SEQUENCE_BYTES, now " +
                               std::to_string(opt.max_data_bytes) + " bytes, to refuse such files early)");

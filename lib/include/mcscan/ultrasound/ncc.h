@@ -81,6 +81,10 @@ struct NccResult {
 /// Per-frame NCC of `seq` against its reference frame. Throws InvalidArgument for an empty
 /// sequence, a reference out of range, or `exhale` without a model or ground truth.
 NccResult compute_ncc(const Sequence& seq, const NccOptions& opt);
+/// The same, streaming: one frame in memory at a time besides the reference, whatever the length
+/// of the sequence (the reader is rewound; its frames are read once more for the reference).
+NccResult compute_ncc(SequenceReader& reader, const NccOptions& opt);
+NccResult compute_ncc(const std::string& sequence_path, const NccOptions& opt);
 NccSummary summarize(const std::vector<double>& values);
 
 /// Plots NCC curves (NCC in [0, 1] on y) with a legend and the reference frame marked, as the

@@ -8,6 +8,7 @@
 #include <cstdint>
 #include <cstdio>
 #include <map>
+#include <memory>
 #include <opencv2/core.hpp>
 #include <optional>
 #include <string>
@@ -69,6 +70,37 @@ Sequence read_sequence(const std::string& path, const ReadOptions& opt);
 /// (ElementDataFile = x.raw) are resolved against `data_dir`; an empty `data_dir` refuses them.
 Sequence parse_sequence(const std::string& bytes, const std::string& name, const ReadOptions& opt = {},
                         const std::string& data_dir = {});
+
+/// Streaming reader: the header and every frame's fields at construction, then the pixels one
+/// frame at a time, so that memory holds one frame (plus zlib's buffers) whatever the length of
+/// the sequence. read_sequence is this reader keeping every frame. Errors as read_sequence's
+/// (FileError naming the file and field); corrupt zlib data is found when its frame is read.
+class SequenceReader {
+ public:
+  explicit SequenceReader(const std::string& path, const ReadOptions& opt = {});
+  ~SequenceReader();
+  SequenceReader(const SequenceReader&) = delete;
+  SequenceReader& operator=(const SequenceReader&) = delete;
+
+  /// Header, geometry and per-frame fields; the frames' images are empty.
+  const Sequence& layout() const;
+  std::size_t frame_count() const;
+  /// Index of the frame next() reads.
+  std::size_t position() const;
+  /// The pixels of the next frame into `image` (a new buffer); false after the last frame.
+  bool next(cv::Mat& image);
+  /// Frame i (raw data: a seek; zlib data: decoded from the start again when i is behind).
+  cv::Mat read(std::size_t i);
+  void rewind();
+  /// After the last frame: checks that the zlib stream ends there, exactly (nothing for raw data).
+  void finish();
+  /// Decodes every remaining frame without keeping it, then finish(): the whole file is checked.
+  void validate();
+
+ private:
+  struct Impl;
+  std::unique_ptr<Impl> impl_;
+};
 
 /// Writes .mha/.igs.mha (LOCAL data) or .mhd/.igs.mhd (+ <stem>.raw, or <stem>.zraw if compressed),
 /// with the header keys in the order PLUS writes them and ElementDataFile last.
