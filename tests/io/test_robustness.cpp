@@ -5,6 +5,7 @@
 #include <sys/wait.h>
 #include <unistd.h>
 
+#include <chrono>
 #include <csignal>
 #include <filesystem>
 #include <fstream>
@@ -259,6 +260,28 @@ TEST(FuzzFindings, CalibrationParserLengthErrorIsAFileError) {
   const std::string ext = static_cast<unsigned char>(bytes[0]) % 3 == 1 ? "c.xml" : "c.yaml";
   spit(tmp / ext, bytes.substr(1));
   EXPECT_THROW(read_stereo_calibration((tmp / ext).string(), cv::Size(640, 480)), FileError);
+}
+
+// fuzz_calibration's second finding: a matrix whose `cols` OpenCV reads as a huge number made
+// cv::read allocate and clear gigabytes (a 12 s timeout in the fuzzer, an out-of-memory abort on
+// a small machine); rows and cols are now checked first (1..64, data of rows x cols numbers).
+TEST(FuzzFindings, CalibrationMatrixOfHugeSizeIsRefusedBeforeAllocation) {
+  const std::string bytes = slurp(test::source_dir() / "tests/data/fuzz/calibration-huge-matrix.bin");
+  ASSERT_FALSE(bytes.empty());
+  test::TempDir tmp;
+  spit(tmp / "c.yaml", bytes.substr(1));
+  const auto t0 = std::chrono::steady_clock::now();
+  try {
+    read_stereo_calibration((tmp / "c.yaml").string(), cv::Size(640, 480));
+    ADD_FAILURE() << "expected a FileError";
+  } catch (const FileError& e) {
+    EXPECT_THAT(e.what(), ::testing::HasSubstr("c.yaml"));
+    EXPECT_THAT(e.what(), ::testing::HasSubstr("key '"));
+  }
+  EXPECT_LT(std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count(), 2.0);
+  // A hand-written one: 100000 columns.
+  spit(tmp / "big.yaml", "%YAML:1.0\nM1: !!opencv-matrix\n   rows: 3\n   cols: 100000\n   dt: d\n   data: [ 1., 2. ]\n");
+  EXPECT_THROW(read_stereo_calibration((tmp / "big.yaml").string(), cv::Size(640, 480)), FileError);
 }
 
 }  // namespace

@@ -86,6 +86,16 @@ namespace {
 cv::Mat read_matrix(const cv::FileStorage& fs, const std::string& path, const std::string& key) {
   cv::FileNode node = fs[key];
   if (node.empty() || node.isNone()) return {};
+  if (node.isMap()) {  // !!opencv-matrix: OpenCV allocates rows x cols before it reads the data
+    const cv::FileNode rows = node["rows"], cols = node["cols"], data = node["data"];
+    constexpr int kMax = 64;  // calibration matrices are 3x3, 3x4, 4x4; distortion at most 1x14
+    for (const auto& [name, n] : {std::pair{"rows", rows}, std::pair{"cols", cols}})
+      if (!n.isInt() || static_cast<int>(n) < 1 || static_cast<int>(n) > kMax)
+        throw FileError(path, "key '" + key + "': " + name + " must be an integer in 1.." + std::to_string(kMax));
+    if (!data.isSeq() || data.size() != static_cast<std::size_t>(static_cast<int>(rows) * static_cast<int>(cols)))
+      throw FileError(path, "key '" + key + "': data must hold rows x cols = " +
+                                std::to_string(static_cast<int>(rows) * static_cast<int>(cols)) + " numbers");
+  }
   cv::Mat m;
   try {
     node >> m;

@@ -142,7 +142,7 @@ SweepSlices contours_to_camera(const Contours& contours, const ultrasound::Seque
   SweepSlices out;
   std::vector<Eigen::Vector3d> origins;  // transducer origin per slice (plausibility)
   std::vector<double> times;
-  std::size_t missing = 0;
+  std::size_t missing = 0, missing_reference = 0;  // of which: the pose was there, the reference not
   std::optional<Eigen::Isometry3d> reference_pose;  // the reference at the first posed frame
   auto field = [&](std::size_t frame, const char* name) -> std::optional<double> {
     const auto& f = images.frames[frame].fields;
@@ -224,7 +224,7 @@ SweepSlices contours_to_camera(const Contours& contours, const ultrasound::Seque
         cam_from_ref_t = geometry::isometry_from_matrix(*rm, where + " " + opt.reference_transform);
       } catch (const InvalidArgument& e) {
         out.warnings.push_back(std::string(e.what()) + "; skipped");
-        ++missing;
+        ++missing, ++missing_reference;
         continue;
       }
       if (!reference_pose) reference_pose = cam_from_ref_t;
@@ -253,6 +253,11 @@ SweepSlices contours_to_camera(const Contours& contours, const ultrasound::Seque
     for (const auto& f : poses.frames)
       for (const auto& [name, t] : f.transforms)
         if (names.find(name) == std::string::npos) names += (names.empty() ? "" : ", ") + name;
+    if (missing_reference > 0 && missing_reference == missing)  // the poses were there: blame the reference
+      throw InvalidArgument("reference_transform",
+                            fmt::format("no segmented frame has a valid '{}' reference pose ({} found frames with a '{}' "
+                                        "pose, none with the reference); transforms in the pose sequence: {}",
+                                        opt.reference_transform, missing, opt.pose_transform, names.empty() ? "none" : names));
     throw InvalidArgument("pose_transform",
                           fmt::format("no segmented frame has a valid '{}' pose ({} found frames, {} without pose); "
                                       "transforms in the pose sequence: {}",
