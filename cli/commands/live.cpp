@@ -3,8 +3,10 @@
 
 #include <csignal>
 #include <cstdio>
+#include <filesystem>
 
 #include "../command.h"
+#include "mcscan/core/error.h"
 #include "mcscan/live/session.h"
 
 namespace mcscan::cli {
@@ -44,6 +46,15 @@ void setup_live(CLI::App& app, RunFn& run) {
   app.add_option("--sim-clock", o->sim_clock, "The simulator's clock: free (as fast as it can) or wall (real time)")
       ->check(CLI::IsMember({"free", "wall"}));
   run = [o, &app]() {
+    std::error_code ec;  // the folder, or the first of its parents that exists, must be a folder
+    for (std::filesystem::path p = o->out; !p.empty(); p = p.parent_path()) {
+      if (std::filesystem::exists(p, ec)) {
+        if (!std::filesystem::is_directory(p, ec))
+          throw InvalidArgument("--out", "'" + p.string() + "' exists and is not a folder (give a session folder)");
+        break;
+      }
+      if (p == p.parent_path()) break;
+    }
     live::SessionConfig c;
     if (!o->config.empty()) c = live::read_session_config(o->config);
     auto given = [&](const char* name) { return app.count(name) > 0; };

@@ -104,6 +104,7 @@ const Case kCases[] = {
     {"compare {tmp}/tet.stl --ct {tmp}/tet.stl --voxel -1", 2, "--voxel", "Dice voxel size"},
     {"compare {tmp}/tet.stl --ct {tmp}/tet.stl --sample-spacing nan", 2, "finite", "Surface sampling"},
     {"compare {tmp}/bad.stl --ct {tmp}/tet.stl", 1, "bad.stl", ""},
+    {"compare {tmp}/tet.stl --ct {tmp}/tet.stl --sample-spacing 1e-5", 1, "MCSCAN_MAX_SAMPLE_POINTS", ""},
     // segment
     {"segment {tmp}/none.mha --out {tmp}/c.json", 2, "none.mha", "Ultrasound sequence"},
     {"segment " + kSeq, 2, "--out is required", "Contours JSON to write"},
@@ -122,14 +123,17 @@ const Case kCases[] = {
     {"mesh " + kSeq + " --contours " + kContours + " --out {tmp}/m.stl --max-time-gap 0", 2, "--max-time-gap", "Timestamp matching"},
     {"mesh " + kSeq + " --contours " + kContours + " --out {tmp}/m.stl --probe {tmp}/p.yaml", 2, "p.yaml", "Probe YAML"},
     {"mesh " + kSeq + " --contours " + kNotSeq + " --out {tmp}/m.stl", 1, "LICENSE", ""},
+    {"mesh " + kSeq + " --contours {tmp}/frame35.json --out {tmp}/m.stl", 1, "\"frame\" must be an integer (got 3.5)", ""},
     // ncc
     {"ncc {tmp}/none.mha", 2, "none.mha", "Ultrasound sequence"},
     {"ncc " + kSeq + " --roi a,b,c,d", 2, "--roi", "Region x,y,w,h"},
     {"ncc " + kNotSeq, 1, "LICENSE", ""},
+    {"ncc {tmp}/truncated.mha", 1, "truncated", ""},
     // track
     {"track " + kImage, 2, "--pattern is required", "Marker YAML"},
     {"track {tmp}/none.png --pattern markers/visp_grid36.yaml", 2, "none.png", "Images (8-bit"},
     {"track " + kImage + " --pattern {tmp}/nope.yaml", 2, "nope.yaml", "Marker YAML"},
+    {"track " + kImage + " --pattern markers/visp_grid36.yaml --overlay {tmp}/tet.stl", 2, "is not a folder", "Folder for overlay PNGs"},
     // plan
     {"plan {tmp}/none --roi 1,2,3,4 --out {tmp}/p.json", 2, "none", "Stereo recording folder"},
     {"plan tests/data --roi 1,2 --out {tmp}/p.json", 2, "--roi", "Target region"},
@@ -145,6 +149,9 @@ const Case kCases[] = {
     {"live --out {tmp}/s --seed -1", 2, "0..18446744073709551615", "Seed of the simulated world"},
     {"live --out {tmp}/s --profile 9", 2, "--profile", "Motion profile"},
     {"live --out {tmp}/s --config {tmp}/none.yaml", 2, "none.yaml", "Session YAML"},
+    {"live --out {tmp}/tet.stl", 2, "exists and is not a folder", "Session folder"},
+    {"live --out {tmp}/tet.stl/session", 2, "exists and is not a folder", "Session folder"},
+    {"live --out {tmp}/s --config {tmp}/bad_tool.yaml", 1, "bad_tool.json", ""},
 };
 // clang-format on
 
@@ -160,6 +167,18 @@ TEST_P(CliErrors, ExitCodeAndMessage) {
                                     "facet normal 1 1 1\nouter loop\nvertex 10 0 0\nvertex 0 10 0\nvertex 0 0 10\nendloop\nendfacet\n"
                                     "endsolid t\n";
   std::ofstream(tmp / "bad.stl") << "solid broken\nfacet normal 0 0 1\nouter loop\nvertex 0 0\n";
+  // A contour whose frame is not an integer (it said "frame 3 appears twice"), a corrupt tool file
+  // named by a session YAML, a sequence cut short.
+  std::ofstream(tmp / "frame35.json") << "{\"format\": \"mcscan-contours\", \"version\": 1, \"frames\": ["
+                                         "{\"frame\": 3, \"points_px\": [[10, 10], [20, 10], [15, 20]]},"
+                                         "{\"frame\": 3.5, \"points_px\": [[10, 10], [20, 10], [15, 20]]}]}\n";
+  std::ofstream(tmp / "bad_tool.json") << "{ /* broken\n";
+  std::ofstream(tmp / "bad_tool.yaml") << "tool_file: " << (tmp / "bad_tool.json").string() << "\n";
+  {
+    std::ofstream f(tmp / "truncated.mha", std::ios::binary);
+    f << "ObjectType = Image\nNDims = 3\nDimSize = 64 48 30\nElementType = MET_UCHAR\nElementDataFile = LOCAL\n"
+      << std::string(64 * 48 * 29 + 100, char(40));
+  }
   {  // a featureless sequence: nothing to segment anywhere
     std::ofstream f(tmp / "blank.mha", std::ios::binary);
     f << "ObjectType = Image\nNDims = 3\nDimSize = 64 48 30\nElementType = MET_UCHAR\nElementSpacing = 0.2 0.2 1\n"

@@ -13,6 +13,15 @@ int run(const std::string& args) {
   return WEXITSTATUS(std::system((test::mcscan_bin() + " " + args + " >/dev/null 2>&1").c_str()));
 }
 
+// Runs mcscan; returns its exit code and (in *out) what it printed.
+int run(const std::string& args, const test::TempDir& dir, std::string* out) {
+  const std::string log = (dir / "run.log").string();
+  const int rc = WEXITSTATUS(std::system((test::mcscan_bin() + " " + args + " >" + log + " 2>&1").c_str()));
+  std::ifstream in(log);
+  *out = std::string(std::istreambuf_iterator<char>(in), {});
+  return rc;
+}
+
 TEST(CliPipeline, SegmentMeshCompareOnProstate10) {
   test::TempDir dir;
   const std::string video = test::shared("data/plus/Prostate10_video.igs.mhd").string();
@@ -53,6 +62,13 @@ TEST(CliPipeline, SegmentMeshCompareOnProstate10) {
   EXPECT_EQ(run("segment " + video + " --method masks " + (dir / "nowhere").string() + " --out " + (dir / "x.json").string()), 2);
   EXPECT_EQ(run("segment " + video + " --method fancy --out " + (dir / "x.json").string()), 2);
   EXPECT_EQ(run("segment " + (dir / "missing.mha").string() + " --out " + (dir / "x.json").string()), 2);
+  // Issue 15: an unknown --reference is named (it blamed the pose transform), and an alpha that
+  // would need a 10^12 wrap grid is refused naming the cap (it took 1.8 GB).
+  std::string out;
+  EXPECT_NE(run(common + " --reference NopeToTracker --out " + (dir / "x.stl").string(), dir, &out), 0);
+  EXPECT_THAT(out, ::testing::HasSubstr("'NopeToTracker' reference pose"));
+  EXPECT_EQ(run(common + " --method wrap --alpha 1e-4 --out " + (dir / "x.stl").string(), dir, &out), 1);
+  EXPECT_THAT(out, ::testing::HasSubstr("MCSCAN_MAX_WRAP_RESOLUTION"));
   EXPECT_FALSE(std::filesystem::exists(dir / "x.stl"));
 }
 

@@ -81,6 +81,17 @@ TEST(PsmKinematics, BadFilesNameTheField) {
   EXPECT_THROW(load_psm_kinematics((dir / "none.json").string(), arm), FileError);
   std::ofstream(arm, std::ios::trunc) << "{ \"DH\": [1, 2 }";
   EXPECT_THROW(load_psm_kinematics(arm, arm), FileError);
+  // A corrupt tool file: an unterminated comment is reported with the file's name (issue 15: it
+  // said only "json: unterminated /* comment").
+  const auto tool = (dir / "tool.json").string();
+  std::ofstream(tool) << "{ /* broken\n";
+  try {
+    load_psm_kinematics(test::shared("data/dvrk/PSM.json").string(), tool);
+    FAIL();
+  } catch (const FileError& e) {
+    EXPECT_THAT(e.what(), ::testing::HasSubstr("tool.json"));
+    EXPECT_THAT(e.what(), ::testing::HasSubstr("unterminated /* comment"));
+  }
 }
 
 // The RCM is the chain's origin: the tool shaft (roll axis) passes through it for every q.

@@ -49,8 +49,15 @@ std::string read_text(const std::string& path) {
 }
 
 nlohmann::json parse_json_file(const std::string& path) {
+  const std::string text = read_text(path);
+  std::string stripped;
   try {
-    return nlohmann::json::parse(strip_json_comments(read_text(path)));
+    stripped = strip_json_comments(text);
+  } catch (const InvalidArgument& e) {  // e.g. an unterminated /* comment: name the file
+    throw FileError(path, std::string("JSON parse error: ") + e.what());
+  }
+  try {
+    return nlohmann::json::parse(stripped);
   } catch (const nlohmann::json::exception& e) {
     throw FileError(path, std::string("JSON parse error: ") + e.what());
   }
