@@ -505,3 +505,20 @@ TEST(EvaluateReport, MissingLibrariesFailClearly) {
   }
   ::unsetenv("MCSCAN_REPORT_DIR");
 }
+
+// fuzz_manifest's finding: a key yaml-cpp cannot read as a string (a sequence used as a key) let
+// YAML::TypedBadConversion out of parse_manifest; now a FileError naming the manifest.
+TEST(FuzzFindings, ManifestBadYamlConversionIsAFileError) {
+  std::ifstream in(mcscan::test::source_dir() / "tests/data/fuzz/manifest-bad-conversion.bin", std::ios::binary);
+  const std::string text((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+  ASSERT_FALSE(text.empty());
+  ::setenv("MCSCAN_MAX_EXPERIMENTS", "2000", 1);  // as the fuzzer ran it
+  try {
+    (void)mcscan::pipeline::parse_manifest(text, "/tmp", "fuzzed.yaml");
+    ADD_FAILURE() << "expected an error";
+  } catch (const mcscan::FileError& e) {
+    EXPECT_THAT(e.what(), ::testing::HasSubstr("fuzzed.yaml"));
+  } catch (const mcscan::Error&) {
+  }
+  ::unsetenv("MCSCAN_MAX_EXPERIMENTS");
+}

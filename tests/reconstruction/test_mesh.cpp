@@ -145,5 +145,23 @@ TEST(Mesh, BadFilesGiveFileErrors) {
   EXPECT_THROW(analyse(Mesh{}), InvalidArgument);
 }
 
+// fuzz_mesh's finding (tests/data/fuzz, first byte = the fuzzer's extension selector): a PLY cut
+// short (the bunny's first 64 KiB, faces declared but absent) reached assimp's Triangulate step,
+// whose ai_assert aborted the process; now a FileError naming the file.
+TEST(FuzzFindings, TruncatedPlyIsAFileErrorNotAnAbort) {
+  std::ifstream in(test::source_dir() / "tests/data/fuzz/mesh-truncated-ply.bin", std::ios::binary);
+  const std::string bytes((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+  ASSERT_GT(bytes.size(), 1000u);
+  test::TempDir tmp;
+  const std::string path = (tmp / "cut.ply").string();
+  std::ofstream(path, std::ios::binary) << bytes.substr(1);
+  try {
+    read_mesh(path);
+    ADD_FAILURE() << "expected a FileError";
+  } catch (const FileError& e) {
+    EXPECT_THAT(e.what(), ::testing::HasSubstr("cut.ply"));
+  }
+}
+
 }  // namespace
 }  // namespace mcscan::reconstruction

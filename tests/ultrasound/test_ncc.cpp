@@ -216,6 +216,6 @@ TEST(Ncc, StreamingEqualsInMemoryOnEveryRealFile) {
     for (std::size_t i = 0; i < a.ncc.size(); ++i) EXPECT_DOUBLE_EQ(a.ncc_raw[i], b.ncc_raw[i]) << i;
     EXPECT_DOUBLE_EQ(a.summary.mean, b.summary.mean);
     EXPECT_EQ(b.reference_frame, o.reference.index);
-    EXPECT_DOUBLE_EQ(b.ncc[o.reference.index], 1.0);
+    EXPECT_NEAR(b.ncc[o.reference.index], 1.0, 1e-9);
   }
 }

@@ -64,3 +64,21 @@ TEST(Probe, YamlRoundTripAndErrors) {
   bad("type: convex\n", "type");
   EXPECT_THROW(us::read_probe((tmp / "none.yaml").string()), mcscan::FileError);
 }
+
+// fuzz_probe's finding: a value yaml-cpp cannot convert deep in the file ("[0.059M- 375, ...]")
+// let YAML::TypedBadConversion out of read_probe (an abort in the fuzzer, "unexpected error"
+// without the file name in the CLI); every probe/marker reader now reports a FileError.
+TEST(FuzzFindings, BadYamlConversionIsAFileError) {
+  std::ifstream in(mcscan::test::source_dir() / "tests/data/fuzz/probe-bad-conversion.bin", std::ios::binary);
+  const std::string bytes((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+  ASSERT_FALSE(bytes.empty());
+  mcscan::test::TempDir tmp;
+  const std::string path = (tmp / "probe.yaml").string();
+  std::ofstream(path, std::ios::binary) << bytes.substr(1);
+  try {
+    us::read_probe(path);
+    ADD_FAILURE() << "expected a FileError";
+  } catch (const mcscan::FileError& e) {
+    EXPECT_THAT(e.what(), ::testing::HasSubstr("probe.yaml"));
+  }
+}

@@ -470,7 +470,8 @@ TEST(SequenceReader, StreamsEveryRealFileAsTheInMemoryParserDecodesIt) {
     for (std::size_t i = 0; i < whole.frames.size(); ++i) {
       ASSERT_TRUE(r.next(img));
       EXPECT_EQ(cv::norm(img, whole.frames[i].image, cv::NORM_INF), 0) << i;
-      EXPECT_DOUBLE_EQ(r.layout().frames[i].timestamp_s, whole.frames[i].timestamp_s);
+      const double ta = r.layout().frames[i].timestamp_s, tb = whole.frames[i].timestamp_s;
+      EXPECT_TRUE(ta == tb || (std::isnan(ta) && std::isnan(tb))) << i;
     }
     EXPECT_FALSE(r.next(img));
     r.finish();
@@ -486,7 +487,8 @@ TEST(SequenceReader, StreamsEveryRealFileAsTheInMemoryParserDecodesIt) {
 TEST(SequenceReader, CorruptZlibIsFoundAtTheFrameThatHoldsIt) {
   TempDir tmp;
   std::string b = slurp(plus("NwirePhantomFreehandCropped.igs.mha"));
-  for (std::size_t i = b.size() - 3000; i < b.size() - 2000; ++i) b[i] = static_cast<char>(b[i] ^ 0x5a);
+  const std::size_t data = b.find("ElementDataFile = LOCAL\n") + 24;  // 20 frames in 20 002 bytes of zlib data
+  for (std::size_t i = data + 10000; i < data + 10500; ++i) b[i] = static_cast<char>(b[i] ^ 0x5a);
   const std::string p = (tmp / "late.mha").string();
   spit(p, b);
   us::SequenceReader r(p);  // the header is fine

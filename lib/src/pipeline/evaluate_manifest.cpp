@@ -426,7 +426,7 @@ std::vector<Experiment> expand_matrix(const YAML::Node& n, const std::string& fi
 
 }  // namespace
 
-Manifest parse_manifest(const std::string& yaml_text, const std::string& base_dir, const std::string& path_for_messages) {
+Manifest parse_manifest(const std::string& yaml_text, const std::string& base_dir, const std::string& path_for_messages) try {
   YAML::Node root;
   try {
     root = YAML::Load(yaml_text);
@@ -474,6 +474,8 @@ Manifest parse_manifest(const std::string& yaml_text, const std::string& base_di
                                       " and #" + std::to_string(i + 1) + " after matrix expansion)");
   }
   return m;
+} catch (const YAML::Exception& e) {  // a conversion deep inside (e.g. a list where a number goes)
+  throw FileError(path_for_messages, std::string("YAML: ") + e.what());
 }
 
 Manifest load_manifest(const std::string& path) {

@@ -102,9 +102,12 @@ Mesh read_mesh(const std::string& path) {
   Assimp::Importer importer;
   importer.SetPropertyInteger(AI_CONFIG_PP_RVC_FLAGS, aiComponent_NORMALS | aiComponent_TEXCOORDS |
                                                           aiComponent_COLORS | aiComponent_MATERIALS);
+  // ValidateDataStructure runs before the other steps: a truncated or inconsistent file (faces
+  // without indices, indices out of range) is refused instead of reaching assimp's Triangulate,
+  // whose ai_assert aborts the process (fuzz_mesh finding: a PLY cut short).
   const aiScene* scene = importer.ReadFile(
-      path, aiProcess_RemoveComponent | aiProcess_Triangulate | aiProcess_JoinIdenticalVertices |
-                aiProcess_PreTransformVertices | aiProcess_SortByPType);
+      path, aiProcess_ValidateDataStructure | aiProcess_RemoveComponent | aiProcess_Triangulate |
+                aiProcess_JoinIdenticalVertices | aiProcess_PreTransformVertices | aiProcess_SortByPType);
   if (!scene) throw FileError(path, std::string("assimp cannot read it: ") + importer.GetErrorString());
   Mesh mesh;
   for (unsigned mi = 0; mi < scene->mNumMeshes; ++mi) {

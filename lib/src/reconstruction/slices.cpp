@@ -39,7 +39,7 @@ Eigen::Matrix4d yaml_matrix(const YAML::Node& n, const std::string& path, const 
 
 }  // namespace
 
-ProbeGeometry read_probe_yaml(const std::string& path) {
+ProbeGeometry read_probe_yaml(const std::string& path) try {
   if (!std::filesystem::is_regular_file(path)) throw FileError(path, "no such probe file");
   if (std::filesystem::path(path).extension() == ".xml") {
     // A PLUS device set: ImageToProbe, where Probe is the tracked marker (marker_from_transducer = I).
@@ -91,6 +91,8 @@ ProbeGeometry read_probe_yaml(const std::string& path) {
     throw FileError(path, std::string("bad value: ") + e.what());
   }
   return g;
+} catch (const YAML::Exception& e) {  // a conversion deep inside (e.g. a list where a number goes)
+  throw FileError(path, std::string("YAML: ") + e.what());
 }
 
 void PoseOptions::validate() const {

@@ -186,7 +186,7 @@ std::vector<cv::Point3f> MarkerPattern::object_points() const {
   return pts;
 }
 
-MarkerPattern read_marker_pattern(const std::string& path) {
+MarkerPattern read_marker_pattern(const std::string& path) try {
   if (!std::filesystem::exists(path)) throw FileError(path, "does not exist");
   YAML::Node root;
   try {
@@ -218,6 +218,8 @@ MarkerPattern read_marker_pattern(const std::string& path) {
     throw FileError(path, e.what());
   }
   return p;
+} catch (const YAML::Exception& e) {  // a conversion deep inside (e.g. a list where a number goes)
+  throw FileError(path, std::string("YAML: ") + e.what());
 }
 
 void CameraIntrinsics::validate() const {

@@ -54,7 +54,7 @@ geometry::TransducerFromUsImage LinearProbe::transducer_from_us_image() const {
   return geometry::TransducerFromUsImage(transducer_from_us_plane(), spacing_u_mm(), spacing_v_mm());
 }
 
-LinearProbe read_probe(const std::string& path) {
+LinearProbe read_probe(const std::string& path) try {
   YAML::Node root;
   try {
     root = YAML::LoadFile(path);
@@ -129,6 +129,8 @@ LinearProbe read_probe(const std::string& path) {
                                 std::to_string(p.spacing_u_mm()) + ", " + std::to_string(p.spacing_v_mm()) + ")");
   }
   return p;
+} catch (const YAML::Exception& e) {  // a conversion deep inside (e.g. a list where a number goes)
+  throw FileError(path, std::string("YAML: ") + e.what());
 }
 
 void write_probe(const std::string& path, const LinearProbe& p) {
