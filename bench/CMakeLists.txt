@@ -1,6 +1,11 @@
-file(GLOB bench_srcs CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/*.cpp)
+file(GLOB bench_srcs CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/bench_*.cpp)
 foreach(src ${bench_srcs})
   get_filename_component(name ${src} NAME_WE)
   add_executable(${name} ${src})
   target_link_libraries(${name} PRIVATE mcscan::pipeline benchmark::benchmark mcscan::warnings)
 endforeach()
+
+# Peak memory of NCC over a long sweep, streaming vs in memory (docs/robustness.md): the
+# ultrasound module only, no Google Benchmark (it reports its own time and peak RSS).
+add_executable(bench_ncc_memory ${CMAKE_CURRENT_SOURCE_DIR}/ncc_memory.cpp)
+target_link_libraries(bench_ncc_memory PRIVATE mcscan::ultrasound mcscan::warnings)

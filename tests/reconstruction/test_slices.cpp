@@ -141,6 +141,28 @@ TEST(Slices, FramesWithoutValidPoseAreSkippedWithWarnings) {
   EXPECT_THROW(contours_to_camera(s.contours, s.seq, s.seq, s.probe), InvalidArgument);
 }
 
+// Issue 15: one MarkerToCamera pose 100 mm off in a sweep gave `mesh` exit 0 with a negative
+// volume and the centroid at 185 m; the jump (1000 mm/s at 10 Hz, beyond max_speed_mm_s) is now
+// dropped and counted, and the mesh is the ellipsoid's.
+TEST(Slices, APoseOutlierIsDroppedAndCounted) {
+  SyntheticSweep s = make_sweep(15);
+  const double clean = reconstruct_mesh(contours_to_camera(s.contours, s.seq, s.seq, s.probe), MeshMethod::loft).properties.volume_mm3;
+  s.seq.frames[6].transforms["MarkerToCamera"].matrix(0, 3) += 100.0;
+  const SweepSlices sweep = contours_to_camera(s.contours, s.seq, s.seq, s.probe);
+  EXPECT_EQ(sweep.pose_outliers, 1u);
+  EXPECT_EQ(sweep.slices.size(), 14u);
+  bool warned = false;
+  for (const auto& w : sweep.warnings) warned = warned || w.find("frame 6: the probe pose jumps") != std::string::npos;
+  EXPECT_TRUE(warned);
+  const MeshReport m = reconstruct_mesh(sweep, MeshMethod::loft);
+  EXPECT_GT(m.properties.volume_mm3, 0.9 * clean);
+  EXPECT_LT(m.properties.volume_mm3, 1.1 * clean);
+  // With the check off the outlier stays in (the old behaviour): the slices span 100 mm.
+  PoseOptions off;
+  off.max_speed_mm_s = 0;
+  EXPECT_EQ(contours_to_camera(s.contours, s.seq, s.seq, s.probe, off).slices.size(), 15u);
+}
+
 TEST(Slices, TrackedReferenceCompensatesMotion) {
   // The tissue (and the ellipsoid in it) moves by a breathing-like offset; the probe follows it.
   // With the tissue's tracked pose as the reference, the slices are brought back to frame 0.
