@@ -203,6 +203,18 @@ TEST(Trace, ReadsCsvAndRejectsBadInput) {
   }
   EXPECT_THROW(read_trace((dir / "back.csv").string()), FileError);
   EXPECT_THROW(read_trace((dir / "missing.csv").string()), FileError);
+  {  // issue 15: times x 1e300 fitted tau = 5e300 s with exit 0
+    std::ofstream f(dir / "huge.csv");
+    f << "t,x,y,z\n";
+    for (int i = 0; i < 20; ++i) f << i * 0.04e300 << "," << 1 + i << ",2,3\n";
+  }
+  try {
+    read_trace((dir / "huge.csv").string());
+    FAIL();
+  } catch (const FileError& e) {
+    EXPECT_THAT(e.what(), ::testing::HasSubstr("sampling rate"));
+    EXPECT_THAT(e.what(), ::testing::HasSubstr("huge.csv"));
+  }
 }
 
 TEST(Trace, ColumnsByHeaderNameAsInTheSimulatorsGroundTruth) {

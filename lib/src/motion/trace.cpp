@@ -156,6 +156,12 @@ DisplacementTrace make_trace(const std::string& path, const std::vector<Row>& ro
   if (!dt.empty()) {
     std::nth_element(dt.begin(), dt.begin() + static_cast<std::ptrdiff_t>(dt.size() / 2), dt.end());
     tr.fps = 1.0 / dt[dt.size() / 2];
+    // Issue 15: times x 1e300 "converged" to tau = 5e300 s with exit 0. A breathing trace is
+    // sampled between one sample a minute and 100 kHz.
+    if (!(tr.fps >= 1.0 / 60 && tr.fps <= 1e5))
+      throw FileError(path, "sampling rate " + std::to_string(tr.fps) + " Hz (median time step " +
+                                std::to_string(dt[dt.size() / 2]) + " s) is not plausible for a breathing trace "
+                                "(expected 1/60 to 100000 Hz): are the times in seconds?");
   }
   return tr;
 }
