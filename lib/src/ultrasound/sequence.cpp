@@ -351,7 +351,7 @@ void swap_bytes(unsigned char* p, std::size_t n, std::size_t es) {
 }
 
 Sequence parse_metadata(std::string_view bytes, std::uint64_t total_size, const std::string& name,
-                        const ReadOptions& opt, const std::string& data_dir, DataLayout& d) {
+                        const ReadOptions& opt, const std::string& data_dir, DataLayout& d, bool cap_total) {
   // --- header lines up to and including ElementDataFile
   std::vector<std::pair<std::string, std::string>> entries;
   std::size_t pos = 0, data_offset = std::string::npos;
@@ -472,7 +472,8 @@ Sequence parse_metadata(std::string_view bytes, std::uint64_t total_size, const 
   // long double holds these products exactly enough to compare against the limit (no overflow).
   const long double total_ld = static_cast<long double>(dims[0]) * dims[1] * channels * es * dims[2];
   const long double frame_ld = static_cast<long double>(dims[0]) * dims[1] * channels * es;
-  if (total_ld > static_cast<long double>(opt.max_data_bytes) || frame_ld > static_cast<long double>(opt.max_data_bytes))
+  if ((cap_total && total_ld > static_cast<long double>(opt.max_data_bytes)) ||
+      frame_ld > static_cast<long double>(opt.max_data_bytes))
     throw FileError(name, "DimSize: " + dim_tok[0] + " x " + dim_tok[1] + " x " + std::to_string(n_frames) + " " +
                               met + " claims more pixel data than the limit of " +
                               std::to_string(opt.max_data_bytes) + " bytes (MCSCAN_MAX_SEQUENCE_BYTES)");
@@ -506,7 +507,7 @@ Sequence parse_metadata(std::string_view bytes, std::uint64_t total_size, const 
     if (compressed && static_cast<long double>(size) * 1032.0L + 1024.0L < static_cast<long double>(total))
       throw FileError(name, data_prefix + "DimSize: claims " + std::to_string(total) + " bytes, more than " +
                                      std::to_string(size) + " bytes of zlib data can hold");
-    if (size > opt.max_data_bytes + (std::uint64_t{64} << 20))
+    if (cap_total && size > opt.max_data_bytes + (std::uint64_t{64} << 20))
       throw FileError(d.data_name, "file of " + std::to_string(size) + " bytes is larger than the read limit");
     src_len = static_cast<std::size_t>(size);
   }
@@ -648,7 +649,18 @@ Sequence read_sequence(const std::string& path) { return read_sequence(path, Rea
 Sequence read_sequence(const std::string& path, const ReadOptions& opt) {
   try {
     // One frame at a time from the file: the pixels are held once (not also as the file's bytes).
+    // Every frame is kept: the whole file is capped (the streaming reader caps one frame).
+    std::error_code ec;
+    const auto size = fs::file_size(path, ec);
+    if (!ec && size > opt.max_data_bytes + (std::uint64_t{64} << 20))
+      throw FileError(path, "file of " + std::to_string(size) + " bytes is larger than the read limit");
     SequenceReader reader(path, opt);
+    if (reader.pixel_bytes() > opt.max_data_bytes)
+      throw FileError(path, "DimSize: " + std::to_string(reader.layout().width) + " x " +
+                                std::to_string(reader.layout().height) + " x " + std::to_string(reader.frame_count()) +
+                                " frames claims more pixel data than the limit of " + std::to_string(opt.max_data_bytes) +
+                                " bytes (MCSCAN_MAX_SEQUENCE_BYTES; to read such a sweep frame by frame use "
+                                "ultrasound::SequenceReader)");
     Sequence seq = reader.layout();
     if (opt.header_only) {
       reader.validate();

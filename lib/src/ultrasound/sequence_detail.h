@@ -28,8 +28,11 @@ std::size_t header_end(std::string_view bytes);
 /// Parses the header (up to ElementDataFile) of `bytes` and checks every size: frames get their
 /// fields, no pixels. `total_size` is the size of the whole metafile (`bytes` may be its header
 /// only); external data files are resolved against `data_dir` (empty: refused) and not read.
+/// `cap_total`: refuse pixel data beyond opt.max_data_bytes (a reader that holds every frame);
+/// a streaming reader holds one frame, and only the frame size is capped.
 Sequence parse_metadata(std::string_view bytes, std::uint64_t total_size, const std::string& name,
-                        const ReadOptions& opt, const std::string& data_dir, DataLayout& layout);
+                        const ReadOptions& opt, const std::string& data_dir, DataLayout& layout,
+                        bool cap_total = true);
 
 /// The name zlib messages give: "<metafile>" or "<metafile> (<data file>)".
 std::string zlib_name(const std::string& name, const DataLayout& d);

@@ -22,10 +22,13 @@ constexpr std::size_t kChunk = std::size_t{1} << 20;  // header and zlib input r
 
 // The metafile's bytes up to and including the ElementDataFile line (the whole file when it has
 // none: the parser then says what is wrong).
-std::string read_header(std::ifstream& in, const std::string& path, std::uint64_t file_size) {
+std::string read_header(std::ifstream& in, const std::string& path, std::uint64_t file_size, std::uint64_t max_bytes) {
   std::string buf;
   std::size_t scan_from = 0;
   while (static_cast<std::uint64_t>(buf.size()) < file_size) {
+    if (buf.size() > max_bytes)
+      throw FileError(path, "ElementDataFile: no such line in the first " + std::to_string(buf.size()) +
+                                " bytes (not a metafile, or a header beyond the read limit)");
     const std::size_t old = buf.size();
     const std::size_t n = static_cast<std::size_t>(std::min<std::uint64_t>(kChunk, file_size - old));
     buf.resize(old + n);
@@ -130,15 +133,14 @@ SequenceReader::SequenceReader(const std::string& path, const ReadOptions& opt) 
   std::error_code ec;
   const auto size = fs::file_size(path, ec);
   if (ec) throw FileError(path, "cannot open: " + ec.message());
-  if (size > opt.max_data_bytes + (std::uint64_t{64} << 20))
-    throw FileError(path, "file of " + std::to_string(size) + " bytes is larger than the read limit");
   std::ifstream in(path, std::ios::binary);
   if (!in) throw FileError(path, "cannot open for reading");
   std::string dir = fs::path(path).parent_path().string();
   if (dir.empty()) dir = ".";
   {
-    const std::string header = read_header(in, path, size);
-    m.seq = detail::parse_metadata(header, size, path, opt, dir, m.d);
+    // The header (not the pixels) is held: at most the pixel limit plus 64 MiB of it.
+    const std::string header = read_header(in, path, size, opt.max_data_bytes + (std::uint64_t{64} << 20));
+    m.seq = detail::parse_metadata(header, size, path, opt, dir, m.d, /*cap_total=*/false);
   }
   m.zname = detail::zlib_name(path, m.d);
   if (m.d.local) {
@@ -156,6 +158,7 @@ SequenceReader::~SequenceReader() = default;
 const Sequence& SequenceReader::layout() const { return impl_->seq; }
 std::size_t SequenceReader::frame_count() const { return impl_->d.n_frames; }
 std::size_t SequenceReader::position() const { return impl_->next; }
+std::uint64_t SequenceReader::pixel_bytes() const { return impl_->d.total; }
 
 bool SequenceReader::next(cv::Mat& image) {
   Impl& m = *impl_;

@@ -87,6 +87,9 @@ class SequenceReader {
   std::size_t frame_count() const;
   /// Index of the frame next() reads.
   std::size_t position() const;
+  /// Bytes of pixels in all frames (only one frame's worth is ever held; ReadOptions::
+  /// max_data_bytes caps one frame here, the whole sequence in read_sequence).
+  std::uint64_t pixel_bytes() const;
   /// The pixels of the next frame into `image` (a new buffer); false after the last frame.
   bool next(cv::Mat& image);
   /// Frame i (raw data: a seek; zlib data: decoded from the start again when i is behind).
