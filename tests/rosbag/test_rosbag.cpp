@@ -134,8 +134,8 @@ TEST_F(StereoBag, MissingTopicExitsTwoNamingItAndListingTheBagsTopics) {
   EXPECT_NE(c.out.find("/nope/camera_info"), std::string::npos) << c.out;
 }
 
-TEST_F(StereoBag, CompressedMonoAndUnpairedImages) {
-  // Grey PNG-compressed images, right eye 15 ms late (a looser pairing tolerance), two extra right frames.
+TEST_F(StereoBag, CompressedAndUnpairedImages) {
+  // PNG-compressed images, right eye 15 ms late (a looser pairing tolerance), two extra right frames.
   auto folder = io::open_recording(rec());
   StereoBagOptions o;
   o.compressed = true;
