@@ -32,12 +32,18 @@ find_package(spdlog REQUIRED)
 find_package(CLI11 REQUIRED)
 find_package(ZLIB REQUIRED)
 
+# Start-up time: only the shared libraries a binary uses are recorded (docs/performance.md).
+add_link_options(LINKER:--as-needed)
+
 add_library(mcscan_warnings INTERFACE)
 target_compile_options(mcscan_warnings INTERFACE -Wall -Wextra -Wpedantic -Wno-deprecated-enum-enum-conversion -Wno-deprecated-anon-enum-enum-conversion)
 add_library(mcscan::warnings ALIAS mcscan_warnings)
 
 add_subdirectory(lib)
 add_subdirectory(live)
+# Transitional: live/src/session.cpp still calls cv::imwrite directly; once it calls
+# io::write_image (mcscan/io/media.h) this line goes and mcscan no longer loads imgcodecs.
+target_link_libraries(mcscan_live PRIVATE opencv_imgcodecs)
 add_subdirectory(cli)
 
 if(MCSCAN_BUILD_TESTS)

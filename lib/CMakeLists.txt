@@ -18,7 +18,16 @@ endfunction()
 mcscan_module(core PUBLIC spdlog::spdlog Threads::Threads)
 target_compile_definitions(mcscan_core PRIVATE MCSCAN_DATASETS_DIR="${CMAKE_SOURCE_DIR}/datasets")
 mcscan_module(geometry PUBLIC mcscan::core Eigen3::Eigen)
-mcscan_module(io PUBLIC mcscan::geometry ${OpenCV_LIBS} yaml-cpp nlohmann_json::nlohmann_json)
+# OpenCV without imgcodecs and videoio: those two pull in ~250 shared libraries (FFmpeg,
+# GStreamer, GDAL) and live in the codec module mcscan_media, loaded on first use (mcscan/io/media.h).
+set(MCSCAN_OPENCV_LIBS opencv_core opencv_imgproc opencv_calib3d opencv_video opencv_features2d)
+mcscan_module(io PUBLIC mcscan::geometry ${MCSCAN_OPENCV_LIBS} yaml-cpp nlohmann_json::nlohmann_json ${CMAKE_DL_LIBS})
+add_library(mcscan_media MODULE ${CMAKE_CURRENT_SOURCE_DIR}/media/mcscan_media.cpp)
+target_link_libraries(mcscan_media PRIVATE opencv_core opencv_imgcodecs opencv_videoio mcscan::warnings)
+set_target_properties(mcscan_media PROPERTIES LIBRARY_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/lib/mcscan
+                      CXX_VISIBILITY_PRESET hidden VISIBILITY_INLINES_HIDDEN ON)
+target_compile_definitions(mcscan_io PRIVATE MCSCAN_MEDIA_MODULE_DIR="${CMAKE_BINARY_DIR}/lib/mcscan")
+add_dependencies(mcscan_io mcscan_media)
 mcscan_module(stereo PUBLIC mcscan::io)
 mcscan_module(motion PUBLIC mcscan::stereo PRIVATE Ceres::ceres)
 mcscan_module(tracking PUBLIC mcscan::io)

@@ -3,6 +3,8 @@ include(GoogleTest)
 file(GLOB test_dirs LIST_DIRECTORIES true ${CMAKE_CURRENT_SOURCE_DIR}/*)
 add_library(mcscan_test_support INTERFACE)
 target_include_directories(mcscan_test_support INTERFACE ${CMAKE_CURRENT_SOURCE_DIR}/support)
+# Tests read and write fixtures with OpenCV directly (the library goes through mcscan/io/media.h).
+target_link_libraries(mcscan_test_support INTERFACE opencv_imgcodecs opencv_videoio)
 target_compile_definitions(mcscan_test_support INTERFACE
   MCSCAN_SHARED_DEFAULT="${MCSCAN_SHARED_DIR}" MCSCAN_SOURCE_DIR="${CMAKE_SOURCE_DIR}"
   MCSCAN_BINARY_DIR="${CMAKE_BINARY_DIR}")

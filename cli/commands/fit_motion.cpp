@@ -7,12 +7,13 @@
 #include <fmt/format.h>
 #include <fstream>
 #include <nlohmann/json.hpp>
-#include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgcodecs.hpp>  // flags only; files via mcscan/io/media.h
 #include <opencv2/imgproc.hpp>
 #include <optional>
 #include <sstream>
 
 #include "../command.h"
+#include "mcscan/io/media.h"
 #include "mcscan/core/error.h"
 #include "mcscan/core/progress.h"
 #include "mcscan/io/recording.h"
@@ -80,7 +81,7 @@ int run_fit_motion(const FitMotionOptions& o) {
       rec->read(0, l, r);
       if (l.channels() == 1) cv::cvtColor(l, l, cv::COLOR_GRAY2BGR);
       cv::rectangle(l, rm.roi, cv::Scalar(0, 255, 0), 2);
-      if (!cv::imwrite(o.roi_image, l)) throw FileError(o.roi_image, "cannot write the ROI image");
+      if (!io::write_image(o.roi_image, l)) throw FileError(o.roi_image, "cannot write the ROI image");
     }
     const cv::Rect& r = rm.roi;
     roi_json = {r.x, r.y, r.width, r.height};

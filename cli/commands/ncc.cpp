@@ -5,11 +5,12 @@
 #include <fstream>
 #include <memory>
 #include <nlohmann/json.hpp>
-#include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgcodecs.hpp>  // flags only; files via mcscan/io/media.h
 #include <sstream>
 #include <string>
 
 #include "../command.h"
+#include "mcscan/io/media.h"
 #include "mcscan/core/error.h"
 #include "mcscan/ultrasound/ncc.h"
 #include "mcscan/ultrasound/sequence.h"
@@ -119,7 +120,7 @@ void setup_ncc(CLI::App& app, RunFn& run) {
       if (!st->roi.empty()) roi = parse_roi(st->roi);
       cv::Mat mask;
       if (!st->mask.empty()) {
-        mask = cv::imread(st->mask, cv::IMREAD_GRAYSCALE);
+        mask = io::read_image(st->mask, cv::IMREAD_GRAYSCALE);
         if (mask.empty()) throw FileError(st->mask, "cannot read the mask image");
       }
       std::optional<motion::BreathingModel> model;

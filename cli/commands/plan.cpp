@@ -3,9 +3,10 @@
 
 #include <cstdio>
 #include <fstream>
-#include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgcodecs.hpp>  // flags only; files via mcscan/io/media.h
 
 #include "../command.h"
+#include "mcscan/io/media.h"
 #include "mcscan/core/data_path.h"
 #include "mcscan/core/error.h"
 #include "mcscan/io/recording.h"
@@ -90,7 +91,7 @@ void setup_plan(CLI::App& app, RunFn& run) {
     const planning::ScanPlan plan =
         planning::plan_zigzag(pts, planning::rect_region(roi), start, probe.marker_from_transducer.inverse(), po);
     std::ofstream(o->out) << planning::to_json(plan) << '\n';
-    if (!o->overlay.empty() && !cv::imwrite(o->overlay, planning::draw_plan(left, plan)))
+    if (!o->overlay.empty() && !io::write_image(o->overlay, planning::draw_plan(left, plan)))
       throw FileError(o->overlay, "cannot write the overlay image");
     if (!plan.ok) {
       spdlog::error("planning failed: {}", plan.message);

@@ -10,12 +10,13 @@
 #include <fstream>
 #include <opencv2/calib3d.hpp>
 #include <opencv2/core/eigen.hpp>
-#include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgcodecs.hpp>  // flags only; files via mcscan/io/media.h
 #include <opencv2/imgproc.hpp>
 #include <string>
 #include <vector>
 
 #include "../command.h"
+#include "mcscan/io/media.h"
 #include "mcscan/core/error.h"
 #include "mcscan/io/calibration.h"
 #include "mcscan/tracking/marker.h"
@@ -50,7 +51,7 @@ void draw_overlay(const std::string& path, const cv::Mat& image, const tracking:
   }
   const std::string text = d.found ? cv::format("found, RMS %.3f px", d.reprojection_rms_px) : d.message;
   cv::putText(bgr, text, {10, 24}, cv::FONT_HERSHEY_SIMPLEX, 0.6, d.found ? cv::Scalar(0, 200, 0) : cv::Scalar(0, 0, 255), 2);
-  if (!cv::imwrite(path, bgr)) throw FileError(path, "cannot write the overlay image");
+  if (!io::write_image(path, bgr)) throw FileError(path, "cannot write the overlay image");
 }
 
 int run_track(const TrackArgs& a) {
@@ -59,7 +60,7 @@ int run_track(const TrackArgs& a) {
   opts.use_roi = !a.no_roi;
   std::vector<cv::Mat> images;
   for (const auto& path : a.images) {
-    cv::Mat im = cv::imread(path, cv::IMREAD_UNCHANGED);
+    cv::Mat im = io::read_image(path, cv::IMREAD_UNCHANGED);
     if (im.empty()) throw FileError(path, "cannot read the image");
     if (im.depth() != CV_8U) throw FileError(path, "must be an 8-bit image");
     images.push_back(im);

@@ -7,12 +7,13 @@
 #include <cctype>
 #include <cstdio>
 #include <filesystem>
-#include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgcodecs.hpp>  // flags only
 #include <opencv2/imgproc.hpp>
-#include <opencv2/videoio.hpp>
+#include <opencv2/videoio.hpp>  // constants only
 #include <vector>
 
 #include "mcscan/core/error.h"
+#include "mcscan/io/media.h"
 
 namespace fs = std::filesystem;
 
@@ -32,11 +33,10 @@ bool is_image_file(const fs::path& p) {
 }
 
 // Makes an 8-bit 1- or 3-channel image; `what` names the file for messages.
-cv::Mat to_8bit(cv::Mat m, const std::string& what) {
+void check_8bit(cv::Mat& m, const std::string& what) {
   if (m.depth() != CV_8U) throw FileError(what, "only 8-bit images are supported (got depth " + std::to_string(m.depth()) + ")");
   if (m.channels() == 4) cv::cvtColor(m, m, cv::COLOR_BGRA2BGR);
   if (m.channels() != 1 && m.channels() != 3) throw FileError(what, "unsupported channel count " + std::to_string(m.channels()));
-  return m;
 }
 
 // A sequence of frames from a video file or a list of image files.
@@ -44,7 +44,8 @@ class FrameSource {
  public:
   virtual ~FrameSource() = default;
   virtual std::size_t count() const = 0;
-  virtual cv::Mat read(std::size_t i) = 0;
+  // Decodes frame i into `out`, reusing its buffer when the size matches.
+  virtual void read(std::size_t i, cv::Mat& out) = 0;
   virtual const std::string& name() const = 0;
   virtual double fps() const { return 0.0; }
 };
@@ -54,8 +55,8 @@ class VideoSource : public FrameSource {
   explicit VideoSource(std::string path) : path_(std::move(path)) {
     if (!fs::exists(path_)) throw FileError(path_, "video file not found");
     cap_.open(path_, cv::CAP_FFMPEG);
-    if (!cap_.isOpened()) cap_.open(path_, cv::CAP_ANY);
-    if (!cap_.isOpened()) throw FileError(path_, "cannot open as a video");
+    if (!cap_.is_open()) cap_.open(path_, cv::CAP_ANY);
+    if (!cap_.is_open()) throw FileError(path_, "cannot open as a video");
     fps_ = cap_.get(cv::CAP_PROP_FPS);
     const double n = cap_.get(cv::CAP_PROP_FRAME_COUNT);
     if (n >= 1 && n < 1e9) {
@@ -70,21 +71,20 @@ class VideoSource : public FrameSource {
   std::size_t count() const override { return count_; }
   double fps() const override { return fps_; }
   const std::string& name() const override { return path_; }
-  cv::Mat read(std::size_t i) override {
+  void read(std::size_t i, cv::Mat& out) override {
     if (i >= count_) throw FileError(path_, "frame " + std::to_string(i) + " out of range (" + std::to_string(count_) + " frames)");
     if (i != next_) {
       cap_.set(cv::CAP_PROP_POS_FRAMES, static_cast<double>(i));
       next_ = i;
     }
-    cv::Mat f;
-    if (!cap_.read(f) || f.empty()) throw FileError(path_, "cannot decode frame " + std::to_string(i));
+    if (!cap_.read(out) || out.empty()) throw FileError(path_, "cannot decode frame " + std::to_string(i));
     ++next_;
-    return to_8bit(f, path_);
+    check_8bit(out, path_);
   }
 
  private:
   std::string path_;
-  cv::VideoCapture cap_;
+  VideoReader cap_;
   std::size_t count_ = 0, next_ = 0;
   double fps_ = 0.0;
 };
@@ -94,11 +94,11 @@ class ImageListSource : public FrameSource {
   ImageListSource(std::string name, std::vector<std::string> files) : name_(std::move(name)), files_(std::move(files)) {}
   std::size_t count() const override { return files_.size(); }
   const std::string& name() const override { return name_; }
-  cv::Mat read(std::size_t i) override {
+  void read(std::size_t i, cv::Mat& out) override {
     if (i >= files_.size()) throw FileError(name_, "frame " + std::to_string(i) + " out of range");
-    cv::Mat m = cv::imread(files_[i], cv::IMREAD_UNCHANGED);
-    if (m.empty()) throw FileError(files_[i], "cannot read image");
-    return to_8bit(m, files_[i]);
+    out = read_image(files_[i], cv::IMREAD_UNCHANGED);
+    if (out.empty()) throw FileError(files_[i], "cannot read image");
+    check_8bit(out, files_[i]);
   }
 
  private:
@@ -149,24 +149,26 @@ class FolderRecording : public Recording {
   void read(std::size_t i, cv::Mat& left, cv::Mat& right) override {
     if (i >= frames_)
       throw FileError(source_, "frame " + std::to_string(i) + " out of range (" + std::to_string(frames_) + " frames)");
+    // Decoded into reused buffers; converted to grey (when stored as grey or asked for) into the
+    // caller's buffers, which are reused too when their size matches.
+    const bool grey = grey_ || want_grey_;
     if (side_by_side_) {
-      cv::Mat both = left_->read(i);
-      if (both.cols != 2 * calib_.image_size.width || both.rows != calib_.image_size.height)
-        throw FileError(left_->name(), "frame " + std::to_string(i) + " has size " + std::to_string(both.cols) + "x" +
-                                           std::to_string(both.rows) + ", expected the first frame's size");
-      left = both.colRange(0, both.cols / 2).clone();
-      right = both.colRange(both.cols / 2, both.cols).clone();
+      left_->read(i, both_);
+      if (both_.cols != 2 * calib_.image_size.width || both_.rows != calib_.image_size.height)
+        throw FileError(left_->name(), "frame " + std::to_string(i) + " has size " + std::to_string(both_.cols) + "x" +
+                                           std::to_string(both_.rows) + ", expected the first frame's size");
+      deliver(both_.colRange(0, both_.cols / 2), left, grey);
+      deliver(both_.colRange(both_.cols / 2, both_.cols), right, grey);
     } else {
-      left = left_->read(i);
-      right = right_->read(i);
-      check_size(left, left_->name(), i);
-      check_size(right, right_->name(), i);
-    }
-    if (grey_) {
-      if (left.channels() == 3) cv::cvtColor(left, left, cv::COLOR_BGR2GRAY);
-      if (right.channels() == 3) cv::cvtColor(right, right, cv::COLOR_BGR2GRAY);
+      left_->read(i, raw_left_);
+      right_->read(i, raw_right_);
+      check_size(raw_left_, left_->name(), i);
+      check_size(raw_right_, right_->name(), i);
+      deliver(raw_left_, left, grey);
+      deliver(raw_right_, right, grey);
     }
   }
+  void set_grey(bool grey) override { want_grey_ = grey; }
 
   void open(const fs::path& manifest_path);
 
@@ -178,8 +180,15 @@ class FolderRecording : public Recording {
                                 std::to_string(calib_.image_size.width) + "x" + std::to_string(calib_.image_size.height));
   }
 
+  static void deliver(const cv::Mat& raw, cv::Mat& out, bool grey) {
+    if (grey && raw.channels() == 3) cv::cvtColor(raw, out, cv::COLOR_BGR2GRAY);
+    else raw.copyTo(out);
+  }
+
   std::string source_;
   StereoCalibration calib_;
+  cv::Mat raw_left_, raw_right_, both_;  // decoder buffers (reused)
+  bool want_grey_ = false;
   std::unique_ptr<FrameSource> left_, right_;
   bool side_by_side_ = false, grey_ = false;
   std::size_t frames_ = 0;
@@ -270,13 +279,14 @@ void FolderRecording::open(const fs::path& manifest_path) {
     throw FileError(manifest, "missing or bad key 'fps' (needed for image streams; got " + std::to_string(fps_) + ")");
 
   // First frames give the image size; the calibration must agree.
-  cv::Mat l0 = left_->read(0), r0;
+  cv::Mat l0, r0;
+  left_->read(0, l0);
   cv::Size size = l0.size();
   if (side_by_side_) {
     if (l0.cols % 2 != 0) throw FileError(left_->name(), "side-by-side frame width " + std::to_string(l0.cols) + " is odd");
     size = cv::Size(l0.cols / 2, l0.rows);
   } else {
-    r0 = right_->read(0);
+    right_->read(0, r0);
     if (r0.size() != l0.size())
       throw FileError(manifest, "left frames are " + std::to_string(l0.cols) + "x" + std::to_string(l0.rows) + " (" +
                                     left_->name() + ") but right frames are " + std::to_string(r0.cols) + "x" +

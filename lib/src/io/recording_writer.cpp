@@ -8,12 +8,12 @@
 #include <filesystem>
 #include <fstream>
 #include <mutex>
-#include <opencv2/imgcodecs.hpp>
-#include <opencv2/videoio.hpp>
+#include <opencv2/videoio.hpp>  // constants only
 #include <thread>
 
 #include "mcscan/core/error.h"
 #include "mcscan/core/version.h"
+#include "mcscan/io/media.h"
 
 namespace fs = std::filesystem;
 
@@ -46,9 +46,9 @@ class StreamWorker {
       // identical frames (checked in tests/io). Matroska is not byte-reproducible (random UIDs).
       // Colour: HuffYUV in RGB24 (encode 3 ms, decode 5 ms a 720x576 frame; FFV1 takes 23 and 24 ms,
       // files 25 % smaller). Grey: FFV1 (HuffYUV has no lossless grey through OpenCV).
-      const int fourcc = grey ? cv::VideoWriter::fourcc('F', 'F', 'V', '1') : cv::VideoWriter::fourcc('H', 'F', 'Y', 'U');
+      const int fourcc = grey ? VideoWriter::fourcc('F', 'F', 'V', '1') : VideoWriter::fourcc('H', 'F', 'Y', 'U');
       writer_.open(path_, cv::CAP_FFMPEG, fourcc, fps, size, !grey);
-      if (!writer_.isOpened())
+      if (!writer_.is_open())
         throw FileError(path_, std::string("cannot open a ") + (grey ? "FFV1" : "HuffYUV") +
                                    " video writer (OpenCV built without FFmpeg?); use --format png");
     } else {
@@ -81,7 +81,7 @@ class StreamWorker {
       cv_.notify_all();
     }
     if (thread_.joinable()) thread_.join();
-    if (writer_.isOpened()) writer_.release();
+    if (writer_.is_open()) writer_.release();
   }
   std::size_t written() const { return written_.load(); }
   std::string error() {
@@ -111,7 +111,7 @@ class StreamWorker {
           char name[32];
           std::snprintf(name, sizeof name, "%06zu.png", written_.load());
           const std::string file = (fs::path(path_) / name).string();
-          if (!cv::imwrite(file, frame)) err = "cannot write " + file;
+          if (!write_image(file, frame)) err = "cannot write " + file;
         }
       } catch (const cv::Exception& e) {
         err = e.what();
@@ -129,7 +129,7 @@ class StreamWorker {
 
   std::string name_, path_;
   StreamFormat format_;
-  cv::VideoWriter writer_;
+  VideoWriter writer_;
   std::thread thread_;
   std::mutex mutex_;
   std::condition_variable cv_;

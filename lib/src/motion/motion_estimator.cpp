@@ -7,6 +7,7 @@
 #include <opencv2/video/tracking.hpp>
 
 #include "mcscan/core/error.h"
+#include "mcscan/io/prefetch.h"
 
 namespace mcscan::motion {
 
@@ -352,7 +353,7 @@ FrameMotion MotionEstimator::estimate(const cv::Mat& left, const cv::Mat& right)
 }
 
 RecordingMotion estimate_motion(io::Recording& rec, const MotionEstimatorSettings& settings, const ProgressFn& progress,
-                                std::size_t max_frames) {
+                                std::size_t max_frames, bool overlap_decode) {
   const std::size_t n = max_frames > 0 ? std::min(max_frames, rec.frame_count()) : rec.frame_count();
   if (n < 2) throw InvalidArgument("recording", fmt::format("{}: {} frames; motion estimation needs at least 2", rec.source(), n));
   MotionEstimator est(rec.calibration(), settings);
@@ -365,8 +366,21 @@ RecordingMotion estimate_motion(io::Recording& rec, const MotionEstimatorSetting
   out.roi_reason = est.roi_reason();
   out.trace.fps = rec.fps();
   out.trace.source = rec.source();
+  // Frames 1.. are decoded on a second thread while the estimator works (decode was half the
+  // time of fit-motion); overlap_decode = false reads them in this thread (the baseline).
+  std::unique_ptr<io::FramePrefetcher> prefetch;
+  if (overlap_decode && n > 1) prefetch = std::make_unique<io::FramePrefetcher>(rec, 1, n);
+  out.frames.reserve(n);
   for (std::size_t i = 0; i < n; ++i) {
-    if (i > 0) rec.read(i, left, right);
+    if (i > 0) {
+      if (prefetch) {
+        std::size_t got = 0;
+        if (!prefetch->next(got, left, right) || got != i)
+          throw InvariantError(fmt::format("{}: frame {} missing from the decoder queue", rec.source(), i));
+      } else {
+        rec.read(i, left, right);
+      }
+    }
     const FrameMotion fm = est.estimate(left, right);
     out.frames.push_back(fm);
     if (fm.valid) {

@@ -1,3 +1,4 @@
+#include "mcscan/io/media.h"
 #include "mcscan/motion/plot.h"
 
 #include <algorithm>
@@ -5,7 +6,7 @@
 #include <filesystem>
 #include <fmt/format.h>
 #include <fstream>
-#include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgcodecs.hpp>  // flags only; files via mcscan/io/media.h
 #include <opencv2/imgproc.hpp>
 
 #include "mcscan/core/error.h"
@@ -102,7 +103,7 @@ void write_motion_plot(const std::string& path, const PlotData& d) {
   cv::putText(img, legend, cv::Point(f.left, 56), font, 0.45, cv::Scalar(40, 39, 214));
   bool ok = false;
   try {
-    ok = cv::imwrite(path, img);
+    ok = io::write_image(path, img);
   } catch (const cv::Exception& e) {
     throw FileError(path, std::string("cannot write plot: ") + e.what());
   }

@@ -4,9 +4,10 @@
 #include <cmath>
 #include <fstream>
 #include <nlohmann/json.hpp>
-#include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgcodecs.hpp>  // flags only; files via mcscan/io/media.h
 #include <opencv2/imgproc.hpp>
 
+#include "mcscan/io/media.h"
 #include "mcscan/core/error.h"
 #include "mcscan/reconstruction/loft.h"
 #include "mcscan/reconstruction/segmentation.h"
@@ -138,7 +139,7 @@ void write_overlay(const std::string& path, const std::vector<cv::Mat>& images, 
   const cv::Mat m = overlay_montage(images, contours);
   bool ok = false;
   try {
-    ok = cv::imwrite(path, m);
+    ok = io::write_image(path, m);
   } catch (const cv::Exception& e) {
     throw FileError(path, std::string("cannot write the overlay: ") + e.what());
   }

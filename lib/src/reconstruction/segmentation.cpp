@@ -1,5 +1,6 @@
 // Segmenters: automatic baseline (speckle filter, Otsu, morphology, seeded component), masks, and the
 // sweep-level active ellipse (segment_sweep) with its scoring against reference contours.
+#include "mcscan/io/media.h"
 #include "mcscan/reconstruction/segmentation.h"
 
 #include <spdlog/fmt/fmt.h>
@@ -8,7 +9,7 @@
 #include <cmath>
 #include <filesystem>
 #include <opencv2/core/optim.hpp>
-#include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgcodecs.hpp>  // flags only; files via mcscan/io/media.h
 #include <opencv2/imgproc.hpp>
 #include <optional>
 #include <regex>
@@ -350,7 +351,7 @@ FrameContour MaskSegmenter::segment(const cv::Mat& image, std::size_t frame) {
     out.message = "no mask for this frame";
     return out;
   }
-  const cv::Mat mask = cv::imread(it->second, cv::IMREAD_UNCHANGED);
+  const cv::Mat mask = io::read_image(it->second, cv::IMREAD_UNCHANGED);
   if (mask.empty()) throw FileError(it->second, "cannot read the mask image");
   if (mask.channels() != 1) throw FileError(it->second, "a label mask must have one channel");
   if (!image.empty() && mask.size() != image.size())

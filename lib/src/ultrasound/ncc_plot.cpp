@@ -1,5 +1,5 @@
 // NCC curves as in the paper's Fig. 4: PNG drawn with OpenCV, or SVG written by hand.
-#include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgcodecs.hpp>  // flags only; files via mcscan/io/media.h
 #include <opencv2/imgproc.hpp>
 
 #include <algorithm>
@@ -7,6 +7,7 @@
 #include <fstream>
 #include <sstream>
 
+#include "mcscan/io/media.h"
 #include "mcscan/core/error.h"
 #include "mcscan/ultrasound/ncc.h"
 
@@ -146,7 +147,7 @@ void plot_ncc(const std::string& path, const std::vector<NccCurve>& curves, cons
                 cv::Scalar(0, 0, 0), 1, cv::LINE_AA);
   }
   try {
-    if (!cv::imwrite(path, img)) throw FileError(path, "cannot write PNG");
+    if (!io::write_image(path, img)) throw FileError(path, "cannot write PNG");
   } catch (const cv::Exception& e) {
     throw FileError(path, std::string("cannot write PNG: ") + e.what());
   }

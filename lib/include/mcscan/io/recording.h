@@ -17,8 +17,12 @@ class Recording {
   virtual std::size_t frame_count() const = 0;
   virtual double fps() const = 0;
   virtual const StereoCalibration& calibration() const = 0;
-  /// Reads frame i (8-bit, grey or BGR as stored). Throws FileError if the frame cannot be decoded.
+  /// Reads frame i (8-bit, grey or BGR as stored, grey after set_grey(true)) into `left` and
+  /// `right`, reusing their buffers when the size matches (no allocation per frame). Throws
+  /// FileError if the frame cannot be decoded.
   virtual void read(std::size_t i, cv::Mat& left, cv::Mat& right) = 0;
+  /// Deliver grey frames (what the motion estimator and the tracker use) whatever the stored colour.
+  virtual void set_grey(bool grey) = 0;
   /// The folder or file the recording came from (for messages).
   virtual const std::string& source() const = 0;
   /// Path of ground_truth.yaml when the recording has one.

@@ -114,7 +114,9 @@ struct RecordingMotion {
 /// consistent points are left out of the trace and counted (and named in trace.warnings).
 /// Throws FileError / InvalidArgument for unreadable frames or a bad ROI; an empty recording or
 /// one where more than half the frames are invalid throws InvalidArgument("recording", ...).
+/// overlap_decode: decode frames on a second thread (io::FramePrefetcher) while estimating.
 RecordingMotion estimate_motion(io::Recording& recording, const MotionEstimatorSettings& settings = {},
-                                const ProgressFn& progress = {}, std::size_t max_frames = 0);
+                                const ProgressFn& progress = {}, std::size_t max_frames = 0,
+                                bool overlap_decode = true);
 
 }  // namespace mcscan::motion
