@@ -1,6 +1,9 @@
 // §2.2 zig-zag planning. The only translation unit of mcscan that includes PCL.
 #include "mcscan/planning/zigzag.h"
 
+// The two PCL templates used here are instantiated from PCL's headers: linking libpcl_features
+// (116k relocations, plus filters/sample_consensus/octree) cost ~40 % of every start-up.
+#define PCL_NO_PRECOMPILE
 #include <pcl/features/normal_3d.h>
 #include <pcl/point_cloud.h>
 #include <pcl/point_types.h>
