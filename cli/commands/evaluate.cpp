@@ -23,6 +23,10 @@ void setup_evaluate(CLI::App& app, RunFn& run) {
       ->check(CLI::ExistingFile);
   app.add_option("--out", s->o.out_dir, "Output folder: experiments/<id>/result.json, tables (.csv, .md), report.html")->required();
   app.add_option("--jobs,-j", s->o.jobs, "Experiments run in parallel (child processes)")->check(CLI::Range(1, 256));
+  app.add_option("--threads-per-job", s->o.threads_per_job,
+                 "Threads each experiment may use (0: the available cores / --jobs, at least 1; passed to the "
+                 "children as OPENCV_FOR_THREADS_NUM, MCSCAN_THREADS, OMP_NUM_THREADS)")
+      ->check(CLI::Range(0, 256));
   app.add_option("--shard", s->shard,
                  "i/n: run only experiments with index % n == i (0 <= i < n; e.g. Slurm's $SLURM_ARRAY_TASK_ID/N); "
                  "a later call without --shard aggregates what the shards wrote");

@@ -37,7 +37,7 @@ void setup_simulate_recording(CLI::App& app, RunFn& run) {
   app.add_option("--seconds", st->seconds, "Duration (s); 25 frames per second")->capture_default_str();
   app.add_option("--seed", st->seed, "Seed: texture, poses, phase, jitter, noise")->capture_default_str();
   app.add_option("--out", st->out, "Output folder (created; must be empty or absent unless --overwrite)")->required();
-  app.add_option("--format", st->format, "Streams: video (lossless AVI: HuffYUV colour, FFV1 grey) or png (PNG folders)")
+  app.add_option("--format", st->format, "Streams: video (lossless AVI: HuffYUV colour, uncompressed grey) or png (PNG folders)")
       ->check(CLI::IsMember({"video", "png"}))
       ->capture_default_str();
   app.add_option("--color", st->color, "Pixel format: bgr (8-bit colour) or grey (8-bit)")

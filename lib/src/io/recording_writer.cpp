@@ -44,12 +44,15 @@ class StreamWorker {
     if (format_ == StreamFormat::Video) {
       // Lossless intra-only codecs in AVI: bit-exact round trip and byte-identical files for
       // identical frames (checked in tests/io). Matroska is not byte-reproducible (random UIDs).
-      // Colour: HuffYUV in RGB24 (encode 3 ms, decode 5 ms a 720x576 frame; FFV1 takes 23 and 24 ms,
-      // files 25 % smaller). Grey: FFV1 (HuffYUV has no lossless grey through OpenCV).
-      const int fourcc = grey ? VideoWriter::fourcc('F', 'F', 'V', '1') : VideoWriter::fourcc('H', 'F', 'Y', 'U');
+      // Chosen for decode speed (decode is part of fit-motion's pipeline) as well as losslessness;
+      // measured by bench_pipeline (docs/performance.md). Colour: HuffYUV in RGB24 (FFV1 decodes
+      // 2.8x slower). Grey: uncompressed 8-bit (Y800): decodes 7x faster than FFV1 and 9x faster
+      // than colour HuffYUV, encodes 45x faster than FFV1; 405 KB a 720x576 frame (HuffYUV colour
+      // 691 KB, FFV1 grey 157 KB; PNG grey 177 KB but 3.5x slower to decode).
+      const int fourcc = grey ? VideoWriter::fourcc('Y', '8', '0', '0') : VideoWriter::fourcc('H', 'F', 'Y', 'U');
       writer_.open(path_, cv::CAP_FFMPEG, fourcc, fps, size, !grey);
       if (!writer_.is_open())
-        throw FileError(path_, std::string("cannot open a ") + (grey ? "FFV1" : "HuffYUV") +
+        throw FileError(path_, std::string("cannot open a ") + (grey ? "raw grey (Y800)" : "HuffYUV") +
                                    " video writer (OpenCV built without FFmpeg?); use --format png");
     } else {
       std::error_code ec;

@@ -20,6 +20,7 @@
 #include <sstream>
 #include <functional>
 #include <thread>
+#include <sched.h>
 
 #include "mcscan/core/error.h"
 #include "mcscan/core/version.h"
@@ -177,13 +178,34 @@ struct ChildResult {
   double seconds = 0.0;
 };
 
+// The environment of a child: ours, with the thread budget set when threads > 0.
+std::vector<std::string> child_environment(int threads) {
+  static const char* const kThreadVars[] = {"OPENCV_FOR_THREADS_NUM", "MCSCAN_THREADS", "OMP_NUM_THREADS"};
+  std::vector<std::string> env;
+  for (char** e = environ; e && *e; ++e) {
+    const std::string kv = *e;
+    bool replaced = false;
+    for (const char* v : kThreadVars)
+      replaced = replaced || (threads > 0 && kv.rfind(std::string(v) + "=", 0) == 0);
+    if (!replaced) env.push_back(kv);
+  }
+  if (threads > 0)
+    for (const char* v : kThreadVars) env.push_back(std::string(v) + "=" + std::to_string(threads));
+  return env;
+}
+
 // fork/exec of `exe args...`, stdout+stderr appended to `log`, stdin from /dev/null.
-ChildResult run_child(const std::string& exe, const std::vector<std::string>& args, const std::string& log, double timeout_s) {
+ChildResult run_child(const std::string& exe, const std::vector<std::string>& args, const std::string& log, double timeout_s,
+                      int threads) {
   std::vector<std::string> argv_s{"mcscan"};
   argv_s.insert(argv_s.end(), args.begin(), args.end());
   std::vector<char*> argv;
   for (auto& a : argv_s) argv.push_back(a.data());
   argv.push_back(nullptr);
+  std::vector<std::string> env_s = child_environment(threads);  // built before fork (no allocation in the child)
+  std::vector<char*> envp;
+  for (auto& e : env_s) envp.push_back(e.data());
+  envp.push_back(nullptr);
   const int log_fd = ::open(log.c_str(), O_WRONLY | O_CREAT | O_APPEND | O_CLOEXEC, 0644);
   if (log_fd < 0) throw FileError(log, std::string("cannot write the experiment log: ") + std::strerror(errno));
   const int null_fd = ::open("/dev/null", O_RDONLY | O_CLOEXEC);
@@ -199,7 +221,7 @@ ChildResult run_child(const std::string& exe, const std::vector<std::string>& ar
     if (null_fd >= 0) ::dup2(null_fd, STDIN_FILENO);
     ::dup2(log_fd, STDOUT_FILENO);
     ::dup2(log_fd, STDERR_FILENO);
-    ::execv(exe.c_str(), argv.data());
+    ::execve(exe.c_str(), argv.data(), envp.data());
     const char msg[] = "mcscan evaluate: exec failed\n";
     [[maybe_unused]] auto n = ::write(STDERR_FILENO, msg, sizeof msg - 1);
     ::_exit(127);
@@ -469,7 +491,8 @@ void write_atomic(const fs::path& p, const std::string& text) {
 
 }  // namespace
 
-json run_experiment(const Experiment& e, const std::string& out_dir, const std::string& mcscan_exe, bool keep_videos) {
+json run_experiment(const Experiment& e, const std::string& out_dir, const std::string& mcscan_exe, bool keep_videos,
+                    int threads) {
   const fs::path w = fs::path(out_dir) / "experiments" / e.id;
   std::error_code ec;
   fs::remove_all(w, ec);  // stale outputs of an earlier definition must not leak into this result
@@ -494,7 +517,7 @@ json run_experiment(const Experiment& e, const std::string& out_dir, const std::
       for (const auto& a : s.args) f << ' ' << a;
       f << '\n';
     }
-    const ChildResult c = run_child(mcscan_exe, s.args, log, e.timeout_s);
+    const ChildResult c = run_child(mcscan_exe, s.args, log, e.timeout_s, threads);
     steps.push_back({{"name", s.name}, {"args", s.args}, {"exit_code", c.exit_code}, {"signal", c.signal},
                      {"timed_out", c.timed_out}, {"seconds", c.seconds}});
     // fit-motion exits 3 when the fit did not converge: a result (converged: false), not a crash.
@@ -621,6 +644,15 @@ EvaluateSummary evaluate(const Manifest& manifest, const EvaluateOptions& o, con
   if (progress) progress(prog);
   std::atomic<std::size_t> next{0};
   std::exception_ptr fatal;
+  // Jobs x threads per job = the cores available (two jobs of two threads each on two cores
+  // thrashed: 1.13x for --jobs 2).
+  int threads = o.threads_per_job;
+  if (threads == 0 && o.jobs > 1) {
+    cpu_set_t set;
+    CPU_ZERO(&set);
+    const int cores = sched_getaffinity(0, sizeof set, &set) == 0 ? CPU_COUNT(&set) : 1;
+    threads = std::max(1, cores / o.jobs);
+  }
   auto worker = [&] {
     for (;;) {
       const std::size_t k = next.fetch_add(1);
@@ -636,7 +668,7 @@ EvaluateSummary evaluate(const Manifest& manifest, const EvaluateOptions& o, con
       ExperimentOutcome oc;
       oc.id = manifest.experiments[i].id;
       try {
-        const json r = run_experiment(manifest.experiments[i], o.out_dir, o.mcscan_exe, o.keep_videos);
+        const json r = run_experiment(manifest.experiments[i], o.out_dir, o.mcscan_exe, o.keep_videos, threads);
         oc.status = r["status"] == "ok" ? Status::Ok : Status::Failed;
         oc.message = r.value("message", "");
         oc.seconds = r.value("seconds", 0.0);

@@ -1,7 +1,7 @@
 #pragma once
 // Writes a stereo recording folder (docs/formats.md): recording.yaml (manifest, written first and
 // updated as frames land, so an aborted run leaves a readable prefix), calibration.yaml and the
-// left/right streams as lossless video (HuffYUV colour, FFV1 grey) (left.avi, right.avi) or PNG folders (left/, right/).
+// left/right streams as lossless video (HuffYUV colour, uncompressed grey) (left.avi, right.avi) or PNG folders (left/, right/).
 // Each stream is encoded in its own worker thread; the output is deterministic for the same frames.
 #include <yaml-cpp/yaml.h>
 

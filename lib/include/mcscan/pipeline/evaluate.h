@@ -95,6 +95,9 @@ std::vector<Step> plan_steps(const Experiment& e, const std::string& work_dir);
 struct EvaluateOptions {
   std::string out_dir;
   int jobs = 1;               // parallel experiments (child processes)
+  int threads_per_job = 0;    // threads each child may use (OPENCV_FOR_THREADS_NUM, MCSCAN_THREADS,
+                              // OMP_NUM_THREADS in its environment); 0: the available cores / jobs,
+                              // at least 1, so that jobs x threads does not oversubscribe the machine
   int shard_index = 0;        // --shard i/n: run experiments with index % n == i (0 <= i < n)
   int shard_count = 1;
   bool resume = false;        // reuse results whose hash matches (ok or failed)
@@ -146,8 +149,9 @@ EvaluateSummary evaluate(const Manifest& manifest, const EvaluateOptions& option
 
 /// Runs one experiment now (no resume logic) and returns its result JSON (also written to
 /// OUT/experiments/<id>/result.json).
+/// threads > 0: the children's thread budget (see EvaluateOptions::threads_per_job); 0: inherit.
 nlohmann::json run_experiment(const Experiment& e, const std::string& out_dir,
-                              const std::string& mcscan_exe, bool keep_videos = true);
+                              const std::string& mcscan_exe, bool keep_videos = true, int threads = 0);
 
 /// "i/n" -> (i, n); throws InvalidArgument("--shard") unless 0 <= i < n.
 std::pair<int, int> parse_shard(const std::string& text);
