@@ -10,6 +10,8 @@
 
 #include "mcscan/core/error.h"
 #include "mcscan/io/calibration.h"
+#include "mcscan/io/media.h"
+#include "mcscan/io/prefetch.h"
 #include "mcscan/io/recording.h"
 #include "mcscan/io/recording_writer.h"
 #include "mcscan_test.h"
@@ -433,6 +435,64 @@ TEST(RecordingWriter, RejectsWrongFramesAndKeepsAReadablePrefix) {
   EXPECT_THROW(parse_stream_format("mp4"), InvalidArgument);
   o.fps = -1;
   EXPECT_THROW((RecordingWriter{o, c}), InvalidArgument);
+}
+
+// ---------------------------------------------------------------- decode overlap, codec module
+
+TEST(FramePrefetcher, DeliversEveryFrameInOrderAsRead) {
+  for (StreamFormat format : {StreamFormat::Video, StreamFormat::Png}) {
+    test::TempDir tmp;
+    std::vector<cv::Mat> L, R;
+    write_recording(tmp.path(), format, 7, &L, &R);
+    auto rec = open_recording(tmp.path().string());
+    FramePrefetcher pf(*rec, 2, 7, 2);
+    std::size_t i = 0, expected = 2;
+    cv::Mat l, r;
+    while (pf.next(i, l, r)) {
+      ASSERT_EQ(i, expected) << to_string(format);
+      EXPECT_EQ(cv::norm(l, L[i], cv::NORM_INF), 0.0) << to_string(format) << " frame " << i;
+      EXPECT_EQ(cv::norm(r, R[i], cv::NORM_INF), 0.0) << to_string(format) << " frame " << i;
+      ++expected;
+    }
+    EXPECT_EQ(expected, 7u);
+    EXPECT_FALSE(pf.next(i, l, r));
+  }
+}
+
+TEST(FramePrefetcher, RethrowsTheDecodeErrorInOrder) {
+  test::TempDir tmp;
+  write_recording(tmp.path(), StreamFormat::Png, 5);
+  auto rec = open_recording(tmp.path().string());
+  fs::remove(tmp / "left" / "000003.png");  // frame 3 cannot be read
+  FramePrefetcher pf(*rec, 1, 5);
+  std::size_t i = 0;
+  cv::Mat l, r;
+  ASSERT_TRUE(pf.next(i, l, r));
+  EXPECT_EQ(i, 1u);
+  ASSERT_TRUE(pf.next(i, l, r));
+  EXPECT_EQ(i, 2u);
+  try {
+    pf.next(i, l, r);
+    FAIL() << "expected FileError for the missing frame";
+  } catch (const FileError& e) {
+    EXPECT_THAT(e.what(), HasSubstr("000003.png"));
+  }
+}
+
+TEST(Media, ImagesRoundTripThroughTheCodecModule) {
+  test::TempDir tmp;
+  const cv::Mat m = make_frame(cv::Size(64, 48), 3, 0);
+  const std::string p = (tmp / "a.png").string();
+  ASSERT_TRUE(write_image(p, m));
+  const cv::Mat back = read_image(p);
+  ASSERT_EQ(back.size(), m.size());
+  EXPECT_EQ(cv::norm(back, m, cv::NORM_INF), 0.0);
+  EXPECT_TRUE(read_image((tmp / "missing.png").string()).empty());
+  VideoReader v;
+  EXPECT_FALSE(v.open((tmp / "missing.avi").string()));
+  EXPECT_FALSE(v.is_open());
+  cv::Mat f;
+  EXPECT_FALSE(v.read(f));
 }
 
 }  // namespace
