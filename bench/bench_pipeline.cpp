@@ -371,6 +371,7 @@ int main(int argc, char** argv) {
       return 1;
     }
   }
+  std::setvbuf(stdout, nullptr, _IOLBF, 0);  // figures appear as they are measured
   const fs::path wd = work.empty() ? fs::temp_directory_path() / ("mcscan_bench_pipeline_" + std::to_string(getpid())) : fs::path(work);
   fs::create_directories(wd);
   std::printf("bench_pipeline: %ld CPU(s) available to this process; load average at start %s\n", cpus(), load().c_str());
