@@ -5,7 +5,7 @@
 //   bench_pipeline [--recording DIR] [--frames N] [--repeats R] [--work DIR]
 //
 // 1. Codecs: the recording's left frames re-encoded with each lossless candidate and decoded
-//    through the same path as fit-motion (io::VideoReader / io::read_image): ms per frame.
+//    through the same path as fit-motion (io::VideoReader / io::read_image, like the recording reader): ms per frame.
 // 2. fit-motion: the command's library path (io::open_recording, motion::estimate_motion,
 //    motion::fit_motion) on the recording file, decode included, as stored (colour HuffYUV) and
 //    re-encoded grey (the default grey codec); with and without decode overlapped on a second
@@ -116,7 +116,7 @@ void bench_codecs(io::Recording& rec, std::size_t n, const fs::path& work) {
         for (std::size_t i = 0; i < frames.size(); ++i) {
           char name[32];
           std::snprintf(name, sizeof name, "%06zu.png", i);
-          io::write_image((p / name).string(), frames[i]);
+          io::save_image((p / name).string(), frames[i]);
         }
       } else {
         io::VideoWriter w;
@@ -137,7 +137,7 @@ void bench_codecs(io::Recording& rec, std::size_t n, const fs::path& work) {
         for (std::size_t i = 0; i < frames.size(); ++i) {
           char name[32];
           std::snprintf(name, sizeof name, "%06zu.png", i);
-          f = io::read_image((p / name).string());
+          f = io::load_image((p / name).string());
           exact = exact && cv::norm(f, frames[i], cv::NORM_INF) == 0;
           ++got;
         }
@@ -288,7 +288,7 @@ void bench_tracking(int repeats) {
   const fs::path visp = "/usr/share/visp-images-data/ViSP-images/calibration";
   std::vector<cv::Mat> photos;
   for (int i = 1; i <= 5; ++i) {
-    cv::Mat m = io::read_image((visp / ("grid36-0" + std::to_string(i) + ".pgm")).string(), cv::IMREAD_GRAYSCALE);
+    cv::Mat m = io::load_image((visp / ("grid36-0" + std::to_string(i) + ".pgm")).string(), cv::IMREAD_GRAYSCALE);
     if (!m.empty()) photos.push_back(m);
   }
   tracking::TrackerOptions o;  // the default pattern is the ViSP 6x6 grid (datasets/markers/visp_grid36.yaml)

@@ -1,4 +1,5 @@
 // mcscan: one subcommand per job, table-driven (as COLMAP's).
+#include <spdlog/sinks/stdout_color_sinks.h>
 #include <spdlog/spdlog.h>
 
 #include <CLI/CLI.hpp>
@@ -7,8 +8,10 @@
 #include <map>
 
 #include "command.h"
+#include "error_path.h"
 #include "mcscan/core/error.h"
 #include "mcscan/core/version.h"
+#include "mcscan/live/backends.h"
 
 namespace {
 
@@ -19,6 +22,8 @@ const Command kCommands[] = {
      mcscan::cli::setup_simulate},
     {"fit-motion", "Breathing motion (Eq. 1) from a stereo recording or a 3D trace: PCA, Ceres fit, JSON/CSV/plot",
      mcscan::cli::setup_fit_motion},
+    {"predict", "Causal breathing prediction h s ahead on a trace, against persistence and online linear AR",
+     mcscan::cli::setup_predict},
     {"evaluate", "Batch evaluation from a manifest: the paper's tables, CSV/Markdown, an HTML report",
      mcscan::cli::setup_evaluate},
     {"compare", "Compare a tumour mesh with the CT ground truth (location, diameter, Hausdorff, Dice)",
@@ -27,12 +32,33 @@ const Command kCommands[] = {
      mcscan::cli::setup_segment},
     {"mesh", "Build the 3D tumour mesh (loft or CGAL alpha wrap) from contours and tracked poses",
      mcscan::cli::setup_mesh},
+    {"reconstruct-volume", "Freehand 3D volume from a tracked sweep (PLUS VolumeReconstructor: nearest pixel, compounding, hole filling)",
+     mcscan::cli::setup_reconstruct_volume},
     {"ncc", "NCC of every ultrasound frame to the exhale (or a given) frame; --compare two runs, plot",
      mcscan::cli::setup_ncc},
     {"track", "Detect the dot marker and its pose (solvePnP) in images; calibrates from the grids if no calibration", mcscan::cli::setup_track},
+    {"calibrate", "Calibrations made before scanning: hand-eye from (image, measured_cp) pairs; PLUS probe-calibration check",
+     mcscan::cli::setup_calibrate},
+    {"surface", "Dense tissue surface of a stereo pair or recording frame: PLY point cloud with normals (camera frame, mm)",
+     mcscan::cli::setup_surface},
     {"plan", "Plan the zig-zag scan path over a target region of a recording (desired marker poses)", mcscan::cli::setup_plan},
     {"live", "Run a motion-compensated scanning session (simulated back-ends by default)", mcscan::cli::setup_live},
+    {"serve", "Serve the simulator as the real devices: dVRK (CRTK/ROS 1), ROS endoscope, PlusServer (OpenIGTLink)",
+     mcscan::cli::setup_serve},
+    {"view", "One ultrasound frame as a PNG with pixel and mm axes (to pick a segment --seed)", mcscan::cli::setup_view},
 };
+
+std::string join(const std::vector<std::string>& v) {
+  std::string s;
+  for (const auto& x : v) s += (s.empty() ? "" : ", ") + x;
+  return s;
+}
+
+// `mcscan --version`: the version and the back-ends built in.
+std::string version_text() {
+  return std::string("mcscan ") + mcscan::kVersion + "\nback-ends: robot " + join(mcscan::live::robot_backends()) +
+         "; camera " + join(mcscan::live::camera_backends()) + "; ultrasound " + join(mcscan::live::ultrasound_backends());
+}
 
 std::string commands_text() {
   std::string s = "Commands:\n";
@@ -50,7 +76,7 @@ void print_commands(std::FILE* out) { std::fprintf(out, "%s\n", commands_text().
 
 int main(int argc, char** argv) {
   CLI::App app{"mcscan: motion-compensated autonomous ultrasound scanning (Zhang et al., MICCAI 2017)", "mcscan"};
-  app.set_version_flag("--version", std::string("mcscan ") + mcscan::kVersion);
+  app.set_version_flag("--version", version_text());
   std::string log_level = "info";
   const std::map<std::string, spdlog::level::level_enum> levels{
       {"trace", spdlog::level::trace}, {"debug", spdlog::level::debug}, {"info", spdlog::level::info},
@@ -67,6 +93,7 @@ int main(int argc, char** argv) {
     subs.push_back(app.add_subcommand(kCommands[i].name, kCommands[i].summary));
     kCommands[i].setup(*subs.back(), runs[i]);
   }
+  mcscan::cli::harden_options(app);
 
   // An unknown command gets its own message (CLI11 would only say a subcommand is required).
   for (int i = 1; i < argc; ++i) {
@@ -92,11 +119,11 @@ int main(int argc, char** argv) {
   } catch (const CLI::CallForVersion& e) {
     return app.exit(e);
   } catch (const CLI::ParseError& e) {
-    std::fprintf(stderr, "mcscan: error: %s\n", e.what());
-    print_commands(stderr);
-    return 2;
+    return mcscan::cli::report_parse_error(app, argc, argv, e);
   }
 
+  // Log lines (and errors) on stderr: stdout carries each command's results only.
+  spdlog::set_default_logger(spdlog::stderr_color_mt("mcscan"));
   spdlog::set_level(levels.at(log_level));
   spdlog::set_pattern("[%H:%M:%S.%e] [%^%l%$] %v");
   mcscan::cli::RunFn run;
@@ -106,13 +133,5 @@ int main(int argc, char** argv) {
     print_commands(stderr);
     return 2;
   }
-  try {
-    return run();
-  } catch (const mcscan::Error& e) {
-    spdlog::error("{}", e.what());
-    return 1;
-  } catch (const std::exception& e) {
-    spdlog::error("unexpected error: {}", e.what());
-    return 1;
-  }
+  return mcscan::cli::run_reporting_errors(app, run);
 }

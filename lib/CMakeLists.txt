@@ -31,7 +31,11 @@ add_dependencies(mcscan_io mcscan_media)
 mcscan_module(stereo PUBLIC mcscan::io)
 mcscan_module(motion PUBLIC mcscan::stereo PRIVATE Ceres::ceres)
 mcscan_module(tracking PUBLIC mcscan::io)
-mcscan_module(ultrasound PUBLIC mcscan::io PRIVATE ZLIB::ZLIB)
+# tinyxml2: PLUS device-set XML (probe calibration, volume reconstruction settings).
+find_package(tinyxml2 REQUIRED)
+mcscan_module(ultrasound PUBLIC mcscan::io PRIVATE ZLIB::ZLIB tinyxml2::tinyxml2)
+# Hand-eye (Ceres) and probe calibration checks (PLUS ImageToProbe against the sequences).
+mcscan_module(calibration PUBLIC mcscan::tracking mcscan::ultrasound PRIVATE Ceres::ceres)
 mcscan_module(control PUBLIC mcscan::motion)
 mcscan_module(sim PUBLIC mcscan::motion mcscan::ultrasound mcscan::tracking)
 
@@ -55,4 +59,4 @@ find_package(CGAL REQUIRED)
 find_package(assimp REQUIRED)
 mcscan_module(reconstruction PUBLIC mcscan::ultrasound PRIVATE CGAL::CGAL assimp::assimp)
 
-mcscan_module(pipeline PUBLIC mcscan::sim mcscan::planning mcscan::reconstruction mcscan::control)
+mcscan_module(pipeline PUBLIC mcscan::sim mcscan::planning mcscan::reconstruction mcscan::control mcscan::calibration)

@@ -2,11 +2,15 @@
 MCSCAN_PACKAGES=(
   build-essential cmake ninja-build ccache pkg-config git
   libopencv-dev libpcl-dev libcgal-dev libeigen3-dev libceres-dev libassimp-dev
-  libcli11-dev libyaml-cpp-dev nlohmann-json3-dev libspdlog-dev zlib1g-dev
+  libcli11-dev libyaml-cpp-dev nlohmann-json3-dev libspdlog-dev zlib1g-dev libtinyxml2-dev
   libgtest-dev libgmock-dev libbenchmark-dev
   clang-14 libclang-rt-14-dev
   opencv-doc visp-images-data
   chromium
+  # hardware back-ends (optional at configure time): ROS 1 (CRTK, endoscope topics, rosmaster for
+  # the tests) and OpenIGTLink (PlusServer)
+  libroscpp-dev librosbag-dev libstd-msgs-dev libgeometry-msgs-dev libsensor-msgs-dev
+  ros-std-msgs python3-genmsg python3-gencpp python3-rosmaster libopenigtlink-dev
 )
 
 mcscan_install_deps() {

@@ -10,8 +10,11 @@
 #include <string>
 
 #include "../command.h"
-#include "mcscan/io/media.h"
+#include "../output_guard.h"
 #include "mcscan/core/error.h"
+#include "mcscan/core/progress.h"
+#include "mcscan/io/atomic_file.h"
+#include "mcscan/io/image.h"
 #include "mcscan/ultrasound/ncc.h"
 #include "mcscan/ultrasound/sequence.h"
 
@@ -56,11 +59,14 @@ struct Run {
   ultrasound::NccResult result;
 };
 
-Run run_one(const std::string& path, const std::string& label, const std::string& reference,
+Run run_one(const std::string& phase, const std::string& path, const std::string& label, const std::string& reference,
             const std::optional<cv::Rect>& roi, const cv::Mat& mask,
             const std::optional<motion::BreathingModel>& model) {
   Run r{path, label.empty() ? label_of(path) : label, {}};
+  ProgressBar bar(phase + " reading " + path);
   const ultrasound::Sequence seq = ultrasound::read_sequence(path);
+  bar.finish();
+  ProgressBar nbar(phase + " NCC of " + std::to_string(seq.frames.size()) + " frames");
   ultrasound::NccOptions opt;
   opt.roi = roi;
   opt.mask = mask;
@@ -76,9 +82,13 @@ Run run_one(const std::string& path, const std::string& label, const std::string
     opt.reference = ultrasound::parse_reference(reference);
   }
   r.result = ultrasound::compute_ncc(seq, opt);
+  nbar.finish();
   if (r.result.constant_frames)
-    spdlog::warn("{}: {} frame(s) are constant in the region (NCC 0, or 1 if equal to a constant reference)", path,
-                 r.result.constant_frames);
+    spdlog::warn("{}: {} frame(s) are constant in the region (NCC 0 against a textured reference, undefined against a "
+                 "constant one)", path, r.result.constant_frames);
+  if (r.result.undefined_frames)
+    spdlog::warn("{}: NCC undefined for {} frame(s) (constant, as the reference is): not scored, left out of the summary",
+                 path, r.result.undefined_frames);
   if (r.result.clamped_frames) spdlog::info("{}: {} frame(s) had negative NCC, clamped to 0", path, r.result.clamped_frames);
   return r;
 }
@@ -116,6 +126,7 @@ void setup_ncc(CLI::App& app, RunFn& run) {
   app.add_option("--json", st->json, "Summary and per-frame values as JSON");
   app.callback([st, &run] {
     run = [st]() -> int {
+      guard_outputs({st->sequence, st->compare, st->mask}, {{"--csv", st->csv}, {"--plot", st->plot}, {"--json", st->json}});
       std::optional<cv::Rect> roi;
       if (!st->roi.empty()) roi = parse_roi(st->roi);
       cv::Mat mask;
@@ -126,16 +137,16 @@ void setup_ncc(CLI::App& app, RunFn& run) {
       std::optional<motion::BreathingModel> model;
       if (!st->model.empty()) model = ultrasound::parse_breathing_model(st->model, "--model");
       std::vector<Run> runs;
-      runs.push_back(run_one(st->sequence, st->label, st->reference, roi, mask, model));
-      if (!st->compare.empty()) runs.push_back(run_one(st->compare, st->compare_label, st->reference, roi, mask, model));
+      runs.push_back(run_one(st->compare.empty() ? "1/1" : "1/2", st->sequence, st->label, st->reference, roi, mask, model));
+      if (!st->compare.empty()) runs.push_back(run_one("2/2", st->compare, st->compare_label, st->reference, roi, mask, model));
       for (const auto& r : runs) print_summary(r);
       if (runs.size() == 2)
         std::printf("gap: mean %.4f  p05 %.4f  (%s - %s)\n", runs[0].result.summary.mean - runs[1].result.summary.mean,
                     runs[0].result.summary.p05 - runs[1].result.summary.p05, runs[0].label.c_str(), runs[1].label.c_str());
 
       if (!st->csv.empty()) {
-        std::ofstream out(st->csv);
-        if (!out) throw FileError(st->csv, "cannot write");
+        io::AtomicOutput file(st->csv);
+        std::ostream& out = file.out();
         out.precision(8);
         std::size_t n = 0;
         for (const auto& r : runs) n = std::max(n, r.result.ncc.size());
@@ -151,11 +162,11 @@ void setup_ncc(CLI::App& app, RunFn& run) {
           out << i << "," << cell(runs[0].result.timestamp_s, i) << "," << cell(runs[0].result.ncc, i) << ",";
           out << (runs.size() == 1 ? cell(runs[0].result.ncc_raw, i) : cell(runs[1].result.ncc, i)) << "\n";
         }
-        if (!out) throw FileError(st->csv, "write failed");
+        file.commit();
       }
       if (!st->plot.empty()) {
         std::vector<ultrasound::NccCurve> curves;
-        for (const auto& r : runs) curves.push_back({r.label, r.result.ncc});
+        for (const auto& r : runs) curves.push_back({r.label, r.result.ncc, r.result.timestamp_s, r.result.reference_frame});
         ultrasound::plot_ncc(st->plot, curves, st->title.empty() ? "NCC to the reference frame" : st->title);
       }
       if (!st->json.empty()) {
@@ -167,6 +178,7 @@ void setup_ncc(CLI::App& app, RunFn& run) {
           j["summary"] = summary_json(r.result.summary);
           j["clamped_frames"] = r.result.clamped_frames;
           j["constant_frames"] = r.result.constant_frames;
+          j["undefined_frames"] = r.result.undefined_frames;
           nlohmann::json f = nlohmann::json::array();
           for (std::size_t i = 0; i < r.result.ncc.size(); ++i)
             f.push_back({{"frame", i}, {"timestamp_s", num_or_null(r.result.timestamp_s[i])},
@@ -182,10 +194,7 @@ void setup_ncc(CLI::App& app, RunFn& run) {
           j["gap"] = {{"mean", runs[0].result.summary.mean - runs[1].result.summary.mean},
                       {"p05", runs[0].result.summary.p05 - runs[1].result.summary.p05}};
         }
-        std::ofstream out(st->json);
-        if (!out) throw FileError(st->json, "cannot write");
-        out << j.dump(2) << "\n";
-        if (!out) throw FileError(st->json, "write failed");
+        io::write_text_atomic(st->json, j.dump(2) + "\n");
       }
       return 0;
     };

@@ -14,10 +14,13 @@ using namespace mcscan::io::detail;
 class Reader final : public VideoReaderBackend {
  public:
   Reader(const std::string& path, int api, const std::vector<int>& params) { cap_.open(path, api, params); }
+  Reader(int device, int api) { cap_.open(device, api); }
   bool is_open() const override { return cap_.isOpened(); }
   double get(int prop) const override { return cap_.get(prop); }
   bool set(int prop, double value) override { return cap_.set(prop, value); }
   bool read(cv::Mat& frame) override { return cap_.read(frame); }
+  bool grab() override { return cap_.grab(); }
+  bool retrieve(cv::Mat& frame) override { return cap_.retrieve(frame); }
 
  private:
   cv::VideoCapture cap_;
@@ -41,9 +44,15 @@ class Api final : public MediaApi {
   bool imwrite(const std::string& path, const cv::Mat& image, const std::vector<int>& params) override {
     return cv::imwrite(path, image, params);
   }
+  bool imencode(const std::string& ext, const cv::Mat& image, std::vector<unsigned char>& buf,
+                const std::vector<int>& params) override {
+    return cv::imencode(ext, image, buf, params);
+  }
+  cv::Mat imdecode(const std::vector<unsigned char>& buf, int flags) override { return cv::imdecode(buf, flags); }
   std::unique_ptr<VideoReaderBackend> open_reader(const std::string& path, int api, const std::vector<int>& params) override {
     return std::make_unique<Reader>(path, api, params);
   }
+  std::unique_ptr<VideoReaderBackend> open_device(int device, int api) override { return std::make_unique<Reader>(device, api); }
   std::unique_ptr<VideoWriterBackend> open_writer(const std::string& path, int api, int fourcc, double fps, cv::Size size,
                                                   bool is_color) override {
     return std::make_unique<Writer>(path, api, fourcc, fps, size, is_color);
@@ -52,7 +61,7 @@ class Api final : public MediaApi {
 
 }  // namespace
 
-extern "C" __attribute__((visibility("default"))) MediaApi* mcscan_media_api_v1() {
+extern "C" __attribute__((visibility("default"))) MediaApi* mcscan_media_api_v2() {
   static Api api;
   return &api;
 }

@@ -4,9 +4,28 @@
 
 namespace mcscan::live {
 
-std::vector<std::string> robot_backends() { return {"sim"}; }
-std::vector<std::string> camera_backends() { return {"sim"}; }
-std::vector<std::string> ultrasound_backends() { return {"sim"}; }
+// The simulator always; the hardware back-ends this build has (hardware_backends.h).
+std::vector<std::string> robot_backends() {
+#ifdef MCSCAN_HAVE_ROS1
+  return {"sim", "crtk"};
+#else
+  return {"sim"};
+#endif
+}
+std::vector<std::string> camera_backends() {
+#ifdef MCSCAN_HAVE_ROS1
+  return {"sim", "ros", "capture", "replay"};
+#else
+  return {"sim", "capture", "replay"};
+#endif
+}
+std::vector<std::string> ultrasound_backends() {
+#ifdef MCSCAN_HAVE_IGTL
+  return {"sim", "igtl"};
+#else
+  return {"sim"};
+#endif
+}
 
 SimWorld::SimWorld(const SimWorldOptions& o)
     : scene_(o.scene), probe_(o.probe), marker_(o.marker) {
@@ -19,6 +38,7 @@ SimWorld::SimWorld(const SimWorldOptions& o)
   overlay_ = std::make_unique<sim::ProbeOverlay>(calib_, marker_, probe_);
   overlay_->set_threads(kRenderThreads);
   renderer_->set_overlay(overlay_->overlay());
+  renderer_->set_indenter(overlay_->indenter(scene_));  // the tissue yields under the pressed probe
 
   sim::UltrasoundSimOptions uo;
   uo.probe = probe_;
@@ -91,6 +111,65 @@ void SimWorld::grab(StereoFrame& frame, bool need_right) {
 cv::Mat SimWorld::ultrasound_image() {
   const Eigen::Isometry3d surface_from_transducer = scene_.cam_from_surface(t_frames()).inverse() * cam_from_transducer_true();
   return us_->render(surface_from_transducer, frame_);
+}
+
+void SimWorld::render_at(double t_frames, const Eigen::Isometry3d& cam_from_transducer, StereoFrame& frame,
+                         bool need_right) {
+  overlay_->set_pose(cam_from_transducer);
+  frame.t_s = t_frames / fps();
+  if (need_right) {
+    renderer_->render(t_frames, frame.left, frame.right);
+  } else {
+    renderer_->render_left(t_frames, frame.left);
+    frame.right.release();
+  }
+}
+
+cv::Mat SimWorld::ultrasound_image_at(double t_frames, const Eigen::Isometry3d& cam_from_transducer,
+                                      std::uint64_t noise_seed) const {
+  return us_->render(scene_.cam_from_surface(t_frames).inverse() * cam_from_transducer, noise_seed);
+}
+
+}  // namespace mcscan::live
+
+#include <filesystem>
+
+#include "mcscan/core/data_path.h"
+
+namespace mcscan::live {
+
+std::unique_ptr<SimWorld> make_sim_world(const SessionConfig& cfg) {
+  SimWorldOptions wo;
+  wo.scene = cfg.scene;
+  wo.probe = ultrasound::read_probe(cfg.inputs.probe.empty() ? data_path("probes/linear_intraop.yaml") : cfg.inputs.probe);
+  wo.marker = tracking::read_marker_pattern(cfg.inputs.marker.empty() ? data_path("markers/probe_dots.yaml") : cfg.inputs.marker);
+  wo.psm_file = cfg.psm_file.empty() ? data_path("dvrk/PSM.json") : cfg.psm_file;
+  wo.tool_file = cfg.tool_file.empty() ? data_path("dvrk/LARGE_NEEDLE_DRIVER_400006.json") : cfg.tool_file;
+  auto w = std::make_unique<SimWorld>(wo);
+  w->set_probe_visible(false);
+  return w;
+}
+
+SimSetup make_sim_setup(const SessionConfig& cfg) {
+  SimSetup s;
+  s.world = make_sim_world(cfg);
+  SimInputOptions o;
+  o.roi_margin_px = cfg.roi_margin_px;
+  o.hand_eye_error_mm = cfg.hand_eye_error_mm;
+  o.hand_eye_error_deg = cfg.hand_eye_error_deg;
+  o.seed = cfg.scene.seed;
+  o.marker_file = cfg.inputs.marker.empty() ? data_path("markers/probe_dots.yaml") : cfg.inputs.marker;
+  s.written = write_sim_inputs(*s.world, o, (std::filesystem::path(cfg.out_dir) / "inputs").string());
+  SessionInputFiles files = s.written.files;
+  // A target, seed or CT the user gave wins over the simulator's own.
+  if (cfg.inputs.target.roi || cfg.inputs.target.point_px || cfg.inputs.target.point_cam) files.target = cfg.inputs.target;
+  if (cfg.inputs.tumour_seed_cam) files.tumour_seed_cam = cfg.inputs.tumour_seed_cam;
+  s.inputs = read_session_inputs(files);
+  s.camera = std::make_unique<SimStereoSource>(*s.world, cfg.sim_clock == "wall");
+  s.robot = std::make_unique<SimRobot>(*s.world);
+  s.ultrasound = std::make_unique<SimUltrasoundSource>(*s.world);
+  s.truth = std::make_unique<SimGroundTruth>(*s.world, s.written.tumour);
+  return s;
 }
 
 }  // namespace mcscan::live

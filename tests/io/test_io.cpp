@@ -10,6 +10,7 @@
 
 #include "mcscan/core/error.h"
 #include "mcscan/io/calibration.h"
+#include "mcscan/io/image.h"
 #include "mcscan/io/media.h"
 #include "mcscan/io/prefetch.h"
 #include "mcscan/io/recording.h"
@@ -483,11 +484,15 @@ TEST(Media, ImagesRoundTripThroughTheCodecModule) {
   test::TempDir tmp;
   const cv::Mat m = make_frame(cv::Size(64, 48), 3, 0);
   const std::string p = (tmp / "a.png").string();
-  ASSERT_TRUE(write_image(p, m));
-  const cv::Mat back = read_image(p);
+  ASSERT_TRUE(save_image(p, m));
+  const cv::Mat back = load_image(p);
   ASSERT_EQ(back.size(), m.size());
   EXPECT_EQ(cv::norm(back, m, cv::NORM_INF), 0.0);
-  EXPECT_TRUE(read_image((tmp / "missing.png").string()).empty());
+  EXPECT_TRUE(load_image((tmp / "missing.png").string()).empty());
+  EXPECT_THROW(read_image((tmp / "missing.png").string(), cv::IMREAD_UNCHANGED), FileError);  // the checked form
+  std::vector<unsigned char> buf;
+  ASSERT_TRUE(encode_image(".png", m, buf));
+  EXPECT_EQ(cv::norm(decode_image(buf, cv::IMREAD_UNCHANGED), m, cv::NORM_INF), 0.0);
   VideoReader v;
   EXPECT_FALSE(v.open((tmp / "missing.avi").string()));
   EXPECT_FALSE(v.is_open());

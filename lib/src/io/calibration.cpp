@@ -7,6 +7,8 @@
 #include <vector>
 
 #include "mcscan/core/error.h"
+#include "mcscan/io/ros_camera_info.h"
+#include "mcscan/io/atomic_file.h"
 
 namespace mcscan::io {
 
@@ -103,6 +105,15 @@ struct Found {
 
 StereoCalibration read_stereo_calibration(const std::vector<std::string>& paths, cv::Size image_size_fallback) {
   if (paths.empty()) throw InvalidArgument("calibration", "no calibration file given");
+  // ROS camera_info YAML (left + right), as camera_calibration and the dVRK write them.
+  std::size_t ros = 0;
+  for (const auto& p : paths) ros += is_ros_camera_info(p);
+  if (ros > 0) {
+    if (ros != paths.size() || paths.size() != 2)
+      throw FileError(paths[0], "ROS camera_info: a stereo calibration needs two camera_info files, left then right (got " +
+                                    std::to_string(paths.size()) + " file(s), " + std::to_string(ros) + " camera_info)");
+    return stereo_from_camera_info(read_ros_camera_info(paths[0]), read_ros_camera_info(paths[1]));
+  }
   std::vector<cv::FileStorage> files;
   for (const auto& p : paths) {
     if (!std::filesystem::exists(p)) throw FileError(p, "calibration file not found");
@@ -111,6 +122,8 @@ StereoCalibration read_stereo_calibration(const std::vector<std::string>& paths,
       fs.open(p, cv::FileStorage::READ);
     } catch (const cv::Exception& e) {
       throw FileError(p, "cannot parse as an OpenCV FileStorage file (YAML/XML): " + e.err);
+    } catch (const std::exception& e) {  // OpenCV's parser also lets std::length_error out (found by fuzz_calibration)
+      throw FileError(p, std::string("cannot parse as an OpenCV FileStorage file (YAML/XML): ") + e.what());
     }
     if (!fs.isOpened()) throw FileError(p, "cannot open as an OpenCV FileStorage file (YAML/XML)");
     files.push_back(std::move(fs));
@@ -213,9 +226,11 @@ StereoCalibration read_stereo_calibration(const std::string& path, cv::Size imag
 
 void write_stereo_calibration(const std::string& path, const StereoCalibration& calib) {
   calib.validate();
+  // Formatted in memory (YAML, XML or JSON as the file is named), then written atomically.
+  const std::string ext = std::filesystem::path(path).extension().string();
   cv::FileStorage fs;
   try {
-    fs.open(path, cv::FileStorage::WRITE);
+    fs.open(ext == ".xml" || ext == ".json" ? ext : ".yaml", cv::FileStorage::WRITE | cv::FileStorage::MEMORY);
   } catch (const cv::Exception& e) {
     throw FileError(path, "cannot write: " + e.err);
   }
@@ -229,7 +244,7 @@ void write_stereo_calibration(const std::string& path, const StereoCalibration& 
   if (!calib.P1.empty()) fs << "P1" << calib.P1;
   if (!calib.P2.empty()) fs << "P2" << calib.P2;
   if (!calib.Q.empty()) fs << "Q" << calib.Q;
-  fs.release();
+  write_text_atomic(path, fs.releaseAndGetString());
 }
 
 }  // namespace mcscan::io

@@ -63,11 +63,18 @@ detail::MediaApi& api() {
 
 }  // namespace
 
-cv::Mat read_image(const std::string& path, int flags) { return api().imread(path, flags); }
+cv::Mat load_image(const std::string& path, int flags) { return api().imread(path, flags); }
 
-bool write_image(const std::string& path, const cv::Mat& image, const std::vector<int>& params) {
+bool save_image(const std::string& path, const cv::Mat& image, const std::vector<int>& params) {
   return api().imwrite(path, image, params);
 }
+
+bool encode_image(const std::string& ext, const cv::Mat& image, std::vector<unsigned char>& buf,
+                  const std::vector<int>& params) {
+  return api().imencode(ext, image, buf, params);
+}
+
+cv::Mat decode_image(const std::vector<unsigned char>& buf, int flags) { return api().imdecode(buf, flags); }
 
 VideoReader::VideoReader() = default;
 VideoReader::~VideoReader() = default;
@@ -78,11 +85,24 @@ bool VideoReader::open(const std::string& path, int api_preference, const std::v
   if (!impl_->is_open()) impl_.reset();
   return impl_ != nullptr;
 }
+bool VideoReader::open(int device, int api_preference) {
+  impl_ = api().open_device(device, api_preference);
+  if (!impl_->is_open()) impl_.reset();
+  return impl_ != nullptr;
+}
 bool VideoReader::is_open() const { return impl_ != nullptr; }
 double VideoReader::get(int prop) const { return impl_ ? impl_->get(prop) : 0.0; }
 bool VideoReader::set(int prop, double value) { return impl_ && impl_->set(prop, value); }
 bool VideoReader::read(cv::Mat& frame) {
   if (!impl_ || !impl_->read(frame)) {
+    frame.release();
+    return false;
+  }
+  return true;
+}
+bool VideoReader::grab() { return impl_ && impl_->grab(); }
+bool VideoReader::retrieve(cv::Mat& frame) {
+  if (!impl_ || !impl_->retrieve(frame)) {
     frame.release();
     return false;
   }

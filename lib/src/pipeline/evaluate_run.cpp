@@ -23,6 +23,7 @@
 #include <sched.h>
 
 #include "mcscan/core/error.h"
+#include "mcscan/io/atomic_file.h"
 #include "mcscan/core/version.h"
 #include "mcscan/pipeline/evaluate.h"
 #include "mcscan/pipeline/evaluate_report.h"
@@ -478,16 +479,7 @@ json extract(const Experiment& e, const fs::path& w) {
   return r;
 }
 
-void write_atomic(const fs::path& p, const std::string& text) {
-  const fs::path tmp = p.string() + ".tmp";
-  {
-    std::ofstream f(tmp, std::ios::binary);
-    if (!f) throw FileError(tmp.string(), "cannot write");
-    f << text;
-    if (!f) throw FileError(tmp.string(), "write failed");
-  }
-  fs::rename(tmp, p);
-}
+void write_atomic(const fs::path& p, const std::string& text) { io::write_text_atomic(p.string(), text); }
 
 }  // namespace
 
@@ -520,8 +512,10 @@ json run_experiment(const Experiment& e, const std::string& out_dir, const std::
     const ChildResult c = run_child(mcscan_exe, s.args, log, e.timeout_s, threads);
     steps.push_back({{"name", s.name}, {"args", s.args}, {"exit_code", c.exit_code}, {"signal", c.signal},
                      {"timed_out", c.timed_out}, {"seconds", c.seconds}});
-    // fit-motion exits 3 when the fit did not converge: a result (converged: false), not a crash.
-    const bool accepted = c.exit_code == 0 || ((s.name == "fit-motion" || s.name == "fit-truth") && c.exit_code == 3 && !c.timed_out);
+    // fit-motion exits 3 when the fit did not converge, 4 when it fits poorly: results
+    // (converged: false / poor_fit: true), not crashes.
+    const bool accepted = c.exit_code == 0 || ((s.name == "fit-motion" || s.name == "fit-truth") &&
+                                               (c.exit_code == 3 || c.exit_code == 4) && !c.timed_out);
     if (!accepted) {
       std::string why;
       if (c.timed_out) why = "timed out after " + num(e.timeout_s) + " s";

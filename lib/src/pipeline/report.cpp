@@ -9,6 +9,7 @@
 #include <sstream>
 
 #include "mcscan/core/error.h"
+#include "mcscan/io/atomic_file.h"
 #include "mcscan/pipeline/evaluate_report.h"
 #include "mcscan/reconstruction/compare.h"
 
@@ -144,7 +145,13 @@ std::string find_report_dir(const std::string& mcscan_exe) {
   std::vector<fs::path> starts;
   std::error_code ec;
   const fs::path exe = fs::canonical(mcscan_exe, ec);
-  if (!ec) starts.push_back(exe.parent_path());
+  if (!ec) {
+    // An installation: <prefix>/bin/mcscan and <prefix>/share/mcscan/report (cli/CMakeLists.txt).
+    const fs::path installed = exe.parent_path().parent_path() / "share" / "mcscan" / "report";
+    tried.push_back(installed);
+    if (report_dir_ok(installed)) return installed.string();
+    starts.push_back(exe.parent_path());
+  }
   starts.push_back(fs::current_path(ec));
   for (fs::path d : starts) {
     for (int up = 0; up < 6 && !d.empty(); ++up) {
@@ -224,14 +231,7 @@ std::string write_report(const Manifest& manifest, const Aggregates& a, const st
   html = replace_once(html, "/*__MCSCAN_CHARTJS__*/", js_safe(chart), template_path.string());
   html = replace_once(html, "__MCSCAN_DATA__", script_safe(data.dump()), template_path.string());
   const fs::path out = fs::path(out_dir) / "report.html";
-  const fs::path tmp = out.string() + ".tmp";
-  {
-    std::ofstream f(tmp, std::ios::binary);
-    if (!f) throw FileError(tmp.string(), "cannot write");
-    f << html;
-    if (!f) throw FileError(tmp.string(), "write failed");
-  }
-  fs::rename(tmp, out);
+  io::write_text_atomic(out.string(), html);
   return out.string();
 }
 

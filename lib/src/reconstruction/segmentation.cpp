@@ -1,6 +1,5 @@
 // Segmenters: automatic baseline (speckle filter, Otsu, morphology, seeded component), masks, and the
 // sweep-level active ellipse (segment_sweep) with its scoring against reference contours.
-#include "mcscan/io/media.h"
 #include "mcscan/reconstruction/segmentation.h"
 
 #include <spdlog/fmt/fmt.h>
@@ -15,6 +14,7 @@
 #include <regex>
 
 #include "mcscan/core/error.h"
+#include "mcscan/io/media.h"
 
 
 
@@ -351,7 +351,7 @@ FrameContour MaskSegmenter::segment(const cv::Mat& image, std::size_t frame) {
     out.message = "no mask for this frame";
     return out;
   }
-  const cv::Mat mask = io::read_image(it->second, cv::IMREAD_UNCHANGED);
+  const cv::Mat mask = io::load_image(it->second, cv::IMREAD_UNCHANGED);
   if (mask.empty()) throw FileError(it->second, "cannot read the mask image");
   if (mask.channels() != 1) throw FileError(it->second, "a label mask must have one channel");
   if (!image.empty() && mask.size() != image.size())

@@ -1,14 +1,17 @@
 #include "mcscan/reconstruction/slices.h"
 
 #include <spdlog/fmt/fmt.h>
+#include <spdlog/spdlog.h>
 #include <yaml-cpp/yaml.h>
 
 #include <cmath>
+#include <map>
 #include <filesystem>
 #include <nlohmann/json.hpp>
 
 #include "mcscan/core/error.h"
 #include "mcscan/geometry/transforms.h"
+#include "mcscan/ultrasound/plus_config.h"
 #include "mcscan/ultrasound/probe.h"
 
 namespace mcscan::reconstruction {
@@ -38,6 +41,14 @@ Eigen::Matrix4d yaml_matrix(const YAML::Node& n, const std::string& path, const 
 
 ProbeGeometry read_probe_yaml(const std::string& path) {
   if (!std::filesystem::is_regular_file(path)) throw FileError(path, "no such probe file");
+  if (std::filesystem::path(path).extension() == ".xml") {
+    // A PLUS device set: ImageToProbe, where Probe is the tracked marker (marker_from_transducer = I).
+    ProbeGeometry g;
+    double shear_deg = 0;
+    g.transducer_from_us_image = ultrasound::scaled_rigid(ultrasound::image_to_probe(ultrasound::read_plus_config(path)), &shear_deg);
+    if (shear_deg > 0.5) spdlog::warn("{}: ImageToProbe has {:.1f} deg of shear; its nearest scaled rigid transform is used", path, shear_deg);
+    return g;
+  }
   YAML::Node root;
   try {
     root = YAML::LoadFile(path);
@@ -85,19 +96,90 @@ ProbeGeometry read_probe_yaml(const std::string& path) {
 void PoseOptions::validate() const {
   if (pose_transform.empty()) throw InvalidArgument("pose_transform", "must name a per-frame transform");
   if (!(max_time_gap_s >= 0)) throw InvalidArgument("max_time_gap_s", "must be >= 0");
+  if (!(max_speed_mm_s >= 0) || !std::isfinite(max_speed_mm_s))
+    throw InvalidArgument("max_speed_mm_s", "must be >= 0 and finite (0: no check)");
 }
+
+namespace {
+
+// Drops isolated pose jumps: slice k whose transducer origin moves faster than `vmax` from both
+// neighbours while the neighbours agree with each other (or, at an end, with the next one).
+void drop_pose_outliers(SweepSlices& out, const std::vector<Eigen::Vector3d>& origin, const std::vector<double>& t_s,
+                        double vmax) {
+  const std::size_t n = out.slices.size();
+  if (vmax <= 0 || n < 3) return;
+  auto fast = [&](std::size_t a, std::size_t b) {
+    const double dt = std::max(std::abs(t_s[b] - t_s[a]), 1e-3);
+    return (origin[b] - origin[a]).norm() / dt > vmax;
+  };
+  std::vector<bool> drop(n, false);
+  for (std::size_t k = 0; k < n; ++k) {
+    if (k == 0) drop[k] = fast(0, 1) && fast(0, 2) && !fast(1, 2);
+    else if (k + 1 == n) drop[k] = fast(k - 1, k) && fast(k - 2, k) && !fast(k - 2, k - 1);
+    else drop[k] = fast(k - 1, k) && fast(k, k + 1) && !fast(k - 1, k + 1);
+  }
+  SweepSlices kept;
+  kept.warnings = std::move(out.warnings);
+  for (std::size_t k = 0; k < n; ++k) {
+    if (drop[k]) {
+      const double v = (origin[k] - origin[k > 0 ? k - 1 : 1]).norm() / std::max(std::abs(t_s[k] - t_s[k > 0 ? k - 1 : 1]), 1e-3);
+      kept.warnings.push_back(fmt::format("frame {}: the probe pose jumps at {:.0f} mm/s (limit {:.0f}): a tracking "
+                                          "outlier; slice dropped", out.frames[k], v, vmax));
+      ++kept.pose_outliers;
+      continue;
+    }
+    kept.slices.push_back(std::move(out.slices[k]));
+    kept.frames.push_back(out.frames[k]);
+  }
+  out = std::move(kept);
+}
+
+}  // namespace
 
 SweepSlices contours_to_camera(const Contours& contours, const ultrasound::Sequence& images,
                                const ultrasound::Sequence& poses, const ProbeGeometry& probe, const PoseOptions& opt) {
   opt.validate();
   SweepSlices out;
+  std::vector<Eigen::Vector3d> origins;  // transducer origin per slice (plausibility)
+  std::vector<double> times;
   std::size_t missing = 0;
   std::optional<Eigen::Isometry3d> reference_pose;  // the reference at the first posed frame
+  auto field = [&](std::size_t frame, const char* name) -> std::optional<double> {
+    const auto& f = images.frames[frame].fields;
+    const auto it = f.find(name);
+    if (it == f.end()) return std::nullopt;
+    try {
+      return std::stod(it->second);
+    } catch (const std::exception&) {
+      throw InvalidArgument(name, fmt::format("frame {}: '{}' is not a number", frame, it->second));
+    }
+  };
+  for (const auto& fc : contours.frames)
+    if (fc.found && fc.frame >= images.frames.size())
+      throw InvalidArgument("contours", fmt::format("frame {} is outside the sequence ({} frames)", fc.frame, images.frames.size()));
+  if (opt.scan_line != PoseOptions::kAllLines) {
+    out.line = opt.scan_line;
+    if (opt.scan_line == PoseOptions::kMostSlicesLine) {  // a loft needs one monotonic sweep: lines overlap
+      std::map<int, std::size_t> per_line;
+      for (const auto& fc : contours.frames) {
+        if (!fc.found) continue;
+        const auto line = field(fc.frame, "ScanLine");
+        if (!line) throw InvalidArgument("scan_line", fmt::format("frame {} has no ScanLine field (a session sweep has one)", fc.frame));
+        const bool posed = opt.match == PoseOptions::Match::index && fc.frame < poses.frames.size() && poses.transform(fc.frame, opt.pose_transform);
+        if (posed || opt.match != PoseOptions::Match::index) ++per_line[static_cast<int>(*line)];
+      }
+      std::size_t most = 0;
+      for (const auto& [line, n] : per_line)
+        if (n > most) most = n, out.line = line;
+    }
+  }
   for (const auto& fc : contours.frames) {
     if (!fc.found) continue;
-    if (fc.frame >= images.frames.size())
-      throw InvalidArgument("contours", fmt::format("frame {} is outside the sequence ({} frames)", fc.frame,
-                                                    images.frames.size()));
+    if (out.line >= 0) {
+      const auto line = field(fc.frame, "ScanLine");
+      if (!line) throw InvalidArgument("scan_line", fmt::format("frame {} has no ScanLine field (a session sweep has one)", fc.frame));
+      if (static_cast<int>(*line) != out.line) continue;
+    }
     const std::string where = "frame " + std::to_string(fc.frame);
     // The pose frame.
     std::optional<std::size_t> pi;
@@ -148,13 +230,24 @@ SweepSlices contours_to_camera(const Contours& contours, const ultrasound::Seque
       if (!reference_pose) reference_pose = cam_from_ref_t;
       cam_from_transducer = *reference_pose * cam_from_ref_t.inverse() * cam_from_transducer;
     }
+    // Back to the reference (exhale) tissue position with the learned motion: p_ref = p - (x_t - x_0).
+    Eigen::Vector3d back_to_ref = Eigen::Vector3d::Zero();
+    if (opt.motion_offset_in_cam) {
+      const auto t = field(fc.frame, "FrameTime");
+      if (!t) throw InvalidArgument("motion", fmt::format("frame {} has no FrameTime field (needed to undo the breathing motion)", fc.frame));
+      back_to_ref = opt.motion_offset_in_cam(*t);
+    }
     Contour3d c;
     c.reserve(fc.points_px.size());
     for (const auto& p : fc.points_px)  // paper §2.3: P^C = T_M^C T_D^M T_U^D P^U
-      c.push_back(cam_from_transducer * (probe.transducer_from_us_image * geometry::UsPixel{p.x(), p.y()}));
+      c.push_back(cam_from_transducer * (probe.transducer_from_us_image * geometry::UsPixel{p.x(), p.y()}) - back_to_ref);
     out.slices.push_back(std::move(c));
     out.frames.push_back(fc.frame);
+    origins.push_back(cam_from_transducer.translation());
+    const double ts = poses.frames[*pi].timestamp_s;
+    times.push_back(std::isfinite(ts) ? ts : static_cast<double>(fc.frame) / 25.0);
   }
+  drop_pose_outliers(out, origins, times, opt.max_speed_mm_s);
   if (out.slices.empty()) {
     std::string names;
     for (const auto& f : poses.frames)
@@ -220,6 +313,7 @@ std::string to_json(const MeshReport& r, const SweepSlices& sweep) {
   j["method"] = r.method == MeshMethod::loft ? "loft" : "wrap";
   j["slices"] = sweep.slices.size();
   j["frames"] = sweep.frames;
+  j["pose_outliers_dropped"] = sweep.pose_outliers;
   j["slice_spacing_median_mm"] = r.spacing.median_mm;
   j["slice_spacing_max_mm"] = r.spacing.max_mm;
   if (r.method == MeshMethod::wrap) j["alpha_mm"] = r.alpha_mm, j["offset_mm"] = r.offset_mm;

@@ -18,10 +18,19 @@ struct VideoReaderBackend;
 struct VideoWriterBackend;
 }  // namespace detail
 
+// The raw OpenCV calls. Most code wants the checked forms instead: io::read_image
+// (mcscan/io/image.h: FileError, pixel cap) and io::write_image_atomic (mcscan/io/atomic_file.h:
+// temporary name + rename, full disk reported), which are built on these.
+
 /// cv::imread: an empty Mat when the file cannot be read. flags default: IMREAD_UNCHANGED.
-cv::Mat read_image(const std::string& path, int flags = -1);
+cv::Mat load_image(const std::string& path, int flags = -1);
 /// cv::imwrite: false when the file cannot be written.
-bool write_image(const std::string& path, const cv::Mat& image, const std::vector<int>& params = {});
+bool save_image(const std::string& path, const cv::Mat& image, const std::vector<int>& params = {});
+/// cv::imencode (ext: ".png", ".jpg", ...): false when the format is unknown.
+bool encode_image(const std::string& ext, const cv::Mat& image, std::vector<unsigned char>& buf,
+                  const std::vector<int>& params = {});
+/// cv::imdecode: an empty Mat when `buf` does not decode.
+cv::Mat decode_image(const std::vector<unsigned char>& buf, int flags);
 
 /// cv::VideoCapture.
 class VideoReader {
@@ -32,10 +41,14 @@ class VideoReader {
   VideoReader& operator=(VideoReader&&) noexcept;
   /// api: cv::CAP_ANY, cv::CAP_FFMPEG, ...; params: cv::VideoCapture's open parameters.
   bool open(const std::string& path, int api = 0, const std::vector<int>& params = {});
+  /// A capture device by index (cv::VideoCapture(int, api)).
+  bool open(int device, int api = 0);
   bool is_open() const;
   double get(int prop) const;
   bool set(int prop, double value);
   bool read(cv::Mat& frame);
+  bool grab();
+  bool retrieve(cv::Mat& frame);
   void release();
 
  private:

@@ -28,12 +28,21 @@ class StereoSource {
   /// Blocks until the next frame. `need_right` = false lets a source skip the right image (only
   /// the left one is used while scanning). Returns false when the stream has ended.
   virtual bool grab(StereoFrame& frame, bool need_right) = 0;
+  /// True when frames arrive on the wall clock (a camera, a replay, the served simulator): the
+  /// supervisor's camera timeout applies. A free-running simulator renders as fast as it can.
+  virtual bool real_time() const { return true; }
+  /// Why the stream ended or failed (lost connection, stalled topic); "" while it runs.
+  virtual std::string stop_reason() const { return ""; }
 };
+
+/// Wall-clock seconds (steady clock): what every watchdog and timeout compares.
+double wall_now_s();
 
 struct RobotState {
   Eigen::Isometry3d base_from_ee = Eigen::Isometry3d::Identity();  // measured_cp (mm)
   double t_s = 0.0;  // time of the measurement (session clock)
   bool valid = false;
+  double received_wall_s = 0.0;  // wall_now_s() when the measurement arrived (watchdog)
 };
 
 /// A Cartesian-controlled arm (CRTK names: measured_cp, servo_cp, hold).
@@ -42,6 +51,18 @@ class Robot {
   virtual ~Robot() = default;
   virtual std::string name() const = 0;
   virtual RobotState measured_cp() = 0;
+  /// The measurement nearest in time to `t_s` (session clock); back-ends that keep a history
+  /// override it, the default is the newest one.
+  virtual RobotState measured_cp_near(double t_s) {
+    (void)t_s;
+    return measured_cp();
+  }
+  /// "" when the arm may be driven, else why not (e.g. "not ENABLED", "not homed"): checked
+  /// before the first servo_cp.
+  virtual std::string not_ready_reason() const { return ""; }
+  /// "" while the arm is usable, else why it stopped (stale or non-finite measured_cp, arm
+  /// disabled, lost connection); the back-end has then already sent a hold. Checked every cycle.
+  virtual std::string stop_reason() const { return ""; }
   /// Sends a goal (already checked by the safety filter: finite, in the workspace, speed-limited).
   virtual void servo_cp(const Eigen::Isometry3d& base_from_ee_goal) = 0;
   /// Stops at the current position.
@@ -59,6 +80,8 @@ class UltrasoundSource {
  public:
   virtual ~UltrasoundSource() = default;
   virtual bool grab(UltrasoundFrame& frame) = 0;
+  /// Why the stream ended or failed (e.g. connection closed by the server); "" while it runs.
+  virtual std::string stop_reason() const { return ""; }
 };
 
 /// Names of the back-ends this build provides (`sim` always; hardware back-ends when built).
