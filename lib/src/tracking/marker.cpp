@@ -3,6 +3,8 @@
 #include <yaml-cpp/yaml.h>
 
 #include <algorithm>
+#include <array>
+#include <functional>
 #include <cmath>
 #include <filesystem>
 #include <limits>
@@ -29,48 +31,229 @@ cv::Mat to_grey(const cv::Mat& image) {
   return grey;
 }
 
-cv::Ptr<cv::Feature2D> make_blob_detector(const TrackerOptions& o) {
-  cv::SimpleBlobDetector::Params p;
-  p.minThreshold = static_cast<float>(o.threshold_min);
-  p.maxThreshold = static_cast<float>(o.threshold_max);
-  p.thresholdStep = static_cast<float>(o.threshold_step);
-  p.minRepeatability = 2;
-  p.minDistBetweenBlobs = 2.0f;
-  p.filterByColor = true;
-  p.blobColor = o.dark_dots ? 0 : 255;
-  p.filterByArea = true;
-  p.minArea = static_cast<float>(o.min_dot_area_px);
-  p.maxArea = static_cast<float>(o.max_dot_area_px);
-  p.filterByCircularity = true;
-  p.minCircularity = static_cast<float>(o.min_circularity);
-  p.filterByConvexity = true;
-  p.minConvexity = static_cast<float>(o.min_convexity);
-  p.filterByInertia = true;
-  p.minInertiaRatio = static_cast<float>(o.min_inertia_ratio);
-  return cv::SimpleBlobDetector::create(p);
-}
-
 int grid_flags(const MarkerPattern& p) {
   return p.kind == GridKind::Symmetric ? cv::CALIB_CB_SYMMETRIC_GRID : cv::CALIB_CB_ASYMMETRIC_GRID;
 }
 
-bool find_grid(const cv::Mat& grey, const MarkerPattern& p, const cv::Ptr<cv::Feature2D>& det,
-               std::vector<cv::Point2f>& out) {
+// One dot candidate: a dark (or light) connected region of one threshold level.
+struct Blob {
+  cv::Point2f centre;
+  float area = 0.0f;
+  float ring = 0.0f;  // grey level just outside the blob (a dot's plate/paper is bright)
+};
+
+// Candidate dots of `grey` at one threshold `level`: the outer contours of the dark (light)
+// regions, filtered like cv::SimpleBlobDetector (area, circularity, convexity, inertia), with the
+// contour's centroid. One level instead of SimpleBlobDetector's sweep with centres averaged over
+// levels: that averaging merged an oblique dot with its neighbour (phantom1 profile 3 axis y).
+void blobs_at_level(const cv::Mat& grey, double level, const TrackerOptions& o, double min_area, double max_area,
+                    std::vector<Blob>& out) {
   out.clear();
-  // Blobs are detected once; both grid finders then work on the same candidate centres (a null
-  // detector makes cv::findCirclesGrid take the points as input).
-  std::vector<cv::KeyPoint> keypoints;
-  det->detect(grey, keypoints);
-  if (static_cast<int>(keypoints.size()) < p.dot_count()) return false;
-  std::vector<cv::Point2f> candidates;
-  candidates.reserve(keypoints.size());
-  for (const auto& k : keypoints) candidates.push_back(k.pt);
-  const cv::Ptr<cv::FeatureDetector> none;
+  cv::Mat bin;
+  cv::threshold(grey, bin, level, 255, o.dark_dots ? cv::THRESH_BINARY_INV : cv::THRESH_BINARY);
+  std::vector<std::vector<cv::Point>> contours;
+  std::vector<cv::Vec4i> hierarchy;
+  cv::findContours(bin, contours, hierarchy, cv::RETR_CCOMP, cv::CHAIN_APPROX_NONE);
+  std::vector<cv::Point> hull;
+  for (std::size_t i = 0; i < contours.size(); ++i) {
+    if (hierarchy[i][3] >= 0) continue;  // a hole
+    const auto& c = contours[i];
+    if (c.size() < 5) continue;
+    const cv::Moments m = cv::moments(c);
+    const double area = m.m00;
+    if (area < min_area || area > max_area) continue;
+    const double perimeter = cv::arcLength(c, true);
+    if (4.0 * M_PI * area / (perimeter * perimeter) < o.min_circularity) continue;
+    const double den = std::sqrt((m.mu20 - m.mu02) * (m.mu20 - m.mu02) + 4.0 * m.mu11 * m.mu11);
+    const double ratio = m.mu20 + m.mu02 + den > 1e-9 ? (m.mu20 + m.mu02 - den) / (m.mu20 + m.mu02 + den) : 1.0;
+    if (ratio < o.min_inertia_ratio) continue;
+    cv::convexHull(c, hull);
+    const double hull_area = cv::contourArea(hull);
+    if (hull_area <= 0.0 || area / hull_area < o.min_convexity) continue;
+    Blob b;
+    b.centre = cv::Point2f(static_cast<float>(m.m10 / m.m00), static_cast<float>(m.m01 / m.m00));
+    b.area = static_cast<float>(area);
+    // The ring: 12 samples on the blob's moment ellipse scaled by 1.7 (outside the dot, inside
+    // the plate for dots not at its edge).
+    const double l1 = 0.5 * (m.mu20 + m.mu02 + den) / m.m00, l2 = std::max(0.0, 0.5 * (m.mu20 + m.mu02 - den) / m.m00);
+    const double th = 0.5 * std::atan2(2.0 * m.mu11, m.mu20 - m.mu02);
+    const double a = 1.7 * 2.0 * std::sqrt(l1) + 1.0, bb = std::max(1.7 * 2.0 * std::sqrt(l2), 2.0 * std::sqrt(l2) + 2.0) + 1.0;
+    std::array<int, 12> v{};
+    for (int k = 0; k < 12; ++k) {
+      const double t = 2.0 * M_PI * k / 12.0;
+      const double x = b.centre.x + a * std::cos(t) * std::cos(th) - bb * std::sin(t) * std::sin(th);
+      const double y = b.centre.y + a * std::cos(t) * std::sin(th) + bb * std::sin(t) * std::cos(th);
+      const int xi = std::clamp(static_cast<int>(std::lround(x)), 0, grey.cols - 1);
+      const int yi = std::clamp(static_cast<int>(std::lround(y)), 0, grey.rows - 1);
+      v[static_cast<std::size_t>(k)] = grey.at<unsigned char>(yi, xi);
+    }
+    std::nth_element(v.begin(), v.begin() + 6, v.end());
+    b.ring = static_cast<float>(o.dark_dots ? v[6] : 255 - v[6]);
+    out.push_back(b);
+  }
+}
+
+bool grid_from(const std::vector<cv::Point2f>& candidates, const MarkerPattern& p, std::vector<cv::Point2f>& out) {
+  if (static_cast<int>(candidates.size()) < p.dot_count()) return false;
+  const cv::Ptr<cv::FeatureDetector> none;  // the points are the input
   bool ok = cv::findCirclesGrid(candidates, p.pattern_size(), out, grid_flags(p), none);
   // The default grid finder misses some rotated, foreshortened asymmetric grids that the
   // clustering one finds (seen on the simulated probe marker): try it second.
   if (!ok) ok = cv::findCirclesGrid(candidates, p.pattern_size(), out, grid_flags(p) | cv::CALIB_CB_CLUSTERING, none);
   return ok && static_cast<int>(out.size()) == p.dot_count();
+}
+
+// The grid among one level's candidates: all of them, or (among many, or when that fails) only
+// those whose surround is bright like the marker's plate (tissue speckles sit on darker tissue).
+bool grid_from_blobs(const std::vector<Blob>& blobs, const MarkerPattern& p, std::vector<cv::Point2f>& out) {
+  const std::size_t n = static_cast<std::size_t>(p.dot_count());
+  if (blobs.size() < n) return false;
+  std::vector<cv::Point2f> all;
+  all.reserve(blobs.size());
+  for (const auto& b : blobs) all.push_back(b.centre);
+  std::vector<cv::Point2f> bright;
+  if (blobs.size() > n) {
+    std::vector<float> rings;
+    for (const auto& b : blobs) rings.push_back(b.ring);
+    // The n-th brightest surround: the plate's level when all dots are among the candidates.
+    std::nth_element(rings.begin(), rings.begin() + static_cast<long>(n - 1), rings.end(), std::greater<>());
+    const float cut = 0.8f * rings[n - 1];
+    for (const auto& b : blobs)
+      if (b.ring >= cut) bright.push_back(b.centre);
+  }
+  const bool gated = bright.size() >= n && bright.size() < all.size();
+  // The grid finders are slow and fragile among many candidates: at most 4 per dot are tried.
+  const std::size_t most = 4 * n;
+  if (gated && bright.size() <= most && grid_from(bright, p, out)) return true;
+  return all.size() <= most && grid_from(all, p, out);
+}
+
+// The grid in `grey` (a whole image or a region): threshold levels from the middle of the
+// options' range outwards, stopping at the first level where the grid is found.
+bool find_grid(const cv::Mat& grey, const TrackerOptions& o, double min_area, double max_area,
+               std::vector<cv::Point2f>& out) {
+  std::vector<double> levels;
+  for (double t = o.threshold_min; t < o.threshold_max; t += o.threshold_step) levels.push_back(t);
+  if (levels.empty()) levels.push_back(o.threshold_min);
+  const double mid = 0.5 * (levels.front() + levels.back());
+  std::stable_sort(levels.begin(), levels.end(), [&](double a, double b) { return std::abs(a - mid) < std::abs(b - mid); });
+  std::vector<Blob> blobs;
+  for (const double level : levels) {
+    blobs_at_level(grey, level, o, min_area, max_area, blobs);
+    if (grid_from_blobs(blobs, o.pattern, out)) return true;
+  }
+  return false;
+}
+
+// One dot's sub-pixel centre in window `w` (dark dots; `e` the estimate, window pixels): the dark
+// component at the window's mid grey level that holds the estimate, or the one with the dark pixel
+// nearest to it within `search_px`; its centre is the darkness-weighted centroid over the
+// component grown by one pixel (anti-aliased edges count by their grey level). False when there
+// is no such component or it touches the window (cut by the border, merged with its surround).
+bool refine_one(const cv::Mat& w, bool dark, cv::Point2f e, double search_px, cv::Point2f& centre, cv::Mat& seen,
+                std::vector<cv::Point>& stack) {
+  double lo = 0, hi = 0;
+  cv::minMaxLoc(w, &lo, &hi);
+  if (!dark) std::swap(lo, hi), lo = 255 - lo, hi = 255 - hi;
+  if (hi - lo < 20.0) return false;  // no contrast: no dot
+  const int level = static_cast<int>(0.5 * (lo + hi));
+  auto v = [&](int x, int y) { const int g = w.at<unsigned char>(y, x); return dark ? g : 255 - g; };
+  // Seed: the dark pixel nearest the estimate.
+  cv::Point seed(-1, -1);
+  double best = search_px * search_px + 1e-9;
+  const int x0 = std::max(0, static_cast<int>(std::floor(e.x - search_px))), x1 = std::min(w.cols - 1, static_cast<int>(std::ceil(e.x + search_px)));
+  const int y0 = std::max(0, static_cast<int>(std::floor(e.y - search_px))), y1 = std::min(w.rows - 1, static_cast<int>(std::ceil(e.y + search_px)));
+  for (int y = y0; y <= y1; ++y)
+    for (int x = x0; x <= x1; ++x) {
+      const double d = (x - e.x) * (x - e.x) + (y - e.y) * (y - e.y);
+      if (d < best && v(x, y) < level) best = d, seed = {x, y};
+    }
+  if (seed.x < 0) return false;
+  seen.create(w.rows, w.cols, CV_8U);
+  seen.setTo(0);
+  stack.clear();
+  stack.push_back(seed);
+  seen.at<unsigned char>(seed) = 1;
+  const double span = hi - lo;
+  double sw = 0, sx = 0, sy = 0;
+  auto add = [&](int x, int y) {
+    const double wt = std::clamp((hi - v(x, y)) / span, 0.0, 1.0);
+    sw += wt, sx += wt * x, sy += wt * y;
+  };
+  std::size_t head = 0;
+  while (head < stack.size()) {  // 8-connected flood fill of the dark component
+    const cv::Point p = stack[head++];
+    if (p.x == 0 || p.y == 0 || p.x == w.cols - 1 || p.y == w.rows - 1) return false;
+    add(p.x, p.y);
+    for (int dy = -1; dy <= 1; ++dy)
+      for (int dx = -1; dx <= 1; ++dx) {
+        const int x = p.x + dx, y = p.y + dy;
+        unsigned char& s = seen.at<unsigned char>(y, x);
+        if (s) continue;
+        if (v(x, y) < level) {
+          s = 1;
+          stack.push_back({x, y});
+        } else {
+          s = 2;  // the grown ring: edge pixels count by their darkness
+          add(x, y);
+        }
+      }
+  }
+  if (stack.size() < 3 || sw <= 0) return false;
+  centre = cv::Point2f(static_cast<float>(sx / sw), static_cast<float>(sy / sw));
+  return true;
+}
+
+// Sub-pixel dot centres in `grey` from estimates `pts` (both in `grey`'s pixels; `r_px` the dot
+// radius, `max_shift_px` how far a dot may have moved), each in its own window. Used after every
+// search and for frame-to-frame tracking, so that both give the same centres. False when a dot is
+// not found whole.
+bool refine_centres(const cv::Mat& grey, bool dark, double r_px, double max_shift_px, std::vector<cv::Point2f>& pts) {
+  const double h = std::max(1.5 * r_px, 3.0) + max_shift_px;
+  const double search = std::max(1.0, std::min(max_shift_px + 0.35 * r_px, 0.9 * r_px + 1.0));
+  cv::Mat seen;
+  std::vector<cv::Point> stack;
+  for (auto& p : pts) {
+    const cv::Rect win = cv::Rect(cv::Point(static_cast<int>(std::floor(p.x - h)), static_cast<int>(std::floor(p.y - h))),
+                                  cv::Point(static_cast<int>(std::ceil(p.x + h)) + 1, static_cast<int>(std::ceil(p.y + h)) + 1)) &
+                         cv::Rect(0, 0, grey.cols, grey.rows);
+    if (win.width < 5 || win.height < 5) return false;
+    const cv::Point2f off(static_cast<float>(win.x), static_cast<float>(win.y));
+    cv::Point2f c;
+    if (!refine_one(grey(win), dark, p - off, search, c, seen, stack)) return false;
+    p = c + off;
+  }
+  return true;
+}
+
+// The printed dot radius in the image, from the largest image distance of the first row's and
+// column's neighbours (foreshortening shrinks, never grows, a distance). `pts` in grid order.
+double dot_radius_px_of(const std::vector<cv::Point2f>& pts, const MarkerPattern& p) {
+  const auto obj = p.object_points();
+  double px_per_mm = 0.0;
+  const cv::Point3f a = obj[0];
+  auto use = [&](std::size_t k) {
+    const double mm = std::hypot(obj[k].x - a.x, obj[k].y - a.y);
+    px_per_mm = std::max(px_per_mm, cv::norm(pts[k] - pts[0]) / mm);
+  };
+  for (int j = 1; j < p.cols; ++j) use(static_cast<std::size_t>(j));
+  for (int i = 1; i < p.rows; ++i) use(static_cast<std::size_t>(i * p.cols));
+  return 0.5 * p.dot_diameter_mm * px_per_mm;
+}
+
+// The grid in a whole grey image: blobs on a half-size copy first (a quarter of the pixels; dots
+// of a few pixels' radius are still blobs there), then at full size; centres refined at full size.
+bool search_grid(const cv::Mat& grey, const TrackerOptions& o, std::vector<cv::Point2f>& pts) {
+  if (std::min(grey.cols, grey.rows) >= 240) {
+    cv::Mat half;
+    cv::resize(grey, half, cv::Size(grey.cols / 2, grey.rows / 2), 0, 0, cv::INTER_AREA);
+    if (find_grid(half, o, std::max(4.0, 0.25 * o.min_dot_area_px), 0.25 * o.max_dot_area_px, pts)) {
+      for (auto& p : pts) p = 2.0f * p + cv::Point2f(0.5f, 0.5f);
+      if (refine_centres(grey, o.dark_dots, dot_radius_px_of(pts, o.pattern), 2.0, pts)) return true;
+    }
+  }
+  return find_grid(grey, o, o.min_dot_area_px, o.max_dot_area_px, pts) &&
+         refine_centres(grey, o.dark_dots, dot_radius_px_of(pts, o.pattern), 0.0, pts);
 }
 
 // Signed area orientation of the grid in the image: > 0 when marker x (along a row) and the row
@@ -255,8 +438,7 @@ void TrackerOptions::validate() const {
 bool find_dot_grid(const cv::Mat& image, const TrackerOptions& options, std::vector<cv::Point2f>& centres_px) {
   options.validate();
   const cv::Mat grey = to_grey(image);
-  const auto det = make_blob_detector(options);
-  if (!find_grid(grey, options.pattern, det, centres_px)) return false;
+  if (!search_grid(grey, options, centres_px)) return false;
   centres_px = canonical_order(centres_px, options.pattern, {});
   return true;
 }
@@ -315,7 +497,6 @@ MarkerTracker::MarkerTracker(TrackerOptions options, CameraIntrinsics intrinsics
     : options_(std::move(options)), intrinsics_(std::move(intrinsics)) {
   options_.validate();
   intrinsics_.validate();
-  detector_ = make_blob_detector(options_);
   object_points_ = options_.pattern.object_points();
 }
 
@@ -324,21 +505,7 @@ void MarkerTracker::reset() {
 }
 
 double MarkerTracker::dot_radius_px(const std::vector<cv::Point2f>& pts) const {
-  // From the largest image distance of the first row's neighbours (foreshortening shrinks, never
-  // grows, a distance).
-  double px_per_mm = 0.0;
-  const cv::Point3f a = object_points_[0];
-  for (int j = 1; j < options_.pattern.cols; ++j) {
-    const cv::Point3f b = object_points_[static_cast<size_t>(j)];
-    const double mm = std::hypot(b.x - a.x, b.y - a.y);
-    px_per_mm = std::max(px_per_mm, cv::norm(pts[static_cast<size_t>(j)] - pts[0]) / mm);
-  }
-  for (int i = 1; i < options_.pattern.rows; ++i) {
-    const cv::Point3f b = object_points_[static_cast<size_t>(i * options_.pattern.cols)];
-    const double mm = std::hypot(b.x - a.x, b.y - a.y);
-    px_per_mm = std::max(px_per_mm, cv::norm(pts[static_cast<size_t>(i * options_.pattern.cols)] - pts[0]) / mm);
-  }
-  return 0.5 * options_.pattern.dot_diameter_mm * px_per_mm;
+  return dot_radius_px_of(pts, options_.pattern);
 }
 
 MarkerDetection MarkerTracker::track(const cv::Mat& image) {
@@ -347,8 +514,29 @@ MarkerDetection MarkerTracker::track(const cv::Mat& image) {
   MarkerDetection det;
   const cv::Rect full(0, 0, image.cols, image.rows);
   std::vector<cv::Point2f> pts;
-  bool ok = false;
+  std::string why;
 
+  // 1. Frame to frame: each dot refined around its previous centre (a few small windows); the
+  //    pose checks below decide, else the searches follow.
+  if (options_.use_roi && previous_.size() == object_points_.size()) {
+    const double r_px = dot_radius_px(previous_);
+    cv::Rect box = cv::boundingRect(previous_);
+    const int g = static_cast<int>(std::ceil(3.0 * r_px)) + 2;
+    box = cv::Rect(box.x - g, box.y - g, box.width + 2 * g, box.height + 2 * g) & full;
+    pts = previous_;
+    for (auto& p : pts) p -= cv::Point2f(static_cast<float>(box.x), static_cast<float>(box.y));
+    if (box.area() > 0 && refine_centres(to_grey(image(box)), options_.dark_dots, r_px, std::max(2.0, 0.6 * r_px), pts)) {
+      for (auto& p : pts) p += cv::Point2f(static_cast<float>(box.x), static_cast<float>(box.y));
+      det.search_rect = box;
+      det.used_roi = true;
+      const std::vector<cv::Point2f> before = previous_;
+      if (accept(image, pts, det)) return det;
+      previous_ = before;  // rejected here: the searches below start from it
+    }
+    det = MarkerDetection{};
+  }
+  // 2. A search in a window around the previous detection.
+  bool ok = false;
   if (options_.use_roi && previous_.size() == object_points_.size()) {
     cv::Rect box = cv::boundingRect(previous_);
     const int gx = static_cast<int>(std::ceil(box.width * options_.roi_margin));
@@ -368,23 +556,25 @@ MarkerDetection MarkerTracker::track(const cv::Mat& image) {
     box &= full;
     if (box.area() > 0) {
       det.search_rect = box;
-      // Blob areas bounded around the previous dots' size: tissue cut by the ROI border at the
-      // higher thresholds must not form blobs that merge with (and bias) the dots' centres.
+      // Blob areas bounded around the previous dots' size: tissue cut by the ROI border must not
+      // pass as dots.
       const double r_px = dot_radius_px(previous_);
-      TrackerOptions roi_opts = options_;
-      roi_opts.min_dot_area_px = std::max(options_.min_dot_area_px, 0.25 * M_PI * r_px * r_px);
-      roi_opts.max_dot_area_px = std::min(options_.max_dot_area_px, 4.0 * M_PI * r_px * r_px);
-      const auto roi_detector = roi_opts.max_dot_area_px > roi_opts.min_dot_area_px ? make_blob_detector(roi_opts) : detector_;
-      ok = find_grid(to_grey(image(box)), options_.pattern, roi_detector, pts);  // convert the ROI only
+      const double min_area = std::max(options_.min_dot_area_px, 0.25 * M_PI * r_px * r_px);
+      const double max_area = std::min(options_.max_dot_area_px, 4.0 * M_PI * r_px * r_px);
+      const cv::Mat grey = to_grey(image(box));  // convert the ROI only
+      ok = max_area > min_area && find_grid(grey, options_, min_area, max_area, pts) &&
+           refine_centres(grey, options_.dark_dots, dot_radius_px(pts), 0.0, pts);
       if (ok) {
         for (auto& p : pts) p += cv::Point2f(static_cast<float>(box.x), static_cast<float>(box.y));
         det.used_roi = true;
       }
     }
   }
+  // 3. The whole image (a downscaled copy first).
   if (!ok) {
     det.search_rect = full;
-    ok = find_grid(to_grey(image), options_.pattern, detector_, pts);
+    det.used_roi = false;
+    ok = search_grid(to_grey(image), options_, pts);
   }
   if (!ok) {
     reset();
@@ -392,6 +582,11 @@ MarkerDetection MarkerTracker::track(const cv::Mat& image) {
                   std::to_string(options_.pattern.cols) + " dot grid not detected)";
     return det;
   }
+  accept(image, pts, det);
+  return det;
+}
+
+bool MarkerTracker::accept(const cv::Mat& image, std::vector<cv::Point2f> pts, MarkerDetection& det) {
   pts = canonical_order(pts, options_.pattern, previous_);
   if (options_.reject_at_border) {
     const double r_px = dot_radius_px(pts);
@@ -399,18 +594,17 @@ MarkerDetection MarkerTracker::track(const cv::Mat& image) {
       if (p.x < r_px + 1.0 || p.y < r_px + 1.0 || p.x > image.cols - 2.0 - r_px || p.y > image.rows - 2.0 - r_px) {
         reset();
         det.message = "marker at the image border (a dot is cut; pose would be biased)";
-        return det;
+        return false;
       }
     }
   }
-
   cv::Mat rvec, tvec;
   const bool pnp = cv::solvePnP(object_points_, pts, intrinsics_.K, distortion_or_empty(intrinsics_), rvec, tvec,
                                 false, cv::SOLVEPNP_IPPE);
   if (!pnp || !cv::checkRange(rvec) || !cv::checkRange(tvec)) {
     reset();
     det.message = "solvePnP failed";
-    return det;
+    return false;
   }
   det.cam_from_marker = pose_from_rt(rvec, tvec);
   reprojection_error(object_points_, pts, intrinsics_, det.cam_from_marker, det.reprojection_rms_px,
@@ -421,17 +615,17 @@ MarkerDetection MarkerTracker::track(const cv::Mat& image) {
     det.found = false;
     det.message = "grid found but pose rejected: reprojection RMS " + std::to_string(det.reprojection_rms_px) +
                   " px > " + std::to_string(options_.max_reprojection_rms_px) + " px";
-    return det;
+    return false;
   }
   if (det.cam_from_marker.translation().z() <= 0.0) {
     reset();
     det.message = "pose rejected: marker behind the camera";
-    return det;
+    return false;
   }
   det.found = true;
   det.message = det.used_roi ? "found (ROI)" : "found (full image)";
   previous_ = pts;
-  return det;
+  return true;
 }
 
 void draw_marker(cv::Mat& image, const MarkerPattern& pattern, const CameraIntrinsics& intrinsics,

@@ -1,8 +1,11 @@
 #pragma once
 // Marker tracking (§2.2, §3 "circular-dot pattern ... tool tracking and pose estimation at 25 Hz"):
-// the circular-dot grid on the probe is found in the left image with cv::findCirclesGrid (a tuned
-// SimpleBlobDetector, searched first in a window around the previous detection) and its pose
-// `cam_from_marker` (mm) is estimated by cv::solvePnP.
+// the circular-dot grid on the probe is found in the left image and its pose `cam_from_marker`
+// (mm) estimated by cv::solvePnP. Cheapest first (docs/tracking.md): each dot refined around its
+// previous centre; else a search in a window around the previous detection; else the whole image,
+// on a half-size copy first. A search takes the dark blobs of one threshold level at a time
+// (middle level first), keeps those on a bright surround when there are many (tissue speckles),
+// and orders them with cv::findCirclesGrid; every dot centre is then refined at full resolution.
 //
 // Marker frame (docs/frames.md): origin at the first dot, x along a row (dot index j), y opposite
 // to the row index i (so that z = x × y points out of the printed side, towards the camera when
@@ -53,12 +56,12 @@ struct TrackerOptions {
   bool dark_dots = true;            // dots darker than the background (blobColor 0), else light
   double min_dot_area_px = 12.0;    // blob area bounds (px^2)
   double max_dot_area_px = 20000.0;  // larger bounds let the probe body in and break the asymmetric grid finder
-  double min_circularity = 0.55;    // 4 pi A / P^2 (perspective makes dots ellipses)
+  double min_circularity = 0.45;    // 4 pi A / P^2 (perspective makes dots ellipses; 0.45 keeps them 70 deg off axis)
   double min_convexity = 0.85;
   double min_inertia_ratio = 0.05;  // (minor/major)^2 of the blob moments: 0.05 keeps dots seen 75 deg off-axis
-  double threshold_min = 40.0;      // SimpleBlobDetector threshold sweep (grey levels)
-  double threshold_max = 220.0;
-  double threshold_step = 30.0;     // fewer levels = faster; centres are averaged over levels
+  double threshold_min = 40.0;      // threshold levels tried by a search (grey levels), from the
+  double threshold_max = 220.0;     // middle outwards, until the grid is found at one of them
+  double threshold_step = 30.0;
   bool use_roi = true;              // search around the previous detection first
   double roi_margin = 0.6;          // ROI = previous dots' bounding box grown by this fraction per side
   int roi_min_size_px = 48;         // ROI at least this wide/high
@@ -118,7 +121,9 @@ class MarkerTracker {
   TrackerOptions options_;
   CameraIntrinsics intrinsics_;
   double dot_radius_px(const std::vector<cv::Point2f>& pts) const;  // printed dot radius in the image
-  cv::Ptr<cv::Feature2D> detector_;
+  // Orders `pts`, checks the border and the pose, fills `det`; false (and the previous detection
+  // forgotten) when rejected.
+  bool accept(const cv::Mat& image, std::vector<cv::Point2f> pts, MarkerDetection& det);
   std::vector<cv::Point3f> object_points_;
   std::vector<cv::Point2f> previous_;
 };
