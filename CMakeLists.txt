@@ -33,6 +33,9 @@ find_package(CLI11 REQUIRED)
 find_package(ZLIB REQUIRED)
 include(${CMAKE_SOURCE_DIR}/cmake/mcscan_ros1.cmake)
 
+# Start-up time: only the shared libraries a binary uses are recorded (docs/performance.md).
+add_link_options(LINKER:--as-needed)
+
 add_library(mcscan_warnings INTERFACE)
 target_compile_options(mcscan_warnings INTERFACE -Wall -Wextra -Wpedantic -Wno-deprecated-enum-enum-conversion -Wno-deprecated-anon-enum-enum-conversion)
 add_library(mcscan::warnings ALIAS mcscan_warnings)

@@ -8,7 +8,7 @@
 #include <fmt/format.h>
 #include <fstream>
 #include <nlohmann/json.hpp>
-#include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgcodecs.hpp>  // flags only; files via mcscan/io/media.h
 #include <opencv2/imgproc.hpp>
 #include <optional>
 #include <sstream>
@@ -17,7 +17,6 @@
 #include "../command.h"
 #include "../output_guard.h"
 #include "mcscan/core/error.h"
-#include "mcscan/io/atomic_file.h"
 #include "mcscan/core/progress.h"
 #include "mcscan/io/atomic_file.h"
 #include "mcscan/motion/cycles.h"

@@ -5,7 +5,7 @@
 #include <fstream>
 #include <memory>
 #include <nlohmann/json.hpp>
-#include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgcodecs.hpp>  // flags only; files via mcscan/io/media.h
 #include <sstream>
 #include <string>
 
@@ -14,6 +14,7 @@
 #include "mcscan/core/error.h"
 #include "mcscan/core/progress.h"
 #include "mcscan/io/atomic_file.h"
+#include "mcscan/io/image.h"
 #include "mcscan/ultrasound/ncc.h"
 #include "mcscan/ultrasound/sequence.h"
 
@@ -131,7 +132,7 @@ void setup_ncc(CLI::App& app, RunFn& run) {
       if (!st->roi.empty()) roi = parse_roi(st->roi);
       cv::Mat mask;
       if (!st->mask.empty()) {
-        mask = cv::imread(st->mask, cv::IMREAD_GRAYSCALE);
+        mask = io::read_image(st->mask, cv::IMREAD_GRAYSCALE);
         if (mask.empty()) throw FileError(st->mask, "cannot read the mask image");
       }
       std::optional<motion::BreathingModel> model;

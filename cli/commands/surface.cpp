@@ -5,7 +5,7 @@
 #include <algorithm>
 #include <cstdio>
 #include <filesystem>
-#include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgcodecs.hpp>  // flags only; files via mcscan/io/image.h
 
 #include "../bag_options.h"
 #include "../command.h"
@@ -13,6 +13,7 @@
 #include "mcscan/io/calibration.h"
 #include "mcscan/io/recording.h"
 #include "mcscan/planning/surface.h"
+#include "mcscan/io/image.h"
 
 namespace mcscan::cli {
 
@@ -51,10 +52,8 @@ void setup_surface(CLI::App& app, RunFn& run) {
     } else {
       if (o->calibration.empty()) throw InvalidArgument("--calibration", "is required with a LEFT RIGHT image pair");
       if (o->frame != 0) throw InvalidArgument("--frame", "is for a recording, not an image pair");
-      left = cv::imread(o->inputs[0], cv::IMREAD_UNCHANGED);
-      if (left.empty()) throw FileError(o->inputs[0], "cannot read the left image");
-      right = cv::imread(o->inputs[1], cv::IMREAD_UNCHANGED);
-      if (right.empty()) throw FileError(o->inputs[1], "cannot read the right image");
+      left = io::read_image(o->inputs[0], cv::IMREAD_UNCHANGED);  // FileError naming the file
+      right = io::read_image(o->inputs[1], cv::IMREAD_UNCHANGED);
       calib = io::read_stereo_calibration(o->calibration, left.size());
     }
     cv::Rect roi(0, 0, left.cols, left.rows);

@@ -6,12 +6,12 @@
 #include <filesystem>
 #include <fmt/format.h>
 #include <memory>
-#include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 
 #include "../command.h"
 #include "mcscan/core/error.h"
 #include "mcscan/ultrasound/sequence.h"
+#include "mcscan/io/atomic_file.h"
 
 namespace mcscan::cli {
 namespace {
@@ -123,13 +123,7 @@ void setup_view(CLI::App& app, RunFn& run) {
         if (o->seed[0] >= src.cols || o->seed[1] >= src.rows)
           spdlog::warn("--seed {:g},{:g} is outside the {}x{} image", o->seed[0], o->seed[1], src.cols, src.rows);
       }
-      bool ok = false;
-      try {
-        ok = cv::imwrite(o->out, canvas);
-      } catch (const cv::Exception& e) {
-        throw FileError(o->out, std::string("cannot write: ") + e.what());
-      }
-      if (!ok) throw FileError(o->out, "cannot write the image (.png or .jpg)");
+      io::write_image_atomic(o->out, canvas);  // FileError names an unknown extension (use .png or .jpg)
       std::printf("frame %zu of %zu (%dx%d px, %.3g x %.3g mm/px) -> %s\n", k, seq.frames.size(), src.cols, src.rows, sx,
                   sy, o->out.c_str());
       return 0;

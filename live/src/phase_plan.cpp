@@ -4,7 +4,6 @@
 
 #include <cmath>
 #include <opencv2/calib3d.hpp>
-#include <opencv2/imgcodecs.hpp>
 
 #include "mcscan/io/atomic_file.h"
 #include "mcscan/live/phases.h"
@@ -153,7 +152,7 @@ PlanResult plan_scan(SessionContext& ctx, const LearnResult& learned) {
   }
   r.plan.path_length_mm = planning::path_length_mm(r.plan.waypoints);
   io::write_text_atomic((ctx.out / "plan.json").string(), planning::to_json(r.plan) + "\n");
-  cv::imwrite((ctx.out / "plan.png").string(), planning::draw_plan(learned.ref_left, r.plan));
+  io::write_image_atomic((ctx.out / "plan.png").string(), planning::draw_plan(learned.ref_left, r.plan), /*sync=*/false);
   double view_min = 180, view_max = 0;
   for (const auto& w : r.plan.waypoints) {
     view_min = std::min(view_min, view_angle_deg(w));

@@ -6,13 +6,13 @@
 #include <filesystem>
 #include <opencv2/calib3d.hpp>
 #include <opencv2/core/eigen.hpp>
-#include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 #include <random>
 
 #include "mcscan/calibration/hand_eye_dataset.h"
 #include "mcscan/core/error.h"
 #include "mcscan/io/hand_eye.h"
+#include "mcscan/io/atomic_file.h"
 
 namespace mcscan::live {
 
@@ -191,7 +191,7 @@ SimHandEyeResult simulate_hand_eye_dataset(const SimHandEyeOptions& o, const Pro
     char name[32];
     std::snprintf(name, sizeof name, "left/%06d.png", res.poses);
     const std::string path = (fs::path(o.out_dir) / name).string();
-    if (!cv::imwrite(path, image)) throw FileError(path, "cannot write the image");
+    io::write_image_atomic(path, image, /*sync=*/false);
     entries.push_back({name, world.psm().measured_cp()});
     ++res.poses;
     report(progress, static_cast<std::size_t>(res.poses), static_cast<std::size_t>(o.poses));

@@ -3,11 +3,12 @@
 
 #include <filesystem>
 #include <fstream>
-#include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgcodecs.hpp>  // flags only; files via mcscan/io/image.h
 #include <sstream>
 
 #include "mcscan/core/error.h"
 #include "mcscan/io/atomic_file.h"
+#include "mcscan/io/image.h"
 
 namespace mcscan::calibration {
 
@@ -60,8 +61,7 @@ std::vector<HandEyePair> load_hand_eye_pairs(const std::string& dir, const std::
   for (const auto& e : entries) {
     const std::string path = (fs::path(dir) / e.image).string();
     if (!fs::exists(path)) throw FileError(path, "image listed in poses.csv does not exist");
-    cv::Mat im = cv::imread(path, cv::IMREAD_UNCHANGED);
-    if (im.empty()) throw FileError(path, "cannot read the image");
+    cv::Mat im = io::read_image(path, cv::IMREAD_UNCHANGED);  // FileError naming the file
     if (im.depth() != CV_8U) throw FileError(path, "must be an 8-bit image");
     pairs.push_back({e.image, im, e.base_from_ee});
   }

@@ -8,10 +8,10 @@
 #include <cstdio>
 #include <cstring>
 #include <filesystem>
-#include <opencv2/imgcodecs.hpp>
 #include <vector>
 
 #include "mcscan/core/error.h"
+#include "mcscan/io/media.h"
 
 namespace fs = std::filesystem;
 
@@ -56,7 +56,7 @@ void write_image_atomic(const std::string& path, const cv::Mat& image, bool sync
   const std::string ext = fs::path(path).extension().string();
   bool ok = false;
   try {
-    ok = !image.empty() && cv::imencode(ext.empty() ? ".png" : ext, image, buf);
+    ok = !image.empty() && encode_image(ext.empty() ? ".png" : ext, image, buf);
   } catch (const cv::Exception& e) {
     throw FileError(path, std::string("cannot encode the image: ") + e.what());
   }

@@ -6,11 +6,11 @@
 #include <fmt/format.h>
 #include <fstream>
 #include <memory>
-#include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 #include <sstream>
 
 #include "mcscan/core/error.h"
+#include "mcscan/io/atomic_file.h"
 
 namespace mcscan::io {
 namespace {
@@ -238,22 +238,13 @@ void write_chart(const std::string& path, const Chart& chart) {
     Svg g(chart.width, chart.height);
     draw(g, chart);
     g.s << "</svg>\n";
-    std::ofstream out(path);
-    if (!out) throw FileError(path, "cannot write plot");
-    out << g.s.str();
-    if (!out) throw FileError(path, "write failed");
+    write_text_atomic(path, g.s.str());
     return;
   }
   if (ext != ".png") throw InvalidArgument("plot", "file must end in .png or .svg (got '" + path + "')");
   Png g(chart.width, chart.height);
   draw(g, chart);
-  bool ok = false;
-  try {
-    ok = cv::imwrite(path, g.img);
-  } catch (const cv::Exception& e) {
-    throw FileError(path, std::string("cannot write plot: ") + e.what());
-  }
-  if (!ok) throw FileError(path, "cannot write plot");
+  write_image_atomic(path, g.img);
 }
 
 }  // namespace mcscan::io

@@ -3,10 +3,10 @@
 #include <cstdlib>
 #include <filesystem>
 #include <new>
-#include <opencv2/imgcodecs.hpp>
 
 #include "mcscan/core/error.h"
 #include "mcscan/core/limits.h"
+#include "mcscan/io/media.h"
 
 namespace mcscan::io {
 
@@ -29,7 +29,7 @@ cv::Mat read_image(const std::string& path, int flags) {
   if (!std::filesystem::is_regular_file(path, ec)) throw FileError(path, "image file not found");
   cv::Mat m;
   try {
-    m = cv::imread(path, flags);
+    m = load_image(path, flags);  // through the codec module (mcscan/io/media.h)
   } catch (const cv::Exception& e) {
     throw FileError(path, "cannot decode the image (more than " + std::to_string(cap) + " " + limits::image_pixels.what +
                               "? set " + limits::image_pixels.env + " to raise the limit): " + e.err);

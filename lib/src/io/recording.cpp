@@ -9,13 +9,14 @@
 #include <filesystem>
 #include <limits>
 #include <optional>
-#include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgcodecs.hpp>  // flags only; files via mcscan/io/media.h
 #include <opencv2/imgproc.hpp>
-#include <opencv2/videoio.hpp>
+#include <opencv2/videoio.hpp>  // constants only
 #include <vector>
 
 #include "mcscan/core/error.h"
 #include "mcscan/io/image.h"
+#include "mcscan/io/media.h"
 
 namespace fs = std::filesystem;
 
@@ -35,11 +36,10 @@ bool is_image_file(const fs::path& p) {
 }
 
 // Makes an 8-bit 1- or 3-channel image; `what` names the file for messages.
-cv::Mat to_8bit(cv::Mat m, const std::string& what) {
+void check_8bit(cv::Mat& m, const std::string& what) {
   if (m.depth() != CV_8U) throw FileError(what, "only 8-bit images are supported (got depth " + std::to_string(m.depth()) + ")");
   if (m.channels() == 4) cv::cvtColor(m, m, cv::COLOR_BGRA2BGR);
   if (m.channels() != 1 && m.channels() != 3) throw FileError(what, "unsupported channel count " + std::to_string(m.channels()));
-  return m;
 }
 
 // A sequence of frames from a video file or a list of image files.
@@ -47,7 +47,8 @@ class FrameSource {
  public:
   virtual ~FrameSource() = default;
   virtual std::size_t count() const = 0;
-  virtual cv::Mat read(std::size_t i) = 0;
+  // Decodes frame i into `out`, reusing its buffer when the size matches.
+  virtual void read(std::size_t i, cv::Mat& out) = 0;
   virtual const std::string& name() const = 0;
   virtual double fps() const { return 0.0; }
   /// For a stream that may have been cut short: counts only the frames that decode (a prefix, at
@@ -60,8 +61,8 @@ class VideoSource : public FrameSource {
   explicit VideoSource(std::string path) : path_(std::move(path)) {
     if (!fs::exists(path_)) throw FileError(path_, "video file not found");
     cap_.open(path_, cv::CAP_FFMPEG);
-    if (!cap_.isOpened()) cap_.open(path_, cv::CAP_ANY);
-    if (!cap_.isOpened()) throw FileError(path_, "cannot open as a video");
+    if (!cap_.is_open()) cap_.open(path_, cv::CAP_ANY);
+    if (!cap_.is_open()) throw FileError(path_, "cannot open as a video");
     fps_ = cap_.get(cv::CAP_PROP_FPS);
     const double n = cap_.get(cv::CAP_PROP_FRAME_COUNT);
     if (n >= 1 && n < 1e9) {
@@ -80,7 +81,7 @@ class VideoSource : public FrameSource {
   void count_decodable(std::size_t up_to) override {
     cap_.release();
     cap_.open(path_, cv::CAP_FFMPEG);
-    if (!cap_.isOpened()) throw FileError(path_, "cannot open as a video");
+    if (!cap_.is_open()) throw FileError(path_, "cannot open as a video");
     cv::Mat f;
     count_ = 0;
     while (count_ < up_to && cap_.grab() && cap_.retrieve(f) && !f.empty()) ++count_;
@@ -89,7 +90,7 @@ class VideoSource : public FrameSource {
     cap_.open(path_, cv::CAP_FFMPEG);
     next_ = 0;
   }
-  cv::Mat read(std::size_t i) override {
+  void read(std::size_t i, cv::Mat& out) override {
     if (i >= count_) throw FileError(path_, "frame " + std::to_string(i) + " out of range (" + std::to_string(count_) + " frames)");
     if (i != next_) {
       if (indexed_) {
@@ -105,15 +106,14 @@ class VideoSource : public FrameSource {
           if (!cap_.grab()) throw FileError(path_, "cannot decode frame " + std::to_string(next_));
       }
     }
-    cv::Mat f;
-    if (!cap_.read(f) || f.empty()) throw FileError(path_, "cannot decode frame " + std::to_string(i));
+    if (!cap_.read(out) || out.empty()) throw FileError(path_, "cannot decode frame " + std::to_string(i));
     ++next_;
-    return to_8bit(f, path_);
+    check_8bit(out, path_);
   }
 
  private:
   std::string path_;
-  cv::VideoCapture cap_;
+  VideoReader cap_;
   std::size_t count_ = 0, next_ = 0;
   bool indexed_ = false;  // the container has a frame index: seeking works
   double fps_ = 0.0;
@@ -126,11 +126,12 @@ class ImageListSource : public FrameSource {
   const std::string& name() const override { return name_; }
   void count_decodable(std::size_t up_to) override {  // frames are written whole (temporary + rename)
     if (files_.size() > up_to) files_.resize(up_to);
-    while (!files_.empty() && cv::imread(files_.back(), cv::IMREAD_UNCHANGED).empty()) files_.pop_back();
+    while (!files_.empty() && load_image(files_.back(), cv::IMREAD_UNCHANGED).empty()) files_.pop_back();
   }
-  cv::Mat read(std::size_t i) override {
+  void read(std::size_t i, cv::Mat& out) override {
     if (i >= files_.size()) throw FileError(name_, "frame " + std::to_string(i) + " out of range");
-    return to_8bit(read_image(files_[i], cv::IMREAD_UNCHANGED), files_[i]);
+    out = read_image(files_[i], cv::IMREAD_UNCHANGED);  // FileError naming the file when it cannot be read
+    check_8bit(out, files_[i]);
   }
 
  private:
@@ -235,24 +236,26 @@ class FolderRecording : public Recording {
   void read(std::size_t i, cv::Mat& left, cv::Mat& right) override {
     if (i >= frames_)
       throw FileError(source_, "frame " + std::to_string(i) + " out of range (" + std::to_string(frames_) + " frames)");
+    // Decoded into reused buffers; converted to grey (when stored as grey or asked for) into the
+    // caller's buffers, which are reused too when their size matches.
+    const bool grey = grey_ || want_grey_;
     if (side_by_side_) {
-      cv::Mat both = left_->read(i);
-      if (both.cols != 2 * calib_.image_size.width || both.rows != calib_.image_size.height)
-        throw FileError(left_->name(), "frame " + std::to_string(i) + " has size " + std::to_string(both.cols) + "x" +
-                                           std::to_string(both.rows) + ", expected the first frame's size");
-      left = both.colRange(0, both.cols / 2).clone();
-      right = both.colRange(both.cols / 2, both.cols).clone();
+      left_->read(i, both_);
+      if (both_.cols != 2 * calib_.image_size.width || both_.rows != calib_.image_size.height)
+        throw FileError(left_->name(), "frame " + std::to_string(i) + " has size " + std::to_string(both_.cols) + "x" +
+                                           std::to_string(both_.rows) + ", expected the first frame's size");
+      deliver(both_.colRange(0, both_.cols / 2), left, grey);
+      deliver(both_.colRange(both_.cols / 2, both_.cols), right, grey);
     } else {
-      left = left_->read(i);
-      right = right_->read(i);
-      check_size(left, left_->name(), i);
-      check_size(right, right_->name(), i);
-    }
-    if (grey_) {
-      if (left.channels() == 3) cv::cvtColor(left, left, cv::COLOR_BGR2GRAY);
-      if (right.channels() == 3) cv::cvtColor(right, right, cv::COLOR_BGR2GRAY);
+      left_->read(i, raw_left_);
+      right_->read(i, raw_right_);
+      check_size(raw_left_, left_->name(), i);
+      check_size(raw_right_, right_->name(), i);
+      deliver(raw_left_, left, grey);
+      deliver(raw_right_, right, grey);
     }
   }
+  void set_grey(bool grey) override { want_grey_ = grey; }
 
   void open(const fs::path& manifest_path);
 
@@ -264,8 +267,15 @@ class FolderRecording : public Recording {
                                 std::to_string(calib_.image_size.width) + "x" + std::to_string(calib_.image_size.height));
   }
 
+  static void deliver(const cv::Mat& raw, cv::Mat& out, bool grey) {
+    if (grey && raw.channels() == 3) cv::cvtColor(raw, out, cv::COLOR_BGR2GRAY);
+    else raw.copyTo(out);
+  }
+
   std::string source_;
   StereoCalibration calib_;
+  cv::Mat raw_left_, raw_right_, both_;  // decoder buffers (reused)
+  bool want_grey_ = false;
   std::unique_ptr<FrameSource> left_, right_;
   bool side_by_side_ = false, grey_ = false;
   std::size_t frames_ = 0;
@@ -372,13 +382,14 @@ void FolderRecording::open(const fs::path& manifest_path) {
     throw FileError(manifest, "missing or bad key 'fps' (needed for image streams; got " + std::to_string(fps_) + ")");
 
   // First frames give the image size; the calibration must agree.
-  cv::Mat l0 = left_->read(0), r0;
+  cv::Mat l0, r0;
+  left_->read(0, l0);
   cv::Size size = l0.size();
   if (side_by_side_) {
     if (l0.cols % 2 != 0) throw FileError(left_->name(), "side-by-side frame width " + std::to_string(l0.cols) + " is odd");
     size = cv::Size(l0.cols / 2, l0.rows);
   } else {
-    r0 = right_->read(0);
+    right_->read(0, r0);
     if (r0.size() != l0.size())
       throw FileError(manifest, "left frames are " + std::to_string(l0.cols) + "x" + std::to_string(l0.rows) + " (" +
                                     left_->name() + ") but right frames are " + std::to_string(r0.cols) + "x" +

@@ -8,13 +8,13 @@
 #include <filesystem>
 #include <fstream>
 #include <mutex>
-#include <opencv2/imgcodecs.hpp>
-#include <opencv2/videoio.hpp>
+#include <opencv2/videoio.hpp>  // constants only
 #include <thread>
 
 #include "mcscan/core/error.h"
-#include "mcscan/io/atomic_file.h"
 #include "mcscan/core/version.h"
+#include "mcscan/io/atomic_file.h"
+#include "mcscan/io/media.h"
 
 namespace fs = std::filesystem;
 
@@ -45,12 +45,15 @@ class StreamWorker {
     if (format_ == StreamFormat::Video) {
       // Lossless intra-only codecs in AVI: bit-exact round trip and byte-identical files for
       // identical frames (checked in tests/io). Matroska is not byte-reproducible (random UIDs).
-      // Colour: HuffYUV in RGB24 (encode 3 ms, decode 5 ms a 720x576 frame; FFV1 takes 23 and 24 ms,
-      // files 25 % smaller). Grey: FFV1 (HuffYUV has no lossless grey through OpenCV).
-      const int fourcc = grey ? cv::VideoWriter::fourcc('F', 'F', 'V', '1') : cv::VideoWriter::fourcc('H', 'F', 'Y', 'U');
+      // Chosen for decode speed (decode is part of fit-motion's pipeline) as well as losslessness;
+      // measured by bench_pipeline (docs/performance.md). Colour: HuffYUV in RGB24 (FFV1 decodes
+      // 2.8x slower). Grey: uncompressed 8-bit (Y800): decodes 7x faster than FFV1 and 9x faster
+      // than colour HuffYUV, encodes 45x faster than FFV1; 405 KB a 720x576 frame (HuffYUV colour
+      // 691 KB, FFV1 grey 157 KB; PNG grey 177 KB but 3.5x slower to decode).
+      const int fourcc = grey ? VideoWriter::fourcc('Y', '8', '0', '0') : VideoWriter::fourcc('H', 'F', 'Y', 'U');
       writer_.open(path_, cv::CAP_FFMPEG, fourcc, fps, size, !grey);
-      if (!writer_.isOpened())
-        throw FileError(path_, std::string("cannot open a ") + (grey ? "FFV1" : "HuffYUV") +
+      if (!writer_.is_open())
+        throw FileError(path_, std::string("cannot open a ") + (grey ? "raw grey (Y800)" : "HuffYUV") +
                                    " video writer (OpenCV built without FFmpeg?); use --format png");
     } else {
       std::error_code ec;
@@ -82,7 +85,7 @@ class StreamWorker {
       cv_.notify_all();
     }
     if (thread_.joinable()) thread_.join();
-    if (writer_.isOpened()) writer_.release();
+    if (writer_.is_open()) writer_.release();
   }
   std::size_t written() const { return written_.load(); }
   std::string error() {
@@ -133,7 +136,7 @@ class StreamWorker {
 
   std::string name_, path_;
   StreamFormat format_;
-  cv::VideoWriter writer_;
+  VideoWriter writer_;
   std::thread thread_;
   std::mutex mutex_;
   std::condition_variable cv_;
@@ -182,8 +185,8 @@ namespace {
 // OpenCV's VideoWriter reports no write errors (a full disk loses frames silently): read the
 // finished file back (its index and its last frame) before the manifest may say complete.
 void verify_video(const std::string& path, std::size_t frames) {
-  cv::VideoCapture cap(path, cv::CAP_FFMPEG);
-  if (!cap.isOpened()) throw FileError(path, "cannot read the finished video back (disk full?)");
+  VideoReader cap;
+  if (!cap.open(path, cv::CAP_FFMPEG)) throw FileError(path, "cannot read the finished video back (disk full?)");
   const double n = cap.get(cv::CAP_PROP_FRAME_COUNT);
   if (!(n >= 0) || static_cast<std::size_t>(n) != frames)
     throw FileError(path, "the finished video has " + std::to_string(static_cast<long long>(n)) + " of " +

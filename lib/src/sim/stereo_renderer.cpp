@@ -6,7 +6,7 @@
 #include <limits>
 #include <atomic>
 #include <opencv2/calib3d.hpp>
-#include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgcodecs.hpp>  // flags only; codecs via mcscan/io/media.h
 #include <opencv2/imgproc.hpp>
 #include <vector>
 
@@ -16,6 +16,7 @@
 #endif
 
 #include "mcscan/core/error.h"
+#include "mcscan/io/media.h"
 #include "rng.h"
 #include "row_pool.h"
 
@@ -1035,8 +1036,8 @@ void StereoRenderer::Impl::render_frame(std::initializer_list<int> which, double
     }
     if (so.jpeg_quality > 0) {
       std::vector<std::uint8_t> buf;
-      cv::imencode(".jpg", img, buf, {cv::IMWRITE_JPEG_QUALITY, so.jpeg_quality});
-      img = cv::imdecode(buf, img.channels() == 1 ? cv::IMREAD_GRAYSCALE : cv::IMREAD_COLOR);
+      io::encode_image(".jpg", img, buf, {cv::IMWRITE_JPEG_QUALITY, so.jpeg_quality});
+      img = io::decode_image(buf, img.channels() == 1 ? cv::IMREAD_GRAYSCALE : cv::IMREAD_COLOR);
     }
   }
 }

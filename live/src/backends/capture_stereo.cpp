@@ -1,20 +1,21 @@
 // The capture back-end: OpenCV VideoCapture on two devices, one side-by-side device, or a
 // GStreamer pipeline. Frame time from the driver (CAP_PROP_POS_MSEC, V4L2's buffer timestamp)
 // mapped onto the session clock at the first frame; the wall clock at grab when the driver has none.
-#include <opencv2/videoio.hpp>
+#include <opencv2/videoio.hpp>  // constants only; devices via mcscan/io/media.h
 
+#include "mcscan/io/media.h"
 #include "mcscan/live/hardware_backends.h"
 #include "mcscan/live/session_clock.h"
 
 namespace mcscan::live {
 namespace {
 
-cv::VideoCapture open_device(const std::string& spec, double fps) {
-  cv::VideoCapture cap;
+io::VideoReader open_device(const std::string& spec, double fps) {
+  io::VideoReader cap;
   const bool index = !spec.empty() && spec.find_first_not_of("0123456789") == std::string::npos;
   if (index) cap.open(std::stoi(spec), cv::CAP_ANY);
   else cap.open(spec, cv::CAP_ANY);
-  if (!cap.isOpened()) throw HardwareError("capture: cannot open '" + spec + "' (device index, /dev/videoN or a video file)");
+  if (!cap.is_open()) throw HardwareError("capture: cannot open '" + spec + "' (device index, /dev/videoN or a video file)");
   if (index) cap.set(cv::CAP_PROP_FPS, fps);
   return cap;
 }
@@ -25,7 +26,7 @@ class CaptureStereo : public StereoSource {
     calib_ = io::read_stereo_calibration(o.calibration_file);
     if (!o.gstreamer.empty()) {
       left_.open(o.gstreamer, cv::CAP_GSTREAMER);
-      if (!left_.isOpened()) throw HardwareError("capture: cannot open the GStreamer pipeline '" + o.gstreamer + "'");
+      if (!left_.is_open()) throw HardwareError("capture: cannot open the GStreamer pipeline '" + o.gstreamer + "'");
     } else {
       left_ = open_device(o.left, o.fps);
       if (!o.right.empty()) right_ = open_device(o.right, o.fps);
@@ -37,7 +38,7 @@ class CaptureStereo : public StereoSource {
   bool grab(StereoFrame& f, bool need_right) override {
     // grab() both first (close in time), then decode.
     const bool ok_l = left_.grab();
-    const bool ok_r = !right_.isOpened() || right_.grab();
+    const bool ok_r = !right_.is_open() || right_.grab();
     const double arrival_s = session_now_s();
     if (!ok_l || !ok_r) {
       stop_ = std::string("capture: ") + (!ok_l ? "left" : "right") + " stream ended or the device stopped";
@@ -45,8 +46,8 @@ class CaptureStereo : public StereoSource {
     }
     cv::Mat l, r;
     left_.retrieve(l);
-    if (right_.isOpened()) right_.retrieve(r);
-    if (!right_.isOpened() && o_.side_by_side) {  // left half | right half
+    if (right_.is_open()) right_.retrieve(r);
+    if (!right_.is_open() && o_.side_by_side) {  // left half | right half
       const int w = l.cols / 2;
       r = l(cv::Rect(w, 0, w, l.rows)).clone();
       l = l(cv::Rect(0, 0, w, l.rows)).clone();
@@ -78,7 +79,7 @@ class CaptureStereo : public StereoSource {
  private:
   CaptureOptions o_;
   io::StereoCalibration calib_;
-  cv::VideoCapture left_, right_;
+  io::VideoReader left_, right_;
   std::size_t index_ = 0;
   double offset_s_ = 0;
   bool have_offset_ = false;
