@@ -13,6 +13,7 @@
 #include "mcscan/core/error.h"
 #include "mcscan/live/ground_truth.h"
 #include "mcscan/live/phases.h"
+#include "mcscan/live/session_clock.h"
 #include "mcscan/live/supervisor.h"
 #include "mcscan/motion/online_update.h"
 #include "mcscan/tracking/marker.h"
@@ -86,8 +87,9 @@ class ControlLoop {
   /// One cycle; false (with rec_.stop set) when the session must stop.
   bool cycle(Phase phase, double s_path, bool* arrived = nullptr);
   void online_update(const cv::Mat& left, double t_frames);
-  void record(Phase phase, const StereoFrame& f, const tracking::MarkerDetection& det, const RobotState& rs, double s_path,
-              const std::optional<Eigen::Isometry3d>& truth_pose);
+  /// "" or why the session must stop (the ultrasound stream ended).
+  std::string record(Phase phase, const StereoFrame& f, const tracking::MarkerDetection& det, const RobotState& rs, double s_path,
+                     const std::optional<Eigen::Isometry3d>& truth_pose);
   bool stop(const std::string& reason) {
     rec_.stop = PhaseStop{reason};
     return false;
@@ -284,6 +286,8 @@ bool ControlLoop::cycle(Phase phase, double s_path, bool* arrived) {
   }
   const control::SafetyDecision dec = safety_->filter({candidate, rs.base_from_ee, f.t_s, rs.t_s, marker_ok});
   if (dec.send) robot.servo_cp(dec.command);
+  // The camera's stamp (UTC on the session clock) to the publish, on the wall clock.
+  if (dec.send && phase != Phase::Approach && cfg_.camera != "sim") rec_.stamp_to_servo_ms.push_back((session_now_s() - f.t_s) * 1e3);
   if (dec.action == control::SafetyAction::Hold) ++ctx_.metrics.safety_holds;
   if (dec.action == control::SafetyAction::Clamped) ++ctx_.metrics.safety_clamps;
   if (phase == Phase::Approach) last_candidate_ = dec.command;
@@ -307,7 +311,8 @@ bool ControlLoop::cycle(Phase phase, double s_path, bool* arrived) {
       comp_res_.push_back(((truth_pose->translation() - *stab_start_true_) - (tissue - *stab_start_tissue_)).norm());
     }
   }
-  if (phase == Phase::Stabilise || phase == Phase::Scan) record(phase, f, det, rs, s_path, truth_pose);
+  if (phase == Phase::Stabilise || phase == Phase::Scan)
+    if (std::string why = record(phase, f, det, rs, s_path, truth_pose); !why.empty()) return stop(why);
   const Eigen::Vector3d e = rs.base_from_ee.translation(), g = candidate.translation(), c = dec.command.translation();
   log_ << f.index << ',' << f.t_s << ',' << phase_name(phase) << ',' << (phase == Phase::Approach ? -1 : int(marker_ok)) << ','
        << det.reprojection_rms_px << ',' << control::to_string(dec.action) << ',' << e.x() << ',' << e.y() << ',' << e.z() << ',' << g.x()
@@ -344,10 +349,14 @@ void ControlLoop::online_update(const cv::Mat& left, double t_frames) {
   }
 }
 
-void ControlLoop::record(Phase phase, const StereoFrame& f, const tracking::MarkerDetection& det, const RobotState& rs, double s_path,
+std::string ControlLoop::record(Phase phase, const StereoFrame& f, const tracking::MarkerDetection& det, const RobotState& rs, double s_path,
                          const std::optional<Eigen::Isometry3d>& truth_pose) {
   UltrasoundFrame uf;
-  if (!ctx_.backends.ultrasound->grab(uf)) throw mcscan::Error("the ultrasound stream ended");
+  UltrasoundSource& us = *ctx_.backends.ultrasound;
+  if (!us.grab_near(f.t_s, uf)) {
+    const std::string why = us.stop_reason();
+    return "ultrasound: " + (why.empty() ? std::string("the stream ended") : why);
+  }
   const SessionInputs& in = ctx_.inputs;
   // The per-frame chain a PLUS / 3D Slicer user expects, the camera as the reference.
   const Eigen::Matrix4d image_to_transducer = in.probe.transducer_from_us_image().matrix();
@@ -379,6 +388,7 @@ void ControlLoop::record(Phase phase, const StereoFrame& f, const tracking::Mark
     scan_writer_->append(sf);
     rec_.scan.push_back(std::move(sw));
   }
+  return "";
 }
 
 }  // namespace

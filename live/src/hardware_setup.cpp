@@ -20,6 +20,7 @@ std::unique_ptr<StereoSource> make_camera(const SessionConfig& cfg) {
     o.left_info = hw.left_info;
     o.right_info = hw.right_info;
     o.calibration_file = cfg.inputs.calibration;
+    o.timeout_s = cfg.supervisor.camera_timeout_s;  // a gap this long after the last pair: hold and stop
     return make_ros_stereo(o);
   }
   if (cfg.camera == "capture") {

@@ -70,6 +70,12 @@ LearnResult learn_motion(SessionContext& ctx) {
       r.stop = PhaseStop{why + " while learning"};
       return r;
     }
+    // A back-end fault (arm stopped, ultrasound connection lost) ends the session here already.
+    if (const std::string why = Supervisor::check_faults(*ctx.backends.robot, *ctx.backends.ultrasound); !why.empty()) {
+      if (pending.valid()) pending.wait();
+      r.stop = PhaseStop{why + " while learning"};
+      return r;
+    }
     ctx.last_t_s = f.t_s;
     if (k == 0) {
       ctx.t0_s = f.t_s;

@@ -48,10 +48,16 @@ double percentile(std::vector<double> v, double p) {
   return v[lo] + (idx - static_cast<double>(lo)) * (v[hi] - v[lo]);
 }
 
-void report_latency(SessionMetrics& m, const std::vector<double>& latency_ms) {
-  m.latency_p50_ms = percentile(latency_ms, 0.5);
-  m.latency_p99_ms = percentile(latency_ms, 0.99);
-  m.latency_max_ms = latency_ms.empty() ? 0.0 : *std::max_element(latency_ms.begin(), latency_ms.end());
+void report_latency(SessionMetrics& m, const ScanRecord& scan) {
+  const std::vector<double>& l = scan.latency_ms;
+  m.latency_p50_ms = percentile(l, 0.5);
+  m.latency_p99_ms = percentile(l, 0.99);
+  m.latency_max_ms = l.empty() ? 0.0 : *std::max_element(l.begin(), l.end());
+  if (const std::vector<double>& s = scan.stamp_to_servo_ms; !s.empty()) {
+    m.stamp_to_servo_p50_ms = percentile(s, 0.5);
+    m.stamp_to_servo_p99_ms = percentile(s, 0.99);
+    m.stamp_to_servo_max_ms = *std::max_element(s.begin(), s.end());
+  }
 }
 
 /// A session folder is new, or cleared with `overwrite`: no output mixes with another session's.
@@ -97,7 +103,10 @@ SessionMetrics run_session(const SessionConfig& cfg, const SessionInputs& inputs
   };
   spdlog::info("session on {} / {} / {}, compensation {}{}", cfg.robot, cfg.camera, cfg.ultrasound, cfg.compensation ? "on" : "off",
                b.truth ? " (ground truth observed)" : "");
-  if (const std::string why = b.robot->not_ready_reason(); !why.empty()) return finish("the robot is not ready: " + why);
+  if (const std::string why = b.robot->not_ready_reason(); !why.empty()) {
+    spdlog::error("refusing to start: the robot is not ready: {}", why);
+    return finish("refused to start: the robot is not ready: " + why);
+  }
   try {
     // 1 learn the motion, probe out of view (§2.1)
     const LearnResult learned = learn_motion(ctx);
@@ -114,7 +123,7 @@ SessionMetrics run_session(const SessionConfig& cfg, const SessionInputs& inputs
     }
     // 3 approach, stabilise (NCC), scan with compensation (Eq. (2)-(4)); 4 record
     const ScanRecord scan = approach_and_scan(ctx, learned, planned.plan, region);
-    report_latency(m, scan.latency_ms);
+    report_latency(m, scan);
     // Session seconds per wall second over learning and the control loop (not the post-processing).
     m.realtime_factor = (ctx.last_t_s - ctx.t0_s + 1.0 / ctx.fps) / std::max(1e-9, wall_now_s() - wall0);
     if (scan.stop) return finish(scan.stop->reason);

@@ -309,6 +309,9 @@ std::string to_json(const SessionMetrics& m) {
   j["latency_p50_ms"] = num(m.latency_p50_ms);
   j["latency_p99_ms"] = num(m.latency_p99_ms);
   j["latency_max_ms"] = num(m.latency_max_ms);
+  j["stamp_to_servo_p50_ms"] = opt(m.stamp_to_servo_p50_ms);
+  j["stamp_to_servo_p99_ms"] = opt(m.stamp_to_servo_p99_ms);
+  j["stamp_to_servo_max_ms"] = opt(m.stamp_to_servo_max_ms);
   j["realtime_factor"] = num(m.realtime_factor);
   j["wall_s"] = num(m.wall_s);
   j["warnings"] = m.warnings;

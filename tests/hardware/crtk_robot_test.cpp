@@ -133,7 +133,7 @@ TEST(CrtkRobot, CameraStampToServoCpLatency) {
   ASSERT_TRUE(sim.ready()) << sim.child().log();
   auto robot = live::make_crtk_robot(crtk());
   live::RosCameraOptions co;
-  co.timeout_s = 10.0;
+  co.connect_timeout_s = 10.0;
   auto cam = live::make_ros_stereo(co);
   std::vector<double> ms;
   live::StereoFrame f;

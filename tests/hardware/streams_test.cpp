@@ -18,7 +18,7 @@ TEST(RosStereo, DeliversSynchronisedPairsWithTheCalibrationFromCameraInfo) {
   SimDvrk sim;
   ASSERT_TRUE(sim.ready()) << sim.child().log();
   live::RosCameraOptions o;
-  o.timeout_s = 10.0;
+  o.connect_timeout_s = 10.0;
   auto cam = live::make_ros_stereo(o);
   // The served world's endoscope (seed 1), through camera_info and back: K, distortion, baseline.
   sim::EndoscopeOptions eo;
@@ -57,11 +57,8 @@ TEST(RosStereo, StalledCameraEndsTheStreamWithAReason) {
   ASSERT_TRUE(sim.ready()) << sim.child().log();
   live::RosCameraOptions o;
   o.timeout_s = 0.5;
-  auto cam = [&] {
-    live::RosCameraOptions first = o;
-    first.timeout_s = 10.0;  // connecting
-    return live::make_ros_stereo(first);
-  }();
+  o.connect_timeout_s = 10.0;
+  auto cam = live::make_ros_stereo(o);
   live::StereoFrame f;
   ASSERT_TRUE(cam->grab(f, true)) << cam->stop_reason();
   sim.child().write_line("stall-camera");

@@ -48,6 +48,7 @@ void RosCameraOptions::validate() const {
   positive(fps, "fps");
   positive(sync_tolerance_s, "sync_tolerance_s");
   positive(timeout_s, "timeout_s");
+  positive(connect_timeout_s, "connect_timeout_s");
 }
 
 void CaptureOptions::validate() const {

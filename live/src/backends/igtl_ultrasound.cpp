@@ -5,8 +5,10 @@
 #include <spdlog/spdlog.h>
 #include <unistd.h>
 
+#include <algorithm>
 #include <atomic>
 #include <chrono>
+#include <cmath>
 #include <condition_variable>
 #include <deque>
 #include <mutex>
@@ -47,6 +49,28 @@ class IgtlUltrasound : public UltrasoundSource {
     if (frames_.empty()) return false;
     igtl_wire::ImageFrame fr = std::move(frames_.front());
     frames_.pop_front();
+    f.index = index_++;
+    f.t_s = to_session_s(fr.timestamp_s);
+    f.image = fr.image;
+    return true;
+  }
+
+  // Waits until a frame at or after t_s (less half a frame period) has arrived -- at most three
+  // periods, in case the scanner's clock is off -- then takes the one nearest t_s and drops the
+  // older ones: the queue never delays the pairing of an image with its camera frame and pose.
+  bool grab_near(double t_s, UltrasoundFrame& f) override {
+    std::unique_lock<std::mutex> lock(mu_);
+    const double target_utc = t_s + session_epoch_s();
+    auto late_enough = [&] { return !frames_.empty() && frames_.back().timestamp_s >= target_utc - 0.5 * period_s_; };
+    cv_.wait_for(lock, std::chrono::duration<double>(std::min(o_.timeout_s, 3.0 * period_s_)),
+                 [&] { return late_enough() || !stop_.empty(); });
+    if (frames_.empty()) cv_.wait(lock, [&] { return !frames_.empty() || !stop_.empty(); });
+    if (frames_.empty()) return false;
+    std::size_t best = 0;
+    for (std::size_t i = 1; i < frames_.size(); ++i)
+      if (std::abs(frames_[i].timestamp_s - target_utc) < std::abs(frames_[best].timestamp_s - target_utc)) best = i;
+    igtl_wire::ImageFrame fr = std::move(frames_[best]);
+    frames_.erase(frames_.begin(), frames_.begin() + static_cast<std::ptrdiff_t>(best) + 1);
     f.index = index_++;
     f.t_s = to_session_s(fr.timestamp_s);
     f.image = fr.image;
@@ -111,6 +135,11 @@ class IgtlUltrasound : public UltrasoundSource {
     if (nc == 1) fr.image = view.clone();
     else cv::cvtColor(view, fr.image, nc == 3 ? cv::COLOR_RGB2GRAY : cv::COLOR_RGBA2GRAY);
     std::lock_guard<std::mutex> lock(mu_);
+    if (last_stamp_s_ > 0) {
+      const double dt = fr.timestamp_s - last_stamp_s_;
+      if (dt > 1e-3 && dt < 1.0) period_s_ = 0.8 * period_s_ + 0.2 * dt;  // the scanner's frame period
+    }
+    last_stamp_s_ = fr.timestamp_s;
     frames_.push_back(std::move(fr));
     if (frames_.size() > 8) frames_.pop_front();  // the session is slower than the scanner: keep the newest
     cv_.notify_all();
@@ -137,6 +166,7 @@ class IgtlUltrasound : public UltrasoundSource {
   std::condition_variable cv_;
   std::deque<igtl_wire::ImageFrame> frames_;
   std::size_t index_ = 0;
+  double period_s_ = 0.04, last_stamp_s_ = 0;  // under mu_
   std::string stop_;
 };
 

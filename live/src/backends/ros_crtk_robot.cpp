@@ -1,7 +1,8 @@
 // The CRTK robot back-end (dVRK 2.x PSM over ROS 1): subscribes measured_cp, setpoint_cp,
 // operating_state; publishes servo_cp (unless dry-run) and hold. Safety on the wire: a watchdog
 // thread holds the arm and records a stop reason as soon as measured_cp is older than the watchdog
-// (time of arrival, wall clock), non-finite, or the arm leaves ENABLED; the destructor holds.
+// (time of arrival, wall clock), non-finite, or the arm leaves ENABLED; the destructor holds
+// (when a goal was ever sent).
 #include <crtk_msgs/operating_state.h>
 #include <spdlog/spdlog.h>
 #include <std_msgs/Empty.h>
@@ -35,7 +36,9 @@ class CrtkRobot : public Robot {
   }
 
   ~CrtkRobot() override {
-    hold();  // every exit path ends with a hold
+    // Every exit path of a session that drove the arm ends with a hold; one that never sent a
+    // goal (refused to start: arm not ready) publishes nothing at all.
+    if (servo_count_ > 0) hold();
     {
       std::lock_guard<std::mutex> lock(mu_);
       quit_ = true;

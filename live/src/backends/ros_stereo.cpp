@@ -5,6 +5,7 @@
 #include <spdlog/spdlog.h>
 
 #include <chrono>
+#include <cstdio>
 #include <condition_variable>
 #include <deque>
 #include <mutex>
@@ -18,6 +19,8 @@
 namespace mcscan::live {
 
 namespace {
+
+using Clock = std::chrono::steady_clock;
 
 struct Stamped {
   double t = 0;  // UTC
@@ -51,21 +54,28 @@ cv::Mat to_mat(const sensor_msgs::Image& m, std::string& why) {
 class RosStereo : public StereoSource {
  public:
   explicit RosStereo(const RosCameraOptions& o) : o_(o) {
-    ros::NodeHandle& nh = ros1::node("mcscan", o.timeout_s);
+    ros::NodeHandle& nh = ros1::node("mcscan", o.connect_timeout_s);
     const auto hints = ros::TransportHints().tcpNoDelay();
     left_sub_ = nh.subscribe<sensor_msgs::Image>(o.left_image, 4, [this](const sensor_msgs::Image::ConstPtr& m) { on_image(*m, true); }, {}, hints);
     right_sub_ = nh.subscribe<sensor_msgs::Image>(o.right_image, 4, [this](const sensor_msgs::Image::ConstPtr& m) { on_image(*m, false); }, {}, hints);
     if (!o.calibration_file.empty()) {
       calib_ = io::read_stereo_calibration(o.calibration_file);
     } else {
-      auto l = ros::topic::waitForMessage<sensor_msgs::CameraInfo>(o.left_info, nh, ros::Duration(o.timeout_s));
-      auto r = ros::topic::waitForMessage<sensor_msgs::CameraInfo>(o.right_info, nh, ros::Duration(o.timeout_s));
+      auto l = ros::topic::waitForMessage<sensor_msgs::CameraInfo>(o.left_info, nh, ros::Duration(o.connect_timeout_s));
+      auto r = ros::topic::waitForMessage<sensor_msgs::CameraInfo>(o.right_info, nh, ros::Duration(o.connect_timeout_s));
       if (!l || !r)
         throw HardwareError("no camera_info on " + std::string(!l ? o.left_info : o.right_info) + " within " +
-                            std::to_string(o.timeout_s) + " s (give a calibration file instead: calibration_file)");
+                            std::to_string(o.connect_timeout_s) + " s (give a calibration file instead: calibration_file)");
       calib_ = calibration_from_camera_info(*l, *r);
     }
     calib_.validate();
+    // The first pair: from here on a gap longer than timeout_s is a stall.
+    std::unique_lock<std::mutex> lock(mu_);
+    if (!cv_.wait_for(lock, std::chrono::duration<double>(o.connect_timeout_s), [&] { return !pairs_.empty() || !stop_.empty(); }))
+      throw HardwareError("no synchronised stereo pair on " + o.left_image + " / " + o.right_image + " within " +
+                          std::to_string(o.connect_timeout_s) + " s (is the endoscope publishing? stamps of both eyes within " +
+                          std::to_string(o.sync_tolerance_s) + " s?)");
+    if (!stop_.empty()) throw HardwareError(stop_);
   }
 
   const io::StereoCalibration& calibration() const override { return calib_; }
@@ -74,9 +84,13 @@ class RosStereo : public StereoSource {
   bool grab(StereoFrame& f, bool /*need_right*/) override {
     std::unique_lock<std::mutex> lock(mu_);
     if (!stop_.empty()) return false;
-    if (!cv_.wait_for(lock, std::chrono::duration<double>(o_.timeout_s), [&] { return !pairs_.empty() || !stop_.empty(); })) {
-      stop_ = "no synchronised stereo pair on " + o_.left_image + " / " + o_.right_image + " for " +
-              std::to_string(o_.timeout_s) + " s (camera stalled or stopped)";
+    // A stall is measured from the last pair's arrival, not from this call.
+    const auto deadline = last_pair_ + std::chrono::duration_cast<Clock::duration>(std::chrono::duration<double>(o_.timeout_s));
+    if (!cv_.wait_until(lock, deadline, [&] { return !pairs_.empty() || !stop_.empty(); })) {
+      char b[64];
+      std::snprintf(b, sizeof b, "%.3f", std::chrono::duration<double>(Clock::now() - last_pair_).count());
+      stop_ = "no synchronised stereo pair on " + o_.left_image + " / " + o_.right_image + " for " + b + " s (limit " +
+              std::to_string(o_.timeout_s) + " s): the camera stalled or stopped";
       return false;
     }
     if (!stop_.empty()) return false;
@@ -123,6 +137,7 @@ class RosStereo : public StereoSource {
       const double d = left_.front().t - right_.front().t;
       if (std::abs(d) <= o_.sync_tolerance_s) {
         pairs_.emplace_back(std::move(left_.front()), std::move(right_.front()));
+        last_pair_ = Clock::now();
         left_.pop_front();
         right_.pop_front();
         if (pairs_.size() > 1) {  // live: the session gets the newest pair, never a queued old one
@@ -146,6 +161,7 @@ class RosStereo : public StereoSource {
   std::deque<Stamped> left_, right_;
   std::deque<std::pair<Stamped, Stamped>> pairs_;
   std::size_t index_ = 0, dropped_ = 0;
+  Clock::time_point last_pair_ = Clock::now();  // arrival of the newest pair (under mu_)
   std::string stop_;
 };
 

@@ -3,7 +3,9 @@
 #include <crtk_msgs/operating_state.h>
 #include <std_msgs/Empty.h>
 
+#include <atomic>
 #include <chrono>
+#include <cstdio>
 #include <thread>
 
 #include "../backends/ros_node.h"
@@ -105,7 +107,9 @@ class ArmPart : public Part {
       w_.world.psm().servo_cp(goal);
       setpoint_ = goal;
     }
+    last_servo_utc_ = wall_clock_s();
     if (servo_count_++ == 0) w_.say("servo_cp received");
+    if (held_.exchange(false)) w_.say("servo_cp received after a hold");  // the arm moves again
   }
 
   void on_hold(const std_msgs::Empty::ConstPtr&) {
@@ -115,7 +119,10 @@ class ArmPart : public Part {
       psm.servo_jp(psm.measured_js());
       setpoint_ = psm.measured_cp();
     }
-    w_.say("hold received");
+    char b[96];
+    std::snprintf(b, sizeof b, "hold received (after %zu servo_cp, the last at %.6f)", servo_count_.load(), last_servo_utc_.load());
+    w_.say(b);
+    held_ = true;
   }
 
   void on_command(const crtk_msgs::StringStamped::ConstPtr& m) {
@@ -137,7 +144,9 @@ class ArmPart : public Part {
   std::mutex state_mu_;
   bool enabled_ = true, homed_ = true;
   Eigen::Isometry3d setpoint_ = Eigen::Isometry3d::Identity();  // under w_.mu
-  std::size_t servo_count_ = 0;
+  std::atomic<std::size_t> servo_count_{0};
+  std::atomic<double> last_servo_utc_{0};  // wall clock of the last servo_cp that moved the arm
+  std::atomic<bool> held_{false};          // a hold arrived and no servo_cp since
 };
 
 }  // namespace

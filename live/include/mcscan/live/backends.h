@@ -80,6 +80,13 @@ class UltrasoundSource {
  public:
   virtual ~UltrasoundSource() = default;
   virtual bool grab(UltrasoundFrame& frame) = 0;
+  /// The frame acquired nearest to `t_s` (session clock), older ones dropped: pairs a B-mode image
+  /// with the camera frame (and robot pose) of the same instant. Streams that queue frames
+  /// override it; the default is the next frame.
+  virtual bool grab_near(double t_s, UltrasoundFrame& frame) {
+    (void)t_s;
+    return grab(frame);
+  }
   /// Why the stream ended or failed (e.g. connection closed by the server); "" while it runs.
   virtual std::string stop_reason() const { return ""; }
 };

@@ -48,9 +48,12 @@ struct RosCameraOptions {
   std::string calibration_file;       // OpenCV stereo calibration; "" = from the two camera_info
   double fps = 25.0;                  // nominal frame rate (the session's frame period)
   double sync_tolerance_s = 0.005;    // left/right stamps closer than this form a pair
-  double timeout_s = 2.0;             // no pair for this long (and at start: connect) -> stream ends
+  double timeout_s = 2.0;             // no new pair for this long after the last one (wall clock) -> stream ends
+  double connect_timeout_s = 5.0;     // at start: the master, camera_info and the first pair
   void validate() const;
 };
+/// Connects and waits for the calibration and the first synchronised pair (HardwareError naming
+/// the topics on timeout).
 std::unique_ptr<StereoSource> make_ros_stereo(const RosCameraOptions& options);
 
 struct CaptureOptions {

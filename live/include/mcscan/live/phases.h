@@ -88,7 +88,8 @@ struct SweepFrame {
 struct ScanRecord {
   std::vector<SweepFrame> stabilise, scan;
   motion::BreathingModel final_model;   // after the online updates
-  std::vector<double> latency_ms;
+  std::vector<double> latency_ms;         // frame in -> servo_cp out (processing), ms
+  std::vector<double> stamp_to_servo_ms;  // camera stamp -> servo_cp publish (wall clock; hardware cameras), ms
   std::optional<PhaseStop> stop;
 };
 ScanRecord approach_and_scan(SessionContext& ctx, const LearnResult& learned, const planning::ScanPlan& plan,

@@ -128,7 +128,10 @@ struct SessionMetrics {
   std::size_t marker_lost_frames = 0, safety_holds = 0, safety_clamps = 0;
   double phase_update_rad = 0;       // total phase correction of the online update
   // timing
-  double latency_p50_ms = 0, latency_p99_ms = 0, latency_max_ms = 0;
+  double latency_p50_ms = 0, latency_p99_ms = 0, latency_max_ms = 0;  // frame in -> servo_cp (processing)
+  /// Camera header stamp -> servo_cp publish on the wall clock (hardware cameras only, whose stamps
+  /// are UTC: transport + queueing + processing); -1 with the simulator.
+  double stamp_to_servo_p50_ms = -1, stamp_to_servo_p99_ms = -1, stamp_to_servo_max_ms = -1;
   double realtime_factor = 0;        // simulated seconds per wall second
   double wall_s = 0;
   std::string session_dir;

@@ -1,0 +1,98 @@
+// Faults through the whole chain: `mcscan live --robot crtk --camera ros --ultrasound igtl`
+// against `mcscan serve sim-dvrk`, each fault injected by the server once the session records
+// (stabilisation, the arm under visual servoing). Each must end in a hold the served arm receives
+// within 100 ms of the fault's onset (both times stamped by the server, one clock), with the
+// reason in metrics.json, a non-zero exit and a session folder whose sweep loads.
+#include <cstdio>
+
+#include "mcscan/io/recording.h"
+#include "mcscan/ultrasound/sequence.h"
+#include "served_session.h"
+
+namespace mcscan::test {
+namespace {
+
+class LiveFaults : public ServedSession {
+ protected:
+  /// Serves, starts the session with `yaml`, waits for stabilisation frames, injects `fault`, and
+  /// checks the hold after the server's `onset` line; returns the session's metrics.
+  nlohmann::json run_fault(const std::string& yaml, const std::string& fault, const std::string& onset, const char* limit) {
+    serve();
+    start_live(yaml);
+    EXPECT_TRUE(wait_recording("stabilise", 1, 90.0)) << "the session did not reach stabilisation:\n" << sim().child().log();
+    sim().child().write_line(fault);
+    const double ms = hold_after(onset);
+    std::printf("%s -> hold received by the served arm: %.1f ms (%s)\n", fault.c_str(), ms, limit);
+    RecordProperty("hold_ms", std::to_string(ms));
+    EXPECT_GE(ms, 0.0) << "no fault onset or no hold in the server's log:\n" << sim().child().log();
+    EXPECT_LT(ms, 100.0);
+    EXPECT_EQ(live().wait(60.0), 1) << "a session stopped by a fault exits with 1";
+    const std::string server_log = stop_server();
+    EXPECT_EQ(server_log.find("servo_cp received after a hold"), std::string::npos) << "the arm moved after the hold:\n" << server_log;
+    EXPECT_TRUE(fs::exists(out() / "metrics.json"));
+    const nlohmann::json m = metrics();
+    EXPECT_FALSE(m["completed"].get<bool>());
+    // The recorded frames load (the sweep was closed with its header).
+    const ultrasound::Sequence s = ultrasound::read_sequence((out() / "stabilise.igs.mhd").string());
+    EXPECT_GT(s.frames.size(), 0u);
+    EXPECT_EQ(s.frames.size(), m["us_frames"].get<std::size_t>());
+    return m;
+  }
+};
+
+TEST_F(LiveFaults, DroppedMeasuredCpHolds) {
+  const auto m = run_fault(safety(0.05), "drop-measured-cp", "fault drop-measured-cp", "watchdog 50 ms");
+  EXPECT_NE(m["stopped_reason"].get<std::string>().find("measured_cp is"), std::string::npos) << m["stopped_reason"];
+}
+
+TEST_F(LiveFaults, DisabledArmHolds) {
+  const auto m = run_fault(safety(), "disable-arm", "fault disable-arm", "operating_state");
+  EXPECT_NE(m["stopped_reason"].get<std::string>().find("left ENABLED"), std::string::npos) << m["stopped_reason"];
+}
+
+TEST_F(LiveFaults, ClosedIgtlSocketHolds) {
+  const auto m = run_fault(safety(), "close-igtl", "igtl client closed", "next camera frame");
+  EXPECT_NE(m["stopped_reason"].get<std::string>().find("ultrasound: OpenIGTLink"), std::string::npos) << m["stopped_reason"];
+}
+
+// camera_timeout_s 0.12 s: the hold comes that long after the last pair, one frame period (40 ms)
+// after which the stall begins; the default 0.5 s would give ~460 ms.
+TEST_F(LiveFaults, StalledCameraHolds) {
+  const auto m = run_fault(safety(0.5, 0.12), "stall-camera", "camera stalled", "camera_timeout_s 0.12 s");
+  EXPECT_NE(m["stopped_reason"].get<std::string>().find("the camera stalled"), std::string::npos) << m["stopped_reason"];
+}
+
+TEST_F(LiveFaults, SigintDuringTheScanHoldsAndExitsNonZero) {
+  serve({"--no-stdin"});
+  start_live(safety() + "\nsave_stereo_video: true");
+  ASSERT_TRUE(wait_recording("scan", 1, 90.0)) << "the session did not reach the scan:\n" << sim().child().log();
+  EXPECT_EQ(live().stop(SIGINT, 30.0), 1);
+  EXPECT_TRUE(sim().child().wait_line("hold received", 5.0).has_value()) << sim().child().log();
+  const std::string server_log = stop_server();
+  EXPECT_EQ(server_log.find("servo_cp received after a hold"), std::string::npos) << server_log;
+  const auto m = metrics();
+  EXPECT_FALSE(m["completed"].get<bool>());
+  EXPECT_EQ(m["stopped_reason"].get<std::string>(), "interrupted (SIGINT) during the scan");
+  EXPECT_GT(ultrasound::read_sequence((out() / "scan.igs.mhd").string()).frames.size(), 0u);
+  // The learning phase's stereo video loads: every frame of the 6.5 s at 25 Hz that it saw.
+  const auto rec = io::open_recording((out() / "learn").string());
+  EXPECT_GT(rec->frame_count(), 100u);
+}
+
+TEST_F(LiveFaults, ArmNotEnabledRefusesToStartAndPublishesNothing) {
+  serve({"--start-disabled", "--no-stdin"});
+  start_live(safety());
+  EXPECT_EQ(live().wait(60.0), 1);
+  EXPECT_NE(live().log().find("session folder"), std::string::npos) << live().log();
+  const auto m = metrics();
+  EXPECT_FALSE(m["completed"].get<bool>());
+  const std::string why = m["stopped_reason"].get<std::string>();
+  EXPECT_NE(why.find("refused to start"), std::string::npos) << why;
+  EXPECT_NE(why.find("not ENABLED"), std::string::npos) << why;
+  const std::string server_log = stop_server();
+  EXPECT_EQ(server_log.find("servo_cp received"), std::string::npos) << server_log;
+  EXPECT_EQ(server_log.find("hold received"), std::string::npos) << server_log;
+}
+
+}  // namespace
+}  // namespace mcscan::test

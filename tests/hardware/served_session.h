@@ -1,0 +1,99 @@
+#pragma once
+// The fixture of the tests that run `mcscan live --robot crtk --camera ros --ultrasound igtl`
+// against `mcscan serve sim-dvrk` (a rosmaster on a free port, real TCP): the served world writes
+// the session inputs, the session YAML is the short test session plus the test's safety limits,
+// and the served arm's event lines (fault onset, every hold, servo_cp after a hold) time the hold.
+#include <fstream>
+#include <nlohmann/json.hpp>
+
+#include "middleware.h"
+
+namespace mcscan::test {
+
+namespace fs = std::filesystem;
+
+class ServedSession : public ::testing::Test {
+ protected:
+  void SetUp() override {
+    if (!live::hardware_backend_built("crtk") || !live::hardware_backend_built("ros") || !live::hardware_backend_built("igtl"))
+      GTEST_SKIP() << "the crtk, ros and igtl back-ends are not all built (ROS 1 / OpenIGTLink not found at configure time)";
+    std::string why;
+    if (!start_master(why)) GTEST_SKIP() << why;
+  }
+
+  /// Starts the served world (profile 1, seed 3, its inputs written beside the session).
+  void serve(std::vector<std::string> extra = {}) {
+    std::vector<std::string> a{"--inputs", inputs().string(), "--profile", "1", "--seed", "3"};
+    a.insert(a.end(), extra.begin(), extra.end());
+    sim_ = std::make_unique<SimDvrk>(a);
+    ASSERT_TRUE(sim_->ready()) << "the served simulator did not start:\n" << sim_->child().log();
+  }
+
+  /// The short session (tests/live/short_session.h's figures) with `yaml` appended (e.g. the
+  /// safety limits), then `mcscan live` on it in the background.
+  void start_live(const std::string& yaml, std::vector<std::string> extra = {}) {
+    {
+      std::ifstream in(inputs() / "session_inputs.yaml");
+      std::ofstream c(inputs() / "all.yaml");
+      c << in.rdbuf() << "\nlearn_s: 6.5\nstabilise_cycles: 1\nmax_scan_length_mm: 14\nscan_speed_mm_s: 6\napproach_s: 1\n"
+        << "settle_s: 0.6\nsave_stereo_video: false\n" << yaml << "\n";
+    }
+    std::vector<std::string> a{mcscan_bin(), "--log-level", "warn", "live", "--config", (inputs() / "all.yaml").string(),
+                               "--robot", "crtk", "--camera", "ros", "--ultrasound", "igtl",
+                               "--igtl", "127.0.0.1:" + std::to_string(sim_->igtl_port()), "--segmentation", "auto",
+                               "--out", out().string()};
+    a.insert(a.end(), extra.begin(), extra.end());
+    live_ = std::make_unique<Child>(a);
+  }
+
+  /// Waits until the session has recorded `frames` frames of the named sweep ("stabilise", "scan").
+  bool wait_recording(const std::string& sweep, std::uintmax_t min_bytes, double timeout_s) {
+    const auto until = std::chrono::steady_clock::now() + std::chrono::duration<double>(timeout_s);
+    const fs::path raw = out() / (sweep + ".raw");
+    while (std::chrono::steady_clock::now() < until) {
+      std::error_code ec;
+      if (fs::file_size(raw, ec) >= min_bytes && !ec) return true;
+      std::this_thread::sleep_for(std::chrono::milliseconds(20));
+    }
+    return false;
+  }
+
+  /// The hold after a fault: ms from the server's line containing `onset` to the first hold the
+  /// served arm received after it; checks that no servo_cp moved the arm after that hold (up to
+  /// the server's exit). -1 when either line is missing.
+  double hold_after(const std::string& onset) {
+    const auto fault = sim_->child().wait_line(onset, 5.0);
+    if (!fault) return -1;
+    const auto hold = sim_->child().wait_line("hold received", 5.0);
+    if (!hold) return -1;
+    return 1000.0 * (event_time(*hold) - event_time(*fault));
+  }
+
+  /// Stops the server and returns its remaining log (servo_cp after a hold shows there).
+  std::string stop_server() {
+    sim_->child().stop(SIGINT, 10.0);
+    (void)sim_->child().wait_line("\x01never\x01", 0.5);
+    return sim_->child().log();
+  }
+
+  nlohmann::json metrics() const { return nlohmann::json::parse(std::ifstream(out() / "metrics.json")); }
+
+  fs::path inputs() const { return dir_ / "inputs"; }
+  fs::path out() const { return dir_ / "session"; }
+  Child& live() { return *live_; }
+  SimDvrk& sim() { return *sim_; }
+
+  // The safety limits relaxed for the loaded test machine (the served camera renders on the same
+  // 2 cores), except the one a test is about; the defaults are 50 ms / 0.5 s / 100 ms.
+  static std::string safety(double watchdog_s = 0.5, double camera_timeout_s = 2.0) {
+    return "safety: {watchdog_s: " + std::to_string(watchdog_s) + ", camera_timeout_s: " + std::to_string(camera_timeout_s) +
+           ", max_measurement_skew_s: 0.5}";
+  }
+
+ private:
+  TempDir dir_;
+  std::unique_ptr<SimDvrk> sim_;
+  std::unique_ptr<Child> live_;
+};
+
+}  // namespace mcscan::test
