@@ -88,6 +88,13 @@ class ControlLoop {
   bool cycle(Phase phase, double s_path, bool* arrived = nullptr);
   void online_update(const cv::Mat& left, double t_frames);
   /// "" or why the session must stop (the ultrasound stream ended).
+  struct PendingFrame {
+    Phase phase;
+    double t_s;
+    ultrasound::SequenceFrame sf;
+    SweepFrame sw;
+  };
+  std::string write_frame(PendingFrame& p);
   std::string record(Phase phase, const StereoFrame& f, const tracking::MarkerDetection& det, const RobotState& rs, double s_path,
                      const std::optional<Eigen::Isometry3d>& truth_pose);
   bool stop(const std::string& reason) {
@@ -118,6 +125,10 @@ class ControlLoop {
   std::optional<ProgressBar> bar_;
   std::vector<double> track_err_, servo_err_, comp_res_;
   std::optional<Eigen::Vector3d> stab_start_true_, stab_start_tissue_;
+  // A streaming scanner's B-mode image of a frame is paired one cycle later (it has arrived by
+  // then), so the real-time cycle never waits for it; the simulator's is taken at once.
+  bool defer_us_ = false;
+  std::optional<PendingFrame> pending_;
 };
 
 ControlLoop::ControlLoop(SessionContext& ctx, const LearnResult& learned, const planning::ScanPlan& plan, const UpdateRegion& region)
@@ -176,6 +187,7 @@ ControlLoop::ControlLoop(SessionContext& ctx, const LearnResult& learned, const 
   hover_.translation() -= hover_.linear().col(2) * cfg_.hover_mm;
   base_from_ee_hover_ = in.base_from_cam * hover_ * ee_from_transducer.inverse();
   last_candidate_ = start_pose_;
+  defer_us_ = cfg_.ultrasound != "sim";
 }
 
 ScanRecord ControlLoop::run() {
@@ -191,6 +203,8 @@ ScanRecord ControlLoop::run() {
     stop(std::string("error in the control loop: ") + e.what());
   }
   ctx_.backends.robot->hold();  // every exit path ends with a hold
+  if (pending_) (void)write_frame(*pending_);  // the last image, if the scanner still sends it
+  pending_.reset();
   log_.flush();
   stab_writer_->close();
   scan_writer_->close();
@@ -351,18 +365,11 @@ void ControlLoop::online_update(const cv::Mat& left, double t_frames) {
 
 std::string ControlLoop::record(Phase phase, const StereoFrame& f, const tracking::MarkerDetection& det, const RobotState& rs, double s_path,
                          const std::optional<Eigen::Isometry3d>& truth_pose) {
-  UltrasoundFrame uf;
-  UltrasoundSource& us = *ctx_.backends.ultrasound;
-  if (!us.grab_near(f.t_s, uf)) {
-    const std::string why = us.stop_reason();
-    return "ultrasound: " + (why.empty() ? std::string("the stream ended") : why);
-  }
   const SessionInputs& in = ctx_.inputs;
   // The per-frame chain a PLUS / 3D Slicer user expects, the camera as the reference.
   const Eigen::Matrix4d image_to_transducer = in.probe.transducer_from_us_image().matrix();
   const Eigen::Matrix4d transducer_to_marker = in.probe.marker_from_transducer.matrix();
   ultrasound::SequenceFrame sf;
-  sf.image = uf.image;
   sf.timestamp_s = f.t_s - ctx_.t0_s;  // session-relative: the breathing model's clock is timestamp x fps
   sf.transforms["ImageToTransducer"] = ft(image_to_transducer);
   sf.transforms["TransducerToMarker"] = ft(transducer_to_marker);
@@ -379,14 +386,31 @@ std::string ControlLoop::record(Phase phase, const StereoFrame& f, const trackin
   sw.pose_ok = det.found;
   sw.cam_from_transducer_true = truth_pose;
   if (truth_pose) sf.transforms["TrueTransducerToCamera"] = ft(truth_pose->matrix());
-  if (phase == Phase::Stabilise) {
-    stab_writer_->append(sf);
-    rec_.stabilise.push_back(std::move(sw));
-  } else {
+  if (phase == Phase::Scan) {
     sw.line = path_.line_at(s_path);
     sf.fields["ScanLine"] = std::to_string(sw.line);
-    scan_writer_->append(sf);
-    rec_.scan.push_back(std::move(sw));
+  }
+  PendingFrame p{phase, f.t_s, std::move(sf), std::move(sw)};
+  if (!defer_us_) return write_frame(p);
+  const std::string why = pending_ ? write_frame(*pending_) : "";
+  pending_ = std::move(p);
+  return why;
+}
+
+std::string ControlLoop::write_frame(PendingFrame& p) {
+  UltrasoundFrame uf;
+  UltrasoundSource& us = *ctx_.backends.ultrasound;
+  if (!us.grab_near(p.t_s, uf)) {
+    const std::string why = us.stop_reason();
+    return "ultrasound: " + (why.empty() ? std::string("the stream ended") : why);
+  }
+  p.sf.image = uf.image;
+  if (p.phase == Phase::Stabilise) {
+    stab_writer_->append(p.sf);
+    rec_.stabilise.push_back(std::move(p.sw));
+  } else {
+    scan_writer_->append(p.sf);
+    rec_.scan.push_back(std::move(p.sw));
   }
   return "";
 }

@@ -31,6 +31,9 @@ TEST_F(LiveOnServedSimulator, ASessionOverCrtkRosAndIgtlCompletesAndHolds) {
   EXPECT_GE(m["stamp_to_servo_p50_ms"].get<double>(), m["latency_p50_ms"].get<double>() - 0.5);
   // The arm was held at the end (the served arm logs every hold it receives).
   EXPECT_TRUE(sim().child().wait_line("hold received", 5.0).has_value());
+  // The served camera's own stamp -> publish delay, part of the figure above.
+  const std::string log = stop_server();
+  if (const auto at = log.find("camera:"); at != std::string::npos) std::printf("served %s\n", log.substr(at, log.find('\n', at) - at).c_str());
 }
 
 }  // namespace

@@ -19,7 +19,10 @@ class LiveFaults : public ServedSession {
   nlohmann::json run_fault(const std::string& yaml, const std::string& fault, const std::string& onset, const char* limit) {
     serve();
     start_live(yaml);
-    EXPECT_TRUE(wait_recording("stabilise", 1, 90.0)) << "the session did not reach stabilisation:\n" << sim().child().log();
+    if (!wait_recording("stabilise", 1, 90.0)) {
+      ADD_FAILURE() << "the session did not reach stabilisation (exit " << live().wait(1.0) << "):\n" << sim().child().log();
+      return {};
+    }
     sim().child().write_line(fault);
     const double ms = hold_after(onset);
     std::printf("%s -> hold received by the served arm: %.1f ms (%s)\n", fault.c_str(), ms, limit);
@@ -41,17 +44,23 @@ class LiveFaults : public ServedSession {
 };
 
 TEST_F(LiveFaults, DroppedMeasuredCpHolds) {
-  const auto m = run_fault(safety(0.05), "drop-measured-cp", "fault drop-measured-cp", "watchdog 50 ms");
+  // The watchdog at 80 ms rather than the default 50 ms: on the loaded test machine the served
+  // arm's 200 Hz stream has gaps of ~50 ms (CrtkRobot.DroppedMeasuredCpHoldsWithin100ms measures
+  // the default on its own: 51.8 ms).
+  const auto m = run_fault(safety(0.08), "drop-measured-cp", "fault drop-measured-cp", "watchdog 80 ms");
+  if (m.is_null()) return;
   EXPECT_NE(m["stopped_reason"].get<std::string>().find("measured_cp is"), std::string::npos) << m["stopped_reason"];
 }
 
 TEST_F(LiveFaults, DisabledArmHolds) {
   const auto m = run_fault(safety(), "disable-arm", "fault disable-arm", "operating_state");
+  if (m.is_null()) return;
   EXPECT_NE(m["stopped_reason"].get<std::string>().find("left ENABLED"), std::string::npos) << m["stopped_reason"];
 }
 
 TEST_F(LiveFaults, ClosedIgtlSocketHolds) {
   const auto m = run_fault(safety(), "close-igtl", "igtl client closed", "next camera frame");
+  if (m.is_null()) return;
   EXPECT_NE(m["stopped_reason"].get<std::string>().find("ultrasound: OpenIGTLink"), std::string::npos) << m["stopped_reason"];
 }
 
@@ -59,6 +68,7 @@ TEST_F(LiveFaults, ClosedIgtlSocketHolds) {
 // after which the stall begins; the default 0.5 s would give ~460 ms.
 TEST_F(LiveFaults, StalledCameraHolds) {
   const auto m = run_fault(safety(0.5, 0.12), "stall-camera", "camera stalled", "camera_timeout_s 0.12 s");
+  if (m.is_null()) return;
   EXPECT_NE(m["stopped_reason"].get<std::string>().find("the camera stalled"), std::string::npos) << m["stopped_reason"];
 }
 

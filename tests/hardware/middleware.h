@@ -107,6 +107,16 @@ class Child {
     }
   }
   const std::string& log() const { return log_; }
+  /// False once the process has exited (its status then kept for wait/stop); drains its output.
+  bool running() {
+    if (pid_ <= 0) return false;
+    (void)wait_line("\x01never\x01", 0.005);
+    int st = 0;
+    if (waitpid(pid_, &st, WNOHANG) != pid_) return true;
+    pid_ = -1;
+    status_ = WIFEXITED(st) ? WEXITSTATUS(st) : -1;
+    return false;
+  }
   /// Waits up to timeout_s for the process to exit by itself (then SIGKILL), reading its output
   /// meanwhile (a full pipe would block it); the exit status, or -1.
   int wait(double timeout_s) {

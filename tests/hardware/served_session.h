@@ -46,11 +46,12 @@ class ServedSession : public ::testing::Test {
     live_ = std::make_unique<Child>(a);
   }
 
-  /// Waits until the session has recorded `frames` frames of the named sweep ("stabilise", "scan").
+  /// Waits until the session has written `min_bytes` of the named sweep ("stabilise", "scan");
+  /// false at the timeout or when the session ended first.
   bool wait_recording(const std::string& sweep, std::uintmax_t min_bytes, double timeout_s) {
     const auto until = std::chrono::steady_clock::now() + std::chrono::duration<double>(timeout_s);
     const fs::path raw = out() / (sweep + ".raw");
-    while (std::chrono::steady_clock::now() < until) {
+    while (std::chrono::steady_clock::now() < until && live_->running()) {
       std::error_code ec;
       if (fs::file_size(raw, ec) >= min_bytes && !ec) return true;
       std::this_thread::sleep_for(std::chrono::milliseconds(20));
