@@ -16,12 +16,25 @@ class LiveFaults : public ServedSession {
  protected:
   /// Serves, starts the session with `yaml`, waits for stabilisation frames, injects `fault`, and
   /// checks the hold after the server's `onset` line; returns the session's metrics.
+  // A test whose limit is tighter than the relaxed ones may see the loaded machine starve that
+  // very stream before the fault (the session then stops, correctly, while learning): it starts
+  // again once, on a fresh world, and says so.
   nlohmann::json run_fault(const std::string& yaml, const std::string& fault, const std::string& onset, const char* limit) {
-    serve();
-    start_live(yaml);
-    if (!wait_recording("stabilise", 1, 90.0)) {
-      ADD_FAILURE() << "the session did not reach stabilisation (exit " << live().wait(1.0) << "):\n" << sim().child().log();
-      return {};
+    for (int attempt = 0;; ++attempt) {
+      serve();
+      start_live(yaml);
+      if (wait_recording("stabilise", 1, 90.0)) break;
+      const int status = live().wait(1.0);
+      const std::string why = fs::exists(out() / "metrics.json") ? metrics()["stopped_reason"].get<std::string>() : "";
+      if (attempt == 1 || why.empty()) {
+        ADD_FAILURE() << "the session did not reach stabilisation (exit " << status << ": " << why << "):\n" << sim().child().log();
+        return {};
+      }
+      std::ifstream load("/proc/loadavg");
+      std::string l1;
+      load >> l1;
+      std::printf("stopped before the fault (%s; load average %s): once more\n", why.c_str(), l1.c_str());
+      next_attempt();
     }
     sim().child().write_line(fault);
     const double ms = hold_after(onset);
@@ -74,7 +87,7 @@ TEST_F(LiveFaults, StalledCameraHolds) {
 
 TEST_F(LiveFaults, SigintDuringTheScanHoldsAndExitsNonZero) {
   serve({"--no-stdin"});
-  start_live(safety() + "\nsave_stereo_video: true");
+  start_live(safety(), /*save_stereo_video=*/true);
   ASSERT_TRUE(wait_recording("scan", 1, 90.0)) << "the session did not reach the scan:\n" << sim().child().log();
   EXPECT_EQ(live().stop(SIGINT, 30.0), 1);
   EXPECT_TRUE(sim().child().wait_line("hold received", 5.0).has_value()) << sim().child().log();

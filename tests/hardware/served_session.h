@@ -31,12 +31,12 @@ class ServedSession : public ::testing::Test {
 
   /// The short session (tests/live/short_session.h's figures) with `yaml` appended (e.g. the
   /// safety limits), then `mcscan live` on it in the background.
-  void start_live(const std::string& yaml, std::vector<std::string> extra = {}) {
+  void start_live(const std::string& yaml, bool save_stereo_video = false, std::vector<std::string> extra = {}) {
     {
       std::ifstream in(inputs() / "session_inputs.yaml");
       std::ofstream c(inputs() / "all.yaml");
       c << in.rdbuf() << "\nlearn_s: 6.5\nstabilise_cycles: 1\nmax_scan_length_mm: 14\nscan_speed_mm_s: 6\napproach_s: 1\n"
-        << "settle_s: 0.6\nsave_stereo_video: false\n" << yaml << "\n";
+        << "settle_s: 0.6\nsave_stereo_video: " << (save_stereo_video ? "true" : "false") << "\n" << yaml << "\n";
     }
     std::vector<std::string> a{mcscan_bin(), "--log-level", "warn", "live", "--config", (inputs() / "all.yaml").string(),
                                "--robot", "crtk", "--camera", "ros", "--ultrasound", "igtl",
@@ -79,8 +79,14 @@ class ServedSession : public ::testing::Test {
 
   nlohmann::json metrics() const { return nlohmann::json::parse(std::ifstream(out() / "metrics.json")); }
 
-  fs::path inputs() const { return dir_ / "inputs"; }
-  fs::path out() const { return dir_ / "session"; }
+  /// A fresh world and session folder (a test that starts again after a starved start).
+  void next_attempt() {
+    live_.reset();
+    sim_.reset();
+    ++attempt_;
+  }
+  fs::path inputs() const { return dir_ / ("inputs" + std::to_string(attempt_)); }
+  fs::path out() const { return dir_ / ("session" + std::to_string(attempt_)); }
   Child& live() { return *live_; }
   SimDvrk& sim() { return *sim_; }
 
@@ -95,6 +101,7 @@ class ServedSession : public ::testing::Test {
   TempDir dir_;
   std::unique_ptr<SimDvrk> sim_;
   std::unique_ptr<Child> live_;
+  int attempt_ = 0;
 };
 
 }  // namespace mcscan::test
