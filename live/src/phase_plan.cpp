@@ -44,6 +44,14 @@ bool marker_in_view(const planning::Waypoint& w, const SessionInputs& in, const 
   return true;
 }
 
+/// The waypoint's goals moved `hover_mm` back along the beam (the approach's end pose).
+planning::Waypoint hovering(planning::Waypoint w, double hover_mm) {
+  const Eigen::Vector3d back = -hover_mm * w.cam_from_transducer_goal.linear().col(2);
+  w.cam_from_transducer_goal.translation() += back;
+  w.cam_from_marker_goal.translation() += back;
+  return w;
+}
+
 void cap_length(planning::ScanPlan& p, double max_mm) {
   double len = 0;
   std::size_t keep = 1;
@@ -130,8 +138,12 @@ PlanResult plan_scan(SessionContext& ctx, const LearnResult& learned) {
         continue;
       }
       cap_length(p, cfg.max_scan_length_mm);
+      // The probe arrives at the hover pose first (hover_mm back along the beam, toward the camera):
+      // the marker must be in view there too, or the servo never starts (oblique parallax pushes it
+      // 15-20 px further out at the image border).
       std::size_t run = 0;
-      while (run < p.waypoints.size() && marker_in_view(p.waypoints[run], in, learned.fit)) ++run;
+      if (marker_in_view(hovering(p.waypoints.front(), cfg.hover_mm), in, learned.fit))
+        while (run < p.waypoints.size() && marker_in_view(p.waypoints[run], in, learned.fit)) ++run;
       const double centre = std::hypot(corner.x - calib.image_size.width / 2.0, corner.y - calib.image_size.height / 2.0);
       if (!r.plan.ok || run > best_run || (run == best_run && centre < best_centre)) {
         r.plan = std::move(p);
@@ -144,7 +156,7 @@ PlanResult plan_scan(SessionContext& ctx, const LearnResult& learned) {
     return r;
   }
   if (best_run < 2) {
-    r.stop = PhaseStop{"planning failed: the probe's marker would leave the camera's view at the start of every path over the region"};
+    r.stop = PhaseStop{"planning failed: the probe's marker would leave the camera's view at the hover pose or the start of every path over the region"};
     return r;
   }
   if (best_run < r.plan.waypoints.size()) {
