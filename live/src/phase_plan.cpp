@@ -122,8 +122,8 @@ PlanResult plan_scan(SessionContext& ctx, const LearnResult& learned) {
   // outward) inside the view.
   po.lines_along = planning::lines_toward_centre(r.roi, calib.image_size);
   const Eigen::Isometry3d transducer_from_marker = in.probe.marker_from_transducer.inverse();
-  // From any corner, either way round about the beam: the plan that keeps the marker in view
-  // longest from its start, ties to the corner nearest the image centre.
+  // From any corner, either way round about the beam: the plan with the most waypoints along which
+  // the marker stays in view, ties to the corner nearest the image centre.
   std::size_t best_run = 0;
   double best_centre = 1e18;
   const cv::Rect& q = r.roi;
@@ -137,13 +137,26 @@ PlanResult plan_scan(SessionContext& ctx, const LearnResult& learned) {
         if (!r.plan.ok) r.plan = p;  // keep the message
         continue;
       }
-      cap_length(p, cfg.max_scan_length_mm);
-      // The probe arrives at the hover pose first (hover_mm back along the beam, toward the camera):
-      // the marker must be in view there too, or the servo never starts (oblique parallax pushes it
-      // 15-20 px further out at the image border).
-      std::size_t run = 0;
-      if (marker_in_view(hovering(p.waypoints.front(), cfg.hover_mm), in, learned.fit))
-        while (run < p.waypoints.size() && marker_in_view(p.waypoints[run], in, learned.fit)) ++run;
+      // The longest stretch of the path along which the marker stays in view, starting where it
+      // is also in view at the hover pose (the approach ends hover_mm back along the beam, toward
+      // the camera, where oblique parallax pushes it 15-20 px further out at the image border): on
+      // a dome the probe leans with the surface and its marker can leave the view at both ends.
+      std::vector<bool> in_view(p.waypoints.size());
+      for (std::size_t i = 0; i < p.waypoints.size(); ++i) in_view[i] = marker_in_view(p.waypoints[i], in, learned.fit);
+      std::size_t from = 0, run = 0;
+      for (std::size_t i = 0; i < p.waypoints.size(); ++i) {
+        if (!in_view[i]) continue;
+        if (!marker_in_view(hovering(p.waypoints[i], cfg.hover_mm), in, learned.fit)) continue;
+        std::size_t j = i;
+        while (j < p.waypoints.size() && in_view[j]) ++j;
+        if (j - i > run) from = i, run = j - i;
+      }
+      if (from > 0 || run < p.waypoints.size())
+        p.message += "; kept waypoints " + std::to_string(from) + "-" + std::to_string(from + run) + " of " +
+                     std::to_string(p.waypoints.size()) + " (the marker in view)";
+      p.waypoints = std::vector<planning::Waypoint>(p.waypoints.begin() + long(from), p.waypoints.begin() + long(from + run));
+      if (!p.waypoints.empty()) cap_length(p, cfg.max_scan_length_mm);
+      run = p.waypoints.size();
       const double centre = std::hypot(corner.x - calib.image_size.width / 2.0, corner.y - calib.image_size.height / 2.0);
       if (!r.plan.ok || run > best_run || (run == best_run && centre < best_centre)) {
         r.plan = std::move(p);
@@ -158,10 +171,6 @@ PlanResult plan_scan(SessionContext& ctx, const LearnResult& learned) {
   if (best_run < 2) {
     r.stop = PhaseStop{"planning failed: the probe's marker would leave the camera's view at the hover pose or the start of every path over the region"};
     return r;
-  }
-  if (best_run < r.plan.waypoints.size()) {
-    spdlog::warn("plan: the marker would leave the view after {} of {} waypoints; the scan ends there", best_run, r.plan.waypoints.size());
-    r.plan.waypoints.resize(best_run);
   }
   r.plan.path_length_mm = planning::path_length_mm(r.plan.waypoints);
   io::write_text_atomic((ctx.out / "plan.json").string(), planning::to_json(r.plan) + "\n");

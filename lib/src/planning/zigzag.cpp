@@ -26,6 +26,7 @@ void PlanOptions::validate() const {
   if (!(std::isfinite(margin_mm) && margin_mm >= 0)) throw InvalidArgument("margin_mm", "must be >= 0");
   if (!(std::isfinite(max_elevation_tilt_deg) && max_elevation_tilt_deg >= 0 && max_elevation_tilt_deg <= 90))
     throw InvalidArgument("max_elevation_tilt_deg", "must be in [0, 90] deg");
+  if (!(std::isfinite(depth_outlier_mm) && depth_outlier_mm >= 0)) throw InvalidArgument("depth_outlier_mm", "must be >= 0 mm");
 }
 
 double path_length_mm(const std::vector<Waypoint>& waypoints) {
@@ -75,6 +76,57 @@ bool lift(const cv::Mat& pts, int x, int y, Eigen::Vector3d& out) {
   return true;
 }
 
+/// Stereo points off the tissue surface (a specular highlight, which moves with the light, not
+/// the tissue, matched between the two views; other mismatches): depth against a robust quadric
+/// z(u, v) over the point image (Tukey IRLS), dropped where the residual exceeds both `tol_mm`
+/// and 4 robust standard deviations. Returns the number dropped.
+std::size_t drop_depth_outliers(cv::Mat& pts, double tol_mm) {
+  std::vector<cv::Point> px;
+  std::vector<double> z;
+  for (int y = 0; y < pts.rows; y += 2)
+    for (int x = 0; x < pts.cols; x += 2)
+      if (const cv::Vec3d p = pts.at<cv::Vec3d>(y, x); valid(p)) px.emplace_back(x, y), z.push_back(p[2]);
+  if (px.size() < 50) return 0;
+  const double cu = 0.5 * pts.cols, cv_ = 0.5 * pts.rows, su = 2.0 / pts.cols, sv = 2.0 / pts.rows;
+  auto basis = [&](double u, double v, double* b) {
+    const double a = (u - cu) * su, c = (v - cv_) * sv;
+    b[0] = 1, b[1] = a, b[2] = c, b[3] = a * a, b[4] = a * c, b[5] = c * c;
+  };
+  const int n = int(px.size());
+  cv::Mat A(n, 6, CV_64F), rhs(n, 1, CV_64F), coef;
+  for (int i = 0; i < n; ++i) basis(px[std::size_t(i)].x, px[std::size_t(i)].y, A.ptr<double>(i)), rhs.at<double>(i) = z[std::size_t(i)];
+  std::vector<double> w(std::size_t(n), 1.0), r(static_cast<std::size_t>(n));
+  double sigma = 0;
+  for (int it = 0; it < 8; ++it) {
+    cv::Mat Aw = A.clone(), bw = rhs.clone();
+    for (int i = 0; i < n; ++i) Aw.row(i) *= w[std::size_t(i)], bw.at<double>(i) *= w[std::size_t(i)];
+    if (!cv::solve(Aw, bw, coef, cv::DECOMP_SVD)) return 0;
+    const cv::Mat res = rhs - A * coef;
+    std::vector<double> a(static_cast<std::size_t>(n));
+    for (int i = 0; i < n; ++i) r[std::size_t(i)] = res.at<double>(i), a[std::size_t(i)] = std::abs(r[std::size_t(i)]);
+    std::nth_element(a.begin(), a.begin() + n / 2, a.end());
+    sigma = std::max(0.05, 1.4826 * a[std::size_t(n / 2)]);
+    const double c = 4.685 * sigma;
+    for (int i = 0; i < n; ++i) {
+      const double q = r[std::size_t(i)] / c;
+      w[std::size_t(i)] = std::abs(q) < 1 ? std::sqrt((1 - q * q) * (1 - q * q)) : 0.0;  // sqrt: weights the rows
+    }
+  }
+  const double limit = std::max(tol_mm, 4.0 * sigma);
+  std::size_t dropped = 0;
+  double b[6];
+  for (int y = 0; y < pts.rows; ++y)
+    for (int x = 0; x < pts.cols; ++x) {
+      cv::Vec3d& p = pts.at<cv::Vec3d>(y, x);
+      if (!valid(p)) continue;
+      basis(x, y, b);
+      double zf = 0;
+      for (int k = 0; k < 6; ++k) zf += b[k] * coef.at<double>(k);
+      if (std::abs(p[2] - zf) > limit) p = cv::Vec3d::all(std::nan("")), ++dropped;
+    }
+  return dropped;
+}
+
 /// Pixel spans [x0, x1] of the mask on row y (the widest one).
 bool row_span(const cv::Mat& mask, int y, int& x0, int& x1) {
   int best = -1;
@@ -119,6 +171,7 @@ ScanPlan plan_zigzag(const PointImage& points_in_cam, const std::vector<cv::Poin
   if (region.size() < 3) throw InvalidArgument("region", "needs at least 3 points");
   cv::Mat pts;
   points_in_cam.convertTo(pts, CV_64FC3);
+  const std::size_t off_surface = options.depth_outlier_mm > 0 ? drop_depth_outliers(pts, options.depth_outlier_mm) : 0;
 
   ScanPlan plan;
   plan.region = region;
@@ -329,6 +382,7 @@ ScanPlan plan_zigzag(const PointImage& points_in_cam, const std::vector<cv::Poin
   plan.path_length_mm = path_length_mm(plan.waypoints);
   plan.ok = true;
   plan.message = std::to_string(plan.lines) + " lines, " + std::to_string(plan.waypoints.size()) + " waypoints";
+  if (off_surface > 0) plan.message += "; " + std::to_string(off_surface) + " stereo points off the surface dropped";
   return plan;
 }
 

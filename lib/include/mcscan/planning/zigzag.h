@@ -25,6 +25,9 @@ struct PlanOptions {
   /// Hold the probe turned by 180 deg about its beam: x_D (the array axis) against the default
   /// direction, which puts a marker mounted off-centre on the other side of the image.
   bool flip_lateral = false;
+  /// Stereo points farther than this (and 4 robust sigma) from a robust quadric fit of the depth
+  /// are dropped before planning (a specular highlight matched between the views); 0: off.
+  double depth_outlier_mm = 1.5;
   enum class LineAxis { ImageX, ImageY };
   LineAxis lines_along = LineAxis::ImageX;  // scan lines along image x (stepping in y) or along y
   /// Throws InvalidArgument naming the field.
