@@ -146,6 +146,12 @@ TEST(Segmentation, DISABLED_SweepFollowsTheRealProstateGlandInEveryFrame) {
   const std::vector<FrameContour> got =
       segment_sweep(p.images, 5, Eigen::Vector2d(m.m10 / m.m00, m.m01 / m.m00), AutoSegmentOptions{});
   const SegmentationScore s = score_segmentation(p.reference.frames, got, 640, 480);
+  if (const char* keep = std::getenv("MCSCAN_KEEP_SWEEP_OVERLAY")) {
+    Contours c;
+    c.method = "sweep";
+    c.frames = got;
+    write_overlay(keep, p.images, c);
+  }
   std::cout << "Prostate10 sweep: recall " << s.recall << ", Dice mean " << s.mean_dice << " min " << s.min_dice
             << ", centroid error mean " << s.mean_centroid_error_px << " px max " << s.max_centroid_error_px << " px\n";
   for (const auto& f : got) EXPECT_TRUE(f.found) << "frame " << f.frame << ": " << f.message;

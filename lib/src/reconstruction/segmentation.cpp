@@ -14,6 +14,7 @@
 #include <regex>
 
 #include "mcscan/core/error.h"
+#include "polar_contour.h"
 
 
 
@@ -132,6 +133,7 @@ void AutoSegmentOptions::validate() const {
   if (!(sweep_min_evidence >= 0)) throw InvalidArgument("sweep_min_evidence", "must be >= 0");
   if (sweep_max_lost_frames < 0) throw InvalidArgument("sweep_max_lost_frames", "must be >= 0");
   if (sweep_seed_search_frames < 0) throw InvalidArgument("sweep_seed_search_frames", "must be >= 0");
+  if (!(sweep_free_boundary_gain >= 1)) throw InvalidArgument("sweep_free_boundary_gain", "must be >= 1");
 }
 
 AutoSegmenter::AutoSegmenter(AutoSegmentOptions opt) : opt_(std::move(opt)) { opt_.validate(); }
@@ -647,20 +649,69 @@ struct FitResult {
   double cost = 0;
 };
 
-/// Best ellipse starting from each of `starts` (downhill simplex from each, the lowest cost).
-FitResult fit(const WorkFrame& w, bool bright, const std::optional<Ellipse>& prev, const std::vector<Ellipse>& starts,
-              double max_shift, double max_log_area) {
+/// The ellipse refined from each of `starts` (downhill simplex), in the order of `starts`.
+std::vector<FitResult> fit_each(const WorkFrame& w, bool bright, const std::optional<Ellipse>& prev,
+                                const std::vector<Ellipse>& starts, double max_shift, double max_log_area) {
   const double min_axis = 3.0, max_axis = 0.45 * std::max(w.s.cols, w.s.rows);
   auto cost = cv::makePtr<EllipseCost>(w, bright, prev, max_shift, max_log_area, min_axis, max_axis);
+  std::vector<FitResult> out;
+  for (const Ellipse& s : starts) {
+    FitResult r;
+    r.e = refine(cost, s, &r.cost);
+    r.contrast = edge_contrast(w, r.e);
+    out.push_back(r);
+  }
+  return out;
+}
+
+/// The lowest-cost ellipse of fit_each.
+FitResult fit(const WorkFrame& w, bool bright, const std::optional<Ellipse>& prev, const std::vector<Ellipse>& starts,
+              double max_shift, double max_log_area) {
+  const std::vector<FitResult> all = fit_each(w, bright, prev, starts, max_shift, max_log_area);
   FitResult best;
   best.cost = 1e300;
-  for (const Ellipse& s : starts) {
-    double v = 0;
-    const Ellipse e = refine(cost, s, &v);
-    if (v < best.cost) best.cost = v, best.e = e;
-  }
-  best.contrast = edge_contrast(w, best.e);
+  for (const FitResult& r : all)
+    if (r.cost < best.cost) best = r;
   return best;
+}
+
+double evidence_of(const EdgeContrast& c, bool bright) {
+  return (bright ? 1 : -1) * c.cnr() * std::sqrt(std::min(c.n_in, c.n_out));
+}
+
+/// The seed is the projected centre of the pre-operative inclusion: a candidate centred away
+/// from it (by more than half its mean radius) is less likely the section of that inclusion.
+double centring_weight(const Ellipse& e, cv::Point2d seed) {
+  const double d = std::hypot(e.cx - seed.x, e.cy - seed.y) / (0.5 * std::sqrt(e.a * e.b));
+  return std::exp(-0.5 * d * d);
+}
+
+constexpr int kContourRays = 72;
+
+cv::Point2d polygon_centroid(const std::vector<cv::Point2d>& p) {
+  const cv::Moments m = cv::moments(std::vector<cv::Point2f>(p.begin(), p.end()));
+  return std::abs(m.m00) > 1e-9 ? cv::Point2d(m.m10 / m.m00, m.m01 / m.m00) : p.front();
+}
+
+/// The ellipse with the polygon's area moments (centre, axes, orientation).
+Ellipse equivalent_ellipse(const std::vector<cv::Point2d>& p) {
+  const cv::Moments m = cv::moments(std::vector<cv::Point2f>(p.begin(), p.end()));
+  const double a00 = std::abs(m.m00);
+  if (a00 < 1e-9) return Ellipse{p.front().x, p.front().y, 1, 1, 0};
+  const double mu20 = m.mu20 / m.m00, mu02 = m.mu02 / m.m00, mu11 = m.mu11 / m.m00;
+  const double common = std::sqrt(std::max(0.0, 0.25 * (mu20 - mu02) * (mu20 - mu02) + mu11 * mu11));
+  const double l1 = 0.5 * (mu20 + mu02) + common, l2 = std::max(1e-6, 0.5 * (mu20 + mu02) - common);
+  return Ellipse{m.m10 / m.m00, m.m01 / m.m00, 2 * std::sqrt(l1), 2 * std::sqrt(l2), 0.5 * std::atan2(2 * mu11, mu20 - mu02)};
+}
+
+std::vector<cv::Point2d> ellipse_polygon(const Ellipse& e, int n = kContourRays) {
+  std::vector<cv::Point2d> p;
+  const double ct = std::cos(e.theta), st = std::sin(e.theta);
+  for (int k = 0; k < n; ++k) {
+    const double t = 2 * CV_PI * k / n, u = e.a * std::cos(t), v = e.b * std::sin(t);
+    p.emplace_back(e.cx + ct * u - st * v, e.cy + st * u + ct * v);
+  }
+  return p;
 }
 
 /// Starting ellipses for the seed frame: circles and ellipses of several sizes and orientations
@@ -679,7 +730,7 @@ std::vector<Ellipse> seed_starts(const WorkFrame& w, cv::Point2d seed, bool brig
           if (ratio == 1.0 && th > 0) continue;
           const Ellipse e{seed.x + o[0] * r, seed.y + o[1] * r, r * std::sqrt(ratio), r / std::sqrt(ratio), th};
           const EdgeContrast c = edge_contrast(w, e);
-          if (c.valid) scored.emplace_back((bright ? 1 : -1) * c.cnr() * std::sqrt(std::min(c.n_in, c.n_out)), e);
+          if (c.valid) scored.emplace_back(evidence_of(c, bright) * centring_weight(e, seed), e);
         }
   std::sort(scored.begin(), scored.end(), [](const auto& p, const auto& q) { return p.first > q.first; });
   std::vector<Ellipse> out;
@@ -714,22 +765,52 @@ std::vector<FrameContour> segment_sweep(const std::vector<cv::Mat>& frames, std:
   for (std::size_t i = 0; i < frames.size(); ++i) out[i].frame = i;
   std::size_t done = 0;
 
-  // The found decision: imaged, large enough, contrast at the edge.
-  auto decide = [&](std::size_t i, const WorkFrame& w, const FitResult& r, bool bright) {
+  // The found decision: imaged, large enough, contrast at the edge. free_poly: the free boundary
+  // the last decision kept (working px; empty: the ellipse).
+  std::vector<cv::Point2d> free_poly;
+  auto decide = [&](std::size_t i, const WorkFrame& w, const FitResult& r, bool bright,
+                    const std::vector<cv::Point2d>& propagated = {}) {
     FrameContour& fc = out[i];
     fc = FrameContour{};
     fc.frame = i;
-    const double area = r.e.area() * px_area;
-    const double cnr = (bright ? 1 : -1) * r.contrast.cnr();
+    // The free boundary where the section is not an ellipse: a polar active contour about the
+    // ellipse, or the previous frame's free boundary propagated (polar_contour about it); the one
+    // with more edge evidence, kept when it clearly exceeds the ellipse outline's.
+    free_poly.clear();
+    detail::BandContrast bc;
+    if (opt.sweep_free_boundary) {
+      const std::vector<cv::Point2d> ep = ellipse_polygon(r.e);
+      const detail::BandContrast be = detail::polygon_contrast(w.s, w.imaged, ep, kBandPx);
+      const double floor_ev = opt.sweep_free_boundary_gain * std::max(0.0, be.valid ? be.evidence(bright) : 0.0);
+      std::vector<std::vector<cv::Point2d>> cands{propagated};
+      if (r.contrast.valid) {
+        const cv::Point2d c(r.e.cx, r.e.cy);
+        cands.push_back(detail::polar_contour(w.s, w.imaged, c, detail::polygon_radii(ep, c, kContourRays), 0.7, 1.4,
+                                              bright, kBandPx, 1.0));
+      }
+      double best_ev = floor_ev;
+      for (const auto& pc : cands) {
+        if (pc.size() < 3) continue;
+        const detail::BandContrast bp = detail::polygon_contrast(w.s, w.imaged, pc, kBandPx);
+        if (bp.valid && bp.evidence(bright) > best_ev) free_poly = pc, bc = bp, best_ev = bp.evidence(bright);
+      }
+    }
+    const bool free = !free_poly.empty();
+    const double mean_in = free ? bc.mean_in : r.contrast.mean_in, mean_out = free ? bc.mean_out : r.contrast.mean_out;
+    const double cnr = (bright ? 1 : -1) * (free ? bc.cnr() : r.contrast.cnr());
     // Evidence: the contrast in units of the standard error of a band mean (pixels at the working
     // scale; the maximum over the ellipse parameters of pure speckle stays well below).
-    const double evidence = cnr * std::sqrt(std::min(r.contrast.n_in, r.contrast.n_out));
+    const double evidence =
+        free ? bc.evidence(bright) : cnr * std::sqrt(std::min(r.contrast.n_in, r.contrast.n_out));
+    const double unimaged = free ? bc.unimaged : r.contrast.unimaged;
+    double area = r.e.area() * px_area;
+    if (free) area = std::abs(cv::contourArea(std::vector<cv::Point2f>(free_poly.begin(), free_poly.end()))) * px_area;
     const std::string stats = fmt::format("mean {:.0f} inside vs {:.0f} outside its edge, CNR {:.2f}, evidence {:.0f}",
-                                          r.contrast.mean_in, r.contrast.mean_out, cnr, evidence);
+                                          mean_in, mean_out, cnr, evidence);
     if (w.imaged_fraction < 0.02) fc.message = "no echo in the frame (probe uncoupled)";
-    else if (!r.contrast.valid) fc.message = "the ellipse left the imaged area";
-    else if (r.contrast.unimaged > 0.5)
-      fc.message = fmt::format("{:.0f} % of the ellipse is outside the imaged area", 100 * r.contrast.unimaged);
+    else if (!r.contrast.valid && !free) fc.message = "the ellipse left the imaged area";
+    else if (unimaged > 0.5)
+      fc.message = fmt::format("{:.0f} % of the ellipse is outside the imaged area", 100 * unimaged);
     else if (cnr < opt.sweep_min_cnr) fc.message = fmt::format("no edge: {} (sweep_min_cnr {:.2f})", stats, opt.sweep_min_cnr);
     else if (evidence < opt.sweep_min_evidence)
       fc.message = fmt::format("too weak an edge: {} (sweep_min_evidence {:.0f})", stats, opt.sweep_min_evidence);
@@ -741,16 +822,22 @@ std::vector<FrameContour> segment_sweep(const std::vector<cv::Mat>& frames, std:
     if (!fc.message.empty()) return false;
     // The boundary at the rim's crest, if the inclusion has one.
     Ellipse e = r.e;
-    const double rim = rim_offset(radial_profile(w, e));
+    const double rim = free ? 0.0 : rim_offset(radial_profile(w, e));
     const double f = std::max(0.5, 1.0 + rim / std::sqrt(e.a * e.b));
     e.a *= f, e.b *= f;
-    std::vector<cv::Point> poly;
-    cv::ellipse2Poly(cv::Point2d(e.cx / sc, e.cy / sc), cv::Size2d(e.a / sc, e.b / sc), e.theta * 180 / CV_PI, 0, 360, 4,
-                     poly);
+    std::vector<cv::Point2d> poly;
+    if (free) {
+      for (const auto& p : free_poly) poly.emplace_back(p.x / sc, p.y / sc);
+    } else {
+      std::vector<cv::Point> ip;
+      cv::ellipse2Poly(cv::Point2d(e.cx / sc, e.cy / sc), cv::Size2d(e.a / sc, e.b / sc), e.theta * 180 / CV_PI, 0, 360,
+                       4, ip);
+      for (const auto& p : ip) poly.emplace_back(p.x, p.y);
+    }
     // Clip to the image (the inclusion can extend past the imaged area; its polygon cannot).
     fc.points_px.clear();
     for (const auto& p : poly) {
-      const Eigen::Vector2d q(std::clamp(double(p.x), 0.0, size.width - 1.0), std::clamp(double(p.y), 0.0, size.height - 1.0));
+      const Eigen::Vector2d q(std::clamp(p.x, 0.0, size.width - 1.0), std::clamp(p.y, 0.0, size.height - 1.0));
       if (fc.points_px.empty() || (q - fc.points_px.back()).norm() > 0) fc.points_px.push_back(q);
     }
     if (fc.points_px.size() > 1 && fc.points_px.front() == fc.points_px.back()) fc.points_px.pop_back();
@@ -762,9 +849,10 @@ std::vector<FrameContour> segment_sweep(const std::vector<cv::Mat>& frames, std:
       return false;
     }
     fc.found = true;
-    fc.message = fmt::format("ellipse {:.0f}x{:.0f} px at ({:.0f}, {:.0f}), {:.0f} deg{}; {}", 2 * e.a / sc, 2 * e.b / sc,
-                              e.cx / sc, e.cy / sc, e.theta * 180 / CV_PI,
-                              rim != 0 ? fmt::format(" (on its rim, {:+.1f} px)", rim / sc) : std::string(), stats);
+    fc.message = fmt::format("{} {:.0f}x{:.0f} px at ({:.0f}, {:.0f}), {:.0f} deg{}; {}",
+                             free ? "free boundary about the ellipse" : "ellipse", 2 * e.a / sc, 2 * e.b / sc, e.cx / sc,
+                             e.cy / sc, e.theta * 180 / CV_PI,
+                             rim != 0 ? fmt::format(" (on its rim, {:+.1f} px)", rim / sc) : std::string(), stats);
     return true;
   };
 
@@ -774,6 +862,7 @@ std::vector<FrameContour> segment_sweep(const std::vector<cv::Mat>& frames, std:
   const cv::Point2d seed(seed_px.x() * sc, seed_px.y() * sc);
   bool bright = opt.polarity != AutoSegmentOptions::Polarity::dark;
   FitResult r0;
+  std::vector<cv::Point2d> free_poly_seed;
   auto detect = [&](std::size_t i) {
     const WorkFrame w = prepare(frames[i], sc, median, sigma);
     FrameContour& fc = out[i];
@@ -793,19 +882,21 @@ std::vector<FrameContour> segment_sweep(const std::vector<cv::Mat>& frames, std:
       if (opt.polarity != AutoSegmentOptions::Polarity::automatic && b != bright) continue;
       const std::vector<Ellipse> starts = seed_starts(w, seed, b);
       if (starts.empty()) continue;
-      FitResult r = fit(w, b, std::nullopt, starts, shift, max_log_area);
-      if (std::hypot(r.e.cx - seed.x, r.e.cy - seed.y) > std::max(r.e.a, r.e.b)) continue;  // must contain the seed
-      const double ev = (b ? 1 : -1) * r.contrast.cnr() * std::sqrt(std::min(r.contrast.n_in, r.contrast.n_out));
-      const double best_ev = best ? (best_bright ? 1 : -1) * best->contrast.cnr() *
-                                        std::sqrt(std::min(best->contrast.n_in, best->contrast.n_out))
-                                  : -1e300;
-      if (ev > best_ev) best = r, best_bright = b;
+      // Each start refined; the one with the most evidence, weighted by how well it is centred
+      // on the seed (which it must contain).
+      for (const FitResult& r : fit_each(w, b, std::nullopt, starts, shift, max_log_area)) {
+        if (std::hypot(r.e.cx - seed.x, r.e.cy - seed.y) > std::max(r.e.a, r.e.b)) continue;
+        const double ev = evidence_of(r.contrast, b) * centring_weight(r.e, seed);
+        const double best_ev = best ? evidence_of(best->contrast, best_bright) * centring_weight(best->e, seed) : -1e300;
+        if (ev > best_ev) best = r, best_bright = b;
+      }
     }
     if (!best) {
       fc.message = "no ellipse with an edge around the seed";
       return false;
     }
     if (!decide(i, w, *best, best_bright)) return false;
+    free_poly_seed = free_poly;
     r0 = *best;
     bright = best_bright;
     return true;
@@ -832,8 +923,10 @@ std::vector<FrameContour> segment_sweep(const std::vector<cv::Mat>& frames, std:
   if (first != seed_frame) out[first].message += fmt::format(" (tracking starts here: nothing at the seed in frame {})", seed_frame);
   report(progress, ++done, frames.size());
 
+  const std::vector<cv::Point2d> seed_free = free_poly_seed;
   for (int dir : {-1, +1}) {
-    std::optional<Ellipse> prev = r0.e;
+    std::optional<Ellipse> prev = seed_free.empty() ? r0.e : equivalent_ellipse(seed_free);
+    std::vector<cv::Point2d> prev_free = seed_free;
     int lost = 0;
     for (long i = long(first) + dir; i >= 0 && i < long(frames.size()); i += dir) {
       FrameContour& fc = out[std::size_t(i)];
@@ -850,8 +943,16 @@ std::vector<FrameContour> segment_sweep(const std::vector<cv::Mat>& frames, std:
         starts.push_back(e);
       }
       const FitResult r = fit(w, bright, prev, starts, shift * (lost + 1), max_log_area * (lost + 1));
-      if (decide(std::size_t(i), w, r, bright)) {
-        prev = r.e;
+      // Temporal propagation of a free boundary: the polar contour about the previous one.
+      std::vector<cv::Point2d> propagated;
+      if (!prev_free.empty()) {
+        const cv::Point2d c = polygon_centroid(prev_free);
+        propagated = detail::polar_contour(w.s, w.imaged, c, detail::polygon_radii(prev_free, c, kContourRays), 0.8, 1.25,
+                                           bright, kBandPx, 1.0);
+      }
+      if (decide(std::size_t(i), w, r, bright, propagated)) {
+        prev = free_poly.empty() ? r.e : equivalent_ellipse(free_poly);
+        prev_free = free_poly;
         lost = 0;
       } else {
         ++lost;

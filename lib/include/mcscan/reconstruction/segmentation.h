@@ -78,6 +78,8 @@ struct AutoSegmentOptions {
   double sweep_min_evidence = 35;   // and CNR x sqrt(pixels in the smaller band at sweep_scale)
   int sweep_max_lost_frames = 3;    // after this many consecutive misses a direction stops (inclusion gone)
   int sweep_seed_search_frames = 5; // nothing at the seed: the nearest frame this close that has it starts
+  bool sweep_free_boundary = true;  // a polar active contour about the ellipse where the section is not one
+  double sweep_free_boundary_gain = 1.15;  // kept when its edge evidence exceeds the ellipse outline's by this x
   void validate() const;
 };
 
