@@ -414,6 +414,27 @@ cv::Mat fill_holes(const cv::Mat& mask) {
   return padded(cv::Rect(1, 1, mask.cols, mask.rows)) != 128;
 }
 
+/// 255 where a pixel lies between the first and the last set pixel of its row and of its column.
+cv::Mat span_fill(const cv::Mat& m) {
+  cv::Mat rows = cv::Mat::zeros(m.size(), CV_8U), cols = cv::Mat::zeros(m.size(), CV_8U);
+  std::vector<int> top(std::size_t(m.cols), -1), bottom(std::size_t(m.cols), -1);
+  for (int y = 0; y < m.rows; ++y) {
+    const uchar* p = m.ptr<uchar>(y);
+    int first = -1, last = -1;
+    for (int x = 0; x < m.cols; ++x)
+      if (p[x]) {
+        if (first < 0) first = x;
+        last = x;
+        if (top[std::size_t(x)] < 0) top[std::size_t(x)] = y;
+        bottom[std::size_t(x)] = y;
+      }
+    if (first >= 0) rows.row(y).colRange(first, last + 1).setTo(255);
+  }
+  for (int x = 0; x < m.cols; ++x)
+    if (top[std::size_t(x)] >= 0) cols.col(x).rowRange(top[std::size_t(x)], bottom[std::size_t(x)] + 1).setTo(255);
+  return rows & cols;
+}
+
 /// One frame at the working scale.
 struct WorkFrame {
   cv::Mat s;       // speckle-reduced (median + Gaussian), CV_32F
@@ -437,7 +458,9 @@ WorkFrame prepare(const cv::Mat& image, double scale, int median, double sigma) 
   cv::Mat local;
   const int k = std::max(3, int(std::lround(16 * scale)) | 1);
   cv::blur(small, local, cv::Size(k, k));
-  w.imaged = fill_holes(local > 10);
+  // An anechoic area between echoes both along its row and along its column is imaged too (the dark fluid
+  // around a gland inside a sector's fan); a column or a side band without echo is not.
+  w.imaged = fill_holes(local > 10) | span_fill(local > 10);
   cv::erode(w.imaged, w.imaged, disk(std::max(1, int(std::lround(8 * scale)))));  // the dim edge of the imaged area
   w.imaged_fraction = double(cv::countNonZero(w.imaged)) / double(w.imaged.total());
   w.imaged_cum = cv::Mat::zeros(w.imaged.rows, w.imaged.cols + 1, CV_32S);
