@@ -207,3 +207,31 @@ TEST(ZigZag, FlipLateralTurnsTheProbeAboutItsBeam) {
     EXPECT_NEAR((a.waypoints[i].cam_from_marker_goal.translation() - b.waypoints[i].cam_from_marker_goal.translation()).norm(), 16.0, 1e-6);
   }
 }
+
+TEST(ZigZag, StereoPointsOffTheSurfaceAreDroppedAndTheArrayStaysAcrossTheLines) {
+  // A specular highlight matched between the two views: a 60 px patch 8 mm too deep, in the
+  // middle of the region (where the footprint axis is measured). Lines along image y, as on a
+  // region taller than wide.
+  cv::Mat pts = sphere_points();
+  const cv::Rect region(300, 180, 120, 220);
+  for (int v = 260; v < 320; ++v)
+    for (int u = 330; u < 390; ++u) pts.at<cv::Vec3d>(v, u) *= (cv::norm(pts.at<cv::Vec3d>(v, u)) + 8.0) / cv::norm(pts.at<cv::Vec3d>(v, u));
+  PlanOptions opt;
+  opt.transducer_width_mm = 38.0;
+  opt.lines_along = PlanOptions::LineAxis::ImageY;
+  const ScanPlan plan = plan_zigzag(pts, rect_region(region), {300, 180}, Eigen::Isometry3d::Identity(), opt);
+  ASSERT_TRUE(plan.ok) << plan.message;
+  EXPECT_NE(plan.message.find("off the surface dropped"), std::string::npos) << plan.message;
+  for (const auto& w : plan.waypoints) {
+    EXPECT_NEAR((w.p_in_cam - kCentre).norm(), kR, 0.3) << "waypoint at " << w.pixel;  // on the sphere
+    EXPECT_GT(std::abs(w.cam_from_transducer_goal.linear().col(0).x()), 0.8) << w.pixel;  // array across the lines
+  }
+  opt.depth_outlier_mm = 0;  // off: the path dips into the patch
+  const ScanPlan raw = plan_zigzag(pts, rect_region(region), {300, 180}, Eigen::Isometry3d::Identity(), opt);
+  ASSERT_TRUE(raw.ok) << raw.message;
+  double worst = 0;
+  for (const auto& w : raw.waypoints) worst = std::max(worst, (w.p_in_cam - kCentre).norm() - kR);
+  EXPECT_GT(worst, 5.0);
+  opt.depth_outlier_mm = -1;
+  EXPECT_THROW(opt.validate(), InvalidArgument);
+}

@@ -322,8 +322,12 @@ ScanPlan plan_zigzag(const PointImage& points_in_cam, const std::vector<cv::Poin
   const cv::Point c(box.x + box.width / 2, box.y + box.height / 2);
   Eigen::Vector3d a, b, across = Eigen::Vector3d::UnitY();
   const int dy = std::max(2, box.height / 4);
-  if (lift(pts, c.x, std::max(0, c.y - dy), a) && lift(pts, c.x, std::min(pts.rows - 1, c.y + dy), b) && (b - a).norm() > 1e-6)
-    across = (b - a).normalized();
+  // The points a quarter of the box above and below the centre, or the nearest with depth toward
+  // the centre (a hole where stereo points were dropped must not leave the array along the lines).
+  bool got_a = false, got_b = false;
+  for (int k = 0; k < dy && !got_a; ++k) got_a = lift(pts, c.x, std::max(0, c.y - dy + k), a);
+  for (int k = 0; k < dy && !got_b; ++k) got_b = lift(pts, c.x, std::min(pts.rows - 1, c.y + dy - k), b);
+  if (got_a && got_b && (b - a).norm() > 1e-6) across = (b - a).normalized();
   if (options.flip_lateral) across = -across;
 
   // Unit normals toward the camera (out of the tissue); zero where too few neighbours.
