@@ -791,7 +791,6 @@ std::vector<FrameContour> segment_sweep(const std::vector<cv::Mat>& frames, std:
   // The found decision: imaged, large enough, contrast at the edge. free_poly: the free boundary
   // the last decision kept (working px; empty: the ellipse).
   std::vector<cv::Point2d> free_poly;
-  bool free_mode = false;
   auto decide = [&](std::size_t i, const WorkFrame& w, const FitResult& r, bool bright,
                     const std::vector<cv::Point2d>& propagated = {}) {
     FrameContour& fc = out[i];
@@ -805,9 +804,7 @@ std::vector<FrameContour> segment_sweep(const std::vector<cv::Mat>& frames, std:
     if (opt.sweep_free_boundary) {
       const std::vector<cv::Point2d> ep = ellipse_polygon(r.e);
       const detail::BandContrast be = detail::polygon_contrast(w.s, w.imaged, ep, kBandPx);
-      // The seed frame chooses the model for the sweep: once a free boundary, the sections of
-      // that inclusion are free boundaries (the ellipse only a start for one of them).
-      const double floor_ev = free_mode ? 0.0 : opt.sweep_free_boundary_gain * std::max(0.0, be.valid ? be.evidence(bright) : 0.0);
+      const double floor_ev = opt.sweep_free_boundary_gain * std::max(0.0, be.valid ? be.evidence(bright) : 0.0);
       std::vector<std::vector<cv::Point2d>> cands{propagated};
       if (r.contrast.valid) {
         const cv::Point2d c(r.e.cx, r.e.cy);
@@ -923,7 +920,6 @@ std::vector<FrameContour> segment_sweep(const std::vector<cv::Mat>& frames, std:
     }
     if (!decide(i, w, *best, best_bright)) return false;
     free_poly_seed = free_poly;
-    free_mode = !free_poly.empty();
     r0 = *best;
     bright = best_bright;
     return true;
