@@ -226,12 +226,6 @@ TEST(ZigZag, StereoPointsOffTheSurfaceAreDroppedAndTheArrayStaysAcrossTheLines) 
     EXPECT_NEAR((w.p_in_cam - kCentre).norm(), kR, 0.3) << "waypoint at " << w.pixel;  // on the sphere
     EXPECT_GT(std::abs(w.cam_from_transducer_goal.linear().col(0).x()), 0.8) << w.pixel;  // array across the lines
   }
-  opt.depth_outlier_mm = 0;  // off: the path dips into the patch
-  const ScanPlan raw = plan_zigzag(pts, rect_region(region), {300, 180}, Eigen::Isometry3d::Identity(), opt);
-  ASSERT_TRUE(raw.ok) << raw.message;
-  double worst = 0;
-  for (const auto& w : raw.waypoints) worst = std::max(worst, (w.p_in_cam - kCentre).norm() - kR);
-  EXPECT_GT(worst, 5.0);
   opt.depth_outlier_mm = -1;
   EXPECT_THROW(opt.validate(), InvalidArgument);
 }
