@@ -1,6 +1,6 @@
 // mcscan predict: causal prediction of a breathing trace h seconds ahead (issue 13): learn Eq. (1)
 // on the first window, then run forward with the online update, scored side by side with
-// persistence and an online least-squares linear AR. Exit 0: done; 3: the Eq. (1) model did not
+// persistence and an online least-squares linear AR; `combined` is the predictor to use. Exit 0: done; 3: the Eq. (1) model did not
 // converge (baselines still reported); 1: bad input.
 #include <spdlog/spdlog.h>
 
@@ -22,12 +22,13 @@ namespace mcscan::cli {
 namespace {
 
 struct PredictOptions {
-  std::string trace, horizons = "0.1,0.2,0.5", n = "auto", json, csv, plot, plot_predictor = "eq1-adaptive";
+  std::string trace, horizons = "0.1,0.2,0.5", n = "auto", json, csv, plot, plot_predictor = "combined";
   double learn_s = 15.0, plot_horizon_s = NAN, ar_window_s = 30.0;
   int ar_order = 6;
   double adaptive_cycles = 2.0;
   bool adaptive_period = true;
-  double combine_window_s = 10.0;
+  double combine_window_s = 10.0, knn_embedding_s = 1.5, knn_library_s = 0.0;
+  int knn_neighbours = 10;
   bool json_stdout = false;
 };
 
@@ -54,6 +55,9 @@ int run_predict(const PredictOptions& o) {
   ps.adaptive_cycles_kept = o.adaptive_cycles;
   ps.adaptive_period = o.adaptive_period;
   ps.combine_window_s = o.combine_window_s;
+  ps.knn_embedding_s = o.knn_embedding_s;
+  ps.knn_neighbours = o.knn_neighbours;
+  ps.knn_library_s = o.knn_library_s;
   if (o.n == "auto") ps.fit.n = 0;
   else {
     std::size_t pos = 0;
@@ -151,6 +155,13 @@ int run_predict(const PredictOptions& o) {
       if (std::abs(ps.horizons_s[i] - h) < 1e-9) k = i;
     if (k == ps.horizons_s.size())
       throw InvalidArgument("--plot-horizon", fmt::format("{} s is not one of --horizon {}", h, o.horizons));
+    std::string names;
+    bool known = false;
+    for (const auto& p : run.predictors) {
+      names += (names.empty() ? "" : ", ") + p.name;
+      known = known || p.name == o.plot_predictor;
+    }
+    if (!known) throw InvalidArgument("--plot-predictor", "'" + o.plot_predictor + "' is not one of " + names);
     // Predictions placed at the time they predict (t_i + h).
     std::vector<double> tt;
     std::vector<motion::Curve> curves{{"truth", {}}};
@@ -193,15 +204,19 @@ void setup_predict(CLI::App& app, RunFn& run) {
   app.add_option("--adaptive-period", o->adaptive_period, "The adaptive online update re-estimates the period too (true/false)")
       ->default_val(true);
   app.add_option("--combine-window-s", o->combine_window_s,
-                 "Recent-error window weighting the model-corrected and the AR predictions (s; 0: model-corrected only)")
+                 "Recent-error window of the forecast combinations (s; 0: eq1-adaptive uncombined, combined equal weights)")
       ->default_val(10.0);
+  app.add_option("--knn-embedding-s", o->knn_embedding_s, "knn: the breath's state is the trace over the last this many s")
+      ->default_val(1.5);
+  app.add_option("--knn-neighbours", o->knn_neighbours, "knn: nearest past states averaged")->default_val(10);
+  app.add_option("--knn-library-s", o->knn_library_s, "knn: past searched (s; 0: all of it)")->default_val(0.0);
   app.add_option("--json", o->json, "Write the result as JSON to FILE");
   app.add_flag("--json-stdout", o->json_stdout, "Also print the JSON on stdout");
   app.add_option("--csv", o->csv, "Per-sample truth and every prediction (made h earlier), one column per predictor and horizon");
   app.add_option("--plot", o->plot, "Plot truth vs predictions (.png or .svg)");
   app.add_option("--plot-horizon", o->plot_horizon_s, "Horizon plotted (s); default the longest");
-  app.add_option("--plot-predictor", o->plot_predictor, "Eq. (1) predictor plotted beside the baselines")
-      ->default_val("eq1-adaptive");
+  app.add_option("--plot-predictor", o->plot_predictor, "Predictor plotted beside the baselines (eq1-session, eq1-adaptive, knn, combined)")
+      ->default_val("combined");
   app.footer("Exit code 0: done; 3: the Eq. (1) model did not converge (baselines still reported); 1: bad input.");
   app.callback([o, &run] { run = [o] { return run_predict(*o); }; });
 }

@@ -41,7 +41,7 @@ TEST(Predict, IsCausalAndScoresEveryPredictorOnTheSameSamples) {
   EXPECT_NEAR(r.learned.fit.model.tau_s(), 4.1, 0.15);
   EXPECT_GE(r.learn_samples, 150u);
   EXPECT_LE(r.learn_samples, 151u);
-  ASSERT_EQ(r.predictors.size(), 4u);
+  ASSERT_EQ(r.predictors.size(), 6u);
   for (std::size_t k = 0; k < s.horizons_s.size(); ++k) {
     const std::size_t n = r.predictors[0].errors[k].samples;
     EXPECT_GT(n, 900u);
@@ -52,9 +52,11 @@ TEST(Predict, IsCausalAndScoresEveryPredictorOnTheSameSamples) {
     // Persistence is exactly the last sample.
     EXPECT_DOUBLE_EQ(by_name(r, "persistence").predictions[k][500], r.z_mm[500]);
     const double pers = by_name(r, "persistence").errors[k].rmse_mm, ar = by_name(r, "ar").errors[k].rmse_mm;
-    const double ad = by_name(r, "eq1-adaptive").errors[k].rmse_mm;
+    const double ad = by_name(r, "eq1-adaptive").errors[k].rmse_mm, co = by_name(r, "combined").errors[k].rmse_mm;
     EXPECT_LT(ad, pers) << "h " << s.horizons_s[k];
     EXPECT_LT(ad, ar) << "h " << s.horizons_s[k];
+    EXPECT_LT(co, pers) << "h " << s.horizons_s[k];
+    EXPECT_LT(co, ar) << "h " << s.horizons_s[k];
   }
   // Causality: changing the future does not change a past prediction.
   std::vector<Eigen::Vector3d> d2 = d;
@@ -65,10 +67,11 @@ TEST(Predict, IsCausalAndScoresEveryPredictorOnTheSameSamples) {
       EXPECT_DOUBLE_EQ(r.predictors[p].predictions[0][i], r2.predictors[p].predictions[0][i]) << r.predictors[p].name << " " << i;
 }
 
-TEST(Predict, OnRealBreathingBeatsPersistenceAndMatchesOrBeatsLinearAr) {
+TEST(Predict, OnRealBreathingCombinedBeatsPersistenceAndLinearArAtEveryHorizon) {
   // The figure that matters for compensation, on the two real ExtMarker traces (docs/motion.md).
-  // Measured: UAC-320 beats the AR at every horizon (0.5 s: 1.12 vs 1.27 mm); LAC-138 does not
-  // (0.5 s: 1.018 vs 1.008 mm): the goal of issue 13 is met on one trace of two.
+  // Measured (RMSE at 0.1 / 0.2 / 0.5 s): LAC-138 combined 0.173 / 0.311 / 0.855 mm vs AR
+  // 0.188 / 0.350 / 1.008; UAC-320 0.196 / 0.351 / 0.945 vs 0.226 / 0.430 / 1.274. Asserted with a
+  // 3 % margin below the AR.
   for (const char* f : {"201205101522-LAC-1-N-138-6.csv", "201205181211-UAC-1-N-320-6.csv"}) {
     const DisplacementTrace tr = read_trace(test::shared(std::string("data/breathing/") + f).string());
     const PredictionRun r = predict_motion(tr.t_s, tr.d_mm, tr.fps);
@@ -76,11 +79,13 @@ TEST(Predict, OnRealBreathingBeatsPersistenceAndMatchesOrBeatsLinearAr) {
     for (std::size_t k = 0; k < 3; ++k) {
       const double pers = by_name(r, "persistence").errors[k].rmse_mm, ar = by_name(r, "ar").errors[k].rmse_mm;
       const double ses = by_name(r, "eq1-session").errors[k].rmse_mm, ad = by_name(r, "eq1-adaptive").errors[k].rmse_mm;
+      const double knn = by_name(r, "knn").errors[k].rmse_mm, co = by_name(r, "combined").errors[k].rmse_mm;
       std::cout << f << " h " << r.predictors[0].errors[k].horizon_s << " s: persistence " << pers << ", ar " << ar
-                << ", eq1-session " << ses << ", eq1-adaptive " << ad << " mm RMSE\n";
+                << ", eq1-session " << ses << ", eq1-adaptive " << ad << ", knn " << knn << ", combined " << co << " mm RMSE\n";
       EXPECT_LT(ad, 0.5 * pers) << f << " h " << k;
-      if (std::string(f).find("UAC") != std::string::npos) EXPECT_LT(ad, ar) << f << " h " << k;
-      else EXPECT_LT(ad, 1.02 * ar) << f << " h " << k;
+      EXPECT_LT(co, 0.4 * pers) << f << " h " << k;
+      EXPECT_LT(co, 0.97 * ar) << f << " h " << k;
+      EXPECT_EQ(by_name(r, "combined").errors[k].samples, by_name(r, "ar").errors[k].samples) << "the same samples scored";
     }
   }
 }
@@ -103,6 +108,14 @@ TEST(Predict, BadSettingsAndShortTracesAreClearErrors) {
   s = PredictSettings{};
   s.ar_order = 0;
   EXPECT_THROW(predict_motion(t, d, 10, s), InvalidArgument);
+  s = PredictSettings{};
+  s.knn_neighbours = 0;
+  try {
+    predict_motion(t, d, 10, s);
+    FAIL();
+  } catch (const InvalidArgument& e) {
+    EXPECT_EQ(e.field(), "knn_neighbours");
+  }
 }
 
 namespace {
@@ -129,7 +142,7 @@ TEST(PredictCli, RealTraceJsonCsvPlotAndBadInput) {
   EXPECT_THAT(out, ::testing::HasSubstr("eq1-adaptive"));
   std::ifstream jin(dir / "p.json");
   const auto j = nlohmann::json::parse(jin);
-  ASSERT_EQ(j["predictors"].size(), 4u);
+  ASSERT_EQ(j["predictors"].size(), 6u);
   EXPECT_EQ(j["horizons_s"].size(), 3u);
   for (const auto& p : j["predictors"]) {
     ASSERT_EQ(p["errors"].size(), 3u);
@@ -145,6 +158,9 @@ TEST(PredictCli, RealTraceJsonCsvPlotAndBadInput) {
   std::getline(cin, header);
   EXPECT_THAT(header, ::testing::HasSubstr("t_s,z_mm,persistence_0.1s"));
   EXPECT_THAT(header, ::testing::HasSubstr("eq1-adaptive_0.5s"));
+  EXPECT_THAT(header, ::testing::HasSubstr("combined_0.5s"));
+  EXPECT_EQ(run("predict --trace " + trace + " --plot " + (dir / "q.png").string() + " --plot-predictor nope", dir, &out), 2);
+  EXPECT_THAT(out, ::testing::HasSubstr("combined"));
   EXPECT_NE(run("predict --trace " + trace + " --horizon 0.1,x", dir, &out), 0);
   EXPECT_THAT(out, ::testing::HasSubstr("--horizon"));
   EXPECT_EQ(run("predict --trace " + trace + " --learn-s 500", dir, &out), 2);  // a bad value: bad input

@@ -21,6 +21,11 @@ void PredictSettings::validate() const {
   if (!(ar_window_s > 0)) throw InvalidArgument("ar_window_s", "must be > 0 s");
   if (!(ridge >= 0)) throw InvalidArgument("ridge", "must be >= 0");
   if (!(combine_window_s >= 0)) throw InvalidArgument("combine_window_s", "must be >= 0 s");
+  if (!(knn_embedding_s > 0) || !std::isfinite(knn_embedding_s) || knn_embedding_s > 30)
+    throw InvalidArgument("knn_embedding_s", "must be in (0, 30] s");
+  if (knn_points < 1 || knn_points > 100) throw InvalidArgument("knn_points", "must be in 1..100");
+  if (knn_neighbours < 1 || knn_neighbours > 1000) throw InvalidArgument("knn_neighbours", "must be in 1..1000");
+  if (!(knn_library_s >= 0) || !std::isfinite(knn_library_s)) throw InvalidArgument("knn_library_s", "must be >= 0 s (0: all the past)");
   if (!(adaptive_cycles_kept > 0)) throw InvalidArgument("adaptive_cycles_kept", "must be > 0");
   fit.validate();
 }
@@ -96,6 +101,90 @@ HorizonError score(const std::vector<double>& pred, const std::vector<double>& t
   return e;
 }
 
+
+// Forecast combination: at sample i, each source's prediction weighted by the inverse of its
+// realised squared error over the predictions of the last `window` s whose target is observed
+// (equal weights until 5 such predictions exist). A source without a prediction is left out.
+std::vector<std::vector<double>> combine(const std::vector<const std::vector<std::vector<double>>*>& src,
+                                         const std::vector<double>& t, const std::vector<double>& z,
+                                         const std::vector<double>& horizons, std::size_t first, double window) {
+  std::vector<std::vector<double>> out(horizons.size(), std::vector<double>(t.size(), NAN));
+  for (std::size_t k = 0; k < horizons.size(); ++k) {
+    const double h = horizons[k];
+    for (std::size_t i = first; i < t.size(); ++i) {
+      if (t[i] + h > t.back()) continue;
+      std::vector<double> e(src.size(), 0.0);
+      int ne = 0;
+      for (std::size_t j = i; j-- > first;) {
+        if (t[j] + h > t[i]) continue;
+        if (t[j] < t[i] - window) break;
+        bool all = true;
+        for (const auto* p : src) all = all && std::isfinite((*p)[k][j]);
+        if (!all) continue;
+        const double truth = interp(t, z, t[j] + h);
+        for (std::size_t q = 0; q < src.size(); ++q) e[q] += std::pow((*src[q])[k][j] - truth, 2);
+        ++ne;
+      }
+      double sw = 0, sv = 0;
+      for (std::size_t q = 0; q < src.size(); ++q) {
+        const double v = (*src[q])[k][i];
+        if (!std::isfinite(v)) continue;
+        const double w = ne >= 5 ? 1.0 / std::max(e[q], 1e-12) : 1.0;
+        sw += w;
+        sv += w * v;
+      }
+      if (sw > 0) out[k][i] = sv / sw;
+    }
+  }
+  return out;
+}
+
+// Breath-shape nearest neighbours (a nonlinear, nonparametric predictor: the plateau-then-inhale
+// dynamics of a real breath that a linear AR cannot represent). The state at t_j is the trace over
+// the last embedding_s, sampled at `points` times, relative to z_j; the prediction at t_i is z_i
+// plus the inverse-distance-weighted mean of z(t_j + h) - z_j over the K nearest past states
+// whose target is observed (t_j + h <= t_i).
+std::vector<std::vector<double>> knn_predict(const std::vector<double>& t, const std::vector<double>& z,
+                                             const PredictSettings& s, std::size_t first) {
+  const std::size_t N = t.size(), H = s.horizons_s.size(), E = static_cast<std::size_t>(s.knn_points);
+  const std::size_t K = static_cast<std::size_t>(s.knn_neighbours);
+  std::vector<double> state(N * E, NAN);
+  std::vector<char> ok(N, 0);
+  for (std::size_t j = 0; j < N; ++j) {
+    if (t[j] - s.knn_embedding_s < t.front()) continue;
+    for (std::size_t q = 0; q < E; ++q)
+      state[j * E + q] = interp(t, z, t[j] - s.knn_embedding_s * static_cast<double>(q + 1) / static_cast<double>(E)) - z[j];
+    ok[j] = 1;
+  }
+  std::vector<std::vector<double>> out(H, std::vector<double>(N, NAN));
+  std::vector<std::pair<double, double>> cand;
+  for (std::size_t k = 0; k < H; ++k) {
+    const double h = s.horizons_s[k];
+    for (std::size_t i = first; i < N; ++i) {
+      if (t[i] + h > t.back() || !ok[i]) continue;
+      cand.clear();
+      for (std::size_t j = i; j-- > 0;) {
+        if (s.knn_library_s > 0 && t[j] < t[i] - s.knn_library_s) break;
+        if (!ok[j] || t[j] + h > t[i]) continue;
+        double d2 = 0;
+        for (std::size_t q = 0; q < E; ++q) d2 += std::pow(state[j * E + q] - state[i * E + q], 2);
+        cand.emplace_back(d2, interp(t, z, t[j] + h) - z[j]);
+      }
+      if (cand.size() < K) continue;
+      std::partial_sort(cand.begin(), cand.begin() + static_cast<std::ptrdiff_t>(K), cand.end());
+      // Distances in mm^2 summed over E points; the 1e-3 floor keeps an exact repeat finite.
+      double sw = 0, sv = 0;
+      for (std::size_t q = 0; q < K; ++q) {
+        const double w = 1.0 / (cand[q].first + 1e-3);
+        sw += w;
+        sv += w * cand[q].second;
+      }
+      out[k][i] = z[i] + sv / sw;
+    }
+  }
+  return out;
+}
+
 }  // namespace
 
 PredictionRun predict_motion(const std::vector<double>& t_s, const std::vector<Eigen::Vector3d>& d, double fps,
@@ -147,6 +236,16 @@ PredictionRun predict_motion(const std::vector<double>& t_s, const std::vector<E
                   s.adaptive_period ? " + period" : "", s.adaptive_cycles_kept, p,
                   s.combine_window_s > 0 ? fmt::format(", combined with the AR by inverse recent error ({:g} s)", s.combine_window_s)
                                          : std::string()));
+  PredictorResult knn = blank(
+      "knn", fmt::format("breath-shape nearest neighbours: the last {:g} s ({} points, relative to the current sample) "
+                         "matched against every past state whose future is observed{}; the weighted mean of the {} "
+                         "nearest ones' h-s increments",
+                         s.knn_embedding_s, s.knn_points,
+                         s.knn_library_s > 0 ? fmt::format(" (last {:g} s)", s.knn_library_s) : std::string(),
+                         s.knn_neighbours));
+  PredictorResult combined = blank(
+      "combined", fmt::format("ar, the Eq. (1)-corrected regression of eq1-adaptive and knn, weighted by the inverse of "
+                              "their realised squared errors over the last {:g} s", s.combine_window_s));
   auto ar_features = [&](std::size_t j, Eigen::VectorXd& x) {
     if (j + 1 < static_cast<std::size_t>(p)) return false;
     for (int k = 0; k < p; ++k) x[k] = z[j - static_cast<std::size_t>(k)];
@@ -217,29 +316,16 @@ PredictionRun predict_motion(const std::vector<double>& t_s, const std::vector<E
       double v = ols[k].predict(i, p + 3, arx_features);
       if (!std::isfinite(v)) v = m.at_frame(th);
       arx[k][i] = v;
-      // Forecast combination: the model-corrected and the plain AR predictions weighted by the
-      // inverse of their recent realised squared errors (targets already observed, last
-      // combine_window_s).
-      double ea = 0, ex = 0;
-      int ne = 0;
-      for (std::size_t j = i; j-- > L;) {
-        if (t[j] + h > t[i]) continue;
-        if (t[j] < t[i] - s.combine_window_s) break;
-        const double truth = interp(t, z, t[j] + h);
-        if (!std::isfinite(ar.predictions[k][j]) || !std::isfinite(arx[k][j])) continue;
-        ea += std::pow(ar.predictions[k][j] - truth, 2);
-        ex += std::pow(arx[k][j] - truth, 2);
-        ++ne;
-      }
-      const double a = ar.predictions[k][i];
-      if (ne >= 5 && std::isfinite(a) && s.combine_window_s > 0) {
-        const double wx = 1.0 / std::max(ex, 1e-12), wa = 1.0 / std::max(ea, 1e-12);
-        v = (wx * v + wa * a) / (wx + wa);
-      }
-      adaptive.predictions[k][i] = v;
     }
   }
-  for (PredictorResult* r : {&persistence, &ar, &session, &adaptive}) {
+  // eq1-adaptive: the model-corrected regression combined with the AR; knn from the breath's
+  // shape; combined: all three (each combination by inverse recent realised error).
+  adaptive.predictions = s.combine_window_s > 0 ? combine({&arx, &ar.predictions}, t, z, s.horizons_s, L, s.combine_window_s) : arx;
+  if (!have_model) adaptive.predictions.assign(H, std::vector<double>(N, NAN));
+  knn.predictions = knn_predict(t, z, s, L);
+  combined.predictions = have_model ? combine({&ar.predictions, &arx, &knn.predictions}, t, z, s.horizons_s, L, s.combine_window_s)
+                                    : combine({&ar.predictions, &knn.predictions}, t, z, s.horizons_s, L, s.combine_window_s);
+  for (PredictorResult* r : {&persistence, &ar, &session, &adaptive, &knn, &combined}) {
     for (std::size_t k = 0; k < H; ++k) r->errors.push_back(score(r->predictions[k], t, z, s.horizons_s[k], L));
     run.predictors.push_back(std::move(*r));
   }

@@ -24,7 +24,11 @@ struct PredictSettings {
   double ridge = 1e-4;                         // Tikhonov weight (relative to the mean diagonal)
   double adaptive_cycles_kept = 2.0;           // window of the adaptive model's online update (cycles)
   bool adaptive_period = true;                 // the adaptive update re-estimates tau too
-  double combine_window_s = 10.0;              // recent errors weighting model-corrected vs AR (0: off)
+  double combine_window_s = 10.0;              // recent errors weighting the combinations (s; 0: eq1-adaptive uncombined)
+  double knn_embedding_s = 1.5;                // knn: the state is the trace over the last this many s
+  int knn_points = 10;                         // ... sampled at this many times
+  int knn_neighbours = 10;                     // ... the nearest past states averaged
+  double knn_library_s = 0.0;                  // ... searched within the last this many s (0: all the past)
 
   static FitSettings auto_n() {
     FitSettings f;
@@ -51,7 +55,7 @@ struct PredictionRun {
   MotionFit learned;                     // on the learning window
   std::size_t learn_samples = 0;         // samples in the learning window; prediction starts there
   std::vector<double> t_s, z_mm;         // the whole trace projected on learned.pca.direction_cam
-  std::vector<PredictorResult> predictors;  // persistence, ar, eq1-session, eq1-adaptive
+  std::vector<PredictorResult> predictors;  // persistence, ar, eq1-session, eq1-adaptive, knn, combined
   std::size_t updates = 0, failed_updates = 0;  // online updates of the adaptive model
 };
 
