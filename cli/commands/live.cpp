@@ -5,6 +5,7 @@
 #include <cstdio>
 
 #include "../command.h"
+#include "../scene_flags.h"
 #include "mcscan/live/session.h"
 
 namespace mcscan::cli {
@@ -16,6 +17,10 @@ void setup_live(CLI::App& app, RunFn& run) {
     int profile = 2;
     std::uint64_t seed = 1;
     bool no_compensation = false, overwrite = false, dry_run = false;
+    double noise = 2.0, jitter = 0.0, amplitude_jitter = 0.0, deformation = 0.0, learn_s = 12.0, learn_cycles = 2.0,
+           learn_max_s = 60.0;
+    std::string online_update_mode = "phase";
+    sim::SceneOptions realism;
     std::string sim_clock = "free", arm, igtl, igtl_device, replay, calibration, hand_eye;
   };
   auto o = std::make_shared<Opts>();
@@ -26,6 +31,18 @@ void setup_live(CLI::App& app, RunFn& run) {
   app.add_option("--profile", o->profile, "Motion profile 1, 2 or 3")->check(CLI::Range(1, 3));
   app.add_option("--axis", o->axis, "Motion axis of the motorised device: x, y, z")->check(CLI::IsMember({"x", "y", "z"}));
   app.add_option("--seed", o->seed, "Seed of the simulated world");
+  app.add_option("--noise", o->noise, "Simulated image noise std (grey levels)")->check(CLI::NonNegativeNumber);
+  app.add_option("--jitter", o->jitter, "Simulated cycle-to-cycle jitter of the period (relative std)")->check(CLI::NonNegativeNumber);
+  app.add_option("--amplitude-jitter", o->amplitude_jitter, "Simulated cycle-to-cycle jitter of the amplitude (relative std)")
+      ->check(CLI::NonNegativeNumber);
+  app.add_option("--deformation", o->deformation, "Simulated peak non-rigid swelling at inhale (mm)")->check(CLI::NonNegativeNumber);
+  add_realism_options(app, o->realism);
+  app.add_option("--learn-s", o->learn_s, "Learn the motion for at least this long (s)");
+  app.add_option("--learn-cycles", o->learn_cycles, "... then until the data shows this many breathing cycles (0: exactly --learn-s)");
+  app.add_option("--learn-max-s", o->learn_max_s, "... at most this long (s)");
+  app.add_option("--online-update-mode", o->online_update_mode,
+                 "phase (the paper's: phi only) or adaptive (phi, exhale offset, amplitude and period)")
+      ->check(CLI::IsMember({"phase", "adaptive"}));
   app.add_option("--config", o->config, "Session YAML (docs/live.md); command-line options override it")->check(CLI::ExistingFile);
   app.add_option("--out", o->out, "Session folder")->required();
   app.add_option("--segmentation", o->segmentation,
@@ -58,6 +75,15 @@ void setup_live(CLI::App& app, RunFn& run) {
     if (given("--profile") || o->config.empty()) c.scene.profile = o->profile;
     if (given("--axis") || o->config.empty()) c.scene.axis = sim::parse_axis(o->axis);
     if (given("--seed") || o->config.empty()) c.scene.seed = o->seed;
+    if (given("--noise")) c.scene.image_noise_sigma = o->noise;
+    if (given("--jitter")) c.scene.period_jitter = o->jitter, c.scene.amplitude_jitter = o->jitter;
+    if (given("--amplitude-jitter")) c.scene.amplitude_jitter = o->amplitude_jitter;
+    if (given("--deformation")) c.scene.deformation_mm = o->deformation;
+    copy_given_realism(app, o->realism, c.scene);
+    if (given("--learn-s")) c.learn_s = o->learn_s;
+    if (given("--learn-cycles")) c.learn_cycles = o->learn_cycles;
+    if (given("--learn-max-s")) c.learn_max_s = o->learn_max_s;
+    if (given("--online-update-mode")) c.online_update_mode = o->online_update_mode;
     if (o->no_compensation) c.compensation = false;
     if (given("--segmentation") || o->config.empty()) c.segmentation = o->segmentation;
     if (given("--sim-clock")) c.sim_clock = o->sim_clock;

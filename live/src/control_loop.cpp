@@ -149,7 +149,9 @@ ControlLoop::ControlLoop(SessionContext& ctx, const LearnResult& learned, const 
 
   ref_grey_ = grey_of(learned.ref_left);
   if (cfg_.compensation && cfg_.online_update && region.ok()) {
-    updater_.emplace(mf.fit.model, mf.pca.direction_cam, cv::Matx33d(in.calibration.M1), in.calibration.D1);
+    motion::OnlineUpdateSettings us;
+    if (cfg_.online_update_mode == "adaptive") us.update_offset = us.update_amplitude = us.update_period = true;
+    updater_.emplace(mf.fit.model, mf.pca.direction_cam, cv::Matx33d(in.calibration.M1), in.calibration.D1, us);
     region_px_ = region.ref_px;
   }
 

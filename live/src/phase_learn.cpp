@@ -1,5 +1,7 @@
 // Phase 1, learn (§2.1): stereo video with the probe out of view -> per-frame tissue motion ->
 // PCA + Eq. (1). Pipelined: frame k is estimated on a worker while the camera delivers k+1.
+#include <fmt/format.h>
+
 #include <future>
 #include <nlohmann/json.hpp>
 
@@ -8,9 +10,23 @@
 #include "mcscan/io/recording_writer.h"
 #include "mcscan/live/phases.h"
 #include "mcscan/live/supervisor.h"
+#include "mcscan/motion/cycles.h"
 #include "mcscan/motion/motion_estimator.h"
+#include "mcscan/motion/pca.h"
 
 namespace mcscan::live {
+
+namespace {
+// Breathing cycles the learning data shows so far (as fit-motion's gate: the principal motion,
+// a period candidate in the physiological 1.5-15 s, mid-level crossings with hysteresis).
+double cycles_seen(const std::vector<double>& t, const std::vector<Eigen::Vector3d>& d, double fps) {
+  if (t.size() < 20) return 0.0;
+  const motion::PcaResult pca = motion::principal_motion(d);
+  const std::vector<double> c = motion::period_candidates(t, pca.projection_mm, 1.5 * fps, 15.0 * fps);
+  if (c.empty()) return 0.0;
+  return motion::detect_cycles(t, pca.projection_mm, c.front()).cycles;
+}
+}  // namespace
 
 void write_model_json(const SessionContext& ctx, const LearnResult& r, const motion::BreathingModel& model) {
   const motion::MotionFit& mf = r.fit;
@@ -30,6 +46,8 @@ void write_model_json(const SessionContext& ctx, const LearnResult& r, const mot
   j["explained_variance"] = mf.pca.explained_variance;
   j["rms_residual_mm"] = mf.fit.rms_residual_mm;
   j["frames"] = r.frames;
+  j["learn_s"] = r.learn_s;
+  j["cycles_seen"] = r.cycles_seen;
   j["roi"] = {r.roi.x, r.roi.y, r.roi.width, r.roi.height};
   io::write_text_atomic((ctx.out / "model.json").string(), j.dump(2) + "\n");
 }
@@ -39,7 +57,13 @@ LearnResult learn_motion(SessionContext& ctx) {
   StereoSource& camera = *ctx.backends.camera;
   const io::StereoCalibration& calib = ctx.inputs.calibration;
   LearnResult r;
-  const std::size_t learn_frames = static_cast<std::size_t>(std::lround(cfg.learn_s * ctx.fps));
+  // At least learn_s; then until the data shows learn_cycles breathing cycles (checked every
+  // second), at most learn_max_s: a person's 4-7 s breaths need more than the motor's 12 s.
+  const std::size_t min_frames = static_cast<std::size_t>(std::lround(cfg.learn_s * ctx.fps));
+  const std::size_t max_frames =
+      cfg.learn_cycles > 0 ? std::max(min_frames, static_cast<std::size_t>(std::lround(cfg.learn_max_s * ctx.fps))) : min_frames;
+  std::size_t learn_frames = max_frames;
+  const std::size_t check_every = std::max<std::size_t>(1, static_cast<std::size_t>(std::lround(ctx.fps)));
   motion::MotionEstimator estimator(calib);
   std::unique_ptr<io::RecordingWriter> video;
   if (cfg.save_stereo_video) {
@@ -94,10 +118,22 @@ LearnResult learn_motion(SessionContext& ctx) {
     }
     if (video) video->write(f.left, f.right);
     bar.update(k + 1, learn_frames);
+    if (k + 1 >= min_frames && k + 1 < max_frames && (k + 1 - min_frames) % check_every == 0) {
+      finish_pending();
+      r.cycles_seen = cycles_seen(t_learn, d_learn, ctx.fps);
+      if (cfg.learn_cycles <= 0 || r.cycles_seen >= cfg.learn_cycles) break;
+    }
   }
   finish_pending();
   if (video) video->finish();
   r.frames = t_learn.size();
+  r.learn_s = f.t_s - ctx.t0_s + 1.0 / ctx.fps;
+  r.cycles_seen = cycles_seen(t_learn, d_learn, ctx.fps);
+  ctx.metrics.learn_s = r.learn_s;
+  ctx.metrics.learn_cycles_seen = r.cycles_seen;
+  if (cfg.learn_cycles > 0 && r.cycles_seen < cfg.learn_cycles)
+    ctx.metrics.warnings.push_back(fmt::format("learning stopped at learn_max_s {:.0f} s with {:.0f} breathing cycles seen (learn_cycles {:g})",
+                                               cfg.learn_max_s, r.cycles_seen, cfg.learn_cycles));
   r.fit = motion::fit_motion(t_learn, d_learn, ctx.fps);
   ctx.metrics.tau_frames = r.fit.fit.model.tau_frames;
   ctx.metrics.b_mm = r.fit.fit.model.b_mm;

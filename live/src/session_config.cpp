@@ -50,6 +50,10 @@ void SessionConfig::validate() const {
   known(ultrasound, ultrasound_backends(), "ultrasound");
   if (out_dir.empty()) throw InvalidArgument("out", "a session folder is required");
   in_range(learn_s, 0.0, 120.0, "learn_s", "s", true);
+  in_range(learn_cycles, 0.0, 10.0, "learn_cycles", "cycles (0: learn exactly learn_s)");
+  in_range(learn_max_s, 0.0, 300.0, "learn_max_s", "s (learning stops at max(learn_s, learn_max_s))", true);
+  if (online_update_mode != "phase" && online_update_mode != "adaptive")
+    throw InvalidArgument("online_update_mode", "must be 'phase' (the paper's) or 'adaptive' (got '" + online_update_mode + "')");
   in_range(stabilise_cycles, 0.0, 20.0, "stabilise_cycles", "cycles");
   in_range(scan_speed_mm_s, 0.0, 30.0, "scan_speed_mm_s", "mm/s", true);
   in_range(approach_s, 0.0, 60.0, "approach_s", "s", true);
@@ -133,9 +137,9 @@ SessionConfig read_session_config(const std::string& path, SessionConfig c) {
     return cv::Rect(static_cast<int>(v[0]), static_cast<int>(v[1]), static_cast<int>(v[2]), static_cast<int>(v[3]));
   };
   check_keys(root,
-             {"robot", "camera", "ultrasound", "compensation", "learn_s", "stabilise_cycles", "scan_speed_mm_s", "approach_s",
+             {"robot", "camera", "ultrasound", "compensation", "learn_s", "learn_cycles", "learn_max_s", "stabilise_cycles", "scan_speed_mm_s", "approach_s",
               "settle_s", "hover_mm", "roi_margin_px", "roi", "update_roi", "line_spacing_mm", "max_scan_length_mm",
-              "max_elevation_tilt_deg", "hand_eye_error_mm", "hand_eye_error_deg", "lookahead_frames", "online_update",
+              "max_elevation_tilt_deg", "hand_eye_error_mm", "hand_eye_error_deg", "lookahead_frames", "online_update", "online_update_mode",
               "servo_rate_hz", "sim_clock", "calibration", "hand_eye", "probe", "marker", "probe_file", "marker_file", "target",
               "ct", "tumour_seed_cam", "tumour_echo", "hardware", "psm_file", "tool_file", "save_stereo_video", "segmentation", "scene", "safety"},
              "");
@@ -144,6 +148,8 @@ SessionConfig read_session_config(const std::string& path, SessionConfig c) {
   get(root, "ultrasound", c.ultrasound);
   get(root, "compensation", c.compensation);
   get(root, "learn_s", c.learn_s);
+  get(root, "learn_cycles", c.learn_cycles);
+  get(root, "learn_max_s", c.learn_max_s);
   get(root, "stabilise_cycles", c.stabilise_cycles);
   get(root, "scan_speed_mm_s", c.scan_speed_mm_s);
   get(root, "approach_s", c.approach_s);
@@ -157,6 +163,7 @@ SessionConfig read_session_config(const std::string& path, SessionConfig c) {
   get(root, "hand_eye_error_deg", c.hand_eye_error_deg);
   get(root, "lookahead_frames", c.lookahead_frames);
   get(root, "online_update", c.online_update);
+  get(root, "online_update_mode", c.online_update_mode);
   get(root, "servo_rate_hz", c.servo_rate_hz);
   get(root, "sim_clock", c.sim_clock);
   get(root, "save_stereo_video", c.save_stereo_video);
@@ -203,7 +210,10 @@ SessionConfig read_session_config(const std::string& path, SessionConfig c) {
   get(root, "tumour_echo", c.inputs.tumour_echo);
   if (root["update_roi"]) c.update_roi = rect(root, "update_roi", "");
   if (const YAML::Node s = root["scene"]) {
-    check_keys(s, {"name", "profile", "axis", "seed", "noise", "period_jitter", "amplitude_jitter", "deformation_mm"}, "scene.");
+    check_keys(s, {"name", "profile", "axis", "seed", "noise", "period_jitter", "amplitude_jitter", "deformation_mm",
+                   "motion_trace", "motion_trace_start_s", "motion_trace_amplitude_mm", "specular", "motion_blur",
+                   "motion_blur_samples", "jpeg_quality", "illumination_drift", "illumination_period_s"},
+               "scene.");
     try {
       if (s["name"]) {
         const sim::SceneName n = sim::parse_scene_name(s["name"].as<std::string>());
@@ -217,6 +227,22 @@ SessionConfig read_session_config(const std::string& path, SessionConfig c) {
       if (s["period_jitter"]) c.scene.period_jitter = s["period_jitter"].as<double>();
       if (s["amplitude_jitter"]) c.scene.amplitude_jitter = s["amplitude_jitter"].as<double>();
       if (s["deformation_mm"]) c.scene.deformation_mm = s["deformation_mm"].as<double>();
+      // A trace file relative to this YAML when it exists there, else a name under the data
+      // folder ("breathing/X.csv", as --motion-trace).
+      if (s["motion_trace"]) {
+        const std::string v = s["motion_trace"].as<std::string>();
+        const fs::path rel = base / v;
+        c.scene.motion_trace = (!fs::path(v).is_absolute() && fs::exists(rel)) ? rel.string() : v;
+      }
+      if (s["motion_trace_start_s"]) c.scene.motion_trace_start_s = s["motion_trace_start_s"].as<double>();
+      if (s["motion_trace_amplitude_mm"]) c.scene.motion_trace_amplitude_mm = s["motion_trace_amplitude_mm"].as<double>();
+      if (s["specular"]) c.scene.specular = s["specular"].as<double>();
+      if (s["motion_blur"]) c.scene.motion_blur = s["motion_blur"].as<double>();
+      if (s["motion_blur_samples"]) c.scene.motion_blur_samples = s["motion_blur_samples"].as<int>();
+      if (s["jpeg_quality"]) c.scene.jpeg_quality = s["jpeg_quality"].as<int>();
+      if (s["illumination_drift"]) c.scene.illumination_drift = s["illumination_drift"].as<double>();
+      if (s["illumination_period_s"]) c.scene.illumination_period_s = s["illumination_period_s"].as<double>();
+      c.scene.validate();
     } catch (const YAML::Exception& e) {
       throw FileError(path, std::string("scene: ") + e.what());
     } catch (const InvalidArgument& e) {
@@ -276,6 +302,8 @@ std::string to_json(const SessionMetrics& m) {
   j["scene"] = m.scene;
   j["axis"] = m.axis;
   j["ground_truth"] = m.ground_truth;
+  j["learn_s"] = num(m.learn_s);
+  j["learn_cycles_seen"] = num(m.learn_cycles_seen);
   j["tau_frames"] = num(m.tau_frames);
   j["b_mm"] = num(m.b_mm);
   j["tau_gt_frames"] = m.ground_truth ? num(m.tau_gt_frames) : nullptr;

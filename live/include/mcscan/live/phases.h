@@ -49,6 +49,8 @@ struct LearnResult {
   cv::Mat peak_left;             // the learning frame farthest from the reference
   double peak_mm = 0.0;          // its displacement (mm)
   std::size_t frames = 0;
+  double learn_s = 0.0;          // how long it learned (s): learn_s, longer until learn_cycles were seen
+  double cycles_seen = 0.0;      // breathing cycles the learning data shows
   cv::Rect roi;                  // the tissue region the motion was measured on (px)
   std::optional<PhaseStop> stop;
 };

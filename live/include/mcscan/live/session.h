@@ -12,6 +12,7 @@
 // reaches it only through the optional GroundTruth observer (ground_truth.h), for metrics.
 #include <Eigen/Geometry>
 #include <atomic>
+#include <cmath>
 #include <memory>
 #include <opencv2/core.hpp>
 #include <optional>
@@ -56,7 +57,11 @@ struct SessionConfig {
   std::string out_dir;
   bool overwrite = false;          // an existing non-empty out_dir is refused unless set (then it is cleared)
 
-  double learn_s = 12.0;           // stereo video for learning the motion (>= 2 cycles of the slowest profile)
+  double learn_s = 12.0;           // stereo video for learning the motion, at least (>= 2 cycles of the slowest profile)
+  // ... then learning goes on until the data shows learn_cycles breathing cycles (detected by
+  // mid-level crossings, as fit-motion's gate; a real breath is 4-7 s), at most learn_max_s.
+  double learn_cycles = 2.0;       // 0: exactly learn_s
+  double learn_max_s = 60.0;
   double stabilise_cycles = 2.0;   // hold at the first waypoint this many breathing cycles (NCC)
   double scan_speed_mm_s = 4.0;    // speed along the planned path (mm/s)
   double approach_s = 2.0;         // kinematic approach to the hover pose above the first waypoint
@@ -68,6 +73,9 @@ struct SessionConfig {
   double max_elevation_tilt_deg = 5.0;  // transducer tilt about its array axis from the line's mean normal (deg; 90 = follow the normal)
   double lookahead_frames = 1.5;   // Eq. (4) horizon (camera + robot latency, frames)
   bool online_update = true;       // §2.1 online phase update during the scan
+  // "phase": the paper's (phi only); "adaptive": phi, exhale offset z0, amplitude b and period
+  // tau (+-25 %) from the last 2 cycles, for a person's drifting, varying breathing (issue 13).
+  std::string online_update_mode = "phase";
   control::SafetyOptions safety;   // workspace, speed limits, marker loss, measurement age
   SupervisorOptions supervisor;    // wall-clock watchdogs and stop rules (safety: keys too)
   double servo_rate_hz = 0.0;      // servo_cp goals interpolated between camera frames at this rate (0: one per frame)
@@ -121,6 +129,8 @@ struct SessionMetrics {
   double loft_location_error_mm = -1, loft_diameter_error_mm = -1, wrap_location_error_mm = -1, wrap_diameter_error_mm = -1;
   bool ground_truth = false;         // a ground-truth observer was present (the *_gt and tracking metrics)
   double tracking_error_mm_rms = -1; // true transducer vs goal carried by the tissue, during the scan (truth only)
+  double learn_s = NAN;               // learning time (s) and the breathing cycles it saw
+  double learn_cycles_seen = NAN;
   double compensation_residual_mm_rms = -1;  // true transducer motion vs true tissue motion while stabilised (truth only)
   double servo_error_mm_rms = -1;    // tracked marker vs its goal during the scan (no truth needed)
   std::vector<std::string> warnings; // settings or results that need a look (e.g. a lookahead worse than none)
