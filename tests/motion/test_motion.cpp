@@ -641,9 +641,11 @@ struct PlaneRecording {
   BreathingModel model;
   Eigen::Vector3d dir = Eigen::Vector3d(0.3, -0.4, 0.866).normalized();
 };
-PlaneRecording write_plane_recording(const std::filesystem::path& dir, int frames, double tau) {
+PlaneRecording write_plane_recording(const std::filesystem::path& dir, int frames, double tau, double b = 2.0,
+                                     const Eigen::Vector3d& dir_cam = Eigen::Vector3d(0.3, -0.4, 0.866)) {
   PlaneRecording pr;
-  pr.model = truth(tau, 2.0, 0.4);
+  pr.model = truth(tau, b, 0.4);
+  pr.dir = dir_cam.normalized();
   const test::PlaneScene scene;
   io::RecordingWriterOptions o;
   o.dir = dir.string();
@@ -720,4 +722,48 @@ TEST(FitMotionCli, RecordingWithLeftRightCountMismatchOrTooFewCycles) {
   r = run_mcscan("fit-motion " + rec.string() + " --quiet", dir);
   EXPECT_EQ(r.code, 1);
   EXPECT_THAT(r.out + r.err, ::testing::HasSubstr("right"));
+}
+
+TEST(FitMotionCli, FastMotionWithARelaxedConsistencyCheckIsRightOrPoorFit) {
+  // Issue 13: fast motion (~11 px/frame) with a relaxed --fb-threshold returned b -50 % and the
+  // direction 27 deg off as converged. Now: the right model, or a clear poor-fit / failure.
+  test::TempDir dir;
+  const auto rec = dir / "rec";
+  const double B = 7.0;  // mm; tau 25 frames, n 3, mostly lateral: 11.4 px/frame at the fastest
+  const PlaneRecording pr = write_plane_recording(rec, 75, 25.0, B, Eigen::Vector3d(0.7, -0.5, 0.5));
+  const test::PlaneScene scene;
+  double peak_px = 0;  // image motion of the plane's centre between frames
+  for (int i = 1; i < 75; ++i) {
+    const Eigen::Vector3d a = pr.dir * (pr.model.at_frame(i - 1) - pr.model.at_frame(0));
+    const Eigen::Vector3d b = pr.dir * (pr.model.at_frame(i) - pr.model.at_frame(0));
+    const Eigen::Vector2d pa(scene.f * a.x() / (scene.depth + a.z()), scene.f * a.y() / (scene.depth + a.z()));
+    const Eigen::Vector2d pb(scene.f * b.x() / (scene.depth + b.z()), scene.f * b.y() / (scene.depth + b.z()));
+    peak_px = std::max(peak_px, (pb - pa).norm());
+  }
+  ASSERT_GT(peak_px, 10.0) << "the case needs ~11 px/frame";
+  // Measured: the default and 3 px lose the tracking in 64-67 of 75 frames (exit 2, "tracking
+  // failed"); 20 px keeps enough points for a fit that says it is poor (exit 4: R^2 0.63, the
+  // fitted period disagrees with the data's cycles).
+  for (const std::string& fb : {std::string(), std::string(" --fb-threshold 3"), std::string(" --fb-threshold 20")}) {
+    const CliRun r = run_mcscan("fit-motion " + rec.string() + " --quiet" + fb + " --json " + (dir / "f.json").string(), dir);
+    SCOPED_TRACE(std::string("fb") + fb + ": exit " + std::to_string(r.code) + " " + r.out + r.err);
+    if (r.code == 1 || r.code == 2) {  // tracking failed: a clear message, no model
+      EXPECT_THAT(r.out + r.err, ::testing::HasSubstr("tracking failed"));
+      continue;
+    }
+    const auto j = read_json(dir / "f.json");
+    const Eigen::Vector3d d(j["direction_cam"][0].get<double>(), j["direction_cam"][1].get<double>(),
+                            j["direction_cam"][2].get<double>());
+    const bool right = std::abs(j["b_mm"].get<double>() - B) < 0.05 * B && std::abs(d.dot(pr.dir)) > std::cos(3 * M_PI / 180) &&
+                       std::abs(j["tau_frames"].get<double>() - 25.0) < 1.25;
+    std::cout << "fast motion" << fb << ": exit " << r.code << ", b " << j["b_mm"] << " mm, tau " << j["tau_frames"]
+              << ", direction off " << std::acos(std::min(1.0, std::abs(d.dot(pr.dir)))) * 180 / M_PI << " deg, poor_fit "
+              << j["poor_fit"] << " (" << j.value("poor_fit_reason", "") << ")\n";
+    if (right) {
+      EXPECT_TRUE(r.code == 0 || r.code == 4);
+    } else {
+      EXPECT_NE(r.code, 0) << "a wrong model must not exit 0";
+      EXPECT_TRUE(j["poor_fit"].get<bool>() || !j["converged"].get<bool>());
+    }
+  }
 }
