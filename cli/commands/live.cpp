@@ -3,9 +3,11 @@
 
 #include <csignal>
 #include <cstdio>
+#include <filesystem>
 
 #include "../command.h"
 #include "../scene_flags.h"
+#include "mcscan/core/error.h"
 #include "mcscan/live/session.h"
 
 namespace mcscan::cli {
@@ -21,7 +23,9 @@ void setup_live(CLI::App& app, RunFn& run) {
            learn_max_s = 60.0;
     std::string online_update_mode = "phase";
     sim::SceneOptions realism;
-    std::string sim_clock = "free", arm, igtl, igtl_device, replay, calibration, hand_eye;
+    std::string sim_clock = "free", arm, igtl, igtl_device, replay, calibration, hand_eye, left, right;
+    std::vector<std::string> camera_info;
+    std::string keep;
   };
   auto o = std::make_shared<Opts>();
   app.add_option("--robot", o->robot, "Robot back-end: sim or crtk (mcscan --version lists the ones built in)");
@@ -56,11 +60,28 @@ void setup_live(CLI::App& app, RunFn& run) {
   app.add_flag("--dry-run", o->dry_run, "crtk: learn, plan and track, but publish nothing on servo_cp");
   app.add_option("--igtl", o->igtl, "igtl: PlusServer host:port (default localhost:18944)");
   app.add_option("--igtl-device", o->igtl_device, "igtl: IMAGE device name (default Image_Reference)");
-  app.add_option("--replay", o->replay, "replay camera: a recording folder delivered at its frame rate")->check(CLI::ExistingDirectory);
+  app.add_option("--replay", o->replay, "replay camera: a recording folder or a ROS bag delivered at its frame rate")
+      ->check(CLI::ExistingPath);
+  app.add_option("--left", o->left, "ros camera / replay of a bag: left image topic (default /jhu_daVinci/left/image_raw)");
+  app.add_option("--right", o->right, "ros camera / replay of a bag: right image topic (default /jhu_daVinci/right/image_raw)");
+  app.add_option("--camera-info", o->camera_info, "ros camera / replay of a bag: camera_info topics LEFT,RIGHT")
+      ->delimiter(',')->expected(2);
+  app.add_option("--keep", o->keep,
+                 "Also keep: learn-video (learn/, lossless, ~400 MB), stabilise (the stabilisation sweep, ~80 MB), "
+                 "pictures (first_view.png, marker_lost.png); a comma list, all or none (default: none)");
   app.add_flag("--overwrite", o->overwrite, "Clear an existing, non-empty --out folder first (otherwise it is refused)");
   app.add_option("--sim-clock", o->sim_clock, "The simulator's clock: free (as fast as it can) or wall (real time)")
       ->check(CLI::IsMember({"free", "wall"}));
   run = [o, &app]() {
+    std::error_code ec;  // the folder, or the first of its parents that exists, must be a folder
+    for (std::filesystem::path p = o->out; !p.empty(); p = p.parent_path()) {
+      if (std::filesystem::exists(p, ec)) {
+        if (!std::filesystem::is_directory(p, ec))
+          throw InvalidArgument("--out", "'" + p.string() + "' exists and is not a folder (give a session folder)");
+        break;
+      }
+      if (p == p.parent_path()) break;
+    }
     live::SessionConfig c;
     if (!o->config.empty()) c = live::read_session_config(o->config);
     auto given = [&](const char* name) { return app.count(name) > 0; };
@@ -94,6 +115,15 @@ void setup_live(CLI::App& app, RunFn& run) {
     if (given("--igtl")) c.hardware.igtl = o->igtl;
     if (given("--igtl-device")) c.hardware.igtl_device = o->igtl_device;
     if (given("--replay")) c.hardware.replay = o->replay;
+    // A topic's camera_info is in its namespace (ROS convention) unless --camera-info says otherwise.
+    auto info_of = [](const std::string& image) { return image.substr(0, image.rfind('/') + 1) + "camera_info"; };
+    if (given("--left")) c.hardware.left_image = o->left, c.hardware.left_info = info_of(o->left);
+    if (given("--right")) c.hardware.right_image = o->right, c.hardware.right_info = info_of(o->right);
+    if (given("--camera-info")) {
+      c.hardware.left_info = o->camera_info.at(0);
+      c.hardware.right_info = o->camera_info.at(1);
+    }
+    if (given("--keep")) live::apply_keep(c, o->keep, "--keep");
     c.out_dir = o->out;
     c.overwrite = o->overwrite;
     live::SessionMetrics m;
