@@ -384,9 +384,10 @@ Table make_sessions(const std::vector<json>& results) {
   t.name = "sessions";
   t.title = "Closed-loop sessions (`mcscan live`): mean over trials";
   t.header = {"scene", "profile", "compensation", "sessions used / run", "NCC mean", "NCC min", "location error (mm)",
-              "diameter error (mm)", "Hausdorff (mm)", "Dice", "latency p99 (ms)", "real-time factor"};
+              "diameter error (mm)", "Hausdorff (mm)", "Dice", "compensation residual (mm RMS)", "latency p99 (ms)",
+              "real-time factor"};
   struct Acc {
-    std::vector<double> ncc, nmin, loc, dia, hd, dice, p99, rt;
+    std::vector<double> ncc, nmin, loc, dia, hd, dice, res, p99, rt;
     std::size_t runs = 0;
   };
   std::map<std::tuple<std::string, std::string, std::string>, Acc> acc;
@@ -404,6 +405,7 @@ Table make_sessions(const std::vector<json>& results) {
     if (auto v = number(r, "metrics", "diameter_error_mm")) a.dia.push_back(std::abs(*v));
     if (auto v = number(r, "metrics", "hausdorff_mm")) a.hd.push_back(*v);
     if (auto v = number(r, "metrics", "dice")) a.dice.push_back(*v);
+    if (auto v = number(r, "metrics", "compensation_residual_mm_rms")) a.res.push_back(*v);
     if (auto v = number(r, "metrics", "latency_p99_ms")) a.p99.push_back(*v);
     if (auto v = number(r, "metrics", "realtime_factor")) a.rt.push_back(*v);
   }
@@ -412,7 +414,7 @@ Table make_sessions(const std::vector<json>& results) {
     const Acc& a = acc[k];
     t.rows.push_back({std::get<0>(k), std::get<1>(k), std::get<2>(k), std::to_string(a.ncc.size()) + " / " + std::to_string(a.runs),
                       pm(stat_of(a.ncc), 3), a.nmin.empty() ? "–" : fmt(stat_of(a.nmin).min, 3), pm(stat_of(a.loc), 2),
-                      pm(stat_of(a.dia), 2), pm(stat_of(a.hd), 2), pm(stat_of(a.dice), 3), a.p99.empty() ? "–" : fmt(stat_of(a.p99).max, 2),
+                      pm(stat_of(a.dia), 2), pm(stat_of(a.hd), 2), pm(stat_of(a.dice), 3), pm(stat_of(a.res), 2), a.p99.empty() ? "–" : fmt(stat_of(a.p99).max, 2),
                       a.rt.empty() ? "–" : fmt(stat_of(a.rt).mean, 2)});
   }
   return t;
