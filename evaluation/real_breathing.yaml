@@ -5,7 +5,7 @@
 # - Table 1 rows "real breathing trace" and "realistic video" (the endoscope's nuisances:
 #   specular highlights 0.5, motion blur over half a frame, JPEG quality 75, 10 % illumination
 #   drift, 0.3 mm swelling at inhale). Truth: the trace's median cycle period and amplitude
-#   (ground_truth.yaml). The same rows are in table1.yaml and paper.yaml.
+#   (ground_truth.yaml). The phantom here (minutes); both scenes in table1.yaml and paper.yaml.
 # - Closed-loop sessions on the LAC trace, with and without compensation: the trace alone, the
 #   trace with the realistic video, and the trace with the adaptive online update (phi, offset,
 #   amplitude, period). The compensation residual (true transducer vs true tissue motion while
@@ -21,7 +21,7 @@ defaults:
 matrix:
   - name: t1-real
     kind: fit-motion
-    scenes: [phantom, exvivo]
+    scenes: [phantom]
     profiles: [2]
     axes: [x, y, z]
     seed: 201
@@ -40,7 +40,7 @@ matrix:
     compensation: [true, false]
     variants:
       - {name: real-breathing-trace, options: {motion-trace: "breathing/201205101522-LAC-1-N-138-6.csv"}}
-      - name: real-breathing-trace+realistic-video
+      - name: real-breathing-trace_realistic-video
         options: {noise: "3", motion-trace: "breathing/201205101522-LAC-1-N-138-6.csv", specular: "0.5", blur: "0.5",
                   blur-samples: "3", jpeg-quality: "75", illumination-drift: "0.1", deformation: "0.3"}
   - name: cl-real-adaptive
@@ -51,5 +51,5 @@ matrix:
     seed: 1
     compensation: [true]
     variants:
-      - {name: real-breathing-trace+adaptive-update, options: {motion-trace: "breathing/201205101522-LAC-1-N-138-6.csv",
+      - {name: real-breathing-trace_adaptive-update, options: {motion-trace: "breathing/201205101522-LAC-1-N-138-6.csv",
                                                                  online-update-mode: adaptive}}

@@ -119,6 +119,42 @@ TEST(SessionInputs, ErrorsNameTheFileAndField) {
     EXPECT_THAT(e.what(), ::testing::HasSubstr("safety.watchdog_s: must be in [0.001"));
   }
   EXPECT_THROW(read_session_config(yaml("safety: {max_lost_frames: 2147483647}\n")), FileError);
+  // The scene's real breathing and video nuisances (issue 13): ranges and the valid keys named.
+  try {
+    read_session_config(yaml("scene: {motion_blurr: 0.5}\n"));
+    FAIL();
+  } catch (const FileError& e) {
+    EXPECT_THAT(e.what(), ::testing::HasSubstr("scene.motion_blurr"));
+    EXPECT_THAT(e.what(), ::testing::HasSubstr("motion_trace_amplitude_mm"));
+  }
+  try {
+    read_session_config(yaml("scene: {motion_blur: 1.5}\n"));
+    FAIL();
+  } catch (const FileError& e) {
+    EXPECT_THAT(e.what(), ::testing::HasSubstr("motion_blur"));
+    EXPECT_THAT(e.what(), ::testing::HasSubstr("[0, 1]"));
+  }
+  EXPECT_THROW(read_session_config(yaml("scene: {jpeg_quality: 101}\n")), FileError);
+  EXPECT_THROW(read_session_config(yaml("learn_cycles: 11\n")), FileError);
+  EXPECT_THROW(read_session_config(yaml("online_update_mode: fancy\n")), FileError);
+  {
+    const SessionConfig c = read_session_config(
+        yaml("learn_cycles: 3\nlearn_max_s: 40\nonline_update_mode: adaptive\nscene: {motion_trace: breathing/201205101522-LAC-1-N-138-6.csv, "
+             "motion_trace_amplitude_mm: 4, motion_blur: 0.5, motion_blur_samples: 3, jpeg_quality: 75, specular: 0.5, "
+             "illumination_drift: 0.1, illumination_period_s: 20, motion_trace_start_s: 5}\n"));
+    EXPECT_EQ(c.learn_cycles, 3.0);
+    EXPECT_EQ(c.learn_max_s, 40.0);
+    EXPECT_EQ(c.online_update_mode, "adaptive");
+    EXPECT_EQ(c.scene.motion_trace, "breathing/201205101522-LAC-1-N-138-6.csv");
+    EXPECT_EQ(c.scene.motion_trace_amplitude_mm, 4.0);
+    EXPECT_EQ(c.scene.motion_blur, 0.5);
+    EXPECT_EQ(c.scene.motion_blur_samples, 3);
+    EXPECT_EQ(c.scene.jpeg_quality, 75);
+    EXPECT_EQ(c.scene.specular, 0.5);
+    EXPECT_EQ(c.scene.illumination_drift, 0.1);
+    EXPECT_EQ(c.scene.illumination_period_s, 20.0);
+    EXPECT_EQ(c.scene.motion_trace_start_s, 5.0);
+  }
   EXPECT_THROW(read_session_config(yaml("target: {roi: [1, 2, 3, 4], point_px: [5, 6]}\n")), FileError);
   EXPECT_THROW(read_session_config(yaml("target: {point_cam: [0, 0, -5]}\n")), FileError);
   // A real-style session: every file named, relative to the YAML; a missing file is named.
