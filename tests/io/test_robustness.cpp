@@ -262,6 +262,21 @@ TEST(FuzzFindings, CalibrationParserLengthErrorIsAFileError) {
   EXPECT_THROW(read_stereo_calibration((tmp / ext).string(), cv::Size(640, 480)), FileError);
 }
 
+// fuzz_calibration's third finding: a root that is not a map made cv::FileStorage::operator[]
+// throw a cv::Exception out of read_stereo_calibration (an abort); now a FileError naming the file.
+TEST(FuzzFindings, CalibrationOfAnUnexpectedStructureIsAFileError) {
+  const std::string bytes = slurp(test::source_dir() / "tests/data/fuzz/calibration-unexpected-node.bin");
+  ASSERT_FALSE(bytes.empty());
+  test::TempDir tmp;
+  spit(tmp / "c.yaml", bytes.substr(1));
+  try {
+    read_stereo_calibration((tmp / "c.yaml").string(), cv::Size(640, 480));
+    ADD_FAILURE() << "expected a FileError";
+  } catch (const FileError& e) {
+    EXPECT_THAT(e.what(), ::testing::HasSubstr("c.yaml"));
+  }
+}
+
 // fuzz_calibration's second finding: a matrix whose `cols` OpenCV reads as a huge number made
 // cv::read allocate and clear gigabytes (a 12 s timeout in the fuzzer, an out-of-memory abort on
 // a small machine); rows and cols are now checked first (1..64, data of rows x cols numbers).

@@ -113,31 +113,11 @@ struct Found {
 
 }  // namespace
 
-StereoCalibration read_stereo_calibration(const std::vector<std::string>& paths, cv::Size image_size_fallback) {
-  if (paths.empty()) throw InvalidArgument("calibration", "no calibration file given");
-  // ROS camera_info YAML (left + right), as camera_calibration and the dVRK write them.
-  std::size_t ros = 0;
-  for (const auto& p : paths) ros += is_ros_camera_info(p);
-  if (ros > 0) {
-    if (ros != paths.size() || paths.size() != 2)
-      throw FileError(paths[0], "ROS camera_info: a stereo calibration needs two camera_info files, left then right (got " +
-                                    std::to_string(paths.size()) + " file(s), " + std::to_string(ros) + " camera_info)");
-    return stereo_from_camera_info(read_ros_camera_info(paths[0]), read_ros_camera_info(paths[1]));
-  }
-  std::vector<cv::FileStorage> files;
-  for (const auto& p : paths) {
-    if (!std::filesystem::exists(p)) throw FileError(p, "calibration file not found");
-    cv::FileStorage fs;
-    try {
-      fs.open(p, cv::FileStorage::READ);
-    } catch (const cv::Exception& e) {
-      throw FileError(p, "cannot parse as an OpenCV FileStorage file (YAML/XML): " + e.err);
-    } catch (const std::exception& e) {  // OpenCV's parser also lets std::length_error out (found by fuzz_calibration)
-      throw FileError(p, std::string("cannot parse as an OpenCV FileStorage file (YAML/XML): ") + e.what());
-    }
-    if (!fs.isOpened()) throw FileError(p, "cannot open as an OpenCV FileStorage file (YAML/XML)");
-    files.push_back(std::move(fs));
-  }
+namespace {
+
+// The keys of parsed OpenCV FileStorage files (one calibration split over several).
+StereoCalibration from_files(std::vector<cv::FileStorage>& files, const std::vector<std::string>& paths,
+                             cv::Size image_size_fallback) {
   const std::string all = [&] {
     std::string s;
     for (const auto& p : paths) s += (s.empty() ? "" : " + ") + p;
@@ -228,6 +208,42 @@ StereoCalibration read_stereo_calibration(const std::vector<std::string>& paths,
     throw FileError(all, std::string("invalid calibration: ") + e.what());
   }
   return c;
+}
+
+}  // namespace
+
+StereoCalibration read_stereo_calibration(const std::vector<std::string>& paths, cv::Size image_size_fallback) {
+  if (paths.empty()) throw InvalidArgument("calibration", "no calibration file given");
+  // ROS camera_info YAML (left + right), as camera_calibration and the dVRK write them.
+  std::size_t ros = 0;
+  for (const auto& p : paths) ros += is_ros_camera_info(p);
+  if (ros > 0) {
+    if (ros != paths.size() || paths.size() != 2)
+      throw FileError(paths[0], "ROS camera_info: a stereo calibration needs two camera_info files, left then right (got " +
+                                    std::to_string(paths.size()) + " file(s), " + std::to_string(ros) + " camera_info)");
+    return stereo_from_camera_info(read_ros_camera_info(paths[0]), read_ros_camera_info(paths[1]));
+  }
+  std::vector<cv::FileStorage> files;
+  for (const auto& p : paths) {
+    if (!std::filesystem::exists(p)) throw FileError(p, "calibration file not found");
+    cv::FileStorage fs;
+    try {
+      fs.open(p, cv::FileStorage::READ);
+    } catch (const cv::Exception& e) {
+      throw FileError(p, "cannot parse as an OpenCV FileStorage file (YAML/XML): " + e.err);
+    } catch (const std::exception& e) {  // OpenCV's parser also lets std::length_error out (found by fuzz_calibration)
+      throw FileError(p, std::string("cannot parse as an OpenCV FileStorage file (YAML/XML): ") + e.what());
+    }
+    if (!fs.isOpened()) throw FileError(p, "cannot open as an OpenCV FileStorage file (YAML/XML)");
+    files.push_back(std::move(fs));
+  }
+  try {
+    return from_files(files, paths, image_size_fallback);
+  } catch (const cv::Exception& e) {  // a node of an unexpected kind (found by fuzz_calibration)
+    std::string all;
+    for (const auto& p : paths) all += (all.empty() ? "" : " + ") + p;
+    throw FileError(all, "unexpected structure: " + e.err);
+  }
 }
 
 StereoCalibration read_stereo_calibration(const std::string& path, cv::Size image_size_fallback) {

@@ -221,14 +221,20 @@ class BagRecording : public io::Recording {
   void read(std::size_t i, cv::Mat& left, cv::Mat& right) override {
     if (i >= pairs_.size()) throw FileError(source_, "frame " + std::to_string(i) + " out of range");
     read_pair(i, left, right);
+    if (want_grey_) {
+      if (left.channels() == 3) cv::cvtColor(left, left, cv::COLOR_BGR2GRAY);
+      if (right.channels() == 3) cv::cvtColor(right, right, cv::COLOR_BGR2GRAY);
+    }
     if (left.size() != calib_.image_size || right.size() != calib_.image_size)
       throw FileError(source_, "frame " + std::to_string(i) + " is not " + std::to_string(calib_.image_size.width) + "x" +
                                    std::to_string(calib_.image_size.height));
   }
+  void set_grey(bool grey) override { want_grey_ = grey; }
   const std::string& source() const override { return source_; }
   std::optional<std::string> ground_truth_path() const override { return std::nullopt; }
 
  private:
+  bool want_grey_ = false;
   void read_pair(std::size_t i, cv::Mat& left, cv::Mat& right) {
     const std::string what = source_ + " frame " + std::to_string(i);
     try {
