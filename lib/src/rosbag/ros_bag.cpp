@@ -14,11 +14,12 @@
 #include <cmath>
 #include <map>
 #include <memory>
-#include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgcodecs.hpp>  // IMREAD_* flags only: decoding goes through the media module
 #include <opencv2/imgproc.hpp>
 
 #include "mcscan/core/error.h"
 #include "mcscan/io/ros_camera_info.h"
+#include "mcscan/io/media.h"
 #include "mcscan/rosbag/bag.h"
 
 namespace mcscan::rosbag {
@@ -119,8 +120,8 @@ cv::Mat image_to_mat(const sensor_msgs::Image& m, const std::string& what) {
 cv::Mat decode(const ::rosbag::MessageInstance& m, const std::string& what) {
   if (auto im = m.instantiate<sensor_msgs::Image>()) return image_to_mat(*im, what);
   if (auto c = m.instantiate<sensor_msgs::CompressedImage>()) {
-    const cv::Mat buf(1, static_cast<int>(c->data.size()), CV_8U, const_cast<std::uint8_t*>(c->data.data()));
-    cv::Mat out = c->data.empty() ? cv::Mat() : cv::imdecode(buf, cv::IMREAD_UNCHANGED);
+    const std::vector<unsigned char> buf(c->data.begin(), c->data.end());
+    cv::Mat out = buf.empty() ? cv::Mat() : io::decode_image(buf, cv::IMREAD_UNCHANGED);
     if (out.empty()) throw FileError(what, "cannot decode the compressed image (format '" + c->format + "')");
     if (out.depth() != CV_8U) throw FileError(what, "compressed image is not 8-bit (format '" + c->format + "')");
     if (out.channels() == 4) cv::cvtColor(out, out, cv::COLOR_BGRA2BGR);
