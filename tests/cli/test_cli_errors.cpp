@@ -104,7 +104,7 @@ const Case kCases[] = {
     {"compare {tmp}/tet.stl --ct {tmp}/tet.stl --voxel -1", 2, "--voxel", "Dice voxel size"},
     {"compare {tmp}/tet.stl --ct {tmp}/tet.stl --sample-spacing nan", 2, "finite", "Surface sampling"},
     {"compare {tmp}/bad.stl --ct {tmp}/tet.stl", 1, "bad.stl", ""},
-    {"compare {tmp}/tet.stl --ct {tmp}/tet.stl --sample-spacing 1e-5", 1, "MCSCAN_MAX_SAMPLE_POINTS", ""},
+    {"compare {tmp}/tet.stl --ct {tmp}/tet.stl --sample-spacing 1e-5", 2, "MCSCAN_MAX_SAMPLE_POINTS", ""},
     // segment
     {"segment {tmp}/none.mha --out {tmp}/c.json", 2, "none.mha", "Ultrasound sequence"},
     {"segment " + kSeq, 2, "--out is required", "Contours JSON to write"},
