@@ -276,10 +276,9 @@ TEST(Session, RunsWithoutGroundTruthAndMeetsTheTable2Targets) {
 
 }
 
-// Offline chain = live chain: mesh --model and compare on the session folder reproduce it.
-// DISABLED since the session-4 merges: offline `mesh --model --line auto` builds 89 slices that
-// self-intersect (exit 3) where the session's own loft meets the targets (issue 15 note).
-TEST(Session, DISABLED_OfflineMeshAndCompareReproduceTheSessionLoft) {
+// Offline chain = live chain: mesh --model and compare on the session folder reproduce it. The
+// scan turns the probe ~10 degrees with the surface normal; the loft must not fold there.
+TEST(Session, OfflineMeshAndCompareReproduceTheSessionLoft) {
   test::TempDir dir;
   SessionConfig c = short_config(dir.path());
   c.segmentation = "auto";
@@ -287,7 +286,9 @@ TEST(Session, DISABLED_OfflineMeshAndCompareReproduceTheSessionLoft) {
   c.scan_speed_mm_s = 4;
   SimSetup sim = make_sim_setup(c);
   g_stop_signal = 0;
-  ASSERT_TRUE(run_session(c, sim.inputs, sim.backends(/*with_truth=*/false)).completed);
+  const SessionMetrics m = run_session(c, sim.inputs, sim.backends(/*with_truth=*/false));
+  ASSERT_TRUE(m.completed);
+  EXPECT_EQ(m.mesh_method, "loft");  // the paper's method gave a valid volume
   const std::string d = dir.path().string();
   ASSERT_EQ(run("mesh " + d + "/scan.igs.mhd --contours " + d + "/contours.json --probe " + d + "/inputs/probe.yaml --model " + d +
                 "/model.json --line auto --out " + d + "/offline.stl"),

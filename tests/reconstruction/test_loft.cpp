@@ -1,3 +1,5 @@
+#include <algorithm>
+#include <cmath>
 #include "mcscan/core/error.h"
 #include "mcscan/reconstruction/loft.h"
 #include "mcscan_test.h"
@@ -39,6 +41,30 @@ TEST(Loft, DenseJitteredSweepIsThinnedToTheSliceSpacing) {
   LoftOptions bad;
   bad.min_slice_spacing_mm = -1;
   EXPECT_THROW(bad.validate(), InvalidArgument);
+}
+
+TEST(Loft, SlicesThatTurnWithTheProbeAreThinnedUntilTheyDoNotCross) {
+  // A sphere (r = 5 mm) swept every 0.16 mm by a probe that tilts 20 degrees about the x axis
+  // within 0.8 mm mid-sweep (it follows the surface normal, as in a session's scan): slices 0.5 mm
+  // apart at their centres cross near the rim; the loft keeps only slices whose planes do not.
+  const double r = 5.0;
+  std::vector<Contour3d> slices;
+  for (double z = -4.6; z <= 4.6; z += 0.16) {
+    const double tilt = 20.0 * M_PI / 180.0 * std::clamp((z + 0.4) / 0.8, 0.0, 1.0);
+    const Eigen::Vector3d n(0.0, std::sin(tilt), std::cos(tilt));
+    const Eigen::Vector3d ex = Eigen::Vector3d::UnitX(), ey = n.cross(ex);
+    const double d = z * n.z(), rho = std::sqrt(r * r - d * d);
+    Contour3d c;
+    for (int i = 0; i < 90; ++i) {
+      const double a = 2.0 * M_PI * i / 90.0;
+      c.push_back(d * n + rho * (std::cos(a) * ex + std::sin(a) * ey));
+    }
+    slices.push_back(c);
+  }
+  const MeshProperties p = analyse(loft(slices, {}));
+  EXPECT_TRUE(p.closed);
+  EXPECT_FALSE(p.self_intersecting);
+  EXPECT_GT(p.volume_mm3, 0.85 * 4.0 / 3.0 * M_PI * r * r * r);  // caps cut the poles off a little
 }
 
 TEST(Loft, AlignsReversedAndShiftedContours) {

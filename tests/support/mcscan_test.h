@@ -48,6 +48,7 @@ class TempDir {
     std::filesystem::create_directories(path_);
   }
   ~TempDir() {
+    if (const char* keep = std::getenv("MCSCAN_KEEP_TEMP"); keep && *keep) return;  // debugging: keep the files
     std::error_code ec;
     std::filesystem::remove_all(path_, ec);
   }

@@ -6,6 +6,7 @@
 #include <array>
 #include <cmath>
 #include <limits>
+#include <utility>
 
 #include "cgal_ops.h"
 #include "mcscan/core/error.h"
@@ -176,16 +177,35 @@ SliceSpacing slice_spacing(const std::vector<Contour3d>& slices) {
 namespace {
 // Slices at least min_spacing apart along the sweep (in-plane jitter of the contours does not
 // count), first and last kept; 5 % slack: a sweep sampled at exactly the spacing keeps them all.
-std::vector<Contour3d> thin_slices(const std::vector<Contour3d>& all_slices, double min_spacing) {
+// With `separate_planes` (the loft) a slice is kept only if it lies wholly on one side of the last
+// kept one's plane and that one wholly on the other side of its own, each by half the spacing: the
+// probe turns with the surface normal, and planes that cross inside the contours give strips that
+// fold. (A sweep that reverses keeps its return slices: that fold is real and is reported.)
+std::vector<Contour3d> thin_slices(const std::vector<Contour3d>& all_slices, double min_spacing, bool separate_planes = false) {
   if (all_slices.size() < 3 || min_spacing <= 0) return all_slices;
   const double min_gap = 0.95 * min_spacing;
   Eigen::Vector3d along = centroid_of(all_slices.back()) - centroid_of(all_slices.front());
   along = along.norm() > 1e-9 ? along.normalized() : newell(all_slices.front()).normalized();
-  auto gap = [&](const Contour3d& a, const Contour3d& b) { return std::abs((centroid_of(a) - centroid_of(b)).dot(along)); };
+  auto gap = [&](const Contour3d& a, const Contour3d& b) { return (centroid_of(a) - centroid_of(b)).dot(along); };
+  // Signed distances of c's points to p's plane (normal towards `dir`): the smallest.
+  auto clearance = [&](const Contour3d& c, const Contour3d& p, const Eigen::Vector3d& dir) {
+    Plane pl = fit_plane(p);
+    if (pl.normal.dot(dir) < 0) pl.normal = -pl.normal;
+    double lo = std::numeric_limits<double>::infinity();
+    for (const auto& q : c) lo = std::min(lo, (q - pl.origin).dot(pl.normal));
+    return lo;
+  };
+  auto separate = [&](const Contour3d& next, const Contour3d& last) {
+    const double g = gap(next, last);
+    if (std::abs(g) < min_gap) return false;
+    if (!separate_planes) return true;
+    const Eigen::Vector3d dir = g > 0 ? along : Eigen::Vector3d(-along);
+    return clearance(next, last, dir) >= 0.5 * min_gap && clearance(last, next, -dir) >= 0.5 * min_gap;
+  };
   std::vector<Contour3d> slices{all_slices.front()};
   for (std::size_t k = 1; k + 1 < all_slices.size(); ++k)
-    if (gap(all_slices[k], slices.back()) >= min_gap) slices.push_back(all_slices[k]);
-  if (slices.size() > 1 && gap(all_slices.back(), slices.back()) < min_gap) slices.pop_back();
+    if (separate(all_slices[k], slices.back())) slices.push_back(all_slices[k]);
+  while (slices.size() > 1 && !separate(all_slices.back(), slices.back())) slices.pop_back();
   slices.push_back(all_slices.back());
   return slices;
 }
@@ -197,7 +217,7 @@ Mesh loft(const std::vector<Contour3d>& all_slices, const LoftOptions& opt) {
     throw InvalidArgument("slices", "lofting needs at least 2 contours, got " + std::to_string(all_slices.size()));
   for (std::size_t k = 0; k < all_slices.size(); ++k) validate_contour(all_slices[k], "slice " + std::to_string(k));
   // Thin dense sweeps: keep slices at least min_slice_spacing_mm apart (first and last always).
-  const std::vector<Contour3d> slices = thin_slices(all_slices, opt.min_slice_spacing_mm);
+  const std::vector<Contour3d> slices = thin_slices(all_slices, opt.min_slice_spacing_mm, /*separate_planes=*/true);
   const int n = opt.points_per_contour;
 
   // Common winding: every contour turns the same way about the sweep direction.
