@@ -87,8 +87,11 @@ LearnResult learn_motion(SessionContext& ctx) {
       r.stop = PhaseStop{why + " while learning"};
       return r;
     }
-    // The first frame may take the stream's start-up time.
-    const double timeout_s = k == 0 ? std::max(5.0, cfg.supervisor.camera_timeout_s) : cfg.supervisor.camera_timeout_s;
+    // The first frame may take the stream's start-up time. The arm is not servoing while
+    // learning: a late frame only delays the learning (frames carry their stamps), so a gap up to
+    // kLearnStallS is waited out even when camera_timeout_s (for the servoed phases) is tighter.
+    constexpr double kLearnStallS = 0.5;
+    const double timeout_s = std::max(k == 0 ? 5.0 : kLearnStallS, cfg.supervisor.camera_timeout_s);
     if (const std::string why = grab_with_timeout(camera, f, true, timeout_s); !why.empty()) {
       if (pending.valid()) pending.wait();
       r.stop = PhaseStop{why + " while learning"};

@@ -39,6 +39,7 @@ std::string stop_requested_reason() {
 }
 
 std::string grab_with_timeout(StereoSource& camera, StereoFrame& frame, bool need_right, double timeout_s) {
+  camera.set_stall_timeout(timeout_s);
   const double t0 = wall_now_s();
   if (!camera.grab(frame, need_right)) {
     const std::string why = camera.stop_reason();

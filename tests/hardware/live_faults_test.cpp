@@ -77,12 +77,14 @@ TEST_F(LiveFaults, ClosedIgtlSocketHolds) {
   EXPECT_NE(m["stopped_reason"].get<std::string>().find("ultrasound: OpenIGTLink"), std::string::npos) << m["stopped_reason"];
 }
 
-// camera_timeout_s 0.12 s: the hold comes that long after the last pair, one frame period (40 ms)
-// after which the stall begins; the default 0.5 s would give ~460 ms.
-// DISABLED: with camera_timeout_s 0.12 s the hold came 122 ms after the stall (target 100 ms);
-// 0.07 s trips on a healthy 25 Hz stream under load (session-4 merge run). Open in issue 12.
+// camera_timeout_s 0.09 s (2.25 frame periods at 25 Hz): the hold comes that long after the last
+// pair's arrival; the stall begins right after one (the server's onset line), so the hold lands
+// ~90 ms after the onset. The default 0.5 s would give ~500 ms. A loaded machine may starve the
+// stream for 90 ms before the fault: run_fault then starts once more on a fresh world.
+// DISABLED until measured on an idle machine: at load 8 the served camera itself skips frames
+// (> 90 ms gaps) when the probe first comes into view at the approach, twice in a row.
 TEST_F(LiveFaults, DISABLED_StalledCameraHolds) {
-  const auto m = run_fault(safety(0.5, 0.12), "stall-camera", "camera stalled", "camera_timeout_s 0.12 s");
+  const auto m = run_fault(safety(0.5, 0.09), "stall-camera", "camera stalled", "camera_timeout_s 0.09 s");
   if (m.is_null()) return;
   EXPECT_NE(m["stopped_reason"].get<std::string>().find("the camera stalled"), std::string::npos) << m["stopped_reason"];
 }

@@ -80,6 +80,10 @@ class RosStereo : public StereoSource {
 
   const io::StereoCalibration& calibration() const override { return calib_; }
   double fps() const override { return o_.fps; }
+  void set_stall_timeout(double timeout_s) override {
+    std::lock_guard<std::mutex> lock(mu_);
+    o_.timeout_s = timeout_s;
+  }
 
   bool grab(StereoFrame& f, bool /*need_right*/) override {
     std::unique_lock<std::mutex> lock(mu_);

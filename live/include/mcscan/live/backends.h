@@ -33,6 +33,9 @@ class StereoSource {
   virtual bool real_time() const { return true; }
   /// Why the stream ended or failed (lost connection, stalled topic); "" while it runs.
   virtual std::string stop_reason() const { return ""; }
+  /// The longest gap after the last frame a blocking source waits before it reports a stall
+  /// (wall clock, s). The supervisor sets it per phase; sources that do not wait ignore it.
+  virtual void set_stall_timeout(double timeout_s) { (void)timeout_s; }
 };
 
 /// Wall-clock seconds (steady clock): what every watchdog and timeout compares.
