@@ -15,7 +15,7 @@ std::unique_ptr<UltrasoundSource> make_igtl_ultrasound_impl(const IgtlOptions& o
 #endif
 
 namespace {
-[[noreturn]] void not_built(const std::string& name, const std::string& what) {
+[[noreturn, maybe_unused]] void not_built(const std::string& name, const std::string& what) {
   throw HardwareError("back-end '" + name + "' is not in this build (" + what +
                       " was not found at configure time: scripts/deps.sh installs it; then reconfigure)");
 }

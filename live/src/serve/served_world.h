@@ -20,6 +20,7 @@ struct FaultState {
 };
 
 struct ServedWorld {
+  explicit ServedWorld(SimWorld& w) : world(w) {}
   SimWorld& world;
   std::mutex mu;             // guards world.psm() (stepped by the arm thread)
   double start_utc_s = 0;    // wall clock of frame 0

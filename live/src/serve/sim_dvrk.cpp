@@ -140,7 +140,7 @@ void serve_sim_dvrk(const SimDvrkServeOptions& o, std::atomic<bool>& stop) {
     io.marker_file = o.marker_file.empty() ? data_path("markers/probe_dots.yaml") : o.marker_file;
     write_sim_inputs(world, io, o.inputs_dir);
   }
-  serve::ServedWorld w{world};
+  serve::ServedWorld w(world);
 
   std::vector<std::unique_ptr<serve::Part>> parts;
 #ifdef MCSCAN_HAVE_ROS1
