@@ -1,5 +1,6 @@
 // Phase 2, plan (§2.2): the zig-zag over the target region on the reference image, as desired
 // marker poses, trimmed to where the probe's marker stays in the camera's view.
+#include <functional>
 #include <spdlog/spdlog.h>
 
 #include <cmath>
@@ -51,14 +52,41 @@ planning::Waypoint hovering(planning::Waypoint w, double hover_mm) {
   return w;
 }
 
-void cap_length(planning::ScanPlan& p, double max_mm) {
-  double len = 0;
-  std::size_t keep = 1;
-  for (; keep < p.waypoints.size(); ++keep) {
-    len += (p.waypoints[keep].p_in_cam - p.waypoints[keep - 1].p_in_cam).norm();
-    if (len > max_mm) break;
+// Waypoints [from, from + run) capped to max_mm of path (0: no cap). Without a tumour seed the
+// stretch starts at `from`; with one, of the starts `may_start` allows, the one whose capped
+// stretch is centred (by path length) nearest the waypoint closest to the seed: a short scan
+// crosses the tumour's middle, not whatever the path meets first.
+struct Stretch {
+  std::size_t from = 0, run = 0;
+  double off_centre_mm = 0;  // path length between the stretch's middle and the waypoint nearest the seed
+};
+Stretch capped_stretch(const std::vector<planning::Waypoint>& w, std::size_t from, std::size_t run,
+                                                   double max_mm, const std::optional<Eigen::Vector3d>& seed,
+                                                   const std::function<bool(std::size_t)>& may_start) {
+  if (max_mm <= 0 || run < 2) return {from, run, 0.0};
+  std::vector<double> arc(w.size(), 0.0);
+  for (std::size_t i = from + 1; i < from + run; ++i) arc[i] = arc[i - 1] + (w[i].p_in_cam - w[i - 1].p_in_cam).norm();
+  auto end_of = [&](std::size_t s) {
+    std::size_t e = s;
+    while (e + 1 < from + run && arc[e + 1] - arc[s] <= max_mm) ++e;
+    return e;
+  };
+  if (!seed) return {from, end_of(from) - from + 1, 0.0};
+  // Nearest: the waypoint whose image plane passes nearest the seed (its elevation in the
+  // transducer frame, as the segmentation seeds): on a dome the surface is about equally far from
+  // the tumour all along the path.
+  auto elevation = [&](std::size_t i) { return std::abs((w[i].cam_from_transducer_goal.inverse() * *seed).y()); };
+  std::size_t nearest = from;
+  for (std::size_t i = from; i < from + run; ++i)
+    if (elevation(i) < elevation(nearest)) nearest = i;
+  std::size_t best = from;
+  double best_cost = 1e18;
+  for (std::size_t s = from; s < from + run; ++s) {
+    if (s != from && !may_start(s)) continue;
+    const double cost = std::abs(0.5 * (arc[s] + arc[end_of(s)]) - arc[nearest]);
+    if (cost < best_cost - 1e-9) best = s, best_cost = cost;
   }
-  p.waypoints.resize(std::min(keep, p.waypoints.size()));
+  return {best, end_of(best) - best + 1, best_cost};
 }
 
 }  // namespace
@@ -124,7 +152,7 @@ PlanResult plan_scan(SessionContext& ctx, const LearnResult& learned) {
   // From any corner, either way round about the beam: the plan with the most waypoints along which
   // the marker stays in view, ties to the corner nearest the image centre.
   std::size_t best_run = 0;
-  double best_centre = 1e18;
+  double best_centre = 1e18, best_off = 1e18;
   const cv::Rect& q = r.roi;
   for (const bool flip : {false, true})
     for (const cv::Point2d corner : {cv::Point2d(q.x, q.y), cv::Point2d(q.x + q.width - 1, q.y), cv::Point2d(q.x, q.y + q.height - 1),
@@ -150,17 +178,26 @@ PlanResult plan_scan(SessionContext& ctx, const LearnResult& learned) {
         while (j < p.waypoints.size() && in_view[j]) ++j;
         if (j - i > run) from = i, run = j - i;
       }
+      const std::size_t in_view_run = run;
+      const Stretch st = capped_stretch(p.waypoints, from, run, cfg.max_scan_length_mm, tumour_seed_cam(in), [&](std::size_t s) {
+        return marker_in_view(hovering(p.waypoints[s], cfg.hover_mm), in, learned.fit);
+      });
+      from = st.from, run = st.run;
       if (from > 0 || run < p.waypoints.size())
         p.message += "; kept waypoints " + std::to_string(from) + "-" + std::to_string(from + run) + " of " +
-                     std::to_string(p.waypoints.size()) + " (the marker in view)";
+                     std::to_string(p.waypoints.size()) + (run < in_view_run ? " (the marker in view; capped to max_scan_length_mm over the tumour)" : " (the marker in view)");
       p.waypoints = std::vector<planning::Waypoint>(p.waypoints.begin() + long(from), p.waypoints.begin() + long(from + run));
-      if (!p.waypoints.empty()) cap_length(p, cfg.max_scan_length_mm);
       run = p.waypoints.size();
       const double centre = std::hypot(corner.x - calib.image_size.width / 2.0, corner.y - calib.image_size.height / 2.0);
-      if (!r.plan.ok || run > best_run || (run == best_run && centre < best_centre)) {
+      // Ties (common once capped): the stretch centred on the tumour (within 1 mm), then the corner
+      // nearest the image centre.
+      const bool better_tie = run == best_run && (st.off_centre_mm < best_off - 1.0 ||
+                                                  (st.off_centre_mm < best_off + 1.0 && centre < best_centre));
+      if (!r.plan.ok || run > best_run || better_tie) {
         r.plan = std::move(p);
         best_run = run;
         best_centre = centre;
+        best_off = st.off_centre_mm;
       }
     }
   if (!r.plan.ok) {
