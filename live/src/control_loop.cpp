@@ -1,6 +1,7 @@
 // Phase 3, approach -> settle -> stabilise -> scan; phase 4, record. The real-time cycle is
 // frame in -> track -> Eq. (2)-(4) -> safety -> servo_cp; the supervisor holds and stops on any
 // stale, non-finite or lost input, and nothing from a failed cycle reaches the robot.
+#include <cstdio>
 #include <spdlog/spdlog.h>
 
 #include <fstream>
@@ -407,6 +408,11 @@ std::string ControlLoop::write_frame(PendingFrame& p) {
     return "ultrasound: " + (why.empty() ? std::string("the stream ended") : why);
   }
   p.sf.image = uf.image;
+  // The image's own time (session-relative, s) beside the camera frame's Timestamp: their gap is
+  // the pairing error a hardware stream adds.
+  char t[32];
+  std::snprintf(t, sizeof t, "%.6f", uf.t_s - ctx_.t0_s);
+  p.sf.fields["UltrasoundTimestamp"] = t;
   if (p.phase == Phase::Stabilise) {
     stab_writer_->append(p.sf);
     rec_.stabilise.push_back(std::move(p.sw));
