@@ -69,8 +69,10 @@ class IgtlUltrasound : public UltrasoundSource {
     std::size_t best = 0;
     for (std::size_t i = 1; i < frames_.size(); ++i)
       if (std::abs(frames_[i].timestamp_s - target_utc) < std::abs(frames_[best].timestamp_s - target_utc)) best = i;
-    igtl_wire::ImageFrame fr = std::move(frames_[best]);
-    frames_.erase(frames_.begin(), frames_.begin() + static_cast<std::ptrdiff_t>(best) + 1);
+    // Older images go; the chosen one stays (a copy is handed out): erasing it too would ratchet
+    // every later pairing one image period late once one camera frame came late.
+    igtl_wire::ImageFrame fr = frames_[best];
+    frames_.erase(frames_.begin(), frames_.begin() + static_cast<std::ptrdiff_t>(best));
     f.index = index_++;
     f.t_s = to_session_s(fr.timestamp_s);
     f.image = fr.image;
