@@ -144,7 +144,7 @@ void setup_mesh(CLI::App& app, RunFn& run) {
       popt.match = by_time ? reconstruction::PoseOptions::Match::timestamp : reconstruction::PoseOptions::Match::index;
       if (!o->model.empty()) {
         const control::CompensationModel motion = read_session_model(o->model);
-        popt.motion_offset_in_cam = [motion](double t) { return Eigen::Vector3d(motion.tissue_offset_in_cam(t) - motion.tissue_offset_in_cam(0.0)); };
+        popt.motion_offset_in_cam = [motion](double t) { return motion.offset_from_exhale_in_cam(t); };  // as the session: to exhale
       }
       if (o->line == "auto") {
         popt.scan_line = reconstruction::PoseOptions::kMostSlicesLine;

@@ -57,7 +57,7 @@ reconstruction::Contours segment_scan(SessionContext& ctx, const ScanRecord& sca
     for (std::size_t i = 0; i < scan.scan.size(); ++i) {
       if (!scan.scan[i].pose_ok) continue;
       const double t = ctx.t_frames(scan.scan[i].t_s);
-      const Eigen::Vector3d c_t = *seed_cam + motion.tissue_offset_in_cam(t) - motion.tissue_offset_in_cam(0.0);
+      const Eigen::Vector3d c_t = *seed_cam + motion.offset_from_exhale_in_cam(t);
       const Eigen::Vector3d c = (scan.scan[i].cam_from_marker * in.probe.marker_from_transducer).inverse() * c_t;
       if (std::abs(c.y()) < nearest) nearest = std::abs(c.y()), seed_frame = i, c_in_d = c;
     }
@@ -93,7 +93,8 @@ ReconstructResult reconstruct_tumour(SessionContext& ctx, const ScanRecord&, con
   reconstruction::PoseOptions po;
   po.pose_transform = "MarkerToCamera";
   po.scan_line = reconstruction::PoseOptions::kMostSlicesLine;  // the line crossing the most tumour
-  po.motion_offset_in_cam = [&motion](double t) { return Eigen::Vector3d(motion.tissue_offset_in_cam(t) - motion.tissue_offset_in_cam(0.0)); };
+  // Back to exhale, where the CT is registered (not to the tissue at the session's first frame).
+  po.motion_offset_in_cam = [&motion](double t) { return motion.offset_from_exhale_in_cam(t); };
   reconstruction::SweepSlices slices;
   try {
     slices = reconstruction::contours_to_camera(contours, sweep, sweep, probe, po);

@@ -146,7 +146,11 @@ SimInputs write_sim_inputs(const SimWorld& w, const SimInputOptions& o, const st
   f.target.roi = target_roi(w.scene(), t, w.calibration(), o.roi_margin_px);
   f.ct_mesh = (fs::absolute(dir) / "ct_tumour.stl").string();
   reconstruction::write_mesh(f.ct_mesh, ellipsoid_mesh(t.radii_mm));
-  const Eigen::Isometry3d cam_from_ct = w.scene().cam_from_surface(0.0) * t.surface_from_tumour;
+  // Registered at the first exhale (as a CT at end-exhale is), the reference the session's
+  // reconstruction returns to whenever it started.
+  const std::vector<double> exhales = w.scene().exhale_frames(0.0, 1e4);
+  const double t_exhale = exhales.empty() ? 0.0 : exhales.front();
+  const Eigen::Isometry3d cam_from_ct = w.scene().cam_from_surface(t_exhale) * t.surface_from_tumour;
   f.cam_from_ct = (fs::absolute(dir) / "cam_from_ct.txt").string();
   {
     std::ostringstream s;

@@ -36,6 +36,11 @@ struct CompensationModel {
   void validate() const;
   /// x_t = w^-1 [z(t), 0, 0]^T (mm, camera frame): the tissue position relative to the reference.
   Eigen::Vector3d tissue_offset_in_cam(double t_frames) const;
+  /// The tissue's displacement from its exhale position (Eq. (1) at z0, the cosine term zero; mm,
+  /// camera frame): the reference a CT registered at exhale shares, whenever the session started.
+  Eigen::Vector3d offset_from_exhale_in_cam(double t_frames) const {
+    return (model.at_frame(t_frames) - model.z0_mm) * direction_cam;
+  }
 };
 
 struct ServoOptions {
