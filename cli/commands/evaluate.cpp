@@ -67,21 +67,21 @@ void setup_evaluate(CLI::App& app, RunFn& run) {
     std::printf("%zu of %zu experiments selected: %zu ran, %zu reused, %zu ok, %zu failed, %zu missing\n", summary.selected,
                 summary.total, summary.ran, summary.reused, summary.ok, summary.failed, summary.missing);
     if (summary.shards_detected) std::printf("reused the results of earlier --shard runs (use --force to rerun)\n");
+    std::printf("per-experiment results and logs: %s/experiments/<id>/\n", s->o.out_dir.c_str());
     if (!summary.aggregated) {
       std::printf("shard %d/%d done; aggregate with: mcscan evaluate %s --out %s\n", s->o.shard_index, s->o.shard_count,
                   s->manifest.c_str(), s->o.out_dir.c_str());
     } else {
-      // The tables themselves (results.md: Table 1, Table 2, NCC, sessions, failures), then where
-      // everything is.
+      // Where everything is, then the tables themselves last (results.md: Table 1, Table 2, NCC,
+      // sessions, failures), so that they are what the screen ends with.
+      std::printf("wrote:\n");
+      for (const auto& w : summary.written) std::printf("  %s\n", w.c_str());
       for (const auto& w : summary.written)
         if (std::filesystem::path(w).filename() == "results.md") {
           std::ifstream f(w);
           std::printf("\n%s\n", std::string(std::istreambuf_iterator<char>(f), {}).c_str());
         }
-      std::printf("wrote:\n");
-      for (const auto& w : summary.written) std::printf("  %s\n", w.c_str());
     }
-    std::printf("per-experiment results and logs: %s/experiments/<id>/\n", s->o.out_dir.c_str());
     return summary.failed + summary.missing == 0 ? 0 : 1;
   };
   });

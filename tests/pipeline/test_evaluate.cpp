@@ -184,6 +184,30 @@ experiments:
   EXPECT_EQ(m.experiments[2].groups.at("compensation"), "without");
 }
 
+// evaluate --keep-videos: a session writes its learning video only when asked (live --keep),
+// so the flag reaches the session's live step, merged with a --keep list the manifest gives.
+TEST(EvaluateManifest, KeepVideosReachesTheSessionsLiveStep) {
+  const Manifest m = parse_manifest(R"(
+experiments:
+  - {id: plain, kind: session, simulate: {scene: phantom, profile: 1, axis: x}}
+  - {id: own, kind: session, simulate: {scene: phantom, profile: 1, axis: x}, args: {live: [--keep, stabilise]}}
+  - {id: eq, kind: session, simulate: {scene: phantom, profile: 1, axis: x}, args: {live: [--keep=all]}}
+)", "/data", "t.yaml");
+  auto keep_of = [](const std::vector<std::string>& a) {
+    std::vector<std::string> k;
+    for (std::size_t i = 0; i < a.size(); ++i)
+      if (a[i] == "--keep" && i + 1 < a.size()) k.push_back(a[i + 1]);
+      else if (a[i].rfind("--keep=", 0) == 0) k.push_back(a[i].substr(7));
+    return k;
+  };
+  using V = std::vector<std::string>;
+  EXPECT_EQ(keep_of(plan_steps(m.experiments[0], "/w").at(0).args), V{});  // the session default: keep none
+  EXPECT_EQ(keep_of(plan_steps(m.experiments[0], "/w", true).at(0).args), V{"learn-video"});
+  EXPECT_EQ(keep_of(plan_steps(m.experiments[1], "/w").at(0).args), V{"stabilise"});
+  EXPECT_EQ(keep_of(plan_steps(m.experiments[1], "/w", true).at(0).args), V{"stabilise,learn-video"});
+  EXPECT_EQ(keep_of(plan_steps(m.experiments[2], "/w", true).at(0).args), V{"all"});
+}
+
 // ---- the runner, on the real breathing traces (mcscan fit-motion --trace) ----
 
 namespace {
@@ -291,6 +315,29 @@ TEST_F(EvaluateRunner, FailingExperimentDoesNotStopOthersAndResumeSkipsDone) {
   const EvaluateSummary n = evaluate(load_manifest((tmp_ / "m.yaml").string()), nr);
   EXPECT_EQ(outcome(n, "lac").status, Status::Missing);
   EXPECT_EQ(n.ran, 0u);
+}
+
+// The command's screen ends with the tables (README: "its tables on the screen"), after the list
+// of files; progress goes to stderr with its counts.
+TEST_F(EvaluateRunner, CliEndsWithItsTables) {
+  const std::string b = test::shared("data/breathing").string();
+  write_text(tmp_ / "one.yaml", "experiments:\n"
+             "  - {id: lac, kind: fit-motion, trace: " + b + "/201205101522-LAC-1-N-138-6.csv, groups: {scene: volunteer}}\n");
+  const fs::path out = tmp_ / "out.txt", err = tmp_ / "err.txt";
+  ASSERT_EQ(test::shell("'" + test::mcscan_bin() + "' evaluate '" + (tmp_ / "one.yaml").string() + "' --out '" + (tmp_ / "e").string() +
+                        "' >'" + out.string() + "' 2>'" + err.string() + "'"),
+            0)
+      << test::slurp(err);
+  const std::string text = test::slurp(out);
+  const auto wrote = text.find("wrote:"), table = text.find("\n| ");
+  ASSERT_NE(wrote, std::string::npos) << text;
+  ASSERT_NE(table, std::string::npos) << "no table printed:\n" << text;
+  EXPECT_LT(wrote, table) << "the tables come after the file list:\n" << text;
+  // Nothing after the tables (results.md: the tables and their captions).
+  const std::string results = test::slurp(tmp_ / "e" / "results.md");
+  ASSERT_FALSE(results.empty());
+  EXPECT_EQ(text.rfind(results), text.size() - results.size() - 1) << "the screen does not end with results.md:\n" << text;
+  EXPECT_THAT(test::slurp(err), HasSubstr("evaluate: 1/1"));
 }
 
 TEST_F(EvaluateRunner, ShardsThenAggregateEqualOneRun) {

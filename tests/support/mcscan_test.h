@@ -3,9 +3,13 @@
 #include <gmock/gmock.h>
 #include <gtest/gtest.h>
 
+#include <sys/wait.h>
+
 #include <cstdlib>
 #include <filesystem>
+#include <fstream>
 #include <random>
+#include <sstream>
 #include <string>
 #include <utility>
 
@@ -36,6 +40,25 @@ inline std::filesystem::path source_dir() { return MCSCAN_SOURCE_DIR; }
 inline std::string mcscan_bin() {
   if (const char* env = std::getenv("MCSCAN_BIN"); env && *env) return env;
   return std::string(MCSCAN_BINARY_DIR) + "/bin/mcscan";
+}
+
+/// The bytes of a file ("" when it cannot be read).
+inline std::string slurp(const std::filesystem::path& p) {
+  std::ifstream f(p, std::ios::binary);
+  std::ostringstream s;
+  s << f.rdbuf();
+  return s.str();
+}
+/// Writes `text` as the whole file.
+inline void spit(const std::filesystem::path& p, const std::string& text) {
+  std::ofstream f(p, std::ios::binary | std::ios::trunc);
+  f << text;
+}
+
+/// Runs a shell command; its exit code, or 128 + the signal that ended it.
+inline int shell(const std::string& command) {
+  const int status = std::system(command.c_str());
+  return WIFEXITED(status) ? WEXITSTATUS(status) : 128 + WTERMSIG(status);
 }
 
 /// A fresh scratch folder, removed at destruction.

@@ -95,9 +95,33 @@ const std::vector<std::string>& args_of(const Experiment& e, const std::string& 
 
 std::string work_path(const std::string& p, const std::string& work) { return replace_all(p, "{work}", work); }
 
+/// `live` keeps its learning video: `--keep learn-video`, or added to the manifest's own --keep
+/// list (`--keep X` or `--keep=X`; `all` has it already).
+void keep_learn_video(std::vector<Flag>& defaults, std::vector<std::string>& extra) {
+  auto add = [](std::string list) {
+    if (list == "none" || list.empty()) return std::string("learn-video");
+    const std::string padded = "," + list + ",";
+    if (padded.find(",all,") != std::string::npos || padded.find(",learn-video,") != std::string::npos ||
+        padded.find(",learn_video,") != std::string::npos)
+      return list;
+    return list + ",learn-video";
+  };
+  for (std::size_t i = 0; i < extra.size(); ++i) {
+    if (extra[i] == "--keep" && i + 1 < extra.size()) {
+      extra[i + 1] = add(extra[i + 1]);
+      return;
+    }
+    if (extra[i].rfind("--keep=", 0) == 0) {
+      extra[i] = "--keep=" + add(extra[i].substr(7));
+      return;
+    }
+  }
+  defaults.push_back({"--keep", "learn-video"});
+}
+
 }  // namespace
 
-std::vector<Step> plan_steps(const Experiment& e, const std::string& work_dir) {
+std::vector<Step> plan_steps(const Experiment& e, const std::string& work_dir, bool keep_videos) {
   const fs::path w(work_dir);
   std::vector<Step> steps;
   auto simulate = [&](const char* what, std::vector<Flag> extra_defaults, const std::string& out) {
@@ -161,6 +185,7 @@ std::vector<Step> plan_steps(const Experiment& e, const std::string& work_dir) {
         f.push_back({"--out", (w / "session").string()});
         std::vector<std::string> extra = args_of(e, "live");
         for (const auto& a : args_of(e, "simulate")) extra.push_back(a);
+        if (keep_videos) keep_learn_video(f, extra);
         steps.push_back({"live", assemble({"live"}, f, extra, work_dir)});
       }
       break;
@@ -502,7 +527,7 @@ json run_experiment(const Experiment& e, const std::string& out_dir, const std::
   r["message"] = "";
   const double t0 = now_s();
   json steps = json::array();
-  for (const Step& s : plan_steps(e, w.string())) {
+  for (const Step& s : plan_steps(e, w.string(), keep_videos)) {
     {
       std::ofstream f(log, std::ios::app);
       f << "$ mcscan";

@@ -89,8 +89,10 @@ struct Step {
   std::string name;  // "simulate", "fit-motion", ...
   std::vector<std::string> args;
 };
-/// The chain of mcscan subcommands for `e`, writing into `work_dir`.
-std::vector<Step> plan_steps(const Experiment& e, const std::string& work_dir);
+/// The chain of mcscan subcommands for `e`, writing into `work_dir`. keep_videos (evaluate
+/// --keep-videos): a session keeps its learning video too (`live --keep learn-video`, added to a
+/// --keep the manifest's args give).
+std::vector<Step> plan_steps(const Experiment& e, const std::string& work_dir, bool keep_videos = false);
 
 struct EvaluateOptions {
   std::string out_dir;
@@ -108,7 +110,8 @@ struct EvaluateOptions {
   std::string mcscan_exe = "/proc/self/exe";  // the binary the children run
   /// Keep the simulated stereo videos (recording/*.avi, session/learn/*.avi, ~0.4 GB each) after
   /// an experiment succeeded; by default they go (regenerable from the definition and seed),
-  /// everything else (fits, traces, sequences, meshes, logs) stays.
+  /// everything else (fits, traces, sequences, meshes, logs) stays. Sessions write their learning
+  /// video only when asked, so with this their `live` runs with `--keep learn-video`.
   bool keep_videos = false;
   void validate() const;
 };
