@@ -7,6 +7,7 @@
 #include <nlohmann/json.hpp>
 
 #include "mcscan/core/error.h"
+#include "mcscan/io/yaml_fields.h"
 #include "mcscan/live/backends.h"
 #include "mcscan/live/session.h"
 
@@ -117,20 +118,12 @@ SessionConfig read_session_config(const std::string& path, SessionConfig c) {
   }
   if (!root.IsMap()) throw FileError(path, "expected a map of session settings");
   const fs::path base = fs::absolute(fs::path(path)).parent_path();
+  const io::YamlFields fields(path);
   auto check_keys = [&](const YAML::Node& n, const std::vector<std::string>& keys, const std::string& where) {
-    for (const auto& kv : n) {
-      const std::string k = kv.first.as<std::string>();
-      if (std::find(keys.begin(), keys.end(), k) == keys.end())
-        throw FileError(path, "unknown key '" + where + k + "' (valid: " + joined(keys) + ")");
-    }
+    fields.check_keys(n, keys, where);
   };
   auto get = [&](const YAML::Node& n, const char* key, auto& value, const std::string& where = "") {
-    if (!n[key]) return;
-    try {
-      value = n[key].as<std::decay_t<decltype(value)>>();
-    } catch (const std::exception&) {
-      throw FileError(path, "key '" + where + key + "' has the wrong type");
-    }
+    fields.get(n, key, value, where);
   };
   auto file = [&](const YAML::Node& n, const char* key, std::string& value, const std::string& where = "") {
     std::string v;
@@ -250,13 +243,13 @@ SessionConfig read_session_config(const std::string& path, SessionConfig c) {
         c.scene.kind = n.kind;
         c.scene.variant = n.variant;
       }
-      if (s["profile"]) c.scene.profile = s["profile"].as<int>();
+      get(s, "profile", c.scene.profile, "scene.");
       if (s["axis"]) c.scene.axis = sim::parse_axis(s["axis"].as<std::string>());
-      if (s["seed"]) c.scene.seed = s["seed"].as<std::uint64_t>();
-      if (s["noise"]) c.scene.image_noise_sigma = s["noise"].as<double>();
-      if (s["period_jitter"]) c.scene.period_jitter = s["period_jitter"].as<double>();
-      if (s["amplitude_jitter"]) c.scene.amplitude_jitter = s["amplitude_jitter"].as<double>();
-      if (s["deformation_mm"]) c.scene.deformation_mm = s["deformation_mm"].as<double>();
+      get(s, "seed", c.scene.seed, "scene.");
+      get(s, "noise", c.scene.image_noise_sigma, "scene.");
+      get(s, "period_jitter", c.scene.period_jitter, "scene.");
+      get(s, "amplitude_jitter", c.scene.amplitude_jitter, "scene.");
+      get(s, "deformation_mm", c.scene.deformation_mm, "scene.");
       // A trace file relative to this YAML when it exists there, else a name under the data
       // folder ("breathing/X.csv", as --motion-trace).
       if (s["motion_trace"]) {
@@ -264,14 +257,14 @@ SessionConfig read_session_config(const std::string& path, SessionConfig c) {
         const fs::path rel = base / v;
         c.scene.motion_trace = (!fs::path(v).is_absolute() && fs::exists(rel)) ? rel.string() : v;
       }
-      if (s["motion_trace_start_s"]) c.scene.motion_trace_start_s = s["motion_trace_start_s"].as<double>();
-      if (s["motion_trace_amplitude_mm"]) c.scene.motion_trace_amplitude_mm = s["motion_trace_amplitude_mm"].as<double>();
-      if (s["specular"]) c.scene.specular = s["specular"].as<double>();
-      if (s["motion_blur"]) c.scene.motion_blur = s["motion_blur"].as<double>();
-      if (s["motion_blur_samples"]) c.scene.motion_blur_samples = s["motion_blur_samples"].as<int>();
-      if (s["jpeg_quality"]) c.scene.jpeg_quality = s["jpeg_quality"].as<int>();
-      if (s["illumination_drift"]) c.scene.illumination_drift = s["illumination_drift"].as<double>();
-      if (s["illumination_period_s"]) c.scene.illumination_period_s = s["illumination_period_s"].as<double>();
+      get(s, "motion_trace_start_s", c.scene.motion_trace_start_s, "scene.");
+      get(s, "motion_trace_amplitude_mm", c.scene.motion_trace_amplitude_mm, "scene.");
+      get(s, "specular", c.scene.specular, "scene.");
+      get(s, "motion_blur", c.scene.motion_blur, "scene.");
+      get(s, "motion_blur_samples", c.scene.motion_blur_samples, "scene.");
+      get(s, "jpeg_quality", c.scene.jpeg_quality, "scene.");
+      get(s, "illumination_drift", c.scene.illumination_drift, "scene.");
+      get(s, "illumination_period_s", c.scene.illumination_period_s, "scene.");
       c.scene.validate();
     } catch (const YAML::Exception& e) {
       throw FileError(path, std::string("scene: ") + e.what());

@@ -56,11 +56,11 @@ TEST(Probe, YamlRoundTripAndErrors) {
     }
   };
   bad("depth_mm: -3\n", "depth_mm");
-  bad("width_px: lots\n", "width_px");
+  bad("width_px: lots\n", "key 'width_px' must be an integer (got 'lots')");
   bad("pixel_spacing_mm: [0.1, 0.0833333]\n", "pixel_spacing_mm");
   bad("marker_from_transducer: [1, 0, 0]\n", "marker_from_transducer");
   bad("marker_from_transducer: [2, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1]\n", "marker_from_transducer");
-  bad("depht_mm: 40\n", "depht_mm: unknown key");
+  bad("depht_mm: 40\n", "unknown key 'depht_mm' (valid: name, footprint_width_mm, depth_mm");
   bad("type: convex\n", "type");
   EXPECT_THROW(us::read_probe((tmp / "none.yaml").string()), mcscan::FileError);
 }

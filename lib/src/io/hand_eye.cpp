@@ -10,6 +10,7 @@
 #include "mcscan/core/error.h"
 #include "mcscan/geometry/transforms.h"
 #include "mcscan/io/atomic_file.h"
+#include "mcscan/io/yaml_fields.h"
 
 namespace mcscan::io {
 
@@ -54,26 +55,21 @@ HandEyeCalibration read_hand_eye(const std::string& path) {
     throw FileError(path, std::string("cannot read hand-eye calibration: ") + e.what());
   }
   if (!root.IsMap()) throw FileError(path, "expected a map with base_from_cam (and optionally ee_from_marker, residuals, source)");
-  for (const auto& kv : root) {
-    const std::string k = kv.first.as<std::string>();
-    if (k != "base_from_cam" && k != "ee_from_marker" && k != "residuals" && k != "source")
-      throw FileError(path, "unknown key '" + k + "' (valid: base_from_cam, ee_from_marker, residuals, source)");
-  }
+  const YamlFields fields(path);
+  fields.check_keys(root, {"base_from_cam", "ee_from_marker", "residuals", "source"});
   if (!root["base_from_cam"]) throw FileError(path, "missing key 'base_from_cam' (16 numbers, 4x4 row-major, mm)");
   HandEyeCalibration c;
   c.base_from_cam = read_pose(path, root["base_from_cam"], "base_from_cam");
   if (root["ee_from_marker"]) c.ee_from_marker = read_pose(path, root["ee_from_marker"], "ee_from_marker");
   if (const YAML::Node r = root["residuals"]) {
-    try {
-      if (r["translation_mm"]) c.residuals.translation_mm = r["translation_mm"].as<double>();
-      if (r["rotation_deg"]) c.residuals.rotation_deg = r["rotation_deg"].as<double>();
-      if (r["reprojection_px"]) c.residuals.reprojection_px = r["reprojection_px"].as<double>();
-      if (r["poses"]) c.residuals.poses = r["poses"].as<int>();
-    } catch (const std::exception&) {
-      throw FileError(path, "residuals: expected numbers translation_mm, rotation_deg, reprojection_px, poses");
-    }
+    if (!r.IsMap()) fields.wrong_type(r, "residuals", "a map of translation_mm, rotation_deg, reprojection_px, poses");
+    fields.check_keys(r, {"translation_mm", "rotation_deg", "reprojection_px", "poses"}, "residuals.");
+    fields.get(r, "translation_mm", c.residuals.translation_mm, "residuals.");
+    fields.get(r, "rotation_deg", c.residuals.rotation_deg, "residuals.");
+    fields.get(r, "reprojection_px", c.residuals.reprojection_px, "residuals.");
+    fields.get(r, "poses", c.residuals.poses, "residuals.");
   }
-  if (root["source"]) c.source = root["source"].as<std::string>();
+  fields.get(root, "source", c.source);
   return c;
 }
 

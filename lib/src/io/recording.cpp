@@ -17,6 +17,7 @@
 #include "mcscan/core/error.h"
 #include "mcscan/io/image.h"
 #include "mcscan/io/media.h"
+#include "mcscan/io/yaml_fields.h"
 
 namespace fs = std::filesystem;
 
@@ -294,30 +295,17 @@ void FolderRecording::open(const fs::path& manifest_path) {
     throw FileError(manifest, std::string("cannot parse YAML: ") + e.what());
   }
   if (!root.IsMap()) throw FileError(manifest, "must be a YAML map (keys calibration, left/right or side_by_side)");
-  auto get_string = [&](const char* key) -> std::string {
-    try {
-      return root[key].as<std::string>();
-    } catch (const YAML::Exception&) {
-      throw FileError(manifest, std::string("key '") + key + "' must be a string");
-    }
+  const YamlFields fields(manifest);
+  auto get_string = [&](const char* key) {
+    std::string v;
+    fields.get(root, key, v);
+    return v;
   };
 
   bool complete = true;
-  if (root["complete"]) {
-    try {
-      complete = root["complete"].as<bool>();
-    } catch (const YAML::Exception&) {
-      throw FileError(manifest, "key 'complete' must be true or false");
-    }
-  }
+  fields.get(root, "complete", complete);
   std::optional<std::size_t> declared_count;
-  if (root["frame_count"]) {
-    try {
-      declared_count = root["frame_count"].as<std::size_t>();
-    } catch (const YAML::Exception&) {
-      throw FileError(manifest, "key 'frame_count' must be a non-negative integer");
-    }
-  }
+  if (std::size_t n = 0; fields.get(root, "frame_count", n)) declared_count = n;
   if (!complete && declared_count && *declared_count == 0)  // killed before its first frame
     throw FileError(manifest, "recording has no frames (complete: false, frame_count: 0: the run stopped before its first frame)");
 
@@ -369,15 +357,7 @@ void FolderRecording::open(const fs::path& manifest_path) {
   if (frames_ == 0) throw FileError(manifest, "recording has no frames");
 
   // fps: manifest, else the video's.
-  if (root["fps"]) {
-    try {
-      fps_ = root["fps"].as<double>();
-    } catch (const YAML::Exception&) {
-      throw FileError(manifest, "key 'fps' must be a number");
-    }
-  } else {
-    fps_ = left_->fps();
-  }
+  if (!fields.get(root, "fps", fps_)) fps_ = left_->fps();
   if (!(fps_ > 0 && fps_ <= 1000))
     throw FileError(manifest, "missing or bad key 'fps' (needed for image streams; got " + std::to_string(fps_) + ")");
 
@@ -397,11 +377,8 @@ void FolderRecording::open(const fs::path& manifest_path) {
   }
   if (root["image_width"] && root["image_height"]) {
     cv::Size declared;
-    try {
-      declared = cv::Size(root["image_width"].as<int>(), root["image_height"].as<int>());
-    } catch (const YAML::Exception&) {
-      throw FileError(manifest, "keys 'image_width'/'image_height' must be integers");
-    }
+    fields.get(root, "image_width", declared.width);
+    fields.get(root, "image_height", declared.height);
     if (declared != size)
       throw FileError(manifest, "keys 'image_width'/'image_height' say " + std::to_string(declared.width) + "x" +
                                     std::to_string(declared.height) + " but frames are " + std::to_string(size.width) +

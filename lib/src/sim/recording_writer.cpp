@@ -12,6 +12,7 @@
 #include "mcscan/core/version.h"
 #include "mcscan/geometry/transforms.h"
 #include "mcscan/io/atomic_file.h"
+#include "mcscan/io/yaml_fields.h"
 #include "mcscan/sim/recording.h"
 
 namespace fs = std::filesystem;
@@ -140,13 +141,7 @@ namespace {
 
 template <typename T>
 T required(const YAML::Node& root, const std::string& key, const std::string& path) {
-  const YAML::Node n = root[key];
-  if (!n) throw FileError(path, "missing key '" + key + "'");
-  try {
-    return n.as<T>();
-  } catch (const YAML::Exception& e) {
-    throw FileError(path, "key '" + key + "' has a bad value: " + e.what());
-  }
+  return io::YamlFields(path).required<T>(root, key);
 }
 
 Eigen::Vector3d read_vec3(const YAML::Node& n, const std::string& key, const std::string& path) {

@@ -8,6 +8,7 @@
 
 #include "mcscan/core/error.h"
 #include "mcscan/io/atomic_file.h"
+#include "mcscan/io/yaml_fields.h"
 #include "mcscan/geometry/transforms.h"
 
 namespace mcscan::ultrasound {
@@ -65,34 +66,16 @@ LinearProbe read_probe(const std::string& path) try {
   }
   if (!root.IsMap()) throw FileError(path, "expected a map of probe parameters");
   LinearProbe p;
-  static const char* known[] = {"name", "footprint_width_mm", "depth_mm", "width_px", "height_px",
-                                "center_frequency_mhz", "axial_resolution_mm", "lateral_resolution_mm",
-                                "elevation_thickness_mm", "attenuation_db_per_cm_mhz", "dynamic_range_db",
-                                "marker_from_transducer", "pixel_spacing_mm", "type"};
-  for (const auto& kv : root) {
-    const std::string k = kv.first.as<std::string>();
-    if (std::find(std::begin(known), std::end(known), k) == std::end(known))
-      throw FileError(path, k + ": unknown key");
-  }
-  auto num = [&](const char* key, double& v) {
-    if (!root[key]) return;
-    try {
-      v = root[key].as<double>();
-    } catch (const YAML::Exception&) {
-      throw FileError(path, std::string(key) + ": expected a number");
-    }
-  };
-  auto integer = [&](const char* key, int& v) {
-    if (!root[key]) return;
-    try {
-      v = root[key].as<int>();
-    } catch (const YAML::Exception&) {
-      throw FileError(path, std::string(key) + ": expected an integer");
-    }
-  };
-  if (root["type"] && root["type"].as<std::string>() != "linear")
-    throw FileError(path, "type: only 'linear' probes are modelled, got '" + root["type"].as<std::string>() + "'");
-  if (root["name"]) p.name = root["name"].as<std::string>();
+  const io::YamlFields fields(path);
+  fields.check_keys(root, {"name", "footprint_width_mm", "depth_mm", "width_px", "height_px", "center_frequency_mhz",
+                           "axial_resolution_mm", "lateral_resolution_mm", "elevation_thickness_mm",
+                           "attenuation_db_per_cm_mhz", "dynamic_range_db", "marker_from_transducer", "pixel_spacing_mm", "type"});
+  auto num = [&](const char* key, double& v) { fields.get(root, key, v); };
+  auto integer = [&](const char* key, int& v) { fields.get(root, key, v); };
+  std::string type = "linear";
+  fields.get(root, "type", type);
+  if (type != "linear") throw FileError(path, "type: only 'linear' probes are modelled, got '" + type + "'");
+  fields.get(root, "name", p.name);
   num("footprint_width_mm", p.footprint_width_mm);
   num("depth_mm", p.depth_mm);
   integer("width_px", p.width_px);
