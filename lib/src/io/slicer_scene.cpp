@@ -49,6 +49,30 @@ std::string matrix(const Eigen::Matrix4d& m) {
   return s;
 }
 
+// A helper node (display, storage) hidden from Slicer's editors: <TAG id name hideFromEditors ATTRS>.
+std::string hidden_node(const std::string& tag, const std::string& id, const std::string& name, const std::string& attributes) {
+  return fmt::format(" <{0} id=\"{1}\" name=\"{2}\" hideFromEditors=\"true\" {3}></{0}>\n", tag, id, name, attributes);
+}
+
+// A node the user sees (transform, model, volume, sequence), under its parent transform `ref`.
+std::string shown_node(const std::string& tag, const std::string& id, const std::string& name, const std::string& ref,
+                       const std::string& attributes) {
+  return fmt::format(" <{0} id=\"{1}\" name=\"{2}\" hideFromEditors=\"false\" selectable=\"true\" selected=\"false\"{3} {4}></{0}>\n",
+                     tag, id, xml(name), ref, attributes);
+}
+
+// Slicer's display + storage + data node triple (models, volumes), numbered n.
+std::string displayable_node(const std::string& kind, const std::string& data_class, int n, const std::string& name,
+                             const std::string& ref, const std::string& display_attributes, const std::string& storage_tag,
+                             const std::string& storage_attributes) {
+  const std::string display = fmt::format("vtkMRML{}DisplayNode{}", data_class, n);
+  const std::string storage = fmt::format("vtkMRML{}Node{}", storage_tag, n);
+  return hidden_node(kind + "Display", display, kind + "Display", display_attributes) +
+         hidden_node(storage_tag, storage, storage_tag, storage_attributes) +
+         shown_node(kind, fmt::format("vtkMRML{}Node{}", data_class, n), name, ref,
+                    "displayNodeRef=\"" + display + "\" storageNodeRef=\"" + storage + "\"");
+}
+
 }  // namespace
 
 std::string to_mrml(const SlicerScene& sc) {
@@ -71,48 +95,31 @@ std::string to_mrml(const SlicerScene& sc) {
   std::string o = "<?xml version=\"1.0\" encoding=\"UTF-8\"?>\n<MRML version=\"Slicer5.6.0\" userTags=\"\">\n";
   for (const auto& t : sc.transforms) {
     if (!t.to_parent.allFinite()) throw InvalidArgument(t.name, "non-finite matrix");
-    o += fmt::format(" <LinearTransform id=\"{}\" name=\"{}\" hideFromEditors=\"false\" selectable=\"true\" selected=\"false\"{} "
-                     "matrixTransformToParent=\"{}\"></LinearTransform>\n",
-                     tid[t.name], xml(t.name), ref(t.name, t.parent), matrix(t.to_parent));
+    o += shown_node("LinearTransform", tid[t.name], t.name, ref(t.name, t.parent), "matrixTransformToParent=\"" + matrix(t.to_parent) + "\"");
   }
   int n = 0;
   for (const auto& m : sc.models) {
     unique("model", m.name);
-    ++n;
-    o += fmt::format(" <ModelDisplay id=\"vtkMRMLModelDisplayNode{0}\" name=\"ModelDisplay\" hideFromEditors=\"true\" color=\"{1} {2} {3}\" "
-                     "opacity=\"{4}\" visibility=\"{5}\" visibility2D=\"true\" visibility3D=\"true\"></ModelDisplay>\n",
-                     n, m.color[0], m.color[1], m.color[2], m.opacity, m.visible ? "true" : "false");
-    o += fmt::format(" <ModelStorage id=\"vtkMRMLModelStorageNode{0}\" name=\"ModelStorage\" hideFromEditors=\"true\" fileName=\"{1}\" "
-                     "useCompression=\"1\" coordinateSystem=\"RAS\"></ModelStorage>\n",
-                     n, xml(url(m.file)));
-    o += fmt::format(" <Model id=\"vtkMRMLModelNode{0}\" name=\"{1}\" hideFromEditors=\"false\" selectable=\"true\" selected=\"false\"{2} "
-                     "displayNodeRef=\"vtkMRMLModelDisplayNode{0}\" storageNodeRef=\"vtkMRMLModelStorageNode{0}\"></Model>\n",
-                     n, xml(m.name), ref(m.name, m.transform));
+    o += displayable_node("Model", "Model", ++n, m.name, ref(m.name, m.transform),
+                          fmt::format("color=\"{} {} {}\" opacity=\"{}\" visibility=\"{}\" visibility2D=\"true\" visibility3D=\"true\"",
+                                      m.color[0], m.color[1], m.color[2], m.opacity, m.visible ? "true" : "false"),
+                          "ModelStorage", "fileName=\"" + xml(url(m.file)) + "\" useCompression=\"1\" coordinateSystem=\"RAS\"");
   }
   n = 0;
   for (const auto& v : sc.volumes) {
     unique("volume", v.name);
-    ++n;
-    o += fmt::format(" <VolumeDisplay id=\"vtkMRMLScalarVolumeDisplayNode{0}\" name=\"VolumeDisplay\" hideFromEditors=\"true\" "
-                     "autoWindowLevel=\"1\" colorNodeID=\"vtkMRMLColorTableNodeGrey\"></VolumeDisplay>\n", n);
-    o += fmt::format(" <VolumeArchetypeStorage id=\"vtkMRMLVolumeArchetypeStorageNode{0}\" name=\"VolumeArchetypeStorage\" "
-                     "hideFromEditors=\"true\" fileName=\"{1}\" useCompression=\"1\"></VolumeArchetypeStorage>\n",
-                     n, xml(url(v.file)));
-    o += fmt::format(" <Volume id=\"vtkMRMLScalarVolumeNode{0}\" name=\"{1}\" hideFromEditors=\"false\" selectable=\"true\" selected=\"false\"{2} "
-                     "displayNodeRef=\"vtkMRMLScalarVolumeDisplayNode{0}\" storageNodeRef=\"vtkMRMLVolumeArchetypeStorageNode{0}\"></Volume>\n",
-                     n, xml(v.name), ref(v.name, v.transform));
+    o += displayable_node("Volume", "ScalarVolume", ++n, v.name, ref(v.name, v.transform),
+                          "autoWindowLevel=\"1\" colorNodeID=\"vtkMRMLColorTableNodeGrey\"", "VolumeArchetypeStorage",
+                          "fileName=\"" + xml(url(v.file)) + "\" useCompression=\"1\"");
   }
   n = 0;
   for (const auto& s : sc.sweeps) {
     unique("sweep", s.name);
-    ++n;
-    o += fmt::format(" <LinearTransformSequenceStorage id=\"vtkMRMLLinearTransformSequenceStorageNode{0}\" name=\"SequenceStorage\" "
-                     "hideFromEditors=\"true\" fileName=\"{1}\"></LinearTransformSequenceStorage>\n",
-                     n, xml(url(s.file)));
-    o += fmt::format(" <Sequence id=\"vtkMRMLSequenceNode{0}\" name=\"{1}\" hideFromEditors=\"false\" selectable=\"true\" selected=\"false\"{2} "
-                     "storageNodeRef=\"vtkMRMLLinearTransformSequenceStorageNode{0}\" indexName=\"time\" indexUnit=\"s\" "
-                     "indexType=\"numeric\" numericIndexValueTolerance=\"0.001\"></Sequence>\n",
-                     n, xml(s.name), ref(s.name, s.transform));
+    const std::string storage = fmt::format("vtkMRMLLinearTransformSequenceStorageNode{}", ++n);
+    o += hidden_node("LinearTransformSequenceStorage", storage, "SequenceStorage", "fileName=\"" + xml(url(s.file)) + "\"");
+    o += shown_node("Sequence", fmt::format("vtkMRMLSequenceNode{}", n), s.name, ref(s.name, s.transform),
+                    "storageNodeRef=\"" + storage + "\" indexName=\"time\" indexUnit=\"s\" indexType=\"numeric\" "
+                    "numericIndexValueTolerance=\"0.001\"");
   }
   o += "</MRML>\n";
   return o;
