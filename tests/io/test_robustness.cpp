@@ -27,16 +27,8 @@ namespace {
 
 using ::testing::HasSubstr;
 
-std::string slurp(const fs::path& p) {
-  std::ifstream f(p, std::ios::binary);
-  std::ostringstream s;
-  s << f.rdbuf();
-  return s.str();
-}
-void spit(const fs::path& p, const std::string& text) {
-  std::ofstream f(p, std::ios::binary | std::ios::trunc);
-  f << text;
-}
+using test::slurp;
+using test::spit;
 
 StereoCalibration small_calibration(cv::Size size = cv::Size(160, 120)) {
   StereoCalibration c;

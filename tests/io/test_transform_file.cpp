@@ -12,7 +12,7 @@ namespace {
 
 using ::testing::HasSubstr;
 
-void spit(const std::filesystem::path& p, const std::string& text) { std::ofstream(p) << text; }
+using test::spit;
 
 std::string tfm(const std::string& type, const std::string& params, const std::string& fixed = "0 0 0") {
   return "#Insight Transform File V1.0\n#Transform 0\nTransform: " + type + "\nParameters: " + params +

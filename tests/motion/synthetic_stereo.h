@@ -8,6 +8,7 @@
 #include <stdexcept>
 #include <string>
 
+#include "../support/ideal_stereo.h"
 #include "mcscan/io/calibration.h"
 
 namespace mcscan::test {
@@ -24,17 +25,7 @@ struct PlaneScene {
     if (t.empty()) throw std::runtime_error("cannot read texture " + texture_path);
     t.convertTo(texture, CV_32F);
   }
-  io::StereoCalibration calibration() const {
-    io::StereoCalibration c;
-    c.image_size = size;
-    c.M1 = (cv::Mat_<double>(3, 3) << f, 0, size.width / 2.0, 0, f, size.height / 2.0, 0, 0, 1);
-    c.M2 = c.M1.clone();
-    c.D1 = cv::Mat::zeros(1, 5, CV_64F);
-    c.D2 = cv::Mat::zeros(1, 5, CV_64F);
-    c.R = cv::Mat::eye(3, 3, CV_64F);
-    c.T = (cv::Mat_<double>(3, 1) << -baseline, 0, 0);
-    return c;
-  }
+  io::StereoCalibration calibration() const { return ideal_calibration(size, f, baseline); }
   /// Renders the plane translated by `shift` (camera frame, mm); eye 0 left, 1 right (at +B in x).
   void render(const Eigen::Vector3d& shift, cv::Mat& left, cv::Mat& right) const {
     render_eye(shift, 0.0, left);

@@ -26,16 +26,8 @@ namespace {
 
 using ::testing::HasSubstr;
 
-std::string slurp(const fs::path& p) {
-  std::ifstream f(p, std::ios::binary);
-  std::ostringstream s;
-  s << f.rdbuf();
-  return s.str();
-}
-void spit(const fs::path& p, const std::string& text) {
-  std::ofstream f(p, std::ios::binary | std::ios::trunc);
-  f << text;
-}
+using test::slurp;
+using test::spit;
 
 // Runs mcscan with `args`; returns the exit code, its output (the log goes to stdout) in *err.
 int run(const std::string& args, std::string* err = nullptr) {

@@ -10,6 +10,7 @@
 #include "mcscan/core/error.h"
 #include "mcscan/planning/surface.h"
 #include "mcscan/stereo/rectifier.h"
+#include "ideal_stereo.h"
 #include "mcscan_test.h"
 
 using namespace mcscan;
@@ -19,18 +20,8 @@ namespace {
 
 const std::string kData = "/usr/share/doc/opencv-doc/examples/data/";
 
-// The aloe pair is rectified: an ideal calibration (no distortion, R = I, baseline along -x).
-io::StereoCalibration ideal_calibration(cv::Size size, double f, double baseline_mm) {
-  io::StereoCalibration c;
-  c.image_size = size;
-  c.M1 = (cv::Mat_<double>(3, 3) << f, 0, size.width / 2.0, 0, f, size.height / 2.0, 0, 0, 1);
-  c.M2 = c.M1.clone();
-  c.D1 = cv::Mat::zeros(1, 5, CV_64F);
-  c.D2 = cv::Mat::zeros(1, 5, CV_64F);
-  c.R = cv::Mat::eye(3, 3, CV_64F);
-  c.T = (cv::Mat_<double>(3, 1) << -baseline_mm, 0, 0);
-  return c;
-}
+// The Middlebury aloe pair is rectified: the ideal calibration.
+using test::ideal_calibration;
 
 double quantile(std::vector<double> v, double q) {
   const auto k = static_cast<std::size_t>(q * static_cast<double>(v.size() - 1));

@@ -16,12 +16,7 @@ namespace {
 
 using io::StreamFormat;
 
-std::string slurp(const fs::path& p) {
-  std::ifstream f(p, std::ios::binary);
-  std::ostringstream s;
-  s << f.rdbuf();
-  return s.str();
-}
+using test::slurp;
 
 SimulatedRecordingOptions small_recording(const fs::path& dir, StreamFormat format, std::size_t frames = 8) {
   SimulatedRecordingOptions o;

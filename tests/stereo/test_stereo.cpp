@@ -5,6 +5,7 @@
 #include "mcscan/core/error.h"
 #include "mcscan/stereo/disparity.h"
 #include "mcscan/stereo/rectifier.h"
+#include "ideal_stereo.h"
 #include "mcscan_test.h"
 
 using namespace mcscan;
@@ -14,18 +15,8 @@ namespace {
 
 const std::string kData = "/usr/share/doc/opencv-doc/examples/data/";
 
-// The Middlebury aloe pair is already rectified: an ideal calibration (no distortion, R = I).
-io::StereoCalibration ideal_calibration(cv::Size size, double f, double baseline_mm) {
-  io::StereoCalibration c;
-  c.image_size = size;
-  c.M1 = (cv::Mat_<double>(3, 3) << f, 0, size.width / 2.0, 0, f, size.height / 2.0, 0, 0, 1);
-  c.M2 = c.M1.clone();
-  c.D1 = cv::Mat::zeros(1, 5, CV_64F);
-  c.D2 = cv::Mat::zeros(1, 5, CV_64F);
-  c.R = cv::Mat::eye(3, 3, CV_64F);
-  c.T = (cv::Mat_<double>(3, 1) << -baseline_mm, 0, 0);
-  return c;
-}
+// The Middlebury aloe pair is rectified: the ideal calibration.
+using test::ideal_calibration;
 
 // Real chessboard stereo pairs of the OpenCV sample (9x6 inner corners), calibrated once.
 struct Chessboards {

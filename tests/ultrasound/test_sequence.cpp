@@ -19,14 +19,8 @@ namespace {
 
 std::string plus(const std::string& f) { return shared("data/plus/" + f).string(); }
 
-std::string slurp(const std::string& p) {
-  std::ifstream in(p, std::ios::binary);
-  return std::string(std::istreambuf_iterator<char>(in), {});
-}
-void spit(const std::string& p, const std::string& s) {
-  std::ofstream out(p, std::ios::binary);
-  out << s;
-}
+using mcscan::test::slurp;
+using mcscan::test::spit;
 
 double pixel_sum(const cv::Mat& m) { return cv::sum(m)[0]; }
 
