@@ -68,9 +68,11 @@ const CLI::Option* option_named_in(const CLI::App* cmd, const std::string& text)
 
 /// The option of `cmd` whose name is exactly `field` (or `--field`).
 const CLI::Option* option_for_field(const CLI::App* cmd, const std::string& field) {
+  std::string dashed = field;  // an options struct's field (learn_s) is the option --learn-s
+  std::replace(dashed.begin(), dashed.end(), '_', '-');
   for (const CLI::Option* o : cmd->get_options())
     for (const auto& n : names_of(o))
-      if (n == field || n == "--" + field) return o;
+      if (n == field || n == "--" + field || n == "--" + dashed) return o;
   return nullptr;
 }
 

@@ -10,6 +10,7 @@
 #include <optional>
 
 #include "../command.h"
+#include "mcscan/core/progress.h"
 #include "mcscan/calibration/hand_eye.h"
 #include "mcscan/calibration/hand_eye_dataset.h"
 #include "mcscan/calibration/probe_check.h"
@@ -37,7 +38,7 @@ int run_hand_eye(const HandEyeArgs& a) {
   tracking::TrackerOptions topts;
   tracking::CameraIntrinsics intr;
   std::optional<io::HandEyeCalibration> truth;
-  try {  // bad options and unreadable inputs: exit 2
+  {  // bad options, missing inputs: exit 2 with the option's help; unreadable ones: 1 (cli/error_path.h)
     a.settings.validate();
     if (a.max_poses < 0) throw InvalidArgument("--max-poses", "must be >= 0 (0: all pairs)");
     topts.pattern = tracking::read_marker_pattern(a.pattern.empty() ? data_path("markers/probe_dots.yaml") : a.pattern);
@@ -51,12 +52,11 @@ int run_hand_eye(const HandEyeArgs& a) {
     intr.K = calib.M1;
     intr.D = calib.D1.reshape(1, 1);
     if (!a.truth.empty()) truth = io::read_hand_eye(a.truth);
-  } catch (const Error& e) {
-    std::fprintf(stderr, "mcscan calibrate hand-eye: error: %s\n", e.what());
-    return 2;
   }
 
+  ProgressBar bar("1/1 marker poses, AX = ZB, reprojection refinement (" + std::to_string(pairs.size()) + " pairs)");
   const calibration::HandEyeResult r = calibration::calibrate_hand_eye(pairs, topts, intr, a.settings);
+  bar.finish();
   for (const auto& nf : r.not_found) std::printf("marker not found: %s\n", nf.c_str());
   if (a.per_pose)
     for (const auto& p : r.per_pose)
@@ -64,9 +64,9 @@ int run_hand_eye(const HandEyeArgs& a) {
                   p.reprojection_px);
   std::printf("poses: %d of %zu (rotation spread %.1f deg, axis spread %.1f deg)\n", r.poses_used, pairs.size(),
               r.rotation_spread_deg, r.axis_spread_deg);
-  if (!r.ok) {
+  if (!r.ok) {  // the job ran, its result is not usable (README "Exit codes")
     std::fprintf(stderr, "mcscan calibrate hand-eye: %s\n", r.message.c_str());
-    return 1;
+    return 3;
   }
   std::printf("residuals: loop closure %.4f mm %.4f deg RMS; reprojection %.4f px RMS (max %.3f px; closed form %.4f px)\n",
               r.loop_translation_rms_mm, r.loop_rotation_rms_deg, r.reprojection_rms_px, r.reprojection_max_px,
@@ -109,8 +109,8 @@ void setup_calibrate_hand_eye(CLI::App& app, RunFn& run) {
   app.add_option("--huber-px", a->settings.huber_px, "Huber loss scale of the refinement (px; 0: least squares)")
       ->capture_default_str();
   app.add_flag("--per-pose", a->per_pose, "Print every pose's residuals");
-  app.footer("Exit code 0 on success, 1 when the pose set is degenerate or the calibration fails (reason printed), "
-             "2 for bad options or unreadable files.");
+  app.footer("Exit code 0 on success, 3 when the pose set is degenerate or the calibration fails (reason printed), "
+             "2 for bad options or missing files, 1 for unreadable ones.");
   app.callback([a, &run] { run = [a] { return run_hand_eye(*a); }; });
 }
 
@@ -127,21 +127,17 @@ void setup_calibrate_probe_check(CLI::App& app, RunFn& run) {
       ->check(CLI::ExistingFile);
   app.add_option("--from", a->from, "Transform From")->capture_default_str();
   app.add_option("--to", a->to, "Transform To")->capture_default_str();
-  app.footer("Prints the pixel spacing, skew, handedness and image extent of the calibration. Exit 1 when it is "
-             "implausible (skew > 5 deg, mirrored, or a sequence that already carries a pixel spacing), 2 for bad files.");
+  app.footer("Prints the pixel spacing, skew, handedness and image extent of the calibration. Exit 3 when it is "
+             "implausible (skew > 5 deg, mirrored, or a sequence that already carries a pixel spacing), 2 for a missing "
+             "file or a transform the file does not have, 1 for an unreadable file.");
   app.callback([a, &run] {
     run = [a]() -> int {
       Eigen::Matrix4d m;
       ultrasound::Sequence seq;
-      try {
-        m = calibration::read_plus_transform(a->device_set, a->from, a->to);
-        ultrasound::ReadOptions ro;
-        ro.header_only = true;
-        seq = ultrasound::read_sequence(a->sequence, ro);
-      } catch (const Error& e) {
-        std::fprintf(stderr, "mcscan calibrate probe-check: error: %s\n", e.what());
-        return 2;
-      }
+      m = calibration::read_plus_transform(a->device_set, a->from, a->to);
+      ultrasound::ReadOptions ro;
+      ro.header_only = true;
+      seq = ultrasound::read_sequence(a->sequence, ro);
       const calibration::ImageToProbeCheck c = calibration::check_image_to_probe(m, seq.width, seq.height);
       std::printf("%sTo%s: spacing %.5f x %.5f mm/px (z %.5f), skew %.2f deg, %s\n", a->from.c_str(), a->to.c_str(),
                   c.spacing_mm.x(), c.spacing_mm.y(), c.spacing_mm.z(), c.skew_deg, c.mirrored ? "mirrored" : "right-handed");
@@ -153,7 +149,7 @@ void setup_calibrate_probe_check(CLI::App& app, RunFn& run) {
       if (!seq.spacing_mm.isApprox(Eigen::Vector3d(1, 1, 1)))
         ok = false, std::printf("implausible: the sequence has ElementSpacing %g %g: the calibration's scale would apply twice\n",
                                 seq.spacing_mm.x(), seq.spacing_mm.y());
-      return ok ? 0 : 1;
+      return ok ? 0 : 3;
     };
   });
 }

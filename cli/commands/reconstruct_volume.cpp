@@ -6,6 +6,7 @@
 #include <memory>
 
 #include "../command.h"
+#include "mcscan/core/progress.h"
 #include "mcscan/core/error.h"
 #include "mcscan/reconstruction/slices.h"
 #include "mcscan/ultrasound/plus_config.h"
@@ -31,12 +32,12 @@ void setup_reconstruct_volume(CLI::App& app, RunFn& run) {
                  "marker pose (e.g. MarkerToCamera)");
   app.add_option("--to", o->to, "Output frame: the chain Image -> TO is found through the frames' transforms "
                                 "(e.g. Reference, Tracker, Camera)");
-  app.add_option("--spacing", o->spacing, "Voxel size, mm (default: the config's OutputSpacing, else 0.5)");
+  app.add_option("--spacing", o->spacing, "Voxel size, mm (default: the config's OutputSpacing, else 0.5)")->check(CLI::PositiveNumber);
   app.add_option("--compounding", o->compounding, "mean, max or latest (default: the config's, else mean)")
       ->check(CLI::IsMember({"mean", "max", "latest"}));
   app.add_option("--clip", o->clip, "Clip rectangle x y width height, pixels")->expected(4);
   app.add_flag("--no-fill-holes", o->no_fill, "Leave the voxels between frames empty");
-  app.add_option("--stick-length", o->stick, "Hole filling: longest stick, voxels (default 9)");
+  app.add_option("--stick-length", o->stick, "Hole filling: longest stick, voxels (default 9)")->check(CLI::PositiveNumber);
   app.add_option("--out", o->out, "Volume file: .mha (as PLUS writes) or .nrrd (RAS, opens in place in Slicer)")->required();
   app.callback([o, &run] {
     run = [o]() {
@@ -63,7 +64,11 @@ void setup_reconstruct_volume(CLI::App& app, RunFn& run) {
       if (o->stick > 0) opt.stick_length_vox = o->stick;
       opt.validate();
 
-      const auto seq = ultrasound::read_sequence(o->sequence);
+      ultrasound::Sequence seq;
+      {
+        ProgressBar bar("1/3 reading " + o->sequence);
+        seq = ultrasound::read_sequence(o->sequence);
+      }
       if (seq.frames.empty()) throw InvalidArgument("SEQUENCE", o->sequence + " has no frames");
       const auto chain = ultrasound::image_to_frame(seq, o->to, fixed);
       if (std::none_of(chain.begin(), chain.end(), [](const auto& m) { return m.has_value(); })) {
@@ -74,9 +79,16 @@ void setup_reconstruct_volume(CLI::App& app, RunFn& run) {
                                           "'; transforms: " + (names.empty() ? std::string("none") : names) +
                                           " (give --config/--probe for the calibration, or another --to)");
       }
-      const auto r = ultrasound::reconstruct_volume(seq, chain, opt);
+      ultrasound::VolumeReport r;
+      {
+        ProgressBar bar("2/3 reconstructing (" + std::to_string(seq.frames.size()) + " frames, then hole filling)");
+        r = ultrasound::reconstruct_volume(seq, chain, opt, bar.fn());
+      }
       for (const auto& w : r.warnings) spdlog::warn("{}", w);
-      ultrasound::write_volume(o->out, r.volume);
+      {
+        ProgressBar bar("3/3 writing " + o->out);
+        ultrasound::write_volume(o->out, r.volume);
+      }
       const auto& v = r.volume;
       const std::size_t total = v.voxels.size();
       std::printf("%s: %d x %d x %d voxels of %.3g mm, origin (%.3f, %.3f, %.3f) mm in %s; %zu frames (%zu skipped); "

@@ -62,18 +62,13 @@ void setup_simulate_hand_eye(CLI::App& app, RunFn& run) {
       o.max_roll_deg = st->roll;
       o.seed = st->seed;
       o.out_dir = st->out;
-      try {
-        o.validate();
-        namespace fs = std::filesystem;
-        if (fs::exists(o.out_dir) && (!fs::is_directory(o.out_dir) || !fs::is_empty(o.out_dir)))
-          throw FileError(o.out_dir, "--out must be an empty folder or absent");
-      } catch (const Error& e) {
-        std::fprintf(stderr, "mcscan simulate hand-eye: error: %s\n", e.what());
-        return 2;
-      }
+      o.validate();  // bad options: exit 2 with the option's help (cli/error_path.h)
+      namespace fs = std::filesystem;
+      if (fs::exists(o.out_dir) && (!fs::is_directory(o.out_dir) || !fs::is_empty(o.out_dir)))
+        throw InvalidArgument("--out", "'" + o.out_dir + "' must be an empty folder or absent");
       spdlog::info("simulating {} hand-eye pairs (noise {} px, pose noise {} mm {} deg, seed {}) into {}", o.poses,
                    o.noise_px, o.pose_noise_mm, o.pose_noise_deg, o.seed, o.out_dir);
-      ProgressBar bar("poses");
+      ProgressBar bar("1/1 rendering " + std::to_string(o.poses) + " hand-eye pairs");
       const live::SimHandEyeResult r = live::simulate_hand_eye_dataset(o, bar.fn());
       bar.finish();
       spdlog::info("{} poses from {} sampled ({:.1f} s rendering)", r.poses, r.attempts, r.render_s);

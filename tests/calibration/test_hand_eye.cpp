@@ -294,9 +294,9 @@ TEST(HandEyeCli, SimulateThenCalibrateRecoversTheTruth) {
   EXPECT_GT(got.residuals.reprojection_px, 0.1);  // the 0.3 px dot noise is seen
   EXPECT_LT(got.residuals.reprojection_px, 0.8);
 
-  // Exit 1 with the reason on a degenerate set, 2 on bad options / missing files.
+  // Exit 3 (a result not usable) with the reason on a degenerate set, 2 on bad options / missing files.
   const std::string quiet = " > /dev/null 2>&1";
-  EXPECT_EQ(exit_code(calibrate + "--max-poses 4" + quiet), 1);
+  EXPECT_EQ(exit_code(calibrate + "--max-poses 4" + quiet), 3);
   EXPECT_EQ(exit_code("'" + bin + "' simulate hand-eye --out '" + dir + "' --poses 2" + quiet), 2);  // not empty
   EXPECT_EQ(exit_code(calibrate + "--min-poses 2" + quiet), 2);
   EXPECT_EQ(exit_code("'" + bin + "' calibrate hand-eye '" + (tmp / "absent").string() + "'" + quiet), 2);

@@ -41,7 +41,13 @@ TEST(ProbeCheck, SpinePhantomImageToProbeIsAPlausibleLinearProbeCalibration) {
 }
 
 TEST(ProbeCheck, ErrorsNameTheFileAndTheTransform) {
-  EXPECT_THROW(calibration::read_plus_transform(kDeviceSet, "Image", "Transducer"), FileError);
+  try {  // a transform the file does not have: a bad argument, with the ones it has
+    calibration::read_plus_transform(kDeviceSet, "Image", "Transducer");
+    FAIL();
+  } catch (const InvalidArgument& e) {
+    EXPECT_THAT(e.what(), ::testing::HasSubstr("From=\"Image\" To=\"Transducer\""));
+    EXPECT_THAT(e.what(), ::testing::HasSubstr("it has ImageToProbe"));
+  }
   EXPECT_THROW(calibration::read_plus_transform("/nonexistent.xml", "Image", "Probe"), FileError);
   test::TempDir tmp;
   const std::string bad = (tmp / "bad.xml").string();
@@ -72,7 +78,7 @@ TEST(ProbeCheckCli, AcceptsThePlusCalibrationAndRefusesBadInput) {
   // Prostate10_video has ElementSpacing 0.3: the calibration's scale would apply twice.
   EXPECT_EQ(code("'" + bin + "' calibrate probe-check '" + kDeviceSet + "' --sequence '" +
                  test::shared("data/plus/Prostate10_video.igs.mhd").string() + "'"),
-            1);
+            3);  // implausible: a result not usable
 }
 
 }  // namespace

@@ -20,12 +20,7 @@ struct Outcome {
   std::string out, err;
 };
 
-std::string slurp(const std::filesystem::path& p) {
-  std::ifstream f(p);
-  std::stringstream s;
-  s << f.rdbuf();
-  return s.str();
-}
+using test::slurp;
 
 /// Runs `mcscan ARGS` in `cwd` (the repository root, so that the table can name its files).
 Outcome run(const std::string& args, const test::TempDir& tmp) {
@@ -57,6 +52,8 @@ const std::string kContours = "tests/data/segmentation/phantom_crop.contours.jso
 const std::string kTrace = "datasets/breathing/201205101522-LAC-1-N-138-6.csv";
 const std::string kImage = "/usr/share/visp-images-data/ViSP-images/calibration/grid36-01.pgm";
 const std::string kNotSeq = "tests/data/plus/LICENSE";
+const std::string kPlusXml = "tests/data/plus/PlusDeviceSet_VolumeReconstructionOnly_SpinePhantom_NN_MAXI.xml";
+const std::string kAloe = "/usr/share/doc/opencv-doc/examples/data/aloeL.jpg /usr/share/doc/opencv-doc/examples/data/aloeR.jpg";
 
 // clang-format off
 const Case kCases[] = {
@@ -151,6 +148,43 @@ const Case kCases[] = {
     // ROS bags: a file that says it is a bag and is not one
     {"fit-motion {tmp}/fake.bag", 1, "fake.bag", ""},
     {"segment {tmp}/fake.bag --out {tmp}/c.json", 1, "fake.bag", ""},
+    // predict
+    {"predict", 2, "--trace is required", "Displacement trace"},
+    {"predict --trace {tmp}/none.csv", 2, "none.csv: cannot open trace file", "Displacement trace"},
+    {"predict --trace " + kTrace + " --horizon 0.1,x", 2, "--horizon", "Prediction horizons"},
+    {"predict --trace " + kTrace + " --n 9", 2, "--n", "Asymmetry degree"},
+    {"predict --trace " + kTrace + " --learn-s -3", 2, "learn_s", "Learning window"},
+    {"predict --trace " + kNotSeq, 1, "LICENSE", ""},
+    // calibrate hand-eye / probe-check (3 = a degenerate pose set, an implausible calibration: tests/calibration)
+    {"calibrate", 2, "A subcommand is required", "probe-check"},
+    {"calibrate hand-eye {tmp}/nodir", 2, "nodir", "Dataset folder"},
+    {"calibrate hand-eye tests/data", 2, "poses.csv: cannot open", "Dataset folder"},
+    {"calibrate hand-eye tests/data --max-poses -1", 2, "--max-poses", "Use only the first N pairs"},
+    {"calibrate hand-eye tests/data --min-poses 2", 2, "min_poses", "Fewest pairs"},
+    {"calibrate probe-check {tmp}/none.xml --sequence " + kSeq, 2, "none.xml", "PlusDeviceSet XML"},
+    {"calibrate probe-check " + kPlusXml + " --sequence {tmp}/none.mha", 2, "none.mha", "Sequence metafile"},
+    {"calibrate probe-check " + kPlusXml + " --sequence " + kSeq + " --to Transducer", 2, "(it has ImageToProbe", "Transform From"},
+    {"calibrate probe-check " + kNotSeq + " --sequence " + kSeq, 1, "not a PlusDeviceSet XML", ""},
+    // surface
+    {"surface {tmp}/none --out {tmp}/s.ply", 2, "none: recording not found", "A stereo recording folder"},
+    {"surface " + kAloe + " --out {tmp}/s.ply", 2, "--calibration: is required", "Stereo calibration (OpenCV"},
+    {"surface " + kAloe + " --out {tmp}/s.ply --step 0", 2, "--step", "Keep every step-th pixel"},
+    {"surface " + kAloe + " --out {tmp}/s.ply --calibration " + kNotSeq, 1, "LICENSE", ""},
+    // reconstruct-volume
+    {"reconstruct-volume {tmp}/none.mha --out {tmp}/v.mha", 2, "none.mha", "Tracked ultrasound sequence"},
+    {"reconstruct-volume " + kSeq + " --out {tmp}/v.png", 2, "expected a .mha or .nrrd file", "Volume file"},
+    {"reconstruct-volume " + kSeq + " --out {tmp}/v.mha --compounding median", 2, "--compounding", "mean, max or latest"},
+    {"reconstruct-volume " + kSeq + " --out {tmp}/v.mha --spacing -1", 2, "--spacing", "Voxel size"},
+    {"reconstruct-volume " + kSeq + " --out {tmp}/v.mha", 2, "connects Image to 'Reference'", "Output frame"},
+    {"reconstruct-volume " + kNotSeq + " --out {tmp}/v.mha", 1, "LICENSE", ""},
+    // serve, simulate hand-eye
+    {"serve", 2, "A subcommand is required", "sim-dvrk"},
+    {"serve sim-dvrk --profile 5", 2, "--profile", "Motion profile 1, 2 or 3"},
+    {"simulate hand-eye", 2, "--out is required", "Output folder (created; must be empty"},
+    {"simulate hand-eye --out {tmp}/h --poses 0", 2, "poses: must be in 1..500", "Number of (image, measured_cp) pairs"},
+    {"simulate hand-eye --out {tmp}/h --noise-px 50", 2, "noise_px", "Dot-centre noise"},
+    {"simulate hand-eye --out {tmp}/h --probe {tmp}/nope.yaml", 2, "nope.yaml", "Probe YAML (marker_from_transducer)"},
+    {"simulate hand-eye --out {tmp}/tet.stl", 2, "must be an empty folder or absent", "Output folder (created; must be empty"},
     // live (its options get the same checks)
     {"live --out {tmp}/s --seed -1", 2, "0..18446744073709551615", "Seed of the simulated world"},
     {"live --out {tmp}/s --profile 9", 2, "--profile", "Motion profile"},

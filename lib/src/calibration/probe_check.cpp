@@ -27,8 +27,10 @@ Eigen::Matrix4d read_plus_transform(const std::string& path, const std::string& 
     std::smatch m;
     return std::regex_search(attrs, m, a) ? m[1].str() : std::string();
   };
+  std::string present;
   for (auto it = std::sregex_iterator(xml.begin(), xml.end(), element); it != std::sregex_iterator(); ++it) {
     const std::string attrs = (*it)[1].str();
+    present += (present.empty() ? "" : ", ") + attribute(attrs, "From") + "To" + attribute(attrs, "To");
     if (attribute(attrs, "From") != from || attribute(attrs, "To") != to) continue;
     const std::string what = "Transform " + from + "To" + to + " Matrix";
     try {
@@ -39,7 +41,9 @@ Eigen::Matrix4d read_plus_transform(const std::string& path, const std::string& 
       throw FileError(path, e.what());
     }
   }
-  throw FileError(path, "no <Transform From=\"" + from + "\" To=\"" + to + "\"> in CoordinateDefinitions");
+  if (present.empty()) throw FileError(path, "no <Transform> element: not a PlusDeviceSet XML with CoordinateDefinitions");
+  throw InvalidArgument("from/to", path + ": no <Transform From=\"" + from + "\" To=\"" + to + "\"> in CoordinateDefinitions (it has " +
+                                       present + ")");
 }
 
 ImageToProbeCheck check_image_to_probe(const Eigen::Matrix4d& m, int width_px, int height_px) {

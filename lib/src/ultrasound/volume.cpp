@@ -133,7 +133,7 @@ std::size_t fill_holes_stick(Volume& v, int limit, int sticks_to_use) {
 }  // namespace
 
 VolumeReport reconstruct_volume(const Sequence& seq, const std::vector<std::optional<Eigen::Matrix4d>>& reference_from_image,
-                                const VolumeOptions& opt) {
+                                const VolumeOptions& opt, const ProgressFn& progress) {
   opt.validate();
   if (reference_from_image.size() != seq.frames.size())
     throw InvalidArgument("reference_from_image", fmt::format("{} transforms for {} frames", reference_from_image.size(), seq.frames.size()));
@@ -188,7 +188,10 @@ VolumeReport reconstruct_volume(const Sequence& seq, const std::vector<std::opti
   if (opt.compounding == Compounding::mean) sum.assign(count, 0), hits.assign(count, 0);
 
   // Paste: voxel coordinates are affine in (u, v): g = A (u, v) + b.
-  for (std::size_t i : used) {
+  const std::size_t steps = used.size() + 1;
+  for (std::size_t j = 0; j < used.size(); ++j) {
+    if (j % 8 == 0) report(progress, j, steps);
+    const std::size_t i = used[j];
     const Eigen::Matrix4d& m = *reference_from_image[i];
     const Eigen::Vector3d gu = m.block<3, 1>(0, 0) / v.spacing_mm, gv = m.block<3, 1>(0, 1) / v.spacing_mm;
     const Eigen::Vector3d g0 = (m.block<3, 1>(0, 3) - v.origin_mm) / v.spacing_mm;
@@ -216,7 +219,9 @@ VolumeReport reconstruct_volume(const Sequence& seq, const std::vector<std::opti
       if (hits[k]) v.voxels[k] = std::uint8_t((sum[k] + hits[k] / 2) / hits[k]);
   r.pasted_voxels = std::size_t(std::count(v.filled.begin(), v.filled.end(), std::uint8_t{1}));
   r.frames_used = used.size();
+  report(progress, used.size(), steps);
   if (opt.fill_holes) r.hole_filled_voxels = fill_holes_stick(v, opt.stick_length_vox, opt.sticks_to_use);
+  report(progress, steps, steps);
   return r;
 }
 

@@ -9,7 +9,9 @@
 namespace mcscan::calibration {
 
 /// The `Matrix` of <Transform From="from" To="to"> in a PlusDeviceSet XML file (CoordinateDefinitions).
-/// Throws FileError naming the file when it is absent, not 16 numbers or its last row is not 0 0 0 1.
+/// Throws FileError naming the file when it cannot be read, has no <Transform>, or the matrix is not
+/// 16 numbers with a last row 0 0 0 1; InvalidArgument("from/to") listing the file's transforms
+/// when this one is not among them.
 Eigen::Matrix4d read_plus_transform(const std::string& xml_path, const std::string& from, const std::string& to);
 
 struct ImageToProbeCheck {

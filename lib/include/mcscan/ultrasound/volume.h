@@ -11,6 +11,7 @@
 #include <string>
 #include <vector>
 
+#include "mcscan/core/progress.h"
 #include "mcscan/ultrasound/chain.h"
 #include "mcscan/ultrasound/sequence.h"
 
@@ -53,9 +54,10 @@ struct VolumeReport {
 
 /// `reference_from_image[i]` maps frame i's pixel (u, v) -> output frame mm (PLUS ImageToReference;
 /// pixel indices, not ElementSpacing); nullopt skips the frame. Throws InvalidArgument if no frame
-/// is usable, images are not 8-bit single channel, or the grid exceeds max_voxels.
+/// is usable, images are not 8-bit single channel, or the grid exceeds max_voxels. `progress`:
+/// (frames pasted, usable frames + 1), the last step being the hole filling.
 VolumeReport reconstruct_volume(const Sequence& seq, const std::vector<std::optional<Eigen::Matrix4d>>& reference_from_image,
-                                const VolumeOptions& opt = {});
+                                const VolumeOptions& opt = {}, const ProgressFn& progress = {});
 
 /// Per-frame ImageTo<to> through each frame's transforms and `fixed` (e.g. ImageToProbe from a
 /// PLUS device set): nullopt for frames where the chain is missing or INVALID.
