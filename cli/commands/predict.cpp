@@ -11,6 +11,7 @@
 #include <sstream>
 
 #include "../command.h"
+#include "mcscan/core/progress.h"
 #include "mcscan/core/error.h"
 #include "mcscan/io/atomic_file.h"
 #include "mcscan/motion/plot.h"
@@ -72,7 +73,11 @@ int run_predict(const PredictOptions& o) {
   }
   const motion::DisplacementTrace tr = motion::read_trace(o.trace);
   for (const auto& w : tr.warnings) spdlog::warn("{}: {}", o.trace, w);
-  const motion::PredictionRun run = motion::predict_motion(tr.t_s, tr.d_mm, tr.fps, ps);
+  motion::PredictionRun run;
+  {
+    ProgressBar bar("1/1 Eq. (1) fit on the first " + fmt::format("{:g}", ps.learn_s) + " s, then every predictor sample by sample");
+    run = motion::predict_motion(tr.t_s, tr.d_mm, tr.fps, ps, bar.fn());
+  }
   const auto& f = run.learned.fit;
 
   std::printf("source: %s (%zu samples, %.2f samples/s, %.1f s)\n", tr.source.c_str(), tr.t_s.size(), tr.fps,

@@ -9,6 +9,7 @@
 
 #include "../bag_options.h"
 #include "../command.h"
+#include "mcscan/core/progress.h"
 #include "mcscan/core/error.h"
 #include "mcscan/io/calibration.h"
 #include "mcscan/io/recording.h"
@@ -67,8 +68,15 @@ void setup_surface(CLI::App& app, RunFn& run) {
     planning::SurfaceOptions so;
     so.step_px = o->step;
     so.normal_radius_mm = o->normal_radius;
-    const planning::SurfaceCloud cloud = planning::dense_surface(calib, left, right, roi, so);
-    planning::write_ply(o->out, cloud);
+    planning::SurfaceCloud cloud;
+    {
+      ProgressBar bar("1/2 stereo depth and normals");
+      cloud = planning::dense_surface(calib, left, right, roi, so);
+    }
+    {
+      ProgressBar bar("2/2 writing " + o->out);
+      planning::write_ply(o->out, cloud);
+    }
     const double sampled = static_cast<double>(roi.area()) / (o->step * o->step);
     std::vector<float> z;
     for (const auto& p : cloud.points_in_cam) z.push_back(p.z());

@@ -17,6 +17,7 @@
 #include <vector>
 
 #include "../command.h"
+#include "mcscan/core/progress.h"
 #include "../output_guard.h"
 #include "mcscan/core/error.h"
 #include "mcscan/io/atomic_file.h"
@@ -67,10 +68,14 @@ int run_track(const TrackArgs& a) {
   opts.pattern = tracking::read_marker_pattern(a.pattern);
   opts.use_roi = !a.no_roi;
   std::vector<cv::Mat> images;
-  for (const auto& path : a.images) {
-    cv::Mat im = io::read_image(path, cv::IMREAD_UNCHANGED);
-    if (im.depth() != CV_8U) throw FileError(path, "must be an 8-bit image");
-    images.push_back(im);
+  {
+    ProgressBar bar("1/3 reading " + std::to_string(a.images.size()) + " images");
+    for (const auto& path : a.images) {
+      cv::Mat im = io::read_image(path, cv::IMREAD_UNCHANGED);
+      if (im.depth() != CV_8U) throw FileError(path, "must be an 8-bit image");
+      images.push_back(im);
+      bar.update(images.size(), a.images.size());
+    }
   }
 
   tracking::CameraIntrinsics intr;
@@ -88,7 +93,9 @@ int run_track(const TrackArgs& a) {
     intr.D = calib.D1.reshape(1, 1);
     spdlog::info("left-camera intrinsics from {}", a.calibration);
   } else {
+    ProgressBar bar("2/3 calibrating from the dot grids");
     const tracking::GridCalibration cal = tracking::calibrate_from_dot_grids(images, opts);
+    bar.finish();
     intr = cal.intrinsics;
     std::printf("calibrated from %zu of %zu images: RMS %.3f px, fx %.2f fy %.2f cx %.2f cy %.2f\n", cal.used.size(),
                 images.size(), cal.rms_px, intr.K.at<double>(0, 0), intr.K.at<double>(1, 1), intr.K.at<double>(0, 2),
@@ -106,7 +113,9 @@ int run_track(const TrackArgs& a) {
   if (!a.overlay.empty()) std::filesystem::create_directories(a.overlay);
   int found = 0;
   double rms_sum = 0.0, ms_sum = 0.0;
+  ProgressBar bar("3/3 tracking");
   for (size_t k = 0; k < images.size(); ++k) {
+    bar.update(k, images.size());
     const auto t0 = std::chrono::steady_clock::now();
     const tracking::MarkerDetection d = tracker.track(images[k]);
     const double ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
@@ -132,6 +141,7 @@ int run_track(const TrackArgs& a) {
       draw_overlay((std::filesystem::path(a.overlay) / name).string(), images[k], d, opts.pattern, intr);
     }
   }
+  bar.update(images.size(), images.size());
   std::printf("marker found in %d of %zu images; mean RMS %.3f px; %.2f ms per image\n", found, images.size(),
               found ? rms_sum / found : 0.0, ms_sum / static_cast<double>(images.size()));
   if (csv_file) {

@@ -75,7 +75,10 @@ LearnResult learn_motion(SessionContext& ctx) {
   }
   std::vector<double> t_learn;
   std::vector<Eigen::Vector3d> d_learn;
-  ProgressBar bar("1/5 learn");
+  // Total: the most frames learning may take; it ends at 100 % when enough cycles were seen sooner.
+  ProgressBar bar(max_frames > min_frames ? fmt::format("1/5 learn (at least {:g} s, until {:g} cycles, at most {:g} s)", cfg.learn_s,
+                                                        cfg.learn_cycles, static_cast<double>(max_frames) / ctx.fps)
+                                          : fmt::format("1/5 learn ({:g} s)", cfg.learn_s));
   StereoFrame f;
   std::future<void> pending;
   auto finish_pending = [&] {
@@ -127,7 +130,10 @@ LearnResult learn_motion(SessionContext& ctx) {
     if (k + 1 >= min_frames && k + 1 < max_frames && (k + 1 - min_frames) % check_every == 0) {
       finish_pending();
       r.cycles_seen = cycles_seen(t_learn, d_learn, ctx.fps);
-      if (cfg.learn_cycles <= 0 || r.cycles_seen >= cfg.learn_cycles) break;
+      if (cfg.learn_cycles <= 0 || r.cycles_seen >= cfg.learn_cycles) {
+        bar.update(k + 1, k + 1, fmt::format("{:.1f} cycles seen", r.cycles_seen));
+        break;
+      }
     }
   }
   finish_pending();

@@ -5,6 +5,7 @@
 #include <cmath>
 #include <opencv2/calib3d.hpp>
 
+#include "mcscan/core/progress.h"
 #include "mcscan/io/atomic_file.h"
 #include "mcscan/live/phases.h"
 #include "mcscan/planning/lift.h"
@@ -100,6 +101,7 @@ std::optional<cv::Rect> target_region(const SessionInputs& in, const cv::Mat& re
 }
 
 PlanResult plan_scan(SessionContext& ctx, const LearnResult& learned) {
+  ProgressBar bar("2/5 plan");  // the session's phases: learn, plan, approach+scan, NCC, reconstruct
   const SessionConfig& cfg = ctx.config;
   const SessionInputs& in = ctx.inputs;
   const io::StereoCalibration& calib = in.calibration;

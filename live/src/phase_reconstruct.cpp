@@ -6,6 +6,7 @@
 #include <spdlog/spdlog.h>
 
 #include "mcscan/core/error.h"
+#include "mcscan/core/progress.h"
 #include "mcscan/io/atomic_file.h"
 #include "mcscan/live/ground_truth.h"
 #include "mcscan/live/phases.h"
@@ -42,6 +43,7 @@ reconstruction::Contours expert_contours(SessionContext& ctx, const ScanRecord& 
 
 reconstruction::Contours segment_scan(SessionContext& ctx, const ScanRecord& scan, const control::CompensationModel& motion) {
   const SessionInputs& in = ctx.inputs;
+  ProgressBar bar("5/5 segment (" + ctx.config.segmentation + ")");
   reconstruction::Contours contours;
   if (ctx.config.segmentation == "expert") {
     if (!ctx.backends.truth) throw InvalidArgument("segmentation", "'expert' needs a ground-truth observer (the simulator)");
@@ -70,7 +72,7 @@ reconstruction::Contours segment_scan(SessionContext& ctx, const ScanRecord& sca
     std::vector<cv::Mat> images;
     for (const auto& f : sweep.frames) images.push_back(f.image);
     contours.method = "auto";
-    contours.frames = reconstruction::segment_sweep(images, seed_frame, seed_px, ao);
+    contours.frames = reconstruction::segment_sweep(images, seed_frame, seed_px, ao, bar.fn());
   }
   contours.width = in.probe.width_px;
   contours.height = in.probe.height_px;
@@ -84,6 +86,7 @@ ReconstructResult reconstruct_tumour(SessionContext& ctx, const ScanRecord&, con
                                      const control::CompensationModel& motion) {
   ReconstructResult r;
   const SessionInputs& in = ctx.inputs;
+  ProgressBar bar("5/5 mesh (loft, alpha wrap) and compare with the CT");
   ultrasound::ReadOptions poses_only;  // the poses and timestamps: the pixels were segmented above
   poses_only.header_only = true;
   const ultrasound::Sequence sweep = ultrasound::read_sequence((ctx.out / "scan.igs.mhd").string(), poses_only);
@@ -111,6 +114,7 @@ ReconstructResult reconstruct_tumour(SessionContext& ctx, const ScanRecord&, con
   bool loft_valid = false;
   for (const auto method : {reconstruction::MeshMethod::loft, reconstruction::MeshMethod::wrap}) {
     const bool loft = method == reconstruction::MeshMethod::loft;
+    bar.update(loft ? 0 : 1, 2, loft ? "loft" : "alpha wrap");
     try {
       reconstruction::MeshReport m = reconstruction::reconstruct_mesh(slices, method);
       reconstruction::write_mesh((ctx.out / (loft ? "tumour_loft.stl" : "tumour_wrap.stl")).string(), m.mesh);

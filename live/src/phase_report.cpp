@@ -1,5 +1,6 @@
 // Report: NCC of the stabilisation against the exhale frame (§3, Fig. 4), and the metrics of the
 // reconstruction against the CT mesh.
+#include "mcscan/core/progress.h"
 #include "mcscan/live/phases.h"
 #include "mcscan/ultrasound/ncc.h"
 
@@ -7,6 +8,7 @@ namespace mcscan::live {
 
 void report_ncc(SessionContext& ctx, const ScanRecord& scan) {
   if (scan.stabilise.empty()) return;
+  ProgressBar bar("4/5 NCC of the stabilisation (" + std::to_string(scan.stabilise.size()) + " frames)");
   ultrasound::NccOptions no;
   no.reference = ultrasound::parse_reference("exhale");
   no.model = scan.final_model;

@@ -13,12 +13,7 @@
 namespace mcscan {
 namespace {
 
-std::string slurp(const std::filesystem::path& p) {
-  std::ifstream f(p);
-  std::stringstream s;
-  s << f.rdbuf();
-  return s.str();
-}
+using test::slurp;
 
 /// The shell lines of the README's pipeline block.
 std::string readme_pipeline() {
@@ -29,11 +24,6 @@ std::string readme_pipeline() {
   const auto f0 = block.find("```sh\n"), f1 = block.rfind("```");
   if (f0 == std::string::npos || f1 == std::string::npos || f1 <= f0) return {};
   return block.substr(f0 + 6, f1 - f0 - 6);
-}
-
-int sh(const std::string& cmd) {
-  const int status = std::system(cmd.c_str());
-  return WIFEXITED(status) ? WEXITSTATUS(status) : 128 + WTERMSIG(status);
 }
 
 TEST(ReadmePipeline, ChainsTopToBottomWithTheInstalledBinaryFromAnotherFolder) {
@@ -47,7 +37,7 @@ TEST(ReadmePipeline, ChainsTopToBottomWithTheInstalledBinaryFromAnotherFolder) {
   const test::TempDir tmp;
   const auto prefix = tmp / "prefix", work = tmp / "work";
   std::filesystem::create_directories(work);
-  ASSERT_EQ(sh("cmake --install '" + std::string(MCSCAN_BINARY_DIR) + "' --prefix '" + prefix.string() + "' >'" +
+  ASSERT_EQ(test::shell("cmake --install '" + std::string(MCSCAN_BINARY_DIR) + "' --prefix '" + prefix.string() + "' >'" +
                (tmp / "install.log").string() + "' 2>&1"),
             0)
       << slurp(tmp / "install.log");
@@ -57,7 +47,7 @@ TEST(ReadmePipeline, ChainsTopToBottomWithTheInstalledBinaryFromAnotherFolder) {
   // The installed binary only: no MCSCAN_DATA, no source tree on the way (the folder is outside it).
   const std::string cmd = "cd '" + work.string() + "' && env -u MCSCAN_DATA -u MCSCAN_BIN PATH='" + (prefix / "bin").string() +
                           ":/usr/bin:/bin' bash pipeline.sh >'" + (tmp / "run.log").string() + "' 2>&1";
-  const int code = sh(cmd);
+  const int code = test::shell(cmd);
   const std::string log = slurp(tmp / "run.log");
   ASSERT_EQ(code, 0) << "the README pipeline failed; the last lines of its log:\n"
                      << log.substr(log.size() > 6000 ? log.size() - 6000 : 0);
@@ -65,6 +55,10 @@ TEST(ReadmePipeline, ChainsTopToBottomWithTheInstalledBinaryFromAnotherFolder) {
     EXPECT_TRUE(std::filesystem::exists(work / f)) << f << " was not made";
   // evaluate printed its tables at the end.
   EXPECT_NE(log.find("| "), std::string::npos) << "evaluate printed no table";
+  // Progress with named phases and a fixed total (the log is not a terminal: plain lines), e.g.
+  // the session's five phases and the slow commands' k/n phases.
+  for (const char* phase : {"1/5 learn", "3/5 approach+scan", "1/2 rendering", "1/2 tracking", "evaluate: "})
+    EXPECT_NE(log.find(phase), std::string::npos) << "no progress line '" << phase << "' in the pipeline's log";
 }
 
 }  // namespace

@@ -318,7 +318,7 @@ TEST_F(EvaluateRunner, FailingExperimentDoesNotStopOthersAndResumeSkipsDone) {
 }
 
 // The command's screen ends with the tables (README: "its tables on the screen"), after the list
-// of files; progress goes to stderr with its counts.
+// of files.
 TEST_F(EvaluateRunner, CliEndsWithItsTables) {
   const std::string b = test::shared("data/breathing").string();
   write_text(tmp_ / "one.yaml", "experiments:\n"
@@ -337,7 +337,6 @@ TEST_F(EvaluateRunner, CliEndsWithItsTables) {
   const std::string results = test::slurp(tmp_ / "e" / "results.md");
   ASSERT_FALSE(results.empty());
   EXPECT_EQ(text.rfind(results), text.size() - results.size() - 1) << "the screen does not end with results.md:\n" << text;
-  EXPECT_THAT(test::slurp(err), HasSubstr("evaluate: 1/1"));
 }
 
 TEST_F(EvaluateRunner, ShardsThenAggregateEqualOneRun) {

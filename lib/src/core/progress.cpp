@@ -76,7 +76,13 @@ void ProgressBar::update(std::size_t done, std::size_t total, const std::string&
   extra_ = extra;
   const double t = now_s();
   const bool end = total > 0 && done >= total;
-  if (!end && t - last_print_s_ < (tty_ ? 0.05 : plain_every_s_)) return;
+  // A phase shorter than 2 s stays silent (the ticker's rule too): only slow steps show progress.
+  const bool early = !started_ && t - start_s_ < 2.0;
+  if (end && early) {
+    finished_ = true;
+    return;
+  }
+  if (!end && (early || t - last_print_s_ < (tty_ ? 0.05 : plain_every_s_))) return;
   print_locked(t, end);
   if (end) finished_ = true;
 }

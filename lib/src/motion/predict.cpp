@@ -188,7 +188,7 @@ std::vector<std::vector<double>> knn_predict(const std::vector<double>& t, const
 }  // namespace
 
 PredictionRun predict_motion(const std::vector<double>& t_s, const std::vector<Eigen::Vector3d>& d, double fps,
-                             const PredictSettings& s) {
+                             const PredictSettings& s, const ProgressFn& progress) {
   s.validate();
   if (t_s.size() != d.size()) throw InvalidArgument("trace", fmt::format("{} times but {} displacements", t_s.size(), d.size()));
   if (!(fps > 0)) throw InvalidArgument("fps", "must be > 0");
@@ -284,6 +284,7 @@ PredictionRun predict_motion(const std::vector<double>& t_s, const std::vector<E
   std::vector<std::vector<double>> arx(H, std::vector<double>(N, NAN));
   double next_session_update = tf[L];
   for (std::size_t i = L; i < N; ++i) {
+    if ((i - L) % 64 == 0) report(progress, i - L, 2 * (N - L));
     // Sample i arrives: the online updates see it, then every predictor predicts from it.
     if (have_model) {
       up_session->add_sample(tf[i], z[i]);
@@ -322,6 +323,7 @@ PredictionRun predict_motion(const std::vector<double>& t_s, const std::vector<E
   // shape; combined: all three (each combination by inverse recent realised error).
   adaptive.predictions = s.combine_window_s > 0 ? combine({&arx, &ar.predictions}, t, z, s.horizons_s, L, s.combine_window_s) : arx;
   if (!have_model) adaptive.predictions.assign(H, std::vector<double>(N, NAN));
+  report(progress, N - L, 2 * (N - L));  // the second half: the nearest-neighbour search
   knn.predictions = knn_predict(t, z, s, L);
   combined.predictions = have_model ? combine({&ar.predictions, &arx, &knn.predictions}, t, z, s.horizons_s, L, s.combine_window_s)
                                     : combine({&ar.predictions, &knn.predictions}, t, z, s.horizons_s, L, s.combine_window_s);
@@ -329,6 +331,7 @@ PredictionRun predict_motion(const std::vector<double>& t_s, const std::vector<E
     for (std::size_t k = 0; k < H; ++k) r->errors.push_back(score(r->predictions[k], t, z, s.horizons_s[k], L));
     run.predictors.push_back(std::move(*r));
   }
+  report(progress, 2 * (N - L), 2 * (N - L));
   return run;
 }
 

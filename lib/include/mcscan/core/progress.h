@@ -19,7 +19,7 @@ inline void report(const ProgressFn& fn, std::size_t done, std::size_t total) {
 /// otherwise a plain line every `plain_every_s` seconds (and at the end), so logs of batch jobs
 /// stay readable. A background ticker keeps the elapsed time moving (and the plain lines coming)
 /// while the work sends no update, so no phase is silent; `total` 0 means "unknown" (elapsed
-/// time only, e.g. a file being written).
+/// time only, e.g. a file being written). A phase that ends within 2 s prints nothing.
 class ProgressBar {
  public:
   explicit ProgressBar(std::string label, double plain_every_s = 5.0);

@@ -10,6 +10,7 @@
 #include <string>
 #include <vector>
 
+#include "mcscan/core/progress.h"
 #include "mcscan/motion/fit.h"
 #include "mcscan/motion/online_update.h"
 
@@ -62,7 +63,9 @@ struct PredictionRun {
 /// Runs the protocol above on a trace (times s, displacements mm). Throws InvalidArgument when
 /// the learning window leaves nothing to predict or the settings are bad; an Eq. (1) fit that did
 /// not converge is reported in learned.fit and only the baselines are scored (Eq. (1) rows NaN).
+/// `progress`: (steps, 2 x the samples after the learning window): the online predictors sample by
+/// sample, then the nearest-neighbour search.
 PredictionRun predict_motion(const std::vector<double>& t_s, const std::vector<Eigen::Vector3d>& d_mm, double fps,
-                             const PredictSettings& settings = {});
+                             const PredictSettings& settings = {}, const ProgressFn& progress = {});
 
 }  // namespace mcscan::motion
