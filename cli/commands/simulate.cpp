@@ -54,8 +54,10 @@ void setup_simulate_recording(CLI::App& app, RunFn& run) {
   app.add_option("--seconds", st->seconds, "Duration (s); 25 frames per second")->check(CLI::PositiveNumber)->capture_default_str();
   app.add_option("--seed", st->seed, "Seed: texture, poses, phase, jitter, noise")->capture_default_str();
   app.add_option("--out", st->out, "Output folder (created; must be empty or absent unless --overwrite)")->required();
-  app.add_option("--format", st->format, "Streams: video (lossless AVI: HuffYUV colour, uncompressed grey) or png (PNG folders)")
-      ->check(CLI::IsMember({"video", "png"}))
+  app.add_option("--format", st->format,
+                 "Streams: video (lossless AVI: HuffYUV colour, uncompressed grey; for ground-truth comparisons), png (PNG "
+                 "folders) or mjpeg (lossy Motion-JPEG AVI, ~1/10 the size, to keep or share a recording)")
+      ->check(CLI::IsMember({"video", "png", "mjpeg"}))
       ->capture_default_str();
   app.add_option("--color", st->color, "Pixel format: bgr (8-bit colour) or grey (8-bit)")
       ->check(CLI::IsMember({"bgr", "grey", "gray"}))
@@ -104,7 +106,7 @@ void setup_simulate_recording(CLI::App& app, RunFn& run) {
       prepare_output_folder("--out", o.out_dir, st->overwrite, {"recording.yaml", "ground_truth.yaml"});
       spdlog::info("simulating {} s of scene {} (profile {}, axis {}, seed {}) into {}", o.seconds,
                    o.scene.scene_name(), o.scene.profile, st->axis, o.scene.seed, o.out_dir);
-      ProgressBar bar("rendering");
+      ProgressBar bar("1/1 rendering and writing stereo frames");
       const sim::SimulatedRecordingResult r = sim::simulate_recording(o, bar.fn());
       bar.finish();
       const double fps = r.render_s > 0 ? static_cast<double>(r.frames) / r.render_s : 0.0;

@@ -26,16 +26,8 @@ using ::testing::HasSubstr;
 
 const fs::path kOpenCvData = "/usr/share/doc/opencv-doc/examples/data";
 
-std::string slurp(const fs::path& p) {
-  std::ifstream f(p, std::ios::binary);
-  std::ostringstream s;
-  s << f.rdbuf();
-  return s.str();
-}
-void spit(const fs::path& p, const std::string& text) {
-  std::ofstream f(p, std::ios::binary | std::ios::trunc);
-  f << text;
-}
+using test::slurp;
+using test::spit;
 
 // Expects `fn` to throw FileError whose message contains every one of `parts`.
 template <typename Fn>
@@ -283,6 +275,58 @@ TEST(Recording, GreyStreamsRoundTrip) {
       EXPECT_EQ(cv::norm(l, L[i], cv::NORM_INF), 0.0);
     }
   }
+}
+
+// --format mjpeg: lossy Motion-JPEG AVI for recordings kept or shared where exact pixels are not
+// needed. On a real photo (opencv-doc's aloe, shifted per frame): close to the frames (PSNR) and
+// several times smaller than the lossless streams; colour and grey.
+TEST(Recording, MjpegStreamsAreSmallAndClose) {
+  const cv::Mat photo = cv::imread((kOpenCvData / "aloeL.jpg").string(), cv::IMREAD_COLOR);
+  ASSERT_FALSE(photo.empty());
+  const cv::Size size(240, 192);
+  auto frame = [&](int i, int eye, bool grey) {
+    cv::Mat f = photo(cv::Rect(40 + 3 * i + 7 * eye, 60 + 2 * i, 480, 384)).clone(), out;
+    cv::resize(f, out, size, 0, 0, cv::INTER_AREA);
+    if (grey) cv::cvtColor(out, out, cv::COLOR_BGR2GRAY);
+    return out;
+  };
+  for (const bool grey : {false, true}) {
+    SCOPED_TRACE(grey ? "grey" : "colour");
+    std::uintmax_t bytes[2] = {0, 0};
+    for (const StreamFormat format : {StreamFormat::Video, StreamFormat::Mjpeg}) {
+      test::TempDir tmp;
+      RecordingWriterOptions o;
+      o.dir = tmp.path().string();
+      o.format = format;
+      o.grey = grey;
+      std::vector<cv::Mat> L;
+      {
+        RecordingWriter w(o, make_calibration(size));
+        for (int i = 0; i < 10; ++i) {
+          L.push_back(frame(i, 0, grey));
+          w.write(L.back(), frame(i, 1, grey));
+        }
+        w.finish();
+      }
+      bytes[format == StreamFormat::Mjpeg] = fs::file_size(tmp / "left.avi") + fs::file_size(tmp / "right.avi");
+      auto rec = open_recording(tmp.path().string());
+      ASSERT_EQ(rec->frame_count(), 10u);
+      for (std::size_t i : {0, 9, 4}) {
+        cv::Mat l, r;
+        rec->read(i, l, r);
+        ASSERT_EQ(l.type(), grey ? CV_8UC1 : CV_8UC3);
+        const double psnr = cv::PSNR(l, L[i]);
+        if (format == StreamFormat::Video) EXPECT_EQ(cv::norm(l, L[i], cv::NORM_INF), 0.0);
+        else EXPECT_GT(psnr, 30.0) << "frame " << i;
+      }
+    }
+    std::printf("%s 240x192 x 10 stereo frames: lossless %ju bytes, mjpeg %ju bytes (%.1fx smaller)\n", grey ? "grey" : "colour",
+                bytes[0], bytes[1], double(bytes[0]) / double(bytes[1]));
+    EXPECT_LT(bytes[1] * 2, bytes[0]);
+  }
+  EXPECT_EQ(parse_stream_format("mjpeg"), StreamFormat::Mjpeg);
+  EXPECT_EQ(to_string(StreamFormat::Mjpeg), "mjpeg");
+  EXPECT_THROW(parse_stream_format("h264"), InvalidArgument);
 }
 
 TEST(Recording, LoaderErrorsNameFileAndField) {

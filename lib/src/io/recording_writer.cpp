@@ -23,10 +23,13 @@ namespace mcscan::io {
 StreamFormat parse_stream_format(const std::string& name) {
   if (name == "video") return StreamFormat::Video;
   if (name == "png") return StreamFormat::Png;
-  throw InvalidArgument("format", "unknown stream format '" + name + "' (valid: video, png)");
+  if (name == "mjpeg") return StreamFormat::Mjpeg;
+  throw InvalidArgument("format", "unknown stream format '" + name + "' (valid: video, png, mjpeg)");
 }
 
-std::string to_string(StreamFormat format) { return format == StreamFormat::Video ? "video" : "png"; }
+std::string to_string(StreamFormat format) {
+  return format == StreamFormat::Video ? "video" : format == StreamFormat::Png ? "png" : "mjpeg";
+}
 
 void RecordingWriterOptions::validate() const {
   if (dir.empty()) throw InvalidArgument("dir", "must not be empty");
@@ -42,7 +45,13 @@ class StreamWorker {
  public:
   StreamWorker(std::string name, std::string path, StreamFormat format, double fps, cv::Size size, bool grey)
       : name_(std::move(name)), path_(std::move(path)), format_(format) {
-    if (format_ == StreamFormat::Video) {
+    if (format_ == StreamFormat::Mjpeg) {
+      // Lossy, where exact pixels are not needed: FFmpeg's Motion-JPEG at OpenCV's default bit
+      // rate (fps x width x height bits/s), intra-only like the lossless ones (seeks stay exact).
+      writer_.open(path_, cv::CAP_FFMPEG, VideoWriter::fourcc('M', 'J', 'P', 'G'), fps, size, !grey);
+      if (!writer_.is_open())
+        throw FileError(path_, "cannot open a Motion-JPEG video writer (OpenCV built without FFmpeg?); use --format png");
+    } else if (format_ == StreamFormat::Video) {
       // Lossless intra-only codecs in AVI: bit-exact round trip and byte-identical files for
       // identical frames (checked in tests/io). Matroska is not byte-reproducible (random UIDs).
       // Chosen for decode speed (decode is part of fit-motion's pipeline) as well as losslessness;
@@ -109,7 +118,7 @@ class StreamWorker {
       }
       std::string err;
       try {
-        if (format_ == StreamFormat::Video) {
+        if (format_ != StreamFormat::Png) {
           writer_.write(frame);
         } else {
           // Encoded in memory, written to a temporary name and renamed: a killed run never leaves a
@@ -207,7 +216,7 @@ RecordingWriter::RecordingWriter(const RecordingWriterOptions& options, const St
   std::error_code ec;
   fs::create_directories(options.dir, ec);
   if (ec) throw FileError(options.dir, "cannot create folder: " + ec.message());
-  const bool video = options.format == StreamFormat::Video;
+  const bool video = options.format != StreamFormat::Png;
   impl_->left_name = video ? "left.avi" : "left/%06d.png";
   impl_->right_name = video ? "right.avi" : "right/%06d.png";
   write_stereo_calibration((fs::path(options.dir) / "calibration.yaml").string(), calibration);
@@ -255,7 +264,7 @@ void RecordingWriter::finish() {
   if (impl_->on_disk() != impl_->queued)
     throw FileError(impl_->options.dir, "only " + std::to_string(impl_->on_disk()) + " of " +
                                             std::to_string(impl_->queued) + " frames were written");
-  if (impl_->options.format == StreamFormat::Video) {
+  if (impl_->options.format != StreamFormat::Png) {
     const fs::path d(impl_->options.dir);
     verify_video((d / "left.avi").string(), impl_->queued);
     verify_video((d / "right.avi").string(), impl_->queued);

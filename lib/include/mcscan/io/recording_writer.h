@@ -1,7 +1,8 @@
 #pragma once
 // Writes a stereo recording folder (docs/formats.md): recording.yaml (manifest, written first and
 // updated as frames land, so an aborted run leaves a readable prefix), calibration.yaml and the
-// left/right streams as lossless video (HuffYUV colour, uncompressed grey) (left.avi, right.avi) or PNG folders (left/, right/).
+// left/right streams as lossless video (HuffYUV colour, uncompressed grey) (left.avi, right.avi), PNG folders (left/, right/)
+// or lossy Motion-JPEG video (left.avi, right.avi).
 // Each stream is encoded in its own worker thread; the output is deterministic for the same frames.
 #include <yaml-cpp/yaml.h>
 
@@ -14,8 +15,11 @@
 
 namespace mcscan::io {
 
-enum class StreamFormat { Video, Png };
-/// "video" / "png"; throws InvalidArgument("format", ...).
+/// Video: lossless AVI (HuffYUV colour, uncompressed grey), bit-exact (ground-truth comparisons,
+/// the evaluation); Png: PNG folders (lossless); Mjpeg: Motion-JPEG AVI, lossy, ~1/10 the size of
+/// Video (to keep or share a recording where exact pixels are not needed; docs/formats.md).
+enum class StreamFormat { Video, Png, Mjpeg };
+/// "video" / "png" / "mjpeg"; throws InvalidArgument("format", ...).
 StreamFormat parse_stream_format(const std::string& name);
 std::string to_string(StreamFormat format);
 
