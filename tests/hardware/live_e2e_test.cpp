@@ -26,6 +26,12 @@ TEST_F(LiveOnServedSimulator, ASessionOverCrtkRosAndIgtlCompletesAndHolds) {
               m["stamp_to_servo_p99_ms"].dump().c_str(), m["realtime_factor"].dump().c_str());
   EXPECT_EQ(status, 0);
   EXPECT_GT(m["us_frames"].get<int>(), 20);
+  // The closed-loop targets the in-process session meets (issue 12): through the middleware too.
+  // (NCC without compensation and the stamp -> servo_cp p99 <= 15 ms need an idle machine:
+  // scripts/served-session runs that pair at full length and checks them.)
+  EXPECT_GE(m["ncc_mean"].get<double>(), 0.9);
+  EXPECT_LE(m["location_error_mm"].get<double>(), 1.5);
+  EXPECT_LE(m["diameter_error_mm"].get<double>(), 0.5);
   EXPECT_TRUE(fs::exists(out() / "scan.igs.mhd"));
   // Camera stamp -> servo_cp publish on the wall clock: after the processing, never before the stamp.
   EXPECT_GE(m["stamp_to_servo_p50_ms"].get<double>(), m["latency_p50_ms"].get<double>() - 0.5);

@@ -35,7 +35,7 @@ class ServedSession : public ::testing::Test {
     {
       std::ifstream in(inputs() / "session_inputs.yaml");
       std::ofstream c(inputs() / "all.yaml");
-      c << in.rdbuf() << "\nlearn_s: 6.5\nstabilise_cycles: 1\nmax_scan_length_mm: 14\nscan_speed_mm_s: 6\napproach_s: 1\n"
+      c << in.rdbuf() << "\nlearn_s: 6.5\nstabilise_cycles: 1\nmax_scan_length_mm: 18\nscan_speed_mm_s: 6\napproach_s: 1\n"
         << "settle_s: 0.6\nsave_stereo_video: " << (save_stereo_video ? "true" : "false") << "\n" << yaml << "\n";
     }
     std::vector<std::string> a{mcscan_bin(), "--log-level", "warn", "live", "--config", (inputs() / "all.yaml").string(),
