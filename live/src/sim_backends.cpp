@@ -1,6 +1,7 @@
 #include "mcscan/live/sim_backends.h"
 
 #include "mcscan/core/error.h"
+#include "mcscan/core/threads.h"
 
 namespace mcscan::live {
 
@@ -33,10 +34,11 @@ SimWorld::SimWorld(const SimWorldOptions& o)
   eo.seed = o.scene.seed;
   calib_ = sim::make_endoscope_calibration(eo);
   sim::RenderOptions ro;
-  ro.threads = kRenderThreads;  // row bands: stereo (learning) and left-only (scan) frames alike
+  const int render_threads = thread_budget(kMaxRenderThreads);  // no oversubscription under evaluate --jobs
+  ro.threads = render_threads;  // row bands: stereo (learning) and left-only (scan) frames alike
   renderer_ = std::make_unique<sim::StereoRenderer>(scene_, calib_, ro);
   overlay_ = std::make_unique<sim::ProbeOverlay>(calib_, marker_, probe_);
-  overlay_->set_threads(kRenderThreads);
+  overlay_->set_threads(render_threads);
   renderer_->set_overlay(overlay_->overlay());
   renderer_->set_indenter(overlay_->indenter(scene_));  // the tissue yields under the pressed probe
 

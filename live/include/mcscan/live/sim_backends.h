@@ -34,9 +34,10 @@ struct SimWorldOptions {
 
 class SimWorld {
  public:
-  /// Threads rendering the endoscope images and the probe overlay (the machine's two cores;
-  /// the images do not depend on it).
-  static constexpr int kRenderThreads = 2;
+  /// Threads rendering the endoscope images and the probe overlay: at most this many, fewer when
+  /// the thread budget is smaller (thread_budget: MCSCAN_THREADS, set by `evaluate --jobs`, or
+  /// the CPUs of the process); the images do not depend on it.
+  static constexpr int kMaxRenderThreads = 2;
 
   explicit SimWorld(const SimWorldOptions& options);
 
