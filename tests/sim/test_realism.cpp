@@ -3,6 +3,7 @@
 // drift) and tissue that yields under the pressed probe (render and ultrasound agree).
 #include <algorithm>
 #include <cmath>
+#include <cstring>
 #include <numeric>
 #include <opencv2/calib3d.hpp>
 #include <opencv2/imgproc.hpp>
@@ -310,6 +311,45 @@ TEST(Indentation, TheSurfaceYieldsToTheFacePlaneAndRecoversAroundIt) {
   Indenter bad = ind;
   bad.falloff_mm = 0;
   EXPECT_THROW(bad.validate(), InvalidArgument);
+}
+
+// With the probe pressed (the rows it can reach take the scalar path, the others the 8-pixel
+// kernel): the same bytes as the scalar path alone, for the probe at several places (centre,
+// image edges) over a breathing cycle, colour and grey.
+TEST(Indentation, SimdKernelAroundThePressedProbeGivesTheBytesOfTheScalarPath) {
+  SceneOptions so = quiet();
+  so.image_noise_sigma = 2.0;
+  const Scene s(so);
+  EndoscopeOptions eo;
+  eo.width = 333;  // an odd width: a scalar tail after the last block
+  eo.height = 200;
+  eo.focal_px = 360;
+  const io::StereoCalibration calib = make_endoscope_calibration(eo);
+  for (const ColorMode colour : {ColorMode::Bgr, ColorMode::Grey})
+    for (const Eigen::Vector2d at : {Eigen::Vector2d(2.0, 1.0), Eigen::Vector2d(-25.0, 8.0), Eigen::Vector2d(30.0, -12.0)}) {
+      const Eigen::Isometry3d cam_from_transducer = s.cam_from_surface(0.0) * transducer_on_surface(s, at.x(), at.y(), 0.3, 2.0);
+      auto indenter = [&](double tt) {
+        return Indenter::from_probe(ultrasound::LinearProbe{}, s.cam_from_surface(tt).inverse() * cam_from_transducer);
+      };
+      RenderOptions ro;
+      ro.color = colour;
+      StereoRenderer simd(s, calib, ro), scalar(s, calib, ro);
+      simd.set_indenter(indenter);
+      scalar.set_indenter(indenter);
+      scalar.set_simd(false);
+      for (int t = 0; t < 10; ++t) {
+        const double tf = 12.5 * t + 0.25;
+        cv::Mat la, ra, lb, rb;
+        simd.render(tf, la, ra);
+        scalar.render(tf, lb, rb);
+        ASSERT_EQ(cv::norm(la, lb, cv::NORM_INF), 0.0) << "left, frame " << t << " at " << at.transpose();
+        ASSERT_EQ(cv::norm(ra, rb, cv::NORM_INF), 0.0) << "right, frame " << t << " at " << at.transpose();
+        ASSERT_EQ(std::memcmp(simd.depth(0).data, scalar.depth(0).data, simd.depth(0).total() * 4), 0);
+        ASSERT_EQ(std::memcmp(simd.depth(1).data, scalar.depth(1).data, simd.depth(1).total() * 4), 0);
+      }
+      EXPECT_EQ(simd.stats().newton_rays, scalar.stats().newton_rays);
+      EXPECT_EQ(simd.stats().full_marches, scalar.stats().full_marches);
+    }
 }
 
 TEST(Indentation, RenderedSurfaceAndUltrasoundAgreeUnderThePressedProbe) {
