@@ -11,8 +11,7 @@
 //    re-encoded grey (the default grey codec); with and without decode overlapped on a second
 //    thread; against the naive baseline: the same decode, one thread, full-frame rectification,
 //    full-frame SGBM (64 disparities, block 5) and Farneback both ways every frame.
-// 3. Tracking: MarkerTracker on the ViSP grid photos (real, 640x480) and on rendered 36-dot grids
-//    at 720x576: ours (ROI) against the full-image search every frame.
+// Tracking is measured by bench_tracking (the session's tracker at 720x576, real and rendered).
 // Without --recording a 4 s recording of the phantom scene is simulated into --work (default: a
 // temporary folder). Nothing depends on the working directory.
 #include <sys/resource.h>
@@ -41,7 +40,6 @@
 #include "mcscan/motion/motion_estimator.h"
 #include "mcscan/sim/recording.h"
 #include "mcscan/stereo/rectifier.h"
-#include "mcscan/tracking/marker.h"
 
 namespace fs = std::filesystem;
 using namespace mcscan;
@@ -282,71 +280,6 @@ void bench_fit_motion(const std::string& colour_dir, const std::string& grey_dir
                                              : "");
 }
 
-// ---- 3. tracking ----
-void bench_tracking(int repeats) {
-  std::printf("\n3. Marker tracking (MarkerTracker::track): images per wall second\n");
-  const fs::path visp = "/usr/share/visp-images-data/ViSP-images/calibration";
-  std::vector<cv::Mat> photos;
-  for (int i = 1; i <= 5; ++i) {
-    cv::Mat m = io::load_image((visp / ("grid36-0" + std::to_string(i) + ".pgm")).string(), cv::IMREAD_GRAYSCALE);
-    if (!m.empty()) photos.push_back(m);
-  }
-  tracking::TrackerOptions o;  // the default pattern is the ViSP 6x6 grid (datasets/markers/visp_grid36.yaml)
-  auto sweep = [&](const std::vector<cv::Mat>& images, const tracking::CameraIntrinsics& intr, bool roi, int per_image,
-                   int& found) {
-    tracking::TrackerOptions oo = o;
-    oo.use_roi = roi;
-    tracking::MarkerTracker t(oo, intr);
-    found = 0;
-    int n = 0;
-    const double t0 = now_s();
-    for (const auto& im : images)
-      for (int k = 0; k < per_image; ++k, ++n) found += t.track(im).found ? 1 : 0;  // a still camera: ROI from frame 2
-    return double(n) / (now_s() - t0);
-  };
-  tracking::CameraIntrinsics visp_intr;
-  visp_intr.K = (cv::Mat_<double>(3, 3) << 600, 0, 320, 0, 600, 240, 0, 0, 1);
-  if (!photos.empty()) {
-    std::vector<double> ours, full;
-    int f1 = 0, f2 = 0;
-    for (int k = 0; k < repeats; ++k) {
-      ours.push_back(sweep(photos, visp_intr, true, 20, f1));
-      full.push_back(sweep(photos, visp_intr, false, 20, f2));
-    }
-    std::printf("   ViSP grid36 photos (%zu, 640x480), 20 frames each: ours (ROI) %.0f Hz, full image every frame %.0f Hz "
-                "(%.2fx); found %d/%d and %d/%d\n",
-                photos.size(), median(ours), median(full), median(ours) / median(full), f1, int(photos.size()) * 20, f2,
-                int(photos.size()) * 20);
-  } else {
-    std::printf("   ViSP photos not found in %s (Debian package visp-images-data)\n", visp.c_str());
-  }
-  // Rendered 36-dot grids at 720x576 over a speckled background, 0..70 deg off axis.
-  tracking::CameraIntrinsics intr;
-  intr.K = (cv::Mat_<double>(3, 3) << 800, 0, 360, 0, 800, 288, 0, 0, 1);
-  cv::RNG rng(7);
-  std::printf("   rendered 6x6 grids at 720x576 (dark speckles on grey tissue): view angle, detection rate, ours / full image Hz\n");
-  for (int deg : {0, 30, 45, 55, 60, 70}) {
-    std::vector<cv::Mat> images;
-    for (int k = 0; k < 10; ++k) {
-      cv::Mat im(576, 720, CV_8UC1, cv::Scalar(120));
-      for (int s = 0; s < 600; ++s)
-        cv::circle(im, {rng.uniform(0, 720), rng.uniform(0, 576)}, rng.uniform(2, 7), cv::Scalar(rng.uniform(20, 90)), -1,
-                   cv::LINE_AA);
-      geometry::Isometry3d cam_from_marker = geometry::Isometry3d::Identity();
-      cam_from_marker.linear() = Eigen::AngleAxisd(deg * M_PI / 180.0, Eigen::Vector3d::UnitY()).toRotationMatrix() *
-                                 Eigen::AngleAxisd(M_PI, Eigen::Vector3d::UnitX()).toRotationMatrix();
-      const double c = 2.5 * o.pattern.spacing_mm;  // grid centre (marker frame x = c, y = -c)
-      cam_from_marker.translation() = Eigen::Vector3d(-c * std::cos(deg * M_PI / 180.0) + 3 * k, -c + 2 * k, 700);
-      tracking::draw_marker(im, o.pattern, intr, cam_from_marker);
-      images.push_back(im);
-    }
-    int f1 = 0, f2 = 0;
-    const double hz_ours = sweep(images, intr, true, 5, f1), hz_full = sweep(images, intr, false, 5, f2);
-    std::printf("     %2d deg: found %3d%% (ROI) %3d%% (full); %.0f / %.0f Hz\n", deg, f1 * 100 / 50, f2 * 100 / 50, hz_ours,
-                hz_full);
-  }
-}
-
 }  // namespace
 
 int main(int argc, char** argv) {
@@ -406,7 +339,6 @@ int main(int argc, char** argv) {
       bench_codecs(*rec, std::min<std::size_t>(rec->frame_count(), 50), wd);
     }
     bench_fit_motion(recording, grey_dir, repeats, naive_frames);
-    bench_tracking(repeats);
   } catch (const std::exception& e) {
     std::fprintf(stderr, "bench_pipeline: %s\n", e.what());
     return 1;
