@@ -4,6 +4,8 @@
 
 #include "mcscan/motion/breathing_model.h"
 #include "mcscan/motion/cycles.h"
+#include "mcscan/motion/spectrum.h"
+#include "mcscan/motion/fit.h"
 #include "mcscan/motion/pca.h"
 #include "mcscan/motion/trace.h"
 #include "mcscan_test.h"
@@ -84,4 +86,43 @@ TEST(Cycles, RealTracesPerCycleVariability) {
     EXPECT_GT(s.period_cv(), 0.02);
     EXPECT_GT(s.amplitude_cv(), 0.02);
   }
+}
+
+// The FFT periodogram and autocorrelation (issue 15: linear-time period search) equal the direct
+// sums on a real trace, and find the period of a known series.
+TEST(Cycles, FftSpectrumAndAutocorrelationEqualTheDirectSums) {
+  const DisplacementTrace tr =
+      read_trace(mcscan::test::shared("data/breathing/201205101522-LAC-1-N-138-6.csv").string());
+  const PcaResult p = principal_motion(tr.d_mm);
+  double step = 0;
+  const std::vector<double> u = resample_uniform(tr.t_frames(), remove_linear_trend(tr.t_frames(), p.projection_mm), step);
+  ASSERT_GT(u.size(), 1000u);
+  EXPECT_NEAR(step, 1.0, 0.2);  // ~10 Hz samples, frames at the trace's fps
+  const PowerSpectrum ps = power_spectrum(u, step, 15 * tr.fps);
+  EXPECT_GE(ps.m, static_cast<int>(8 * u.size()));
+  const std::vector<double> r = ps.autocorrelation(200);
+  ASSERT_EQ(r.size(), 201u);
+  for (std::size_t L : {0u, 1u, 17u, 60u, 200u}) {
+    double s = 0;
+    for (std::size_t i = 0; i + L < u.size(); ++i) s += u[i] * u[i + L];
+    EXPECT_NEAR(r[L], s, 1e-9 * r[0]) << "lag " << L;
+  }
+  for (int k : {1, 100, 777, ps.m / 2 - 1}) {
+    double re = 0, im = 0;
+    for (std::size_t i = 0; i < u.size(); ++i) {
+      re += u[i] * std::cos(2 * M_PI * k * static_cast<double>(i) / ps.m);
+      im -= u[i] * std::sin(2 * M_PI * k * static_cast<double>(i) / ps.m);
+    }
+    EXPECT_NEAR(ps.power[static_cast<std::size_t>(k)], re * re + im * im, 1e-10 * r[0] * static_cast<double>(u.size()))
+        << "bin " << k;  // |U_k|^2 <= n sum u^2
+  }
+  // A 4.3 s period (43 frames at 10 Hz) on drift and noise, unevenly sampled.
+  std::vector<double> t, z;
+  std::mt19937 rng(5);
+  std::uniform_real_distribution<double> jitter(-0.2, 0.2);
+  for (int i = 0; i < 3000; ++i) {
+    t.push_back(i + jitter(rng));
+    z.push_back(3 * std::sin(2 * M_PI * t.back() / 43.0) + 0.001 * i + 0.2 * jitter(rng));
+  }
+  EXPECT_NEAR(mcscan::motion::dominant_period_frames(t, z, 15, 150), 43.0, 0.2);
 }

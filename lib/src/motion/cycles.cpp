@@ -1,8 +1,10 @@
 #include "mcscan/motion/cycles.h"
+#include "mcscan/motion/spectrum.h"
 
 #include <algorithm>
 #include <cmath>
 #include <numeric>
+#include <opencv2/core.hpp>
 
 namespace mcscan::motion {
 
@@ -25,8 +27,9 @@ void mean_std(const std::vector<double>& v, double& mean, double& std) {
   std = std::sqrt(ss / static_cast<double>(v.size() - 1));
 }
 
-// z resampled at a uniform step (the median spacing) by linear interpolation.
-std::vector<double> resample(const std::vector<double>& t, const std::vector<double>& z, double& step) {
+}  // namespace
+
+std::vector<double> resample_uniform(const std::vector<double>& t, const std::vector<double>& z, double& step) {
   std::vector<double> dt;
   for (std::size_t i = 1; i < t.size(); ++i) dt.push_back(t[i] - t[i - 1]);
   step = percentile(dt, 0.5);
@@ -43,33 +46,54 @@ std::vector<double> resample(const std::vector<double>& t, const std::vector<dou
   return u;
 }
 
-// The interior local maximum of the power spectrum in [tau_min, tau_max] (frames), 0 if the
-// largest value is at an end of the range (drift leaking in, or no periodicity).
-double spectral_peak(const std::vector<double>& t, const std::vector<double>& z, double tau_min, double tau_max) {
-  const double duration = t.back() - t.front();
-  const double f_lo = 1.0 / tau_max, f_hi = 1.0 / tau_min;
-  const double df = 1.0 / (8.0 * std::max(duration, tau_max));
-  const int nf = std::clamp(static_cast<int>(std::ceil((f_hi - f_lo) / df)) + 1, 3, 4000);
-  std::vector<double> p(static_cast<std::size_t>(nf));
-  for (int i = 0; i < nf; ++i) {
-    const double f = f_lo + (f_hi - f_lo) * i / (nf - 1);
-    double re = 0, im = 0;
-    for (std::size_t k = 0; k < t.size(); ++k) {
-      const double a = 2 * M_PI * f * (t[k] - t.front());
-      re += z[k] * std::cos(a);
-      im -= z[k] * std::sin(a);
-    }
-    p[static_cast<std::size_t>(i)] = re * re + im * im;
-  }
-  const int i = static_cast<int>(std::max_element(p.begin(), p.end()) - p.begin());
-  if (i == 0 || i == nf - 1) return 0.0;
-  double fi = i;
-  const double a = p[i - 1], b = p[i], c = p[i + 1], den = a - 2 * b + c;
-  if (den < 0) fi = i + 0.5 * (a - c) / den;
-  return 1.0 / (f_lo + (f_hi - f_lo) * fi / (nf - 1));
+PowerSpectrum power_spectrum(const std::vector<double>& u, double step, double tau_max) {
+  PowerSpectrum ps;
+  ps.step = step > 0 ? step : 1.0;
+  const double n = static_cast<double>(u.size());
+  // Bins 1 / (8 max(duration, tau_max)) apart (2x padding beyond 2^20 samples, never less: the
+  // linear autocorrelation needs m >= 2n); the longest span considered is 16 n.
+  const double span = std::max(n, std::min(tau_max / ps.step, 16 * n));
+  const double pad = span <= double(1 << 20) ? 8.0 : 2.0;
+  ps.m = cv::getOptimalDFTSize(static_cast<int>(std::min(std::ceil(pad * std::max(span, n)), 1.0e9)));
+  cv::Mat x = cv::Mat::zeros(1, ps.m, CV_64F);
+  std::copy(u.begin(), u.end(), x.ptr<double>());
+  cv::dft(x, x);  // in place, CCS packed: Re0, Re1, Im1, Re2, Im2, ... (Re(m/2) last when m is even)
+  const double* c = x.ptr<double>();
+  ps.power.resize(static_cast<std::size_t>(ps.m / 2 + 1));
+  ps.power[0] = c[0] * c[0];
+  for (int k = 1; 2 * k < ps.m; ++k) ps.power[k] = c[2 * k - 1] * c[2 * k - 1] + c[2 * k] * c[2 * k];
+  if (ps.m % 2 == 0) ps.power[ps.m / 2] = c[ps.m - 1] * c[ps.m - 1];
+  return ps;
 }
 
-}  // namespace
+double PowerSpectrum::peak_period(double tau_min, double tau_max, bool interior_only) const {
+  if (!(tau_min > 0 && tau_max > tau_min) || power.empty()) return 0.0;
+  const double bins = m * step;  // bin k is the frequency k / (m step) per frame
+  const int k_lo = std::max(1, static_cast<int>(std::ceil(bins / tau_max)));
+  const int k_hi = std::min(static_cast<int>(power.size()) - 1, static_cast<int>(std::floor(bins / tau_min)));
+  if (k_hi - k_lo < 2) return 0.0;
+  int i = k_lo;
+  for (int k = k_lo; k <= k_hi; ++k)
+    if (power[k] > power[i]) i = k;
+  if (i == k_lo || i == k_hi) return interior_only ? 0.0 : bins / i;
+  double fi = i;  // parabolic refinement
+  const double a = power[i - 1], b = power[i], c = power[i + 1], den = a - 2 * b + c;
+  if (den < 0) fi = i + 0.5 * (a - c) / den;
+  return bins / fi;
+}
+
+std::vector<double> PowerSpectrum::autocorrelation(std::size_t max_lag) const {
+  // Wiener-Khinchin: the inverse DFT of the power spectrum is the circular autocorrelation, the
+  // linear one for lags < m - n (the series was zero-padded to m >= 2n).
+  cv::Mat p = cv::Mat::zeros(1, m, CV_64F);  // CCS packed, imaginary parts 0
+  double* c = p.ptr<double>();
+  c[0] = power[0];
+  for (int k = 1; 2 * k < m; ++k) c[2 * k - 1] = power[k];
+  if (m % 2 == 0) c[m - 1] = power[m / 2];
+  cv::dft(p, p, cv::DFT_INVERSE | cv::DFT_SCALE | cv::DFT_REAL_OUTPUT);
+  const std::size_t lags = std::min<std::size_t>(max_lag + 1, static_cast<std::size_t>(m));
+  return std::vector<double>(p.ptr<double>(), p.ptr<double>() + lags);
+}
 
 std::vector<double> remove_linear_trend(const std::vector<double>& t, const std::vector<double>& z) {
   const double N = static_cast<double>(t.size());
@@ -117,21 +141,17 @@ std::vector<double> period_candidates(const std::vector<double>& t, const std::v
     d = std::move(d2);
   }
   double step = 1;
-  const std::vector<double> u = resample(tt, d, step);
+  const std::vector<double> u = resample_uniform(tt, d, step);
   const std::size_t n = u.size();
   const auto lag_hi = std::min(n - 2, static_cast<std::size_t>(std::ceil(tau_max / step)) + 1);
   const auto lag_lo = static_cast<std::size_t>(std::max(1.0, std::floor(tau_min / step)));
+  // One zero-padded FFT gives the spectrum and the autocorrelation: O(n log n) in the length.
+  const PowerSpectrum spectrum = power_spectrum(u, step, tau_max);
   // Normalised autocorrelation (each lag by its own overlap, the standard unbiased estimate).
-  std::vector<double> r(lag_hi + 2, 0.0);
-  double r0 = 0;
-  for (double v : u) r0 += v * v;
-  r0 /= static_cast<double>(n);
+  std::vector<double> r = spectrum.autocorrelation(lag_hi + 1);
+  const double r0 = r[0] / static_cast<double>(n);
   if (!(r0 > 0)) return out;
-  for (std::size_t L = 0; L <= lag_hi + 1 && L < n; ++L) {
-    double s = 0;
-    for (std::size_t i = 0; i + L < n; ++i) s += u[i] * u[i + L];
-    r[L] = s / static_cast<double>(n - L) / r0;
-  }
+  for (std::size_t L = 0; L < r.size(); ++L) r[L] = L < n ? r[L] / static_cast<double>(n - L) / r0 : 0.0;
   struct Peak {
     double lag, value;
   };
@@ -158,7 +178,7 @@ std::vector<double> period_candidates(const std::vector<double>& t, const std::v
       }
     add(best->lag);
   }
-  if (!out.empty()) add(spectral_peak(tt, d, tau_min, tau_max));  // a second opinion, not a lone one
+  if (!out.empty()) add(spectrum.peak_period(tau_min, tau_max, /*interior_only=*/true));  // a second opinion, not a lone one
   return out;
 }
 

@@ -8,6 +8,7 @@
 #include <numeric>
 
 #include "mcscan/core/error.h"
+#include "mcscan/motion/spectrum.h"
 
 namespace mcscan::motion {
 
@@ -259,39 +260,12 @@ double dominant_period_frames(const std::vector<double>& t, const std::vector<do
                               double tau_max) {
   check_input(t, z0);
   if (!(tau_min > 0 && tau_max > tau_min)) throw InvalidArgument("tau_max_frames", "must exceed tau_min_frames");
-  // Remove the linear trend (baseline wander would otherwise dominate the low frequencies).
-  const double N = static_cast<double>(t.size());
-  const double mt = std::accumulate(t.begin(), t.end(), 0.0) / N;
-  const double mz = std::accumulate(z0.begin(), z0.end(), 0.0) / N;
-  double stz = 0, stt = 0;
-  for (std::size_t k = 0; k < t.size(); ++k) { stz += (t[k] - mt) * (z0[k] - mz); stt += (t[k] - mt) * (t[k] - mt); }
-  const double slope = stt > 0 ? stz / stt : 0;
-  std::vector<double> z(t.size());
-  for (std::size_t k = 0; k < t.size(); ++k) z[k] = z0[k] - mz - slope * (t[k] - mt);
-  const double duration = t.back() - t.front();
-  const double f_lo = 1.0 / tau_max, f_hi = 1.0 / tau_min;
-  const double df = 1.0 / (8.0 * std::max(duration, tau_max));  // 8x zero padding
-  const int nf = std::max(3, static_cast<int>(std::ceil((f_hi - f_lo) / df)) + 1);
-  std::vector<double> power(static_cast<std::size_t>(nf));
-  for (int i = 0; i < nf; ++i) {
-    const double f = f_lo + (f_hi - f_lo) * i / (nf - 1);
-    double re = 0, im = 0;
-    for (std::size_t k = 0; k < t.size(); ++k) {
-      const double a = 2 * M_PI * f * (t[k] - t.front());
-      re += z[k] * std::cos(a);
-      im -= z[k] * std::sin(a);
-    }
-    power[static_cast<std::size_t>(i)] = re * re + im * im;
-  }
-  const auto it = std::max_element(power.begin(), power.end());
-  const int i = static_cast<int>(it - power.begin());
-  double fi = i;
-  if (i > 0 && i + 1 < nf) {  // parabolic refinement
-    const double a = power[i - 1], b = power[i], c = power[i + 1];
-    const double den = a - 2 * b + c;
-    if (den < 0) fi = i + 0.5 * (a - c) / den;
-  }
-  return 1.0 / (f_lo + (f_hi - f_lo) * fi / (nf - 1));
+  // Linear trend removed (baseline wander would otherwise dominate the low frequencies).
+  const std::vector<double> z = remove_linear_trend(t, z0);
+  // The periodogram of the series resampled uniformly (one zero-padded FFT, O(N log N)).
+  double step = 1;
+  const std::vector<double> u = resample_uniform(t, z, step);
+  return power_spectrum(u, step, tau_max).peak_period(tau_min, tau_max, /*interior_only=*/false);
 }
 
 FitResult fit_breathing(const std::vector<double>& t, const std::vector<double>& z, double fps,

@@ -78,8 +78,8 @@ struct FitResult {
 FitResult fit_breathing(const std::vector<double>& t_frames, const std::vector<double>& z_mm,
                         double fps, const FitSettings& settings = {});
 
-/// The strongest period (frames) of z in [tau_min, tau_max] from a periodogram evaluated on a
-/// fine grid of periods (a zero-padded DFT; works for non-uniform samples). Linear trend removed.
+/// The strongest period (frames) of z in [tau_min, tau_max] from the periodogram (a zero-padded
+/// FFT of the series resampled at its median spacing, PowerSpectrum). Linear trend removed.
 double dominant_period_frames(const std::vector<double>& t_frames, const std::vector<double>& z_mm,
                               double tau_min_frames, double tau_max_frames);
 
