@@ -147,10 +147,9 @@ TEST(Mesh, BadFilesGiveFileErrors) {
 
 // fuzz_mesh's finding (tests/data/fuzz, first byte = the fuzzer's extension selector): a PLY cut
 // short (the bunny's first 64 KiB, faces declared but absent) reached assimp's Triangulate step,
-// whose ai_assert aborted the process; now a FileError naming the file.
-// DISABLED: still aborts inside libassimp on the merged main (fuzz_mesh finds it on its first
-// seeds too): the validation step does not run before the failing post-processing. Open (issue 15).
-TEST(FuzzFindings, DISABLED_TruncatedPlyIsAFileErrorNotAnAbort) {
+// whose ai_assert aborted the process (assimp's PLY loader makes 3851 faces without indices, which
+// its ValidateDataStructure accepts); read_mesh checks the faces itself before the post-processing.
+TEST(FuzzFindings, TruncatedPlyIsAFileErrorNotAnAbort) {
   std::ifstream in(test::source_dir() / "tests/data/fuzz/mesh-truncated-ply.bin", std::ios::binary);
   const std::string bytes((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
   ASSERT_GT(bytes.size(), 1000u);
@@ -162,6 +161,7 @@ TEST(FuzzFindings, DISABLED_TruncatedPlyIsAFileErrorNotAnAbort) {
     ADD_FAILURE() << "expected a FileError";
   } catch (const FileError& e) {
     EXPECT_THAT(e.what(), ::testing::HasSubstr("cut.ply"));
+    EXPECT_THAT(e.what(), ::testing::HasSubstr("has no vertex indices"));
   }
 }
 

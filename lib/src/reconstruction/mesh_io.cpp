@@ -95,6 +95,25 @@ void clean_gltf(const std::string& path, bool binary) {
   io::write_text_atomic(path, glb);
 }
 
+// Every face of every mesh has indices, each naming a vertex of its mesh.
+void check_faces(const std::string& path, const aiScene& scene) {
+  for (unsigned mi = 0; mi < scene.mNumMeshes; ++mi) {
+    const aiMesh* m = scene.mMeshes[mi];
+    if (!m) throw FileError(path, "mesh " + std::to_string(mi) + " is missing");
+    if (m->mNumFaces > 0 && !m->mFaces) throw FileError(path, "mesh " + std::to_string(mi) + " has no face data");
+    for (unsigned f = 0; f < m->mNumFaces; ++f) {
+      const aiFace& face = m->mFaces[f];
+      if (face.mNumIndices == 0 || !face.mIndices)
+        throw FileError(path, "face " + std::to_string(f) + " of mesh " + std::to_string(mi) +
+                                  " has no vertex indices (the file is truncated or inconsistent)");
+      for (unsigned k = 0; k < face.mNumIndices; ++k)
+        if (face.mIndices[k] >= m->mNumVertices)
+          throw FileError(path, "face " + std::to_string(f) + " names vertex " + std::to_string(face.mIndices[k]) +
+                                    " of " + std::to_string(m->mNumVertices));
+    }
+  }
+}
+
 }  // namespace
 
 Mesh read_mesh(const std::string& path) {
@@ -102,12 +121,15 @@ Mesh read_mesh(const std::string& path) {
   Assimp::Importer importer;
   importer.SetPropertyInteger(AI_CONFIG_PP_RVC_FLAGS, aiComponent_NORMALS | aiComponent_TEXCOORDS |
                                                           aiComponent_COLORS | aiComponent_MATERIALS);
-  // ValidateDataStructure runs before the other steps: a truncated or inconsistent file (faces
-  // without indices, indices out of range) is refused instead of reaching assimp's Triangulate,
-  // whose ai_assert aborts the process (fuzz_mesh finding: a PLY cut short).
-  const aiScene* scene = importer.ReadFile(
-      path, aiProcess_ValidateDataStructure | aiProcess_RemoveComponent | aiProcess_Triangulate |
-                aiProcess_JoinIdenticalVertices | aiProcess_PreTransformVertices | aiProcess_SortByPType);
+  // Imported with validation only; the post-processing runs after our own check of the faces.
+  // assimp's loaders can produce faces without indices (a PLY cut short declares 3851 faces and
+  // gets 3851 empty ones) that its ValidateDataStructure accepts and whose Triangulate then
+  // aborts the process with an ai_assert (fuzz_mesh finding): such a file is a FileError here.
+  const aiScene* scene = importer.ReadFile(path, aiProcess_ValidateDataStructure);
+  if (scene) check_faces(path, *scene);
+  if (scene)
+    scene = importer.ApplyPostProcessing(aiProcess_RemoveComponent | aiProcess_Triangulate | aiProcess_JoinIdenticalVertices |
+                                         aiProcess_PreTransformVertices | aiProcess_SortByPType);
   if (!scene) throw FileError(path, std::string("assimp cannot read it: ") + importer.GetErrorString());
   Mesh mesh;
   for (unsigned mi = 0; mi < scene->mNumMeshes; ++mi) {
