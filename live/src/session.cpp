@@ -131,8 +131,18 @@ SessionMetrics run_session(const SessionConfig& cfg, const SessionInputs& inputs
       m.dry_run = m.completed = true;
       return finish("");
     }
+    // A stop signal after the scan (the arm holds already) ends the post-processing between its
+    // steps: the session is not "completed" and metrics.json says why (issue 15).
+    auto interrupted = [&](const char* step) {
+      const std::string why = stop_requested_reason();
+      if (why.empty()) return std::string();
+      b.robot->hold();
+      return why + " after the scan (during the " + step + ")";
+    };
+    if (std::string why = interrupted("post-processing"); !why.empty()) return finish(why);
     write_model_json(ctx, learned, scan.final_model);  // the phase the reconstruction uses
     report_ncc(ctx, scan);
+    if (std::string why = interrupted("NCC report"); !why.empty()) return finish(why);
     if (!cfg.keep_stabilise) {  // measured (metrics.json); kept only when asked (--keep stabilise)
       std::error_code ec;
       fs::remove(ctx.out / "stabilise.igs.mhd", ec);
@@ -141,9 +151,11 @@ SessionMetrics run_session(const SessionConfig& cfg, const SessionInputs& inputs
     // 5 segment, mesh, compare with the CT (§2.3)
     const control::CompensationModel motion{scan.final_model, learned.fit.pca.direction_cam};
     const reconstruction::Contours contours = segment_scan(ctx, scan, motion);
+    if (std::string why = interrupted("segmentation"); !why.empty()) return finish(why);
     const ReconstructResult rec = reconstruct_tumour(ctx, scan, contours, motion);
     if (rec.stop) return finish(rec.stop->reason);
     report_reconstruction(ctx, rec);
+    if (std::string why = interrupted("reconstruction"); !why.empty()) return finish(why);
     m.completed = true;
     return finish("");
   } catch (const std::exception& e) {

@@ -158,6 +158,12 @@ const Case kCases[] = {
     {"live --out {tmp}/tet.stl", 2, "exists and is not a folder", "Session folder"},
     {"live --out {tmp}/tet.stl/session", 2, "exists and is not a folder", "Session folder"},
     {"live --out {tmp}/s --config {tmp}/bad_tool.yaml", 1, "bad_tool.json", ""},
+    // absurd safety limits in a session YAML: refused naming the file, the field and the range
+    {"live --out {tmp}/s --config {tmp}/fast.yaml", 1, "fast.yaml: safety.max_linear_speed_mm_s: must be in (0.000000, 100.000000] mm/s (got 1000000000000", ""},
+    {"live --out {tmp}/s --config {tmp}/watchdog.yaml", 1, "watchdog.yaml: safety.watchdog_s: must be in [0.001000, 1.000000] s (got 1000000000", ""},
+    {"live --out {tmp}/s --config {tmp}/lost.yaml", 1, "lost.yaml: safety.max_lost_frames: must be in [0, 250] frames (got 2147483647)", ""},
+    {"live --out {tmp}/s --config {tmp}/lookahead.yaml", 1, "lookahead.yaml: lookahead_frames: must be in [0.000000, 24.990000] frames", ""},
+    {"live --out {tmp}/s --config {tmp}/unknown.yaml", 1, "unknown key 'safety.max_speed' (valid: max_linear_speed_mm_s", ""},
 };
 // clang-format on
 
@@ -192,6 +198,11 @@ TEST_P(CliErrors, ExitCodeAndMessage) {
       << std::string(64 * 48 * 30, char(40));
   }
   std::ofstream(tmp / "fake.bag") << "#ROSBAG V2.0\nnot a bag\n";
+  std::ofstream(tmp / "fast.yaml") << "safety: {max_linear_speed_mm_s: 1e12}\n";
+  std::ofstream(tmp / "watchdog.yaml") << "safety: {watchdog_s: 1e9}\n";
+  std::ofstream(tmp / "lost.yaml") << "safety: {max_lost_frames: 2147483647}\n";
+  std::ofstream(tmp / "lookahead.yaml") << "lookahead_frames: 1000\n";
+  std::ofstream(tmp / "unknown.yaml") << "safety: {max_speed: 5}\n";
   const Case& c = GetParam();
   const Outcome r = run(expand(c.args, tmp.path().string()), tmp);
   EXPECT_EQ(r.code, c.code) << "mcscan " << c.args << "\nstdout:\n" << r.out << "stderr:\n" << r.err;
