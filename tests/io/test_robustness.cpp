@@ -277,6 +277,34 @@ TEST(FuzzFindings, CalibrationOfAnUnexpectedStructureIsAFileError) {
   }
 }
 
+// fuzz_calibration: OpenCV 4.6's YAML parser looped forever (a 12 s timeout in the fuzzer, a hang in
+// `mcscan track`) on a root that starts with an indented list after a directive with text behind
+// it; the layout is checked before OpenCV parses. Also the minimal forms of that loop.
+TEST(FuzzFindings, CalibrationYamlThatHangsOpenCvIsRefusedFirst) {
+  const std::string bytes = slurp(test::source_dir() / "tests/data/fuzz/calibration-yaml-loop.bin");
+  ASSERT_FALSE(bytes.empty());
+  test::TempDir tmp;
+  for (const std::string& text : {bytes.substr(1), std::string("%YAML:1.0\n  - a\nl  - b\n"),
+                                  std::string("%YAML:1.0 ges:\n  - a\nl  - b\n")}) {
+    spit(tmp / "c.yaml", text);
+    try {
+      read_stereo_calibration((tmp / "c.yaml").string(), cv::Size(640, 480));
+      ADD_FAILURE() << "expected a FileError";
+    } catch (const FileError& e) {
+      EXPECT_THAT(e.what(), ::testing::HasSubstr("c.yaml"));
+    }
+  }
+  // A real OpenCV file passes the layout check (its error is the missing extrinsics; the real
+  // stereo pair is read in Calibration.RealOpenCvSampleFiles).
+  const std::string real = "/usr/share/doc/opencv-doc/examples/data/intrinsics.yml";
+  if (!std::filesystem::exists(real)) return;
+  try {
+    read_stereo_calibration(real, cv::Size(640, 480));
+  } catch (const FileError& e) {
+    EXPECT_THAT(e.what(), ::testing::HasSubstr("'R'"));
+  }
+}
+
 // fuzz_calibration's second finding: a matrix whose `cols` OpenCV reads as a huge number made
 // cv::read allocate and clear gigabytes (a 12 s timeout in the fuzzer, an out-of-memory abort on
 // a small machine); rows and cols are now checked first (1..64, data of rows x cols numbers).

@@ -1,7 +1,9 @@
 #include "mcscan/io/calibration.h"
 
+#include <cctype>
 #include <cmath>
 #include <filesystem>
+#include <fstream>
 #include <opencv2/calib3d.hpp>
 #include <opencv2/core/persistence.hpp>
 #include <vector>
@@ -13,6 +15,33 @@
 namespace mcscan::io {
 
 namespace {
+
+// OpenCV 4.6's YAML parser loops forever on some malformed layouts (fuzz_calibration finding: a
+// root that begins with an indented sequence, "%YAML:1.0\n  - a\nl  - b", or text after the
+// directive). A calibration's root is a map: the directive line must be only the directive and
+// the first content line a key at column 0, checked here before OpenCV sees the file.
+void check_yaml_layout(const std::string& path) {
+  std::ifstream in(path, std::ios::binary);
+  std::string line;
+  bool first = true;
+  while (std::getline(in, line)) {
+    if (!line.empty() && line.back() == '\r') line.pop_back();
+    if (first && line.rfind("%YAML", 0) == 0) {
+      first = false;
+      const std::string v = line.substr(5);
+      if (!(v.size() == 4 && (v[0] == ':' || v[0] == ' ') && v[1] == '1' && v[2] == '.' && std::isdigit(static_cast<unsigned char>(v[3]))))
+        throw FileError(path, "line 1: expected the directive %YAML:1.0 alone (got '" + line.substr(0, 40) + "')");
+      continue;
+    }
+    first = false;
+    if (line.empty() || line[0] == '#' || line == "---") continue;
+    if (line[0] == ' ' || line[0] == '\t' || line[0] == '-')
+      throw FileError(path, "expected a map of calibration entries at the root (the first entry, '" + line.substr(0, 40) +
+                                "', is indented or a list item)");
+    return;
+  }
+}
+
 
 bool all_finite(const cv::Mat& m) { return m.empty() || cv::checkRange(m, true, nullptr, -1e300, 1e300); }
 
@@ -227,6 +256,10 @@ StereoCalibration read_stereo_calibration(const std::vector<std::string>& paths,
   for (const auto& p : paths) {
     if (!std::filesystem::exists(p)) throw FileError(p, "calibration file not found");
     cv::FileStorage fs;
+    std::ifstream head(p, std::ios::binary);
+    char c0 = 0;
+    head >> c0;  // the first non-blank character: '<' XML, '{' JSON, else YAML
+    if (c0 != '<' && c0 != '{') check_yaml_layout(p);
     try {
       fs.open(p, cv::FileStorage::READ);
     } catch (const cv::Exception& e) {
