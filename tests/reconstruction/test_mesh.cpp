@@ -161,8 +161,39 @@ TEST(FuzzFindings, TruncatedPlyIsAFileErrorNotAnAbort) {
     ADD_FAILURE() << "expected a FileError";
   } catch (const FileError& e) {
     EXPECT_THAT(e.what(), ::testing::HasSubstr("cut.ply"));
-    EXPECT_THAT(e.what(), ::testing::HasSubstr("has no vertex indices"));
+    EXPECT_THAT(e.what(), ::testing::HasSubstr("truncated"));
   }
+}
+
+// fuzz_mesh: a PLY header without end_header (a line of the bunny's header mangled) made
+// assimp's PLY reader loop forever reading at the end of the file; binary PLY data shorter than
+// its header declares; both refused before assimp, naming the file.
+TEST(FuzzFindings, PlyWithoutEndHeaderOrCutShortIsAFileErrorNotAHang) {
+  std::ifstream in(test::source_dir() / "tests/data/fuzz/mesh-ply-no-end-header.bin", std::ios::binary);
+  const std::string bytes((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+  ASSERT_GT(bytes.size(), 100u);
+  test::TempDir tmp;
+  const std::string path = (tmp / "m.ply").string();
+  auto expect_error = [&](const std::string& content, const std::string& what) {
+    std::ofstream(path, std::ios::binary | std::ios::trunc) << content;
+    try {
+      read_mesh(path);
+      ADD_FAILURE() << "expected a FileError: " << what;
+    } catch (const FileError& e) {
+      EXPECT_THAT(e.what(), ::testing::HasSubstr("m.ply"));
+      EXPECT_THAT(e.what(), ::testing::HasSubstr(what));
+    }
+  };
+  expect_error(bytes.substr(1), "unknown keyword");
+  expect_error("ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\n", "no end_header");
+  // A binary PLY written by write_mesh, cut in its face data.
+  const std::string whole = (tmp / "whole.ply").string();
+  write_mesh(whole, ellipsoid_mesh());
+  std::ifstream w(whole, std::ios::binary);
+  const std::string ply((std::istreambuf_iterator<char>(w)), std::istreambuf_iterator<char>());
+  EXPECT_NO_THROW(read_mesh(whole));
+  expect_error(ply.substr(0, ply.size() / 2), "truncated");  // short of the declared fixed bytes
+  expect_error(ply.substr(0, ply.size() - 40), "");           // in the last faces' indices: assimp's error
 }
 
 }  // namespace

@@ -7,6 +7,8 @@
 
 #include <algorithm>
 #include <cctype>
+#include <cstdint>
+#include <cstdlib>
 #include <filesystem>
 #include <cstring>
 #include <fstream>
@@ -14,6 +16,7 @@
 #include <map>
 #include <nlohmann/json.hpp>
 #include <set>
+#include <sstream>
 
 #include "mcscan/core/error.h"
 #include "mcscan/io/atomic_file.h"
@@ -95,6 +98,86 @@ void clean_gltf(const std::string& path, bool binary) {
   io::write_text_atomic(path, glb);
 }
 
+// A PLY file's header and size, checked before assimp sees it: assimp 5.2's PLY reader loops
+// forever on a header without end_header and makes faces without indices from a file cut short
+// (fuzz_mesh findings). Binary: the data must hold at least the declared elements' fixed bytes;
+// ASCII: at least one line per declared element.
+void check_ply(const std::string& path) {
+  std::ifstream in(path, std::ios::binary);
+  std::string line;
+  auto next = [&] {
+    if (!std::getline(in, line)) return false;
+    if (!line.empty() && line.back() == '\r') line.pop_back();
+    return true;
+  };
+  if (!next() || line != "ply") return;  // not a PLY file
+  auto type_size = [&](const std::string& t, int n) -> std::uint64_t {
+    static const std::map<std::string, int> kSizes{{"char", 1},   {"int8", 1},    {"uchar", 1},  {"uint8", 1},   {"short", 2},
+                                                   {"int16", 2},  {"ushort", 2},  {"uint16", 2}, {"int", 4},     {"int32", 4},
+                                                   {"uint", 4},   {"uint32", 4},  {"float", 4},  {"float32", 4}, {"double", 8},
+                                                   {"float64", 8}};
+    const auto it = kSizes.find(t);
+    if (it == kSizes.end()) throw FileError(path, "PLY header line " + std::to_string(n) + ": unknown property type '" + t + "'");
+    return std::uint64_t(it->second);
+  };
+  bool binary = false, ended = false;
+  std::uint64_t elements = 0, min_bytes = 0, element_count = 0, element_bytes = 0;
+  for (int n = 2; n <= 10000 && next(); ++n) {
+    std::istringstream words(line);
+    std::string key;
+    words >> key;
+    if (key == "end_header") {
+      ended = true;
+      break;
+    }
+    if (key == "comment" || key == "obj_info" || key.empty()) continue;
+    if (key == "format") {
+      std::string f;
+      words >> f;
+      if (f != "ascii" && f != "binary_little_endian" && f != "binary_big_endian")
+        throw FileError(path, "PLY header line " + std::to_string(n) + ": unknown format '" + f + "'");
+      binary = f != "ascii";
+    } else if (key == "element") {
+      std::string name, count_text;
+      words >> name >> count_text;
+      char* end = nullptr;
+      const unsigned long long count = std::strtoull(count_text.c_str(), &end, 10);
+      if (count_text.empty() || *end || count_text[0] == '-' || count > (1ull << 40))
+        throw FileError(path, "PLY header line " + std::to_string(n) + ": element '" + name + "' has no valid count ('" + count_text + "')");
+      min_bytes += element_count * element_bytes;
+      element_count = count, element_bytes = 0;
+      elements += count;
+    } else if (key == "property") {
+      std::string t;
+      words >> t;
+      if (t == "list") {
+        std::string count_type;
+        words >> count_type;
+        element_bytes += type_size(count_type, n);
+      } else {
+        element_bytes += type_size(t, n);
+      }
+    } else {
+      throw FileError(path, "PLY header line " + std::to_string(n) + ": unknown keyword '" + key.substr(0, 40) + "'");
+    }
+  }
+  if (!ended) throw FileError(path, "the PLY header has no end_header line (truncated or not a PLY file)");
+  min_bytes += element_count * element_bytes;
+  if (binary) {
+    const std::uint64_t data = std::filesystem::file_size(path) - std::uint64_t(in.tellg());
+    if (data < min_bytes)
+      throw FileError(path, "truncated: the PLY header declares " + std::to_string(elements) + " elements, at least " +
+                                std::to_string(min_bytes) + " bytes of data; the file has " + std::to_string(data));
+  } else {
+    std::uint64_t lines = 0;
+    while (lines < elements && next())
+      if (line.find_first_not_of(" \t") != std::string::npos) ++lines;
+    if (lines < elements)
+      throw FileError(path, "truncated: the PLY header declares " + std::to_string(elements) + " elements (one a line); the file has " +
+                                std::to_string(lines));
+  }
+}
+
 // Every face of every mesh has indices, each naming a vertex of its mesh.
 void check_faces(const std::string& path, const aiScene& scene) {
   for (unsigned mi = 0; mi < scene.mNumMeshes; ++mi) {
@@ -118,6 +201,7 @@ void check_faces(const std::string& path, const aiScene& scene) {
 
 Mesh read_mesh(const std::string& path) {
   if (!std::filesystem::is_regular_file(path)) throw FileError(path, "no such file");
+  check_ply(path);
   Assimp::Importer importer;
   importer.SetPropertyInteger(AI_CONFIG_PP_RVC_FLAGS, aiComponent_NORMALS | aiComponent_TEXCOORDS |
                                                           aiComponent_COLORS | aiComponent_MATERIALS);
