@@ -15,6 +15,8 @@
 #include "mcscan/core/error.h"
 #include "mcscan/core/limits.h"
 #include "mcscan/io/atomic_file.h"
+#include "mcscan/io/calibration.h"
+#include "mcscan/io/hand_eye.h"
 #include "mcscan/io/image.h"
 #include "mcscan/io/recording.h"
 #include "mcscan/io/recording_writer.h"
@@ -274,6 +276,21 @@ TEST(FuzzFindings, CalibrationOfAnUnexpectedStructureIsAFileError) {
     ADD_FAILURE() << "expected a FileError";
   } catch (const FileError& e) {
     EXPECT_THAT(e.what(), ::testing::HasSubstr("c.yaml"));
+  }
+}
+
+// fuzz_calibration: a hand-eye file whose key is not a scalar let YAML::TypedBadConversion out of
+// read_hand_eye (the CLI's "unexpected error"); any YAML exception is now a FileError.
+TEST(FuzzFindings, HandEyeOfAnUnexpectedStructureIsAFileError) {
+  const std::string bytes = slurp(test::source_dir() / "tests/data/fuzz/calibration-hand-eye-bad-key.bin");
+  ASSERT_FALSE(bytes.empty());
+  test::TempDir tmp;
+  spit(tmp / "hand_eye.yaml", bytes.substr(1));
+  try {
+    read_hand_eye((tmp / "hand_eye.yaml").string());
+    ADD_FAILURE() << "expected a FileError";
+  } catch (const FileError& e) {
+    EXPECT_THAT(e.what(), ::testing::HasSubstr("hand_eye.yaml"));
   }
 }
 

@@ -185,6 +185,12 @@ TEST(FuzzFindings, PlyWithoutEndHeaderOrCutShortIsAFileErrorNotAHang) {
     }
   };
   expect_error(bytes.substr(1), "unknown keyword");
+  {  // "ply" and binary noise on the first line, no end_header: looped in assimp too
+    std::ifstream f(test::source_dir() / "tests/data/fuzz/mesh-ply-bad-magic-line.bin", std::ios::binary);
+    const std::string b((std::istreambuf_iterator<char>(f)), std::istreambuf_iterator<char>());
+    ASSERT_GT(b.size(), 100u);
+    expect_error(b.substr(1), "the first line must be 'ply'");
+  }
   expect_error("ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\n", "no end_header");
   // A binary PLY written by write_mesh, cut in its face data.
   const std::string whole = (tmp / "whole.ply").string();

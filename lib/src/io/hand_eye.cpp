@@ -46,6 +46,10 @@ std::string flow(const Eigen::Isometry3d& t) {
 
 }  // namespace
 
+namespace {
+HandEyeCalibration parse_hand_eye(const std::string& path, const YAML::Node& root);
+}  // namespace
+
 HandEyeCalibration read_hand_eye(const std::string& path) {
   YAML::Node root;
   try {
@@ -53,6 +57,15 @@ HandEyeCalibration read_hand_eye(const std::string& path) {
   } catch (const std::exception& e) {
     throw FileError(path, std::string("cannot read hand-eye calibration: ") + e.what());
   }
+  try {
+    return parse_hand_eye(path, root);
+  } catch (const YAML::Exception& e) {  // a key or value of an unexpected kind (fuzz_calibration finding)
+    throw FileError(path, std::string("unexpected structure: ") + e.what());
+  }
+}
+
+namespace {
+HandEyeCalibration parse_hand_eye(const std::string& path, const YAML::Node& root) {
   if (!root.IsMap()) throw FileError(path, "expected a map with base_from_cam (and optionally ee_from_marker, residuals, source)");
   for (const auto& kv : root) {
     const std::string k = kv.first.as<std::string>();
@@ -76,6 +89,7 @@ HandEyeCalibration read_hand_eye(const std::string& path) {
   if (root["source"]) c.source = root["source"].as<std::string>();
   return c;
 }
+}  // namespace
 
 void write_hand_eye(const std::string& path, const HandEyeCalibration& c) {
   std::ostringstream s;

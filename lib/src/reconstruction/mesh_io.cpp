@@ -110,7 +110,13 @@ void check_ply(const std::string& path) {
     if (!line.empty() && line.back() == '\r') line.pop_back();
     return true;
   };
-  if (!next() || line != "ply") return;  // not a PLY file
+  // assimp's PLY reader takes a file named .ply, or one that starts with "ply", as PLY.
+  std::string magic(3, '\0');
+  in.read(magic.data(), 3);
+  in.clear();
+  in.seekg(0);
+  if (magic != "ply" && lower_extension(path) != ".ply") return;
+  if (!next() || line != "ply") throw FileError(path, "not a PLY file: the first line must be 'ply'");
   auto type_size = [&](const std::string& t, int n) -> std::uint64_t {
     static const std::map<std::string, int> kSizes{{"char", 1},   {"int8", 1},    {"uchar", 1},  {"uint8", 1},   {"short", 2},
                                                    {"int16", 2},  {"ushort", 2},  {"uint16", 2}, {"int", 4},     {"int32", 4},
