@@ -15,6 +15,8 @@
 #include "mcscan/core/error.h"
 #include "mcscan/core/limits.h"
 #include "mcscan/io/atomic_file.h"
+#include "mcscan/io/calibration.h"
+#include "mcscan/io/hand_eye.h"
 #include "mcscan/io/image.h"
 #include "mcscan/io/recording.h"
 #include "mcscan/io/recording_writer.h"
@@ -266,6 +268,49 @@ TEST(FuzzFindings, CalibrationOfAnUnexpectedStructureIsAFileError) {
     ADD_FAILURE() << "expected a FileError";
   } catch (const FileError& e) {
     EXPECT_THAT(e.what(), ::testing::HasSubstr("c.yaml"));
+  }
+}
+
+// fuzz_calibration: a hand-eye file whose key is not a scalar let YAML::TypedBadConversion out of
+// read_hand_eye (the CLI's "unexpected error"); any YAML exception is now a FileError.
+TEST(FuzzFindings, HandEyeOfAnUnexpectedStructureIsAFileError) {
+  const std::string bytes = slurp(test::source_dir() / "tests/data/fuzz/calibration-hand-eye-bad-key.bin");
+  ASSERT_FALSE(bytes.empty());
+  test::TempDir tmp;
+  spit(tmp / "hand_eye.yaml", bytes.substr(1));
+  try {
+    read_hand_eye((tmp / "hand_eye.yaml").string());
+    ADD_FAILURE() << "expected a FileError";
+  } catch (const FileError& e) {
+    EXPECT_THAT(e.what(), ::testing::HasSubstr("hand_eye.yaml"));
+  }
+}
+
+// fuzz_calibration: OpenCV 4.6's YAML parser looped forever (a 12 s timeout in the fuzzer, a hang in
+// `mcscan track`) on a root that starts with an indented list after a directive with text behind
+// it; the layout is checked before OpenCV parses. Also the minimal forms of that loop.
+TEST(FuzzFindings, CalibrationYamlThatHangsOpenCvIsRefusedFirst) {
+  const std::string bytes = slurp(test::source_dir() / "tests/data/fuzz/calibration-yaml-loop.bin");
+  ASSERT_FALSE(bytes.empty());
+  test::TempDir tmp;
+  for (const std::string& text : {bytes.substr(1), std::string("%YAML:1.0\n  - a\nl  - b\n"),
+                                  std::string("%YAML:1.0 ges:\n  - a\nl  - b\n")}) {
+    spit(tmp / "c.yaml", text);
+    try {
+      read_stereo_calibration((tmp / "c.yaml").string(), cv::Size(640, 480));
+      ADD_FAILURE() << "expected a FileError";
+    } catch (const FileError& e) {
+      EXPECT_THAT(e.what(), ::testing::HasSubstr("c.yaml"));
+    }
+  }
+  // A real OpenCV file passes the layout check (its error is the missing extrinsics; the real
+  // stereo pair is read in Calibration.RealOpenCvSampleFiles).
+  const std::string real = "/usr/share/doc/opencv-doc/examples/data/intrinsics.yml";
+  if (!std::filesystem::exists(real)) return;
+  try {
+    read_stereo_calibration(real, cv::Size(640, 480));
+  } catch (const FileError& e) {
+    EXPECT_THAT(e.what(), ::testing::HasSubstr("'R'"));
   }
 }
 

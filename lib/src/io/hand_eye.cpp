@@ -47,6 +47,10 @@ std::string flow(const Eigen::Isometry3d& t) {
 
 }  // namespace
 
+namespace {
+HandEyeCalibration parse_hand_eye(const std::string& path, const YAML::Node& root);
+}  // namespace
+
 HandEyeCalibration read_hand_eye(const std::string& path) {
   YAML::Node root;
   try {
@@ -54,6 +58,15 @@ HandEyeCalibration read_hand_eye(const std::string& path) {
   } catch (const std::exception& e) {
     throw FileError(path, std::string("cannot read hand-eye calibration: ") + e.what());
   }
+  try {
+    return parse_hand_eye(path, root);
+  } catch (const YAML::Exception& e) {  // a key or value of an unexpected kind (fuzz_calibration finding)
+    throw FileError(path, std::string("unexpected structure: ") + e.what());
+  }
+}
+
+namespace {
+HandEyeCalibration parse_hand_eye(const std::string& path, const YAML::Node& root) {
   if (!root.IsMap()) throw FileError(path, "expected a map with base_from_cam (and optionally ee_from_marker, residuals, source)");
   const YamlFields fields(path);
   fields.check_keys(root, {"base_from_cam", "ee_from_marker", "residuals", "source"});
@@ -72,6 +85,7 @@ HandEyeCalibration read_hand_eye(const std::string& path) {
   fields.get(root, "source", c.source);
   return c;
 }
+}  // namespace
 
 void write_hand_eye(const std::string& path, const HandEyeCalibration& c) {
   std::ostringstream s;
