@@ -1,6 +1,7 @@
 // Phase 1, learn (§2.1): stereo video with the probe out of view -> per-frame tissue motion ->
 // PCA + Eq. (1). Pipelined: frame k is estimated on a worker while the camera delivers k+1.
 #include <fmt/format.h>
+#include <spdlog/spdlog.h>
 
 #include <future>
 #include <nlohmann/json.hpp>
@@ -19,13 +20,22 @@ namespace mcscan::live {
 namespace {
 // Breathing cycles the learning data shows so far (as fit-motion's gate: the principal motion,
 // a period candidate in the physiological 1.5-15 s, mid-level crossings with hysteresis).
-double cycles_seen(const std::vector<double>& t, const std::vector<Eigen::Vector3d>& d, double fps) {
-  if (t.size() < 20) return 0.0;
+motion::CycleStats cycles_seen(const std::vector<double>& t, const std::vector<Eigen::Vector3d>& d, double fps) {
+  if (t.size() < 20) return {};
   const motion::PcaResult pca = motion::principal_motion(d);
   const std::vector<double> c = motion::period_candidates(t, pca.projection_mm, 1.5 * fps, 15.0 * fps);
-  if (c.empty()) return 0.0;
-  return motion::detect_cycles(t, pca.projection_mm, c.front()).cycles;
+  if (c.empty()) return {};
+  return motion::detect_cycles(t, pca.projection_mm, c.front());
 }
+
+// A person's breaths vary (period and depth +-20 %): two of them are not a model. Measured on the
+// real ExtMarker traces driving the simulator (docs/motion.md, "How long to learn"): 4 cycles
+// instead of 2 halved the compensation residual (1.43 -> 0.68 mm RMS, LAC and UAC), while on a
+// motor's regular cycles 2 are exact and more only delay the scan. So irregular breathing (period
+// or amplitude varying by more than kIrregularCv between the cycles seen, once seen) learns twice
+// learn_cycles. A motor's cycles, estimated from stereo, vary by < 0.5 %.
+constexpr double kIrregularCv = 0.02;
+bool irregular(const motion::CycleStats& s) { return s.period_cv() > kIrregularCv || s.amplitude_cv() > kIrregularCv; }
 }  // namespace
 
 void write_model_json(const SessionContext& ctx, const LearnResult& r, const motion::BreathingModel& model) {
@@ -63,6 +73,8 @@ LearnResult learn_motion(SessionContext& ctx) {
   const std::size_t max_frames =
       cfg.learn_cycles > 0 ? std::max(min_frames, static_cast<std::size_t>(std::lround(cfg.learn_max_s * ctx.fps))) : min_frames;
   std::size_t learn_frames = max_frames;
+  bool irregular_seen = false;
+  auto needed = [&] { return irregular_seen ? 2.0 * cfg.learn_cycles : cfg.learn_cycles; };
   const std::size_t check_every = std::max<std::size_t>(1, static_cast<std::size_t>(std::lround(ctx.fps)));
   motion::MotionEstimator estimator(calib);
   std::unique_ptr<io::RecordingWriter> video;
@@ -126,20 +138,31 @@ LearnResult learn_motion(SessionContext& ctx) {
     bar.update(k + 1, learn_frames);
     if (k + 1 >= min_frames && k + 1 < max_frames && (k + 1 - min_frames) % check_every == 0) {
       finish_pending();
-      r.cycles_seen = cycles_seen(t_learn, d_learn, ctx.fps);
-      if (cfg.learn_cycles <= 0 || r.cycles_seen >= cfg.learn_cycles) break;
+      const motion::CycleStats cs = cycles_seen(t_learn, d_learn, ctx.fps);
+      r.cycles_seen = cs.cycles;
+      if (cs.periods >= 2 && irregular(cs) && !irregular_seen) {
+        irregular_seen = true;
+        spdlog::info("learn: breathing varies (period {:.1f} %, amplitude {:.1f} % over {} cycles): learning {:g} cycles",
+                     100 * cs.period_cv(), 100 * cs.amplitude_cv(), cs.cycles, 2 * cfg.learn_cycles);
+      }
+      if (cfg.learn_cycles <= 0 || r.cycles_seen >= needed()) break;
     }
   }
   finish_pending();
   if (video) video->finish();
   r.frames = t_learn.size();
   r.learn_s = f.t_s - ctx.t0_s + 1.0 / ctx.fps;
-  r.cycles_seen = cycles_seen(t_learn, d_learn, ctx.fps);
+  const motion::CycleStats cs = cycles_seen(t_learn, d_learn, ctx.fps);
+  r.cycles_seen = cs.cycles;
   ctx.metrics.learn_s = r.learn_s;
   ctx.metrics.learn_cycles_seen = r.cycles_seen;
-  if (cfg.learn_cycles > 0 && r.cycles_seen < cfg.learn_cycles)
-    ctx.metrics.warnings.push_back(fmt::format("learning stopped at learn_max_s {:.0f} s with {:.0f} breathing cycles seen (learn_cycles {:g})",
-                                               cfg.learn_max_s, r.cycles_seen, cfg.learn_cycles));
+  spdlog::info("learn: {:.0f} cycles in {:.1f} s, period varying {:.1f} %, amplitude {:.1f} %", cs.cycles, r.learn_s, 100 * cs.period_cv(),
+               100 * cs.amplitude_cv());
+  if (cfg.learn_cycles > 0 && r.cycles_seen < needed())
+    ctx.metrics.warnings.push_back(fmt::format("learning stopped at learn_max_s {:.0f} s with {:.0f} breathing cycles seen ({:g} needed: "
+                                               "learn_cycles {:g}, period varying {:.0f} %, amplitude {:.0f} %)",
+                                               cfg.learn_max_s, r.cycles_seen, needed(), cfg.learn_cycles,
+                                               100 * cs.period_cv(), 100 * cs.amplitude_cv()));
   r.fit = motion::fit_motion(t_learn, d_learn, ctx.fps);
   ctx.metrics.tau_frames = r.fit.fit.model.tau_frames;
   ctx.metrics.b_mm = r.fit.fit.model.b_mm;

@@ -276,6 +276,34 @@ TEST(Session, RunsWithoutGroundTruthAndMeetsTheTable2Targets) {
 
 }
 
+// Real breathing (the LAC ExtMarker trace, ~6.6 s breaths) driving the tissue along y and z used
+// to stop at settle: the plan started where the marker was not in view at the hover pose. The
+// planner keeps the path stretch with the marker in view from the hover pose on, so the session
+// passes settle and compensates on both axes (mcscan live --motion-trace, docs/results.md).
+TEST(Session, ARealBreathingTraceAlongYAndZPassesSettleAndCompensates) {
+  for (const sim::Axis axis : {sim::Axis::Y, sim::Axis::Z}) {
+    test::TempDir dir;
+    SessionConfig c = test::short_session_config(dir.path());
+    c.scene.profile = 2;
+    c.scene.seed = 1;
+    c.scene.axis = axis;
+    c.scene.motion_trace = "breathing/201205101522-LAC-1-N-138-6.csv";
+    c.learn_s = 12.0;
+    SimSetup sim = make_sim_setup(c);
+    g_stop_signal = 0;
+    const SessionMetrics m = run_session(c, sim.inputs, sim.backends(/*with_truth=*/true));
+    ASSERT_TRUE(m.completed) << sim::to_string(axis) << ": " << m.stopped_reason;
+    EXPECT_EQ(m.marker_lost_frames, 0u) << sim::to_string(axis);
+    EXPECT_GE(m.learn_cycles_seen, 2.0);
+    // The learned period is the trace's breath (median 165 frames), within 10 %.
+    EXPECT_NEAR(m.tau_frames, 165.0, 16.5) << sim::to_string(axis);
+    // Compensating: the probe follows the tissue to ~1 mm RMS of a 3 mm breath (1.0 measured).
+    EXPECT_GT(m.compensation_residual_mm_rms, 0.0);
+    EXPECT_LT(m.compensation_residual_mm_rms, 1.5) << sim::to_string(axis);
+    EXPECT_GT(m.ncc_mean, 0.75) << sim::to_string(axis);
+  }
+}
+
 // Offline chain = live chain: mesh --model and compare on the session folder reproduce it.
 // DISABLED since the session-4 merges: offline `mesh --model --line auto` builds 89 slices that
 // self-intersect (exit 3) where the session's own loft meets the targets (issue 15 note).
