@@ -294,7 +294,8 @@ TEST(Session, ARealBreathingTraceAlongYAndZPassesSettleAndCompensates) {
     const SessionMetrics m = run_session(c, sim.inputs, sim.backends(/*with_truth=*/true));
     ASSERT_TRUE(m.completed) << sim::to_string(axis) << ": " << m.stopped_reason;
     EXPECT_EQ(m.marker_lost_frames, 0u) << sim::to_string(axis);
-    EXPECT_GE(m.learn_cycles_seen, 2.0);
+    // A person's breaths vary: it learns twice learn_cycles (2), not the motor's 2.
+    EXPECT_GE(m.learn_cycles_seen, 4.0) << sim::to_string(axis);
     // The learned period is the trace's breath (median 165 frames), within 10 %.
     EXPECT_NEAR(m.tau_frames, 165.0, 16.5) << sim::to_string(axis);
     // Compensating: the probe follows the tissue to ~1 mm RMS of a 3 mm breath (1.0 measured).
