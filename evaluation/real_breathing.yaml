@@ -9,8 +9,9 @@
 # - Closed-loop sessions on the LAC trace, with and without compensation: the trace alone, the
 #   trace with the realistic video, and the trace with the adaptive online update (phi, offset,
 #   amplitude, period). The compensation residual (true transducer vs true tissue motion while
-#   stabilised, mm RMS) is beside the NCC. Axis x: on y and z this scene's plan starts where the
-#   marker is not detected at settle (docs/results.md).
+#   stabilised, mm RMS) is beside the NCC. Axis z: since the planner checks the marker at the
+#   hover pose, axis x of this trace-driven scene fails to plan (the marker would leave the view
+#   at the hover pose of every path; docs/results.md), y and z complete.
 name: real-breathing
 description: >-
   Real breathing traces driving the simulator: Table 1 rows (trace, trace + realistic video) and
@@ -35,7 +36,7 @@ matrix:
     kind: session
     scenes: [phantom1]
     profiles: [2]
-    axes: [x]
+    axes: [z]
     seed: 1
     compensation: [true, false]
     variants:
@@ -47,7 +48,7 @@ matrix:
     kind: session
     scenes: [phantom1]
     profiles: [2]
-    axes: [x]
+    axes: [z]
     seed: 1
     compensation: [true]
     variants:

@@ -450,7 +450,7 @@ json extract(const Experiment& e, const fs::path& w) {
       const json m = read_json_file(dir / "metrics.json");
       for (const char* k : {"ncc_mean", "ncc_min", "location_error_mm", "diameter_error_mm", "latency_p50_ms", "latency_p99_ms",
                             "realtime_factor", "loft_location_error_mm", "loft_diameter_error_mm", "wrap_location_error_mm",
-                            "wrap_diameter_error_mm"})
+                            "wrap_diameter_error_mm", "hausdorff_mm", "dice", "compensation_residual_mm_rms", "tracking_error_mm_rms"})
         copy_number(m, metrics, k);
       if (m.contains("mesh_method") && m["mesh_method"].is_string()) metrics["mesh_method"] = m["mesh_method"];
       r["raw"] = pruned(m);
