@@ -283,7 +283,7 @@ TEST(Session, RunsWithoutGroundTruthAndMeetsTheTable2Targets) {
 TEST(Session, ARealBreathingTraceAlongYAndZPassesSettleAndCompensates) {
   for (const sim::Axis axis : {sim::Axis::Y, sim::Axis::Z}) {
     test::TempDir dir;
-    SessionConfig c = test::short_session_config(dir.path());
+    SessionConfig c = test::short_session_config(dir.path(), 40.0);  // across the tumour (the default length)
     c.scene.profile = 2;
     c.scene.seed = 1;
     c.scene.axis = axis;
