@@ -42,7 +42,7 @@ void setup_live(CLI::App& app, RunFn& run) {
   app.add_option("--deformation", o->deformation, "Simulated peak non-rigid swelling at inhale (mm)")->check(CLI::NonNegativeNumber);
   add_realism_options(app, o->realism);
   app.add_option("--learn-s", o->learn_s, "Learn the motion for at least this long (s)");
-  app.add_option("--learn-cycles", o->learn_cycles, "... then until the data shows this many breathing cycles (0: exactly --learn-s)");
+  app.add_option("--learn-cycles", o->learn_cycles, "... then until the data shows this many breathing cycles, twice as many when the breathing varies (period or amplitude > 2 %); 0: exactly --learn-s");
   app.add_option("--learn-max-s", o->learn_max_s, "... at most this long (s)");
   app.add_option("--online-update-mode", o->online_update_mode,
                  "phase (the paper's: phi only) or adaptive (phi, exhale offset, amplitude and period)")
