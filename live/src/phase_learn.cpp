@@ -144,13 +144,6 @@ LearnResult learn_motion(SessionContext& ctx) {
     bar.update(k + 1, learn_frames);
     if (k + 1 >= min_frames && k + 1 < max_frames && (k + 1 - min_frames) % check_every == 0) {
       finish_pending();
-<<<<<<< HEAD
-      r.cycles_seen = cycles_seen(t_learn, d_learn, ctx.fps);
-      if (cfg.learn_cycles <= 0 || r.cycles_seen >= cfg.learn_cycles) {
-        bar.update(k + 1, k + 1, fmt::format("{:.1f} cycles seen", r.cycles_seen));
-        break;
-      }
-=======
       const motion::CycleStats cs = cycles_seen(t_learn, d_learn, ctx.fps);
       r.cycles_seen = cs.cycles;
       if (cs.periods >= 2 && irregular(cs) && !irregular_seen) {
@@ -158,8 +151,10 @@ LearnResult learn_motion(SessionContext& ctx) {
         spdlog::info("learn: breathing varies (period {:.1f} %, amplitude {:.1f} % over {} cycles): learning {:g} cycles",
                      100 * cs.period_cv(), 100 * cs.amplitude_cv(), cs.cycles, 2 * cfg.learn_cycles);
       }
-      if (cfg.learn_cycles <= 0 || r.cycles_seen >= needed()) break;
->>>>>>> motion
+      if (cfg.learn_cycles <= 0 || r.cycles_seen >= needed()) {
+        bar.update(k + 1, k + 1, fmt::format("{:.1f} cycles seen", r.cycles_seen));
+        break;
+      }
     }
   }
   finish_pending();
