@@ -39,6 +39,7 @@
 #include <vector>
 
 #include "mcscan/io/media.h"
+#include "wall_bench.h"
 #include "mcscan/tracking/marker.h"
 
 namespace fs = std::filesystem;
@@ -46,27 +47,11 @@ using namespace mcscan;
 
 namespace {
 
-double now_s() { return std::chrono::duration<double>(std::chrono::steady_clock::now().time_since_epoch()).count(); }
-double cpu_s() {
-  rusage u{};
-  getrusage(RUSAGE_SELF, &u);
-  return static_cast<double>(u.ru_utime.tv_sec + u.ru_stime.tv_sec) + 1e-6 * static_cast<double>(u.ru_utime.tv_usec + u.ru_stime.tv_usec);
-}
-std::string load() {
-  std::ifstream f("/proc/loadavg");
-  std::string a, b, c;
-  f >> a >> b >> c;
-  return a + " " + b + " " + c;
-}
-double median(std::vector<double> v) {
-  std::sort(v.begin(), v.end());
-  return v.empty() ? 0.0 : (v.size() % 2 ? v[v.size() / 2] : 0.5 * (v[v.size() / 2 - 1] + v[v.size() / 2]));
-}
-long cpus() {
-  cpu_set_t set;
-  CPU_ZERO(&set);
-  return sched_getaffinity(0, sizeof set, &set) == 0 ? CPU_COUNT(&set) : 1;
-}
+using bench::cpu_s;
+using bench::cpus;
+using bench::load;
+using bench::median;
+using bench::now_s;
 
 constexpr int kFrames = 25;  // one breathing cycle a sequence
 constexpr std::size_t kStockEvery = 5;  // the stock baseline (up to ~1 s a speckled frame) on every 5th frame
