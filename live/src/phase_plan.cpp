@@ -1,9 +1,9 @@
 // Phase 2, plan (§2.2): the zig-zag over the target region on the reference image, as desired
 // marker poses, trimmed to where the probe's marker stays in the camera's view.
-#include <functional>
 #include <spdlog/spdlog.h>
 
 #include <cmath>
+#include <functional>
 #include <opencv2/calib3d.hpp>
 
 #include "mcscan/core/progress.h"
@@ -153,6 +153,8 @@ PlanResult plan_scan(SessionContext& ctx, const LearnResult& learned) {
   const Eigen::Isometry3d transducer_from_marker = in.probe.marker_from_transducer.inverse();
   // From any corner, either way round about the beam: the plan with the most waypoints along which
   // the marker stays in view, ties to the corner nearest the image centre.
+  // The tumour seed a capped scan centres on (from the CT it needs a mesh analysis: once, not per plan).
+  const std::optional<Eigen::Vector3d> seed = tumour_seed_cam(in);
   std::size_t best_run = 0;
   double best_centre = 1e18, best_off = 1e18;
   const cv::Rect& q = r.roi;
@@ -181,7 +183,7 @@ PlanResult plan_scan(SessionContext& ctx, const LearnResult& learned) {
         if (j - i > run) from = i, run = j - i;
       }
       const std::size_t in_view_run = run;
-      const Stretch st = capped_stretch(p.waypoints, from, run, cfg.max_scan_length_mm, tumour_seed_cam(in), [&](std::size_t s) {
+      const Stretch st = capped_stretch(p.waypoints, from, run, cfg.max_scan_length_mm, seed, [&](std::size_t s) {
         return marker_in_view(hovering(p.waypoints[s], cfg.hover_mm), in, learned.fit);
       });
       from = st.from, run = st.run;
