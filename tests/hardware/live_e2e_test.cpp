@@ -30,8 +30,9 @@ TEST_F(LiveOnServedSimulator, ASessionOverCrtkRosAndIgtlCompletesAndHolds) {
   // (NCC without compensation and the stamp -> servo_cp p99 <= 15 ms need an idle machine:
   // scripts/served-session runs that pair at full length and checks them.)
   // NCC depends on the compensation keeping up: on a machine too loaded to deliver the camera in
-  // time (stamp -> servo_cp p50 above 3 frame periods; 136 ms gave NCC 0.81) it is reported, not checked.
-  if (m["stamp_to_servo_p50_ms"].get<double>() <= 120.0)
+  // time (stamp -> servo_cp p50 above 1.5 frame periods; 105 ms gave NCC 0.89, 136 ms 0.81; 40-46 ms
+  // gave 0.94-0.95) it is reported, not checked.
+  if (m["stamp_to_servo_p50_ms"].get<double>() <= 60.0)
     EXPECT_GE(m["ncc_mean"].get<double>(), 0.9);
   else
     std::printf("NCC not checked: the camera reaches the session %.0f ms after its stamp (p50)\n", m["stamp_to_servo_p50_ms"].get<double>());

@@ -65,7 +65,7 @@ class IgtlUltrasound : public UltrasoundSource {
     cv_.wait_for(lock, std::chrono::duration<double>(std::min(o_.timeout_s, 3.0 * period_s_)),
                  [&] { return late_enough() || !stop_.empty(); });
     if (frames_.empty()) cv_.wait(lock, [&] { return !frames_.empty() || !stop_.empty(); });
-    if (frames_.empty()) return false;
+    if (frames_.empty() || !stop_.empty()) return false;  // a lost connection ends the stream now
     std::size_t best = 0;
     for (std::size_t i = 1; i < frames_.size(); ++i)
       if (std::abs(frames_[i].timestamp_s - target_utc) < std::abs(frames_[best].timestamp_s - target_utc)) best = i;
