@@ -304,7 +304,11 @@ bool ControlLoop::cycle(Phase phase, double s_path, bool* arrived) {
   const control::SafetyDecision dec = safety_->filter({candidate, rs.base_from_ee, f.t_s, rs.t_s, marker_ok});
   if (dec.send) robot.servo_cp(dec.command);
   // The camera's stamp (UTC on the session clock) to the publish, on the wall clock.
-  if (dec.send && phase != Phase::Approach && cfg_.camera != "sim") rec_.stamp_to_servo_ms.push_back((session_now_s() - f.t_s) * 1e3);
+  if (dec.send && phase != Phase::Approach && cfg_.camera != "sim") {
+    const double now = session_now_s();
+    rec_.stamp_to_servo_ms.push_back((now - f.t_s) * 1e3);
+    if (f.arrival_s >= 0) rec_.arrival_to_servo_ms.push_back((now - f.arrival_s) * 1e3);
+  }
   if (dec.action == control::SafetyAction::Hold) ++ctx_.metrics.safety_holds;
   if (dec.action == control::SafetyAction::Clamped) ++ctx_.metrics.safety_clamps;
   if (phase == Phase::Approach) last_candidate_ = dec.command;

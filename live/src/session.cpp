@@ -58,6 +58,11 @@ void report_latency(SessionMetrics& m, const ScanRecord& scan) {
     m.stamp_to_servo_p99_ms = percentile(s, 0.99);
     m.stamp_to_servo_max_ms = *std::max_element(s.begin(), s.end());
   }
+  if (const std::vector<double>& s = scan.arrival_to_servo_ms; !s.empty()) {
+    m.arrival_to_servo_p50_ms = percentile(s, 0.5);
+    m.arrival_to_servo_p99_ms = percentile(s, 0.99);
+    m.arrival_to_servo_max_ms = *std::max_element(s.begin(), s.end());
+  }
 }
 
 /// A session folder is new, or cleared with `overwrite`: no output mixes with another session's.

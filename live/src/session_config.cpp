@@ -363,6 +363,9 @@ std::string to_json(const SessionMetrics& m) {
   j["stamp_to_servo_p50_ms"] = opt(m.stamp_to_servo_p50_ms);
   j["stamp_to_servo_p99_ms"] = opt(m.stamp_to_servo_p99_ms);
   j["stamp_to_servo_max_ms"] = opt(m.stamp_to_servo_max_ms);
+  j["arrival_to_servo_p50_ms"] = opt(m.arrival_to_servo_p50_ms);
+  j["arrival_to_servo_p99_ms"] = opt(m.arrival_to_servo_p99_ms);
+  j["arrival_to_servo_max_ms"] = opt(m.arrival_to_servo_max_ms);
   j["realtime_factor"] = num(m.realtime_factor);
   j["wall_s"] = num(m.wall_s);
   j["warnings"] = m.warnings;

@@ -20,10 +20,12 @@ TEST_F(LiveOnServedSimulator, ASessionOverCrtkRosAndIgtlCompletesAndHolds) {
   EXPECT_FALSE(m["ground_truth"].get<bool>());  // nothing of the simulator's truth reached it
   EXPECT_TRUE(m["completed"].get<bool>()) << m["stopped_reason"];
   std::printf("served session: NCC %s, location %s mm, diameter %s mm, cycle latency p50 %s / p99 %s ms, "
-              "camera stamp -> servo_cp p50 %s / p99 %s ms, real time %s\n",
+              "camera stamp -> servo_cp p50 %s / p99 %s ms (of which the pair in the back-end -> servo_cp p50 %s / p99 %s ms), "
+              "real time %s\n",
               m["ncc_mean"].dump().c_str(), m["location_error_mm"].dump().c_str(), m["diameter_error_mm"].dump().c_str(),
               m["latency_p50_ms"].dump().c_str(), m["latency_p99_ms"].dump().c_str(), m["stamp_to_servo_p50_ms"].dump().c_str(),
-              m["stamp_to_servo_p99_ms"].dump().c_str(), m["realtime_factor"].dump().c_str());
+              m["stamp_to_servo_p99_ms"].dump().c_str(), m["arrival_to_servo_p50_ms"].dump().c_str(),
+              m["arrival_to_servo_p99_ms"].dump().c_str(), m["realtime_factor"].dump().c_str());
   EXPECT_EQ(status, 0);
   EXPECT_GT(m["us_frames"].get<int>(), 20);
   // The closed-loop targets the in-process session meets (issue 12): through the middleware too.
@@ -41,6 +43,9 @@ TEST_F(LiveOnServedSimulator, ASessionOverCrtkRosAndIgtlCompletesAndHolds) {
   EXPECT_TRUE(fs::exists(out() / "scan.igs.mhd"));
   // Camera stamp -> servo_cp publish on the wall clock: after the processing, never before the stamp.
   EXPECT_GE(m["stamp_to_servo_p50_ms"].get<double>(), m["latency_p50_ms"].get<double>() - 0.5);
+  // ... and its share after the pair arrived is a part of it, not more.
+  EXPECT_LE(m["arrival_to_servo_p50_ms"].get<double>(), m["stamp_to_servo_p50_ms"].get<double>() + 0.5);
+  EXPECT_GE(m["arrival_to_servo_p50_ms"].get<double>(), m["latency_p50_ms"].get<double>() - 0.5);
   // The arm was held at the end (the served arm logs every hold it receives).
   EXPECT_TRUE(sim().child().wait_line("hold received", 5.0).has_value());
   // The served camera's own stamp -> publish delay, part of the figure above.

@@ -68,6 +68,7 @@ class CaptureStereo : public StereoSource {
     }
     f.index = index_++;
     f.t_s = t;
+    f.arrival_s = arrival_s;
     f.left = l;
     if (need_right) f.right = r;
     else f.right.release();

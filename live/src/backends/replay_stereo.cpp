@@ -30,6 +30,7 @@ class ReplayStereo : public StereoSource {
     if (wait_s > 0) std::this_thread::sleep_for(std::chrono::duration<double>(wait_s));
     f.index = next_++;
     f.t_s = due_s;
+    f.arrival_s = session_now_s();
     if (need_right) f.right = right;
     else f.right.release();
     return true;

@@ -25,6 +25,7 @@ using Clock = std::chrono::steady_clock;
 struct Stamped {
   double t = 0;  // UTC
   cv::Mat image;
+  double arrival_s = -1;  // session clock: when this side (for a pair: both sides) had arrived
 };
 
 cv::Mat to_mat(const sensor_msgs::Image& m, std::string& why) {
@@ -108,6 +109,7 @@ class RosStereo : public StereoSource {
     }
     f.index = index_++;
     f.t_s = to_session_s(l.t);
+    f.arrival_s = l.arrival_s;
     f.left = l.image;
     f.right = r.image;  // delivered even when not needed: it is already decoded
     return true;
@@ -141,6 +143,7 @@ class RosStereo : public StereoSource {
       const double d = left_.front().t - right_.front().t;
       if (std::abs(d) <= o_.sync_tolerance_s) {
         pairs_.emplace_back(std::move(left_.front()), std::move(right_.front()));
+        pairs_.back().first.arrival_s = session_now_s();
         last_pair_ = Clock::now();
         left_.pop_front();
         right_.pop_front();

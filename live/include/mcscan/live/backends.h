@@ -15,6 +15,7 @@ namespace mcscan::live {
 struct StereoFrame {
   std::size_t index = 0;
   double t_s = 0.0;   // acquisition time (session clock)
+  double arrival_s = -1.0;  // when the source held the whole frame (session clock); -1 if unknown
   cv::Mat left;       // 8-bit BGR or grey
   cv::Mat right;      // empty when not requested
 };

@@ -92,6 +92,7 @@ struct ScanRecord {
   motion::BreathingModel final_model;   // after the online updates
   std::vector<double> latency_ms;         // frame in -> servo_cp out (processing), ms
   std::vector<double> stamp_to_servo_ms;  // camera stamp -> servo_cp publish (wall clock; hardware cameras), ms
+  std::vector<double> arrival_to_servo_ms;  // the pair complete in the source -> servo_cp publish, ms
   std::optional<PhaseStop> stop;
 };
 ScanRecord approach_and_scan(SessionContext& ctx, const LearnResult& learned, const planning::ScanPlan& plan,

@@ -151,6 +151,9 @@ struct SessionMetrics {
   /// Camera header stamp -> servo_cp publish on the wall clock (hardware cameras only, whose stamps
   /// are UTC: transport + queueing + processing); -1 with the simulator.
   double stamp_to_servo_p50_ms = -1, stamp_to_servo_p99_ms = -1, stamp_to_servo_max_ms = -1;
+  /// The session's own share of it: the pair complete in the camera back-end -> servo_cp publish
+  /// (queueing behind the previous cycle + processing); the rest is the camera and its transport.
+  double arrival_to_servo_p50_ms = -1, arrival_to_servo_p99_ms = -1, arrival_to_servo_max_ms = -1;
   double realtime_factor = 0;        // simulated seconds per wall second
   double wall_s = 0;
   std::string session_dir;
