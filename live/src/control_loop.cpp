@@ -20,6 +20,7 @@
 #include "mcscan/ultrasound/chain.h"
 #include "mcscan/ultrasound/ncc.h"
 #include "mcscan/io/atomic_file.h"
+#include "mcscan/live/camera_watch.h"
 
 namespace mcscan::live {
 
@@ -130,6 +131,7 @@ class ControlLoop {
   // then), so the real-time cycle never waits for it; the simulator's is taken at once.
   bool defer_us_ = false;
   std::optional<PendingFrame> pending_;
+  std::optional<CameraWatch> watch_;  // hardware arm: a late camera holds it (safety.camera_hold_s)
 };
 
 ControlLoop::ControlLoop(SessionContext& ctx, const LearnResult& learned, const planning::ScanPlan& plan, const UpdateRegion& region)
@@ -191,6 +193,8 @@ ControlLoop::ControlLoop(SessionContext& ctx, const LearnResult& learned, const 
   base_from_ee_hover_ = in.base_from_cam * hover_ * ee_from_transducer.inverse();
   last_candidate_ = start_pose_;
   defer_us_ = cfg_.ultrasound != "sim";
+  if (cfg_.robot != "sim" && ctx.backends.camera->real_time())
+    watch_.emplace(*ctx.backends.robot, *ctx.backends.camera, std::min(cfg_.supervisor.camera_hold_s, cfg_.supervisor.camera_timeout_s));
 }
 
 ScanRecord ControlLoop::run() {
@@ -205,6 +209,8 @@ ScanRecord ControlLoop::run() {
   } catch (const std::exception& e) {
     stop(std::string("error in the control loop: ") + e.what());
   }
+  if (watch_) ctx_.metrics.camera_holds = watch_->holds();
+  watch_.reset();
   ctx_.backends.robot->hold();  // every exit path ends with a hold
   if (pending_) (void)write_frame(*pending_);  // the last image, if the scanner still sends it
   pending_.reset();
@@ -257,6 +263,7 @@ bool ControlLoop::cycle(Phase phase, double s_path, bool* arrived) {
   Robot& robot = *ctx_.backends.robot;
   StereoFrame f;
   if (const std::string why = grab_with_timeout(*ctx_.backends.camera, f, false, cfg_.supervisor.camera_timeout_s); !why.empty()) return stop(why);
+  if (watch_) watch_->frame(f.arrival_s);
   const double t_frames = ctx_.t_frames(f.t_s);
   ctx_.last_t_s = f.t_s;
   const double c0 = wall_now_s();
@@ -303,6 +310,7 @@ bool ControlLoop::cycle(Phase phase, double s_path, bool* arrived) {
   }
   const control::SafetyDecision dec = safety_->filter({candidate, rs.base_from_ee, f.t_s, rs.t_s, marker_ok});
   if (dec.send) robot.servo_cp(dec.command);
+  if (watch_ && dec.send) watch_->set_active(true);
   // The camera's stamp (UTC on the session clock) to the publish, on the wall clock.
   if (dec.send && phase != Phase::Approach && cfg_.camera != "sim") {
     const double now = session_now_s();

@@ -35,6 +35,7 @@ std::string joined(const std::vector<std::string>& v) {
 void SupervisorOptions::validate() const {
   in_range(robot_watchdog_s, 0.001, 1.0, "safety.watchdog_s", "s");
   in_range(camera_timeout_s, 0.04, 10.0, "safety.camera_timeout_s", "s");
+  in_range(camera_hold_s, 0.02, 10.0, "safety.camera_hold_s", "s");
   in_range(marker_lost_stop_s, 0.04, 30.0, "safety.marker_lost_stop_s", "s");
   in_range(max_servo_error_mm, 0.0, 100.0, "safety.max_servo_error_mm", "mm", true);
   in_range(max_measurement_skew_s, 0.001, 1.0, "safety.max_measurement_skew_s", "s");
@@ -293,13 +294,14 @@ SessionConfig read_session_config(const std::string& path, SessionConfig c) {
   }
   if (const YAML::Node s = root["safety"]) {
     check_keys(s, {"max_linear_speed_mm_s", "max_angular_speed_rad_s", "max_lost_frames", "watchdog_s", "camera_timeout_s",
-                   "marker_lost_stop_s", "max_servo_error_mm", "max_measurement_skew_s"},
+                   "camera_hold_s", "marker_lost_stop_s", "max_servo_error_mm", "max_measurement_skew_s"},
                "safety.");
     get(s, "max_linear_speed_mm_s", c.safety.max_linear_speed_mm_s, "safety.");
     get(s, "max_angular_speed_rad_s", c.safety.max_angular_speed_rad_s, "safety.");
     get(s, "max_lost_frames", c.safety.max_lost_frames, "safety.");
     get(s, "watchdog_s", c.supervisor.robot_watchdog_s, "safety.");
     get(s, "camera_timeout_s", c.supervisor.camera_timeout_s, "safety.");
+    get(s, "camera_hold_s", c.supervisor.camera_hold_s, "safety.");
     get(s, "marker_lost_stop_s", c.supervisor.marker_lost_stop_s, "safety.");
     get(s, "max_servo_error_mm", c.supervisor.max_servo_error_mm, "safety.");
     get(s, "max_measurement_skew_s", c.supervisor.max_measurement_skew_s, "safety.");
@@ -355,6 +357,7 @@ std::string to_json(const SessionMetrics& m) {
   j["servo_error_mm_rms"] = opt(m.servo_error_mm_rms);
   j["marker_lost_frames"] = m.marker_lost_frames;
   j["safety_holds"] = m.safety_holds;
+  j["camera_holds"] = m.camera_holds;
   j["safety_clamps"] = m.safety_clamps;
   j["phase_update_rad"] = num(m.phase_update_rad);
   j["latency_p50_ms"] = num(m.latency_p50_ms);

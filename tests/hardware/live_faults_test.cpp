@@ -43,8 +43,11 @@ class LiveFaults : public ServedSession {
     EXPECT_GE(ms, 0.0) << "no fault onset or no hold in the server's log:\n" << sim().child().log();
     EXPECT_LT(ms, 100.0);
     EXPECT_EQ(live().wait(60.0), 1) << "a session stopped by a fault exits with 1";
+    // The arm never moves again after the fault (a hold for a late frame before it may resume).
     const std::string server_log = stop_server();
-    EXPECT_EQ(server_log.find("servo_cp received after a hold"), std::string::npos) << "the arm moved after the hold:\n" << server_log;
+    const std::size_t from = server_log.find(onset);
+    EXPECT_EQ(server_log.find("servo_cp received after a hold", from == std::string::npos ? 0 : from), std::string::npos)
+        << "the arm moved after the hold:\n" << server_log;
     EXPECT_TRUE(fs::exists(out() / "metrics.json"));
     const nlohmann::json m = metrics();
     EXPECT_FALSE(m["completed"].get<bool>());
@@ -77,16 +80,15 @@ TEST_F(LiveFaults, ClosedIgtlSocketHolds) {
   EXPECT_NE(m["stopped_reason"].get<std::string>().find("ultrasound: OpenIGTLink"), std::string::npos) << m["stopped_reason"];
 }
 
-// camera_timeout_s 0.09 s (2.25 frame periods at 25 Hz): the hold comes that long after the last
-// pair's arrival; the stall begins right after one (the server's onset line), so the hold lands
-// ~90 ms after the onset. The default 0.5 s would give ~500 ms. A loaded machine may starve the
-// stream for 90 ms before the fault: run_fault then starts once more on a fresh world.
-// DISABLED until measured on an idle machine: at load 8 the served camera itself skips frames
-// (> 90 ms gaps) when the probe first comes into view at the approach, twice in a row.
-TEST_F(LiveFaults, DISABLED_StalledCameraHolds) {
-  const auto m = run_fault(safety(0.5, 0.09), "stall-camera", "camera stalled", "camera_timeout_s 0.09 s");
+// A frame later than safety.camera_hold_s (0.08 s) after the last pair's arrival holds the arm
+// (resumed if frames return); the stall begins when the next frame is due, one period after that
+// arrival, so the hold lands ~40 ms + transport after the onset. The session stops at
+// camera_timeout_s (0.5 s here) with the reason.
+TEST_F(LiveFaults, StalledCameraHolds) {
+  const auto m = run_fault(safety(0.5, 0.5), "stall-camera", "camera stalled", "camera_hold_s 0.08 s");
   if (m.is_null()) return;
   EXPECT_NE(m["stopped_reason"].get<std::string>().find("the camera stalled"), std::string::npos) << m["stopped_reason"];
+  EXPECT_GE(m["camera_holds"].get<int>(), 1);
 }
 
 TEST_F(LiveFaults, SigintDuringTheScanHoldsAndExitsNonZero) {
@@ -95,8 +97,9 @@ TEST_F(LiveFaults, SigintDuringTheScanHoldsAndExitsNonZero) {
   ASSERT_TRUE(wait_recording("scan", 1, 90.0)) << "the session did not reach the scan:\n" << sim().child().log();
   EXPECT_EQ(live().stop(SIGINT, 30.0), 1);
   EXPECT_TRUE(sim().child().wait_line("hold received", 5.0).has_value()) << sim().child().log();
+  // Nothing moves the arm after the last hold (a late frame's hold before the signal may resume).
   const std::string server_log = stop_server();
-  EXPECT_EQ(server_log.find("servo_cp received after a hold"), std::string::npos) << server_log;
+  EXPECT_EQ(server_log.find("servo_cp received after a hold", server_log.rfind("hold received")), std::string::npos) << server_log;
   const auto m = metrics();
   EXPECT_FALSE(m["completed"].get<bool>());
   EXPECT_EQ(m["stopped_reason"].get<std::string>(), "interrupted (SIGINT) during the scan");

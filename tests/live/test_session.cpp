@@ -13,6 +13,8 @@
 #include "mcscan/core/error.h"
 #include "mcscan/io/hand_eye.h"
 #include "mcscan/live/phases.h"
+#include "mcscan/live/camera_watch.h"
+#include "mcscan/live/session_clock.h"
 #include "mcscan/live/servo_interpolator.h"
 #include "mcscan/live/session.h"
 #include "mcscan/live/sim_backends.h"
@@ -428,4 +430,50 @@ TEST(ServoInterpolator, StreamsTheWayToEachGoalAndStopsOnHold) {
   EXPECT_GT(arm.goals[1].x(), 0.0);
   EXPECT_LT(arm.goals[1].x(), 4.0);  // through intermediate goals
   EXPECT_EQ(arm.holds, 1);
+}
+
+namespace {
+/// A camera whose frames arrive on their own thread: only its arrival time matters here.
+class ArrivingCamera : public StereoSource {
+ public:
+  const io::StereoCalibration& calibration() const override { return calib; }
+  double fps() const override { return 25.0; }
+  bool grab(StereoFrame&, bool) override { return false; }
+  double last_arrival_s() const override { return arrival_s.load(); }
+  io::StereoCalibration calib;
+  std::atomic<double> arrival_s{-1.0};
+};
+}  // namespace
+
+TEST(CameraWatch, HoldsOnceWhenTheCameraIsLateAndReArmsOnTheNextFrame) {
+  RecordingRobot arm;
+  ArrivingCamera cam;
+  CameraWatch watch(arm, cam, 0.05);
+  std::this_thread::sleep_for(std::chrono::milliseconds(150));
+  EXPECT_EQ(arm.holds, 0);  // not commanding the arm yet: nothing to hold
+  watch.set_active(true);
+  watch.frame(session_now_s());
+  std::this_thread::sleep_for(std::chrono::milliseconds(10));
+  EXPECT_EQ(arm.holds, 0);  // within the limit
+  std::this_thread::sleep_for(std::chrono::milliseconds(250));
+  EXPECT_EQ(arm.holds, 1);  // one hold, not one per tick
+  watch.frame(-1);          // frames return: re-armed
+  std::this_thread::sleep_for(std::chrono::milliseconds(250));
+  EXPECT_EQ(arm.holds, 2);
+  EXPECT_EQ(watch.holds(), 2u);
+}
+
+TEST(CameraWatch, AFrameQueuedInTheSourceCountsAsArrived) {
+  RecordingRobot arm;
+  ArrivingCamera cam;
+  CameraWatch watch(arm, cam, 0.05);
+  watch.set_active(true);
+  for (int i = 0; i < 30; ++i) {  // the loop is busy elsewhere, the camera keeps delivering
+    cam.arrival_s = session_now_s();
+    std::this_thread::sleep_for(std::chrono::milliseconds(10));
+  }
+  EXPECT_EQ(arm.holds, 0);
+  watch.set_active(false);
+  std::this_thread::sleep_for(std::chrono::milliseconds(150));
+  EXPECT_EQ(arm.holds, 0);  // inactive: the loop itself holds when it stops
 }

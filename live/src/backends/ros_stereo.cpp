@@ -120,6 +120,11 @@ class RosStereo : public StereoSource {
     return stop_;
   }
 
+  double last_arrival_s() const override {
+    std::lock_guard<std::mutex> lock(mu_);
+    return last_arrival_s_;
+  }
+
  private:
   void on_image(const sensor_msgs::Image& m, bool left) {
     std::string why;
@@ -143,7 +148,7 @@ class RosStereo : public StereoSource {
       const double d = left_.front().t - right_.front().t;
       if (std::abs(d) <= o_.sync_tolerance_s) {
         pairs_.emplace_back(std::move(left_.front()), std::move(right_.front()));
-        pairs_.back().first.arrival_s = session_now_s();
+        pairs_.back().first.arrival_s = last_arrival_s_ = session_now_s();
         last_pair_ = Clock::now();
         left_.pop_front();
         right_.pop_front();
@@ -169,6 +174,7 @@ class RosStereo : public StereoSource {
   std::deque<std::pair<Stamped, Stamped>> pairs_;
   std::size_t index_ = 0, dropped_ = 0;
   Clock::time_point last_pair_ = Clock::now();  // arrival of the newest pair (under mu_)
+  double last_arrival_s_ = -1;                  // the same on the session clock
   std::string stop_;
 };
 

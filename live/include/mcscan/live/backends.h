@@ -32,6 +32,9 @@ class StereoSource {
   /// True when frames arrive on the wall clock (a camera, a replay, the served simulator): the
   /// supervisor's camera timeout applies. A free-running simulator renders as fast as it can.
   virtual bool real_time() const { return true; }
+  /// When the newest complete frame arrived (session clock), for a source that receives frames
+  /// on its own threads (may be called from another thread); -1 when it does not know.
+  virtual double last_arrival_s() const { return -1.0; }
   /// Why the stream ended or failed (lost connection, stalled topic); "" while it runs.
   virtual std::string stop_reason() const { return ""; }
   /// The longest gap after the last frame a blocking source waits before it reports a stall

@@ -29,6 +29,7 @@ namespace mcscan::live {
 struct SupervisorOptions {
   double robot_watchdog_s = 0.05;   // hold and stop when the newest robot measurement is older (wall clock, s)
   double camera_timeout_s = 0.5;    // hold and stop when no camera frame arrives for this long (wall clock, s)
+  double camera_hold_s = 0.08;      // hardware arm: hold (and resume when frames return) after this long without a frame (wall clock, s)
   double marker_lost_stop_s = 1.0;  // hold and stop after the marker has been lost this long (session clock, s)
   double max_servo_error_mm = 15.0; // stop when the tracked marker is this far from its goal during the scan (mm)
   double max_measurement_skew_s = 0.1;  // a robot measurement farther in time from the frame is refused (s)
@@ -145,6 +146,7 @@ struct SessionMetrics {
   std::vector<std::string> warnings; // settings or results that need a look (e.g. a lookahead worse than none)
   bool dry_run = false;              // nothing was sent on servo_cp (learn, plan and tracking only)
   std::size_t marker_lost_frames = 0, safety_holds = 0, safety_clamps = 0;
+  std::size_t camera_holds = 0;      // holds while the camera was late (hardware arm; resumed when frames returned)
   double phase_update_rad = 0;       // total phase correction of the online update
   // timing
   double latency_p50_ms = 0, latency_p99_ms = 0, latency_max_ms = 0;  // frame in -> servo_cp (processing)
