@@ -21,6 +21,7 @@
 #include "mcscan/ultrasound/ncc.h"
 #include "mcscan/io/atomic_file.h"
 #include "mcscan/live/camera_watch.h"
+#include "sweep_recorder.h"
 
 namespace mcscan::live {
 
@@ -90,13 +91,6 @@ class ControlLoop {
   bool cycle(Phase phase, double s_path, bool* arrived = nullptr);
   void online_update(const cv::Mat& left, double t_frames);
   /// "" or why the session must stop (the ultrasound stream ended).
-  struct PendingFrame {
-    Phase phase;
-    double t_s;
-    ultrasound::SequenceFrame sf;
-    SweepFrame sw;
-  };
-  std::string write_frame(PendingFrame& p);
   std::string record(Phase phase, const StereoFrame& f, const tracking::MarkerDetection& det, const RobotState& rs, double s_path,
                      const std::optional<Eigen::Isometry3d>& truth_pose);
   bool stop(const std::string& reason) {
@@ -127,10 +121,7 @@ class ControlLoop {
   std::optional<ProgressBar> bar_;
   std::vector<double> track_err_, servo_err_, comp_res_;
   std::optional<Eigen::Vector3d> stab_start_true_, stab_start_tissue_;
-  // A streaming scanner's B-mode image of a frame is paired one cycle later (it has arrived by
-  // then), so the real-time cycle never waits for it; the simulator's is taken at once.
-  bool defer_us_ = false;
-  std::optional<PendingFrame> pending_;
+  std::optional<SweepRecorder> recorder_;  // pairs frames with B-mode images, writes the sweeps
   std::optional<CameraWatch> watch_;  // hardware arm: a late camera holds it (safety.camera_hold_s)
 };
 
@@ -192,7 +183,8 @@ ControlLoop::ControlLoop(SessionContext& ctx, const LearnResult& learned, const 
   hover_.translation() -= hover_.linear().col(2) * cfg_.hover_mm;
   base_from_ee_hover_ = in.base_from_cam * hover_ * ee_from_transducer.inverse();
   last_candidate_ = start_pose_;
-  defer_us_ = cfg_.ultrasound != "sim";
+  // A streaming scanner's image is paired on the recorder's thread: the cycle never waits for it.
+  recorder_.emplace(*ctx.backends.ultrasound, ctx.t0_s, *stab_writer_, *scan_writer_, /*threaded=*/cfg_.ultrasound != "sim");
   if (cfg_.robot != "sim" && ctx.backends.camera->real_time())
     watch_.emplace(*ctx.backends.robot, *ctx.backends.camera, std::min(cfg_.supervisor.camera_hold_s, cfg_.supervisor.camera_timeout_s));
 }
@@ -212,8 +204,7 @@ ScanRecord ControlLoop::run() {
   if (watch_) ctx_.metrics.camera_holds = watch_->holds();
   watch_.reset();
   ctx_.backends.robot->hold();  // every exit path ends with a hold
-  if (pending_) (void)write_frame(*pending_);  // the last image, if the scanner still sends it
-  pending_.reset();
+  recorder_->finish(rec_.stabilise, rec_.scan);  // the last images, if the scanner still sends them
   log_.flush();
   stab_writer_->close();
   scan_writer_->close();
@@ -405,34 +396,7 @@ std::string ControlLoop::record(Phase phase, const StereoFrame& f, const trackin
     sw.line = path_.line_at(s_path);
     sf.fields["ScanLine"] = std::to_string(sw.line);
   }
-  PendingFrame p{phase, f.t_s, std::move(sf), std::move(sw)};
-  if (!defer_us_) return write_frame(p);
-  const std::string why = pending_ ? write_frame(*pending_) : "";
-  pending_ = std::move(p);
-  return why;
-}
-
-std::string ControlLoop::write_frame(PendingFrame& p) {
-  UltrasoundFrame uf;
-  UltrasoundSource& us = *ctx_.backends.ultrasound;
-  if (!us.grab_near(p.t_s, uf)) {
-    const std::string why = us.stop_reason();
-    return "ultrasound: " + (why.empty() ? std::string("the stream ended") : why);
-  }
-  p.sf.image = uf.image;
-  // The image's own time (session-relative, s) beside the camera frame's Timestamp: their gap is
-  // the pairing error a hardware stream adds.
-  char t[32];
-  std::snprintf(t, sizeof t, "%.6f", uf.t_s - ctx_.t0_s);
-  p.sf.fields["UltrasoundTimestamp"] = t;
-  if (p.phase == Phase::Stabilise) {
-    stab_writer_->append(p.sf);
-    rec_.stabilise.push_back(std::move(p.sw));
-  } else {
-    scan_writer_->append(p.sf);
-    rec_.scan.push_back(std::move(p.sw));
-  }
-  return "";
+  return recorder_->add(RecordedFrame{phase == Phase::Scan, f.t_s, std::move(sf), std::move(sw)});
 }
 
 }  // namespace

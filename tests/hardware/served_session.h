@@ -92,9 +92,9 @@ class ServedSession : public ::testing::Test {
 
   // The safety limits relaxed for the loaded test machine (the served camera renders on the same
   // 2 cores), except the one a test is about; the defaults are 50 ms / 0.5 s / 100 ms.
-  static std::string safety(double watchdog_s = 0.5, double camera_timeout_s = 2.0) {
+  static std::string safety(double watchdog_s = 0.5, double camera_timeout_s = 2.0, double camera_hold_s = 0.08) {
     return "safety: {watchdog_s: " + std::to_string(watchdog_s) + ", camera_timeout_s: " + std::to_string(camera_timeout_s) +
-           ", max_measurement_skew_s: 0.5}";
+           ", camera_hold_s: " + std::to_string(camera_hold_s) + ", max_measurement_skew_s: 0.5}";
   }
 
  private:
