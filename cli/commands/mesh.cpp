@@ -3,6 +3,7 @@
 
 #include <fstream>
 #include <memory>
+#include <set>
 #include <nlohmann/json.hpp>
 
 #include "../bag_options.h"
@@ -41,6 +42,26 @@ void refuse_degenerate(const reconstruction::SweepSlices& sweep, const std::stri
     throw FileError(contours, fmt::format("degenerate sweep: the {} slices' centres lie within {:.2f} mm of each other "
                                           "(the probe stood still?); a mesh needs a sweep across the tumour (>= {} mm)",
                                           sweep.slices.size(), span, kMinSpanMm));
+}
+
+/// A transform named on the command line (--pose-transform, --reference) must be one the pose
+/// sequence has (PLUS names, without the "Transform" suffix); the error names the option, the
+/// value, the file and the names its frames do have (a wrong name used to be blamed on the pose).
+void require_transform(const std::string& option, const std::string& name, const ultrasound::Sequence& poses,
+                       const std::string& file) {
+  std::set<std::string> names;
+  for (const auto& f : poses.frames)
+    for (const auto& [n, t] : f.transforms) names.insert(n);
+  if (names.count(name)) return;
+  std::string list;
+  for (const auto& n : names) list += (list.empty() ? "" : ", ") + n;
+  std::string hint;
+  const std::string suffix = "Transform";
+  if (name.size() > suffix.size() && name.compare(name.size() - suffix.size(), suffix.size(), suffix) == 0 &&
+      names.count(name.substr(0, name.size() - suffix.size())))
+    hint = " (give it without the 'Transform' suffix: " + name.substr(0, name.size() - suffix.size()) + ")";
+  throw InvalidArgument(option, fmt::format("no frame of {} has the transform '{}'; its transforms: {}{}", file, name,
+                                            list.empty() ? std::string("none") : list, hint));
 }
 
 }  // namespace
@@ -127,6 +148,9 @@ void setup_mesh(CLI::App& app, RunFn& run) {
       if (contours.width > 0 && (contours.width != images.width || contours.height != images.height))
         throw InvalidArgument("--contours", fmt::format("drawn on {}x{} images, but {} is {}x{}", contours.width,
                                                         contours.height, o->sequence, images.width, images.height));
+      const std::string& pose_file = o->poses.empty() ? o->sequence : o->poses;
+      require_transform("--pose-transform", o->transform, poses, pose_file);
+      if (!o->reference.empty()) require_transform("--reference", o->reference, poses, pose_file);
       reconstruction::ProbeGeometry probe;
       if (!o->probe.empty()) {
         probe = reconstruction::read_probe_yaml(o->probe);

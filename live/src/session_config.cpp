@@ -1,4 +1,5 @@
 // Session settings: validation (with the allowed range in every error), the session YAML, metrics JSON.
+#include <fmt/format.h>
 #include <yaml-cpp/yaml.h>
 
 #include <algorithm>
@@ -21,7 +22,7 @@ void in_range(double v, double lo, double hi, const char* field, const char* uni
   const bool ok = std::isfinite(v) && (lo_open ? v > lo : v >= lo) && v <= hi;
   if (!ok)
     throw InvalidArgument(field, "must be in " + std::string(lo_open ? "(" : "[") + std::to_string(lo) + ", " +
-                                     std::to_string(hi) + "] " + unit + " (got " + std::to_string(v) + ")");
+                                     std::to_string(hi) + "] " + unit + " (got " + fmt::format("{}", v) + ")");  // 1e-06, not 0.000001
 }
 
 std::string joined(const std::vector<std::string>& v) {

@@ -52,6 +52,7 @@ const std::string kContours = "tests/data/segmentation/phantom_crop.contours.jso
 const std::string kTrace = "datasets/breathing/201205101522-LAC-1-N-138-6.csv";
 const std::string kImage = "/usr/share/visp-images-data/ViSP-images/calibration/grid36-01.pgm";
 const std::string kNotSeq = "tests/data/plus/LICENSE";
+const std::string kSpine = "tests/data/plus/SpinePhantomFreehand.igs.mha";
 const std::string kPlusXml = "tests/data/plus/PlusDeviceSet_VolumeReconstructionOnly_SpinePhantom_NN_MAXI.xml";
 const std::string kAloe = "/usr/share/doc/opencv-doc/examples/data/aloeL.jpg /usr/share/doc/opencv-doc/examples/data/aloeR.jpg";
 
@@ -121,6 +122,13 @@ const Case kCases[] = {
     {"mesh " + kSeq + " --contours " + kContours + " --out {tmp}/m.stl --probe {tmp}/p.yaml", 2, "p.yaml", "Probe YAML"},
     {"mesh " + kSeq + " --contours " + kNotSeq + " --out {tmp}/m.stl", 1, "LICENSE", ""},
     {"mesh " + kSeq + " --contours {tmp}/frame35.json --out {tmp}/m.stl", 1, "\"frame\" must be an integer (got 3.5)", ""},
+    // a transform name the pose sequence does not have: the option, the value and the names it has
+    {"mesh " + kSpine + " --contours {tmp}/tri.json --pose-transform ProbeToTracker --reference NopeToTracker --out {tmp}/m.stl", 2,
+     "--reference: no frame of " + kSpine + " has the transform 'NopeToTracker'; its transforms: ProbeToTracker, ReferenceToTracker, StylusToTracker", "Per-frame pose of a tracked reference"},
+    {"mesh " + kSpine + " --contours {tmp}/tri.json --reference ReferenceToTracker --out {tmp}/m.stl", 2,
+     "--pose-transform: no frame of " + kSpine + " has the transform 'MarkerToCamera'; its transforms: ProbeToTracker, ReferenceToTracker, StylusToTracker", "Per-frame cam_from_marker transform"},
+    {"mesh " + kSpine + " --contours {tmp}/tri.json --pose-transform ProbeToTrackerTransform --out {tmp}/m.stl", 2,
+     "(give it without the 'Transform' suffix: ProbeToTracker)", "Per-frame cam_from_marker transform"},
     // ncc
     {"ncc {tmp}/none.mha", 2, "none.mha", "Ultrasound sequence"},
     {"ncc " + kSeq + " --roi a,b,c,d", 2, "--roi", "Region x,y,w,h"},
@@ -198,6 +206,8 @@ const Case kCases[] = {
     {"live --out {tmp}/s --config {tmp}/lost.yaml", 1, "lost.yaml: safety.max_lost_frames: must be in [0, 250] frames (got 2147483647)", ""},
     {"live --out {tmp}/s --config {tmp}/lookahead.yaml", 1, "lookahead.yaml: lookahead_frames: must be in [0.000000, 24.990000] frames", ""},
     {"live --out {tmp}/s --config {tmp}/unknown.yaml", 1, "unknown key 'safety.max_speed' (valid: max_linear_speed_mm_s", ""},
+    {"live --out {tmp}/s --config {tmp}/unknown_scene.yaml", 1, "unknown key 'scene.profil' (valid: name, profile", ""},
+    {"live --out {tmp}/s --config {tmp}/tiny_watchdog.yaml", 1, "tiny_watchdog.yaml: safety.watchdog_s: must be in [0.001000, 1.000000] s (got 1e-06", ""},
 };
 // clang-format on
 
@@ -218,6 +228,9 @@ TEST_P(CliErrors, ExitCodeAndMessage) {
   std::ofstream(tmp / "frame35.json") << "{\"format\": \"mcscan-contours\", \"version\": 1, \"frames\": ["
                                          "{\"frame\": 3, \"points_px\": [[10, 10], [20, 10], [15, 20]]},"
                                          "{\"frame\": 3.5, \"points_px\": [[10, 10], [20, 10], [15, 20]]}]}\n";
+  std::ofstream(tmp / "tri.json") << "{\"format\": \"mcscan-contours\", \"version\": 1, \"frames\": ["
+                                     "{\"frame\": 0, \"points_px\": [[10, 10], [20, 10], [15, 20]]},"
+                                     "{\"frame\": 1, \"points_px\": [[10, 10], [20, 10], [15, 20]]}]}\n";
   std::ofstream(tmp / "bad_tool.json") << "{ /* broken\n";
   std::ofstream(tmp / "bad_tool.yaml") << "tool_file: " << (tmp / "bad_tool.json").string() << "\n";
   {
@@ -237,6 +250,8 @@ TEST_P(CliErrors, ExitCodeAndMessage) {
   std::ofstream(tmp / "lost.yaml") << "safety: {max_lost_frames: 2147483647}\n";
   std::ofstream(tmp / "lookahead.yaml") << "lookahead_frames: 1000\n";
   std::ofstream(tmp / "unknown.yaml") << "safety: {max_speed: 5}\n";
+  std::ofstream(tmp / "unknown_scene.yaml") << "scene: {profil: 2}\n";
+  std::ofstream(tmp / "tiny_watchdog.yaml") << "safety: {watchdog_s: 1e-6}\n";
   const Case& c = GetParam();
   const Outcome r = run(expand(c.args, tmp.path().string()), tmp);
   EXPECT_EQ(r.code, c.code) << "mcscan " << c.args << "\nstdout:\n" << r.out << "stderr:\n" << r.err;

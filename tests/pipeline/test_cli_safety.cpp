@@ -246,5 +246,45 @@ TEST(KillLoop, SimulateUltrasoundLeavesAReadablePrefix) {
               readable, empty);
 }
 
+// Issue 15: 2 of 6 SIGKILLs of `mcscan live` during learning left a learn/ recording that could
+// not be read back ("cannot decode frame 148" with frame_count 149; "left has 80 frames but right
+// has 81"). Killed 0-8 s after the learning recording first counts frames (learning takes >= 12
+// s): every learn/ folder must open and every frame it admits decode, both eyes.
+TEST(KillLoop, LiveDuringLearningLeavesAReadableLearnRecording) {
+  std::mt19937 rng(2718);
+  std::uniform_real_distribution<double> when(0.0, 8.0);
+  int readable = 0, empty = 0;
+  std::size_t frames = 0;
+  for (int k = 0; k < kills(); ++k) {
+    test::TempDir tmp;
+    const fs::path learn = tmp / "s" / "learn";
+    run_and_kill("live --profile " + std::to_string(1 + k % 3) + " --seed " + std::to_string(k + 1) +
+                     " --keep learn-video --out " + (tmp / "s").string(),
+                 when(rng), learn / "recording.yaml", "frame_count: 0\n");
+    EXPECT_FALSE(fs::exists(tmp / "s" / "metrics.json")) << "kill " << k << ": the session ended before the kill";
+    if (!fs::exists(learn / "recording.yaml")) {
+      ++empty;
+      continue;
+    }
+    try {
+      auto rec = io::open_recording(learn.string());
+      cv::Mat l, r;
+      for (std::size_t i = 0; i < rec->frame_count(); ++i) {
+        rec->read(i, l, r);
+        ASSERT_FALSE(l.empty() || r.empty()) << "kill " << k << ": frame " << i;
+      }
+      frames += rec->frame_count();
+      ++readable;
+    } catch (const FileError& e) {
+      const std::string what = e.what();
+      if (what.find("no frames") != std::string::npos) ++empty;
+      else ADD_FAILURE() << "kill " << k << ": " << e.what();
+    }
+  }
+  std::printf("kill loop: %d kills of live during learning, %d learn/ recordings readable with frames (%zu frames in all), "
+              "%d killed before the first frame\n",
+              kills(), readable, frames, empty);
+}
+
 }  // namespace
 }  // namespace mcscan

@@ -62,10 +62,13 @@ TEST(CliPipeline, SegmentMeshCompareOnProstate10) {
   EXPECT_EQ(run("segment " + video + " --method masks " + (dir / "nowhere").string() + " --out " + (dir / "x.json").string()), 2);
   EXPECT_EQ(run("segment " + video + " --method fancy --out " + (dir / "x.json").string()), 2);
   EXPECT_EQ(run("segment " + (dir / "missing.mha").string() + " --out " + (dir / "x.json").string()), 2);
-  // Issue 15: an unknown --reference fails (naming it is still open: the pose check runs first),
-  // and an alpha that would need a 10^12 wrap grid is refused naming the cap (it took 1.8 GB).
+  // Issue 15: an unknown --reference is refused naming the option, the value and the transforms
+  // the pose file has (it was blamed on the pose transform); an alpha that would need a 10^12
+  // wrap grid is refused naming the cap (it took 1.8 GB).
   std::string out;
-  EXPECT_NE(run(common + " --reference NopeToTracker --out " + (dir / "x.stl").string(), dir, &out), 0);
+  EXPECT_EQ(run(common + " --reference NopeToTracker --out " + (dir / "x.stl").string(), dir, &out), 2);
+  EXPECT_THAT(out, ::testing::HasSubstr("--reference: no frame of " + tracker + " has the transform 'NopeToTracker'; "
+                                        "its transforms: ToolToTracker"));
   EXPECT_EQ(run(common + " --method wrap --alpha 1e-4 --out " + (dir / "x.stl").string(), dir, &out), 2);  // a bad option value
   EXPECT_THAT(out, ::testing::HasSubstr("MCSCAN_MAX_WRAP_RESOLUTION"));
   EXPECT_FALSE(std::filesystem::exists(dir / "x.stl"));
