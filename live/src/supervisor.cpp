@@ -92,7 +92,7 @@ std::string Supervisor::check_marker(bool found, double t_s) {
 std::string Supervisor::check_servo_error(double e) const {
   if (std::isfinite(e) && e <= opt_.max_servo_error_mm) return "";
   char b[160];
-  std::snprintf(b, sizeof b, "tracking error %.1f mm out of bounds (limit safety.max_servo_error_mm = %.1f mm)", e, opt_.max_servo_error_mm);
+  std::snprintf(b, sizeof b, "tracking error %.3g mm out of bounds (limit safety.max_servo_error_mm = %.3g mm)", e, opt_.max_servo_error_mm);
   return b;
 }
 

@@ -277,7 +277,7 @@ TEST(SessionFaults, ATrackingErrorOutOfBoundsHoldsAndStops) {
   g_stop_signal = 0;
   const SessionMetrics m = run_session(c, sim.inputs, {sim.camera.get(), &robot, sim.ultrasound.get(), sim.truth.get()});
   EXPECT_FALSE(m.completed);
-  EXPECT_THAT(m.stopped_reason, ::testing::HasSubstr("out of bounds (limit safety.max_servo_error_mm = 0.0 mm)"));
+  EXPECT_THAT(m.stopped_reason, ::testing::HasSubstr("out of bounds (limit safety.max_servo_error_mm = 0.001 mm)"));
   EXPECT_GE(robot.holds, 1);
   // Stopped in the stabilisation, at its first servoed frame: the scan sweep has no frames.
   EXPECT_TRUE(ultrasound::read_sequence((dir / "scan.igs.mhd").string()).frames.empty());
@@ -312,21 +312,23 @@ TEST(SessionFaults, ANonEmptySessionFolderIsRefusedUnlessOverwriteClearsIt) {
   EXPECT_TRUE(fs::exists(dir / "metrics.json"));
 }
 
-// Issue 15 as found: with an 8 mm / 3 deg hand-eye error the marker is lost at the first settle
+// Issue 15 as found: with an 8 mm / 3 deg hand-eye error the marker was lost at the first settle
 // frame and the arm "held" through stabilise and scan for ~15 s, the session ending only at the
-// reconstruction ("segmentation found the tumour in only 0 frames"). Now the supervisor stops
-// once the marker has been lost for safety.marker_lost_stop_s (1 s), before the scan.
-TEST(SessionFaults, AHandEyeErrorThatLosesTheMarkerStopsWithinTheLossLimit) {
+// reconstruction ("segmentation found the tumour in only 0 frames"). The approach now servoes on
+// the tracked marker, so that error no longer loses it (by hand, the default session with 8 mm /
+// 3 deg and with 25 mm / 10 deg: completed, 0 frames lost, location error 0.012 / 0.010 mm); a
+// marker lost longer than safety.marker_lost_stop_s stops the session
+// (Supervisor.AMarkerLostLongerThanTheLimitStopsTheSession).
+TEST(SessionFaults, AnEightMillimetreHandEyeErrorNoLongerLosesTheMarker) {
   test::TempDir dir;
   SessionConfig c = test::short_session_config(dir.path());
   c.hand_eye_error_mm = 8.0;
   c.hand_eye_error_deg = 3.0;
   g_stop_signal = 0;
   const SessionMetrics m = run_session(c);
-  EXPECT_FALSE(m.completed);
-  EXPECT_THAT(m.stopped_reason, ::testing::HasSubstr("marker lost for"));
-  EXPECT_THAT(m.stopped_reason, ::testing::Not(::testing::HasSubstr("segmentation")));
-  // ~1 s of loss at 25 Hz, not the ~15 s of stabilise and scan.
-  EXPECT_LE(m.marker_lost_frames, 40u);
-  EXPECT_TRUE(ultrasound::read_sequence((dir / "scan.igs.mhd").string()).frames.empty());
+  EXPECT_TRUE(m.completed) << m.stopped_reason;
+  EXPECT_LE(m.marker_lost_frames, 5u);
+  EXPECT_GE(m.tracking_error_mm_rms, 0.0);
+  EXPECT_LT(m.tracking_error_mm_rms, 2.0);
+  EXPECT_GT(ultrasound::read_sequence((dir / "scan.igs.mhd").string()).frames.size(), 10u);
 }
