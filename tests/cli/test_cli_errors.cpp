@@ -86,6 +86,7 @@ const Case kCases[] = {
     {"fit-motion --trace {tmp}/missing.csv", 2, "missing.csv", "displacement trace"},
     {"fit-motion --trace " + kTrace + " --n 9", 2, "--n", "Asymmetry degree"},
     {"fit-motion --trace " + kTrace + " --grid-step 0", 2, "--grid-step", "Grid spacing"},
+    {"fit-motion --trace " + kTrace + " --grid-step -5", 2, "--grid-step", "Grid spacing"},
     {"fit-motion --trace " + kTrace + " --fb-threshold -1", 2, "--fb-threshold", "Forward-backward"},
     {"fit-motion --trace " + kTrace + " --fb-threshold nan", 2, "finite", "Forward-backward"},
     {"fit-motion --trace " + kTrace + " --jsn={tmp}/f.json", 2, "Did you mean --json?", "Write the result as JSON"},
@@ -195,6 +196,7 @@ const Case kCases[] = {
     {"simulate hand-eye --out {tmp}/tet.stl", 2, "must be an empty folder or absent", "Output folder (created; must be empty"},
     // live (its options get the same checks)
     {"live --out {tmp}/s --seed -1", 2, "0..18446744073709551615", "Seed of the simulated world"},
+    {"live --out {tmp}/s --seed 1e20", 2, "0..18446744073709551615", "Seed of the simulated world"},
     {"live --out {tmp}/s --profile 9", 2, "--profile", "Motion profile"},
     {"live --out {tmp}/s --config {tmp}/none.yaml", 2, "none.yaml", "Session YAML"},
     {"live --out {tmp}/tet.stl", 2, "exists and is not a folder", "Session folder"},

@@ -145,6 +145,17 @@ TEST(Limits, UnboundedInputsFailFastNamingTheCap) {
        "    profiles: [1, 2, 3, 1, 2, 3, 1, 2, 3, 1]\n    axes: [x, y, z, x, y, z, x, y, z, x]\n    trials: 1000\n");
   EXPECT_NE(run("evaluate " + (tmp / "m.yaml").string() + " --out " + (tmp / "ev").string(), &err), 0);
   EXPECT_THAT(err, HasSubstr("MCSCAN_MAX_EXPERIMENTS"));
+  // 900,000 listed experiments were accepted and started: a list beyond the cap is refused before
+  // anything runs (10,001 entries; the cap is checked before each entry is read).
+  {
+    std::ofstream f(tmp / "long.yaml");
+    f << "name: long\nexperiments:\n";
+    for (int i = 0; i <= 10000; ++i) f << "  - {name: e" << i << ", kind: fit-motion}\n";
+  }
+  EXPECT_NE(run("evaluate " + (tmp / "long.yaml").string() + " --out " + (tmp / "ev2").string(), &err), 0);
+  EXPECT_THAT(err, HasSubstr("10001"));
+  EXPECT_THAT(err, HasSubstr("MCSCAN_MAX_EXPERIMENTS"));
+  EXPECT_TRUE(!fs::exists(tmp / "ev2") || fs::is_empty(tmp / "ev2"));
   // A contour of 10^5 points (the self-intersection check is quadratic).
   {
     std::ofstream f(tmp / "c.json");
@@ -158,6 +169,34 @@ TEST(Limits, UnboundedInputsFailFastNamingTheCap) {
                 &err),
             0);
   EXPECT_THAT(err, HasSubstr("MCSCAN_MAX_CONTOUR_POINTS"));
+}
+
+// Issue 15: on a full disk `simulate recording` exited 0 with `complete: true, frame_count: 250`
+// though only 90 frames decoded. Under a 200 KB file size limit (the shell's `ulimit -f`, SIGXFSZ
+// ignored: writes fail with EFBIG as with ENOSPC) it exits 1 naming the error, the manifest says
+// `complete: false`, and every frame it admits decodes.
+TEST(WriteErrors, SimulateRecordingOnAFullDiskFailsAndIsNotComplete) {
+  for (const std::string format : {"video", "png"}) {
+    test::TempDir tmp;
+    const fs::path rec = tmp / "rec";
+    const std::string cmd = "ulimit -f 400; trap '' XFSZ; exec " + test::mcscan_bin() +
+                            " --log-level error simulate recording --seconds 4 --threads 1 --format " + format + " --out " +
+                            rec.string() + " >" + (tmp / "err").string() + " 2>&1";
+    const int status = std::system(cmd.c_str());  // /bin/sh
+    ASSERT_TRUE(WIFEXITED(status)) << format;
+    EXPECT_EQ(WEXITSTATUS(status), 1) << format << ": " << slurp(tmp / "err");
+    EXPECT_THAT(slurp(tmp / "err"), ::testing::AnyOf(HasSubstr("File too large"), HasSubstr("disk full"))) << format;
+    ASSERT_TRUE(fs::exists(rec / "recording.yaml")) << format;
+    EXPECT_THAT(slurp(rec / "recording.yaml"), HasSubstr("complete: false")) << format;
+    try {
+      auto r = io::open_recording(rec.string());
+      cv::Mat l, rr;
+      for (std::size_t i = 0; i < r->frame_count(); ++i) r->read(i, l, rr);
+      EXPECT_LT(r->frame_count(), 100u) << format;  // 4 s at 25 fps = 100 frames were asked for
+    } catch (const FileError& e) {
+      EXPECT_THAT(e.what(), ::testing::AnyOf(HasSubstr("no frames"), HasSubstr("no images match"))) << format;
+    }
+  }
 }
 
 // ------------------------------------------------------------------ kill at random points
@@ -255,7 +294,8 @@ TEST(KillLoop, LiveDuringLearningLeavesAReadableLearnRecording) {
   std::uniform_real_distribution<double> when(0.0, 8.0);
   int readable = 0, empty = 0;
   std::size_t frames = 0;
-  for (int k = 0; k < kills(); ++k) {
+  const int n = std::getenv("MCSCAN_KILLS") ? kills() : 2;  // ~20 s a kill: 2 in the suite
+  for (int k = 0; k < n; ++k) {
     test::TempDir tmp;
     const fs::path learn = tmp / "s" / "learn";
     run_and_kill("live --profile " + std::to_string(1 + k % 3) + " --seed " + std::to_string(k + 1) +
@@ -283,7 +323,7 @@ TEST(KillLoop, LiveDuringLearningLeavesAReadableLearnRecording) {
   }
   std::printf("kill loop: %d kills of live during learning, %d learn/ recordings readable with frames (%zu frames in all), "
               "%d killed before the first frame\n",
-              kills(), readable, frames, empty);
+              n, readable, frames, empty);
 }
 
 }  // namespace

@@ -59,6 +59,20 @@ TEST(Mesh, RepairFlipsInwardMeshAndMergesSoup) {
   EXPECT_NEAR(p.volume_mm3, v, 1e-6 * v);
 }
 
+// Issue 15: a mesh exited 0 with volume -0.035 mm^3 and diameter -0.40 mm. A closed mesh whose
+// faces point inward (not repaired) is analysed with its faces turned: volume and diameter
+// positive, the same as the outward mesh's.
+TEST(Mesh, AnInsideOutClosedMeshHasAPositiveVolume) {
+  Mesh m = ellipsoid_mesh();
+  const MeshProperties out = analyse(m);
+  for (auto& t : m.triangles) std::swap(t[1], t[2]);
+  const MeshProperties p = analyse(m);
+  EXPECT_TRUE(p.closed);
+  EXPECT_NEAR(p.volume_mm3, out.volume_mm3, 1e-9 * out.volume_mm3);
+  EXPECT_GT(p.volume_mm3, 0.0);
+  EXPECT_NEAR(p.equivalent_diameter_mm, out.equivalent_diameter_mm, 1e-9);
+}
+
 TEST(Mesh, OpenMeshIsReportedOpen) {
   Mesh m = ellipsoid_mesh();
   m.triangles.resize(m.triangles.size() - 10);  // drop part of a cap
