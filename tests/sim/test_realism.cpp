@@ -313,9 +313,9 @@ TEST(Indentation, TheSurfaceYieldsToTheFacePlaneAndRecoversAroundIt) {
   EXPECT_THROW(bad.validate(), InvalidArgument);
 }
 
-// With the probe pressed (the rows it can reach take the scalar path, the others the 8-pixel
-// kernel): the same bytes as the scalar path alone, for the probe at several places (centre,
-// image edges) over a breathing cycle, colour and grey.
+// With the probe pressed (the 8-pixel kernel applies the indentation on the rows it can reach):
+// the same bytes as the scalar path alone, for the probe at several places (centre, image
+// edges) over a breathing cycle, colour and grey.
 TEST(Indentation, SimdKernelAroundThePressedProbeGivesTheBytesOfTheScalarPath) {
   SceneOptions so = quiet();
   so.image_noise_sigma = 2.0;
@@ -350,6 +350,54 @@ TEST(Indentation, SimdKernelAroundThePressedProbeGivesTheBytesOfTheScalarPath) {
       EXPECT_EQ(simd.stats().newton_rays, scalar.stats().newton_rays);
       EXPECT_EQ(simd.stats().full_marches, scalar.stats().full_marches);
     }
+}
+
+// A session's frames at 720x576 with the probe pressed 3 mm in the middle of the view (the
+// indentation's reach covers every row): the 8-pixel kernel shades all but the first frame's
+// pixels and its images and depths are those of the scalar path, left-only frames too.
+TEST(Indentation, FullSizeFramesUnderThePressedProbeTakeTheKernelAndKeepTheScalarBytes) {
+  SceneOptions so = quiet();
+  so.image_noise_sigma = 2.0;
+  const Scene s(so);
+  const io::StereoCalibration calib = make_endoscope_calibration({});
+  const Eigen::Isometry3d cam_from_transducer = s.cam_from_surface(0.0) * transducer_on_surface(s, 1.0, -2.0, 0.2, 3.0);
+  auto indenter = [&](double tt) {
+    return Indenter::from_probe(ultrasound::LinearProbe{}, s.cam_from_surface(tt).inverse() * cam_from_transducer);
+  };
+  StereoRenderer simd(s, calib), scalar(s, calib);
+  simd.set_indenter(indenter);
+  scalar.set_indenter(indenter);
+  scalar.set_simd(false);
+  const double px = 720.0 * 576.0;
+  for (int t = 0; t < 6; ++t) {
+    const double tf = 7.0 * t + 0.5;
+    cv::Mat la, ra, lb, rb;
+    const std::size_t before = simd.stats().simd_pixels;
+    if (t == 3) {
+      simd.render_left(tf, la);
+      scalar.render_left(tf, lb);
+    } else {
+      simd.render(tf, la, ra);
+      scalar.render(tf, lb, rb);
+      ASSERT_EQ(cv::norm(ra, rb, cv::NORM_INF), 0.0) << "right, frame " << t;
+      ASSERT_EQ(std::memcmp(simd.depth(1).data, scalar.depth(1).data, simd.depth(1).total() * 4), 0) << t;
+    }
+    ASSERT_EQ(cv::norm(la, lb, cv::NORM_INF), 0.0) << "left, frame " << t;
+    ASSERT_EQ(std::memcmp(simd.depth(0).data, scalar.depth(0).data, simd.depth(0).total() * 4), 0) << t;
+    // The probe dents the tissue in view: some pixels differ from the free surface.
+    if (t == 0) {
+      StereoRenderer free_r(s, calib);
+      cv::Mat lf, rf;
+      free_r.render(tf, lf, rf);
+      EXPECT_GT(cv::countNonZero(cv::abs(simd.depth(0) - free_r.depth(0)) > 0.5), 2000);
+    }
+    // After the first (fully marched) frame every pixel of an eye goes through the kernel.
+    const std::size_t eyes = t == 3 ? 1 : 2;
+    if (t > 0 && t != 4) EXPECT_EQ(simd.stats().simd_pixels - before, static_cast<std::size_t>(eyes * px)) << t;
+  }
+  EXPECT_EQ(scalar.stats().simd_pixels, 0u);
+  EXPECT_EQ(simd.stats().newton_rays, scalar.stats().newton_rays);
+  EXPECT_EQ(simd.stats().full_marches, scalar.stats().full_marches);
 }
 
 TEST(Indentation, RenderedSurfaceAndUltrasoundAgreeUnderThePressedProbe) {

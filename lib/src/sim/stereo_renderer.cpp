@@ -250,7 +250,7 @@ struct StereoRenderer::Impl {
     bool full = false;
     std::uint64_t noise_key = 0;
     cv::Mat* out = nullptr;
-    std::atomic<std::size_t> marched{0}, newton{0};
+    std::atomic<std::size_t> marched{0}, newton{0}, simd{0};
   };
   void begin_eye(EyeFrame& f, int e, double t_frames, float offset, float defo, cv::Mat& out);
   void render_rows(EyeFrame& f, int v0, int v1);
@@ -460,6 +460,7 @@ void StereoRenderer::Impl::begin_eye(EyeFrame& f, int e, double t_frames, float 
   f.noise_key = mix_seed(scene.options().seed ^ 0xA5A5A5A5ull, tbits * 2 + static_cast<std::uint64_t>(e));
   f.marched = 0;
   f.newton = 0;
+  f.simd = 0;
 }
 
 void StereoRenderer::Impl::end_eye(EyeFrame& f) {
@@ -467,6 +468,7 @@ void StereoRenderer::Impl::end_eye(EyeFrame& f) {
   stats.pixels += static_cast<std::size_t>(calib.image_size.width) * calib.image_size.height;
   stats.full_marches += f.marched;
   stats.newton_rays += f.newton;
+  stats.simd_pixels += f.simd;
 }
 
 void StereoRenderer::Impl::render_eyes(std::initializer_list<int> which, double t_frames, cv::Mat* outs[2]) {
@@ -507,7 +509,7 @@ void StereoRenderer::Impl::render_rows(EyeFrame& f, int v0, int v1) {
   const bool grey = options.color == ColorMode::Grey;
   const float nan = std::numeric_limits<float>::quiet_NaN();
   const float sigma = noise_sigma;
-  std::size_t n_marched = 0, n_newton = 0;
+  std::size_t n_marched = 0, n_newton = 0, n_simd = 0;
   const Grid g = grid;
   const float* const dxs = eye.dx.data();
   const float* const dys = eye.dy.data();
@@ -523,9 +525,10 @@ void StereoRenderer::Impl::render_rows(EyeFrame& f, int v0, int v1) {
     float* drow = depth_out.ptr<float>(v);
     int u0 = 0;
 #ifdef MCSCAN_SIM_AVX2
-    // Rows the pressed probe reaches take the scalar path (Grid::sample applies the indentation).
-    if (use_avx2 && !full && (v < ind_v0[f.e] || v >= ind_v1[f.e])) u0 = row_avx2(f, v, row, drow, &n_newton, &n_marched);
+    // The 8-pixel kernel (with the pressed probe's indentation, as Grid::sample); the tail scalar.
+    if (use_avx2 && !full) u0 = row_avx2(f, v, row, drow, &n_newton, &n_marched);
 #endif
+    n_simd += static_cast<std::size_t>(u0);
     for (int u = u0; u < w; ++u) {
       const std::size_t i = static_cast<std::size_t>(v) * w + u;
       const float dx = dxs[i], dy = dys[i], dz = dzs[i];
@@ -619,6 +622,7 @@ void StereoRenderer::Impl::render_rows(EyeFrame& f, int v0, int v1) {
   }
   f.marched += n_marched;
   f.newton += n_newton;
+  f.simd += n_simd;
 }
 
 #ifdef MCSCAN_SIM_AVX2
@@ -705,6 +709,8 @@ __attribute__((target("avx2"))) int StereoRenderer::Impl::row_avx2(EyeFrame& f, 
   const bool grey = options.color == ColorMode::Grey;
   const float sigma = noise_sigma;
   const bool defo_on = f.defo != 0.0f;
+  // The pressed probe: applied on the rows it can reach (elsewhere it leaves the surface as is).
+  const bool ind8 = g.ind_on && v >= ind_v0[f.e] && v < ind_v1[f.e];
 
   const __m256 ox = _mm256_set1_ps(f.o.x()), oy = _mm256_set1_ps(f.o.y()), oz = _mm256_set1_ps(f.o.z());
   const __m256 zero = _mm256_setzero_ps(), one = _mm256_set1_ps(1.0f);
@@ -718,6 +724,48 @@ __attribute__((target("avx2"))) int StereoRenderer::Impl::row_avx2(EyeFrame& f, 
   const __m256i gnx6 = _mm256_set1_epi32(6 * g.gnx), nx3 = _mm256_set1_epi32(3 * g.nx);
   const float* const geo_f = reinterpret_cast<const float*>(g.geo);
   static_assert(sizeof(GeoTexel) == 6 * sizeof(float));
+
+  // Grid::indent for 8 points: the same IEEE operations in the same order (no FMA), so the
+  // pressed surface has the bytes of the scalar path; lanes where the face loses keep H.
+  const __m256 i_ox = _mm256_set1_ps(g.ind_o[0]), i_oy = _mm256_set1_ps(g.ind_o[1]), i_oz = _mm256_set1_ps(g.ind_o[2]);
+  const __m256 i_gp0 = _mm256_set1_ps(g.ind_gp[0]), i_gp1 = _mm256_set1_ps(g.ind_gp[1]);
+  const __m256 i_r00 = _mm256_set1_ps(g.ind_r0[0]), i_r01 = _mm256_set1_ps(g.ind_r0[1]), i_r02 = _mm256_set1_ps(g.ind_r0[2]);
+  const __m256 i_r10 = _mm256_set1_ps(g.ind_r1[0]), i_r11 = _mm256_set1_ps(g.ind_r1[1]), i_r12 = _mm256_set1_ps(g.ind_r1[2]);
+  const __m256 i_hw = _mm256_set1_ps(g.ind_hw), i_hl = _mm256_set1_ps(g.ind_hl), i_rr = _mm256_set1_ps(g.ind_rr);
+  const __m256 i_k = _mm256_set1_ps(g.ind_k), i_half = _mm256_set1_ps(0.5f), i_far = _mm256_set1_ps(0.5f * g.ind_rr);
+  const __m256 i_cx0 = _mm256_set1_ps(g.ind_r0[0] + g.ind_r0[2] * g.ind_gp[0]);
+  const __m256 i_cx1 = _mm256_set1_ps(g.ind_r1[0] + g.ind_r1[2] * g.ind_gp[0]);
+  const __m256 i_cy0 = _mm256_set1_ps(g.ind_r0[1] + g.ind_r0[2] * g.ind_gp[1]);
+  const __m256 i_cy1 = _mm256_set1_ps(g.ind_r1[1] + g.ind_r1[2] * g.ind_gp[1]);
+  auto indent8 = [&](__m256 x, __m256 y, __m256& H, __m256& Hx, __m256& Hy) __attribute__((target("avx2"))) {
+    const __m256 rx = _mm256_sub_ps(x, i_ox), ry = _mm256_sub_ps(y, i_oy);
+    const __m256 rz = _mm256_add_ps(_mm256_mul_ps(i_gp0, rx), _mm256_mul_ps(i_gp1, ry));
+    const __m256 zp = _mm256_add_ps(i_oz, rz);
+    __m256 win = _mm256_cmp_ps(zp, H, _CMP_LT_OQ);  // not (zp >= H)
+    if (!any(win)) return;
+    const __m256 qx = _mm256_add_ps(_mm256_add_ps(_mm256_mul_ps(i_r00, rx), _mm256_mul_ps(i_r01, ry)), _mm256_mul_ps(i_r02, rz));
+    const __m256 qy = _mm256_add_ps(_mm256_add_ps(_mm256_mul_ps(i_r10, rx), _mm256_mul_ps(i_r11, ry)), _mm256_mul_ps(i_r12, rz));
+    const __m256 ex = _mm256_max_ps(_mm256_sub_ps(_mm256_andnot_ps(sign, qx), i_hw), zero);  // std::max(0, .)
+    const __m256 ey = _mm256_max_ps(_mm256_sub_ps(_mm256_andnot_ps(sign, qy), i_hl), zero);
+    const __m256 d = _mm256_sqrt_ps(_mm256_add_ps(_mm256_mul_ps(ex, ex), _mm256_mul_ps(ey, ey)));
+    const __m256 near = _mm256_cmp_ps(d, i_rr, _CMP_LT_OQ);
+    const __m256 wall = _mm256_mul_ps(
+        i_k, _mm256_blendv_ps(_mm256_sub_ps(d, i_far), _mm256_div_ps(_mm256_mul_ps(_mm256_mul_ps(i_half, d), d), i_rr), near));
+    const __m256 zw = _mm256_add_ps(zp, wall);
+    win = _mm256_and_ps(win, _mm256_cmp_ps(zw, H, _CMP_LT_OQ));  // not (zp + wall >= H)
+    if (!any(win)) return;
+    const __m256 slope = _mm256_mul_ps(i_k, _mm256_blendv_ps(one, _mm256_div_ps(d, i_rr), near));
+    const __m256 sx = _mm256_blendv_ps(ex, _mm256_xor_ps(ex, sign), _mm256_cmp_ps(qx, zero, _CMP_LT_OQ));
+    const __m256 sy = _mm256_blendv_ps(ey, _mm256_xor_ps(ey, sign), _mm256_cmp_ps(qy, zero, _CMP_LT_OQ));
+    const __m256 tx = _mm256_add_ps(_mm256_mul_ps(sx, i_cx0), _mm256_mul_ps(sy, i_cx1));
+    const __m256 ty = _mm256_add_ps(_mm256_mul_ps(sx, i_cy0), _mm256_mul_ps(sy, i_cy1));
+    const __m256 dpos = _mm256_cmp_ps(d, zero, _CMP_GT_OQ);
+    const __m256 gx = _mm256_blendv_ps(i_gp0, _mm256_add_ps(i_gp0, _mm256_div_ps(_mm256_mul_ps(slope, tx), d)), dpos);
+    const __m256 gy = _mm256_blendv_ps(i_gp1, _mm256_add_ps(i_gp1, _mm256_div_ps(_mm256_mul_ps(slope, ty), d)), dpos);
+    H = _mm256_blendv_ps(H, zw, win);
+    Hx = _mm256_blendv_ps(Hx, gx, win);
+    Hy = _mm256_blendv_ps(Hy, gy, win);
+  };
 
   // Grid::sample for 8 points.
   auto sample8 = [&](__m256 x, __m256 y, __m256& H, __m256& Hx, __m256& Hy) __attribute__((target("avx2"))) {
@@ -763,6 +811,7 @@ __attribute__((target("avx2"))) int StereoRenderer::Impl::row_avx2(EyeFrame& f, 
       Hx = _mm256_add_ps(Hx, _mm256_mul_ps(defo, field(4)));
       Hy = _mm256_add_ps(Hy, _mm256_mul_ps(defo, field(5)));
     }
+    if (ind8) indent8(x, y, H, Hx, Hy);
   };
 
   alignas(32) float s_arr[8], noise[3][8] = {};

@@ -47,6 +47,7 @@ struct RenderStats {
   std::size_t full_marches = 0;    // rays cast by full (conservative) ray marching
   std::size_t newton_rays = 0;     // rays refined from the previous frame's depth
   std::size_t risky_pixels = 0;    // rays near a silhouette or grazing: marched every frame
+  std::size_t simd_pixels = 0;     // pixels shaded by the 8-pixel kernel (the rest: scalar path)
 };
 
 /// Hook for drawing things in front of the tissue (a probe, a marker) with correct occlusion:
