@@ -1,12 +1,13 @@
 // Stereo endoscope rendering (sim::StereoRenderer), 720x576 per eye: frames after the first
 // (Newton from the previous depth), for the phantom and the ex vivo scene, with 1 and 2 render
-// threads; the left eye alone (the session's scan phase); and the probe overlay. A 12 s
-// recording is 300 stereo frames (600 images). Run: build/bench/bench_renderer (or bin/).
+// threads; the left eye alone (the session's scan phase), also under the pressed probe; and the
+// probe overlay. A 12 s recording is 300 stereo frames (600 images). Run: build/bench/bench_renderer (or bin/).
 // Reported: real time and process CPU time per call (all threads).
 #include <benchmark/benchmark.h>
 
 #include <opencv2/core/utility.hpp>
 
+#include "mcscan/sim/indentation.h"
 #include "mcscan/sim/probe_overlay.h"
 #include "mcscan/sim/ultrasound_sim.h"
 #include "mcscan/sim/scene.h"
@@ -67,6 +68,34 @@ void BM_RenderLeftFrame(benchmark::State& state) {
   }
 }
 BENCHMARK(BM_RenderLeftFrame)->Arg(1)->Arg(2)->Unit(benchmark::kMillisecond)->MeasureProcessCPUTime()->UseRealTime();
+
+// The left eye with the probe pressed 3 mm into the phantom's centre (the session's approach,
+// stabilisation and scan): the indentation's reach covers every row. Arg: 1 the 8-pixel kernel
+// (with the indentation), 0 the scalar path (what those rows took before the kernel had it).
+void BM_RenderLeftFramePressed(benchmark::State& state) {
+  cv::setNumThreads(1);
+  const mcscan::sim::Scene scene(scene_options(0));
+  const auto calib = mcscan::sim::make_endoscope_calibration({});
+  mcscan::sim::RenderOptions ro;
+  ro.threads = 1;
+  mcscan::sim::StereoRenderer renderer(scene, calib, ro);
+  const Eigen::Isometry3d cam_from_transducer =
+      scene.cam_from_surface(0.0) * mcscan::sim::transducer_on_surface(scene, 0.0, 0.0, 0.3, 3.0);
+  renderer.set_indenter([&](double t) {
+    return mcscan::sim::Indenter::from_probe(mcscan::ultrasound::LinearProbe{}, scene.cam_from_surface(t).inverse() * cam_from_transducer);
+  });
+  renderer.set_simd(state.range(0) != 0);
+  cv::Mat l;
+  renderer.render_left(0.0, l);
+  double t = 1.0;
+  for (auto _ : state) {
+    renderer.render_left(t, l);
+    t += 1.0;
+    benchmark::DoNotOptimize(l.data);
+  }
+  state.SetLabel(state.range(0) ? "kernel" : "scalar");
+}
+BENCHMARK(BM_RenderLeftFramePressed)->Arg(0)->Arg(1)->Unit(benchmark::kMillisecond)->MeasureProcessCPUTime()->UseRealTime();
 
 // The probe (array across the image rows) on the centre of the phantom, drawn into the left eye
 // (a close view: the probe covers a third of the image). Arg: threads.
