@@ -54,3 +54,30 @@ matrix:
     variants:
       - {name: real-breathing-trace_adaptive-update, options: {motion-trace: "breathing/201205101522-LAC-1-N-138-6.csv",
                                                                  online-update-mode: adaptive}}
+  # Issue 13: the online-update region's measured displacement carries the goal (the model only
+  # predicts over the measurement's one-frame age), and the ideal bound: the simulator's true
+  # tissue trajectory carries it (what a perfect prediction would give with this robot and servo).
+  - name: cl-real-measured
+    kind: session
+    scenes: [phantom1]
+    profiles: [2]
+    axes: [z]
+    seed: 1
+    compensation: [true]
+    variants:
+      - {name: real-breathing-trace_measured-tissue, options: {motion-trace: "breathing/201205101522-LAC-1-N-138-6.csv",
+                                                               tissue-feedback: measured}}
+      - name: real-breathing-trace_realistic-video_measured-tissue
+        options: {noise: "3", motion-trace: "breathing/201205101522-LAC-1-N-138-6.csv", specular: "0.5", blur: "0.5",
+                  blur-samples: "3", jpeg-quality: "75", illumination-drift: "0.1", deformation: "0.3",
+                  tissue-feedback: measured}
+  - name: cl-real-truth
+    kind: session
+    scenes: [phantom1]
+    profiles: [2]
+    axes: [z]
+    seed: 1
+    compensation: [true]
+    variants:
+      - {name: real-breathing-trace_true-tissue-bound, options: {motion-trace: "breathing/201205101522-LAC-1-N-138-6.csv",
+                                                                 tissue-feedback: truth}}

@@ -4,6 +4,7 @@
 #include <cstdio>
 #include <spdlog/spdlog.h>
 
+#include <deque>
 #include <fstream>
 #include <opencv2/imgproc.hpp>
 #include <opencv2/video/tracking.hpp>
@@ -88,6 +89,8 @@ class ControlLoop {
   /// One cycle; false (with rec_.stop set) when the session must stop.
   bool cycle(Phase phase, double s_path, bool* arrived = nullptr);
   void online_update(const cv::Mat& left, double t_frames);
+  /// The goal-carrying tissue displacement and Eq. (4) dx that replace the model's (cfg tissue_feedback).
+  void tissue_feedback(control::ServoInput& in, double t_s) const;
   /// "" or why the session must stop (the ultrasound stream ended).
   struct PendingFrame {
     Phase phase;
@@ -122,6 +125,7 @@ class ControlLoop {
   Eigen::Isometry3d start_pose_ = Eigen::Isometry3d::Identity(), hover_ = Eigen::Isometry3d::Identity();
   Eigen::Isometry3d base_from_ee_hover_ = Eigen::Isometry3d::Identity(), last_candidate_ = Eigen::Isometry3d::Identity();
   int k_ = 0, approach_frames_ = 0, next_update_ = 0;
+  std::deque<std::pair<double, double>> measured_;  // "measured": the region's (t_frames, z_mm) of the last frames
   std::size_t total_frames_ = 0;
   std::optional<ProgressBar> bar_;
   std::vector<double> track_err_, servo_err_, comp_res_;
@@ -168,6 +172,10 @@ ControlLoop::ControlLoop(SessionContext& ctx, const LearnResult& learned, const 
     updater_.emplace(mf.fit.model, mf.pca.direction_cam, cv::Matx33d(in.calibration.M1), in.calibration.D1, us);
     region_px_ = region.ref_px;
   }
+  if (cfg_.compensation && cfg_.tissue_feedback == "measured" && !updater_)
+    spdlog::warn("tissue feedback 'measured' needs the online-update region: the model carries the goal");
+  if (cfg_.compensation && cfg_.tissue_feedback == "truth" && !ctx.backends.truth)
+    throw InvalidArgument("tissue_feedback", "'truth' needs the simulator's ground truth");
 
   // The sweeps (PLUS / 3D Slicer sequences, written incrementally) and the robot log.
   ultrasound::Sequence layout;
@@ -278,7 +286,13 @@ bool ControlLoop::cycle(Phase phase, double s_path, bool* arrived) {
     marker_ok = det.found;
     if (phase == Phase::Settle && k_ == approach_frames_ && ctx_.config.keep_pictures) io::write_image_atomic((ctx_.out / "first_view.png").string(), f.left, /*sync=*/false);  // the probe arriving
     if (det.found) {
-      const control::ServoOutput out = servo_->compute({rs.base_from_ee, det.cam_from_marker, goal_ref, t_frames});
+      control::ServoInput sin;
+      sin.base_from_ee = rs.base_from_ee;
+      sin.cam_from_marker = det.cam_from_marker;
+      sin.cam_from_marker_goal = goal_ref;
+      sin.t_frames = t_frames;
+      if (cfg_.compensation) tissue_feedback(sin, f.t_s);
+      const control::ServoOutput out = servo_->compute(sin);
       candidate = out.base_from_ee_goal;
       last_candidate_ = candidate;
       const double err = (det.cam_from_marker.translation() - out.cam_from_marker_goal_now.translation()).norm();
@@ -355,7 +369,13 @@ void ControlLoop::online_update(const cv::Mat& left, double t_frames) {
       op.push_back(region_.ref_cam[i]);
       region_px_[i] = now[i];
     }
-  if (ip.size() >= 6) updater_->add_frame(t_frames, ip, op);
+  if (ip.size() >= 6) {
+    const motion::RegionPose pose = updater_->add_frame(t_frames, ip, op);
+    if (pose.found && cfg_.tissue_feedback == "measured") {
+      measured_.emplace_back(t_frames, pose.z_mm);
+      while (measured_.size() > static_cast<std::size_t>(cfg_.tissue_feedback_frames)) measured_.pop_front();
+    }
+  }
   if (k_ >= next_update_ && updater_->window_size() > 0) {
     next_update_ = k_ + static_cast<int>(learned_.fit.fit.model.tau_frames / 2);
     const motion::PhaseUpdate pu = updater_->update();
@@ -363,6 +383,32 @@ void ControlLoop::online_update(const cv::Mat& left, double t_frames) {
       servo_->set_model(pu.model);
       ctx_.metrics.phase_update_rad = pu.phi_after_rad - learned_.fit.fit.model.phi_rad;
     }
+  }
+}
+
+void ControlLoop::tissue_feedback(control::ServoInput& in, double t_s) const {
+  const control::CompensationModel& cm = *servo_->model();
+  if (cfg_.tissue_feedback == "truth") {  // the ideal bound: what a perfect prediction would do
+    const GroundTruth& gt = *ctx_.backends.truth;
+    const double t = t_s - ctx_.t0_s, h = cfg_.lookahead_frames / ctx_.fps;
+    const Eigen::Vector3d now = gt.tissue_displacement_in_cam(t);
+    in.tissue_now_cam = now - gt.tissue_displacement_in_cam(0.0);  // from the reference image
+    in.dx_cam = gt.tissue_displacement_in_cam(t + h) - now;
+  } else if (cfg_.tissue_feedback == "measured" && !measured_.empty()) {
+    // The region's displacement from the reference image (z = 0 there) on the last frames against
+    // the model: the residual r_i = z_i - m(t_i), a line through the last frames (a constant on
+    // one), carried to now: z(t) ~ m(t) + r(t), dx = m(t+h) - m(t) + r' h. The model then only
+    // predicts over the measurement's age (one frame) and the lookahead, corrected for the phase
+    // and amplitude a person's breath departs from it by.
+    const double n = static_cast<double>(measured_.size());
+    double tm = 0, rm = 0;
+    for (const auto& [ti, zi] : measured_) tm += ti / n, rm += (zi - cm.model.at_frame(ti)) / n;
+    double stt = 0, str = 0;
+    for (const auto& [ti, zi] : measured_) stt += (ti - tm) * (ti - tm), str += (ti - tm) * (zi - cm.model.at_frame(ti) - rm);
+    const double slope = stt > 1e-9 ? str / stt : 0.0;  // mm per frame
+    const double t = in.t_frames, h = cfg_.lookahead_frames;
+    in.tissue_now_cam = (cm.model.at_frame(t) + rm + slope * (t - tm)) * cm.direction_cam;
+    in.dx_cam = (cm.model.at_frame(t + h) - cm.model.at_frame(t) + slope * h) * cm.direction_cam;
   }
 }
 

@@ -55,6 +55,12 @@ void SessionConfig::validate() const {
   in_range(learn_max_s, 0.0, 300.0, "learn_max_s", "s (learning stops at max(learn_s, learn_max_s))", true);
   if (online_update_mode != "phase" && online_update_mode != "adaptive")
     throw InvalidArgument("online_update_mode", "must be 'phase' (the paper's) or 'adaptive' (got '" + online_update_mode + "')");
+  if (tissue_feedback != "model" && tissue_feedback != "measured" && tissue_feedback != "truth")
+    throw InvalidArgument("tissue_feedback", "must be 'model' (the paper's), 'measured' or 'truth' (simulator only) (got '" + tissue_feedback + "')");
+  if (tissue_feedback == "truth" && robot != "sim")
+    throw InvalidArgument("tissue_feedback", "'truth' needs the simulator (the true tissue trajectory)");
+  if (tissue_feedback_frames < 1 || tissue_feedback_frames > 25)
+    throw InvalidArgument("tissue_feedback_frames", "must be in [1, 25] frames (got " + std::to_string(tissue_feedback_frames) + ")");
   in_range(stabilise_cycles, 0.0, 20.0, "stabilise_cycles", "cycles");
   in_range(scan_speed_mm_s, 0.0, 30.0, "scan_speed_mm_s", "mm/s", true);
   in_range(approach_s, 0.0, 60.0, "approach_s", "s", true);
@@ -148,7 +154,7 @@ SessionConfig read_session_config(const std::string& path, SessionConfig c) {
   check_keys(root,
              {"robot", "camera", "ultrasound", "compensation", "learn_s", "learn_cycles", "learn_max_s", "stabilise_cycles", "scan_speed_mm_s", "approach_s",
               "settle_s", "hover_mm", "roi_margin_px", "roi", "update_roi", "line_spacing_mm", "max_scan_length_mm",
-              "max_elevation_tilt_deg", "hand_eye_error_mm", "hand_eye_error_deg", "lookahead_frames", "online_update", "online_update_mode",
+              "max_elevation_tilt_deg", "hand_eye_error_mm", "hand_eye_error_deg", "lookahead_frames", "online_update", "online_update_mode", "tissue_feedback", "tissue_feedback_frames",
               "servo_rate_hz", "sim_clock", "calibration", "hand_eye", "probe", "marker", "probe_file", "marker_file", "target",
               "ct", "tumour_seed_cam", "tumour_echo", "hardware", "psm_file", "tool_file", "save_stereo_video", "keep", "segmentation", "scene", "safety"},
              "");
@@ -173,6 +179,8 @@ SessionConfig read_session_config(const std::string& path, SessionConfig c) {
   get(root, "lookahead_frames", c.lookahead_frames);
   get(root, "online_update", c.online_update);
   get(root, "online_update_mode", c.online_update_mode);
+  get(root, "tissue_feedback", c.tissue_feedback);
+  get(root, "tissue_feedback_frames", c.tissue_feedback_frames);
   get(root, "servo_rate_hz", c.servo_rate_hz);
   get(root, "sim_clock", c.sim_clock);
   get(root, "save_stereo_video", c.save_stereo_video);

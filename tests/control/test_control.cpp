@@ -144,6 +144,47 @@ TEST(VisualServo, SetModelAppliesTheOnlinePhaseUpdate) {
   EXPECT_THROW(no_comp.set_model(truth.model), InvalidArgument);
 }
 
+// Issue 13: a measured tissue displacement (and dx) given with the input replaces the model's: a
+// wrong model (phase 0.25 rad off) is followed exactly when the measurement carries the goal, and
+// non-finite overrides are refused.
+TEST(VisualServo, MeasuredTissueDisplacementCarriesTheGoalInsteadOfTheModel) {
+  const CompensationModel truth = model(2);
+  CompensationModel drifted = truth;
+  drifted.model.phi_rad += 0.25;
+  const VisualServo servo(servo_options(true), drifted);
+  const Isometry3d cam_from_base = base_from_cam().inverse();
+  const Isometry3d goal_ref = geometry::make_isometry(Eigen::Vector3d(M_PI, 0.1, 0.0), Eigen::Vector3d(2, 4, 95));
+  for (const bool measured : {false, true}) {
+    Isometry3d base_from_ee = base_from_cam() * goal_ref * ee_from_marker().inverse();
+    double worst = 0.0;
+    for (int t = 0; t < 300; ++t) {
+      ServoInput in;
+      in.base_from_ee = base_from_ee;
+      in.cam_from_marker = cam_from_base * base_from_ee * ee_from_marker();
+      in.cam_from_marker_goal = goal_ref;
+      in.t_frames = t;
+      const Eigen::Vector3d x = truth.tissue_offset_in_cam(t) - truth.tissue_offset_in_cam(0);
+      if (measured) {
+        in.tissue_now_cam = x;
+        in.dx_cam = truth.tissue_offset_in_cam(t + 1.0) - truth.tissue_offset_in_cam(t);
+      }
+      const ServoOutput out = servo.compute(in);
+      worst = std::max(worst, geometry::translation_error_mm(in.cam_from_marker, Isometry3d(geometry::make_translation(x) * goal_ref)));
+      if (measured) EXPECT_LT((out.dx_cam - *in.dx_cam).norm(), 1e-12);
+      base_from_ee = out.base_from_ee_goal;  // perfect robot
+    }
+    if (measured) EXPECT_LT(worst, 1e-9);
+    else EXPECT_GT(worst, 0.5);
+  }
+  ServoInput bad;
+  bad.cam_from_marker_goal = goal_ref;
+  bad.tissue_now_cam = Eigen::Vector3d(NAN, 0, 0);
+  EXPECT_THROW(servo.compute(bad), InvalidArgument);
+  bad.tissue_now_cam.reset();
+  bad.dx_cam = Eigen::Vector3d(0, INFINITY, 0);
+  EXPECT_THROW(servo.compute(bad), InvalidArgument);
+}
+
 TEST(VisualServo, ScanTermConvergesWithGainAndIsClamped) {
   ServoOptions o = servo_options(false);
   o.gain = 0.5;

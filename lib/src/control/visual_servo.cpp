@@ -69,7 +69,10 @@ ServoOutput VisualServo::compute(const ServoInput& in) const {
   // The planned goal carried by the tissue since the reference image (leading factor of Eq. (3)).
   out.cam_from_marker_goal_now = in.cam_from_marker_goal;
   if (comp) {
-    const Eigen::Vector3d carried = model_->tissue_offset_in_cam(in.t_frames) - model_->tissue_offset_in_cam(opt_.reference_frame);
+    if (in.tissue_now_cam && !in.tissue_now_cam->allFinite()) throw InvalidArgument("tissue_now_cam", "must be finite");
+    const Eigen::Vector3d carried = in.tissue_now_cam ? *in.tissue_now_cam
+                                                      : Eigen::Vector3d(model_->tissue_offset_in_cam(in.t_frames) -
+                                                                        model_->tissue_offset_in_cam(opt_.reference_frame));
     out.cam_from_marker_goal_now = geometry::make_translation(carried) * in.cam_from_marker_goal;
   }
 
@@ -94,7 +97,10 @@ ServoOutput VisualServo::compute(const ServoInput& in) const {
 
   // Eq. (4): compensation term (feed-forward), dx = x_{t+h} - x_t.
   if (comp) {
-    out.dx_cam = model_->tissue_offset_in_cam(in.t_frames + opt_.lookahead_frames) - model_->tissue_offset_in_cam(in.t_frames);
+    if (in.dx_cam && !in.dx_cam->allFinite()) throw InvalidArgument("dx_cam", "must be finite");
+    out.dx_cam = in.dx_cam ? *in.dx_cam
+                           : Eigen::Vector3d(model_->tissue_offset_in_cam(in.t_frames + opt_.lookahead_frames) -
+                                             model_->tissue_offset_in_cam(in.t_frames));
     out.marker_from_marker_goal_comp =
         compensation_term(in.cam_from_marker * scan, opt_.marker_from_transducer, out.dx_cam);
   }

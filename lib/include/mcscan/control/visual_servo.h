@@ -67,6 +67,10 @@ struct ServoInput {
   geometry::Isometry3d cam_from_marker = geometry::Isometry3d::Identity();       // tracking
   geometry::Isometry3d cam_from_marker_goal = geometry::Isometry3d::Identity();  // plan (reference)
   double t_frames = 0.0;
+  // Beyond the paper (issue 13, a person's breathing): the tissue's displacement from the
+  // reference image now (mm, camera frame), e.g. measured on the online-update region, carries the
+  // goal instead of the model's x_t - x_ref; dx_cam replaces Eq. (4)'s model dx. Unset: the model.
+  std::optional<Eigen::Vector3d> tissue_now_cam, dx_cam;
 };
 
 struct ServoOutput {
