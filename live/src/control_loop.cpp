@@ -88,7 +88,7 @@ class ControlLoop {
   bool servo_phase(Phase phase, int frames);
   /// One cycle; false (with rec_.stop set) when the session must stop.
   bool cycle(Phase phase, double s_path, bool* arrived = nullptr);
-  void online_update(const cv::Mat& left, double t_frames);
+  void online_update(const cv::Mat& left, double t_frames, double t_s);
   /// The goal-carrying tissue displacement and Eq. (4) dx that replace the model's (cfg tissue_feedback).
   void tissue_feedback(control::ServoInput& in, double t_s) const;
   /// "" or why the session must stop (the ultrasound stream ended).
@@ -129,6 +129,7 @@ class ControlLoop {
   std::size_t total_frames_ = 0;
   std::optional<ProgressBar> bar_;
   std::vector<double> track_err_, servo_err_, comp_res_;
+  std::vector<std::pair<double, double>> region_z_;  // (measured, true) z of the online-update region
   std::optional<Eigen::Vector3d> stab_start_true_, stab_start_tissue_;
   // A streaming scanner's B-mode image of a frame is paired one cycle later (it has arrived by
   // then), so the real-time cycle never waits for it; the simulator's is taken at once.
@@ -228,6 +229,12 @@ ScanRecord ControlLoop::run() {
   ctx_.metrics.tracking_error_mm_rms = rms(track_err_);
   ctx_.metrics.servo_error_mm_rms = rms(servo_err_);
   ctx_.metrics.compensation_residual_mm_rms = rms(comp_res_);
+  if (!region_z_.empty()) {  // the region's z against the truth: RMS error and scale (least squares through 0)
+    double e2 = 0, mt = 0, tt = 0;
+    for (const auto& [m, t] : region_z_) e2 += (m - t) * (m - t), mt += m * t, tt += t * t;
+    ctx_.metrics.region_error_mm_rms = std::sqrt(e2 / static_cast<double>(region_z_.size()));
+    if (tt > 0) ctx_.metrics.region_scale = mt / tt;
+  }
   ctx_.metrics.us_frames = stab_writer_->frames_written() + scan_writer_->frames_written();
   if (servo_->model()) rec_.final_model = servo_->model()->model;
   return std::move(rec_);
@@ -326,7 +333,7 @@ bool ControlLoop::cycle(Phase phase, double s_path, bool* arrived) {
   if (phase != Phase::Approach) rec_.latency_ms.push_back(lat);
   // --- end of the real-time cycle ---
 
-  if (updater_ && phase != Phase::Approach) online_update(f.left, t_frames);
+  if (updater_ && phase != Phase::Approach) online_update(f.left, t_frames, f.t_s);
   // Ground truth (metrics only): the transducer against the goal carried by the true tissue motion.
   double terr = -1;
   std::optional<Eigen::Isometry3d> truth_pose;
@@ -353,7 +360,7 @@ bool ControlLoop::cycle(Phase phase, double s_path, bool* arrived) {
   return true;
 }
 
-void ControlLoop::online_update(const cv::Mat& left, double t_frames) {
+void ControlLoop::online_update(const cv::Mat& left, double t_frames, double t_s) {
   // Track the region (LK from the reference image) and refit phi (§2.1).
   const cv::Mat grey = grey_of(left);
   std::vector<uchar> st;
@@ -371,6 +378,11 @@ void ControlLoop::online_update(const cv::Mat& left, double t_frames) {
     }
   if (ip.size() >= 6) {
     const motion::RegionPose pose = updater_->add_frame(t_frames, ip, op);
+    if (pose.found && ctx_.backends.truth) {  // the region's measurement against the true tissue (metrics only)
+      const GroundTruth& gt = *ctx_.backends.truth;
+      region_z_.emplace_back(pose.z_mm, updater_->direction_cam().dot(gt.tissue_displacement_in_cam(t_s - ctx_.t0_s) -
+                                                                       gt.tissue_displacement_in_cam(0.0)));
+    }
     if (pose.found && cfg_.tissue_feedback == "measured") {
       measured_.emplace_back(t_frames, pose.z_mm);
       while (measured_.size() > static_cast<std::size_t>(cfg_.tissue_feedback_frames)) measured_.pop_front();

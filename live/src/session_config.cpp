@@ -360,6 +360,8 @@ std::string to_json(const SessionMetrics& m) {
   j["wrap_diameter_error_mm"] = opt(m.wrap_diameter_error_mm);
   j["tracking_error_mm_rms"] = opt(m.tracking_error_mm_rms);
   j["compensation_residual_mm_rms"] = opt(m.compensation_residual_mm_rms);
+  j["region_error_mm_rms"] = opt(m.region_error_mm_rms);
+  j["region_scale"] = opt(m.region_scale);
   j["servo_error_mm_rms"] = opt(m.servo_error_mm_rms);
   j["marker_lost_frames"] = m.marker_lost_frames;
   j["safety_holds"] = m.safety_holds;

@@ -170,11 +170,16 @@ TEST(VisualServo, MeasuredTissueDisplacementCarriesTheGoalInsteadOfTheModel) {
       }
       const ServoOutput out = servo.compute(in);
       worst = std::max(worst, geometry::translation_error_mm(in.cam_from_marker, Isometry3d(geometry::make_translation(x) * goal_ref)));
-      if (measured) EXPECT_LT((out.dx_cam - *in.dx_cam).norm(), 1e-12);
+      if (measured) {
+        EXPECT_LT((out.dx_cam - *in.dx_cam).norm(), 1e-12);
+      }
       base_from_ee = out.base_from_ee_goal;  // perfect robot
     }
-    if (measured) EXPECT_LT(worst, 1e-9);
-    else EXPECT_GT(worst, 0.5);
+    if (measured) {
+      EXPECT_LT(worst, 1e-9);
+    } else {
+      EXPECT_GT(worst, 0.5);
+    }
   }
   ServoInput bad;
   bad.cam_from_marker_goal = goal_ref;

@@ -1,5 +1,6 @@
 // The hardware-neutral session: inputs only from files a user has, the session without its
 // ground-truth observer, the offline chain reproducing the session, and the supervisor's stops.
+#include <map>
 #include <signal.h>
 #include <sys/wait.h>
 #include <unistd.h>
@@ -145,6 +146,10 @@ TEST(SessionInputs, ErrorsNameTheFileAndField) {
   EXPECT_THROW(read_session_config(yaml("scene: {jpeg_quality: 101}\n")), FileError);
   EXPECT_THROW(read_session_config(yaml("learn_cycles: 11\n")), FileError);
   EXPECT_THROW(read_session_config(yaml("online_update_mode: fancy\n")), FileError);
+  EXPECT_THROW(read_session_config(yaml("tissue_feedback: marker\n")), FileError);
+  EXPECT_THROW(read_session_config(yaml("tissue_feedback: measured\ntissue_feedback_frames: 0\n")), FileError);
+  EXPECT_THROW(read_session_config(yaml("tissue_feedback: truth\nrobot: crtk\n")), FileError);  // the simulator's only
+  EXPECT_EQ(read_session_config(yaml("tissue_feedback: measured\ntissue_feedback_frames: 5\n")).tissue_feedback_frames, 5);
   {
     const SessionConfig c = read_session_config(
         yaml("learn_cycles: 3\nlearn_max_s: 40\nonline_update_mode: adaptive\nscene: {motion_trace: breathing/201205101522-LAC-1-N-138-6.csv, "
@@ -303,6 +308,36 @@ TEST(Session, ARealBreathingTraceAlongYAndZPassesSettleAndCompensates) {
     EXPECT_LT(m.compensation_residual_mm_rms, 1.5) << sim::to_string(axis);
     EXPECT_GT(m.ncc_mean, 0.75) << sim::to_string(axis);
   }
+}
+
+// Issue 13: on a person's breathing the Eq. (1) model (phi-only update) misses the breath's phase
+// and amplitude by up to 1.5 mm; the online-update region's measured displacement, with the model
+// only bridging its one-frame age and the lookahead, carries the goal closer to the true tissue.
+// The true trajectory carrying it is the bound (robot latency and servo only).
+TEST(Session, MeasuredTissueFeedbackFollowsARealBreathingTraceCloserThanTheModel) {
+  std::map<std::string, SessionMetrics> m;
+  for (const std::string mode : {"model", "measured", "truth"}) {
+    test::TempDir dir;
+    SessionConfig c = test::short_session_config(dir.path(), 40.0);
+    c.scene.profile = 2;
+    c.scene.seed = 1;
+    c.scene.axis = sim::Axis::Z;
+    c.scene.motion_trace = "breathing/201205101522-LAC-1-N-138-6.csv";
+    c.learn_s = 12.0;
+    c.tissue_feedback = mode;
+    SimSetup sim = make_sim_setup(c);
+    g_stop_signal = 0;
+    m[mode] = run_session(c, sim.inputs, sim.backends(/*with_truth=*/true));
+    ASSERT_TRUE(m[mode].completed) << mode << ": " << m[mode].stopped_reason;
+    std::printf("%s: residual %.3f mm, tracking %.3f mm, NCC %.3f, region error %.3f mm scale %.3f\n", mode.c_str(),
+                m[mode].compensation_residual_mm_rms, m[mode].tracking_error_mm_rms, m[mode].ncc_mean, m[mode].region_error_mm_rms,
+                m[mode].region_scale);
+  }
+  EXPECT_LT(m["measured"].compensation_residual_mm_rms, 0.7 * m["model"].compensation_residual_mm_rms);
+  EXPECT_LT(m["measured"].tracking_error_mm_rms, 0.7 * m["model"].tracking_error_mm_rms);
+  EXPECT_LT(m["truth"].compensation_residual_mm_rms, m["measured"].compensation_residual_mm_rms);
+  EXPECT_GT(m["truth"].ncc_mean, 0.9);  // the bound reaches the NCC target on this trace
+  EXPECT_GT(m["measured"].region_error_mm_rms, 0.0);
 }
 
 // Offline chain = live chain: mesh --model and compare on the session folder reproduce it. The

@@ -146,6 +146,7 @@ struct SessionMetrics {
   double tracking_error_mm_rms = -1; // true transducer vs goal carried by the tissue, during the scan (truth only)
   double learn_s = NAN;               // learning time (s) and the breathing cycles it saw
   double learn_cycles_seen = NAN;
+  double region_error_mm_rms = -1, region_scale = -1;  // online-update region's z vs the true tissue's (truth only)
   double compensation_residual_mm_rms = -1;  // true transducer motion vs true tissue motion while stabilised (truth only)
   double servo_error_mm_rms = -1;    // tracked marker vs its goal during the scan (no truth needed)
   std::vector<std::string> warnings; // settings or results that need a look (e.g. a lookahead worse than none)
