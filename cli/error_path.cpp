@@ -9,6 +9,7 @@
 #include <cstdio>
 #include <cstdlib>
 #include <filesystem>
+#include <map>
 #include <new>
 #include <sstream>
 
@@ -66,13 +67,20 @@ const CLI::Option* option_named_in(const CLI::App* cmd, const std::string& text)
   return best;
 }
 
-/// The option of `cmd` whose name is exactly `field` (or `--field`).
+std::map<const CLI::Option*, std::string>& declared_fields() {
+  static std::map<const CLI::Option*, std::string> m;
+  return m;
+}
+
+/// The option of `cmd` whose name is exactly `field` (or `--field`), or that sets_field names.
 const CLI::Option* option_for_field(const CLI::App* cmd, const std::string& field) {
   std::string dashed = field;  // an options struct's field (learn_s) is the option --learn-s
   std::replace(dashed.begin(), dashed.end(), '_', '-');
   for (const CLI::Option* o : cmd->get_options())
     for (const auto& n : names_of(o))
       if (n == field || n == "--" + field || n == "--" + dashed) return o;
+  for (const CLI::Option* o : cmd->get_options())
+    if (const auto it = declared_fields().find(o); it != declared_fields().end() && it->second == field) return o;
   return nullptr;
 }
 
@@ -160,6 +168,11 @@ CLI::App* parsed_command(CLI::App& app) {
 }
 
 }  // namespace
+
+CLI::Option* sets_field(CLI::Option* option, const std::string& field) {
+  declared_fields()[option] = field;
+  return option;
+}
 
 void harden_options(CLI::App& app) {
   for (CLI::Option* o : app.get_options()) {

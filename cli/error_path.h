@@ -5,6 +5,7 @@
 // the same behaviour without code of their own.
 #include <CLI/CLI.hpp>
 #include <functional>
+#include <string>
 
 namespace mcscan::cli {
 
@@ -17,6 +18,11 @@ inline constexpr int kExitPoorResult = 3;  ///< the job ran but its result is no
 /// (FLOAT) must be finite; unsigned integers (UINT, e.g. --seed) must be plain digits within
 /// 0..2^64-1 (CLI11 would wrap "-1" and saturate "1e20").
 void harden_options(CLI::App& app);
+
+/// Records that `option` sets the options-struct field `field` although its name says otherwise
+/// (`--rate` sets `measured_rate_hz`): an InvalidArgument naming that field then shows this
+/// option's help line. Returns `option` (chains in add_option(...)).
+CLI::Option* sets_field(CLI::Option* option, const std::string& field);
 
 /// Reports a CLI11 parse error for `argv` (the command is found from argv): the message, the
 /// one-line help of the option it names and where to read the rest. Returns the exit code.

@@ -3,6 +3,7 @@
 #include <csignal>
 
 #include "../command.h"
+#include "../error_path.h"
 #include "mcscan/live/serve.h"
 
 namespace mcscan::cli {
@@ -27,13 +28,14 @@ void setup_serve(CLI::App& app, RunFn& run) {
   sim->add_option("--camera-ns", o->s.camera_ns, "Namespace of the stereo topics (<ns>/left/image_raw ...)")->capture_default_str();
   sim->add_option("--igtl-port", o->s.igtl_port, "OpenIGTLink server port (PlusServer's default 18944)")->capture_default_str();
   sim->add_option("--igtl-device", o->s.igtl_device, "IMAGE device name")->capture_default_str();
-  sim->add_option("--rate", o->s.measured_rate_hz, "measured_cp rate (Hz, >= 100)")->capture_default_str();
+  sets_field(sim->add_option("--rate", o->s.measured_rate_hz, "measured_cp rate (Hz, 100-2000)")->capture_default_str(), "measured_rate_hz");
   sim->add_option("--ultrasound-fps", o->s.ultrasound_fps, "B-mode frame rate (Hz)")->capture_default_str();
   sim->add_option("--scene", o->scene, "Simulated scene: phantom, phantom2, exvivo")->capture_default_str();
   sim->add_option("--profile", o->profile, "Motion profile 1, 2 or 3")->check(CLI::Range(1, 3))->capture_default_str();
   sim->add_option("--axis", o->axis, "Motion axis: x, y, z")->check(CLI::IsMember({"x", "y", "z"}))->capture_default_str();
   sim->add_option("--seed", o->seed, "Seed of the simulated world")->capture_default_str();
-  sim->add_option("--duration", o->s.duration_s, "Stop after this many seconds (0: until Ctrl-C)")->capture_default_str();
+  sets_field(sim->add_option("--duration", o->s.duration_s, "Stop after this many seconds (0: until Ctrl-C)")->capture_default_str(),
+             "duration_s");
   sim->add_flag("--start-disabled", o->s.start_disabled, "Start the arm DISABLED and not homed (state_command enable, home)");
   sim->add_option("--fault", o->faults,
                   "Scheduled fault kind[@at_s][+for_s]: drop-measured-cp, disable-arm, close-igtl, stall-camera (repeatable; "

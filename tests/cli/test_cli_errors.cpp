@@ -180,6 +180,8 @@ const Case kCases[] = {
     // serve, simulate hand-eye
     {"serve", 2, "A subcommand is required", "sim-dvrk"},
     {"serve sim-dvrk --profile 5", 2, "--profile", "Motion profile 1, 2 or 3"},
+    {"serve sim-dvrk --rate 10", 2, "measured_rate_hz: 100..2000 Hz", "measured_cp rate (Hz, 100-2000)"},
+    {"serve sim-dvrk --duration -1", 2, "duration_s: >= 0", "Stop after this many seconds"},
     {"simulate hand-eye", 2, "--out is required", "Output folder (created; must be empty"},
     {"simulate hand-eye --out {tmp}/h --poses 0", 2, "poses: must be in 1..500", "Number of (image, measured_cp) pairs"},
     {"simulate hand-eye --out {tmp}/h --noise-px 50", 2, "noise_px", "Dot-centre noise"},
@@ -192,6 +194,11 @@ const Case kCases[] = {
     {"live --out {tmp}/tet.stl", 2, "exists and is not a folder", "Session folder"},
     {"live --out {tmp}/tet.stl/session", 2, "exists and is not a folder", "Session folder"},
     {"live --out {tmp}/s --config {tmp}/bad_tool.yaml", 1, "bad_tool.json", ""},
+    // real back-ends: a capture device needs a calibration file; a replay brings its own (a bag's camera_info)
+    {"live --out {tmp}/s --robot crtk --camera capture --ultrasound igtl --segmentation auto", 2,
+     "a stereo calibration file is required with the 'capture' camera", "Stereo calibration (OpenCV file)"},
+    {"live --out {tmp}/s --robot crtk --camera replay --replay tests/data --ultrasound igtl --segmentation auto", 2,
+     "hand_eye: a hand-eye calibration file is required", "Hand-eye calibration"},
     // absurd safety limits in a session YAML: refused naming the file, the field and the range
     {"live --out {tmp}/s --config {tmp}/fast.yaml", 1, "fast.yaml: safety.max_linear_speed_mm_s: must be in (0.000000, 100.000000] mm/s (got 1000000000000", ""},
     {"live --out {tmp}/s --config {tmp}/watchdog.yaml", 1, "watchdog.yaml: safety.watchdog_s: must be in [0.001000, 1.000000] s (got 1000000000", ""},
