@@ -85,7 +85,10 @@ void SessionConfig::validate() const {
     throw InvalidArgument("safety.max_lost_frames", "must be in [0, 250] frames (got " + std::to_string(safety.max_lost_frames) + ")");
   supervisor.validate();
   if (robot != "sim" || camera != "sim" || ultrasound != "sim") {
-    if (inputs.calibration.empty() && camera != "ros") throw InvalidArgument("calibration", "a stereo calibration file is required with real back-ends");
+    // The ros camera has its camera_info, a replayed bag its camera_info and a replayed folder its
+    // recording.yaml; a capture device has none.
+    if (inputs.calibration.empty() && camera != "ros" && camera != "replay")
+      throw InvalidArgument("calibration", "a stereo calibration file is required with the '" + camera + "' camera");
     if (inputs.hand_eye.empty()) throw InvalidArgument("hand_eye", "a hand-eye calibration file is required with real back-ends");
   }
   if (!inputs.empty() || inputs.target.roi || inputs.target.point_px || inputs.target.point_cam) inputs.target.validate();

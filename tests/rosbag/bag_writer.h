@@ -17,8 +17,10 @@ struct StereoBagOptions {
   bool compressed = false;        // sensor_msgs/CompressedImage (PNG) instead of Image
   std::string encoding = "bgr8";  // bgr8 or rgb8 (colour), mono8 (grey recordings)
   int extra_right_frames = 0;     // unpaired right images after the end
+  std::string arm_pose = "/PSM1/measured_cp";  // the arm's PoseStamped at 100 Hz, as a dVRK bag has it ("" = none)
 };
-/// Every frame of `rec` as left/right images, camera_info once per frame, and /tf-like noise.
+/// Every frame of `rec` as left/right images, camera_info once per frame, the arm's poses and an
+/// unrelated topic (a reader of the stereo topics skips the rest).
 void write_stereo_bag(const std::string& path, io::Recording& rec, const StereoBagOptions& o = {});
 
 /// The images of `seq` on `image_topic` (mono8) and its `transform` on `pose_topic`

@@ -89,6 +89,17 @@ void write_images(rosbag::Bag& bag, io::Recording& rec, const StereoBagOptions& 
     bag.write(o.left_info, recv, lci);
     bag.write(o.right_info, recv, rci);
     bag.write("/rosout_note", recv, note);
+    for (int k = 0; k < 4 && !o.arm_pose.empty(); ++k) {  // 100 Hz, the tool drifting 1 mm/s in x
+      const double t = tl.toSec() + 0.01 * k;
+      geometry_msgs::PoseStamped p;
+      p.header.stamp = ros::Time(t);
+      p.header.frame_id = "PSM1_base";
+      p.pose.position.x = 0.001 * (t - o.t0_s);
+      p.pose.position.y = 0.02;
+      p.pose.position.z = -0.1;
+      p.pose.orientation.w = 1.0;
+      bag.write(o.arm_pose, ros::Time(t + 0.001), p);
+    }
   }
 }
 

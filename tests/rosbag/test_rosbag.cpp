@@ -66,7 +66,9 @@ TEST_F(StereoBag, OpensWithTheRecordingsFramesCalibrationAndRate) {
   auto folder = io::open_recording(rec());
   auto b = rosbag::open_stereo_input(bag());  // the dVRK default topics
   ASSERT_EQ(b->frame_count(), folder->frame_count());
-  EXPECT_NEAR(b->fps(), folder->fps(), 1e-6);
+  // Exactly the folder's 25 Hz (from whole-nanosecond stamps; epoch seconds as doubles gave
+  // 24.9999999, and learn_s 6.5 s became 162 frames instead of 163 in live).
+  EXPECT_EQ(b->fps(), folder->fps());
   const auto& cb = b->calibration();
   const auto& cf = folder->calibration();
   EXPECT_EQ(cb.image_size, cf.image_size);

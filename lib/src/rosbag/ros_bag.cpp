@@ -75,11 +75,17 @@ using Message = std::shared_ptr<const ::rosbag::MessageInstance>;
 struct Stamped {
   double t;
   Message m;
+  std::int64_t ns = 0;  // the same stamp in whole nanoseconds (a double of epoch seconds holds only 0.24 us)
 };
 
-double seconds(const ros::Time& header_stamp, const ::rosbag::MessageInstance& m) {
+ros::Time stamp_of(const ros::Time& header_stamp, const ::rosbag::MessageInstance& m) {
   // An unset header stamp (0): the time the recorder received the message.
-  return header_stamp.isZero() ? m.getTime().toSec() : header_stamp.toSec();
+  return header_stamp.isZero() ? m.getTime() : header_stamp;
+}
+double seconds(const ros::Time& header_stamp, const ::rosbag::MessageInstance& m) { return stamp_of(header_stamp, m).toSec(); }
+Stamped stamped(const ros::Time& header_stamp, const ::rosbag::MessageInstance& m, Message held) {
+  const ros::Time t = stamp_of(header_stamp, m);
+  return {t.toSec(), std::move(held), static_cast<std::int64_t>(t.toNSec())};
 }
 
 // The messages of `topic` sorted by header stamp.
@@ -88,8 +94,8 @@ std::vector<Stamped> stamped_images(const OpenBag& b, const std::string& topic) 
   ::rosbag::View view(*b.bag, ::rosbag::TopicQuery(topic));
   for (const ::rosbag::MessageInstance& m : view) {
     const auto held = std::make_shared<const ::rosbag::MessageInstance>(m);
-    if (auto im = m.instantiate<sensor_msgs::Image>()) out.push_back({seconds(im->header.stamp, m), held});
-    else if (auto c = m.instantiate<sensor_msgs::CompressedImage>()) out.push_back({seconds(c->header.stamp, m), held});
+    if (auto im = m.instantiate<sensor_msgs::Image>()) out.push_back(stamped(im->header.stamp, m, held));
+    else if (auto c = m.instantiate<sensor_msgs::CompressedImage>()) out.push_back(stamped(c->header.stamp, m, held));
   }
   std::stable_sort(out.begin(), out.end(), [](const Stamped& a, const Stamped& c) { return a.t < c.t; });
   if (out.empty()) throw FileError(b.path, "topic '" + topic + "' has no image message");
@@ -184,6 +190,7 @@ class BagRecording : public io::Recording {
       if (j < right.size() && std::abs(right[j].t - l.t) <= tol) {
         pairs_.push_back({l.m, right[j].m});
         t_.push_back(l.t);
+        ns_.push_back(l.ns);
         ++j;
       }
     }
@@ -193,7 +200,10 @@ class BagRecording : public io::Recording {
     if (pairs_.size() < left.size() || pairs_.size() < right.size())
       spdlog::warn("{}: {} stereo pairs from {} left and {} right images (stamps {:.4f} s apart at most)", path, pairs_.size(),
                    left.size(), right.size(), tol);
-    fps_ = static_cast<double>(pairs_.size() - 1) / (t_.back() - t_.front());
+    // From the whole-nanosecond stamps, rounded to 1 uHz: a bag stamped at 25 Hz replays at exactly
+    // 25 Hz, as its recording folder does (24.99999999 had made learn_s 6.5 s 162 frames, not 163).
+    fps_ = static_cast<double>(pairs_.size() - 1) * 1e9 / static_cast<double>(ns_.back() - ns_.front());
+    fps_ = std::round(fps_ * 1e6) / 1e6;
     std::size_t gaps = 0;
     for (std::size_t i = 1; i < t_.size(); ++i) gaps += t_[i] - t_[i - 1] > 1.5 * dt;
     if (gaps > 0) spdlog::warn("{}: {} gaps of more than 1.5 frame intervals in the stereo stream", path, gaps);
@@ -249,6 +259,7 @@ class BagRecording : public io::Recording {
   std::unique_ptr<OpenBag> bag_;
   std::vector<std::pair<Message, Message>> pairs_;
   std::vector<double> t_;
+  std::vector<std::int64_t> ns_;
   double fps_ = 0;
   io::StereoCalibration calib_;
   std::string source_;
