@@ -174,6 +174,10 @@ CLI::Option* sets_field(CLI::Option* option, const std::string& field) {
   return option;
 }
 
+void sets_fields(CLI::App& app, std::initializer_list<std::pair<const char*, const char*>> option_field) {
+  for (const auto& [option, field] : option_field) sets_field(app.get_option(option), field);
+}
+
 void harden_options(CLI::App& app) {
   for (CLI::Option* o : app.get_options()) {
     const std::string t = o->get_type_name();

@@ -5,6 +5,8 @@
 // the same behaviour without code of their own.
 #include <CLI/CLI.hpp>
 #include <functional>
+#include <initializer_list>
+#include <utility>
 #include <string>
 
 namespace mcscan::cli {
@@ -23,6 +25,8 @@ void harden_options(CLI::App& app);
 /// (`--rate` sets `measured_rate_hz`): an InvalidArgument naming that field then shows this
 /// option's help line. Returns `option` (chains in add_option(...)).
 CLI::Option* sets_field(CLI::Option* option, const std::string& field);
+/// The same for several options of `app`, by name: {{"--noise", "image_noise_sigma"}, ...}.
+void sets_fields(CLI::App& app, std::initializer_list<std::pair<const char*, const char*>> option_field);
 
 /// Reports a CLI11 parse error for `argv` (the command is found from argv): the message, the
 /// one-line help of the option it names and where to read the rest. Returns the exit code.

@@ -1,5 +1,6 @@
 // The simulated scene's realism flags (scene_flags.h).
 #include "scene_flags.h"
+#include "error_path.h"
 
 namespace mcscan::cli {
 
@@ -25,6 +26,10 @@ void add_realism_options(CLI::App& app, sim::SceneOptions& r) {
       ->capture_default_str();
   app.add_option("--illumination-period", r.illumination_period_s, "Period of the brightness change (s)")
       ->capture_default_str();
+  // validate() names the SceneOptions field; the hint is the option that sets it.
+  sets_fields(app, {{"--trace-start", "motion_trace_start_s"}, {"--trace-amplitude", "motion_trace_amplitude_mm"},
+                    {"--blur", "motion_blur"}, {"--blur-samples", "motion_blur_samples"},
+                    {"--illumination-period", "illumination_period_s"}, {"--motion-trace", "motion_trace"}});
 }
 
 void copy_realism(const sim::SceneOptions& r, sim::SceneOptions& s) {

@@ -10,6 +10,7 @@
 #include <optional>
 
 #include "../command.h"
+#include "../error_path.h"
 #include "mcscan/core/progress.h"
 #include "mcscan/calibration/hand_eye.h"
 #include "mcscan/calibration/hand_eye_dataset.h"
@@ -111,6 +112,7 @@ void setup_calibrate_hand_eye(CLI::App& app, RunFn& run) {
   app.add_flag("--per-pose", a->per_pose, "Print every pose's residuals");
   app.footer("Exit code 0 on success, 3 when the pose set is degenerate or the calibration fails (reason printed), "
              "2 for bad options or missing files, 1 for unreadable ones.");
+  sets_fields(app, {{"--min-rotation-deg", "min_rotation_spread_deg"}, {"--max-rms-px", "max_reprojection_rms_px"}});
   app.callback([a, &run] { run = [a] { return run_hand_eye(*a); }; });
 }
 

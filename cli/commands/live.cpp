@@ -6,6 +6,7 @@
 #include <filesystem>
 
 #include "../command.h"
+#include "../error_path.h"
 #include "../scene_flags.h"
 #include "mcscan/core/error.h"
 #include "mcscan/live/session.h"
@@ -72,6 +73,7 @@ void setup_live(CLI::App& app, RunFn& run) {
   app.add_flag("--overwrite", o->overwrite, "Clear an existing, non-empty --out folder first (otherwise it is refused)");
   app.add_option("--sim-clock", o->sim_clock, "The simulator's clock: free (as fast as it can) or wall (real time)")
       ->check(CLI::IsMember({"free", "wall"}));
+  sets_fields(app, {{"--noise", "image_noise_sigma"}, {"--jitter", "period_jitter"}, {"--deformation", "deformation_mm"}});
   run = [o, &app]() {
     std::error_code ec;  // the folder, or the first of its parents that exists, must be a folder
     for (std::filesystem::path p = o->out; !p.empty(); p = p.parent_path()) {

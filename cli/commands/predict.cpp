@@ -11,6 +11,7 @@
 #include <sstream>
 
 #include "../command.h"
+#include "../error_path.h"
 #include "mcscan/core/progress.h"
 #include "mcscan/core/error.h"
 #include "mcscan/io/atomic_file.h"
@@ -223,6 +224,7 @@ void setup_predict(CLI::App& app, RunFn& run) {
   app.add_option("--plot-predictor", o->plot_predictor, "Predictor plotted beside the baselines (eq1-session, eq1-adaptive, knn, combined)")
       ->default_val("combined");
   app.footer("Exit code 0: done; 3: the Eq. (1) model did not converge (baselines still reported); 1: bad input.");
+  sets_fields(app, {{"--adaptive-cycles", "adaptive_cycles_kept"}});
   app.callback([o, &run] { run = [o] { return run_predict(*o); }; });
 }
 

@@ -6,6 +6,7 @@
 #include <memory>
 
 #include "../command.h"
+#include "../error_path.h"
 #include "mcscan/core/progress.h"
 #include "mcscan/core/error.h"
 #include "mcscan/reconstruction/slices.h"
@@ -39,6 +40,7 @@ void setup_reconstruct_volume(CLI::App& app, RunFn& run) {
   app.add_flag("--no-fill-holes", o->no_fill, "Leave the voxels between frames empty");
   app.add_option("--stick-length", o->stick, "Hole filling: longest stick, voxels (default 9)")->check(CLI::PositiveNumber);
   app.add_option("--out", o->out, "Volume file: .mha (as PLUS writes) or .nrrd (RAS, opens in place in Slicer)")->required();
+  sets_fields(app, {{"--stick-length", "stick_length_vox"}});
   app.callback([o, &run] {
     run = [o]() {
       const std::string ext = std::filesystem::path(o->out).extension().string();

@@ -95,6 +95,7 @@ void setup_segment(CLI::App& app, RunFn& run) {
   add_bag_ultrasound_options(app, o->bag);
   app.footer("Exit code 0: frames segmented; 3: none (the reason is printed, nothing is written); 2: bad command line; "
              "1: the job failed.");
+  sets_fields(app, {{"--median", "median_px"}, {"--close", "close_px"}});
   app.callback([o, &run] {
     run = [o]() {
       ProgressBar rbar("1/2 reading " + o->sequence);

@@ -7,6 +7,7 @@
 #include <string>
 
 #include "../command.h"
+#include "../error_path.h"
 #include "../output_guard.h"
 #include "../scene_flags.h"
 #include "mcscan/core/error.h"
@@ -76,6 +77,7 @@ void setup_simulate_recording(CLI::App& app, RunFn& run) {
   add_realism_options(app, st->realism);
   app.add_flag("--overwrite", st->overwrite, "Clear a non-empty --out recording folder first (only an mcscan recording)");
 
+  sets_fields(app, {{"--noise", "image_noise_sigma"}, {"--jitter", "period_jitter"}, {"--deformation", "deformation_mm"}});
   app.callback([st, &run] {
     run = [st]() -> int {
       namespace fs = std::filesystem;

@@ -7,6 +7,7 @@
 #include <string>
 
 #include "../command.h"
+#include "../error_path.h"
 #include "../output_guard.h"
 #include "mcscan/core/error.h"
 #include "mcscan/core/progress.h"
@@ -51,6 +52,7 @@ void setup_simulate_ultrasound(CLI::App& app, RunFn& run) {
   app.add_flag("--uncompressed", st->raw, "Write the pixel data uncompressed (.mha)");
   app.add_flag("--overwrite", st->overwrite, "Replace an existing .mhd/.raw --out (written in place as it grows)");
 
+  sets_fields(app, {{"--press", "press_mm"}, {"--noise", "noise_level"}});
   app.callback([st, &run] {
     run = [st]() -> int {
       sim::UltrasoundRecordingOptions o;

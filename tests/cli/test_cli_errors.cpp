@@ -76,6 +76,10 @@ const Case kCases[] = {
     {"simulate recording --out {tmp}/r --scene moon", 2, "moon", "Scene: phantom"},
     {"simulate recording --out {tmp}/r --noise -2", 2, "--noise", "Image noise"},
     {"simulate recording --out {tmp}/r --secnds 3", 2, "Did you mean --seconds?", "Duration (s)"},
+    // an option whose options-struct field has another name (validate() names the field): its help all the same
+    {"simulate recording --out {tmp}/r --noise 1e9", 2, "image_noise_sigma: must be in [0, 64]", "Image noise std"},
+    {"simulate recording --out {tmp}/r --blur-samples 100", 2, "motion_blur_samples: must be in [2, 16]", "Renders averaged over the exposure"},
+    {"simulate ultrasound --out {tmp}/u.mha --press 1e9", 2, "press_mm: must be in [0, 10)", "Transducer face"},
     {"simulate ultrasound --out {tmp}/u.png", 2, "expected .igs.mha", "Output sequence"},
     {"simulate ultrasound --out {tmp}/u.mha --probe {tmp}/nope.yaml", 2, "nope.yaml", "Probe YAML"},
     {"simulate ultrasound --out {tmp}/u.mha --press nan", 2, "finite", "Transducer face"},
@@ -108,6 +112,7 @@ const Case kCases[] = {
     {"segment " + kSeq + " --out {tmp}/c.json --seed 1", 2, "--seed", "Seed pixel"},
     {"segment " + kSeq + " --out {tmp}/c.json --seed -5,3", 2, "--seed", "Seed pixel"},
     {"segment " + kSeq + " --out {tmp}/c.json --method fancy", 2, "unknown method 'fancy'", "'sweep'"},
+    {"segment " + kSeq + " --out {tmp}/c.json --median 100000", 2, "median_px: must be 0 (automatic) or odd", "Speckle median filter"},
     {"segment " + kSeq + " --out {tmp}/c.json --method sweep --seed-frame 99999", 2, "beyond the last frame", "sweep: frame of the seed"},
     {"segment " + kSeq + " --out {tmp}/c.json --method masks {tmp}/nowhere", 2, "nowhere", "'masks DIR'"},
     {"segment " + kNotSeq + " --out {tmp}/c.json", 1, "LICENSE", ""},
@@ -154,6 +159,7 @@ const Case kCases[] = {
     {"predict --trace " + kTrace + " --horizon 0.1,x", 2, "--horizon", "Prediction horizons"},
     {"predict --trace " + kTrace + " --n 9", 2, "--n", "Asymmetry degree"},
     {"predict --trace " + kTrace + " --learn-s -3", 2, "learn_s", "Learning window"},
+    {"predict --trace " + kTrace + " --adaptive-cycles -1", 2, "adaptive_cycles_kept: must be > 0", "Window of the adaptive model"},
     {"predict --trace " + kNotSeq, 1, "LICENSE", ""},
     // calibrate hand-eye / probe-check (3 = a degenerate pose set, an implausible calibration: tests/calibration)
     {"calibrate", 2, "A subcommand is required", "probe-check"},
@@ -161,6 +167,7 @@ const Case kCases[] = {
     {"calibrate hand-eye tests/data", 2, "poses.csv: cannot open", "Dataset folder"},
     {"calibrate hand-eye tests/data --max-poses -1", 2, "--max-poses", "Use only the first N pairs"},
     {"calibrate hand-eye tests/data --min-poses 2", 2, "min_poses", "Fewest pairs"},
+    {"calibrate hand-eye tests/data --max-rms-px -1", 2, "max_reprojection_rms_px: must be > 0", "Largest acceptable reprojection RMS"},
     {"calibrate probe-check {tmp}/none.xml --sequence " + kSeq, 2, "none.xml", "PlusDeviceSet XML"},
     {"calibrate probe-check " + kPlusXml + " --sequence {tmp}/none.mha", 2, "none.mha", "Sequence metafile"},
     {"calibrate probe-check " + kPlusXml + " --sequence " + kSeq + " --to Transducer", 2, "(it has ImageToProbe", "Transform From"},
@@ -175,6 +182,7 @@ const Case kCases[] = {
     {"reconstruct-volume " + kSeq + " --out {tmp}/v.png", 2, "expected a .mha or .nrrd file", "Volume file"},
     {"reconstruct-volume " + kSeq + " --out {tmp}/v.mha --compounding median", 2, "--compounding", "mean, max or latest"},
     {"reconstruct-volume " + kSeq + " --out {tmp}/v.mha --spacing -1", 2, "--spacing", "Voxel size"},
+    {"reconstruct-volume " + kSeq + " --out {tmp}/v.mha --stick-length 1000", 2, "stick_length_vox: must be in [1, 100]", "Hole filling: longest stick"},
     {"reconstruct-volume " + kSeq + " --out {tmp}/v.mha", 2, "connects Image to 'Reference'", "Output frame"},
     {"reconstruct-volume " + kNotSeq + " --out {tmp}/v.mha", 1, "LICENSE", ""},
     // serve, simulate hand-eye
@@ -190,6 +198,7 @@ const Case kCases[] = {
     // live (its options get the same checks)
     {"live --out {tmp}/s --seed -1", 2, "0..18446744073709551615", "Seed of the simulated world"},
     {"live --out {tmp}/s --profile 9", 2, "--profile", "Motion profile"},
+    {"live --out {tmp}/s --blur 2", 2, "motion_blur: must be in [0, 1]", "Motion blur: exposure"},
     {"live --out {tmp}/s --config {tmp}/none.yaml", 2, "none.yaml", "Session YAML"},
     {"live --out {tmp}/tet.stl", 2, "exists and is not a folder", "Session folder"},
     {"live --out {tmp}/tet.stl/session", 2, "exists and is not a folder", "Session folder"},
