@@ -167,7 +167,16 @@ void setup_mesh(CLI::App& app, RunFn& run) {
       wopt.alpha_mm = o->alpha;
       wopt.offset_mm = o->offset;
       const auto method = o->method == "wrap" ? reconstruction::MeshMethod::wrap : reconstruction::MeshMethod::loft;
-      const auto r = reconstruction::reconstruct_mesh(sweep, method, lopt, wopt);
+      // Slices in one plane (the probe stood still while the tumour moved in the image): the data
+      // cannot make a mesh, a job failure (exit 1, as the footer says), not a bad command line.
+      const auto r = [&] {
+        try {
+          return reconstruction::reconstruct_mesh(sweep, method, lopt, wopt);
+        } catch (const InvalidArgument& e) {
+          if (e.field() != "slices") throw;
+          throw FileError(o->contours, e.what());
+        }
+      }();
       mbar.finish();
       for (const auto& w : r.warnings) spdlog::warn("{}", w);
       reconstruction::write_mesh(o->out, r.mesh);

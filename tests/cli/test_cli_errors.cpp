@@ -126,6 +126,8 @@ const Case kCases[] = {
     {"mesh " + kSeq + " --contours " + kContours + " --out {tmp}/m.stl --probe {tmp}/p.yaml", 2, "p.yaml", "Probe YAML"},
     {"mesh " + kSeq + " --contours " + kNotSeq + " --out {tmp}/m.stl", 1, "LICENSE", ""},
     {"mesh " + kSeq + " --contours {tmp}/frame35.json --out {tmp}/m.stl", 1, "\"frame\" must be an integer (got 3.5)", ""},
+    // a probe that stood still while the tumour moved in the image: slices in one plane (it said "closed, volume -137.9")
+    {"mesh {tmp}/still.igs.mha --contours {tmp}/moving.json --out {tmp}/m.stl", 1, "the probe did not sweep across the tumour", ""},
     // ncc
     {"ncc {tmp}/none.mha", 2, "none.mha", "Ultrasound sequence"},
     {"ncc " + kSeq + " --roi a,b,c,d", 2, "--roi", "Region x,y,w,h"},
@@ -254,6 +256,19 @@ TEST_P(CliErrors, ExitCodeAndMessage) {
   std::ofstream(tmp / "lookahead.yaml") << "lookahead_frames: 1000\n";
   std::ofstream(tmp / "unknown.yaml") << "safety: {max_speed: 5}\n";
   const Case& c = GetParam();
+  if (c.args.find("still.igs.mha") != std::string::npos) {  // a static probe's sequence, contours moving 1.8 mm a step
+    ASSERT_EQ(test::shell("'" + test::mcscan_bin() + "' simulate ultrasound --mode static --seconds 0.5 --out '" +
+                          (tmp / "still.igs.mha").string() + "' >/dev/null 2>&1"),
+              0);
+    std::ofstream f(tmp / "moving.json");
+    f << "{\"format\": \"mcscan-contours\", \"version\": 1, \"frames\": [";
+    for (int k = 0; k < 3; ++k) {
+      const int x = 280 + 30 * k;
+      f << (k ? "," : "") << "{\"frame\": " << 5 * k << ", \"points_px\": [[" << x << ", 180], [" << x + 40 << ", 180], ["
+        << x + 40 << ", 220], [" << x << ", 220]]}";
+    }
+    f << "]}\n";
+  }
   const Outcome r = run(expand(c.args, tmp.path().string()), tmp);
   EXPECT_EQ(r.code, c.code) << "mcscan " << c.args << "\nstdout:\n" << r.out << "stderr:\n" << r.err;
   EXPECT_THAT(r.err, HasSubstr(expand(c.message, tmp.path().string()))) << "mcscan " << c.args;
