@@ -339,6 +339,26 @@ TEST_F(EvaluateRunner, CliEndsWithItsTables) {
   EXPECT_EQ(text.rfind(results), text.size() - results.size() - 1) << "the screen does not end with results.md:\n" << text;
 }
 
+// A session given as a folder (README pipeline: `{id: session, kind: session, session: session}`):
+// its scene, profile and axis come from its metrics.json, so that the sessions table and the
+// report do not show "-" for them (issue 14: "the report drops ... the profile for sessions").
+TEST_F(EvaluateRunner, ASessionFolderBringsItsSceneAndProfile) {
+  fs::create_directories(tmp_ / "s");
+  write_text(tmp_ / "s" / "metrics.json",
+             R"({"completed": true, "scene": "phantom2", "profile": 2, "axis": "y", "ncc_mean": 0.96, "location_error_mm": 0.4})");
+  write_text(tmp_ / "m.yaml", "experiments:\n  - {id: a, kind: session, session: " + (tmp_ / "s").string() + "}\n"
+             "  - {id: b, kind: session, session: " + (tmp_ / "s").string() + ", groups: {profile: '3'}}\n");
+  const Manifest m = load_manifest((tmp_ / "m.yaml").string());
+  const auto a = run_experiment(m.experiments.at(0), (tmp_ / "out").string(), test::mcscan_bin());
+  EXPECT_EQ(a["status"], "ok") << a["message"];
+  EXPECT_EQ(a["groups"]["scene"], "phantom2");
+  EXPECT_EQ(a["groups"]["profile"], "2");
+  EXPECT_EQ(a["groups"]["axis"], "y");
+  EXPECT_EQ(a["groups"]["compensation"], "with");
+  const auto b = run_experiment(m.experiments.at(1), (tmp_ / "out").string(), test::mcscan_bin());
+  EXPECT_EQ(b["groups"]["profile"], "3");  // the manifest's groups win
+}
+
 TEST_F(EvaluateRunner, ShardsThenAggregateEqualOneRun) {
   // The short trace only (the suite's time), a failure, and a second group.
   const std::string b = test::shared("data/breathing").string();

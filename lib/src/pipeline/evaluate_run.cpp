@@ -479,6 +479,15 @@ json extract(const Experiment& e, const fs::path& w) {
         copy_number(m, metrics, k);
       if (m.contains("mesh_method") && m["mesh_method"].is_string()) metrics["mesh_method"] = m["mesh_method"];
       r["raw"] = pruned(m);
+      // A session given as a folder: its scene, profile and axis from its metrics.json (the
+      // manifest's groups win), so that the tables and the report do not show "-" for them.
+      json g = e.groups;
+      for (const char* k : {"scene", "profile", "axis"}) {
+        if (g.contains(k) || !m.contains(k)) continue;
+        if (m[k].is_string() && !m[k].get<std::string>().empty()) g[k] = m[k];
+        else if (m[k].is_number_integer() && m[k].get<int>() > 0) g[k] = std::to_string(m[k].get<int>());
+      }
+      r["groups"] = g;
       files["session"] = dir.string();
       // Meshes the session wrote, for the 3D view: the tumour mesh and a CT / ground-truth mesh
       // (mcscan live: tumour.stl and ct_tumour.stl, both in the camera frame).
