@@ -201,6 +201,7 @@ const Case kCases[] = {
     {"live --out {tmp}/s --seed -1", 2, "0..18446744073709551615", "Seed of the simulated world"},
     {"live --out {tmp}/s --profile 9", 2, "--profile", "Motion profile"},
     {"live --out {tmp}/s --blur 2", 2, "motion_blur: must be in [0, 1]", "Motion blur: exposure"},
+    {"live --out {tmp}/s --robot dvrk", 2, "robot: unknown back-end 'dvrk' (this build has: sim", "Robot back-end: sim or crtk"},
     {"live --out {tmp}/s --config {tmp}/none.yaml", 2, "none.yaml", "Session YAML"},
     {"live --out {tmp}/tet.stl", 2, "exists and is not a folder", "Session folder"},
     {"live --out {tmp}/tet.stl/session", 2, "exists and is not a folder", "Session folder"},
