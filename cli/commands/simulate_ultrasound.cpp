@@ -108,9 +108,10 @@ void setup_simulate_ultrasound(CLI::App& app, RunFn& run) {
       }
       // The whole command's time (issue 14: it said 3.5 s, the rendering alone, for a 9.1 s command).
       const double total_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+      const std::string split = mhd ? std::string("rendered and written together")
+                                    : fmt::format("rendering {:.1f} s, writing {:.1f} s", render_s, total_s - render_s);
       spdlog::info("wrote {} frames ({}x{}) in {:.1f} s ({}; {:.0f} frames/s)", frames, o.us.probe.width_px, o.us.probe.height_px,
-                   total_s, mhd ? std::string("rendered and written together") : fmt::format("rendering {:.1f} s, writing {:.1f} s", render_s, total_s - render_s),
-                   frames / std::max(total_s, 1e-9));
+                   total_s, split, frames / std::max(total_s, 1e-9));
       std::printf("sequence: %s\n", st->out.c_str());
       return 0;
     };
