@@ -82,6 +82,7 @@ const Case kCases[] = {
     {"simulate ultrasound --out {tmp}/u.mha --press 1e9", 2, "press_mm: must be in [0, 10)", "Transducer face"},
     {"simulate ultrasound --out {tmp}/u.png", 2, "expected .igs.mha", "Output sequence"},
     {"simulate ultrasound --out {tmp}/u.mha --probe {tmp}/nope.yaml", 2, "nope.yaml", "Probe YAML"},
+    {"simulate ultrasound --out {tmp}/u.mha --probe " + kPlusXml, 1, "is XML (a PLUS device set?), not an mcscan probe YAML", ""},
     {"simulate ultrasound --out {tmp}/u.mha --press nan", 2, "finite", "Transducer face"},
     // fit-motion (3 = the fit did not converge is covered in tests/motion)
     {"fit-motion", 2, "give exactly one", "Stereo recording folder"},

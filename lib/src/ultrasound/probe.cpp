@@ -3,6 +3,7 @@
 #include <yaml-cpp/yaml.h>
 
 #include <algorithm>
+#include <cctype>
 #include <cmath>
 #include <fstream>
 
@@ -56,6 +57,15 @@ geometry::TransducerFromUsImage LinearProbe::transducer_from_us_image() const {
 }
 
 LinearProbe read_probe(const std::string& path) try {
+  {  // a PLUS device set given where an mcscan probe is expected: say which commands read it
+    std::ifstream in(path);
+    char c = 0;
+    while (in.get(c) && std::isspace(static_cast<unsigned char>(c))) {
+    }
+    if (in && c == '<')
+      throw FileError(path, "is XML (a PLUS device set?), not an mcscan probe YAML (probes/*.yaml, docs/formats.md); a PLUS "
+                            "device set's ImageToProbe is read by 'reconstruct-volume --config' and 'calibrate probe-check'");
+  }
   YAML::Node root;
   try {
     root = YAML::LoadFile(path);
