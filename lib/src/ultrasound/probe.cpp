@@ -63,8 +63,9 @@ LinearProbe read_probe(const std::string& path) try {
     while (in.get(c) && std::isspace(static_cast<unsigned char>(c))) {
     }
     if (in && c == '<')
-      throw FileError(path, "is XML (a PLUS device set?), not an mcscan probe YAML (probes/*.yaml, docs/formats.md); a PLUS "
-                            "device set's ImageToProbe is read by 'reconstruct-volume --config' and 'calibrate probe-check'");
+      throw FileError(path, "is XML (a PLUS device set?), not an mcscan probe YAML (probes/*.yaml, docs/formats.md): this "
+                            "command needs the probe's footprint, depth and marker offset; a PLUS device set's ImageToProbe is "
+                            "read by 'mesh --probe', 'reconstruct-volume --config/--probe' and 'calibrate probe-check'");
   }
   YAML::Node root;
   try {
