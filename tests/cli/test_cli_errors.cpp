@@ -77,8 +77,13 @@ const Case kCases[] = {
     {"simulate recording --out {tmp}/r --scene moon", 2, "moon", "Scene: phantom"},
     {"simulate recording --out {tmp}/r --noise -2", 2, "--noise", "Image noise"},
     {"simulate recording --out {tmp}/r --secnds 3", 2, "Did you mean --seconds?", "Duration (s)"},
+    // an option whose options-struct field has another name (validate() names the field): its help all the same
+    {"simulate recording --out {tmp}/r --noise 1e9", 2, "image_noise_sigma: must be in [0, 64]", "Image noise std"},
+    {"simulate recording --out {tmp}/r --blur-samples 100", 2, "motion_blur_samples: must be in [2, 16]", "Renders averaged over the exposure"},
+    {"simulate ultrasound --out {tmp}/u.mha --press 1e9", 2, "press_mm: must be in [0, 10)", "Transducer face"},
     {"simulate ultrasound --out {tmp}/u.png", 2, "expected .igs.mha", "Output sequence"},
     {"simulate ultrasound --out {tmp}/u.mha --probe {tmp}/nope.yaml", 2, "nope.yaml", "Probe YAML"},
+    {"simulate ultrasound --out {tmp}/u.mha --probe " + kPlusXml, 1, "is XML (a PLUS device set?), not an mcscan probe YAML", ""},
     {"simulate ultrasound --out {tmp}/u.mha --press nan", 2, "finite", "Transducer face"},
     // fit-motion (3 = the fit did not converge is covered in tests/motion)
     {"fit-motion", 2, "give exactly one", "Stereo recording folder"},
@@ -110,6 +115,7 @@ const Case kCases[] = {
     {"segment " + kSeq + " --out {tmp}/c.json --seed 1", 2, "--seed", "Seed pixel"},
     {"segment " + kSeq + " --out {tmp}/c.json --seed -5,3", 2, "--seed", "Seed pixel"},
     {"segment " + kSeq + " --out {tmp}/c.json --method fancy", 2, "unknown method 'fancy'", "'sweep'"},
+    {"segment " + kSeq + " --out {tmp}/c.json --median 100000", 2, "median_px: must be 0 (automatic) or odd", "Speckle median filter"},
     {"segment " + kSeq + " --out {tmp}/c.json --method sweep --seed-frame 99999", 2, "beyond the last frame", "sweep: frame of the seed"},
     {"segment " + kSeq + " --out {tmp}/c.json --method masks {tmp}/nowhere", 2, "nowhere", "'masks DIR'"},
     {"segment " + kNotSeq + " --out {tmp}/c.json", 1, "LICENSE", ""},
@@ -130,6 +136,8 @@ const Case kCases[] = {
      "--pose-transform: no frame of " + kSpine + " has the transform 'MarkerToCamera'; its transforms: ProbeToTracker, ReferenceToTracker, StylusToTracker", "Per-frame cam_from_marker transform"},
     {"mesh " + kSpine + " --contours {tmp}/tri.json --pose-transform ProbeToTrackerTransform --out {tmp}/m.stl", 2,
      "(give it without the 'Transform' suffix: ProbeToTracker)", "Per-frame cam_from_marker transform"},
+    // a probe that stood still while the tumour moved in the image: slices in one plane (it said "closed, volume -137.9")
+    {"mesh {tmp}/still.igs.mha --contours {tmp}/moving.json --out {tmp}/m.stl", 1, "the probe did not sweep across the tumour", ""},
     // ncc
     {"ncc {tmp}/none.mha", 2, "none.mha", "Ultrasound sequence"},
     {"ncc " + kSeq + " --roi a,b,c,d", 2, "--roi", "Region x,y,w,h"},
@@ -163,6 +171,7 @@ const Case kCases[] = {
     {"predict --trace " + kTrace + " --horizon 0.1,x", 2, "--horizon", "Prediction horizons"},
     {"predict --trace " + kTrace + " --n 9", 2, "--n", "Asymmetry degree"},
     {"predict --trace " + kTrace + " --learn-s -3", 2, "learn_s", "Learning window"},
+    {"predict --trace " + kTrace + " --adaptive-cycles -1", 2, "adaptive_cycles_kept: must be > 0", "Window of the adaptive model"},
     {"predict --trace " + kNotSeq, 1, "LICENSE", ""},
     // calibrate hand-eye / probe-check (3 = a degenerate pose set, an implausible calibration: tests/calibration)
     {"calibrate", 2, "A subcommand is required", "probe-check"},
@@ -170,6 +179,7 @@ const Case kCases[] = {
     {"calibrate hand-eye tests/data", 2, "poses.csv: cannot open", "Dataset folder"},
     {"calibrate hand-eye tests/data --max-poses -1", 2, "--max-poses", "Use only the first N pairs"},
     {"calibrate hand-eye tests/data --min-poses 2", 2, "min_poses", "Fewest pairs"},
+    {"calibrate hand-eye tests/data --max-rms-px -1", 2, "max_reprojection_rms_px: must be > 0", "Largest acceptable reprojection RMS"},
     {"calibrate probe-check {tmp}/none.xml --sequence " + kSeq, 2, "none.xml", "PlusDeviceSet XML"},
     {"calibrate probe-check " + kPlusXml + " --sequence {tmp}/none.mha", 2, "none.mha", "Sequence metafile"},
     {"calibrate probe-check " + kPlusXml + " --sequence " + kSeq + " --to Transducer", 2, "(it has ImageToProbe", "Transform From"},
@@ -184,11 +194,14 @@ const Case kCases[] = {
     {"reconstruct-volume " + kSeq + " --out {tmp}/v.png", 2, "expected a .mha or .nrrd file", "Volume file"},
     {"reconstruct-volume " + kSeq + " --out {tmp}/v.mha --compounding median", 2, "--compounding", "mean, max or latest"},
     {"reconstruct-volume " + kSeq + " --out {tmp}/v.mha --spacing -1", 2, "--spacing", "Voxel size"},
+    {"reconstruct-volume " + kSeq + " --out {tmp}/v.mha --stick-length 1000", 2, "stick_length_vox: must be in [1, 100]", "Hole filling: longest stick"},
     {"reconstruct-volume " + kSeq + " --out {tmp}/v.mha", 2, "connects Image to 'Reference'", "Output frame"},
     {"reconstruct-volume " + kNotSeq + " --out {tmp}/v.mha", 1, "LICENSE", ""},
     // serve, simulate hand-eye
     {"serve", 2, "A subcommand is required", "sim-dvrk"},
     {"serve sim-dvrk --profile 5", 2, "--profile", "Motion profile 1, 2 or 3"},
+    {"serve sim-dvrk --rate 10", 2, "measured_rate_hz: 100..2000 Hz", "measured_cp rate (Hz, 100-2000)"},
+    {"serve sim-dvrk --duration -1", 2, "duration_s: >= 0", "Stop after this many seconds"},
     {"simulate hand-eye", 2, "--out is required", "Output folder (created; must be empty"},
     {"simulate hand-eye --out {tmp}/h --poses 0", 2, "poses: must be in 1..500", "Number of (image, measured_cp) pairs"},
     {"simulate hand-eye --out {tmp}/h --noise-px 50", 2, "noise_px", "Dot-centre noise"},
@@ -198,10 +211,17 @@ const Case kCases[] = {
     {"live --out {tmp}/s --seed -1", 2, "0..18446744073709551615", "Seed of the simulated world"},
     {"live --out {tmp}/s --seed 1e20", 2, "0..18446744073709551615", "Seed of the simulated world"},
     {"live --out {tmp}/s --profile 9", 2, "--profile", "Motion profile"},
+    {"live --out {tmp}/s --blur 2", 2, "motion_blur: must be in [0, 1]", "Motion blur: exposure"},
+    {"live --out {tmp}/s --robot dvrk", 2, "robot: unknown back-end 'dvrk' (this build has: sim", "Robot back-end: sim or crtk"},
     {"live --out {tmp}/s --config {tmp}/none.yaml", 2, "none.yaml", "Session YAML"},
     {"live --out {tmp}/tet.stl", 2, "exists and is not a folder", "Session folder"},
     {"live --out {tmp}/tet.stl/session", 2, "exists and is not a folder", "Session folder"},
     {"live --out {tmp}/s --config {tmp}/bad_tool.yaml", 1, "bad_tool.json", ""},
+    // real back-ends: a capture device needs a calibration file; a replay brings its own (a bag's camera_info)
+    {"live --out {tmp}/s --robot crtk --camera capture --ultrasound igtl --segmentation auto", 2,
+     "a stereo calibration file is required with the 'capture' camera", "Stereo calibration (OpenCV file)"},
+    {"live --out {tmp}/s --robot crtk --camera replay --replay tests/data --ultrasound igtl --segmentation auto", 2,
+     "hand_eye: a hand-eye calibration file is required", "Hand-eye calibration"},
     // absurd safety limits in a session YAML: refused naming the file, the field and the range
     {"live --out {tmp}/s --config {tmp}/fast.yaml", 1, "fast.yaml: safety.max_linear_speed_mm_s: must be in (0.000000, 100.000000] mm/s (got 1000000000000", ""},
     {"live --out {tmp}/s --config {tmp}/watchdog.yaml", 1, "watchdog.yaml: safety.watchdog_s: must be in [0.001000, 1.000000] s (got 1000000000", ""},
@@ -255,6 +275,19 @@ TEST_P(CliErrors, ExitCodeAndMessage) {
   std::ofstream(tmp / "unknown_scene.yaml") << "scene: {profil: 2}\n";
   std::ofstream(tmp / "tiny_watchdog.yaml") << "safety: {watchdog_s: 1e-6}\n";
   const Case& c = GetParam();
+  if (c.args.find("still.igs.mha") != std::string::npos) {  // a static probe's sequence, contours moving 1.8 mm a step
+    ASSERT_EQ(test::shell("'" + test::mcscan_bin() + "' simulate ultrasound --mode static --seconds 0.5 --out '" +
+                          (tmp / "still.igs.mha").string() + "' >/dev/null 2>&1"),
+              0);
+    std::ofstream f(tmp / "moving.json");
+    f << "{\"format\": \"mcscan-contours\", \"version\": 1, \"frames\": [";
+    for (int k = 0; k < 3; ++k) {
+      const int x = 280 + 30 * k;
+      f << (k ? "," : "") << "{\"frame\": " << 5 * k << ", \"points_px\": [[" << x << ", 180], [" << x + 40 << ", 180], ["
+        << x + 40 << ", 220], [" << x << ", 220]]}";
+    }
+    f << "]}\n";
+  }
   const Outcome r = run(expand(c.args, tmp.path().string()), tmp);
   EXPECT_EQ(r.code, c.code) << "mcscan " << c.args << "\nstdout:\n" << r.out << "stderr:\n" << r.err;
   EXPECT_THAT(r.err, HasSubstr(expand(c.message, tmp.path().string()))) << "mcscan " << c.args;
