@@ -480,20 +480,22 @@ class ArrivingCamera : public StereoSource {
 };
 }  // namespace
 
+// A limit of 0.3 s: far above a loaded machine's scheduling delays, so only the watch's own rule
+// decides (with 50 ms, a test thread woken 50 ms late would see a hold it did not cause).
 TEST(CameraWatch, HoldsOnceWhenTheCameraIsLateAndReArmsOnTheNextFrame) {
   RecordingRobot arm;
   ArrivingCamera cam;
-  CameraWatch watch(arm, cam, 0.05);
-  std::this_thread::sleep_for(std::chrono::milliseconds(150));
+  CameraWatch watch(arm, cam, 0.3);
+  std::this_thread::sleep_for(std::chrono::milliseconds(500));
   EXPECT_EQ(arm.holds, 0);  // not commanding the arm yet: nothing to hold
   watch.set_active(true);
   watch.frame(session_now_s());
   std::this_thread::sleep_for(std::chrono::milliseconds(10));
   EXPECT_EQ(arm.holds, 0);  // within the limit
-  std::this_thread::sleep_for(std::chrono::milliseconds(250));
+  std::this_thread::sleep_for(std::chrono::milliseconds(800));
   EXPECT_EQ(arm.holds, 1);  // one hold, not one per tick
   watch.frame(-1);          // frames return: re-armed
-  std::this_thread::sleep_for(std::chrono::milliseconds(250));
+  std::this_thread::sleep_for(std::chrono::milliseconds(800));
   EXPECT_EQ(arm.holds, 2);
   EXPECT_EQ(watch.holds(), 2u);
 }
@@ -501,14 +503,14 @@ TEST(CameraWatch, HoldsOnceWhenTheCameraIsLateAndReArmsOnTheNextFrame) {
 TEST(CameraWatch, AFrameQueuedInTheSourceCountsAsArrived) {
   RecordingRobot arm;
   ArrivingCamera cam;
-  CameraWatch watch(arm, cam, 0.05);
+  CameraWatch watch(arm, cam, 0.3);
   watch.set_active(true);
-  for (int i = 0; i < 30; ++i) {  // the loop is busy elsewhere, the camera keeps delivering
+  for (int i = 0; i < 60; ++i) {  // the loop is busy elsewhere, the camera keeps delivering
     cam.arrival_s = session_now_s();
-    std::this_thread::sleep_for(std::chrono::milliseconds(10));
+    std::this_thread::sleep_for(std::chrono::milliseconds(20));
   }
   EXPECT_EQ(arm.holds, 0);
   watch.set_active(false);
-  std::this_thread::sleep_for(std::chrono::milliseconds(150));
+  std::this_thread::sleep_for(std::chrono::milliseconds(500));
   EXPECT_EQ(arm.holds, 0);  // inactive: the loop itself holds when it stops
 }
