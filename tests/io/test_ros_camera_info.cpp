@@ -1,4 +1,5 @@
 // io: ROS camera_info YAML (left + right) accepted as a stereo calibration.
+#include <filesystem>
 #include <fstream>
 #include <opencv2/calib3d.hpp>
 
@@ -82,6 +83,19 @@ TEST(RosCameraInfo, HandWrittenFileAsCameraCalibrationWritesIt) {
   expect_error({(dir / "l.yaml").string(), (dir / "fish.yaml").string()}, "equidistant");
   std::ofstream(dir / "short.yaml") << "image_width: 640\nimage_height: 480\ncamera_matrix:\n  rows: 3\n  cols: 3\n  data: [1, 2]\n";
   expect_error({(dir / "l.yaml").string(), (dir / "short.yaml").string()}, "camera_matrix");
+}
+
+TEST(RosCameraInfo, AFolderGivenAsACalibrationIsRefusedAsAFolderWithoutParsingIt) {
+  test::TempDir dir;
+  std::filesystem::create_directory(dir / "calib");
+  EXPECT_FALSE(is_ros_camera_info((dir / "calib").string()));
+  try {
+    read_stereo_calibration(std::vector<std::string>{(dir / "calib").string()});
+    ADD_FAILURE() << "expected FileError";
+  } catch (const FileError& e) {
+    EXPECT_THAT(e.what(), HasSubstr("calib"));
+    EXPECT_THAT(e.what(), HasSubstr("is a folder"));
+  }
 }
 
 }  // namespace

@@ -255,6 +255,8 @@ StereoCalibration read_stereo_calibration(const std::vector<std::string>& paths,
   std::vector<cv::FileStorage> files;
   for (const auto& p : paths) {
     if (!std::filesystem::exists(p)) throw FileError(p, "calibration file not found");
+    if (std::filesystem::is_directory(p))
+      throw FileError(p, "is a folder; expected a calibration file (OpenCV YAML/XML, or two ROS camera_info YAML)");
     cv::FileStorage fs;
     std::ifstream head(p, std::ios::binary);
     char c0 = 0;

@@ -52,6 +52,8 @@ void emit_matrix(YAML::Emitter& e, const char* key, const cv::Mat& m) {
 }  // namespace
 
 bool is_ros_camera_info(const std::string& path) {
+  std::error_code ec;
+  if (!std::filesystem::is_regular_file(path, ec)) return false;  // folders, devices: not parsed at all
   try {
     const YAML::Node root = YAML::LoadFile(path);
     return root.IsMap() && root["camera_matrix"] && root["camera_matrix"].IsMap() && root["camera_matrix"]["data"];
