@@ -63,6 +63,7 @@ void setup_track(CLI::App& app, RunFn& run);
 void setup_calibrate(CLI::App& app, RunFn& run);
 void setup_simulate_hand_eye(CLI::App& app, RunFn& run);
 void setup_reconstruct_volume(CLI::App& app, RunFn& run);
+void setup_segment_volume(CLI::App& app, RunFn& run);
 void setup_surface(CLI::App& app, RunFn& run);
 void setup_serve(CLI::App& app, RunFn& run);
 void setup_view(CLI::App& app, RunFn& run);

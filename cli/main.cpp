@@ -35,6 +35,8 @@ const Command kCommands[] = {
      mcscan::cli::setup_mesh},
     {"reconstruct-volume", "Freehand 3D volume from a tracked sweep (PLUS VolumeReconstructor: nearest pixel, compounding, hole filling)",
      mcscan::cli::setup_reconstruct_volume},
+    {"segment-volume", "Segment the tumour in a reconstructed volume from a seed point into a closed mesh (alternative to segment + mesh)",
+     mcscan::cli::setup_segment_volume},
     {"ncc", "NCC of every ultrasound frame to the exhale (or a given) frame; --compare two runs, plot",
      mcscan::cli::setup_ncc},
     {"track", "Detect the dot marker and its pose (solvePnP) in images; calibrates from the grids if no calibration", mcscan::cli::setup_track},

@@ -7,6 +7,8 @@
 
 #include "../command.h"
 #include "../error_path.h"
+#include "../output_guard.h"
+#include "../session_model.h"
 #include "mcscan/core/progress.h"
 #include "mcscan/core/error.h"
 #include "mcscan/reconstruction/slices.h"
@@ -14,10 +16,31 @@
 #include "mcscan/ultrasound/volume.h"
 
 namespace mcscan::cli {
+namespace {
+
+/// Motion compensation as mesh --model: frame i is moved by -offset(FrameTime_i) (camera frame).
+void undo_breathing(const ultrasound::Sequence& seq, const control::CompensationModel& motion, const std::string& model,
+                    std::vector<std::optional<Eigen::Matrix4d>>& chain) {
+  for (std::size_t i = 0; i < chain.size(); ++i) {
+    if (!chain[i]) continue;
+    const auto it = seq.frames[i].fields.find("FrameTime");
+    double t = 0;
+    try {
+      if (it == seq.frames[i].fields.end()) throw std::invalid_argument("missing");
+      t = std::stod(it->second);
+    } catch (const std::exception&) {
+      throw InvalidArgument("--model", fmt::format("{} needs the per-frame FrameTime field of a session sweep; frame {} has {}",
+                                                   model, i, it == seq.frames[i].fields.end() ? std::string("none") : "'" + it->second + "'"));
+    }
+    chain[i]->block<3, 1>(0, 3) -= motion.offset_from_exhale_in_cam(t);
+  }
+}
+
+}  // namespace
 
 void setup_reconstruct_volume(CLI::App& app, RunFn& run) {
   struct Opts {
-    std::string sequence, config, probe, to = "Reference", compounding, out;
+    std::string sequence, config, probe, to = "Reference", compounding, out, model;
     double spacing = 0.0;
     std::vector<int> clip;
     bool no_fill = false;
@@ -39,12 +62,17 @@ void setup_reconstruct_volume(CLI::App& app, RunFn& run) {
   app.add_option("--clip", o->clip, "Clip rectangle x y width height, pixels")->expected(4);
   app.add_flag("--no-fill-holes", o->no_fill, "Leave the voxels between frames empty");
   app.add_option("--stick-length", o->stick, "Hole filling: longest stick, voxels (default 9)")->check(CLI::PositiveNumber);
+  app.add_option("--model", o->model,
+                 "Learned breathing model (mcscan live's model.json): each frame is moved back to the exhale tissue "
+                 "position, as mesh --model does (a session sweep: per-frame FrameTime, --to Reference = the camera)")
+      ->check(CLI::ExistingFile);
   app.add_option("--out", o->out, "Volume file: .mha (as PLUS writes) or .nrrd (RAS, opens in place in Slicer)")->required();
   sets_fields(app, {{"--stick-length", "stick_length_vox"}});
   app.callback([o, &run] {
     run = [o]() {
       const std::string ext = std::filesystem::path(o->out).extension().string();
       if (ext != ".mha" && ext != ".nrrd") throw InvalidArgument("--out", "'" + o->out + "': expected a .mha or .nrrd file");
+      guard_outputs({o->sequence, o->config, o->probe, o->model}, {{"--out", o->out}});
       ultrasound::VolumeOptions opt;
       std::vector<ultrasound::NamedTransform> fixed;
       if (!o->config.empty()) {
@@ -81,10 +109,12 @@ void setup_reconstruct_volume(CLI::App& app, RunFn& run) {
                                           "'; transforms: " + (names.empty() ? std::string("none") : names) +
                                           " (give --config/--probe for the calibration, or another --to)");
       }
+      auto chain_used = chain;
+      if (!o->model.empty()) undo_breathing(seq, read_session_model(o->model), o->model, chain_used);
       ultrasound::VolumeReport r;
       {
         ProgressBar bar("2/3 reconstructing (" + std::to_string(seq.frames.size()) + " frames, then hole filling)");
-        r = ultrasound::reconstruct_volume(seq, chain, opt, bar.fn());
+        r = ultrasound::reconstruct_volume(seq, chain_used, opt, bar.fn());
       }
       for (const auto& w : r.warnings) spdlog::warn("{}", w);
       {

@@ -197,6 +197,18 @@ const Case kCases[] = {
     {"reconstruct-volume " + kSeq + " --out {tmp}/v.mha --stick-length 1000", 2, "stick_length_vox: must be in [1, 100]", "Hole filling: longest stick"},
     {"reconstruct-volume " + kSeq + " --out {tmp}/v.mha", 2, "connects Image to 'Reference'", "Output frame"},
     {"reconstruct-volume " + kNotSeq + " --out {tmp}/v.mha", 1, "LICENSE", ""},
+    {"reconstruct-volume " + kSeq + " --model {tmp}/none.json --out {tmp}/v.mha", 2, "none.json", "Learned breathing model"},
+    // segment-volume ({tmp}/flat.mha: a featureless 20^3 volume of 0.5 mm voxels at the origin)
+    {"segment-volume {tmp}/none.mha --seed 1,1,1 --out {tmp}/t.stl", 2, "none.mha", "Volume (.mha/.nrrd)"},
+    {"segment-volume {tmp}/flat.mha --out {tmp}/t.stl", 2, "give either --seed x,y,z (mm) or --seed-voxel", "Seed point x,y,z"},
+    {"segment-volume {tmp}/flat.mha --seed 1,2 --out {tmp}/t.stl", 2, "--seed", "Seed point x,y,z"},
+    {"segment-volume {tmp}/flat.mha --seed 30,1,1 --out {tmp}/t.stl", 2,
+     "seed: (30.00, 1.00, 1.00) mm lies outside the volume, which spans x 0.00..9.50", "Seed point x,y,z"},
+    {"segment-volume {tmp}/flat.mha --seed-voxel 3,3,99 --out {tmp}/t.stl", 2, "voxel (3, 3, 99) lies outside the 20 x 20 x 20 volume", ""},
+    {"segment-volume {tmp}/flat.mha --seed 1,1,1 --polarity grey --out {tmp}/t.stl", 2, "--polarity", "auto, bright (hyperechoic) or dark"},
+    {"segment-volume {tmp}/flat.mha --seed 1,1,1 --max-diameter -1 --out {tmp}/t.stl", 2, "max_diameter_mm: must be > 0", "Size bound"},
+    {"segment-volume {tmp}/flat.mha --seed 1,1,1 --out {tmp}/t.stl", 3, "the region leaks: it reaches the border of the volume", ""},
+    {"segment-volume " + kNotSeq + " --seed 1,1,1 --out {tmp}/t.stl", 1, "LICENSE", ""},
     // serve, simulate hand-eye
     {"serve", 2, "A subcommand is required", "sim-dvrk"},
     {"serve sim-dvrk --profile 5", 2, "--profile", "Motion profile 1, 2 or 3"},
@@ -265,6 +277,12 @@ TEST_P(CliErrors, ExitCodeAndMessage) {
     f << "ObjectType = Image\nNDims = 3\nDimSize = 64 48 30\nElementType = MET_UCHAR\nElementSpacing = 0.2 0.2 1\n"
          "ElementDataFile = LOCAL\n"
       << std::string(64 * 48 * 30, char(40));
+  }
+  {  // a featureless volume: any seed's region fills it to its border
+    std::ofstream f(tmp / "flat.mha", std::ios::binary);
+    f << "ObjectType = Image\nNDims = 3\nDimSize = 20 20 20\nElementType = MET_UCHAR\nElementSpacing = 0.5 0.5 0.5\n"
+         "Offset = 0 0 0\nElementDataFile = LOCAL\n"
+      << std::string(20 * 20 * 20, char(100));
   }
   std::ofstream(tmp / "fake.bag") << "#ROSBAG V2.0\nnot a bag\n";
   std::ofstream(tmp / "fast.yaml") << "safety: {max_linear_speed_mm_s: 1e12}\n";

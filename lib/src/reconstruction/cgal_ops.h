@@ -1,6 +1,6 @@
 #pragma once
 // Private: the CGAL work of the module behind plain types, so that CGAL headers are compiled in
-// mesh_cgal.cpp and wrap_cgal.cpp only.
+// mesh_cgal.cpp, wrap_cgal.cpp and isosurface_cgal.cpp only.
 #include <vector>
 
 #include "mcscan/reconstruction/mesh.h"
@@ -22,5 +22,20 @@ double dice_voxels(const Mesh& a, const Mesh& b, double voxel_mm);
 
 /// CGAL::alpha_wrap_3 of a point set.
 Mesh alpha_wrap(const std::vector<Eigen::Vector3d>& points, double alpha_mm, double offset_mm);
+
+/// A scalar field sampled on a regular grid (x fastest), voxel (0,0,0) centred at `origin_mm`.
+struct GridField {
+  int nx = 0, ny = 0, nz = 0;
+  Eigen::Vector3d origin_mm = Eigen::Vector3d::Zero();
+  double spacing_mm = 1.0;
+  std::vector<float> values;
+};
+
+/// The closed surface {trilinear(field) = iso} around the part where field > iso (CGAL Mesh_3,
+/// implicit domain, manifold facets only), with facets of about `facet_size_mm` and at most
+/// `facet_distance_mm` from the iso-surface. The field must be <= iso on the grid's border;
+/// `inside_mm`, a point where field > iso, starts Mesh_3's search for the surface.
+Mesh isosurface(const GridField& field, double iso, const Eigen::Vector3d& inside_mm, double facet_size_mm,
+                double facet_distance_mm);
 
 }  // namespace mcscan::reconstruction::detail

@@ -141,9 +141,20 @@ void write_volume(const std::string& path, const Volume& v) {
   write_binary_atomic(path, header, data);
 }
 
+namespace {
+
+/// Files keep no mask of what was imaged: a non-zero voxel counts as pasted (0 is PLUS's empty voxel).
+Volume with_filled_mask(Volume v) {
+  v.filled.resize(v.voxels.size());
+  for (std::size_t k = 0; k < v.voxels.size(); ++k) v.filled[k] = v.voxels[k] ? 1 : 0;
+  return v;
+}
+
+}  // namespace
+
 Volume read_volume(const std::string& path) {
   if (!fs::is_regular_file(path)) throw FileError(path, "no such volume file");
-  if (ends_with(path, ".nrrd")) return read_nrrd(path);
+  if (ends_with(path, ".nrrd")) return with_filled_mask(read_nrrd(path));
   // A MetaIO volume has the layout of a sequence: slices are frames.
   const Sequence s = read_sequence(path);
   Volume v;
@@ -167,8 +178,7 @@ Volume read_volume(const std::string& path) {
     const cv::Mat m = f.image.isContinuous() ? f.image : f.image.clone();
     v.voxels.insert(v.voxels.end(), m.data, m.data + m.total());
   }
-  v.filled.assign(v.voxels.size(), 0);
-  return v;
+  return with_filled_mask(std::move(v));
 }
 
 }  // namespace mcscan::ultrasound

@@ -68,7 +68,8 @@ std::vector<std::optional<Eigen::Matrix4d>> image_to_frame(const Sequence& seq, 
 /// TransformMatrix, zlib) or .nrrd (space right-anterior-superior, gzip: opens in place in Slicer
 /// next to the sweep). Written to a temporary name and renamed.
 void write_volume(const std::string& path, const Volume& volume);
-/// Reads what write_volume writes (and PLUS's uncompressed or zlib MET_UCHAR .mha volumes).
+/// Reads what write_volume writes (and PLUS's uncompressed or zlib MET_UCHAR .mha volumes). Files
+/// keep no mask: `filled` is 1 where a voxel is non-zero (0 is the empty voxel, as in PLUS).
 Volume read_volume(const std::string& path);
 
 }  // namespace mcscan::ultrasound
