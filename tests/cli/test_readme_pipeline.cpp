@@ -31,7 +31,7 @@ TEST(ReadmePipeline, ChainsTopToBottomWithTheInstalledBinaryFromAnotherFolder) {
   ASSERT_FALSE(script.empty()) << "README.md has no ```sh block between <!-- pipeline:begin --> and <!-- pipeline:end -->";
   // Every command of the README's command table appears in the pipeline.
   for (const char* c : {"simulate recording", "simulate ultrasound", "fit-motion", "ncc", "view", "segment", "mesh",
-                        "compare", "plan", "track", "live", "export-slicer", "evaluate"})
+                        "compare", "plan", "track", "live", "export-slicer", "evaluate", "reconstruct-volume", "segment-volume"})
     EXPECT_NE(script.find(std::string("mcscan ") + c + " "), std::string::npos) << "the pipeline never runs mcscan " << c;
 
   const test::TempDir tmp;
@@ -51,7 +51,7 @@ TEST(ReadmePipeline, ChainsTopToBottomWithTheInstalledBinaryFromAnotherFolder) {
   const std::string log = slurp(tmp / "run.log");
   ASSERT_EQ(code, 0) << "the README pipeline failed; the last lines of its log:\n"
                      << log.substr(log.size() > 6000 ? log.size() - 6000 : 0);
-  for (const char* f : {"fit.png", "plan.png", "ncc.png", "frame.png", "seg.png", "tumour.stl", "compare.json", "session/scene.mrml", "eval/report.html"})
+  for (const char* f : {"fit.png", "plan.png", "ncc.png", "frame.png", "seg.png", "tumour.stl", "compare.json", "tumour_vol.stl", "compare_vol.json", "session/scene.mrml", "eval/report.html"})
     EXPECT_TRUE(std::filesystem::exists(work / f)) << f << " was not made";
   // evaluate printed its tables at the end.
   EXPECT_NE(log.find("| "), std::string::npos) << "evaluate printed no table";
