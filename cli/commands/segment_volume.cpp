@@ -35,6 +35,8 @@ void setup_segment_volume(CLI::App& app, RunFn& run) {
   app.add_option("--threshold-offset", o->opt.threshold_offset,
                  "Added to the Otsu threshold, grey levels, toward the background (negative: a larger region)")
       ->capture_default_str();
+  app.add_option("--open", o->opt.open_mm, "Opening radius, mm: detaches thin bridges to speckle or tissue (0: none)")
+      ->capture_default_str();
   app.add_option("--window", o->opt.window_mm, "First threshold window about the seed, mm (grows x1.5 until the region closes)")
       ->capture_default_str();
   app.add_option("--max-diameter", o->opt.max_diameter_mm, "Size bound: a region wider than this has leaked, mm")->capture_default_str();
@@ -45,7 +47,7 @@ void setup_segment_volume(CLI::App& app, RunFn& run) {
   app.add_option("--json", o->json, "Write a JSON summary (found, reason, threshold, voxels, volume, diameter, centroid)");
   app.footer("Exit code 0: a closed mesh; 3: no inclusion at the seed or its region leaks (the reason is printed, no mesh "
              "is written; --json still is); 2: bad command line, or a seed outside the volume; 1: the job failed.");
-  sets_fields(app, {{"--median", "median_vox"}, {"--smooth", "smooth_sigma_mm"}, {"--window", "window_mm"},
+  sets_fields(app, {{"--median", "median_vox"}, {"--smooth", "smooth_sigma_mm"}, {"--window", "window_mm"}, {"--open", "open_mm"},
                     {"--max-diameter", "max_diameter_mm"}, {"--min-volume", "min_volume_mm3"}});
   app.callback([o, &run] {
     run = [o]() {

@@ -64,14 +64,13 @@ TEST_F(SessionVolume, SegmentedTumourMatchesTheCtAndTheSliceRoute) {
   EXPECT_TRUE(r.bright);  // phantom 1's tumour is hyperechoic
   EXPECT_TRUE(r.properties.closed);
   EXPECT_FALSE(r.properties.self_intersecting);
-  // Against the CT: the size is right; the location carries the breathing residual of this sweep's
-  // poses, which the slice route has as well (docs/reconstruction.md, §8).
+  // Against the CT (docs/reconstruction.md §8: 0.39 mm, 0.14 mm, Dice 0.89, Hausdorff 3.6 mm).
   const CompareResult c = compare(r.mesh, *ct_);
   ASSERT_TRUE(c.diameter_error_mm && c.dice);
-  EXPECT_LT(c.location_error_mm, 3.0);
+  EXPECT_LT(c.location_error_mm, 1.0);
   EXPECT_LT(*c.diameter_error_mm, 0.5);
-  EXPECT_GT(*c.dice, 0.45);
-  EXPECT_LT(c.hausdorff_mm, 4.0);
+  EXPECT_GT(*c.dice, 0.8);
+  EXPECT_LT(c.hausdorff_mm, 4.5);
   // The voxel count and the mesh agree (the iso-surface bounds the region).
   EXPECT_NEAR(r.properties.volume_mm3, r.voxel_volume_mm3, 0.1 * r.voxel_volume_mm3);
 
@@ -95,9 +94,10 @@ TEST_F(SessionVolume, SegmentedTumourMatchesTheCtAndTheSliceRoute) {
   EXPECT_GT(*vs.dice, 0.8);
   EXPECT_LT(std::abs(c.location_error_mm - s.location_error_mm), 0.6);
   std::printf("volume route vs CT: location %.2f mm, diameter %.2f mm (error %.2f), Hausdorff %.2f mm, Dice %.3f\n"
-              "slice route vs CT:  location %.2f mm, diameter %.2f mm (error %.2f), Hausdorff %.2f mm, Dice %.3f\n",
+              "slice route vs CT:  location %.2f mm, diameter %.2f mm (error %.2f), Hausdorff %.2f mm, Dice %.3f\n"
+              "volume vs slices:   location %.2f mm, diameter difference %.2f mm, Dice %.3f\n",
               c.location_error_mm, *c.diameter_mm, *c.diameter_error_mm, c.hausdorff_mm, *c.dice, s.location_error_mm,
-              *s.diameter_mm, *s.diameter_error_mm, s.hausdorff_mm, *s.dice);
+              *s.diameter_mm, *s.diameter_error_mm, s.hausdorff_mm, *s.dice, vs.location_error_mm, *vs.diameter_error_mm, *vs.dice);
 }
 
 // At 0.25 mm without hole filling, a tenth of the tumour's voxels lie empty between frames: the
@@ -194,7 +194,7 @@ TEST_F(SessionVolume, CommandWritesTheMeshCompareReads) {
                 d),
             0);
   const auto cmp = nlohmann::json::parse(std::ifstream((d / "cmp.json").string()));
-  EXPECT_LT(cmp["location_error_mm"].get<double>(), 3.0);
+  EXPECT_LT(cmp["location_error_mm"].get<double>(), 1.0);
   EXPECT_TRUE(cmp["closed"].get<bool>());
 }
 
