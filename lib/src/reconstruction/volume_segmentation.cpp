@@ -289,6 +289,7 @@ VolumeSegmentation segment_volume(const ultrasound::Volume& v, const Eigen::Vect
                                                 seed_voxel.y(), seed_voxel.z(), v.nx, v.ny, v.nz));
   const double sp = v.spacing_mm;
   VolumeSegmentation r;
+  r.seed_voxel = seed_voxel;
 
   // The crop: the seed +- max_diameter_mm (a region reaching its faces is too large anyway).
   const int half = int(std::ceil(opt.max_diameter_mm / sp)) + 2;
