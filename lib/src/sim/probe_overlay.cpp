@@ -46,6 +46,57 @@ bool hit_box(const Eigen::Vector3d& o, const Eigen::Vector3d& d, const Eigen::Al
   return axis >= 0;
 }
 
+// Convex hull (counter-clockwise, Andrew's monotone chain) of a few points.
+std::vector<Eigen::Vector2d> convex_hull(std::vector<Eigen::Vector2d> p) {
+  std::sort(p.begin(), p.end(), [](const Eigen::Vector2d& a, const Eigen::Vector2d& b) {
+    return a.x() < b.x() || (a.x() == b.x() && a.y() < b.y());
+  });
+  if (p.size() < 3) return p;
+  auto cross = [](const Eigen::Vector2d& o, const Eigen::Vector2d& a, const Eigen::Vector2d& b) {
+    return (a.x() - o.x()) * (b.y() - o.y()) - (a.y() - o.y()) * (b.x() - o.x());
+  };
+  std::vector<Eigen::Vector2d> h(2 * p.size());
+  std::size_t k = 0;
+  for (std::size_t i = 0; i < p.size(); ++i) {
+    while (k >= 2 && cross(h[k - 2], h[k - 1], p[i]) <= 0) --k;
+    h[k++] = p[i];
+  }
+  for (std::size_t i = p.size() - 1, t = k + 1; i > 0; --i) {
+    while (k >= t && cross(h[k - 2], h[k - 1], p[i - 1]) <= 0) --k;
+    h[k++] = p[i - 1];
+  }
+  h.resize(k - 1);
+  return h;
+}
+
+// Whether the rectangle [x0, x1] x [y0, y1] meets the convex polygon (counter-clockwise):
+// false only when an axis separates them (the rectangle's two or an edge normal of the polygon).
+bool rect_meets_convex(double x0, double x1, double y0, double y1, const std::vector<Eigen::Vector2d>& poly) {
+  if (poly.empty()) return false;
+  double px0 = poly[0].x(), px1 = px0, py0 = poly[0].y(), py1 = py0;
+  for (const auto& q : poly) {
+    px0 = std::min(px0, q.x());
+    px1 = std::max(px1, q.x());
+    py0 = std::min(py0, q.y());
+    py1 = std::max(py1, q.y());
+  }
+  if (px0 > x1 || px1 < x0 || py0 > y1 || py1 < y0) return false;
+  if (poly.size() < 3) return true;  // degenerate: the bounding boxes decide
+  const Eigen::Vector2d rc[4] = {{x0, y0}, {x1, y0}, {x0, y1}, {x1, y1}};
+  for (std::size_t i = 0; i < poly.size(); ++i) {
+    const Eigen::Vector2d& a = poly[i];
+    const Eigen::Vector2d e = poly[(i + 1) % poly.size()] - a;
+    bool all_outside = true;  // every rectangle corner right of the edge (outside the polygon)
+    for (const auto& c : rc)
+      if (e.x() * (c.y() - a.y()) - e.y() * (c.x() - a.x()) >= 0) {
+        all_outside = false;
+        break;
+      }
+    if (all_outside) return false;
+  }
+  return true;
+}
+
 }  // namespace
 
 ProbeOverlay::ProbeOverlay(const io::StereoCalibration& calibration, const tracking::MarkerPattern& pattern,
@@ -221,8 +272,19 @@ void ProbeOverlay::draw(int eye, cv::Mat& image, const cv::Mat& depth_mm) const 
     double sum = 0.0;  // the samples' grey summed as the supersampling does
     double t_max = 0.0;
   };
+  // The body's silhouette in ray space: a ray d_eye = (x, y, 1) meets the box (wholly in front
+  // of the lens, checked above) only if (x, y) lies in the convex hull of its 8 corners' (x/z,
+  // y/z). A tile whose ray rectangle is off that hull (grown by a slack far above the rounding
+  // of hit_box) has no pixel whose ray meets the body.
+  std::vector<Eigen::Vector2d> body_hull;
+  for (int i = 0; i < 8; ++i) body_hull.emplace_back(corners[i].x / corners[i].z, corners[i].y / corners[i].z);
+  body_hull = convex_hull(std::move(body_hull));
+  auto may_hit_body = [&](double x0, double x1, double y0, double y1) {
+    const double slack = 1e-6;
+    return rect_meets_convex(x0 - slack, x1 + slack, y0 - slack, y1 + slack, body_hull);
+  };
   const double tissue_far = 1e9;
-  auto pixel = [&](int v, int u, bool tile_may_hit_plate, const TileFill& fill) {
+  auto pixel = [&](int v, int u, bool tile_may_hit_plate, bool tile_may_hit_body, const TileFill& fill) {
     const float* depth = depth_mm.empty() ? nullptr : depth_mm.ptr<float>(v);
     const double tissue = depth && std::isfinite(depth[u]) ? depth[u] : tissue_far;
     // Plate: z_M = 0 plane, supersampled.
@@ -273,7 +335,7 @@ void ProbeOverlay::draw(int eye, cv::Mat& image, const cv::Mat& depth_mm) const 
       const Eigen::Vector3d dd = d_from_eye.linear() * Eigen::Vector3d(r0[0], r0[1], 1.0);
       return hit_box(d_from_eye.translation(), dd, body_in_transducer_, t_body, axis);
     };
-    if ((out < 0 || frac < 1.0) && body_hit() && t_body < tissue) {
+    if ((out < 0 || frac < 1.0) && tile_may_hit_body && body_hit() && t_body < tissue) {
       Eigen::Vector3d n = Eigen::Vector3d::Zero();
       n[axis] = 1.0;
       const double lambert = std::abs(n.dot(light_dir_in_d.normalized()));
@@ -330,7 +392,7 @@ void ProbeOverlay::draw(int eye, cv::Mat& image, const cv::Mat& depth_mm) const 
       const int vt1 = std::min(vt + kTile, box.y + b1);
       for (int ut = box.x; ut < box.x + box.width; ut += kTile) {
         const int ut1 = std::min(ut + kTile, box.x + box.width);
-        bool tile_may_hit = true;
+        bool tile_may_hit = true, tile_may_hit_body = true;
         TileFill fill;
         if (!reference_) {
           double x0 = std::numeric_limits<double>::infinity(), x1 = -x0, y0 = x0, y1 = -x0;
@@ -350,9 +412,11 @@ void ProbeOverlay::draw(int eye, cv::Mat& image, const cv::Mat& depth_mm) const 
           const Eigen::Vector2d corner[4] = {{x0, y0}, {x1, y0}, {x0, y1}, {x1, y1}};
           tile_may_hit = may_hit_plate(corner);
           if (tile_may_hit) fill = tile_fill(corner);
+          tile_may_hit_body = may_hit_body(x0, x1, y0, y1);
+          if (!tile_may_hit && !tile_may_hit_body) continue;  // no pixel of the tile is drawn
         }
         for (int v = vt; v < vt1; ++v)
-          for (int u = ut; u < ut1; ++u) pixel(v, u, tile_may_hit, fill);
+          for (int u = ut; u < ut1; ++u) pixel(v, u, tile_may_hit, tile_may_hit_body, fill);
       }
     }
   };
