@@ -272,6 +272,40 @@ void ProbeOverlay::draw(int eye, cv::Mat& image, const cv::Mat& depth_mm) const 
     double sum = 0.0;  // the samples' grey summed as the supersampling does
     double t_max = 0.0;
   };
+  // A set of sub-pixel rays spanned by the four corner rays (a tile's, or one pixel's) whose
+  // plate points all lie within one class of plate cells (off every dot or inside one), at ray
+  // depths below t_max: all its samples are on the plate with the same grey.
+  auto tile_fill = [&](const Eigen::Vector2d (&corner)[4]) {
+    TileFill fill;
+    if (look_.plate_grey < 0 || look_.dot_grey < 0) return fill;
+    Eigen::AlignedBox2d hull;
+    double t_max = 0;
+    for (const Eigen::Vector2d& c : corner) {
+      const Eigen::Vector3d dm = m_rot * Eigen::Vector3d(c.x(), c.y(), 1.0);
+      const double t = -o.z() / dm.z();
+      if (!(std::abs(dm.z()) > 1e-9) || !(t > 0)) return fill;
+      hull.extend(Eigen::Vector2d(o.x() + t * dm.x(), o.y() + t * dm.y()));
+      t_max = std::max(t_max, t);  // t is monotonic in dm.z, which is affine in the ray
+    }
+    const double slack = 1e-6;  // mm, far above the rounding of the sampled points
+    hull.min() -= Eigen::Vector2d::Constant(slack);
+    hull.max() += Eigen::Vector2d::Constant(slack);
+    if (!plate_in_marker_.contains(hull)) return fill;
+    const int cx0 = std::clamp(static_cast<int>(std::floor((hull.min().x() - dot_grid_origin_.x()) * inv_cell)) - 1, 0, dot_grid_nx_ - 1);
+    const int cx1 = std::clamp(static_cast<int>(std::floor((hull.max().x() - dot_grid_origin_.x()) * inv_cell)) + 1, 0, dot_grid_nx_ - 1);
+    const int cy0 = std::clamp(static_cast<int>(std::floor((hull.min().y() - dot_grid_origin_.y()) * inv_cell)) - 1, 0, dot_grid_ny_ - 1);
+    const int cy1 = std::clamp(static_cast<int>(std::floor((hull.max().y() - dot_grid_origin_.y()) * inv_cell)) + 1, 0, dot_grid_ny_ - 1);
+    const std::int16_t code = dot_cells_[static_cast<std::size_t>(cy0) * dot_grid_nx_ + cx0];
+    if (code != kCellOff && code != kCellInside) return fill;
+    for (int cy = cy0; cy <= cy1; ++cy)
+      for (int cx = cx0; cx <= cx1; ++cx)
+        if (dot_cells_[static_cast<std::size_t>(cy) * dot_grid_nx_ + cx] != code) return fill;
+    const double grey = code == kCellInside ? look_.dot_grey : look_.plate_grey;
+    for (int k = 0; k < ss * ss; ++k) fill.sum += grey;  // as the supersampling adds them
+    fill.t_max = t_max * (1.0 + 1e-12) + 1e-9;  // above the samples' depths, rounding included
+    fill.valid = true;
+    return fill;
+  };
   // The body's silhouette in ray space: a ray d_eye = (x, y, 1) meets the box (wholly in front
   // of the lens, checked above) only if (x, y) lies in the convex hull of its 8 corners' (x/z,
   // y/z). A tile whose ray rectangle is off that hull (grown by a slack far above the rounding
@@ -307,6 +341,17 @@ void ProbeOverlay::draw(int eye, cv::Mat& image, const cv::Mat& depth_mm) const 
         corner[k] = Eigen::Vector2d(r0[0] + fx * rx[0] + fy * ry[0], r0[1] + fx * rx[1] + fy * ry[1]);
       }
       supersample = may_hit_plate(corner);
+      if (supersample) {
+        // The pixel's own samples in one class of cells (a tile straddling a dot's rim has
+        // many such pixels): the bytes of the supersampling, as for a tile.
+        const TileFill own = tile_fill(corner);
+        if (own.valid && own.t_max < tissue) {
+          plate_hits = ss * ss;
+          plate_sum = own.sum;
+          plate_depth = own.t_max;
+          supersample = false;
+        }
+      }
     }
     for (int sy = 0; sy < ss && supersample; ++sy)
       for (int sx = 0; sx < ss; ++sx) {
@@ -355,37 +400,6 @@ void ProbeOverlay::draw(int eye, cv::Mat& image, const cv::Mat& depth_mm) const 
   // Rows in bands, each in tiles of kTile x kTile pixels: a tile whose sub-pixel rays all lie in
   // a rectangle of rays that cannot meet the plate skips the per-pixel plate test. Each pixel
   // depends only on its own rays and depth, so neither bands nor tiles change a byte.
-  auto tile_fill = [&](const Eigen::Vector2d (&corner)[4]) {
-    TileFill fill;
-    if (look_.plate_grey < 0 || look_.dot_grey < 0) return fill;
-    Eigen::AlignedBox2d hull;
-    double t_max = 0;
-    for (const Eigen::Vector2d& c : corner) {
-      const Eigen::Vector3d dm = m_rot * Eigen::Vector3d(c.x(), c.y(), 1.0);
-      const double t = -o.z() / dm.z();
-      if (!(std::abs(dm.z()) > 1e-9) || !(t > 0)) return fill;
-      hull.extend(Eigen::Vector2d(o.x() + t * dm.x(), o.y() + t * dm.y()));
-      t_max = std::max(t_max, t);  // t is monotonic in dm.z, which is affine in the ray
-    }
-    const double slack = 1e-6;  // mm, far above the rounding of the sampled points
-    hull.min() -= Eigen::Vector2d::Constant(slack);
-    hull.max() += Eigen::Vector2d::Constant(slack);
-    if (!plate_in_marker_.contains(hull)) return fill;
-    const int cx0 = std::clamp(static_cast<int>(std::floor((hull.min().x() - dot_grid_origin_.x()) * inv_cell)) - 1, 0, dot_grid_nx_ - 1);
-    const int cx1 = std::clamp(static_cast<int>(std::floor((hull.max().x() - dot_grid_origin_.x()) * inv_cell)) + 1, 0, dot_grid_nx_ - 1);
-    const int cy0 = std::clamp(static_cast<int>(std::floor((hull.min().y() - dot_grid_origin_.y()) * inv_cell)) - 1, 0, dot_grid_ny_ - 1);
-    const int cy1 = std::clamp(static_cast<int>(std::floor((hull.max().y() - dot_grid_origin_.y()) * inv_cell)) + 1, 0, dot_grid_ny_ - 1);
-    const std::int16_t code = dot_cells_[static_cast<std::size_t>(cy0) * dot_grid_nx_ + cx0];
-    if (code != kCellOff && code != kCellInside) return fill;
-    for (int cy = cy0; cy <= cy1; ++cy)
-      for (int cx = cx0; cx <= cx1; ++cx)
-        if (dot_cells_[static_cast<std::size_t>(cy) * dot_grid_nx_ + cx] != code) return fill;
-    const double grey = code == kCellInside ? look_.dot_grey : look_.plate_grey;
-    for (int k = 0; k < ss * ss; ++k) fill.sum += grey;  // as the supersampling adds them
-    fill.t_max = t_max * (1.0 + 1e-12) + 1e-9;  // above the samples' depths, rounding included
-    fill.valid = true;
-    return fill;
-  };
   constexpr int kTile = 8;
   auto band = [&](int b0, int b1) {
     for (int vt = box.y + b0; vt < box.y + b1; vt += kTile) {
