@@ -192,3 +192,31 @@ TEST(UltrasoundSim, StaticVersusCompensatedSequences) {
   const us::NccResult back = us::compute_ncc(us::read_sequence((tmp / "s.igs.mha").string()), n);
   EXPECT_EQ(back.ncc, rs.ncc);
 }
+
+// The elevation slices sampled as the lanes of one AVX2 vector give the bits of the scalar
+// slice-by-slice loop: on the scene's anatomy (tumour, cyst), tilted and yawed poses, partly
+// lifted off the surface, for 1 to 9 slices (9: more than a vector, the scalar loop).
+TEST(UltrasoundSim, SimdSlicesGiveTheBytesOfTheScalarLoop) {
+  sim::SceneOptions so;
+  const sim::Scene scene(so);
+  const Eigen::Vector3d c = scene.tumours().front().surface_from_tumour.translation();
+  int compared = 0;
+  for (const int ne : {1, 3, 7, 8, 9}) {
+    sim::UltrasoundSimOptions uo;
+    uo.elevation_samples = ne;
+    sim::UltrasoundSimulator fast(sim::Phantom::from_scene(scene), uo), scalar(sim::Phantom::from_scene(scene), uo);
+    scalar.set_simd(false);
+    for (const auto& [dx, dy, yaw, tilt, lift] : std::vector<std::tuple<double, double, double, double, double>>{
+             {0, 0, 0, 0, 0}, {3, -2, 0.7, 0.3, 0}, {-6, 4, 2.1, -0.4, 0.8}, {10, 8, -1.0, 0.9, 0}}) {
+      Eigen::Isometry3d pose = sim::transducer_on_surface(scene, c.x() + dx, c.y() + dy, yaw);
+      pose.linear() = pose.linear() * Eigen::AngleAxisd(tilt, Eigen::Vector3d::UnitY()).toRotationMatrix();
+      pose.translation() -= lift * pose.linear().col(2);
+      const cv::Mat a = fast.render(pose, 5), b = scalar.render(pose, 5);
+      ASSERT_EQ(a.size(), b.size());
+      EXPECT_EQ(cv::norm(a, b, cv::NORM_INF), 0.0) << "slices " << ne << " pose " << dx << "," << dy;
+      EXPECT_GT(cv::countNonZero(a), a.total() / 4);  // an image, not a dark frame
+      ++compared;
+    }
+  }
+  EXPECT_EQ(compared, 20);
+}

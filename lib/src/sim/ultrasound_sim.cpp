@@ -5,6 +5,10 @@
 #include <algorithm>
 #include <climits>
 #include <cmath>
+#include <limits>
+#if defined(__x86_64__) && defined(__GNUC__)
+#include <immintrin.h>
+#endif
 #include <opencv2/imgproc.hpp>
 
 #include "mcscan/core/error.h"
@@ -35,6 +39,80 @@ inline void node(std::int64_t x, std::int64_t y, std::int64_t z, std::uint64_t s
 }
 
 constexpr double kFwhmToSigma = 1.0 / 2.354820045;
+
+#if defined(__x86_64__) && defined(__GNUC__)
+#define MCSCAN_US_AVX2 1
+// The elevation slices (at most 8) of one image column as the lanes of AVX2 vectors: lane k is
+// the scalar loop's slice k (the same double steps through the lattice, the same float
+// operations in the same order, no FMA), and the slices' weighted samples are added in slice
+// order starting from 0, as the scalar loop adds them into the zeroed image: the same bits.
+// g0: the slices' first lattice positions (x, y, z, 8 each; unused lanes copy lane 0);
+// col: 2 floats (re, im) a depth sample, written for j0 <= j < na.
+// w * trilinear interpolation of the 8 corners (n[corner][lane]) at t (x, y, z) per lane, as
+// the scalar loop: a + t (b - a) along x, then y, then z.
+__attribute__((target("avx2"))) inline void trilinear8(const float (&n)[8][8], const __m256 (&t)[3], __m256 w, float* out) {
+  __m256 v[8];
+  for (int c = 0; c < 8; ++c) v[c] = _mm256_load_ps(n[c]);
+  for (int a = 0, m = 8; a < 3; ++a, m /= 2)
+    for (int c = 0; c < m / 2; ++c) v[c] = _mm256_add_ps(v[2 * c], _mm256_mul_ps(t[a], _mm256_sub_ps(v[2 * c + 1], v[2 * c])));
+  _mm256_store_ps(out, _mm256_mul_ps(w, v[0]));
+}
+
+__attribute__((target("avx2"))) void column_slices_avx2(const double (&g0)[3][8], const double (&gstep)[3], const float (&w)[8],
+                                                       int ne, int j0, int na, std::uint64_t seed, float* col) {
+  __m256d g[3][2], cell[3][2];
+  for (int a = 0; a < 3; ++a)
+    for (int h = 0; h < 2; ++h) {
+      g[a][h] = _mm256_loadu_pd(&g0[a][4 * h]);
+      cell[a][h] = _mm256_set1_pd(std::numeric_limits<double>::quiet_NaN());  // no cell yet
+    }
+  const __m256d step[3] = {_mm256_set1_pd(gstep[0]), _mm256_set1_pd(gstep[1]), _mm256_set1_pd(gstep[2])};
+  const __m256 wv = _mm256_loadu_ps(w);
+  const int lanes = (1 << ne) - 1;
+  alignas(32) float nr[8][8] = {}, ni[8][8] = {};  // [corner][lane]
+  alignas(32) double fl[3][8];
+  alignas(32) float pr[8], pi[8];
+  for (int j = j0; j < na; ++j) {
+    __m256d f[3][2];
+    int changed = 0;
+    for (int h = 0; h < 2; ++h) {
+      __m256d m = _mm256_setzero_pd();
+      for (int a = 0; a < 3; ++a) {
+        f[a][h] = _mm256_floor_pd(g[a][h]);
+        m = _mm256_or_pd(m, _mm256_cmp_pd(f[a][h], cell[a][h], _CMP_NEQ_UQ));
+        cell[a][h] = f[a][h];
+      }
+      changed |= _mm256_movemask_pd(m) << (4 * h);
+    }
+    changed &= lanes;
+    if (changed) {
+      for (int a = 0; a < 3; ++a) {
+        _mm256_store_pd(&fl[a][0], f[a][0]);
+        _mm256_store_pd(&fl[a][4], f[a][1]);
+      }
+      for (int l = 0; l < 8; ++l) {
+        if (!(changed & (1 << l))) continue;
+        const auto x = static_cast<std::int64_t>(fl[0][l]), y = static_cast<std::int64_t>(fl[1][l]), z = static_cast<std::int64_t>(fl[2][l]);
+        for (int c = 0; c < 8; ++c) node(x + (c & 1), y + ((c >> 1) & 1), z + (c >> 2), seed, nr[c][l], ni[c][l]);
+      }
+    }
+    __m256 t[3];
+    for (int a = 0; a < 3; ++a)
+      t[a] = _mm256_set_m128(_mm256_cvtpd_ps(_mm256_sub_pd(g[a][1], f[a][1])), _mm256_cvtpd_ps(_mm256_sub_pd(g[a][0], f[a][0])));
+    trilinear8(nr, t, wv, pr);
+    trilinear8(ni, t, wv, pi);
+    float sr = 0.0f, si = 0.0f;
+    for (int k = 0; k < ne; ++k) {
+      sr += pr[k];
+      si += pi[k];
+    }
+    col[2 * j] = sr;
+    col[2 * j + 1] = si;
+    for (int a = 0; a < 3; ++a)
+      for (int h = 0; h < 2; ++h) g[a][h] = _mm256_add_pd(g[a][h], step[a]);
+  }
+}
+#endif
 
 }  // namespace
 
@@ -181,6 +259,10 @@ void UltrasoundSimulator::field(const Eigen::Isometry3d& sft, cv::Mat& iq, std::
   iq.setTo(cv::Scalar::all(0));
   tissue_start.assign(nl_, na_);
   cv::Mat mult(na_, nl_, CV_32F, cv::Scalar(1.0f));
+#ifdef MCSCAN_US_AVX2
+  const bool use_avx2 = simd_ && __builtin_cpu_supports("avx2");
+  std::vector<float> col_buf(2 * static_cast<std::size_t>(na_));
+#endif
   const Eigen::Vector3d step = beam * da_;
   for (int i = 0; i < nl_; ++i) {
     const double u = -pr.footprint_width_mm / 2 + (i + 0.5) * dl_;
@@ -209,6 +291,27 @@ void UltrasoundSimulator::field(const Eigen::Isometry3d& sft, cv::Mat& iq, std::
         if (dq < c.boundary_q) m += static_cast<float>(c.boundary_echo * (1.0 - dq / c.boundary_q));
       }
     }
+#ifdef MCSCAN_US_AVX2
+    if (use_avx2 && ne <= 8) {
+      double g0[3][8], gs[3];
+      float wk[8] = {};
+      const Eigen::Vector3d gstep = step * inv_lat;
+      for (int a = 0; a < 3; ++a) gs[a] = gstep[a];
+      for (int k = 0; k < 8; ++k) {
+        const Eigen::Vector3d g = (face + ey * eo[std::min(k, ne - 1)] + beam * ((j0 + 0.5) * da_)) * inv_lat;
+        for (int a = 0; a < 3; ++a) g0[a][k] = g[a];
+        if (k < ne) wk[k] = static_cast<float>(ew[k]);
+      }
+      column_slices_avx2(g0, gs, wk, ne, j0, na_, seed, col_buf.data());
+      float* out = iq.ptr<float>(0) + 2 * i;
+      const std::size_t stride = iq.step1();
+      for (int j = j0; j < na_; ++j) {
+        out[static_cast<std::size_t>(j) * stride] = col_buf[2 * static_cast<std::size_t>(j)];
+        out[static_cast<std::size_t>(j) * stride + 1] = col_buf[2 * static_cast<std::size_t>(j) + 1];
+      }
+      continue;
+    }
+#endif
     for (int k = 0; k < ne; ++k) {
       Eigen::Vector3d g = (face + ey * eo[k] + beam * ((j0 + 0.5) * da_)) * inv_lat;
       const Eigen::Vector3d gstep = step * inv_lat;

@@ -69,6 +69,9 @@ class UltrasoundSimulator {
   double contact_fraction(const Eigen::Isometry3d& surface_from_transducer) const;
 
   const UltrasoundSimOptions& options() const { return options_; }
+  /// Reference mode for tests: false samples the elevation slices one at a time (scalar code)
+  /// instead of as the lanes of one AVX2 vector (used when the CPU has AVX2; the same bits).
+  void set_simd(bool on) { simd_ = on; }
   const Phantom& phantom() const { return phantom_; }
 
  private:
@@ -78,6 +81,7 @@ class UltrasoundSimulator {
   double dl_ = 0, da_ = 0;        // their spacing (mm)
   double env_ref_ = 1.0;          // mean parenchyma envelope (calibrated at construction)
   std::vector<float> depth_gain_; // per axial sample
+  bool simd_ = true;
   struct InclusionCache {
     Eigen::Matrix3d inv_rot_scaled;  // rows: axes / radii (maps p - c to unit-sphere coords)
     Eigen::Vector3d centre;
