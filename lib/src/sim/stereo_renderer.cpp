@@ -133,6 +133,7 @@ struct StereoRenderer::Impl {
   double x0 = 0, y0 = 0, texel = 0.1, geo_texel = 0.25;
   int nx = 0, ny = 0, gnx = 0, gny = 0;
   std::vector<GeoTexel> geo;
+  std::vector<float> geo4;  // h, hx, hy, 0 per texel (the kernel's texels without deformation)
   std::vector<std::uint8_t> colour;  // 3 per texel, BGR reflectance (albedo * tint) * 255
 
   struct Grid {
@@ -405,6 +406,13 @@ void StereoRenderer::Impl::bake(double xa, double xb, double ya, double yb) {
       std::uint8_t* c = &colour[3 * (static_cast<std::size_t>(j) * nx + i)];
       for (int k = 0; k < 3; ++k) c[k] = cv::saturate_cast<std::uint8_t>(255.0 * a * tint(k));
     }
+  geo4.resize(4 * geo.size());
+  for (std::size_t k = 0; k < geo.size(); ++k) {
+    geo4[4 * k] = geo[k].h;
+    geo4[4 * k + 1] = geo[k].hx;
+    geo4[4 * k + 2] = geo[k].hy;
+    geo4[4 * k + 3] = 0.0f;
+  }
   grid.geo = geo.data();
   grid.colour = colour.data();
 }
@@ -721,8 +729,12 @@ __attribute__((target("avx2"))) int StereoRenderer::Impl::row_avx2(EyeFrame& f, 
   const __m256 inv_geo = _mm256_set1_ps(g.inv_geo), inv_texel = _mm256_set1_ps(g.inv_texel);
   const __m256 gx_max = _mm256_set1_ps(g.gx_max), gy_max = _mm256_set1_ps(g.gy_max);
   const __m256 fx_max = _mm256_set1_ps(g.fx_max), fy_max = _mm256_set1_ps(g.fy_max);
-  const __m256i gnx6 = _mm256_set1_epi32(6 * g.gnx), nx3 = _mm256_set1_epi32(3 * g.nx);
-  const float* const geo_f = reinterpret_cast<const float*>(g.geo);
+  // Without deformation the kernel reads h, hx, hy of the packed 16-byte texels (the same
+  // values as the 24-byte ones: a third less memory to stream).
+  const int geo_stride = defo_on ? 6 : 4;
+  const __m256i gnx6 = _mm256_set1_epi32(geo_stride * g.gnx), nx3 = _mm256_set1_epi32(3 * g.nx);
+  const __m256i geo_stride8 = _mm256_set1_epi32(geo_stride);
+  const float* const geo_f = defo_on ? reinterpret_cast<const float*>(g.geo) : geo4.data();
   static_assert(sizeof(GeoTexel) == 6 * sizeof(float));
 
   // Grid::indent for 8 points: the same IEEE operations in the same order (no FMA), so the
@@ -774,10 +786,10 @@ __attribute__((target("avx2"))) int StereoRenderer::Impl::row_avx2(EyeFrame& f, 
     fy = clamp_ps(fy, zero, gy_max);
     const __m256i ix = _mm256_cvttps_epi32(fx), iy = _mm256_cvttps_epi32(fy);
     const __m256 ax = _mm256_sub_ps(fx, _mm256_cvtepi32_ps(ix)), ay = _mm256_sub_ps(fy, _mm256_cvtepi32_ps(iy));
-    const __m256i i00 = _mm256_add_epi32(_mm256_mullo_epi32(iy, gnx6), _mm256_mullo_epi32(ix, _mm256_set1_epi32(6)));
-    const __m256i i10 = _mm256_add_epi32(i00, _mm256_set1_epi32(6));
+    const __m256i i00 = _mm256_add_epi32(_mm256_mullo_epi32(iy, gnx6), _mm256_mullo_epi32(ix, geo_stride8));
+    const __m256i i10 = _mm256_add_epi32(i00, geo_stride8);
     const __m256i i01 = _mm256_add_epi32(i00, gnx6);
-    const __m256i i11 = _mm256_add_epi32(i01, _mm256_set1_epi32(6));
+    const __m256i i11 = _mm256_add_epi32(i01, geo_stride8);
     const __m256 bx = _mm256_sub_ps(one, ax), by = _mm256_sub_ps(one, ay);
     const __m256 w00 = _mm256_mul_ps(bx, by), w10 = _mm256_mul_ps(ax, by), w01 = _mm256_mul_ps(bx, ay),
                  w11 = _mm256_mul_ps(ax, ay);
