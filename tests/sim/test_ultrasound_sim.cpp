@@ -193,8 +193,8 @@ TEST(UltrasoundSim, StaticVersusCompensatedSequences) {
   EXPECT_EQ(back.ncc, rs.ncc);
 }
 
-// The elevation slices sampled as the lanes of one AVX2 vector give the bits of the scalar
-// slice-by-slice loop: on the scene's anatomy (tumour, cyst), tilted and yawed poses, partly
+// The elevation slices sampled as the lanes of one AVX2 vector (lattice nodes hashed with
+// AVX-512 or one at a time) give the bits of the scalar slice-by-slice loop: on the scene's anatomy (tumour, cyst), tilted and yawed poses, partly
 // lifted off the surface, for 1 to 9 slices (9: more than a vector, the scalar loop).
 TEST(UltrasoundSim, SimdSlicesGiveTheBytesOfTheScalarLoop) {
   sim::SceneOptions so;
@@ -204,16 +204,19 @@ TEST(UltrasoundSim, SimdSlicesGiveTheBytesOfTheScalarLoop) {
   for (const int ne : {1, 3, 7, 8, 9}) {
     sim::UltrasoundSimOptions uo;
     uo.elevation_samples = ne;
-    sim::UltrasoundSimulator fast(sim::Phantom::from_scene(scene), uo), scalar(sim::Phantom::from_scene(scene), uo);
-    scalar.set_simd(false);
+    sim::UltrasoundSimulator fast(sim::Phantom::from_scene(scene), uo), avx2(sim::Phantom::from_scene(scene), uo),
+        scalar(sim::Phantom::from_scene(scene), uo);
+    avx2.set_simd_level(1);
+    scalar.set_simd_level(0);
     for (const auto& [dx, dy, yaw, tilt, lift] : std::vector<std::tuple<double, double, double, double, double>>{
              {0, 0, 0, 0, 0}, {3, -2, 0.7, 0.3, 0}, {-6, 4, 2.1, -0.4, 0.8}, {10, 8, -1.0, 0.9, 0}}) {
       Eigen::Isometry3d pose = sim::transducer_on_surface(scene, c.x() + dx, c.y() + dy, yaw);
       pose.linear() = pose.linear() * Eigen::AngleAxisd(tilt, Eigen::Vector3d::UnitY()).toRotationMatrix();
       pose.translation() -= lift * pose.linear().col(2);
-      const cv::Mat a = fast.render(pose, 5), b = scalar.render(pose, 5);
+      const cv::Mat a = fast.render(pose, 5), a2 = avx2.render(pose, 5), b = scalar.render(pose, 5);
       ASSERT_EQ(a.size(), b.size());
       EXPECT_EQ(cv::norm(a, b, cv::NORM_INF), 0.0) << "slices " << ne << " pose " << dx << "," << dy;
+      EXPECT_EQ(cv::norm(a2, b, cv::NORM_INF), 0.0) << "AVX2 hashing, slices " << ne << " pose " << dx << "," << dy;
       EXPECT_GT(cv::countNonZero(a), a.total() / 4);  // an image, not a dark frame
       ++compared;
     }

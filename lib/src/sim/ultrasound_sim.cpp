@@ -58,8 +58,46 @@ __attribute__((target("avx2"))) inline void trilinear8(const float (&n)[8][8], c
   _mm256_store_ps(out, _mm256_mul_ps(w, v[0]));
 }
 
+// node() for the 8 corners of the cells at fl (lattice x, y, z floors, one lane each) of the
+// lanes set in `changed`, 8 lanes at a time with AVX-512 64-bit multiplies: the same integer
+// hash ((x + dx) C1 = x C1 + dx C1 mod 2^64), the same float conversions.
+#pragma GCC diagnostic push
+#pragma GCC diagnostic ignored "-Wuninitialized"  // GCC 12's AVX-512 headers (_mm512_undefined)
+#pragma GCC diagnostic ignored "-Wmaybe-uninitialized"
+__attribute__((target("avx2,avx512f,avx512dq,avx512vl"))) void corners_avx512(const double (&fl)[3][8], int changed,
+                                                                            std::uint64_t seed, float (&nr)[8][8], float (&ni)[8][8]) {
+  const __m512i c1 = _mm512_set1_epi64(static_cast<long long>(0x9E3779B97F4A7C15ULL));
+  const __m512i c2 = _mm512_set1_epi64(static_cast<long long>(0xC2B2AE3D27D4EB4FULL));
+  const __m512i c3 = _mm512_set1_epi64(static_cast<long long>(0x165667B19E3779F9ULL));
+  const __m512i x = _mm512_cvttpd_epi64(_mm512_loadu_pd(fl[0])), y = _mm512_cvttpd_epi64(_mm512_loadu_pd(fl[1])),
+                z = _mm512_cvttpd_epi64(_mm512_loadu_pd(fl[2]));
+  const __m512i base = _mm512_add_epi64(_mm512_add_epi64(_mm512_add_epi64(_mm512_mullo_epi64(x, c1), _mm512_mullo_epi64(y, c2)),
+                                                         _mm512_mullo_epi64(z, c3)),
+                                        _mm512_set1_epi64(static_cast<long long>(seed)));
+  const __m512i k1 = _mm512_set1_epi64(static_cast<long long>(0xff51afd7ed558ccdULL));
+  const __m512i k2 = _mm512_set1_epi64(static_cast<long long>(0xc4ceb9fe1a85ec53ULL));
+  const __m256 k = _mm256_set1_ps(1.0f / 2147483648.0f);
+  const __mmask8 m = static_cast<__mmask8>(changed);
+  for (int c = 0; c < 8; ++c) {
+    __m512i h = base;
+    if (c & 1) h = _mm512_add_epi64(h, c1);
+    if (c & 2) h = _mm512_add_epi64(h, c2);
+    if (c & 4) h = _mm512_add_epi64(h, c3);
+    h = _mm512_xor_si512(h, _mm512_srli_epi64(h, 33));  // fmix64
+    h = _mm512_mullo_epi64(h, k1);
+    h = _mm512_xor_si512(h, _mm512_srli_epi64(h, 33));
+    h = _mm512_mullo_epi64(h, k2);
+    h = _mm512_xor_si512(h, _mm512_srli_epi64(h, 33));
+    const __m256 re = _mm256_mul_ps(_mm256_cvtepi32_ps(_mm512_cvtepi64_epi32(h)), k);
+    const __m256 im = _mm256_mul_ps(_mm256_cvtepi32_ps(_mm512_cvtepi64_epi32(_mm512_srli_epi64(h, 32))), k);
+    _mm256_mask_storeu_ps(nr[c], m, re);
+    _mm256_mask_storeu_ps(ni[c], m, im);
+  }
+}
+#pragma GCC diagnostic pop
+
 __attribute__((target("avx2"))) void column_slices_avx2(const double (&g0)[3][8], const double (&gstep)[3], const float (&w)[8],
-                                                       int ne, int j0, int na, std::uint64_t seed, float* col) {
+                                                       int ne, int j0, int na, std::uint64_t seed, bool avx512, float* col) {
   __m256d g[3][2], cell[3][2];
   for (int a = 0; a < 3; ++a)
     for (int h = 0; h < 2; ++h) {
@@ -90,10 +128,14 @@ __attribute__((target("avx2"))) void column_slices_avx2(const double (&g0)[3][8]
         _mm256_store_pd(&fl[a][0], f[a][0]);
         _mm256_store_pd(&fl[a][4], f[a][1]);
       }
-      for (int l = 0; l < 8; ++l) {
+      if (avx512) {
+        corners_avx512(fl, changed, seed, nr, ni);
+      } else {
+        for (int l = 0; l < 8; ++l) {
         if (!(changed & (1 << l))) continue;
         const auto x = static_cast<std::int64_t>(fl[0][l]), y = static_cast<std::int64_t>(fl[1][l]), z = static_cast<std::int64_t>(fl[2][l]);
         for (int c = 0; c < 8; ++c) node(x + (c & 1), y + ((c >> 1) & 1), z + (c >> 2), seed, nr[c][l], ni[c][l]);
+        }
       }
     }
     __m256 t[3];
@@ -260,7 +302,9 @@ void UltrasoundSimulator::field(const Eigen::Isometry3d& sft, cv::Mat& iq, std::
   tissue_start.assign(nl_, na_);
   cv::Mat mult(na_, nl_, CV_32F, cv::Scalar(1.0f));
 #ifdef MCSCAN_US_AVX2
-  const bool use_avx2 = simd_ && __builtin_cpu_supports("avx2");
+  const bool use_avx2 = simd_level_ >= 1 && __builtin_cpu_supports("avx2");
+  const bool use_avx512 = simd_level_ >= 2 && __builtin_cpu_supports("avx512f") && __builtin_cpu_supports("avx512dq") &&
+                          __builtin_cpu_supports("avx512vl");
   std::vector<float> col_buf(2 * static_cast<std::size_t>(na_));
 #endif
   const Eigen::Vector3d step = beam * da_;
@@ -302,7 +346,7 @@ void UltrasoundSimulator::field(const Eigen::Isometry3d& sft, cv::Mat& iq, std::
         for (int a = 0; a < 3; ++a) g0[a][k] = g[a];
         if (k < ne) wk[k] = static_cast<float>(ew[k]);
       }
-      column_slices_avx2(g0, gs, wk, ne, j0, na_, seed, col_buf.data());
+      column_slices_avx2(g0, gs, wk, ne, j0, na_, seed, use_avx512, col_buf.data());
       float* out = iq.ptr<float>(0) + 2 * i;
       const std::size_t stride = iq.step1();
       for (int j = j0; j < na_; ++j) {

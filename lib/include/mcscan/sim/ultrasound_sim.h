@@ -69,9 +69,10 @@ class UltrasoundSimulator {
   double contact_fraction(const Eigen::Isometry3d& surface_from_transducer) const;
 
   const UltrasoundSimOptions& options() const { return options_; }
-  /// Reference mode for tests: false samples the elevation slices one at a time (scalar code)
-  /// instead of as the lanes of one AVX2 vector (used when the CPU has AVX2; the same bits).
-  void set_simd(bool on) { simd_ = on; }
+  /// Reference modes for tests: 0 samples the elevation slices one at a time (scalar code), 1 as
+  /// the lanes of one AVX2 vector, 2 (default) also hashes the lattice nodes with AVX-512 (each
+  /// level used when the CPU has it; the same bits at every level).
+  void set_simd_level(int level) { simd_level_ = level; }
   const Phantom& phantom() const { return phantom_; }
 
  private:
@@ -81,7 +82,7 @@ class UltrasoundSimulator {
   double dl_ = 0, da_ = 0;        // their spacing (mm)
   double env_ref_ = 1.0;          // mean parenchyma envelope (calibrated at construction)
   std::vector<float> depth_gain_; // per axial sample
-  bool simd_ = true;
+  int simd_level_ = 2;
   struct InclusionCache {
     Eigen::Matrix3d inv_rot_scaled;  // rows: axes / radii (maps p - c to unit-sphere coords)
     Eigen::Vector3d centre;
