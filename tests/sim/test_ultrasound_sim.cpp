@@ -195,13 +195,13 @@ TEST(UltrasoundSim, StaticVersusCompensatedSequences) {
 
 // The elevation slices sampled as the lanes of one AVX2 vector (lattice nodes hashed with
 // AVX-512 or one at a time) give the bits of the scalar slice-by-slice loop: on the scene's anatomy (tumour, cyst), tilted and yawed poses, partly
-// lifted off the surface, for 1 to 9 slices (9: more than a vector, the scalar loop).
+// lifted off the surface, for 1 to 9 slices (1-3 and 9: the scalar loop).
 TEST(UltrasoundSim, SimdSlicesGiveTheBytesOfTheScalarLoop) {
   sim::SceneOptions so;
   const sim::Scene scene(so);
   const Eigen::Vector3d c = scene.tumours().front().surface_from_tumour.translation();
   int compared = 0;
-  for (const int ne : {1, 3, 7, 8, 9}) {
+  for (const int ne : {1, 4, 5, 7, 8, 9}) {
     sim::UltrasoundSimOptions uo;
     uo.elevation_samples = ne;
     sim::UltrasoundSimulator fast(sim::Phantom::from_scene(scene), uo), avx2(sim::Phantom::from_scene(scene), uo),
@@ -221,5 +221,5 @@ TEST(UltrasoundSim, SimdSlicesGiveTheBytesOfTheScalarLoop) {
       ++compared;
     }
   }
-  EXPECT_EQ(compared, 20);
+  EXPECT_EQ(compared, 24);
 }

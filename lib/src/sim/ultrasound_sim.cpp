@@ -336,7 +336,7 @@ void UltrasoundSimulator::field(const Eigen::Isometry3d& sft, cv::Mat& iq, std::
       }
     }
 #ifdef MCSCAN_US_AVX2
-    if (use_avx2 && ne <= 8) {
+    if (use_avx2 && ne >= 4 && ne <= 8) {  // fewer slices leave most lanes idle: the scalar loop is as fast
       double g0[3][8], gs[3];
       float wk[8] = {};
       const Eigen::Vector3d gstep = step * inv_lat;
