@@ -194,8 +194,9 @@ TEST(UltrasoundSim, StaticVersusCompensatedSequences) {
 }
 
 // The elevation slices sampled as the lanes of one AVX2 vector (lattice nodes hashed with
-// AVX-512 or one at a time) give the bits of the scalar slice-by-slice loop: on the scene's anatomy (tumour, cyst), tilted and yawed poses, partly
-// lifted off the surface, for 1 to 9 slices (1-3 and 9: the scalar loop).
+// AVX-512 or one at a time) give the bits of the scalar slice-by-slice loop: on the scene's
+// anatomy (tumour, cyst), tilted and yawed poses, partly lifted off the surface, for 1 to 9
+// slices (1 and 9: the scalar loop on both sides).
 TEST(UltrasoundSim, SimdSlicesGiveTheBytesOfTheScalarLoop) {
   sim::SceneOptions so;
   const sim::Scene scene(so);
