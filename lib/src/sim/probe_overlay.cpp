@@ -216,6 +216,14 @@ void ProbeOverlay::draw(int eye, cv::Mat& image, const cv::Mat& depth_mm) const 
   if (reference_) box = cv::Rect(0, 0, image.cols, image.rows);  // test reference: every pixel
 
   const Eigen::Vector3d light_dir_in_d = d_from_eye.linear() * Eigen::Vector3d(0, 0, -1);  // light at the lens
+  // The body's grey per entry face axis (Lambert, the light at the lens), once a frame.
+  double face_grey[3];
+  for (int a = 0; a < 3; ++a) {
+    Eigen::Vector3d n = Eigen::Vector3d::Zero();
+    n[a] = 1.0;
+    const double lambert = std::abs(n.dot(light_dir_in_d.normalized()));
+    face_grey[a] = look_.body_grey * (0.35 + 0.65 * lambert);
+  }
   const int ss = look_.supersample;
   const bool colour = image.channels() == 3;
   const double r2 = 0.25 * pattern_.dot_diameter_mm * pattern_.dot_diameter_mm;
@@ -381,10 +389,7 @@ void ProbeOverlay::draw(int eye, cv::Mat& image, const cv::Mat& depth_mm) const 
       return hit_box(d_from_eye.translation(), dd, body_in_transducer_, t_body, axis);
     };
     if ((out < 0 || frac < 1.0) && tile_may_hit_body && body_hit() && t_body < tissue) {
-      Eigen::Vector3d n = Eigen::Vector3d::Zero();
-      n[axis] = 1.0;
-      const double lambert = std::abs(n.dot(light_dir_in_d.normalized()));
-      const double g = look_.body_grey * (0.35 + 0.65 * lambert);
+      const double g = face_grey[axis];
       out = out < 0 ? g : frac * out + (1.0 - frac) * g;
       frac = 1.0;
     }
