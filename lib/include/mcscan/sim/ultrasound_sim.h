@@ -69,6 +69,10 @@ class UltrasoundSimulator {
   double contact_fraction(const Eigen::Isometry3d& surface_from_transducer) const;
 
   const UltrasoundSimOptions& options() const { return options_; }
+  /// Reference modes for tests: 0 samples the elevation slices one at a time (scalar code), 1 as
+  /// the lanes of one AVX2 vector, 2 (default) also hashes the lattice nodes with AVX-512 (each
+  /// level used when the CPU has it; the same bits at every level).
+  void set_simd_level(int level) { simd_level_ = level; }
   const Phantom& phantom() const { return phantom_; }
 
  private:
@@ -78,6 +82,7 @@ class UltrasoundSimulator {
   double dl_ = 0, da_ = 0;        // their spacing (mm)
   double env_ref_ = 1.0;          // mean parenchyma envelope (calibrated at construction)
   std::vector<float> depth_gain_; // per axial sample
+  int simd_level_ = 2;
   struct InclusionCache {
     Eigen::Matrix3d inv_rot_scaled;  // rows: axes / radii (maps p - c to unit-sphere coords)
     Eigen::Vector3d centre;
