@@ -134,18 +134,24 @@ const ProstateReference& prostate_reference() {
   return r;
 }
 
-// Measured on the reference masks (issue 13 item 6): found in 10 of 10 frames, Dice mean 0.81
-// (min 0.74), centroid error 32 px mean (40 px max): the whole gland in every frame, but as an
-// ellipse larger than the gland on most (only the seed frame's free boundary follows its outline).
-// Before: 5 of 10 frames, Dice 0.55, the right lobe only. The thresholds hold what is measured.
+// Measured on the reference masks (issue 13 item 6): found in 10 of 10 frames, Dice mean 0.94
+// (min 0.91), centroid error 7 px mean (15 px max): the region contour follows the gland's outline
+// in every frame. Before: the active ellipse with its edge-based free boundary, Dice 0.81 (min
+// 0.74), an ellipse larger than the gland on most frames (sweep_region_contour = false: the check
+// below that this test fails without the region contour).
+SegmentationScore prostate_sweep_score(const AutoSegmentOptions& opt, std::vector<FrameContour>* got_out = nullptr) {
+  const ProstateReference& p = prostate_reference();
+  const cv::Moments m = cv::moments(fill(p.reference.frames[5], p.images[0].size()), true);
+  const std::vector<FrameContour> got = segment_sweep(p.images, 5, Eigen::Vector2d(m.m10 / m.m00, m.m01 / m.m00), opt);
+  if (got_out) *got_out = got;
+  return score_segmentation(p.reference.frames, got, 640, 480);
+}
+
 TEST(Segmentation, SweepFollowsTheRealProstateGlandInEveryFrame) {
   const ProstateReference& p = prostate_reference();
   ASSERT_EQ(p.reference.found_count(), 10u);
-  const FrameContour& mid = p.reference.frames[5];
-  const cv::Moments m = cv::moments(fill(mid, p.images[0].size()), true);
-  const std::vector<FrameContour> got =
-      segment_sweep(p.images, 5, Eigen::Vector2d(m.m10 / m.m00, m.m01 / m.m00), AutoSegmentOptions{});
-  const SegmentationScore s = score_segmentation(p.reference.frames, got, 640, 480);
+  std::vector<FrameContour> got;
+  const SegmentationScore s = prostate_sweep_score(AutoSegmentOptions{}, &got);
   if (const char* keep = std::getenv("MCSCAN_KEEP_SWEEP_OVERLAY")) {
     Contours c;
     c.method = "sweep";
@@ -156,9 +162,19 @@ TEST(Segmentation, SweepFollowsTheRealProstateGlandInEveryFrame) {
             << ", centroid error mean " << s.mean_centroid_error_px << " px max " << s.max_centroid_error_px << " px\n";
   for (const auto& f : got) EXPECT_TRUE(f.found) << "frame " << f.frame << ": " << f.message;
   EXPECT_EQ(s.recall, 1.0);
-  EXPECT_GT(s.min_dice, 0.7);
-  EXPECT_GT(s.mean_dice, 0.78);
-  EXPECT_LT(s.max_centroid_error_px, 45.0);
+  EXPECT_GT(s.min_dice, 0.9);
+  EXPECT_GT(s.mean_dice, 0.93);
+  EXPECT_LT(s.max_centroid_error_px, 20.0);
+}
+
+// The Dice floor above is the region contour's: the active ellipse alone (the method before) misses it.
+TEST(Segmentation, TheDiceFloorOnTheRealGlandNeedsTheRegionContour) {
+  AutoSegmentOptions ellipse_only;
+  ellipse_only.sweep_region_contour = false;
+  const SegmentationScore s = prostate_sweep_score(ellipse_only);
+  std::cout << "Prostate10 sweep without the region contour: Dice mean " << s.mean_dice << " min " << s.min_dice << "\n";
+  EXPECT_LT(s.min_dice, 0.9);
+  EXPECT_LT(s.mean_dice, prostate_sweep_score(AutoSegmentOptions{}).mean_dice - 0.05);
 }
 
 TEST(Segmentation, SweepBeatsTheFrameByFrameBaselineOnTheRealGland) {

@@ -135,6 +135,7 @@ void AutoSegmentOptions::validate() const {
   if (sweep_max_lost_frames < 0) throw InvalidArgument("sweep_max_lost_frames", "must be >= 0");
   if (sweep_seed_search_frames < 0) throw InvalidArgument("sweep_seed_search_frames", "must be >= 0");
   if (!(sweep_free_boundary_gain >= 1)) throw InvalidArgument("sweep_free_boundary_gain", "must be >= 1");
+  if (!(sweep_region_gain >= 0)) throw InvalidArgument("sweep_region_gain", "must be >= 0");
 }
 
 AutoSegmenter::AutoSegmenter(AutoSegmentOptions opt) : opt_(std::move(opt)) { opt_.validate(); }
@@ -792,6 +793,7 @@ std::vector<FrameContour> segment_sweep(const std::vector<cv::Mat>& frames, std:
   // The found decision: imaged, large enough, contrast at the edge. free_poly: the free boundary
   // the last decision kept (working px; empty: the ellipse).
   std::vector<cv::Point2d> free_poly;
+  std::optional<bool> region_model;  // region contours for this sweep (chosen on the first frame found)
   auto decide = [&](std::size_t i, const WorkFrame& w, const FitResult& r, bool bright,
                     const std::vector<cv::Point2d>& propagated = {}) {
     FrameContour& fc = out[i];
@@ -849,8 +851,33 @@ std::vector<FrameContour> segment_sweep(const std::vector<cv::Mat>& frames, std:
     const double rim = free ? 0.0 : rim_offset(radial_profile(w, e));
     const double f = std::max(0.5, 1.0 + rim / std::sqrt(e.a * e.b));
     e.a *= f, e.b *= f;
+    // Region-based refinement (two-phase Chan-Vese along rays) of the outline found: an inclusion
+    // whose section is not an ellipse, or whose edge is blurred or broken by internal dark bands,
+    // is followed; a rimmed one keeps its boundary on the rim's crest.
+    bool region = false;
+    detail::RegionContourStats rs;
+    if (opt.sweep_region_contour && (rim == 0 || !region_model) && region_model.value_or(true)) {
+      const std::vector<cv::Point2d> prior = free ? free_poly : ellipse_polygon(e);
+      const cv::Point2d c = polygon_centroid(prior);
+      std::vector<cv::Point2d> rc = detail::region_contour(w.s, w.imaged, c, detail::polygon_radii(prior, c, kContourRays),
+                                                           bright, kBandPx, detail::RegionContourOptions{}, &rs);
+      if (rc.size() >= 3) {
+        const double contrast = (bright ? 1 : -1) * (rs.c_in - rs.c_out);
+        const double e_new = detail::region_functional(w.s, w.imaged, rc, bright, rs.level, contrast);
+        const std::vector<cv::Point2d> ep = ellipse_polygon(e);
+        const double e_old = detail::region_functional(w.s, w.imaged, ep, bright, rs.level, contrast);
+        const double perim = cv::arcLength(std::vector<cv::Point2f>(ep.begin(), ep.end()), true);
+        rs.gain = (e_new - e_old) / perim;
+        if (!region_model) region_model = rs.gain >= opt.sweep_region_gain;
+        if (*region_model) free_poly = std::move(rc), region = true;
+      }
+    }
+    // The first frame found (the seed's) chooses the model for the sweep: the region contour if it
+    // fits the section better than the ellipse by sweep_region_gain per boundary pixel; a rimmed
+    // section (a capsule) or an elliptical one keeps the ellipse.
+    if (!region_model) region_model = false;
     std::vector<cv::Point2d> poly;
-    if (free) {
+    if (free || region) {
       for (const auto& p : free_poly) poly.emplace_back(p.x / sc, p.y / sc);
     } else {
       std::vector<cv::Point> ip;
@@ -874,9 +901,12 @@ std::vector<FrameContour> segment_sweep(const std::vector<cv::Mat>& frames, std:
     }
     fc.found = true;
     fc.message = fmt::format("{} {:.0f}x{:.0f} px at ({:.0f}, {:.0f}), {:.0f} deg{}; {}",
-                             free ? "free boundary about the ellipse" : "ellipse", 2 * e.a / sc, 2 * e.b / sc, e.cx / sc,
+                             region ? "region contour" : free ? "free boundary about the ellipse" : "ellipse", 2 * e.a / sc, 2 * e.b / sc, e.cx / sc,
                              e.cy / sc, e.theta * 180 / CV_PI,
                              rim != 0 ? fmt::format(" (on its rim, {:+.1f} px)", rim / sc) : std::string(), stats);
+    if (region)
+      fc.message += fmt::format("; region {:.0f}+-{:.0f} inside, {:.0f}+-{:.0f} outside (level {:.0f}), {:+.2f} over the ellipse",
+                                rs.c_in, rs.sd_in, rs.c_out, rs.sd_out, rs.level, rs.gain);
     return true;
   };
 

@@ -80,6 +80,8 @@ struct AutoSegmentOptions {
   int sweep_seed_search_frames = 5; // nothing at the seed: the nearest frame this close that has it starts
   bool sweep_free_boundary = true;  // a polar active contour about the ellipse where the section is not one
   double sweep_free_boundary_gain = 1.15;  // kept when its edge evidence exceeds the ellipse outline's by this x
+  bool sweep_region_contour = true;  // free-form sections: a region-based (Chan-Vese) polar contour
+  double sweep_region_gain = 0.5;   // chosen on the seed frame when it beats the ellipse by this per boundary px
   void validate() const;
 };
 
