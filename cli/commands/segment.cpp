@@ -57,7 +57,7 @@ std::string main_reason(const std::vector<reconstruction::FrameContour>& frames)
 void setup_segment(CLI::App& app, RunFn& run) {
   struct Opts {
     std::string sequence, out, overlay, polarity = "auto", truth;
-    std::vector<std::string> method{"auto"};
+    std::vector<std::string> method{"sweep"};
     std::vector<double> seed;
     int label = 0, close_px = -1, median_px = 0;
     std::size_t seed_frame = 0, stop_after = 50;
@@ -67,9 +67,9 @@ void setup_segment(CLI::App& app, RunFn& run) {
   auto o = std::make_shared<Opts>();
   app.add_option("SEQUENCE", o->sequence, "Ultrasound sequence (.mha/.igs.mha/.mhd) or ROS bag (--image-topic)")->required()->check(CLI::ExistingFile);
   app.add_option("--method", o->method,
-                 "'sweep' (from --seed-frame toward both ends: active ellipse, reconstruction::segment_sweep), "
-                 "'auto' (default: frame by frame from frame 0, threshold and region) or 'masks DIR' (one PNG label "
-                 "mask per frame)")
+                 "'sweep' (default: from --seed-frame toward both ends, active ellipse or region contour, "
+                 "reconstruction::segment_sweep; docs/reconstruction.md compares it with auto), 'auto' (frame by frame "
+                 "from frame 0, threshold and region) or 'masks DIR' (one PNG label mask per frame)")
       ->expected(1, 2);
   app.add_option("--seed", o->seed, "Seed pixel x,y (column,row) inside the inclusion (its centre) on the seed frame")
       ->delimiter(',')
@@ -143,6 +143,10 @@ void setup_segment(CLI::App& app, RunFn& run) {
         std::unique_ptr<reconstruction::Segmenter> seg;
         if (method == "auto") {
           if (o->method.size() != 1) throw InvalidArgument("--method", "'auto' takes no folder");
+          if (o->seed_from_truth && seed_frame != 0) {
+            spdlog::info("auto runs from frame 0: seeded there at frame {}'s centroid", seed_frame);
+            seed_frame = 0;
+          }
           if (seed_frame != 0) throw InvalidArgument("--seed-frame", "'auto' starts at frame 0 (use --method sweep)");
           opt.seed_px = seed;
           seg = std::make_unique<reconstruction::AutoSegmenter>(opt);

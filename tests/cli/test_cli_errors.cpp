@@ -119,7 +119,7 @@ const Case kCases[] = {
     {"segment " + kSeq + " --out {tmp}/c.json --method sweep --seed-frame 99999", 2, "beyond the last frame", "sweep: frame of the seed"},
     {"segment " + kSeq + " --out {tmp}/c.json --method masks {tmp}/nowhere", 2, "nowhere", "'masks DIR'"},
     {"segment " + kNotSeq + " --out {tmp}/c.json", 1, "LICENSE", ""},
-    {"segment {tmp}/blank.mha --out {tmp}/c.json --seed 30,20 --stop-after 5", 3, "stopped after 5 frames, none segmented", "leaks into the background"},
+    {"segment {tmp}/blank.mha --out {tmp}/c.json --method auto --seed 30,20 --stop-after 5", 3, "stopped after 5 frames, none segmented", "leaks into the background"},
     {"segment {tmp}/blank.mha --out {tmp}/c.json --method sweep --seed 30,20", 3, "no frame segmented (nothing written)", "no inclusion at the seed"},
     // mesh
     {"mesh " + kSeq + " --contours {tmp}/none.json --out {tmp}/m.stl", 2, "none.json", "Contours JSON (mcscan segment"},

@@ -930,29 +930,46 @@ std::vector<FrameContour> segment_sweep(const std::vector<cv::Mat>& frames, std:
       fc.message = "the seed is in an unimaged (black) area";
       return false;
     }
-    std::optional<FitResult> best;
-    bool best_bright = bright;
+    struct Candidate {
+      double ev;
+      FitResult r;
+      bool bright;
+    };
+    std::vector<Candidate> cands;
     for (bool b : {true, false}) {
       if (opt.polarity != AutoSegmentOptions::Polarity::automatic && b != bright) continue;
       const std::vector<Ellipse> starts = seed_starts(w, seed, b);
       if (starts.empty()) continue;
-      // Each start refined; the one with the most evidence, weighted by how well it is centred
-      // on the seed (which it must contain).
+      // Each start refined; ranked by evidence weighted by how well it is centred on the seed
+      // (which it must contain).
       for (const FitResult& r : fit_each(w, b, std::nullopt, starts, shift, max_log_area)) {
         if (std::hypot(r.e.cx - seed.x, r.e.cy - seed.y) > std::max(r.e.a, r.e.b)) continue;
-        const double ev = evidence_of(r.contrast, b) * centring_weight(r.e, seed);
-        const double best_ev = best ? evidence_of(best->contrast, best_bright) * centring_weight(best->e, seed) : -1e300;
-        if (ev > best_ev) best = r, best_bright = b;
+        cands.push_back({evidence_of(r.contrast, b) * centring_weight(r.e, seed), r, b});
       }
     }
-    if (!best) {
+    if (cands.empty()) {
       fc.message = "no ellipse with an edge around the seed";
       return false;
     }
-    if (!decide(i, w, *best, best_bright)) return false;
+    // The best that passes the found decision (a seed off the centre can make the best-ranked
+    // ellipse one that runs out of the imaged area).
+    std::stable_sort(cands.begin(), cands.end(), [](const Candidate& p, const Candidate& q) { return p.ev > q.ev; });
+    const Candidate* best = nullptr;
+    std::string first_message;
+    for (const Candidate& c : cands) {
+      if (decide(i, w, c.r, c.bright)) {
+        best = &c;
+        break;
+      }
+      if (first_message.empty()) first_message = fc.message;
+    }
+    if (!best) {
+      fc.message = first_message;
+      return false;
+    }
     free_poly_seed = free_poly;
-    r0 = *best;
-    bright = best_bright;
+    r0 = best->r;
+    bright = best->bright;
     return true;
   };
   std::optional<std::size_t> start;
