@@ -27,7 +27,8 @@ TEST(CliPipeline, SegmentMeshCompareOnProstate10) {
   const std::string video = test::shared("data/plus/Prostate10_video.igs.mhd").string();
   const std::string tracker = test::shared("data/plus/Prostate10_tracker.igs.mha").string();
   const std::string contours = (dir / "c.json").string(), overlay = (dir / "o.png").string();
-  ASSERT_EQ(run("segment " + video + " --seed 420,240 --out " + contours + " --overlay " + overlay), 0);
+  // The default method (sweep) seeded at the gland's centre on the middle frame, as docs/reconstruction.md.
+  ASSERT_EQ(run("segment " + video + " --seed-frame 5 --seed 367,240 --out " + contours + " --overlay " + overlay), 0);
   EXPECT_TRUE(std::filesystem::file_size(overlay) > 10000);
   const auto c = nlohmann::json::parse(std::ifstream(contours));
   EXPECT_EQ(c["frames"].size(), 10u);
@@ -40,7 +41,7 @@ TEST(CliPipeline, SegmentMeshCompareOnProstate10) {
   EXPECT_TRUE(m["closed"].get<bool>());
   EXPECT_EQ(m["slices"].get<int>(), 9);
   EXPECT_GT(m["volume_mm3"].get<double>(), 15000.0);
-  EXPECT_LT(m["volume_mm3"].get<double>(), 45000.0);
+  EXPECT_LT(m["volume_mm3"].get<double>(), 70000.0);  // the whole gland (both lobes): 49 400 mm^3
   // Loft and wrap of the same contours agree closely.
   ASSERT_EQ(run("compare " + (dir / "wrap.ply").string() + " --ct " + (dir / "loft.stl").string() + " --json " +
                 (dir / "cmp.json").string()),

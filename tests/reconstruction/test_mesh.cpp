@@ -1,3 +1,4 @@
+#include <cstring>
 #include <assimp/Importer.hpp>
 #include <assimp/commonMetaData.h>
 #include <assimp/postprocess.h>
@@ -97,6 +98,25 @@ TEST(Mesh, ExportedFormatsLoadBackWithTheSameVolume) {
     EXPECT_NEAR(p.volume_mm3, v, 1e-3 * v);
     EXPECT_NEAR((p.centroid - analyse(m).centroid).norm(), 0.0, 1e-3);
   }
+}
+
+// A binary PLY whose first vertex's x starts with a whitespace byte (here 0x0a, a newline) was
+// misread by assimp's reader (it skips whitespace after end_header): found on a real Prostate10
+// alpha wrap. write_mesh starts the vertex list with another vertex.
+TEST(Mesh, PlyWhoseFirstCoordinateStartsWithANewlineLoadsBack) {
+  test::TempDir dir;
+  Mesh m = ellipsoid_mesh();
+  std::uint32_t bits = 0;
+  float x = float(m.vertices[0].x());
+  std::memcpy(&bits, &x, sizeof x);
+  bits = (bits & ~0xffu) | 0x0au;
+  std::memcpy(&x, &bits, sizeof x);
+  m.vertices[0].x() = double(x);
+  const double v = analyse(m).volume_mm3;
+  write_mesh((dir / "t.ply").string(), m);
+  const Mesh back = read_mesh((dir / "t.ply").string());
+  EXPECT_NEAR(analyse(back).volume_mm3, v, 1e-3 * v);
+  EXPECT_EQ(back.triangles.size(), m.triangles.size());
 }
 
 // glTF is metres (spec 3.1): assimp's own importer, without mcscan's conversion, sees metres, and

@@ -241,14 +241,40 @@ Mesh read_mesh(const std::string& path) {
   return mesh;
 }
 
-void write_mesh(const std::string& path, const Mesh& mesh) {
+namespace {
+
+/// assimp's binary PLY reader skips whitespace after end_header, so a first vertex whose x begins
+/// (little-endian float) with a whitespace byte is misread ("mIndices ... out of range"): start the
+/// vertex list with a vertex that does not.
+void order_for_binary_ply(Mesh& mesh) {
+  auto starts_with_space = [](double x) {
+    const float f = float(x);
+    unsigned char b[sizeof f];
+    std::memcpy(b, &f, sizeof f);
+    return b[0] == ' ' || (b[0] >= '\t' && b[0] <= '\r');
+  };
+  if (mesh.vertices.empty() || !starts_with_space(mesh.vertices[0].x())) return;
+  for (std::size_t i = 1; i < mesh.vertices.size(); ++i)
+    if (!starts_with_space(mesh.vertices[i].x())) {
+      std::swap(mesh.vertices[0], mesh.vertices[i]);
+      for (auto& t : mesh.triangles)
+        for (int& k : t) k = k == 0 ? int(i) : k == int(i) ? 0 : k;
+      return;
+    }
+}
+
+}  // namespace
+
+void write_mesh(const std::string& path, const Mesh& mesh_in) {
   static const std::map<std::string, std::string> kFormats{
       {".stl", "stlb"}, {".obj", "obj"}, {".ply", "plyb"}, {".gltf", "gltf2"}, {".glb", "glb2"}};
   const std::string ext = lower_extension(path);
   const auto it = kFormats.find(ext);
   if (it == kFormats.end())
     throw FileError(path, "unknown mesh extension '" + ext + "' (use .stl, .obj, .ply, .gltf or .glb)");
-  validate(mesh, path);
+  validate(mesh_in, path);
+  Mesh mesh = mesh_in;
+  if (ext == ".ply") order_for_binary_ply(mesh);
 
   // Per-vertex normals (area weighted) so that STL face normals and glTF shading are right.
   std::vector<Eigen::Vector3d> normals(mesh.vertices.size(), Eigen::Vector3d::Zero());

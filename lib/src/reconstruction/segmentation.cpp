@@ -951,8 +951,9 @@ std::vector<FrameContour> segment_sweep(const std::vector<cv::Mat>& frames, std:
       fc.message = "no ellipse with an edge around the seed";
       return false;
     }
-    // The best that passes the found decision (a seed off the centre can make the best-ranked
-    // ellipse one that runs out of the imaged area).
+    // The best-ranked; the next ones only while those before it ran out of the imaged area (a seed
+    // off the centre can rank such an ellipse first). A weak edge ends the search: trying more
+    // candidates there would only pick speckle.
     std::stable_sort(cands.begin(), cands.end(), [](const Candidate& p, const Candidate& q) { return p.ev > q.ev; });
     const Candidate* best = nullptr;
     std::string first_message;
@@ -962,6 +963,7 @@ std::vector<FrameContour> segment_sweep(const std::vector<cv::Mat>& frames, std:
         break;
       }
       if (first_message.empty()) first_message = fc.message;
+      if (fc.message.find("imaged area") == std::string::npos) break;
     }
     if (!best) {
       fc.message = first_message;
