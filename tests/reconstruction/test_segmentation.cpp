@@ -135,10 +135,10 @@ const ProstateReference& prostate_reference() {
 }
 
 // Measured on the reference masks (issue 13 item 6): found in 10 of 10 frames, Dice mean 0.94
-// (min 0.91), centroid error 7 px mean (15 px max): the region contour follows the gland's outline
+// (min 0.92), centroid error 6 px mean (10 px max): the region contour follows the gland's outline
 // in every frame. Before: the active ellipse with its edge-based free boundary, Dice 0.81 (min
-// 0.74), an ellipse larger than the gland on most frames (sweep_region_contour = false: the check
-// below that this test fails without the region contour).
+// 0.74), an ellipse larger than the gland on most frames; sweep_region_contour = false now gives
+// 0.85 (min 0.77): the check below that this test fails without the region contour.
 SegmentationScore prostate_sweep_score(const AutoSegmentOptions& opt, std::vector<FrameContour>* got_out = nullptr) {
   const ProstateReference& p = prostate_reference();
   const cv::Moments m = cv::moments(fill(p.reference.frames[5], p.images[0].size()), true);
