@@ -120,8 +120,13 @@ class AutoSegmenter : public Segmenter {
 /// penalties for moving more than `sweep_max_shift_px` or changing the area by more than
 /// `sweep_max_area_change` between frames. A hyperechoic rim moves the boundary onto its crest.
 /// The seed frame searches sizes and orientations around the seed (and both polarities when
-/// `polarity` is automatic, keeping the one with more evidence); if it has no inclusion, the
-/// nearest frame within `sweep_seed_search_frames` that has one starts the tracking.
+/// `polarity` is automatic, keeping the one with more evidence; the next-ranked when the first runs
+/// out of the imaged area); if it has no inclusion, the nearest frame within
+/// `sweep_seed_search_frames` that has one starts the tracking. A section that is not an ellipse
+/// (a gland: lobes, a cleft, a dim margin): the seed frame compares a region-based (Chan-Vese)
+/// polar contour about the outline with the ellipse; if it fits better by `sweep_region_gain` per
+/// boundary px, every frame's outline is refined that way (`sweep_region_contour`; a rimmed
+/// section keeps the ellipse on its crest); docs/reconstruction.md.
 /// Found when: the frame has echo (not uncoupled), at most half the ellipse lies outside the
 /// imaged area, CNR >= `sweep_min_cnr`, evidence (CNR x sqrt(band pixels)) >= `sweep_min_evidence`,
 /// area >= `sweep_min_area_px`. After `sweep_max_lost_frames` misses in a row the inclusion has
