@@ -105,11 +105,17 @@ UpdateRegion choose_update_region(SessionContext& ctx, const LearnResult& learne
   cv::Mat mask = cv::Mat::zeros(ref_grey.size(), CV_8U);
   mask(r.rect).setTo(255);
   cv::goodFeaturesToTrack(ref_grey, corners, 60, 0.01, 8, mask);
-  for (const auto& c : corners) {
-    const cv::Vec3d p = pts.at<cv::Vec3d>(cvRound(c.y), cvRound(c.x));
+  // Each corner's 3D point on its own (sub-pixel) ray, at the stereo depth of its pixel: the
+  // reference reprojects exactly onto the reference image.
+  std::vector<cv::Point2f> rays;
+  if (!corners.empty())
+    cv::undistortPoints(corners, rays, calib.M1, calib.D1, cv::noArray(), cv::noArray(),
+                        cv::TermCriteria(cv::TermCriteria::COUNT | cv::TermCriteria::EPS, 30, 1e-10));
+  for (std::size_t i = 0; i < corners.size(); ++i) {
+    const cv::Vec3d p = pts.at<cv::Vec3d>(cvRound(corners[i].y), cvRound(corners[i].x));
     if (!std::isfinite(p[2])) continue;
-    r.ref_px.push_back(c);
-    r.ref_cam.emplace_back(static_cast<float>(p[0]), static_cast<float>(p[1]), static_cast<float>(p[2]));
+    r.ref_px.push_back(corners[i]);
+    r.ref_cam.emplace_back(static_cast<float>(rays[i].x * p[2]), static_cast<float>(rays[i].y * p[2]), static_cast<float>(p[2]));
   }
   if (!r.ok()) r.message = "too few trackable points in the region";
   return r;

@@ -466,6 +466,53 @@ TEST(OnlineUpdate, PhaseErrorShrinksAfterUpdateWithPeriod2PercentOff) {
   EXPECT_LT(err_after, 0.5 * err_before);
 }
 
+// The session's region: ~40 corners of a 64 px patch (5 mm of tissue at 65 mm, nearly flat)
+// moving 3 mm along a direction mostly along the optical axis, seen through the endoscope's
+// distortion with 0.05 px of tracking noise. Its displacement along the direction must be the
+// tissue's: a 6-DOF PnP of such a patch projected on the direction traded the depth translation
+// against a tilt (the session's region measured 1.17 times the tissue's motion, 0.4-1.6 region
+// by region on rendered frames).
+TEST(OnlineUpdate, RegionDisplacementAlongTheDirectionIsTheTissueMotionForASmallFlatPatch) {
+  const cv::Matx33d K(780, 0, 362, 0, 781, 290, 0, 0, 1);
+  const cv::Mat dist = (cv::Mat_<double>(1, 5) << -0.10, 0.05, 0, 0, 0);
+  const Eigen::Vector3d dir = Eigen::Vector3d(-0.287, 0.465, -0.838).normalized();
+  BreathingModel m = truth(165, 3, 0.4);
+  std::mt19937 rng(3);
+  std::uniform_real_distribution<double> u(-32, 32);
+  std::normal_distribution<double> px(0.0, 0.05);
+  for (const cv::Point2d centre : {cv::Point2d(132, 132), cv::Point2d(332, 332), cv::Point2d(532, 132)}) {
+    // The patch: a gently tilted surface at ~65 mm, its points on the rays of random pixels.
+    std::vector<cv::Point2f> ref_px;
+    for (int i = 0; i < 40; ++i) ref_px.emplace_back(float(centre.x + u(rng)), float(centre.y + u(rng)));
+    std::vector<cv::Point2f> rays;
+    cv::undistortPoints(ref_px, rays, cv::Mat(K), dist);
+    std::vector<cv::Point3f> ref;
+    for (const auto& r : rays) {
+      const double z = 65.0 + 8.0 * r.y + 3.0 * r.x;
+      ref.emplace_back(float(r.x * z), float(r.y * z), float(z));
+    }
+    OnlinePhaseUpdater up(m, dir, K, dist);
+    double e2 = 0, mt = 0, tt = 0;
+    int frames = 0;
+    for (int t = 0; t < 330; t += 3) {
+      const double z = m.at_frame(t) - m.at_frame(0);
+      std::vector<cv::Point3f> now;
+      for (const auto& p : ref) now.emplace_back(p.x + float(z * dir.x()), p.y + float(z * dir.y()), p.z + float(z * dir.z()));
+      std::vector<cv::Point2f> img;
+      cv::projectPoints(now, cv::Vec3d::zeros(), cv::Vec3d::zeros(), K, dist, img);
+      for (auto& q : img) q += cv::Point2f(float(px(rng)), float(px(rng)));
+      img[5] += cv::Point2f(6, -4);  // a point caught by a highlight
+      const RegionPose pose = up.add_frame(t, img, ref);
+      ASSERT_TRUE(pose.found) << pose.message;
+      e2 += (pose.z_mm - z) * (pose.z_mm - z), mt += pose.z_mm * z, tt += z * z, ++frames;
+    }
+    const double rms = std::sqrt(e2 / frames), scale = mt / tt;
+    std::cout << "patch at " << centre << ": z error " << rms << " mm RMS, scale " << scale << "\n";
+    EXPECT_LT(rms, 0.03) << centre;
+    EXPECT_NEAR(scale, 1.0, 0.01) << centre;
+  }
+}
+
 TEST(OnlineUpdate, RejectsTooFewPointsAndShortWindow) {
   BreathingModel m = truth();
   OnlinePhaseUpdater up(m, Eigen::Vector3d::UnitZ(), cv::Matx33d(800, 0, 360, 0, 800, 288, 0, 0, 1));

@@ -16,8 +16,8 @@ void OnlineUpdateSettings::validate() const {
     throw InvalidArgument("min_window_cycles", "must be in (0, cycles_kept]");
   if (min_samples < 3) throw InvalidArgument("min_samples", "must be >= 3");
   if (!(ransac_reprojection_px > 0)) throw InvalidArgument("ransac_reprojection_px", "must be > 0");
-  if (ransac_iterations < 1) throw InvalidArgument("ransac_iterations", "must be >= 1");
-  if (min_points < 4) throw InvalidArgument("min_points", "must be >= 4 (PnP)");
+  if (!(min_inlier_fraction >= 0 && min_inlier_fraction <= 1)) throw InvalidArgument("min_inlier_fraction", "must be in [0, 1]");
+  if (min_points < 2) throw InvalidArgument("min_points", "must be >= 2");
   if (max_iterations < 1) throw InvalidArgument("max_iterations", "must be >= 1");
 }
 
@@ -82,52 +82,91 @@ RegionPose OnlinePhaseUpdater::add_frame(double t, const std::vector<cv::Point2f
     out.message = fmt::format("{} tracked points, need >= {}", img.size(), s_.min_points);
     return out;
   }
-  cv::Mat rvec, tvec;
-  std::vector<int> inliers;
-  const bool ok = cv::solvePnPRansac(ref, img, K_, dist_, rvec, tvec, false, s_.ransac_iterations,
-                                     static_cast<float>(s_.ransac_reprojection_px), 0.99, inliers, cv::SOLVEPNP_EPNP);
-  out.inliers = static_cast<int>(inliers.size());
-  if (!ok || out.inliers < s_.min_points) {
-    out.message = fmt::format("solvePnPRansac found {} inliers of {} points, need >= {}", out.inliers, img.size(), s_.min_points);
+  const AlongDirection a = displacement_along_direction(img, ref);
+  out.inliers = a.inliers;
+  out.rms_px = a.rms_px;
+  if (!a.found) {
+    out.message = a.message;
     return out;
   }
-  // Refine on the inliers (Levenberg-Marquardt) and check the reprojection.
-  std::vector<cv::Point3f> ref_in;
-  std::vector<cv::Point2f> img_in;
-  for (int i : inliers) { ref_in.push_back(ref[i]); img_in.push_back(img[i]); }
-  cv::solvePnPRefineLM(ref_in, img_in, K_, dist_, rvec, tvec);
-  std::vector<cv::Point2f> reproj;
-  cv::projectPoints(ref_in, rvec, tvec, K_, dist_, reproj);
-  double e2 = 0;
-  for (std::size_t i = 0; i < reproj.size(); ++i) {
-    const cv::Point2f d = reproj[i] - img_in[i];
-    e2 += d.dot(d);
-  }
-  const double rms_px = std::sqrt(e2 / static_cast<double>(reproj.size()));
-  if (!(rms_px <= s_.ransac_reprojection_px)) {
-    out.message = fmt::format("PnP reprojection RMS {:.2f} px over {} inliers exceeds {:.2f} px", rms_px, reproj.size(),
-                              s_.ransac_reprojection_px);
-    return out;
-  }
-  cv::Matx33d R;
-  cv::Rodrigues(rvec, R);
-  Eigen::Matrix3d Re;
-  for (int r = 0; r < 3; ++r)
-    for (int c = 0; c < 3; ++c) Re(r, c) = R(r, c);
-  out.now_from_reference.linear() = Re;
-  out.now_from_reference.translation() = Eigen::Vector3d(tvec.at<double>(0), tvec.at<double>(1), tvec.at<double>(2));
-  Eigen::Vector3d c = Eigen::Vector3d::Zero();
-  for (int i : inliers) c += Eigen::Vector3d(ref[i].x, ref[i].y, ref[i].z);
-  c /= static_cast<double>(inliers.size());
-  out.displacement_mm = out.now_from_reference * c - c;
-  out.z_mm = direction_.dot(out.displacement_mm);
-  out.found = out.displacement_mm.allFinite();
-  if (!out.found) {
-    out.message = "PnP pose is not finite";
-    return out;
-  }
+  out.z_mm = a.s_mm;
+  out.displacement_mm = a.s_mm * direction_;
+  out.found = true;
   add_sample(t, out.z_mm);
   return out;
+}
+
+OnlinePhaseUpdater::AlongDirection OnlinePhaseUpdater::displacement_along_direction(const std::vector<cv::Point2f>& img,
+                                                                                  const std::vector<cv::Point3f>& ref) const {
+  // The tissue moves along the learned direction d (Eq. (1) is 1-D): the points are P_i + s d,
+  // and s is the one unknown. In normalised coordinates (x, y) of the measured point,
+  // x (P_z + s d_z) = P_x + s d_x (and y): linear in s, one estimate per point and a weighted
+  // least squares over the consensus. (A 6-DOF PnP of the small, nearly flat region, projected on
+  // d, trades the depth translation against a tilt: 0.4-1.6 times the true motion, region by region.)
+  AlongDirection r;
+  const std::size_t n = img.size();
+  std::vector<cv::Point2f> und;
+  cv::undistortPoints(img, und, cv::Mat(K_), dist_, cv::noArray(), cv::noArray(),
+                      cv::TermCriteria(cv::TermCriteria::COUNT | cv::TermCriteria::EPS, 30, 1e-10));
+  const double f = 0.5 * (K_(0, 0) + K_(1, 1));
+  const Eigen::Vector3d& d = direction_;
+  // Per point: residual(s) = a s - b (2-vector, normalised units), scaled by the depth to the
+  // geometric error; s_i = a.b / a.a.
+  std::vector<Eigen::Vector2d> A(n), B(n);
+  std::vector<double> si, w(n);
+  double observable = 0;
+  for (std::size_t i = 0; i < n; ++i) {
+    const double x = und[i].x, y = und[i].y;
+    if (!std::isfinite(x) || !std::isfinite(y) || !(ref[i].z > 0)) throw InvalidArgument("points", "must be finite, in front of the camera");
+    A[i] = Eigen::Vector2d(x * d.z() - d.x(), y * d.z() - d.y());
+    B[i] = Eigen::Vector2d(ref[i].x - x * ref[i].z, ref[i].y - y * ref[i].z);
+    w[i] = 1.0 / (static_cast<double>(ref[i].z) * ref[i].z);
+    observable += w[i] * A[i].squaredNorm();
+    if (A[i].squaredNorm() > 1e-12) si.push_back(A[i].dot(B[i]) / A[i].squaredNorm());
+  }
+  // Image motion per mm along d (px/mm, RMS over the points): too small and s is not measurable.
+  const double px_per_mm = f * std::sqrt(observable / static_cast<double>(n));
+  if (!(px_per_mm > 0.2) || si.size() < static_cast<std::size_t>(s_.min_points)) {
+    r.message = fmt::format("the learned direction moves the region by {:.2f} px/mm in the image: not measurable", px_per_mm);
+    return r;
+  }
+  std::nth_element(si.begin(), si.begin() + static_cast<std::ptrdiff_t>(si.size() / 2), si.end());
+  double s = si[si.size() / 2];
+  auto residual_px = [&](std::size_t i, double sv) { return f * std::sqrt(w[i]) * (A[i] * sv - B[i]).norm() /
+                                                              std::max(1e-6, 1.0 + sv * d.z() / ref[i].z); };
+  std::vector<char> in(n, 0);
+  for (int it = 0; it < 4; ++it) {  // inliers of the consensus, then (depth-weighted) least squares on them
+    double num = 0, den = 0;
+    r.inliers = 0;
+    for (std::size_t i = 0; i < n; ++i) {
+      in[i] = residual_px(i, s) <= s_.ransac_reprojection_px;
+      if (!in[i]) continue;
+      ++r.inliers;
+      const double wi = w[i] / std::pow(1.0 + s * d.z() / ref[i].z, 2);
+      num += wi * A[i].dot(B[i]);
+      den += wi * A[i].squaredNorm();
+    }
+    if (r.inliers < s_.min_points || !(den > 0)) break;
+    s = num / den;
+  }
+  double e2 = 0;
+  int m = 0;
+  for (std::size_t i = 0; i < n; ++i)
+    if (in[i]) e2 += std::pow(residual_px(i, s), 2), ++m;
+  r.rms_px = m > 0 ? std::sqrt(e2 / m) : NAN;
+  const int need = std::max(s_.min_points, static_cast<int>(std::ceil(s_.min_inlier_fraction * static_cast<double>(n))));
+  if (r.inliers < need) {
+    r.message = fmt::format("{} of {} points agree on the displacement along the learned direction (within {:.2f} px), need >= {}",
+                            r.inliers, n, s_.ransac_reprojection_px, need);
+    return r;
+  }
+  if (!std::isfinite(s)) {
+    r.message = "the displacement along the learned direction is not finite";
+    return r;
+  }
+  r.s_mm = s;
+  r.found = true;
+  return r;
 }
 
 void OnlinePhaseUpdater::add_sample(double t, double z) {

@@ -1,9 +1,10 @@
 #pragma once
 // §2.1, "Online Motion Update": during scanning a user-chosen tissue region is tracked (2D points
-// in the current left image with their 3D reference positions), its pose is solved by
-// cv::solvePnPRansac, and the region's displacement along the learned principal direction over
-// the last two cycles is used to re-estimate the phase phi only (Ceres), correcting the drift
-// that a slightly wrong period tau causes.
+// in the current left image with their 3D reference positions), its displacement along the
+// learned principal direction is measured (the paper solves the region's pose by PnP; here the
+// one coordinate Eq. (1) needs, by least squares of the reprojection over the points that agree),
+// and its last two cycles re-estimate the phase phi only (Ceres), correcting the drift that a
+// slightly wrong period tau causes.
 #include <Eigen/Core>
 #include <Eigen/Geometry>
 #include <deque>
@@ -19,9 +20,9 @@ struct OnlineUpdateSettings {
   double cycles_kept = 2.0;          // window: samples of the last cycles_kept * tau frames
   double min_window_cycles = 1.0;    // update() needs at least this much time span (cycles)
   int min_samples = 10;              // ... and at least this many samples
-  double ransac_reprojection_px = 2.0;  // solvePnPRansac inlier threshold (px)
-  int ransac_iterations = 200;       // solvePnPRansac iterations
-  int min_points = 6;                // fewer tracked points (or PnP inliers) than this: frame skipped
+  double ransac_reprojection_px = 2.0;  // inlier threshold of the consensus on the displacement (px)
+  double min_inlier_fraction = 0.5;  // fewer of the tracked points agreeing: frame skipped
+  int min_points = 6;                // fewer tracked points (or inliers) than this: frame skipped
   int max_iterations = 50;           // Levenberg-Marquardt iterations for phi
   // Beyond the paper (issue 13, real breathing drifts): also re-estimate the exhale position z0
   // and/or the amplitude b from the window, with phi. Off in the session (the paper's update).
@@ -37,10 +38,10 @@ struct OnlineUpdateSettings {
 struct RegionPose {
   bool found = false;
   std::string message;
-  Eigen::Isometry3d now_from_reference = Eigen::Isometry3d::Identity();  // camera frame, mm
   int inliers = 0;
-  Eigen::Vector3d displacement_mm = Eigen::Vector3d::Zero();  // centroid now - centroid at reference
-  double z_mm = 0.0;  // direction . displacement: the Eq. (1) coordinate of this frame
+  double rms_px = NAN;  // reprojection RMS over the inliers
+  Eigen::Vector3d displacement_mm = Eigen::Vector3d::Zero();  // z_mm * direction (camera frame)
+  double z_mm = 0.0;  // displacement along the direction: the Eq. (1) coordinate of this frame
 };
 
 struct PhaseUpdate {
@@ -62,9 +63,11 @@ class OnlinePhaseUpdater {
                      const cv::Mat& dist = cv::Mat(), const OnlineUpdateSettings& settings = {});
 
   /// One frame at time t_frames (same clock as the model): tracked 2D points (px, current left
-  /// image, distorted as captured) and their 3D reference positions (camera frame, mm). The pose
-  /// is solved with cv::solvePnPRansac; a frame with too few points/inliers is not kept (found =
-  /// false with the reason). Throws InvalidArgument on size mismatch or non-finite input.
+  /// image, distorted as captured) and their 3D reference positions (camera frame, mm). The
+  /// displacement z along the direction (the points at P + z d) is the reprojection least squares
+  /// over the points within ransac_reprojection_px of the points' median estimate; a frame with
+  /// too few points or inliers, or a direction that barely moves the region in the image, is not
+  /// kept (found = false with the reason). Throws InvalidArgument on size mismatch or non-finite input.
   RegionPose add_frame(double t_frames, const std::vector<cv::Point2f>& image_points_px,
                        const std::vector<cv::Point3f>& reference_points_cam_mm);
   /// Adds an Eq. (1) coordinate directly (e.g. from the stereo displacement).
@@ -80,6 +83,13 @@ class OnlinePhaseUpdater {
   std::size_t window_size() const { return window_.size(); }
 
  private:
+  struct AlongDirection {
+    bool found = false;
+    std::string message;
+    double s_mm = 0, rms_px = NAN;
+    int inliers = 0;
+  };
+  AlongDirection displacement_along_direction(const std::vector<cv::Point2f>& img, const std::vector<cv::Point3f>& ref) const;
   void trim();
   BreathingModel model_;
   double learned_tau_;  // the window length and the period bounds follow the learned period
