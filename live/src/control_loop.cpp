@@ -13,6 +13,7 @@
 #include "mcscan/core/progress.h"
 #include "mcscan/core/error.h"
 #include "mcscan/live/ground_truth.h"
+#include "mcscan/live/measured_tissue.h"
 #include "mcscan/live/phases.h"
 #include "mcscan/live/session_clock.h"
 #include "mcscan/live/supervisor.h"
@@ -90,7 +91,11 @@ class ControlLoop {
   bool servo_phase(Phase phase, int frames);
   /// One cycle; false (with rec_.stop set) when the session must stop.
   bool cycle(Phase phase, double s_path, bool* arrived = nullptr);
-  void online_update(const cv::Mat& left, double t_frames, double t_s);
+  /// The online-update region on this frame: its z along the direction (the phi update's window,
+  /// and the measured tissue when tissue_feedback is "measured").
+  void measure_region(const cv::Mat& left, double t_frames, double t_s);
+  /// Refits phi (and more in the adaptive mode) every half cycle (§2.1).
+  void online_update();
   /// The goal-carrying tissue displacement and Eq. (4) dx that replace the model's (cfg tissue_feedback).
   void tissue_feedback(control::ServoInput& in, double t_s) const;
   /// "" or why the session must stop (the ultrasound stream ended).
@@ -111,16 +116,17 @@ class ControlLoop {
   std::optional<control::SafetyFilter> safety_;
   std::optional<tracking::MarkerTracker> tracker_;
   std::optional<motion::OnlinePhaseUpdater> updater_;
+  std::optional<RegionTracker> region_tracker_;
+  std::optional<std::pair<double, double>> last_region_z_;  // (t_frames, z_mm) of the last measured frame
+  std::optional<MeasuredTissue> measured_;                   // tissue_feedback "measured"
   Supervisor supervisor_;
   std::optional<ultrasound::SequenceWriter> stab_writer_, scan_writer_;
   std::ofstream log_;
   ScanRecord rec_;
   cv::Mat ref_grey_;
-  std::vector<cv::Point2f> region_px_;
   Eigen::Isometry3d start_pose_ = Eigen::Isometry3d::Identity(), hover_ = Eigen::Isometry3d::Identity();
   Eigen::Isometry3d base_from_ee_hover_ = Eigen::Isometry3d::Identity(), last_candidate_ = Eigen::Isometry3d::Identity();
   int k_ = 0, approach_frames_ = 0, next_update_ = 0;
-  std::deque<std::pair<double, double>> measured_;  // "measured": the region's (t_frames, z_mm) of the last frames
   std::size_t total_frames_ = 0;
   std::optional<ProgressBar> bar_;
   std::vector<double> track_err_, servo_err_, comp_res_;
@@ -164,7 +170,14 @@ ControlLoop::ControlLoop(SessionContext& ctx, const LearnResult& learned, const 
     motion::OnlineUpdateSettings us;
     if (cfg_.online_update_mode == "adaptive") us.update_offset = us.update_amplitude = us.update_period = true;
     updater_.emplace(mf.fit.model, mf.pca.direction_cam, cv::Matx33d(in.calibration.M1), in.calibration.D1, us);
-    region_px_ = region.ref_px;
+    region_tracker_.emplace(region, ref_grey_, in.calibration, mf.pca.direction_cam);
+    if (cfg_.tissue_feedback == "measured") {
+      MeasuredTissueOptions mo;
+      mo.frames = cfg_.tissue_feedback_frames;
+      mo.gate_mm = cfg_.tissue_feedback_gate_mm;
+      mo.max_residual_mm = std::max(1.0, 0.8 * mf.fit.model.b_mm);
+      measured_.emplace(mo);
+    }
   }
   if (cfg_.compensation && cfg_.tissue_feedback == "measured" && !updater_)
     spdlog::warn("tissue feedback 'measured' needs the online-update region: the model carries the goal");
@@ -296,6 +309,8 @@ bool ControlLoop::cycle(Phase phase, double s_path, bool* arrived) {
       sin.cam_from_marker = det.cam_from_marker;
       sin.cam_from_marker_goal = goal_ref;
       sin.t_frames = t_frames;
+      // The measured tissue is this frame's: the region is measured before the command.
+      if (measured_) measure_region(f.left, t_frames, f.t_s);
       if (cfg_.compensation) tissue_feedback(sin, f.t_s);
       const control::ServoOutput out = servo_->compute(sin);
       candidate = out.base_from_ee_goal;
@@ -336,7 +351,10 @@ bool ControlLoop::cycle(Phase phase, double s_path, bool* arrived) {
   if (phase != Phase::Approach) rec_.latency_ms.push_back(lat);
   // --- end of the real-time cycle ---
 
-  if (updater_ && phase != Phase::Approach) online_update(f.left, t_frames, f.t_s);
+  if (updater_ && phase != Phase::Approach) {
+    if (!measured_ || !det.found) measure_region(f.left, t_frames, f.t_s);
+    online_update();
+  }
   // Ground truth (metrics only): the transducer against the goal carried by the true tissue motion.
   double terr = -1;
   std::optional<Eigen::Isometry3d> truth_pose;
@@ -363,34 +381,30 @@ bool ControlLoop::cycle(Phase phase, double s_path, bool* arrived) {
   return true;
 }
 
-void ControlLoop::online_update(const cv::Mat& left, double t_frames, double t_s) {
-  // Track the region (LK from the reference image) and refit phi (§2.1).
-  const cv::Mat grey = grey_of(left);
-  std::vector<uchar> st;
-  std::vector<float> err;
-  std::vector<cv::Point2f> now = region_px_;
-  cv::calcOpticalFlowPyrLK(ref_grey_, grey, region_.ref_px, now, st, err, cv::Size(21, 21), 3,
-                           cv::TermCriteria(cv::TermCriteria::COUNT | cv::TermCriteria::EPS, 20, 0.01), cv::OPTFLOW_USE_INITIAL_FLOW);
-  std::vector<cv::Point2f> ip;
-  std::vector<cv::Point3f> op;
-  for (std::size_t i = 0; i < st.size(); ++i)
-    if (st[i]) {
-      ip.push_back(now[i]);
-      op.push_back(region_.ref_cam[i]);
-      region_px_[i] = now[i];
-    }
-  if (ip.size() >= 6) {
-    const motion::RegionPose pose = updater_->add_frame(t_frames, ip, op);
-    if (pose.found && ctx_.backends.truth) {  // the region's measurement against the true tissue (metrics only)
-      const GroundTruth& gt = *ctx_.backends.truth;
-      region_z_.emplace_back(pose.z_mm, updater_->direction_cam().dot(gt.tissue_displacement_in_cam(t_s - ctx_.t0_s) -
-                                                                       gt.tissue_displacement_in_cam(0.0)));
-    }
-    if (pose.found && cfg_.tissue_feedback == "measured") {
-      measured_.emplace_back(t_frames, pose.z_mm);
-      while (measured_.size() > static_cast<std::size_t>(cfg_.tissue_feedback_frames)) measured_.pop_front();
-    }
+void ControlLoop::measure_region(const cv::Mat& left, double t_frames, double t_s) {
+  // Track the region (LK from the reference image, from where the last measurement carried by the
+  // model puts it) and measure its displacement along the learned direction (§2.1).
+  const motion::BreathingModel& m = servo_->model()->model;
+  const double z_guess = last_region_z_ ? last_region_z_->second + m.at_frame(t_frames) - m.at_frame(last_region_z_->first)
+                                        : m.at_frame(t_frames);
+  const RegionTracker::Tracked tr = region_tracker_->track(grey_of(left), z_guess);
+  ctx_.metrics.region_points_dropped += static_cast<std::size_t>(tr.dropped_saturated + tr.dropped_forward_backward + tr.dropped_error + tr.lost);
+  const motion::RegionPose pose = tr.image_px.size() >= 6 ? updater_->add_frame(t_frames, tr.image_px, tr.reference_cam) : motion::RegionPose{};
+  if (!pose.found) {
+    ++ctx_.metrics.region_frames_lost;
+    return;
   }
+  ++ctx_.metrics.region_frames_measured;
+  last_region_z_ = {t_frames, pose.z_mm};
+  if (ctx_.backends.truth) {  // the region's measurement against the true tissue (metrics only)
+    const GroundTruth& gt = *ctx_.backends.truth;
+    region_z_.emplace_back(pose.z_mm, updater_->direction_cam().dot(gt.tissue_displacement_in_cam(t_s - ctx_.t0_s) -
+                                                                     gt.tissue_displacement_in_cam(0.0)));
+  }
+  if (measured_ && !measured_->add(t_frames, pose.z_mm, [&m](double t) { return m.at_frame(t); })) ++ctx_.metrics.tissue_feedback_rejected;
+}
+
+void ControlLoop::online_update() {
   if (k_ >= next_update_ && updater_->window_size() > 0) {
     next_update_ = k_ + static_cast<int>(learned_.fit.fit.model.tau_frames / 2);
     const motion::PhaseUpdate pu = updater_->update();
@@ -409,20 +423,15 @@ void ControlLoop::tissue_feedback(control::ServoInput& in, double t_s) const {
     const Eigen::Vector3d now = gt.tissue_displacement_in_cam(t);
     in.tissue_now_cam = now - gt.tissue_displacement_in_cam(0.0);  // from the reference image
     in.dx_cam = gt.tissue_displacement_in_cam(t + h) - now;
-  } else if (cfg_.tissue_feedback == "measured" && !measured_.empty()) {
-    // The region's displacement from the reference image (z = 0 there) on the last frames against
-    // the model: the residual r_i = z_i - m(t_i), a line through the last frames (a constant on
-    // one), carried to now: z(t) ~ m(t) + r(t), dx = m(t+h) - m(t) + r' h. The model then only
-    // predicts over the measurement's age (one frame) and the lookahead, corrected for the phase
-    // and amplitude a person's breath departs from it by.
-    const double n = static_cast<double>(measured_.size());
-    double tm = 0, rm = 0;
-    for (const auto& [ti, zi] : measured_) tm += ti / n, rm += (zi - cm.model.at_frame(ti)) / n;
-    double stt = 0, str = 0;
-    for (const auto& [ti, zi] : measured_) stt += (ti - tm) * (ti - tm), str += (ti - tm) * (zi - cm.model.at_frame(ti) - rm);
-    const double slope = stt > 1e-9 ? str / stt : 0.0;  // mm per frame
+  } else if (measured_) {
+    // The region's displacement z from the reference image (z = 0 there) against the model: the
+    // residual r(t) = z - m(t), a line through the last frames' (a constant on one), carried to
+    // now: z(t) ~ m(t) + r(t), dx = m(t+h) - m(t) + r' h. The model then only predicts over the
+    // lookahead (the region is measured on this frame), corrected for the phase and amplitude a
+    // person's breath departs from it by; a rejected or missing measurement fades to the model.
+    const auto [r, slope] = measured_->residual(in.t_frames, [&cm](double t) { return cm.model.at_frame(t); });
     const double t = in.t_frames, h = cfg_.lookahead_frames;
-    in.tissue_now_cam = (cm.model.at_frame(t) + rm + slope * (t - tm)) * cm.direction_cam;
+    in.tissue_now_cam = (cm.model.at_frame(t) + r) * cm.direction_cam;
     in.dx_cam = (cm.model.at_frame(t + h) - cm.model.at_frame(t) + slope * h) * cm.direction_cam;
   }
 }

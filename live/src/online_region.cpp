@@ -1,11 +1,13 @@
 // The tissue region for the online phase update (§2.1): textured, clear of the probe along the
-// whole path (its silhouette grown by the breathing excursion), and checked to move with the tissue.
+// whole path (its silhouette grown by the breathing excursion), free of specular highlights, and
+// checked to move with the tissue; and its tracker (RegionTracker).
 #include <spdlog/spdlog.h>
 
 #include <opencv2/calib3d.hpp>
 #include <opencv2/imgproc.hpp>
 #include <opencv2/video/tracking.hpp>
 
+#include "mcscan/core/error.h"
 #include "mcscan/live/phases.h"
 #include "mcscan/motion/motion_estimator.h"
 #include "mcscan/motion/online_update.h"
@@ -41,22 +43,27 @@ cv::Mat probe_footprint(const io::StereoCalibration& calib, cv::Size size, const
   return covered;
 }
 
-/// Its features, tracked from the reference to the learning frame farthest from it, move at least
-/// a third of the expected image motion.
-bool moves_with_tissue(const cv::Mat& ref_grey, const cv::Mat& peak_grey, const cv::Rect& c, double expected_px) {
+/// Trackable tissue: no saturated pixel (a specular highlight, which slides over the tissue as it
+/// moves) in the reference or in the learning frame farthest from it; its features, tracked from
+/// the reference to that frame, come back to where they started (forward-backward, 80 % of
+/// them) and move at least a third of the expected image motion.
+bool trackable_tissue(const cv::Mat& ref_grey, const cv::Mat& peak_grey, const cv::Rect& c, double expected_px) {
   if (peak_grey.empty()) return false;
-  std::vector<cv::Point2f> a, b;
+  constexpr int kSaturated = 250;
+  if (cv::countNonZero(ref_grey(c) >= kSaturated) > 0 || cv::countNonZero(peak_grey(c) >= kSaturated) > 0) return false;
+  std::vector<cv::Point2f> a, b, back;
   cv::Mat mask = cv::Mat::zeros(ref_grey.size(), CV_8U);
   mask(c).setTo(255);
   cv::goodFeaturesToTrack(ref_grey, a, 30, 0.01, 6, mask);
   if (a.size() < 8) return false;
-  std::vector<uchar> st;
+  std::vector<uchar> st, st_back;
   std::vector<float> err;
   cv::calcOpticalFlowPyrLK(ref_grey, peak_grey, a, b, st, err, cv::Size(21, 21), 3);
+  cv::calcOpticalFlowPyrLK(peak_grey, ref_grey, b, back, st_back, err, cv::Size(21, 21), 3);
   std::vector<double> d;
   for (std::size_t i = 0; i < a.size(); ++i)
-    if (st[i]) d.push_back(cv::norm(b[i] - a[i]));
-  if (d.size() < 8) return false;
+    if (st[i] && st_back[i] && cv::norm(back[i] - a[i]) < 0.5) d.push_back(cv::norm(b[i] - a[i]));
+  if (d.size() < 8 || d.size() < 0.8 * a.size()) return false;
   std::nth_element(d.begin(), d.begin() + static_cast<std::ptrdiff_t>(d.size() / 2), d.end());
   return d[d.size() / 2] > expected_px / 3.0;
 }
@@ -91,7 +98,7 @@ UpdateRegion choose_update_region(SessionContext& ctx, const LearnResult& learne
         if (score <= best) continue;
         const cv::Vec3d p = pts.at<cv::Vec3d>(c.y + c.height / 2, c.x + c.width / 2);
         const double z = std::isfinite(p[2]) ? p[2] : plan.waypoints.front().p_in_cam.z();
-        if (moves_with_tissue(ref_grey, peak_grey, c, f * learned.peak_mm / z)) {
+        if (trackable_tissue(ref_grey, peak_grey, c, f * learned.peak_mm / z)) {
           best = score;
           r.rect = c;
         }
@@ -119,6 +126,95 @@ UpdateRegion choose_update_region(SessionContext& ctx, const LearnResult& learne
   }
   if (!r.ok()) r.message = "too few trackable points in the region";
   return r;
+}
+
+namespace {
+/// Mean and standard deviation of the unsaturated pixels of a grey image in a rectangle.
+cv::Scalar mean_sd(const cv::Mat& grey, const cv::Rect& box, int saturated_level, double* sd) {
+  const cv::Mat roi = grey(box);
+  cv::Mat mask = roi < saturated_level;
+  cv::Scalar m, s;
+  cv::meanStdDev(roi, m, s, mask);
+  *sd = s[0];
+  return m;
+}
+cv::Rect bounding_box(const std::vector<cv::Point2f>& px, int grow, cv::Size size) {
+  cv::Rect b = cv::boundingRect(px);
+  b.x -= grow, b.y -= grow, b.width += 2 * grow, b.height += 2 * grow;
+  return b & cv::Rect(cv::Point(0, 0), size);
+}
+}  // namespace
+
+RegionTracker::RegionTracker(const UpdateRegion& region, const cv::Mat& ref_grey, const io::StereoCalibration& calibration,
+                             const Eigen::Vector3d& direction_cam, const Options& options)
+    : region_(region), ref_grey_(ref_grey), K_(calibration.M1.clone()), D_(calibration.D1.clone()), direction_(direction_cam.normalized()),
+      o_(options) {
+  if (!region.ok()) throw InvalidArgument("region", "needs at least 8 tracked points");
+  ref_box_ = bounding_box(region.ref_px, 12, ref_grey.size());
+}
+
+RegionTracker::Tracked RegionTracker::track(const cv::Mat& grey, double z_guess_mm) const {
+  Tracked out;
+  const std::size_t n = region_.ref_px.size();
+  // Where the points are if the region moved z_guess along the direction.
+  std::vector<cv::Point3f> moved;
+  for (const auto& p : region_.ref_cam)
+    moved.emplace_back(p.x + static_cast<float>(z_guess_mm * direction_.x()), p.y + static_cast<float>(z_guess_mm * direction_.y()),
+                       p.z + static_cast<float>(z_guess_mm * direction_.z()));
+  std::vector<cv::Point2f> guess;
+  cv::projectPoints(moved, cv::Vec3d(0, 0, 0), cv::Vec3d(0, 0, 0), K_, D_, guess);
+  // The frame's brightness matched to the reference's over the region (gain and offset).
+  const cv::Rect box = bounding_box(guess, 12, grey.size());
+  cv::Mat cur = grey;
+  double sd_r = 0, sd_c = 0;
+  const cv::Scalar m_r = mean_sd(ref_grey_, ref_box_, o_.saturated_level, &sd_r);
+  if (box.area() > 0) {
+    const cv::Scalar m_c = mean_sd(grey, box, o_.saturated_level, &sd_c);
+    if (sd_c > 1 && sd_r > 1) {
+      const double g = sd_r / sd_c;
+      grey.convertTo(cur, CV_8U, g, m_r[0] - g * m_c[0]);
+    }
+  }
+  // Highlights: saturated pixels of the frame, grown by the LK window's half.
+  constexpr int kWin = 21;
+  cv::Mat sat = grey >= o_.saturated_level;
+  if (cv::countNonZero(sat) > 0) cv::dilate(sat, sat, cv::getStructuringElement(cv::MORPH_RECT, cv::Size(kWin, kWin)));
+  std::vector<uchar> st, st_back;
+  std::vector<float> err, err_back;
+  std::vector<cv::Point2f> now = guess, back = region_.ref_px;
+  const cv::TermCriteria tc(cv::TermCriteria::COUNT | cv::TermCriteria::EPS, 20, 0.01);
+  cv::calcOpticalFlowPyrLK(ref_grey_, cur, region_.ref_px, now, st, err, cv::Size(kWin, kWin), 3, tc, cv::OPTFLOW_USE_INITIAL_FLOW);
+  cv::calcOpticalFlowPyrLK(cur, ref_grey_, now, back, st_back, err_back, cv::Size(kWin, kWin), 3, tc, cv::OPTFLOW_USE_INITIAL_FLOW);
+  std::vector<float> ok_err;
+  for (std::size_t i = 0; i < n; ++i)
+    if (st[i]) ok_err.push_back(err[i]);
+  float med = 0;
+  if (!ok_err.empty()) {
+    std::nth_element(ok_err.begin(), ok_err.begin() + static_cast<std::ptrdiff_t>(ok_err.size() / 2), ok_err.end());
+    med = ok_err[ok_err.size() / 2];
+  }
+  const cv::Rect image(cv::Point(0, 0), grey.size());
+  for (std::size_t i = 0; i < n; ++i) {
+    if (!st[i] || !st_back[i] || !image.contains(cv::Point(cvRound(now[i].x), cvRound(now[i].y)))) {
+      ++out.lost;
+      continue;
+    }
+    if (sat.at<uchar>(cvRound(now[i].y), cvRound(now[i].x))) {
+      ++out.dropped_saturated;
+      continue;
+    }
+    if (cv::norm(back[i] - region_.ref_px[i]) > o_.forward_backward_px) {
+      ++out.dropped_forward_backward;
+      continue;
+    }
+    if (med > 0 && err[i] > o_.error_factor * med) {
+      ++out.dropped_error;
+      continue;
+    }
+    out.image_px.push_back(now[i]);
+    out.reference_cam.push_back(region_.ref_cam[i]);
+  }
+  return out;
 }
 
 }  // namespace mcscan::live

@@ -63,6 +63,8 @@ void SessionConfig::validate() const {
     throw InvalidArgument("tissue_feedback", "'truth' needs the simulator (the true tissue trajectory)");
   if (tissue_feedback_frames < 1 || tissue_feedback_frames > 25)
     throw InvalidArgument("tissue_feedback_frames", "must be in [1, 25] frames (got " + std::to_string(tissue_feedback_frames) + ")");
+  if (!(tissue_feedback_gate_mm > 0 && tissue_feedback_gate_mm <= 5))
+    throw InvalidArgument("tissue_feedback_gate_mm", "must be in (0, 5] mm (got " + std::to_string(tissue_feedback_gate_mm) + ")");
   in_range(stabilise_cycles, 0.0, 20.0, "stabilise_cycles", "cycles");
   in_range(scan_speed_mm_s, 0.0, 30.0, "scan_speed_mm_s", "mm/s", true);
   in_range(approach_s, 0.0, 60.0, "approach_s", "s", true);
@@ -159,7 +161,7 @@ SessionConfig read_session_config(const std::string& path, SessionConfig c) {
   check_keys(root,
              {"robot", "camera", "ultrasound", "compensation", "learn_s", "learn_cycles", "learn_max_s", "stabilise_cycles", "scan_speed_mm_s", "approach_s",
               "settle_s", "hover_mm", "roi_margin_px", "roi", "update_roi", "line_spacing_mm", "max_scan_length_mm",
-              "max_elevation_tilt_deg", "hand_eye_error_mm", "hand_eye_error_deg", "lookahead_frames", "online_update", "online_update_mode", "tissue_feedback", "tissue_feedback_frames",
+              "max_elevation_tilt_deg", "hand_eye_error_mm", "hand_eye_error_deg", "lookahead_frames", "online_update", "online_update_mode", "tissue_feedback", "tissue_feedback_frames", "tissue_feedback_gate_mm",
               "servo_rate_hz", "sim_clock", "calibration", "hand_eye", "probe", "marker", "probe_file", "marker_file", "target",
               "ct", "tumour_seed_cam", "tumour_echo", "hardware", "psm_file", "tool_file", "save_stereo_video", "keep", "segmentation", "scene", "safety"},
              "");
@@ -186,6 +188,7 @@ SessionConfig read_session_config(const std::string& path, SessionConfig c) {
   get(root, "online_update_mode", c.online_update_mode);
   get(root, "tissue_feedback", c.tissue_feedback);
   get(root, "tissue_feedback_frames", c.tissue_feedback_frames);
+  get(root, "tissue_feedback_gate_mm", c.tissue_feedback_gate_mm);
   get(root, "servo_rate_hz", c.servo_rate_hz);
   get(root, "sim_clock", c.sim_clock);
   get(root, "save_stereo_video", c.save_stereo_video);
@@ -368,6 +371,10 @@ std::string to_json(const SessionMetrics& m) {
   j["compensation_residual_mm_rms"] = opt(m.compensation_residual_mm_rms);
   j["region_error_mm_rms"] = opt(m.region_error_mm_rms);
   j["region_scale"] = opt(m.region_scale);
+  j["region_frames_measured"] = m.region_frames_measured;
+  j["region_frames_lost"] = m.region_frames_lost;
+  j["region_points_dropped"] = m.region_points_dropped;
+  j["tissue_feedback_rejected"] = m.tissue_feedback_rejected;
   j["servo_error_mm_rms"] = opt(m.servo_error_mm_rms);
   j["marker_lost_frames"] = m.marker_lost_frames;
   j["safety_holds"] = m.safety_holds;

@@ -78,6 +78,41 @@ struct UpdateRegion {
 };
 UpdateRegion choose_update_region(SessionContext& ctx, const LearnResult& learned, const planning::ScanPlan& plan);
 
+/// The region's points on a left frame, tracked from the reference image (pyramidal LK), robust
+/// to the endoscope's nuisances (issue 13): the frame's brightness is matched to the reference's
+/// over the region (illumination drift), points in or next to saturated pixels (a specular
+/// highlight) are dropped, and so are points whose backward track misses their reference pixel
+/// (blur, compression, a highlight sliding over them) or whose match error stands out.
+class RegionTracker {
+ public:
+  struct Options {
+    double forward_backward_px = 0.5;  // a point tracked back must land this close to its reference pixel
+    int saturated_level = 250;         // grey >= this is a highlight: points within the LK window of it are dropped
+    double error_factor = 3.0;         // a point whose LK error exceeds this many times the median is dropped
+  };
+  struct Tracked {
+    std::vector<cv::Point2f> image_px;     // the points found on this frame
+    std::vector<cv::Point3f> reference_cam;  // their reference 3D positions
+    int dropped_saturated = 0, dropped_forward_backward = 0, dropped_error = 0, lost = 0;
+  };
+  RegionTracker(const UpdateRegion& region, const cv::Mat& ref_grey, const io::StereoCalibration& calibration,
+                const Eigen::Vector3d& direction_cam, const Options& options);
+  RegionTracker(const UpdateRegion& region, const cv::Mat& ref_grey, const io::StereoCalibration& calibration,
+                const Eigen::Vector3d& direction_cam)
+      : RegionTracker(region, ref_grey, calibration, direction_cam, Options{}) {}
+  /// Tracks onto `grey` starting from where the points are if the region moved `z_guess_mm`
+  /// along the direction (the last measurement carried by the model).
+  Tracked track(const cv::Mat& grey, double z_guess_mm) const;
+
+ private:
+  UpdateRegion region_;
+  cv::Mat ref_grey_;
+  cv::Rect ref_box_;
+  cv::Mat K_, D_;
+  Eigen::Vector3d direction_;
+  Options o_;
+};
+
 // ---- 3 approach, stabilise, scan (Eq. (2)-(4)); 4 record ----
 /// One recorded sweep frame (the image itself is in the sweep file).
 struct SweepFrame {

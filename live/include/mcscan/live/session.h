@@ -83,6 +83,7 @@ struct SessionConfig {
   // "truth": the simulator's true tissue trajectory (and Eq. (4) dx from it), the ideal bound.
   std::string tissue_feedback = "model";
   int tissue_feedback_frames = 3;  // "measured": the model residual is a line through the last this many frames (1: a constant)
+  double tissue_feedback_gate_mm = 0.3;  // "measured": a frame whose residual is farther than this from the line is rejected
   control::SafetyOptions safety;   // workspace, speed limits, marker loss, measurement age
   SupervisorOptions supervisor;    // wall-clock watchdogs and stop rules (safety: keys too)
   double servo_rate_hz = 0.0;      // servo_cp goals interpolated between camera frames at this rate (0: one per frame)
@@ -148,6 +149,9 @@ struct SessionMetrics {
   double learn_s = NAN;               // learning time (s) and the breathing cycles it saw
   double learn_cycles_seen = NAN;
   double region_error_mm_rms = -1, region_scale = -1;  // online-update region's z vs the true tissue's (truth only)
+  std::size_t region_frames_measured = 0, region_frames_lost = 0;  // frames the online-update region was / was not measured on
+  std::size_t region_points_dropped = 0;  // its points dropped by the tracker (highlight, forward-backward, match error, lost), all frames
+  std::size_t tissue_feedback_rejected = 0;  // "measured": frames whose measurement disagreed with the residual line or the model
   double compensation_residual_mm_rms = -1;  // true transducer motion vs true tissue motion while stabilised (truth only)
   double servo_error_mm_rms = -1;    // tracked marker vs its goal during the scan (no truth needed)
   std::vector<std::string> warnings; // settings or results that need a look (e.g. a lookahead worse than none)
