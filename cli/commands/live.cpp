@@ -22,8 +22,9 @@ void setup_live(CLI::App& app, RunFn& run) {
     bool no_compensation = false, overwrite = false, dry_run = false;
     double noise = 2.0, jitter = 0.0, amplitude_jitter = 0.0, deformation = 0.0, learn_s = 12.0, learn_cycles = 2.0,
            learn_max_s = 60.0;
-    std::string online_update_mode = "phase", tissue_feedback = "model";
+    std::string online_update_mode = "phase", tissue_feedback = "measured";
     int tissue_feedback_frames = 3;
+    double tissue_feedback_gate_mm = 0.3;
     sim::SceneOptions realism;
     std::string sim_clock = "free", arm, igtl, igtl_device, replay, calibration, hand_eye, left, right;
     std::vector<std::string> camera_info;
@@ -50,12 +51,16 @@ void setup_live(CLI::App& app, RunFn& run) {
                  "phase (the paper's: phi only) or adaptive (phi, exhale offset, amplitude and period)")
       ->check(CLI::IsMember({"phase", "adaptive"}));
   app.add_option("--tissue-feedback", o->tissue_feedback,
-                 "What carries the goal with the tissue: model (the paper's Eq. (1)), measured (the online-update "
-                 "region's displacement on the last frame, advanced by the model) or truth (simulator: the true "
+                 "What carries the goal with the tissue: measured (default; the online-update "
+                 "region's displacement along the learned direction on this frame, the model bridging the lookahead; "
+                 "the model where it is not measured), model (the paper's Eq. (1)) or truth (simulator: the true "
                  "trajectory, the ideal bound)")
       ->check(CLI::IsMember({"model", "measured", "truth"}));
   app.add_option("--tissue-feedback-frames", o->tissue_feedback_frames, "measured: the model residual is a line through the last this many frames (1: a constant)")
       ->check(CLI::Range(1, 25));
+  app.add_option("--tissue-feedback-gate", o->tissue_feedback_gate_mm,
+                 "measured: a frame whose residual is farther than this (mm) from the line of the last frames is rejected")
+      ->check(CLI::Range(0.01, 5.0));
   app.add_option("--config", o->config, "Session YAML (docs/live.md); command-line options override it")->check(CLI::ExistingFile);
   app.add_option("--out", o->out, "Session folder")->required();
   app.add_option("--segmentation", o->segmentation,
@@ -117,6 +122,7 @@ void setup_live(CLI::App& app, RunFn& run) {
     if (given("--online-update-mode")) c.online_update_mode = o->online_update_mode;
     if (given("--tissue-feedback")) c.tissue_feedback = o->tissue_feedback;
     if (given("--tissue-feedback-frames")) c.tissue_feedback_frames = o->tissue_feedback_frames;
+    if (given("--tissue-feedback-gate")) c.tissue_feedback_gate_mm = o->tissue_feedback_gate_mm;
     if (o->no_compensation) c.compensation = false;
     if (given("--segmentation") || o->config.empty()) c.segmentation = o->segmentation;
     if (given("--sim-clock")) c.sim_clock = o->sim_clock;

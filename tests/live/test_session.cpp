@@ -314,7 +314,7 @@ TEST(Session, ARealBreathingTraceAlongYAndZPassesSettleAndCompensates) {
 
 // Issue 13: on a person's breathing the Eq. (1) model (phi-only update) misses the breath's phase
 // and amplitude by up to 1.5 mm; the online-update region's measured displacement, with the model
-// only bridging its one-frame age and the lookahead, carries the goal closer to the true tissue.
+// only bridging the lookahead, carries the goal with the true tissue (as close as the bound).
 // The true trajectory carrying it is the bound (robot latency and servo only).
 TEST(Session, MeasuredTissueFeedbackFollowsARealBreathingTraceCloserThanTheModel) {
   std::map<std::string, SessionMetrics> m;
@@ -335,11 +335,17 @@ TEST(Session, MeasuredTissueFeedbackFollowsARealBreathingTraceCloserThanTheModel
                 m[mode].compensation_residual_mm_rms, m[mode].tracking_error_mm_rms, m[mode].ncc_mean, m[mode].region_error_mm_rms,
                 m[mode].region_scale);
   }
-  EXPECT_LT(m["measured"].compensation_residual_mm_rms, 0.7 * m["model"].compensation_residual_mm_rms);
-  EXPECT_LT(m["measured"].tracking_error_mm_rms, 0.7 * m["model"].tracking_error_mm_rms);
-  EXPECT_LT(m["truth"].compensation_residual_mm_rms, m["measured"].compensation_residual_mm_rms);
+  // Measured 0.152 mm / NCC 0.956 against the model's 0.525 mm / 0.819 and the bound's 0.150 / 0.958.
+  EXPECT_LT(m["measured"].compensation_residual_mm_rms, 0.5 * m["model"].compensation_residual_mm_rms);
+  EXPECT_LT(m["measured"].tracking_error_mm_rms, 0.5 * m["model"].tracking_error_mm_rms);
+  EXPECT_LT(m["measured"].compensation_residual_mm_rms, m["truth"].compensation_residual_mm_rms + 0.05);
   EXPECT_GT(m["truth"].ncc_mean, 0.9);  // the bound reaches the NCC target on this trace
+  EXPECT_GT(m["measured"].ncc_mean, 0.9);  // and so does the measured tissue
+  // The region measures the tissue (along the direction: 1.17 times it with the 6-DOF PnP).
   EXPECT_GT(m["measured"].region_error_mm_rms, 0.0);
+  EXPECT_LT(m["measured"].region_error_mm_rms, 0.03);
+  EXPECT_NEAR(m["measured"].region_scale, 1.0, 0.03);
+  EXPECT_EQ(m["measured"].region_frames_lost, 0u);
 }
 
 // Offline chain = live chain: mesh --model and compare on the session folder reproduce it. The

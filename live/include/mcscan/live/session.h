@@ -77,11 +77,12 @@ struct SessionConfig {
   // "phase": the paper's (phi only); "adaptive": phi, exhale offset z0, amplitude b and period
   // tau (+-25 %) from the last 2 cycles, for a person's drifting, varying breathing (issue 13).
   std::string online_update_mode = "phase";
-  // What carries the goal with the tissue during the scan (issue 13): "model" (the paper's: Eq. (1)
-  // x_t - x_ref); "measured": the online-update region's displacement measured on the last frame(s),
-  // advanced to now by the model's increment (the model only predicts the last frame's latency);
-  // "truth": the simulator's true tissue trajectory (and Eq. (4) dx from it), the ideal bound.
-  std::string tissue_feedback = "model";
+  // What carries the goal with the tissue during the scan (issue 13): "measured" (default): the
+  // online-update region's displacement along the learned direction, measured on this frame, the
+  // model bridging only the lookahead (and carrying the goal where the region is not measured);
+  // "model" (the paper's: Eq. (1) x_t - x_ref); "truth": the simulator's true tissue trajectory
+  // (and Eq. (4) dx from it), the ideal bound.
+  std::string tissue_feedback = "measured";
   int tissue_feedback_frames = 3;  // "measured": the model residual is a line through the last this many frames (1: a constant)
   double tissue_feedback_gate_mm = 0.3;  // "measured": a frame whose residual is farther than this from the line is rejected
   control::SafetyOptions safety;   // workspace, speed limits, marker loss, measurement age
