@@ -16,3 +16,5 @@ matrix:
     axes: [z]
     seed: 1
     compensation: [true, false]
+    # The paper's loop: the learned Eq. (1) model carries the goal (not mcscan's default, measured).
+    args: {live: [--tissue-feedback, model]}

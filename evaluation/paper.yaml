@@ -67,4 +67,6 @@ matrix:
     axes: [x, y, z]
     seed: 1
     compensation: [true, false]
-    args: {live: [--segmentation, auto]}
+    # The paper's loop: the learned Eq. (1) model carries the goal (mcscan's default, measured
+    # tissue feedback, is evaluated in evaluation/real_breathing.yaml).
+    args: {live: [--segmentation, auto, --tissue-feedback, model]}

@@ -18,4 +18,5 @@ matrix:
     axes: [x, y, z]
     seed: 1
     compensation: true
-    args: {live: [--segmentation, auto]}
+    # The paper's loop: the learned Eq. (1) model carries the goal (not mcscan's default, measured).
+    args: {live: [--segmentation, auto, --tissue-feedback, model]}
