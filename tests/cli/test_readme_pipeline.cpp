@@ -55,9 +55,11 @@ TEST(ReadmePipeline, ChainsTopToBottomWithTheInstalledBinaryFromAnotherFolder) {
     EXPECT_TRUE(std::filesystem::exists(work / f)) << f << " was not made";
   // evaluate printed its tables at the end.
   EXPECT_NE(log.find("| "), std::string::npos) << "evaluate printed no table";
-  // Progress with named phases and a fixed total (the log is not a terminal: plain lines), e.g.
-  // the session's five phases and the slow commands' k/n phases.
-  for (const char* phase : {"1/5 learn", "3/5 approach+scan", "1/2 rendering", "1/2 tracking", "evaluate: "})
+  // Progress with named phases and a fixed total (the log is not a terminal: plain lines): the
+  // session's five phases and evaluate's. Shorter phases (simulate ultrasound's rendering, ncc's
+  // tracking) print only when they last over 2 s, which depends on the machine: not asserted here
+  // (tests/core covers the 2 s rule).
+  for (const char* phase : {"1/5 learn", "3/5 approach+scan", "evaluate: "})
     EXPECT_NE(log.find(phase), std::string::npos) << "no progress line '" << phase << "' in the pipeline's log";
 }
 
