@@ -11,6 +11,19 @@ namespace mcscan::reconstruction::detail {
 
 namespace {
 
+/// Rays without a prior radius (<= 0 or NaN) take the mean of the others, which is returned
+/// (0 when no ray has one).
+double fill_missing_radii(std::vector<double>& prior) {
+  double mean_prior = 0, cnt = 0;
+  for (double p : prior)
+    if (p > 0) mean_prior += p, cnt += 1;
+  if (cnt == 0) return 0.0;
+  mean_prior /= cnt;
+  for (double& p : prior)
+    if (!(p > 0)) p = mean_prior;
+  return mean_prior;
+}
+
 /// The closed path r_0 .. r_{n-1} (r_k in [lo_k, hi_k], integers) maximising the sum of
 /// score[k][r_k - lo_k], with |(r_{k+1} - shift_{k+1}) - (r_k - shift_k)| <= dmax_k (the last ray
 /// joins the first). Empty when there is none.
@@ -136,13 +149,8 @@ std::vector<cv::Point2d> polar_contour(const cv::Mat& s, const cv::Mat& imaged, 
   const int n = int(prior_in.size());
   if (n < 8) return {};
   std::vector<double> prior = prior_in;
-  double mean_prior = 0, cnt = 0;
-  for (double p : prior)
-    if (p > 0) mean_prior += p, cnt += 1;
-  if (cnt == 0) return {};
-  mean_prior /= cnt;
-  for (double& p : prior)
-    if (!(p > 0)) p = mean_prior;
+  const double mean_prior = fill_missing_radii(prior);
+  if (!(mean_prior > 0)) return {};
   const int w = std::max(2, int(std::lround(band_px)));
   cv::Scalar gm, gsd;
   cv::meanStdDev(s, gm, gsd, imaged);
@@ -271,13 +279,8 @@ std::vector<cv::Point2d> region_contour(const cv::Mat& s, const cv::Mat& imaged,
   const int n = int(prior_in.size());
   if (n < 8) return {};
   std::vector<double> prior = prior_in;
-  double mean_prior = 0, cnt = 0;
-  for (double p : prior)
-    if (p > 0) mean_prior += p, cnt += 1;
-  if (cnt == 0) return {};
-  mean_prior /= cnt;
-  for (double& p : prior)
-    if (!(p > 0)) p = mean_prior;
+  const double mean_prior = fill_missing_radii(prior);
+  if (!(mean_prior > 0)) return {};
   const int w = std::max(2, int(std::lround(band_px)));
   const double sgn = bright ? 1.0 : -1.0;
   // Samples along each ray (bilinear in s, nearest in imaged), once.

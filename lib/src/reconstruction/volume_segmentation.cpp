@@ -169,13 +169,13 @@ double otsu(const Crop& c, const Box& b) {
   return t;
 }
 
-/// 6-connected flood fill of `pass` voxels of box `b` from `seed`.
-std::vector<std::uint8_t> flood(const Crop& c, const Box& b, const Eigen::Vector3i& seed,
+/// 6-connected flood fill of `pass` voxels of box `b` from the passing ones of `seeds`.
+std::vector<std::uint8_t> flood(const Crop& c, const Box& b, std::deque<Eigen::Vector3i> seeds,
                                 const std::function<bool(std::size_t)>& pass) {
   std::vector<std::uint8_t> m(c.value.size(), 0);
-  if (!pass(c.idx(seed.x(), seed.y(), seed.z()))) return m;
-  std::deque<Eigen::Vector3i> q{seed};
-  m[c.idx(seed.x(), seed.y(), seed.z())] = 1;
+  std::deque<Eigen::Vector3i> q;
+  for (const auto& s : seeds)
+    if (const std::size_t k = c.idx(s.x(), s.y(), s.z()); !m[k] && pass(k)) m[k] = 1, q.push_back(s);
   while (!q.empty()) {
     const Eigen::Vector3i p = q.front();
     q.pop_front();
@@ -228,7 +228,7 @@ std::vector<std::uint8_t> open_region(const Crop& c, const Box& b, const std::ve
           if (d < best) best = d, start = {x, y, z};
         }
   if (start.x() < 0) return region;
-  std::vector<std::uint8_t> kept = flood(c, b, start, [&](std::size_t k) { return e[k] != 0; });
+  std::vector<std::uint8_t> kept = flood(c, b, {start}, [&](std::size_t k) { return e[k] != 0; });
   for (int i = 0; i < r; ++i) kept = morph_step(c, b, kept, true);
   for (std::size_t k = 0; k < kept.size(); ++k) kept[k] = kept[k] && region[k];
   return kept;
@@ -237,24 +237,12 @@ std::vector<std::uint8_t> open_region(const Crop& c, const Box& b, const std::ve
 /// Fills the region's cavities: everything in box b not reachable from b's faces through
 /// non-region voxels.
 void fill_cavities(const Crop& c, const Box& b, std::vector<std::uint8_t>& region) {
-  std::vector<std::uint8_t> outside(region.size(), 0);
-  std::deque<Eigen::Vector3i> q;
+  std::deque<Eigen::Vector3i> faces;
   for (int z = b.lo.z(); z <= b.hi.z(); ++z)
     for (int y = b.lo.y(); y <= b.hi.y(); ++y)
       for (int x = b.lo.x(); x <= b.hi.x(); ++x)
-        if (b.on_face(x, y, z) && !region[c.idx(x, y, z)]) outside[c.idx(x, y, z)] = 1, q.emplace_back(x, y, z);
-  while (!q.empty()) {
-    const Eigen::Vector3i p = q.front();
-    q.pop_front();
-    for (const auto& d : kFaces) {
-      const int X = p.x() + d[0], Y = p.y() + d[1], Z = p.z() + d[2];
-      if (!b.contains(X, Y, Z)) continue;
-      const std::size_t k = c.idx(X, Y, Z);
-      if (outside[k] || region[k]) continue;
-      outside[k] = 1;
-      q.emplace_back(X, Y, Z);
-    }
-  }
+        if (b.on_face(x, y, z)) faces.emplace_back(x, y, z);
+  const std::vector<std::uint8_t> outside = flood(c, b, std::move(faces), [&](std::size_t k) { return region[k] == 0; });
   for (int z = b.lo.z(); z <= b.hi.z(); ++z)
     for (int y = b.lo.y(); y <= b.hi.y(); ++y)
       for (int x = b.lo.x(); x <= b.hi.x(); ++x)
@@ -371,7 +359,7 @@ VolumeSegmentation segment_volume(const ultrasound::Volume& v, const Eigen::Vect
                                 "{:.0f} within {} mm: it is not in a {} inclusion (--polarity auto?)",
                                 s0, th, opt.seed_search_mm, bright ? "bright" : "dark"));
     }
-    region = open_region(c, win, flood(c, win, seed, pass), seed, int(std::lround(opt.open_mm / sp)));
+    region = open_region(c, win, flood(c, win, {seed}, pass), seed, int(std::lround(opt.open_mm / sp)));
     bool at_volume_border = false, at_imaged_border = false, at_window = false;
     for (int z = win.lo.z(); z <= win.hi.z(); ++z)
       for (int y = win.lo.y(); y <= win.hi.y(); ++y)
