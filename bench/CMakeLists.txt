@@ -9,3 +9,6 @@ endforeach()
 # ultrasound module only, no Google Benchmark (it reports its own time and peak RSS).
 add_executable(bench_ncc_memory ${CMAKE_CURRENT_SOURCE_DIR}/ncc_memory.cpp)
 target_link_libraries(bench_ncc_memory PRIVATE mcscan::ultrasound mcscan::warnings)
+
+# bench_segmentation's default fixtures (overridden by --fixtures DIR).
+target_compile_definitions(bench_segmentation PRIVATE MCSCAN_BENCH_FIXTURES="${PROJECT_SOURCE_DIR}/tests/data/segmentation")

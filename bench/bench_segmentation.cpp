@@ -1,15 +1,18 @@
 // segment_sweep speed on one thread (CPU time): a whole recorded sweep, seeded as the session does (the
 // middle frame of the reference's found frames, its contour centroid). Sweeps: the cropped
-// fixtures in tests/data/segmentation, plus the folders in MCSCAN_SEG_SWEEPS (colon-separated,
+// fixtures in tests/data/segmentation (or --fixtures DIR; a missing one is an error), plus the folders in MCSCAN_SEG_SWEEPS (colon-separated,
 // each with scan.igs.mhd and contours.json, e.g. full-size closed-loop sweeps).
 #include <benchmark/benchmark.h>
 
+#include <cstdio>
 #include <cstdlib>
 #include <ctime>
 #include <filesystem>
 #include <opencv2/core.hpp>
 #include <opencv2/imgproc.hpp>
 #include <sstream>
+#include <stdexcept>
+#include <string>
 
 #include "mcscan/reconstruction/segmentation.h"
 #include "mcscan/ultrasound/sequence.h"
@@ -75,12 +78,31 @@ void run(benchmark::State& state, const Sweep& s) {
 
 }  // namespace
 
-int main(int argc, char** argv) {
+/// The fixtures folder: `--fixtures DIR` (removed from argv), else the source tree's
+/// tests/data/segmentation (MCSCAN_BENCH_FIXTURES, set by CMake): no dependence on the working
+/// directory, and a missing fixture is an error, not a silently smaller benchmark.
+fs::path take_fixtures_option(int& argc, char** argv) {
+  fs::path dir = MCSCAN_BENCH_FIXTURES;
+  for (int i = 1; i < argc; ++i) {
+    if (std::string(argv[i]) != "--fixtures") continue;
+    if (i + 1 >= argc) throw std::runtime_error("--fixtures needs a folder");
+    dir = argv[i + 1];
+    for (int j = i; j + 2 <= argc; ++j) argv[j] = argv[j + 2];
+    argc -= 2;
+    break;
+  }
+  return dir;
+}
+
+int main(int argc, char** argv) try {
   std::vector<std::pair<std::string, std::pair<fs::path, fs::path>>> sweeps;
-  const fs::path fixtures = fs::path(__FILE__).parent_path().parent_path() / "tests" / "data" / "segmentation";
-  for (const char* name : {"phantom_crop", "phantom2_crop"})
-    if (fs::exists(fixtures / (std::string(name) + ".igs.mha")))
-      sweeps.push_back({name, {fixtures / (std::string(name) + ".igs.mha"), fixtures / (std::string(name) + ".contours.json")}});
+  const fs::path fixtures = take_fixtures_option(argc, argv);
+  for (const char* name : {"phantom_crop", "phantom2_crop"}) {
+    const fs::path seq = fixtures / (std::string(name) + ".igs.mha"), truth = fixtures / (std::string(name) + ".contours.json");
+    for (const fs::path& f : {seq, truth})
+      if (!fs::is_regular_file(f)) throw std::runtime_error(f.string() + ": missing fixture (give the folder with --fixtures DIR)");
+    sweeps.push_back({name, {seq, truth}});
+  }
   if (const char* extra = std::getenv("MCSCAN_SEG_SWEEPS")) {
     std::stringstream ss(extra);
     for (std::string dir; std::getline(ss, dir, ':');)
@@ -90,7 +112,7 @@ int main(int argc, char** argv) {
   loaded.reserve(sweeps.size());
   for (const auto& [name, files] : sweeps) {
     loaded.push_back(load(files.first, files.second));
-    if (loaded.back().images.empty()) continue;
+    if (loaded.back().images.empty()) throw std::runtime_error(files.first.string() + ": no frames");
     const Sweep* s = &loaded.back();
     benchmark::RegisterBenchmark(("BM_SegmentSweep/" + name).c_str(), [s](benchmark::State& st) { run(st, *s); })
         ->Unit(benchmark::kMillisecond);
@@ -99,4 +121,7 @@ int main(int argc, char** argv) {
   benchmark::RunSpecifiedBenchmarks();
   benchmark::Shutdown();
   return 0;
+} catch (const std::exception& e) {
+  std::fprintf(stderr, "bench_segmentation: %s\n", e.what());
+  return 2;
 }
