@@ -45,11 +45,7 @@ UpdateRegion region_at(const cv::Rect& rect, const cv::Mat& ref_grey, const cv::
 /// probe out of view).
 std::vector<RegionFigures> measure_regions(bool realistic, bool chosen) {
   test::TempDir dir;
-  SessionConfig c = test::short_session_config(dir.path(), 40.0);
-  c.scene.profile = 2;
-  c.scene.seed = 1;
-  c.scene.axis = sim::Axis::Z;
-  c.scene.motion_trace = "breathing/201205101522-LAC-1-N-138-6.csv";
+  SessionConfig c = test::lac_trace_session_config(dir.path());
   if (realistic) {  // evaluation/real_breathing.yaml's realistic video
     c.scene.image_noise_sigma = 3;
     c.scene.specular = 0.5;

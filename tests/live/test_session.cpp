@@ -290,12 +290,7 @@ TEST(Session, RunsWithoutGroundTruthAndMeetsTheTable2Targets) {
 TEST(Session, ARealBreathingTraceAlongYAndZPassesSettleAndCompensates) {
   for (const sim::Axis axis : {sim::Axis::Y, sim::Axis::Z}) {
     test::TempDir dir;
-    SessionConfig c = test::short_session_config(dir.path(), 40.0);  // across the tumour (the default length)
-    c.scene.profile = 2;
-    c.scene.seed = 1;
-    c.scene.axis = axis;
-    c.scene.motion_trace = "breathing/201205101522-LAC-1-N-138-6.csv";
-    c.learn_s = 12.0;
+    SessionConfig c = test::lac_trace_session_config(dir.path(), axis);  // across the tumour (the default length)
     SimSetup sim = make_sim_setup(c);
     g_stop_signal = 0;
     const SessionMetrics m = run_session(c, sim.inputs, sim.backends(/*with_truth=*/true));
@@ -320,12 +315,7 @@ TEST(Session, MeasuredTissueFeedbackFollowsARealBreathingTraceCloserThanTheModel
   std::map<std::string, SessionMetrics> m;
   for (const std::string mode : {"model", "measured", "truth"}) {
     test::TempDir dir;
-    SessionConfig c = test::short_session_config(dir.path(), 40.0);
-    c.scene.profile = 2;
-    c.scene.seed = 1;
-    c.scene.axis = sim::Axis::Z;
-    c.scene.motion_trace = "breathing/201205101522-LAC-1-N-138-6.csv";
-    c.learn_s = 12.0;
+    SessionConfig c = test::lac_trace_session_config(dir.path());
     c.tissue_feedback = mode;
     SimSetup sim = make_sim_setup(c);
     g_stop_signal = 0;
