@@ -5,6 +5,7 @@
 #include <algorithm>
 #include <cmath>
 #include <limits>
+#include <optional>
 #include <opencv2/imgproc.hpp>
 
 namespace mcscan::reconstruction::detail {
@@ -22,6 +23,31 @@ double fill_missing_radii(std::vector<double>& prior) {
   for (double& p : prior)
     if (!(p > 0)) p = mean_prior;
   return mean_prior;
+}
+
+/// The polygon (vertices at 1/16 px) filled in a mask of `size` whose pixel (0, 0) is `origin`.
+cv::Mat polygon_mask(const std::vector<cv::Point2d>& polygon, cv::Size size, cv::Point origin = {0, 0}) {
+  constexpr int kShift = 4;
+  std::vector<cv::Point> poly;
+  for (const auto& p : polygon)
+    poly.emplace_back(int(std::lround((p.x - origin.x) * (1 << kShift))), int(std::lround((p.y - origin.y) * (1 << kShift))));
+  cv::Mat inside = cv::Mat::zeros(size, CV_8U);
+  cv::fillPoly(inside, std::vector<std::vector<cv::Point>>{poly}, cv::Scalar(255), cv::LINE_8, kShift);
+  return inside;
+}
+
+/// The prior radii of a ray contour with the missing ones filled; none when there are fewer than 8
+/// rays or no ray has a prior.
+struct RayPrior {
+  std::vector<double> radii;
+  double mean = 0;
+};
+std::optional<RayPrior> ray_prior(const std::vector<double>& prior_in) {
+  if (prior_in.size() < 8) return std::nullopt;
+  RayPrior p{prior_in, 0.0};
+  p.mean = fill_missing_radii(p.radii);
+  if (!(p.mean > 0)) return std::nullopt;
+  return p;
 }
 
 /// The closed path r_0 .. r_{n-1} (r_k in [lo_k, hi_k], integers) maximising the sum of
@@ -94,18 +120,13 @@ BandContrast polygon_contrast(const cv::Mat& s, const cv::Mat& imaged, const std
   BandContrast c;
   if (polygon.size() < 3) return c;
   const int pad = int(std::ceil(band_px)) + 2;
-  constexpr int kShift = 4;  // sub-pixel vertices (1/16 px)
-  std::vector<cv::Point> poly;
   double x0 = 1e18, y0 = 1e18, x1 = -1e18, y1 = -1e18;
   for (const auto& p : polygon) x0 = std::min(x0, p.x), y0 = std::min(y0, p.y), x1 = std::max(x1, p.x), y1 = std::max(y1, p.y);
   const cv::Rect box = cv::Rect(int(std::floor(x0)) - pad, int(std::floor(y0)) - pad, int(std::ceil(x1 - x0)) + 2 * pad + 2,
                                 int(std::ceil(y1 - y0)) + 2 * pad + 2);
   const cv::Rect roi = box & cv::Rect(0, 0, s.cols, s.rows);
   if (roi.area() == 0) return c;
-  for (const auto& p : polygon)
-    poly.emplace_back(int(std::lround((p.x - box.x) * (1 << kShift))), int(std::lround((p.y - box.y) * (1 << kShift))));
-  cv::Mat inside = cv::Mat::zeros(box.size(), CV_8U);
-  cv::fillPoly(inside, std::vector<std::vector<cv::Point>>{poly}, cv::Scalar(255), cv::LINE_8, kShift);
+  const cv::Mat inside = polygon_mask(polygon, box.size(), box.tl());
   const double area = cv::countNonZero(inside);
   if (area == 0) return c;
   const cv::Mat k = cv::getStructuringElement(cv::MORPH_ELLIPSE, cv::Size(2 * int(band_px) + 1, 2 * int(band_px) + 1));
@@ -146,11 +167,10 @@ std::vector<double> polygon_radii(const std::vector<cv::Point2d>& polygon, cv::P
 std::vector<cv::Point2d> polar_contour(const cv::Mat& s, const cv::Mat& imaged, cv::Point2d centre,
                                        const std::vector<double>& prior_in, double lo_frac, double hi_frac, bool bright,
                                        double band_px, double prior_weight) {
-  const int n = int(prior_in.size());
-  if (n < 8) return {};
-  std::vector<double> prior = prior_in;
-  const double mean_prior = fill_missing_radii(prior);
-  if (!(mean_prior > 0)) return {};
+  const std::optional<RayPrior> rp = ray_prior(prior_in);
+  if (!rp) return {};
+  const int n = int(rp->radii.size());
+  const std::vector<double>& prior = rp->radii;
   const int w = std::max(2, int(std::lround(band_px)));
   cv::Scalar gm, gsd;
   cv::meanStdDev(s, gm, gsd, imaged);
@@ -256,11 +276,7 @@ void robust_level(const cv::Mat& s, const cv::Mat& mask, double* level, double* 
 /// Levels of `s` over the imaged pixels inside the polygon and in a ring of `ring_px` outside it.
 bool region_means(const cv::Mat& s, const cv::Mat& imaged, const std::vector<cv::Point2d>& polygon, double ring_px,
                   bool bright, double outer_quantile, double* c_in, double* c_out, double* sd_in, double* sd_out) {
-  constexpr int kShift = 4;
-  std::vector<cv::Point> poly;
-  for (const auto& p : polygon) poly.emplace_back(int(std::lround(p.x * (1 << kShift))), int(std::lround(p.y * (1 << kShift))));
-  cv::Mat inside = cv::Mat::zeros(s.size(), CV_8U);
-  cv::fillPoly(inside, std::vector<std::vector<cv::Point>>{poly}, cv::Scalar(255), cv::LINE_8, kShift);
+  const cv::Mat inside = polygon_mask(polygon, s.size());
   const int rp = std::max(1, int(std::lround(ring_px)));
   cv::Mat grown;
   cv::dilate(inside, grown, cv::getStructuringElement(cv::MORPH_ELLIPSE, cv::Size(2 * rp + 1, 2 * rp + 1)));
@@ -276,11 +292,11 @@ bool region_means(const cv::Mat& s, const cv::Mat& imaged, const std::vector<cv:
 std::vector<cv::Point2d> region_contour(const cv::Mat& s, const cv::Mat& imaged, cv::Point2d centre,
                                         const std::vector<double>& prior_in, bool bright, double band_px,
                                         const RegionContourOptions& opt, RegionContourStats* stats) {
-  const int n = int(prior_in.size());
-  if (n < 8) return {};
-  std::vector<double> prior = prior_in;
-  const double mean_prior = fill_missing_radii(prior);
-  if (!(mean_prior > 0)) return {};
+  const std::optional<RayPrior> rp = ray_prior(prior_in);
+  if (!rp) return {};
+  const int n = int(rp->radii.size());
+  const std::vector<double>& prior = rp->radii;
+  const double mean_prior = rp->mean;
   const int w = std::max(2, int(std::lround(band_px)));
   const double sgn = bright ? 1.0 : -1.0;
   // Samples along each ray (bilinear in s, nearest in imaged), once.
@@ -373,11 +389,7 @@ std::vector<cv::Point2d> region_contour(const cv::Mat& s, const cv::Mat& imaged,
 double region_functional(const cv::Mat& s, const cv::Mat& imaged, const std::vector<cv::Point2d>& polygon, bool bright,
                          double level, double contrast) {
   if (polygon.size() < 3 || !(contrast > 0)) return 0.0;
-  constexpr int kShift = 4;
-  std::vector<cv::Point> poly;
-  for (const auto& p : polygon) poly.emplace_back(int(std::lround(p.x * (1 << kShift))), int(std::lround(p.y * (1 << kShift))));
-  cv::Mat inside = cv::Mat::zeros(s.size(), CV_8U);
-  cv::fillPoly(inside, std::vector<std::vector<cv::Point>>{poly}, cv::Scalar(255), cv::LINE_8, kShift);
+  const cv::Mat inside = polygon_mask(polygon, s.size());
   const double sgn = bright ? 1.0 : -1.0;
   double sum = 0;
   for (int y = 0; y < s.rows; ++y) {
