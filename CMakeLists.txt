@@ -32,6 +32,7 @@ find_package(spdlog REQUIRED)
 find_package(CLI11 REQUIRED)
 find_package(ZLIB REQUIRED)
 include(${CMAKE_SOURCE_DIR}/cmake/mcscan_ros1.cmake)
+include(${CMAKE_SOURCE_DIR}/cmake/mcscan_module_exports.cmake)
 
 # Start-up time: only the shared libraries a binary uses are recorded (docs/performance.md).
 add_link_options(LINKER:--as-needed)

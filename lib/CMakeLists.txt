@@ -26,7 +26,8 @@ add_library(mcscan_media MODULE ${CMAKE_CURRENT_SOURCE_DIR}/media/mcscan_media.c
 target_link_libraries(mcscan_media PRIVATE opencv_core opencv_imgcodecs opencv_videoio mcscan::warnings)
 set_target_properties(mcscan_media PROPERTIES LIBRARY_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/lib/mcscan
                       CXX_VISIBILITY_PRESET hidden VISIBILITY_INLINES_HIDDEN ON)
-target_compile_definitions(mcscan_io PRIVATE MCSCAN_MEDIA_MODULE_DIR="${CMAKE_BINARY_DIR}/lib/mcscan")
+target_compile_definitions(mcscan_io PRIVATE MCSCAN_MEDIA_MODULE_DIR="${CMAKE_BINARY_DIR}/lib/mcscan"
+                           MCSCAN_MODULE_DIR="${CMAKE_BINARY_DIR}/lib/mcscan")
 add_dependencies(mcscan_io mcscan_media)
 mcscan_module(stereo PUBLIC mcscan::io)
 mcscan_module(motion PUBLIC mcscan::stereo PRIVATE Ceres::ceres)
@@ -59,20 +60,25 @@ find_package(CGAL REQUIRED)
 find_package(assimp REQUIRED)
 mcscan_module(reconstruction PUBLIC mcscan::ultrasound PRIVATE CGAL::CGAL assimp::assimp)
 
-# ROS 1 bags in (optional): bag_input.cpp always (the dispatch; "not built" without rosbag), ros_*.cpp
-# only with Debian's rosbag_storage, compiled as C++17 (ROS 1 message headers are not C++20).
-file(GLOB rosbag_srcs CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/src/rosbag/*.cpp)
-if(NOT MCSCAN_HAVE_ROSBAG)
-  list(FILTER rosbag_srcs EXCLUDE REGEX "/ros_[^/]*\\.cpp$")
-endif()
-add_library(mcscan_rosbag STATIC ${rosbag_srcs})
+# ROS 1 bags in (optional): bag_input.cpp always (the dispatch; "not built" without rosbag). The
+# reader, ros_bag.cpp with Debian's rosbag_storage, is the module libmcscan_rosbag.so loaded on the
+# first bag (start-up, docs/performance.md), compiled as C++17 (ROS 1 message headers are not C++20).
+add_library(mcscan_rosbag STATIC ${CMAKE_CURRENT_SOURCE_DIR}/src/rosbag/bag_input.cpp)
 target_include_directories(mcscan_rosbag PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)
 target_link_libraries(mcscan_rosbag PUBLIC mcscan::ultrasound PRIVATE mcscan::warnings)
 if(MCSCAN_HAVE_ROSBAG)
-  target_link_libraries(mcscan_rosbag PRIVATE mcscan_rosbag_deps)
-  set(ros_srcs ${rosbag_srcs})
-  list(FILTER ros_srcs INCLUDE REGEX "/ros_[^/]*\\.cpp$")
-  set_source_files_properties(${ros_srcs} PROPERTIES COMPILE_OPTIONS "-std=c++17")
+  target_compile_definitions(mcscan_rosbag PRIVATE MCSCAN_HAVE_ROSBAG)
+  add_library(mcscan_rosbag_module MODULE ${CMAKE_CURRENT_SOURCE_DIR}/src/rosbag/ros_bag.cpp)
+  set_target_properties(mcscan_rosbag_module PROPERTIES OUTPUT_NAME mcscan_rosbag
+                        LIBRARY_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/lib/mcscan
+                        CXX_VISIBILITY_PRESET hidden VISIBILITY_INLINES_HIDDEN ON)
+  # mcscan's headers and their libraries' usage requirements, not the (static) libraries themselves.
+  target_include_directories(mcscan_rosbag_module PRIVATE $<TARGET_PROPERTY:mcscan_rosbag,INTERFACE_INCLUDE_DIRECTORIES>)
+  target_compile_definitions(mcscan_rosbag_module PRIVATE $<TARGET_PROPERTY:mcscan_rosbag,INTERFACE_COMPILE_DEFINITIONS>)
+  target_link_libraries(mcscan_rosbag_module PRIVATE mcscan_rosbag_deps opencv_core opencv_imgproc spdlog::spdlog
+                        mcscan::warnings)
+  set_source_files_properties(${CMAKE_CURRENT_SOURCE_DIR}/src/rosbag/ros_bag.cpp PROPERTIES COMPILE_OPTIONS "-std=c++17")
+  mcscan_module_exports(mcscan_rosbag_module mcscan_rosbag)
 endif()
 add_library(mcscan::rosbag ALIAS mcscan_rosbag)
 

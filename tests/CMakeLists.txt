@@ -30,6 +30,7 @@ foreach(dir ${test_dirs})
   target_link_libraries(mcscan_test_${mod} PRIVATE ${under_test} mcscan_test_support
                         GTest::gtest GTest::gmock GTest::gmock_main mcscan::warnings)
   set_target_properties(mcscan_test_${mod} PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/tests)
+  mcscan_module_link_depends(mcscan_test_${mod})  # relinked when a module's exports change
   gtest_discover_tests(mcscan_test_${mod} TEST_PREFIX "${mod}." DISCOVERY_TIMEOUT 60
                        PROPERTIES ENVIRONMENT "MCSCAN_BIN=${CMAKE_BINARY_DIR}/bin/mcscan")
 endforeach()

@@ -1,4 +1,5 @@
-// ROS 1 bags read with Debian's rosbag_storage. C++17: Debian's ROS 1 message headers need
+// ROS 1 bags read with Debian's rosbag_storage: the module libmcscan_rosbag.so (its table at the
+// end; bag_input.cpp loads it on the first bag, so rosbag_storage costs nothing at start-up). C++17: Debian's ROS 1 message headers need
 // std::allocator<void>::rebind, removed in C++20 (this file includes only C++17-clean mcscan headers).
 #include <geometry_msgs/PoseStamped.h>
 #include <geometry_msgs/TransformStamped.h>
@@ -17,6 +18,7 @@
 #include <opencv2/imgcodecs.hpp>  // IMREAD_* flags only: decoding goes through the media module
 #include <opencv2/imgproc.hpp>
 
+#include "bag_api.h"
 #include "mcscan/core/error.h"
 #include "mcscan/io/ros_camera_info.h"
 #include "mcscan/io/media.h"
@@ -298,8 +300,6 @@ std::vector<StampedPose> read_poses(const OpenBag& b, const std::string& topic) 
 
 }  // namespace
 
-bool bag_support() { return true; }
-
 std::vector<std::pair<std::string, std::string>> bag_topics(const std::string& path) {
   const auto b = open_bag(path);
   return {b->types.begin(), b->types.end()};
@@ -352,3 +352,11 @@ ultrasound::Sequence read_ultrasound_bag(const std::string& path, const Ultrasou
 }
 
 }  // namespace mcscan::rosbag
+
+// The module's entry (hidden visibility for everything else): the functions above, which the
+// executable's bag_topics / open_stereo_bag / read_ultrasound_bag forward to.
+extern "C" __attribute__((visibility("default"))) const void* mcscan_rosbag_api() {
+  static const mcscan::rosbag::detail::BagApi api{&mcscan::rosbag::bag_topics, &mcscan::rosbag::open_stereo_bag,
+                                                  &mcscan::rosbag::read_ultrasound_bag};
+  return &api;
+}

@@ -1,18 +1,22 @@
 // Option checks and the factories of the hardware back-ends; a back-end whose middleware was not
-// found at configure time throws a clear error instead.
+// found at configure time throws a clear error instead. The ROS 1 and OpenIGTLink back-ends are
+// in the hardware module (libmcscan_hw.so, hw_api.h), loaded by the first of them.
 #include "mcscan/live/hardware_backends.h"
 
 #include <cmath>
 
+#include "hw_api.h"
+#include "mcscan/io/module.h"
+
 namespace mcscan::live {
 
-#ifdef MCSCAN_HAVE_ROS1
-std::unique_ptr<Robot> make_crtk_robot_impl(const CrtkOptions& o);
-std::unique_ptr<StereoSource> make_ros_stereo_impl(const RosCameraOptions& o);
-#endif
-#ifdef MCSCAN_HAVE_IGTL
-std::unique_ptr<UltrasoundSource> make_igtl_ultrasound_impl(const IgtlOptions& o);
-#endif
+const HwApi& hw_api() {
+  try {
+    return *static_cast<const HwApi*>(io::load_module_entry(kHwModule, kHwModuleEnv, kHwApiSymbol));
+  } catch (const FileError& e) {
+    throw HardwareError(std::string("the hardware back-ends (ROS 1, OpenIGTLink) cannot be used: ") + e.what());
+  }
+}
 
 namespace {
 [[noreturn, maybe_unused]] void not_built(const std::string& name, const std::string& what) {
@@ -87,7 +91,7 @@ IgtlOptions parse_igtl_address(const std::string& s) {
 std::unique_ptr<Robot> make_crtk_robot(const CrtkOptions& o) {
   o.validate();
 #ifdef MCSCAN_HAVE_ROS1
-  return make_crtk_robot_impl(o);
+  return hw_api().crtk_robot(o);
 #else
   not_built("crtk", "ROS 1 (roscpp)");
 #endif
@@ -96,7 +100,7 @@ std::unique_ptr<Robot> make_crtk_robot(const CrtkOptions& o) {
 std::unique_ptr<StereoSource> make_ros_stereo(const RosCameraOptions& o) {
   o.validate();
 #ifdef MCSCAN_HAVE_ROS1
-  return make_ros_stereo_impl(o);
+  return hw_api().ros_stereo(o);
 #else
   not_built("ros", "ROS 1 (roscpp)");
 #endif
@@ -105,7 +109,7 @@ std::unique_ptr<StereoSource> make_ros_stereo(const RosCameraOptions& o) {
 std::unique_ptr<UltrasoundSource> make_igtl_ultrasound(const IgtlOptions& o) {
   o.validate();
 #ifdef MCSCAN_HAVE_IGTL
-  return make_igtl_ultrasound_impl(o);
+  return hw_api().igtl_ultrasound(o);
 #else
   not_built("igtl", "OpenIGTLink");
 #endif

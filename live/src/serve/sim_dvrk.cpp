@@ -15,6 +15,7 @@
 #include "mcscan/live/hardware_backends.h"
 #include "mcscan/tracking/marker.h"
 #include "mcscan/ultrasound/probe.h"
+#include "../backends/hw_api.h"
 #include "served_world.h"
 
 namespace mcscan::live {
@@ -143,15 +144,16 @@ void serve_sim_dvrk(const SimDvrkServeOptions& o, std::atomic<bool>& stop) {
   serve::ServedWorld w(world);
 
   std::vector<std::unique_ptr<serve::Part>> parts;
+// The parts are in the hardware module (backends/hw_api.h), loaded here.
 #ifdef MCSCAN_HAVE_ROS1
   if (o.serve_ros) {
-    parts.push_back(serve::make_arm_part(w, o));
-    parts.push_back(serve::make_camera_part(w, o));
-    parts.push_back(serve::make_fault_topic_part(w));
+    parts.push_back(hw_api().arm_part(w, o));
+    parts.push_back(hw_api().camera_part(w, o));
+    parts.push_back(hw_api().fault_topic_part(w));
   }
 #endif
 #ifdef MCSCAN_HAVE_IGTL
-  if (o.serve_igtl) parts.push_back(serve::make_igtl_part(w, o));
+  if (o.serve_igtl) parts.push_back(hw_api().igtl_part(w, o));
 #endif
   w.start_utc_s = wall_clock_s();
   std::atomic<bool> quit{false};

@@ -10,11 +10,9 @@ namespace mcscan::live {
 inline double wall_clock_s() {
   return std::chrono::duration<double>(std::chrono::system_clock::now().time_since_epoch()).count();
 }
-/// The epoch of the session clock (UTC seconds), fixed at its first call.
-inline double session_epoch_s() {
-  static const double epoch = wall_clock_s();
-  return epoch;
-}
+/// The epoch of the session clock (UTC seconds), fixed at its first call. Not inline: one epoch
+/// per process, also for the hardware module (libmcscan_hw.so) that calls it.
+double session_epoch_s();
 /// A UTC stamp on the session clock.
 inline double to_session_s(double utc_s) { return utc_s - session_epoch_s(); }
 inline double session_now_s() { return to_session_s(wall_clock_s()); }
