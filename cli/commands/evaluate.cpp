@@ -24,7 +24,10 @@ void setup_evaluate(CLI::App& app, RunFn& run) {
       ->required()
       ->check(CLI::ExistingFile);
   app.add_option("--out", s->o.out_dir, "Output folder: experiments/<id>/result.json, tables (.csv, .md), report.html")->required();
-  app.add_option("--jobs,-j", s->o.jobs, "Experiments run in parallel (child processes)")->check(CLI::Range(1, 256));
+  s->o.jobs = 0;  // not given: one a core (pipeline::EvaluateOptions::jobs)
+  app.add_option("--jobs,-j", s->o.jobs,
+                 "Experiments run in parallel (child processes; default: one a core, each with one thread)")
+      ->check(CLI::Range(1, 256));
   app.add_option("--threads-per-job", s->o.threads_per_job,
                  "Threads each experiment may use (0: the available cores / --jobs, at least 1; passed to the "
                  "children as OPENCV_FOR_THREADS_NUM, MCSCAN_THREADS, OMP_NUM_THREADS)")
@@ -41,8 +44,8 @@ void setup_evaluate(CLI::App& app, RunFn& run) {
   app.add_option("--only", s->o.only, "Run only experiments whose id matches (glob, repeatable); the tables cover all");
   app.footer(
       "Examples:\n"
-      "  mcscan evaluate evaluation/paper.yaml --out /tmp/e --jobs 2\n"
-      "  mcscan evaluate evaluation/paper.yaml --out /tmp/e --jobs 2 --resume     # reuse unchanged results\n"
+      "  mcscan evaluate evaluation/paper.yaml --out /tmp/e                        # one job a core\n"
+      "  mcscan evaluate evaluation/paper.yaml --out /tmp/e --resume               # reuse unchanged results\n"
       "  mcscan evaluate evaluation/paper.yaml --out /tmp/e --shard 0/2            # job array element 0 of 2\n"
       "  mcscan evaluate evaluation/paper.yaml --out /tmp/e                        # aggregate the shards, run what is missing\n"
       "Exit code 0 when every experiment succeeded, 1 when any failed or is missing (all outputs are still written).");

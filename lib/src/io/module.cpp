@@ -18,7 +18,7 @@ namespace {
 
 std::vector<std::string> candidates(const std::string& file, const char* env_var) {
   std::vector<std::string> c;
-  if (const char* env = std::getenv(env_var); env && *env) c.emplace_back(env);
+  if (const char* env = std::getenv(env_var); env && *env) return {env};  // the user's choice, alone
   std::error_code ec;
   const fs::path exe = fs::read_symlink("/proc/self/exe", ec);
   if (!ec) c.push_back((exe.parent_path().parent_path() / "lib" / "mcscan" / file).string());

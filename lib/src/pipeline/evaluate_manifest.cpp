@@ -552,7 +552,7 @@ std::pair<int, int> parse_shard(const std::string& text) {
 
 void EvaluateOptions::validate() const {
   if (out_dir.empty()) throw InvalidArgument("out_dir", "missing (--out DIR)");
-  if (jobs < 1 || jobs > 256) throw InvalidArgument("jobs", "must be in 1..256 (got " + std::to_string(jobs) + ")");
+  if (jobs < 0 || jobs > 256) throw InvalidArgument("jobs", "must be in 0..256 (0: one a core; got " + std::to_string(jobs) + ")");
   if (threads_per_job < 0 || threads_per_job > 256)
     throw InvalidArgument("threads_per_job", "must be in 0..256 (got " + std::to_string(threads_per_job) + ")");
   if (shard_count < 1 || shard_index < 0 || shard_index >= shard_count)

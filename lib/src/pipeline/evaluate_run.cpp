@@ -673,14 +673,16 @@ EvaluateSummary evaluate(const Manifest& manifest, const EvaluateOptions& o, con
   std::atomic<std::size_t> next{0};
   std::exception_ptr fatal;
   // Jobs x threads per job = the cores available (two jobs of two threads each on two cores
-  // thrashed: 1.13x for --jobs 2).
+  // thrashed: 1.13x for --jobs 2). jobs 0 (the CLI's default): one job a core, at most one a
+  // selected experiment -- one single-threaded experiment per core finishes a manifest soonest
+  // (docs/performance.md "Evaluate": jobs 1 with every core per job leaves cores idle in the
+  // serial parts of each step; 1.36x on an idle 2-core machine).
+  cpu_set_t set;
+  CPU_ZERO(&set);
+  const int cores = sched_getaffinity(0, sizeof set, &set) == 0 ? std::max(1, CPU_COUNT(&set)) : 1;
+  const int jobs = std::min<int>(o.jobs > 0 ? o.jobs : cores, static_cast<int>(std::max<std::size_t>(todo.size(), 1)));
   int threads = o.threads_per_job;
-  if (threads == 0 && o.jobs > 1) {
-    cpu_set_t set;
-    CPU_ZERO(&set);
-    const int cores = sched_getaffinity(0, sizeof set, &set) == 0 ? CPU_COUNT(&set) : 1;
-    threads = std::max(1, cores / o.jobs);
-  }
+  if (threads == 0 && jobs > 1) threads = std::max(1, cores / jobs);
   auto worker = [&] {
     for (;;) {
       const std::size_t k = next.fetch_add(1);
@@ -714,8 +716,7 @@ EvaluateSummary evaluate(const Manifest& manifest, const EvaluateOptions& o, con
     }
   };
   std::vector<std::thread> pool;
-  const int n_threads = std::min<int>(o.jobs, static_cast<int>(std::max<std::size_t>(todo.size(), 1)));
-  for (int t = 0; t < n_threads; ++t) pool.emplace_back(worker);
+  for (int t = 0; t < jobs; ++t) pool.emplace_back(worker);
   for (auto& t : pool) t.join();
   if (fatal) std::rethrow_exception(fatal);
 

@@ -9,7 +9,7 @@
 
 namespace mcscan::io {
 
-/// Loads the module `file` (searched in $`env_var`, <exe>/../lib/mcscan/, the build tree) once per
+/// Loads the module `file` ($`env_var` when set, else <exe>/../lib/mcscan/ then the build tree) once per
 /// process (RTLD_NOW: a missing symbol fails here, not later) and returns what its extern "C"
 /// function `entry` returns (the module's table). Throws FileError naming every path tried and
 /// why it failed (missing, the dlerror) when none loads; the failure is remembered.

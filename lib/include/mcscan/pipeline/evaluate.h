@@ -96,10 +96,12 @@ std::vector<Step> plan_steps(const Experiment& e, const std::string& work_dir, b
 
 struct EvaluateOptions {
   std::string out_dir;
-  int jobs = 1;               // parallel experiments (child processes)
+  int jobs = 1;               // parallel experiments (child processes); 0: one a core (the CLI's
+                              // default), at most one a selected experiment
   int threads_per_job = 0;    // threads each child may use (OPENCV_FOR_THREADS_NUM, MCSCAN_THREADS,
                               // OMP_NUM_THREADS in its environment); 0: the available cores / jobs,
                               // at least 1, so that jobs x threads does not oversubscribe the machine
+                              // (one job: inherited)
   int shard_index = 0;        // --shard i/n: run experiments with index % n == i (0 <= i < n)
   int shard_count = 1;
   bool resume = false;        // reuse results whose hash matches (ok or failed)
