@@ -1,8 +1,11 @@
 # One static library per module: lib/src/<module>/*.cpp, headers in lib/include/mcscan/<module>/.
 # Heavy template code (PCL, CGAL) stays inside planning and reconstruction.
 function(mcscan_module name)
-  cmake_parse_arguments(M "" "" "PUBLIC;PRIVATE" ${ARGN})
+  cmake_parse_arguments(M "" "EXCLUDE" "PUBLIC;PRIVATE" ${ARGN})
   file(GLOB_RECURSE srcs CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/src/${name}/*.cpp)
+  if(M_EXCLUDE)  # sources built elsewhere (a module loaded on first use)
+    list(FILTER srcs EXCLUDE REGEX "${M_EXCLUDE}")
+  endif()
   if(srcs)
     add_library(mcscan_${name} STATIC ${srcs})
     target_include_directories(mcscan_${name} PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)
@@ -58,7 +61,16 @@ endif()
 # CGAL and assimp: only the reconstruction module sees them.
 find_package(CGAL REQUIRED)
 find_package(assimp REQUIRED)
-mcscan_module(reconstruction PUBLIC mcscan::ultrasound PRIVATE CGAL::CGAL assimp::assimp)
+# assimp only in the mesh file module libmcscan_mesh.so (mesh_io.cpp), loaded on the first mesh
+# file (start-up, docs/performance.md); it calls mcscan code the executables export.
+mcscan_module(reconstruction PUBLIC mcscan::ultrasound PRIVATE CGAL::CGAL EXCLUDE "/mesh_io\\.cpp$")
+add_library(mcscan_mesh MODULE ${CMAKE_CURRENT_SOURCE_DIR}/src/reconstruction/mesh_io.cpp)
+set_target_properties(mcscan_mesh PROPERTIES LIBRARY_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/lib/mcscan
+                      CXX_VISIBILITY_PRESET hidden VISIBILITY_INLINES_HIDDEN ON)
+target_include_directories(mcscan_mesh PRIVATE $<TARGET_PROPERTY:mcscan_reconstruction,INTERFACE_INCLUDE_DIRECTORIES>)
+target_compile_definitions(mcscan_mesh PRIVATE $<TARGET_PROPERTY:mcscan_reconstruction,INTERFACE_COMPILE_DEFINITIONS>)
+target_link_libraries(mcscan_mesh PRIVATE assimp::assimp nlohmann_json::nlohmann_json Eigen3::Eigen spdlog::spdlog mcscan::warnings)
+mcscan_module_exports(mcscan_mesh mcscan_reconstruction)
 
 # ROS 1 bags in (optional): bag_input.cpp always (the dispatch; "not built" without rosbag). The
 # reader, ros_bag.cpp with Debian's rosbag_storage, is the module libmcscan_rosbag.so loaded on the

@@ -1,4 +1,6 @@
-// Mesh files through assimp: any format it imports; export by extension.
+// Mesh files through assimp: any format it imports; export by extension. The module
+// libmcscan_mesh.so (its table at the end; mesh_io_module.cpp forwards read_mesh / write_mesh
+// to it on first use, so that assimp costs nothing at start-up).
 #include <assimp/Exporter.hpp>
 #include <assimp/Importer.hpp>
 #include <assimp/config.h>
@@ -21,6 +23,7 @@
 #include "mcscan/core/error.h"
 #include "mcscan/io/atomic_file.h"
 #include "mcscan/reconstruction/mesh.h"
+#include "mesh_io_api.h"
 
 namespace mcscan::reconstruction {
 namespace {
@@ -342,3 +345,10 @@ void write_mesh(const std::string& path, const Mesh& mesh_in) {
 }
 
 }  // namespace mcscan::reconstruction
+
+// The module's entry (hidden visibility for everything else).
+extern "C" __attribute__((visibility("default"))) const void* mcscan_mesh_api() {
+  static const mcscan::reconstruction::detail::MeshIoApi api{&mcscan::reconstruction::read_mesh,
+                                                             &mcscan::reconstruction::write_mesh};
+  return &api;
+}
