@@ -24,5 +24,7 @@ mcscan_fuzzer(fuzz_calibration SOURCES ${src}/io/calibration.cpp ${src}/io/hand_
 mcscan_fuzzer(fuzz_contours SOURCES ${src}/reconstruction/contours.cpp LIBS mcscan::reconstruction)
 mcscan_fuzzer(fuzz_probe SOURCES ${src}/ultrasound/probe.cpp ${src}/reconstruction/slices.cpp ${src}/tracking/marker.cpp
               LIBS mcscan::reconstruction mcscan::tracking)
-mcscan_fuzzer(fuzz_mesh SOURCES ${src}/reconstruction/mesh_io.cpp LIBS mcscan::reconstruction)
+# mesh_io.cpp is the mesh file module's source (libmcscan_mesh.so): compiled in here, with assimp.
+find_package(assimp REQUIRED)
+mcscan_fuzzer(fuzz_mesh SOURCES ${src}/reconstruction/mesh_io.cpp LIBS mcscan::reconstruction assimp::assimp)
 mcscan_fuzzer(fuzz_manifest SOURCES ${src}/pipeline/evaluate_manifest.cpp ${src}/core/limits.cpp LIBS mcscan::core yaml-cpp)
