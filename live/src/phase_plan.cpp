@@ -1,5 +1,6 @@
 // Phase 2, plan (§2.2): the zig-zag over the target region on the reference image, as desired
 // marker poses, trimmed to where the probe's marker stays in the camera's view.
+#include <fmt/format.h>
 #include <spdlog/spdlog.h>
 
 #include <cmath>
@@ -57,6 +58,9 @@ planning::Waypoint hovering(planning::Waypoint w, double hover_mm) {
 // stretch starts at `from`; with one, of the starts `may_start` allows, the one whose capped
 // stretch is centred (by path length) nearest the waypoint closest to the seed: a short scan
 // crosses the tumour's middle, not whatever the path meets first.
+// Plans whose dropped tumour-crossing path differs by less than this are equally good (mm).
+constexpr double kDroppedTieMm = 0.25;
+
 struct Stretch {
   std::size_t from = 0, run = 0;
   double off_centre_mm = 0;  // path length between the stretch's middle and the waypoint nearest the seed
@@ -73,6 +77,9 @@ Stretch capped_stretch(const std::vector<planning::Waypoint>& w, std::size_t fro
     return e;
   };
   if (!seed) return {from, end_of(from) - from + 1, 0.0};
+  // A stretch that fits within max_mm is kept whole: centring it would only shorten it (that cut
+  // the start of a sweep over a tumour off-centre in the stretch, and a shorter rival won).
+  if (arc[from + run - 1] <= max_mm) return {from, run, 0.0};
   // Nearest: the waypoint whose image plane passes nearest the seed (its elevation in the
   // transducer frame, as the segmentation seeds): on a dome the surface is about equally far from
   // the tumour all along the path.
@@ -88,6 +95,70 @@ Stretch capped_stretch(const std::vector<planning::Waypoint>& w, std::size_t fro
     if (cost < best_cost - 1e-9) best = s, best_cost = cost;
   }
   return {best, end_of(best) - best + 1, best_cost};
+}
+
+/// The tumour as the planner sees it on the reference image: the CT mesh's vertices (at most
+/// ~2000) or, without a CT, the seed alone, moved from exhale to the reference frame's tissue
+/// position by the learned model.
+std::vector<Eigen::Vector3d> tumour_points_at_reference(const SessionInputs& in, const motion::MotionFit& mf) {
+  std::vector<Eigen::Vector3d> pts;
+  if (in.ct_in_cam && !in.ct_in_cam->vertices.empty()) {
+    const std::size_t step = std::max<std::size_t>(1, in.ct_in_cam->vertices.size() / 2000);
+    for (std::size_t i = 0; i < in.ct_in_cam->vertices.size(); i += step) pts.push_back(in.ct_in_cam->vertices[i]);
+  } else if (in.tumour_seed_cam) {
+    pts.push_back(*in.tumour_seed_cam);
+  }
+  const Eigen::Vector3d shift = (mf.fit.model.at_frame(0.0) - mf.fit.model.z0_mm) * mf.pca.direction_cam;
+  for (auto& p : pts) p += shift;
+  return pts;
+}
+
+/// The tumour-crossing path of a plan: on each line, the waypoints whose image plane passes within
+/// kCrossingMarginMm of the tumour (its elevation span in the transducer frame), first to last;
+/// the line crossing the longest stretch is the one that must be swept whole.
+constexpr double kCrossingMarginMm = 1.0;
+struct Crossing {
+  std::ptrdiff_t first = -1, last = -1;  // waypoint indices (-1: the path does not cross the tumour)
+  double length_mm = 0;
+};
+Crossing tumour_crossing(const std::vector<planning::Waypoint>& w, const std::vector<Eigen::Vector3d>& tumour) {
+  Crossing best;
+  if (tumour.empty()) return best;
+  std::vector<bool> crosses(w.size(), false);
+  for (std::size_t i = 0; i < w.size(); ++i) {
+    const Eigen::Isometry3d d_from_cam = w[i].cam_from_transducer_goal.inverse();
+    double lo = 1e18, hi = -1e18;
+    for (const auto& p : tumour) {
+      const double e = (d_from_cam * p).y();
+      lo = std::min(lo, e), hi = std::max(hi, e);
+    }
+    crosses[i] = lo - kCrossingMarginMm <= 0.0 && hi + kCrossingMarginMm >= 0.0;
+  }
+  for (std::size_t i = 0; i < w.size();) {
+    std::size_t j = i;
+    while (j + 1 < w.size() && w[j + 1].line == w[i].line) ++j;
+    std::ptrdiff_t a = -1, b = -1;
+    for (std::size_t k = i; k <= j; ++k)
+      if (crosses[k]) b = std::ptrdiff_t(k), a = a < 0 ? std::ptrdiff_t(k) : a;
+    if (a >= 0) {
+      double len = 0;
+      for (std::ptrdiff_t k = a + 1; k <= b; ++k) len += (w[std::size_t(k)].p_in_cam - w[std::size_t(k - 1)].p_in_cam).norm();
+      if (best.first < 0 || len > best.length_mm) best = {a, b, len};
+    }
+    i = j + 1;
+  }
+  return best;
+}
+
+/// Path length (mm) of the tumour-crossing stretch outside the kept waypoints [from, from + run).
+double crossing_dropped_mm(const std::vector<planning::Waypoint>& w, const Crossing& c, std::size_t from, std::size_t run) {
+  if (c.first < 0) return 0.0;
+  auto kept = [&](std::ptrdiff_t k) { return k >= std::ptrdiff_t(from) && k < std::ptrdiff_t(from + run); };
+  if (c.first == c.last) return kept(c.first) ? 0.0 : 1.0;  // one plane: count a waypoint step
+  double dropped = 0;
+  for (std::ptrdiff_t k = c.first + 1; k <= c.last; ++k)
+    if (!kept(k) || !kept(k - 1)) dropped += (w[std::size_t(k)].p_in_cam - w[std::size_t(k - 1)].p_in_cam).norm();
+  return dropped;
 }
 
 }  // namespace
@@ -151,12 +222,15 @@ PlanResult plan_scan(SessionContext& ctx, const LearnResult& learned) {
   // outward) inside the view.
   po.lines_along = planning::lines_toward_centre(r.roi, calib.image_size);
   const Eigen::Isometry3d transducer_from_marker = in.probe.marker_from_transducer.inverse();
-  // From any corner, either way round about the beam: the plan with the most waypoints along which
-  // the marker stays in view, ties to the corner nearest the image centre.
+  // From any corner, either way round about the beam: the plan that sweeps the most of the
+  // tumour-crossing path with the marker in view, then the one with the most waypoints, ties to
+  // the corner nearest the image centre.
   // The tumour seed a capped scan centres on (from the CT it needs a mesh analysis: once, not per plan).
   const std::optional<Eigen::Vector3d> seed = tumour_seed_cam(in);
   std::size_t best_run = 0;
-  double best_centre = 1e18, best_off = 1e18;
+  double best_centre = 1e18, best_off = 1e18, best_dropped = 1e18;
+  // What the sweep must cross: the CT tumour (or the seed) at the reference image's tissue position.
+  const std::vector<Eigen::Vector3d> tumour = tumour_points_at_reference(in, learned.fit);
   const cv::Rect& q = r.roi;
   for (const bool flip : {false, true})
     for (const cv::Point2d corner : {cv::Point2d(q.x, q.y), cv::Point2d(q.x + q.width - 1, q.y), cv::Point2d(q.x, q.y + q.height - 1),
@@ -172,20 +246,34 @@ PlanResult plan_scan(SessionContext& ctx, const LearnResult& learned) {
       // is also in view at the hover pose (the approach ends hover_mm back along the beam, toward
       // the camera, where oblique parallax pushes it 15-20 px further out at the image border): on
       // a dome the probe leans with the surface and its marker can leave the view at both ends.
-      std::vector<bool> in_view(p.waypoints.size());
-      for (std::size_t i = 0; i < p.waypoints.size(); ++i) in_view[i] = marker_in_view(p.waypoints[i], in, learned.fit);
+      std::vector<bool> in_view(p.waypoints.size()), hover_ok(p.waypoints.size());
+      for (std::size_t i = 0; i < p.waypoints.size(); ++i) {
+        in_view[i] = marker_in_view(p.waypoints[i], in, learned.fit);
+        hover_ok[i] = in_view[i] && marker_in_view(hovering(p.waypoints[i], cfg.hover_mm), in, learned.fit);
+      }
+      auto may_start = [&](std::size_t s) { return hover_ok[s]; };
+      const Crossing crossing = tumour_crossing(p.waypoints, tumour);
       std::size_t from = 0, run = 0;
       for (std::size_t i = 0; i < p.waypoints.size(); ++i) {
-        if (!in_view[i]) continue;
-        if (!marker_in_view(hovering(p.waypoints[i], cfg.hover_mm), in, learned.fit)) continue;
+        if (!hover_ok[i]) continue;
         std::size_t j = i;
         while (j < p.waypoints.size() && in_view[j]) ++j;
         if (j - i > run) from = i, run = j - i;
       }
-      const std::size_t in_view_run = run;
-      const Stretch st = capped_stretch(p.waypoints, from, run, cfg.max_scan_length_mm, seed, [&](std::size_t s) {
-        return marker_in_view(hovering(p.waypoints[s], cfg.hover_mm), in, learned.fit);
-      });
+      std::size_t in_view_run = run;
+      Stretch st = capped_stretch(p.waypoints, from, run, cfg.max_scan_length_mm, seed, may_start);
+      double dropped = crossing_dropped_mm(p.waypoints, crossing, st.from, st.run);
+      // The longest stretch drops part of the tumour-crossing path: any other stretch with the
+      // marker in view (from a start in view at the hover pose) that drops less, the longest of those.
+      if (dropped > kDroppedTieMm)
+        for (std::size_t i = 0; i < p.waypoints.size(); ++i) {
+          if (!hover_ok[i]) continue;
+          std::size_t j = i;
+          while (j < p.waypoints.size() && in_view[j]) ++j;
+          const Stretch o = capped_stretch(p.waypoints, i, j - i, cfg.max_scan_length_mm, seed, may_start);
+          const double d = crossing_dropped_mm(p.waypoints, crossing, o.from, o.run);
+          if (d < dropped - kDroppedTieMm || (d < dropped + kDroppedTieMm && o.run > st.run)) st = o, dropped = d, in_view_run = j - i;
+        }
       from = st.from, run = st.run;
       if (from > 0 || run < p.waypoints.size())
         p.message += "; kept waypoints " + std::to_string(from) + "-" + std::to_string(from + run) + " of " +
@@ -193,15 +281,21 @@ PlanResult plan_scan(SessionContext& ctx, const LearnResult& learned) {
       p.waypoints = std::vector<planning::Waypoint>(p.waypoints.begin() + long(from), p.waypoints.begin() + long(from + run));
       run = p.waypoints.size();
       const double centre = std::hypot(corner.x - calib.image_size.width / 2.0, corner.y - calib.image_size.height / 2.0);
-      // Ties (common once capped): the stretch centred on the tumour (within 1 mm), then the corner
-      // nearest the image centre.
+      // First the plan that sweeps the most of the tumour-crossing path (within kDroppedTieMm),
+      // then the most waypoints; ties (common once capped): the stretch centred on the tumour
+      // (within 1 mm), then the corner nearest the image centre.
+      const bool less_dropped = dropped < best_dropped - kDroppedTieMm;
+      const bool same_dropped = dropped < best_dropped + kDroppedTieMm;
       const bool better_tie = run == best_run && (st.off_centre_mm < best_off - 1.0 ||
                                                   (st.off_centre_mm < best_off + 1.0 && centre < best_centre));
-      if (!r.plan.ok || run > best_run || better_tie) {
+      if (!r.plan.ok || less_dropped || (same_dropped && (run > best_run || better_tie))) {
         r.plan = std::move(p);
         best_run = run;
         best_centre = centre;
         best_off = st.off_centre_mm;
+        best_dropped = dropped;
+        r.tumour_crossing_mm = crossing.length_mm;
+        r.tumour_dropped_mm = dropped;
       }
     }
   if (!r.plan.ok) {
@@ -213,6 +307,17 @@ PlanResult plan_scan(SessionContext& ctx, const LearnResult& learned) {
     return r;
   }
   r.plan.path_length_mm = planning::path_length_mm(r.plan.waypoints);
+  if (r.tumour_dropped_mm > kDroppedTieMm) {
+    // The last resort: no plan keeps the marker in view over the whole tumour-crossing path.
+    const std::string w = fmt::format(
+        "plan: the sweep drops {:.1f} mm of the {:.1f} mm tumour-crossing path (image planes within {:.0f} mm of the tumour): the "
+        "probe's marker would leave the camera's view there from every start, either way round; the tumour's end may be missed",
+        r.tumour_dropped_mm, r.tumour_crossing_mm, kCrossingMarginMm);
+    spdlog::warn("{}", w);
+    ctx.metrics.warnings.push_back(w);
+  }
+  ctx.metrics.plan_tumour_crossing_mm = r.tumour_crossing_mm;
+  ctx.metrics.plan_tumour_dropped_mm = r.tumour_dropped_mm;
   io::write_text_atomic((ctx.out / "plan.json").string(), planning::to_json(r.plan) + "\n");
   io::write_image_atomic((ctx.out / "plan.png").string(), planning::draw_plan(learned.ref_left, r.plan), /*sync=*/false);
   double view_min = 180, view_max = 0;

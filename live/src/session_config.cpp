@@ -376,6 +376,8 @@ std::string to_json(const SessionMetrics& m) {
   j["region_points_dropped"] = m.region_points_dropped;
   j["tissue_feedback_rejected"] = m.tissue_feedback_rejected;
   j["servo_error_mm_rms"] = opt(m.servo_error_mm_rms);
+  j["plan_tumour_crossing_mm"] = opt(m.plan_tumour_crossing_mm);
+  j["plan_tumour_dropped_mm"] = opt(m.plan_tumour_dropped_mm);
   j["marker_lost_frames"] = m.marker_lost_frames;
   j["safety_holds"] = m.safety_holds;
   j["camera_holds"] = m.camera_holds;

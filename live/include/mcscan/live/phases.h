@@ -62,6 +62,8 @@ void write_model_json(const SessionContext& ctx, const LearnResult& learned, con
 struct PlanResult {
   planning::ScanPlan plan;        // the path, trimmed to where the marker stays in view
   cv::Rect roi;                   // the target region (px)
+  double tumour_crossing_mm = 0;  // the path whose image planes cross the tumour (CT or seed; 0: none)
+  double tumour_dropped_mm = 0;   // of it, left out of the plan (the marker would leave the view)
   std::optional<PhaseStop> stop;
 };
 /// The target region on the reference image: the given one, or grown from a target point.

@@ -155,6 +155,10 @@ struct SessionMetrics {
   std::size_t tissue_feedback_rejected = 0;  // "measured": frames whose measurement disagreed with the residual line or the model
   double compensation_residual_mm_rms = -1;  // true transducer motion vs true tissue motion while stabilised (truth only)
   double servo_error_mm_rms = -1;    // tracked marker vs its goal during the scan (no truth needed)
+  /// The plan's tumour-crossing path (the line whose image planes pass within 1 mm of the CT
+  /// tumour, or the seed, first to last; mm) and how much of it the kept waypoints leave out
+  /// because the marker would leave the camera's view (mm; > 0.25 also warns); -1 before planning.
+  double plan_tumour_crossing_mm = -1, plan_tumour_dropped_mm = -1;
   std::vector<std::string> warnings; // settings or results that need a look (e.g. a lookahead worse than none)
   bool dry_run = false;              // nothing was sent on servo_cp (learn, plan and tracking only)
   std::size_t marker_lost_frames = 0, safety_holds = 0, safety_clamps = 0;
