@@ -21,15 +21,29 @@ double view_angle_deg(const planning::Waypoint& w) {
   return std::acos(std::min(1.0, std::abs(w.cam_from_marker_goal.linear().col(2).dot(to_cam)))) * 180.0 / M_PI;
 }
 
+/// The tissue's excursion along the learned direction about the reference image (mm): [lo, hi].
+struct Excursion {
+  double lo_mm = 0, hi_mm = 0;
+};
+/// +-b: any phase of the breathing at the reference (conservative; the planner's first choice).
+Excursion any_phase(const motion::MotionFit& mf) { return {-mf.fit.model.b_mm, mf.fit.model.b_mm}; }
+/// What the learned model says the goal is carried through, z(t) - z(0) in [z0 - b - z(0), z0 - z(0)]
+/// (width b, not 2b), grown by 10 % of b each way (phase updates, servo error).
+Excursion learned_excursion(const motion::MotionFit& mf) {
+  const motion::BreathingModel& m = mf.fit.model;
+  const double z_ref = m.at_frame(0.0), pad = 0.1 * m.b_mm;
+  return {m.z0_mm - m.b_mm - z_ref - pad, m.z0_mm - z_ref + pad};
+}
+
 /// A waypoint keeps the marker in view when every dot, at both ends of the breathing excursion,
 /// projects a dot radius plus 6 px inside the left image and the plate faces the camera within
 /// 70 deg (a grid foreshortened further is often not detected).
-bool marker_in_view(const planning::Waypoint& w, const SessionInputs& in, const motion::MotionFit& mf) {
+bool marker_in_view(const planning::Waypoint& w, const SessionInputs& in, const motion::MotionFit& mf, const Excursion& ex) {
   if (view_angle_deg(w) > 70.0) return false;
   const io::StereoCalibration& calib = in.calibration;
   std::vector<cv::Point3d> p;
-  for (const double s : {0.0, 1.0, -1.0}) {
-    const Eigen::Vector3d shift = s * mf.fit.model.b_mm * mf.pca.direction_cam;
+  for (const double s : {0.0, ex.hi_mm, ex.lo_mm}) {
+    const Eigen::Vector3d shift = s * mf.pca.direction_cam;
     for (const auto& d : in.marker.object_points()) {
       const Eigen::Vector3d q = w.cam_from_marker_goal * Eigen::Vector3d(d.x, d.y, d.z) + shift;
       if (q.z() <= 1.0) return false;
@@ -232,6 +246,12 @@ PlanResult plan_scan(SessionContext& ctx, const LearnResult& learned) {
   // What the sweep must cross: the CT tumour (or the seed) at the reference image's tissue position.
   const std::vector<Eigen::Vector3d> tumour = tumour_points_at_reference(in, learned.fit);
   const cv::Rect& q = r.roi;
+  // Two passes: the marker in view at any breathing phase (+-b about the reference); only when
+  // that drops part of the tumour-crossing path, with the excursion the learned model gives.
+  bool best_learned = false;
+  for (const bool learned_pass : {false, true}) {
+  if (learned_pass && !(r.plan.ok && best_dropped > kDroppedTieMm)) break;
+  const Excursion ex = learned_pass ? learned_excursion(learned.fit) : any_phase(learned.fit);
   for (const bool flip : {false, true})
     for (const cv::Point2d corner : {cv::Point2d(q.x, q.y), cv::Point2d(q.x + q.width - 1, q.y), cv::Point2d(q.x, q.y + q.height - 1),
                                      cv::Point2d(q.x + q.width - 1, q.y + q.height - 1)}) {
@@ -248,8 +268,8 @@ PlanResult plan_scan(SessionContext& ctx, const LearnResult& learned) {
       // a dome the probe leans with the surface and its marker can leave the view at both ends.
       std::vector<bool> in_view(p.waypoints.size()), hover_ok(p.waypoints.size());
       for (std::size_t i = 0; i < p.waypoints.size(); ++i) {
-        in_view[i] = marker_in_view(p.waypoints[i], in, learned.fit);
-        hover_ok[i] = in_view[i] && marker_in_view(hovering(p.waypoints[i], cfg.hover_mm), in, learned.fit);
+        in_view[i] = marker_in_view(p.waypoints[i], in, learned.fit, ex);
+        hover_ok[i] = in_view[i] && marker_in_view(hovering(p.waypoints[i], cfg.hover_mm), in, learned.fit, ex);
       }
       auto may_start = [&](std::size_t s) { return hover_ok[s]; };
       const Crossing crossing = tumour_crossing(p.waypoints, tumour);
@@ -288,7 +308,13 @@ PlanResult plan_scan(SessionContext& ctx, const LearnResult& learned) {
       const bool same_dropped = dropped < best_dropped + kDroppedTieMm;
       const bool better_tie = run == best_run && (st.off_centre_mm < best_off - 1.0 ||
                                                   (st.off_centre_mm < best_off + 1.0 && centre < best_centre));
-      if (!r.plan.ok || less_dropped || (same_dropped && (run > best_run || better_tie))) {
+      // The second pass replaces the first pass's plan only by sweeping more of the tumour.
+      const bool may_tie = learned_pass == best_learned;
+      if (!r.plan.ok || less_dropped || (may_tie && same_dropped && (run > best_run || better_tie))) {
+        if (learned_pass && !best_learned)
+          spdlog::info("plan: with the learned excursion ({:.1f} to {:.1f} mm about the reference, not +-b) the marker stays in view "
+                       "over {:.1f} mm more of the tumour-crossing path", ex.lo_mm, ex.hi_mm, best_dropped - dropped);
+        best_learned = learned_pass;
         r.plan = std::move(p);
         best_run = run;
         best_centre = centre;
@@ -298,6 +324,7 @@ PlanResult plan_scan(SessionContext& ctx, const LearnResult& learned) {
         r.tumour_dropped_mm = dropped;
       }
     }
+  }
   if (!r.plan.ok) {
     r.stop = PhaseStop{"planning failed: " + r.plan.message};
     return r;
