@@ -91,9 +91,6 @@ Stretch capped_stretch(const std::vector<planning::Waypoint>& w, std::size_t fro
     return e;
   };
   if (!seed) return {from, end_of(from) - from + 1, 0.0};
-  // A stretch that fits within max_mm is kept whole: centring it would only shorten it (that cut
-  // the start of a sweep over a tumour off-centre in the stretch, and a shorter rival won).
-  if (arc[from + run - 1] <= max_mm) return {from, run, 0.0};
   // Nearest: the waypoint whose image plane passes nearest the seed (its elevation in the
   // transducer frame, as the segmentation seeds): on a dome the surface is about equally far from
   // the tumour all along the path.
@@ -101,6 +98,9 @@ Stretch capped_stretch(const std::vector<planning::Waypoint>& w, std::size_t fro
   std::size_t nearest = from;
   for (std::size_t i = from; i < from + run; ++i)
     if (elevation(i) < elevation(nearest)) nearest = i;
+  // A stretch that fits within max_mm is kept whole: centring it would only shorten it (that cut
+  // the start of a sweep over a tumour off-centre in the stretch, and a shorter rival won).
+  if (arc[from + run - 1] <= max_mm) return {from, run, std::abs(0.5 * arc[from + run - 1] - arc[nearest])};
   std::size_t best = from;
   double best_cost = 1e18;
   for (std::size_t s = from; s < from + run; ++s) {
@@ -128,51 +128,63 @@ std::vector<Eigen::Vector3d> tumour_points_at_reference(const SessionInputs& in,
 }
 
 /// The tumour-crossing path of a plan: on each line, the waypoints whose image plane passes within
-/// kCrossingMarginMm of the tumour (its elevation span in the transducer frame), first to last;
-/// the line crossing the longest stretch is the one that must be swept whole.
+/// kCrossingMarginMm of the tumour (its elevation span in the transducer frame) with the whole
+/// tumour inside the image's width (its lateral span within half the footprint), first to last.
+/// One line swept whole is enough (the reconstruction meshes the line crossing the most tumour).
 constexpr double kCrossingMarginMm = 1.0;
-struct Crossing {
-  std::ptrdiff_t first = -1, last = -1;  // waypoint indices (-1: the path does not cross the tumour)
+struct LineCrossing {
+  std::ptrdiff_t first = -1, last = -1;  // waypoint indices
   double length_mm = 0;
 };
-Crossing tumour_crossing(const std::vector<planning::Waypoint>& w, const std::vector<Eigen::Vector3d>& tumour) {
-  Crossing best;
-  if (tumour.empty()) return best;
+std::vector<LineCrossing> tumour_crossing(const std::vector<planning::Waypoint>& w, const std::vector<Eigen::Vector3d>& tumour,
+                                          double half_width_mm) {
+  std::vector<LineCrossing> lines;
+  if (tumour.empty()) return lines;
   std::vector<bool> crosses(w.size(), false);
   for (std::size_t i = 0; i < w.size(); ++i) {
     const Eigen::Isometry3d d_from_cam = w[i].cam_from_transducer_goal.inverse();
-    double lo = 1e18, hi = -1e18;
+    double lo = 1e18, hi = -1e18, lateral = 0;
     for (const auto& p : tumour) {
-      const double e = (d_from_cam * p).y();
-      lo = std::min(lo, e), hi = std::max(hi, e);
+      const Eigen::Vector3d q = d_from_cam * p;
+      lo = std::min(lo, q.y()), hi = std::max(hi, q.y()), lateral = std::max(lateral, std::abs(q.x()));
     }
-    crosses[i] = lo - kCrossingMarginMm <= 0.0 && hi + kCrossingMarginMm >= 0.0;
+    crosses[i] = lo - kCrossingMarginMm <= 0.0 && hi + kCrossingMarginMm >= 0.0 && lateral <= half_width_mm;
   }
   for (std::size_t i = 0; i < w.size();) {
     std::size_t j = i;
     while (j + 1 < w.size() && w[j + 1].line == w[i].line) ++j;
-    std::ptrdiff_t a = -1, b = -1;
+    LineCrossing c;
     for (std::size_t k = i; k <= j; ++k)
-      if (crosses[k]) b = std::ptrdiff_t(k), a = a < 0 ? std::ptrdiff_t(k) : a;
-    if (a >= 0) {
-      double len = 0;
-      for (std::ptrdiff_t k = a + 1; k <= b; ++k) len += (w[std::size_t(k)].p_in_cam - w[std::size_t(k - 1)].p_in_cam).norm();
-      if (best.first < 0 || len > best.length_mm) best = {a, b, len};
+      if (crosses[k]) c.last = std::ptrdiff_t(k), c.first = c.first < 0 ? std::ptrdiff_t(k) : c.first;
+    if (c.first >= 0) {
+      for (std::ptrdiff_t k = c.first + 1; k <= c.last; ++k) c.length_mm += (w[std::size_t(k)].p_in_cam - w[std::size_t(k - 1)].p_in_cam).norm();
+      lines.push_back(c);
     }
     i = j + 1;
   }
-  return best;
+  return lines;
 }
 
-/// Path length (mm) of the tumour-crossing stretch outside the kept waypoints [from, from + run).
-double crossing_dropped_mm(const std::vector<planning::Waypoint>& w, const Crossing& c, std::size_t from, std::size_t run) {
-  if (c.first < 0) return 0.0;
+/// Of the line swept best, the tumour-crossing path (mm) and how much of it lies outside the kept
+/// waypoints [from, from + run) (mm); {0, 0} when no line crosses the tumour.
+struct Dropped {
+  double crossing_mm = 0, dropped_mm = 0;
+};
+Dropped crossing_dropped(const std::vector<planning::Waypoint>& w, const std::vector<LineCrossing>& lines, std::size_t from, std::size_t run) {
   auto kept = [&](std::ptrdiff_t k) { return k >= std::ptrdiff_t(from) && k < std::ptrdiff_t(from + run); };
-  if (c.first == c.last) return kept(c.first) ? 0.0 : 1.0;  // one plane: count a waypoint step
-  double dropped = 0;
-  for (std::ptrdiff_t k = c.first + 1; k <= c.last; ++k)
-    if (!kept(k) || !kept(k - 1)) dropped += (w[std::size_t(k)].p_in_cam - w[std::size_t(k - 1)].p_in_cam).norm();
-  return dropped;
+  Dropped best{0, 1e18};
+  for (const LineCrossing& c : lines) {
+    double dropped = 0;
+    if (c.first == c.last) {
+      dropped = kept(c.first) ? 0.0 : 1.0;  // one plane: count a waypoint step
+    } else {
+      for (std::ptrdiff_t k = c.first + 1; k <= c.last; ++k)
+        if (!kept(k) || !kept(k - 1)) dropped += (w[std::size_t(k)].p_in_cam - w[std::size_t(k - 1)].p_in_cam).norm();
+    }
+    if (dropped < best.dropped_mm - 1e-9 || (dropped < best.dropped_mm + 1e-9 && c.length_mm > best.crossing_mm))
+      best = {c.length_mm, dropped};
+  }
+  return lines.empty() ? Dropped{} : best;
 }
 
 }  // namespace
@@ -272,7 +284,7 @@ PlanResult plan_scan(SessionContext& ctx, const LearnResult& learned) {
         hover_ok[i] = in_view[i] && marker_in_view(hovering(p.waypoints[i], cfg.hover_mm), in, learned.fit, ex);
       }
       auto may_start = [&](std::size_t s) { return hover_ok[s]; };
-      const Crossing crossing = tumour_crossing(p.waypoints, tumour);
+      const std::vector<LineCrossing> crossing = tumour_crossing(p.waypoints, tumour, 0.5 * in.probe.footprint_width_mm);
       std::size_t from = 0, run = 0;
       for (std::size_t i = 0; i < p.waypoints.size(); ++i) {
         if (!hover_ok[i]) continue;
@@ -282,17 +294,18 @@ PlanResult plan_scan(SessionContext& ctx, const LearnResult& learned) {
       }
       std::size_t in_view_run = run;
       Stretch st = capped_stretch(p.waypoints, from, run, cfg.max_scan_length_mm, seed, may_start);
-      double dropped = crossing_dropped_mm(p.waypoints, crossing, st.from, st.run);
+      Dropped dr = crossing_dropped(p.waypoints, crossing, st.from, st.run);
       // The longest stretch drops part of the tumour-crossing path: any other stretch with the
       // marker in view (from a start in view at the hover pose) that drops less, the longest of those.
-      if (dropped > kDroppedTieMm)
+      if (dr.dropped_mm > kDroppedTieMm)
         for (std::size_t i = 0; i < p.waypoints.size(); ++i) {
           if (!hover_ok[i]) continue;
           std::size_t j = i;
           while (j < p.waypoints.size() && in_view[j]) ++j;
           const Stretch o = capped_stretch(p.waypoints, i, j - i, cfg.max_scan_length_mm, seed, may_start);
-          const double d = crossing_dropped_mm(p.waypoints, crossing, o.from, o.run);
-          if (d < dropped - kDroppedTieMm || (d < dropped + kDroppedTieMm && o.run > st.run)) st = o, dropped = d, in_view_run = j - i;
+          const Dropped d = crossing_dropped(p.waypoints, crossing, o.from, o.run);
+          if (d.dropped_mm < dr.dropped_mm - kDroppedTieMm || (d.dropped_mm < dr.dropped_mm + kDroppedTieMm && o.run > st.run))
+            st = o, dr = d, in_view_run = j - i;
         }
       from = st.from, run = st.run;
       if (from > 0 || run < p.waypoints.size())
@@ -304,6 +317,7 @@ PlanResult plan_scan(SessionContext& ctx, const LearnResult& learned) {
       // First the plan that sweeps the most of the tumour-crossing path (within kDroppedTieMm),
       // then the most waypoints; ties (common once capped): the stretch centred on the tumour
       // (within 1 mm), then the corner nearest the image centre.
+      const double dropped = dr.dropped_mm;
       const bool less_dropped = dropped < best_dropped - kDroppedTieMm;
       const bool same_dropped = dropped < best_dropped + kDroppedTieMm;
       const bool better_tie = run == best_run && (st.off_centre_mm < best_off - 1.0 ||
@@ -320,7 +334,7 @@ PlanResult plan_scan(SessionContext& ctx, const LearnResult& learned) {
         best_centre = centre;
         best_off = st.off_centre_mm;
         best_dropped = dropped;
-        r.tumour_crossing_mm = crossing.length_mm;
+        r.tumour_crossing_mm = dr.crossing_mm;
         r.tumour_dropped_mm = dropped;
       }
     }
