@@ -317,7 +317,7 @@ PlanResult plan_scan(SessionContext& ctx, const LearnResult& learned) {
       // First the plan that sweeps the most of the tumour-crossing path (within kDroppedTieMm),
       // then the most waypoints; ties (common once capped): the stretch centred on the tumour
       // (within 1 mm), then the corner nearest the image centre.
-      const double dropped = dr.dropped_mm;
+      const double dropped = run < 2 ? 1e17 : dr.dropped_mm;  // no stretch in view: the worst plan
       const bool less_dropped = dropped < best_dropped - kDroppedTieMm;
       const bool same_dropped = dropped < best_dropped + kDroppedTieMm;
       const bool better_tie = run == best_run && (st.off_centre_mm < best_off - 1.0 ||

@@ -31,7 +31,8 @@ std::pair<double, double> elevation_span(const planning::Waypoint& w, const Sess
 // dome's upper slope, where the marker leaves the image top near the line's upper end and, at the
 // hover pose, already inside the tumour. The plan used to start there (waypoints 14-30 of 30:
 // the sweep began inside the tumour, location error 3.1 mm); it must start beyond the tumour
-// and cross it (the line from its lower end, 0-23 of 30), saying what it leaves out.
+// and cross it (the line from its lower end, 0-24 of 30), saying what it leaves out (the last
+// 1 mm of the margin beyond the tumour).
 TEST(PlanPhase, ThePhantom2AxisYSweepStartsBeforeTheTumourAndCrossesIt) {
   test::TempDir dir;
   SessionConfig c = test::short_session_config(dir.path(), 40.0);  // the default length
@@ -69,7 +70,7 @@ TEST(PlanPhase, ThePhantom2AxisYSweepStartsBeforeTheTumourAndCrossesIt) {
   // What the plan leaves out of the tumour-crossing path is measured, in the metrics, and warned
   // about when it is more than a quarter millimetre.
   EXPECT_GT(r.tumour_crossing_mm, 12.0);  // the tumour is 11.5 mm across, plus 1 mm each side
-  EXPECT_LT(r.tumour_dropped_mm, 2.5);
+  EXPECT_LT(r.tumour_dropped_mm, 1.5);  // 2.0 with the +-b in-view test alone
   EXPECT_DOUBLE_EQ(m.plan_tumour_crossing_mm, r.tumour_crossing_mm);
   EXPECT_DOUBLE_EQ(m.plan_tumour_dropped_mm, r.tumour_dropped_mm);
   const bool warned = std::any_of(m.warnings.begin(), m.warnings.end(),
