@@ -1,5 +1,6 @@
 // Phase 2, plan (§2.2): the zig-zag over the target region on the reference image, as desired
 // marker poses, trimmed to where the probe's marker stays in the camera's view.
+#include <fmt/format.h>
 #include <spdlog/spdlog.h>
 
 #include <cmath>
@@ -20,15 +21,29 @@ double view_angle_deg(const planning::Waypoint& w) {
   return std::acos(std::min(1.0, std::abs(w.cam_from_marker_goal.linear().col(2).dot(to_cam)))) * 180.0 / M_PI;
 }
 
+/// The tissue's excursion along the learned direction about the reference image (mm): [lo, hi].
+struct Excursion {
+  double lo_mm = 0, hi_mm = 0;
+};
+/// +-b: any phase of the breathing at the reference (conservative; the planner's first choice).
+Excursion any_phase(const motion::MotionFit& mf) { return {-mf.fit.model.b_mm, mf.fit.model.b_mm}; }
+/// What the learned model says the goal is carried through, z(t) - z(0) in [z0 - b - z(0), z0 - z(0)]
+/// (width b, not 2b), grown by 10 % of b each way (phase updates, servo error).
+Excursion learned_excursion(const motion::MotionFit& mf) {
+  const motion::BreathingModel& m = mf.fit.model;
+  const double z_ref = m.at_frame(0.0), pad = 0.1 * m.b_mm;
+  return {m.z0_mm - m.b_mm - z_ref - pad, m.z0_mm - z_ref + pad};
+}
+
 /// A waypoint keeps the marker in view when every dot, at both ends of the breathing excursion,
 /// projects a dot radius plus 6 px inside the left image and the plate faces the camera within
 /// 70 deg (a grid foreshortened further is often not detected).
-bool marker_in_view(const planning::Waypoint& w, const SessionInputs& in, const motion::MotionFit& mf) {
+bool marker_in_view(const planning::Waypoint& w, const SessionInputs& in, const motion::MotionFit& mf, const Excursion& ex) {
   if (view_angle_deg(w) > 70.0) return false;
   const io::StereoCalibration& calib = in.calibration;
   std::vector<cv::Point3d> p;
-  for (const double s : {0.0, 1.0, -1.0}) {
-    const Eigen::Vector3d shift = s * mf.fit.model.b_mm * mf.pca.direction_cam;
+  for (const double s : {0.0, ex.hi_mm, ex.lo_mm}) {
+    const Eigen::Vector3d shift = s * mf.pca.direction_cam;
     for (const auto& d : in.marker.object_points()) {
       const Eigen::Vector3d q = w.cam_from_marker_goal * Eigen::Vector3d(d.x, d.y, d.z) + shift;
       if (q.z() <= 1.0) return false;
@@ -57,6 +72,9 @@ planning::Waypoint hovering(planning::Waypoint w, double hover_mm) {
 // stretch starts at `from`; with one, of the starts `may_start` allows, the one whose capped
 // stretch is centred (by path length) nearest the waypoint closest to the seed: a short scan
 // crosses the tumour's middle, not whatever the path meets first.
+// Plans whose dropped tumour-crossing path differs by less than this are equally good (mm).
+constexpr double kDroppedTieMm = 0.25;
+
 struct Stretch {
   std::size_t from = 0, run = 0;
   double off_centre_mm = 0;  // path length between the stretch's middle and the waypoint nearest the seed
@@ -80,6 +98,9 @@ Stretch capped_stretch(const std::vector<planning::Waypoint>& w, std::size_t fro
   std::size_t nearest = from;
   for (std::size_t i = from; i < from + run; ++i)
     if (elevation(i) < elevation(nearest)) nearest = i;
+  // A stretch that fits within max_mm is kept whole: centring it would only shorten it (that cut
+  // the start of a sweep over a tumour off-centre in the stretch, and a shorter rival won).
+  if (arc[from + run - 1] <= max_mm) return {from, run, std::abs(0.5 * arc[from + run - 1] - arc[nearest])};
   std::size_t best = from;
   double best_cost = 1e18;
   for (std::size_t s = from; s < from + run; ++s) {
@@ -88,6 +109,82 @@ Stretch capped_stretch(const std::vector<planning::Waypoint>& w, std::size_t fro
     if (cost < best_cost - 1e-9) best = s, best_cost = cost;
   }
   return {best, end_of(best) - best + 1, best_cost};
+}
+
+/// The tumour as the planner sees it on the reference image: the CT mesh's vertices (at most
+/// ~2000) or, without a CT, the seed alone, moved from exhale to the reference frame's tissue
+/// position by the learned model.
+std::vector<Eigen::Vector3d> tumour_points_at_reference(const SessionInputs& in, const motion::MotionFit& mf) {
+  std::vector<Eigen::Vector3d> pts;
+  if (in.ct_in_cam && !in.ct_in_cam->vertices.empty()) {
+    const std::size_t step = std::max<std::size_t>(1, in.ct_in_cam->vertices.size() / 2000);
+    for (std::size_t i = 0; i < in.ct_in_cam->vertices.size(); i += step) pts.push_back(in.ct_in_cam->vertices[i]);
+  } else if (in.tumour_seed_cam) {
+    pts.push_back(*in.tumour_seed_cam);
+  }
+  const Eigen::Vector3d shift = (mf.fit.model.at_frame(0.0) - mf.fit.model.z0_mm) * mf.pca.direction_cam;
+  for (auto& p : pts) p += shift;
+  return pts;
+}
+
+/// The tumour-crossing path of a plan: on each line, the waypoints whose image plane passes within
+/// kCrossingMarginMm of the tumour (its elevation span in the transducer frame) with the whole
+/// tumour inside the image's width (its lateral span within half the footprint), first to last.
+/// One line swept whole is enough (the reconstruction meshes the line crossing the most tumour).
+constexpr double kCrossingMarginMm = 1.0;
+struct LineCrossing {
+  std::ptrdiff_t first = -1, last = -1;  // waypoint indices
+  double length_mm = 0;
+};
+std::vector<LineCrossing> tumour_crossing(const std::vector<planning::Waypoint>& w, const std::vector<Eigen::Vector3d>& tumour,
+                                          double half_width_mm) {
+  std::vector<LineCrossing> lines;
+  if (tumour.empty()) return lines;
+  std::vector<bool> crosses(w.size(), false);
+  for (std::size_t i = 0; i < w.size(); ++i) {
+    const Eigen::Isometry3d d_from_cam = w[i].cam_from_transducer_goal.inverse();
+    double lo = 1e18, hi = -1e18, lateral = 0;
+    for (const auto& p : tumour) {
+      const Eigen::Vector3d q = d_from_cam * p;
+      lo = std::min(lo, q.y()), hi = std::max(hi, q.y()), lateral = std::max(lateral, std::abs(q.x()));
+    }
+    crosses[i] = lo - kCrossingMarginMm <= 0.0 && hi + kCrossingMarginMm >= 0.0 && lateral <= half_width_mm;
+  }
+  for (std::size_t i = 0; i < w.size();) {
+    std::size_t j = i;
+    while (j + 1 < w.size() && w[j + 1].line == w[i].line) ++j;
+    LineCrossing c;
+    for (std::size_t k = i; k <= j; ++k)
+      if (crosses[k]) c.last = std::ptrdiff_t(k), c.first = c.first < 0 ? std::ptrdiff_t(k) : c.first;
+    if (c.first >= 0) {
+      for (std::ptrdiff_t k = c.first + 1; k <= c.last; ++k) c.length_mm += (w[std::size_t(k)].p_in_cam - w[std::size_t(k - 1)].p_in_cam).norm();
+      lines.push_back(c);
+    }
+    i = j + 1;
+  }
+  return lines;
+}
+
+/// Of the line swept best, the tumour-crossing path (mm) and how much of it lies outside the kept
+/// waypoints [from, from + run) (mm); {0, 0} when no line crosses the tumour.
+struct Dropped {
+  double crossing_mm = 0, dropped_mm = 0;
+};
+Dropped crossing_dropped(const std::vector<planning::Waypoint>& w, const std::vector<LineCrossing>& lines, std::size_t from, std::size_t run) {
+  auto kept = [&](std::ptrdiff_t k) { return k >= std::ptrdiff_t(from) && k < std::ptrdiff_t(from + run); };
+  Dropped best{0, 1e18};
+  for (const LineCrossing& c : lines) {
+    double dropped = 0;
+    if (c.first == c.last) {
+      dropped = kept(c.first) ? 0.0 : 1.0;  // one plane: count a waypoint step
+    } else {
+      for (std::ptrdiff_t k = c.first + 1; k <= c.last; ++k)
+        if (!kept(k) || !kept(k - 1)) dropped += (w[std::size_t(k)].p_in_cam - w[std::size_t(k - 1)].p_in_cam).norm();
+    }
+    if (dropped < best.dropped_mm - 1e-9 || (dropped < best.dropped_mm + 1e-9 && c.length_mm > best.crossing_mm))
+      best = {c.length_mm, dropped};
+  }
+  return lines.empty() ? Dropped{} : best;
 }
 
 }  // namespace
@@ -151,13 +248,22 @@ PlanResult plan_scan(SessionContext& ctx, const LearnResult& learned) {
   // outward) inside the view.
   po.lines_along = planning::lines_toward_centre(r.roi, calib.image_size);
   const Eigen::Isometry3d transducer_from_marker = in.probe.marker_from_transducer.inverse();
-  // From any corner, either way round about the beam: the plan with the most waypoints along which
-  // the marker stays in view, ties to the corner nearest the image centre.
+  // From any corner, either way round about the beam: the plan that sweeps the most of the
+  // tumour-crossing path with the marker in view, then the one with the most waypoints, ties to
+  // the corner nearest the image centre.
   // The tumour seed a capped scan centres on (from the CT it needs a mesh analysis: once, not per plan).
   const std::optional<Eigen::Vector3d> seed = tumour_seed_cam(in);
   std::size_t best_run = 0;
-  double best_centre = 1e18, best_off = 1e18;
+  double best_centre = 1e18, best_off = 1e18, best_dropped = 1e18;
+  // What the sweep must cross: the CT tumour (or the seed) at the reference image's tissue position.
+  const std::vector<Eigen::Vector3d> tumour = tumour_points_at_reference(in, learned.fit);
   const cv::Rect& q = r.roi;
+  // Two passes: the marker in view at any breathing phase (+-b about the reference); only when
+  // that drops part of the tumour-crossing path, with the excursion the learned model gives.
+  bool best_learned = false;
+  for (const bool learned_pass : {false, true}) {
+  if (learned_pass && !(r.plan.ok && best_dropped > kDroppedTieMm)) break;
+  const Excursion ex = learned_pass ? learned_excursion(learned.fit) : any_phase(learned.fit);
   for (const bool flip : {false, true})
     for (const cv::Point2d corner : {cv::Point2d(q.x, q.y), cv::Point2d(q.x + q.width - 1, q.y), cv::Point2d(q.x, q.y + q.height - 1),
                                      cv::Point2d(q.x + q.width - 1, q.y + q.height - 1)}) {
@@ -172,20 +278,35 @@ PlanResult plan_scan(SessionContext& ctx, const LearnResult& learned) {
       // is also in view at the hover pose (the approach ends hover_mm back along the beam, toward
       // the camera, where oblique parallax pushes it 15-20 px further out at the image border): on
       // a dome the probe leans with the surface and its marker can leave the view at both ends.
-      std::vector<bool> in_view(p.waypoints.size());
-      for (std::size_t i = 0; i < p.waypoints.size(); ++i) in_view[i] = marker_in_view(p.waypoints[i], in, learned.fit);
+      std::vector<bool> in_view(p.waypoints.size()), hover_ok(p.waypoints.size());
+      for (std::size_t i = 0; i < p.waypoints.size(); ++i) {
+        in_view[i] = marker_in_view(p.waypoints[i], in, learned.fit, ex);
+        hover_ok[i] = in_view[i] && marker_in_view(hovering(p.waypoints[i], cfg.hover_mm), in, learned.fit, ex);
+      }
+      auto may_start = [&](std::size_t s) { return hover_ok[s]; };
+      const std::vector<LineCrossing> crossing = tumour_crossing(p.waypoints, tumour, 0.5 * in.probe.footprint_width_mm);
       std::size_t from = 0, run = 0;
       for (std::size_t i = 0; i < p.waypoints.size(); ++i) {
-        if (!in_view[i]) continue;
-        if (!marker_in_view(hovering(p.waypoints[i], cfg.hover_mm), in, learned.fit)) continue;
+        if (!hover_ok[i]) continue;
         std::size_t j = i;
         while (j < p.waypoints.size() && in_view[j]) ++j;
         if (j - i > run) from = i, run = j - i;
       }
-      const std::size_t in_view_run = run;
-      const Stretch st = capped_stretch(p.waypoints, from, run, cfg.max_scan_length_mm, seed, [&](std::size_t s) {
-        return marker_in_view(hovering(p.waypoints[s], cfg.hover_mm), in, learned.fit);
-      });
+      std::size_t in_view_run = run;
+      Stretch st = capped_stretch(p.waypoints, from, run, cfg.max_scan_length_mm, seed, may_start);
+      Dropped dr = crossing_dropped(p.waypoints, crossing, st.from, st.run);
+      // The longest stretch drops part of the tumour-crossing path: any other stretch with the
+      // marker in view (from a start in view at the hover pose) that drops less, the longest of those.
+      if (dr.dropped_mm > kDroppedTieMm)
+        for (std::size_t i = 0; i < p.waypoints.size(); ++i) {
+          if (!hover_ok[i]) continue;
+          std::size_t j = i;
+          while (j < p.waypoints.size() && in_view[j]) ++j;
+          const Stretch o = capped_stretch(p.waypoints, i, j - i, cfg.max_scan_length_mm, seed, may_start);
+          const Dropped d = crossing_dropped(p.waypoints, crossing, o.from, o.run);
+          if (d.dropped_mm < dr.dropped_mm - kDroppedTieMm || (d.dropped_mm < dr.dropped_mm + kDroppedTieMm && o.run > st.run))
+            st = o, dr = d, in_view_run = j - i;
+        }
       from = st.from, run = st.run;
       if (from > 0 || run < p.waypoints.size())
         p.message += "; kept waypoints " + std::to_string(from) + "-" + std::to_string(from + run) + " of " +
@@ -193,17 +314,31 @@ PlanResult plan_scan(SessionContext& ctx, const LearnResult& learned) {
       p.waypoints = std::vector<planning::Waypoint>(p.waypoints.begin() + long(from), p.waypoints.begin() + long(from + run));
       run = p.waypoints.size();
       const double centre = std::hypot(corner.x - calib.image_size.width / 2.0, corner.y - calib.image_size.height / 2.0);
-      // Ties (common once capped): the stretch centred on the tumour (within 1 mm), then the corner
-      // nearest the image centre.
+      // First the plan that sweeps the most of the tumour-crossing path (within kDroppedTieMm),
+      // then the most waypoints; ties (common once capped): the stretch centred on the tumour
+      // (within 1 mm), then the corner nearest the image centre.
+      const double dropped = run < 2 ? 1e17 : dr.dropped_mm;  // no stretch in view: the worst plan
+      const bool less_dropped = dropped < best_dropped - kDroppedTieMm;
+      const bool same_dropped = dropped < best_dropped + kDroppedTieMm;
       const bool better_tie = run == best_run && (st.off_centre_mm < best_off - 1.0 ||
                                                   (st.off_centre_mm < best_off + 1.0 && centre < best_centre));
-      if (!r.plan.ok || run > best_run || better_tie) {
+      // The second pass replaces the first pass's plan only by sweeping more of the tumour.
+      const bool may_tie = learned_pass == best_learned;
+      if (!r.plan.ok || less_dropped || (may_tie && same_dropped && (run > best_run || better_tie))) {
+        if (learned_pass && !best_learned)
+          spdlog::info("plan: with the learned excursion ({:.1f} to {:.1f} mm about the reference, not +-b) the marker stays in view "
+                       "over {:.1f} mm more of the tumour-crossing path", ex.lo_mm, ex.hi_mm, best_dropped - dropped);
+        best_learned = learned_pass;
         r.plan = std::move(p);
         best_run = run;
         best_centre = centre;
         best_off = st.off_centre_mm;
+        best_dropped = dropped;
+        r.tumour_crossing_mm = dr.crossing_mm;
+        r.tumour_dropped_mm = dropped;
       }
     }
+  }
   if (!r.plan.ok) {
     r.stop = PhaseStop{"planning failed: " + r.plan.message};
     return r;
@@ -213,6 +348,17 @@ PlanResult plan_scan(SessionContext& ctx, const LearnResult& learned) {
     return r;
   }
   r.plan.path_length_mm = planning::path_length_mm(r.plan.waypoints);
+  if (r.tumour_dropped_mm > kDroppedTieMm) {
+    // The last resort: no plan keeps the marker in view over the whole tumour-crossing path.
+    const std::string w = fmt::format(
+        "plan: the sweep drops {:.1f} mm of the {:.1f} mm tumour-crossing path (image planes within {:.0f} mm of the tumour): the "
+        "probe's marker would leave the camera's view there from every start, either way round; the tumour's end may be missed",
+        r.tumour_dropped_mm, r.tumour_crossing_mm, kCrossingMarginMm);
+    spdlog::warn("{}", w);
+    ctx.metrics.warnings.push_back(w);
+  }
+  ctx.metrics.plan_tumour_crossing_mm = r.tumour_crossing_mm;
+  ctx.metrics.plan_tumour_dropped_mm = r.tumour_dropped_mm;
   io::write_text_atomic((ctx.out / "plan.json").string(), planning::to_json(r.plan) + "\n");
   io::write_image_atomic((ctx.out / "plan.png").string(), planning::draw_plan(learned.ref_left, r.plan), /*sync=*/false);
   double view_min = 180, view_max = 0;
