@@ -25,7 +25,7 @@ if(CMAKE_SCRIPT_MODE_FILE)
     # the rest (libstdc++, OpenCV, ROS) comes from the module's own libraries.
     if(sym MATCHES "6mcscan")
       string(APPEND list_text "  ${sym};\n")
-      string(APPEND rsp_text "--undefined=${sym}\n")
+      string(APPEND rsp_text "-Wl,--undefined=${sym}\n")
     endif()
   endforeach()
   string(APPEND list_text "};\n")
@@ -51,7 +51,9 @@ function(mcscan_module_exports module library)
     VERBATIM)
   add_custom_target(${module}_exports DEPENDS ${list} ${rsp})
   add_dependencies(${library} ${module}_exports)
-  target_link_options(${library} INTERFACE "LINKER:--dynamic-list=${list}" "LINKER:@${rsp}")
+  # The response file holds compiler-driver options (-Wl,--undefined=...): gcc and clang both expand
+  # @file themselves (clang also when it follows -Xlinker, so the file cannot hold bare linker options).
+  target_link_options(${library} INTERFACE "LINKER:--dynamic-list=${list}" "@${rsp}")
   set_property(GLOBAL APPEND PROPERTY MCSCAN_MODULE_EXPORT_FILES ${list} ${rsp})
 endfunction()
 
