@@ -3,6 +3,7 @@
 // threads; the left eye alone (the session's scan phase), also under the pressed probe; and the
 // probe overlay. A 12 s recording is 300 stereo frames (600 images). Run: build/bench/bench_renderer (or bin/).
 // Reported: real time and process CPU time per call (all threads).
+#include <algorithm>
 #include <benchmark/benchmark.h>
 
 #include <opencv2/core/utility.hpp>
@@ -66,6 +67,9 @@ void BM_RenderLeftFrame(benchmark::State& state) {
     t += 1.0;
     benchmark::DoNotOptimize(l.data);
   }
+  const mcscan::sim::RenderStats& st = renderer.stats();
+  state.counters["samples_per_newton_ray"] =
+      static_cast<double>(st.newton_samples) / static_cast<double>(std::max<std::size_t>(1, st.newton_rays));
 }
 BENCHMARK(BM_RenderLeftFrame)->Arg(1)->Arg(2)->Unit(benchmark::kMillisecond)->MeasureProcessCPUTime()->UseRealTime();
 

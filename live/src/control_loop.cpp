@@ -205,8 +205,12 @@ ControlLoop::ControlLoop(SessionContext& ctx, const LearnResult& learned, const 
   hover_.translation() -= hover_.linear().col(2) * cfg_.hover_mm;
   base_from_ee_hover_ = in.base_from_cam * hover_ * ee_from_transducer.inverse();
   last_candidate_ = start_pose_;
-  // A streaming scanner's image is paired on the recorder's thread: the cycle never waits for it.
-  recorder_.emplace(*ctx.backends.ultrasound, ctx.t0_s, *stab_writer_, *scan_writer_, /*threaded=*/cfg_.ultrasound != "sim");
+  // The scanner's image is paired on the recorder's thread: the cycle never waits for it (the
+  // simulator's forms it there, for the pose it acquired at the frame).
+  // A scanner falls behind after 50 frames; the simulator's images cannot be lost (it keeps its
+  // last 4096 acquisitions, SimWorld::kUsHistory), so its recorder may lag by half of them.
+  recorder_.emplace(*ctx.backends.ultrasound, ctx.t0_s, *stab_writer_, *scan_writer_, /*threaded=*/true,
+                    cfg_.ultrasound == "sim" ? std::size_t{2048} : std::size_t{50});
   if (cfg_.robot != "sim" && ctx.backends.camera->real_time())
     watch_.emplace(*ctx.backends.robot, *ctx.backends.camera, std::min(cfg_.supervisor.camera_hold_s, cfg_.supervisor.camera_timeout_s));
 }

@@ -99,9 +99,15 @@ void SimWorld::grab(StereoFrame& frame, bool need_right) {
     psm_->step(1.0 / fps());
   }
   started_ = true;
-  overlay_->set_pose(cam_from_transducer_true());
+  const Eigen::Isometry3d cam_from_transducer = cam_from_transducer_true();
+  overlay_->set_pose(cam_from_transducer);
   frame.index = frame_;
   frame.t_s = t_s();
+  {
+    std::lock_guard<std::mutex> lock(us_mu_);
+    us_history_.push_back({frame_, t_s(), scene_.cam_from_surface(t_frames()).inverse() * cam_from_transducer});
+    if (us_history_.size() > kUsHistory) us_history_.pop_front();
+  }
   if (need_right) {
     renderer_->render(t_frames(), frame.left, frame.right);
   } else {
@@ -114,6 +120,15 @@ cv::Mat SimWorld::ultrasound_image() {
   const Eigen::Isometry3d surface_from_transducer = scene_.cam_from_surface(t_frames()).inverse() * cam_from_transducer_true();
   return us_->render(surface_from_transducer, frame_);
 }
+
+SimWorld::UsAcquisition SimWorld::us_acquisition_near(double t_s) {
+  std::lock_guard<std::mutex> lock(us_mu_);
+  if (us_history_.empty()) return {frame_, this->t_s(), scene_.cam_from_surface(t_frames()).inverse() * cam_from_transducer_true()};
+  while (us_history_.size() > 1 && std::abs(us_history_[1].t_s - t_s) <= std::abs(us_history_.front().t_s - t_s)) us_history_.pop_front();
+  return us_history_.front();
+}
+
+cv::Mat SimWorld::ultrasound_image(const UsAcquisition& a) const { return us_->render(a.surface_from_transducer, a.frame); }
 
 void SimWorld::render_at(double t_frames, const Eigen::Isometry3d& cam_from_transducer, StereoFrame& frame,
                          bool need_right) {

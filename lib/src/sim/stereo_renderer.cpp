@@ -214,6 +214,7 @@ struct StereoRenderer::Impl {
   Eigen::Matrix3d surface_from_cam_rot;  // constant: the motion is a pure translation
   Eigen::Vector3d t_ref;                 // cam_from_surface_ref translation
   Eigen::Vector3d dir_cam;               // motion direction in C
+  Eigen::Vector3f motion_s;              // the eyes' motion in S per mm of breathing offset (-dir in S)
   Eigen::Vector3d light_cam;             // light at the endoscope tip (between the eyes)
   double lipschitz = 1.0;                // bound of |grad H| (rigorous step for marching)
   double base_lipschitz = 1.0;           // of the free surface (lipschitz without an indenter)
@@ -227,6 +228,8 @@ struct StereoRenderer::Impl {
     std::vector<float> dx, dy, dz;  // unit ray directions in S
     std::vector<float> zfac;        // z component of the unit ray in the eye's camera
     std::vector<float> hint;        // previous ray parameter (mm along the ray)
+    std::vector<float> sens;        // d(ray parameter)/d(offset) at the previous hit (motion prediction)
+    float last_offset = 0;          // the breathing offset of the previous render (mm)
     std::vector<std::uint8_t> risky;
     bool hints_valid = false;
     cv::Mat depth;
@@ -248,16 +251,18 @@ struct StereoRenderer::Impl {
     int e = 0;
     Eigen::Vector3f o, light;
     float defo = 0;
+    float offset = 0, doff = 0;  // the breathing offset and its change since this eye's last render (mm)
     bool full = false;
     std::uint64_t noise_key = 0;
     cv::Mat* out = nullptr;
-    std::atomic<std::size_t> marched{0}, newton{0}, simd{0};
+    std::atomic<std::size_t> marched{0}, newton{0}, simd{0}, samples{0};
   };
   void begin_eye(EyeFrame& f, int e, double t_frames, float offset, float defo, cv::Mat& out);
   void render_rows(EyeFrame& f, int v0, int v1);
   // Row v in blocks of 8 pixels with AVX2 (no FMA: the same IEEE operations in the same order
   // as the scalar path, hence the same bytes); returns the pixels done (the rest: scalar).
-  int row_avx2(EyeFrame& f, int v, std::uint8_t* row, float* drow, std::size_t* n_newton, std::size_t* n_marched);
+  int row_avx2(EyeFrame& f, int v, std::uint8_t* row, float* drow, std::size_t* n_newton, std::size_t* n_marched,
+               std::size_t* n_samples);
   void end_eye(EyeFrame& f);
   // Renders the given eyes (0, 1 or both) at t, the rows of all in bands over the pool.
   void render_eyes(std::initializer_list<int> which, double t_frames, cv::Mat* outs[2]);
@@ -289,6 +294,7 @@ void StereoRenderer::Impl::setup() {
   surface_from_cam_rot = ref.linear().transpose();
   t_ref = ref.translation();
   dir_cam = scene.direction_in_cam();
+  motion_s = (-(surface_from_cam_rot * dir_cam)).cast<float>();
 
   cv::Mat Rm = calib.R, Tm = calib.T;
   Eigen::Matrix3d R;
@@ -325,6 +331,7 @@ void StereoRenderer::Impl::setup() {
     eye.dz.resize(n);
     eye.zfac.resize(n);
     eye.hint.assign(n, std::numeric_limits<float>::quiet_NaN());
+    eye.sens.assign(n, 0.0f);
     eye.risky.assign(n, 0);
     eye.depth.create(h, w, CV_32F);
     for (std::size_t i = 0; i < n; ++i) {
@@ -459,6 +466,8 @@ void StereoRenderer::Impl::begin_eye(EyeFrame& f, int e, double t_frames, float 
   f.light = (surface_from_cam_rot * (light_cam - shift)).cast<float>();
   f.defo = defo;
   f.full = always_march || !eye.hints_valid;
+  f.offset = offset;
+  f.doff = f.full ? 0.0f : offset - eye.last_offset;
   out.create(calib.image_size.height, calib.image_size.width, options.color == ColorMode::Grey ? CV_8UC1 : CV_8UC3);
   f.out = &out;
   // Noise stream: scene seed, eye and the exact time.
@@ -469,14 +478,17 @@ void StereoRenderer::Impl::begin_eye(EyeFrame& f, int e, double t_frames, float 
   f.marched = 0;
   f.newton = 0;
   f.simd = 0;
+  f.samples = 0;
 }
 
 void StereoRenderer::Impl::end_eye(EyeFrame& f) {
   eyes[f.e].hints_valid = true;
+  eyes[f.e].last_offset = f.offset;
   stats.pixels += static_cast<std::size_t>(calib.image_size.width) * calib.image_size.height;
   stats.full_marches += f.marched;
   stats.newton_rays += f.newton;
   stats.simd_pixels += f.simd;
+  stats.newton_samples += f.samples;
 }
 
 void StereoRenderer::Impl::render_eyes(std::initializer_list<int> which, double t_frames, cv::Mat* outs[2]) {
@@ -517,14 +529,16 @@ void StereoRenderer::Impl::render_rows(EyeFrame& f, int v0, int v1) {
   const bool grey = options.color == ColorMode::Grey;
   const float nan = std::numeric_limits<float>::quiet_NaN();
   const float sigma = noise_sigma;
-  std::size_t n_marched = 0, n_newton = 0, n_simd = 0;
+  std::size_t n_marched = 0, n_newton = 0, n_simd = 0, n_samples = 0;
   const Grid g = grid;
+  const float doff = f.doff, mx = motion_s.x(), my = motion_s.y(), mz = motion_s.z();
   const float* const dxs = eye.dx.data();
   const float* const dys = eye.dy.data();
   const float* const dzs = eye.dz.data();
   const float* const zfac = eye.zfac.data();
   // Per-pixel state: each pixel is written by exactly one band.
   float* const hint = eye.hint.data();
+  float* const sens = eye.sens.data();
   std::uint8_t* const risky_px = eye.risky.data();
   cv::Mat& depth_out = eye.depth;
 
@@ -534,7 +548,7 @@ void StereoRenderer::Impl::render_rows(EyeFrame& f, int v0, int v1) {
     int u0 = 0;
 #ifdef MCSCAN_SIM_AVX2
     // The 8-pixel kernel (with the pressed probe's indentation, as Grid::sample); the tail scalar.
-    if (use_avx2 && !full) u0 = row_avx2(f, v, row, drow, &n_newton, &n_marched);
+    if (use_avx2 && !full) u0 = row_avx2(f, v, row, drow, &n_newton, &n_marched, &n_samples);
 #endif
     n_simd += static_cast<std::size_t>(u0);
     for (int u = u0; u < w; ++u) {
@@ -549,13 +563,15 @@ void StereoRenderer::Impl::render_rows(EyeFrame& f, int v0, int v1) {
         ++n_marched;
         if (full) risky_px[i] = risky ? 1 : 0;
       } else {
-        s = hint[i];
+        // Newton from the previous frame's hit moved by the breathing offset's change (the motion
+        // is a translation: s changes by sens * doff to first order, so the start is within
+        // ~curvature * doff^2 of the hit and one step settles); the pressed probe and the
+        // deformation are left to the steps. Larger errors get more iterations.
+        s = hint[i] + sens[i] * doff;
         bool ok = std::isfinite(s);
-        // Newton from the previous frame's hit. Between frames the surface moves < 0.3 mm, so
-        // one step leaves an error ~ curvature * step^2 < 5e-3 mm (0.005 px of disparity) that
-        // the next frame's step removes; larger steps get more iterations.
         for (int k = 0; k < 6 && ok; ++k) {
           g.sample(o.x() + s * dx, o.y() + s * dy, defo, &H, &Hx, &Hy);
+          ++n_samples;
           const float f = o.z() + s * dz - H;
           const float fp = dz - (Hx * dx + Hy * dy);
           if (fp > -0.05f) {
@@ -586,6 +602,9 @@ void StereoRenderer::Impl::render_rows(EyeFrame& f, int v0, int v1) {
         const float px = o.x() + s * dx, py = o.y() + s * dy;
         // The last Newton sample is within 0.05 mm of the hit: reuse its normal.
         if (!have_sample) g.sample(px, py, defo, &H, &Hx, &Hy);
+        // ds / d(offset) = -(df/d offset) / (df/ds) at this hit, for the next frame's start.
+        const float gs = dz - (Hx * dx + Hy * dy), go = mz - (Hx * mx + Hy * my);
+        sens[i] = gs < -0.05f ? -(go / gs) : 0.0f;
         const float pz = o.z() + s * dz;
         const float inv_n = 1.0f / std::sqrt(Hx * Hx + Hy * Hy + 1.0f);
         const float nx_ = -Hx * inv_n, ny_ = -Hy * inv_n, nz_ = inv_n;
@@ -611,6 +630,7 @@ void StereoRenderer::Impl::render_rows(EyeFrame& f, int v0, int v1) {
         for (int k = 0; k < 3; ++k) bgr[k] = refl[k] * diff + spec;
       } else {
         drow[u] = nan;
+        sens[i] = 0.0f;
       }
       if (grey) {
         float g = 0.114f * bgr[0] + 0.587f * bgr[1] + 0.299f * bgr[2];
@@ -631,6 +651,7 @@ void StereoRenderer::Impl::render_rows(EyeFrame& f, int v0, int v1) {
   f.marched += n_marched;
   f.newton += n_newton;
   f.simd += n_simd;
+  f.samples += n_samples;
 }
 
 #ifdef MCSCAN_SIM_AVX2
@@ -703,7 +724,8 @@ __attribute__((target("avx2"))) inline __m256 clamp_ps(__m256 v, __m256 lo, __m2
 }  // namespace
 
 __attribute__((target("avx2"))) int StereoRenderer::Impl::row_avx2(EyeFrame& f, int v, std::uint8_t* row, float* drow,
-                                                                   std::size_t* n_newton, std::size_t* n_marched) {
+                                                                   std::size_t* n_newton, std::size_t* n_marched,
+                                                                   std::size_t* n_samples) {
   Eye& eye = eyes[f.e];
   const int w = calib.image_size.width;
   const int n_blocks = w / 8;
@@ -725,6 +747,8 @@ __attribute__((target("avx2"))) int StereoRenderer::Impl::row_avx2(EyeFrame& f, 
   const __m256 sign = _mm256_set1_ps(-0.0f);
   const __m256 inf = _mm256_set1_ps(std::numeric_limits<float>::infinity());
   const __m256 defo = _mm256_set1_ps(f.defo);
+  const __m256 doff = _mm256_set1_ps(f.doff);
+  const __m256 mx = _mm256_set1_ps(motion_s.x()), my = _mm256_set1_ps(motion_s.y()), mz = _mm256_set1_ps(motion_s.z());
   const __m256 x0f = _mm256_set1_ps(g.x0f), y0f = _mm256_set1_ps(g.y0f);
   const __m256 inv_geo = _mm256_set1_ps(g.inv_geo), inv_texel = _mm256_set1_ps(g.inv_texel);
   const __m256 gx_max = _mm256_set1_ps(g.gx_max), gy_max = _mm256_set1_ps(g.gy_max);
@@ -832,7 +856,8 @@ __attribute__((target("avx2"))) int StereoRenderer::Impl::row_avx2(EyeFrame& f, 
     const int u0 = 8 * b;
     const std::size_t i0 = static_cast<std::size_t>(v) * w + u0;
     const __m256 dx = _mm256_loadu_ps(&eye.dx[i0]), dy = _mm256_loadu_ps(&eye.dy[i0]), dz = _mm256_loadu_ps(&eye.dz[i0]);
-    __m256 s = _mm256_loadu_ps(&eye.hint[i0]);
+    // The previous hit moved by the offset's change (render_rows).
+    __m256 s = _mm256_add_ps(_mm256_loadu_ps(&eye.hint[i0]), _mm256_mul_ps(_mm256_loadu_ps(&eye.sens[i0]), doff));
     std::uint64_t risky8;
     std::memcpy(&risky8, &eye.risky[i0], 8);
     // Newton candidates: not risky (byte 0) and a finite previous hit.
@@ -844,6 +869,7 @@ __attribute__((target("avx2"))) int StereoRenderer::Impl::row_avx2(EyeFrame& f, 
     __m256 H = zero, Hx = zero, Hy = zero;
     for (int k = 0; k < 6 && any(active); ++k) {
       __m256 h, hx, hy;
+      *n_samples += static_cast<std::size_t>(__builtin_popcount(static_cast<unsigned>(_mm256_movemask_ps(active))));
       sample8(_mm256_add_ps(ox, _mm256_mul_ps(s, dx)), _mm256_add_ps(oy, _mm256_mul_ps(s, dy)), h, hx, hy);
       H = _mm256_blendv_ps(H, h, active);
       Hx = _mm256_blendv_ps(Hx, hx, active);
@@ -884,6 +910,12 @@ __attribute__((target("avx2"))) int StereoRenderer::Impl::row_avx2(EyeFrame& f, 
       H = _mm256_blendv_ps(H, h, need);
       Hx = _mm256_blendv_ps(Hx, hx, need);
       Hy = _mm256_blendv_ps(Hy, hy, need);
+    }
+    {  // sens for the next frame's start (render_rows)
+      const __m256 gs = _mm256_sub_ps(dz, _mm256_add_ps(_mm256_mul_ps(Hx, dx), _mm256_mul_ps(Hy, dy)));
+      const __m256 go = _mm256_sub_ps(mz, _mm256_add_ps(_mm256_mul_ps(Hx, mx), _mm256_mul_ps(Hy, my)));
+      const __m256 ok = _mm256_and_ps(fin, _mm256_cmp_ps(gs, _mm256_set1_ps(-0.05f), _CMP_LT_OQ));
+      _mm256_storeu_ps(&eye.sens[i0], _mm256_and_ps(_mm256_xor_ps(_mm256_div_ps(go, gs), sign), ok));
     }
     const __m256 pz = _mm256_add_ps(oz, _mm256_mul_ps(s, dz));
     const __m256 inv_n = _mm256_div_ps(

@@ -48,6 +48,8 @@ struct RenderStats {
   std::size_t newton_rays = 0;     // rays refined from the previous frame's depth
   std::size_t risky_pixels = 0;    // rays near a silhouette or grazing: marched every frame
   std::size_t simd_pixels = 0;     // pixels shaded by the 8-pixel kernel (the rest: scalar path)
+  std::size_t newton_samples = 0;  // surface samples of the Newton refinement (~1 per Newton ray
+                                   // with the motion-predicted start, 2 without)
 };
 
 /// Hook for drawing things in front of the tissue (a probe, a marker) with correct occlusion:
@@ -69,7 +71,8 @@ class StereoRenderer {
 
   /// Renders both eyes at time t (frames), with the scene's nuisances (SceneOptions: motion blur,
   /// illumination drift, JPEG; the overlay is drawn before the last two). Noise is a
-  /// deterministic function of the scene seed and t. Successive calls reuse each pixel's previous depth as the start of a few Newton steps;
+  /// deterministic function of the scene seed and t. Successive calls reuse each pixel's previous depth, moved by the breathing offset's change
+  /// (first order), as the start of a few Newton steps;
   /// pixels near silhouettes (where the motion could change what is visible) are always marched.
   void render(double t_frames, cv::Mat& left, cv::Mat& right);
   /// The left eye only (for phases that use one eye, e.g. marker tracking while scanning); the

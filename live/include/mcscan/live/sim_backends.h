@@ -6,6 +6,8 @@
 #include <optional>
 
 #include <chrono>
+#include <deque>
+#include <mutex>
 #include <thread>
 
 #include "mcscan/live/backends.h"
@@ -53,6 +55,20 @@ class SimWorld {
   void grab(StereoFrame& frame, bool need_right);
   /// B-mode image for the true transducer pose at the current frame.
   cv::Mat ultrasound_image();
+  /// What the simulated scanner acquired at a camera frame: the frame, its time and the true
+  /// transducer pose on the tissue then (grab() keeps the last kUsHistory of them).
+  struct UsAcquisition {
+    std::size_t frame = 0;
+    double t_s = 0;
+    Eigen::Isometry3d surface_from_transducer = Eigen::Isometry3d::Identity();
+  };
+  static constexpr std::size_t kUsHistory = 4096;
+  /// The acquisition nearest to t_s (older ones dropped; the latest if none yet: the current
+  /// frame); thread-safe against grab().
+  UsAcquisition us_acquisition_near(double t_s);
+  /// The B-mode image of an acquisition (its frame seeds the noise): the image ultrasound_image()
+  /// gave at that frame. Const, for a thread other than grab()'s.
+  cv::Mat ultrasound_image(const UsAcquisition& a) const;
   /// For a wall-clock driver (mcscan serve sim-dvrk) that steps psm() itself on its own thread:
   /// the stereo frame at time t_frames with the probe at cam_from_transducer, and the B-mode image
   /// for it. Neither advances the clock nor touches the robot (call them without the robot's
@@ -84,6 +100,8 @@ class SimWorld {
   Eigen::Isometry3d base_from_cam_ = Eigen::Isometry3d::Identity();
   std::size_t frame_ = 0;
   bool started_ = false;
+  std::mutex us_mu_;
+  std::deque<UsAcquisition> us_history_;  // one a grab, oldest first
 };
 
 /// The endoscope. Free-running (as fast as it renders: evaluation) or on the wall clock (each
@@ -127,6 +145,9 @@ class SimRobot : public Robot {
   bool last_ok_ = true;
 };
 
+/// The simulated scanner: acquires at every camera frame (the true pose then) and forms the image
+/// when it is asked for, on the asking thread (the session's recorder pairs images with frames on
+/// its own thread, as with a streaming scanner): grab_near(t) gives the image acquired nearest t.
 class SimUltrasoundSource : public UltrasoundSource {
  public:
   explicit SimUltrasoundSource(SimWorld& w) : w_(w) {}
@@ -134,6 +155,13 @@ class SimUltrasoundSource : public UltrasoundSource {
     f.index = n_++;
     f.t_s = w_.t_s();
     f.image = w_.ultrasound_image();
+    return true;
+  }
+  bool grab_near(double t_s, UltrasoundFrame& f) override {
+    const SimWorld::UsAcquisition a = w_.us_acquisition_near(t_s);
+    f.index = n_++;
+    f.t_s = a.t_s;
+    f.image = w_.ultrasound_image(a);
     return true;
   }
 
