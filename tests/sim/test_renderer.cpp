@@ -243,6 +243,40 @@ TEST(Renderer, IncrementalRenderingEqualsFullRayMarchingAtEveryPhase) {
   }
 }
 
+// The Newton start is the previous hit moved by the breathing offset's change (first order):
+// with frames 3 apart on the fastest profile (the surface moves up to ~0.4 mm between them) one
+// surface sample settles almost every ray (the unmoved start needs two for most), and depths
+// and images stay those of full ray marching.
+TEST(Renderer, MotionPredictedStartSettlesInOneSampleAndKeepsTheMarchedDepths) {
+  const Scene scene(quiet(SceneKind::Phantom));
+  EndoscopeOptions eo;
+  eo.width = 240;
+  eo.height = 192;
+  eo.focal_px = 260;
+  const io::StereoCalibration calib = make_endoscope_calibration(eo);
+  StereoRenderer fast(scene, calib), reference(scene, calib);
+  reference.set_always_march(true);
+  cv::Mat l, r, lref, rref;
+  fast.render(0.0, l, r);
+  const RenderStats before = fast.stats();
+  for (int t = 3; t <= 60; t += 3) fast.render(t, l, r);
+  const std::size_t rays = fast.stats().newton_rays - before.newton_rays;
+  const std::size_t samples = fast.stats().newton_samples - before.newton_samples;
+  ASSERT_GT(rays, 10u * 240u * 192u);
+  EXPECT_LT(static_cast<double>(samples) / static_cast<double>(rays), 1.05) << "surface samples per Newton ray";
+  reference.render(60.0, lref, rref);
+  for (int eye = 0; eye < 2; ++eye) {
+    cv::Mat dz;
+    cv::absdiff(fast.depth(eye), reference.depth(eye), dz);
+    double max_dz;
+    cv::minMaxLoc(dz, nullptr, &max_dz);
+    EXPECT_LT(max_dz, 0.02) << "eye " << eye;
+  }
+  cv::Mat diff;
+  cv::absdiff(l, lref, diff);
+  EXPECT_LE(cv::countNonZero(diff.reshape(1) > 2), 0);
+}
+
 TEST(Renderer, SpecularHighlightMovesWithTheLightNotTheTissue) {
   // Ex vivo: texture is painted on the tissue and moves with it; the highlight is where the
   // surface reflects the endoscope's light into the eye, so on the tissue it slides to another

@@ -717,6 +717,11 @@ __attribute__((target("avx2"))) inline __m256i gather_u32(const std::uint8_t* ba
   return _mm256_setr_epi32(static_cast<int>(x[0]), static_cast<int>(x[1]), static_cast<int>(x[2]), static_cast<int>(x[3]),
                            static_cast<int>(x[4]), static_cast<int>(x[5]), static_cast<int>(x[6]), static_cast<int>(x[7]));
 }
+// Eight int32 clamped to [0, 255] (saturate_cast<uchar>) as eight uint16.
+__attribute__((target("avx2"))) inline __m128i pack_u16(__m256i v) {
+  v = _mm256_min_epi32(_mm256_max_epi32(v, _mm256_setzero_si256()), _mm256_set1_epi32(255));
+  return _mm_packus_epi32(_mm256_castsi256_si128(v), _mm256_extracti128_si256(v, 1));
+}
 __attribute__((target("avx2"))) inline __m256 clamp_ps(__m256 v, __m256 lo, __m256 hi) {
   return _mm256_min_ps(_mm256_max_ps(v, lo), hi);  // std::clamp for finite v; NaN -> lo
 }
@@ -851,7 +856,6 @@ __attribute__((target("avx2"))) int StereoRenderer::Impl::row_avx2(EyeFrame& f, 
   };
 
   alignas(32) float s_arr[8], noise[3][8] = {};
-  alignas(32) int out_i[3][8];
   for (int b = 0; b < n_blocks; ++b) {
     const int u0 = 8 * b;
     const std::size_t i0 = static_cast<std::size_t>(v) * w + u0;
@@ -1000,17 +1004,25 @@ __attribute__((target("avx2"))) int StereoRenderer::Impl::row_avx2(EyeFrame& f, 
       __m256 gv = _mm256_add_ps(_mm256_add_ps(_mm256_mul_ps(_mm256_set1_ps(0.114f), bgr[0]), _mm256_mul_ps(_mm256_set1_ps(0.587f), bgr[1])),
                                 _mm256_mul_ps(_mm256_set1_ps(0.299f), bgr[2]));
       if (sigma > 0) gv = _mm256_add_ps(gv, _mm256_mul_ps(sig, _mm256_load_ps(noise[0])));
-      _mm256_store_si256(reinterpret_cast<__m256i*>(out_i[0]), _mm256_cvtps_epi32(gv));  // cvRound
-      for (int j = 0; j < 8; ++j) row[u0 + j] = cv::saturate_cast<std::uint8_t>(out_i[0][j]);
+      // cvRound, then saturate_cast<uchar> (clamp to [0, 255]) by unsigned saturating packs.
+      const __m128i g16 = pack_u16(_mm256_cvtps_epi32(gv));
+      _mm_storel_epi64(reinterpret_cast<__m128i*>(row + u0), _mm_packus_epi16(g16, g16));
     } else {
+      __m128i c16[3];
       for (int c = 0; c < 3; ++c) {
         __m256 x = bgr[c];
         if (sigma > 0) x = _mm256_add_ps(x, _mm256_mul_ps(sig, _mm256_load_ps(noise[c])));
-        _mm256_store_si256(reinterpret_cast<__m256i*>(out_i[c]), _mm256_cvtps_epi32(x));
+        c16[c] = pack_u16(_mm256_cvtps_epi32(x));  // cvRound, saturated as saturate_cast<uchar>
       }
+      // B0-7 G0-7 and R0-7 interleaved to B0 G0 R0 B1 ... R7 (24 bytes).
+      const __m128i bg = _mm_packus_epi16(c16[0], c16[1]), r = _mm_packus_epi16(c16[2], c16[2]);
+      const __m128i lo = _mm_or_si128(_mm_shuffle_epi8(bg, _mm_setr_epi8(0, 8, -1, 1, 9, -1, 2, 10, -1, 3, 11, -1, 4, 12, -1, 5)),
+                                      _mm_shuffle_epi8(r, _mm_setr_epi8(-1, -1, 0, -1, -1, 1, -1, -1, 2, -1, -1, 3, -1, -1, 4, -1)));
+      const __m128i hi = _mm_or_si128(_mm_shuffle_epi8(bg, _mm_setr_epi8(13, -1, 6, 14, -1, 7, 15, -1, -1, -1, -1, -1, -1, -1, -1, -1)),
+                                      _mm_shuffle_epi8(r, _mm_setr_epi8(-1, 5, -1, -1, 6, -1, -1, 7, -1, -1, -1, -1, -1, -1, -1, -1)));
       std::uint8_t* out = row + 3 * u0;
-      for (int j = 0; j < 8; ++j)
-        for (int c = 0; c < 3; ++c) out[3 * j + c] = cv::saturate_cast<std::uint8_t>(out_i[c][j]);
+      _mm_storeu_si128(reinterpret_cast<__m128i*>(out), lo);
+      _mm_storel_epi64(reinterpret_cast<__m128i*>(out + 16), hi);
     }
   }
   return 8 * n_blocks;
