@@ -12,6 +12,7 @@
 #include <nlohmann/json.hpp>
 
 #include "mcscan/core/error.h"
+#include "mcscan/geometry/transforms.h"
 #include "mcscan/io/hand_eye.h"
 #include "mcscan/live/phases.h"
 #include "mcscan/live/camera_watch.h"
@@ -108,6 +109,35 @@ TEST(SessionInputs, TheSimulatorWritesWhatAUserHasAndTheSessionReadsIt) {
   EXPECT_THAT(again.base_from_cam, test::IsNearPose(sim.inputs.base_from_cam, 1e-9, 1e-6));
   EXPECT_EQ(again.target.roi, sim.inputs.target.roi);
   EXPECT_NEAR((reconstruction::analyse(*again.ct_in_cam).centroid - *again.tumour_seed_cam).norm(), 0.0, 0.05);
+}
+
+// The simulated scanner acquires at every camera frame and forms the image when asked (on the
+// recorder's thread): the image nearest a frame's time is the one formed at that frame, however
+// far the world has moved on since, and older acquisitions are dropped.
+TEST(SimUltrasound, TheImageNearAFrameIsTheOneAcquiredThenAfterTheWorldMovedOn) {
+  test::TempDir dir;
+  SessionConfig c = short_config(dir.path());
+  SimSetup sim = make_sim_setup(c);
+  SimWorld& w = *sim.world;
+  std::vector<cv::Mat> at_frame;
+  std::vector<double> t;
+  StereoFrame f;
+  for (int k = 0; k < 6; ++k) {
+    sim.robot->servo_cp(w.psm().measured_cp() * geometry::make_isometry(Eigen::Vector3d::Zero(), Eigen::Vector3d(0, 0, 2.0)));
+    ASSERT_TRUE(sim.camera->grab(f, false));
+    at_frame.push_back(w.ultrasound_image());
+    t.push_back(f.t_s);
+  }
+  ASSERT_GT(cv::norm(at_frame[1], at_frame[5], cv::NORM_INF), 0.0);  // another frame, another image
+  for (const int k : {1, 2, 5}) {
+    UltrasoundFrame uf;
+    ASSERT_TRUE(sim.ultrasound->grab_near(t[k] + 0.2 / w.fps(), uf));
+    EXPECT_EQ(uf.t_s, t[k]);
+    EXPECT_EQ(cv::norm(uf.image, at_frame[k], cv::NORM_INF), 0.0) << "frame " << k;
+  }
+  UltrasoundFrame uf;  // frames 1-4 are gone: the nearest left to frame 1's time is frame 5
+  ASSERT_TRUE(sim.ultrasound->grab_near(t[1], uf));
+  EXPECT_EQ(uf.t_s, t[5]);
 }
 
 TEST(SessionInputs, ErrorsNameTheFileAndField) {
