@@ -2,7 +2,8 @@
 // (Newton from the previous depth), for the phantom and the ex vivo scene, with 1 and 2 render
 // threads; the left eye alone (the session's scan phase), also under the pressed probe; and the
 // probe overlay. A 12 s recording is 300 stereo frames (600 images). Run: build/bench/bench_renderer (or bin/).
-// Reported: real time and process CPU time per call (all threads).
+// Reported: real time and process CPU time per call (all threads); for the left eye also the
+// surface samples per Newton ray (1 with the motion-predicted start when it settles at once).
 #include <algorithm>
 #include <benchmark/benchmark.h>
 
