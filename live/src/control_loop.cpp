@@ -12,6 +12,7 @@
 #include "mcscan/control/safety.h"
 #include "mcscan/core/progress.h"
 #include "mcscan/core/error.h"
+#include "mcscan/core/threads.h"
 #include "mcscan/live/ground_truth.h"
 #include "mcscan/live/measured_tissue.h"
 #include "mcscan/live/phases.h"
@@ -205,12 +206,14 @@ ControlLoop::ControlLoop(SessionContext& ctx, const LearnResult& learned, const 
   hover_.translation() -= hover_.linear().col(2) * cfg_.hover_mm;
   base_from_ee_hover_ = in.base_from_cam * hover_ * ee_from_transducer.inverse();
   last_candidate_ = start_pose_;
-  // The scanner's image is paired on the recorder's thread: the cycle never waits for it (the
-  // simulator's forms it there, for the pose it acquired at the frame).
-  // A scanner falls behind after 50 frames; the simulator's images cannot be lost (it keeps its
-  // last 4096 acquisitions, SimWorld::kUsHistory), so its recorder may lag by half of them.
-  recorder_.emplace(*ctx.backends.ultrasound, ctx.t0_s, *stab_writer_, *scan_writer_, /*threaded=*/true,
-                    cfg_.ultrasound == "sim" ? std::size_t{2048} : std::size_t{50});
+  // A streaming scanner's image is paired on the recorder's thread: the cycle never waits for it.
+  // The simulator's is formed there too (for the pose it acquired at the frame) when the process
+  // has a second core; on one core that thread would only preempt the cycle, so it is formed in
+  // line after the cycle. A scanner falls behind after 50 frames; the simulator's images cannot be
+  // lost (it keeps its last 4096 acquisitions, SimWorld::kUsHistory): its recorder may lag 2048.
+  const bool sim_us = cfg_.ultrasound == "sim";
+  recorder_.emplace(*ctx.backends.ultrasound, ctx.t0_s, *stab_writer_, *scan_writer_, /*threaded=*/!sim_us || thread_budget(2) > 1,
+                    sim_us ? std::size_t{2048} : std::size_t{50});
   if (cfg_.robot != "sim" && ctx.backends.camera->real_time())
     watch_.emplace(*ctx.backends.robot, *ctx.backends.camera, std::min(cfg_.supervisor.camera_hold_s, cfg_.supervisor.camera_timeout_s));
 }
