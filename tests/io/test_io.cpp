@@ -13,6 +13,7 @@
 #include "mcscan/io/image.h"
 #include "mcscan/io/media.h"
 #include "mcscan/io/prefetch.h"
+#include "mcscan/io/raw_avi.h"
 #include "mcscan/io/recording.h"
 #include "mcscan/io/recording_writer.h"
 #include "mcscan_test.h"
@@ -522,6 +523,107 @@ TEST(FramePrefetcher, RethrowsTheDecodeErrorInOrder) {
   } catch (const FileError& e) {
     EXPECT_THAT(e.what(), HasSubstr("000003.png"));
   }
+}
+
+// ---------------------------------------------------------------- raw grey AVI (no codec module)
+
+// A grey 720x576 recording of a real photo pair (opencv-doc's aloe stereo images, cropped and
+// shifted per frame), written by the recording writer.
+void write_aloe_grey_recording(const fs::path& dir, int frames, cv::Size size = cv::Size(720, 576)) {
+  const cv::Mat L = read_image((kOpenCvData / "aloeL.jpg").string(), cv::IMREAD_GRAYSCALE);
+  const cv::Mat R = read_image((kOpenCvData / "aloeR.jpg").string(), cv::IMREAD_GRAYSCALE);
+  cv::Mat Lb, Rb;  // large enough for the crops
+  cv::resize(L, Lb, cv::Size(size.width + 40, size.height + 40));
+  cv::resize(R, Rb, Lb.size());
+  RecordingWriterOptions o;
+  o.dir = dir.string();
+  o.grey = true;
+  o.source = "tests/io aloe";
+  RecordingWriter w(o, make_calibration(size));
+  for (int i = 0; i < frames; ++i) {
+    const cv::Rect crop(i % 17, (3 * i) % 13, size.width, size.height);
+    w.write(Lb(crop).clone(), Rb(crop).clone());
+  }
+  w.finish();
+}
+
+// The frames of `path` through the codec module (OpenCV's FFmpeg backend, BGR to grey): the path
+// every video took before the raw reader.
+std::vector<cv::Mat> codec_module_grey_frames(const std::string& path) {
+  VideoReader v;
+  EXPECT_TRUE(v.open(path, cv::CAP_FFMPEG));
+  std::vector<cv::Mat> out;
+  cv::Mat f, g;
+  while (v.read(f)) {
+    if (f.channels() == 3) cv::cvtColor(f, g, cv::COLOR_BGR2GRAY);
+    else g = f.clone();
+    out.push_back(g.clone());
+  }
+  return out;
+}
+
+TEST(RawGreyAvi, FramesAreBitExactAgainstTheCodecModuleOnARealRecording) {
+  test::TempDir tmp;
+  write_aloe_grey_recording(tmp.path(), 12);
+  for (const char* eye : {"left.avi", "right.avi"}) {
+    const std::string path = (tmp / eye).string();
+    const auto avi = RawGreyAvi::open(path);
+    ASSERT_NE(avi, nullptr) << path << " is what the recording writer writes for grey: Y800";
+    const std::vector<cv::Mat> codec = codec_module_grey_frames(path);
+    ASSERT_EQ(codec.size(), 12u);
+    EXPECT_EQ(avi->count(), codec.size());
+    EXPECT_EQ(avi->size(), cv::Size(720, 576));
+    EXPECT_DOUBLE_EQ(avi->fps(), 25.0);
+    cv::Mat f;
+    for (std::size_t k = codec.size(); k-- > 0;) {  // random access: last to first
+      avi->read(k, f);
+      ASSERT_EQ(f.type(), CV_8UC1);
+      EXPECT_EQ(cv::norm(f, codec[k], cv::NORM_INF), 0.0) << eye << " frame " << k;
+    }
+    const uchar* buffer = f.data;
+    avi->read(3, f);
+    EXPECT_EQ(f.data, buffer) << "the caller's buffer is reused";
+    EXPECT_THROW(avi->read(12, f), FileError);
+  }
+}
+
+TEST(RawGreyAvi, RecordingReadsTheSameFramesAsThroughTheCodecModule) {
+  test::TempDir tmp;
+  write_aloe_grey_recording(tmp.path(), 8, cv::Size(242, 190));  // rows not 4-byte aligned
+  ASSERT_NE(RawGreyAvi::open((tmp / "left.avi").string()), nullptr);  // the raw path is taken
+  auto raw = open_recording(tmp.path().string());
+  ::setenv("MCSCAN_RAW_AVI", "0", 1);
+  auto codec = open_recording(tmp.path().string());
+  ::unsetenv("MCSCAN_RAW_AVI");
+  ASSERT_EQ(raw->frame_count(), codec->frame_count());
+  EXPECT_DOUBLE_EQ(raw->fps(), codec->fps());
+  raw->set_grey(true);
+  cv::Mat a, b, c, d;
+  for (std::size_t i = 0; i < raw->frame_count(); ++i) {
+    raw->read(i, a, b);
+    codec->read(i, c, d);
+    ASSERT_EQ(a.type(), CV_8UC1);
+    EXPECT_EQ(cv::norm(a, c, cv::NORM_INF), 0.0) << "left frame " << i;
+    EXPECT_EQ(cv::norm(b, d, cv::NORM_INF), 0.0) << "right frame " << i;
+  }
+}
+
+TEST(RawGreyAvi, OtherFilesAreLeftToTheCodecPath) {
+  test::TempDir tmp;
+  write_recording(tmp / "colour", StreamFormat::Video, 3);  // HuffYUV BGR
+  EXPECT_EQ(RawGreyAvi::open((tmp / "colour" / "left.avi").string()), nullptr);
+  write_aloe_grey_recording(tmp / "grey", 4, cv::Size(240, 192));
+  const std::string good = (tmp / "grey" / "left.avi").string();
+  ASSERT_NE(RawGreyAvi::open(good), nullptr);
+  // Cut short (a killed writer): the chunks no longer fit their RIFF list.
+  const std::string bytes = slurp(good);
+  spit(tmp / "cut.avi", bytes.substr(0, bytes.size() - 60000));
+  EXPECT_EQ(RawGreyAvi::open((tmp / "cut.avi").string()), nullptr);
+  spit(tmp / "empty.avi", "");
+  EXPECT_EQ(RawGreyAvi::open((tmp / "empty.avi").string()), nullptr);
+  spit(tmp / "text.avi", "RIFF not really an AVI file at all");
+  EXPECT_EQ(RawGreyAvi::open((tmp / "text.avi").string()), nullptr);
+  EXPECT_EQ(RawGreyAvi::open((tmp / "missing.avi").string()), nullptr);
 }
 
 TEST(Media, ImagesRoundTripThroughTheCodecModule) {

@@ -6,6 +6,7 @@
 #include <algorithm>
 #include <cctype>
 #include <cstdio>
+#include <cstdlib>
 #include <filesystem>
 #include <limits>
 #include <optional>
@@ -17,6 +18,7 @@
 #include "mcscan/core/error.h"
 #include "mcscan/io/image.h"
 #include "mcscan/io/media.h"
+#include "mcscan/io/raw_avi.h"
 #include "mcscan/io/yaml_fields.h"
 
 namespace fs = std::filesystem;
@@ -55,6 +57,28 @@ class FrameSource {
   /// For a stream that may have been cut short: counts only the frames that decode (a prefix, at
   /// most `up_to`).
   virtual void count_decodable(std::size_t up_to) = 0;
+  /// The frames are stored grey and read() writes them straight into `out` (no conversion, so
+  /// the recording hands the caller's buffer to read() instead of copying).
+  virtual bool grey_native() const { return false; }
+};
+
+// A raw grey AVI (the recording writer's grey streams) read without the codec module.
+class RawAviSource : public FrameSource {
+ public:
+  explicit RawAviSource(std::unique_ptr<RawGreyAvi> avi) : avi_(std::move(avi)), count_(avi_->count()) {}
+  std::size_t count() const override { return count_; }
+  double fps() const override { return avi_->fps(); }
+  const std::string& name() const override { return avi_->path(); }
+  void count_decodable(std::size_t up_to) override { count_ = std::min(count_, up_to); }  // opened only when whole
+  bool grey_native() const override { return true; }
+  void read(std::size_t i, cv::Mat& out) override {
+    if (i >= count_) throw FileError(name(), "frame " + std::to_string(i) + " out of range (" + std::to_string(count_) + " frames)");
+    avi_->read(i, out);
+  }
+
+ private:
+  std::unique_ptr<RawGreyAvi> avi_;
+  std::size_t count_;
 };
 
 class VideoSource : public FrameSource {
@@ -223,6 +247,10 @@ std::unique_ptr<FrameSource> open_source(const fs::path& base, const std::string
     return std::make_unique<ImageListSource>(p.string(), std::move(files));
   }
   if (is_image_file(p)) throw FileError(manifest, "key '" + key + "': '" + p.string() + "' is one image, not a stream (give a folder or a %d pattern)");
+  // Raw grey AVIs are read directly (MCSCAN_RAW_AVI=0: through the codec module like any video).
+  const char* raw = std::getenv("MCSCAN_RAW_AVI");
+  if (!(raw && std::string(raw) == "0"))
+    if (auto avi = RawGreyAvi::open(p.string())) return std::make_unique<RawAviSource>(std::move(avi));
   return std::make_unique<VideoSource>(p.string());
 }
 
@@ -247,6 +275,11 @@ class FolderRecording : public Recording {
                                            std::to_string(both_.rows) + ", expected the first frame's size");
       deliver(both_.colRange(0, both_.cols / 2), left, grey);
       deliver(both_.colRange(both_.cols / 2, both_.cols), right, grey);
+    } else if (left_->grey_native() && right_->grey_native()) {  // straight into the caller's buffers
+      left_->read(i, left);
+      right_->read(i, right);
+      check_size(left, left_->name(), i);
+      check_size(right, right_->name(), i);
     } else {
       left_->read(i, raw_left_);
       right_->read(i, raw_right_);

@@ -2,11 +2,19 @@
 
 #include <algorithm>
 #include <cmath>
+#include <condition_variable>
+#include <exception>
 #include <fmt/format.h>
+#include <functional>
+#include <mutex>
+#include <opencv2/core/utility.hpp>
+#include <thread>
+#include <utility>
 #include <opencv2/imgproc.hpp>
 #include <opencv2/video/tracking.hpp>
 
 #include "mcscan/core/error.h"
+#include "mcscan/core/threads.h"
 #include "mcscan/io/prefetch.h"
 
 namespace mcscan::motion {
@@ -29,6 +37,7 @@ void MotionEstimatorSettings::validate() const {
   if (!(min_texture >= 0)) throw InvalidArgument("min_texture", "must be >= 0");
   if (!(min_valid_ratio >= 0 && min_valid_ratio <= 1)) throw InvalidArgument("min_valid_ratio", "must be in [0, 1]");
   if (min_consistent_points < 1) throw InvalidArgument("min_consistent_points", "must be >= 1");
+  if (threads < 0 || threads > 2) throw InvalidArgument("threads", "must be 0 (estimate_motion: the thread budget), 1 or 2");
 }
 
 double texture_score(const cv::Mat& image) {
@@ -67,6 +76,62 @@ inline cv::Point2f bilinear_flow(const cv::Mat& flow, float x, float y) {
   const auto& d = flow.at<cv::Point2f>(y0 + 1, x0 + 1);
   return (1 - ay) * ((1 - ax) * a + ax * b) + ay * ((1 - ax) * c + ax * d);
 }
+// A second thread for one job at a time (the backward flow of a frame): post() hands it over,
+// wait() returns when it is done and rethrows what it threw.
+class Helper {
+ public:
+  Helper() : thread_([this] { loop(); }) {}
+  ~Helper() {
+    {
+      std::lock_guard<std::mutex> lock(mutex_);
+      stop_ = true;
+    }
+    cv_.notify_all();
+    thread_.join();
+  }
+  void post(std::function<void()> job) {
+    {
+      std::lock_guard<std::mutex> lock(mutex_);
+      job_ = std::move(job);
+      busy_ = true;
+    }
+    cv_.notify_all();
+  }
+  void wait() {
+    std::unique_lock<std::mutex> lock(mutex_);
+    cv_.wait(lock, [&] { return !busy_; });
+    if (error_) std::rethrow_exception(std::exchange(error_, nullptr));
+  }
+
+ private:
+  void loop() {
+    std::unique_lock<std::mutex> lock(mutex_);
+    for (;;) {
+      cv_.wait(lock, [&] { return stop_ || job_; });
+      if (stop_) return;
+      auto job = std::move(job_);
+      job_ = nullptr;
+      lock.unlock();
+      try {
+        job();
+      } catch (...) {
+        lock.lock();
+        error_ = std::current_exception();
+        lock.unlock();
+      }
+      lock.lock();
+      busy_ = false;
+      cv_.notify_all();
+    }
+  }
+  std::mutex mutex_;
+  std::condition_variable cv_;
+  std::function<void()> job_;
+  bool busy_ = false, stop_ = false;
+  std::exception_ptr error_;
+  std::thread thread_;  // last: started when the rest is ready
+};
+
 double median_of(std::vector<double>& v) {
   const std::size_t k = v.size() / 2;
   std::nth_element(v.begin(), v.begin() + static_cast<std::ptrdiff_t>(k), v.end());
@@ -99,11 +164,13 @@ struct MotionEstimator::Impl {
   float dmax_ref = 0, dmed_ref = 0;
   cv::Mat right_grey;
   std::vector<double> dx, dy, dz;
+  std::unique_ptr<Helper> helper;  // settings.threads == 2: the backward flow runs here
 };
 
 MotionEstimator::MotionEstimator(const io::StereoCalibration& calib, const MotionEstimatorSettings& settings) {
   settings.validate();
   impl_ = std::make_unique<Impl>(calib, settings);
+  if (settings.threads >= 2) impl_->helper = std::make_unique<Helper>();
 }
 MotionEstimator::~MotionEstimator() = default;
 
@@ -270,10 +337,37 @@ FrameMotion MotionEstimator::estimate(const cv::Mat& left, const cv::Mat& right)
     }
     flags = cv::OPTFLOW_USE_INITIAL_FLOW;
   }
-  cv::calcOpticalFlowFarneback(m.ref_grey, m.cur_grey, m.flow_f, s.fb_pyr_scale, s.fb_levels, s.fb_winsize,
-                               s.fb_iterations, s.fb_poly_n, s.fb_poly_sigma, flags);
-  cv::calcOpticalFlowFarneback(m.cur_grey, m.ref_grey, m.flow_b, s.fb_pyr_scale, s.fb_levels, s.fb_winsize,
-                               flags ? s.fb_backward_iterations : s.fb_iterations, s.fb_poly_n, s.fb_poly_sigma, flags);
+  // The right window for the row-wise disparity: the left window's size, shifted by the median
+  // reference disparity (LK needs equal sizes), rectified only there.
+  int rdx = static_cast<int>(std::lround(m.dmed_ref));
+  rdx = std::clamp(rdx, cur_rect.br().x - size.width, cur_rect.x);
+  cv::Rect right_got;
+  // Forward and backward flow are independent (each warm-started from its own previous field):
+  // with two threads the backward flow and the right window run on the helper.
+  auto backward = [&] {
+    cv::calcOpticalFlowFarneback(m.cur_grey, m.ref_grey, m.flow_b, s.fb_pyr_scale, s.fb_levels, s.fb_winsize,
+                                 flags ? s.fb_backward_iterations : s.fb_iterations, s.fb_poly_n, s.fb_poly_sigma, flags);
+    if (!s.sgbm_every_frame) {
+      cv::Mat rc;
+      right_got = m.rect.rectify_right(right, cur_rect - cv::Point(rdx, 0), rc);
+      m.right_grey = highpass(to_grey(rc), s.highpass_sigma_px);
+    }
+  };
+  if (m.helper) m.helper->post(backward);
+  try {
+    cv::calcOpticalFlowFarneback(m.ref_grey, m.cur_grey, m.flow_f, s.fb_pyr_scale, s.fb_levels, s.fb_winsize,
+                                 s.fb_iterations, s.fb_poly_n, s.fb_poly_sigma, flags);
+  } catch (...) {
+    if (m.helper) {  // the helper uses this frame's locals: let it finish first
+      try {
+        m.helper->wait();
+      } catch (...) {
+      }
+    }
+    throw;
+  }
+  if (m.helper) m.helper->wait();
+  else backward();
   m.warm = true;
   m.prev_shift = sh;
   // Forward-backward check (window coordinates), then full rectified coordinates.
@@ -320,16 +414,8 @@ FrameMotion MotionEstimator::estimate(const cv::Mat& left, const cv::Mat& right)
       m.cand_d[k] = stereo::sample_disparity(disp, m.cand_pt[k].x - dregion.x, m.cand_pt[k].y - dregion.y);
     if (s.refine_disparity) m.frame_disp.refine(m.cand_pt, m.cand_d);
   } else {
-    // Lucas-Kanade along the row, seeded with the reference disparity: the right image is
-    // rectified only over the rows of the window and the columns the disparities reach.
-    // (Same size as the left window, shifted by the median reference disparity; LK needs equal sizes.)
-    int dx = static_cast<int>(std::lround(m.dmed_ref));
-    dx = std::clamp(dx, cur_rect.br().x - size.width, cur_rect.x);
-    const cv::Rect rr = cur_rect - cv::Point(dx, 0);
-    cv::Mat rc;
-    const cv::Rect got = m.rect.rectify_right(right, rr, rc);
-    m.right_grey = highpass(to_grey(rc), s.highpass_sigma_px);
-    stereo::refine_disparities(m.cur_grey, cur_rect.tl(), m.right_grey, got.tl(), m.cand_pt, m.cand_d, 11, 2, 0.5f,
+    // Lucas-Kanade along the row, seeded with the reference disparity, in the right window above.
+    stereo::refine_disparities(m.cur_grey, cur_rect.tl(), m.right_grey, right_got.tl(), m.cand_pt, m.cand_d, 11, 2, 0.5f,
                                static_cast<float>(s.disparity_margin_px));
   }
   m.dx.clear();
@@ -356,7 +442,17 @@ RecordingMotion estimate_motion(io::Recording& rec, const MotionEstimatorSetting
                                 std::size_t max_frames, bool overlap_decode) {
   const std::size_t n = max_frames > 0 ? std::min(max_frames, rec.frame_count()) : rec.frame_count();
   if (n < 2) throw InvalidArgument("recording", fmt::format("{}: {} frames; motion estimation needs at least 2", rec.source(), n));
-  MotionEstimator est(rec.calibration(), settings);
+  // Two cores: the backward flow on a helper thread, decode on the prefetch thread; OpenCV's own
+  // pool is set to one thread meanwhile (its parallel_for_ on the small ROI images cost more
+  // than it gave, and it would compete with ours).
+  MotionEstimatorSettings s = settings;
+  if (s.threads == 0) s.threads = thread_budget(2);
+  struct OpenCvThreads {
+    int saved = cv::getNumThreads();
+    OpenCvThreads() { cv::setNumThreads(1); }
+    ~OpenCvThreads() { cv::setNumThreads(saved); }
+  } one_opencv_thread;
+  MotionEstimator est(rec.calibration(), s);
   cv::Mat left, right;
   rec.read(0, left, right);
   est.set_reference(left, right);

@@ -53,6 +53,9 @@ struct MotionEstimatorSettings {
   double min_texture = 0.5;       // ROI texture score (mean gradient magnitude, grey levels/px) below this: error
   double min_valid_ratio = 0.3;   // reference grid points with valid disparity below this ratio: error
   int min_consistent_points = 10; // fewer consistent points in a frame: the frame is marked invalid
+  int threads = 0;                // 2: the backward flow runs on a second thread (the same result);
+                                  // 1: one thread; 0: estimate_motion uses thread_budget(2)
+                                  // (mcscan/core/threads.h), a MotionEstimator one thread
 
   /// Throws InvalidArgument naming the field.
   void validate() const;
@@ -115,6 +118,7 @@ struct RecordingMotion {
 /// Throws FileError / InvalidArgument for unreadable frames or a bad ROI; an empty recording or
 /// one where more than half the frames are invalid throws InvalidArgument("recording", ...).
 /// overlap_decode: decode frames on a second thread (io::FramePrefetcher) while estimating.
+/// OpenCV's own thread pool is set to one thread for the duration (restored after).
 RecordingMotion estimate_motion(io::Recording& recording, const MotionEstimatorSettings& settings = {},
                                 const ProgressFn& progress = {}, std::size_t max_frames = 0,
                                 bool overlap_decode = true);
