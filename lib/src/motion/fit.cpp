@@ -83,24 +83,50 @@ struct GridBest {
   double cost = INFINITY, z0 = 0, b = 0, tau = 0, phi = 0;
 };
 
+// The cosines of a scan, cos(pi t_k / tau - phi) for every (tau, phi, k): they do not depend on n
+// or the drift, so the candidates of one initial period share them (the same values, computed
+// once instead of 8 times; kept only up to 32 MB, otherwise computed in the scan).
+struct ScanGrid {
+  double tau_lo = 0, tau_hi = 0;
+  int tau_steps = 0, phi_steps = 0;
+  std::vector<double> cos;  // [(it * phi_steps + ip) * samples + k]; empty: not kept
+  double tau(int it) const {
+    return tau_lo * std::pow(tau_hi / tau_lo, tau_steps > 1 ? double(it) / (tau_steps - 1) : 0.0);
+  }
+  double phi(int ip) const { return M_PI * ip / phi_steps; }
+};
+ScanGrid scan_grid(const std::vector<double>& t, double tau_lo, double tau_hi, int tau_steps, int phi_steps) {
+  ScanGrid g{tau_lo, tau_hi, tau_steps, phi_steps, {}};
+  const std::size_t values = std::size_t(tau_steps) * std::size_t(phi_steps) * t.size();
+  if (values * sizeof(double) > (32u << 20)) return g;
+  g.cos.resize(values);
+  double* c = g.cos.data();
+  for (int it = 0; it < tau_steps; ++it) {
+    const double tau = g.tau(it);
+    for (int ip = 0; ip < phi_steps; ++ip) {
+      const double phi = g.phi(ip);
+      for (std::size_t k = 0; k < t.size(); ++k) *c++ = std::cos(M_PI * t[k] / tau - phi);
+    }
+  }
+  return g;
+}
+
 // Scan of (tau, phi); z0 and b are linear given the pair, solved in closed form (b > 0 only).
-GridBest scan(const std::vector<double>& t, const std::vector<double>& z, int n, double tau_lo,
-              double tau_hi, int tau_steps, int phi_steps) {
+GridBest scan(const std::vector<double>& t, const std::vector<double>& z, int n, const ScanGrid& grid) {
   GridBest best;
   const double N = static_cast<double>(t.size());
   double Sz = 0, Szz = 0;
   for (double v : z) { Sz += v; Szz += v * v; }
-  std::vector<double> c(t.size());
-  for (int it = 0; it < tau_steps; ++it) {
-    const double tau = tau_lo * std::pow(tau_hi / tau_lo, tau_steps > 1 ? double(it) / (tau_steps - 1) : 0.0);
-    for (int ip = 0; ip < phi_steps; ++ip) {
-      const double phi = M_PI * ip / phi_steps;
+  const double* kept = grid.cos.empty() ? nullptr : grid.cos.data();
+  for (int it = 0; it < grid.tau_steps; ++it) {
+    const double tau = grid.tau(it);
+    for (int ip = 0; ip < grid.phi_steps; ++ip) {
+      const double phi = grid.phi(ip);
       double Sc = 0, Scc = 0, Szc = 0;
       for (std::size_t k = 0; k < t.size(); ++k) {
-        const double cc = std::cos(M_PI * t[k] / tau - phi);
+        const double cc = kept ? *kept++ : std::cos(M_PI * t[k] / tau - phi);
         double p = 1, c2 = cc * cc;
         for (int i = 0; i < n; ++i) p *= c2;
-        c[k] = p;
         Sc += p; Scc += p * p; Szc += z[k] * p;
       }
       // z ~ z0 - b c: normal equations [N -Sc; -Sc Scc] [z0 b]' = [Sz -Szc]'
@@ -118,7 +144,7 @@ GridBest scan(const std::vector<double>& t, const std::vector<double>& z, int n,
 
 // One candidate: n, initial period, drift on/off. No gates (they run on the retained candidate).
 FitResult fit_candidate(const std::vector<double>& t, const std::vector<double>& z, double fps, const FitSettings& s,
-                        int n, double tau0, double tau_lo, double tau_hi, double sst, bool drift) {
+                        int n, const ScanGrid& grid, double tau_lo, double tau_hi, double sst, bool drift) {
   FitResult r;
   r.samples = t.size();
   r.model.fps = fps;
@@ -127,7 +153,7 @@ FitResult fit_candidate(const std::vector<double>& t, const std::vector<double>&
   const double duration = t.back() - t.front();
   // With drift, the scan runs on the linearly detrended series (the drift is linear given tau, phi).
   const std::vector<double> zs = drift ? remove_linear_trend(t, z) : z;
-  GridBest g = scan(t, zs, n, std::max(tau_lo, 0.75 * tau0), std::min(tau_hi, 1.33 * tau0), 49, 40);
+  GridBest g = scan(t, zs, n, grid);
   if (!std::isfinite(g.cost)) {
     r.message = "no positive-amplitude Eq. (1) model fits the data";
     return r;
@@ -307,12 +333,14 @@ FitResult fit_breathing(const std::vector<double>& t, const std::vector<double>&
   bool have = false;
   std::vector<double> rms;
   const int n_lo = s.n == 0 ? 1 : s.n, n_hi = s.n == 0 ? 4 : s.n;
+  std::vector<ScanGrid> grids;  // one per initial period (the scan range around it)
+  for (double c : cands) grids.push_back(scan_grid(t, std::max(tau_lo, 0.75 * c), std::min(tau_hi, 1.33 * c), 49, 40));
   for (int n = n_lo; n <= n_hi; ++n) {
     double best_n = INFINITY;
-    for (double c : cands)
+    for (std::size_t ci = 0; ci < cands.size(); ++ci)
       for (bool drift : {false, true}) {
         if (drift && !s.drift) continue;
-        FitResult r = fit_candidate(t, z, fps, s, n, c, tau_lo, tau_hi, sst, drift);
+        FitResult r = fit_candidate(t, z, fps, s, n, grids[ci], tau_lo, tau_hi, sst, drift);
         if (r.converged) best_n = std::min(best_n, r.rms_residual_mm);
         if (!have || r.bic < best.bic) {
           best = std::move(r);
