@@ -293,6 +293,11 @@ int main(int argc, char** argv) {
   const fs::path wd = work.empty() ? fs::temp_directory_path() / ("mcscan_bench_pipeline_" + std::to_string(getpid())) : fs::path(work);
   fs::create_directories(wd);
   std::printf("bench_pipeline: %ld CPU(s) available to this process; load average at start %s\n", cpus(), load().c_str());
+  {  // What a process pays once for its first image or video file through the codec module
+     // (dlopen of OpenCV imgcodecs/videoio, FFmpeg, GStreamer); raw grey AVIs do not load it.
+    const Timing t = timed([] { io::load_image("/nonexistent/mcscan_bench_pipeline.png"); });
+    std::printf("codec module load (first codec call of a process): %.0f ms wall, %.0f ms CPU\n", 1e3 * t.wall, 1e3 * t.cpu);
+  }
   try {
     if (recording.empty()) {
       sim::SimulatedRecordingOptions so;

@@ -562,6 +562,34 @@ TEST(MotionEstimator, RecoversPlaneTranslationInAllAxes) {
   }
 }
 
+// Forward and backward flow on two threads (settings.threads = 2, what estimate_motion does with
+// two cores): the same motion, bit for bit, as on one thread.
+TEST(MotionEstimator, TwoThreadsGiveTheSameMotionAsOne) {
+  const test::PlaneScene scene;
+  MotionEstimatorSettings one, two;
+  one.threads = 1;
+  two.threads = 2;
+  MotionEstimator a(scene.calibration(), one), b(scene.calibration(), two);
+  cv::Mat l, r;
+  scene.render(Eigen::Vector3d::Zero(), l, r);
+  a.set_reference(l, r);
+  b.set_reference(l, r);
+  const Eigen::Vector3d step(0.15, -0.2, 0.3);
+  for (int k = 1; k <= 12; ++k) {
+    scene.render(step * (k <= 6 ? k : 12 - k), l, r);  // out and back, the window follows
+    const FrameMotion ma = a.estimate(l, r), mb = b.estimate(l, r);
+    ASSERT_TRUE(ma.valid) << "frame " << k;
+    EXPECT_EQ(ma.valid, mb.valid);
+    EXPECT_EQ(ma.consistent_points, mb.consistent_points) << "frame " << k;
+    EXPECT_EQ(ma.d_mm.x(), mb.d_mm.x()) << "frame " << k;
+    EXPECT_EQ(ma.d_mm.y(), mb.d_mm.y()) << "frame " << k;
+    EXPECT_EQ(ma.d_mm.z(), mb.d_mm.z()) << "frame " << k;
+  }
+  MotionEstimatorSettings bad;
+  bad.threads = 3;
+  EXPECT_THROW(bad.validate(), InvalidArgument);
+}
+
 TEST(MotionEstimator, BadRoiGetsAClearError) {
   const test::PlaneScene scene;
   cv::Mat l, r;
