@@ -33,6 +33,7 @@
 #include <string>
 #include <vector>
 
+#include "mcscan/core/memory.h"
 #include "mcscan/io/media.h"
 #include "wall_bench.h"
 #include "mcscan/io/recording.h"
@@ -268,6 +269,7 @@ void bench_fit_motion(const std::string& colour_dir, const std::string& grey_dir
 }  // namespace
 
 int main(int argc, char** argv) {
+  mcscan::keep_freed_memory();  // as the mcscan executable does
   std::string recording, work;
   std::size_t frames = 100, naive_frames = 25;
   int repeats = 3;

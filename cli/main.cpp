@@ -11,6 +11,7 @@
 #include "command.h"
 #include "error_path.h"
 #include "mcscan/core/error.h"
+#include "mcscan/core/memory.h"
 #include "mcscan/core/version.h"
 #include "mcscan/live/backends.h"
 
@@ -81,6 +82,7 @@ void print_commands(std::FILE* out) { std::fprintf(out, "%s\n", commands_text().
 }  // namespace
 
 int main(int argc, char** argv) {
+  mcscan::keep_freed_memory();  // Farneback's per-call buffers are reused, not faulted in again
   CLI::App app{"mcscan: motion-compensated autonomous ultrasound scanning (Zhang et al., MICCAI 2017)", "mcscan"};
   app.set_version_flag("--version", version_text());
   std::string log_level = "info";

@@ -1,6 +1,5 @@
 #include "mcscan/motion/motion_estimator.h"
 
-#include <malloc.h>
 
 #include <algorithm>
 #include <cmath>
@@ -449,15 +448,6 @@ RecordingMotion estimate_motion(io::Recording& rec, const MotionEstimatorSetting
   // than it gave, and it would compete with ours).
   MotionEstimatorSettings s = settings;
   if (s.threads == 0) s.threads = thread_budget(2);
-  // cv::calcOpticalFlowFarneback allocates its pyramids and matrices on every call; with glibc's
-  // default (dynamic) thresholds they went back to the kernel after each call and were faulted in
-  // again: 120k page faults (0.8 s of kernel time) for 300 frames of a grey recording. Freed
-  // memory now stays in the process for reuse (blocks up to 8 MB from the heap, trimmed above 64 MB).
-  static std::once_flag malloc_once;
-  std::call_once(malloc_once, [] {
-    mallopt(M_MMAP_THRESHOLD, 8 << 20);
-    mallopt(M_TRIM_THRESHOLD, 64 << 20);
-  });
   struct OpenCvThreads {
     int saved = cv::getNumThreads();
     OpenCvThreads() { cv::setNumThreads(1); }
