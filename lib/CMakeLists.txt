@@ -29,8 +29,7 @@ add_library(mcscan_media MODULE ${CMAKE_CURRENT_SOURCE_DIR}/media/mcscan_media.c
 target_link_libraries(mcscan_media PRIVATE opencv_core opencv_imgcodecs opencv_videoio mcscan::warnings)
 set_target_properties(mcscan_media PROPERTIES LIBRARY_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/lib/mcscan
                       CXX_VISIBILITY_PRESET hidden VISIBILITY_INLINES_HIDDEN ON)
-target_compile_definitions(mcscan_io PRIVATE MCSCAN_MEDIA_MODULE_DIR="${CMAKE_BINARY_DIR}/lib/mcscan"
-                           MCSCAN_MODULE_DIR="${CMAKE_BINARY_DIR}/lib/mcscan")
+target_compile_definitions(mcscan_io PRIVATE MCSCAN_MODULE_DIR="${CMAKE_BINARY_DIR}/lib/mcscan")
 add_dependencies(mcscan_io mcscan_media)
 mcscan_module(stereo PUBLIC mcscan::io)
 mcscan_module(motion PUBLIC mcscan::stereo PRIVATE Ceres::ceres)

@@ -1,64 +1,20 @@
 #include "mcscan/io/media.h"
 
-#include <dlfcn.h>
-
-#include <cstdlib>
-#include <filesystem>
-#include <mutex>
-
 #include "mcscan/core/error.h"
+#include "mcscan/io/module.h"
 #include "media_api.h"
 
-namespace fs = std::filesystem;
 
 namespace mcscan::io {
 
 namespace {
 
-constexpr const char* kModuleName = "libmcscan_media.so";
-
-std::vector<std::string> module_candidates() {
-  std::vector<std::string> c;
-  if (const char* env = std::getenv("MCSCAN_MEDIA_MODULE"); env && *env) c.emplace_back(env);
-  std::error_code ec;
-  const fs::path exe = fs::read_symlink("/proc/self/exe", ec);
-  if (!ec) c.push_back((exe.parent_path().parent_path() / "lib" / "mcscan" / kModuleName).string());
-#ifdef MCSCAN_MEDIA_MODULE_DIR
-  c.push_back((fs::path(MCSCAN_MEDIA_MODULE_DIR) / kModuleName).string());
-#endif
-  return c;
-}
-
+/// The codec module's table, loaded on first use (mcscan/io/module.h: $MCSCAN_MEDIA_MODULE, else
+/// <exe>/../lib/mcscan/, then the build tree; a failure names every path tried).
 detail::MediaApi& api() {
-  static detail::MediaApi* loaded = nullptr;
-  static std::string failure;
-  static std::once_flag once;
-  std::call_once(once, [] {
-    std::string tried;
-    for (const auto& path : module_candidates()) {
-      std::error_code ec;
-      if (!fs::exists(path, ec)) {
-        tried += (tried.empty() ? "" : "; ") + path + " (missing)";
-        continue;
-      }
-      void* h = dlopen(path.c_str(), RTLD_NOW | RTLD_LOCAL);
-      if (!h) {
-        tried += (tried.empty() ? "" : "; ") + path + " (" + dlerror() + ")";
-        continue;
-      }
-      auto fn = reinterpret_cast<detail::MediaApiFn>(dlsym(h, detail::kMediaApiSymbol));
-      if (!fn) {
-        tried += (tried.empty() ? "" : "; ") + path + " (no " + detail::kMediaApiSymbol + ")";
-        continue;
-      }
-      loaded = fn();  // the module stays loaded for the life of the process
-      return;
-    }
-    failure = "mcscan's codec module was not found or could not be loaded (tried: " + tried +
-              "; set MCSCAN_MEDIA_MODULE to its path)";
-  });
-  if (!loaded) throw FileError(kModuleName, failure);
-  return *loaded;
+  static detail::MediaApi* const table = static_cast<detail::MediaApi*>(
+      const_cast<void*>(load_module_entry("libmcscan_media.so", "MCSCAN_MEDIA_MODULE", detail::kMediaApiSymbol)));
+  return *table;
 }
 
 }  // namespace

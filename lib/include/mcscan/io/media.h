@@ -3,7 +3,7 @@
 // GStreamer, GDAL, ...): linked into mcscan they were loaded at every start-up (0.6 s for
 // `mcscan --version`). They live in a codec module (libmcscan_media.so) that these functions
 // load with dlopen on first use; commands that read no image start in a few milliseconds.
-// The module is searched in $MCSCAN_MEDIA_MODULE, <exe>/../lib/mcscan/ and the build tree;
+// The module is $MCSCAN_MEDIA_MODULE when set (that path alone), else <exe>/../lib/mcscan/ or the build tree;
 // when it cannot be loaded these functions throw FileError naming the places searched.
 // The cv:: constants (cv::IMREAD_*, cv::CAP_*, cv::IMWRITE_*) keep their meaning.
 #include <memory>
