@@ -55,6 +55,15 @@ Eigen::Matrix3d to_eigen3(const cv::Mat& m) {
   return e;
 }
 
+/// A small endoscope (width x height px, focal length f px) for fast renderer tests.
+io::StereoCalibration small_endoscope(int width, int height, double focal_px) {
+  EndoscopeOptions eo;
+  eo.width = width;
+  eo.height = height;
+  eo.focal_px = focal_px;
+  return make_endoscope_calibration(eo);
+}
+
 TEST(Endoscope, CalibrationIsDaVinciSdLike) {
   const io::StereoCalibration c = make_endoscope_calibration({});
   EXPECT_EQ(c.image_size, cv::Size(720, 576));
@@ -215,11 +224,7 @@ TEST(Renderer, IncrementalRenderingEqualsFullRayMarchingAtEveryPhase) {
     o.deformation_mm = 1.0;
     o.axis = Axis::X;
     const Scene scene(o);
-    EndoscopeOptions eo;
-    eo.width = 240;
-    eo.height = 192;
-    eo.focal_px = 260;
-    const io::StereoCalibration calib = make_endoscope_calibration(eo);
+    const io::StereoCalibration calib = small_endoscope(240, 192, 260);
     StereoRenderer fast(scene, calib), reference(scene, calib);
     reference.set_always_march(true);
     cv::Mat l, r, lref, rref;
@@ -249,11 +254,7 @@ TEST(Renderer, IncrementalRenderingEqualsFullRayMarchingAtEveryPhase) {
 // and images stay those of full ray marching.
 TEST(Renderer, MotionPredictedStartSettlesInOneSampleAndKeepsTheMarchedDepths) {
   const Scene scene(quiet(SceneKind::Phantom));
-  EndoscopeOptions eo;
-  eo.width = 240;
-  eo.height = 192;
-  eo.focal_px = 260;
-  const io::StereoCalibration calib = make_endoscope_calibration(eo);
+  const io::StereoCalibration calib = small_endoscope(240, 192, 260);
   StereoRenderer fast(scene, calib), reference(scene, calib);
   reference.set_always_march(true);
   cv::Mat l, r, lref, rref;
@@ -284,11 +285,7 @@ TEST(Renderer, SpecularHighlightMovesWithTheLightNotTheTissue) {
   SceneOptions o = quiet(SceneKind::ExVivo);
   o.axis = Axis::X;
   const Scene scene(o);
-  EndoscopeOptions eo;
-  eo.width = 360;
-  eo.height = 288;
-  eo.focal_px = 390;
-  const io::StereoCalibration calib = make_endoscope_calibration(eo);
+  const io::StereoCalibration calib = small_endoscope(360, 288, 390);
   StereoRenderer renderer(scene, calib);
   const double t_in = scene.truth().inhale_frames(1, 200).front();
   const double t_ex = scene.exhale_frames(0, 200).front();
@@ -322,11 +319,7 @@ TEST(Renderer, NoiseIsDeterministicPerTimeAndHasTheRequestedSigma) {
   o.image_noise_sigma = 3.0;
   const Scene noisy(o);
   const Scene clean(quiet());
-  EndoscopeOptions eo;
-  eo.width = 320;
-  eo.height = 256;
-  eo.focal_px = 350;
-  const io::StereoCalibration calib = make_endoscope_calibration(eo);
+  const io::StereoCalibration calib = small_endoscope(320, 256, 350);
   RenderOptions grey;
   grey.color = ColorMode::Grey;
   StereoRenderer a(noisy, calib, grey), b(noisy, calib, grey), c(clean, calib, grey);
@@ -353,11 +346,7 @@ TEST(Renderer, NoiseIsDeterministicPerTimeAndHasTheRequestedSigma) {
 
 TEST(Renderer, TwoThreadsGiveTheSameImagesAndOverlaySeesTheDepth) {
   const Scene scene(quiet(SceneKind::Phantom, 2));
-  EndoscopeOptions eo;
-  eo.width = 320;
-  eo.height = 256;
-  eo.focal_px = 350;
-  const io::StereoCalibration calib = make_endoscope_calibration(eo);
+  const io::StereoCalibration calib = small_endoscope(320, 256, 350);
   RenderOptions two;
   two.threads = 2;
   StereoRenderer a(scene, calib), b(scene, calib, two);
@@ -384,11 +373,7 @@ TEST(Renderer, TwoThreadsGiveTheSameImagesAndOverlaySeesTheDepth) {
 // one thread, for stereo and left-only frames, colour with noise and grey, the ex vivo scene
 // (specular, deformation) included.
 TEST(Renderer, AnyThreadCountGivesTheSameImagesDepthsAndStats) {
-  EndoscopeOptions eo;
-  eo.width = 320;
-  eo.height = 256;
-  eo.focal_px = 350;
-  const io::StereoCalibration calib = make_endoscope_calibration(eo);
+  const io::StereoCalibration calib = small_endoscope(320, 256, 350);
   for (const SceneKind kind : {SceneKind::Phantom, SceneKind::ExVivo}) {
     SceneOptions so = quiet(kind, kind == SceneKind::Phantom ? 2 : 1);
     so.image_noise_sigma = 2.0;
@@ -438,11 +423,7 @@ TEST(Renderer, AnyThreadCountGivesTheSameImagesDepthsAndStats) {
 // and stats over a breathing cycle, for both scenes (the ex vivo one deforms and has
 // highlights), colour and grey with noise, an odd width (scalar tail) and left-only frames.
 TEST(Renderer, SimdKernelGivesTheBytesOfTheScalarPath) {
-  EndoscopeOptions eo;
-  eo.width = 333;
-  eo.height = 200;
-  eo.focal_px = 360;
-  const io::StereoCalibration calib = make_endoscope_calibration(eo);
+  const io::StereoCalibration calib = small_endoscope(333, 200, 360);
   std::size_t newton = 0;
   for (const SceneKind kind : {SceneKind::Phantom, SceneKind::ExVivo}) {
     SceneOptions so = quiet(kind, kind == SceneKind::Phantom ? 2 : 1);
