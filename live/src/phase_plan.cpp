@@ -68,13 +68,13 @@ planning::Waypoint hovering(planning::Waypoint w, double hover_mm) {
   return w;
 }
 
+// Plans whose dropped tumour-crossing path differs by less than this are equally good (mm).
+constexpr double kDroppedTieMm = 0.25;
+
 // Waypoints [from, from + run) capped to max_mm of path (0: no cap). Without a tumour seed the
 // stretch starts at `from`; with one, of the starts `may_start` allows, the one whose capped
 // stretch is centred (by path length) nearest the waypoint closest to the seed: a short scan
 // crosses the tumour's middle, not whatever the path meets first.
-// Plans whose dropped tumour-crossing path differs by less than this are equally good (mm).
-constexpr double kDroppedTieMm = 0.25;
-
 struct Stretch {
   std::size_t from = 0, run = 0;
   double off_centre_mm = 0;  // path length between the stretch's middle and the waypoint nearest the seed
@@ -187,6 +187,76 @@ Dropped crossing_dropped(const std::vector<planning::Waypoint>& w, const std::ve
   return lines.empty() ? Dropped{} : best;
 }
 
+/// The stretch of a plan kept. Of the runs of waypoints with the marker in view that start where it
+/// is also in view at the hover pose (the approach ends hover_mm back along the beam, toward the
+/// camera, where oblique parallax pushes it 15-20 px further out at the image border; on a dome
+/// the probe leans with the surface and its marker can leave the view at both ends): the longest,
+/// capped; when that drops part of the tumour-crossing path, the run that drops least (then the
+/// longest of those).
+struct KeptStretch {
+  Stretch stretch;
+  Dropped dropped;
+  std::size_t in_view_run = 0;  // the in-view run the stretch was taken from
+};
+KeptStretch keep_stretch(const std::vector<planning::Waypoint>& w, const SessionInputs& in, const motion::MotionFit& mf,
+                         const Excursion& ex, double hover_mm, const std::vector<LineCrossing>& crossing, double max_mm,
+                         const std::optional<Eigen::Vector3d>& seed) {
+  std::vector<bool> in_view(w.size()), hover_ok(w.size());
+  for (std::size_t i = 0; i < w.size(); ++i) {
+    in_view[i] = marker_in_view(w[i], in, mf, ex);
+    hover_ok[i] = in_view[i] && marker_in_view(hovering(w[i], hover_mm), in, mf, ex);
+  }
+  auto may_start = [&](std::size_t s) { return bool(hover_ok[s]); };
+  std::vector<std::pair<std::size_t, std::size_t>> runs;  // (first waypoint, length)
+  for (std::size_t i = 0; i < w.size(); ++i) {
+    if (!hover_ok[i]) continue;
+    std::size_t j = i;
+    while (j < w.size() && in_view[j]) ++j;
+    runs.emplace_back(i, j - i);
+  }
+  std::size_t from = 0, run = 0;
+  for (const auto& [i, n] : runs)
+    if (n > run) from = i, run = n;
+  KeptStretch k;
+  k.stretch = capped_stretch(w, from, run, max_mm, seed, may_start);
+  k.dropped = crossing_dropped(w, crossing, k.stretch.from, k.stretch.run);
+  k.in_view_run = run;
+  if (k.dropped.dropped_mm <= kDroppedTieMm) return k;
+  for (const auto& [i, n] : runs) {
+    const Stretch o = capped_stretch(w, i, n, max_mm, seed, may_start);
+    const Dropped d = crossing_dropped(w, crossing, o.from, o.run);
+    if (d.dropped_mm < k.dropped.dropped_mm - kDroppedTieMm ||
+        (d.dropped_mm < k.dropped.dropped_mm + kDroppedTieMm && o.run > k.stretch.run))
+      k = {o, d, n};
+  }
+  return k;
+}
+
+/// The chosen plan's length, the warning when it drops part of the tumour-crossing path (the last
+/// resort: no plan keeps the marker in view over all of it), its metrics, plan.json and plan.png.
+void record_plan(SessionContext& ctx, const cv::Mat& ref_left, PlanResult& r) {
+  r.plan.path_length_mm = planning::path_length_mm(r.plan.waypoints);
+  if (r.tumour_dropped_mm > kDroppedTieMm) {
+    const std::string w = fmt::format(
+        "plan: the sweep drops {:.1f} mm of the {:.1f} mm tumour-crossing path (image planes within {:.0f} mm of the tumour): the "
+        "probe's marker would leave the camera's view there from every start, either way round; the tumour's end may be missed",
+        r.tumour_dropped_mm, r.tumour_crossing_mm, kCrossingMarginMm);
+    spdlog::warn("{}", w);
+    ctx.metrics.warnings.push_back(w);
+  }
+  ctx.metrics.plan_tumour_crossing_mm = r.tumour_crossing_mm;
+  ctx.metrics.plan_tumour_dropped_mm = r.tumour_dropped_mm;
+  io::write_text_atomic((ctx.out / "plan.json").string(), planning::to_json(r.plan) + "\n");
+  io::write_image_atomic((ctx.out / "plan.png").string(), planning::draw_plan(ref_left, r.plan), /*sync=*/false);
+  double view_min = 180, view_max = 0;
+  for (const auto& w : r.plan.waypoints) {
+    view_min = std::min(view_min, view_angle_deg(w));
+    view_max = std::max(view_max, view_angle_deg(w));
+  }
+  spdlog::info("plan: {} ({} waypoints kept, {:.1f} mm; the marker seen {:.0f}-{:.0f} deg off its normal)", r.plan.message,
+               r.plan.waypoints.size(), r.plan.path_length_mm, view_min, view_max);
+}
+
 }  // namespace
 
 std::optional<cv::Rect> target_region(const SessionInputs& in, const cv::Mat& ref_left, const cv::Mat& ref_right, std::string* why) {
@@ -262,82 +332,54 @@ PlanResult plan_scan(SessionContext& ctx, const LearnResult& learned) {
   // that drops part of the tumour-crossing path, with the excursion the learned model gives.
   bool best_learned = false;
   for (const bool learned_pass : {false, true}) {
-  if (learned_pass && !(r.plan.ok && best_dropped > kDroppedTieMm)) break;
-  const Excursion ex = learned_pass ? learned_excursion(learned.fit) : any_phase(learned.fit);
-  for (const bool flip : {false, true})
-    for (const cv::Point2d corner : {cv::Point2d(q.x, q.y), cv::Point2d(q.x + q.width - 1, q.y), cv::Point2d(q.x, q.y + q.height - 1),
-                                     cv::Point2d(q.x + q.width - 1, q.y + q.height - 1)}) {
-      planning::PlanOptions pf = po;
-      pf.flip_lateral = flip;
-      planning::ScanPlan p = planning::plan_zigzag(points, planning::rect_region(q), corner, transducer_from_marker, pf);
-      if (!p.ok) {
-        if (!r.plan.ok) r.plan = p;  // keep the message
-        continue;
-      }
-      // The longest stretch of the path along which the marker stays in view, starting where it
-      // is also in view at the hover pose (the approach ends hover_mm back along the beam, toward
-      // the camera, where oblique parallax pushes it 15-20 px further out at the image border): on
-      // a dome the probe leans with the surface and its marker can leave the view at both ends.
-      std::vector<bool> in_view(p.waypoints.size()), hover_ok(p.waypoints.size());
-      for (std::size_t i = 0; i < p.waypoints.size(); ++i) {
-        in_view[i] = marker_in_view(p.waypoints[i], in, learned.fit, ex);
-        hover_ok[i] = in_view[i] && marker_in_view(hovering(p.waypoints[i], cfg.hover_mm), in, learned.fit, ex);
-      }
-      auto may_start = [&](std::size_t s) { return hover_ok[s]; };
-      const std::vector<LineCrossing> crossing = tumour_crossing(p.waypoints, tumour, 0.5 * in.probe.footprint_width_mm);
-      std::size_t from = 0, run = 0;
-      for (std::size_t i = 0; i < p.waypoints.size(); ++i) {
-        if (!hover_ok[i]) continue;
-        std::size_t j = i;
-        while (j < p.waypoints.size() && in_view[j]) ++j;
-        if (j - i > run) from = i, run = j - i;
-      }
-      std::size_t in_view_run = run;
-      Stretch st = capped_stretch(p.waypoints, from, run, cfg.max_scan_length_mm, seed, may_start);
-      Dropped dr = crossing_dropped(p.waypoints, crossing, st.from, st.run);
-      // The longest stretch drops part of the tumour-crossing path: any other stretch with the
-      // marker in view (from a start in view at the hover pose) that drops less, the longest of those.
-      if (dr.dropped_mm > kDroppedTieMm)
-        for (std::size_t i = 0; i < p.waypoints.size(); ++i) {
-          if (!hover_ok[i]) continue;
-          std::size_t j = i;
-          while (j < p.waypoints.size() && in_view[j]) ++j;
-          const Stretch o = capped_stretch(p.waypoints, i, j - i, cfg.max_scan_length_mm, seed, may_start);
-          const Dropped d = crossing_dropped(p.waypoints, crossing, o.from, o.run);
-          if (d.dropped_mm < dr.dropped_mm - kDroppedTieMm || (d.dropped_mm < dr.dropped_mm + kDroppedTieMm && o.run > st.run))
-            st = o, dr = d, in_view_run = j - i;
+    if (learned_pass && !(r.plan.ok && best_dropped > kDroppedTieMm)) break;
+    const Excursion ex = learned_pass ? learned_excursion(learned.fit) : any_phase(learned.fit);
+    for (const bool flip : {false, true})
+      for (const cv::Point2d corner : {cv::Point2d(q.x, q.y), cv::Point2d(q.x + q.width - 1, q.y), cv::Point2d(q.x, q.y + q.height - 1),
+                                       cv::Point2d(q.x + q.width - 1, q.y + q.height - 1)}) {
+        planning::PlanOptions pf = po;
+        pf.flip_lateral = flip;
+        planning::ScanPlan p = planning::plan_zigzag(points, planning::rect_region(q), corner, transducer_from_marker, pf);
+        if (!p.ok) {
+          if (!r.plan.ok) r.plan = p;  // keep the message
+          continue;
         }
-      from = st.from, run = st.run;
-      if (from > 0 || run < p.waypoints.size())
-        p.message += "; kept waypoints " + std::to_string(from) + "-" + std::to_string(from + run) + " of " +
-                     std::to_string(p.waypoints.size()) + (run < in_view_run ? " (the marker in view; capped to max_scan_length_mm over the tumour)" : " (the marker in view)");
-      p.waypoints = std::vector<planning::Waypoint>(p.waypoints.begin() + long(from), p.waypoints.begin() + long(from + run));
-      run = p.waypoints.size();
-      const double centre = std::hypot(corner.x - calib.image_size.width / 2.0, corner.y - calib.image_size.height / 2.0);
-      // First the plan that sweeps the most of the tumour-crossing path (within kDroppedTieMm),
-      // then the most waypoints; ties (common once capped): the stretch centred on the tumour
-      // (within 1 mm), then the corner nearest the image centre.
-      const double dropped = run < 2 ? 1e17 : dr.dropped_mm;  // no stretch in view: the worst plan
-      const bool less_dropped = dropped < best_dropped - kDroppedTieMm;
-      const bool same_dropped = dropped < best_dropped + kDroppedTieMm;
-      const bool better_tie = run == best_run && (st.off_centre_mm < best_off - 1.0 ||
-                                                  (st.off_centre_mm < best_off + 1.0 && centre < best_centre));
-      // The second pass replaces the first pass's plan only by sweeping more of the tumour.
-      const bool may_tie = learned_pass == best_learned;
-      if (!r.plan.ok || less_dropped || (may_tie && same_dropped && (run > best_run || better_tie))) {
-        if (learned_pass && !best_learned)
-          spdlog::info("plan: with the learned excursion ({:.1f} to {:.1f} mm about the reference, not +-b) the marker stays in view "
-                       "over {:.1f} mm more of the tumour-crossing path", ex.lo_mm, ex.hi_mm, best_dropped - dropped);
-        best_learned = learned_pass;
-        r.plan = std::move(p);
-        best_run = run;
-        best_centre = centre;
-        best_off = st.off_centre_mm;
-        best_dropped = dropped;
-        r.tumour_crossing_mm = dr.crossing_mm;
-        r.tumour_dropped_mm = dropped;
+        const std::vector<LineCrossing> crossing = tumour_crossing(p.waypoints, tumour, 0.5 * in.probe.footprint_width_mm);
+        const KeptStretch kept = keep_stretch(p.waypoints, in, learned.fit, ex, cfg.hover_mm, crossing, cfg.max_scan_length_mm, seed);
+        const Stretch& st = kept.stretch;
+        const Dropped& dr = kept.dropped;
+        const std::size_t from = st.from, in_view_run = kept.in_view_run;
+        std::size_t run = st.run;
+        if (from > 0 || run < p.waypoints.size())
+          p.message += "; kept waypoints " + std::to_string(from) + "-" + std::to_string(from + run) + " of " +
+                       std::to_string(p.waypoints.size()) + (run < in_view_run ? " (the marker in view; capped to max_scan_length_mm over the tumour)" : " (the marker in view)");
+        p.waypoints = std::vector<planning::Waypoint>(p.waypoints.begin() + long(from), p.waypoints.begin() + long(from + run));
+        run = p.waypoints.size();
+        const double centre = std::hypot(corner.x - calib.image_size.width / 2.0, corner.y - calib.image_size.height / 2.0);
+        // First the plan that sweeps the most of the tumour-crossing path (within kDroppedTieMm),
+        // then the most waypoints; ties (common once capped): the stretch centred on the tumour
+        // (within 1 mm), then the corner nearest the image centre.
+        const double dropped = run < 2 ? 1e17 : dr.dropped_mm;  // no stretch in view: the worst plan
+        const bool less_dropped = dropped < best_dropped - kDroppedTieMm;
+        const bool same_dropped = dropped < best_dropped + kDroppedTieMm;
+        const bool better_tie = run == best_run && (st.off_centre_mm < best_off - 1.0 ||
+                                                    (st.off_centre_mm < best_off + 1.0 && centre < best_centre));
+        // The second pass replaces the first pass's plan only by sweeping more of the tumour.
+        const bool may_tie = learned_pass == best_learned;
+        if (!r.plan.ok || less_dropped || (may_tie && same_dropped && (run > best_run || better_tie))) {
+          if (learned_pass && !best_learned)
+            spdlog::info("plan: with the learned excursion ({:.1f} to {:.1f} mm about the reference, not +-b) the marker stays in view "
+                         "over {:.1f} mm more of the tumour-crossing path", ex.lo_mm, ex.hi_mm, best_dropped - dropped);
+          best_learned = learned_pass;
+          r.plan = std::move(p);
+          best_run = run;
+          best_centre = centre;
+          best_off = st.off_centre_mm;
+          best_dropped = dropped;
+          r.tumour_crossing_mm = dr.crossing_mm;
+          r.tumour_dropped_mm = dropped;
+        }
       }
-    }
   }
   if (!r.plan.ok) {
     r.stop = PhaseStop{"planning failed: " + r.plan.message};
@@ -347,27 +389,7 @@ PlanResult plan_scan(SessionContext& ctx, const LearnResult& learned) {
     r.stop = PhaseStop{"planning failed: the probe's marker would leave the camera's view at the hover pose or the start of every path over the region"};
     return r;
   }
-  r.plan.path_length_mm = planning::path_length_mm(r.plan.waypoints);
-  if (r.tumour_dropped_mm > kDroppedTieMm) {
-    // The last resort: no plan keeps the marker in view over the whole tumour-crossing path.
-    const std::string w = fmt::format(
-        "plan: the sweep drops {:.1f} mm of the {:.1f} mm tumour-crossing path (image planes within {:.0f} mm of the tumour): the "
-        "probe's marker would leave the camera's view there from every start, either way round; the tumour's end may be missed",
-        r.tumour_dropped_mm, r.tumour_crossing_mm, kCrossingMarginMm);
-    spdlog::warn("{}", w);
-    ctx.metrics.warnings.push_back(w);
-  }
-  ctx.metrics.plan_tumour_crossing_mm = r.tumour_crossing_mm;
-  ctx.metrics.plan_tumour_dropped_mm = r.tumour_dropped_mm;
-  io::write_text_atomic((ctx.out / "plan.json").string(), planning::to_json(r.plan) + "\n");
-  io::write_image_atomic((ctx.out / "plan.png").string(), planning::draw_plan(learned.ref_left, r.plan), /*sync=*/false);
-  double view_min = 180, view_max = 0;
-  for (const auto& w : r.plan.waypoints) {
-    view_min = std::min(view_min, view_angle_deg(w));
-    view_max = std::max(view_max, view_angle_deg(w));
-  }
-  spdlog::info("plan: {} ({} waypoints kept, {:.1f} mm; the marker seen {:.0f}-{:.0f} deg off its normal)", r.plan.message,
-               r.plan.waypoints.size(), r.plan.path_length_mm, view_min, view_max);
+  record_plan(ctx, learned.ref_left, r);
   return r;
 }
 
