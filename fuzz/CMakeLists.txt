@@ -18,9 +18,9 @@ endfunction()
 # The targets scripts/fuzz runs, one per reader (docs/robustness.md).
 mcscan_fuzzer(fuzz_sequence SOURCES ${src}/ultrasound/sequence.cpp ${src}/ultrasound/sequence_reader.cpp ${src}/geometry/transforms.cpp
               LIBS mcscan::io ZLIB::ZLIB)
-mcscan_fuzzer(fuzz_recording SOURCES ${src}/io/recording.cpp ${src}/io/calibration.cpp ${src}/io/image.cpp
+mcscan_fuzzer(fuzz_recording SOURCES ${src}/io/recording.cpp ${src}/io/calibration.cpp ${src}/io/opencv_storage.cpp ${src}/io/image.cpp
               LIBS mcscan::io opencv_imgcodecs)
-mcscan_fuzzer(fuzz_calibration SOURCES ${src}/io/calibration.cpp ${src}/io/hand_eye.cpp LIBS mcscan::io)
+mcscan_fuzzer(fuzz_calibration SOURCES ${src}/io/calibration.cpp ${src}/io/opencv_storage.cpp ${src}/io/hand_eye.cpp LIBS mcscan::io)
 mcscan_fuzzer(fuzz_contours SOURCES ${src}/reconstruction/contours.cpp LIBS mcscan::reconstruction)
 mcscan_fuzzer(fuzz_probe SOURCES ${src}/ultrasound/probe.cpp ${src}/reconstruction/slices.cpp ${src}/tracking/marker.cpp
               LIBS mcscan::reconstruction mcscan::tracking)

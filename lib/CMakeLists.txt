@@ -24,7 +24,10 @@ mcscan_module(geometry PUBLIC mcscan::core Eigen3::Eigen)
 # OpenCV without imgcodecs and videoio: those two pull in ~250 shared libraries (FFmpeg,
 # GStreamer, GDAL) and live in the codec module mcscan_media, loaded on first use (mcscan/io/media.h).
 set(MCSCAN_OPENCV_LIBS opencv_core opencv_imgproc opencv_calib3d opencv_video opencv_features2d)
-mcscan_module(io PUBLIC mcscan::geometry ${MCSCAN_OPENCV_LIBS} yaml-cpp nlohmann_json::nlohmann_json ${CMAKE_DL_LIBS})
+# tinyxml2: OpenCV's XML calibrations (io) and PLUS device-set XML (ultrasound).
+find_package(tinyxml2 REQUIRED)
+mcscan_module(io PUBLIC mcscan::geometry ${MCSCAN_OPENCV_LIBS} yaml-cpp nlohmann_json::nlohmann_json ${CMAKE_DL_LIBS}
+              PRIVATE tinyxml2::tinyxml2)
 add_library(mcscan_media MODULE ${CMAKE_CURRENT_SOURCE_DIR}/media/mcscan_media.cpp)
 target_link_libraries(mcscan_media PRIVATE opencv_core opencv_imgcodecs opencv_videoio mcscan::warnings)
 set_target_properties(mcscan_media PROPERTIES LIBRARY_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/lib/mcscan
@@ -34,8 +37,6 @@ add_dependencies(mcscan_io mcscan_media)
 mcscan_module(stereo PUBLIC mcscan::io)
 mcscan_module(motion PUBLIC mcscan::stereo PRIVATE Ceres::ceres)
 mcscan_module(tracking PUBLIC mcscan::io)
-# tinyxml2: PLUS device-set XML (probe calibration, volume reconstruction settings).
-find_package(tinyxml2 REQUIRED)
 mcscan_module(ultrasound PUBLIC mcscan::io PRIVATE ZLIB::ZLIB tinyxml2::tinyxml2)
 # Hand-eye (Ceres) and probe calibration checks (PLUS ImageToProbe against the sequences).
 mcscan_module(calibration PUBLIC mcscan::tracking mcscan::ultrasound PRIVATE Ceres::ceres)

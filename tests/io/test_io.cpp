@@ -92,7 +92,7 @@ TEST(Calibration, WriteReadRoundTripKeepsEveryKey) {
   for (const char* key : {"M1:", "D1:", "M2:", "D2:", "R:", "T:", "image_width:", "image_height:", "R1:", "R2:", "P1:",
                           "P2:", "Q:"})
     EXPECT_THAT(text, HasSubstr(key));
-  for (const char* ext : {"c.yaml", "c.xml"}) {
+  for (const char* ext : {"c.yaml", "c.xml", "c.json"}) {
     write_stereo_calibration((tmp / ext).string(), c);
     const StereoCalibration r = read_stereo_calibration((tmp / ext).string());
     EXPECT_EQ(r.image_size, c.image_size);
@@ -100,6 +100,77 @@ TEST(Calibration, WriteReadRoundTripKeepsEveryKey) {
                         {&r.T, &c.T}, {&r.R1, &c.R1}, {&r.P2, &c.P2}, {&r.Q, &c.Q}})
       EXPECT_EQ(cv::norm(*a, *b, cv::NORM_INF), 0.0);
   }
+}
+
+// OpenCV writes the file (its YAML, XML and JSON, image_size as a cv::Size, R as a Rodrigues
+// vector); mcscan reads it with yaml-cpp / tinyxml2 and gets the same numbers as OpenCV's reader.
+TEST(Calibration, ReadsOpenCvsYamlXmlAndJsonToTheLastBit) {
+  test::TempDir tmp;
+  const StereoCalibration c = make_calibration(cv::Size(720, 576));
+  cv::Mat rvec;
+  cv::Rodrigues(c.R, rvec);
+  for (const char* name : {"cv.yaml", "cv.xml", "cv.json"}) {
+    const std::string path = (tmp / name).string();
+    {
+      cv::FileStorage fs(path, cv::FileStorage::WRITE);
+      fs << "image_size" << c.image_size << "M1" << c.M1 << "D1" << c.D1 << "M2" << c.M2 << "D2" << c.D2 << "R" << rvec
+         << "T" << c.T << "Q" << c.Q;
+    }
+    const StereoCalibration r = read_stereo_calibration(path);
+    cv::FileStorage fs(path, cv::FileStorage::READ);
+    cv::Mat m1, q, rv;
+    fs["M1"] >> m1;
+    fs["Q"] >> q;
+    fs["R"] >> rv;
+    EXPECT_EQ(r.image_size, c.image_size) << name;
+    EXPECT_EQ(cv::norm(r.M1, m1, cv::NORM_INF), 0.0) << name;
+    EXPECT_EQ(cv::norm(r.Q, q, cv::NORM_INF), 0.0) << name;
+    cv::Mat rm;
+    cv::Rodrigues(rv, rm);
+    EXPECT_EQ(cv::norm(r.R, rm, cv::NORM_INF), 0.0) << name;
+    EXPECT_LT(cv::norm(r.R, c.R, cv::NORM_INF), 1e-12) << name;
+  }
+}
+
+// Hand-written files: the other forms OpenCV's files take, and what is wrong named exactly.
+TEST(Calibration, HandWrittenFormsAndTheirErrors) {
+  test::TempDir tmp;
+  const StereoCalibration c = make_calibration(cv::Size(720, 576));
+  write_stereo_calibration((tmp / "c.yaml").string(), c);
+  const std::string good = slurp(tmp / "c.yaml");
+  const std::string t_key = good.substr(good.find("\nT: "), good.find("\nR1: ") - good.find("\nT: "));
+  auto with = [&](const std::string& name, const std::string& from, const std::string& to) {
+    std::string text = good;
+    text.replace(text.find(from), from.size(), to);
+    spit(tmp / name, text);
+    return (tmp / name).string();
+  };
+  // T as a plain list of numbers, R's data with YAML's + sign: accepted.
+  const StereoCalibration r = read_stereo_calibration(with("list.yaml", t_key, "\nT: [ -5., 0, +0. ]"));
+  EXPECT_EQ(r.T.at<double>(0), -5.0);
+  EXPECT_EQ(r.T.rows, 3);
+  // An XML sequence as <_> items.
+  spit(tmp / "size.xml", "<?xml version=\"1.0\"?>\n<opencv_storage>\n<image_size><_>720</_><_>576</_></image_size>\n"
+                         "<M1 type_id=\"opencv-matrix\"><rows>3</rows><cols>3</cols><dt>d</dt><data>800. 0. 360. 0. 800. "
+                         "288. 0. 0. 1.</data></M1>\n</opencv_storage>\n");
+  expect_file_error([&] { read_stereo_calibration((tmp / "size.xml").string()); }, {"size.xml", "missing required key 'D1'"});
+  expect_file_error([&] { read_stereo_calibration(with("nan.yaml", t_key, "\nT: [ .NaN, 0., 0. ]")); },
+                    {"nan.yaml", "T", "non-finite"});
+  expect_file_error([&] { read_stereo_calibration(with("word.yaml", t_key, "\nT: [ -5., abc, 0. ]")); },
+                    {"word.yaml", "key 'T': data item 2 is not a number (got 'abc')"});
+  expect_file_error([&] { read_stereo_calibration(with("two.yaml", t_key, "\nT: [ -5., 0. ]")); },
+                    {"two.yaml", "key 'T' must hold 3 numbers (got 2)"});
+  expect_file_error([&] { read_stereo_calibration(with("dt.yaml", "dt: d", "dt: 3d")); }, {"dt.yaml", "single-channel"});
+  expect_file_error([&] { read_stereo_calibration(with("deep.yaml", t_key, "\nT: " + std::string(40, '[') + std::string(40, ']'))); },
+                    {"deep.yaml", "nests deeper than"});
+  expect_file_error([&] { read_stereo_calibration(with("dir.yaml", "%YAML:1.0", "%YAML:1.0 M1: 3")); },
+                    {"dir.yaml", "%YAML:1.0 alone"});
+  spit(tmp / "root.xml", "<?xml version=\"1.0\"?>\n<calibration><M1>1</M1></calibration>\n");
+  expect_file_error([&] { read_stereo_calibration((tmp / "root.xml").string()); }, {"root.xml", "<opencv_storage>", "<calibration>"});
+  spit(tmp / "bad.xml", "<?xml version=\"1.0\"?>\n<opencv_storage>\n<M1>1</M2>\n</opencv_storage>\n");
+  expect_file_error([&] { read_stereo_calibration((tmp / "bad.xml").string()); }, {"bad.xml", "line 3"});
+  spit(tmp / "list.yaml", "- 1\n- 2\n");
+  expect_file_error([&] { read_stereo_calibration((tmp / "list.yaml").string()); }, {"list.yaml", "map of calibration entries"});
 }
 
 TEST(Calibration, ValidateNamesTheField) {

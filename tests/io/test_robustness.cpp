@@ -288,7 +288,8 @@ TEST(FuzzFindings, HandEyeOfAnUnexpectedStructureIsAFileError) {
 
 // fuzz_calibration: OpenCV 4.6's YAML parser looped forever (a 12 s timeout in the fuzzer, a hang in
 // `mcscan track`) on a root that starts with an indented list after a directive with text behind
-// it; the layout is checked before OpenCV parses. Also the minimal forms of that loop.
+// it. Calibrations are no longer read by OpenCV's parser (io/opencv_storage.cpp); these files are
+// refused with an error naming them. Also the minimal forms of that loop.
 TEST(FuzzFindings, CalibrationYamlThatHangsOpenCvIsRefusedFirst) {
   const std::string bytes = slurp(test::source_dir() / "tests/data/fuzz/calibration-yaml-loop.bin");
   ASSERT_FALSE(bytes.empty());
@@ -316,7 +317,8 @@ TEST(FuzzFindings, CalibrationYamlThatHangsOpenCvIsRefusedFirst) {
 
 // fuzz_calibration's second finding: a matrix whose `cols` OpenCV reads as a huge number made
 // cv::read allocate and clear gigabytes (a 12 s timeout in the fuzzer, an out-of-memory abort on
-// a small machine); rows and cols are now checked first (1..64, data of rows x cols numbers).
+// a small machine); rows and cols are checked first (1..64, data of rows x cols numbers). The
+// finding's bytes are not even YAML (OpenCV's parser took them): refused naming the line.
 TEST(FuzzFindings, CalibrationMatrixOfHugeSizeIsRefusedBeforeAllocation) {
   const std::string bytes = slurp(test::source_dir() / "tests/data/fuzz/calibration-huge-matrix.bin");
   ASSERT_FALSE(bytes.empty());
@@ -328,12 +330,45 @@ TEST(FuzzFindings, CalibrationMatrixOfHugeSizeIsRefusedBeforeAllocation) {
     ADD_FAILURE() << "expected a FileError";
   } catch (const FileError& e) {
     EXPECT_THAT(e.what(), ::testing::HasSubstr("c.yaml"));
-    EXPECT_THAT(e.what(), ::testing::HasSubstr("key '"));
+    EXPECT_THAT(e.what(), ::testing::HasSubstr("line 11"));
   }
   EXPECT_LT(std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count(), 2.0);
   // A hand-written one: 100000 columns.
   spit(tmp / "big.yaml", "%YAML:1.0\nM1: !!opencv-matrix\n   rows: 3\n   cols: 100000\n   dt: d\n   data: [ 1., 2. ]\n");
-  EXPECT_THROW(read_stereo_calibration((tmp / "big.yaml").string(), cv::Size(640, 480)), FileError);
+  try {
+    read_stereo_calibration((tmp / "big.yaml").string(), cv::Size(640, 480));
+    ADD_FAILURE() << "expected a FileError";
+  } catch (const FileError& e) {
+    EXPECT_THAT(e.what(), ::testing::HasSubstr("big.yaml"));
+    EXPECT_THAT(e.what(), ::testing::HasSubstr("key 'M1': cols must be an integer in 1..64"));
+  }
+}
+
+// fuzz_recording (2026-12-15): a stream name longer than the file system allows made
+// std::filesystem::exists throw filesystem_error (ENAMETOOLONG) out of open_recording; it is a
+// FileError naming the manifest now.
+TEST(FuzzFindings, RecordingNamingAFileTooLongForTheFileSystemIsAFileError) {
+  const std::string bytes = slurp(test::source_dir() / "tests/data/fuzz/recording-name-too-long.bin");
+  ASSERT_FALSE(bytes.empty());
+  test::TempDir tmp;
+  std::filesystem::create_directories(tmp / "left");  // as in the fuzzer's folder: the left stream is found
+  cv::imwrite((tmp / "left" / "000000.png").string(), cv::Mat(6, 8, CV_8UC3, cv::Scalar(1, 2, 3)));
+  for (const std::string& text : {bytes, "left: left\nright: " + std::string(300, 'r') + "\ncalibration: c.yaml\n"}) {
+    spit(tmp / "recording.yaml", text);
+    try {
+      open_recording(tmp.path().string());
+      ADD_FAILURE() << "expected a FileError";
+    } catch (const FileError& e) {
+      EXPECT_THAT(e.what(), ::testing::HasSubstr("recording.yaml"));
+    }
+  }
+  // A calibration whose name is too long: "not found", with the reason.
+  try {
+    read_stereo_calibration((tmp / std::string(300, 'c')).string());
+    ADD_FAILURE() << "expected a FileError";
+  } catch (const FileError& e) {
+    EXPECT_THAT(e.what(), ::testing::HasSubstr("calibration file not found"));
+  }
 }
 
 }  // namespace

@@ -20,7 +20,8 @@ namespace mcscan::io {
 std::string temporary_path_for(const std::string& path) {
   static std::atomic<unsigned> counter{0};
   const fs::path p(path);
-  const std::string name = "." + p.filename().string() + ".tmp-" + std::to_string(::getpid()) + "-" + std::to_string(counter++);
+  std::string name = ".";
+  name.append(p.filename().string()).append(".tmp-").append(std::to_string(::getpid())).append("-").append(std::to_string(counter++));
   return (p.parent_path() / name).string();
 }
 

@@ -1,47 +1,19 @@
 #include "mcscan/io/calibration.h"
 
-#include <cctype>
 #include <cmath>
 #include <filesystem>
-#include <fstream>
 #include <opencv2/calib3d.hpp>
-#include <opencv2/core/persistence.hpp>
+#include <opencv2/core/persistence.hpp>  // writing
 #include <vector>
 
 #include "mcscan/core/error.h"
-#include "mcscan/io/ros_camera_info.h"
 #include "mcscan/io/atomic_file.h"
+#include "mcscan/io/ros_camera_info.h"
+#include "opencv_storage.h"
 
 namespace mcscan::io {
 
 namespace {
-
-// OpenCV 4.6's YAML parser loops forever on some malformed layouts (fuzz_calibration finding: a
-// root that begins with an indented sequence, "%YAML:1.0\n  - a\nl  - b", or text after the
-// directive). A calibration's root is a map: the directive line must be only the directive and
-// the first content line a key at column 0, checked here before OpenCV sees the file.
-void check_yaml_layout(const std::string& path) {
-  std::ifstream in(path, std::ios::binary);
-  std::string line;
-  bool first = true;
-  while (std::getline(in, line)) {
-    if (!line.empty() && line.back() == '\r') line.pop_back();
-    if (first && line.rfind("%YAML", 0) == 0) {
-      first = false;
-      const std::string v = line.substr(5);
-      if (!(v.size() == 4 && (v[0] == ':' || v[0] == ' ') && v[1] == '1' && v[2] == '.' && std::isdigit(static_cast<unsigned char>(v[3]))))
-        throw FileError(path, "line 1: expected the directive %YAML:1.0 alone (got '" + line.substr(0, 40) + "')");
-      continue;
-    }
-    first = false;
-    if (line.empty() || line[0] == '#' || line == "---") continue;
-    if (line[0] == ' ' || line[0] == '\t' || line[0] == '-')
-      throw FileError(path, "expected a map of calibration entries at the root (the first entry, '" + line.substr(0, 40) +
-                                "', is indented or a list item)");
-    return;
-  }
-}
-
 
 bool all_finite(const cv::Mat& m) { return m.empty() || cv::checkRange(m, true, nullptr, -1e300, 1e300); }
 
@@ -110,42 +82,18 @@ void StereoCalibration::compute_rectification(double alpha) {
 
 namespace {
 
-// Reads one matrix key; converts to CV_64F; distortion becomes a row, T a column, a 3-vector R
-// (Rodrigues) a matrix. Empty when absent.
-cv::Mat read_matrix(const cv::FileStorage& fs, const std::string& path, const std::string& key) {
-  cv::FileNode node = fs[key];
-  if (node.empty() || node.isNone()) return {};
-  if (node.isMap()) {  // !!opencv-matrix: OpenCV allocates rows x cols before it reads the data
-    const cv::FileNode rows = node["rows"], cols = node["cols"], data = node["data"];
-    constexpr int kMax = 64;  // calibration matrices are 3x3, 3x4, 4x4; distortion at most 1x14
-    for (const auto& [name, n] : {std::pair{"rows", rows}, std::pair{"cols", cols}})
-      if (!n.isInt() || static_cast<int>(n) < 1 || static_cast<int>(n) > kMax)
-        throw FileError(path, "key '" + key + "': " + name + " must be an integer in 1.." + std::to_string(kMax));
-    if (!data.isSeq() || data.size() != static_cast<std::size_t>(static_cast<int>(rows) * static_cast<int>(cols)))
-      throw FileError(path, "key '" + key + "': data must hold rows x cols = " +
-                                std::to_string(static_cast<int>(rows) * static_cast<int>(cols)) + " numbers");
-  }
-  cv::Mat m;
-  try {
-    node >> m;
-  } catch (const cv::Exception& e) {
-    throw FileError(path, "key '" + key + "' is not a matrix (" + e.err + ")");
-  }
-  if (m.empty()) throw FileError(path, "key '" + key + "' is not a matrix or is empty");
-  m.convertTo(m, CV_64F);
-  return m;
+using detail::StorageNode;
+
+// One matrix key as CV_64F (distortion becomes a row, T a column, a 3-vector R (Rodrigues) a
+// matrix below). Empty when absent.
+cv::Mat read_matrix(const StorageNode& file, const std::string& path, const std::string& key) {
+  const StorageNode* node = file.find(key);
+  if (!node || (node->kind == StorageNode::Kind::Scalar && node->scalar.empty())) return {};
+  return detail::storage_matrix(*node, path, key);
 }
 
-struct Found {
-  std::string path;  // file the key came from
-};
-
-}  // namespace
-
-namespace {
-
 // The keys of parsed OpenCV FileStorage files (one calibration split over several).
-StereoCalibration from_files(std::vector<cv::FileStorage>& files, const std::vector<std::string>& paths,
+StereoCalibration from_files(const std::vector<StorageNode>& files, const std::vector<std::string>& paths,
                              cv::Size image_size_fallback) {
   const std::string all = [&] {
     std::string s;
@@ -165,13 +113,13 @@ StereoCalibration from_files(std::vector<cv::FileStorage>& files, const std::vec
     return {};
   };
   auto hint = [&]() -> std::string {
-    for (auto& fs : files)
-      if (!fs["imagelist"].empty() || !fs["images"].empty())
+    for (const auto& f : files)
+      if (f.find("imagelist") || f.find("images"))
         return " (this looks like the image list of OpenCV's stereo_calib sample, not its output: "
                "calibrate first; stereo_calib writes intrinsics.yml (M1 D1 M2 D2) and extrinsics.yml "
                "(R T R1 R2 P1 P2 Q), give both)";
-    for (auto& fs : files)
-      if (!fs["camera_matrix"].empty())
+    for (const auto& f : files)
+      if (f.find("camera_matrix"))
         return " (this looks like a single-camera calibration (camera_matrix); a stereo calibration needs both eyes)";
     return "";
   };
@@ -184,6 +132,7 @@ StereoCalibration from_files(std::vector<cv::FileStorage>& files, const std::vec
     if (m.empty()) throw FileError(all, std::string("missing required key '") + key + "'" + hint());
     const std::string k = key;
     if (k == "D1" || k == "D2") m = m.reshape(1, 1);
+    if (k == "T" && m.total() != 3) throw FileError(where, "key 'T' must hold 3 numbers (got " + std::to_string(m.total()) + ")");
     if (k == "T") m = m.reshape(1, 3);
     if (k == "R" && m.total() == 3) {
       cv::Mat rm;
@@ -206,23 +155,22 @@ StereoCalibration from_files(std::vector<cv::FileStorage>& files, const std::vec
   // Image size: image_size [w, h] or image_width / image_height, else the fallback.
   bool have_size = false;
   for (std::size_t i = 0; i < files.size() && !have_size; ++i) {
-    auto& fs = files[i];
-    if (!fs["image_size"].empty()) {
-      std::vector<int> v;
-      try {
-        fs["image_size"] >> v;
-      } catch (const cv::Exception&) {
-        v.clear();
-      }
-      if (v.size() != 2) throw FileError(paths[i], "key 'image_size' must be [width, height]");
+    const StorageNode* size = files[i].find("image_size");
+    const StorageNode* w = files[i].find("image_width");
+    const StorageNode* h = files[i].find("image_height");
+    if (size) {
+      int v[2] = {0, 0};
+      if (size->kind != StorageNode::Kind::Seq || size->items.size() != 2 || !detail::storage_int(size->items[0], v[0]) ||
+          !detail::storage_int(size->items[1], v[1]))
+        throw FileError(paths[i], "key 'image_size' must be [width, height]");
       c.image_size = cv::Size(v[0], v[1]);
       have_size = true;
-    } else if (!fs["image_width"].empty() || !fs["image_height"].empty()) {
-      if (fs["image_width"].empty() || fs["image_height"].empty())
-        throw FileError(paths[i], "has only one of 'image_width' / 'image_height'");
-      if (!fs["image_width"].isInt() || !fs["image_height"].isInt())
+    } else if (w || h) {
+      if (!w || !h) throw FileError(paths[i], "has only one of 'image_width' / 'image_height'");
+      int width = 0, height = 0;
+      if (!detail::storage_int(*w, width) || !detail::storage_int(*h, height))
         throw FileError(paths[i], "keys 'image_width' / 'image_height' must be integers");
-      c.image_size = cv::Size(static_cast<int>(fs["image_width"]), static_cast<int>(fs["image_height"]));
+      c.image_size = cv::Size(width, height);
       have_size = true;
     }
   }
@@ -252,33 +200,15 @@ StereoCalibration read_stereo_calibration(const std::vector<std::string>& paths,
                                     std::to_string(paths.size()) + " file(s), " + std::to_string(ros) + " camera_info)");
     return stereo_from_camera_info(read_ros_camera_info(paths[0]), read_ros_camera_info(paths[1]));
   }
-  std::vector<cv::FileStorage> files;
+  std::vector<StorageNode> files;
   for (const auto& p : paths) {
-    if (!std::filesystem::exists(p)) throw FileError(p, "calibration file not found");
-    if (std::filesystem::is_directory(p))
+    std::error_code ec;  // error_code forms: a name the file system refuses is "not found", not an exception
+    if (!std::filesystem::exists(p, ec)) throw FileError(p, "calibration file not found" + (ec ? " (" + ec.message() + ")" : std::string()));
+    if (std::filesystem::is_directory(p, ec))
       throw FileError(p, "is a folder; expected a calibration file (OpenCV YAML/XML, or two ROS camera_info YAML)");
-    cv::FileStorage fs;
-    std::ifstream head(p, std::ios::binary);
-    char c0 = 0;
-    head >> c0;  // the first non-blank character: '<' XML, '{' JSON, else YAML
-    if (c0 != '<' && c0 != '{') check_yaml_layout(p);
-    try {
-      fs.open(p, cv::FileStorage::READ);
-    } catch (const cv::Exception& e) {
-      throw FileError(p, "cannot parse as an OpenCV FileStorage file (YAML/XML): " + e.err);
-    } catch (const std::exception& e) {  // OpenCV's parser also lets std::length_error out (found by fuzz_calibration)
-      throw FileError(p, std::string("cannot parse as an OpenCV FileStorage file (YAML/XML): ") + e.what());
-    }
-    if (!fs.isOpened()) throw FileError(p, "cannot open as an OpenCV FileStorage file (YAML/XML)");
-    files.push_back(std::move(fs));
+    files.push_back(detail::read_opencv_storage(p));
   }
-  try {
-    return from_files(files, paths, image_size_fallback);
-  } catch (const cv::Exception& e) {  // a node of an unexpected kind (found by fuzz_calibration)
-    std::string all;
-    for (const auto& p : paths) all += (all.empty() ? "" : " + ") + p;
-    throw FileError(all, "unexpected structure: " + e.err);
-  }
+  return from_files(files, paths, image_size_fallback);
 }
 
 StereoCalibration read_stereo_calibration(const std::string& path, cv::Size image_size_fallback) {

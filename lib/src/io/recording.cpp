@@ -452,17 +452,21 @@ void FolderRecording::open(const fs::path& manifest_path) {
 
 std::unique_ptr<Recording> open_recording(const std::string& path) {
   fs::path p(path);
-  if (!fs::exists(p)) throw FileError(path, "recording not found");
-  if (fs::is_directory(p)) {
-    const fs::path m = p / "recording.yaml";
-    if (!fs::exists(m))
-      throw FileError(path, "folder has no recording.yaml (write one with calibration and left/right or side_by_side keys, "
-                            "see docs/formats.md)");
-    p = m;
+  try {
+    if (!fs::exists(p)) throw FileError(path, "recording not found");
+    if (fs::is_directory(p)) {
+      const fs::path m = p / "recording.yaml";
+      if (!fs::exists(m))
+        throw FileError(path, "folder has no recording.yaml (write one with calibration and left/right or side_by_side "
+                              "keys, see docs/formats.md)");
+      p = m;
+    }
+    auto rec = std::make_unique<FolderRecording>();
+    rec->open(p);
+    return rec;
+  } catch (const fs::filesystem_error& e) {  // a name the file system refuses, e.g. too long (fuzz_recording)
+    throw FileError(p.string(), std::string("a file it names cannot be looked up: ") + e.what());
   }
-  auto rec = std::make_unique<FolderRecording>();
-  rec->open(p);
-  return rec;
 }
 
 }  // namespace mcscan::io

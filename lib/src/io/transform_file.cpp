@@ -180,8 +180,8 @@ void write_registration_tfm(const std::string& path, const Eigen::Matrix4d& pare
     throw InvalidArgument("transform", "last row must be 0 0 0 1");
   const Eigen::Matrix4d m = lps_ras() * parent_from_child.inverse() * lps_ras();
   std::string s = "#Insight Transform File V1.0\n#Transform 0\nTransform: AffineTransform_double_3_3\nParameters:";
-  for (int i = 0; i < 9; ++i) s += " " + fmt(m(i / 3, i % 3));
-  for (int i = 0; i < 3; ++i) s += " " + fmt(m(i, 3));
+  for (int i = 0; i < 9; ++i) s.append(" ").append(fmt(m(i / 3, i % 3)));
+  for (int i = 0; i < 3; ++i) s.append(" ").append(fmt(m(i, 3)));
   s += "\nFixedParameters: 0 0 0\n";
   write_text_atomic(path, s);
 }
