@@ -16,7 +16,7 @@ function(mcscan_fuzzer name)
 endfunction()
 
 # The targets scripts/fuzz runs, one per reader (docs/robustness.md).
-mcscan_fuzzer(fuzz_sequence SOURCES ${src}/ultrasound/sequence.cpp ${src}/ultrasound/sequence_reader.cpp ${src}/geometry/transforms.cpp
+mcscan_fuzzer(fuzz_sequence SOURCES ${src}/ultrasound/sequence.cpp ${src}/ultrasound/sequence_reader.cpp ${src}/ultrasound/deflate.cpp ${src}/geometry/transforms.cpp
               LIBS mcscan::io ZLIB::ZLIB)
 mcscan_fuzzer(fuzz_recording SOURCES ${src}/io/recording.cpp ${src}/io/calibration.cpp ${src}/io/opencv_storage.cpp ${src}/io/image.cpp
               LIBS mcscan::io opencv_imgcodecs)

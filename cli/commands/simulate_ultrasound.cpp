@@ -13,6 +13,7 @@
 #include "mcscan/core/error.h"
 #include "mcscan/core/progress.h"
 #include "mcscan/sim/ultrasound_sim.h"
+#include "mcscan/ultrasound/deflate.h"
 #include "mcscan/ultrasound/probe.h"
 #include "mcscan/ultrasound/sequence.h"
 
@@ -85,11 +86,20 @@ void setup_simulate_ultrasound(CLI::App& app, RunFn& run) {
       const auto t0 = std::chrono::steady_clock::now();
       ultrasound::Sequence seq;
       std::unique_ptr<ultrasound::SequenceWriter> writer;
+      // .mha compressed: each frame's pixels are deflated on the other core(s) while the next renders.
+      std::unique_ptr<ultrasound::DeflateStream> zlib;
+      if (!mhd && !st->raw) zlib = std::make_unique<ultrasound::DeflateStream>();
       std::size_t frames = 0;
       auto sink = [&](ultrasound::SequenceFrame&& f) {
         ++frames;
-        if (writer) writer->append(f);
-        else seq.frames.push_back(std::move(f));
+        if (writer) return writer->append(f);
+        if (zlib) {
+          if (f.image.type() != CV_8UC1) throw InvariantError("simulated B-mode frame is not 8-bit grey");
+          const cv::Mat m = f.image.isContinuous() ? f.image : f.image.clone();
+          zlib->append(m.data, m.total() * m.elemSize());
+          f.image.release();  // only the frame's fields stay in memory
+        }
+        seq.frames.push_back(std::move(f));
       };
       // .mhd: frames go to disk as they are rendered (the header is rewritten every second).
       if (mhd) writer = std::make_unique<ultrasound::SequenceWriter>(st->out, sim::ultrasound_layout(o), CV_8UC1, 25);
@@ -103,7 +113,8 @@ void setup_simulate_ultrasound(CLI::App& app, RunFn& run) {
         seq = layout;
         seq.frames = std::move(frames_v);
         ProgressBar wbar("2/2 writing " + st->out);
-        ultrasound::write_sequence(st->out, seq, {!st->raw});
+        if (zlib) ultrasound::write_compressed_sequence(st->out, seq, CV_8UC1, zlib->finish());
+        else ultrasound::write_sequence(st->out, seq, {false});
         wbar.finish();
       }
       // The whole command's time (issue 14: it said 3.5 s, the rendering alone, for a 9.1 s command).

@@ -19,6 +19,7 @@
 #include "mcscan/core/error.h"
 #include "mcscan/geometry/transforms.h"
 #include "mcscan/io/atomic_file.h"
+#include "mcscan/ultrasound/deflate.h"
 #include "sequence_detail.h"
 
 namespace mcscan::ultrasound {
@@ -177,37 +178,6 @@ void validate_layout(const Sequence& seq) {
   if (!seq.spacing_mm.allFinite() || (seq.spacing_mm.array() <= 0).any())
     throw InvalidArgument("spacing_mm", "must be positive and finite");
   check_text(seq.orientation, "orientation"), check_text(seq.image_type, "image_type");
-}
-
-// zlib in chunks (avail_in / avail_out are 32-bit).
-std::string deflate_bytes(const unsigned char* data, std::size_t n, int level) {
-  z_stream zs{};
-  if (deflateInit(&zs, level) != Z_OK) throw InvariantError("deflateInit failed");
-  std::string out;
-  out.resize(deflateBound(&zs, static_cast<uLong>(std::min<std::size_t>(n, 1u << 30))) * (n / (1u << 30) + 1) + 64);
-  std::size_t in_pos = 0;
-  int ret = Z_OK;
-  do {
-    const std::size_t in_chunk = std::min<std::size_t>(n - in_pos, 1u << 30);
-    zs.next_in = const_cast<unsigned char*>(data + in_pos);
-    zs.avail_in = static_cast<uInt>(in_chunk);
-    in_pos += in_chunk;
-    const int flush = in_pos == n ? Z_FINISH : Z_NO_FLUSH;
-    do {
-      if (zs.total_out == out.size()) out.resize(out.size() * 2);
-      const std::size_t room = std::min<std::size_t>(out.size() - zs.total_out, 1u << 30);
-      zs.next_out = reinterpret_cast<unsigned char*>(out.data()) + zs.total_out;
-      zs.avail_out = static_cast<uInt>(room);
-      ret = deflate(&zs, flush);
-      if (ret == Z_STREAM_ERROR) {
-        deflateEnd(&zs);
-        throw InvariantError("deflate failed");
-      }
-    } while (zs.avail_out == 0 || (flush == Z_FINISH && ret != Z_STREAM_END));
-  } while (in_pos < n);
-  out.resize(zs.total_out);
-  deflateEnd(&zs);
-  return out;
 }
 
 void inflate_exact(const std::string& file, const unsigned char* in, std::size_t n_in, unsigned char* out,
@@ -679,23 +649,15 @@ std::string format_header(const Sequence& seq, const std::string& data_file, lon
   return format_header_impl(seq, frames_cv_type(seq), seq.frames, data_file, compressed_size);
 }
 
-void write_sequence(const std::string& path, const Sequence& seq, const WriteOptions& opt) {
-  validate_layout(seq);
-  const int type = frames_cv_type(seq);
-  const std::size_t frame_bytes = static_cast<std::size_t>(seq.width) * seq.height * CV_ELEM_SIZE(type);
-  std::string pixels(frame_bytes * seq.frames.size(), '\0');
-  for (std::size_t i = 0; i < seq.frames.size(); ++i) {
-    cv::Mat m = seq.frames[i].image.isContinuous() ? seq.frames[i].image : seq.frames[i].image.clone();
-    std::memcpy(pixels.data() + i * frame_bytes, m.data, frame_bytes);
-  }
-  std::string data = opt.compress ? deflate_bytes(reinterpret_cast<const unsigned char*>(pixels.data()),
-                                                  pixels.size(), Z_BEST_SPEED)
-                                  : std::move(pixels);
-  const long long csize = opt.compress ? static_cast<long long>(data.size()) : -1;
+namespace {
+
+// The header and the pixel data (zlib or raw) as .mha (LOCAL) or .mhd + .raw / .zraw.
+void write_sequence_files(const std::string& path, const Sequence& seq, int type, const std::string& data, bool compressed) {
+  const long long csize = compressed ? static_cast<long long>(data.size()) : -1;
   const fs::path p(path);
   const std::string fname = p.filename().string();
   if (ends_with(fname, ".mhd")) {
-    const std::string raw_name = data_stem(p) + (opt.compress ? ".zraw" : ".raw");
+    const std::string raw_name = data_stem(p) + (compressed ? ".zraw" : ".raw");
     write_atomically((p.parent_path() / raw_name).string(), data);
     write_atomically(path, format_header_impl(seq, type, seq.frames, raw_name, csize));
   } else if (ends_with(fname, ".mha")) {
@@ -703,6 +665,39 @@ void write_sequence(const std::string& path, const Sequence& seq, const WriteOpt
   } else {
     throw InvalidArgument("path", "'" + path + "': expected .mha, .igs.mha, .mhd or .igs.mhd");
   }
+}
+
+}  // namespace
+
+void write_sequence(const std::string& path, const Sequence& seq, const WriteOptions& opt) {
+  validate_layout(seq);
+  const int type = frames_cv_type(seq);
+  const std::size_t frame_bytes = static_cast<std::size_t>(seq.width) * seq.height * CV_ELEM_SIZE(type);
+  auto each_frame = [&](auto&& use) {
+    for (const auto& f : seq.frames) {
+      const cv::Mat m = f.image.isContinuous() ? f.image : f.image.clone();
+      use(m.data, frame_bytes);
+    }
+  };
+  std::string data;
+  if (opt.compress) {  // deflated frame by frame on the thread budget (no copy of the whole sequence)
+    DeflateOptions z;
+    z.level = Z_BEST_SPEED;
+    z.threads = opt.threads;
+    DeflateStream stream(z);
+    each_frame([&](const unsigned char* px, std::size_t n) { stream.append(px, n); });
+    data = stream.finish();
+  } else {
+    data.reserve(frame_bytes * seq.frames.size());
+    each_frame([&](const unsigned char* px, std::size_t n) { data.append(reinterpret_cast<const char*>(px), n); });
+  }
+  write_sequence_files(path, seq, type, data, opt.compress);
+}
+
+void write_compressed_sequence(const std::string& path, const Sequence& seq, int cv_type, const std::string& zlib) {
+  validate_layout(seq);
+  (void)met_type_of(cv_type);
+  write_sequence_files(path, seq, cv_type, zlib, true);
 }
 
 // --- SequenceWriter

@@ -48,6 +48,7 @@ struct Sequence {
 
 struct WriteOptions {
   bool compress = true;  // CompressedData = True (zlib)
+  int threads = 0;       // deflate threads (0: thread_budget); the bytes do not depend on it
 };
 
 struct ReadOptions {
@@ -108,6 +109,11 @@ class SequenceReader {
 /// Writes .mha/.igs.mha (LOCAL data) or .mhd/.igs.mhd (+ <stem>.raw, or <stem>.zraw if compressed),
 /// with the header keys in the order PLUS writes them and ElementDataFile last.
 void write_sequence(const std::string& path, const Sequence& seq, const WriteOptions& opt = {});
+
+/// As write_sequence, with the pixel data already compressed: `zlib` is every frame's pixels in
+/// order through a DeflateStream (ultrasound/deflate.h) of level 1, e.g. fed while the frames were
+/// produced; the frames' images may be empty, `cv_type` is their pixel type.
+void write_compressed_sequence(const std::string& path, const Sequence& seq, int cv_type, const std::string& zlib);
 
 /// The text header write_sequence would produce (for `compressed_size` bytes of zlib data, or
 /// uncompressed when compressed_size < 0). `data_file` is "LOCAL" or the external file name.
