@@ -33,6 +33,8 @@ target_compile_definitions(mcscan_io PRIVATE MCSCAN_MODULE_DIR="${CMAKE_BINARY_D
 add_dependencies(mcscan_io mcscan_media)
 mcscan_module(stereo PUBLIC mcscan::io)
 mcscan_module(motion PUBLIC mcscan::stereo PRIVATE Ceres::ceres)
+# Our Farneback flow agrees with OpenCV's to the bit only without fused multiply-adds.
+set_source_files_properties(${CMAKE_CURRENT_SOURCE_DIR}/src/motion/farneback.cpp PROPERTIES COMPILE_OPTIONS -ffp-contract=off)
 mcscan_module(tracking PUBLIC mcscan::io)
 # tinyxml2: PLUS device-set XML (probe calibration, volume reconstruction settings).
 find_package(tinyxml2 REQUIRED)
