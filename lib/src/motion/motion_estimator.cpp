@@ -12,11 +12,11 @@
 #include <thread>
 #include <utility>
 #include <opencv2/imgproc.hpp>
-#include <opencv2/video/tracking.hpp>
 
 #include "mcscan/core/error.h"
 #include "mcscan/core/threads.h"
 #include "mcscan/io/prefetch.h"
+#include "mcscan/motion/farneback.h"
 
 namespace mcscan::motion {
 
@@ -166,11 +166,19 @@ struct MotionEstimator::Impl {
   cv::Mat right_grey;
   std::vector<double> dx, dy, dz;
   std::unique_ptr<Helper> helper;  // settings.threads == 2: the backward flow runs here
+  // Farneback: the reference is expanded once, frame t once for both flows.
+  FarnebackSettings fb;
+  FarnebackPyramid ref_pyr, cur_pyr;
 };
 
 MotionEstimator::MotionEstimator(const io::StereoCalibration& calib, const MotionEstimatorSettings& settings) {
   settings.validate();
   impl_ = std::make_unique<Impl>(calib, settings);
+  impl_->fb.pyr_scale = settings.fb_pyr_scale;
+  impl_->fb.levels = settings.fb_levels;
+  impl_->fb.winsize = settings.fb_winsize;
+  impl_->fb.poly_n = settings.fb_poly_n;
+  impl_->fb.poly_sigma = settings.fb_poly_sigma;
   if (settings.threads >= 2) impl_->helper = std::make_unique<Helper>();
 }
 MotionEstimator::~MotionEstimator() = default;
@@ -304,6 +312,7 @@ void MotionEstimator::set_reference(const cv::Mat& left, const cv::Mat& right) {
     m.dmed_ref = static_cast<float>(median_of(v));
   }
   m.shift = m.prev_shift = cv::Point(0, 0);
+  m.ref_pyr.build(m.ref_grey, m.fb);
   m.flow_f = cv::Mat::zeros(m.ref_grey.size(), CV_32FC2);
   m.flow_b = cv::Mat::zeros(m.ref_grey.size(), CV_32FC2);
   m.warm = false;
@@ -326,49 +335,70 @@ FrameMotion MotionEstimator::estimate(const cv::Mat& left, const cv::Mat& right)
   sh.x = std::clamp(sh.x, -m.flow_rect.x, size.width - m.flow_rect.br().x);
   sh.y = std::clamp(sh.y, -m.flow_rect.y, size.height - m.flow_rect.br().y);
   const cv::Rect cur_rect = m.flow_rect + sh;
-  cv::Mat cur;
-  m.rect.rectify_left(left, cur_rect, cur);
-  m.cur_grey = highpass(to_grey(cur), s.highpass_sigma_px);
-  int flags = 0;
+  bool warm = false;
   if (s.warm_start && m.warm) {
     const cv::Point d = sh - m.prev_shift;  // the window moved: the flows change by -d / +d
     if (d != cv::Point(0, 0)) {
       m.flow_f -= cv::Scalar(d.x, d.y);
       m.flow_b += cv::Scalar(d.x, d.y);
     }
-    flags = cv::OPTFLOW_USE_INITIAL_FLOW;
+    warm = true;
   }
   // The right window for the row-wise disparity: the left window's size, shifted by the median
   // reference disparity (LK needs equal sizes), rectified only there.
   int rdx = static_cast<int>(std::lround(m.dmed_ref));
   rdx = std::clamp(rdx, cur_rect.br().x - size.width, cur_rect.x);
   cv::Rect right_got;
-  // Forward and backward flow are independent (each warm-started from its own previous field):
-  // with two threads the backward flow and the right window run on the helper.
-  auto backward = [&] {
-    cv::calcOpticalFlowFarneback(m.cur_grey, m.ref_grey, m.flow_b, s.fb_pyr_scale, s.fb_levels, s.fb_winsize,
-                                 flags ? s.fb_backward_iterations : s.fb_iterations, s.fb_poly_n, s.fb_poly_sigma, flags);
-    if (!s.sgbm_every_frame) {
-      cv::Mat rc;
-      right_got = m.rect.rectify_right(right, cur_rect - cv::Point(rdx, 0), rc);
-      m.right_grey = highpass(to_grey(rc), s.highpass_sigma_px);
-    }
+  auto right_window = [&] {
+    if (s.sgbm_every_frame) return;
+    cv::Mat rc;
+    right_got = m.rect.rectify_right(right, cur_rect - cv::Point(rdx, 0), rc);
+    m.right_grey = highpass(to_grey(rc), s.highpass_sigma_px);
   };
-  if (m.helper) m.helper->post(backward);
-  try {
-    cv::calcOpticalFlowFarneback(m.ref_grey, m.cur_grey, m.flow_f, s.fb_pyr_scale, s.fb_levels, s.fb_winsize,
-                                 s.fb_iterations, s.fb_poly_n, s.fb_poly_sigma, flags);
-  } catch (...) {
-    if (m.helper) {  // the helper uses this frame's locals: let it finish first
-      try {
-        m.helper->wait();
-      } catch (...) {
+  // Frame t's expansion serves both flows. Forward and backward flow are independent (each
+  // warm-started from its own previous field). With two threads the helper rectifies the right
+  // window while this thread prepares the left one, then each expands half of the rows and runs
+  // one of the flows: the same arithmetic in the same order, so the same result bit for bit.
+  auto backward = [&] {
+    farneback_flow(m.cur_pyr, m.ref_pyr, m.flow_b, warm ? s.fb_backward_iterations : s.fb_iterations, warm);
+  };
+  auto forward = [&] { farneback_flow(m.ref_pyr, m.cur_pyr, m.flow_f, s.fb_iterations, warm); };
+  auto left_window = [&] {
+    cv::Mat cur;
+    m.rect.rectify_left(left, cur_rect, cur);
+    m.cur_grey = highpass(to_grey(cur), s.highpass_sigma_px);
+    m.cur_pyr.prepare(m.cur_grey, m.fb);
+  };
+  if (m.helper) {
+    // The helper uses this frame's locals: wait for it before leaving, also on an exception.
+    struct Join {
+      Helper& h;
+      bool armed = true;
+      ~Join() {
+        if (!armed) return;
+        try {
+          h.wait();
+        } catch (...) {
+        }
       }
-    }
-    throw;
+    } join{*m.helper};
+    m.helper->post(right_window);
+    left_window();
+    m.helper->wait();
+    m.helper->post([&] { m.cur_pyr.expand(1, 2); });
+    m.cur_pyr.expand(0, 2);
+    m.helper->wait();
+    m.helper->post(backward);
+    forward();
+    join.armed = false;
+    m.helper->wait();
+  } else {
+    left_window();
+    m.cur_pyr.expand(0, 1);
+    forward();
+    backward();
+    right_window();
   }
-  if (m.helper) m.helper->wait();
-  else backward();
   m.warm = true;
   m.prev_shift = sh;
   // Forward-backward check (window coordinates), then full rectified coordinates.
