@@ -133,6 +133,18 @@ class Helper {
   std::thread thread_;  // last: started when the rest is ready
 };
 
+// Waits for the helper when the scope is left by an exception (its job uses the caller's locals).
+struct JoinOnExit {
+  Helper* h;
+  ~JoinOnExit() {
+    if (!h) return;
+    try {
+      h->wait();
+    } catch (...) {
+    }
+  }
+};
+
 double median_of(std::vector<double>& v) {
   const std::size_t k = v.size() / 2;
   std::nth_element(v.begin(), v.begin() + static_cast<std::ptrdiff_t>(k), v.end());
@@ -141,6 +153,8 @@ double median_of(std::vector<double>& v) {
   return m;
 }
 }  // namespace
+
+constexpr int kLkWindow = 11, kLkLevels = 2;  // frame t's row-wise disparity (Lucas-Kanade)
 
 struct MotionEstimator::Impl {
   Impl(const io::StereoCalibration& c, const MotionEstimatorSettings& s)
@@ -169,6 +183,7 @@ struct MotionEstimator::Impl {
   // Farneback: the reference is expanded once, frame t once for both flows.
   FarnebackSettings fb;
   FarnebackPyramid ref_pyr, cur_pyr;
+  std::vector<cv::Mat> lk_left, lk_right;  // frame t's Lucas-Kanade pyramids (row-wise disparity)
 };
 
 MotionEstimator::MotionEstimator(const io::StereoCalibration& calib, const MotionEstimatorSettings& settings) {
@@ -354,11 +369,13 @@ FrameMotion MotionEstimator::estimate(const cv::Mat& left, const cv::Mat& right)
     cv::Mat rc;
     right_got = m.rect.rectify_right(right, cur_rect - cv::Point(rdx, 0), rc);
     m.right_grey = highpass(to_grey(rc), s.highpass_sigma_px);
+    stereo::build_lk_pyramid(m.right_grey, kLkWindow, kLkLevels, false, m.lk_right);
   };
   // Frame t's expansion serves both flows. Forward and backward flow are independent (each
   // warm-started from its own previous field). With two threads the helper rectifies the right
-  // window while this thread prepares the left one, then each expands half of the rows and runs
-  // one of the flows: the same arithmetic in the same order, so the same result bit for bit.
+  // window while this thread prepares the left one, then each expands half of the rows, then this
+  // thread runs the forward flow while the helper runs the backward one (one iteration less) and
+  // the left Lucas-Kanade pyramid: the same arithmetic in the same order, the same result bit for bit.
   auto backward = [&] {
     farneback_flow(m.cur_pyr, m.ref_pyr, m.flow_b, warm ? s.fb_backward_iterations : s.fb_iterations, warm);
   };
@@ -369,28 +386,23 @@ FrameMotion MotionEstimator::estimate(const cv::Mat& left, const cv::Mat& right)
     m.cur_grey = highpass(to_grey(cur), s.highpass_sigma_px);
     m.cur_pyr.prepare(m.cur_grey, m.fb);
   };
+  auto left_lk = [&] {
+    if (!s.sgbm_every_frame) stereo::build_lk_pyramid(m.cur_grey, kLkWindow, kLkLevels, true, m.lk_left);
+  };
   if (m.helper) {
-    // The helper uses this frame's locals: wait for it before leaving, also on an exception.
-    struct Join {
-      Helper& h;
-      bool armed = true;
-      ~Join() {
-        if (!armed) return;
-        try {
-          h.wait();
-        } catch (...) {
-        }
-      }
-    } join{*m.helper};
+    JoinOnExit join{m.helper.get()};
     m.helper->post(right_window);
     left_window();
     m.helper->wait();
     m.helper->post([&] { m.cur_pyr.expand(1, 2); });
     m.cur_pyr.expand(0, 2);
     m.helper->wait();
-    m.helper->post(backward);
+    m.helper->post([&] {
+      backward();
+      left_lk();
+    });
     forward();
-    join.armed = false;
+    join.h = nullptr;
     m.helper->wait();
   } else {
     left_window();
@@ -398,6 +410,7 @@ FrameMotion MotionEstimator::estimate(const cv::Mat& left, const cv::Mat& right)
     forward();
     backward();
     right_window();
+    left_lk();
   }
   m.warm = true;
   m.prev_shift = sh;
@@ -445,9 +458,22 @@ FrameMotion MotionEstimator::estimate(const cv::Mat& left, const cv::Mat& right)
       m.cand_d[k] = stereo::sample_disparity(disp, m.cand_pt[k].x - dregion.x, m.cand_pt[k].y - dregion.y);
     if (s.refine_disparity) m.frame_disp.refine(m.cand_pt, m.cand_d);
   } else {
-    // Lucas-Kanade along the row, seeded with the reference disparity, in the right window above.
-    stereo::refine_disparities(m.cur_grey, cur_rect.tl(), m.right_grey, right_got.tl(), m.cand_pt, m.cand_d, 11, 2, 0.5f,
-                               static_cast<float>(s.disparity_margin_px));
+    // Lucas-Kanade along the row, seeded with the reference disparity, in the right window above;
+    // the points are independent: with two threads the helper takes the second half.
+    const std::size_t n = m.cand_pt.size();
+    auto lk = [&](std::size_t begin, std::size_t end) {
+      stereo::refine_disparities(m.lk_left, cur_rect.tl(), m.lk_right, right_got.tl(), m.cand_pt, m.cand_d, kLkWindow,
+                                 kLkLevels, 0.5f, static_cast<float>(s.disparity_margin_px), begin, end);
+    };
+    if (m.helper) {
+      JoinOnExit join{m.helper.get()};
+      m.helper->post([&] { lk(n / 2, n); });
+      lk(0, n / 2);
+      join.h = nullptr;
+      m.helper->wait();
+    } else {
+      lk(0, n);
+    }
   }
   m.dx.clear();
   m.dy.clear();

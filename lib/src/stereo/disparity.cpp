@@ -107,14 +107,18 @@ void BandDisparity::refine(const std::vector<cv::Point2f>& pts, std::vector<floa
   refine_disparities(last_l_, last_band_.tl(), last_r_, last_band_.tl(), pts, disp, window_px, 1, max_row_px, max_change_px);
 }
 
-void refine_disparities(const cv::Mat& L, cv::Point lo, const cv::Mat& R, cv::Point ro, const std::vector<cv::Point2f>& pts,
-                        std::vector<float>& disp, int window_px, int levels, float max_row_px, float max_change_px) {
+namespace {
+// Lucas-Kanade along the rows for points [begin, end); L and R are images or pyramids.
+void refine_range(cv::InputArray L, cv::Point lo, cv::InputArray R, cv::Point ro, const std::vector<cv::Point2f>& pts,
+                  std::vector<float>& disp, int window_px, int levels, float max_row_px, float max_change_px,
+                  std::size_t begin, std::size_t end) {
   if (pts.size() != disp.size()) throw InvalidArgument("disp", "one initial disparity per point");
+  if (begin > end || end > pts.size()) throw InvalidArgument("end", "point range outside the points");
   std::vector<cv::Point2f> pl, pr;
   std::vector<std::size_t> idx;
   const cv::Point2f l0(static_cast<float>(lo.x), static_cast<float>(lo.y));
   const cv::Point2f r0(static_cast<float>(ro.x), static_cast<float>(ro.y));
-  for (std::size_t i = 0; i < pts.size(); ++i) {
+  for (std::size_t i = begin; i < end; ++i) {
     if (std::isnan(disp[i])) continue;
     pl.push_back(pts[i] - l0);
     pr.push_back(pts[i] - r0 - cv::Point2f(disp[i], 0.f));
@@ -134,6 +138,23 @@ void refine_disparities(const cv::Mat& L, cv::Point lo, const cv::Mat& R, cv::Po
     if (!status[k] || std::abs(qr.y - ql.y) > max_row_px || std::abs(nd - d) > max_change_px || !(nd > 0)) d = nan;
     else d = nd;
   }
+}
+}  // namespace
+
+void refine_disparities(const cv::Mat& L, cv::Point lo, const cv::Mat& R, cv::Point ro, const std::vector<cv::Point2f>& pts,
+                        std::vector<float>& disp, int window_px, int levels, float max_row_px, float max_change_px) {
+  refine_range(L, lo, R, ro, pts, disp, window_px, levels, max_row_px, max_change_px, 0, pts.size());
+}
+
+void build_lk_pyramid(const cv::Mat& grey, int window_px, int levels, bool derivatives, std::vector<cv::Mat>& pyramid) {
+  cv::buildOpticalFlowPyramid(grey, pyramid, cv::Size(window_px, window_px), levels, derivatives);
+}
+
+void refine_disparities(const std::vector<cv::Mat>& Lp, cv::Point lo, const std::vector<cv::Mat>& Rp, cv::Point ro,
+                        const std::vector<cv::Point2f>& pts, std::vector<float>& disp, int window_px, int levels,
+                        float max_row_px, float max_change_px, std::size_t begin, std::size_t end) {
+  if (Lp.empty() || Rp.empty()) throw InvalidArgument("pyramid", "empty pyramid (build_lk_pyramid first)");
+  refine_range(Lp, lo, Rp, ro, pts, disp, window_px, levels, max_row_px, max_change_px, begin, end);
 }
 
 float sample_disparity(const cv::Mat& d, float x, float y, float max_spread) {

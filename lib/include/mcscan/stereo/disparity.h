@@ -65,6 +65,16 @@ void refine_disparities(const cv::Mat& left_grey, cv::Point left_origin, const c
                         cv::Point right_origin, const std::vector<cv::Point2f>& pts, std::vector<float>& disp,
                         int window_px = 11, int levels = 1, float max_row_px = 0.5f, float max_change_px = 1.5f);
 
+/// The image pyramids refine_disparities builds (cv::buildOpticalFlowPyramid; the left one with
+/// its Scharr derivatives), built once so that several batches of points (two threads) share them.
+void build_lk_pyramid(const cv::Mat& grey, int window_px, int levels, bool derivatives, std::vector<cv::Mat>& pyramid);
+/// refine_disparities on pyramids from build_lk_pyramid (left with derivatives, right without),
+/// for the points [begin, end) only: the same disparities as the image version, point by point.
+void refine_disparities(const std::vector<cv::Mat>& left_pyramid, cv::Point left_origin,
+                        const std::vector<cv::Mat>& right_pyramid, cv::Point right_origin,
+                        const std::vector<cv::Point2f>& pts, std::vector<float>& disp, int window_px, int levels,
+                        float max_row_px, float max_change_px, std::size_t begin, std::size_t end);
+
 /// Bilinear sample of a disparity map with NaN holes: the mean of the valid neighbours weighted
 /// bilinearly; NaN when all four are invalid or they disagree by more than `max_spread` px.
 float sample_disparity(const cv::Mat& disp32f, float x, float y, float max_spread = 1.0f);
