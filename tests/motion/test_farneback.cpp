@@ -94,8 +94,13 @@ TEST(Farneback, ExpansionInPartsIsTheSame) {
   parts.expand(0, 2);
   ASSERT_EQ(whole.levels(), parts.levels());
   ASSERT_EQ(whole.levels(), 4);  // 640x480: 3 levels above the image
-  for (int k = 0; k < whole.levels(); ++k)
+  FarnebackPyramid by_level;  // level by level, coarsest first (the estimator's two-thread order)
+  by_level.prepare(pairs[0].a, s);
+  for (int k = by_level.levels() - 1; k >= 0; --k) by_level.expand_level(k);
+  for (int k = 0; k < whole.levels(); ++k) {
     EXPECT_EQ(max_diff(whole.coefficients(k), parts.coefficients(k)), 0.0) << "level " << k;
+    EXPECT_EQ(max_diff(whole.coefficients(k), by_level.coefficients(k)), 0.0) << "level " << k;
+  }
   // The estimator's window size has fewer levels (a level is at least 32 px).
   FarnebackPyramid small;
   small.build(pairs[0].a(cv::Rect(0, 0, 170, 141)), s);
@@ -116,4 +121,5 @@ TEST(Farneback, BadInputGetsAClearError) {
   cv::Mat wrong(10, 10, CV_32FC2, cv::Scalar::all(0));
   EXPECT_THROW(farneback_flow(p, p, wrong, 2, true), InvalidArgument);
   EXPECT_THROW(p.expand(2, 2), InvalidArgument);
+  EXPECT_THROW(p.expand_level(p.levels()), InvalidArgument);
 }

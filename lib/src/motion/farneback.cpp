@@ -265,13 +265,20 @@ void FarnebackPyramid::expand(int part, int parts) {
   }
 }
 
+void FarnebackPyramid::expand_level(int level) {
+  if (level < 0 || level >= levels()) throw InvalidArgument("level", fmt::format("{} of {} levels", level, levels()));
+  const Applicability a = make_applicability(s_.poly_n, s_.poly_sigma);
+  const auto k = static_cast<std::size_t>(level);
+  expand_rows(image_[k], coef_[k], a, s_.poly_n, 0, image_[k].rows);
+}
+
 void FarnebackPyramid::build(const cv::Mat& grey, const FarnebackSettings& s) {
   prepare(grey, s);
   expand(0, 1);
 }
 
 void farneback_flow(const FarnebackPyramid& a, const FarnebackPyramid& b, cv::Mat& flow, int iterations,
-                    bool use_initial_flow) {
+                    bool use_initial_flow, const std::function<void(int)>& before_level) {
   if (a.levels() == 0 || a.size() != b.size() || a.levels() != b.levels() || a.settings().winsize != b.settings().winsize)
     throw InvalidArgument("pyramids", fmt::format("flow between pyramids of {}x{} ({} levels) and {}x{} ({} levels): "
                                                   "need the same size and settings",
@@ -285,6 +292,7 @@ void farneback_flow(const FarnebackPyramid& a, const FarnebackPyramid& b, cv::Ma
   const FarnebackSettings& s = a.settings();
   cv::Mat prev, M;
   for (int k = a.levels() - 1; k >= 0; --k) {
+    if (before_level) before_level(k);
     const cv::Size sz = a.coefficients(k).size();
     cv::Mat f = k > 0 ? cv::Mat(sz, CV_32FC2) : flow;
     if (prev.empty()) {

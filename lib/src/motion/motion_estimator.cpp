@@ -7,6 +7,7 @@
 #include <exception>
 #include <fmt/format.h>
 #include <functional>
+#include <future>
 #include <mutex>
 #include <opencv2/core/utility.hpp>
 #include <thread>
@@ -371,15 +372,11 @@ FrameMotion MotionEstimator::estimate(const cv::Mat& left, const cv::Mat& right)
     m.right_grey = highpass(to_grey(rc), s.highpass_sigma_px);
     stereo::build_lk_pyramid(m.right_grey, kLkWindow, kLkLevels, false, m.lk_right);
   };
-  // Frame t's expansion serves both flows. Forward and backward flow are independent (each
-  // warm-started from its own previous field). With two threads the helper rectifies the right
-  // window while this thread prepares the left one, then each expands half of the rows, then this
-  // thread runs the forward flow while the helper runs the backward one (one iteration less) and
-  // the left Lucas-Kanade pyramid: the same arithmetic in the same order, the same result bit for bit.
+  // Frame t's expansion serves both flows; forward and backward flow are independent (each
+  // warm-started from its own previous field).
   auto backward = [&] {
     farneback_flow(m.cur_pyr, m.ref_pyr, m.flow_b, warm ? s.fb_backward_iterations : s.fb_iterations, warm);
   };
-  auto forward = [&] { farneback_flow(m.ref_pyr, m.cur_pyr, m.flow_f, s.fb_iterations, warm); };
   auto left_window = [&] {
     cv::Mat cur;
     m.rect.rectify_left(left, cur_rect, cur);
@@ -390,24 +387,38 @@ FrameMotion MotionEstimator::estimate(const cv::Mat& left, const cv::Mat& right)
     if (!s.sgbm_every_frame) stereo::build_lk_pyramid(m.cur_grey, kLkWindow, kLkLevels, true, m.lk_left);
   };
   if (m.helper) {
+    // Two threads: the helper rectifies the right window while this thread prepares the left
+    // one; then the helper expands level 0 (3/4 of the expansion) and runs the backward flow
+    // (one iteration less) and the left Lucas-Kanade pyramid, while this thread expands the
+    // coarser levels and runs the forward flow from them, waiting for level 0 only when it
+    // gets there. The same arithmetic in the same order: the same result bit for bit.
+    std::promise<void> level0;  // before join: the helper may set it until join returns
+    std::future<void> level0_ready = level0.get_future();
     JoinOnExit join{m.helper.get()};
     m.helper->post(right_window);
     left_window();
     m.helper->wait();
-    m.helper->post([&] { m.cur_pyr.expand(1, 2); });
-    m.cur_pyr.expand(0, 2);
-    m.helper->wait();
     m.helper->post([&] {
+      try {
+        m.cur_pyr.expand_level(0);
+      } catch (...) {
+        level0.set_exception(std::current_exception());
+        throw;
+      }
+      level0.set_value();
       backward();
       left_lk();
     });
-    forward();
+    for (int k = m.cur_pyr.levels() - 1; k > 0; --k) m.cur_pyr.expand_level(k);
+    farneback_flow(m.ref_pyr, m.cur_pyr, m.flow_f, s.fb_iterations, warm, [&](int k) {
+      if (k == 0) level0_ready.get();
+    });
     join.h = nullptr;
     m.helper->wait();
   } else {
     left_window();
     m.cur_pyr.expand(0, 1);
-    forward();
+    farneback_flow(m.ref_pyr, m.cur_pyr, m.flow_f, s.fb_iterations, warm);
     backward();
     right_window();
     left_lk();

@@ -11,6 +11,7 @@
 // weights of the displacement equations, the replicated box window, the 1e-3 regulariser), so
 // that the flows agree with cv::calcOpticalFlowFarneback (flags 0 or OPTFLOW_USE_INITIAL_FLOW)
 // to the bit on the same machine (tests/motion/test_farneback.cpp checks it on real images).
+#include <functional>
 #include <opencv2/core.hpp>
 #include <vector>
 
@@ -40,6 +41,8 @@ class FarnebackPyramid {
   /// Step 2: the expansion of rows [part, part + 1) * rows / parts of every level; the parts are
   /// independent (two threads may expand two parts of one pyramid at once).
   void expand(int part, int parts);
+  /// Step 2 for one whole level (0 = the image): levels are independent too.
+  void expand_level(int level);
 
   int levels() const { return static_cast<int>(coef_.size()); }  // level 0 = the image
   cv::Size size() const { return size_; }
@@ -55,8 +58,10 @@ class FarnebackPyramid {
 /// Dense flow from image a to image b given their pyramids (built with the same settings from
 /// images of one size): flow(x) is the displacement of a's pixel x in b. flow is CV_32FC2 of the
 /// image size; with use_initial_flow it holds the starting field on entry (else it is created).
+/// Levels are processed from the coarsest to level 0; before_level(k), when given, is called
+/// before level k's coefficients are read (to wait for another thread expanding it).
 /// Throws InvalidArgument when the pyramids do not match or the initial field has the wrong size.
 void farneback_flow(const FarnebackPyramid& a, const FarnebackPyramid& b, cv::Mat& flow, int iterations,
-                    bool use_initial_flow);
+                    bool use_initial_flow, const std::function<void(int)>& before_level = {});
 
 }  // namespace mcscan::motion
