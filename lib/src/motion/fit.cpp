@@ -5,9 +5,11 @@
 #include <algorithm>
 #include <cmath>
 #include <fmt/format.h>
+#include <future>
 #include <numeric>
 
 #include "mcscan/core/error.h"
+#include "mcscan/core/threads.h"
 #include "mcscan/motion/spectrum.h"
 
 namespace mcscan::motion {
@@ -367,10 +369,21 @@ MotionFit fit_motion(const std::vector<double>& t, const std::vector<Eigen::Vect
   s.validate();
   MotionFit out;
   out.pca = principal_motion(d);
-  FitResult pos = fit_breathing(t, out.pca.projection_mm, fps, s);
   PcaResult flipped = out.pca;
   flipped.flip();
-  FitResult neg = fit_breathing(t, flipped.projection_mm, fps, s);
+  // The two signs are independent fits: with two cores the flipped one runs on a second thread
+  // (the same results).
+  std::future<FitResult> neg_async;
+  if (thread_budget(2) >= 2)
+    neg_async = std::async(std::launch::async, [&] { return fit_breathing(t, flipped.projection_mm, fps, s); });
+  FitResult pos;
+  try {
+    pos = fit_breathing(t, out.pca.projection_mm, fps, s);
+  } catch (...) {
+    if (neg_async.valid()) neg_async.wait();
+    throw;
+  }
+  FitResult neg = neg_async.valid() ? neg_async.get() : fit_breathing(t, flipped.projection_mm, fps, s);
   // By the information criterion only (the same number of parameters: the residual), never by
   // which candidate passed the gates.
   auto score = [](const FitResult& r) { return std::isfinite(r.bic) ? r.bic : INFINITY; };

@@ -389,11 +389,11 @@ FrameMotion MotionEstimator::estimate(const cv::Mat& left, const cv::Mat& right)
   if (m.helper) {
     // Two threads: the helper rectifies the right window while this thread prepares the left
     // one; then the helper expands level 0 (3/4 of the expansion) and runs the backward flow
-    // (one iteration less) and the left Lucas-Kanade pyramid, while this thread expands the
-    // coarser levels and runs the forward flow from them, waiting for level 0 only when it
-    // gets there. The same arithmetic in the same order: the same result bit for bit.
-    std::promise<void> level0;  // before join: the helper may set it until join returns
-    std::future<void> level0_ready = level0.get_future();
+    // (one iteration less; from the coarser levels once this thread has expanded them) and the
+    // left Lucas-Kanade pyramid, while this thread expands the coarser levels and runs the
+    // forward flow from them, waiting for level 0 only when it gets there. The same arithmetic in the same order: the same result bit for bit.
+    std::promise<void> level0, coarse;  // before join: set until join returns
+    std::future<void> level0_ready = level0.get_future(), coarse_ready = coarse.get_future();
     JoinOnExit join{m.helper.get()};
     m.helper->post(right_window);
     left_window();
@@ -406,10 +406,19 @@ FrameMotion MotionEstimator::estimate(const cv::Mat& left, const cv::Mat& right)
         throw;
       }
       level0.set_value();
-      backward();
+      farneback_flow(m.cur_pyr, m.ref_pyr, m.flow_b, warm ? s.fb_backward_iterations : s.fb_iterations, warm,
+                     [&](int k) {
+                       if (k == m.cur_pyr.levels() - 1 && k > 0) coarse_ready.get();
+                     });
       left_lk();
     });
-    for (int k = m.cur_pyr.levels() - 1; k > 0; --k) m.cur_pyr.expand_level(k);
+    try {
+      for (int k = m.cur_pyr.levels() - 1; k > 0; --k) m.cur_pyr.expand_level(k);
+    } catch (...) {
+      coarse.set_exception(std::current_exception());  // the helper must not wait for ever
+      throw;
+    }
+    coarse.set_value();
     farneback_flow(m.ref_pyr, m.cur_pyr, m.flow_f, s.fb_iterations, warm, [&](int k) {
       if (k == 0) level0_ready.get();
     });
