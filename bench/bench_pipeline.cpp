@@ -9,11 +9,13 @@
 // 2. fit-motion: the command's library path (io::open_recording, motion::estimate_motion,
 //    motion::fit_motion) on the recording file, decode included, as stored (colour HuffYUV) and
 //    re-encoded grey (the default grey codec); with and without decode overlapped on a second
-//    thread; against the naive baseline: the same decode, one thread, full-frame rectification,
+//    thread, and pinned to one core (sched_setaffinity: run without taskset, the two-core ratio
+//    comes from one run); against the naive baseline: the same decode, one thread, full-frame rectification,
 //    full-frame SGBM (64 disparities, block 5) and Farneback both ways every frame.
 // Tracking is measured by bench_tracking (the session's tracker at 720x576, real and rendered).
 // Without --recording a 4 s recording of the phantom scene is simulated into --work (default: a
 // temporary folder). Nothing depends on the working directory.
+#include <sched.h>
 #include <sys/resource.h>
 #include <unistd.h>
 
@@ -195,9 +197,31 @@ struct Naive {
 struct FitRun {
   double fps_wall = 0, fps_cpu = 0, tau = 0, b = 0;
 };
-FitRun run_ours(const std::string& dir, bool overlap) {
+// one_core: the process pinned to the first CPU it may use for the run (sched_setaffinity), so a
+// run without taskset measures one core and two cores side by side.
+FitRun run_ours(const std::string& dir, bool overlap, bool one_core = false) {
   FitRun out;
   std::size_t frames = 0;
+  cpu_set_t saved;
+  CPU_ZERO(&saved);
+  sched_getaffinity(0, sizeof saved, &saved);
+  if (one_core) {
+    cpu_set_t one;
+    CPU_ZERO(&one);
+    for (int c = 0; c < CPU_SETSIZE; ++c)
+      if (CPU_ISSET(c, &saved)) {
+        CPU_SET(c, &one);
+        break;
+      }
+    sched_setaffinity(0, sizeof one, &one);
+  }
+  struct Restore {
+    cpu_set_t* mask;
+    bool on;
+    ~Restore() {
+      if (on) sched_setaffinity(0, sizeof *mask, mask);
+    }
+  } restore{&saved, one_core};
   const Timing t = timed([&] {
     auto rec = io::open_recording(dir);
     const auto rm = motion::estimate_motion(*rec, {}, {}, 0, overlap);
@@ -249,6 +273,7 @@ void bench_fit_motion(const std::string& colour_dir, const std::string& grey_dir
       {"ours, colour HuffYUV, decode in line", [&] { return run_ours(colour_dir, false); }, {}, {}, {}},
       {"ours, grey Y800, decode overlapped", [&] { return run_ours(grey_dir, true); }, {}, {}, {}},
       {"ours, grey Y800, decode in line", [&] { return run_ours(grey_dir, false); }, {}, {}, {}},
+      {"ours, grey Y800, pinned to one core", [&] { return run_ours(grey_dir, true, true); }, {}, {}, {}},
       {"naive baseline, colour HuffYUV (1 thread)", [&] { return run_naive(colour_dir, naive_frames); }, {}, {}, {}},
   };
   for (int k = 0; k < repeats; ++k)  // interleaved
@@ -257,10 +282,10 @@ void bench_fit_motion(const std::string& colour_dir, const std::string& grey_dir
       r.wall.push_back(r.last.fps_wall);
       r.cpu.push_back(r.last.fps_cpu);
     }
-  const double base = median(rows.back().wall);
+  const double base = median(rows.back().wall), base_cpu = median(rows.back().cpu);
   for (const auto& r : rows)
-    std::printf("   %-44s %8.1f (%6.1f) frames/s  %6.1fx baseline%s\n", r.name.c_str(), median(r.wall), median(r.cpu),
-                median(r.wall) / base,
+    std::printf("   %-44s %8.1f (%6.1f) frames/s  %6.1fx baseline (%5.1fx per CPU s)%s\n", r.name.c_str(), median(r.wall),
+                median(r.cpu), median(r.wall) / base, median(r.cpu) / base_cpu,
                 r.name.rfind("ours", 0) == 0 ? (" (tau " + std::to_string(r.last.tau).substr(0, 6) + " frames, b " +
                                                 std::to_string(r.last.b).substr(0, 5) + " mm)").c_str()
                                              : "");
