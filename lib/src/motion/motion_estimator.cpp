@@ -479,16 +479,17 @@ FrameMotion MotionEstimator::estimate(const cv::Mat& left, const cv::Mat& right)
     if (s.refine_disparity) m.frame_disp.refine(m.cand_pt, m.cand_d);
   } else {
     // Lucas-Kanade along the row, seeded with the reference disparity, in the right window above;
-    // the points are independent: with two threads the helper takes the second half.
-    const std::size_t n = m.cand_pt.size();
+    // the points are independent: with two threads the helper takes the last 3/5 (this thread
+    // has the forward-backward check and the medians besides).
+    const std::size_t n = m.cand_pt.size(), split = n * 2 / 5;
     auto lk = [&](std::size_t begin, std::size_t end) {
       stereo::refine_disparities(m.lk_left, cur_rect.tl(), m.lk_right, right_got.tl(), m.cand_pt, m.cand_d, kLkWindow,
                                  kLkLevels, 0.5f, static_cast<float>(s.disparity_margin_px), begin, end);
     };
     if (m.helper) {
       JoinOnExit join{m.helper.get()};
-      m.helper->post([&] { lk(n / 2, n); });
-      lk(0, n / 2);
+      m.helper->post([&] { lk(split, n); });
+      lk(0, split);
       join.h = nullptr;
       m.helper->wait();
     } else {
