@@ -1,3 +1,4 @@
+#include <cstdlib>
 #include <opencv2/core.hpp>
 #include <fstream>
 #include <iostream>
@@ -128,6 +129,28 @@ TEST(Fit, SignAmbiguityGivesPositiveAmplitudeForBothDirections) {
     EXPECT_GT(f.pca.direction_cam.x() * sgn, 0.99) << "direction must follow the inhale sign";
     EXPECT_NEAR(f.fit.model.tau_frames, 75, 0.2);
   }
+}
+
+// The two signs are fitted on two threads when the thread budget allows: the same fit as one
+// thread, bit for bit (MCSCAN_THREADS chooses the budget).
+TEST(Fit, TwoThreadsGiveTheSameFitAsOne) {
+  const char* had = std::getenv("MCSCAN_THREADS");
+  const std::string saved = had ? had : "";
+  const auto s = synth(truth(110, 4, 1.2), Eigen::Vector3d(0.3, -0.5, 0.8).normalized(), 300, 0.03, 5);
+  setenv("MCSCAN_THREADS", "1", 1);
+  const MotionFit one = fit_motion(s.t, s.d, 25.0);
+  setenv("MCSCAN_THREADS", "2", 1);
+  const MotionFit two = fit_motion(s.t, s.d, 25.0);
+  if (had) setenv("MCSCAN_THREADS", saved.c_str(), 1);
+  else unsetenv("MCSCAN_THREADS");
+  ASSERT_TRUE(one.fit.converged) << one.fit.message;
+  EXPECT_EQ(one.fit.model.tau_frames, two.fit.model.tau_frames);
+  EXPECT_EQ(one.fit.model.b_mm, two.fit.model.b_mm);
+  EXPECT_EQ(one.fit.model.phi_rad, two.fit.model.phi_rad);
+  EXPECT_EQ(one.fit.model.z0_mm, two.fit.model.z0_mm);
+  EXPECT_EQ(one.fit.model.n, two.fit.model.n);
+  EXPECT_EQ(one.fit.bic, two.fit.bic);
+  EXPECT_EQ(one.pca.direction_cam, two.pca.direction_cam);
 }
 
 TEST(Fit, AutomaticNPicksTheTrueAsymmetry) {
