@@ -7,16 +7,17 @@
 #include <exception>
 #include <fmt/format.h>
 #include <functional>
+#include <future>
 #include <mutex>
 #include <opencv2/core/utility.hpp>
 #include <thread>
 #include <utility>
 #include <opencv2/imgproc.hpp>
-#include <opencv2/video/tracking.hpp>
 
 #include "mcscan/core/error.h"
 #include "mcscan/core/threads.h"
 #include "mcscan/io/prefetch.h"
+#include "mcscan/motion/farneback.h"
 
 namespace mcscan::motion {
 
@@ -133,6 +134,18 @@ class Helper {
   std::thread thread_;  // last: started when the rest is ready
 };
 
+// Waits for the helper when the scope is left by an exception (its job uses the caller's locals).
+struct JoinOnExit {
+  Helper* h;
+  ~JoinOnExit() {
+    if (!h) return;
+    try {
+      h->wait();
+    } catch (...) {
+    }
+  }
+};
+
 double median_of(std::vector<double>& v) {
   const std::size_t k = v.size() / 2;
   std::nth_element(v.begin(), v.begin() + static_cast<std::ptrdiff_t>(k), v.end());
@@ -141,6 +154,8 @@ double median_of(std::vector<double>& v) {
   return m;
 }
 }  // namespace
+
+constexpr int kLkWindow = 11, kLkLevels = 2;  // frame t's row-wise disparity (Lucas-Kanade)
 
 struct MotionEstimator::Impl {
   Impl(const io::StereoCalibration& c, const MotionEstimatorSettings& s)
@@ -166,11 +181,20 @@ struct MotionEstimator::Impl {
   cv::Mat right_grey;
   std::vector<double> dx, dy, dz;
   std::unique_ptr<Helper> helper;  // settings.threads == 2: the backward flow runs here
+  // Farneback: the reference is expanded once, frame t once for both flows.
+  FarnebackSettings fb;
+  FarnebackPyramid ref_pyr, cur_pyr;
+  std::vector<cv::Mat> lk_left, lk_right;  // frame t's Lucas-Kanade pyramids (row-wise disparity)
 };
 
 MotionEstimator::MotionEstimator(const io::StereoCalibration& calib, const MotionEstimatorSettings& settings) {
   settings.validate();
   impl_ = std::make_unique<Impl>(calib, settings);
+  impl_->fb.pyr_scale = settings.fb_pyr_scale;
+  impl_->fb.levels = settings.fb_levels;
+  impl_->fb.winsize = settings.fb_winsize;
+  impl_->fb.poly_n = settings.fb_poly_n;
+  impl_->fb.poly_sigma = settings.fb_poly_sigma;
   if (settings.threads >= 2) impl_->helper = std::make_unique<Helper>();
 }
 MotionEstimator::~MotionEstimator() = default;
@@ -304,6 +328,7 @@ void MotionEstimator::set_reference(const cv::Mat& left, const cv::Mat& right) {
     m.dmed_ref = static_cast<float>(median_of(v));
   }
   m.shift = m.prev_shift = cv::Point(0, 0);
+  m.ref_pyr.build(m.ref_grey, m.fb);
   m.flow_f = cv::Mat::zeros(m.ref_grey.size(), CV_32FC2);
   m.flow_b = cv::Mat::zeros(m.ref_grey.size(), CV_32FC2);
   m.warm = false;
@@ -326,49 +351,87 @@ FrameMotion MotionEstimator::estimate(const cv::Mat& left, const cv::Mat& right)
   sh.x = std::clamp(sh.x, -m.flow_rect.x, size.width - m.flow_rect.br().x);
   sh.y = std::clamp(sh.y, -m.flow_rect.y, size.height - m.flow_rect.br().y);
   const cv::Rect cur_rect = m.flow_rect + sh;
-  cv::Mat cur;
-  m.rect.rectify_left(left, cur_rect, cur);
-  m.cur_grey = highpass(to_grey(cur), s.highpass_sigma_px);
-  int flags = 0;
+  bool warm = false;
   if (s.warm_start && m.warm) {
     const cv::Point d = sh - m.prev_shift;  // the window moved: the flows change by -d / +d
     if (d != cv::Point(0, 0)) {
       m.flow_f -= cv::Scalar(d.x, d.y);
       m.flow_b += cv::Scalar(d.x, d.y);
     }
-    flags = cv::OPTFLOW_USE_INITIAL_FLOW;
+    warm = true;
   }
   // The right window for the row-wise disparity: the left window's size, shifted by the median
   // reference disparity (LK needs equal sizes), rectified only there.
   int rdx = static_cast<int>(std::lround(m.dmed_ref));
   rdx = std::clamp(rdx, cur_rect.br().x - size.width, cur_rect.x);
   cv::Rect right_got;
-  // Forward and backward flow are independent (each warm-started from its own previous field):
-  // with two threads the backward flow and the right window run on the helper.
-  auto backward = [&] {
-    cv::calcOpticalFlowFarneback(m.cur_grey, m.ref_grey, m.flow_b, s.fb_pyr_scale, s.fb_levels, s.fb_winsize,
-                                 flags ? s.fb_backward_iterations : s.fb_iterations, s.fb_poly_n, s.fb_poly_sigma, flags);
-    if (!s.sgbm_every_frame) {
-      cv::Mat rc;
-      right_got = m.rect.rectify_right(right, cur_rect - cv::Point(rdx, 0), rc);
-      m.right_grey = highpass(to_grey(rc), s.highpass_sigma_px);
-    }
+  auto right_window = [&] {
+    if (s.sgbm_every_frame) return;
+    cv::Mat rc;
+    right_got = m.rect.rectify_right(right, cur_rect - cv::Point(rdx, 0), rc);
+    m.right_grey = highpass(to_grey(rc), s.highpass_sigma_px);
+    stereo::build_lk_pyramid(m.right_grey, kLkWindow, kLkLevels, false, m.lk_right);
   };
-  if (m.helper) m.helper->post(backward);
-  try {
-    cv::calcOpticalFlowFarneback(m.ref_grey, m.cur_grey, m.flow_f, s.fb_pyr_scale, s.fb_levels, s.fb_winsize,
-                                 s.fb_iterations, s.fb_poly_n, s.fb_poly_sigma, flags);
-  } catch (...) {
-    if (m.helper) {  // the helper uses this frame's locals: let it finish first
+  // Frame t's expansion serves both flows; forward and backward flow are independent (each
+  // warm-started from its own previous field).
+  auto backward = [&] {
+    farneback_flow(m.cur_pyr, m.ref_pyr, m.flow_b, warm ? s.fb_backward_iterations : s.fb_iterations, warm);
+  };
+  auto left_window = [&] {
+    cv::Mat cur;
+    m.rect.rectify_left(left, cur_rect, cur);
+    m.cur_grey = highpass(to_grey(cur), s.highpass_sigma_px);
+    m.cur_pyr.prepare(m.cur_grey, m.fb);
+  };
+  auto left_lk = [&] {
+    if (!s.sgbm_every_frame) stereo::build_lk_pyramid(m.cur_grey, kLkWindow, kLkLevels, true, m.lk_left);
+  };
+  if (m.helper) {
+    // Two threads: the helper rectifies the right window while this thread prepares the left
+    // one; then the helper expands level 0 (3/4 of the expansion) and runs the backward flow
+    // (one iteration less; from the coarser levels once this thread has expanded them) and the
+    // left Lucas-Kanade pyramid, while this thread expands the coarser levels and runs the
+    // forward flow from them, waiting for level 0 only when it gets there. The same arithmetic in the same order: the same result bit for bit.
+    std::promise<void> level0, coarse;  // before join: set until join returns
+    std::future<void> level0_ready = level0.get_future(), coarse_ready = coarse.get_future();
+    JoinOnExit join{m.helper.get()};
+    m.helper->post(right_window);
+    left_window();
+    m.helper->wait();
+    m.helper->post([&] {
       try {
-        m.helper->wait();
+        m.cur_pyr.expand_level(0);
       } catch (...) {
+        level0.set_exception(std::current_exception());
+        throw;
       }
+      level0.set_value();
+      farneback_flow(m.cur_pyr, m.ref_pyr, m.flow_b, warm ? s.fb_backward_iterations : s.fb_iterations, warm,
+                     [&](int k) {
+                       if (k == m.cur_pyr.levels() - 1 && k > 0) coarse_ready.get();
+                     });
+      left_lk();
+    });
+    try {
+      for (int k = m.cur_pyr.levels() - 1; k > 0; --k) m.cur_pyr.expand_level(k);
+    } catch (...) {
+      coarse.set_exception(std::current_exception());  // the helper must not wait for ever
+      throw;
     }
-    throw;
+    coarse.set_value();
+    farneback_flow(m.ref_pyr, m.cur_pyr, m.flow_f, s.fb_iterations, warm, [&](int k) {
+      if (k == 0) level0_ready.get();
+    });
+    join.h = nullptr;
+    m.helper->wait();
+  } else {
+    left_window();
+    m.cur_pyr.expand(0, 1);
+    farneback_flow(m.ref_pyr, m.cur_pyr, m.flow_f, s.fb_iterations, warm);
+    backward();
+    right_window();
+    left_lk();
   }
-  if (m.helper) m.helper->wait();
-  else backward();
   m.warm = true;
   m.prev_shift = sh;
   // Forward-backward check (window coordinates), then full rectified coordinates.
@@ -415,9 +478,23 @@ FrameMotion MotionEstimator::estimate(const cv::Mat& left, const cv::Mat& right)
       m.cand_d[k] = stereo::sample_disparity(disp, m.cand_pt[k].x - dregion.x, m.cand_pt[k].y - dregion.y);
     if (s.refine_disparity) m.frame_disp.refine(m.cand_pt, m.cand_d);
   } else {
-    // Lucas-Kanade along the row, seeded with the reference disparity, in the right window above.
-    stereo::refine_disparities(m.cur_grey, cur_rect.tl(), m.right_grey, right_got.tl(), m.cand_pt, m.cand_d, 11, 2, 0.5f,
-                               static_cast<float>(s.disparity_margin_px));
+    // Lucas-Kanade along the row, seeded with the reference disparity, in the right window above;
+    // the points are independent: with two threads the helper takes the last 3/5 (this thread
+    // has the forward-backward check and the medians besides).
+    const std::size_t n = m.cand_pt.size(), split = n * 2 / 5;
+    auto lk = [&](std::size_t begin, std::size_t end) {
+      stereo::refine_disparities(m.lk_left, cur_rect.tl(), m.lk_right, right_got.tl(), m.cand_pt, m.cand_d, kLkWindow,
+                                 kLkLevels, 0.5f, static_cast<float>(s.disparity_margin_px), begin, end);
+    };
+    if (m.helper) {
+      JoinOnExit join{m.helper.get()};
+      m.helper->post([&] { lk(split, n); });
+      lk(0, split);
+      join.h = nullptr;
+      m.helper->wait();
+    } else {
+      lk(0, n);
+    }
   }
   m.dx.clear();
   m.dy.clear();
