@@ -1,6 +1,8 @@
 #include <nlohmann/json.hpp>
 
 #include <fstream>
+#include <iostream>
+#include <map>
 
 #include "mcscan/core/error.h"
 #include "mcscan/io/transform_file.h"
@@ -95,6 +97,86 @@ TEST(Compare, OpenMeshGetsVolumeFreeMetricsOnly) {
   EXPECT_FALSE(j["closed"].get<bool>());
   EXPECT_TRUE(j["dice"].is_null());
   EXPECT_TRUE(j["hausdorff_mm"].is_number());
+}
+
+// A sphere of radius r: the icosahedron subdivided `levels` times, vertices on the sphere.
+Mesh icosphere(double r, int levels, const Eigen::Vector3d& centre = Eigen::Vector3d::Zero()) {
+  const double t = (1.0 + std::sqrt(5.0)) / 2.0;
+  Mesh m;
+  for (const auto& v : {Eigen::Vector3d(-1, t, 0), {1, t, 0}, {-1, -t, 0}, {1, -t, 0}, {0, -1, t}, {0, 1, t}, {0, -1, -t},
+                        {0, 1, -t}, {t, 0, -1}, {t, 0, 1}, {-t, 0, -1}, {-t, 0, 1}})
+    m.vertices.push_back(v.normalized());
+  m.triangles = {{0, 11, 5}, {0, 5, 1},  {0, 1, 7},   {0, 7, 10}, {0, 10, 11}, {1, 5, 9}, {5, 11, 4},
+                 {11, 10, 2}, {10, 7, 6}, {7, 1, 8},   {3, 9, 4},  {3, 4, 2},   {3, 2, 6}, {3, 6, 8},
+                 {3, 8, 9},  {4, 9, 5},  {2, 4, 11},  {6, 2, 10}, {8, 6, 7},   {9, 8, 1}};
+  for (int l = 0; l < levels; ++l) {
+    std::map<std::pair<int, int>, int> mid;
+    auto midpoint = [&](int a, int b) {
+      const auto key = std::minmax(a, b);
+      if (auto it = mid.find(key); it != mid.end()) return it->second;
+      m.vertices.push_back((m.vertices[std::size_t(a)] + m.vertices[std::size_t(b)]).normalized());
+      return mid[key] = int(m.vertices.size()) - 1;
+    };
+    std::vector<std::array<int, 3>> next;
+    for (const auto& [a, b, c] : m.triangles) {
+      const int ab = midpoint(a, b), bc = midpoint(b, c), ca = midpoint(c, a);
+      next.insert(next.end(), {{a, ab, ca}, {b, bc, ab}, {c, ca, bc}, {ab, bc, ca}});
+    }
+    m.triangles = next;
+  }
+  for (auto& v : m.vertices) v = centre + r * v;
+  return m;
+}
+
+// The volume of two balls' overlap (a lens), centres d apart.
+double lens_volume(double r1, double r2, double d) {
+  return M_PI * std::pow(r1 + r2 - d, 2) * (d * d + 2 * d * r2 - 3 * r2 * r2 + 2 * d * r1 + 6 * r1 * r2 - 3 * r1 * r1) /
+         (12 * d);
+}
+
+// The column fill counts the same voxels as CGAL's inside test (but for centres within rounding
+// of a surface): a closed icosphere against a shifted one, the analytic lens overlap, and a real
+// CT tumour mesh (tests/data/segmentation) against a moved copy.
+TEST(Compare, DiceByColumnsEqualsTheInsideTest) {
+  const Mesh a = icosphere(5.0, 4), b = icosphere(4.5, 4, {1.3, 0.4, -0.7});
+  const double d = Eigen::Vector3d(1.3, 0.4, -0.7).norm();
+  const double lens = 2 * lens_volume(5.0, 4.5, d) / (4.0 / 3 * M_PI * (125.0 + 4.5 * 4.5 * 4.5));
+  for (const double voxel : {0.1, 0.23}) {
+    const double columns = dice_voxels(a, b, voxel), inside = dice_voxels(a, b, voxel, DiceMethod::inside_test);
+    EXPECT_NEAR(columns, inside, 1e-4) << voxel;
+    EXPECT_NEAR(columns, lens, 0.01) << voxel;  // polyhedra, not balls; voxels
+  }
+  Mesh ct = read_mesh(test::source_dir() / "tests/data/segmentation/session_sweep.ct_tumour.ply");
+  Eigen::Vector3d c = Eigen::Vector3d::Zero();
+  for (const auto& v : ct.vertices) c += v / double(ct.vertices.size());
+  const Mesh moved = transformed(ct, geometry::make_translation(c + Eigen::Vector3d(0.6, -0.3, 0.4)) *
+                                         geometry::make_isometry({0.05, -0.1, 0.2}, Eigen::Vector3d::Zero()) *
+                                         geometry::make_translation(-c));
+  const double columns = dice_voxels(ct, moved, 0.08), inside = dice_voxels(ct, moved, 0.08, DiceMethod::inside_test);
+  EXPECT_NEAR(columns, inside, 1e-4);
+  std::cout << "CT tumour vs moved: Dice by columns " << columns << ", by inside test " << inside << "\n";
+  EXPECT_GT(columns, 0.5);
+  EXPECT_LT(columns, 0.99);
+}
+
+// Column lines through the cubes' face diagonals (i == j) meet edges: decided voxel by voxel.
+// Cubes [0,2]^3 and [1,3]x[0,2]^2 on 0.25 mm voxels: exactly half of each is shared.
+TEST(Compare, DiceColumnsThroughEdgesAndOpenMeshes) {
+  auto cube = [](double x0) {
+    Mesh m;
+    for (int k = 0; k < 8; ++k) m.vertices.emplace_back(x0 + 2.0 * (k & 1), 2.0 * ((k >> 1) & 1), 2.0 * (k >> 2));
+    m.triangles = {{0, 2, 3}, {0, 3, 1}, {4, 5, 7}, {4, 7, 6}, {0, 1, 5}, {0, 5, 4},
+                   {2, 6, 7}, {2, 7, 3}, {0, 4, 6}, {0, 6, 2}, {1, 3, 7}, {1, 7, 5}};
+    return m;
+  };
+  EXPECT_DOUBLE_EQ(dice_voxels(cube(0), cube(1), 0.25), 0.5);
+  EXPECT_DOUBLE_EQ(dice_voxels(cube(0), cube(1), 0.25, DiceMethod::inside_test), 0.5);
+  EXPECT_DOUBLE_EQ(dice_voxels(cube(0), cube(0), 0.25), 1.0);
+  // As before: no Dice of an open mesh (compare reports null, see OpenMeshGetsVolumeFreeMetricsOnly).
+  Mesh open = cube(0);
+  open.triangles.pop_back();
+  EXPECT_THROW(dice_voxels(open, cube(1), 0.25), InvalidArgument);
+  EXPECT_THROW(dice_voxels(cube(0), cube(1), 0.0), InvalidArgument);
 }
 
 TEST(Compare, UnitsThatMakeNoSense) {

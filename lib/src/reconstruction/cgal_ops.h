@@ -3,6 +3,7 @@
 // mesh_cgal.cpp, wrap_cgal.cpp and isosurface_cgal.cpp only.
 #include <vector>
 
+#include "mcscan/reconstruction/compare.h"
 #include "mcscan/reconstruction/mesh.h"
 
 namespace mcscan::reconstruction::detail {
@@ -17,8 +18,8 @@ struct SurfaceDistances {
 /// distances to the other surface with AABB trees.
 SurfaceDistances surface_distances(const Mesh& a, const Mesh& b, double sample_spacing_mm);
 
-/// Dice of the enclosed volumes on a voxel grid (CGAL::Side_of_triangle_mesh); both closed.
-double dice_voxels(const Mesh& a, const Mesh& b, double voxel_mm);
+/// reconstruction::dice_voxels (compare.h).
+double dice_voxels(const Mesh& a, const Mesh& b, double voxel_mm, DiceMethod method);
 
 /// CGAL::alpha_wrap_3 of a point set.
 Mesh alpha_wrap(const std::vector<Eigen::Vector3d>& points, double alpha_mm, double offset_mm);

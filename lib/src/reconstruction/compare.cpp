@@ -78,9 +78,13 @@ CompareResult compare(const Mesh& mesh_in, const Mesh& ct_in, const CompareOptio
     for (const auto& v : mesh.vertices) box.extend(v);
     for (const auto& v : ct.vertices) box.extend(v);
     r.voxel_mm = opt.voxel_mm > 0 ? opt.voxel_mm : std::cbrt(box.volume() / 3e5);
-    r.dice = detail::dice_voxels(mesh, ct, r.voxel_mm);
+    r.dice = detail::dice_voxels(mesh, ct, r.voxel_mm, DiceMethod::columns);
   }
   return r;
+}
+
+double dice_voxels(const Mesh& a, const Mesh& b, double voxel_mm, DiceMethod method) {
+  return detail::dice_voxels(a, b, voxel_mm, method);
 }
 
 std::string to_json(const CompareResult& r) {

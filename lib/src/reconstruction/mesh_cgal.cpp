@@ -201,34 +201,107 @@ SurfaceDistances surface_distances(const Mesh& a, const Mesh& b, double spacing)
   return d;
 }
 
-double dice_voxels(const Mesh& a, const Mesh& b, double voxel) {
+namespace {
+
+// The voxel grid of the Dice: centres box.min + (i + 0.5) * voxel along each axis.
+struct VoxelGrid {
+  double x0 = 0, y0 = 0, z0 = 0, voxel = 1;
+  int nx = 0, ny = 0, nz = 0;
+  double x(int i) const { return x0 + (i + 0.5) * voxel; }
+  double y(int j) const { return y0 + (j + 0.5) * voxel; }
+  double z(int k) const { return z0 + (k + 0.5) * voxel; }
+};
+
+// Which voxel centres of the grid lie inside (or on) the closed mesh: one byte a voxel, z fastest.
+// Each column's centre line (x, y) meets the surface where its projection lies strictly inside a
+// triangle's projection (exact orientation predicates); the centres above an odd number of
+// crossings are inside. A line through a projected edge or vertex, or with an odd count, is
+// decided voxel by voxel with CGAL::Side_of_triangle_mesh, as is every voxel of the reference.
+std::vector<unsigned char> inside_voxels(const SMesh& sm, const VoxelGrid& g, bool reference) {
+  using P2 = K::Point_2;
+  const auto nxy = std::size_t(g.nx) * std::size_t(g.ny);
+  std::vector<std::vector<double>> crossings(reference ? 0 : nxy);
+  std::vector<unsigned char> degenerate(nxy, reference ? 1 : 0);
+  const CGAL::Bbox_3 mb = PMP::bbox(sm);
+  if (!reference)
+    for (auto f : sm.faces()) {
+      auto h = sm.halfedge(f);
+      const Point &a = sm.point(sm.source(h)), &b = sm.point(sm.target(h)), &c = sm.point(sm.target(sm.next(h)));
+      const P2 a2(a.x(), a.y()), b2(b.x(), b.y()), c2(c.x(), c.y());
+      auto first = [&](double lo, double o) { return std::max(0, int(std::ceil((lo - o) / g.voxel - 0.5))); };
+      auto last = [&](double hi, double o, int n) { return std::min(n - 1, int(std::floor((hi - o) / g.voxel - 0.5))); };
+      const int i0 = first(std::min({a.x(), b.x(), c.x()}), g.x0), i1 = last(std::max({a.x(), b.x(), c.x()}), g.x0, g.nx);
+      const int j0 = first(std::min({a.y(), b.y(), c.y()}), g.y0), j1 = last(std::max({a.y(), b.y(), c.y()}), g.y0, g.ny);
+      // The plane z(x, y) of the triangle, for the crossing height.
+      const double ux = b.x() - a.x(), uy = b.y() - a.y(), uz = b.z() - a.z();
+      const double vx = c.x() - a.x(), vy = c.y() - a.y(), vz = c.z() - a.z();
+      const double nx = uy * vz - uz * vy, ny = uz * vx - ux * vz, nz = ux * vy - uy * vx;
+      for (int i = i0; i <= i1; ++i)
+        for (int j = j0; j <= j1; ++j) {
+          const std::size_t col = std::size_t(i) * std::size_t(g.ny) + std::size_t(j);
+          if (degenerate[col]) continue;
+          const P2 q(g.x(i), g.y(j));
+          const auto o1 = CGAL::orientation(a2, b2, q), o2 = CGAL::orientation(b2, c2, q),
+                     o3 = CGAL::orientation(c2, a2, q);
+          if (o1 == o2 && o2 == o3 && o1 != CGAL::COLLINEAR) {  // strictly inside: one crossing
+            crossings[col].push_back(a.z() - (nx * (q.x() - a.x()) + ny * (q.y() - a.y())) / nz);
+          } else if (o1 == CGAL::COLLINEAR || o2 == CGAL::COLLINEAR || o3 == CGAL::COLLINEAR) {
+            // On the closed projection (no two nonzero signs differ): the line meets an edge or vertex.
+            const int pos = (o1 == CGAL::POSITIVE) + (o2 == CGAL::POSITIVE) + (o3 == CGAL::POSITIVE);
+            const int neg = (o1 == CGAL::NEGATIVE) + (o2 == CGAL::NEGATIVE) + (o3 == CGAL::NEGATIVE);
+            if (pos == 0 || neg == 0) degenerate[col] = 1;
+          }
+        }
+    }
+  std::vector<unsigned char> in(nxy * std::size_t(g.nz), 0);
+  CGAL::Side_of_triangle_mesh<SMesh, K> side(sm);
+  for (int i = 0; i < g.nx; ++i)
+    for (int j = 0; j < g.ny; ++j) {
+      const std::size_t col = std::size_t(i) * std::size_t(g.ny) + std::size_t(j);
+      const double x = g.x(i), y = g.y(j);
+      if (x < mb.xmin() || x > mb.xmax() || y < mb.ymin() || y > mb.ymax()) continue;
+      unsigned char* out = in.data() + col * std::size_t(g.nz);
+      if (!degenerate[col]) {
+        auto& zs = crossings[col];
+        if (zs.size() % 2 == 0) {
+          std::sort(zs.begin(), zs.end());
+          for (std::size_t m = 0; m + 1 < zs.size(); m += 2)  // inside between crossings 2m and 2m+1
+            for (int k = std::max(0, int(std::ceil((zs[m] - g.z0) / g.voxel - 0.5))); k < g.nz && g.z(k) <= zs[m + 1]; ++k)
+              out[k] = 1;
+          continue;
+        }
+      }
+      for (int k = 0; k < g.nz; ++k) {
+        const double z = g.z(k);
+        out[k] = z >= mb.zmin() && z <= mb.zmax() && side(Point(x, y, z)) != CGAL::ON_UNBOUNDED_SIDE;
+      }
+    }
+  return in;
+}
+
+}  // namespace
+
+double dice_voxels(const Mesh& a, const Mesh& b, double voxel, DiceMethod method) {
+  const bool reference = method == DiceMethod::inside_test;
   if (!(voxel > 0.0)) throw InvalidArgument("voxel_mm", "must be > 0");
   const SMesh sa = to_repaired_smesh(a, nullptr), sb = to_repaired_smesh(b, nullptr);
   if (!CGAL::is_closed(sa) || !CGAL::is_closed(sb)) throw InvalidArgument("mesh", "Dice needs closed meshes");
-  const auto ba = PMP::bbox(sa), bb = PMP::bbox(sb);
-  const auto box = ba + bb;
-  const int nx = int(std::ceil((box.xmax() - box.xmin()) / voxel)),
-            ny = int(std::ceil((box.ymax() - box.ymin()) / voxel)),
-            nz = int(std::ceil((box.zmax() - box.zmin()) / voxel));
-  if (double(nx) * ny * nz > 5e7) throw InvalidArgument("voxel_mm", "grid too large (" + std::to_string(nx) + "x" +
-                                                        std::to_string(ny) + "x" + std::to_string(nz) + ")");
-  CGAL::Side_of_triangle_mesh<SMesh, K> in_a(sa), in_b(sb);
-  auto inside_box = [](const CGAL::Bbox_3& bx, double x, double y, double z) {
-    return x >= bx.xmin() && x <= bx.xmax() && y >= bx.ymin() && y <= bx.ymax() && z >= bx.zmin() && z <= bx.zmax();
-  };
+  const auto box = PMP::bbox(sa) + PMP::bbox(sb);
+  VoxelGrid g;
+  g.x0 = box.xmin(), g.y0 = box.ymin(), g.z0 = box.zmin(), g.voxel = voxel;
+  g.nx = int(std::ceil((box.xmax() - box.xmin()) / voxel));
+  g.ny = int(std::ceil((box.ymax() - box.ymin()) / voxel));
+  g.nz = int(std::ceil((box.zmax() - box.zmin()) / voxel));
+  if (double(g.nx) * g.ny * g.nz > 5e7)
+    throw InvalidArgument("voxel_mm", "grid too large (" + std::to_string(g.nx) + "x" + std::to_string(g.ny) + "x" +
+                                          std::to_string(g.nz) + ")");
+  const auto ia = inside_voxels(sa, g, reference), ib = inside_voxels(sb, g, reference);
   std::size_t na = 0, nb = 0, nab = 0;
-  for (int i = 0; i < nx; ++i)
-    for (int j = 0; j < ny; ++j)
-      for (int k = 0; k < nz; ++k) {
-        const double x = box.xmin() + (i + 0.5) * voxel, y = box.ymin() + (j + 0.5) * voxel,
-                     z = box.zmin() + (k + 0.5) * voxel;
-        const Point p(x, y, z);
-        const bool ia = inside_box(ba, x, y, z) && in_a(p) != CGAL::ON_UNBOUNDED_SIDE;
-        const bool ib = inside_box(bb, x, y, z) && in_b(p) != CGAL::ON_UNBOUNDED_SIDE;
-        na += ia;
-        nb += ib;
-        nab += ia && ib;
-      }
+  for (std::size_t v = 0; v < ia.size(); ++v) {
+    na += ia[v];
+    nb += ib[v];
+    nab += ia[v] & ib[v];
+  }
   return na + nb ? 2.0 * double(nab) / double(na + nb) : 0.0;
 }
 

@@ -38,6 +38,18 @@ struct CompareResult {
 /// be wrong (field "units").
 CompareResult compare(const Mesh& mesh, const Mesh& ct, const CompareOptions& opt = {});
 
+/// How dice_voxels tells the voxel centres inside a closed mesh. columns: each voxel column's centre
+/// line meets the surface where it passes strictly inside a triangle (exact orientation
+/// predicates), the centres above an odd number of crossings are inside (a line through an edge
+/// or vertex is decided voxel by voxel as inside_test does). inside_test: CGAL::Side_of_triangle_mesh
+/// for every voxel, the reference (the same voxels but for centres within rounding of the surface).
+enum class DiceMethod { columns, inside_test };
+
+/// Dice of the volumes two closed meshes enclose, counted on the voxel centres of a grid of
+/// `voxel_mm` over the union bounding box (a centre on the surface is inside). Throws
+/// InvalidArgument when a mesh is not closed or the grid has more than 5e7 voxels.
+double dice_voxels(const Mesh& a, const Mesh& b, double voxel_mm, DiceMethod method = DiceMethod::columns);
+
 /// JSON with the keys location_error_mm, diameter_error_mm, diameter_mm, ct_diameter_mm,
 /// hausdorff_mm, mean_surface_distance_mm, volume_mm3, ct_volume_mm3, dice, closed (null when a
 /// metric needs a volume that an open mesh does not have), and more.
