@@ -10,6 +10,7 @@
 #include "../error_path.h"
 #include "../output_guard.h"
 #include "../scene_flags.h"
+#include "mcscan/core/threads.h"
 #include "mcscan/core/error.h"
 #include "mcscan/core/progress.h"
 #include "mcscan/sim/recording.h"
@@ -38,7 +39,7 @@ void setup_simulate_recording(CLI::App& app, RunFn& run) {
     int profile = 2;
     double seconds = 12.0, noise = 2.0, jitter = 0.0, amplitude_jitter = -1.0, deformation = 0.0;
     std::uint64_t seed = 1;
-    int threads = 2;
+    int threads = 0;  // 0: thread_budget(2)
     bool overwrite = false;
     sim::SceneOptions realism;  // the trace and the nuisances, straight into the scene
   };
@@ -71,9 +72,9 @@ void setup_simulate_recording(CLI::App& app, RunFn& run) {
                  "Cycle-to-cycle jitter of the amplitude (relative std; default: same as --jitter)")
       ->check(CLI::NonNegativeNumber);
   app.add_option("--deformation", st->deformation, "Peak non-rigid swelling at inhale (mm)")->check(CLI::NonNegativeNumber)->capture_default_str();
-  app.add_option("--threads", st->threads, "Render threads (row bands of both eyes, 1-64; the same images for any count)")
-      ->check(CLI::Range(1, 64))
-      ->capture_default_str();
+  app.add_option("--threads", st->threads, "Render threads (row bands of both eyes, 1-64; the same images for any count; "
+                                          "default: 2, at most the thread budget: MCSCAN_THREADS or the usable cores)")
+      ->check(CLI::Range(1, 64));
   add_realism_options(app, st->realism);
   app.add_flag("--overwrite", st->overwrite, "Clear a non-empty --out recording folder first (only an mcscan recording)");
 
@@ -96,6 +97,7 @@ void setup_simulate_recording(CLI::App& app, RunFn& run) {
       o.seconds = st->seconds;
       o.format = io::parse_stream_format(st->format);
       o.render.color = st->color == "bgr" ? sim::ColorMode::Bgr : sim::ColorMode::Grey;
+      if (st->threads == 0) st->threads = thread_budget(2);
       o.render.threads = st->threads;
       o.out_dir = st->out;
       o.source = "mcscan simulate recording --scene " + o.scene.scene_name() + " --profile " +

@@ -7,6 +7,7 @@
 #include <nlohmann/json.hpp>
 
 #include "mcscan/core/progress.h"
+#include "mcscan/core/threads.h"
 #include "mcscan/io/atomic_file.h"
 #include "mcscan/io/recording_writer.h"
 #include "mcscan/live/phases.h"
@@ -93,6 +94,10 @@ LearnResult learn_motion(SessionContext& ctx) {
                                           : fmt::format("1/5 learn ({:g} s)", cfg.learn_s));
   StereoFrame f;
   std::future<void> pending;
+  // Each frame's estimate overlaps the next grab on a second core; with a one-thread budget
+  // (evaluate --threads-per-job 1, taskset -c N) it runs in this thread when awaited: the same
+  // estimates in the same order.
+  const std::launch overlap = thread_budget(2) > 1 ? std::launch::async : std::launch::deferred;
   auto finish_pending = [&] {
     if (pending.valid()) pending.get();  // rethrows the worker's exception
   };
@@ -128,7 +133,7 @@ LearnResult learn_motion(SessionContext& ctx) {
       d_learn.push_back(Eigen::Vector3d::Zero());
     } else {
       finish_pending();
-      pending = std::async(std::launch::async, [&, left = f.left.clone(), right = f.right.clone(), t = ctx.t_frames(f.t_s)]() {
+      pending = std::async(overlap, [&, left = f.left.clone(), right = f.right.clone(), t = ctx.t_frames(f.t_s)]() {
         const motion::FrameMotion fm = estimator.estimate(left, right);
         if (!fm.valid) return;
         t_learn.push_back(t);

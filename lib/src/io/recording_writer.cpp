@@ -12,6 +12,7 @@
 #include <thread>
 
 #include "mcscan/core/error.h"
+#include "mcscan/core/threads.h"
 #include "mcscan/core/version.h"
 #include "mcscan/io/atomic_file.h"
 #include "mcscan/io/media.h"
@@ -69,11 +70,18 @@ class StreamWorker {
       fs::create_directories(path_, ec);
       if (ec) throw FileError(path_, "cannot create image folder: " + ec.message());
     }
-    thread_ = std::thread([this] { run(); });
+    // Encoding overlaps the caller on a second core; with a one-thread budget (evaluate
+    // --threads-per-job 1, taskset -c N) the caller encodes each frame itself (the same bytes).
+    if (thread_budget(2) > 1) thread_ = std::thread([this] { run(); });
   }
   ~StreamWorker() { close(); }
 
   void push(const cv::Mat& frame) {
+    if (!thread_.joinable()) {
+      if (error_.empty()) encode(frame);
+      if (!error_.empty()) throw FileError(path_, error_);
+      return;
+    }
     std::unique_lock<std::mutex> lock(mutex_);
     cv_.wait(lock, [this] { return queue_.size() < kCapacity || !error_.empty(); });
     if (!error_.empty()) throw FileError(path_, error_);
@@ -116,31 +124,35 @@ class StreamWorker {
         queue_.pop_front();
         busy_ = true;
       }
-      std::string err;
-      try {
-        if (format_ != StreamFormat::Png) {
-          writer_.write(frame);
-        } else {
-          // Encoded in memory, written to a temporary name and renamed: a killed run never leaves a
-          // half-written PNG under a frame's name, and a full disk is an error here.
-          char name[32];
-          std::snprintf(name, sizeof name, "%06zu.png", written_.load());
-          write_image_atomic((fs::path(path_) / name).string(), frame, /*sync=*/false);
-        }
-      } catch (const cv::Exception& e) {
-        err = e.what();
-      } catch (const Error& e) {
-        err = e.what();
-      }
-      {
-        std::lock_guard<std::mutex> lock(mutex_);
-        busy_ = false;
-        if (!err.empty()) error_ = err;
-        else ++written_;
-        cv_.notify_all();
-        if (!error_.empty()) return;
-      }
+      encode(frame);
+      std::lock_guard<std::mutex> lock(mutex_);
+      if (!error_.empty()) return;
     }
+  }
+
+  // Writes one frame; a failure goes to error_ (the frame is not counted).
+  void encode(const cv::Mat& frame) {
+    std::string err;
+    try {
+      if (format_ != StreamFormat::Png) {
+        writer_.write(frame);
+      } else {
+        // Encoded in memory, written to a temporary name and renamed: a killed run never leaves a
+        // half-written PNG under a frame's name, and a full disk is an error here.
+        char name[32];
+        std::snprintf(name, sizeof name, "%06zu.png", written_.load());
+        write_image_atomic((fs::path(path_) / name).string(), frame, /*sync=*/false);
+      }
+    } catch (const cv::Exception& e) {
+      err = e.what();
+    } catch (const Error& e) {
+      err = e.what();
+    }
+    std::lock_guard<std::mutex> lock(mutex_);
+    busy_ = false;
+    if (!err.empty()) error_ = err;
+    else ++written_;
+    cv_.notify_all();
   }
 
   std::string name_, path_;

@@ -222,7 +222,7 @@ std::vector<std::string> child_environment(int threads) {
 
 // fork/exec of `exe args...`, stdout+stderr appended to `log`, stdin from /dev/null.
 ChildResult run_child(const std::string& exe, const std::vector<std::string>& args, const std::string& log, double timeout_s,
-                      int threads) {
+                      int threads, const cpu_set_t* cpus) {
   std::vector<std::string> argv_s{"mcscan"};
   argv_s.insert(argv_s.end(), args.begin(), args.end());
   std::vector<char*> argv;
@@ -244,6 +244,9 @@ ChildResult run_child(const std::string& exe, const std::vector<std::string>& ar
     throw InvariantError(std::string("fork failed: ") + std::strerror(errno));
   }
   if (pid == 0) {  // child: only async-signal-safe calls until exec
+    // Its cores: every thread of the child (ours, OpenCV's, FFmpeg's) stays on them, and its
+    // thread budgets (sched_getaffinity, cv::getNumberOfCPUs) see them.
+    if (cpus) ::sched_setaffinity(0, sizeof *cpus, cpus);
     if (null_fd >= 0) ::dup2(null_fd, STDIN_FILENO);
     ::dup2(log_fd, STDOUT_FILENO);
     ::dup2(log_fd, STDERR_FILENO);
@@ -517,8 +520,20 @@ void write_atomic(const fs::path& p, const std::string& text) { io::write_text_a
 
 }  // namespace
 
+namespace {
+json run_experiment_on(const Experiment& e, const std::string& out_dir, const std::string& mcscan_exe, bool keep_videos,
+                       int threads, const cpu_set_t* cpus);
+}  // namespace
+
 json run_experiment(const Experiment& e, const std::string& out_dir, const std::string& mcscan_exe, bool keep_videos,
                     int threads) {
+  return run_experiment_on(e, out_dir, mcscan_exe, keep_videos, threads, nullptr);
+}
+
+namespace {
+// run_experiment with its children on `cpus` (null: wherever the scheduler puts them).
+json run_experiment_on(const Experiment& e, const std::string& out_dir, const std::string& mcscan_exe, bool keep_videos,
+                       int threads, const cpu_set_t* cpus) {
   const fs::path w = fs::path(out_dir) / "experiments" / e.id;
   std::error_code ec;
   fs::remove_all(w, ec);  // stale outputs of an earlier definition must not leak into this result
@@ -543,7 +558,7 @@ json run_experiment(const Experiment& e, const std::string& out_dir, const std::
       for (const auto& a : s.args) f << ' ' << a;
       f << '\n';
     }
-    const ChildResult c = run_child(mcscan_exe, s.args, log, e.timeout_s, threads);
+    const ChildResult c = run_child(mcscan_exe, s.args, log, e.timeout_s, threads, cpus);
     steps.push_back({{"name", s.name}, {"args", s.args}, {"exit_code", c.exit_code}, {"signal", c.signal},
                      {"timed_out", c.timed_out}, {"seconds", c.seconds}});
     // fit-motion exits 3 when the fit did not converge, 4 when it fits poorly: results
@@ -590,8 +605,6 @@ json run_experiment(const Experiment& e, const std::string& out_dir, const std::
   write_atomic(w / "result.json", r.dump(1));
   return r;
 }
-
-namespace {
 
 std::optional<json> read_result(const fs::path& p) {
   std::ifstream f(p);
@@ -679,11 +692,29 @@ EvaluateSummary evaluate(const Manifest& manifest, const EvaluateOptions& o, con
   // serial parts of each step; 1.36x on an idle 2-core machine).
   cpu_set_t set;
   CPU_ZERO(&set);
-  const int cores = sched_getaffinity(0, sizeof set, &set) == 0 ? std::max(1, CPU_COUNT(&set)) : 1;
+  const bool have_set = sched_getaffinity(0, sizeof set, &set) == 0;
+  const int cores = have_set ? std::max(1, CPU_COUNT(&set)) : 1;
   const int jobs = std::min<int>(o.jobs > 0 ? o.jobs : cores, static_cast<int>(std::max<std::size_t>(todo.size(), 1)));
   int threads = o.threads_per_job;
   if (threads == 0 && jobs > 1) threads = std::max(1, cores / jobs);
+  // When jobs x threads fit the cores, job slot k owns cores [k * threads, (k + 1) * threads) of
+  // ours: "one thread a job" then means one core a job for every thread of its children (the
+  // sessions' helpers, OpenCV's pool, FFmpeg's decoders), and two jobs never share a core.
+  std::vector<cpu_set_t> slot_cpus;
+  if (have_set && threads > 0 && jobs * threads <= cores) {
+    std::vector<int> ids;
+    for (int c = 0; c < CPU_SETSIZE && int(ids.size()) < cores; ++c)
+      if (CPU_ISSET(c, &set)) ids.push_back(c);
+    slot_cpus.resize(std::size_t(jobs));
+    for (int k = 0; k < jobs; ++k) {
+      CPU_ZERO(&slot_cpus[std::size_t(k)]);
+      for (int t = 0; t < threads; ++t) CPU_SET(ids[std::size_t(k * threads + t)], &slot_cpus[std::size_t(k)]);
+    }
+  }
+  std::atomic<int> next_slot{0};
   auto worker = [&] {
+    const int slot = next_slot.fetch_add(1);
+    const cpu_set_t* cpus = slot_cpus.empty() ? nullptr : &slot_cpus[std::size_t(slot)];
     for (;;) {
       const std::size_t k = next.fetch_add(1);
       if (k >= todo.size()) return;
@@ -698,7 +729,7 @@ EvaluateSummary evaluate(const Manifest& manifest, const EvaluateOptions& o, con
       ExperimentOutcome oc;
       oc.id = manifest.experiments[i].id;
       try {
-        const json r = run_experiment(manifest.experiments[i], o.out_dir, o.mcscan_exe, o.keep_videos, threads);
+        const json r = run_experiment_on(manifest.experiments[i], o.out_dir, o.mcscan_exe, o.keep_videos, threads, cpus);
         oc.status = r["status"] == "ok" ? Status::Ok : Status::Failed;
         oc.message = r.value("message", "");
         oc.seconds = r.value("seconds", 0.0);
