@@ -30,7 +30,8 @@ void setup_evaluate(CLI::App& app, RunFn& run) {
       ->check(CLI::Range(1, 256));
   app.add_option("--threads-per-job", s->o.threads_per_job,
                  "Threads each experiment may use (0: the available cores / --jobs, at least 1; passed to the "
-                 "children as OPENCV_FOR_THREADS_NUM, MCSCAN_THREADS, OMP_NUM_THREADS)")
+                 "children as OPENCV_FOR_THREADS_NUM, MCSCAN_THREADS, OMP_NUM_THREADS; when jobs x threads fit the cores, "
+                 "each job's children are pinned to their own cores)")
       ->check(CLI::Range(0, 256));
   app.add_option("--shard", s->shard,
                  "i/n: run only experiments with index % n == i (0 <= i < n; e.g. Slurm's $SLURM_ARRAY_TASK_ID/N); "

@@ -1,5 +1,6 @@
 // io: stereo calibration files (ours and OpenCV's real samples), the recording writer and loader
 // (simulated recordings, user recordings), and the errors on bad input.
+#include <cstdlib>
 #include <filesystem>
 #include <fstream>
 #include <opencv2/calib3d.hpp>
@@ -249,6 +250,30 @@ TEST(Recording, WriterLoaderRoundTripIsBitExactAndDeterministic) {
     }
     EXPECT_EQ(files, format == StreamFormat::Video ? 4u : 14u);
   }
+}
+
+// With a one-thread budget (evaluate --threads-per-job 1) each stream is encoded by the caller,
+// without its worker thread: the same files, byte for byte.
+TEST(Recording, OneThreadBudgetEncodesInLineToTheSameBytes) {
+  const char* had = std::getenv("MCSCAN_THREADS");
+  const std::string saved = had ? had : "";
+  for (StreamFormat format : {StreamFormat::Video, StreamFormat::Png}) {
+    test::TempDir threaded, in_line;
+    setenv("MCSCAN_THREADS", "2", 1);
+    write_recording(threaded.path(), format, 5);
+    setenv("MCSCAN_THREADS", "1", 1);
+    write_recording(in_line.path(), format, 5);
+    std::size_t files = 0;
+    for (const auto& e : fs::recursive_directory_iterator(threaded.path())) {
+      if (!e.is_regular_file()) continue;
+      const fs::path rel = fs::relative(e.path(), threaded.path());
+      EXPECT_EQ(slurp(e.path()), slurp(in_line.path() / rel)) << to_string(format) << " " << rel << " differs";
+      ++files;
+    }
+    EXPECT_EQ(files, format == StreamFormat::Video ? 4u : 12u);
+  }
+  if (had) setenv("MCSCAN_THREADS", saved.c_str(), 1);
+  else unsetenv("MCSCAN_THREADS");
 }
 
 TEST(Recording, GreyStreamsRoundTrip) {
