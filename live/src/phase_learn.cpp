@@ -91,6 +91,25 @@ LearnResult learn_motion(SessionContext& ctx) {
   ProgressBar bar(max_frames > min_frames ? fmt::format("1/5 learn (at least {:g} s, until {:g} cycles, at most {:g} s)", cfg.learn_s,
                                                         cfg.learn_cycles, static_cast<double>(max_frames) / ctx.fps)
                                           : fmt::format("1/5 learn ({:g} s)", cfg.learn_s));
+  // The source need deliver only the right-image pixels the estimator reads (StereoSource::
+  // set_right_region; the simulator then renders only those): the raw pixels the last frame's
+  // right window read, grown by kRightMarginPx, moved when the window comes within kRightSlackPx
+  // of the hint's edge (the window follows the tissue by a few pixels a frame; frame k+1 is
+  // hinted from frame k-1's window, two frames of motion). A frame whose window read past the
+  // pixels it was delivered is dropped (its disparities came from missing pixels) and the hint
+  // given up. Whole frames while a learning video is written.
+  constexpr int kRightMarginPx = 48, kRightSlackPx = 16;
+  cv::Rect right_hint;             // in force for the next grab (empty: whole images)
+  cv::Rect last_right_read;        // written by the worker (read after finish_pending)
+  bool hint_broken = false;        // written by the worker (read after finish_pending)
+  bool hint_off = static_cast<bool>(video);
+  std::size_t hint_dropped = 0;
+  struct ClearHint {
+    StereoSource& camera;
+    ~ClearHint() { camera.set_right_region(cv::Rect()); }
+  } clear_hint{camera};
+  const cv::Rect image_rect(cv::Point(0, 0), calib.image_size);
+  auto grown = [&](const cv::Rect& r, int m) { return cv::Rect(r.x - m, r.y - m, r.width + 2 * m, r.height + 2 * m) & image_rect; };
   StereoFrame f;
   std::future<void> pending;
   auto finish_pending = [&] {
@@ -128,8 +147,22 @@ LearnResult learn_motion(SessionContext& ctx) {
       d_learn.push_back(Eigen::Vector3d::Zero());
     } else {
       finish_pending();
-      pending = std::async(std::launch::async, [&, left = f.left.clone(), right = f.right.clone(), t = ctx.t_frames(f.t_s)]() {
+      const cv::Rect used = last_right_read;  // frame k-1's (the worker is done)
+      if (hint_broken && !hint_off) {
+        hint_off = true;
+        right_hint = cv::Rect();
+        camera.set_right_region(right_hint);
+      }
+      pending = std::async(std::launch::async, [&, hint = right_hint, left = f.left.clone(), right = f.right.clone(),
+                                                t = ctx.t_frames(f.t_s)]() {
         const motion::FrameMotion fm = estimator.estimate(left, right);
+        const cv::Rect read = estimator.right_raw_read();
+        last_right_read = read;
+        if (!hint.empty() && (read & hint) != read) {
+          ++hint_dropped;
+          hint_broken = true;
+          return;
+        }
         if (!fm.valid) return;
         t_learn.push_back(t);
         d_learn.push_back(fm.d_mm);
@@ -139,6 +172,13 @@ LearnResult learn_motion(SessionContext& ctx) {
           r.peak_left = left;
         }
       });
+      if (!hint_off && !used.empty()) {
+        const cv::Rect need = grown(used, kRightSlackPx);
+        if (right_hint.empty() || (need & right_hint) != need) {
+          right_hint = grown(used, kRightMarginPx);
+          camera.set_right_region(right_hint);
+        }
+      }
     }
     if (video) video->write(f.left, f.right);
     bar.update(k + 1, learn_frames);
@@ -159,6 +199,10 @@ LearnResult learn_motion(SessionContext& ctx) {
   }
   finish_pending();
   if (video) video->finish();
+  if (hint_dropped > 0)
+    ctx.metrics.warnings.push_back(fmt::format("learning: {} frame(s) read right-image pixels outside the region the camera was "
+                                               "asked for (the tissue moved > {} px in two frames): dropped; whole images since",
+                                               hint_dropped, kRightSlackPx));
   r.frames = t_learn.size();
   r.learn_s = f.t_s - ctx.t0_s + 1.0 / ctx.fps;
   const motion::CycleStats cs = cycles_seen(t_learn, d_learn, ctx.fps);

@@ -458,5 +458,73 @@ TEST(Renderer, SimdKernelGivesTheBytesOfTheScalarPath) {
   EXPECT_GT(newton, 4u * 333u * 200u * 10u);  // most pixels took the Newton path
 }
 
+// An eye's region (set_region): its pixels are the bytes of a whole-image render (kernel and
+// scalar path, colour and grey with noise, an odd width), the rest black with NaN depth, and
+// fewer pixels are cast; a region reaching past the last one marches that frame (depths within
+// 0.02 mm, grey within 2 levels of the whole-image render); an empty region renders all again.
+TEST(Renderer, RegionOfAnEyeGivesTheBytesOfTheWholeImageThereAndBlackElsewhere) {
+  const io::StereoCalibration calib = small_endoscope(333, 200, 360);
+  SceneOptions so = quiet(SceneKind::Phantom, 2);
+  so.image_noise_sigma = 2.0;
+  const Scene scene(so);
+  for (const ColorMode colour : {ColorMode::Bgr, ColorMode::Grey})
+    for (const bool simd : {true, false}) {
+      RenderOptions ro;
+      ro.color = colour;
+      StereoRenderer whole(scene, calib, ro), part(scene, calib, ro);
+      part.set_simd(simd);
+      cv::Mat lw, rw, lp, rp;
+      whole.render(0.0, lw, rw);
+      part.render(0.0, lp, rp);
+      part.set_region(1, cv::Rect(37, 21, 150, 90));
+      const cv::Rect r = part.region(1);
+      EXPECT_EQ(r, cv::Rect(32, 16, 160, 96));  // grown to 16-pixel rows and columns
+      EXPECT_EQ(part.region(0), cv::Rect(0, 0, 333, 200));
+      auto check_frame = [&](const cv::Rect& r, int t, bool exact) {
+        cv::Mat outside(rp.size(), CV_8U, cv::Scalar(255));
+        outside(r).setTo(0);
+        ASSERT_EQ(cv::norm(lw, lp, cv::NORM_INF), 0.0) << "left, frame " << t;
+        const cv::Mat dw = whole.depth(1)(r), dp = part.depth(1)(r);
+        if (exact) {
+          ASSERT_EQ(cv::norm(rw(r), rp(r), cv::NORM_INF), 0.0) << "right, frame " << t;
+          for (int y = 0; y < dw.rows; ++y)
+            ASSERT_EQ(std::memcmp(dw.ptr(y), dp.ptr(y), dw.cols * 4), 0) << "depth row " << y << ", frame " << t;
+        } else {
+          EXPECT_LE(cv::norm(rw(r), rp(r), cv::NORM_INF), 2.0) << "right, frame " << t;
+          cv::Mat finite = (dw == dw) & (dp == dp);
+          EXPECT_LE(cv::norm(dw, dp, cv::NORM_INF, finite), 0.02) << "depth, frame " << t;
+        }
+        cv::Mat grey_p;
+        if (rp.channels() == 3) cv::cvtColor(rp, grey_p, cv::COLOR_BGR2GRAY);
+        else grey_p = rp;
+        EXPECT_EQ(cv::countNonZero(grey_p & outside), 0) << "black outside, frame " << t;
+        const cv::Mat dfull = part.depth(1);
+        EXPECT_EQ(cv::countNonZero((dfull == dfull) & outside), 0) << "NaN depth outside, frame " << t;
+      };
+      const std::size_t px0 = part.stats().pixels;
+      for (int t = 1; t < 8; ++t) {
+        whole.render(9.0 * t, lw, rw);
+        part.render(9.0 * t, lp, rp);
+        check_frame(r, t, true);
+      }
+      EXPECT_EQ(part.stats().pixels - px0, 7u * (333u * 200u + 160u * 96u));
+      // Moved past the pixels rendered last: that frame marches its region, then Newton again.
+      part.set_region(1, cv::Rect(60, 40, 150, 90));
+      const cv::Rect moved = part.region(1);
+      const std::size_t marched = part.stats().full_marches;
+      whole.render(80.0, lw, rw);
+      part.render(80.0, lp, rp);
+      EXPECT_GE(part.stats().full_marches - marched, static_cast<std::size_t>(moved.area()));
+      check_frame(moved, 8, false);
+      part.set_region(1, cv::Rect());
+      EXPECT_EQ(part.region(1), cv::Rect(0, 0, 333, 200));
+      whole.render(90.0, lw, rw);
+      part.render(90.0, lp, rp);
+      EXPECT_LE(cv::norm(rw, rp, cv::NORM_INF), 2.0);
+    }
+  StereoRenderer any(scene, calib);
+  EXPECT_THROW(any.set_region(2, cv::Rect(0, 0, 8, 8)), InvalidArgument);
+}
+
 }  // namespace
 }  // namespace mcscan::sim

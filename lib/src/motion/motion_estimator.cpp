@@ -164,6 +164,7 @@ struct MotionEstimator::Impl {
   cv::Point shift{0, 0}, prev_shift{0, 0};           // flow window offset of the current frame (follows the tissue)
   float dmax_ref = 0, dmed_ref = 0;
   cv::Mat right_grey;
+  cv::Rect right_window;  // rectified right window the last estimate read (empty: the whole image)
   std::vector<double> dx, dy, dz;
   std::unique_ptr<Helper> helper;  // settings.threads == 2: the backward flow runs here
 };
@@ -180,6 +181,11 @@ cv::Rect MotionEstimator::roi_rectified() const { return impl_->roi_rect; }
 bool MotionEstimator::roi_automatic() const { return impl_->automatic; }
 const std::string& MotionEstimator::roi_reason() const { return impl_->reason; }
 const stereo::StereoRectifier& MotionEstimator::rectifier() const { return impl_->rect; }
+cv::Rect MotionEstimator::right_raw_read() const {
+  const cv::Rect image(cv::Point(0, 0), impl_->rect.size());
+  if (impl_->settings.sgbm_every_frame || impl_->right_window.empty()) return image;  // SGBM bands: not tracked
+  return impl_->rect.raw_right_rect_read(impl_->right_window);
+}
 const std::vector<cv::Point2f>& MotionEstimator::grid() const { return impl_->grid; }
 const std::vector<Eigen::Vector3d>& MotionEstimator::reference_points() const { return impl_->ref_points; }
 
@@ -307,6 +313,7 @@ void MotionEstimator::set_reference(const cv::Mat& left, const cv::Mat& right) {
   m.flow_f = cv::Mat::zeros(m.ref_grey.size(), CV_32FC2);
   m.flow_b = cv::Mat::zeros(m.ref_grey.size(), CV_32FC2);
   m.warm = false;
+  m.right_window = cv::Rect();
   m.have_reference = true;
 }
 
@@ -351,6 +358,7 @@ FrameMotion MotionEstimator::estimate(const cv::Mat& left, const cv::Mat& right)
     if (!s.sgbm_every_frame) {
       cv::Mat rc;
       right_got = m.rect.rectify_right(right, cur_rect - cv::Point(rdx, 0), rc);
+      m.right_window = right_got;
       m.right_grey = highpass(to_grey(rc), s.highpass_sigma_px);
     }
   };

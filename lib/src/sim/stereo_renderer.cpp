@@ -233,7 +233,13 @@ struct StereoRenderer::Impl {
     std::vector<std::uint8_t> risky;
     bool hints_valid = false;
     cv::Mat depth;
+    cv::Rect region;    // what set_region asked (16-px aligned; empty: the whole image)
+    cv::Rect rendered;  // the pixels of the last render (their hints are current)
   } eyes[2];
+  // The pixels this eye renders: its region, or the whole image.
+  cv::Rect region_of(int e) const {
+    return eyes[e].region.empty() ? cv::Rect(cv::Point(0, 0), calib.image_size) : eyes[e].region;
+  }
 
   Impl(const Scene& s, const io::StereoCalibration& c, const RenderOptions& o) : scene(s), calib(c), options(o) {}
 
@@ -253,6 +259,7 @@ struct StereoRenderer::Impl {
     float defo = 0;
     float offset = 0, doff = 0;  // the breathing offset and its change since this eye's last render (mm)
     bool full = false;
+    cv::Rect region;  // the pixels rendered (the rest: black, depth NaN)
     std::uint64_t noise_key = 0;
     cv::Mat* out = nullptr;
     std::atomic<std::size_t> marched{0}, newton{0}, simd{0}, samples{0};
@@ -261,8 +268,9 @@ struct StereoRenderer::Impl {
   void render_rows(EyeFrame& f, int v0, int v1);
   // Row v in blocks of 8 pixels with AVX2 (no FMA: the same IEEE operations in the same order
   // as the scalar path, hence the same bytes); returns the pixels done (the rest: scalar).
-  int row_avx2(EyeFrame& f, int v, std::uint8_t* row, float* drow, std::size_t* n_newton, std::size_t* n_marched,
-               std::size_t* n_samples);
+  // Pixels [u_begin, u_end) of the row, u_begin a multiple of 8.
+  int row_avx2(EyeFrame& f, int v, int u_begin, int u_end, std::uint8_t* row, float* drow, std::size_t* n_newton,
+               std::size_t* n_marched, std::size_t* n_samples);
   void end_eye(EyeFrame& f);
   // Renders the given eyes (0, 1 or both) at t, the rows of all in bands over the pool.
   void render_eyes(std::initializer_list<int> which, double t_frames, cv::Mat* outs[2]);
@@ -465,11 +473,17 @@ void StereoRenderer::Impl::begin_eye(EyeFrame& f, int e, double t_frames, float 
   f.o = (surface_from_cam_rot * (eye.centre_cam - shift)).cast<float>();
   f.light = (surface_from_cam_rot * (light_cam - shift)).cast<float>();
   f.defo = defo;
-  f.full = always_march || !eye.hints_valid;
+  f.region = region_of(e);
+  // A region reaching past the last render's pixels has stale starts there: march it all.
+  f.full = always_march || !eye.hints_valid || (f.region & eye.rendered) != f.region;
   f.offset = offset;
   f.doff = f.full ? 0.0f : offset - eye.last_offset;
   out.create(calib.image_size.height, calib.image_size.width, options.color == ColorMode::Grey ? CV_8UC1 : CV_8UC3);
   f.out = &out;
+  if (f.region.size() != calib.image_size) {  // outside the region: black, no depth
+    out.setTo(cv::Scalar::all(0));
+    eyes[e].depth.setTo(std::numeric_limits<float>::quiet_NaN());
+  }
   // Noise stream: scene seed, eye and the exact time.
   std::uint64_t tbits;
   static_assert(sizeof(tbits) == sizeof(t_frames));
@@ -483,8 +497,9 @@ void StereoRenderer::Impl::begin_eye(EyeFrame& f, int e, double t_frames, float 
 
 void StereoRenderer::Impl::end_eye(EyeFrame& f) {
   eyes[f.e].hints_valid = true;
+  eyes[f.e].rendered = f.region;
   eyes[f.e].last_offset = f.offset;
-  stats.pixels += static_cast<std::size_t>(calib.image_size.width) * calib.image_size.height;
+  stats.pixels += static_cast<std::size_t>(f.region.area());
   stats.full_marches += f.marched;
   stats.newton_rays += f.newton;
   stats.simd_pixels += f.simd;
@@ -502,11 +517,11 @@ void StereoRenderer::Impl::render_eyes(std::initializer_list<int> which, double 
   for (const int e : which) begin_eye(frames[n++], e, t_frames, offset, defo, *outs[e]);
   // The eyes' rows in bands: the output of a pixel depends only on that pixel's state, so any
   // split and any thread count give the same bytes.
-  const int h = calib.image_size.height;
   const int bands_per_eye = pool->threads() == 1 ? 1 : 4 * pool->threads();
   pool->run(n * bands_per_eye, [&](int i) {
     const int k = i / bands_per_eye, b = i % bands_per_eye;
-    render_rows(frames[k], h * b / bands_per_eye, h * (b + 1) / bands_per_eye);
+    const int y = frames[k].region.y, h = frames[k].region.height;
+    render_rows(frames[k], y + h * b / bands_per_eye, y + h * (b + 1) / bands_per_eye);
   });
   for (int k = 0; k < n; ++k) end_eye(frames[k]);
 }
@@ -545,13 +560,14 @@ void StereoRenderer::Impl::render_rows(EyeFrame& f, int v0, int v1) {
   for (int v = v0; v < v1; ++v) {
     std::uint8_t* row = out.ptr<std::uint8_t>(v);
     float* drow = depth_out.ptr<float>(v);
-    int u0 = 0;
+    const int u_begin = f.region.x, u_end = f.region.br().x;  // u_begin: a multiple of 16
+    int u0 = u_begin;
 #ifdef MCSCAN_SIM_AVX2
     // The 8-pixel kernel (with the pressed probe's indentation, as Grid::sample); the tail scalar.
-    if (use_avx2 && !full) u0 = row_avx2(f, v, row, drow, &n_newton, &n_marched, &n_samples);
+    if (use_avx2 && !full) u0 = row_avx2(f, v, u_begin, u_end, row, drow, &n_newton, &n_marched, &n_samples);
 #endif
-    n_simd += static_cast<std::size_t>(u0);
-    for (int u = u0; u < w; ++u) {
+    n_simd += static_cast<std::size_t>(u0 - u_begin);
+    for (int u = u0; u < u_end; ++u) {
       const std::size_t i = static_cast<std::size_t>(v) * w + u;
       const float dx = dxs[i], dy = dys[i], dz = dzs[i];
       float s = nan;
@@ -728,12 +744,12 @@ __attribute__((target("avx2"))) inline __m256 clamp_ps(__m256 v, __m256 lo, __m2
 
 }  // namespace
 
-__attribute__((target("avx2"))) int StereoRenderer::Impl::row_avx2(EyeFrame& f, int v, std::uint8_t* row, float* drow,
+__attribute__((target("avx2"))) int StereoRenderer::Impl::row_avx2(EyeFrame& f, int v, int u_begin, int u_end, std::uint8_t* row, float* drow,
                                                                    std::size_t* n_newton, std::size_t* n_marched,
                                                                    std::size_t* n_samples) {
   Eye& eye = eyes[f.e];
   const int w = calib.image_size.width;
-  const int n_blocks = w / 8;
+  const int b_begin = u_begin / 8, n_blocks = u_end / 8;
   const Grid& g = grid;
   const Material& mat = scene.material();
   const float ambient = static_cast<float>(mat.ambient);
@@ -856,7 +872,7 @@ __attribute__((target("avx2"))) int StereoRenderer::Impl::row_avx2(EyeFrame& f, 
   };
 
   alignas(32) float s_arr[8], noise[3][8] = {};
-  for (int b = 0; b < n_blocks; ++b) {
+  for (int b = b_begin; b < n_blocks; ++b) {
     const int u0 = 8 * b;
     const std::size_t i0 = static_cast<std::size_t>(v) * w + u0;
     const __m256 dx = _mm256_loadu_ps(&eye.dx[i0]), dy = _mm256_loadu_ps(&eye.dy[i0]), dz = _mm256_loadu_ps(&eye.dz[i0]);
@@ -1174,6 +1190,24 @@ const cv::Mat& StereoRenderer::depth(int eye) const {
 void StereoRenderer::set_overlay(OverlayFn overlay) { impl_->overlay = std::move(overlay); }
 void StereoRenderer::set_indenter(IndenterFn indenter) { impl_->indenter = std::move(indenter); }
 void StereoRenderer::set_always_march(bool on) { impl_->always_march = on; }
+void StereoRenderer::set_region(int eye, const cv::Rect& region) {
+  if (eye != 0 && eye != 1) throw InvalidArgument("eye", "must be 0 (left) or 1 (right)");
+  const cv::Rect image(cv::Point(0, 0), impl_->calib.image_size);
+  const cv::Rect r = region & image;
+  if (r.empty()) {
+    impl_->eyes[eye].region = cv::Rect();
+    return;
+  }
+  // Grown to 16-pixel columns and rows (whole 8-pixel kernel blocks, whole JPEG macroblocks).
+  const int x0 = r.x / 16 * 16, y0 = r.y / 16 * 16;
+  const int x1 = std::min(image.width, (r.br().x + 15) / 16 * 16), y1 = std::min(image.height, (r.br().y + 15) / 16 * 16);
+  const cv::Rect a(x0, y0, x1 - x0, y1 - y0);
+  impl_->eyes[eye].region = a == image ? cv::Rect() : a;
+}
+cv::Rect StereoRenderer::region(int eye) const {
+  if (eye != 0 && eye != 1) throw InvalidArgument("eye", "must be 0 (left) or 1 (right)");
+  return impl_->region_of(eye);
+}
 void StereoRenderer::set_simd(bool on) {
 #ifdef MCSCAN_SIM_AVX2
   impl_->use_avx2 = on && __builtin_cpu_supports("avx2");

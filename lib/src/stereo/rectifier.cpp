@@ -1,6 +1,7 @@
 #include "mcscan/stereo/rectifier.h"
 
 #include <cmath>
+#include <limits>
 #include <opencv2/calib3d.hpp>
 #include <opencv2/imgproc.hpp>
 
@@ -60,6 +61,23 @@ cv::Rect StereoRectifier::rectify_left(const cv::Mat& left, const cv::Rect& regi
 }
 cv::Rect StereoRectifier::rectify_right(const cv::Mat& right, const cv::Rect& region, cv::Mat& out) const {
   return remap_region(right, map1r_, map2r_, region, out);
+}
+
+cv::Rect StereoRectifier::raw_right_rect_read(const cv::Rect& region) const {
+  const cv::Rect r = region & cv::Rect(cv::Point(0, 0), size_);
+  int x0 = std::numeric_limits<int>::max(), y0 = x0, x1 = std::numeric_limits<int>::min(), y1 = x1;
+  for (int y = r.y; y < r.br().y; ++y) {
+    const cv::Vec2s* m = map1r_.ptr<cv::Vec2s>(y);  // integer source pixel (x, y) of each target
+    for (int x = r.x; x < r.br().x; ++x) {
+      x0 = std::min<int>(x0, m[x][0]);
+      x1 = std::max<int>(x1, m[x][0]);
+      y0 = std::min<int>(y0, m[x][1]);
+      y1 = std::max<int>(y1, m[x][1]);
+    }
+  }
+  if (x0 > x1) return {};
+  // INTER_LINEAR also reads the pixel right of and below each source pixel.
+  return cv::Rect(cv::Point(x0, y0), cv::Point(x1 + 2, y1 + 2)) & cv::Rect(cv::Point(0, 0), size_);
 }
 
 Eigen::Vector3d StereoRectifier::point_cam(double x, double y, double d) const {

@@ -91,6 +91,10 @@ class MotionEstimator {
   bool roi_automatic() const;
   const std::string& roi_reason() const;  // why the automatic ROI was chosen
   const stereo::StereoRectifier& rectifier() const;
+  /// The raw right-image pixels the last estimate() read (the whole image before the first one
+  /// and with sgbm_every_frame): a source asked to deliver only part of the right image must
+  /// have delivered at least these for that frame's motion to hold.
+  cv::Rect right_raw_read() const;
   /// Reference grid (rectified left px) and its 3D points (camera frame; NaN when no disparity).
   const std::vector<cv::Point2f>& grid() const;
   const std::vector<Eigen::Vector3d>& reference_points() const;

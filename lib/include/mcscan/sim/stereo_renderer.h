@@ -84,6 +84,14 @@ class StereoRenderer {
   /// Tissue that yields: each frame asks where the probe face is and renders the surface pressed
   /// down to it (indentation.h); rows the indentation can reach use the scalar path.
   void set_indenter(IndenterFn indenter);
+  /// Renders only `region` of an eye (0 left, 1 right) from now on, grown to 16-pixel rows and
+  /// columns (whole kernel blocks and JPEG macroblocks) and clipped to the image; empty: the whole
+  /// image (the default). Pixels outside are black with NaN depth. Each pixel's output depends
+  /// only on its own history, so while the region stays within the last render's pixels its
+  /// pixels are the bytes of a full render; a region reaching past them marches that frame.
+  void set_region(int eye, const cv::Rect& region);
+  /// The pixels an eye renders (its region as grown, or the whole image).
+  cv::Rect region(int eye) const;
   /// Reference mode for tests: full ray march of every pixel every frame (slow).
   void set_always_march(bool on);
   /// Reference mode for tests: false renders every pixel with the scalar per-pixel code instead

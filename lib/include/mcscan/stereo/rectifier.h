@@ -22,6 +22,10 @@ class StereoRectifier {
   cv::Rect rectify_left(const cv::Mat& left, const cv::Rect& region, cv::Mat& out) const;
   cv::Rect rectify_right(const cv::Mat& right, const cv::Rect& region, cv::Mat& out) const;
 
+  /// The raw right-image pixels that rectify_right(right, region, out) reads (the bounding
+  /// rect of the remap's source pixels and their bilinear neighbours, clipped to the image;
+  /// empty when none): outside it the raw image can be anything.
+  cv::Rect raw_right_rect_read(const cv::Rect& region) const;
   /// 3D point in the (unrectified) left camera frame C, mm, from a rectified left pixel and its
   /// disparity (px, > 0): Z = f B / d in the rectified frame, rotated back by R1^T.
   Eigen::Vector3d point_cam(double x_rect, double y_rect, double disparity_px) const;

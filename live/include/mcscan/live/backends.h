@@ -29,6 +29,10 @@ class StereoSource {
   /// Blocks until the next frame. `need_right` = false lets a source skip the right image (only
   /// the left one is used while scanning). Returns false when the stream has ended.
   virtual bool grab(StereoFrame& frame, bool need_right) = 0;
+  /// A hint for the next frames: the consumer reads only `raw` of the right image (empty: all
+  /// of it). A source may leave the rest black (the simulator renders only there); a camera
+  /// delivers whole images and ignores it.
+  virtual void set_right_region(const cv::Rect& raw) { (void)raw; }
   /// True when frames arrive on the wall clock (a camera, a replay, the served simulator): the
   /// supervisor's camera timeout applies. A free-running simulator renders as fast as it can.
   virtual bool real_time() const { return true; }

@@ -53,6 +53,8 @@ class SimWorld {
   /// Renders the current frame (left always, right when asked), then advances the clock and the
   /// robot by one frame period.
   void grab(StereoFrame& frame, bool need_right);
+  /// The right image's pixels rendered from now on (empty: all; StereoRenderer::set_region).
+  void set_right_region(const cv::Rect& raw) { renderer_->set_region(1, raw); }
   /// B-mode image for the true transducer pose at the current frame.
   cv::Mat ultrasound_image();
   /// What the simulated scanner acquired at a camera frame: the frame, its time and the true
@@ -121,6 +123,7 @@ class SimStereoSource : public StereoSource {
     }
     return true;
   }
+  void set_right_region(const cv::Rect& raw) override { w_.set_right_region(raw); }
 
  private:
   SimWorld& w_;

@@ -1,0 +1,99 @@
+// The learn phase (live/src/phase_learn.cpp) on the simulator: it asks the camera for only the
+// right-image pixels the motion estimator reads (StereoSource::set_right_region), and the
+// learned motion is the one learned from whole right images.
+#include <opencv2/imgproc.hpp>
+
+#include "mcscan/live/phases.h"
+#include "mcscan/live/sim_backends.h"
+#include "mcscan_test.h"
+#include "short_session.h"
+
+using namespace mcscan;
+using namespace mcscan::live;
+
+namespace {
+
+// Passes frames through and records the right-region hints; `forward` false keeps them from
+// the simulator (whole right images, the reference run).
+class HintRecorder : public StereoSource {
+ public:
+  HintRecorder(StereoSource& s, bool forward) : s_(s), forward_(forward) {}
+  const io::StereoCalibration& calibration() const override { return s_.calibration(); }
+  double fps() const override { return s_.fps(); }
+  bool real_time() const override { return s_.real_time(); }
+  bool grab(StereoFrame& frame, bool need_right) override {
+    if (!s_.grab(frame, need_right)) return false;
+    if (forward_ && !hint_.empty() && !frame.right.empty()) {
+      // Black outside the hint (the renderer's region is the hint grown to 16 px).
+      cv::Mat grey;
+      cv::cvtColor(frame.right, grey, cv::COLOR_BGR2GRAY);
+      cv::Mat outside(grey.size(), CV_8U, cv::Scalar(255));
+      cv::Rect grown(hint_.x / 16 * 16, hint_.y / 16 * 16, 0, 0);
+      grown.width = std::min(grey.cols, (hint_.br().x + 15) / 16 * 16) - grown.x;
+      grown.height = std::min(grey.rows, (hint_.br().y + 15) / 16 * 16) - grown.y;
+      outside(grown).setTo(0);
+      lit_outside += cv::countNonZero(grey & outside);
+      ++hinted_frames;
+    }
+    return true;
+  }
+  void set_right_region(const cv::Rect& raw) override {
+    hints.push_back(raw);
+    hint_ = raw;
+    if (forward_) s_.set_right_region(raw);
+  }
+  std::vector<cv::Rect> hints;
+  int hinted_frames = 0;
+  int lit_outside = 0;
+
+ private:
+  StereoSource& s_;
+  bool forward_;
+  cv::Rect hint_;
+};
+
+LearnResult learn(const std::filesystem::path& out, bool forward, HintRecorder** recorder, SessionMetrics& m,
+                  std::unique_ptr<HintRecorder>& keep, SimSetup& sim) {
+  SessionConfig c = test::short_session_config(out);
+  sim = make_sim_setup(c);
+  keep = std::make_unique<HintRecorder>(*sim.camera, forward);
+  *recorder = keep.get();
+  Backends b = sim.backends(/*with_truth=*/false);
+  b.camera = keep.get();
+  SessionContext ctx{c, sim.inputs, b, out, m};
+  ctx.fps = sim.camera->fps();
+  return learn_motion(ctx);
+}
+
+}  // namespace
+
+TEST(LearnPhase, RendersOnlyTheRightPixelsTheEstimatorReadsAndLearnsTheSameMotion) {
+  test::TempDir a_dir, b_dir;
+  SessionMetrics ma, mb;
+  HintRecorder *ra = nullptr, *rb = nullptr;
+  std::unique_ptr<HintRecorder> ka, kb;
+  SimSetup sa, sb;
+  const LearnResult whole = learn(a_dir.path(), /*forward=*/false, &ra, ma, ka, sa);
+  const LearnResult part = learn(b_dir.path(), /*forward=*/true, &rb, mb, kb, sb);
+  ASSERT_FALSE(whole.stop.has_value()) << whole.stop->reason;
+  ASSERT_FALSE(part.stop.has_value()) << part.stop->reason;
+  // The hint was given (a region much smaller than the image), kept while the tissue moved, and
+  // cleared at the end of the phase.
+  ASSERT_GE(rb->hints.size(), 2u);
+  const cv::Rect first = rb->hints.front();
+  EXPECT_GT(first.area(), 0);
+  EXPECT_LT(first.area(), 720 * 576 / 3);
+  EXPECT_LE(rb->hints.size(), 6u) << "the hint should move rarely";
+  EXPECT_TRUE(rb->hints.back().empty());
+  EXPECT_GT(rb->hinted_frames, static_cast<int>(whole.frames) / 2);
+  EXPECT_EQ(rb->lit_outside, 0) << "the simulator rendered right pixels outside the region";
+  // The same frames, the same motion: the estimator read only rendered pixels.
+  EXPECT_EQ(part.frames, whole.frames);
+  EXPECT_EQ(part.fit.fit.model.tau_frames, whole.fit.fit.model.tau_frames);
+  EXPECT_EQ(part.fit.fit.model.b_mm, whole.fit.fit.model.b_mm);
+  EXPECT_EQ(part.fit.fit.model.z0_mm, whole.fit.fit.model.z0_mm);
+  EXPECT_EQ(part.fit.pca.direction_cam, whole.fit.pca.direction_cam);
+  EXPECT_EQ(part.peak_mm, whole.peak_mm);
+  EXPECT_EQ(cv::norm(part.ref_right, whole.ref_right, cv::NORM_INF), 0.0);  // the plan's pair: whole
+  EXPECT_TRUE(mb.warnings.empty() || mb.warnings.size() == ma.warnings.size());
+}
