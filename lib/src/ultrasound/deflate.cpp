@@ -84,7 +84,7 @@ struct DeflateStream::Impl {
   std::vector<std::thread> workers;
 
   // Deflates queued blocks until none is waiting; `lock` is held on entry and exit.
-  void drain(std::unique_lock<std::mutex>& lock, std::size_t& next) {
+  void drain(std::unique_lock<std::mutex>& lock) {
     while (next < queued && !stopping) {
       Block& b = blocks[next++];
       lock.unlock();
@@ -104,7 +104,7 @@ struct DeflateStream::Impl {
   void run() {
     std::unique_lock lock(m);
     while (!stopping) {
-      drain(lock, next);
+      drain(lock);
       if (!stopping) work.wait(lock);
     }
   }
@@ -148,7 +148,7 @@ void DeflateStream::append(const unsigned char* data, std::size_t n) {
     s.work.notify_one();
     if (s.workers.empty()) {  // one thread: deflate it now (memory stays one block)
       std::unique_lock lock(s.m);
-      s.drain(lock, s.next);
+      s.drain(lock);
     }
   }
 }
@@ -159,7 +159,7 @@ std::string DeflateStream::finish() {
   s.blocks.back().last = true;
   ++s.queued;
   s.work.notify_all();
-  s.drain(lock, s.next);  // this thread helps with what is left
+  s.drain(lock);  // this thread helps with what is left
   s.finished.wait(lock, [&] { return s.done == s.queued; });
   if (s.failure) std::rethrow_exception(s.failure);
   std::size_t total = 6;
