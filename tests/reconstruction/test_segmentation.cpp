@@ -325,6 +325,42 @@ TEST(Segmentation, SweepFindsDarkInclusionWithRimOnRealSweep) {
   EXPECT_EQ(t.false_positives, 0u);
 }
 
+// Phantom 1's tumour has a bright capsule. On some frames of a session sweep (t2-phantom1-p2-x-t1-mc,
+// tests/data/segmentation/README.md) the rim is not resolved: those sections took the region
+// contour or the free boundary at the rim's outer foot, 1.2-1.3x the tumour's section (a 0.31 mm
+// diameter error), while their neighbours sat on the crest. In a rimmed sweep every section now
+// keeps the rim: each found section is within -20 %/+15 % of the expert's (the tumour's exact
+// section), no section is a region contour.
+TEST(Segmentation, SweepKeepsARimmedInclusionOnItsCrest) {
+  const SweepFixture f = load_sweep("phantom1_rimmed_crop");
+  AutoSegmentOptions opt;
+  opt.polarity = AutoSegmentOptions::Polarity::bright;  // the session's tumour_echo
+  const auto got = segment_sweep(f.images, f.seed_frame, f.seed, opt);
+  const SegmentationScore s = score_segmentation(f.truth.frames, got, f.images[0].cols, f.images[0].rows);
+  EXPECT_GE(s.recall, 0.9);
+  EXPECT_GE(s.mean_dice, 0.9);
+  EXPECT_LE(s.false_positives, 1u);  // a cap frame just past the tumour's tip (the capsule's edge)
+  double largest = 0;
+  for (const auto& t : f.truth.frames)
+    if (t.found) largest = std::max(largest, double(cv::countNonZero(fill(t, f.images[0].size()))));
+  std::size_t compared = 0;
+  double lo = 1e9, hi = 0;
+  for (std::size_t i = 0; i < got.size(); ++i) {
+    if (!got[i].found || !f.truth.frames[i].found) continue;
+    EXPECT_THAT(got[i].message, ::testing::Not(::testing::StartsWith("region contour"))) << i;
+    const double truth = cv::countNonZero(fill(f.truth.frames[i], f.images[0].size()));
+    if (truth < 0.3 * largest) continue;  // the caps: a few px of rim are a large fraction
+    const double ratio = cv::countNonZero(fill(got[i], f.images[0].size())) / truth;
+    EXPECT_GT(ratio, 0.8) << "frame " << i << ": " << got[i].message;
+    EXPECT_LT(ratio, 1.15) << "frame " << i << ": " << got[i].message;
+    lo = std::min(lo, ratio), hi = std::max(hi, ratio);
+    ++compared;
+  }
+  EXPECT_GE(compared, 15u);
+  std::cout << "rimmed sweep: Dice mean " << s.mean_dice << ", section / expert " << lo << " to " << hi << " over "
+            << compared << " frames\n";
+}
+
 TEST(Segmentation, SweepStopsWhereTheInclusionLeavesThePlane) {
   for (bool dark : {true, false}) {
     SCOPED_TRACE(dark ? "hypoechoic" : "hyperechoic");

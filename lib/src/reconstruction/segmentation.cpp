@@ -765,6 +765,44 @@ std::vector<Ellipse> seed_starts(const WorkFrame& w, cv::Point2d seed, bool brig
 
 }  // namespace
 
+namespace {
+
+/// A capsule: the rim resolved on at least half of the frames found. Sections found without it (the
+/// rim not resolved there, or a free boundary: both at the rim's outer foot) are moved along their
+/// rays from the centroid by the nearest frame's rim offset, so that no section leaves the crest.
+void keep_on_rim(std::vector<FrameContour>& out, const std::vector<double>& rim_px, cv::Size size) {
+  std::vector<std::size_t> rimmed;
+  std::size_t found = 0;
+  for (std::size_t i = 0; i < out.size(); ++i)
+    if (out[i].found) ++found, rim_px[i] != 0 ? rimmed.push_back(i) : void();
+  if (rimmed.empty() || 2 * rimmed.size() < found) return;
+  for (std::size_t i = 0; i < out.size(); ++i) {
+    FrameContour& fc = out[i];
+    if (!fc.found || rim_px[i] != 0) continue;
+    const std::size_t j = *std::min_element(rimmed.begin(), rimmed.end(), [i](std::size_t a, std::size_t b) {
+      return std::abs(long(a) - long(i)) < std::abs(long(b) - long(i));
+    });
+    std::vector<cv::Point2d> poly;
+    for (const auto& p : fc.points_px) poly.emplace_back(p.x(), p.y());
+    const cv::Point2d c = polygon_centroid(poly);
+    std::vector<Eigen::Vector2d> moved;
+    for (const auto& p : poly) {
+      const double d = std::hypot(p.x - c.x, p.y - c.y);
+      const cv::Point2d q = d > 0 ? c + (p - c) * std::max(0.5, 1.0 + rim_px[j] / d) : p;
+      moved.emplace_back(std::clamp(q.x, 0.0, size.width - 1.0), std::clamp(q.y, 0.0, size.height - 1.0));
+    }
+    try {
+      validate_contour_px(moved, "frame " + std::to_string(i));
+    } catch (const InvalidArgument&) {
+      continue;  // kept as found
+    }
+    fc.points_px = std::move(moved);
+    fc.message += fmt::format("; moved {:+.1f} px onto the rim found in frame {}", rim_px[j], j);
+  }
+}
+
+}  // namespace
+
 std::vector<FrameContour> segment_sweep(const std::vector<cv::Mat>& frames, std::size_t seed_frame,
                                         const Eigen::Vector2d& seed_px, const AutoSegmentOptions& opt,
                                         const ProgressFn& progress) {
@@ -794,6 +832,7 @@ std::vector<FrameContour> segment_sweep(const std::vector<cv::Mat>& frames, std:
   // the last decision kept (working px; empty: the ellipse).
   std::vector<cv::Point2d> free_poly;
   std::optional<bool> region_model;  // region contours for this sweep (chosen on the first frame found)
+  std::vector<double> rim_px(frames.size(), 0.0);  // the rim offset applied to each found frame, px
   auto decide = [&](std::size_t i, const WorkFrame& w, const FitResult& r, bool bright,
                     const std::vector<cv::Point2d>& propagated = {}) {
     FrameContour& fc = out[i];
@@ -856,7 +895,7 @@ std::vector<FrameContour> segment_sweep(const std::vector<cv::Mat>& frames, std:
     // is followed; a rimmed one keeps its boundary on the rim's crest.
     bool region = false;
     detail::RegionContourStats rs;
-    if (opt.sweep_region_contour && (rim == 0 || !region_model) && region_model.value_or(true)) {
+    if (opt.sweep_region_contour && rim == 0 && region_model.value_or(true)) {
       const std::vector<cv::Point2d> prior = free ? free_poly : ellipse_polygon(e);
       const cv::Point2d c = polygon_centroid(prior);
       std::vector<cv::Point2d> rc = detail::region_contour(w.s, w.imaged, c, detail::polygon_radii(prior, c, kContourRays),
@@ -900,6 +939,7 @@ std::vector<FrameContour> segment_sweep(const std::vector<cv::Mat>& frames, std:
       return false;
     }
     fc.found = true;
+    rim_px[i] = rim / sc;
     fc.message = fmt::format("{} {:.0f}x{:.0f} px at ({:.0f}, {:.0f}), {:.0f} deg{}; {}",
                              region ? "region contour" : free ? "free boundary about the ellipse" : "ellipse", 2 * e.a / sc, 2 * e.b / sc, e.cx / sc,
                              e.cy / sc, e.theta * 180 / CV_PI,
@@ -1032,6 +1072,7 @@ std::vector<FrameContour> segment_sweep(const std::vector<cv::Mat>& frames, std:
       }
     }
   }
+  keep_on_rim(out, rim_px, size);
   return out;
 }
 
