@@ -610,7 +610,21 @@ double rim_offset(const std::vector<double>& prof) {
   const double peak = prof[std::size_t(c + best)];
   if (std::isnan(peak) || best == -6 || best == 6) return 0.0;
   if (peak - std::max(in, out) < std::max(2.0, 0.15 * std::abs(in - out))) return 0.0;
-  // Parabola through the peak bin and its neighbours.
+  // The ridge's centre: midway between its half-height points, each against the level on its own
+  // side. The maximum itself leans toward the brighter side (the blurred ridge sits on a blurred
+  // step): inward for a bright inclusion, outward for a dark one.
+  auto half_point = [&](int dir, double level) -> double {
+    const double h = 0.5 * (peak + level);
+    for (int k = best; std::abs(k + dir) <= kProfilePx; k += dir) {
+      const double a = prof[std::size_t(c + k)], b = prof[std::size_t(c + k + dir)];
+      if (std::isnan(a) || std::isnan(b)) return NAN;
+      if (b <= h) return k + dir * (a - h) / (a - b);
+    }
+    return NAN;
+  };
+  const double lo = half_point(-1, in), hi = half_point(+1, out);
+  if (!std::isnan(lo) && !std::isnan(hi)) return 0.5 * (lo + hi);
+  // Else the parabola through the peak bin and its neighbours.
   const double l = prof[std::size_t(c + best - 1)], r = prof[std::size_t(c + best + 1)];
   double sub = 0;
   if (!std::isnan(l) && !std::isnan(r) && l - 2 * peak + r < 0) sub = std::clamp(0.5 * (l - r) / (l - 2 * peak + r), -0.5, 0.5);
