@@ -159,6 +159,32 @@ TEST(Compare, DiceByColumnsEqualsTheInsideTest) {
   EXPECT_LT(columns, 0.99);
 }
 
+// The hierarchy's distances are CGAL's AABB tree's, to the last bit (the mean sums every sample):
+// the real CT tumour mesh against moved copies near (as a reconstruction is), crossing, and far
+// away, and an icosphere against itself (every sample on a vertex, edge or face of the other).
+TEST(Compare, SurfaceDistancesEqualTheAabbTree) {
+  const Mesh ct = read_mesh(test::source_dir() / "tests/data/segmentation/session_sweep.ct_tumour.ply");
+  Eigen::Vector3d c = Eigen::Vector3d::Zero();
+  for (const auto& v : ct.vertices) c += v / double(ct.vertices.size());
+  for (const auto& [offset, angle] : {std::pair{Eigen::Vector3d(0.05, -0.03, 0.02), 0.01},
+                                      std::pair{Eigen::Vector3d(0.6, -0.3, 0.4), 0.2},
+                                      std::pair{Eigen::Vector3d(40, 25, -30), 1.0}}) {
+    const Mesh moved = transformed(ct, geometry::make_translation(c + offset) *
+                                           geometry::make_isometry({angle, -angle / 2, angle / 3}, Eigen::Vector3d::Zero()) *
+                                           geometry::make_translation(-c));
+    const auto fast = surface_distances(ct, moved, 0.15), ref = surface_distances(ct, moved, 0.15, DistanceMethod::aabb_tree);
+    EXPECT_EQ(fast.mean_mm, ref.mean_mm) << offset.transpose();
+    EXPECT_EQ(fast.a_to_b_max_mm, ref.a_to_b_max_mm) << offset.transpose();
+    EXPECT_EQ(fast.b_to_a_max_mm, ref.b_to_a_max_mm) << offset.transpose();
+    EXPECT_GE(fast.hausdorff_mm, 0.5 * offset.norm());
+  }
+  const Mesh sphere = icosphere(5.0, 3);
+  const auto same = surface_distances(sphere, sphere, 0.3);
+  EXPECT_EQ(same.hausdorff_mm, surface_distances(sphere, sphere, 0.3, DistanceMethod::aabb_tree).hausdorff_mm);
+  EXPECT_LT(same.hausdorff_mm, 1e-12);
+  EXPECT_THROW(surface_distances(sphere, sphere, 0.0), InvalidArgument);
+}
+
 // Column lines through the cubes' face diagonals (i == j) meet edges: decided voxel by voxel.
 // Cubes [0,2]^3 and [1,3]x[0,2]^2 on 0.25 mm voxels: exactly half of each is shared.
 TEST(Compare, DiceColumnsThroughEdgesAndOpenMeshes) {

@@ -1,6 +1,7 @@
 #pragma once
 // Private: the CGAL work of the module behind plain types, so that CGAL headers are compiled in
 // mesh_cgal.cpp, wrap_cgal.cpp and isosurface_cgal.cpp only.
+#include <array>
 #include <vector>
 
 #include "mcscan/reconstruction/compare.h"
@@ -8,15 +9,16 @@
 
 namespace mcscan::reconstruction::detail {
 
-struct SurfaceDistances {
-  double hausdorff_mm = 0.0;  // symmetric: max over both directions
-  double mean_mm = 0.0;       // mean over samples of both surfaces
-  double a_to_b_max_mm = 0.0, b_to_a_max_mm = 0.0;
-};
+/// reconstruction::surface_distances (compare.h).
+SurfaceDistances surface_distances(const Mesh& a, const Mesh& b, double sample_spacing_mm, DistanceMethod method);
 
-/// Samples both surfaces (about one point per sample_spacing_mm^2, plus vertices) and measures the
-/// distances to the other surface with AABB trees.
-SurfaceDistances surface_distances(const Mesh& a, const Mesh& b, double sample_spacing_mm);
+/// A triangle's corners in the order of CGAL's AABB_face_graph_triangle_primitive datum.
+using Triangle = std::array<Eigen::Vector3d, 3>;
+
+/// The squared distance from each point to the nearest triangle, the values
+/// CGAL::AABB_tree::squared_distance gives (compare_distances.cpp). Throws InvalidArgument when
+/// there is no triangle.
+std::vector<double> squared_distances(const std::vector<Triangle>& triangles, const std::vector<Eigen::Vector3d>& points);
 
 /// reconstruction::dice_voxels (compare.h).
 double dice_voxels(const Mesh& a, const Mesh& b, double voxel_mm, DiceMethod method);

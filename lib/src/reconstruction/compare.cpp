@@ -69,7 +69,7 @@ CompareResult compare(const Mesh& mesh_in, const Mesh& ct_in, const CompareOptio
   if (r.diameter_mm && r.ct_diameter_mm) r.diameter_error_mm = std::abs(*r.diameter_mm - *r.ct_diameter_mm);
 
   r.sample_spacing_mm = opt.sample_spacing_mm > 0 ? opt.sample_spacing_mm : std::max(size, ct_size) / 80.0;
-  const auto d = detail::surface_distances(mesh, ct, r.sample_spacing_mm);
+  const auto d = detail::surface_distances(mesh, ct, r.sample_spacing_mm, DistanceMethod::bvh);
   r.hausdorff_mm = d.hausdorff_mm;
   r.mean_surface_distance_mm = d.mean_mm;
 
@@ -81,6 +81,10 @@ CompareResult compare(const Mesh& mesh_in, const Mesh& ct_in, const CompareOptio
     r.dice = detail::dice_voxels(mesh, ct, r.voxel_mm, DiceMethod::columns);
   }
   return r;
+}
+
+SurfaceDistances surface_distances(const Mesh& a, const Mesh& b, double sample_spacing_mm, DistanceMethod method) {
+  return detail::surface_distances(a, b, sample_spacing_mm, method);
 }
 
 double dice_voxels(const Mesh& a, const Mesh& b, double voxel_mm, DiceMethod method) {

@@ -17,11 +17,14 @@
 #include <Eigen/Eigenvalues>
 #include <algorithm>
 #include <cmath>
+#include <exception>
 #include <numeric>
+#include <thread>
 
 #include "cgal_ops.h"
 #include "mcscan/core/error.h"
 #include "mcscan/core/limits.h"
+#include "mcscan/core/threads.h"
 
 namespace mcscan::reconstruction {
 namespace {
@@ -171,31 +174,80 @@ std::vector<Point> samples(const SMesh& sm, double spacing) {
 }
 }  // namespace
 
-SurfaceDistances surface_distances(const Mesh& a, const Mesh& b, double spacing) {
+namespace {
+// The faces' corners in the order of the AABB primitive's datum (Triangle_from_face_descriptor_map).
+std::vector<Triangle> triangles(const SMesh& sm) {
+  std::vector<Triangle> out;
+  out.reserve(sm.number_of_faces());
+  for (auto f : sm.faces()) {
+    const auto h = sm.halfedge(f);
+    out.push_back({eig(sm.point(sm.target(h))), eig(sm.point(sm.target(sm.next(h)))), eig(sm.point(sm.source(h)))});
+  }
+  return out;
+}
+
+// Squared distances from the points to the surface, CGAL's AABB tree for the reference.
+std::vector<double> distances_to(const SMesh& sm, const std::vector<Point>& pts, DistanceMethod method) {
+  if (method == DistanceMethod::bvh) {
+    std::vector<Eigen::Vector3d> v;
+    v.reserve(pts.size());
+    for (const auto& p : pts) v.push_back(eig(p));
+    return detail::squared_distances(triangles(sm), v);
+  }
+  Tree tree(faces(sm).first, faces(sm).second, sm);
+  tree.accelerate_distance_queries();
+  std::vector<double> out;
+  out.reserve(pts.size());
+  for (const auto& p : pts) out.push_back(tree.squared_distance(p));
+  return out;
+}
+}  // namespace
+
+SurfaceDistances surface_distances(const Mesh& a, const Mesh& b, double spacing, DistanceMethod method) {
   if (!(spacing > 0.0)) throw InvalidArgument("sample_spacing_mm", "must be > 0");
   const SMesh sa = to_repaired_smesh(a, nullptr), sb = to_repaired_smesh(b, nullptr);
   // Grid sampling puts about area / spacing^2 points on each surface: bounded (core/limits.h).
   const double area = double(PMP::area(sa)) + double(PMP::area(sb));
   check_limit(limits::sample_points, static_cast<long double>(area) / (static_cast<long double>(spacing) * spacing),
               "sample_spacing_mm");
-  Tree ta(faces(sa).first, faces(sa).second, sa), tb(faces(sb).first, faces(sb).second, sb);
-  ta.accelerate_distance_queries();
-  tb.accelerate_distance_queries();
+  // The two directions are independent: the second on another thread when the budget allows.
+  std::vector<double> a_to_b, b_to_a;
+  auto forward = [&] { a_to_b = distances_to(sb, samples(sa, spacing), method); };
+  auto backward = [&] { b_to_a = distances_to(sa, samples(sb, spacing), method); };
+  if (method == DistanceMethod::bvh && thread_budget(2) > 1) {
+    std::exception_ptr failed;
+    std::thread other([&] {
+      try {
+        backward();
+      } catch (...) {
+        failed = std::current_exception();
+      }
+    });
+    try {
+      forward();
+    } catch (...) {
+      other.join();
+      throw;
+    }
+    other.join();
+    if (failed) std::rethrow_exception(failed);
+  } else {
+    forward();
+    backward();
+  }
   SurfaceDistances d;
-  double sum = 0.0;
-  std::size_t n = 0;
-  for (const auto& p : samples(sa, spacing)) {
-    const double e = std::sqrt(tb.squared_distance(p));
+  double sum = 0.0;  // summed in sample order, a's samples first: the same mean whatever the threads
+  for (const double e2 : a_to_b) {
+    const double e = std::sqrt(e2);
     d.a_to_b_max_mm = std::max(d.a_to_b_max_mm, e);
     sum += e;
-    ++n;
   }
-  for (const auto& p : samples(sb, spacing)) {
-    const double e = std::sqrt(ta.squared_distance(p));
+  for (const double e2 : b_to_a) {
+    const double e = std::sqrt(e2);
     d.b_to_a_max_mm = std::max(d.b_to_a_max_mm, e);
     sum += e;
-    ++n;
   }
+  const std::size_t n = a_to_b.size() + b_to_a.size();
   d.hausdorff_mm = std::max(d.a_to_b_max_mm, d.b_to_a_max_mm);
   d.mean_mm = n ? sum / double(n) : 0.0;
   return d;

@@ -50,6 +50,25 @@ enum class DiceMethod { columns, inside_test };
 /// InvalidArgument when a mesh is not closed or the grid has more than 5e7 voxels.
 double dice_voxels(const Mesh& a, const Mesh& b, double voxel_mm, DiceMethod method = DiceMethod::columns);
 
+struct SurfaceDistances {
+  double hausdorff_mm = 0.0;  // symmetric: max over both directions
+  double mean_mm = 0.0;       // mean over samples of both surfaces
+  double a_to_b_max_mm = 0.0, b_to_a_max_mm = 0.0;
+};
+
+/// How surface_distances finds each sample's nearest point of the other surface. bvh: a hierarchy
+/// of boxes in doubles picks the triangles within rounding of the nearest, CGAL's projection and
+/// exact distance comparison choose among them (the two directions on two threads when
+/// thread_budget allows). aabb_tree: CGAL::AABB_tree::squared_distance for every sample, the
+/// reference (the same values but for exact ties between triangles).
+enum class DistanceMethod { bvh, aabb_tree };
+
+/// Samples both surfaces on a grid (CGAL sample_triangle_mesh: about one point per
+/// sample_spacing_mm^2, plus edges and vertices) and measures each sample's distance to the other
+/// surface. Throws InvalidArgument when the spacing is not > 0 or gives too many samples.
+SurfaceDistances surface_distances(const Mesh& a, const Mesh& b, double sample_spacing_mm,
+                                   DistanceMethod method = DistanceMethod::bvh);
+
 /// JSON with the keys location_error_mm, diameter_error_mm, diameter_mm, ct_diameter_mm,
 /// hausdorff_mm, mean_surface_distance_mm, volume_mm3, ct_volume_mm3, dice, closed (null when a
 /// metric needs a volume that an open mesh does not have), and more.
