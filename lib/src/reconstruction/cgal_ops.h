@@ -2,6 +2,8 @@
 // Private: the CGAL work of the module behind plain types, so that CGAL headers are compiled in
 // mesh_cgal.cpp, wrap_cgal.cpp and isosurface_cgal.cpp only.
 #include <array>
+#include <functional>
+#include <memory>
 #include <vector>
 
 #include "mcscan/reconstruction/compare.h"
@@ -9,16 +11,30 @@
 
 namespace mcscan::reconstruction::detail {
 
+/// Runs both; `second` on another thread when thread_budget(2) allows (compare's two meshes are
+/// independent up to the distances). The first exception is rethrown after both have finished.
+void in_parallel(const std::function<void()>& first, const std::function<void()>& second);
+
 /// reconstruction::surface_distances (compare.h).
 SurfaceDistances surface_distances(const Mesh& a, const Mesh& b, double sample_spacing_mm, DistanceMethod method);
 
 /// A triangle's corners in the order of CGAL's AABB_face_graph_triangle_primitive datum.
 using Triangle = std::array<Eigen::Vector3d, 3>;
 
-/// The squared distance from each point to the nearest triangle, the values
-/// CGAL::AABB_tree::squared_distance gives (compare_distances.cpp). Throws InvalidArgument when
-/// there is no triangle.
-std::vector<double> squared_distances(const std::vector<Triangle>& triangles, const std::vector<Eigen::Vector3d>& points);
+/// Squared distances from points to the nearest of the triangles, the values
+/// CGAL::AABB_tree::squared_distance gives (compare_distances.cpp); each query starts from the
+/// previous one's nearest triangle, so nearby consecutive points are cheap. Throws
+/// InvalidArgument when there is no triangle.
+class NearestTriangles {
+ public:
+  explicit NearestTriangles(const std::vector<Triangle>& triangles);
+  ~NearestTriangles();
+  double squared_distance(const Eigen::Vector3d& point);
+
+ private:
+  struct Impl;
+  std::unique_ptr<Impl> impl_;
+};
 
 /// reconstruction::dice_voxels (compare.h).
 double dice_voxels(const Mesh& a, const Mesh& b, double voxel_mm, DiceMethod method);

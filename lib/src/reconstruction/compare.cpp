@@ -3,6 +3,8 @@
 #include <spdlog/fmt/fmt.h>
 
 #include <cmath>
+#include <exception>
+#include <thread>
 #include <filesystem>
 #include <fstream>
 #include <nlohmann/json.hpp>
@@ -10,10 +12,37 @@
 
 #include "cgal_ops.h"
 #include "mcscan/core/error.h"
+#include "mcscan/core/threads.h"
 #include "mcscan/geometry/transforms.h"
 #include "mcscan/io/transform_file.h"
 
 namespace mcscan::reconstruction {
+
+namespace detail {
+void in_parallel(const std::function<void()>& first, const std::function<void()>& second) {
+  if (thread_budget(2) < 2) {
+    first();
+    second();
+    return;
+  }
+  std::exception_ptr failed_first, failed_second;
+  std::thread other([&] {
+    try {
+      second();
+    } catch (...) {
+      failed_second = std::current_exception();
+    }
+  });
+  try {
+    first();
+  } catch (...) {
+    failed_first = std::current_exception();
+  }
+  other.join();
+  if (failed_first) std::rethrow_exception(failed_first);
+  if (failed_second) std::rethrow_exception(failed_second);
+}
+}  // namespace detail
 
 void CompareOptions::validate() const {
   if (!geometry::is_finite(cam_from_ct)) throw InvalidArgument("cam_from_ct", "is not finite");
@@ -30,11 +59,20 @@ CompareResult compare(const Mesh& mesh_in, const Mesh& ct_in, const CompareOptio
   opt.validate();
   validate(mesh_in, "mesh");
   validate(ct_in, "ct mesh");
-  const Mesh mesh = repair(transformed(mesh_in, Eigen::Isometry3d::Identity(), opt.mesh_scale_to_mm));
-  Mesh ct = transformed(ct_in, Eigen::Isometry3d::Identity(), opt.ct_scale_to_mm);
-  for (auto& v : ct.vertices) v = opt.cam_from_ct * v;
-  ct = repair(ct);
-  const MeshProperties p = analyse(mesh), q = analyse(ct);
+  // The two meshes are repaired and analysed side by side (detail::in_parallel).
+  Mesh mesh, ct;
+  MeshProperties p, q;
+  detail::in_parallel(
+      [&] {
+        mesh = repair(transformed(mesh_in, Eigen::Isometry3d::Identity(), opt.mesh_scale_to_mm));
+        p = analyse(mesh);
+      },
+      [&] {
+        ct = transformed(ct_in, Eigen::Isometry3d::Identity(), opt.ct_scale_to_mm);
+        for (auto& v : ct.vertices) v = opt.cam_from_ct * v;
+        ct = repair(ct);
+        q = analyse(ct);
+      });
 
   CompareResult r;
   r.closed = p.closed;

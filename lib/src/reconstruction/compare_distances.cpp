@@ -48,7 +48,7 @@ struct Node {
 
 class Bvh {
  public:
-  explicit Bvh(const std::vector<Triangle>& tris) : tris_(tris), order_(tris.size()) {
+  explicit Bvh(const std::vector<Triangle>& tris) : tris_(tris), order_(tris.size()) {  // tris outlives it
     std::iota(order_.begin(), order_.end(), 0);
     centroids_.reserve(tris.size());
     for (const auto& t : tris) centroids_.push_back((t[0] + t[1] + t[2]) / 3.0);
@@ -74,21 +74,22 @@ class Bvh {
       if (d < best) best = d, bound = std::pow(std::sqrt(d) + slack, 2);
     };
     if (seed >= 0) test(seed);
-    int stack[128];
+    std::pair<int, double> stack[128];  // node, its box's squared distance; depth <= log2(n) + 1
     int top = 0;
-    stack[top++] = 0;
+    stack[top++] = {0, box_distance(p, nodes_[0])};
     while (top > 0) {
-      const Node& n = nodes_[std::size_t(stack[--top])];
-      if (box_distance(p, n) > bound) continue;
+      const auto [index, box] = stack[--top];
+      if (box > bound) continue;
+      const Node& n = nodes_[std::size_t(index)];
       if (n.count > 0) {
         for (int k = n.first; k < n.first + n.count; ++k)
           if (order_[std::size_t(k)] != seed) test(order_[std::size_t(k)]);
         continue;
       }
-      const int left = int(&n - nodes_.data()) + 1;
+      const int left = index + 1;
       const double dl = box_distance(p, nodes_[std::size_t(left)]), dr = box_distance(p, nodes_[std::size_t(n.right)]);
-      if (dl <= dr) stack[top++] = n.right, stack[top++] = left;  // the nearer child first
-      else stack[top++] = left, stack[top++] = n.right;
+      if (dl <= dr) stack[top++] = {n.right, dr}, stack[top++] = {left, dl};  // the nearer child first
+      else stack[top++] = {left, dl}, stack[top++] = {n.right, dr};
     }
     out.clear();
     for (const auto& [d, t] : found_)
@@ -132,34 +133,42 @@ class Bvh {
 
 }  // namespace
 
-std::vector<double> squared_distances(const std::vector<Triangle>& triangles, const std::vector<Eigen::Vector3d>& points) {
-  std::vector<double> out;
-  out.reserve(points.size());
-  if (triangles.empty()) throw InvalidArgument("mesh", "has no triangle to measure distances to");
-  const Bvh bvh(triangles);
+struct NearestTriangles::Impl {
+  explicit Impl(const std::vector<Triangle>& t) : triangles(t), bvh(triangles) {
+    cgal.reserve(triangles.size());
+    for (const auto& c : triangles)
+      cgal.emplace_back(K::Point_3(c[0].x(), c[0].y(), c[0].z()), K::Point_3(c[1].x(), c[1].y(), c[1].z()),
+                        K::Point_3(c[2].x(), c[2].y(), c[2].z()));
+  }
+  std::vector<Triangle> triangles;
+  Bvh bvh;
   std::vector<K::Triangle_3> cgal;
-  cgal.reserve(triangles.size());
-  for (const auto& t : triangles)
-    cgal.emplace_back(K::Point_3(t[0].x(), t[0].y(), t[0].z()), K::Point_3(t[1].x(), t[1].y(), t[1].z()),
-                      K::Point_3(t[2].x(), t[2].y(), t[2].z()));
+  std::vector<int> candidates;
+  int seed = -1;  // the previous query's nearest triangle
+};
+
+NearestTriangles::NearestTriangles(const std::vector<Triangle>& triangles) {
+  if (triangles.empty()) throw InvalidArgument("mesh", "has no triangle to measure distances to");
+  impl_ = std::make_unique<Impl>(triangles);
+}
+
+NearestTriangles::~NearestTriangles() = default;
+
+double NearestTriangles::squared_distance(const Eigen::Vector3d& point) {
+  Impl& m = *impl_;
+  m.bvh.candidates(point, m.seed, m.candidates);
   const K k;
   const auto project = k.construct_projected_point_3_object();
   const auto compare = k.compare_distance_3_object();
-  std::vector<int> candidates;
-  int seed = -1;
-  for (const auto& v : points) {
-    bvh.candidates(v, seed, candidates);
-    const K::Point_3 p(v.x(), v.y(), v.z());
-    // CGAL's nearest: the projection whose exact distance to p is the smallest.
-    K::Point_3 closest = project(cgal[std::size_t(candidates[0])], p);
-    seed = candidates[0];
-    for (std::size_t c = 1; c < candidates.size(); ++c) {
-      const K::Point_3 q = project(cgal[std::size_t(candidates[c])], p);
-      if (compare(p, q, closest) == CGAL::SMALLER) closest = q, seed = candidates[c];
-    }
-    out.push_back(k.compute_squared_distance_3_object()(p, closest));
+  const K::Point_3 p(point.x(), point.y(), point.z());
+  // CGAL's nearest: the projection whose exact distance to p is the smallest.
+  K::Point_3 closest = project(m.cgal[std::size_t(m.candidates[0])], p);
+  m.seed = m.candidates[0];
+  for (std::size_t c = 1; c < m.candidates.size(); ++c) {
+    const K::Point_3 q = project(m.cgal[std::size_t(m.candidates[c])], p);
+    if (compare(p, q, closest) == CGAL::SMALLER) closest = q, m.seed = m.candidates[c];
   }
-  return out;
+  return k.compute_squared_distance_3_object()(p, closest);
 }
 
 }  // namespace mcscan::reconstruction::detail

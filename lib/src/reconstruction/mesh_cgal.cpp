@@ -14,17 +14,18 @@
 #include <CGAL/Side_of_triangle_mesh.h>
 #include <CGAL/Surface_mesh.h>
 
+#include <boost/iterator/function_output_iterator.hpp>
+
 #include <Eigen/Eigenvalues>
 #include <algorithm>
 #include <cmath>
-#include <exception>
+#include <functional>
 #include <numeric>
-#include <thread>
+#include <optional>
 
 #include "cgal_ops.h"
 #include "mcscan/core/error.h"
 #include "mcscan/core/limits.h"
-#include "mcscan/core/threads.h"
 
 namespace mcscan::reconstruction {
 namespace {
@@ -166,15 +167,6 @@ MeshProperties analyse(const Mesh& mesh) {
 namespace detail {
 
 namespace {
-std::vector<Point> samples(const SMesh& sm, double spacing) {
-  std::vector<Point> pts;
-  PMP::sample_triangle_mesh(sm, std::back_inserter(pts),
-                            CGAL::parameters::use_grid_sampling(true).grid_spacing(spacing));
-  return pts;
-}
-}  // namespace
-
-namespace {
 // The faces' corners in the order of the AABB primitive's datum (Triangle_from_face_descriptor_map).
 std::vector<Triangle> triangles(const SMesh& sm) {
   std::vector<Triangle> out;
@@ -186,51 +178,47 @@ std::vector<Triangle> triangles(const SMesh& sm) {
   return out;
 }
 
-// Squared distances from the points to the surface, CGAL's AABB tree for the reference.
-std::vector<double> distances_to(const SMesh& sm, const std::vector<Point>& pts, DistanceMethod method) {
-  if (method == DistanceMethod::bvh) {
-    std::vector<Eigen::Vector3d> v;
-    v.reserve(pts.size());
-    for (const auto& p : pts) v.push_back(eig(p));
-    return detail::squared_distances(triangles(sm), v);
-  }
-  Tree tree(faces(sm).first, faces(sm).second, sm);
-  tree.accelerate_distance_queries();
+// The squared distance to `to` of each grid sample of `from`, in sample order (vertices, then face
+// by face its edges and inside), measured as the samples are made.
+std::vector<double> squared_distances(const SMesh& from, const SMesh& to, double spacing, DistanceMethod method) {
   std::vector<double> out;
-  out.reserve(pts.size());
-  for (const auto& p : pts) out.push_back(tree.squared_distance(p));
+  out.reserve(std::size_t(double(PMP::area(from)) / (spacing * spacing) * 1.2) + 2 * from.number_of_edges());
+  std::function<double(const Point&)> distance;
+  std::optional<NearestTriangles> near;
+  std::optional<Tree> tree;
+  if (method == DistanceMethod::bvh) {
+    near.emplace(triangles(to));
+    distance = [&](const Point& p) { return near->squared_distance(eig(p)); };
+  } else {
+    tree.emplace(faces(to).first, faces(to).second, to);
+    tree->accelerate_distance_queries();
+    distance = [&](const Point& p) { return tree->squared_distance(p); };
+  }
+  struct Sink {  // assignable, as CGAL's sampler assigns its output iterator
+    std::vector<double>* out;
+    const std::function<double(const Point&)>* distance;
+    void operator()(const Point& p) const { out->push_back((*distance)(p)); }
+  };
+  PMP::sample_triangle_mesh(from, boost::make_function_output_iterator(Sink{&out, &distance}),
+                            CGAL::parameters::use_grid_sampling(true).grid_spacing(spacing));
   return out;
 }
 }  // namespace
 
 SurfaceDistances surface_distances(const Mesh& a, const Mesh& b, double spacing, DistanceMethod method) {
   if (!(spacing > 0.0)) throw InvalidArgument("sample_spacing_mm", "must be > 0");
-  const SMesh sa = to_repaired_smesh(a, nullptr), sb = to_repaired_smesh(b, nullptr);
+  SMesh sa, sb;
+  in_parallel([&] { sa = to_repaired_smesh(a, nullptr); }, [&] { sb = to_repaired_smesh(b, nullptr); });
   // Grid sampling puts about area / spacing^2 points on each surface: bounded (core/limits.h).
   const double area = double(PMP::area(sa)) + double(PMP::area(sb));
   check_limit(limits::sample_points, static_cast<long double>(area) / (static_cast<long double>(spacing) * spacing),
               "sample_spacing_mm");
   // The two directions are independent: the second on another thread when the budget allows.
   std::vector<double> a_to_b, b_to_a;
-  auto forward = [&] { a_to_b = distances_to(sb, samples(sa, spacing), method); };
-  auto backward = [&] { b_to_a = distances_to(sa, samples(sb, spacing), method); };
-  if (method == DistanceMethod::bvh && thread_budget(2) > 1) {
-    std::exception_ptr failed;
-    std::thread other([&] {
-      try {
-        backward();
-      } catch (...) {
-        failed = std::current_exception();
-      }
-    });
-    try {
-      forward();
-    } catch (...) {
-      other.join();
-      throw;
-    }
-    other.join();
-    if (failed) std::rethrow_exception(failed);
+  auto forward = [&] { a_to_b = squared_distances(sa, sb, spacing, method); };
+  auto backward = [&] { b_to_a = squared_distances(sb, sa, spacing, method); };
+  if (method == DistanceMethod::bvh) {
+    in_parallel(forward, backward);
   } else {
     forward();
     backward();
@@ -336,7 +324,8 @@ std::vector<unsigned char> inside_voxels(const SMesh& sm, const VoxelGrid& g, bo
 double dice_voxels(const Mesh& a, const Mesh& b, double voxel, DiceMethod method) {
   const bool reference = method == DiceMethod::inside_test;
   if (!(voxel > 0.0)) throw InvalidArgument("voxel_mm", "must be > 0");
-  const SMesh sa = to_repaired_smesh(a, nullptr), sb = to_repaired_smesh(b, nullptr);
+  SMesh sa, sb;
+  in_parallel([&] { sa = to_repaired_smesh(a, nullptr); }, [&] { sb = to_repaired_smesh(b, nullptr); });
   if (!CGAL::is_closed(sa) || !CGAL::is_closed(sb)) throw InvalidArgument("mesh", "Dice needs closed meshes");
   const auto box = PMP::bbox(sa) + PMP::bbox(sb);
   VoxelGrid g;
@@ -347,7 +336,8 @@ double dice_voxels(const Mesh& a, const Mesh& b, double voxel, DiceMethod method
   if (double(g.nx) * g.ny * g.nz > 5e7)
     throw InvalidArgument("voxel_mm", "grid too large (" + std::to_string(g.nx) + "x" + std::to_string(g.ny) + "x" +
                                           std::to_string(g.nz) + ")");
-  const auto ia = inside_voxels(sa, g, reference), ib = inside_voxels(sb, g, reference);
+  std::vector<unsigned char> ia, ib;
+  in_parallel([&] { ia = inside_voxels(sa, g, reference); }, [&] { ib = inside_voxels(sb, g, reference); });
   std::size_t na = 0, nb = 0, nab = 0;
   for (std::size_t v = 0; v < ia.size(); ++v) {
     na += ia[v];
