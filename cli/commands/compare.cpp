@@ -3,13 +3,16 @@
 
 #include <spdlog/spdlog.h>
 
+#include <exception>
 #include <fstream>
 #include <memory>
+#include <thread>
 
 #include "../command.h"
 #include "../output_guard.h"
 #include "mcscan/core/error.h"
 #include "mcscan/core/progress.h"
+#include "mcscan/core/threads.h"
 #include "mcscan/io/atomic_file.h"
 
 namespace mcscan::cli {
@@ -38,8 +41,27 @@ void setup_compare(CLI::App& app, RunFn& run) {
       opt.mesh_scale_to_mm = o->mesh_units == "m" ? 1000.0 : 1.0;
       opt.voxel_mm = o->voxel_mm;
       opt.sample_spacing_mm = o->sample_mm;
-      const auto mesh = reconstruction::read_mesh(o->mesh);
-      const auto ct = reconstruction::read_mesh(o->ct);
+      // Both files read side by side (the second on another thread when the budget allows).
+      reconstruction::Mesh mesh, ct;
+      std::exception_ptr ct_failed;
+      std::thread ct_reader;
+      auto read_ct = [&] {
+        try {
+          ct = reconstruction::read_mesh(o->ct);
+        } catch (...) {
+          ct_failed = std::current_exception();
+        }
+      };
+      if (thread_budget(2) > 1) ct_reader = std::thread(read_ct);
+      try {
+        mesh = reconstruction::read_mesh(o->mesh);
+      } catch (...) {
+        if (ct_reader.joinable()) ct_reader.join();
+        throw;
+      }
+      if (ct_reader.joinable()) ct_reader.join();
+      else read_ct();
+      if (ct_failed) std::rethrow_exception(ct_failed);
       for (const auto& [m, path] : {std::pair{&mesh, o->mesh}, std::pair{&ct, o->ct}})
         if (m->triangles.size() < 4)
           throw FileError(path, fmt::format("has {} triangle(s): not a closed surface (a tumour mesh needs >= 4)",

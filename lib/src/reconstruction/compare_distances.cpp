@@ -5,6 +5,7 @@
 #include <CGAL/Exact_predicates_inexact_constructions_kernel.h>
 
 #include <algorithm>
+#include <array>
 #include <cmath>
 #include <limits>
 #include <numeric>
@@ -51,11 +52,17 @@ class Bvh {
   explicit Bvh(const std::vector<Triangle>& tris) : tris_(tris), order_(tris.size()) {  // tris outlives it
     std::iota(order_.begin(), order_.end(), 0);
     centroids_.reserve(tris.size());
-    for (const auto& t : tris) centroids_.push_back((t[0] + t[1] + t[2]) / 3.0);
+    for (const auto& t : tris) {
+      centroids_.push_back((t[0] + t[1] + t[2]) / 3.0);
+      tri_lo_.push_back(t[0].cwiseMin(t[1]).cwiseMin(t[2]));
+      tri_hi_.push_back(t[0].cwiseMax(t[1]).cwiseMax(t[2]));
+    }
     nodes_.reserve(2 * tris.size());
     build(0, int(tris.size()));
     V lo = nodes_[0].lo.cwiseAbs(), hi = nodes_[0].hi.cwiseAbs();
     scale_ = std::max(1.0, lo.cwiseMax(hi).maxCoeff());
+    build_grid();
+    stamp_.assign(tris.size(), 0);
   }
 
   /// Every triangle whose distance to p is within rounding of the smallest; `seed` (a triangle
@@ -66,14 +73,49 @@ class Bvh {
     const double slack = 1e-9 * std::max(scale_, p.cwiseAbs().maxCoeff());
     double best = std::numeric_limits<double>::infinity(), bound = best;
     found_.clear();
+    if (++query_ == 0) std::fill(stamp_.begin(), stamp_.end(), 0u), query_ = 1;
     auto test = [&](int t) {
+      if (stamp_[std::size_t(t)] == query_) return;  // a triangle in several cells, or the seed
+      stamp_[std::size_t(t)] = query_;
+      if (box_distance(p, tri_lo_[std::size_t(t)], tri_hi_[std::size_t(t)]) > bound) return;  // cheap first
       const auto& tri = tris_[std::size_t(t)];
       const double d = squared_distance(p, tri[0], tri[1], tri[2]);
       if (d > bound) return;
       found_.push_back({d, t});
-      if (d < best) best = d, bound = std::pow(std::sqrt(d) + slack, 2);
+      if (d < best) best = d, bound = (std::sqrt(d) + slack) * (std::sqrt(d) + slack);
     };
     if (seed >= 0) test(seed);
+    // Near the seed's bound the grid's few cells hold every triangle that can be nearer; else (no
+    // seed, far from the surface) the hierarchy.
+    auto cells = [&](std::array<int, 3>& lo, std::array<int, 3>& hi) {
+      const double r = std::sqrt(bound);
+      long n = 1;
+      for (int k = 0; k < 3; ++k) {
+        lo[k] = int(std::clamp(std::floor((p[k] - r - g0_[k]) / h_), 0.0, double(n_[k] - 1)));
+        hi[k] = int(std::clamp(std::floor((p[k] + r - g0_[k]) / h_), 0.0, double(n_[k] - 1)));
+        n *= hi[k] - lo[k] + 1;
+      }
+      return n;
+    };
+    auto visit = [&](const std::array<int, 3>& lo, const std::array<int, 3>& hi) {
+      for (int i = lo[0]; i <= hi[0]; ++i)
+        for (int j = lo[1]; j <= hi[1]; ++j)
+          for (int k = lo[2]; k <= hi[2]; ++k) {
+            const std::size_t c = (std::size_t(i) * std::size_t(n_[1]) + std::size_t(j)) * std::size_t(n_[2]) + std::size_t(k);
+            for (int e = cell_start_[c]; e < cell_start_[c + 1]; ++e) test(cell_tris_[std::size_t(e)]);
+          }
+    };
+    std::array<int, 3> lo{}, hi{};
+    if (std::isfinite(bound) && cells(lo, hi) > 27) {  // the query's own cell first: a tighter bound
+      std::array<int, 3> own{};
+      for (int k = 0; k < 3; ++k) own[k] = int(std::clamp(std::floor((p[k] - g0_[k]) / h_), 0.0, double(n_[k] - 1)));
+      visit(own, own);
+    }
+    if (std::isfinite(bound) && cells(lo, hi) <= 64) {
+      visit(lo, hi);
+      finish(bound, out);
+      return;
+    }
     std::pair<int, double> stack[128];  // node, its box's squared distance; depth <= log2(n) + 1
     int top = 0;
     stack[top++] = {0, box_distance(p, nodes_[0])};
@@ -82,8 +124,7 @@ class Bvh {
       if (box > bound) continue;
       const Node& n = nodes_[std::size_t(index)];
       if (n.count > 0) {
-        for (int k = n.first; k < n.first + n.count; ++k)
-          if (order_[std::size_t(k)] != seed) test(order_[std::size_t(k)]);
+        for (int k = n.first; k < n.first + n.count; ++k) test(order_[std::size_t(k)]);
         continue;
       }
       const int left = index + 1;
@@ -91,15 +132,55 @@ class Bvh {
       if (dl <= dr) stack[top++] = {n.right, dr}, stack[top++] = {left, dl};  // the nearer child first
       else stack[top++] = {left, dl}, stack[top++] = {n.right, dr};
     }
+    finish(bound, out);
+  }
+
+ private:
+  void finish(double bound, std::vector<int>& out) const {
     out.clear();
     for (const auto& [d, t] : found_)
       if (d <= bound) out.push_back(t);
   }
 
- private:
-  static double box_distance(const V& p, const Node& n) {
-    return (n.lo - p).cwiseMax(p - n.hi).cwiseMax(0.0).squaredNorm();
+  // A uniform grid over the triangles' bounding box, cells about a triangle's size (at most 64
+  // a side): each cell lists the triangles whose boxes overlap it.
+  void build_grid() {
+    const V lo = nodes_[0].lo, extent = nodes_[0].hi - nodes_[0].lo;
+    double mean = 0.0;
+    for (std::size_t t = 0; t < tris_.size(); ++t) mean += (tri_hi_[t] - tri_lo_[t]).maxCoeff() / double(tris_.size());
+    h_ = std::max(mean, extent.maxCoeff() / 64.0);
+    if (!(h_ > 0.0)) h_ = 1.0;
+    g0_ = lo;
+    for (int k = 0; k < 3; ++k) n_[k] = std::min(64, int(std::floor(extent[k] / h_)) + 1);
+    auto cell_of = [&](double x, int k) { return int(std::clamp(std::floor((x - g0_[k]) / h_), 0.0, double(n_[k] - 1))); };
+    const std::size_t cells = std::size_t(n_[0]) * std::size_t(n_[1]) * std::size_t(n_[2]);
+    std::vector<int> count(cells + 1, 0);
+    for (int pass = 0; pass < 2; ++pass) {
+      for (std::size_t t = 0; t < tris_.size(); ++t)
+        for (int i = cell_of(tri_lo_[t][0], 0); i <= cell_of(tri_hi_[t][0], 0); ++i)
+          for (int j = cell_of(tri_lo_[t][1], 1); j <= cell_of(tri_hi_[t][1], 1); ++j)
+            for (int k = cell_of(tri_lo_[t][2], 2); k <= cell_of(tri_hi_[t][2], 2); ++k) {
+              const std::size_t c = (std::size_t(i) * std::size_t(n_[1]) + std::size_t(j)) * std::size_t(n_[2]) + std::size_t(k);
+              if (pass == 0) ++count[c + 1];
+              else cell_tris_[std::size_t(count[c]++)] = int(t);
+            }
+      if (pass == 0) {
+        for (std::size_t c = 0; c < cells; ++c) count[c + 1] += count[c];
+        cell_start_ = count;
+        cell_tris_.resize(std::size_t(count[cells]));
+      }
+    }
   }
+
+  static double box_distance(const V& p, const V& lo, const V& hi) {
+    double d = 0.0;
+    for (int k = 0; k < 3; ++k) {
+      const double e = std::max({lo[k] - p[k], p[k] - hi[k], 0.0});
+      d += e * e;
+    }
+    return d;
+  }
+  static double box_distance(const V& p, const Node& n) { return box_distance(p, n.lo, n.hi); }
 
   int build(int first, int last) {
     const int index = int(nodes_.size());
@@ -125,10 +206,16 @@ class Bvh {
 
   const std::vector<Triangle>& tris_;
   std::vector<int> order_;
-  std::vector<V> centroids_;
+  std::vector<V> centroids_, tri_lo_, tri_hi_;
   std::vector<Node> nodes_;
   double scale_ = 1.0;
+  V g0_ = V::Zero();
+  double h_ = 1.0;
+  std::array<int, 3> n_{1, 1, 1};
+  std::vector<int> cell_start_, cell_tris_;
   mutable std::vector<std::pair<double, int>> found_;
+  mutable std::vector<unsigned> stamp_;  // the last query that tested each triangle
+  mutable unsigned query_ = 0;
 };
 
 }  // namespace
