@@ -172,7 +172,7 @@ TEST(Compare, SurfaceDistancesEqualTheAabbTree) {
     const Mesh moved = transformed(ct, geometry::make_translation(c + offset) *
                                            geometry::make_isometry({angle, -angle / 2, angle / 3}, Eigen::Vector3d::Zero()) *
                                            geometry::make_translation(-c));
-    const auto fast = surface_distances(ct, moved, 0.15), ref = surface_distances(ct, moved, 0.15, DistanceMethod::aabb_tree);
+    const auto fast = surface_distances(ct, moved, 0.25), ref = surface_distances(ct, moved, 0.25, DistanceMethod::aabb_tree);
     EXPECT_EQ(fast.mean_mm, ref.mean_mm) << offset.transpose();
     EXPECT_EQ(fast.a_to_b_max_mm, ref.a_to_b_max_mm) << offset.transpose();
     EXPECT_EQ(fast.b_to_a_max_mm, ref.b_to_a_max_mm) << offset.transpose();
