@@ -244,6 +244,10 @@ NearestTriangles::~NearestTriangles() = default;
 double NearestTriangles::squared_distance(const Eigen::Vector3d& point) {
   Impl& m = *impl_;
   m.bvh.candidates(point, m.seed, m.candidates);
+  if (m.candidates.empty()) {  // only if every distance in doubles was NaN (degenerate slivers): all
+    m.candidates.resize(m.cgal.size());
+    std::iota(m.candidates.begin(), m.candidates.end(), 0);
+  }
   const K k;
   const auto project = k.construct_projected_point_3_object();
   const auto compare = k.compare_distance_3_object();
