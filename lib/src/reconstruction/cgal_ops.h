@@ -1,6 +1,9 @@
 #pragma once
 // Private: the CGAL work of the module behind plain types, so that CGAL headers are compiled in
 // mesh_cgal.cpp, wrap_cgal.cpp and isosurface_cgal.cpp only.
+#include <array>
+#include <functional>
+#include <memory>
 #include <vector>
 
 #include "mcscan/reconstruction/compare.h"
@@ -8,15 +11,30 @@
 
 namespace mcscan::reconstruction::detail {
 
-struct SurfaceDistances {
-  double hausdorff_mm = 0.0;  // symmetric: max over both directions
-  double mean_mm = 0.0;       // mean over samples of both surfaces
-  double a_to_b_max_mm = 0.0, b_to_a_max_mm = 0.0;
-};
+/// Runs both; `second` on another thread when thread_budget(2) allows (compare's two meshes are
+/// independent up to the distances). The first exception is rethrown after both have finished.
+void in_parallel(const std::function<void()>& first, const std::function<void()>& second);
 
-/// Samples both surfaces (about one point per sample_spacing_mm^2, plus vertices) and measures the
-/// distances to the other surface with AABB trees.
-SurfaceDistances surface_distances(const Mesh& a, const Mesh& b, double sample_spacing_mm);
+/// reconstruction::surface_distances (compare.h).
+SurfaceDistances surface_distances(const Mesh& a, const Mesh& b, double sample_spacing_mm, DistanceMethod method);
+
+/// A triangle's corners in the order of CGAL's AABB_face_graph_triangle_primitive datum.
+using Triangle = std::array<Eigen::Vector3d, 3>;
+
+/// Squared distances from points to the nearest of the triangles, the values
+/// CGAL::AABB_tree::squared_distance gives (compare_distances.cpp); each query starts from the
+/// previous one's nearest triangle, so nearby consecutive points are cheap. Throws
+/// InvalidArgument when there is no triangle.
+class NearestTriangles {
+ public:
+  explicit NearestTriangles(const std::vector<Triangle>& triangles);
+  ~NearestTriangles();
+  double squared_distance(const Eigen::Vector3d& point);
+
+ private:
+  struct Impl;
+  std::unique_ptr<Impl> impl_;
+};
 
 /// reconstruction::dice_voxels (compare.h).
 double dice_voxels(const Mesh& a, const Mesh& b, double voxel_mm, DiceMethod method);
