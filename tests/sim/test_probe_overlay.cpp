@@ -3,6 +3,9 @@
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 
+#include <cstring>
+#include <optional>
+
 #include "mcscan/core/error.h"
 #include "mcscan/sim/probe_overlay.h"
 #include "mcscan/sim/scene.h"
@@ -141,4 +144,78 @@ TEST(ProbeOverlay, BoundingBoxAndDotCellsGiveTheBytesOfTheFullImageReference) {
   }
   EXPECT_EQ(compared, 20);
   EXPECT_GE(drawn, 16);  // the probe is drawn in most of them
+}
+
+// Shading only some rects (set_shade_rects): the surface outside is still traced every frame, so
+// inside the rects the images (with the probe drawn and pressed in) are the bytes of a whole-image
+// render at every frame, whatever rects earlier frames shaded; the rest is black until complete(),
+// which gives the whole render's bytes; fewer pixels are shaded, none marched for it.
+TEST(ProbeOverlay, ShadedRectsGiveTheBytesOfTheWholeRenderAndCompleteGivesTheRest) {
+  sim::SceneOptions so;
+  so.image_noise_sigma = 2.0;
+  const sim::Scene scene(so);
+  const io::StereoCalibration calib = sim::make_endoscope_calibration(sim::EndoscopeOptions{});
+  const ultrasound::LinearProbe probe;
+  for (const sim::ColorMode colour : {sim::ColorMode::Bgr, sim::ColorMode::Grey}) {
+    sim::RenderOptions ro;
+    ro.color = colour;
+    ro.threads = colour == sim::ColorMode::Bgr ? 1 : 3;
+    sim::StereoRenderer whole(scene, calib, ro), part(scene, calib, ro);
+    sim::ProbeOverlay ow(calib, probe_pattern(), probe), op(calib, probe_pattern(), probe);
+    whole.set_overlay(ow.overlay());
+    part.set_clipped_overlay(op.clipped_overlay());
+    whole.set_indenter(ow.indenter(scene));
+    part.set_indenter(op.indenter(scene));
+    for (sim::ProbeOverlay* o : {&ow, &op}) o->set_visible(true);
+    const std::vector<std::optional<std::vector<cv::Rect>>> shades = {
+        std::nullopt, std::vector<cv::Rect>{cv::Rect(300, 200, 150, 120)}, std::vector<cv::Rect>{},
+        std::vector<cv::Rect>{cv::Rect(250, 180, 200, 160), cv::Rect(20, 30, 100, 64)}, std::vector<cv::Rect>{cv::Rect(0, 0, 720, 40)},
+        std::vector<cv::Rect>{cv::Rect(310, 210, 150, 120)}};
+    for (int t = 0; t < 12; ++t) {
+      const Eigen::Isometry3d pose = transducer_on_surface(scene, 0.3 * t - 1.0, 0.1 * t, 0.2) *
+                                     Eigen::Translation3d(0, 0, 1.5 + 0.2 * t);  // pressed 1.5-3.7 mm
+      ow.set_pose(pose);
+      op.set_pose(pose);
+      const auto& shade = shades[static_cast<std::size_t>(t) % shades.size()];
+      part.set_shade_rects(0, shade);
+      cv::Mat lw, lp, rw, rp;
+      if (t % 4 == 0) {  // stereo frames too (the right eye shades all)
+        whole.render(4.0 * t, lw, rw);
+        part.render(4.0 * t, lp, rp);
+        ASSERT_EQ(cv::norm(rw, rp, cv::NORM_INF), 0.0) << "right, frame " << t;
+      } else {
+        whole.render_left(4.0 * t, lw);
+        part.render_left(4.0 * t, lp);
+      }
+      // The same rays marched and refined as the whole render (the same histories).
+      EXPECT_EQ(part.stats().full_marches, whole.stats().full_marches) << "frame " << t;
+      EXPECT_EQ(part.stats().newton_rays, whole.stats().newton_rays) << "frame " << t;
+      const cv::Mat dw = whole.depth(0), dp = part.depth(0);
+      for (int y = 0; y < dw.rows; ++y) ASSERT_EQ(std::memcmp(dw.ptr(y), dp.ptr(y), dw.cols * 4), 0) << "depth row " << y << ", frame " << t;
+      if (t == 0 || !shade) {
+        EXPECT_TRUE(part.shaded_all(0));
+        ASSERT_EQ(cv::norm(lw, lp, cv::NORM_INF), 0.0) << "frame " << t;
+        continue;
+      }
+      EXPECT_FALSE(part.shaded_all(0)) << "frame " << t;
+      cv::Mat in(lp.size(), CV_8U, cv::Scalar(0));
+      for (const cv::Rect& r : *shade) {
+        // Grown to 16-pixel rows and columns.
+        const cv::Rect g(r.x / 16 * 16, r.y / 16 * 16, (r.br().x + 15) / 16 * 16 - r.x / 16 * 16, (r.br().y + 15) / 16 * 16 - r.y / 16 * 16);
+        in(g & cv::Rect(0, 0, 720, 576)).setTo(255);
+        EXPECT_TRUE(part.shaded(0, r));
+      }
+      EXPECT_FALSE(part.shaded(0, cv::Rect(600, 500, 20, 20)));
+      cv::Mat diff;
+      cv::absdiff(lw, lp, diff);
+      if (diff.channels() == 3) cv::cvtColor(diff, diff, cv::COLOR_BGR2GRAY);
+      EXPECT_EQ(cv::countNonZero(diff & in), 0) << "inside the shaded rects, frame " << t;
+      cv::Mat grey_p = lp.clone();
+      if (grey_p.channels() == 3) cv::cvtColor(grey_p, grey_p, cv::COLOR_BGR2GRAY);
+      EXPECT_EQ(cv::countNonZero(grey_p & ~in), 0) << "black outside, frame " << t;
+      part.complete(0, lp);
+      EXPECT_TRUE(part.shaded_all(0));
+      ASSERT_EQ(cv::norm(lw, lp, cv::NORM_INF), 0.0) << "completed, frame " << t;
+    }
+  }
 }

@@ -182,7 +182,9 @@ Eigen::Isometry3d ProbeOverlay::cam_from_marker() const {
   return cam_from_transducer_ * probe_.marker_from_transducer.inverse();
 }
 
-void ProbeOverlay::draw(int eye, cv::Mat& image, const cv::Mat& depth_mm) const {
+void ProbeOverlay::draw(int eye, cv::Mat& image, const cv::Mat& depth_mm) const { draw(eye, image, depth_mm, nullptr, true); }
+
+void ProbeOverlay::draw(int eye, cv::Mat& image, const cv::Mat& depth_mm, const std::vector<cv::Rect>* rects, bool inside) const {
   if (!visible_) return;
   if (eye < 0 || eye > 1) throw InvalidArgument("eye", "must be 0 or 1");
   const Eye& e = eyes_[eye];
@@ -406,11 +408,27 @@ void ProbeOverlay::draw(int eye, cv::Mat& image, const cv::Mat& depth_mm) const 
   // a rectangle of rays that cannot meet the plate skips the per-pixel plate test. Each pixel
   // depends only on its own rays and depth, so neither bands nor tiles change a byte.
   constexpr int kTile = 8;
+  // The clip (ClippedOverlayFn): a pixel is drawn iff it lies in one of `rects` == inside.
+  auto in_rects = [&](int v, int u) {
+    for (const cv::Rect& r : *rects)
+      if (r.contains(cv::Point(u, v))) return true;
+    return false;
+  };
+  auto tile_clipped_out = [&](int vt, int vt1, int ut, int ut1) {
+    if (!rects) return false;
+    const cv::Rect t(ut, vt, ut1 - ut, vt1 - vt);
+    for (const cv::Rect& r : *rects) {
+      if (inside && (r & t).area() > 0) return false;  // some pixel inside
+      if (!inside && (r & t) == t) return true;        // every pixel inside: none drawn
+    }
+    return inside;
+  };
   auto band = [&](int b0, int b1) {
     for (int vt = box.y + b0; vt < box.y + b1; vt += kTile) {
       const int vt1 = std::min(vt + kTile, box.y + b1);
       for (int ut = box.x; ut < box.x + box.width; ut += kTile) {
         const int ut1 = std::min(ut + kTile, box.x + box.width);
+        if (tile_clipped_out(vt, vt1, ut, ut1)) continue;
         bool tile_may_hit = true, tile_may_hit_body = true;
         TileFill fill;
         if (!reference_) {
@@ -435,7 +453,8 @@ void ProbeOverlay::draw(int eye, cv::Mat& image, const cv::Mat& depth_mm) const 
           if (!tile_may_hit && !tile_may_hit_body) continue;  // no pixel of the tile is drawn
         }
         for (int v = vt; v < vt1; ++v)
-          for (int u = ut; u < ut1; ++u) pixel(v, u, tile_may_hit, tile_may_hit_body, fill);
+          for (int u = ut; u < ut1; ++u)
+            if (!rects || in_rects(v, u) == inside) pixel(v, u, tile_may_hit, tile_may_hit_body, fill);
       }
     }
   };
@@ -445,6 +464,12 @@ void ProbeOverlay::draw(int eye, cv::Mat& image, const cv::Mat& depth_mm) const 
 
 OverlayFn ProbeOverlay::overlay() {
   return [this](int eye, double, cv::Mat& image, const cv::Mat& depth) { draw(eye, image, depth); };
+}
+
+ClippedOverlayFn ProbeOverlay::clipped_overlay() {
+  return [this](int eye, double, cv::Mat& image, const cv::Mat& depth, const std::vector<cv::Rect>* rects, bool inside) {
+    draw(eye, image, depth, rects, inside);
+  };
 }
 
 }  // namespace mcscan::sim

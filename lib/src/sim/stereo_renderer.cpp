@@ -125,6 +125,7 @@ struct StereoRenderer::Impl {
   bool always_march = false;
   bool use_avx2 = false;  // the 8-pixel kernel (same bytes as the scalar path), if the CPU has it
   OverlayFn overlay;
+  ClippedOverlayFn clipped_overlay;  // the overlay that can draw a part of the image (complete())
   RenderStats stats;
   std::unique_ptr<detail::RowPool> pool;
 
@@ -235,6 +236,19 @@ struct StereoRenderer::Impl {
     cv::Mat depth;
     cv::Rect region;    // what set_region asked (16-px aligned; empty: the whole image)
     cv::Rect rendered;  // the pixels of the last render (their hints are current)
+    // set_shade_rects: the pixels to shade (16-px aligned); shade_all: every pixel.
+    bool shade_all = true;
+    std::vector<cv::Rect> shade;
+    // The last render: whether it shaded every pixel, and else its shaded rects and its constants
+    // (complete() shades the rest as the render would have).
+    bool shaded_all = true;
+    std::vector<cv::Rect> shaded;
+    std::vector<float> s_shade;  // per pixel traced only: the ray parameter its normal was sampled at
+    Eigen::Vector3f last_o = Eigen::Vector3f::Zero(), last_light = Eigen::Vector3f::Zero();
+    float last_defo = 0;
+    std::uint64_t last_noise_key = 0;
+    double last_t_frames = 0;
+    bool completable = false;  // the last render's image can still be completed
   } eyes[2];
   // The pixels this eye renders: its region, or the whole image.
   cv::Rect region_of(int e) const {
@@ -260,6 +274,7 @@ struct StereoRenderer::Impl {
     float offset = 0, doff = 0;  // the breathing offset and its change since this eye's last render (mm)
     bool full = false;
     cv::Rect region;  // the pixels rendered (the rest: black, depth NaN)
+    const std::vector<cv::Rect>* shade = nullptr;  // the blocks shaded (nullptr: all; the rest traced only)
     std::uint64_t noise_key = 0;
     cv::Mat* out = nullptr;
     std::atomic<std::size_t> marched{0}, newton{0}, simd{0}, samples{0};
@@ -269,8 +284,23 @@ struct StereoRenderer::Impl {
   // Row v in blocks of 8 pixels with AVX2 (no FMA: the same IEEE operations in the same order
   // as the scalar path, hence the same bytes); returns the pixels done (the rest: scalar).
   // Pixels [u_begin, u_end) of the row, u_begin a multiple of 8.
+  // complete: shade the blocks a render outside f.shade traced only (from the stored hits).
   int row_avx2(EyeFrame& f, int v, int u_begin, int u_end, std::uint8_t* row, float* drow, std::size_t* n_newton,
-               std::size_t* n_marched, std::size_t* n_samples);
+               std::size_t* n_marched, std::size_t* n_samples, bool complete = false);
+  static bool shaded_block(const std::vector<cv::Rect>* shade, int v, int u0) {
+    if (!shade) return true;
+    for (const cv::Rect& r : *shade)
+      if (v >= r.y && v < r.y + r.height && u0 >= r.x && u0 < r.x + r.width) return true;
+    return false;
+  }
+  // Whether a render may leave pixels traced only (else it shades all): the 8-pixel kernel, no
+  // whole-image nuisance after the render, an overlay that can draw parts.
+  bool partial_shading_ok() const {
+    const SceneOptions& so = scene.options();
+    return use_avx2 && !always_march && so.motion_blur == 0 && so.jpeg_quality == 0 && so.illumination_drift == 0 &&
+           (!overlay || clipped_overlay);
+  }
+  void complete_eye(int e, cv::Mat& image);
   void end_eye(EyeFrame& f);
   // Renders the given eyes (0, 1 or both) at t, the rows of all in bands over the pool.
   void render_eyes(std::initializer_list<int> which, double t_frames, cv::Mat* outs[2]);
@@ -341,6 +371,7 @@ void StereoRenderer::Impl::setup() {
     eye.hint.assign(n, std::numeric_limits<float>::quiet_NaN());
     eye.sens.assign(n, 0.0f);
     eye.risky.assign(n, 0);
+    eye.s_shade.assign(n, 0.0f);
     eye.depth.create(h, w, CV_32F);
     for (std::size_t i = 0; i < n; ++i) {
       const Eigen::Vector3d d_eye = Eigen::Vector3d(und[i].x, und[i].y, 1.0).normalized();
@@ -478,12 +509,12 @@ void StereoRenderer::Impl::begin_eye(EyeFrame& f, int e, double t_frames, float 
   f.full = always_march || !eye.hints_valid || (f.region & eye.rendered) != f.region;
   f.offset = offset;
   f.doff = f.full ? 0.0f : offset - eye.last_offset;
+  // Marching frames (the scalar path) and the nuisances shade every pixel.
+  f.shade = eye.shade_all || f.full || !partial_shading_ok() ? nullptr : &eye.shade;
   out.create(calib.image_size.height, calib.image_size.width, options.color == ColorMode::Grey ? CV_8UC1 : CV_8UC3);
   f.out = &out;
-  if (f.region.size() != calib.image_size) {  // outside the region: black, no depth
-    out.setTo(cv::Scalar::all(0));
-    eyes[e].depth.setTo(std::numeric_limits<float>::quiet_NaN());
-  }
+  if (f.region.size() != calib.image_size || f.shade) out.setTo(cv::Scalar::all(0));  // outside / traced only: black
+  if (f.region.size() != calib.image_size) eyes[e].depth.setTo(std::numeric_limits<float>::quiet_NaN());  // no depth
   // Noise stream: scene seed, eye and the exact time.
   std::uint64_t tbits;
   static_assert(sizeof(tbits) == sizeof(t_frames));
@@ -496,6 +527,14 @@ void StereoRenderer::Impl::begin_eye(EyeFrame& f, int e, double t_frames, float 
 }
 
 void StereoRenderer::Impl::end_eye(EyeFrame& f) {
+  Eye& eye = eyes[f.e];
+  eye.shaded_all = f.shade == nullptr;
+  eye.shaded = f.shade ? *f.shade : std::vector<cv::Rect>();
+  eye.last_o = f.o;
+  eye.last_light = f.light;
+  eye.last_defo = f.defo;
+  eye.last_noise_key = f.noise_key;
+  eye.completable = true;
   eyes[f.e].hints_valid = true;
   eyes[f.e].rendered = f.region;
   eyes[f.e].last_offset = f.offset;
@@ -512,6 +551,7 @@ void StereoRenderer::Impl::render_eyes(std::initializer_list<int> which, double 
                          ? static_cast<float>(scene.options().deformation_mm * scene.inhale_fraction(t_frames))
                          : 0.0f;
   setup_indent(t_frames);
+  for (Eye& eye : eyes) eye.completable = false;  // the indenter state is this frame's now
   EyeFrame frames[2];
   int n = 0;
   for (const int e : which) begin_eye(frames[n++], e, t_frames, offset, defo, *outs[e]);
@@ -746,7 +786,7 @@ __attribute__((target("avx2"))) inline __m256 clamp_ps(__m256 v, __m256 lo, __m2
 
 __attribute__((target("avx2"))) int StereoRenderer::Impl::row_avx2(EyeFrame& f, int v, int u_begin, int u_end, std::uint8_t* row, float* drow,
                                                                    std::size_t* n_newton, std::size_t* n_marched,
-                                                                   std::size_t* n_samples) {
+                                                                   std::size_t* n_samples, bool complete) {
   Eye& eye = eyes[f.e];
   const int w = calib.image_size.width;
   const int b_begin = u_begin / 8, n_blocks = u_end / 8;
@@ -875,9 +915,20 @@ __attribute__((target("avx2"))) int StereoRenderer::Impl::row_avx2(EyeFrame& f, 
   for (int b = b_begin; b < n_blocks; ++b) {
     const int u0 = 8 * b;
     const std::size_t i0 = static_cast<std::size_t>(v) * w + u0;
+    const bool shade_blk = shaded_block(f.shade, v, u0);
+    if (complete && shade_blk) continue;  // shaded by the render already
     const __m256 dx = _mm256_loadu_ps(&eye.dx[i0]), dy = _mm256_loadu_ps(&eye.dy[i0]), dz = _mm256_loadu_ps(&eye.dz[i0]);
+    __m256 s, fin, H = zero, Hx = zero, Hy = zero;
+    if (complete) {
+      // The last render's hit and the ray parameter its shading normal was sampled at: the
+      // same sample, hence the same bytes as if the render had shaded the block.
+      s = _mm256_loadu_ps(&eye.hint[i0]);
+      fin = _mm256_cmp_ps(_mm256_andnot_ps(sign, s), inf, _CMP_LT_OQ);
+      const __m256 ss = _mm256_loadu_ps(&eye.s_shade[i0]);
+      if (any(fin)) sample8(_mm256_add_ps(ox, _mm256_mul_ps(ss, dx)), _mm256_add_ps(oy, _mm256_mul_ps(ss, dy)), H, Hx, Hy);
+    } else {
     // The previous hit moved by the offset's change (render_rows).
-    __m256 s = _mm256_add_ps(_mm256_loadu_ps(&eye.hint[i0]), _mm256_mul_ps(_mm256_loadu_ps(&eye.sens[i0]), doff));
+    s = _mm256_add_ps(_mm256_loadu_ps(&eye.hint[i0]), _mm256_mul_ps(_mm256_loadu_ps(&eye.sens[i0]), doff));
     std::uint64_t risky8;
     std::memcpy(&risky8, &eye.risky[i0], 8);
     // Newton candidates: not risky (byte 0) and a finite previous hit.
@@ -886,7 +937,7 @@ __attribute__((target("avx2"))) int StereoRenderer::Impl::row_avx2(EyeFrame& f, 
     const __m256 finite0 = _mm256_cmp_ps(_mm256_andnot_ps(sign, s), inf, _CMP_LT_OQ);
     __m256 active = _mm256_and_ps(not_risky, finite0);
     __m256 have = zero;
-    __m256 H = zero, Hx = zero, Hy = zero;
+    __m256 s_at = zero;  // where each lane's last Newton sample was taken
     for (int k = 0; k < 6 && any(active); ++k) {
       __m256 h, hx, hy;
       *n_samples += static_cast<std::size_t>(__builtin_popcount(static_cast<unsigned>(_mm256_movemask_ps(active))));
@@ -894,6 +945,7 @@ __attribute__((target("avx2"))) int StereoRenderer::Impl::row_avx2(EyeFrame& f, 
       H = _mm256_blendv_ps(H, h, active);
       Hx = _mm256_blendv_ps(Hx, hx, active);
       Hy = _mm256_blendv_ps(Hy, hy, active);
+      s_at = _mm256_blendv_ps(s_at, s, active);
       const __m256 fv = _mm256_sub_ps(_mm256_add_ps(oz, _mm256_mul_ps(s, dz)), h);
       const __m256 fp = _mm256_sub_ps(dz, _mm256_add_ps(_mm256_mul_ps(hx, dx), _mm256_mul_ps(hy, dy)));
       const __m256 bad = _mm256_cmp_ps(fp, _mm256_set1_ps(-0.05f), _CMP_GT_OQ);
@@ -919,14 +971,13 @@ __attribute__((target("avx2"))) int StereoRenderer::Impl::row_avx2(EyeFrame& f, 
       s = _mm256_load_ps(s_arr);
     }
     _mm256_storeu_ps(&eye.hint[i0], s);
-    const __m256 fin = _mm256_cmp_ps(_mm256_andnot_ps(sign, s), inf, _CMP_LT_OQ);
+    fin = _mm256_cmp_ps(_mm256_andnot_ps(sign, s), inf, _CMP_LT_OQ);
     _mm256_storeu_ps(drow + u0, _mm256_blendv_ps(_mm256_set1_ps(std::numeric_limits<float>::quiet_NaN()),
                                                   _mm256_mul_ps(s, _mm256_loadu_ps(&eye.zfac[i0])), fin));
-    const __m256 px = _mm256_add_ps(ox, _mm256_mul_ps(s, dx)), py = _mm256_add_ps(oy, _mm256_mul_ps(s, dy));
     const __m256 need = _mm256_andnot_ps(have, fin);
     if (any(need)) {
       __m256 h, hx, hy;
-      sample8(px, py, h, hx, hy);
+      sample8(_mm256_add_ps(ox, _mm256_mul_ps(s, dx)), _mm256_add_ps(oy, _mm256_mul_ps(s, dy)), h, hx, hy);
       H = _mm256_blendv_ps(H, h, need);
       Hx = _mm256_blendv_ps(Hx, hx, need);
       Hy = _mm256_blendv_ps(Hy, hy, need);
@@ -937,6 +988,12 @@ __attribute__((target("avx2"))) int StereoRenderer::Impl::row_avx2(EyeFrame& f, 
       const __m256 ok = _mm256_and_ps(fin, _mm256_cmp_ps(gs, _mm256_set1_ps(-0.05f), _CMP_LT_OQ));
       _mm256_storeu_ps(&eye.sens[i0], _mm256_and_ps(_mm256_xor_ps(_mm256_div_ps(go, gs), sign), ok));
     }
+    if (!shade_blk) {  // traced only: where its normal was sampled, for complete()
+      _mm256_storeu_ps(&eye.s_shade[i0], _mm256_blendv_ps(s, s_at, have));
+      continue;
+    }
+    }
+    const __m256 px = _mm256_add_ps(ox, _mm256_mul_ps(s, dx)), py = _mm256_add_ps(oy, _mm256_mul_ps(s, dy));
     const __m256 pz = _mm256_add_ps(oz, _mm256_mul_ps(s, dz));
     const __m256 inv_n = _mm256_div_ps(
         one, _mm256_sqrt_ps(_mm256_add_ps(_mm256_add_ps(_mm256_mul_ps(Hx, Hx), _mm256_mul_ps(Hy, Hy)), one)));
@@ -1045,6 +1102,35 @@ __attribute__((target("avx2"))) int StereoRenderer::Impl::row_avx2(EyeFrame& f, 
 }
 #endif
 
+void StereoRenderer::Impl::complete_eye(int e, cv::Mat& image) {
+  Eye& eye = eyes[e];
+  if (eye.shaded_all) return;
+  if (!eye.completable || image.size() != calib.image_size || image.type() != (options.color == ColorMode::Grey ? CV_8UC1 : CV_8UC3))
+    throw InvalidArgument("image", "is not the last render of this eye (complete() follows the render it completes)");
+#ifdef MCSCAN_SIM_AVX2
+  EyeFrame f;
+  f.e = e;
+  f.o = eye.last_o;
+  f.light = eye.last_light;
+  f.defo = eye.last_defo;
+  f.region = eye.rendered;
+  f.shade = &eye.shaded;
+  f.noise_key = eye.last_noise_key;
+  f.out = &image;
+  const int bands = pool->threads() == 1 ? 1 : 4 * pool->threads();
+  const int y = f.region.y, h = f.region.height;
+  pool->run(bands, [&](int b) {
+    std::size_t n0 = 0, n1 = 0, n2 = 0;
+    for (int v = y + h * b / bands; v < y + h * (b + 1) / bands; ++v)
+      row_avx2(f, v, f.region.x, f.region.br().x, image.ptr<std::uint8_t>(v), eye.depth.ptr<float>(v), &n0, &n1, &n2, true);
+  });
+  // The overlay on the pixels just shaded (it drew the shaded ones with the render).
+  if (clipped_overlay) clipped_overlay(e, eye.last_t_frames, image, eye.depth, &eye.shaded, false);
+#endif
+  eye.shaded_all = true;
+  eye.shaded.clear();
+}
+
 void StereoRenderer::Impl::setup_indent(double t_frames) {
   grid.ind_on = false;
   lipschitz = base_lipschitz;
@@ -1149,7 +1235,9 @@ void StereoRenderer::Impl::render_frame(std::initializer_list<int> which, double
   }
   for (int e : which) {
     cv::Mat& img = *outs[e];
-    if (overlay) overlay(e, t_frames, img, eyes[e].depth);
+    eyes[e].last_t_frames = t_frames;
+    if (clipped_overlay) clipped_overlay(e, t_frames, img, eyes[e].depth, eyes[e].shaded_all ? nullptr : &eyes[e].shaded, true);
+    else if (overlay) overlay(e, t_frames, img, eyes[e].depth);
     if (so.illumination_drift > 0) {
       const double t_s = t_frames / so.fps;
       const double gain = 1.0 + so.illumination_drift * std::sin(2.0 * M_PI * t_s / so.illumination_period_s);
@@ -1187,7 +1275,62 @@ const cv::Mat& StereoRenderer::depth(int eye) const {
   return impl_->eyes[eye].depth;
 }
 
-void StereoRenderer::set_overlay(OverlayFn overlay) { impl_->overlay = std::move(overlay); }
+void StereoRenderer::set_overlay(OverlayFn overlay) {
+  impl_->overlay = std::move(overlay);
+  impl_->clipped_overlay = nullptr;
+}
+void StereoRenderer::set_clipped_overlay(ClippedOverlayFn overlay) {
+  impl_->clipped_overlay = std::move(overlay);
+  impl_->overlay = nullptr;
+  if (impl_->clipped_overlay)  // also the plain hook (partial_shading_ok: an overlay that can draw parts)
+    impl_->overlay = [](int, double, cv::Mat&, const cv::Mat&) {};
+}
+void StereoRenderer::set_shade_rects(int eye, const std::optional<std::vector<cv::Rect>>& rects) {
+  if (eye != 0 && eye != 1) throw InvalidArgument("eye", "must be 0 (left) or 1 (right)");
+  Impl::Eye& e = impl_->eyes[eye];
+  e.shade_all = !rects.has_value();
+  e.shade.clear();
+  if (!rects) return;
+  const cv::Rect image(cv::Point(0, 0), impl_->calib.image_size);
+  for (const cv::Rect& r0 : *rects) {
+    const cv::Rect r = r0 & image;
+    if (r.empty()) continue;
+    // Grown to 16-pixel columns and rows (whole kernel blocks).
+    const int x0 = r.x / 16 * 16, y0 = r.y / 16 * 16;
+    const int x1 = std::min(image.width, (r.br().x + 15) / 16 * 16), y1 = std::min(image.height, (r.br().y + 15) / 16 * 16);
+    e.shade.emplace_back(x0, y0, x1 - x0, y1 - y0);
+  }
+}
+bool StereoRenderer::shaded_all(int eye) const {
+  if (eye != 0 && eye != 1) throw InvalidArgument("eye", "must be 0 (left) or 1 (right)");
+  return impl_->eyes[eye].shaded_all;
+}
+bool StereoRenderer::shaded(int eye, const cv::Rect& rect) const {
+  if (eye != 0 && eye != 1) throw InvalidArgument("eye", "must be 0 (left) or 1 (right)");
+  const Impl::Eye& e = impl_->eyes[eye];
+  if (e.shaded_all) return true;
+  // Every pixel of rect in one of the shaded rects (a rect in the union of several: by rows).
+  const cv::Rect r = rect & e.rendered;
+  if (r != rect) return false;
+  for (int v = r.y; v < r.br().y; ++v) {
+    int u = r.x;
+    bool progress = true;
+    while (u < r.br().x && progress) {
+      progress = false;
+      for (const cv::Rect& s : e.shaded)
+        if (v >= s.y && v < s.br().y && u >= s.x && u < s.br().x) {
+          u = s.br().x;
+          progress = true;
+        }
+    }
+    if (u < r.br().x) return false;
+  }
+  return true;
+}
+void StereoRenderer::complete(int eye, cv::Mat& image) {
+  if (eye != 0 && eye != 1) throw InvalidArgument("eye", "must be 0 (left) or 1 (right)");
+  impl_->complete_eye(eye, image);
+}
 void StereoRenderer::set_indenter(IndenterFn indenter) { impl_->indenter = std::move(indenter); }
 void StereoRenderer::set_always_march(bool on) { impl_->always_march = on; }
 void StereoRenderer::set_region(int eye, const cv::Rect& region) {

@@ -49,7 +49,11 @@ class ProbeOverlay {
 
   /// Draws eye 0 (left) or 1 (right) over `image`, where nearer than `depth_mm` (NaN = no tissue).
   void draw(int eye, cv::Mat& image, const cv::Mat& depth_mm) const;
+  /// The same for the pixels inside one of `rects` (inside) or outside all (!inside); nullptr: all.
+  void draw(int eye, cv::Mat& image, const cv::Mat& depth_mm, const std::vector<cv::Rect>* rects, bool inside) const;
   OverlayFn overlay();
+  /// draw as a ClippedOverlayFn (StereoRenderer::set_clipped_overlay).
+  ClippedOverlayFn clipped_overlay();
   /// The probe's face pressing the tissue of `scene` (StereoRenderer::set_indenter): the face
   /// (footprint x body width) at the current pose while visible, so the rendered surface yields
   /// where the probe is. The scene must outlive the function.

@@ -7,7 +7,9 @@
 #include <cstdint>
 #include <functional>
 #include <memory>
+#include <optional>
 #include <opencv2/core.hpp>
+#include <vector>
 
 #include "mcscan/io/calibration.h"
 #include "mcscan/sim/indentation.h"
@@ -57,6 +59,11 @@ struct RenderStats {
 /// eye's depth buffer (z in that eye's camera, mm, CV_32F). Compose by writing only pixels where
 /// the overlay's depth is smaller.
 using OverlayFn = std::function<void(int eye, double t_frames, cv::Mat& image, const cv::Mat& depth_mm)>;
+/// An overlay that can draw a part of the image: with `rects` (nullptr: every pixel) only the
+/// pixels inside one of them (`inside`) or outside all of them (!inside); each pixel's bytes are
+/// those of drawing the whole image.
+using ClippedOverlayFn = std::function<void(int eye, double t_frames, cv::Mat& image, const cv::Mat& depth_mm,
+                                            const std::vector<cv::Rect>* rects, bool inside)>;
 /// The probe pressed into the tissue at a time (in S at that time; inactive: the free surface).
 using IndenterFn = std::function<Indenter(double t_frames)>;
 
@@ -81,6 +88,22 @@ class StereoRenderer {
   /// Depth (z in the eye's camera, mm; NaN where no surface) of the last render, eye 0 or 1.
   const cv::Mat& depth(int eye) const;
   void set_overlay(OverlayFn overlay);
+  /// The overlay as a ClippedOverlayFn (replaces set_overlay's): needed for set_shade_rects.
+  void set_clipped_overlay(ClippedOverlayFn overlay);
+  /// Shades only the pixels of `rects` of an eye from now on (grown to 16-pixel rows and
+  /// columns); the others are black in the image but their surface is still traced every frame,
+  /// so each pixel's history, hence its bytes, are those of a whole-image render. nullopt (the
+  /// default): every pixel; an empty list: none. Whole images anyway when the 8-pixel kernel is
+  /// off, a frame marches, or a nuisance (motion blur, JPEG, illumination drift) or a plain
+  /// overlay works on the whole image.
+  void set_shade_rects(int eye, const std::optional<std::vector<cv::Rect>>& rects);
+  /// Whether the last render of an eye shaded every pixel / every pixel of `rect`.
+  bool shaded_all(int eye) const;
+  bool shaded(int eye, const cv::Rect& rect) const;
+  /// Shades (and overlays) the pixels the last render of the eye left black: `image` (that
+  /// render's image) is then byte for byte a whole-image render. Only before the next render;
+  /// throws InvalidArgument if `image` cannot be that render's.
+  void complete(int eye, cv::Mat& image);
   /// Tissue that yields: each frame asks where the probe face is and renders the surface pressed
   /// down to it (indentation.h); rows the indentation can reach use the scalar path.
   void set_indenter(IndenterFn indenter);
