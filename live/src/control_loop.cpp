@@ -94,7 +94,12 @@ class ControlLoop {
   bool cycle(Phase phase, double s_path, bool* arrived = nullptr);
   /// The online-update region on this frame: its z along the direction (the phi update's window,
   /// and the measured tissue when tissue_feedback is "measured").
-  void measure_region(const cv::Mat& left, double t_frames, double t_s);
+  void measure_region(StereoFrame& f, double t_frames, double t_s);
+  /// The left-image pixels the next cycle reads (StereoSource::set_left_read_hint): none while
+  /// approaching, else the tracker's windows and the online region's LK reach; all when unknown.
+  std::optional<std::vector<cv::Rect>> left_read_hint(Phase phase) const;
+  /// Makes sure the frame's left image holds `rect` (completes it if the hint left pixels out).
+  bool ensure_left(StereoFrame& f, const cv::Rect& rect);
   /// Refits phi (and more in the adaptive mode) every half cycle (§2.1).
   void online_update();
   /// The goal-carrying tissue displacement and Eq. (4) dx that replace the model's (cfg tissue_feedback).
@@ -119,6 +124,7 @@ class ControlLoop {
   std::optional<motion::OnlinePhaseUpdater> updater_;
   std::optional<RegionTracker> region_tracker_;
   std::optional<std::pair<double, double>> last_region_z_;  // (t_frames, z_mm) of the last measured frame
+  std::optional<cv::Rect> last_region_read_;                 // the pixels the last region tracking read
   std::optional<MeasuredTissue> measured_;                   // tissue_feedback "measured"
   Supervisor supervisor_;
   std::optional<ultrasound::SequenceWriter> stab_writer_, scan_writer_;
@@ -233,6 +239,7 @@ ScanRecord ControlLoop::run() {
   if (watch_) ctx_.metrics.camera_holds = watch_->holds();
   watch_.reset();
   ctx_.backends.robot->hold();  // every exit path ends with a hold
+  ctx_.backends.camera->set_left_read_hint(std::nullopt);
   recorder_->finish(rec_.stabilise, rec_.scan);  // the last images, if the scanner still sends them
   log_.flush();
   stab_writer_->close();
@@ -288,6 +295,10 @@ bool ControlLoop::cycle(Phase phase, double s_path, bool* arrived) {
   if (const std::string why = stop_requested_reason(); !why.empty()) return stop(why + " during the " + std::string(phase_name(phase)));
   Robot& robot = *ctx_.backends.robot;
   StereoFrame f;
+  // The simulator shades only the left pixels this cycle reads (the rest is traced, so the
+  // pixels are those of a whole render); a frame read elsewhere is completed first.
+  const std::optional<std::vector<cv::Rect>> hint = left_read_hint(phase);
+  ctx_.backends.camera->set_left_read_hint(hint);
   if (const std::string why = grab_with_timeout(*ctx_.backends.camera, f, false, cfg_.supervisor.camera_timeout_s); !why.empty()) return stop(why);
   if (watch_) watch_->frame(f.arrival_s);
   const double t_frames = ctx_.t_frames(f.t_s);
@@ -307,7 +318,16 @@ bool ControlLoop::cycle(Phase phase, double s_path, bool* arrived) {
     const geometry::PoseError pe = geometry::pose_error(rs.base_from_ee, base_from_ee_hover_);
     if (arrived) *arrived = pe.translation_mm < 0.5 && pe.rotation_deg < 0.5;
   } else {
-    det = tracker_->track(f.left);
+    if (hint) {
+      tracking::MarkerTracker before = *tracker_;
+      det = tracker_->track(f.left);
+      if (ensure_left(f, det.search_rect)) {  // it searched beyond the hint: again on the whole image
+        *tracker_ = std::move(before);
+        det = tracker_->track(f.left);
+      }
+    } else {
+      det = tracker_->track(f.left);
+    }
     marker_ok = det.found;
     if (phase == Phase::Settle && k_ == approach_frames_ && ctx_.config.keep_pictures) io::write_image_atomic((ctx_.out / "first_view.png").string(), f.left, /*sync=*/false);  // the probe arriving
     if (det.found) {
@@ -317,7 +337,7 @@ bool ControlLoop::cycle(Phase phase, double s_path, bool* arrived) {
       sin.cam_from_marker_goal = goal_ref;
       sin.t_frames = t_frames;
       // The measured tissue is this frame's: the region is measured before the command.
-      if (measured_) measure_region(f.left, t_frames, f.t_s);
+      if (measured_) measure_region(f, t_frames, f.t_s);
       if (cfg_.compensation) tissue_feedback(sin, f.t_s);
       const control::ServoOutput out = servo_->compute(sin);
       candidate = out.base_from_ee_goal;
@@ -359,7 +379,7 @@ bool ControlLoop::cycle(Phase phase, double s_path, bool* arrived) {
   // --- end of the real-time cycle ---
 
   if (updater_ && phase != Phase::Approach) {
-    if (!measured_ || !det.found) measure_region(f.left, t_frames, f.t_s);
+    if (!measured_ || !det.found) measure_region(f, t_frames, f.t_s);
     online_update();
   }
   // Ground truth (metrics only): the transducer against the goal carried by the true tissue motion.
@@ -388,13 +408,38 @@ bool ControlLoop::cycle(Phase phase, double s_path, bool* arrived) {
   return true;
 }
 
-void ControlLoop::measure_region(const cv::Mat& left, double t_frames, double t_s) {
+std::optional<std::vector<cv::Rect>> ControlLoop::left_read_hint(Phase phase) const {
+  if (cfg_.keep_pictures) return std::nullopt;  // first_view.png, marker_lost.png: whole images
+  if (phase == Phase::Approach) return std::vector<cv::Rect>{};  // not read
+  const cv::Rect marker = tracker_->roi_read_rect();
+  if (marker.empty()) return std::nullopt;  // the tracker searches the whole image
+  std::vector<cv::Rect> rects{marker};
+  if (updater_) {
+    if (!last_region_read_) return std::nullopt;
+    constexpr int kSlackPx = 24;  // the region's motion in a frame, and more
+    const cv::Rect& r = *last_region_read_;
+    rects.emplace_back(r.x - kSlackPx, r.y - kSlackPx, r.width + 2 * kSlackPx, r.height + 2 * kSlackPx);
+  }
+  return rects;
+}
+
+bool ControlLoop::ensure_left(StereoFrame& f, const cv::Rect& rect) {
+  StereoSource& camera = *ctx_.backends.camera;
+  if (camera.left_has(rect)) return false;
+  camera.complete_left(f);
+  return true;
+}
+
+void ControlLoop::measure_region(StereoFrame& f, double t_frames, double t_s) {
+  const cv::Mat& left = f.left;
   // Track the region (LK from the reference image, from where the last measurement carried by the
   // model puts it) and measure its displacement along the learned direction (§2.1).
   const motion::BreathingModel& m = servo_->model()->model;
   const double z_guess = last_region_z_ ? last_region_z_->second + m.at_frame(t_frames) - m.at_frame(last_region_z_->first)
                                         : m.at_frame(t_frames);
-  const RegionTracker::Tracked tr = region_tracker_->track(grey_of(left), z_guess);
+  RegionTracker::Tracked tr = region_tracker_->track(grey_of(left), z_guess);
+  if (ensure_left(f, tr.read)) tr = region_tracker_->track(grey_of(left), z_guess);  // read beyond the hint
+  last_region_read_ = tr.read;
   ctx_.metrics.region_points_dropped += static_cast<std::size_t>(tr.dropped_saturated + tr.dropped_forward_backward + tr.dropped_error + tr.lost);
   const motion::RegionPose pose = tr.image_px.size() >= 6 ? updater_->add_frame(t_frames, tr.image_px, tr.reference_cam) : motion::RegionPose{};
   if (!pose.found) {

@@ -214,6 +214,16 @@ RegionTracker::Tracked RegionTracker::track(const cv::Mat& grey, double z_guess_
     out.image_px.push_back(now[i]);
     out.reference_cam.push_back(region_.ref_cam[i]);
   }
+  // What LK read of the frame: around the starts and the ends, as far as the coarsest level's
+  // window (10 px + interpolation and derivatives there, x 8) and the pyramid's filters reach;
+  // the brightness box and the highlight mask lie inside.
+  constexpr int kLkReachPx = 8 * (kWin / 2 + 3) + 32;
+  std::vector<cv::Point2f> seen = guess;
+  for (const auto& p : now)
+    if (std::isfinite(p.x) && std::isfinite(p.y) && std::abs(p.x) < 1e6f && std::abs(p.y) < 1e6f) seen.push_back(p);
+  cv::Rect read = cv::boundingRect(seen);
+  read = cv::Rect(read.x - kLkReachPx, read.y - kLkReachPx, read.width + 2 * kLkReachPx, read.height + 2 * kLkReachPx);
+  out.read = read & image;
   return out;
 }
 

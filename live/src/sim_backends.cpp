@@ -39,7 +39,7 @@ SimWorld::SimWorld(const SimWorldOptions& o)
   renderer_ = std::make_unique<sim::StereoRenderer>(scene_, calib_, ro);
   overlay_ = std::make_unique<sim::ProbeOverlay>(calib_, marker_, probe_);
   overlay_->set_threads(render_threads);
-  renderer_->set_overlay(overlay_->overlay());
+  renderer_->set_clipped_overlay(overlay_->clipped_overlay());
   renderer_->set_indenter(overlay_->indenter(scene_));  // the tissue yields under the pressed probe
 
   sim::UltrasoundSimOptions uo;

@@ -588,6 +588,31 @@ MarkerDetection MarkerTracker::track(const cv::Mat& image) {
   return det;
 }
 
+cv::Rect MarkerTracker::roi_read_rect() const {
+  if (!options_.use_roi || previous_.size() != object_points_.size()) return {};
+  // The boxes of track()'s steps 1 and 2 (the same arithmetic), before clipping to the image.
+  const double r_px = dot_radius_px(previous_);
+  cv::Rect box1 = cv::boundingRect(previous_);
+  const int g = static_cast<int>(std::ceil(3.0 * r_px)) + 2;
+  box1 = cv::Rect(box1.x - g, box1.y - g, box1.width + 2 * g, box1.height + 2 * g);
+  cv::Rect box = cv::boundingRect(previous_);
+  const int gx = static_cast<int>(std::ceil(box.width * options_.roi_margin));
+  const int gy = static_cast<int>(std::ceil(box.height * options_.roi_margin));
+  box.x -= gx;
+  box.y -= gy;
+  box.width += 2 * gx;
+  box.height += 2 * gy;
+  if (box.width < options_.roi_min_size_px) {
+    box.x -= (options_.roi_min_size_px - box.width) / 2;
+    box.width = options_.roi_min_size_px;
+  }
+  if (box.height < options_.roi_min_size_px) {
+    box.y -= (options_.roi_min_size_px - box.height) / 2;
+    box.height = options_.roi_min_size_px;
+  }
+  return box1 | box;
+}
+
 bool MarkerTracker::accept(const cv::Mat& image, std::vector<cv::Point2f> pts, MarkerDetection& det) {
   pts = canonical_order(pts, options_.pattern, previous_);
   if (options_.reject_at_border) {

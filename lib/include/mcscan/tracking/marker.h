@@ -111,6 +111,10 @@ class MarkerTracker {
   /// Detects the marker in an 8-bit grey or BGR image. Never throws for "not seen" (found = false);
   /// throws InvalidArgument("image", ...) for an empty or non-8-bit image.
   MarkerDetection track(const cv::Mat& image);
+  /// The pixels the next track() reads unless it falls back to the whole image (then its
+  /// detection's search_rect is the whole image): the frame-to-frame and the window boxes around
+  /// the previous detection (unclipped); empty when there is none (the whole image is searched).
+  cv::Rect roi_read_rect() const;
   /// Forgets the previous detection (next call searches the whole image).
   void reset();
 

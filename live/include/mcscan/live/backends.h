@@ -5,6 +5,7 @@
 #include <Eigen/Geometry>
 #include <memory>
 #include <opencv2/core.hpp>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -33,6 +34,15 @@ class StereoSource {
   /// of it). A source may leave the rest black (the simulator renders only there); a camera
   /// delivers whole images and ignores it.
   virtual void set_right_region(const cv::Rect& raw) { (void)raw; }
+  /// A hint for the next frames: the consumer reads only `rects` of the left image (nullopt:
+  /// all of it; empty: none). A source may leave the rest black until complete_left() (the
+  /// simulator still traces it, so the pixels it gives are those of a whole render); a camera
+  /// delivers whole images.
+  virtual void set_left_read_hint(const std::optional<std::vector<cv::Rect>>& rects) { (void)rects; }
+  /// Whether the last frame's left image holds every pixel of `rect` (a camera's always does).
+  virtual bool left_has(const cv::Rect& rect) const { (void)rect; return true; }
+  /// Fills in the pixels of the last frame's left image the hint left out (before the next grab).
+  virtual void complete_left(StereoFrame& frame) { (void)frame; }
   /// True when frames arrive on the wall clock (a camera, a replay, the served simulator): the
   /// supervisor's camera timeout applies. A free-running simulator renders as fast as it can.
   virtual bool real_time() const { return true; }

@@ -96,6 +96,7 @@ class RegionTracker {
     std::vector<cv::Point2f> image_px;     // the points found on this frame
     std::vector<cv::Point3f> reference_cam;  // their reference 3D positions
     int dropped_saturated = 0, dropped_forward_backward = 0, dropped_error = 0, lost = 0;
+    cv::Rect read;  // the pixels of the frame the tracking read (the LK windows at every level)
   };
   RegionTracker(const UpdateRegion& region, const cv::Mat& ref_grey, const io::StereoCalibration& calibration,
                 const Eigen::Vector3d& direction_cam, const Options& options);

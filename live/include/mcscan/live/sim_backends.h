@@ -55,6 +55,11 @@ class SimWorld {
   void grab(StereoFrame& frame, bool need_right);
   /// The right image's pixels rendered from now on (empty: all; StereoRenderer::set_region).
   void set_right_region(const cv::Rect& raw) { renderer_->set_region(1, raw); }
+  /// The left image's pixels shaded from now on (StereoRenderer::set_shade_rects), whether the
+  /// last left image has a rect, and its completion.
+  void set_left_shade(const std::optional<std::vector<cv::Rect>>& rects) { renderer_->set_shade_rects(0, rects); }
+  bool left_has(const cv::Rect& rect) const { return renderer_->shaded(0, rect); }
+  void complete_left(cv::Mat& left) { renderer_->complete(0, left); }
   /// B-mode image for the true transducer pose at the current frame.
   cv::Mat ultrasound_image();
   /// What the simulated scanner acquired at a camera frame: the frame, its time and the true
@@ -124,6 +129,9 @@ class SimStereoSource : public StereoSource {
     return true;
   }
   void set_right_region(const cv::Rect& raw) override { w_.set_right_region(raw); }
+  void set_left_read_hint(const std::optional<std::vector<cv::Rect>>& rects) override { w_.set_left_shade(rects); }
+  bool left_has(const cv::Rect& rect) const override { return w_.left_has(rect); }
+  void complete_left(StereoFrame& frame) override { w_.complete_left(frame.left); }
 
  private:
   SimWorld& w_;
