@@ -540,3 +540,68 @@ TEST(CameraWatch, AFrameQueuedInTheSourceCountsAsArrived) {
   std::this_thread::sleep_for(std::chrono::milliseconds(500));
   EXPECT_EQ(arm.holds, 0);  // inactive: the loop itself holds when it stops
 }
+
+namespace {
+// Passes frames through; `forward` false keeps the control loop's left-image hints from the
+// simulator (whole left images, the reference run). Counts the frames the simulator left partly
+// unshaded and the completions.
+class LeftHintGate : public StereoSource {
+ public:
+  LeftHintGate(StereoSource& s, bool forward) : s_(s), forward_(forward) {}
+  const io::StereoCalibration& calibration() const override { return s_.calibration(); }
+  double fps() const override { return s_.fps(); }
+  bool real_time() const override { return s_.real_time(); }
+  void set_right_region(const cv::Rect& raw) override { s_.set_right_region(raw); }
+  bool grab(StereoFrame& frame, bool need_right) override {
+    if (!s_.grab(frame, need_right)) return false;
+    if (!s_.left_has(cv::Rect(cv::Point(0, 0), frame.left.size()))) ++partial_frames;
+    return true;
+  }
+  void set_left_read_hint(const std::optional<std::vector<cv::Rect>>& rects) override {
+    if (rects) ++hints;
+    if (forward_) s_.set_left_read_hint(rects);
+  }
+  bool left_has(const cv::Rect& rect) const override { return s_.left_has(rect); }
+  void complete_left(StereoFrame& frame) override {
+    ++completions;
+    s_.complete_left(frame);
+  }
+  int hints = 0, partial_frames = 0, completions = 0;
+
+ private:
+  StereoSource& s_;
+  bool forward_;
+};
+}  // namespace
+
+// The control loop asks the simulator to shade only the left pixels it reads (the tracker's
+// windows, the online region's LK reach, none while approaching): the session is the one with
+// whole left images, to every figure but timing and to the byte of the B-mode sweep.
+TEST(Session, ShadingOnlyTheLeftPixelsTheLoopReadsGivesTheSameSession) {
+  std::map<bool, nlohmann::json> metrics;
+  std::map<bool, std::string> sweep;
+  std::map<bool, int> partial;
+  for (const bool forward : {false, true}) {
+    test::TempDir dir;
+    SessionConfig c = test::short_session_config(dir.path());
+    SimSetup sim = make_sim_setup(c);
+    LeftHintGate gate(*sim.camera, forward);
+    Backends b = sim.backends(/*with_truth=*/true);
+    b.camera = &gate;
+    g_stop_signal = 0;
+    const SessionMetrics m = run_session(c, sim.inputs, b);
+    ASSERT_TRUE(m.completed) << m.stopped_reason;
+    EXPECT_GT(gate.hints, 100);
+    partial[forward] = gate.partial_frames;
+    nlohmann::json j = metrics_of(dir.path());
+    for (const char* k : {"latency_p50_ms", "latency_p99_ms", "latency_max_ms", "realtime_factor", "wall_s", "session_dir"}) j.erase(k);
+    metrics[forward] = j;
+    std::ifstream raw(dir / "scan.raw", std::ios::binary);
+    sweep[forward] = std::string(std::istreambuf_iterator<char>(raw), {});
+  }
+  EXPECT_EQ(partial[false], 0);
+  EXPECT_GT(partial[true], 100);  // most servoed frames shaded in part
+  EXPECT_EQ(metrics[true].dump(1), metrics[false].dump(1));
+  EXPECT_FALSE(sweep[false].empty());
+  EXPECT_TRUE(sweep[true] == sweep[false]) << "scan.raw differs";
+}
