@@ -125,6 +125,7 @@ class ControlLoop {
   std::optional<RegionTracker> region_tracker_;
   std::optional<std::pair<double, double>> last_region_z_;  // (t_frames, z_mm) of the last measured frame
   std::optional<cv::Rect> last_region_read_;                 // the pixels the last region tracking read
+  int hinted_frames_ = 0, completed_frames_ = 0;             // left images shaded in part, completed
   std::optional<MeasuredTissue> measured_;                   // tissue_feedback "measured"
   Supervisor supervisor_;
   std::optional<ultrasound::SequenceWriter> stab_writer_, scan_writer_;
@@ -240,6 +241,7 @@ ScanRecord ControlLoop::run() {
   watch_.reset();
   ctx_.backends.robot->hold();  // every exit path ends with a hold
   ctx_.backends.camera->set_left_read_hint(std::nullopt);
+  spdlog::info("left images: {} of {} cycles hinted to the pixels read, {} completed", hinted_frames_, k_, completed_frames_);
   recorder_->finish(rec_.stabilise, rec_.scan);  // the last images, if the scanner still sends them
   log_.flush();
   stab_writer_->close();
@@ -299,6 +301,7 @@ bool ControlLoop::cycle(Phase phase, double s_path, bool* arrived) {
   // pixels are those of a whole render); a frame read elsewhere is completed first.
   const std::optional<std::vector<cv::Rect>> hint = left_read_hint(phase);
   ctx_.backends.camera->set_left_read_hint(hint);
+  hinted_frames_ += hint ? 1 : 0;
   if (const std::string why = grab_with_timeout(*ctx_.backends.camera, f, false, cfg_.supervisor.camera_timeout_s); !why.empty()) return stop(why);
   if (watch_) watch_->frame(f.arrival_s);
   const double t_frames = ctx_.t_frames(f.t_s);
@@ -427,6 +430,7 @@ bool ControlLoop::ensure_left(StereoFrame& f, const cv::Rect& rect) {
   StereoSource& camera = *ctx_.backends.camera;
   if (camera.left_has(rect)) return false;
   camera.complete_left(f);
+  ++completed_frames_;
   return true;
 }
 
