@@ -196,6 +196,8 @@ struct Naive {
 
 struct FitRun {
   double fps_wall = 0, fps_cpu = 0, tau = 0, b = 0;
+  double loop_wall = 0, main_cpu = 0;  // the estimator's frame loop
+  motion::ThreadTimes threads;
 };
 // one_core: the process pinned to the first CPU it may use for the run (sched_setaffinity), so a
 // run without taskset measures one core and two cores side by side.
@@ -227,6 +229,9 @@ FitRun run_ours(const std::string& dir, bool overlap, bool one_core = false) {
     const auto rm = motion::estimate_motion(*rec, {}, {}, 0, overlap);
     const auto mf = motion::fit_motion(rm.trace.t_frames(), rm.trace.d_mm, rm.trace.fps, {});
     frames = rec->frame_count();
+    out.loop_wall = rm.estimate_wall_s;
+    out.main_cpu = rm.estimate_main_cpu_s;
+    out.threads = rm.threads;
     out.tau = mf.fit.model.tau_frames;
     out.b = mf.fit.model.b_mm;
   });
@@ -289,6 +294,17 @@ void bench_fit_motion(const std::string& colour_dir, const std::string& grey_dir
                 r.name.rfind("ours", 0) == 0 ? (" (tau " + std::to_string(r.last.tau).substr(0, 6) + " frames, b " +
                                                 std::to_string(r.last.b).substr(0, 5) + " mm)").c_str()
                                              : "");
+  // The two threads of the estimator in the last grey overlapped run (two cores when available):
+  // the critical-path bound on its two-core ratio is (main + helper CPU) / main CPU.
+  const FitRun& g = rows[2].last;
+  if (g.threads.helper_cpu_s > 0) {
+    const auto& t = g.threads;
+    std::printf("   estimator threads, grey overlapped (last run): loop %.3f s wall; main %.3f s CPU, blocked %.3f s; helper %.3f s CPU,"
+                " idle %.3f s, blocked in jobs %.3f s; bound %.2fx\n",
+                g.loop_wall, g.main_cpu, t.main_wait_s, t.helper_cpu_s, t.helper_idle_s, t.helper_wait_s,
+                (g.main_cpu + t.helper_cpu_s) / std::max(g.main_cpu, t.helper_cpu_s));
+  }
+  std::printf("   two cores / one core (grey overlapped vs pinned, wall): %.2fx\n", median(rows[2].wall) / median(rows[4].wall));
 }
 
 }  // namespace

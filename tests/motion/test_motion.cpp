@@ -613,6 +613,56 @@ TEST(MotionEstimator, TwoThreadsGiveTheSameMotionAsOne) {
   EXPECT_THROW(bad.validate(), InvalidArgument);
 }
 
+// Pipelined (what estimate_motion does): submit(t) returns frame t-1's motion, finish() the last
+// one; with two threads frame t's disparity runs on the helper during submit(t + 1). The same
+// motions, in order, bit for bit, as estimate() on one thread.
+TEST(MotionEstimator, PipelinedSubmitGivesTheSameMotionsInOrder) {
+  const test::PlaneScene scene;
+  MotionEstimatorSettings one;
+  one.threads = 1;
+  for (int threads : {1, 2}) {
+    MotionEstimatorSettings piped;
+    piped.threads = threads;
+    MotionEstimator a(scene.calibration(), one), b(scene.calibration(), piped);
+    cv::Mat l, r;
+    scene.render(Eigen::Vector3d::Zero(), l, r);
+    a.set_reference(l, r);
+    b.set_reference(l, r);
+    std::vector<FrameMotion> expected, got;
+    const Eigen::Vector3d step(-0.2, 0.15, -0.3);
+    for (int k = 1; k <= 10; ++k) {
+      scene.render(step * (k <= 5 ? k : 10 - k), l, r);
+      expected.push_back(a.estimate(l, r));
+      const auto prev = b.submit(l, r);
+      EXPECT_EQ(prev.has_value(), k > 1) << "frame " << k;
+      if (prev) got.push_back(*prev);
+      EXPECT_THROW(b.estimate(l, r), InvariantError) << "a frame is pending";
+    }
+    const auto last = b.finish();
+    ASSERT_TRUE(last.has_value());
+    got.push_back(*last);
+    EXPECT_FALSE(b.finish().has_value());
+    ASSERT_EQ(got.size(), expected.size());
+    for (std::size_t k = 0; k < got.size(); ++k) {
+      ASSERT_TRUE(expected[k].valid) << "frame " << k + 1;
+      EXPECT_EQ(got[k].valid, expected[k].valid) << threads << " threads, frame " << k + 1;
+      EXPECT_EQ(got[k].consistent_points, expected[k].consistent_points) << threads << " threads, frame " << k + 1;
+      EXPECT_EQ(got[k].d_mm.x(), expected[k].d_mm.x()) << threads << " threads, frame " << k + 1;
+      EXPECT_EQ(got[k].d_mm.y(), expected[k].d_mm.y()) << threads << " threads, frame " << k + 1;
+      EXPECT_EQ(got[k].d_mm.z(), expected[k].d_mm.z()) << threads << " threads, frame " << k + 1;
+    }
+    const ThreadTimes t = b.thread_times();
+    if (threads == 2) EXPECT_GT(t.helper_cpu_s, 0.0) << "the helper did the disparities";
+    else EXPECT_EQ(t.helper_cpu_s, 0.0);
+    // A new reference in the middle of a pipeline: the pending frame is dropped, estimates go on.
+    scene.render(step, l, r);
+    b.submit(l, r);
+    b.set_reference(l, r);
+    EXPECT_FALSE(b.finish().has_value());
+    EXPECT_TRUE(b.estimate(l, r).valid);
+  }
+}
+
 TEST(MotionEstimator, BadRoiGetsAClearError) {
   const test::PlaneScene scene;
   cv::Mat l, r;

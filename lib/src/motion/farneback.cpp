@@ -265,11 +265,15 @@ void FarnebackPyramid::expand(int part, int parts) {
   }
 }
 
-void FarnebackPyramid::expand_level(int level) {
+void FarnebackPyramid::expand_level(int level) { expand_level(level, 0, 1); }
+
+void FarnebackPyramid::expand_level(int level, int part, int parts) {
   if (level < 0 || level >= levels()) throw InvalidArgument("level", fmt::format("{} of {} levels", level, levels()));
+  if (parts < 1 || part < 0 || part >= parts) throw InvalidArgument("part", fmt::format("{} of {}", part, parts));
   const Applicability a = make_applicability(s_.poly_n, s_.poly_sigma);
   const auto k = static_cast<std::size_t>(level);
-  expand_rows(image_[k], coef_[k], a, s_.poly_n, 0, image_[k].rows);
+  const int h = image_[k].rows;
+  expand_rows(image_[k], coef_[k], a, s_.poly_n, h * part / parts, h * (part + 1) / parts);
 }
 
 void FarnebackPyramid::build(const cv::Mat& grey, const FarnebackSettings& s) {

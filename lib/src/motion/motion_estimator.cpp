@@ -2,22 +2,21 @@
 
 
 #include <algorithm>
+#include <chrono>
 #include <cmath>
-#include <condition_variable>
+#include <cstdlib>
 #include <exception>
 #include <fmt/format.h>
-#include <functional>
-#include <future>
-#include <mutex>
 #include <opencv2/core/utility.hpp>
-#include <thread>
-#include <utility>
 #include <opencv2/imgproc.hpp>
+#include <string_view>
+#include <utility>
 
 #include "mcscan/core/error.h"
 #include "mcscan/core/threads.h"
 #include "mcscan/io/prefetch.h"
 #include "mcscan/motion/farneback.h"
+#include "two_threads.h"
 
 namespace mcscan::motion {
 
@@ -78,73 +77,6 @@ inline cv::Point2f bilinear_flow(const cv::Mat& flow, float x, float y) {
   const auto& d = flow.at<cv::Point2f>(y0 + 1, x0 + 1);
   return (1 - ay) * ((1 - ax) * a + ax * b) + ay * ((1 - ax) * c + ax * d);
 }
-// A second thread for one job at a time (the backward flow of a frame): post() hands it over,
-// wait() returns when it is done and rethrows what it threw.
-class Helper {
- public:
-  Helper() : thread_([this] { loop(); }) {}
-  ~Helper() {
-    {
-      std::lock_guard<std::mutex> lock(mutex_);
-      stop_ = true;
-    }
-    cv_.notify_all();
-    thread_.join();
-  }
-  void post(std::function<void()> job) {
-    {
-      std::lock_guard<std::mutex> lock(mutex_);
-      job_ = std::move(job);
-      busy_ = true;
-    }
-    cv_.notify_all();
-  }
-  void wait() {
-    std::unique_lock<std::mutex> lock(mutex_);
-    cv_.wait(lock, [&] { return !busy_; });
-    if (error_) std::rethrow_exception(std::exchange(error_, nullptr));
-  }
-
- private:
-  void loop() {
-    std::unique_lock<std::mutex> lock(mutex_);
-    for (;;) {
-      cv_.wait(lock, [&] { return stop_ || job_; });
-      if (stop_) return;
-      auto job = std::move(job_);
-      job_ = nullptr;
-      lock.unlock();
-      try {
-        job();
-      } catch (...) {
-        lock.lock();
-        error_ = std::current_exception();
-        lock.unlock();
-      }
-      lock.lock();
-      busy_ = false;
-      cv_.notify_all();
-    }
-  }
-  std::mutex mutex_;
-  std::condition_variable cv_;
-  std::function<void()> job_;
-  bool busy_ = false, stop_ = false;
-  std::exception_ptr error_;
-  std::thread thread_;  // last: started when the rest is ready
-};
-
-// Waits for the helper when the scope is left by an exception (its job uses the caller's locals).
-struct JoinOnExit {
-  Helper* h;
-  ~JoinOnExit() {
-    if (!h) return;
-    try {
-      h->wait();
-    } catch (...) {
-    }
-  }
-};
 
 double median_of(std::vector<double>& v) {
   const std::size_t k = v.size() / 2;
@@ -156,6 +88,7 @@ double median_of(std::vector<double>& v) {
 }  // namespace
 
 constexpr int kLkWindow = 11, kLkLevels = 2;  // frame t's row-wise disparity (Lucas-Kanade)
+constexpr int kLevel0Bands = 8;  // level 0's expansion is shared in row bands (two threads)
 
 struct MotionEstimator::Impl {
   Impl(const io::StereoCalibration& c, const MotionEstimatorSettings& s)
@@ -180,12 +113,25 @@ struct MotionEstimator::Impl {
   float dmax_ref = 0, dmed_ref = 0;
   cv::Mat right_grey;
   cv::Rect right_window;  // rectified right window the last estimate read (empty: the whole image)
-  std::vector<double> dx, dy, dz;
-  std::unique_ptr<Helper> helper;  // settings.threads == 2: the backward flow runs here
+  cv::Rect right_got;     // the same, for the frame whose disparity runs next
+  std::vector<double> dx, dy;          // tracking: the 2D motion of the consistent points
+  std::vector<double> d3x, d3y, d3z;   // disparity stage: their 3D motion
   // Farneback: the reference is expanded once, frame t once for both flows.
   FarnebackSettings fb;
   FarnebackPyramid ref_pyr, cur_pyr;
   std::vector<cv::Mat> lk_left, lk_right;  // frame t's Lucas-Kanade pyramids (row-wise disparity)
+  // The frame submitted last, when its motion was not returned yet (with two threads it is
+  // complete once the helper is past that frame's disparity job).
+  FrameMotion pending;
+  bool has_pending = false;
+  // Two threads (settings.threads == 2): hand-overs within a frame, then the helper (last: it is
+  // stopped first, its jobs use the members above).
+  detail::Event level0, coarse;  // frame t's level-0 / coarse-level expansion is ready
+  std::atomic<int> level0_next{0}, level0_done{0};  // level 0's row bands claimed / expanded (by either thread)
+  cv::Mat right_copy[2];  // the right pixels the helper's right window reads, by frame parity
+  std::size_t frames_submitted = 0;
+  double main_wait_s = 0;
+  std::unique_ptr<detail::Helper> helper;
 };
 
 MotionEstimator::MotionEstimator(const io::StereoCalibration& calib, const MotionEstimatorSettings& settings) {
@@ -196,10 +142,9 @@ MotionEstimator::MotionEstimator(const io::StereoCalibration& calib, const Motio
   impl_->fb.winsize = settings.fb_winsize;
   impl_->fb.poly_n = settings.fb_poly_n;
   impl_->fb.poly_sigma = settings.fb_poly_sigma;
-  if (settings.threads >= 2) impl_->helper = std::make_unique<Helper>();
+  if (settings.threads >= 2) impl_->helper = std::make_unique<detail::Helper>(detail::may_spin());
 }
 MotionEstimator::~MotionEstimator() = default;
-
 cv::Rect MotionEstimator::roi_raw() const { return impl_->roi_raw; }
 cv::Rect MotionEstimator::roi_rectified() const { return impl_->roi_rect; }
 bool MotionEstimator::roi_automatic() const { return impl_->automatic; }
@@ -215,6 +160,8 @@ const std::vector<Eigen::Vector3d>& MotionEstimator::reference_points() const { 
 
 void MotionEstimator::set_reference(const cv::Mat& left, const cv::Mat& right) {
   Impl& m = *impl_;
+  if (m.helper) m.helper->wait_all();  // a frame's disparity may still run
+  m.has_pending = false;
   const auto& s = m.settings;
   const cv::Size size = m.rect.size();
   if (left.size() != size || right.size() != size)
@@ -342,9 +289,10 @@ void MotionEstimator::set_reference(const cv::Mat& left, const cv::Mat& right) {
   m.have_reference = true;
 }
 
-FrameMotion MotionEstimator::estimate(const cv::Mat& left, const cv::Mat& right) {
+
+std::optional<FrameMotion> MotionEstimator::submit(const cv::Mat& left, const cv::Mat& right) {
   Impl& m = *impl_;
-  if (!m.have_reference) throw InvariantError("MotionEstimator::estimate before set_reference");
+  if (!m.have_reference) throw InvariantError("MotionEstimator::submit before set_reference");
   const auto& s = m.settings;
   const cv::Size size = m.rect.size();
   if (left.size() != size || right.size() != size)
@@ -371,19 +319,13 @@ FrameMotion MotionEstimator::estimate(const cv::Mat& left, const cv::Mat& right)
   // reference disparity (LK needs equal sizes), rectified only there.
   int rdx = static_cast<int>(std::lround(m.dmed_ref));
   rdx = std::clamp(rdx, cur_rect.br().x - size.width, cur_rect.x);
-  cv::Rect right_got;
-  auto right_window = [&] {
+  auto right_window = [&m, &s, cur_rect, rdx](const cv::Mat& right) {
     if (s.sgbm_every_frame) return;
     cv::Mat rc;
-    right_got = m.rect.rectify_right(right, cur_rect - cv::Point(rdx, 0), rc);
-    m.right_window = right_got;
+    m.right_got = m.rect.rectify_right(right, cur_rect - cv::Point(rdx, 0), rc);
+    m.right_window = m.right_got;
     m.right_grey = highpass(to_grey(rc), s.highpass_sigma_px);
     stereo::build_lk_pyramid(m.right_grey, kLkWindow, kLkLevels, false, m.lk_right);
-  };
-  // Frame t's expansion serves both flows; forward and backward flow are independent (each
-  // warm-started from its own previous field).
-  auto backward = [&] {
-    farneback_flow(m.cur_pyr, m.ref_pyr, m.flow_b, warm ? s.fb_backward_iterations : s.fb_iterations, warm);
   };
   auto left_window = [&] {
     cv::Mat cur;
@@ -391,57 +333,97 @@ FrameMotion MotionEstimator::estimate(const cv::Mat& left, const cv::Mat& right)
     m.cur_grey = highpass(to_grey(cur), s.highpass_sigma_px);
     m.cur_pyr.prepare(m.cur_grey, m.fb);
   };
-  auto left_lk = [&] {
-    if (!s.sgbm_every_frame) stereo::build_lk_pyramid(m.cur_grey, kLkWindow, kLkLevels, true, m.lk_left);
+  auto left_lk = [&m, &s](const cv::Mat& grey) {
+    if (!s.sgbm_every_frame) stereo::build_lk_pyramid(grey, kLkWindow, kLkLevels, true, m.lk_left);
+  };
+  const int back_iterations = warm ? s.fb_backward_iterations : s.fb_iterations;
+  std::optional<FrameMotion> previous;
+  auto take_previous = [&] {
+    if (m.has_pending) previous = m.pending;
+    m.has_pending = false;
   };
   if (m.helper) {
-    // Two threads: the helper rectifies the right window while this thread prepares the left
-    // one; then the helper expands level 0 (3/4 of the expansion) and runs the backward flow
-    // (one iteration less; from the coarser levels once this thread has expanded them) and the
-    // left Lucas-Kanade pyramid, while this thread expands the coarser levels and runs the
-    // forward flow from them, waiting for level 0 only when it gets there. The same arithmetic in the same order: the same result bit for bit.
-    std::promise<void> level0, coarse;  // before join: set until join returns
-    std::future<void> level0_ready = level0.get_future(), coarse_ready = coarse.get_future();
-    JoinOnExit join{m.helper.get()};
-    m.helper->post(right_window);
-    left_window();
-    m.helper->wait();
-    m.helper->post([&] {
-      try {
-        m.cur_pyr.expand_level(0);
-      } catch (...) {
-        level0.set_exception(std::current_exception());
-        throw;
+    // Two threads. The helper's queue holds, in order: frame t-1's disparity (posted at the end
+    // of the last call), the level-0 expansion and the backward flow, the right window, the
+    // left Lucas-Kanade pyramid; this thread prepares the left window, expands the coarser
+    // levels and runs the forward flow from them. Level 0 (3/4 of the expansion) is expanded in
+    // row bands by both threads, each taking the next band left (so the one that is ahead does
+    // more). The same arithmetic in the same order on either thread: the same result bit for bit.
+    detail::Helper& h = *m.helper;
+    struct Abort {  // on an exception: no job may wait for ever, none may outlive this call's data
+      Impl& m;
+      bool armed = true;
+      ~Abort() {
+        if (!armed) return;
+        const auto e = std::make_exception_ptr(InvariantError("motion estimate aborted"));
+        m.level0.fail(e);
+        m.coarse.fail(e);
+        m.helper->drain();
       }
-      level0.set_value();
-      farneback_flow(m.cur_pyr, m.ref_pyr, m.flow_b, warm ? s.fb_backward_iterations : s.fb_iterations, warm,
-                     [&](int k) {
-                       if (k == m.cur_pyr.levels() - 1 && k > 0) coarse_ready.get();
-                     });
-      left_lk();
+    } abort{m};
+    auto expand_level0 = [&m] {  // claims row bands of level 0 until none is left
+      for (int b; (b = m.level0_next.fetch_add(1)) < kLevel0Bands;) {
+        try {
+          m.cur_pyr.expand_level(0, b, kLevel0Bands);
+        } catch (...) {
+          m.level0.fail(std::current_exception());
+          throw;
+        }
+        if (m.level0_done.fetch_add(1) + 1 == kLevel0Bands) m.level0.set();
+      }
+    };
+    m.level0.reset();
+    m.coarse.reset();
+    m.level0_next = 0;
+    m.level0_done = 0;
+    left_window();
+    const std::uint64_t back = h.post([&m, expand_level0, back_iterations, warm] {
+      expand_level0();
+      detail::Helper& h = *m.helper;
+      farneback_flow(m.cur_pyr, m.ref_pyr, m.flow_b, back_iterations, warm, [&](int k) {
+        if (k == m.cur_pyr.levels() - 1 && k > 0) m.coarse.wait(h.spin(), h.event_wait_s());
+        if (k == 0) m.level0.wait(h.spin(), h.event_wait_s());
+      });
     });
+    // The right window after the backward flow (only frame t's disparity needs it), from a copy
+    // of the pixels it reads: the caller may reuse `right` once this call returns.
+    if (!s.sgbm_every_frame) {
+      const cv::Rect read = m.rect.raw_right_rect_read(cur_rect - cv::Point(rdx, 0));
+      cv::Mat& copy = m.right_copy[m.frames_submitted % 2];  // the helper may still read last frame's
+      copy.create(right.size(), right.type());
+      right(read).copyTo(copy(read));
+      h.post([right_window, copy] { right_window(copy); });
+    }
+    h.post([left_lk, grey = m.cur_grey] { left_lk(grey); });  // this thread replaces cur_grey next frame
     try {
       for (int k = m.cur_pyr.levels() - 1; k > 0; --k) m.cur_pyr.expand_level(k);
     } catch (...) {
-      coarse.set_exception(std::current_exception());  // the helper must not wait for ever
+      m.coarse.fail(std::current_exception());
       throw;
     }
-    coarse.set_value();
+    m.coarse.set();
     farneback_flow(m.ref_pyr, m.cur_pyr, m.flow_f, s.fb_iterations, warm, [&](int k) {
-      if (k == 0) level0_ready.get();
+      if (k > 0) return;
+      expand_level0();
+      m.level0.wait(h.spin(), m.main_wait_s);
     });
-    join.h = nullptr;
-    m.helper->wait();
+    const double w0 = h.waited_s();
+    h.wait(back);
+    m.main_wait_s += h.waited_s() - w0;
+    abort.armed = false;
+    take_previous();  // frame t-1's disparity ran before the backward flow
   } else {
+    take_previous();
     left_window();
     m.cur_pyr.expand(0, 1);
     farneback_flow(m.ref_pyr, m.cur_pyr, m.flow_f, s.fb_iterations, warm);
-    backward();
-    right_window();
-    left_lk();
+    farneback_flow(m.cur_pyr, m.ref_pyr, m.flow_b, back_iterations, warm);
+    right_window(right);
+    left_lk(m.cur_grey);
   }
   m.warm = true;
   m.prev_shift = sh;
+  ++m.frames_submitted;
   // Forward-backward check (window coordinates), then full rectified coordinates.
   m.cand_pt.clear();
   m.cand_idx.clear();
@@ -466,14 +448,44 @@ FrameMotion MotionEstimator::estimate(const cv::Mat& left, const cv::Mat& right)
     m.dx.push_back(full.x - m.grid[i].x);
     m.dy.push_back(full.y - m.grid[i].y);
   }
+  m.has_pending = true;
   if (static_cast<int>(m.cand_pt.size()) < s.min_consistent_points) {
     out.consistent_points = static_cast<int>(m.cand_pt.size());
     out.consistent_ratio = out.grid_points ? double(out.consistent_points) / out.grid_points : 0.0;
-    return out;
+    m.pending = out;
+    return previous;
   }
   m.shift = cv::Point(static_cast<int>(std::lround(median_of(m.dx))), static_cast<int>(std::lround(median_of(m.dy))));
-  // Disparity at the consistent points only.
+  // Disparity at the consistent points only, then 3D and the median: with two threads on the
+  // helper, while this thread goes on to frame t + 1 (it needs only the shift above).
+  auto disparity_and_3d = [&m, &s, cur_rect, out]() mutable {
+    if (!s.sgbm_every_frame) {
+      // Lucas-Kanade along the row, seeded with the reference disparity, in the right window above.
+      stereo::refine_disparities(m.lk_left, cur_rect.tl(), m.lk_right, m.right_got.tl(), m.cand_pt, m.cand_d, kLkWindow,
+                                 kLkLevels, 0.5f, static_cast<float>(s.disparity_margin_px), 0, m.cand_pt.size());
+    }
+    m.d3x.clear();
+    m.d3y.clear();
+    m.d3z.clear();
+    for (std::size_t k = 0; k < m.cand_pt.size(); ++k) {
+      const cv::Point2f& p = m.cand_pt[k];
+      const float d = m.cand_d[k];
+      if (std::isnan(d) || d <= 0) continue;
+      const Eigen::Vector3d delta = m.rect.point_cam(p.x, p.y, d) - m.ref_points[m.cand_idx[k]];
+      m.d3x.push_back(delta.x());
+      m.d3y.push_back(delta.y());
+      m.d3z.push_back(delta.z());
+    }
+    out.consistent_points = static_cast<int>(m.d3x.size());
+    out.consistent_ratio = out.grid_points ? double(out.consistent_points) / out.grid_points : 0.0;
+    if (out.consistent_points >= s.min_consistent_points) {
+      out.d_mm = Eigen::Vector3d(median_of(m.d3x), median_of(m.d3y), median_of(m.d3z));
+      out.valid = out.d_mm.allFinite();
+    }
+    m.pending = out;
+  };
   if (s.sgbm_every_frame) {
+    // SGBM over the points' band of this frame's images (used only here): on this thread.
     float x0 = 1e9f, y0 = 1e9f, x1 = -1e9f, y1 = -1e9f;
     for (const auto& p : m.cand_pt) {
       x0 = std::min(x0, p.x); y0 = std::min(y0, p.y); x1 = std::max(x1, p.x); y1 = std::max(y1, p.y);
@@ -485,52 +497,50 @@ FrameMotion MotionEstimator::estimate(const cv::Mat& left, const cv::Mat& right)
     for (std::size_t k = 0; k < m.cand_pt.size(); ++k)
       m.cand_d[k] = stereo::sample_disparity(disp, m.cand_pt[k].x - dregion.x, m.cand_pt[k].y - dregion.y);
     if (s.refine_disparity) m.frame_disp.refine(m.cand_pt, m.cand_d);
+    disparity_and_3d();
+  } else if (m.helper) {
+    m.helper->post(std::move(disparity_and_3d));
   } else {
-    // Lucas-Kanade along the row, seeded with the reference disparity, in the right window above;
-    // the points are independent: with two threads the helper takes the last 3/5 (this thread
-    // has the forward-backward check and the medians besides).
-    const std::size_t n = m.cand_pt.size(), split = n * 2 / 5;
-    auto lk = [&](std::size_t begin, std::size_t end) {
-      stereo::refine_disparities(m.lk_left, cur_rect.tl(), m.lk_right, right_got.tl(), m.cand_pt, m.cand_d, kLkWindow,
-                                 kLkLevels, 0.5f, static_cast<float>(s.disparity_margin_px), begin, end);
-    };
-    if (m.helper) {
-      JoinOnExit join{m.helper.get()};
-      m.helper->post([&] { lk(split, n); });
-      lk(0, split);
-      join.h = nullptr;
-      m.helper->wait();
-    } else {
-      lk(0, n);
-    }
+    disparity_and_3d();
   }
-  m.dx.clear();
-  m.dy.clear();
-  m.dz.clear();
-  for (std::size_t k = 0; k < m.cand_pt.size(); ++k) {
-    const cv::Point2f& p = m.cand_pt[k];
-    const float d = m.cand_d[k];
-    if (std::isnan(d) || d <= 0) continue;
-    const Eigen::Vector3d delta = m.rect.point_cam(p.x, p.y, d) - m.ref_points[m.cand_idx[k]];
-    m.dx.push_back(delta.x());
-    m.dy.push_back(delta.y());
-    m.dz.push_back(delta.z());
+  return previous;
+}
+
+std::optional<FrameMotion> MotionEstimator::finish() {
+  Impl& m = *impl_;
+  if (m.helper) {
+    const double w0 = m.helper->waited_s();
+    m.helper->wait_all();
+    m.main_wait_s += m.helper->waited_s() - w0;
   }
-  out.consistent_points = static_cast<int>(m.dx.size());
-  out.consistent_ratio = out.grid_points ? double(out.consistent_points) / out.grid_points : 0.0;
-  if (out.consistent_points < s.min_consistent_points) return out;
-  out.d_mm = Eigen::Vector3d(median_of(m.dx), median_of(m.dy), median_of(m.dz));
-  out.valid = out.d_mm.allFinite();
-  return out;
+  if (!m.has_pending) return std::nullopt;
+  m.has_pending = false;
+  return m.pending;
+}
+
+FrameMotion MotionEstimator::estimate(const cv::Mat& left, const cv::Mat& right) {
+  if (impl_->has_pending) throw InvariantError("MotionEstimator::estimate with a submitted frame not finished");
+  submit(left, right);
+  return *finish();
+}
+
+ThreadTimes MotionEstimator::thread_times() const {
+  ThreadTimes t;
+  if (!impl_->helper) return t;
+  t.main_wait_s = impl_->main_wait_s;
+  t.helper_idle_s = impl_->helper->idle_s();
+  t.helper_wait_s = impl_->helper->event_wait_s();
+  t.helper_cpu_s = impl_->helper->cpu_s();
+  return t;
 }
 
 RecordingMotion estimate_motion(io::Recording& rec, const MotionEstimatorSettings& settings, const ProgressFn& progress,
                                 std::size_t max_frames, bool overlap_decode) {
   const std::size_t n = max_frames > 0 ? std::min(max_frames, rec.frame_count()) : rec.frame_count();
   if (n < 2) throw InvalidArgument("recording", fmt::format("{}: {} frames; motion estimation needs at least 2", rec.source(), n));
-  // Two cores: the backward flow on a helper thread, decode on the prefetch thread; OpenCV's own
-  // pool is set to one thread meanwhile (its parallel_for_ on the small ROI images cost more
-  // than it gave, and it would compete with ours).
+  // Two cores: the estimator's helper thread, decode on the prefetch thread; OpenCV's own pool
+  // is set to one thread meanwhile (its parallel_for_ on the small ROI images cost more than it
+  // gave, and it would compete with ours).
   MotionEstimatorSettings s = settings;
   if (s.threads == 0) s.threads = thread_budget(2);
   struct OpenCvThreads {
@@ -553,17 +563,8 @@ RecordingMotion estimate_motion(io::Recording& rec, const MotionEstimatorSetting
   std::unique_ptr<io::FramePrefetcher> prefetch;
   if (overlap_decode && n > 1) prefetch = std::make_unique<io::FramePrefetcher>(rec, 1, n);
   out.frames.reserve(n);
-  for (std::size_t i = 0; i < n; ++i) {
-    if (i > 0) {
-      if (prefetch) {
-        std::size_t got = 0;
-        if (!prefetch->next(got, left, right) || got != i)
-          throw InvariantError(fmt::format("{}: frame {} missing from the decoder queue", rec.source(), i));
-      } else {
-        rec.read(i, left, right);
-      }
-    }
-    const FrameMotion fm = est.estimate(left, right);
+  auto record = [&](const FrameMotion& fm) {
+    const std::size_t i = out.frames.size();
     out.frames.push_back(fm);
     if (fm.valid) {
       out.trace.t_s.push_back(static_cast<double>(i) / rec.fps());
@@ -577,6 +578,32 @@ RecordingMotion estimate_motion(io::Recording& rec, const MotionEstimatorSetting
                                                  fm.consistent_points, fm.grid_points));
     }
     report(progress, i + 1, n);
+  };
+  const auto t0 = std::chrono::steady_clock::now();
+  const double cpu0 = detail::thread_cpu_s();
+  for (std::size_t i = 0; i < n; ++i) {
+    if (i > 0) {
+      if (prefetch) {
+        std::size_t got = 0;
+        if (!prefetch->next(got, left, right) || got != i)
+          throw InvariantError(fmt::format("{}: frame {} missing from the decoder queue", rec.source(), i));
+      } else {
+        rec.read(i, left, right);
+      }
+    }
+    if (const auto fm = est.submit(left, right)) record(*fm);  // frame i - 1's motion
+  }
+  if (const auto fm = est.finish()) record(*fm);
+  out.estimate_wall_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  out.estimate_main_cpu_s = detail::thread_cpu_s() - cpu0;
+  out.threads = est.thread_times();
+  if (const char* env = std::getenv("MCSCAN_MOTION_WAITS"); env && std::string_view(env) == "1") {
+    const ThreadTimes& t = out.threads;
+    fmt::print(stderr,
+               "motion threads: {} frames in {:.3f} s wall; main {:.3f} s CPU, blocked {:.3f} s; helper {:.3f} s CPU, "
+               "idle {:.3f} s, blocked in jobs {:.3f} s\n",
+               n, out.estimate_wall_s, out.estimate_main_cpu_s, t.main_wait_s, t.helper_cpu_s, t.helper_idle_s,
+               t.helper_wait_s);
   }
   if (out.invalid_frames > 5)
     out.trace.warnings.push_back(fmt::format("{} frames skipped in all (too few consistent points)", out.invalid_frames));

@@ -43,6 +43,9 @@ class FarnebackPyramid {
   void expand(int part, int parts);
   /// Step 2 for one whole level (0 = the image): levels are independent too.
   void expand_level(int level);
+  /// Step 2 for rows [part, part + 1) * rows / parts of one level (parts of a level are
+  /// independent: two threads may share a level).
+  void expand_level(int level, int part, int parts);
 
   int levels() const { return static_cast<int>(coef_.size()); }  // level 0 = the image
   cv::Size size() const { return size_; }

@@ -14,6 +14,7 @@
 #include <Eigen/Core>
 #include <memory>
 #include <opencv2/core.hpp>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -53,12 +54,21 @@ struct MotionEstimatorSettings {
   double min_texture = 0.5;       // ROI texture score (mean gradient magnitude, grey levels/px) below this: error
   double min_valid_ratio = 0.3;   // reference grid points with valid disparity below this ratio: error
   int min_consistent_points = 10; // fewer consistent points in a frame: the frame is marked invalid
-  int threads = 0;                // 2: the backward flow runs on a second thread (the same result);
+  int threads = 0;                // 2: a second thread shares each frame and takes frame t's
+                                  // disparity while this one tracks frame t + 1 (the same result);
                                   // 1: one thread; 0: estimate_motion uses thread_budget(2)
                                   // (mcscan/core/threads.h), a MotionEstimator one thread
 
   /// Throws InvalidArgument naming the field.
   void validate() const;
+};
+
+/// Where the time of the two threads went (wall seconds blocked, CPU seconds; zero with one thread).
+struct ThreadTimes {
+  double main_wait_s = 0;    // the calling thread blocked on the helper (joins and hand-overs)
+  double helper_idle_s = 0;  // the helper with no job
+  double helper_wait_s = 0;  // the helper blocked inside a job (on the calling thread's part)
+  double helper_cpu_s = 0;   // the helper's CPU
 };
 
 /// The motion of one frame.
@@ -82,8 +92,16 @@ class MotionEstimator {
   /// computes the reference 3D points. Throws InvalidArgument("roi", ...) when the ROI lies
   /// outside the image, has no texture or no valid disparity.
   void set_reference(const cv::Mat& left, const cv::Mat& right);
-  /// Motion of frame t relative to the reference.
+  /// Motion of frame t relative to the reference (submit + finish).
   FrameMotion estimate(const cv::Mat& left, const cv::Mat& right);
+  /// Pipelined: starts frame t (tracks it; with two threads its disparity then runs on the
+  /// helper while the caller goes on to the next frame) and returns the motion of the frame
+  /// submitted before, if it was not yet returned. The images are not used after the return.
+  std::optional<FrameMotion> submit(const cv::Mat& left, const cv::Mat& right);
+  /// The motion of the last submitted frame (waits for it), if not yet returned.
+  std::optional<FrameMotion> finish();
+  /// Wait and CPU totals of the two threads since construction.
+  ThreadTimes thread_times() const;
 
   /// The ROI in raw left image coordinates and in rectified coordinates.
   cv::Rect roi_raw() const;
@@ -115,6 +133,8 @@ struct RecordingMotion {
   bool roi_automatic = false;
   std::string roi_reason;
   std::size_t invalid_frames = 0;
+  ThreadTimes threads;              // of the estimator (printed to stderr when MCSCAN_MOTION_WAITS=1)
+  double estimate_wall_s = 0, estimate_main_cpu_s = 0;  // the frame loop: wall, calling thread's CPU
 };
 
 /// Runs the estimator over a recording (frame 0 is the reference). Frames with too few
