@@ -1,5 +1,7 @@
 // Our Farneback flow (shared expansions) against cv::calcOpticalFlowFarneback on real image pairs.
 #include <filesystem>
+#include <functional>
+#include <thread>
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 #include <opencv2/video/tracking.hpp>
@@ -97,14 +99,50 @@ TEST(Farneback, ExpansionInPartsIsTheSame) {
   FarnebackPyramid by_level;  // level by level, coarsest first (the estimator's two-thread order)
   by_level.prepare(pairs[0].a, s);
   for (int k = by_level.levels() - 1; k >= 0; --k) by_level.expand_level(k);
+  FarnebackPyramid bands;  // level 0 in row bands, out of order (two threads take bands as they come)
+  bands.prepare(pairs[0].a, s);
+  for (int k = bands.levels() - 1; k > 0; --k) bands.expand_level(k);
+  for (int b : {5, 0, 7, 2, 1, 6, 3, 4}) bands.expand_level(0, b, 8);
   for (int k = 0; k < whole.levels(); ++k) {
     EXPECT_EQ(max_diff(whole.coefficients(k), parts.coefficients(k)), 0.0) << "level " << k;
     EXPECT_EQ(max_diff(whole.coefficients(k), by_level.coefficients(k)), 0.0) << "level " << k;
+    EXPECT_EQ(max_diff(whole.coefficients(k), bands.coefficients(k)), 0.0) << "level " << k;
   }
+  EXPECT_THROW(bands.expand_level(0, 8, 8), InvalidArgument);
   // The estimator's window size has fewer levels (a level is at least 32 px).
   FarnebackPyramid small;
   small.build(pairs[0].a(cv::Rect(0, 0, 170, 141)), s);
   EXPECT_EQ(small.levels(), 3);
+}
+
+// The displacement equations in row bands run by a band runner (here: in reverse order, half of
+// them on a second thread): the same flows to the bit, cold and warm-started.
+TEST(Farneback, FlowWithBandRunnerIsTheSame) {
+  const auto pairs = real_pairs();
+  if (pairs.empty()) GTEST_SKIP() << "opencv-doc and visp-images-data not installed";
+  const FarnebackSettings s;
+  for (const Pair& p : pairs) {
+    FarnebackPyramid a, b;
+    a.build(p.a, s);
+    b.build(p.b, s);
+    int calls = 0;
+    const BandRunner runner = [&](int n, const std::function<void(int)>& body) {
+      ++calls;
+      std::thread other([&] {
+        for (int i = n - 1; i >= 0; i -= 2) body(i);
+      });
+      for (int i = n - 2; i >= 0; i -= 2) body(i);
+      other.join();
+    };
+    cv::Mat plain, banded;
+    farneback_flow(a, b, plain, 2, false);
+    farneback_flow(a, b, banded, 2, false, {}, runner);
+    EXPECT_GT(calls, 0) << p.name;
+    EXPECT_EQ(max_diff(plain, banded), 0.0) << p.name << " cold";
+    farneback_flow(b, a, plain, 1, true);
+    farneback_flow(b, a, banded, 1, true, {}, runner);
+    EXPECT_EQ(max_diff(plain, banded), 0.0) << p.name << " warm";
+  }
 }
 
 TEST(Farneback, BadInputGetsAClearError) {

@@ -122,14 +122,14 @@ void expand_rows(const cv::Mat& src, cv::Mat& dst, const Applicability& a, int n
 // The displacement equations of every pixel (Farnebäck 2003, Eqs. 6-9): with A = (A1 + A2(x+d)) / 2
 // and db = -(b2(x+d) - b1) / 2 + A d, M = (A^T A, A^T db), five floats (G11, G12, G22, h1, h2);
 // a's coefficients at x, b's bilinearly at x + d; weights fall off over the 5 border pixels.
-void update_matrices(const cv::Mat& R0, const cv::Mat& R1, const cv::Mat& flow, cv::Mat& M) {
+// Rows [y0, y1) of M (created by the caller): rows are independent.
+void update_matrices(const cv::Mat& R0, const cv::Mat& R1, const cv::Mat& flow, cv::Mat& M, int y0, int y1) {
   constexpr int kBorder = 5;
   static const float border[kBorder] = {0.14f, 0.14f, 0.4472f, 0.4472f, 0.4472f};
   const int w = flow.cols, h = flow.rows;
   const float* r1 = R1.ptr<float>();
   const std::size_t step = R1.step / sizeof(float);
-  M.create(h, w, CV_32FC(5));
-  for (int y = 0; y < h; ++y) {
+  for (int y = y0; y < y1; ++y) {
     const float* f = flow.ptr<float>(y);
     const float* r0 = R0.ptr<float>(y);
     float* m = M.ptr<float>(y);
@@ -282,7 +282,8 @@ void FarnebackPyramid::build(const cv::Mat& grey, const FarnebackSettings& s) {
 }
 
 void farneback_flow(const FarnebackPyramid& a, const FarnebackPyramid& b, cv::Mat& flow, int iterations,
-                    bool use_initial_flow, const std::function<void(int)>& before_level) {
+                    bool use_initial_flow, const std::function<void(int)>& before_level, const BandRunner& bands) {
+  constexpr int kBandRows = 12;  // rows per band of the displacement equations (shared work)
   if (a.levels() == 0 || a.size() != b.size() || a.levels() != b.levels() || a.settings().winsize != b.settings().winsize)
     throw InvalidArgument("pyramids", fmt::format("flow between pyramids of {}x{} ({} levels) and {}x{} ({} levels): "
                                                   "need the same size and settings",
@@ -310,10 +311,17 @@ void farneback_flow(const FarnebackPyramid& a, const FarnebackPyramid& b, cv::Ma
       cv::resize(prev, f, sz, 0, 0, cv::INTER_LINEAR);
       f *= 1. / s.pyr_scale;
     }
-    update_matrices(a.coefficients(k), b.coefficients(k), f, M);
+    M.create(sz, CV_32FC(5));
+    auto matrices = [&] {
+      const cv::Mat &r0 = a.coefficients(k), &r1 = b.coefficients(k);
+      if (!bands || sz.height < 2 * kBandRows) return update_matrices(r0, r1, f, M, 0, sz.height);
+      const int n = sz.height / kBandRows;
+      bands(n, [&](int i) { update_matrices(r0, r1, f, M, sz.height * i / n, sz.height * (i + 1) / n); });
+    };
+    matrices();
     for (int i = 0; i < iterations; ++i) {
       update_flow(M, f, s.winsize);
-      if (i + 1 < iterations) update_matrices(a.coefficients(k), b.coefficients(k), f, M);
+      if (i + 1 < iterations) matrices();
     }
     prev = f;
   }

@@ -402,14 +402,17 @@ std::optional<FrameMotion> MotionEstimator::submit(const cv::Mat& left, const cv
       throw;
     }
     m.coarse.set();
-    farneback_flow(m.ref_pyr, m.cur_pyr, m.flow_f, s.fb_iterations, warm, [&](int k) {
-      if (k > 0) return;
-      expand_level0();
-      m.level0.wait(h.spin(), m.main_wait_s);
-    });
-    const double w0 = h.waited_s();
+    // The forward flow's displacement equations in row bands: the helper takes some when it is
+    // done with its jobs (after the backward flow and the right window).
+    farneback_flow(
+        m.ref_pyr, m.cur_pyr, m.flow_f, s.fb_iterations, warm,
+        [&](int k) {
+          if (k > 0) return;
+          expand_level0();
+          m.level0.wait(h.spin(), m.main_wait_s);
+        },
+        [&h](int n, const std::function<void(int)>& body) { h.share(n, body); });
     h.wait(back);
-    m.main_wait_s += h.waited_s() - w0;
     abort.armed = false;
     take_previous();  // frame t-1's disparity ran before the backward flow
   } else {
@@ -508,11 +511,7 @@ std::optional<FrameMotion> MotionEstimator::submit(const cv::Mat& left, const cv
 
 std::optional<FrameMotion> MotionEstimator::finish() {
   Impl& m = *impl_;
-  if (m.helper) {
-    const double w0 = m.helper->waited_s();
-    m.helper->wait_all();
-    m.main_wait_s += m.helper->waited_s() - w0;
-  }
+  if (m.helper) m.helper->wait_all();
   if (!m.has_pending) return std::nullopt;
   m.has_pending = false;
   return m.pending;
@@ -527,7 +526,7 @@ FrameMotion MotionEstimator::estimate(const cv::Mat& left, const cv::Mat& right)
 ThreadTimes MotionEstimator::thread_times() const {
   ThreadTimes t;
   if (!impl_->helper) return t;
-  t.main_wait_s = impl_->main_wait_s;
+  t.main_wait_s = impl_->main_wait_s + impl_->helper->waited_s();
   t.helper_idle_s = impl_->helper->idle_s();
   t.helper_wait_s = impl_->helper->event_wait_s();
   t.helper_cpu_s = impl_->helper->cpu_s();

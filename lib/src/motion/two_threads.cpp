@@ -130,15 +130,75 @@ void Helper::drain() noexcept {
 
 double Helper::cpu_s() { return thread_cpu_s(thread_); }
 
+bool Helper::run_shared() {
+  const std::function<void(int)>* body = nullptr;
+  int i = 0;
+  {
+    std::lock_guard<std::mutex> lock(mutex_);
+    if (!shared_ || shared_next_ >= shared_n_) return false;
+    body = shared_;
+    i = shared_next_++;
+    if (shared_next_ == shared_n_) shared_ready_.store(false, std::memory_order_release);
+  }
+  try {
+    (*body)(i);
+  } catch (...) {
+    std::lock_guard<std::mutex> lock(mutex_);
+    if (!shared_error_) shared_error_ = std::current_exception();
+  }
+  shared_done_.fetch_add(1, std::memory_order_acq_rel);  // the caller waits for all before `body` goes
+  cv_.notify_all();
+  return true;
+}
+
+void Helper::share(int n, const std::function<void(int)>& body) {
+  if (n <= 0) return;
+  {
+    std::lock_guard<std::mutex> lock(mutex_);
+    shared_ = &body;
+    shared_n_ = n;
+    shared_next_ = 0;
+    shared_done_.store(0, std::memory_order_relaxed);
+    shared_ready_.store(true, std::memory_order_release);
+  }
+  cv_.notify_all();
+  while (run_shared()) {
+  }
+  auto all_done = [&] { return shared_done_.load(std::memory_order_acquire) >= n; };
+  if (!all_done()) {
+    const auto t0 = Clock::now();
+    if (!spin_until(all_done, spin_)) {
+      std::unique_lock<std::mutex> lock(mutex_);
+      cv_.wait(lock, all_done);
+    }
+    waited_s_ += seconds_since(t0);
+  }
+  std::exception_ptr e;
+  {
+    std::lock_guard<std::mutex> lock(mutex_);
+    shared_ = nullptr;
+    e = std::exchange(shared_error_, nullptr);
+  }
+  if (e) std::rethrow_exception(e);
+}
+
 void Helper::loop() {
   std::uint64_t taken = 0;
   for (;;) {
     std::function<void()> job;
     {
       const auto t0 = Clock::now();
-      spin_until([&] { return queued_.load(std::memory_order_acquire) > taken; }, spin_);
+      auto ready = [&] { return queued_.load(std::memory_order_acquire) > taken || has_shared(); };
       std::unique_lock<std::mutex> lock(mutex_);
-      cv_.wait(lock, [&] { return stop_ || !jobs_.empty(); });
+      for (;;) {  // shared work of the caller first (it waits for it), then the next job
+        lock.unlock();
+        spin_until(ready, spin_);
+        while (run_shared()) {
+        }
+        lock.lock();
+        cv_.wait(lock, [&] { return stop_ || !jobs_.empty() || (shared_ && shared_next_ < shared_n_); });
+        if (stop_ || !jobs_.empty()) break;
+      }
       if (stop_) return;
       job = std::move(jobs_.front());
       jobs_.pop_front();

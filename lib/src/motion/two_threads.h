@@ -58,6 +58,9 @@ class Helper {
   void wait_all() { wait(posted_); }
   /// wait_all, exceptions swallowed (cleaning up after an error).
   void drain() noexcept;
+  /// Runs body(0..n-1) on the calling thread and, when it has no job meanwhile, on the worker
+  /// (each takes the next index left); returns when all have run; rethrows the first exception.
+  void share(int n, const std::function<void(int)>& body);
 
   bool spin() const { return spin_; }
   double idle_s() const { return idle_s_.load(std::memory_order_relaxed); }  // waiting for jobs
@@ -67,6 +70,8 @@ class Helper {
 
  private:
   void loop();
+  bool run_shared();  // one index of the shared work, if any is left (worker and caller)
+  bool has_shared() const { return shared_ready_.load(std::memory_order_acquire); }
   const bool spin_;
   std::mutex mutex_;
   std::condition_variable cv_;
@@ -75,6 +80,11 @@ class Helper {
   std::uint64_t posted_ = 0;  // the caller's count
   bool stop_ = false;
   std::exception_ptr error_;
+  const std::function<void(int)>* shared_ = nullptr;  // guarded by mutex_
+  int shared_n_ = 0, shared_next_ = 0;
+  std::atomic<int> shared_done_{0};
+  std::atomic<bool> shared_ready_{false};  // indices left
+  std::exception_ptr shared_error_;
   std::atomic<double> idle_s_{0};
   double waited_s_ = 0, event_wait_s_ = 0;
   std::thread thread_;  // last: started when the rest is ready

@@ -63,8 +63,12 @@ class FarnebackPyramid {
 /// image size; with use_initial_flow it holds the starting field on entry (else it is created).
 /// Levels are processed from the coarsest to level 0; before_level(k), when given, is called
 /// before level k's coefficients are read (to wait for another thread expanding it).
+/// bands, when given, runs body(0..n-1) (row bands of the per-pixel displacement equations,
+/// independent) and returns when all have run: e.g. on two threads; the result is the same.
 /// Throws InvalidArgument when the pyramids do not match or the initial field has the wrong size.
+using BandRunner = std::function<void(int n, const std::function<void(int)>& body)>;
 void farneback_flow(const FarnebackPyramid& a, const FarnebackPyramid& b, cv::Mat& flow, int iterations,
-                    bool use_initial_flow, const std::function<void(int)>& before_level = {});
+                    bool use_initial_flow, const std::function<void(int)>& before_level = {},
+                    const BandRunner& bands = {});
 
 }  // namespace mcscan::motion
