@@ -189,12 +189,15 @@ void Helper::loop() {
     {
       const auto t0 = Clock::now();
       auto ready = [&] { return queued_.load(std::memory_order_acquire) > taken || has_shared(); };
+      double shared_s = 0;  // time in the caller's shared bands (work, not idle)
       std::unique_lock<std::mutex> lock(mutex_);
       for (;;) {  // shared work of the caller first (it waits for it), then the next job
         lock.unlock();
         spin_until(ready, spin_);
-        while (run_shared()) {
-        }
+        const auto s0 = Clock::now();
+        bool ran = false;
+        while (run_shared()) ran = true;
+        if (ran) shared_s += seconds_since(s0);
         lock.lock();
         cv_.wait(lock, [&] { return stop_ || !jobs_.empty() || (shared_ && shared_next_ < shared_n_); });
         if (stop_ || !jobs_.empty()) break;
@@ -203,7 +206,7 @@ void Helper::loop() {
       job = std::move(jobs_.front());
       jobs_.pop_front();
       ++taken;
-      idle_s_.store(idle_s_.load(std::memory_order_relaxed) + seconds_since(t0), std::memory_order_relaxed);
+      idle_s_.store(idle_s_.load(std::memory_order_relaxed) + seconds_since(t0) - shared_s, std::memory_order_relaxed);
     }
     try {
       job();

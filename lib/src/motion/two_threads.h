@@ -63,7 +63,7 @@ class Helper {
   void share(int n, const std::function<void(int)>& body);
 
   bool spin() const { return spin_; }
-  double idle_s() const { return idle_s_.load(std::memory_order_relaxed); }  // waiting for jobs
+  double idle_s() const { return idle_s_.load(std::memory_order_relaxed); }  // no job and no shared band
   double waited_s() const { return waited_s_; }                               // wait() blocked (caller)
   double cpu_s();                                                             // the worker's CPU
   double& event_wait_s() { return event_wait_s_; }  // the worker's Event waits (its jobs add them)
