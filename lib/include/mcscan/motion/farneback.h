@@ -43,6 +43,9 @@ class FarnebackPyramid {
   void expand(int part, int parts);
   /// Step 2 for one whole level (0 = the image): levels are independent too.
   void expand_level(int level);
+  /// Step 2 for rows [part, part + 1) * rows / parts of one level (parts of a level are
+  /// independent: two threads may share a level).
+  void expand_level(int level, int part, int parts);
 
   int levels() const { return static_cast<int>(coef_.size()); }  // level 0 = the image
   cv::Size size() const { return size_; }
@@ -60,8 +63,12 @@ class FarnebackPyramid {
 /// image size; with use_initial_flow it holds the starting field on entry (else it is created).
 /// Levels are processed from the coarsest to level 0; before_level(k), when given, is called
 /// before level k's coefficients are read (to wait for another thread expanding it).
+/// bands, when given, runs body(0..n-1) (row bands of the per-pixel displacement equations,
+/// independent) and returns when all have run: e.g. on two threads; the result is the same.
 /// Throws InvalidArgument when the pyramids do not match or the initial field has the wrong size.
+using BandRunner = std::function<void(int n, const std::function<void(int)>& body)>;
 void farneback_flow(const FarnebackPyramid& a, const FarnebackPyramid& b, cv::Mat& flow, int iterations,
-                    bool use_initial_flow, const std::function<void(int)>& before_level = {});
+                    bool use_initial_flow, const std::function<void(int)>& before_level = {},
+                    const BandRunner& bands = {});
 
 }  // namespace mcscan::motion
