@@ -566,7 +566,7 @@ TEST(MotionEstimator, RecoversPlaneTranslationInAllAxes) {
     std::cout << "reference depth error median " << err[err.size() / 2] << " p10 " << err[err.size() / 10] << " p90 "
               << err[err.size() * 9 / 10] << "\n";
   }
-  for (const Eigen::Vector3d shift : {Eigen::Vector3d(1.5, 0, 0), Eigen::Vector3d(0, -2, 0), Eigen::Vector3d(0, 0, 3),
+  for (const Eigen::Vector3d& shift : {Eigen::Vector3d(1.5, 0, 0), Eigen::Vector3d(0, -2, 0), Eigen::Vector3d(0, 0, 3),
                                       Eigen::Vector3d(0.4, 0.3, -1.0)}) {
     MotionEstimator est(scene.calibration());
     scene.render(Eigen::Vector3d::Zero(), l, r);
