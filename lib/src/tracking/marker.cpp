@@ -522,9 +522,7 @@ MarkerDetection MarkerTracker::track(const cv::Mat& image) {
   //    pose checks below decide, else the searches follow.
   if (options_.use_roi && previous_.size() == object_points_.size()) {
     const double r_px = dot_radius_px(previous_);
-    cv::Rect box = cv::boundingRect(previous_);
-    const int g = static_cast<int>(std::ceil(3.0 * r_px)) + 2;
-    box = cv::Rect(box.x - g, box.y - g, box.width + 2 * g, box.height + 2 * g) & full;
+    const cv::Rect box = refine_box() & full;
     pts = previous_;
     for (auto& p : pts) p -= cv::Point2f(static_cast<float>(box.x), static_cast<float>(box.y));
     if (box.area() > 0 && refine_centres(to_grey(image(box)), options_.dark_dots, r_px, std::max(2.0, 0.6 * r_px), pts)) {
@@ -540,22 +538,7 @@ MarkerDetection MarkerTracker::track(const cv::Mat& image) {
   // 2. A search in a window around the previous detection.
   bool ok = false;
   if (options_.use_roi && previous_.size() == object_points_.size()) {
-    cv::Rect box = cv::boundingRect(previous_);
-    const int gx = static_cast<int>(std::ceil(box.width * options_.roi_margin));
-    const int gy = static_cast<int>(std::ceil(box.height * options_.roi_margin));
-    box.x -= gx;
-    box.y -= gy;
-    box.width += 2 * gx;
-    box.height += 2 * gy;
-    if (box.width < options_.roi_min_size_px) {
-      box.x -= (options_.roi_min_size_px - box.width) / 2;
-      box.width = options_.roi_min_size_px;
-    }
-    if (box.height < options_.roi_min_size_px) {
-      box.y -= (options_.roi_min_size_px - box.height) / 2;
-      box.height = options_.roi_min_size_px;
-    }
-    box &= full;
+    const cv::Rect box = search_box() & full;
     if (box.area() > 0) {
       det.search_rect = box;
       // Blob areas bounded around the previous dots' size: tissue cut by the ROI border must not
@@ -588,13 +571,13 @@ MarkerDetection MarkerTracker::track(const cv::Mat& image) {
   return det;
 }
 
-cv::Rect MarkerTracker::roi_read_rect() const {
-  if (!options_.use_roi || previous_.size() != object_points_.size()) return {};
-  // The boxes of track()'s steps 1 and 2 (the same arithmetic), before clipping to the image.
-  const double r_px = dot_radius_px(previous_);
-  cv::Rect box1 = cv::boundingRect(previous_);
-  const int g = static_cast<int>(std::ceil(3.0 * r_px)) + 2;
-  box1 = cv::Rect(box1.x - g, box1.y - g, box1.width + 2 * g, box1.height + 2 * g);
+cv::Rect MarkerTracker::refine_box() const {
+  const int g = static_cast<int>(std::ceil(3.0 * dot_radius_px(previous_))) + 2;
+  const cv::Rect box = cv::boundingRect(previous_);
+  return {box.x - g, box.y - g, box.width + 2 * g, box.height + 2 * g};
+}
+
+cv::Rect MarkerTracker::search_box() const {
   cv::Rect box = cv::boundingRect(previous_);
   const int gx = static_cast<int>(std::ceil(box.width * options_.roi_margin));
   const int gy = static_cast<int>(std::ceil(box.height * options_.roi_margin));
@@ -610,7 +593,12 @@ cv::Rect MarkerTracker::roi_read_rect() const {
     box.y -= (options_.roi_min_size_px - box.height) / 2;
     box.height = options_.roi_min_size_px;
   }
-  return box1 | box;
+  return box;
+}
+
+cv::Rect MarkerTracker::roi_read_rect() const {
+  if (!options_.use_roi || previous_.size() != object_points_.size()) return {};
+  return refine_box() | search_box();  // track()'s steps 1 and 2, before clipping to the image
 }
 
 bool MarkerTracker::accept(const cv::Mat& image, std::vector<cv::Point2f> pts, MarkerDetection& det) {

@@ -125,6 +125,8 @@ class MarkerTracker {
   TrackerOptions options_;
   CameraIntrinsics intrinsics_;
   double dot_radius_px(const std::vector<cv::Point2f>& pts) const;  // printed dot radius in the image
+  cv::Rect refine_box() const;  // track() step 1: the previous dots, 3 radii + 2 px around (unclipped)
+  cv::Rect search_box() const;  // track() step 2: the previous grid, roi_margin around, at least roi_min_size_px
   // Orders `pts`, checks the border and the pose, fills `det`; false (and the previous detection
   // forgotten) when rejected.
   bool accept(const cv::Mat& image, std::vector<cv::Point2f> pts, MarkerDetection& det);
