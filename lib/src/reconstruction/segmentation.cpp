@@ -777,18 +777,17 @@ std::vector<Ellipse> seed_starts(const WorkFrame& w, cv::Point2d seed, bool brig
   return out;
 }
 
-}  // namespace
-
-namespace {
-
 /// A capsule: the rim resolved on at least half of the frames found. Sections found without it (the
 /// rim not resolved there, or a free boundary: both at the rim's outer foot) are moved along their
 /// rays from the centroid by the nearest frame's rim offset, so that no section leaves the crest.
 void keep_on_rim(std::vector<FrameContour>& out, const std::vector<double>& rim_px, cv::Size size) {
   std::vector<std::size_t> rimmed;
   std::size_t found = 0;
-  for (std::size_t i = 0; i < out.size(); ++i)
-    if (out[i].found) ++found, rim_px[i] != 0 ? rimmed.push_back(i) : void();
+  for (std::size_t i = 0; i < out.size(); ++i) {
+    if (!out[i].found) continue;
+    ++found;
+    if (rim_px[i] != 0) rimmed.push_back(i);
+  }
   if (rimmed.empty() || 2 * rimmed.size() < found) return;
   for (std::size_t i = 0; i < out.size(); ++i) {
     FrameContour& fc = out[i];
@@ -852,6 +851,7 @@ std::vector<FrameContour> segment_sweep(const std::vector<cv::Mat>& frames, std:
     FrameContour& fc = out[i];
     fc = FrameContour{};
     fc.frame = i;
+    rim_px[i] = 0;
     // The free boundary where the section is not an ellipse: a polar active contour about the
     // ellipse, or the previous frame's free boundary propagated (polar_contour about it); the one
     // with more edge evidence, kept when it clearly exceeds the ellipse outline's.
