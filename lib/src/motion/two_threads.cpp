@@ -55,6 +55,20 @@ bool spin_until(const std::function<bool()>& ready, bool spin) {
   }
 }
 
+namespace {
+// Until ready(): spins first (when allowed), then sleeps on cv; adds the time blocked to waited_s.
+void block_until(const std::function<bool()>& ready, bool spin, std::mutex& m, std::condition_variable& cv,
+                 double& waited_s) {
+  if (ready()) return;
+  const auto t0 = Clock::now();
+  if (!spin_until(ready, spin)) {
+    std::unique_lock<std::mutex> lock(m);
+    cv.wait(lock, ready);
+  }
+  waited_s += seconds_since(t0);
+}
+}  // namespace
+
 void Event::reset() {
   std::lock_guard<std::mutex> lock(mutex_);
   state_.store(0, std::memory_order_relaxed);
@@ -72,14 +86,7 @@ void Event::finish(int state, std::exception_ptr e) {
 }
 
 void Event::wait(bool spin, double& waited_s) {
-  if (!done()) {
-    const auto t0 = Clock::now();
-    if (!spin_until([this] { return done(); }, spin)) {
-      std::unique_lock<std::mutex> lock(mutex_);
-      cv_.wait(lock, [this] { return done(); });
-    }
-    waited_s += seconds_since(t0);
-  }
+  block_until([this] { return done(); }, spin, mutex_, cv_, waited_s);
   if (state_.load(std::memory_order_acquire) == 2) {
     std::lock_guard<std::mutex> lock(mutex_);
     std::rethrow_exception(error_);
@@ -108,15 +115,7 @@ std::uint64_t Helper::post(std::function<void()> job) {
 }
 
 void Helper::wait(std::uint64_t ticket) {
-  auto ready = [&] { return done_.load(std::memory_order_acquire) >= ticket; };
-  if (!ready()) {
-    const auto t0 = Clock::now();
-    if (!spin_until(ready, spin_)) {
-      std::unique_lock<std::mutex> lock(mutex_);
-      cv_.wait(lock, ready);
-    }
-    waited_s_ += seconds_since(t0);
-  }
+  block_until([&] { return done_.load(std::memory_order_acquire) >= ticket; }, spin_, mutex_, cv_, waited_s_);
   std::lock_guard<std::mutex> lock(mutex_);
   if (error_) std::rethrow_exception(std::exchange(error_, nullptr));
 }
@@ -164,15 +163,7 @@ void Helper::share(int n, const std::function<void(int)>& body) {
   cv_.notify_all();
   while (run_shared()) {
   }
-  auto all_done = [&] { return shared_done_.load(std::memory_order_acquire) >= n; };
-  if (!all_done()) {
-    const auto t0 = Clock::now();
-    if (!spin_until(all_done, spin_)) {
-      std::unique_lock<std::mutex> lock(mutex_);
-      cv_.wait(lock, all_done);
-    }
-    waited_s_ += seconds_since(t0);
-  }
+  block_until([&] { return shared_done_.load(std::memory_order_acquire) >= n; }, spin_, mutex_, cv_, waited_s_);
   std::exception_ptr e;
   {
     std::lock_guard<std::mutex> lock(mutex_);
