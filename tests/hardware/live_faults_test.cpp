@@ -37,18 +37,16 @@ class LiveFaults : public ServedSession {
       next_attempt();
     }
     sim().child().write_line(fault);
-    const double ms = hold_after(onset);
-    std::printf("%s -> hold received by the served arm: %.1f ms (%s)\n", fault.c_str(), ms, limit);
-    RecordProperty("hold_ms", std::to_string(ms));
-    EXPECT_GE(ms, 0.0) << "no fault onset or no hold in the server's log:\n" << sim().child().log();
-    EXPECT_LT(ms, 100.0);
     EXPECT_EQ(live().wait(60.0), 1) << "a session stopped by a fault exits with 1";
-    // The arm never moves again after the hold that followed the fault's onset (a frame already in
-    // flight may still be servoed before it; a hold for a late frame before the fault may resume).
+    // The arm stops for good within 100 ms of the onset: no servo_cp after the hold that stopped
+    // it, so a frame in flight at the onset may move it only before then.
     const std::string server_log = stop_server();
-    const std::size_t from = server_log.find("hold received", server_log.find(onset));
-    EXPECT_EQ(server_log.find("servo_cp received after a hold", from == std::string::npos ? 0 : from), std::string::npos)
-        << "the arm moved after the hold:\n" << server_log;
+    const StoppingHold hold = stopping_hold(server_log, onset);
+    std::printf("%s -> the arm stopped for good by a hold %.1f ms after the onset (%s; %d resume(s) by frames in flight)\n",
+                fault.c_str(), hold.ms, limit, hold.resumes);
+    RecordProperty("hold_ms", std::to_string(hold.ms));
+    EXPECT_GE(hold.ms, 0.0) << "no fault onset or no hold in the server's log:\n" << server_log;
+    EXPECT_LT(hold.ms, 100.0) << server_log;
     EXPECT_TRUE(fs::exists(out() / "metrics.json"));
     const nlohmann::json m = metrics();
     EXPECT_FALSE(m["completed"].get<bool>());

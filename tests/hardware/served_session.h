@@ -4,6 +4,7 @@
 // the session inputs, the session YAML is the short test session plus the test's safety limits,
 // and the served arm's event lines (fault onset, every hold, servo_cp after a hold) time the hold.
 #include <fstream>
+#include <sstream>
 #include <nlohmann/json.hpp>
 
 #include "middleware.h"
@@ -59,15 +60,30 @@ class ServedSession : public ::testing::Test {
     return false;
   }
 
-  /// The hold after a fault: ms from the server's line containing `onset` to the first hold the
-  /// served arm received after it; checks that no servo_cp moved the arm after that hold (up to
-  /// the server's exit). -1 when either line is missing.
-  double hold_after(const std::string& onset) {
-    const auto fault = sim_->child().wait_line(onset, 5.0);
-    if (!fault) return -1;
-    const auto hold = sim_->child().wait_line("hold received", 5.0);
-    if (!hold) return -1;
-    return 1000.0 * (event_time(*hold) - event_time(*fault));
+  /// The hold that stopped the arm after a fault, from the served arm's log (`server_log`, all of
+  /// it): the first hold after the onset line (containing `onset`) that no servo_cp followed.
+  /// A frame still in flight at the onset may be servoed after an earlier hold (a late frame
+  /// resumes the arm); `resumes` counts those. `ms` < 0 when either line is missing.
+  struct StoppingHold {
+    double ms = -1;
+    int resumes = 0;
+  };
+  static StoppingHold stopping_hold(const std::string& server_log, const std::string& onset) {
+    StoppingHold r;
+    std::istringstream lines(server_log);
+    std::string line;
+    double onset_s = -1, hold_s = -1;
+    while (std::getline(lines, line)) {
+      if (line.rfind("sim-dvrk: ", 0) != 0) continue;
+      if (onset_s < 0) {
+        if (line.find(onset) != std::string::npos) onset_s = event_time(line);
+        continue;
+      }
+      if (line.find("servo_cp received after a hold") != std::string::npos) ++r.resumes, hold_s = -1;
+      else if (line.find("hold received") != std::string::npos && hold_s < 0) hold_s = event_time(line);
+    }
+    if (onset_s >= 0 && hold_s >= 0) r.ms = 1000.0 * (hold_s - onset_s);
+    return r;
   }
 
   /// Stops the server and returns its remaining log (servo_cp after a hold shows there).
