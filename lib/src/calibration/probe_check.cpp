@@ -10,16 +10,13 @@
 #include <sstream>
 
 #include "mcscan/core/error.h"
+#include "mcscan/core/file.h"
 #include "mcscan/geometry/transforms.h"
 
 namespace mcscan::calibration {
 
 Eigen::Matrix4d read_plus_transform(const std::string& path, const std::string& from, const std::string& to) {
-  std::ifstream in(path);
-  if (!in) throw FileError(path, "cannot open the PlusDeviceSet file");
-  std::stringstream ss;
-  ss << in.rdbuf();
-  const std::string xml = ss.str();
+  const std::string xml = read_file(path, "the PlusDeviceSet file");
   // <Transform From="Image" To="Probe" Matrix="..." .../>; attributes in any order.
   const std::regex element("<Transform\\b([^>]*)>");
   auto attribute = [](const std::string& attrs, const std::string& name) -> std::string {

@@ -14,6 +14,7 @@
 #include <sstream>
 
 #include "mcscan/core/error.h"
+#include "mcscan/core/file.h"
 
 namespace mcscan::io::detail {
 namespace {
@@ -26,19 +27,6 @@ constexpr int kMaxMatrixSide = 64;                     // 3x3, 3x4, 4x4 matrices
   throw FileError(path, "nests deeper than " + std::to_string(kMaxDepth) + " levels (a calibration is a map of matrices)");
 }
 
-std::string slurp(const std::string& path) {
-  std::error_code ec;
-  const auto size = std::filesystem::file_size(path, ec);
-  if (ec) throw FileError(path, "cannot read: " + ec.message());
-  if (size > kMaxBytes)
-    throw FileError(path, "is " + std::to_string(size) + " bytes; a calibration file is at most " +
-                              std::to_string(kMaxBytes) + " bytes");
-  std::ifstream in(path, std::ios::binary);
-  if (!in) throw FileError(path, "cannot open");
-  std::ostringstream s;
-  s << in.rdbuf();
-  return s.str();
-}
 
 // ---------------------------------------------------------------- YAML / JSON
 
@@ -157,7 +145,7 @@ const StorageNode* StorageNode::find(std::string_view key) const {
 }
 
 StorageNode read_opencv_storage(const std::string& path) {
-  const std::string text = slurp(path);
+  const std::string text = read_file(path, "a calibration file", kMaxBytes);
   const auto first = std::find_if(text.begin(), text.end(), [](char c) { return !std::isspace(static_cast<unsigned char>(c)); });
   if (first != text.end() && *first == '<') return read_xml(text, path);
   return read_yaml(text, path);

@@ -12,6 +12,7 @@
 #include <sstream>
 
 #include "mcscan/core/error.h"
+#include "mcscan/core/file.h"
 #include "mcscan/core/limits.h"
 #include "mcscan/pipeline/evaluate.h"
 
@@ -479,12 +480,9 @@ Manifest parse_manifest(const std::string& yaml_text, const std::string& base_di
 }
 
 Manifest load_manifest(const std::string& path) {
-  std::ifstream f(path);
-  if (!f) throw FileError(path, "cannot open the manifest");
-  std::stringstream ss;
-  ss << f.rdbuf();
+  const std::string text = read_file(path, "the manifest");
   const fs::path abs = fs::absolute(path).lexically_normal();
-  return parse_manifest(ss.str(), abs.parent_path().string(), abs.string());
+  return parse_manifest(text, abs.parent_path().string(), abs.string());
 }
 
 nlohmann::json Experiment::definition() const {

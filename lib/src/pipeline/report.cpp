@@ -9,6 +9,7 @@
 #include <sstream>
 
 #include "mcscan/core/error.h"
+#include "mcscan/core/file.h"
 #include "mcscan/io/atomic_file.h"
 #include "mcscan/pipeline/evaluate_report.h"
 #include "mcscan/reconstruction/compare.h"
@@ -32,14 +33,6 @@ const Lib kModules[] = {
     {"three/addons/loaders/PLYLoader.js", "three/examples/jsm/loaders/PLYLoader.js"},
     {"three/addons/loaders/OBJLoader.js", "three/examples/jsm/loaders/OBJLoader.js"},
 };
-
-std::string read_all(const fs::path& p) {
-  std::ifstream f(p, std::ios::binary);
-  if (!f) throw FileError(p.string(), "cannot read");
-  std::stringstream ss;
-  ss << f.rdbuf();
-  return ss.str();
-}
 
 std::string base64(const std::string& in) {
   static const char* t = "ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789+/";
@@ -131,7 +124,7 @@ json mesh_entry(const std::string& path) {
   std::string ext = fs::path(path).extension().string();
   for (auto& ch : ext) ch = static_cast<char>(std::tolower(static_cast<unsigned char>(ch)));
   if (ext != ".stl" && ext != ".ply" && ext != ".obj") return nullptr;
-  return {{"name", fs::path(path).filename().string()}, {"format", ext.substr(1)}, {"base64", base64(read_all(path))}};
+  return {{"name", fs::path(path).filename().string()}, {"format", ext.substr(1)}, {"base64", base64(read_file(path, "the mesh", std::uintmax_t{1} << 30))}};
 }
 
 }  // namespace
@@ -171,13 +164,13 @@ std::string write_report(const Manifest& manifest, const Aggregates& a, const st
                          const std::string& out_dir, const std::string& report_dir) {
   const fs::path rd(report_dir);
   const fs::path template_path = rd / "template.html";
-  std::string html = read_all(template_path);
+  std::string html = read_file(template_path.string(), "the report template");
 
   // Libraries: chart.js as a classic script, three.js and its addons as data: URLs in an import map.
   json imports = json::object();
   for (const auto& m : kModules)
-    imports[m.specifier] = "data:text/javascript;base64," + base64(read_all(rd / "node_modules" / m.path));
-  const std::string chart = read_all(rd / "node_modules" / kChartJs.path);
+    imports[m.specifier] = "data:text/javascript;base64," + base64(read_file((rd / "node_modules" / m.path).string(), "a report library"));
+  const std::string chart = read_file((rd / "node_modules" / kChartJs.path).string(), "a report library");
 
   // Data for the page: tables, per-experiment series, metrics, meshes.
   json data;

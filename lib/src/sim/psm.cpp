@@ -8,6 +8,7 @@
 #include <sstream>
 
 #include "mcscan/core/error.h"
+#include "mcscan/core/file.h"
 
 namespace mcscan::sim {
 
@@ -40,16 +41,8 @@ Eigen::Vector3d rotation_error(const Eigen::Matrix3d& r_goal, const Eigen::Matri
   return aa.angle() * aa.axis();
 }
 
-std::string read_text(const std::string& path) {
-  std::ifstream in(path);
-  if (!in) throw FileError(path, "cannot open");
-  std::stringstream ss;
-  ss << in.rdbuf();
-  return ss.str();
-}
-
 nlohmann::json parse_json_file(const std::string& path) {
-  const std::string text = read_text(path);
+  const std::string text = read_file(path, "the kinematics file");
   std::string stripped;
   try {
     stripped = strip_json_comments(text);
