@@ -99,6 +99,10 @@ LearnResult learn_motion(SessionContext& ctx) {
   // hinted from frame k-1's window, two frames of motion). A frame whose window read past the
   // pixels it was delivered is dropped (its disparities came from missing pixels) and the hint
   // given up. Whole frames while a learning video is written.
+  // With the estimate in line (one thread) the left image too is shaded only where the next
+  // estimate reads it (StereoSource::set_left_read_hint: its flow window, known once the frame
+  // before is estimated); a frame that becomes the peak is completed (the online region's check
+  // reads it whole). Whole left images while a learning video is written.
   constexpr int kRightMarginPx = 48, kRightSlackPx = 16;
   cv::Rect right_hint;             // in force for the next grab (empty: whole images)
   cv::Rect last_right_read;        // written by the worker (read after finish_pending)
@@ -107,7 +111,10 @@ LearnResult learn_motion(SessionContext& ctx) {
   std::size_t hint_dropped = 0;
   struct ClearHint {
     StereoSource& camera;
-    ~ClearHint() { camera.set_right_region(cv::Rect()); }
+    ~ClearHint() {
+      camera.set_right_region(cv::Rect());
+      camera.set_left_read_hint(std::nullopt);
+    }
   } clear_hint{camera};
   const cv::Rect image_rect(cv::Point(0, 0), calib.image_size);
   auto grown = [&](const cv::Rect& r, int m) { return cv::Rect(r.x - m, r.y - m, r.width + 2 * m, r.height + 2 * m) & image_rect; };
@@ -117,8 +124,13 @@ LearnResult learn_motion(SessionContext& ctx) {
   // (evaluate --threads-per-job 1, taskset -c N) it runs in this thread when awaited: the same
   // estimates in the same order.
   const std::launch overlap = thread_budget(2) > 1 ? std::launch::async : std::launch::deferred;
+  const bool left_hint = overlap == std::launch::deferred && !video;
+  bool new_peak = false;  // written by the worker (read after finish_pending)
   auto finish_pending = [&] {
     if (pending.valid()) pending.get();  // rethrows the worker's exception
+  };
+  auto hint_left = [&] {
+    if (left_hint) camera.set_left_read_hint(std::vector<cv::Rect>{estimator.left_raw_next_read()});
   };
   for (std::size_t k = 0; k < learn_frames; ++k) {
     if (const std::string why = stop_requested_reason(); !why.empty()) {
@@ -148,10 +160,12 @@ LearnResult learn_motion(SessionContext& ctx) {
       r.ref_left = f.left.clone();
       r.ref_right = f.right.clone();
       estimator.set_reference(f.left, f.right);
+      hint_left();
       t_learn.push_back(0.0);
       d_learn.push_back(Eigen::Vector3d::Zero());
     } else {
       finish_pending();
+      if (left_hint && !camera.left_has(estimator.left_raw_next_read())) camera.complete_left(f);
       const cv::Rect used = last_right_read;  // frame k-1's (the worker is done)
       if (hint_broken && !hint_off) {
         hint_off = true;
@@ -175,6 +189,7 @@ LearnResult learn_motion(SessionContext& ctx) {
         if (fm.d_mm.norm() > r.peak_mm) {
           r.peak_mm = fm.d_mm.norm();
           r.peak_left = left;
+          new_peak = true;
         }
       });
       if (!hint_off && !used.empty()) {
@@ -183,6 +198,15 @@ LearnResult learn_motion(SessionContext& ctx) {
           right_hint = grown(used, kRightMarginPx);
           camera.set_right_region(right_hint);
         }
+      }
+      if (left_hint) {  // frame k now, before frame k + 1 is shaded where the estimate after it reads
+        new_peak = false;
+        finish_pending();
+        if (new_peak) {
+          camera.complete_left(f);
+          r.peak_left = f.left.clone();
+        }
+        hint_left();
       }
     }
     if (video) video->write(f.left, f.right);

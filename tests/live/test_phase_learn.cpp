@@ -1,7 +1,11 @@
 // The learn phase (live/src/phase_learn.cpp) on the simulator: it asks the camera for only the
-// right-image pixels the motion estimator reads (StereoSource::set_right_region), and the
-// learned motion is the one learned from whole right images.
+// right-image pixels the motion estimator reads (StereoSource::set_right_region) and, with the
+// estimate in line, for only the left pixels it reads (set_left_read_hint); the learned motion is
+// the one learned from whole images.
 #include <opencv2/imgproc.hpp>
+#include <cstdlib>
+#include <optional>
+#include <string>
 
 #include "mcscan/live/phases.h"
 #include "mcscan/live/sim_backends.h"
@@ -23,6 +27,7 @@ class HintRecorder : public StereoSource {
   bool real_time() const override { return s_.real_time(); }
   bool grab(StereoFrame& frame, bool need_right) override {
     if (!s_.grab(frame, need_right)) return false;
+    if (!s_.left_has(cv::Rect(cv::Point(0, 0), frame.left.size()))) ++left_partial_frames;
     if (forward_ && !hint_.empty() && !frame.right.empty()) {
       // Black outside the hint (the renderer's region is the hint grown to 16 px).
       cv::Mat grey;
@@ -42,9 +47,21 @@ class HintRecorder : public StereoSource {
     hint_ = raw;
     if (forward_) s_.set_right_region(raw);
   }
+  void set_left_read_hint(const std::optional<std::vector<cv::Rect>>& rects) override {
+    left_hints.push_back(rects);
+    if (forward_) s_.set_left_read_hint(rects);
+  }
+  bool left_has(const cv::Rect& rect) const override { return s_.left_has(rect); }
+  void complete_left(StereoFrame& frame) override {
+    ++left_completions;
+    s_.complete_left(frame);
+  }
   std::vector<cv::Rect> hints;
+  std::vector<std::optional<std::vector<cv::Rect>>> left_hints;
   int hinted_frames = 0;
   int lit_outside = 0;
+  int left_completions = 0;
+  int left_partial_frames = 0;
 
  private:
   StereoSource& s_;
@@ -96,4 +113,59 @@ TEST(LearnPhase, RendersOnlyTheRightPixelsTheEstimatorReadsAndLearnsTheSameMotio
   EXPECT_EQ(part.peak_mm, whole.peak_mm);
   EXPECT_EQ(cv::norm(part.ref_right, whole.ref_right, cv::NORM_INF), 0.0);  // the plan's pair: whole
   EXPECT_TRUE(mb.warnings.empty() || mb.warnings.size() == ma.warnings.size());
+}
+
+namespace {
+// MCSCAN_THREADS for the scope (thread_budget reads it).
+struct ThreadsEnv {
+  explicit ThreadsEnv(const char* v) {
+    if (const char* had = std::getenv("MCSCAN_THREADS")) saved = had;
+    setenv("MCSCAN_THREADS", v, 1);
+  }
+  ~ThreadsEnv() {
+    if (saved) setenv("MCSCAN_THREADS", saved->c_str(), 1);
+    else unsetenv("MCSCAN_THREADS");
+  }
+  std::optional<std::string> saved;
+};
+}  // namespace
+
+// One thread (taskset -c N): each frame is estimated before the next is rendered, so the left
+// image is shaded only in the flow window the next estimate reads; the peak frame is completed.
+// The same motion, the same peak and reference images to the byte as with whole images.
+TEST(LearnPhase, OneThreadShadesOnlyTheLeftPixelsTheEstimatorReadsAndLearnsTheSameMotion) {
+  ThreadsEnv one("1");
+  test::TempDir a_dir, b_dir;
+  SessionMetrics ma, mb;
+  HintRecorder *ra = nullptr, *rb = nullptr;
+  std::unique_ptr<HintRecorder> ka, kb;
+  SimSetup sa, sb;
+  const LearnResult whole = learn(a_dir.path(), /*forward=*/false, &ra, ma, ka, sa);
+  const LearnResult part = learn(b_dir.path(), /*forward=*/true, &rb, mb, kb, sb);
+  ASSERT_FALSE(whole.stop.has_value()) << whole.stop->reason;
+  ASSERT_FALSE(part.stop.has_value()) << part.stop->reason;
+  EXPECT_EQ(ra->left_partial_frames, 0);
+  // Every frame after the reference hinted (one rect, a small part of the image), the hint
+  // cleared at the end; most frames shaded in part, a few completed (new peaks).
+  ASSERT_GE(rb->left_hints.size(), whole.frames);
+  for (std::size_t i = 0; i + 1 < rb->left_hints.size(); ++i) {
+    ASSERT_TRUE(rb->left_hints[i].has_value()) << i;
+    ASSERT_EQ(rb->left_hints[i]->size(), 1u) << i;
+    EXPECT_LT(rb->left_hints[i]->front().area(), 720 * 576 / 3) << i;
+  }
+  EXPECT_FALSE(rb->left_hints.back().has_value());
+  EXPECT_GT(rb->left_partial_frames, static_cast<int>(whole.frames) / 2);
+  EXPECT_GT(rb->left_completions, 0);
+  EXPECT_LT(rb->left_completions, static_cast<int>(whole.frames) / 2);
+  EXPECT_EQ(part.frames, whole.frames);
+  EXPECT_EQ(part.fit.fit.model.tau_frames, whole.fit.fit.model.tau_frames);
+  EXPECT_EQ(part.fit.fit.model.b_mm, whole.fit.fit.model.b_mm);
+  EXPECT_EQ(part.fit.fit.model.z0_mm, whole.fit.fit.model.z0_mm);
+  EXPECT_EQ(part.fit.pca.direction_cam, whole.fit.pca.direction_cam);
+  EXPECT_EQ(part.roi, whole.roi);
+  EXPECT_EQ(part.peak_mm, whole.peak_mm);
+  ASSERT_FALSE(part.peak_left.empty());
+  EXPECT_EQ(cv::norm(part.peak_left, whole.peak_left, cv::NORM_INF), 0.0) << "the online region's check reads it whole";
+  EXPECT_EQ(cv::norm(part.ref_left, whole.ref_left, cv::NORM_INF), 0.0);
+  EXPECT_EQ(mb.warnings, ma.warnings);
 }

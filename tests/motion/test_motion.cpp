@@ -3,6 +3,7 @@
 #include <fstream>
 #include <iostream>
 #include <random>
+#include <set>
 
 #include "mcscan/core/error.h"
 #include "mcscan/motion/breathing_model.h"
@@ -660,6 +661,53 @@ TEST(MotionEstimator, PipelinedSubmitGivesTheSameMotionsInOrder) {
     b.set_reference(l, r);
     EXPECT_FALSE(b.finish().has_value());
     EXPECT_TRUE(b.estimate(l, r).valid);
+  }
+}
+
+// left_raw_next_read names every left pixel the next estimate reads (the learning phase has only
+// those shaded): left images painted over outside it give the same motions, bit for bit, on one
+// and two threads, while the window follows the tissue; painting inside it changes the motion.
+TEST(MotionEstimator, LeftPixelsOutsideTheNextReadAreNotRead) {
+  const test::PlaneScene scene;
+  for (int threads : {1, 2}) {
+    MotionEstimatorSettings st;
+    st.threads = threads;
+    MotionEstimator a(scene.calibration(), st), b(scene.calibration(), st);
+    cv::Mat l, r;
+    scene.render(Eigen::Vector3d::Zero(), l, r);
+    const cv::Rect image(cv::Point(0, 0), l.size());
+    EXPECT_EQ(b.left_raw_next_read(), image) << "before the reference: the whole image";
+    a.set_reference(l, r);
+    b.set_reference(l, r);
+    std::set<std::pair<int, int>> corners;
+    const Eigen::Vector3d step(0.5, -0.4, 0.3);  // ~2 px a frame: the window moves
+    for (int k = 1; k <= 10; ++k) {
+      scene.render(step * (k <= 5 ? k : 10 - k), l, r);
+      const cv::Rect read = b.left_raw_next_read();
+      ASSERT_FALSE(read.empty());
+      EXPECT_LT(read.area(), image.area() / 2);
+      corners.insert({read.x, read.y});
+      cv::Mat painted(l.size(), l.type(), cv::Scalar::all(255));
+      l(read).copyTo(painted(read));
+      const FrameMotion ma = a.estimate(l, r), mb = b.estimate(painted, r);
+      ASSERT_TRUE(ma.valid) << "frame " << k;
+      EXPECT_EQ(ma.consistent_points, mb.consistent_points) << threads << " threads, frame " << k;
+      EXPECT_EQ(ma.d_mm.x(), mb.d_mm.x()) << threads << " threads, frame " << k;
+      EXPECT_EQ(ma.d_mm.y(), mb.d_mm.y()) << threads << " threads, frame " << k;
+      EXPECT_EQ(ma.d_mm.z(), mb.d_mm.z()) << threads << " threads, frame " << k;
+    }
+    EXPECT_GT(corners.size(), 2u) << "the window should have followed the motion";
+    // Tight: painting the read rect's middle row over changes the motion.
+    MotionEstimator c(scene.calibration(), st);
+    scene.render(Eigen::Vector3d::Zero(), l, r);
+    a.set_reference(l, r);
+    c.set_reference(l, r);
+    scene.render(step, l, r);
+    const cv::Rect read = c.left_raw_next_read();
+    cv::Mat painted = l.clone();
+    painted(cv::Rect(read.x, read.y + read.height / 2, read.width, 4)).setTo(cv::Scalar::all(255));
+    const FrameMotion ma = a.estimate(l, r), mc = c.estimate(painted, r);
+    EXPECT_TRUE(ma.d_mm != mc.d_mm || ma.consistent_points != mc.consistent_points);
   }
 }
 

@@ -112,31 +112,39 @@ TEST(Rectifier, RealChessboardPairsAreRowAlignedAndTriangulateTheSquareSize) {
   EXPECT_NEAR(sq[sq.size() / 2], 1.0, 0.02) << "median square size (calibration unit)";
 }
 
-// raw_right_rect_read names every raw pixel a right window's remap reads: the real chessboard
-// photo with everything outside that rect painted over rectifies to the same bytes, and the
-// rect is tight (painting one more column or row inside it changes them).
-TEST(Rectifier, RawRightRectReadHoldsEveryPixelTheRemapReads) {
+// raw_right_rect_read / raw_left_rect_read name every raw pixel a window's remap reads: the real
+// chessboard photos with everything outside that rect painted over rectify to the same bytes,
+// and the rect is tight (painting one more column or row inside it changes them).
+TEST(Rectifier, RawRectReadHoldsEveryPixelTheRemapReads) {
   const Chessboards& cb = chessboards();
   ASSERT_GE(cb.right.size(), 1u);
+  ASSERT_GE(cb.left.size(), 1u);
   const StereoRectifier rect(cb.calib);
-  const cv::Mat& raw = cb.right[0];
-  for (const cv::Rect window : {cv::Rect(100, 80, 160, 120), cv::Rect(0, 0, 90, 70), cv::Rect(500, 380, 300, 200)}) {
-    const cv::Rect read = rect.raw_right_rect_read(window);
-    ASSERT_FALSE(read.empty());
-    EXPECT_EQ(read & cv::Rect(cv::Point(0, 0), raw.size()), read);
-    cv::Mat painted(raw.size(), raw.type(), cv::Scalar::all(255));
-    raw(read).copyTo(painted(read));
-    cv::Mat a, b;
-    rect.rectify_right(raw, window, a);
-    rect.rectify_right(painted, window, b);
-    EXPECT_EQ(cv::norm(a, b, cv::NORM_INF), 0.0) << window;
-    // Tight: its first column is read (painting it over changes the window).
-    cv::Mat trimmed = painted.clone();
-    trimmed(cv::Rect(read.x, read.y, 1, read.height)).setTo(cv::Scalar::all(255));
-    rect.rectify_right(trimmed, window, b);
-    EXPECT_GT(cv::norm(a, b, cv::NORM_INF), 0.0) << window;
+  for (const bool left : {false, true}) {
+    const cv::Mat& raw = left ? cb.left[0] : cb.right[0];
+    auto read_of = [&](const cv::Rect& w) { return left ? rect.raw_left_rect_read(w) : rect.raw_right_rect_read(w); };
+    auto rectify = [&](const cv::Mat& img, const cv::Rect& w, cv::Mat& out) {
+      return left ? rect.rectify_left(img, w, out) : rect.rectify_right(img, w, out);
+    };
+    for (const cv::Rect window : {cv::Rect(100, 80, 160, 120), cv::Rect(0, 0, 90, 70), cv::Rect(500, 380, 300, 200)}) {
+      const cv::Rect read = read_of(window);
+      ASSERT_FALSE(read.empty());
+      EXPECT_EQ(read & cv::Rect(cv::Point(0, 0), raw.size()), read);
+      cv::Mat painted(raw.size(), raw.type(), cv::Scalar::all(255));
+      raw(read).copyTo(painted(read));
+      cv::Mat a, b;
+      rectify(raw, window, a);
+      rectify(painted, window, b);
+      EXPECT_EQ(cv::norm(a, b, cv::NORM_INF), 0.0) << (left ? "left " : "right ") << window;
+      // Tight: its first column is read (painting it over changes the window).
+      cv::Mat trimmed = painted.clone();
+      trimmed(cv::Rect(read.x, read.y, 1, read.height)).setTo(cv::Scalar::all(255));
+      rectify(trimmed, window, b);
+      EXPECT_GT(cv::norm(a, b, cv::NORM_INF), 0.0) << (left ? "left " : "right ") << window;
+    }
+    EXPECT_TRUE(read_of(cv::Rect(-50, -50, 10, 10)).empty());
   }
-  EXPECT_TRUE(rect.raw_right_rect_read(cv::Rect(-50, -50, 10, 10)).empty());
+  EXPECT_NE(rect.raw_left_rect_read(cv::Rect(100, 80, 160, 120)), rect.raw_right_rect_read(cv::Rect(100, 80, 160, 120)));
 }
 
 TEST(Rectifier, RejectsBadCalibrationAndWrongImageSize) {

@@ -132,6 +132,14 @@ struct MotionEstimator::Impl {
   std::size_t frames_submitted = 0;
   double main_wait_s = 0;
   std::unique_ptr<detail::Helper> helper;
+
+  // The flow window follows the tissue: the reference window shifted by the last median motion,
+  // kept inside the image.
+  cv::Point window_shift() const {
+    const cv::Size size = rect.size();
+    return {std::clamp(shift.x, -flow_rect.x, size.width - flow_rect.br().x),
+            std::clamp(shift.y, -flow_rect.y, size.height - flow_rect.br().y)};
+  }
 };
 
 MotionEstimator::MotionEstimator(const io::StereoCalibration& calib, const MotionEstimatorSettings& settings) {
@@ -154,6 +162,11 @@ cv::Rect MotionEstimator::right_raw_read() const {
   const cv::Rect image(cv::Point(0, 0), impl_->rect.size());
   if (impl_->settings.sgbm_every_frame || impl_->right_window.empty()) return image;  // SGBM bands: not tracked
   return impl_->rect.raw_right_rect_read(impl_->right_window);
+}
+cv::Rect MotionEstimator::left_raw_next_read() const {
+  const cv::Rect image(cv::Point(0, 0), impl_->rect.size());
+  if (impl_->settings.sgbm_every_frame || !impl_->have_reference) return image;  // SGBM bands: not tracked
+  return impl_->rect.raw_left_rect_read(impl_->flow_rect + impl_->window_shift());
 }
 const std::vector<cv::Point2f>& MotionEstimator::grid() const { return impl_->grid; }
 const std::vector<Eigen::Vector3d>& MotionEstimator::reference_points() const { return impl_->ref_points; }
@@ -300,11 +313,7 @@ std::optional<FrameMotion> MotionEstimator::submit(const cv::Mat& left, const cv
                                                right.cols, right.rows, size.width, size.height));
   FrameMotion out;
   out.grid_points = static_cast<int>(m.grid.size());
-  // The flow window follows the tissue: the reference window shifted by the last median motion,
-  // kept inside the image.
-  cv::Point sh = m.shift;
-  sh.x = std::clamp(sh.x, -m.flow_rect.x, size.width - m.flow_rect.br().x);
-  sh.y = std::clamp(sh.y, -m.flow_rect.y, size.height - m.flow_rect.br().y);
+  const cv::Point sh = m.window_shift();
   const cv::Rect cur_rect = m.flow_rect + sh;
   bool warm = false;
   if (s.warm_start && m.warm) {

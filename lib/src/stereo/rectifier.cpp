@@ -63,11 +63,14 @@ cv::Rect StereoRectifier::rectify_right(const cv::Mat& right, const cv::Rect& re
   return remap_region(right, map1r_, map2r_, region, out);
 }
 
-cv::Rect StereoRectifier::raw_right_rect_read(const cv::Rect& region) const {
+cv::Rect StereoRectifier::raw_right_rect_read(const cv::Rect& region) const { return raw_rect_read(map1r_, region); }
+cv::Rect StereoRectifier::raw_left_rect_read(const cv::Rect& region) const { return raw_rect_read(map1l_, region); }
+
+cv::Rect StereoRectifier::raw_rect_read(const cv::Mat& m1, const cv::Rect& region) const {
   const cv::Rect r = region & cv::Rect(cv::Point(0, 0), size_);
   int x0 = std::numeric_limits<int>::max(), y0 = x0, x1 = std::numeric_limits<int>::min(), y1 = x1;
   for (int y = r.y; y < r.br().y; ++y) {
-    const cv::Vec2s* m = map1r_.ptr<cv::Vec2s>(y);  // integer source pixel (x, y) of each target
+    const cv::Vec2s* m = m1.ptr<cv::Vec2s>(y);  // integer source pixel (x, y) of each target
     for (int x = r.x; x < r.br().x; ++x) {
       x0 = std::min<int>(x0, m[x][0]);
       x1 = std::max<int>(x1, m[x][0]);

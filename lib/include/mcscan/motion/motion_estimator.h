@@ -113,6 +113,10 @@ class MotionEstimator {
   /// and with sgbm_every_frame): a source asked to deliver only part of the right image must
   /// have delivered at least these for that frame's motion to hold.
   cv::Rect right_raw_read() const;
+  /// The raw left-image pixels the next estimate() reads (its flow window, placed by the motion
+  /// of the frames estimated so far; the whole image before set_reference and with
+  /// sgbm_every_frame): outside them the next left image can be anything.
+  cv::Rect left_raw_next_read() const;
   /// Reference grid (rectified left px) and its 3D points (camera frame; NaN when no disparity).
   const std::vector<cv::Point2f>& grid() const;
   const std::vector<Eigen::Vector3d>& reference_points() const;

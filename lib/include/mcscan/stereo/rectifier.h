@@ -26,6 +26,8 @@ class StereoRectifier {
   /// rect of the remap's source pixels and their bilinear neighbours, clipped to the image;
   /// empty when none): outside it the raw image can be anything.
   cv::Rect raw_right_rect_read(const cv::Rect& region) const;
+  /// The same for rectify_left(left, region, out): the raw left pixels it reads.
+  cv::Rect raw_left_rect_read(const cv::Rect& region) const;
   /// 3D point in the (unrectified) left camera frame C, mm, from a rectified left pixel and its
   /// disparity (px, > 0): Z = f B / d in the rectified frame, rotated back by R1^T.
   Eigen::Vector3d point_cam(double x_rect, double y_rect, double disparity_px) const;
@@ -52,6 +54,7 @@ class StereoRectifier {
  private:
   cv::Rect remap_region(const cv::Mat& src, const cv::Mat& m1, const cv::Mat& m2, const cv::Rect& region,
                         cv::Mat& out) const;
+  cv::Rect raw_rect_read(const cv::Mat& m1, const cv::Rect& region) const;
   io::StereoCalibration calib_;
   cv::Size size_;
   cv::Mat R1_, R2_, P1_, P2_, Q_;
