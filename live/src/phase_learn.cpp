@@ -172,8 +172,9 @@ LearnResult learn_motion(SessionContext& ctx) {
         right_hint = cv::Rect();
         camera.set_right_region(right_hint);
       }
-      pending = std::async(overlap, [&, hint = right_hint, left = f.left.clone(), right = f.right.clone(),
-                                                t = ctx.t_frames(f.t_s)]() {
+      // In line the estimate runs before the next grab: the frame's own pixels, not copies.
+      pending = std::async(overlap, [&, hint = right_hint, left = left_hint ? f.left : f.left.clone(),
+                                                right = left_hint ? f.right : f.right.clone(), t = ctx.t_frames(f.t_s)]() {
         const motion::FrameMotion fm = estimator.estimate(left, right);
         const cv::Rect read = estimator.right_raw_read();
         last_right_read = read;
