@@ -82,18 +82,39 @@ LearnResult learn(const std::filesystem::path& out, bool forward, HintRecorder**
   return learn_motion(ctx);
 }
 
-}  // namespace
-
-TEST(LearnPhase, RendersOnlyTheRightPixelsTheEstimatorReadsAndLearnsTheSameMotion) {
+// The phase learned twice on the same simulator: with the hints withheld (whole images) and
+// forwarded; both must complete.
+struct TwoLearns {
   test::TempDir a_dir, b_dir;
   SessionMetrics ma, mb;
   HintRecorder *ra = nullptr, *rb = nullptr;
   std::unique_ptr<HintRecorder> ka, kb;
   SimSetup sa, sb;
-  const LearnResult whole = learn(a_dir.path(), /*forward=*/false, &ra, ma, ka, sa);
-  const LearnResult part = learn(b_dir.path(), /*forward=*/true, &rb, mb, kb, sb);
-  ASSERT_FALSE(whole.stop.has_value()) << whole.stop->reason;
-  ASSERT_FALSE(part.stop.has_value()) << part.stop->reason;
+  LearnResult whole, part;
+  TwoLearns() {
+    whole = learn(a_dir.path(), /*forward=*/false, &ra, ma, ka, sa);
+    part = learn(b_dir.path(), /*forward=*/true, &rb, mb, kb, sb);
+  }
+  bool ok() const { return !whole.stop && !part.stop; }
+  // The same frames, the same motion (bit for bit): the estimator read only delivered pixels.
+  void expect_same_motion() const {
+    EXPECT_EQ(part.frames, whole.frames);
+    EXPECT_EQ(part.fit.fit.model.tau_frames, whole.fit.fit.model.tau_frames);
+    EXPECT_EQ(part.fit.fit.model.b_mm, whole.fit.fit.model.b_mm);
+    EXPECT_EQ(part.fit.fit.model.z0_mm, whole.fit.fit.model.z0_mm);
+    EXPECT_EQ(part.fit.pca.direction_cam, whole.fit.pca.direction_cam);
+    EXPECT_EQ(part.peak_mm, whole.peak_mm);
+    EXPECT_EQ(cv::norm(part.ref_right, whole.ref_right, cv::NORM_INF), 0.0);  // the plan's pair: whole
+  }
+};
+
+}  // namespace
+
+TEST(LearnPhase, RendersOnlyTheRightPixelsTheEstimatorReadsAndLearnsTheSameMotion) {
+  const TwoLearns two;
+  ASSERT_TRUE(two.ok());
+  const LearnResult& whole = two.whole;
+  const HintRecorder* rb = two.rb;
   // The hint was given (a region much smaller than the image), kept while the tissue moved, and
   // cleared at the end of the phase.
   ASSERT_GE(rb->hints.size(), 2u);
@@ -104,15 +125,8 @@ TEST(LearnPhase, RendersOnlyTheRightPixelsTheEstimatorReadsAndLearnsTheSameMotio
   EXPECT_TRUE(rb->hints.back().empty());
   EXPECT_GT(rb->hinted_frames, static_cast<int>(whole.frames) / 2);
   EXPECT_EQ(rb->lit_outside, 0) << "the simulator rendered right pixels outside the region";
-  // The same frames, the same motion: the estimator read only rendered pixels.
-  EXPECT_EQ(part.frames, whole.frames);
-  EXPECT_EQ(part.fit.fit.model.tau_frames, whole.fit.fit.model.tau_frames);
-  EXPECT_EQ(part.fit.fit.model.b_mm, whole.fit.fit.model.b_mm);
-  EXPECT_EQ(part.fit.fit.model.z0_mm, whole.fit.fit.model.z0_mm);
-  EXPECT_EQ(part.fit.pca.direction_cam, whole.fit.pca.direction_cam);
-  EXPECT_EQ(part.peak_mm, whole.peak_mm);
-  EXPECT_EQ(cv::norm(part.ref_right, whole.ref_right, cv::NORM_INF), 0.0);  // the plan's pair: whole
-  EXPECT_TRUE(mb.warnings.empty() || mb.warnings.size() == ma.warnings.size());
+  two.expect_same_motion();
+  EXPECT_TRUE(two.mb.warnings.empty() || two.mb.warnings.size() == two.ma.warnings.size());
 }
 
 namespace {
@@ -135,15 +149,10 @@ struct ThreadsEnv {
 // The same motion, the same peak and reference images to the byte as with whole images.
 TEST(LearnPhase, OneThreadShadesOnlyTheLeftPixelsTheEstimatorReadsAndLearnsTheSameMotion) {
   ThreadsEnv one("1");
-  test::TempDir a_dir, b_dir;
-  SessionMetrics ma, mb;
-  HintRecorder *ra = nullptr, *rb = nullptr;
-  std::unique_ptr<HintRecorder> ka, kb;
-  SimSetup sa, sb;
-  const LearnResult whole = learn(a_dir.path(), /*forward=*/false, &ra, ma, ka, sa);
-  const LearnResult part = learn(b_dir.path(), /*forward=*/true, &rb, mb, kb, sb);
-  ASSERT_FALSE(whole.stop.has_value()) << whole.stop->reason;
-  ASSERT_FALSE(part.stop.has_value()) << part.stop->reason;
+  const TwoLearns two;
+  ASSERT_TRUE(two.ok());
+  const LearnResult &whole = two.whole, &part = two.part;
+  const HintRecorder *ra = two.ra, *rb = two.rb;
   EXPECT_EQ(ra->left_partial_frames, 0);
   // Every frame after the reference hinted (one rect, a small part of the image), the hint
   // cleared at the end; most frames shaded in part, a few completed (new peaks).
@@ -157,15 +166,10 @@ TEST(LearnPhase, OneThreadShadesOnlyTheLeftPixelsTheEstimatorReadsAndLearnsTheSa
   EXPECT_GT(rb->left_partial_frames, static_cast<int>(whole.frames) / 2);
   EXPECT_GT(rb->left_completions, 0);
   EXPECT_LT(rb->left_completions, static_cast<int>(whole.frames) / 2);
-  EXPECT_EQ(part.frames, whole.frames);
-  EXPECT_EQ(part.fit.fit.model.tau_frames, whole.fit.fit.model.tau_frames);
-  EXPECT_EQ(part.fit.fit.model.b_mm, whole.fit.fit.model.b_mm);
-  EXPECT_EQ(part.fit.fit.model.z0_mm, whole.fit.fit.model.z0_mm);
-  EXPECT_EQ(part.fit.pca.direction_cam, whole.fit.pca.direction_cam);
+  two.expect_same_motion();
   EXPECT_EQ(part.roi, whole.roi);
-  EXPECT_EQ(part.peak_mm, whole.peak_mm);
   ASSERT_FALSE(part.peak_left.empty());
   EXPECT_EQ(cv::norm(part.peak_left, whole.peak_left, cv::NORM_INF), 0.0) << "the online region's check reads it whole";
   EXPECT_EQ(cv::norm(part.ref_left, whole.ref_left, cv::NORM_INF), 0.0);
-  EXPECT_EQ(mb.warnings, ma.warnings);
+  EXPECT_EQ(two.mb.warnings, two.ma.warnings);
 }

@@ -4,6 +4,7 @@
 #include <iostream>
 #include <random>
 #include <set>
+#include <string>
 
 #include "mcscan/core/error.h"
 #include "mcscan/motion/breathing_model.h"
@@ -586,6 +587,17 @@ TEST(MotionEstimator, RecoversPlaneTranslationInAllAxes) {
   }
 }
 
+namespace {
+// Two estimates of a frame agree bit for bit (`what` names the frame in a failure).
+void expect_same_motion(const FrameMotion& a, const FrameMotion& b, const std::string& what) {
+  EXPECT_EQ(a.valid, b.valid) << what;
+  EXPECT_EQ(a.consistent_points, b.consistent_points) << what;
+  EXPECT_EQ(a.d_mm.x(), b.d_mm.x()) << what;
+  EXPECT_EQ(a.d_mm.y(), b.d_mm.y()) << what;
+  EXPECT_EQ(a.d_mm.z(), b.d_mm.z()) << what;
+}
+}  // namespace
+
 // Forward and backward flow on two threads (settings.threads = 2, what estimate_motion does with
 // two cores): the same motion, bit for bit, as on one thread.
 TEST(MotionEstimator, TwoThreadsGiveTheSameMotionAsOne) {
@@ -603,11 +615,7 @@ TEST(MotionEstimator, TwoThreadsGiveTheSameMotionAsOne) {
     scene.render(step * (k <= 6 ? k : 12 - k), l, r);  // out and back, the window follows
     const FrameMotion ma = a.estimate(l, r), mb = b.estimate(l, r);
     ASSERT_TRUE(ma.valid) << "frame " << k;
-    EXPECT_EQ(ma.valid, mb.valid);
-    EXPECT_EQ(ma.consistent_points, mb.consistent_points) << "frame " << k;
-    EXPECT_EQ(ma.d_mm.x(), mb.d_mm.x()) << "frame " << k;
-    EXPECT_EQ(ma.d_mm.y(), mb.d_mm.y()) << "frame " << k;
-    EXPECT_EQ(ma.d_mm.z(), mb.d_mm.z()) << "frame " << k;
+    expect_same_motion(ma, mb, "frame " + std::to_string(k));
   }
   MotionEstimatorSettings bad;
   bad.threads = 3;
@@ -646,11 +654,7 @@ TEST(MotionEstimator, PipelinedSubmitGivesTheSameMotionsInOrder) {
     ASSERT_EQ(got.size(), expected.size());
     for (std::size_t k = 0; k < got.size(); ++k) {
       ASSERT_TRUE(expected[k].valid) << "frame " << k + 1;
-      EXPECT_EQ(got[k].valid, expected[k].valid) << threads << " threads, frame " << k + 1;
-      EXPECT_EQ(got[k].consistent_points, expected[k].consistent_points) << threads << " threads, frame " << k + 1;
-      EXPECT_EQ(got[k].d_mm.x(), expected[k].d_mm.x()) << threads << " threads, frame " << k + 1;
-      EXPECT_EQ(got[k].d_mm.y(), expected[k].d_mm.y()) << threads << " threads, frame " << k + 1;
-      EXPECT_EQ(got[k].d_mm.z(), expected[k].d_mm.z()) << threads << " threads, frame " << k + 1;
+      expect_same_motion(got[k], expected[k], std::to_string(threads) + " threads, frame " + std::to_string(k + 1));
     }
     const ThreadTimes t = b.thread_times();
     if (threads == 2) EXPECT_GT(t.helper_cpu_s, 0.0) << "the helper did the disparities";
@@ -670,12 +674,12 @@ TEST(MotionEstimator, PipelinedSubmitGivesTheSameMotionsInOrder) {
 TEST(MotionEstimator, LeftPixelsOutsideTheNextReadAreNotRead) {
   const test::PlaneScene scene;
   for (int threads : {1, 2}) {
-    MotionEstimatorSettings st;
-    st.threads = threads;
-    MotionEstimator a(scene.calibration(), st), b(scene.calibration(), st);
     cv::Mat l, r;
     scene.render(Eigen::Vector3d::Zero(), l, r);
     const cv::Rect image(cv::Point(0, 0), l.size());
+    MotionEstimatorSettings st;
+    st.threads = threads;
+    MotionEstimator a(scene.calibration(), st), b(scene.calibration(), st);
     EXPECT_EQ(b.left_raw_next_read(), image) << "before the reference: the whole image";
     a.set_reference(l, r);
     b.set_reference(l, r);
@@ -691,10 +695,7 @@ TEST(MotionEstimator, LeftPixelsOutsideTheNextReadAreNotRead) {
       l(read).copyTo(painted(read));
       const FrameMotion ma = a.estimate(l, r), mb = b.estimate(painted, r);
       ASSERT_TRUE(ma.valid) << "frame " << k;
-      EXPECT_EQ(ma.consistent_points, mb.consistent_points) << threads << " threads, frame " << k;
-      EXPECT_EQ(ma.d_mm.x(), mb.d_mm.x()) << threads << " threads, frame " << k;
-      EXPECT_EQ(ma.d_mm.y(), mb.d_mm.y()) << threads << " threads, frame " << k;
-      EXPECT_EQ(ma.d_mm.z(), mb.d_mm.z()) << threads << " threads, frame " << k;
+      expect_same_motion(ma, mb, std::to_string(threads) + " threads, frame " + std::to_string(k));
     }
     EXPECT_GT(corners.size(), 2u) << "the window should have followed the motion";
     // Tight: painting the read rect's middle row over changes the motion.
