@@ -126,6 +126,7 @@ LearnResult learn_motion(SessionContext& ctx) {
   const std::launch overlap = thread_budget(2) > 1 ? std::launch::async : std::launch::deferred;
   const bool left_hint = overlap == std::launch::deferred && !video;
   bool new_peak = false;  // written by the worker (read after finish_pending)
+  std::size_t left_hinted = 0, left_completed = 0;
   auto finish_pending = [&] {
     if (pending.valid()) pending.get();  // rethrows the worker's exception
   };
@@ -165,7 +166,13 @@ LearnResult learn_motion(SessionContext& ctx) {
       d_learn.push_back(Eigen::Vector3d::Zero());
     } else {
       finish_pending();
-      if (left_hint && !camera.left_has(estimator.left_raw_next_read())) camera.complete_left(f);
+      if (left_hint) {
+        ++left_hinted;
+        if (!camera.left_has(estimator.left_raw_next_read())) {
+          camera.complete_left(f);
+          ++left_completed;
+        }
+      }
       const cv::Rect used = last_right_read;  // frame k-1's (the worker is done)
       if (hint_broken && !hint_off) {
         hint_off = true;
@@ -205,6 +212,7 @@ LearnResult learn_motion(SessionContext& ctx) {
         finish_pending();
         if (new_peak) {
           camera.complete_left(f);
+          ++left_completed;
           r.peak_left = f.left.clone();
         }
         hint_left();
@@ -229,6 +237,7 @@ LearnResult learn_motion(SessionContext& ctx) {
   }
   finish_pending();
   if (video) video->finish();
+  if (left_hint) spdlog::info("learn: left images of {} frames hinted to the pixels read, {} completed (new peaks)", left_hinted, left_completed);
   if (hint_dropped > 0)
     ctx.metrics.warnings.push_back(fmt::format("learning: {} frame(s) read right-image pixels outside the region the camera was "
                                                "asked for (the tissue moved > {} px in two frames): dropped; whole images since",
