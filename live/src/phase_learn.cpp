@@ -99,6 +99,10 @@ LearnResult learn_motion(SessionContext& ctx) {
   // hinted from frame k-1's window, two frames of motion). A frame whose window read past the
   // pixels it was delivered is dropped (its disparities came from missing pixels) and the hint
   // given up. Whole frames while a learning video is written.
+  // With the estimate in line (one thread) the left image too is shaded only where the next
+  // estimate reads it (StereoSource::set_left_read_hint: its flow window, known once the frame
+  // before is estimated); a frame that becomes the peak is completed (the online region's check
+  // reads it whole). Whole left images while a learning video is written.
   constexpr int kRightMarginPx = 48, kRightSlackPx = 16;
   cv::Rect right_hint;             // in force for the next grab (empty: whole images)
   cv::Rect last_right_read;        // written by the worker (read after finish_pending)
@@ -107,7 +111,10 @@ LearnResult learn_motion(SessionContext& ctx) {
   std::size_t hint_dropped = 0;
   struct ClearHint {
     StereoSource& camera;
-    ~ClearHint() { camera.set_right_region(cv::Rect()); }
+    ~ClearHint() {
+      camera.set_right_region(cv::Rect());
+      camera.set_left_read_hint(std::nullopt);
+    }
   } clear_hint{camera};
   const cv::Rect image_rect(cv::Point(0, 0), calib.image_size);
   auto grown = [&](const cv::Rect& r, int m) { return cv::Rect(r.x - m, r.y - m, r.width + 2 * m, r.height + 2 * m) & image_rect; };
@@ -117,8 +124,14 @@ LearnResult learn_motion(SessionContext& ctx) {
   // (evaluate --threads-per-job 1, taskset -c N) it runs in this thread when awaited: the same
   // estimates in the same order.
   const std::launch overlap = thread_budget(2) > 1 ? std::launch::async : std::launch::deferred;
+  const bool left_hint = overlap == std::launch::deferred && !video;
+  bool new_peak = false;  // written by the worker (read after finish_pending)
+  std::size_t left_hinted = 0, left_completed = 0;
   auto finish_pending = [&] {
     if (pending.valid()) pending.get();  // rethrows the worker's exception
+  };
+  auto hint_left = [&] {
+    if (left_hint) camera.set_left_read_hint(std::vector<cv::Rect>{estimator.left_raw_next_read()});
   };
   for (std::size_t k = 0; k < learn_frames; ++k) {
     if (const std::string why = stop_requested_reason(); !why.empty()) {
@@ -148,18 +161,27 @@ LearnResult learn_motion(SessionContext& ctx) {
       r.ref_left = f.left.clone();
       r.ref_right = f.right.clone();
       estimator.set_reference(f.left, f.right);
+      hint_left();
       t_learn.push_back(0.0);
       d_learn.push_back(Eigen::Vector3d::Zero());
     } else {
       finish_pending();
+      if (left_hint) {
+        ++left_hinted;
+        if (!camera.left_has(estimator.left_raw_next_read())) {
+          camera.complete_left(f);
+          ++left_completed;
+        }
+      }
       const cv::Rect used = last_right_read;  // frame k-1's (the worker is done)
       if (hint_broken && !hint_off) {
         hint_off = true;
         right_hint = cv::Rect();
         camera.set_right_region(right_hint);
       }
-      pending = std::async(overlap, [&, hint = right_hint, left = f.left.clone(), right = f.right.clone(),
-                                                t = ctx.t_frames(f.t_s)]() {
+      // In line the estimate runs before the next grab: the frame's own pixels, not copies.
+      pending = std::async(overlap, [&, hint = right_hint, left = left_hint ? f.left : f.left.clone(),
+                                                right = left_hint ? f.right : f.right.clone(), t = ctx.t_frames(f.t_s)]() {
         const motion::FrameMotion fm = estimator.estimate(left, right);
         const cv::Rect read = estimator.right_raw_read();
         last_right_read = read;
@@ -175,6 +197,7 @@ LearnResult learn_motion(SessionContext& ctx) {
         if (fm.d_mm.norm() > r.peak_mm) {
           r.peak_mm = fm.d_mm.norm();
           r.peak_left = left;
+          new_peak = true;
         }
       });
       if (!hint_off && !used.empty()) {
@@ -183,6 +206,16 @@ LearnResult learn_motion(SessionContext& ctx) {
           right_hint = grown(used, kRightMarginPx);
           camera.set_right_region(right_hint);
         }
+      }
+      if (left_hint) {  // frame k now, before frame k + 1 is shaded where the estimate after it reads
+        new_peak = false;
+        finish_pending();
+        if (new_peak) {
+          camera.complete_left(f);
+          ++left_completed;
+          r.peak_left = f.left.clone();
+        }
+        hint_left();
       }
     }
     if (video) video->write(f.left, f.right);
@@ -204,6 +237,7 @@ LearnResult learn_motion(SessionContext& ctx) {
   }
   finish_pending();
   if (video) video->finish();
+  if (left_hint) spdlog::info("learn: left images of {} frames hinted to the pixels read, {} completed (new peaks)", left_hinted, left_completed);
   if (hint_dropped > 0)
     ctx.metrics.warnings.push_back(fmt::format("learning: {} frame(s) read right-image pixels outside the region the camera was "
                                                "asked for (the tissue moved > {} px in two frames): dropped; whole images since",
