@@ -99,7 +99,8 @@ TEST(Surface, PlyHasTheDocumentedLayout) {
   SurfaceCloud c;
   c.points_in_cam = {{1, 2, 3}, {4, 5, 6}};
   c.normals_in_cam = {{0, 0, -1}, {0, 1, 0}};
-  c.colours_bgr = {cv::Vec3b(10, 20, 30), cv::Vec3b(1, 2, 3)};
+  c.colours_bgr.emplace_back(10, 20, 30);  // not an initializer list: GCC 12 warns in cv::Matx's copy
+  c.colours_bgr.emplace_back(1, 2, 3);
   c.pixels = {{0, 0}, {1, 1}};
   test::TempDir dir;
   const std::string path = (dir / "cloud.ply").string();
