@@ -15,6 +15,27 @@ namespace mcscan::reconstruction::detail {
 /// independent up to the distances). The first exception is rethrown after both have finished.
 void in_parallel(const std::function<void()>& first, const std::function<void()>& second);
 
+/// A mesh repaired as analyse, surface_distances and dice_voxels repair theirs (merged, oriented,
+/// outward when closed: a CGAL Surface_mesh behind Impl), once for all three (compare()).
+class RepairedMesh {
+ public:
+  explicit RepairedMesh(const Mesh& mesh);
+  RepairedMesh(RepairedMesh&&) noexcept;
+  RepairedMesh& operator=(RepairedMesh&&) noexcept;
+  ~RepairedMesh();
+  struct Impl;
+  const Impl& impl() const { return *impl_; }
+
+ private:
+  std::unique_ptr<Impl> impl_;
+};
+
+/// reconstruction::analyse, surface_distances and dice_voxels (mesh.h, compare.h) of repaired meshes.
+MeshProperties analyse(const RepairedMesh& mesh);
+SurfaceDistances surface_distances(const RepairedMesh& a, const RepairedMesh& b, double sample_spacing_mm,
+                                   DistanceMethod method);
+double dice_voxels(const RepairedMesh& a, const RepairedMesh& b, double voxel_mm, DiceMethod method);
+
 /// reconstruction::surface_distances (compare.h).
 SurfaceDistances surface_distances(const Mesh& a, const Mesh& b, double sample_spacing_mm, DistanceMethod method);
 

@@ -8,6 +8,7 @@
 #include <filesystem>
 #include <fstream>
 #include <nlohmann/json.hpp>
+#include <optional>
 #include <sstream>
 
 #include "cgal_ops.h"
@@ -59,19 +60,21 @@ CompareResult compare(const Mesh& mesh_in, const Mesh& ct_in, const CompareOptio
   opt.validate();
   validate(mesh_in, "mesh");
   validate(ct_in, "ct mesh");
-  // The two meshes are repaired and analysed side by side (detail::in_parallel).
+  // The two meshes are repaired and analysed side by side (detail::in_parallel); the repaired
+  // meshes' Surface_mesh (as analyse, the distances and the Dice would each make it) made once.
   Mesh mesh, ct;
+  std::optional<detail::RepairedMesh> rmesh, rct;
   MeshProperties p, q;
   detail::in_parallel(
       [&] {
         mesh = repair(transformed(mesh_in, Eigen::Isometry3d::Identity(), opt.mesh_scale_to_mm));
-        p = analyse(mesh);
+        p = detail::analyse(rmesh.emplace(mesh));
       },
       [&] {
         ct = transformed(ct_in, Eigen::Isometry3d::Identity(), opt.ct_scale_to_mm);
         for (auto& v : ct.vertices) v = opt.cam_from_ct * v;
         ct = repair(ct);
-        q = analyse(ct);
+        q = detail::analyse(rct.emplace(ct));
       });
 
   CompareResult r;
@@ -107,7 +110,7 @@ CompareResult compare(const Mesh& mesh_in, const Mesh& ct_in, const CompareOptio
   if (r.diameter_mm && r.ct_diameter_mm) r.diameter_error_mm = std::abs(*r.diameter_mm - *r.ct_diameter_mm);
 
   r.sample_spacing_mm = opt.sample_spacing_mm > 0 ? opt.sample_spacing_mm : std::max(size, ct_size) / 80.0;
-  const auto d = detail::surface_distances(mesh, ct, r.sample_spacing_mm, DistanceMethod::bvh);
+  const auto d = detail::surface_distances(*rmesh, *rct, r.sample_spacing_mm, DistanceMethod::bvh);
   r.hausdorff_mm = d.hausdorff_mm;
   r.mean_surface_distance_mm = d.mean_mm;
 
@@ -116,7 +119,7 @@ CompareResult compare(const Mesh& mesh_in, const Mesh& ct_in, const CompareOptio
     for (const auto& v : mesh.vertices) box.extend(v);
     for (const auto& v : ct.vertices) box.extend(v);
     r.voxel_mm = opt.voxel_mm > 0 ? opt.voxel_mm : std::cbrt(box.volume() / 3e5);
-    r.dice = detail::dice_voxels(mesh, ct, r.voxel_mm, DiceMethod::columns);
+    r.dice = detail::dice_voxels(*rmesh, *rct, r.voxel_mm, DiceMethod::columns);
   }
   return r;
 }

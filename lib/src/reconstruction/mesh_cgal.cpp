@@ -21,6 +21,7 @@
 #include <cmath>
 #include <functional>
 #include <numeric>
+#include <memory>
 #include <optional>
 
 #include "cgal_ops.h"
@@ -92,20 +93,41 @@ Eigen::Vector3d eig(const Point& p) { return {p.x(), p.y(), p.z()}; }
 
 Mesh repair(const Mesh& mesh) { return from_smesh(to_repaired_smesh(mesh, nullptr)); }
 
-MeshProperties analyse(const Mesh& mesh) {
+namespace detail {
+
+struct RepairedMesh::Impl {
+  SMesh sm;
+  std::string message;  // what the repair did (analyse's message starts with it)
+};
+
+RepairedMesh::RepairedMesh(const Mesh& mesh) : impl_(std::make_unique<Impl>()) {
+  impl_->sm = to_repaired_smesh(mesh, &impl_->message);
+}
+RepairedMesh::RepairedMesh(RepairedMesh&&) noexcept = default;
+RepairedMesh& RepairedMesh::operator=(RepairedMesh&&) noexcept = default;
+RepairedMesh::~RepairedMesh() = default;
+
+}  // namespace detail
+
+MeshProperties analyse(const Mesh& mesh) { return detail::analyse(detail::RepairedMesh(mesh)); }
+
+MeshProperties detail::analyse(const RepairedMesh& repaired) {
   MeshProperties r;
-  SMesh sm = to_repaired_smesh(mesh, &r.message);
-  r.vertices = sm.number_of_vertices();
-  r.triangles = sm.number_of_faces();
-  for (auto h : sm.halfedges())
-    if (sm.is_border(h)) ++r.border_edges;
-  r.closed = CGAL::is_closed(sm);
-  r.self_intersecting = PMP::does_self_intersect(sm);
-  r.area_mm2 = PMP::area(sm);
+  r.message = repaired.impl().message;
+  const SMesh& given = repaired.impl().sm;
+  r.vertices = given.number_of_vertices();
+  r.triangles = given.number_of_faces();
+  for (auto h : given.halfedges())
+    if (given.is_border(h)) ++r.border_edges;
+  r.closed = CGAL::is_closed(given);
+  r.self_intersecting = PMP::does_self_intersect(given);
+  r.area_mm2 = PMP::area(given);
+  // A volume is never negative: where orient_to_bound_a_volume could not decide (a folded,
+  // self-intersecting surface) a copy with the faces turned is measured, its signed volume positive.
+  std::optional<SMesh> turned;
+  if (r.closed && PMP::volume(given) < 0) PMP::reverse_face_orientations(turned.emplace(given));
+  const SMesh& sm = turned ? *turned : given;
   if (r.closed) {
-    // A volume is never negative: where orient_to_bound_a_volume could not decide (a folded,
-    // self-intersecting surface) the faces are turned so that the signed volume is positive.
-    if (PMP::volume(sm) < 0) PMP::reverse_face_orientations(sm);
     r.outward = PMP::is_outward_oriented(sm);
     r.volume_mm3 = PMP::volume(sm);
     r.centroid = eig(PMP::centroid(sm));
@@ -207,8 +229,14 @@ std::vector<double> squared_distances(const SMesh& from, const SMesh& to, double
 
 SurfaceDistances surface_distances(const Mesh& a, const Mesh& b, double spacing, DistanceMethod method) {
   if (!(spacing > 0.0)) throw InvalidArgument("sample_spacing_mm", "must be > 0");
-  SMesh sa, sb;
-  in_parallel([&] { sa = to_repaired_smesh(a, nullptr); }, [&] { sb = to_repaired_smesh(b, nullptr); });
+  std::optional<RepairedMesh> ra, rb;
+  in_parallel([&] { ra.emplace(a); }, [&] { rb.emplace(b); });
+  return surface_distances(*ra, *rb, spacing, method);
+}
+
+SurfaceDistances surface_distances(const RepairedMesh& a, const RepairedMesh& b, double spacing, DistanceMethod method) {
+  if (!(spacing > 0.0)) throw InvalidArgument("sample_spacing_mm", "must be > 0");
+  const SMesh &sa = a.impl().sm, &sb = b.impl().sm;
   // Grid sampling puts about area / spacing^2 points on each surface: bounded (core/limits.h).
   const double area = double(PMP::area(sa)) + double(PMP::area(sb));
   check_limit(limits::sample_points, static_cast<long double>(area) / (static_cast<long double>(spacing) * spacing),
@@ -322,10 +350,16 @@ std::vector<unsigned char> inside_voxels(const SMesh& sm, const VoxelGrid& g, bo
 }  // namespace
 
 double dice_voxels(const Mesh& a, const Mesh& b, double voxel, DiceMethod method) {
+  if (!(voxel > 0.0)) throw InvalidArgument("voxel_mm", "must be > 0");
+  std::optional<RepairedMesh> ra, rb;
+  in_parallel([&] { ra.emplace(a); }, [&] { rb.emplace(b); });
+  return dice_voxels(*ra, *rb, voxel, method);
+}
+
+double dice_voxels(const RepairedMesh& a, const RepairedMesh& b, double voxel, DiceMethod method) {
   const bool reference = method == DiceMethod::inside_test;
   if (!(voxel > 0.0)) throw InvalidArgument("voxel_mm", "must be > 0");
-  SMesh sa, sb;
-  in_parallel([&] { sa = to_repaired_smesh(a, nullptr); }, [&] { sb = to_repaired_smesh(b, nullptr); });
+  const SMesh &sa = a.impl().sm, &sb = b.impl().sm;
   if (!CGAL::is_closed(sa) || !CGAL::is_closed(sb)) throw InvalidArgument("mesh", "Dice needs closed meshes");
   const auto box = PMP::bbox(sa) + PMP::bbox(sb);
   VoxelGrid g;
