@@ -48,5 +48,30 @@ TEST(CliCompare, WritesTheDocumentedJson) {
             1);
 }
 
+// Binary STL is read without the assimp module (start-up, docs/performance.md): compare runs with
+// the module missing; a PLY still needs it and says so.
+TEST(CliCompare, BinaryStlsNeedNoMeshModule) {
+  test::TempDir dir;
+  const Mesh ct = loft(test::ellipsoid_slices(5, 4, 6, -5.8, 5.8, 30, 200), {64});
+  write_mesh((dir / "ct.stl").string(), ct);
+  write_mesh((dir / "ct.ply").string(), ct);
+  write_mesh((dir / "rec.stl").string(), transformed(ct, geometry::make_translation({0, 0.5, 0})));
+  const std::string missing = (dir / "nowhere" / "libmcscan_mesh.so").string();
+  const std::string env = "MCSCAN_MESH_MODULE='" + missing + "' ";
+  const std::string rec = (dir / "rec.stl").string();
+  ASSERT_EQ(run("compare " + rec + " --ct " + (dir / "ct.stl").string() + " --json " + (dir / "a.json").string()), 0);
+  ASSERT_EQ(WEXITSTATUS(std::system((env + test::mcscan_bin() + " compare " + rec + " --ct " + (dir / "ct.stl").string() +
+                                     " --json " + (dir / "b.json").string())
+                                        .c_str())),
+            0);
+  EXPECT_EQ(test::slurp(dir / "a.json"), test::slurp(dir / "b.json"));
+  EXPECT_NEAR(nlohmann::json::parse(test::slurp(dir / "b.json"))["location_error_mm"].get<double>(), 0.5, 1e-3);
+  EXPECT_EQ(WEXITSTATUS(std::system((env + test::mcscan_bin() + " compare " + rec + " --ct " + (dir / "ct.ply").string() +
+                                     " 2>" + (dir / "err.txt").string())
+                                        .c_str())),
+            1);
+  EXPECT_THAT(test::slurp(dir / "err.txt"), ::testing::HasSubstr(missing));
+}
+
 }  // namespace
 }  // namespace mcscan::reconstruction

@@ -1,3 +1,4 @@
+#include <cmath>
 #include <cstring>
 #include <assimp/Importer.hpp>
 #include <assimp/commonMetaData.h>
@@ -5,6 +6,7 @@
 #include <assimp/scene.h>
 #include <fstream>
 #include <iterator>
+#include <limits>
 #include <numeric>
 
 #include "mcscan/core/error.h"
@@ -153,6 +155,81 @@ TEST(Mesh, GlbIsWrittenInMetresWithoutExtensions) {
     EXPECT_EQ(bytes.find("extensionsUsed"), std::string::npos);
     EXPECT_EQ(bytes.find("extensionsRequired"), std::string::npos);
     EXPECT_EQ(bytes.find("KHR_"), std::string::npos);
+  }
+}
+
+// A binary STL of the facets' corners (normals zero), as any writer lays it out.
+void write_binary_stl(const std::string& path, const std::vector<std::array<Eigen::Vector3f, 3>>& facets) {
+  std::string bytes = "binary STL written by test_mesh";
+  bytes.resize(80, ' ');
+  const auto n = std::uint32_t(facets.size());
+  bytes.append(reinterpret_cast<const char*>(&n), 4);
+  for (const auto& f : facets) {
+    bytes.append(12, '\0');
+    for (const auto& p : f) bytes.append(reinterpret_cast<const char*>(p.data()), 12);
+    bytes.append(2, '\0');
+  }
+  std::ofstream(path, std::ios::binary) << bytes;
+}
+
+void expect_same_mesh(const Mesh& a, const Mesh& b) {
+  ASSERT_EQ(a.vertices.size(), b.vertices.size());
+  ASSERT_EQ(a.triangles.size(), b.triangles.size());
+  for (std::size_t i = 0; i < a.vertices.size(); ++i) {
+    EXPECT_EQ(a.vertices[i], b.vertices[i]) << "vertex " << i;
+    EXPECT_EQ(std::signbit(a.vertices[i].x()), std::signbit(b.vertices[i].x())) << "vertex " << i;
+  }
+  for (std::size_t t = 0; t < a.triangles.size(); ++t) EXPECT_EQ(a.triangles[t], b.triangles[t]) << "triangle " << t;
+}
+
+// read_mesh reads binary STL itself (no assimp module): the same vertices, order and triangles
+// as assimp's importer, on the session fixture's CT tumour (PLY -> STL) and the lofted ellipsoid.
+TEST(Mesh, BinaryStlReadsToTheMeshAssimpReads) {
+  test::TempDir dir;
+  const Mesh ct = read_mesh((test::source_dir() / "tests/data/segmentation/session_sweep.ct_tumour.ply").string());
+  for (const auto& [name, m] : {std::pair{"ct.stl", ct}, std::pair{"ellipsoid.STL", ellipsoid_mesh()}}) {
+    SCOPED_TRACE(name);
+    const std::string path = (dir / name).string();
+    write_mesh(path, m);
+    const Mesh ours = read_mesh(path), theirs = detail::read_mesh_assimp(path);
+    EXPECT_EQ(ours.vertices.size(), m.vertices.size());
+    expect_same_mesh(ours, theirs);
+  }
+}
+
+// A soup with repeated corners, -0 and +0 in one place, a degenerate facet, and two corners
+// 1e-6 mm apart (assimp may join those: read_mesh leaves such a file to assimp).
+TEST(Mesh, BinaryStlSoupJoinsCornersAsAssimpDoes) {
+  test::TempDir dir;
+  const Eigen::Vector3f o(0, 0, 0), z(-0.0f, 0, -0.0f), x(10, 0, 0), y(0, 10, 0), w(0, 0, 10);
+  std::vector<std::array<Eigen::Vector3f, 3>> soup{{z, y, x}, {o, x, w}, {o, w, y}, {x, y, w}, {x, x, y}};
+  const std::string path = (dir / "soup.stl").string();
+  write_binary_stl(path, soup);
+  const Mesh ours = read_mesh(path);
+  expect_same_mesh(ours, detail::read_mesh_assimp(path));
+  EXPECT_EQ(ours.vertices.size(), 4u);
+  EXPECT_EQ(ours.triangles.size(), 5u);
+  EXPECT_TRUE(std::signbit(ours.vertices[0].x()));  // the first occurrence kept
+  EXPECT_TRUE(analyse(ours).closed);
+
+  soup.push_back({Eigen::Vector3f(10, 1e-6f, 0), y, w});
+  write_binary_stl(path, soup);
+  expect_same_mesh(read_mesh(path), detail::read_mesh_assimp(path));
+  EXPECT_EQ(read_mesh(path).triangles.size(), 6u);
+
+  // Not finite, cut short, no facets: assimp's errors, naming the file.
+  for (const std::string what : {"nan", "short", "empty"}) {
+    SCOPED_TRACE(what);
+    std::vector<std::array<Eigen::Vector3f, 3>> bad = what == "empty" ? decltype(soup){} : soup;
+    if (what == "nan") bad[0][0].y() = std::numeric_limits<float>::quiet_NaN();  // the first: not joined
+    write_binary_stl(path, bad);
+    if (what == "short") std::filesystem::resize_file(path, std::filesystem::file_size(path) - 7);
+    try {
+      read_mesh(path);
+      ADD_FAILURE() << "expected a FileError";
+    } catch (const FileError& e) {
+      EXPECT_THAT(e.what(), ::testing::HasSubstr("soup.stl"));
+    }
   }
 }
 

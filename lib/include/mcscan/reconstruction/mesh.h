@@ -48,9 +48,15 @@ MeshProperties analyse(const Mesh& mesh);
 Mesh transformed(const Mesh& mesh, const Eigen::Isometry3d& t, double scale = 1.0);
 
 /// Reads any format assimp reads (STL, OBJ, PLY, glTF/GLB, ...); all meshes of the scene, node
-/// transforms applied. glTF is metres by its spec and is converted to mm; other files are taken as
+/// transforms applied. Binary STL is read without assimp, to the same mesh. glTF is metres by its spec and is converted to mm; other files are taken as
 /// mm. Throws FileError if unreadable or without triangles.
 Mesh read_mesh(const std::string& path);
+
+namespace detail {
+/// read_mesh through assimp only (read_mesh reads binary STL itself): the reference its own
+/// reader is checked against.
+Mesh read_mesh_assimp(const std::string& path);
+}  // namespace detail
 
 /// Writes by extension: .stl (binary), .obj, .ply (binary) in mm; .gltf, .glb in metres (glTF 2.0
 /// spec). Throws FileError on an
