@@ -2,7 +2,8 @@ file(GLOB bench_srcs CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/bench_*.cpp)
 foreach(src ${bench_srcs})
   get_filename_component(name ${src} NAME_WE)
   add_executable(${name} ${src})
-  target_link_libraries(${name} PRIVATE mcscan::pipeline opencv_imgcodecs opencv_videoio benchmark::benchmark mcscan::warnings)
+  target_link_libraries(${name} PRIVATE mcscan::pipeline opencv_imgcodecs opencv_videoio opencv_video benchmark::benchmark
+                        mcscan::warnings)  # opencv_video: the naive baselines' OpenCV Farneback
 endforeach()
 
 # Peak memory of NCC over a long sweep, streaming vs in memory (docs/robustness.md): the

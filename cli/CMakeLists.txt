@@ -10,8 +10,8 @@ mcscan_module_link_depends(mcscan)  # exports what the hardware and bag modules 
 # P/share/mcscan/report. The installed binary reads no file of the source tree.
 install(TARGETS mcscan RUNTIME DESTINATION bin)
 # The modules loaded on first use (mcscan/io/module.h) in P/lib/mcscan, where mcscan looks first
-# (<exe>/../lib/mcscan): codecs, mesh files, and the hardware back-ends and bag reader when built.
-foreach(module mcscan_media mcscan_mesh mcscan_hw mcscan_rosbag_module)
+# (<exe>/../lib/mcscan): codecs, optical flow, mesh files, and the hardware back-ends and bag reader when built.
+foreach(module mcscan_media mcscan_video mcscan_mesh mcscan_hw mcscan_rosbag_module)
   if(TARGET ${module})
     install(TARGETS ${module} LIBRARY DESTINATION lib/mcscan)
   endif()

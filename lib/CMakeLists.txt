@@ -23,7 +23,9 @@ target_compile_definitions(mcscan_core PRIVATE MCSCAN_DATASETS_DIR="${CMAKE_SOUR
 mcscan_module(geometry PUBLIC mcscan::core Eigen3::Eigen)
 # OpenCV without imgcodecs and videoio: those two pull in ~250 shared libraries (FFmpeg,
 # GStreamer, GDAL) and live in the codec module mcscan_media, loaded on first use (mcscan/io/media.h).
-set(MCSCAN_OPENCV_LIBS opencv_core opencv_imgproc opencv_calib3d opencv_video opencv_features2d)
+# opencv_video (Lucas-Kanade) pulls in dnn and protobuf (~12 ms of start-up): it is linked into the
+# optical-flow module mcscan_video, loaded on the first call (mcscan/stereo/lk_flow.h).
+set(MCSCAN_OPENCV_LIBS opencv_core opencv_imgproc opencv_calib3d opencv_features2d)
 # tinyxml2: OpenCV's XML calibrations (io) and PLUS device-set XML (ultrasound).
 find_package(tinyxml2 REQUIRED)
 mcscan_module(io PUBLIC mcscan::geometry ${MCSCAN_OPENCV_LIBS} yaml-cpp nlohmann_json::nlohmann_json ${CMAKE_DL_LIBS}
@@ -34,6 +36,11 @@ set_target_properties(mcscan_media PROPERTIES LIBRARY_OUTPUT_DIRECTORY ${CMAKE_B
                       CXX_VISIBILITY_PRESET hidden VISIBILITY_INLINES_HIDDEN ON)
 target_compile_definitions(mcscan_io PRIVATE MCSCAN_MODULE_DIR="${CMAKE_BINARY_DIR}/lib/mcscan")
 add_dependencies(mcscan_io mcscan_media)
+add_library(mcscan_video MODULE ${CMAKE_CURRENT_SOURCE_DIR}/video/mcscan_video.cpp)
+target_link_libraries(mcscan_video PRIVATE opencv_core opencv_video mcscan::warnings)
+set_target_properties(mcscan_video PROPERTIES LIBRARY_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/lib/mcscan
+                      CXX_VISIBILITY_PRESET hidden VISIBILITY_INLINES_HIDDEN ON)
+add_dependencies(mcscan_io mcscan_video)
 mcscan_module(stereo PUBLIC mcscan::io)
 mcscan_module(motion PUBLIC mcscan::stereo PRIVATE Ceres::ceres)
 # Our Farneback flow agrees with OpenCV's to the bit only without fused multiply-adds.

@@ -40,6 +40,10 @@ find_package(assimp REQUIRED)
 if(TARGET mcscan_test_reconstruction)
   target_link_libraries(mcscan_test_reconstruction PRIVATE assimp::assimp)
 endif()
+# The Farneback test compares with OpenCV's own (opencv_video, which mcscan loads as a module).
+if(TARGET mcscan_test_motion)
+  target_link_libraries(mcscan_test_motion PRIVATE opencv_video)
+endif()
 # The Slicer scene test parses the MRML back with tinyxml2.
 find_package(tinyxml2 REQUIRED)
 if(TARGET mcscan_test_io)

@@ -5,13 +5,14 @@
 
 #include <opencv2/calib3d.hpp>
 #include <opencv2/imgproc.hpp>
-#include <opencv2/video/tracking.hpp>
+#include <opencv2/video/tracking.hpp>  // constants only: the functions through lk_flow.h
 
 #include "mcscan/core/error.h"
 #include "mcscan/live/phases.h"
 #include "mcscan/motion/motion_estimator.h"
 #include "mcscan/motion/online_update.h"
 #include "mcscan/planning/lift.h"
+#include "mcscan/stereo/lk_flow.h"
 
 namespace mcscan::live {
 
@@ -58,8 +59,8 @@ bool trackable_tissue(const cv::Mat& ref_grey, const cv::Mat& peak_grey, const c
   if (a.size() < 8) return false;
   std::vector<uchar> st, st_back;
   std::vector<float> err;
-  cv::calcOpticalFlowPyrLK(ref_grey, peak_grey, a, b, st, err, cv::Size(21, 21), 3);
-  cv::calcOpticalFlowPyrLK(peak_grey, ref_grey, b, back, st_back, err, cv::Size(21, 21), 3);
+  stereo::lk_flow(ref_grey, peak_grey, a, b, st, err, cv::Size(21, 21), 3);
+  stereo::lk_flow(peak_grey, ref_grey, b, back, st_back, err, cv::Size(21, 21), 3);
   std::vector<double> d;
   for (std::size_t i = 0; i < a.size(); ++i)
     if (st[i] && st_back[i] && cv::norm(back[i] - a[i]) < 0.5) d.push_back(cv::norm(b[i] - a[i]));
@@ -183,8 +184,8 @@ RegionTracker::Tracked RegionTracker::track(const cv::Mat& grey, double z_guess_
   std::vector<float> err, err_back;
   std::vector<cv::Point2f> now = guess, back = region_.ref_px;
   const cv::TermCriteria tc(cv::TermCriteria::COUNT | cv::TermCriteria::EPS, 20, 0.01);
-  cv::calcOpticalFlowPyrLK(ref_grey_, cur, region_.ref_px, now, st, err, cv::Size(kWin, kWin), 3, tc, cv::OPTFLOW_USE_INITIAL_FLOW);
-  cv::calcOpticalFlowPyrLK(cur, ref_grey_, now, back, st_back, err_back, cv::Size(kWin, kWin), 3, tc, cv::OPTFLOW_USE_INITIAL_FLOW);
+  stereo::lk_flow(ref_grey_, cur, region_.ref_px, now, st, err, cv::Size(kWin, kWin), 3, tc, cv::OPTFLOW_USE_INITIAL_FLOW);
+  stereo::lk_flow(cur, ref_grey_, now, back, st_back, err_back, cv::Size(kWin, kWin), 3, tc, cv::OPTFLOW_USE_INITIAL_FLOW);
   std::vector<float> ok_err;
   for (std::size_t i = 0; i < n; ++i)
     if (st[i]) ok_err.push_back(err[i]);

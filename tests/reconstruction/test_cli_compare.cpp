@@ -49,7 +49,7 @@ TEST(CliCompare, WritesTheDocumentedJson) {
 }
 
 // Binary STL is read without the assimp module (start-up, docs/performance.md): compare runs with
-// the module missing; a PLY still needs it and says so.
+// the mesh and optical-flow modules missing; a PLY still needs the mesh module and says so.
 TEST(CliCompare, BinaryStlsNeedNoMeshModule) {
   test::TempDir dir;
   const Mesh ct = loft(test::ellipsoid_slices(5, 4, 6, -5.8, 5.8, 30, 200), {64});
@@ -57,7 +57,8 @@ TEST(CliCompare, BinaryStlsNeedNoMeshModule) {
   write_mesh((dir / "ct.ply").string(), ct);
   write_mesh((dir / "rec.stl").string(), transformed(ct, geometry::make_translation({0, 0.5, 0})));
   const std::string missing = (dir / "nowhere" / "libmcscan_mesh.so").string();
-  const std::string env = "MCSCAN_MESH_MODULE='" + missing + "' ";
+  const std::string env =
+      "MCSCAN_MESH_MODULE='" + missing + "' MCSCAN_VIDEO_MODULE='" + (dir / "nowhere" / "libmcscan_video.so").string() + "' ";
   const std::string rec = (dir / "rec.stl").string();
   ASSERT_EQ(run("compare " + rec + " --ct " + (dir / "ct.stl").string() + " --json " + (dir / "a.json").string()), 0);
   ASSERT_EQ(WEXITSTATUS(std::system((env + test::mcscan_bin() + " compare " + rec + " --ct " + (dir / "ct.stl").string() +

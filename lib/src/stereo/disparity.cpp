@@ -3,9 +3,10 @@
 #include <cmath>
 #include <limits>
 #include <opencv2/imgproc.hpp>
-#include <opencv2/video/tracking.hpp>
+#include <opencv2/video/tracking.hpp>  // constants only: the functions through lk_flow.h
 
 #include "mcscan/core/error.h"
+#include "mcscan/stereo/lk_flow.h"
 
 namespace mcscan::stereo {
 
@@ -127,9 +128,9 @@ void refine_range(cv::InputArray L, cv::Point lo, cv::InputArray R, cv::Point ro
   if (pl.empty()) return;
   std::vector<uchar> status;
   std::vector<float> err;
-  cv::calcOpticalFlowPyrLK(L, R, pl, pr, status, err, cv::Size(window_px, window_px), levels,
-                           cv::TermCriteria(cv::TermCriteria::COUNT + cv::TermCriteria::EPS, 20, 0.005),
-                           cv::OPTFLOW_USE_INITIAL_FLOW, 1e-6);
+  lk_flow(L, R, pl, pr, status, err, cv::Size(window_px, window_px), levels,
+          cv::TermCriteria(cv::TermCriteria::COUNT + cv::TermCriteria::EPS, 20, 0.005),
+          cv::OPTFLOW_USE_INITIAL_FLOW, 1e-6);
   const float nan = std::numeric_limits<float>::quiet_NaN();
   for (std::size_t k = 0; k < idx.size(); ++k) {
     float& d = disp[idx[k]];
@@ -147,7 +148,7 @@ void refine_disparities(const cv::Mat& L, cv::Point lo, const cv::Mat& R, cv::Po
 }
 
 void build_lk_pyramid(const cv::Mat& grey, int window_px, int levels, bool derivatives, std::vector<cv::Mat>& pyramid) {
-  cv::buildOpticalFlowPyramid(grey, pyramid, cv::Size(window_px, window_px), levels, derivatives);
+  lk_pyramid(grey, pyramid, cv::Size(window_px, window_px), levels, derivatives);
 }
 
 void refine_disparities(const std::vector<cv::Mat>& Lp, cv::Point lo, const std::vector<cv::Mat>& Rp, cv::Point ro,
