@@ -7,7 +7,6 @@
 #include <cstring>
 #include <filesystem>
 #include <fstream>
-#include <numeric>
 #include <unordered_map>
 
 namespace mcscan::reconstruction::detail {
@@ -43,15 +42,35 @@ std::uint32_t bits(float f) {
 }
 
 // assimp's JoinIdenticalVertices also merges distinct positions closer than 1e-5 that share a
-// hash bucket: whether any two distinct vertices are within twice that (x-sorted sweep).
+// hash bucket: whether any two distinct vertices are within twice that (a grid of that cell size:
+// such a pair lies in neighbouring cells).
 bool has_near_duplicates(const std::vector<Eigen::Vector3d>& v) {
   constexpr double kNear = 2e-5;
-  std::vector<std::size_t> order(v.size());
-  std::iota(order.begin(), order.end(), std::size_t{0});
-  std::sort(order.begin(), order.end(), [&](std::size_t a, std::size_t b) { return v[a].x() < v[b].x(); });
-  for (std::size_t i = 0; i < order.size(); ++i)
-    for (std::size_t j = i + 1; j < order.size() && v[order[j]].x() - v[order[i]].x() <= kNear; ++j)
-      if ((v[order[j]] - v[order[i]]).squaredNorm() <= kNear * kNear) return true;
+  struct Cell {
+    std::int64_t x, y, z;
+    bool operator==(const Cell&) const = default;
+  };
+  struct CellHash {
+    std::size_t operator()(const Cell& c) const {
+      return std::size_t(c.x) * 73856093u ^ std::size_t(c.y) * 19349663u ^ std::size_t(c.z) * 83492791u;
+    }
+  };
+  std::unordered_map<Cell, std::vector<std::size_t>, CellHash> grid;
+  grid.reserve(v.size());
+  auto cell = [](double x) { return std::int64_t(std::floor(x / kNear)); };
+  for (std::size_t i = 0; i < v.size(); ++i) {
+    if (v[i].cwiseAbs().maxCoeff() > 1e12) return true;  // beyond the grid's integers: assimp decides
+    const Cell c{cell(v[i].x()), cell(v[i].y()), cell(v[i].z())};
+    for (int dx = -1; dx <= 1; ++dx)
+      for (int dy = -1; dy <= 1; ++dy)
+        for (int dz = -1; dz <= 1; ++dz) {
+          const auto it = grid.find(Cell{c.x + dx, c.y + dy, c.z + dz});
+          if (it == grid.end()) continue;
+          for (const std::size_t j : it->second)
+            if ((v[j] - v[i]).squaredNorm() <= kNear * kNear) return true;
+        }
+    grid[c].push_back(i);
+  }
   return false;
 }
 
