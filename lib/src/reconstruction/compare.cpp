@@ -13,6 +13,7 @@
 
 #include "cgal_ops.h"
 #include "mcscan/core/error.h"
+#include "mcscan/core/file.h"
 #include "mcscan/core/threads.h"
 #include "mcscan/geometry/transforms.h"
 #include "mcscan/io/transform_file.h"
@@ -163,11 +164,7 @@ std::string to_json(const CompareResult& r) {
 Eigen::Isometry3d read_transform_file(const std::string& path) {
   // ITK/Slicer .tfm (LPS, "from parent"): converted to cam_from_ct, docs/formats.md.
   if (io::is_itk_transform_file(path) || std::filesystem::path(path).extension() == ".tfm") return io::read_registration_tfm(path, "cam_from_ct");
-  std::ifstream in(path);
-  if (!in) throw FileError(path, "cannot open the transform file");
-  std::stringstream ss;
-  ss << in.rdbuf();
-  std::string text = ss.str();
+  std::string text = read_file(path, "the transform file");
   for (char& c : text)
     if (c == ',' || c == '[' || c == ']' || c == ':' || c == '{' || c == '}' || c == ';' || c == '"') c = ' ';
   std::istringstream tokens(text);
