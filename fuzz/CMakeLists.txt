@@ -24,7 +24,8 @@ mcscan_fuzzer(fuzz_calibration SOURCES ${src}/io/calibration.cpp ${src}/io/openc
 mcscan_fuzzer(fuzz_contours SOURCES ${src}/reconstruction/contours.cpp LIBS mcscan::reconstruction)
 mcscan_fuzzer(fuzz_probe SOURCES ${src}/ultrasound/probe.cpp ${src}/reconstruction/slices.cpp ${src}/tracking/marker.cpp
               LIBS mcscan::reconstruction mcscan::tracking)
-# mesh_io.cpp is the mesh file module's source (libmcscan_mesh.so): compiled in here, with assimp.
+# mesh_io.cpp is the mesh file module's source (libmcscan_mesh.so): compiled in here, with assimp;
+# stl_binary.cpp is read_mesh's own binary STL reader (tried first for .stl).
 find_package(assimp REQUIRED)
-mcscan_fuzzer(fuzz_mesh SOURCES ${src}/reconstruction/mesh_io.cpp LIBS mcscan::reconstruction assimp::assimp)
+mcscan_fuzzer(fuzz_mesh SOURCES ${src}/reconstruction/mesh_io.cpp ${src}/reconstruction/stl_binary.cpp LIBS mcscan::reconstruction assimp::assimp)
 mcscan_fuzzer(fuzz_manifest SOURCES ${src}/pipeline/evaluate_manifest.cpp ${src}/core/limits.cpp LIBS mcscan::core yaml-cpp)
