@@ -130,8 +130,11 @@ LearnResult learn_motion(SessionContext& ctx) {
   auto finish_pending = [&] {
     if (pending.valid()) pending.get();  // rethrows the worker's exception
   };
+  cv::Rect left_read;  // the left pixels the next estimate reads, hinted for the next grab
   auto hint_left = [&] {
-    if (left_hint) camera.set_left_read_hint(std::vector<cv::Rect>{estimator.left_raw_next_read()});
+    if (!left_hint) return;
+    left_read = estimator.left_raw_next_read();
+    camera.set_left_read_hint(std::vector<cv::Rect>{left_read});
   };
   for (std::size_t k = 0; k < learn_frames; ++k) {
     if (const std::string why = stop_requested_reason(); !why.empty()) {
@@ -168,7 +171,7 @@ LearnResult learn_motion(SessionContext& ctx) {
       finish_pending();
       if (left_hint) {
         ++left_hinted;
-        if (!camera.left_has(estimator.left_raw_next_read())) {
+        if (!camera.left_has(left_read)) {
           camera.complete_left(f);
           ++left_completed;
         }
